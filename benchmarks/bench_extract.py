@@ -27,11 +27,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from har_utils.depth import depth_at_joints
-from har_utils.extract import extract_recording, open_pose_backend
-from har_utils.objects import ColourMarkerDetector, decode_yolov8, input_transform, select_detections
-from har_utils.paths import load_task
-from har_utils.sources import SyntheticRGBDSource
+from har_utils.perception.depth import depth_at_joints
+from har_utils.perception.extract import extract_recording, open_pose_backend
+from har_utils.perception.objects import ColourMarkerDetector, decode_yolov8, input_transform, select_detections
+from har_utils.core.tasks import load_task
+from har_utils.capture.sources import SyntheticRGBDSource
 
 TARGET_FPS = 30.0
 

@@ -46,13 +46,13 @@ import torch
 import zmq
 
 from bench_models import table  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
-from har_utils.features import group_slices
-from har_utils.live import FeatureReplaySource, run_live
-from har_utils.models import LSTM1S
-from har_utils.publish import DEFAULT_TOPIC, PredictionPublisher
-from har_utils.streaming import StreamingRecognizer, LSTMWindowState
-from har_utils.synth import write_synthetic_dataset
-from har_utils.train import build_classifier
+from har_utils.core.features import group_slices
+from har_utils.live.runner import FeatureReplaySource, run_live
+from har_utils.models.nets import LSTM1S
+from har_utils.live.publish import DEFAULT_TOPIC, PredictionPublisher
+from har_utils.live.streaming import StreamingRecognizer, LSTMWindowState
+from har_utils.sim.simulator import write_synthetic_dataset
+from har_utils.models.train import build_classifier
 
 # (model, hyper-parameters) with the thesis's windows: ECH (Tables 6.2-6.5) and CCD (Tables 6.7-6.10).
 CONFIGS = [
@@ -252,11 +252,11 @@ class _TruthPoses:
 
 def camera_path(seconds: float) -> tuple[list[dict], list[str]]:
     """Recorded 640x480 playback (real time, 13 fps) -> pose -> operator -> depth -> markers -> 3S-LSTM -> message."""
-    from har_utils.extract import open_pose_backend
-    from har_utils.live import FrameFeaturizer
-    from har_utils.objects import ColourMarkerDetector
-    from har_utils.recording import record
-    from har_utils.sources import PlaybackSource, SyntheticRGBDSource
+    from har_utils.perception.extract import open_pose_backend
+    from har_utils.live.runner import FrameFeaturizer
+    from har_utils.perception.objects import ColourMarkerDetector
+    from har_utils.capture.record import record
+    from har_utils.capture.sources import PlaybackSource, SyntheticRGBDSource
     notes, poses = [], []
     scene = SyntheticRGBDSource("ech", seed=0, fps=13, size=(640, 480))
     if importlib.util.find_spec("mediapipe") is None:
@@ -307,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         ds, groups, columns, recs = simulated(Path(tmp), args.seed)
-        print(f"data: har_utils.synth ECH, {len(recs)} recordings, {sum(len(y) for _, y in recs)} frames, "
+        print(f"data: har_utils.sim.simulator ECH, {len(recs)} recordings, {sum(len(y) for _, y in recs)} frames, "
               f"{len(columns)} features; torch {torch.__version__}, {torch.get_num_threads()} thread; "
               f"load average {load_average()}\n")
         if 1 in sections:

@@ -41,7 +41,7 @@ def load_frames(folder: Path) -> list[tuple[str, np.ndarray]]:
 
 def run_mode(frames: list[tuple[str, np.ndarray]], static: bool, n: int) -> dict[str, tuple[float, int]]:
     """Per photo: (seconds for n frames, frames with a person) in one mode."""
-    from har_utils.pose_mediapipe import MediaPipePoseBackend
+    from har_utils.perception.pose_mediapipe import MediaPipePoseBackend
     result = {}
     for name, image in frames:
         with MediaPipePoseBackend(static_image_mode=static) as backend:
@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args(argv)
     try:
-        from har_utils.pose_mediapipe import _import_mediapipe
+        from har_utils.perception.pose_mediapipe import _import_mediapipe
         mp = _import_mediapipe()
     except ImportError as err:
         print(f"skipped: {err}")

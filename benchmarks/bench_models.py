@@ -2,7 +2,7 @@
 
     python benchmarks/bench_models.py [--frames 19900] [--epochs 2] [--json out.json]
 
-Data: the project simulator `har_utils.synth.write_synthetic_dataset("ech", ...)` when
+Data: the project simulator `har_utils.sim.simulator.write_synthetic_dataset("ech", ...)` when
 it is importable, else arrays generated here with the same shape as the thesis's ECH
 set (59 features = 36 pose + 18 depth + 5 objects, 8 classes in a fixed action order
 with handovers, 20 recordings of ~1000 frames, NaN gaps; split 17 train / 2 val / 1
@@ -35,11 +35,11 @@ import numpy as np
 import psutil
 import torch
 
-from har_utils.atomic import write_text_atomic
-from har_utils.features import FEATURE_SETS, depth_columns, group_slices, object_columns, pose2d_columns
-from har_utils.models import fit_standardisation, standardise
-from har_utils.train import DEFAULT_HPARAMS, MODEL_NAMES, build_classifier
-from har_utils.windows import WindowIndex, end_aligned_windows, loop_windows
+from har_utils.core.atomic import write_text_atomic
+from har_utils.core.features import FEATURE_SETS, depth_columns, group_slices, object_columns, pose2d_columns
+from har_utils.models.nets import fit_standardisation, standardise
+from har_utils.models.train import DEFAULT_HPARAMS, MODEL_NAMES, build_classifier
+from har_utils.core.windows import WindowIndex, end_aligned_windows, loop_windows
 
 ECH_PIECES = ("roller", "labyrinth_hanger", "shunt_bracket", "bumper_bracket", "anti_opening_device")
 # ECH action order (0-based classes): start, then handover before each work piece, final pose.
@@ -108,10 +108,10 @@ def generated_ech(frames: int, n_recordings: int, seed: int):
 
 def simulated_ech(frames: int, seed: int):
     """The project simulator's ECH dataset, trimmed to about `frames` frames; None if unavailable."""
-    if importlib.util.find_spec("har_utils.synth") is None:
+    if importlib.util.find_spec("har_utils.sim.simulator") is None:
         return None
-    from har_utils.dataset import read_dataset
-    from har_utils.synth import write_synthetic_dataset
+    from har_utils.core.dataset import read_dataset
+    from har_utils.sim.simulator import write_synthetic_dataset
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "ech"
         write_synthetic_dataset("ech", out, seed)
@@ -125,7 +125,7 @@ def simulated_ech(frames: int, seed: int):
             r = ds.recordings[rid]
             recs.append((r.matrix(columns), r.label_ids(ds.classes)))
             total += len(r)
-        return recs, groups, len(ds.classes), f"har_utils.synth ({len(ds.recording_ids)} recordings written)"
+        return recs, groups, len(ds.classes), f"har_utils.sim.simulator ({len(ds.recording_ids)} recordings written)"
 
 
 # ----------------------------------------------------------------------------- measurements

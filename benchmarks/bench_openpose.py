@@ -17,7 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from har_utils.openpose import choose_operator, import_openpose, read_openpose_folder
+from har_utils.perception.operator import choose_operator
+from har_utils.importers.openpose import import_openpose
+from har_utils.perception.openpose_json import read_openpose_folder
 
 # The real data folder beside the checkout; HAR_SHARED_DATA moves it (as for the tests).
 SHARED_DATA = Path(os.environ.get("HAR_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))

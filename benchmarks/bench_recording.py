@@ -25,8 +25,8 @@ from pathlib import Path
 
 import cv2
 
-from har_utils.recording import record
-from har_utils.sources import SyntheticRGBDSource
+from har_utils.capture.record import record
+from har_utils.capture.sources import SyntheticRGBDSource
 
 
 def _size(text: str) -> tuple[int, int]:

@@ -1,8 +1,8 @@
-"""Speed of the MS-TCN (har_utils.tcn) on ECH-sized simulated data: training, offline and live inference.
+"""Speed of the MS-TCN (har_utils.models.mstcn) on ECH-sized simulated data: training, offline and live inference.
 
     python benchmarks/bench_tcn.py [--frames 19900] [--epochs 2] [--threads 1,2] [--json out.json]
 
-Data: the project simulator's ECH dataset (`har_utils.synth.write_synthetic_dataset("ech", ...)`,
+Data: the project simulator's ECH dataset (`har_utils.sim.simulator.write_synthetic_dataset("ech", ...)`,
 20 recordings, ~19,900 frames, 59 features, 8 classes) through `bench_models.simulated_ech`, split as
 in bench_models: 1 test / 2 validation / 17 training recordings. Hyper-parameters: the paper's
 (4 stages x 10 layers x 64 channels, dropout 0.5, Adam 5e-4, one recording per batch); only the
@@ -32,8 +32,8 @@ import numpy as np
 import torch
 
 from bench_models import _timed, generated_ech, simulated_ech, table, timed_fit  # same folder: run as a script
-from har_utils.atomic import write_text_atomic
-from har_utils.train import DEFAULT_HPARAMS
+from har_utils.core.atomic import write_text_atomic
+from har_utils.models.train import DEFAULT_HPARAMS
 
 FPS = 13.0                                                     # Kinect v2 recording rate in the thesis
 

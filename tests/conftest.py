@@ -44,7 +44,7 @@ def mlflow_store(tmp_path, monkeypatch, _empty_mlflow_db):
     (tmp_path / "mlruns").mkdir()
     shutil.copy(_empty_mlflow_db, tmp_path / "mlruns" / "mlflow.db")
     import mlflow
-    from har_utils.tracking import setup_tracking
+    from har_utils.experiments.mlflow_io import setup_tracking
     uri = setup_tracking()
     yield uri
     while mlflow.active_run() is not None:
@@ -54,6 +54,6 @@ def mlflow_store(tmp_path, monkeypatch, _empty_mlflow_db):
 @pytest.fixture(scope="session")
 def tiny_ech(tmp_path_factory):
     """A small simulated ECH dataset (6 recordings, short actions) shared by the end-to-end tests."""
-    from har_utils.synth import write_synthetic_dataset
+    from har_utils.sim.simulator import write_synthetic_dataset
     return write_synthetic_dataset("ech", tmp_path_factory.mktemp("sim") / "tiny_ech", seed=1, runs_per_operator=3,
                                    scale=0.3)

@@ -5,9 +5,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from har_utils.coco18_csv import Coco18CsvError, block_ids, import_coco18_csv, read_coco18_csv
-from har_utils.dataset import read_dataset
-from har_utils.features import pose2d_columns
+from har_utils.importers.coco18_csv import Coco18CsvError, block_ids, import_coco18_csv, read_coco18_csv
+from har_utils.core.dataset import read_dataset
+from har_utils.core.features import pose2d_columns
 
 # The real file's header, spelling inconsistencies included (Rwrist_x next to RWrist_y).
 HEADER = ("nose_x,nose_y,neck_x,neck_y,Rshoulder_x,Rshoulder_y,Relbow_x,Relbow_y,Rwrist_x,RWrist_y,"

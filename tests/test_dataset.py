@@ -3,8 +3,8 @@ import pandas as pd
 import pytest
 import yaml
 
-from har_utils.dataset import DatasetError, frame_table, read_dataset, write_dataset
-from har_utils.features import depth_columns, object_columns, pose2d_columns
+from har_utils.core.dataset import DatasetError, frame_table, read_dataset, write_dataset
+from har_utils.core.features import depth_columns, object_columns, pose2d_columns
 
 
 def _tables(n=20, recs=("r1", "r2")):
@@ -102,7 +102,7 @@ def test_unknown_feature_set_is_a_clear_error(tmp_path):
 def test_written_files_get_ordinary_permissions(tmp_path):
     import os
     import stat
-    from har_utils.atomic import write_text_atomic
+    from har_utils.core.atomic import write_text_atomic
     mask = os.umask(0o022)
     try:
         write_text_atomic(tmp_path / "a.txt", "x")

@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from har_utils.decoding import OnlineDecoder, TaskGraph, decode_recordings, viterbi_decode, viterbi_path
+from har_utils.evaluation.decoding import OnlineDecoder, TaskGraph, decode_recordings, viterbi_decode, viterbi_path
 
 ECH_CLASSES = ["start_pose", "handover", "rollers", "labyrinth_hanger", "shunt_bracket", "bumper_bracket",
                "anti_opening_device", "final_pose"]

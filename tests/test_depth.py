@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from har_utils.depth import colour_to_depth_pixels, depth_at_joints, patch_size
+from har_utils.perception.depth import colour_to_depth_pixels, depth_at_joints, patch_size
 
 
 def _reference(depth, pts, k, lo, hi, min_valid):
@@ -78,7 +78,7 @@ def test_patch_at_the_border_uses_the_pixels_inside():
 
 
 def test_unregistered_depth_is_read_by_scaling_like_the_resize_registration():
-    registration = pytest.importorskip("har_utils.registration")
+    registration = pytest.importorskip("har_utils.core.camera")
     rng = np.random.default_rng(1)
     depth = rng.integers(500, 4500, size=(424, 512)).astype(np.uint16)      # Kinect v2 depth
     colour_size = (1920, 1080)

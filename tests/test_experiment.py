@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
 
-from har_utils.experiment import run_experiment
-from har_utils.hparams import MODELS
+from har_utils.experiments.experiment import run_experiment
+from har_utils.models.hparams import MODELS
 
 QUICK = {"epochs": 2}
 
@@ -100,8 +100,8 @@ def test_deterministic_under_seed(tiny_ech, mlflow_store):
 
 
 def test_task_order_decoding_is_reported_beside_raw_predictions(tiny_ech, mlflow_store):
-    from har_utils.decoding import TaskGraph
-    from har_utils.experiment import task_decoder
+    from har_utils.evaluation.decoding import TaskGraph
+    from har_utils.experiments.experiment import task_decoder
     res = run_experiment(tiny_ech, "fnn", overrides={"epochs": 2}, progress=False, log_model=False)
     m = res.summary
     for key in ("test_decoded_accuracy", "test_decoded_edit", "test_decoded_f1_50"):

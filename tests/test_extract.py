@@ -6,13 +6,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from har_utils.backends import Detection, Frame
-from har_utils.dataset import read_dataset
-from har_utils.extract import (ExtractError, OpenPoseJsonPoses, extract_recording, extract_recordings,
-                               open_pose_backend, qa_files)
-from har_utils.features import depth_columns, object_columns, pose2d_columns, pose2d_conf_columns
-from har_utils.objects import ColourMarkerDetector, open_object_source
-from har_utils.paths import load_task
+from har_utils.core.interfaces import Detection, Frame
+from har_utils.core.dataset import read_dataset
+from har_utils.perception.extract import ExtractError, OpenPoseJsonPoses, extract_recording, extract_recordings, open_pose_backend, qa_files
+from har_utils.core.features import depth_columns, object_columns, pose2d_columns, pose2d_conf_columns
+from har_utils.perception.objects import ColourMarkerDetector, open_object_source
+from har_utils.core.tasks import load_task
 
 ECH = load_task("ech")
 PIECES = ECH["work_pieces"]
@@ -357,9 +356,9 @@ class TruthPose:
 @pytest.fixture(scope="module")
 def synthetic_recordings(tmp_path_factory):
     """Four recordings of the synthetic ECH scene (2 operators x 2 runs) with their truth and segments."""
-    recording = pytest.importorskip("har_utils.recording")
-    sources = pytest.importorskip("har_utils.sources")
-    from har_utils.labels import segments_from_labels, write_segments
+    recording = pytest.importorskip("har_utils.capture.recording")
+    sources = pytest.importorskip("har_utils.capture.sources")
+    from har_utils.core.labels import segments_from_labels, write_segments
 
     tmp = tmp_path_factory.mktemp("synthetic")
     pose, paths, labels, truth_z, truth_seen = TruthPose(), [], {}, [], []
@@ -397,7 +396,7 @@ def test_synthetic_recordings_extract_to_their_true_depth_and_pieces(synthetic_r
     xy = np.concatenate([t[pose2d_columns()].to_numpy() for t in tables]).reshape(-1, 18, 2)
     # Against the recorded depth frames read back: the 3x3 patch median is the pixel under the
     # joint up to the ToF noise (a few mm), except at limb edges.
-    from har_utils.recording import RecordingReader
+    from har_utils.capture.recording import RecordingReader
     frames = [f.depth for p in paths for f in RecordingReader(p)]
     px = np.floor(xy + 0.5).astype(int)
     inside = (px[..., 0] >= 0) & (px[..., 0] < 320) & (px[..., 1] >= 0) & (px[..., 1] < 240)
@@ -437,9 +436,9 @@ def test_pose_backends_by_name(tmp_path):
 def test_extract_notebook_runs_on_a_synthetic_recording(tmp_path):
     """02_extract.ipynb under papermill: a recorded synthetic take, OpenPose-JSON poses, colour markers."""
     import papermill as pm
-    from har_utils.paths import project_root
-    from har_utils.recording import record
-    from har_utils.sources import SyntheticRGBDSource
+    from har_utils.core.paths import project_root
+    from har_utils.capture.record import record
+    from har_utils.capture.sources import SyntheticRGBDSource
 
     src = SyntheticRGBDSource("ech", seed=1, fps=13, size=(320, 240), scale=0.05)
     record(src, tmp_path / "take", progress=False)
@@ -480,7 +479,7 @@ class _BlankFrames:
 
 def test_real_openpose_output_gives_the_same_operator_as_the_openpose_import(shared_data, tmp_path):
     """Real multi-person OpenPose output (assembly_lab_testo1): extraction and import choose alike."""
-    from har_utils.openpose import import_openpose
+    from har_utils.importers.openpose import import_openpose
 
     folder = shared_data / "openpose_json" / "assembly_lab_testo1"
     if not folder.is_dir():

@@ -11,19 +11,9 @@ from matplotlib import pyplot as plt
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 
-from har_utils.figures import (
-    MISSING_TEXT,
-    accuracy_heatmap_figure,
-    barcode_figure,
-    class_colors,
-    confusion_matrix_figure,
-    probabilities_figure,
-    roc_figure,
-    save_figure,
-    training_curves_figure,
-)
-from har_utils.metrics import frame_metrics
-from har_utils.segments import to_segments
+from har_utils.evaluation.figures import MISSING_TEXT, accuracy_heatmap_figure, barcode_figure, class_colors, confusion_matrix_figure, probabilities_figure, roc_figure, save_figure, training_curves_figure
+from har_utils.evaluation.metrics import frame_metrics
+from har_utils.evaluation.segments import to_segments
 
 from shared_data import COCO18_CSV as CSV
 CLASSES = ["start pose", "handover", "screw on both rollers", "hanger labyrinth", "final pose"]

@@ -1,6 +1,6 @@
 import pytest
 
-from har_utils.hparams import load_hparams, parse_overrides
+from har_utils.models.hparams import load_hparams, parse_overrides
 
 
 def test_thesis_values_tables_win_over_prose():

@@ -2,8 +2,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from har_utils.importance import column_units, compute_importance, heatmap_figure, permutation_importance
-from har_utils.skeleton import COCO18_JOINTS
+from har_utils.evaluation.importance import column_units, compute_importance, heatmap_figure, permutation_importance
+from har_utils.core.skeleton import COCO18_JOINTS
 
 COLUMNS = ["pose2d.nose.x", "pose2d.nose.y", "depth.nose", "pose2d.neck.x", "obj.roller"]
 

@@ -7,8 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from har_utils.labels import (SegmentsError, labels_from_segments, read_segments, segments_from_labels,
-                              write_segments)
+from har_utils.core.labels import SegmentsError, labels_from_segments, read_segments, segments_from_labels, write_segments
 
 from shared_data import COCO18_CSV
 CLASSES = ["start_pose", "handover", "screw", "final_pose"]

@@ -12,13 +12,13 @@ import pytest
 import torch
 import zmq
 
-from har_utils.features import POSE2D, group_of, group_slices
-from har_utils.live import FeatureFrame, FeatureReplaySource, LiveSourceError, live_main, run_live
-from har_utils.paths import project_root
-from har_utils.publish import DEFAULT_TOPIC, PredictionPublisher, validate_message
-from har_utils.streaming import StreamingRecognizer
-from har_utils.synth import write_synthetic_dataset
-from har_utils.train import build_classifier
+from har_utils.core.features import POSE2D, group_of, group_slices
+from har_utils.live.runner import FeatureFrame, FeatureReplaySource, LiveSourceError, live_main, run_live
+from har_utils.core.paths import project_root
+from har_utils.live.publish import DEFAULT_TOPIC, PredictionPublisher, validate_message
+from har_utils.live.streaming import StreamingRecognizer
+from har_utils.sim.simulator import write_synthetic_dataset
+from har_utils.models.train import build_classifier
 
 ANY_PORT = "tcp://127.0.0.1:*"
 SUBSCRIBER = project_root() / "examples" / "subscriber.py"
@@ -232,7 +232,7 @@ def test_missing_columns_are_named(sim):
 
 def test_real_openpose_recording_with_frames_without_anyone(shared_data, sim, tmp_path):
     """A real OpenPose recording (assembly work place, some frames with nobody) through a 2-D model."""
-    from har_utils.openpose import import_openpose
+    from har_utils.importers.openpose import import_openpose
     real = import_openpose(shared_data / "openpose_json" / "assembly_lab_testo1", tmp_path / "real", task="ech",
                            image_size=(1920, 1080))
     pred = _train(sim, "lstm1s", "2d", window=4)
@@ -285,9 +285,9 @@ class TruthPoses:
 
 
 def test_the_camera_path_extracts_the_models_features_from_rgbd_frames(sim):
-    from har_utils.live import FrameFeaturizer
-    from har_utils.objects import ColourMarkerDetector
-    from har_utils.sources import SyntheticRGBDSource
+    from har_utils.live.runner import FrameFeaturizer
+    from har_utils.perception.objects import ColourMarkerDetector
+    from har_utils.capture.sources import SyntheticRGBDSource
     source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(320, 240), scale=0.3)
     n = 130
     pieces = ["roller", "labyrinth_hanger", "shunt_bracket", "bumper_bracket", "anti_opening_device"]

@@ -9,7 +9,7 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.metrics import f1_score, roc_auc_score
 from sklearn.preprocessing import label_binarize
 
-from har_utils.metrics import aggregate, encode_labels, flat_metrics, frame_metrics, metric_key
+from har_utils.evaluation.metrics import aggregate, encode_labels, flat_metrics, frame_metrics, metric_key
 
 from shared_data import COCO18_CSV as CSV
 

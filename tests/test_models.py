@@ -3,9 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from har_utils.models import (FNN, LSTM1S, LSTM3S, FramewisePredictor, check_groups, fit_standardisation,
-                              standardise, ts_lstm_members, windowed_logits)
-from har_utils.windows import end_aligned_windows
+from har_utils.models.nets import FNN, LSTM1S, LSTM3S, FramewisePredictor, check_groups, fit_standardisation, standardise, ts_lstm_members, windowed_logits
+from har_utils.core.windows import end_aligned_windows
 
 F, C = 9, 4
 GROUPS = {"pose2d": slice(0, 5), "depth": slice(5, 8), "obj": slice(8, 9)}

@@ -10,8 +10,8 @@ import pytest
 import yaml
 from mlflow.tracking import MlflowClient
 
-from har_utils.grid import run_grid
-from har_utils.paths import project_root
+from har_utils.experiments.grid import run_grid
+from har_utils.core.paths import project_root
 
 NB = project_root() / "notebooks"
 
@@ -99,7 +99,7 @@ def test_grid_survives_a_failing_cell(tiny_ech, mlflow_store, tmp_path):
 
 
 def test_ablation_and_importance_notebooks(tiny_ech, mlflow_store, tmp_path, tiny_grid):
-    from har_utils.importance import compute_importance
+    from har_utils.evaluation.importance import compute_importance
     import mlflow.pytorch
     out = tmp_path / "ablation.ipynb"
     result = tmp_path / "ablation.json"

@@ -6,14 +6,10 @@ import numpy as np
 import pytest
 import yaml
 
-from har_utils.backends import Detection, ObjectBackend
-from har_utils.objects import (ColourMarkerDetector, DetectionFileError, FrameDetections, InputTransform,
-                               ObjectDetectorError, YoloDnnDetector, apply_threshold, darknet_weights_bytes,
-                               decode_darknet, decode_yolov5, decode_yolov8, input_transform, load_marker_config,
-                               make_blob, max_scores, onnx_layout, open_object_source, presence, read_class_names,
-                               read_darknet_cfg,
-                               read_darknet_json, read_yolo_txt, select_detections)
-from har_utils.paths import load_task
+from har_utils.core.interfaces import Detection, ObjectBackend
+from har_utils.perception.objects import ColourMarkerDetector, DetectionFileError, FrameDetections, InputTransform, ObjectDetectorError, YoloDnnDetector, apply_threshold, darknet_weights_bytes, decode_darknet, decode_yolov5, decode_yolov8, input_transform, make_blob, max_scores, onnx_layout, open_object_source, presence, read_class_names, read_darknet_cfg, read_darknet_json, read_yolo_txt, select_detections
+from har_utils.core.markers import MarkerConfigError, load_marker_config
+from har_utils.core.tasks import load_task
 
 ECH = load_task("ech")
 CCD = load_task("ccd")
@@ -335,7 +331,7 @@ def test_class_names_files(tmp_path):
     (tmp_path / "gap.yaml").write_text("names: {0: a, 2: b}\n")
     with pytest.raises(ObjectDetectorError, match="gap.yaml"):
         read_class_names(tmp_path / "gap.yaml")
-    with pytest.raises(ObjectDetectorError, match="not found"):
+    with pytest.raises(MarkerConfigError, match="not found"):
         read_class_names(tmp_path / "none.names")
 
 
@@ -502,14 +498,14 @@ def test_marker_config_errors_name_the_file_and_key(tmp_path):
     base = yaml.safe_load(open(load_marker_config("synthetic")["source"]))
     bad = dict(base, pieces={"roller": {"bgr": [0, 0, 255], "hsv": [[[10, 0, 0], [5, 255, 255]]]}})
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(bad))
-    with pytest.raises(ObjectDetectorError, match=r"bad\.yaml: key 'pieces\.roller\.hsv'"):
+    with pytest.raises(MarkerConfigError, match=r"bad\.yaml: key 'pieces\.roller\.hsv'"):
         load_marker_config(tmp_path / "bad.yaml")
     (tmp_path / "area.yaml").write_text(yaml.safe_dump(dict(base, min_area=5)))
-    with pytest.raises(ObjectDetectorError, match="'min_area'"):
+    with pytest.raises(MarkerConfigError, match="'min_area'"):
         load_marker_config(tmp_path / "area.yaml")
     with pytest.raises(ObjectDetectorError, match=r"no colour for work pieces \['gearbox'\]"):
         ColourMarkerDetector("synthetic", pieces=["roller", "gearbox"])
-    with pytest.raises(ObjectDetectorError, match="not found"):
+    with pytest.raises(MarkerConfigError, match="not found"):
         load_marker_config(tmp_path / "none.yaml")
 
 

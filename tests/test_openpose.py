@@ -12,11 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from har_utils.dataset import DatasetError, read_dataset
-from har_utils.labels import SegmentsError
-from har_utils.openpose import (OpenPoseError, OperatorRule, choose_operator, import_openpose,
-                                read_openpose_folder)
-from har_utils.skeleton import JOINT_INDEX
+from har_utils.core.dataset import DatasetError, read_dataset
+from har_utils.core.labels import SegmentsError
+from har_utils.perception.openpose_json import OpenPoseError, read_openpose_folder
+from har_utils.perception.operator import OperatorRule, choose_operator
+from har_utils.importers.openpose import import_openpose
+from har_utils.core.skeleton import JOINT_INDEX
 
 from shared_data import SHARED_DATA
 

@@ -13,9 +13,8 @@ import sys
 import numpy as np
 import pytest
 
-from har_utils.pose_mediapipe import (
-    MEDIAPIPE_TO_COCO18, N_LANDMARKS, MediaPipeUnavailable, coco18_from_landmarks)
-from har_utils.skeleton import COCO18_JOINTS, JOINT_INDEX
+from har_utils.perception.pose_mediapipe import MEDIAPIPE_TO_COCO18, N_LANDMARKS, MediaPipeUnavailable, coco18_from_landmarks
+from har_utils.core.skeleton import COCO18_JOINTS, JOINT_INDEX
 
 J = JOINT_INDEX
 
@@ -69,7 +68,7 @@ def test_three_columns_and_bad_shapes():
 
 def test_missing_mediapipe_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "mediapipe", None)       # makes `import mediapipe` fail
-    from har_utils.pose_mediapipe import MediaPipePoseBackend
+    from har_utils.perception.pose_mediapipe import MediaPipePoseBackend
     with pytest.raises(MediaPipeUnavailable, match="optional extra 'mediapipe'.*environment-mediapipe.lock"):
         MediaPipePoseBackend()
 
@@ -96,7 +95,7 @@ HEAD_TOLERANCE = 35  # pixels; the photos are at most 640 pixels wide
 
 @pytest.fixture(scope="module")
 def photo_backend():
-    from har_utils.pose_mediapipe import MediaPipePoseBackend
+    from har_utils.perception.pose_mediapipe import MediaPipePoseBackend
     with MediaPipePoseBackend(static_image_mode=True) as backend:
         yield backend
 
@@ -156,7 +155,7 @@ def test_nobody_found_is_an_empty_array(shared_data, photo_backend):
 
 @needs_mediapipe
 def test_video_mode_follows_the_person(shared_data):
-    from har_utils.pose_mediapipe import MediaPipePoseBackend
+    from har_utils.perception.pose_mediapipe import MediaPipePoseBackend
     image = read_photo(shared_data, "000294")
     with MediaPipePoseBackend() as backend:
         poses = [backend.estimate(image) for _ in range(3)]
@@ -169,7 +168,7 @@ def test_bad_input_is_refused(photo_backend):
     with pytest.raises(ValueError, match="BGR uint8"):
         photo_backend.estimate(np.zeros((10, 10), dtype=np.uint8))
     with pytest.raises(ValueError, match="model_complexity"):
-        from har_utils.pose_mediapipe import MediaPipePoseBackend
+        from har_utils.perception.pose_mediapipe import MediaPipePoseBackend
         MediaPipePoseBackend(model_complexity=2)
 
 
@@ -177,7 +176,7 @@ def test_bad_input_is_refused(photo_backend):
 def test_protobuf_too_new_is_named_before_mediapipe_fails(monkeypatch):
     # With protobuf >= 5, mediapipe 0.10.14 breaks deep inside Pose(); the backend says why up front.
     import google.protobuf
-    from har_utils.pose_mediapipe import MediaPipePoseBackend
+    from har_utils.perception.pose_mediapipe import MediaPipePoseBackend
     monkeypatch.setattr(google.protobuf, "__version__", "7.37.0")
     with pytest.raises(MediaPipeUnavailable, match=r"protobuf<5, found protobuf 7.37.0.*environment-mediapipe"):
         MediaPipePoseBackend()

@@ -13,10 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from har_utils.pose_openpose_dnn import (
-    CAFFEMODEL, N_MAPS, PAF_LIMBS, PROTOTXT, OpenPoseDnnBackend, OpenPoseDnnError, OpenPoseModelMissing, PafParams,
-    find_peaks, match_limb, parse_openpose_output, score_limb)
-from har_utils.skeleton import COCO18_JOINTS, JOINT_INDEX
+from har_utils.perception.pose_openpose_dnn import CAFFEMODEL, N_MAPS, PAF_LIMBS, PROTOTXT, OpenPoseDnnBackend, OpenPoseDnnError, OpenPoseModelMissing, PafParams, find_peaks, match_limb, parse_openpose_output, score_limb
+from har_utils.core.skeleton import COCO18_JOINTS, JOINT_INDEX
 
 # Two people in a 640 x 480 image (x, y pixels). A faces the camera with the left arm stretched
 # towards B; B faces away (no face joints) and reaches back so that B's left wrist lies NEARER to

@@ -12,10 +12,9 @@ import numpy as np
 import pytest
 import zmq
 
-from har_utils.paths import project_root
-from har_utils.publish import (DEFAULT_ENDPOINT, DEFAULT_TOPIC, SCHEMA_VERSION, PredictionPublisher, gap_message,
-                               load_schema, prediction_message, to_json, validate_message)
-from har_utils.streaming import StreamStep
+from har_utils.core.paths import project_root
+from har_utils.live.publish import DEFAULT_ENDPOINT, DEFAULT_TOPIC, SCHEMA_VERSION, PredictionPublisher, gap_message, load_schema, prediction_message, to_json, validate_message
+from har_utils.live.streaming import StreamStep
 
 ANY_PORT = "tcp://127.0.0.1:*"
 CLASSES = ["start_pose", "handover", "rollers"]

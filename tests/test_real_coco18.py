@@ -2,8 +2,8 @@
 the 2D-only models must learn them far above chance (25 %)."""
 import pytest
 
-from har_utils.coco18_csv import import_coco18_csv
-from har_utils.experiment import run_experiment
+from har_utils.importers.coco18_csv import import_coco18_csv
+from har_utils.experiments.experiment import run_experiment
 
 
 @pytest.fixture(scope="module")

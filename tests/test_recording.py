@@ -11,12 +11,13 @@ import cv2
 import numpy as np
 import pytest
 
-from har_utils import recording
-from har_utils.backends import Frame
-from har_utils.paths import project_root
-from har_utils.recording import RecordingError, RecordingReader, RecordingWriter, record
-from har_utils.registration import CameraModel, Intrinsics
-from har_utils.sources import SyntheticRGBDSource
+from har_utils.capture import recording
+from har_utils.core.interfaces import Frame
+from har_utils.core.paths import project_root
+from har_utils.capture.recording import RecordingError, RecordingReader, RecordingWriter
+from har_utils.capture.record import record
+from har_utils.core.camera import CameraModel, Intrinsics
+from har_utils.capture.sources import SyntheticRGBDSource
 
 SIZE = (160, 120)
 
@@ -184,8 +185,8 @@ def test_a_failing_frame_write_stops_the_recording_without_marking_it_complete(t
 _CRASH_SCRIPT = """
 import os, sys, time
 import numpy as np
-from har_utils.backends import Frame
-from har_utils.recording import RecordingWriter
+from har_utils.core.interfaces import Frame
+from har_utils.capture.recording import RecordingWriter
 
 def frame(k):
     rng = np.random.default_rng(k)

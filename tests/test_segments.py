@@ -6,16 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from har_utils.segments import (
-    edit_score,
-    f1_at,
-    levenshtein,
-    over_segmentation,
-    pooled_segment_metrics,
-    segment_counts,
-    segment_metrics,
-    to_segments,
-)
+from har_utils.evaluation.segments import edit_score, f1_at, levenshtein, over_segmentation, pooled_segment_metrics, segment_counts, segment_metrics, to_segments
 
 from shared_data import COCO18_CSV as CSV
 

@@ -7,16 +7,14 @@ import cv2
 import numpy as np
 import pytest
 
-from har_utils import sources
-from har_utils.backends import Frame, Source
-from har_utils.paths import load_task
-from har_utils.recording import RecordingReader, RecordingWriter, record
-from har_utils.registration import CameraModel, CameraModelError, Intrinsics, depth_at_colour
-from har_utils.skeleton import JOINT_INDEX
-from har_utils.sources import (DeviceNotFoundError, KinectV2Source, PlaybackSource, RealSenseSource, SDKMissingError,
-                               SourceError, SyntheticRGBDSource, VideoCaptureSource, kinect_bigdepth_to_mm,
-                               kinect_color_to_bgr, kinect_depth_to_mm, kinect_intrinsics, open_source,
-                               realsense_extrinsics, realsense_frame_arrays, realsense_intrinsics, video_frame_to_bgr)
+from har_utils.capture import sources
+from har_utils.core.interfaces import Frame, Source
+from har_utils.core.tasks import load_task
+from har_utils.capture.recording import RecordingReader, RecordingWriter
+from har_utils.capture.record import record
+from har_utils.core.camera import CameraModel, CameraModelError, Intrinsics, depth_at_colour
+from har_utils.core.skeleton import JOINT_INDEX
+from har_utils.capture.sources import DeviceNotFoundError, KinectV2Source, PlaybackSource, RealSenseSource, SDKMissingError, SourceError, SyntheticRGBDSource, VideoCaptureSource, kinect_bigdepth_to_mm, kinect_color_to_bgr, kinect_depth_to_mm, kinect_intrinsics, open_source, realsense_extrinsics, realsense_frame_arrays, realsense_intrinsics, video_frame_to_bgr
 
 SMALL = (160, 120)
 

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from har_utils.dataset import frame_table, write_dataset
-from har_utils.features import pose2d_columns
-from har_utils.splits import Fold, check_disjoint, make_folds
+from har_utils.core.dataset import frame_table, write_dataset
+from har_utils.core.features import pose2d_columns
+from har_utils.core.splits import Fold, check_disjoint, make_folds
 
 
 @pytest.fixture(scope="module")

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from har_utils.decoding import OnlineDecoder
-from har_utils.features import POSE2D, group_of, group_slices
-from har_utils.streaming import StreamingRecognizer, decoder_for_task, load_model, recognizer_from_uri
-from har_utils.synth import write_synthetic_dataset
-from har_utils.train import build_classifier
+from har_utils.evaluation.decoding import OnlineDecoder
+from har_utils.core.features import POSE2D, group_of, group_slices
+from har_utils.live.streaming import StreamingRecognizer, decoder_for_task, load_model, recognizer_from_uri
+from har_utils.sim.simulator import write_synthetic_dataset
+from har_utils.models.train import build_classifier
 
 # Windows chosen to exercise the start padding (12 > the short recording below) and a TS-LSTM
 # with members of different windows; the MS-TCN is small and causal (the streamable variant).
@@ -162,7 +162,7 @@ def test_online_task_decoding_matches_the_decoder_on_offline_probabilities(sim, 
 
 def test_load_model_from_a_logged_run_and_a_registered_version(tiny_ech, mlflow_store):
     import mlflow
-    from har_utils.experiment import run_experiment
+    from har_utils.experiments.experiment import run_experiment
     res = run_experiment(tiny_ech, "lstm1s", features="3d", overrides={"epochs": 1, "window": 4},
                          experiment="stream-load", log_figures=False, progress=False, threads=1)
     uri = f"runs:/{res.run_id}/model"

@@ -9,11 +9,11 @@ import pandas as pd
 import pytest
 import yaml
 
-from har_utils.dataset import read_dataset
-from har_utils.features import depth_columns, object_columns, pose2d_columns, pose2d_conf_columns
-from har_utils.paths import TaskSpecError, load_task
-from har_utils.skeleton import BODY25_TO_COCO18
-from har_utils.synth import Operator, default_operators, simulate_recording, write_synthetic_dataset
+from har_utils.core.dataset import read_dataset
+from har_utils.core.features import depth_columns, object_columns, pose2d_columns, pose2d_conf_columns
+from har_utils.core.tasks import TaskSpecError, load_task
+from har_utils.core.skeleton import BODY25_TO_COCO18
+from har_utils.sim.simulator import Operator, default_operators, simulate_recording, write_synthetic_dataset
 
 SMALL = dict(seed=3, n_operators=2, runs_per_operator=3, scale=0.25)
 X_COLS = [c for c in pose2d_columns() if c.endswith(".x")]
@@ -130,7 +130,7 @@ def test_dataset_shape_and_manifest(small, task, n_pieces):
     assert len(m.groups["obj"]) == n_pieces
     assert len(ds.recordings) == 6
     assert sorted({r.operator for r in ds.recordings.values()}) == ["op1", "op2"]
-    assert m.extra["seed"] == 3 and m.extra["generator"].startswith("har_utils.synth")
+    assert m.extra["seed"] == 3 and m.extra["generator"].startswith("har_utils.sim.simulator")
     assert [o["id"] for o in m.extra["operators"]] == ["op1", "op2"]
     assert len(ds.feature_groups("all")["pose2d"]) == 36
 

@@ -6,8 +6,8 @@ import pandas as pd
 import pytest
 import yaml
 
-from har_utils.dataset import DatasetError, frame_table, read_dataset, write_dataset
-from har_utils.tas import TASError, export_tas, import_tas, parse_groups
+from har_utils.core.dataset import DatasetError, frame_table, read_dataset, write_dataset
+from har_utils.importers.tas import TASError, export_tas, import_tas, parse_groups
 
 CLASSES = ["background", "take_roller", "screw", "place_hanger"]
 VIDEOS = {"P03_cam01_P03_cereals": 50, "P03_cam02_P03_coffee": 120, "P04_webcam01_P04_tea": 200}
@@ -329,7 +329,7 @@ def test_export_rejects_unlabelled_frames(tmp_path):
 
 def test_real_coco18_recordings_survive_export_and_import(shared_data, tmp_path):
     """Real OpenPose joints with missing (NaN) entries: dataset -> TAS -> dataset is lossless."""
-    from har_utils.coco18_csv import import_coco18_csv
+    from har_utils.importers.coco18_csv import import_coco18_csv
     csv = shared_data / "coco18_csv" / "stand_walk_squat_wave.csv"
     if not csv.is_file():
         pytest.skip(f"{csv} is absent")

@@ -6,11 +6,10 @@ import pytest
 import torch
 from torch.nn import functional as F
 
-from har_utils.hparams import load_hparams
-from har_utils.models import FramewisePredictor
-from har_utils.tcn import (MSTCN, CausalStream, DilatedResidualLayer, SequencePredictor, mstcn_loss, pad_batch,
-                           smoothing_loss)
-from har_utils.train import ALL_MODELS, build_classifier
+from har_utils.models.hparams import load_hparams
+from har_utils.models.nets import FramewisePredictor
+from har_utils.models.mstcn import MSTCN, CausalStream, DilatedResidualLayer, SequencePredictor, mstcn_loss, pad_batch, smoothing_loss
+from har_utils.models.train import ALL_MODELS, build_classifier
 
 GROUPS = {"pose2d": slice(0, 4), "depth": slice(4, 6), "obj": slice(6, 8)}
 # One thread: on a busy 2-core machine two torch threads make these many small convolutions ~20x slower.
@@ -322,7 +321,7 @@ def test_parameter_files_configure_the_paper_model(task):
 @pytest.mark.slow                                            # MLflow logging and figures: ~10-25 s
 def test_end_to_end_through_run_experiment_and_mlflow(tiny_ech, mlflow_store):
     import mlflow.pytorch
-    from har_utils.experiment import run_experiment
+    from har_utils.experiments.experiment import run_experiment
     res = run_experiment(tiny_ech, "mstcn", features="all", progress=False, max_recording_figures=1, threads=1,
                          overrides={"epochs": 2, "stages": 2, "layers": 6, "channels": 16, "causal": True})
     test_id = res.folds[0].fold.test[0]

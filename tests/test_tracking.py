@@ -4,7 +4,7 @@ import signal
 import pytest
 from mlflow.tracking import MlflowClient
 
-from har_utils.tracking import RunKilled, flatten, tracked_run, tracking_uri
+from har_utils.experiments.mlflow_io import RunKilled, flatten, tracked_run, tracking_uri
 
 
 def _status(run_id):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from har_utils.train import MODEL_NAMES, build_classifier
+from har_utils.models.train import MODEL_NAMES, build_classifier
 
 GROUPS = {"pose2d": slice(0, 4), "depth": slice(4, 6), "obj": slice(6, 8)}
 PATTERNS = np.array([[1, 1, -1, -1, 1, -1, 1, 0], [-1, 1, 1, -1, -1, 1, 0, 1], [1, -1, 1, 1, 1, 1, 1, 1]],

@@ -4,7 +4,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from har_utils.windows import WindowIndex, end_aligned_windows, loop_windows, pad_start, window_labels
+from har_utils.core.windows import WindowIndex, end_aligned_windows, loop_windows, pad_start, window_labels
 
 
 def frames(T: int, F: int = 3, offset: float = 0.0) -> np.ndarray:

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import yaml
 
-from .features import FEATURE_SETS
-from .hparams import MODELS, parse_overrides
+from .core.features import FEATURE_SETS
+from .models.hparams import MODELS, parse_overrides
 
 
 def _add_common_out(p: argparse.ArgumentParser) -> None:
@@ -172,7 +172,7 @@ def _parse_size(text: str | None):
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["live"]:  # live recognition has its own, larger option set
-        from .live import live_main
+        from .live.runner import live_main
         return live_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
@@ -184,37 +184,37 @@ def main(argv: list[str] | None = None) -> int:
 
 def _dispatch(args) -> int:
     if args.command == "synth":
-        from .synth import write_synthetic_dataset
+        from .sim.simulator import write_synthetic_dataset
         ds = write_synthetic_dataset(args.task, args.out, seed=args.seed, n_operators=args.operators,
                                      runs_per_operator=args.runs, scale=args.scale, overwrite=args.overwrite)
         print(f"wrote {ds} to {args.out} (SIMULATED data)")
     elif args.command == "import-tas":
-        from .tas import import_tas
+        from .importers.tas import import_tas
         ds = import_tas(args.src, args.out, groups_yaml=args.groups, task=args.task, fps=args.fps,
                         operator_from=args.operator_regex, overwrite=args.overwrite)
         print(f"wrote {ds} to {args.out}")
     elif args.command == "export-tas":
-        from .tas import export_tas
+        from .importers.tas import export_tas
         export_tas(args.dataset, args.out, feature_set=args.features, overwrite=args.overwrite)
         print(f"wrote the TAS layout to {args.out}")
     elif args.command == "import-csv":
-        from .coco18_csv import import_coco18_csv
+        from .importers.coco18_csv import import_coco18_csv
         ds = import_coco18_csv(args.csv, args.out, block_frames=args.block_frames, overwrite=args.overwrite)
         print(f"wrote {ds} to {args.out}")
     elif args.command == "import-openpose":
-        from .openpose import import_openpose
+        from .importers.openpose import import_openpose
         ds = import_openpose(args.folder, args.out, task=args.task, recording=args.recording,
                              operator=args.operator, fps=args.fps, image_size=_parse_size(args.image_size),
                              labels=args.labels, overwrite=args.overwrite)
         print(f"wrote {ds} to {args.out}")
     elif args.command == "record":
-        from .recording import record
+        from .capture.record import record
         meta = {k: v for k, v in {"task": args.task, "operator": args.operator, "notes": args.notes}.items() if v}
         rec = record(args.source, args.out, duration_s=args.duration, frames=args.frames, meta=meta,
                      color_format=args.color_format, overwrite=args.overwrite)
         print(json.dumps(rec.summary(), indent=2, default=str))
     elif args.command == "recording-info":
-        from .recording import RecordingReader
+        from .capture.recording import RecordingReader
         rec = RecordingReader(args.recording)
         print(json.dumps(rec.summary(), indent=2, default=str))
         for issue in rec.issues:
@@ -223,9 +223,9 @@ def _dispatch(args) -> int:
             rec.validate()
             print(f"validated {len(rec)} frames")
     elif args.command == "extract":
-        from .extract import extract_recordings, open_pose_backend
-        from .objects import open_object_source
-        from .paths import load_task
+        from .core.tasks import load_task
+        from .perception.extract import extract_recordings, open_pose_backend
+        from .perception.objects import open_object_source
         task = load_task(args.task)
         labels = None
         if args.labels_dir:
@@ -237,15 +237,15 @@ def _dispatch(args) -> int:
                                 qa_video=args.qa_video, overwrite=args.overwrite)
         print(f"wrote {ds} to {args.out}")
     elif args.command == "info":
-        from .dataset import read_dataset
+        from .core.dataset import read_dataset
         ds = read_dataset(args.dataset, require_labels=False)
         print(ds)
         print(f"fingerprint {ds.fingerprint}; simulated={ds.manifest.simulated}; classes: {', '.join(ds.classes)}")
         for r in ds.manifest.recordings:
             print(f"  {r.id:<24} operator={r.operator or '-':<8} frames={r.frames}")
     elif args.command == "train":
-        from .experiment import run_experiment
-        from .tracking import ui_command
+        from .experiments.experiment import run_experiment
+        from .experiments.mlflow_io import ui_command
         overrides = _params_file_overrides(args.params, args.model) if args.params else {}
         overrides.update(parse_overrides(args.sets))
         result = run_experiment(args.dataset, args.model, features=args.features, split=args.split,
@@ -255,19 +255,19 @@ def _dispatch(args) -> int:
         print(format_summary(result.summary))
         print(f"look at it: {ui_command()}")
     elif args.command == "demo":
-        from .demo import run_demo
+        from .experiments.demo import run_demo
         run_demo(profile=args.profile, data_dir=args.data, tasks=tuple(args.tasks.split(",")), grid=args.grid,
                  workers=args.workers)
     elif args.command == "grid":
-        from .grid import run_grid
-        from .tracking import ui_command
+        from .experiments.grid import run_grid
+        from .experiments.mlflow_io import ui_command
         res = run_grid(args.dataset, grid=args.grid, profile=args.profile, overrides=parse_overrides(args.sets),
                        workers=args.workers, force=args.force, experiment=args.experiment, report_dir=args.report_dir)
         print(f"parent run {res.parent_run_id}; report {res.report.get('markdown')}")
         print(f"look at it: {ui_command()}")
         return 1 if res.failures else 0
     elif args.command == "importance":
-        from .importance import run_importance
+        from .experiments.importance_run import run_importance
         imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed)
         print(imp.per_group.to_string(index=False))
         print(f"run {imp.run_id}; heat map {imp.report['heatmap']}")

@@ -1,0 +1,683 @@
+"""Frame sources (backends.Source): cameras, video files, recordings and a synthetic RGB-D scene.
+
+Every source yields backends.Frame (BGR uint8 colour, uint16 millimetre depth or None, seconds
+since the stream's first frame) and has ``device``, ``nominal_fps``, ``camera``
+(registration.CameraModel or None), ``spec`` and ``dropped``; ``open_source(spec)`` builds one
+from a string such as "synthetic:ech", "video:take.mp4", "webcam:0", "realsense", "kinect" or
+"playback:recordings/ech_op1_run01". Documented choices:
+
+- Camera SDKs are imported lazily, when a camera source is opened, so the package works without
+  them; a missing SDK raises SDKMissingError naming the package and how to install it, a missing
+  camera DeviceNotFoundError. The conversion of SDK buffers into Frame arrays is in pure
+  functions (`realsense_frame_arrays`, `kinect_color_to_bgr`, `kinect_bigdepth_to_mm`, ...),
+  tested on generated arrays since no camera is attached here.
+- RealSense: colour bgr8 and depth z16 at the same fps, depth aligned to colour by the SDK
+  (``rs.align(rs.stream.color)``, registration "aligned") unless ``align=False`` ("resize", the
+  extrinsics kept in camera.json). Depth units are converted with the device's depth scale.
+  ``Frame.index`` is the colour frame number relative to the first, so gaps are dropped frames.
+- Kinect v2 (pylibfreenect2, as in the thesis): depth registered to the 1920x1080 colour image by
+  libfreenect2's ``Registration.apply(..., bigdepth=...)`` (the 1920x1082 "bigdepth" without its
+  padding rows) unless ``registered=False`` (the raw 512x424 depth, "resize"). The colour frame
+  (BGRX) loses its padding channel; depth is float mm, +inf/NaN/<= 0 mean no measurement -> 0.
+- Real time. Live cameras deliver at their own pace. `PlaybackSource` and `SyntheticRGBDSource`
+  deliver as fast as they are read unless ``realtime=True``: then each frame waits for its
+  timestamp in wall-clock time and, like a camera with a one-frame buffer, a frame whose deadline
+  (timestamp + one frame period) has passed when it is asked for is dropped (counted in
+  ``dropped``; its number is skipped, so a recording shows the gap).
+- `SyntheticRGBDSource` renders the thesis task simulator's motion (har_utils.sim.simulator: the same
+  operators, schedule, keyframed body and camera placement as the simulated datasets, at the
+  source's fps) as images: a stick figure with limbs of body-part thickness, the task's work
+  surface, table and floor, and the work pieces as boxes in saturated colours (from
+  params/markers/synthetic.yaml `bgr` when that file names them, else evenly spaced hues) where
+  the simulator has them: carried in the hand after their handover, laid aside, installed. The
+  depth image (mm) is rendered from the same geometry with ToF-like noise (sigma = a + b z^2 from
+  the task's depth model, from a fixed pool of noise fields) and 0 outside the depth range. The
+  depth camera shares the colour camera's centre and field of view, so "resize" registration is
+  exact for it. Everything is deterministic given the seed.
+"""
+from __future__ import annotations
+
+import importlib
+import time
+from pathlib import Path
+from typing import Iterator, Sequence
+from urllib.parse import parse_qs
+
+import cv2
+import numpy as np
+
+from ..core.camera import CameraModel, Intrinsics
+from ..core.interfaces import Frame
+from ..core.tasks import load_task
+from ..sim import simulator
+from ..sim.scene import _Renderer, _Run, piece_colors
+from .recording import RecordingReader
+
+
+class SourceError(RuntimeError):
+    """A source cannot deliver frames; the message names the source."""
+
+
+class DeviceNotFoundError(SourceError):
+    """The camera SDK is installed but no (matching) camera is connected."""
+
+
+class SDKMissingError(ImportError):
+    """The Python package of a camera SDK is not installed; the message says how to install it."""
+
+
+def _require_sdk(module: str, camera: str, install: str):
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        raise SDKMissingError(f"{camera} needs the Python package '{module}', which cannot be imported ({e}). "
+                              f"Install: {install}") from None
+
+
+class Pacer:
+    """Releases frames at their timestamps in wall-clock time and drops those whose deadline passed.
+
+    One per pass over a stream: the first ``admit`` anchors stream time 0 to the wall clock.
+    """
+
+    def __init__(self, period_s: float, speed: float = 1.0, drop_late: bool = True):
+        if not period_s > 0 or not speed > 0:
+            raise ValueError(f"need a positive frame period and speed, got {period_s}, {speed}")
+        self.period, self.speed, self.drop_late = float(period_s), float(speed), bool(drop_late)
+        self._origin: float | None = None
+        self.dropped = 0
+
+    def admit(self, t: float) -> bool:
+        """Wait until stream time ``t`` is due; False (frame dropped) if its deadline already passed."""
+        now = time.monotonic()
+        if self._origin is None:
+            self._origin = now - t / self.speed
+        due = self._origin + t / self.speed
+        if self.drop_late and now > due + self.period / self.speed:
+            self.dropped += 1
+            return False
+        if due > now:
+            time.sleep(due - now)
+        return True
+
+
+
+
+class _SourceBase:
+    """What every source here shares: a description, a camera model, and use as a context manager."""
+    device: str = "unknown"
+    nominal_fps: float | None = None
+    camera: CameraModel | None = None
+    spec: str | None = None
+    _pacing: tuple[float, float, bool] | None = None     # (period s, speed, drop_late) when realtime
+    _pacer: Pacer | None = None
+
+    def _start_pacing(self) -> Pacer | None:
+        """A fresh pacer for a new pass over the stream (None when not realtime)."""
+        self._pacer = Pacer(*self._pacing) if self._pacing else None
+        return self._pacer
+
+    @property
+    def dropped(self) -> int:
+        """Frames dropped in the current (or last) pass because their deadline had passed."""
+        return self._pacer.dropped if self._pacer is not None else 0
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> bool:
+        self.close()
+        return False
+
+
+# ----------------------------------------------------------------------------- OpenCV video
+
+def video_frame_to_bgr(image: np.ndarray) -> np.ndarray:
+    """An OpenCV frame (grey, BGR or BGRA) as (H, W, 3) uint8 BGR."""
+    if image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 1):
+        return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    if image.ndim == 3 and image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    if image.ndim == 3 and image.shape[2] == 3:
+        return image
+    raise SourceError(f"unexpected video frame shape {image.shape}")
+
+
+class VideoCaptureSource(_SourceBase):
+    """Colour only, through cv2.VideoCapture: a webcam index, a video file or a stream URL (RTSP, HTTP).
+
+    File timestamps are the container's (CAP_PROP_POS_MSEC), else frame number / fps; live
+    timestamps are the arrival time. ``realtime`` paces a file at its frame rate.
+    """
+
+    def __init__(self, target: int | str, *, size: tuple[int, int] | None = None, fps: float | None = None,
+                 realtime: bool = False, retries: int = 10):
+        self.target = target
+        self._live = isinstance(target, int) or "://" in str(target)
+        if not self._live and not Path(target).is_file():
+            raise SourceError(f"video file {target} not found")
+        self._cap = cv2.VideoCapture(target)
+        if not self._cap.isOpened():
+            if isinstance(target, int):
+                raise DeviceNotFoundError(f"no camera at index {target} (connected? /dev/video{target} readable? "
+                                          f"in use by another program?)")
+            raise SourceError(f"cannot open {target} with OpenCV (unsupported codec/container or unreachable URL)")
+        if size is not None:
+            self._cap.set(cv2.CAP_PROP_FRAME_WIDTH, int(size[0]))
+            self._cap.set(cv2.CAP_PROP_FRAME_HEIGHT, int(size[1]))
+        if fps is not None:
+            self._cap.set(cv2.CAP_PROP_FPS, float(fps))
+        reported = self._cap.get(cv2.CAP_PROP_FPS)
+        self.nominal_fps = float(reported) if reported and reported > 0 else (float(fps) if fps else None)
+        kind = "webcam" if isinstance(target, int) else "stream" if self._live else "video file"
+        self.device = f"{kind} {target}"
+        self.spec = f"webcam:{target}" if isinstance(target, int) else str(target) if self._live else f"video:{target}"
+        self._retries = int(retries)
+        if realtime and not self._live:
+            if not self.nominal_fps:
+                raise SourceError(f"{target}: realtime playback needs the file's frame rate, which OpenCV does not report")
+            self._pacing = (1.0 / self.nominal_fps, 1.0, True)
+
+    def _file_time(self, k: int, last: float | None) -> float:
+        t = self._cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+        if (last is None and t >= 0) or (last is not None and t > last):
+            return t
+        if not self.nominal_fps:
+            raise SourceError(f"{self.target}: frame {k} has no usable timestamp and the file reports no frame rate")
+        return k / self.nominal_fps
+
+    def __iter__(self) -> Iterator[Frame]:
+        k, misses, t0, last = 0, 0, None, None
+        pacer = self._start_pacing()
+        while True:
+            if pacer is not None and not pacer.admit(k / self.nominal_fps):
+                if not self._cap.grab():     # skip without decoding
+                    return
+                k += 1
+                continue
+            ok, image = self._cap.read()
+            if not ok:
+                if not self._live:
+                    return
+                misses += 1
+                if misses > self._retries:
+                    raise SourceError(f"{self.device} stopped delivering frames ({misses} failed reads in a row)")
+                time.sleep(0.05)
+                continue
+            misses = 0
+            if self._live:
+                now = time.monotonic()
+                t0 = now if t0 is None else t0
+                t = now - t0
+            else:
+                t = self._file_time(k, last)
+            last = t
+            yield Frame(index=k, time=t, color=video_frame_to_bgr(image))
+            k += 1
+
+    def close(self) -> None:
+        self._cap.release()
+
+
+# ----------------------------------------------------------------------------- Intel RealSense
+
+_REALSENSE_INSTALL = ("pip install pyrealsense2 (wheels for Linux x86_64, Windows and macOS; on ARM build librealsense "
+                      "with -DBUILD_PYTHON_BINDINGS=ON), then check the camera with `rs-enumerate-devices`")
+
+
+def realsense_frame_arrays(color: np.ndarray, depth_raw: np.ndarray, depth_scale_m: float,
+                           color_format: str = "bgr8") -> tuple[np.ndarray, np.ndarray]:
+    """SDK frame buffers -> (BGR uint8 colour, uint16 mm depth). ``depth_raw`` is z16 in units of
+    ``depth_scale_m`` metres (0.001 on the D400 series, 0.00025 on the L515); 0 stays 0."""
+    color = np.asarray(color)
+    if color.ndim != 3 or color.shape[2] != 3 or color.dtype != np.uint8:
+        raise SourceError(f"RealSense colour frame must be (H, W, 3) uint8, got {color.dtype} {color.shape}")
+    if color_format == "rgb8":
+        color = cv2.cvtColor(color, cv2.COLOR_RGB2BGR)
+    elif color_format == "bgr8":
+        color = color.copy()
+    else:
+        raise SourceError(f"unsupported RealSense colour format {color_format!r} (use bgr8 or rgb8)")
+    depth_raw = np.asarray(depth_raw)
+    if depth_raw.ndim != 2 or depth_raw.dtype != np.uint16:
+        raise SourceError(f"RealSense depth frame must be (H, W) uint16 (z16), got {depth_raw.dtype} {depth_raw.shape}")
+    mm_per_unit = float(depth_scale_m) * 1000.0
+    if not mm_per_unit > 0:
+        raise SourceError(f"RealSense depth scale must be positive, got {depth_scale_m}")
+    if abs(mm_per_unit - 1.0) < 1e-9:
+        return color, depth_raw.copy()
+    mm = np.rint(depth_raw.astype(np.float32) * np.float32(mm_per_unit))
+    return color, np.clip(mm, 0, 65535).astype(np.uint16)
+
+
+def realsense_intrinsics(intr) -> Intrinsics:
+    """``rs.intrinsics`` (width, height, ppx, ppy, fx, fy, model, coeffs) -> Intrinsics."""
+    model = str(getattr(intr, "model", "none")).rsplit(".", 1)[-1]
+    return Intrinsics(int(intr.width), int(intr.height), float(intr.fx), float(intr.fy), float(intr.ppx),
+                      float(intr.ppy), model, tuple(float(c) for c in getattr(intr, "coeffs", ())))
+
+
+def realsense_extrinsics(ext) -> dict:
+    """``rs.extrinsics`` (rotation: 9 floats, column-major; translation: metres) -> camera.json form."""
+    rot = np.asarray(ext.rotation, dtype=float).reshape(3, 3).T      # column-major -> rows
+    return {"rotation": rot.tolist(), "translation_m": [float(v) for v in ext.translation]}
+
+
+class RealSenseSource(_SourceBase):
+    """An Intel RealSense camera through pyrealsense2 (module docstring: alignment, units, numbering)."""
+
+    def __init__(self, serial: str | None = None, *, size: tuple[int, int] = (640, 480),
+                 depth_size: tuple[int, int] | None = None, fps: int = 30, align: bool = True,
+                 timeout_ms: int = 5000):
+        rs = _require_sdk("pyrealsense2", "RealSenseSource", _REALSENSE_INSTALL)
+        self._rs = rs
+        ctx = rs.context()
+        devices = list(ctx.query_devices())
+        serials = [d.get_info(rs.camera_info.serial_number) for d in devices]
+        if not devices:
+            raise DeviceNotFoundError("no Intel RealSense camera found (connected to a USB 3 port? listed by "
+                                      "`rs-enumerate-devices`? udev rules installed?)")
+        if serial is not None and serial not in serials:
+            raise DeviceNotFoundError(f"no RealSense camera with serial {serial}; connected: {serials}")
+        depth_size = tuple(depth_size or size)
+        cfg = rs.config()
+        if serial is not None:
+            cfg.enable_device(serial)
+        cfg.enable_stream(rs.stream.color, int(size[0]), int(size[1]), rs.format.bgr8, int(fps))
+        cfg.enable_stream(rs.stream.depth, int(depth_size[0]), int(depth_size[1]), rs.format.z16, int(fps))
+        self._pipe = rs.pipeline(ctx)
+        try:
+            profile = self._pipe.start(cfg)
+        except RuntimeError as e:
+            raise SourceError(f"RealSense cannot stream colour {size} and depth {depth_size} at {fps} fps: {e}") from None
+        dev = profile.get_device()
+        self._depth_scale = float(dev.first_depth_sensor().get_depth_scale())
+        cprof = profile.get_stream(rs.stream.color).as_video_stream_profile()
+        dprof = profile.get_stream(rs.stream.depth).as_video_stream_profile()
+        color_intr = realsense_intrinsics(cprof.get_intrinsics())
+        self._align = rs.align(rs.stream.color) if align else None
+        self.camera = CameraModel(
+            registration="aligned" if align else "resize", color=color_intr,
+            depth=color_intr if align else realsense_intrinsics(dprof.get_intrinsics()),
+            depth_to_color=None if align else realsense_extrinsics(dprof.get_extrinsics_to(cprof)),
+            source="realsense-sdk", extra={"depth_scale_m": self._depth_scale})
+        self.device = f"{dev.get_info(rs.camera_info.name)} (serial {dev.get_info(rs.camera_info.serial_number)})"
+        self.nominal_fps = float(fps)
+        self.spec = "realsense" + (f":{serial}" if serial else "")
+        self._timeout_ms = int(timeout_ms)
+        self._open = True
+
+    def __iter__(self) -> Iterator[Frame]:
+        first_number = first_ms = None
+        while self._open:
+            try:
+                frames = self._pipe.wait_for_frames(self._timeout_ms)
+            except RuntimeError as e:
+                raise SourceError(f"{self.device}: no frame within {self._timeout_ms} ms ({e})") from None
+            if self._align is not None:
+                frames = self._align.process(frames)
+            c, d = frames.get_color_frame(), frames.get_depth_frame()
+            if not c or not d:
+                continue
+            color, depth = realsense_frame_arrays(np.asanyarray(c.get_data()), np.asanyarray(d.get_data()),
+                                                  self._depth_scale)
+            number, ms = int(c.get_frame_number()), float(c.get_timestamp())
+            if first_number is None:
+                first_number, first_ms = number, ms
+            yield Frame(index=number - first_number, time=(ms - first_ms) / 1000.0, color=color, depth=depth,
+                        depth_time=(float(d.get_timestamp()) - first_ms) / 1000.0)
+
+    def close(self) -> None:
+        if getattr(self, "_open", False):
+            self._open = False
+            self._pipe.stop()
+
+
+# ----------------------------------------------------------------------------- Kinect v2
+
+_KINECT_INSTALL = ("build libfreenect2 (https://github.com/OpenKinect/libfreenect2, cmake "
+                   "-DCMAKE_INSTALL_PREFIX=$HOME/freenect2), then `LIBFREENECT2_INSTALL_PREFIX=$HOME/freenect2 pip "
+                   "install pylibfreenect2` and check the camera with libfreenect2's Protonect")
+KINECT_COLOR_SIZE, KINECT_DEPTH_SIZE = (1920, 1080), (512, 424)
+KINECT_TIMESTAMP_S = 1e-4      # libfreenect2 frame timestamps count ~0.1 ms ticks
+
+
+def kinect_color_to_bgr(bgrx: np.ndarray) -> np.ndarray:
+    """libfreenect2 colour frame (1080, 1920, 4) BGRX uint8 -> contiguous (1080, 1920, 3) BGR copy."""
+    bgrx = np.asarray(bgrx)
+    if bgrx.ndim != 3 or bgrx.shape[2] != 4 or bgrx.dtype != np.uint8:
+        raise SourceError(f"Kinect colour frame must be (H, W, 4) BGRX uint8, got {bgrx.dtype} {bgrx.shape}")
+    return np.ascontiguousarray(bgrx[:, :, :3])
+
+
+def kinect_depth_to_mm(depth: np.ndarray) -> np.ndarray:
+    """libfreenect2 depth (float32 mm) -> uint16 mm; inf, NaN and <= 0 (no measurement) -> 0."""
+    depth = np.asarray(depth, dtype=np.float32)
+    if depth.ndim != 2:
+        raise SourceError(f"Kinect depth frame must be 2-D, got shape {depth.shape}")
+    valid = np.isfinite(depth) & (depth > 0)
+    return np.where(valid, np.clip(np.rint(depth), 0, 65535), 0).astype(np.uint16)
+
+
+def kinect_bigdepth_to_mm(bigdepth: np.ndarray) -> np.ndarray:
+    """Registration's 1920x1082 "bigdepth" (one padding row above and below) -> (1080, 1920) uint16 mm."""
+    bigdepth = np.asarray(bigdepth)
+    if bigdepth.shape != (KINECT_COLOR_SIZE[1] + 2, KINECT_COLOR_SIZE[0]):
+        raise SourceError(f"Kinect bigdepth must be (1082, 1920), got {bigdepth.shape}")
+    return kinect_depth_to_mm(bigdepth[1:-1])
+
+
+def kinect_intrinsics(params, size: tuple[int, int], distortion: Sequence[str] = ()) -> Intrinsics:
+    """libfreenect2 Color/IrCameraParams (fx, fy, cx, cy, and k1..p2 for the IR camera) -> Intrinsics."""
+    coeffs = tuple(float(getattr(params, k)) for k in distortion)
+    return Intrinsics(int(size[0]), int(size[1]), float(params.fx), float(params.fy), float(params.cx),
+                      float(params.cy), "brown_conrady" if coeffs else "none", coeffs)
+
+
+class KinectV2Source(_SourceBase):
+    """A Kinect v2 through pylibfreenect2 (module docstring: registration, units)."""
+
+    def __init__(self, serial: str | None = None, *, registered: bool = True, pipeline: str = "auto",
+                 timeout_ms: int = 5000):
+        fn2 = _require_sdk("pylibfreenect2", "KinectV2Source", _KINECT_INSTALL)
+        self._fn2 = fn2
+        self._freenect = fn2.Freenect2()
+        count = self._freenect.enumerateDevices()
+        if count == 0:
+            raise DeviceNotFoundError("no Kinect v2 found (connected to a USB 3 port with its power supply? does "
+                                      "libfreenect2's Protonect see it?)")
+        serials = [_text(self._freenect.getDeviceSerialNumber(i)) for i in range(count)]
+        if serial is not None and serial not in serials:
+            raise DeviceNotFoundError(f"no Kinect v2 with serial {serial}; connected: {serials}")
+        serial = serial or serials[0]
+        self._device = self._freenect.openDevice(serial, pipeline=_kinect_pipeline(fn2, pipeline))
+        types = fn2.FrameType.Color | fn2.FrameType.Depth
+        self._listener = fn2.SyncMultiFrameListener(types)
+        self._device.setColorFrameListener(self._listener)
+        self._device.setIrAndDepthFrameListener(self._listener)
+        self._device.start()
+        self._open = True
+        # Registration needs the factory parameters, which are read from the device once it is started.
+        color_params, ir_params = self._device.getColorCameraParams(), self._device.getIrCameraParams()
+        self._registration = fn2.Registration(ir_params, color_params)
+        self._undistorted = fn2.Frame(*KINECT_DEPTH_SIZE, 4)
+        self._registered_color = fn2.Frame(*KINECT_DEPTH_SIZE, 4)
+        self._bigdepth = fn2.Frame(KINECT_COLOR_SIZE[0], KINECT_COLOR_SIZE[1] + 2, 4)
+        self._use_registration = bool(registered)
+        color_intr = kinect_intrinsics(color_params, KINECT_COLOR_SIZE)
+        self.camera = CameraModel(
+            registration="aligned" if registered else "resize", color=color_intr,
+            depth=color_intr if registered else kinect_intrinsics(ir_params, KINECT_DEPTH_SIZE,
+                                                                  ("k1", "k2", "p1", "p2", "k3")),
+            source="libfreenect2")
+        self.device = f"Kinect v2 (serial {serial})"
+        self.nominal_fps = 30.0
+        self.spec = "kinect" + (f":{serial}" if serial else "")
+        self._timeout_ms = int(timeout_ms)
+
+    def __iter__(self) -> Iterator[Frame]:
+        first_seq = first_ts = None
+        while self._open:
+            frames = self._listener.waitForNewFrame(milliseconds=self._timeout_ms)
+            if frames is None:
+                raise SourceError(f"{self.device}: no frame within {self._timeout_ms} ms")
+            try:
+                color, depth = frames["color"], frames["depth"]
+                bgr = kinect_color_to_bgr(color.asarray())
+                if self._use_registration:
+                    self._registration.apply(color, depth, self._undistorted, self._registered_color,
+                                             bigdepth=self._bigdepth)
+                    mm = kinect_bigdepth_to_mm(self._bigdepth.asarray(np.float32))
+                else:
+                    mm = kinect_depth_to_mm(depth.asarray(np.float32))
+                seq, ts, depth_ts = int(color.sequence), float(color.timestamp), float(depth.timestamp)
+            finally:
+                self._listener.release(frames)
+            if first_seq is None:
+                first_seq, first_ts = seq, ts
+            yield Frame(index=seq - first_seq, time=(ts - first_ts) * KINECT_TIMESTAMP_S, color=bgr, depth=mm,
+                        depth_time=(depth_ts - first_ts) * KINECT_TIMESTAMP_S)
+
+    def close(self) -> None:
+        if getattr(self, "_open", False):
+            self._open = False
+            self._device.stop()
+            self._device.close()
+
+
+def _text(v) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def _kinect_pipeline(fn2, name: str):
+    """The packet pipeline: "opengl", "opencl", "cuda", "cpu", or "auto" (the first that this build has)."""
+    classes = {"cuda": "CudaPacketPipeline", "opengl": "OpenGLPacketPipeline", "opencl": "OpenCLPacketPipeline",
+               "cpu": "CpuPacketPipeline"}
+    order = ["opengl", "opencl", "cpu"] if name == "auto" else [name]
+    for key in order:
+        if key not in classes:
+            raise ValueError(f"unknown Kinect pipeline {name!r}; expected auto or one of {sorted(classes)}")
+        cls = getattr(fn2, classes[key], None)
+        if cls is not None:
+            return cls()
+    raise SourceError(f"this pylibfreenect2 build has no {classes[order[-1]]}")
+
+
+# ----------------------------------------------------------------------------- recordings
+
+class PlaybackSource(_SourceBase):
+    """Replays a recording folder; with ``realtime`` at its recorded speed (x ``speed``), dropping late frames."""
+
+    def __init__(self, recording: str | RecordingReader, realtime: bool = False, *, speed: float = 1.0,
+                 start: int = 0, stop: int | None = None, drop_late: bool = True):
+        self.reader = recording if isinstance(recording, RecordingReader) else RecordingReader(recording)
+        meta = self.reader.meta
+        self.device = f"playback of {meta.device}"
+        self.nominal_fps = meta.fps
+        self.camera = self.reader.camera
+        self.spec = f"playback:{self.reader.path}"
+        self.start, self.stop = int(start), (len(self.reader) if stop is None else min(int(stop), len(self.reader)))
+        if realtime and self.stop - self.start > 1:
+            period = float(np.median(np.diff(self.reader.times[self.start:self.stop])))
+            self._pacing = (period, float(speed), bool(drop_late))
+
+    def __iter__(self) -> Iterator[Frame]:
+        pacer = self._start_pacing()
+        if pacer is None:
+            yield from self.reader.iter_frames(self.start, self.stop)
+            return
+        times = self.reader.times
+        for k in range(self.start, self.stop):
+            if pacer.admit(float(times[k] - times[self.start])):
+                yield self.reader[k]
+
+
+class SyntheticRGBDSource(_SourceBase):
+    """A rendered RGB-D view of the simulated thesis task (module docstring), deterministic from ``seed``.
+
+    ``operator`` picks one of the two simulated operators, ``run`` the first run index (early runs
+    are slower), ``runs`` how many runs follow each other (None: endless); ``scale`` multiplies all
+    action durations. ``depth_size`` renders depth at another resolution (as a Kinect's 512x424).
+    """
+
+    def __init__(self, task: str = "ech", seed: int = 0, fps: float = 30.0, size: tuple[int, int] = (640, 480), *,
+                 depth_size: tuple[int, int] | None = None, operator: int = 0, run: int = 0, runs: int | None = 1,
+                 scale: float = 1.0, realtime: bool = False, noise: bool = True):
+        if not fps > 0 or not scale > 0:
+            raise ValueError(f"fps and scale must be positive, got {fps}, {scale}")
+        if runs is not None and runs < 1:
+            raise ValueError(f"runs must be >= 1 or None, got {runs}")
+        if not (len(size) == 2 and all(int(v) >= 16 for v in size)):
+            raise ValueError(f"size must be (width, height) of at least 16 pixels, got {size}")
+        self.task_spec = load_task(task)
+        self.seed, self.fps, self.scale = int(seed), float(fps), float(scale)
+        self.size = (int(size[0]), int(size[1]))
+        self.depth_size = self.size if depth_size is None else (int(depth_size[0]), int(depth_size[1]))
+        ops = simulator.default_operators(2, np.random.default_rng([self.seed, 0]))
+        if not 0 <= operator < len(ops):
+            raise ValueError(f"operator must be 0 or 1 (the simulator's two operators), got {operator}")
+        self.operator = ops[operator]
+        self._operator_slot = int(operator)
+        self.first_run, self.runs = int(run), runs
+        self._renderer = _Renderer(self.task_spec, self.size, self.seed, noise)
+        self._runs: dict[int, _Run] = {}            # the run being rendered (one at a time: memory)
+        self._lengths: dict[int, int] = {}          # frames per run, once simulated
+        self.colors = self._renderer.colors
+        color = self._renderer.intrinsics
+        aligned = self.depth_size == self.size
+        self.camera = CameraModel(registration="aligned" if aligned else "resize", color=color,
+                                  depth=color if aligned else color.scaled(*self.depth_size), source="synthetic",
+                                  extra={"task": self.task_spec["name"], "seed": self.seed})
+        self.device = f"synthetic {self.task_spec['name']} scene (har_utils.capture.sources, seed {self.seed})"
+        self.nominal_fps = self.fps
+        options = {"seed": self.seed, "fps": f"{self.fps:g}", "size": f"{self.size[0]}x{self.size[1]}",
+                   "depth_size": None if aligned else f"{self.depth_size[0]}x{self.depth_size[1]}",
+                   "operator": operator or None, "run": run or None, "runs": None if runs == 1 else runs,
+                   "scale": None if scale == 1.0 else f"{scale:g}", "noise": None if noise else 0}
+        # The spec that reopens this very source (written into a recording's meta.json as its source).
+        self.spec = f"synthetic:{self.task_spec['name']}?" + "&".join(
+            f"{k}={v}" for k, v in options.items() if v is not None or (k == "runs" and runs is None))
+        self._pacing = (1.0 / self.fps, 1.0, True) if realtime else None
+
+    def _run(self, r: int) -> _Run:
+        if r not in self._runs:
+            run_index = self.first_run + r
+            rng = np.random.default_rng([self.seed, 1 + self._operator_slot, run_index])
+            task_fps = float(self.task_spec["fps"])
+            self._runs = {r: _Run(self.task_spec, self.operator, run_index, rng, self.fps,
+                                  self.scale * self.fps / task_fps)}
+        return self._runs[r]
+
+    def _locate(self, k: int) -> tuple[_Run, int]:
+        """The run and its local frame for the stream's frame ``k``."""
+        if k < 0:
+            raise IndexError(f"frame {k} < 0")
+        r, offset = 0, 0
+        while True:
+            if self.runs is not None and r >= self.runs:
+                raise IndexError(f"frame {k} is beyond the {self.runs} run(s) of this source")
+            n = self._run_length(r)
+            if k < offset + n:
+                return self._run(r), k - offset
+            offset += n
+            r += 1
+
+    def _run_length(self, r: int) -> int:
+        if r not in self._lengths:
+            self._lengths[r] = self._run(r).n
+        return self._lengths[r]
+
+    def __len__(self) -> int:
+        if self.runs is None:
+            raise TypeError("an endless synthetic source (runs=None) has no length")
+        return sum(self._run_length(r) for r in range(self.runs))
+
+    def frame(self, k: int) -> Frame:
+        """Frame ``k`` of the stream (random access; the same for the same seed)."""
+        run, j = self._locate(k)
+        color, depth = self._renderer.render(run, j, k)
+        if self.depth_size != self.size:
+            depth = cv2.resize(depth, self.depth_size, interpolation=cv2.INTER_NEAREST_EXACT)
+        t = k / self.fps
+        return Frame(index=k, time=t, color=color, depth=depth, depth_time=t)
+
+    def truth(self, k: int) -> dict:
+        """What frame ``k`` shows: action label, joints (colour pixels and camera z in mm), piece boxes."""
+        run, j = self._locate(k)
+        cam = self._renderer.cam
+        u, v, z = cam.project(run.body["joints"][j])
+        boxes = {}
+        for piece, pos, shown in run.pieces:
+            if shown[j]:
+                pu, pv, pz = cam.project(pos[j])
+                rp = max(1, int(round(self._renderer.sizes[piece] / 2 * cam.fx / pz)))
+                boxes.setdefault(piece, []).append((int(round(pu)) - rp, int(round(pv)) - rp, 2 * rp + 1, 2 * rp + 1))
+        return {"label": str(run.labels[j]), "joints_px": np.stack([u, v], 1), "joints_z_mm": 1000.0 * z,
+                "pieces": boxes}
+
+    def __iter__(self) -> Iterator[Frame]:
+        k = 0
+        pacer = self._start_pacing()
+        while self.runs is None or k < len(self):
+            if pacer is None or pacer.admit(k / self.fps):
+                yield self.frame(k)
+            k += 1
+
+
+# ----------------------------------------------------------------------------- open_source
+
+_SPEC_HELP = ("synthetic[:task][?seed=0&fps=30&size=640x480&depth_size=WxH&operator=0&run=0&runs=1&scale=1&realtime=0], "
+              "video:PATH[?realtime=0], webcam:INDEX[?size=WxH&fps=30], rtsp://... or http(s)://..., "
+              "realsense[:SERIAL][?size=WxH&depth_size=WxH&fps=30&align=1], kinect[:SERIAL][?registered=1&pipeline=auto], "
+              "playback:PATH[?realtime=0&speed=1]")
+
+
+def _options(spec: str, query: str, allowed: dict) -> dict:
+    """Typed options from a query string; unknown keys and bad values raise ValueError naming them."""
+    out = {}
+    for key, values in parse_qs(query, keep_blank_values=True).items():
+        if key not in allowed:
+            raise ValueError(f"source {spec!r}: unknown option {key!r}; allowed: {sorted(allowed)}")
+        text = values[-1]
+        kind = allowed[key]
+        try:
+            if kind == "size":
+                w, h = text.lower().split("x")
+                out[key] = (int(w), int(h))
+            elif kind == "bool":
+                if text.lower() not in ("1", "0", "true", "false", "yes", "no"):
+                    raise ValueError(text)
+                out[key] = text.lower() in ("1", "true", "yes")
+            elif kind == "runs":
+                out[key] = None if text.lower() in ("none", "inf", "endless") else int(text)
+            else:
+                out[key] = kind(text)
+        except ValueError:
+            raise ValueError(f"source {spec!r}: option {key}={text!r} is not a valid "
+                             f"{kind if isinstance(kind, str) else kind.__name__}") from None
+    return out
+
+
+def open_source(spec: str) -> _SourceBase:
+    """A source from a spec string (see _SPEC_HELP / the module docstring), e.g. "synthetic:ech?seed=2"."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"expected a source spec string, one of: {_SPEC_HELP}")
+    spec = spec.strip()
+    if spec.split("://", 1)[0].lower() in ("rtsp", "rtsps", "http", "https", "rtmp") and "://" in spec:
+        return VideoCaptureSource(spec)
+    scheme, _, rest = spec.partition(":")
+    rest, _, query = rest.partition("?")
+    scheme = scheme.lower()
+    if scheme == "synthetic":
+        opts = _options(spec, query, {"seed": int, "fps": float, "size": "size", "depth_size": "size", "operator": int,
+                                      "run": int, "runs": "runs", "scale": float, "realtime": "bool", "noise": "bool"})
+        return SyntheticRGBDSource(rest or "ech", **opts)
+    if scheme == "video":
+        if not rest:
+            raise ValueError(f"source {spec!r}: give the file, video:PATH")
+        return VideoCaptureSource(rest, **_options(spec, query, {"realtime": "bool"}))
+    if scheme == "webcam":
+        try:
+            index = int(rest or 0)
+        except ValueError:
+            raise ValueError(f"source {spec!r}: the webcam is a number, webcam:0") from None
+        return VideoCaptureSource(index, **_options(spec, query, {"size": "size", "fps": float}))
+    if scheme == "realsense":
+        opts = _options(spec, query, {"size": "size", "depth_size": "size", "fps": int, "align": "bool"})
+        return RealSenseSource(rest or None, **opts)
+    if scheme == "kinect":
+        return KinectV2Source(rest or None, **_options(spec, query, {"registered": "bool", "pipeline": str}))
+    if scheme == "playback":
+        if not rest:
+            raise ValueError(f"source {spec!r}: give the recording folder, playback:PATH")
+        return PlaybackSource(rest, **_options(spec, query, {"realtime": "bool", "speed": float}))
+    raise ValueError(f"unknown source {spec!r}; expected one of: {_SPEC_HELP}")
+
+
+__all__ = ["DeviceNotFoundError", "KinectV2Source", "Pacer", "PlaybackSource", "RealSenseSource", "SDKMissingError",
+           "SourceError", "SyntheticRGBDSource", "VideoCaptureSource", "kinect_bigdepth_to_mm", "kinect_color_to_bgr",
+           "kinect_depth_to_mm", "kinect_intrinsics", "open_source", "piece_colors", "realsense_extrinsics",
+           "realsense_frame_arrays", "realsense_intrinsics", "video_frame_to_bgr"]

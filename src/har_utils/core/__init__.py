@@ -1,0 +1,1 @@
+"""The base every stage stands on: skeleton, feature groups, the dataset format, labels, splits, windows, interfaces, tasks."""

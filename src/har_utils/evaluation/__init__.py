@@ -1,0 +1,1 @@
+"""Predictions to numbers and pictures: metrics, segments, task-order decoding, figures, importance."""

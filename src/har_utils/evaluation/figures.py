@@ -1,0 +1,345 @@
+"""Evaluation figures: the thesis's plots plus the segmentation barcode.
+
+Every function builds and returns a `matplotlib.figure.Figure` drawn on an Agg
+canvas and never shows it. The figures are deliberately NOT created through
+pyplot: they are not registered in pyplot's figure list, so a batch run that makes
+hundreds of them leaks nothing, a notebook never displays one twice, and the global
+backend is left alone (in Jupyter, the returned figure displays when it is the last
+expression of a cell, or with `display(fig)`). `save_figure` writes one file per
+format atomically and closes the figure.
+
+One colour per action across all figures: `class_colors` maps the class list, by
+position, onto tab10 (<= 10 classes, the thesis's colours: action 1 blue, 2 orange,
+3 green ...), tab20 (<= 20) or an evenly spaced HUSL palette beyond that.
+Undefined numbers (a class absent from the test recording, an ablation cell that
+does not exist such as 3S-LSTM on 2D only) are drawn as "–" on grey, never as 0.
+"""
+from __future__ import annotations
+
+import os
+import textwrap
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+import numpy as np
+import pandas as pd
+import seaborn as sns
+from matplotlib import pyplot as plt
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import Colormap, Normalize, to_rgba
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from matplotlib.ticker import PercentFormatter
+
+from ..core.atomic import atomic_file
+from .metrics import encode_labels
+from .segments import to_segments
+
+MISSING_TEXT = "–"
+MISSING_COLOR = "#d9d9d9"
+LABEL_WIDTH = 18  # characters per line of a tick label before it wraps
+
+RGBA = tuple[float, float, float, float]
+
+
+def class_colors(classes: Sequence[str]) -> dict[str, RGBA]:
+    """The colour of each class, fixed by its position in `classes`."""
+    names = [str(c) for c in classes]
+    n = len(names)
+    if n <= 10:
+        palette = [matplotlib.colormaps["tab10"](i) for i in range(n)]
+    elif n <= 20:
+        palette = [matplotlib.colormaps["tab20"](i) for i in range(n)]
+    else:
+        palette = [to_rgba(c) for c in sns.color_palette("husl", n)]
+    return {name: tuple(float(v) for v in color) for name, color in zip(names, palette)}
+
+
+def _new_figure(width: float, height: float) -> Figure:
+    fig = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _wrap(name: str) -> str:
+    return "\n".join(textwrap.wrap(str(name), LABEL_WIDTH)) or str(name)
+
+
+def _annotate_cells(ax: Any, values: np.ndarray, texts: np.ndarray, cmap: Colormap, norm: Normalize,
+                    fontsize: float) -> None:
+    """Write each cell's text in black or white by the cell's brightness; NaN cells get "–"."""
+    for (r, c), value in np.ndenumerate(values):
+        if np.isnan(value):
+            ax.text(c + 0.5, r + 0.5, MISSING_TEXT, ha="center", va="center", color="dimgray", fontsize=fontsize)
+            continue
+        red, green, blue, _ = cmap(norm(value))
+        ink = "black" if 0.299 * red + 0.587 * green + 0.114 * blue > 0.5 else "white"
+        ax.text(c + 0.5, r + 0.5, texts[r, c], ha="center", va="center", color=ink, fontsize=fontsize)
+
+
+def confusion_matrix_figure(cm_normalised: Any, classes: Sequence[str],
+                            title: str = "Confusion matrix") -> Figure:
+    """Row-normalised confusion matrix (rows = true class) as a percentage heatmap."""
+    cm = np.asarray(cm_normalised, dtype=np.float64)
+    n = len(classes)
+    if cm.shape != (n, n):
+        raise ValueError(f"cm_normalised has shape {cm.shape}, expected ({n}, {n}) for {n} classes")
+    size = max(4.5, 0.75 * n + 2.5)
+    fig = _new_figure(size + 1.0, size)
+    ax = fig.add_subplot()
+    cmap, norm = matplotlib.colormaps["Blues"], Normalize(0.0, 1.0)
+    labels = [_wrap(c) for c in classes]
+    sns.heatmap(cm, ax=ax, cmap=cmap, vmin=0.0, vmax=1.0, square=True, linewidths=0.5, linecolor="white",
+                xticklabels=labels, yticklabels=labels, cbar_kws={"format": PercentFormatter(1.0), "shrink": 0.8})
+    ax.set_facecolor(MISSING_COLOR)  # NaN cells are masked by seaborn and show the background
+    texts = np.vectorize(lambda v: f"{100 * v:.1f}")(np.nan_to_num(cm))
+    _annotate_cells(ax, cm, texts, cmap, norm, fontsize=max(6.0, 11.0 - 0.4 * n))
+    ax.set_xlabel("predicted class")
+    ax.set_ylabel("true class")
+    ax.set_title(title)
+    ax.tick_params(axis="x", labelrotation=45)
+    for label in ax.get_xticklabels():
+        label.set_horizontalalignment("right")
+    ax.tick_params(axis="y", labelrotation=0)
+    return fig
+
+
+def roc_figure(roc: Mapping[str, Any], classes: Sequence[str], title: str = "ROC, one vs rest") -> Figure:
+    """Per-class ROC curves, micro and macro average, and the chance diagonal.
+
+    `roc` is `frame_metrics(...)["roc"]`. Classes without a curve (absent from
+    y_true) are listed in the legend title instead of being drawn.
+    """
+    per_class = roc.get("per_class", {})
+    missing = [c for c in classes if c not in per_class]
+    if missing or "micro" not in roc or "macro" not in roc:
+        raise ValueError(f"roc must be frame_metrics(...)['roc'] with per_class entries for every class "
+                         f"and micro/macro; missing classes {missing}")
+    colors = class_colors(classes)
+    fig = _new_figure(7.5, 6.0)
+    ax = fig.add_subplot()
+    absent = []
+    for name in classes:
+        curve = per_class[name]
+        if len(curve["fpr"]) == 0 or not np.isfinite(curve["auc"]):
+            absent.append(name)
+            continue
+        ax.plot(curve["fpr"], curve["tpr"], color=colors[name], lw=1.6, label=f"{name} (AUC {curve['auc']:.2f})")
+    for key, style, color in (("micro", ":", "black"), ("macro", "--", "dimgray")):
+        curve = roc[key]
+        if len(curve["fpr"]):
+            ax.plot(curve["fpr"], curve["tpr"], ls=style, color=color, lw=2.2,
+                    label=f"{key}-average (AUC {curve['auc']:.2f})")
+    ax.plot([0, 1], [0, 1], color="lightgray", ls="--", lw=1, label="chance")
+    ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="false positive rate", ylabel="true positive rate", title=title)
+    ax.set_aspect("equal")
+    legend_title = f"no curve (absent): {', '.join(absent)}" if absent else None
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside right center", fontsize="small",
+               title=legend_title, title_fontsize="small")
+    return fig
+
+
+def probabilities_figure(proba: Any, y_true: Any, classes: Sequence[str], title: str = "Class probabilities",
+                         time: Any = None, kind: str = "stacked") -> Figure:
+    """Per-frame class probabilities (stacked areas or lines) with the true label as a black step line.
+
+    The true label is drawn against the right-hand axis, whose ticks are the class
+    names, so the probability axis keeps its 0..1 scale. `time` (seconds, one per
+    frame) replaces the frame index on the x axis.
+    """
+    names = [str(c) for c in classes]
+    y = encode_labels(y_true, names)
+    p = np.asarray(proba, dtype=np.float64)
+    if p.shape != (len(y), len(names)):
+        raise ValueError(f"proba has shape {p.shape}, expected ({len(y)}, {len(names)}) "
+                         f"(frames of y_true, classes)")
+    if kind not in ("stacked", "lines"):
+        raise ValueError(f"kind must be 'stacked' or 'lines', got {kind!r}")
+    if time is None:
+        x, xlabel = np.arange(len(y)), "frame"
+    else:
+        x, xlabel = np.asarray(time, dtype=np.float64), "time [s]"
+        if x.shape != (len(y),):
+            raise ValueError(f"time has shape {x.shape}, expected ({len(y)},) (one value per frame)")
+    colors = class_colors(names)
+    fig = _new_figure(12.0, 4.5)
+    ax = fig.add_subplot()
+    if kind == "stacked":
+        ax.stackplot(x, p.T, colors=[colors[c] for c in names], alpha=0.85, step="post")
+    else:
+        for c, name in enumerate(names):
+            ax.plot(x, p[:, c], color=colors[name], lw=1.2, drawstyle="steps-post")
+    ax.set(ylim=(0, 1), xlim=(x[0], x[-1]) if len(x) > 1 else None, xlabel=xlabel,
+           ylabel="class probability", title=title)
+    truth = ax.twinx()
+    truth.step(x, y, where="post", color="black", lw=1.8)
+    truth.set_ylim(-0.5, len(names) - 0.5)
+    truth.set_yticks(np.arange(len(names)), [_wrap(c) for c in names], fontsize="small")
+    truth.set_ylabel("true label")
+    handles = [Patch(color=colors[c], label=c) for c in names]
+    handles.append(Line2D([], [], color="black", lw=1.8, label="true label"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5), fontsize="small")
+    return fig
+
+
+HISTORY_KEYS = (("loss", "val_loss"), ("acc", "val_acc"))
+PANEL_NAMES = {"loss": "loss", "acc": "accuracy"}
+
+
+def _members(history: Any) -> dict[str, Sequence[Mapping[str, Any]]]:
+    if isinstance(history, Mapping):
+        return {str(k): v for k, v in history.items()}
+    history = list(history)
+    if not history:
+        raise ValueError("history is empty; need at least one epoch")
+    if isinstance(history[0], Mapping):
+        return {"": history}
+    return {f"member {i}": h for i, h in enumerate(history)}
+
+
+def _series(records: Sequence[Mapping[str, Any]], key: str, member: str) -> np.ndarray:
+    out = np.full(len(records), np.nan)
+    for i, record in enumerate(records):  # epochs, not frames: a few hundred at most
+        value = record.get(key)
+        if value is None:
+            continue
+        try:
+            out[i] = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"history{f' of {member!r}' if member else ''}, epoch entry {i}: "
+                             f"{key} = {value!r} is not a number") from None
+    return out
+
+
+def training_curves_figure(history: Any, title: str = "Training curves") -> Figure:
+    """Loss and accuracy per epoch, training solid and validation dashed.
+
+    `history` is a list of per-epoch dicts {epoch, loss, val_loss, acc, val_acc}
+    for one model, or several such lists (a list of lists, or a dict member name ->
+    list) for ensemble members or folds; each member gets its own colour. Missing
+    keys are tolerated (absent everywhere: no line; absent in some epochs: a gap);
+    a missing `epoch` counts from 1.
+    """
+    members = _members(history)
+    panels = []
+    for train_key, val_key in HISTORY_KEYS:
+        if any(k in r for records in members.values() for r in records for k in (train_key, val_key)):
+            panels.append((train_key, val_key))
+    if not panels:
+        raise ValueError("history has no loss, val_loss, acc or val_acc values to plot")
+    fig = _new_figure(6.0 * len(panels), 4.2)
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    palette = matplotlib.colormaps["tab10"]
+    for m, (member, records) in enumerate(members.items()):
+        if len(records) == 0:
+            raise ValueError(f"history of {member!r} has no epochs")
+        epochs = _series(records, "epoch", member)
+        epochs = np.where(np.isnan(epochs), np.arange(1, len(records) + 1), epochs)
+        for ax, keys in zip(axes, panels):
+            for key, style in zip(keys, ("-", "--")):
+                if not any(key in r for r in records):
+                    continue
+                label = f"{member} {key}".strip()
+                ax.plot(epochs, _series(records, key, member), ls=style, color=palette(m % 10), label=label)
+    for ax, (train_key, _) in zip(axes, panels):
+        panel = PANEL_NAMES[train_key]
+        ax.set(xlabel="epoch", ylabel=panel, title=f"{title}: {panel}" if title else panel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small")
+    return fig
+
+
+def barcode_figure(y_true: Any, y_pred: Any, classes: Sequence[str],
+                   title: str = "Ground truth vs prediction") -> Figure:
+    """Segmentation barcode: ground truth on top, prediction(s) below, one colour per action.
+
+    `y_pred` is one label sequence or a dict name -> sequence (one row per model).
+    Labels are class indices or class names. Each segment is one rectangle.
+    """
+    names = [str(c) for c in classes]
+    truth = encode_labels(y_true, names)
+    predictions = dict(y_pred) if isinstance(y_pred, Mapping) else {"prediction": y_pred}
+    rows = {"ground truth": truth}
+    for row_name, labels in predictions.items():
+        encoded = encode_labels(labels, names, name=f"y_pred {row_name!r}" if row_name != "prediction" else "y_pred")
+        if len(encoded) != len(truth):
+            raise ValueError(f"y_pred {row_name!r} has {len(encoded)} frames but y_true has {len(truth)}")
+        rows[str(row_name)] = encoded
+    colors = class_colors(names)
+    fig = _new_figure(12.0, 0.8 * len(rows) + 1.8)
+    axes = fig.subplots(len(rows), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, (row_name, labels) in zip(axes, rows.items()):
+        segments = np.array([(c, s, e - s) for c, s, e in to_segments(labels)], dtype=np.int64).reshape(-1, 3)
+        for c in np.unique(segments[:, 0]):
+            spans = segments[segments[:, 0] == c, 1:]
+            ax.broken_barh(spans.tolist(), (0, 1), facecolors=colors[names[c]], edgecolor="none")
+        ax.set(ylim=(0, 1), yticks=[], xlim=(0, max(len(truth), 1)))
+        ax.set_ylabel(row_name, rotation=0, ha="right", va="center")
+        for side in ("top", "right", "left"):
+            ax.spines[side].set_visible(False)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("frame")
+    fig.legend(handles=[Patch(color=colors[c], label=c) for c in names], loc="outside lower center",
+               ncol=min(len(names), 5), fontsize="small")
+    return fig
+
+
+def accuracy_heatmap_figure(table: pd.DataFrame, title: str = "Test accuracy [%]", fmt: str = ".2f",
+                            cmap: str = "viridis") -> Figure:
+    """Ablation table (models as rows, feature sets as columns) as an annotated heatmap; NaN -> "–"."""
+    if not isinstance(table, pd.DataFrame) or table.empty:
+        raise ValueError("table must be a non-empty pandas DataFrame (models x feature sets)")
+    try:
+        values = table.to_numpy(dtype=np.float64)
+    except (TypeError, ValueError):
+        bad = [c for c in table.columns if not pd.api.types.is_numeric_dtype(table[c])]
+        raise ValueError(f"table columns {bad} are not numeric") from None
+    finite = values[np.isfinite(values)]
+    norm = Normalize(*(finite.min(), finite.max()) if finite.size else (0.0, 1.0))
+    colormap = matplotlib.colormaps[cmap]
+    n_rows, n_cols = values.shape
+    fig = _new_figure(1.6 * n_cols + 3.0, 0.7 * n_rows + 1.8)
+    ax = fig.add_subplot()
+    sns.heatmap(values, ax=ax, cmap=colormap, vmin=norm.vmin, vmax=norm.vmax, linewidths=0.5, linecolor="white",
+                xticklabels=[_wrap(c) for c in table.columns], yticklabels=[_wrap(r) for r in table.index])
+    ax.set_facecolor(MISSING_COLOR)
+    texts = np.vectorize(lambda v: format(v, fmt))(np.nan_to_num(values))
+    _annotate_cells(ax, values, texts, colormap, norm, fontsize=10)
+    ax.set_title(title)
+    ax.set_xlabel(str(table.columns.name or "feature set"))
+    ax.set_ylabel(str(table.index.name or "model"))
+    ax.tick_params(axis="y", labelrotation=0)
+    return fig
+
+
+def save_figure(fig: Figure, path_without_suffix: str | os.PathLike[str], formats: Sequence[str] = ("png",),
+                dpi: int = 150) -> list[Path]:
+    """Write `fig` as <path>.<format> for each format, each atomically, then close it.
+
+    Each file is written to a hidden temporary name in the target folder and renamed,
+    so a reader (MLflow, a report build) never sees half a file.
+    """
+    base = Path(path_without_suffix)
+    supported = fig.canvas.get_supported_filetypes()
+    try:
+        if isinstance(formats, str):
+            formats = (formats,)
+        unknown = [f for f in formats if f not in supported]
+        if unknown or not formats:
+            raise ValueError(f"unsupported figure formats {unknown or list(formats)}; choose from {sorted(supported)}")
+        if base.suffix.lstrip(".").lower() in supported:
+            raise ValueError(f"{base} already ends in a format suffix; pass the path without it "
+                             f"and choose formats={tuple(formats)}")
+        base.parent.mkdir(parents=True, exist_ok=True)
+        written = []
+        for fmt in formats:
+            target = base.with_name(f"{base.name}.{fmt}")
+            with atomic_file(target) as tmp:
+                fig.savefig(tmp, format=fmt, dpi=dpi)
+            written.append(target)
+        return written
+    finally:
+        plt.close(fig)  # releases a figure the caller made with pyplot; a no-op for ours

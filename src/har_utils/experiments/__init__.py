@@ -1,0 +1,1 @@
+"""Runs, grids and reports logged to MLflow."""

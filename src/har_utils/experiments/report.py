@@ -1,0 +1,126 @@
+"""Thesis-style reports of a grid: Table 6.11/6.12 as CSV + Markdown, heat maps, per-class recall.
+
+Accuracies are shown in percent like the thesis; a cross-validated cell shows mean ± std
+over its folds. Figures are written as PNG (300 dpi) and SVG and logged to the grid's
+parent run under ``report/``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import mlflow
+import numpy as np
+import pandas as pd
+
+from ..core.atomic import write_text_atomic
+from ..core.paths import project_root
+from ..evaluation import figures
+from ..models.hparams import MODELS
+
+MODEL_NAMES = {"fnn": "FNN", "lstm1s": "1S-LSTM", "lstm3s": "3S-LSTM", "tslstm": "TS-LSTM", "mstcn": "MS-TCN"}
+FEATURE_NAMES = {"2d": "2D", "3d": "2D+depth", "2d_obj": "2D+objects", "all": "all"}
+
+
+def _value(metrics: dict, key: str) -> tuple[float, float]:
+    if key in metrics:
+        return metrics[key], np.nan
+    return metrics.get(f"{key}_mean", np.nan), metrics.get(f"{key}_std", np.nan)
+
+
+# segment metrics (Edit, F1@k) are already percentages; over-segmentation is a ratio
+PERCENT_ALREADY = ("edit", "f1_", "over_segmentation", "n_pred_segments", "n_true_segments")
+
+
+def metric_scale(metric: str) -> float:
+    return 1.0 if any(k in metric for k in PERCENT_ALREADY) else 100.0
+
+
+def ablation_tables(cells: pd.DataFrame, metric: str = "test_accuracy", split: str | None = None):
+    """(mean table, std table) of models x feature sets (fractions shown in percent); NaN where a
+    cell does not exist."""
+    part = cells if split is None else cells[cells["split"] == split]
+    models = [m for m in list(MODELS) + sorted(set(part["model"]) - set(MODELS)) if m in set(part["model"])]
+    feats = list(dict.fromkeys(part["features"]))
+    mean = pd.DataFrame(np.nan, index=models, columns=feats)
+    std = mean.copy()
+    for _, row in part.iterrows():
+        m, s = _value(row.to_dict(), metric)
+        mean.loc[row["model"], row["features"]] = metric_scale(metric) * m
+        std.loc[row["model"], row["features"]] = metric_scale(metric) * s
+    return mean, std
+
+
+def format_table(mean: pd.DataFrame, std: pd.DataFrame) -> pd.DataFrame:
+    def cell(m, s):
+        if np.isnan(m):
+            return "–"
+        return f"{m:.2f}" if np.isnan(s) else f"{m:.2f} ± {s:.2f}"
+    out = pd.DataFrame([[cell(mean.iloc[i, j], std.iloc[i, j]) for j in range(mean.shape[1])]
+                        for i in range(mean.shape[0])],
+                       index=[MODEL_NAMES.get(m, m) for m in mean.index],
+                       columns=[FEATURE_NAMES.get(f, f) for f in mean.columns])
+    out.index.name = "model"
+    return out
+
+
+def _cells_frame(result) -> pd.DataFrame:
+    return result.table()
+
+
+def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> dict:
+    """Write tables and figures of a finished grid; log them to the active (parent) run."""
+    cells = _cells_frame(result)
+    name = f"{title.split()[0]}_{dataset.task}"
+    out = Path(report_dir) if report_dir else project_root() / "reports"
+    out = out / name
+    out.mkdir(parents=True, exist_ok=True)
+    ok = cells[cells["status"] != "FAILED"] if len(cells) else cells
+    paths: dict[str, str] = {}
+    sim = " (SIMULATED data)" if dataset.manifest.simulated else ""
+    write_text_atomic(out / "cells.csv", cells.to_csv(index=False))
+    paths["cells"] = str(out / "cells.csv")
+    md = [f"# {title}{sim}", "", f"Dataset fingerprint `{dataset.fingerprint}`; parent run `{result.parent_run_id}`.", ""]
+    for split in dict.fromkeys(ok["split"]) if len(ok) else []:
+        mean, std = ablation_tables(ok, "test_accuracy", split)
+        table = format_table(mean, std)
+        stem = f"ablation_accuracy_{split.replace(':', '')}"
+        write_text_atomic(out / f"{stem}.csv", pd.concat({"mean": mean, "std": std}, axis=1).to_csv())
+        md += [f"## Test frame accuracy (%), split `{split}`{sim}", "", table.to_markdown(disable_numparse=True), ""]
+        heat = mean.copy()
+        heat.index = [MODEL_NAMES.get(m, m) for m in heat.index]
+        heat.columns = [FEATURE_NAMES.get(f, f) for f in heat.columns]
+        fig = figures.accuracy_heatmap_figure(heat, f"Test accuracy (%) — {title}, {split}{sim}", ".1f")
+        figures.save_figure(fig, out / f"{stem}_heatmap", formats=("png", "svg"), dpi=300)
+        paths[f"table_{split}"] = str(out / f"{stem}.csv")
+        paths[f"heatmap_{split}"] = str(out / f"{stem}_heatmap.png")
+        for extra in ("test_macro_f1", "test_edit", "test_f1_50", "test_over_segmentation",
+                      "test_decoded_accuracy", "test_decoded_edit", "test_decoded_f1_50"):
+            if any(k.startswith(extra) for k in ok.columns):
+                em, es = ablation_tables(ok, extra, split)
+                unit = "" if extra == "test_over_segmentation" else " (%)"
+                md += [f"### {extra[5:]}{unit}, split `{split}`", "", format_table(em, es).to_markdown(disable_numparse=True), ""]
+        recall = _recall_table(ok[ok["split"] == split], dataset.classes)
+        if not recall.empty:
+            fig = figures.accuracy_heatmap_figure(recall, f"Per-class recall (%) — {title}, {split}{sim}", ".0f")
+            figures.save_figure(fig, out / f"per_class_recall_{split.replace(':', '')}", formats=("png", "svg"), dpi=300)
+            paths[f"recall_{split}"] = str(out / f"per_class_recall_{split.replace(':', '')}.png")
+    failed = cells[cells["status"] == "FAILED"] if len(cells) else cells
+    if len(failed):
+        md += ["## Failed cells", ""] + [f"- {r.model} / {r.features} / {r.split}: run `{r.run_id}`"
+                                         for r in failed.itertuples()] + [""]
+    if result.skipped:
+        md += ["## Skipped by design", ""] + [f"- {c.name}: {why}" for c, why in result.skipped] + [""]
+    write_text_atomic(out / "README.md", "\n".join(md))
+    paths["markdown"] = str(out / "README.md")
+    if mlflow.active_run() is not None:
+        mlflow.log_artifacts(str(out), artifact_path="report")
+    paths["folder"] = str(out)
+    return paths
+
+
+def _recall_table(cells: pd.DataFrame, classes: list[str]) -> pd.DataFrame:
+    rows = {}
+    for r in cells.to_dict("records"):
+        label = f"{MODEL_NAMES.get(r['model'], r['model'])} / {FEATURE_NAMES.get(r['features'], r['features'])}"
+        rows[label] = [100 * _value(r, f"test_recall.{c}")[0] for c in classes]
+    return pd.DataFrame.from_dict(rows, orient="index", columns=classes) if rows else pd.DataFrame()

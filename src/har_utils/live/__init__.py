@@ -1,0 +1,1 @@
+"""Live recognition: streaming models, the prediction stream, the live runner."""

@@ -1,0 +1,715 @@
+"""Live recognition: frames from a source -> features -> StreamingRecognizer -> JSON prediction messages.
+
+`run_live(source, model, ...)` takes frames from either kind of source:
+
+* `FeatureReplaySource` (here): a dataset recording's feature rows replayed at its fps (or faster),
+  yielding `FeatureFrame`s. It makes the whole live path runnable and testable without a camera.
+* any backends.Source of RGB-D `Frame`s (sources.open_source: cameras, PlaybackSource,
+  SyntheticRGBDSource) with a `FrameFeaturizer` (pose backend -> operator -> depth per joint ->
+  work-piece presence, the same feature columns the extraction writes).
+
+and publishes one message per frame (publish.PredictionPublisher; schema in docs/stream_schema.md).
+
+Documented choices (robustness):
+
+* The source is read in its own thread into a one-frame queue. A realtime source (a camera, a
+  replay with realtime=True) never waits for the recogniser: when a newer frame arrives before the
+  last one was taken, the older one is dropped (`frames_dropped`), like a camera's one-frame
+  buffer, so latency never accumulates. A non-realtime source (a file read as fast as possible)
+  blocks instead, so every frame is processed.
+* Dropped frames (gaps in the frame numbers, by the source or by the queue) are predicted through:
+  windows then span the missing frames, as they would offline on a recording with drops. Each
+  message says how many frame numbers were skipped before it. A frame whose number is not after
+  the last processed one arrived late or out of order and is discarded (`late_frames`).
+* Stalled source: when no frame has arrived for more than `stall_periods` frame periods, a gap
+  message (`gap: true`, no action, no probabilities) is published at the frame rate until frames
+  resume, so a subscriber can tell "no news" from "a dead recogniser". When they resume, the
+  recogniser restarts its windows (start padding again: a window must not join frames from before
+  and after a stall) while the online task decoder keeps its progress (the task went on).
+* The pose backend finding nobody gives NaN pose features: the model still predicts (it saw such
+  frames in training) and the message has `no_person` and `low_confidence` set.
+* Latency: `latency_ms` in each message runs from the moment the frame left the source to the
+  message being built; `stages_ms` splits it into queue (waiting to be taken), the featurizer's
+  stages (pose, operator, depth, objects; `features` for a replay: column selection), model and
+  decode. Serialising + sending is measured per message and reported in the summary (`publish`).
+* Threads: torch is set to `threads` (default 1) for the run because these nets are tiny: extra
+  threads add scheduling jitter, not speed, and leave a core for the pose backend.
+
+`live_main(argv)` is the `har live` command line (argparse).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Sequence
+
+import numpy as np
+
+from ..capture.sources import (
+    Pacer,  # the one pacing rule of every replayed source (sources.PlaybackSource's)
+    open_source,
+)
+from ..core.atomic import write_text_atomic
+from ..core.dataset import Dataset, read_dataset
+from ..core.features import (
+    OBJECTS,
+    depth_columns,
+    group_of,
+    object_columns,
+    pose2d_columns,
+    pose2d_conf_columns,
+)
+from ..core.interfaces import Frame, ObjectBackend
+from ..core.tasks import load_task
+from ..models.nets import FramewisePredictor
+from ..perception.depth import depth_at_joints
+from ..perception.extract import (
+    open_pose_backend,
+    people_in_frame,  # (P, 18, 3), missing joints NaN, exactly as the extraction reads poses
+)
+from ..perception.objects import (
+    ColourMarkerDetector,
+    YoloDnnDetector,
+    apply_threshold,
+    detections_for,
+    max_scores,
+)
+from ..perception.operator import OperatorRule, choose_operator
+from .publish import (
+    DEFAULT_ENDPOINT,
+    PredictionPublisher,
+    gap_message,
+    prediction_message,
+    to_json,
+)
+from .streaming import (
+    LSTM_MODES,
+    LoadedModel,
+    StreamingRecognizer,
+    decoder_for_task,
+    load_model,
+)
+
+DEFAULT_STALL_PERIODS = 3.0
+_END = object()
+
+
+# ----------------------------------------------------------------------------- feature replay
+
+@dataclass
+class FeatureFrame:
+    """One frame's raw features as a FeatureReplaySource delivers them."""
+    index: int                 # the recording's frame number
+    time: float                # seconds since the replay's first frame
+    features: np.ndarray       # (F,) float32 in the source's `columns` order, NaN = missing
+
+
+class FeatureReplaySource:
+    """A dataset recording's feature rows, replayed like a camera: at its fps x `speed` when
+    `realtime`, else as fast as they are read.
+
+    In realtime, each row waits for its timestamp and, as a camera with a one-frame buffer does, a
+    row whose deadline (timestamp + one period) passed before it was asked for is dropped and
+    counted in `dropped` (the pacing of sources.PlaybackSource). `labels` are the true labels of the
+    replayed frames (for plots); `fps`, `task`, `recording_id` come from the dataset.
+    """
+
+    def __init__(self, dataset: str | Path | Dataset, recording: str | None = None, *, realtime: bool = True,
+                 speed: float = 1.0, start: int = 0, stop: int | None = None):
+        ds = dataset if isinstance(dataset, Dataset) else read_dataset(dataset, require_labels=False)
+        where = ds.path or "dataset"
+        rid = recording if recording is not None else ds.recording_ids[0]
+        if rid not in ds.recordings:
+            raise ValueError(f"{where}: no recording {rid!r}; it has {ds.recording_ids}")
+        if not speed > 0:
+            raise ValueError(f"speed must be > 0, got {speed!r}")
+        rec = ds.recordings[rid]
+        self.columns = list(ds.manifest.feature_columns)
+        rows = slice(int(start), None if stop is None else int(stop))
+        self._X = rec.matrix(self.columns)[rows]
+        if len(self._X) == 0:
+            raise ValueError(f"{where}: recording {rid!r} has no frames in [{start}, {stop})")
+        self.frames = rec.frames[rows].astype(np.int64)
+        self.times = rec.table["time"].to_numpy(dtype=float)[rows]
+        self.labels = rec.table["label"].to_numpy(dtype=object)[rows]
+        self.fps = float(ds.manifest.fps)
+        self.nominal_fps = self.fps
+        self.task, self.classes, self.recording_id = ds.task, list(ds.classes), rid
+        self.realtime, self.speed = bool(realtime), float(speed)
+        self.spec = f"replay:{where}#{rid}"
+        self._pacer = None
+        self._closed = threading.Event()
+
+    def __len__(self) -> int:
+        return len(self._X)
+
+    @property
+    def dropped(self) -> int:
+        return self._pacer.dropped if self._pacer is not None else 0
+
+    def __iter__(self) -> Iterator[FeatureFrame]:
+        self._closed.clear()
+        self._pacer = Pacer(1.0 / self.fps, self.speed) if self.realtime else None
+        t0 = float(self.times[0])
+        for i in range(len(self._X)):
+            if self._closed.is_set():
+                return
+            t = float(self.times[i]) - t0
+            if self._pacer is None or self._pacer.admit(t):
+                yield FeatureFrame(index=int(self.frames[i]), time=t, features=self._X[i].copy())
+
+    def close(self) -> None:
+        self._closed.set()
+
+    def labels_at(self, frames: Sequence[int]) -> np.ndarray | None:
+        """True labels of the given frame numbers (object array), None when the recording is unlabelled."""
+        if any(label is None for label in self.labels):
+            return None
+        frames = np.asarray(frames, dtype=np.int64)
+        pos = np.searchsorted(self.frames, frames)
+        if ((pos >= len(self.frames)) | (self.frames[np.minimum(pos, len(self.frames) - 1)] != frames)).any():
+            raise ValueError(f"frames {list(frames)[:5]} ... are not all frames of recording {self.recording_id!r}")
+        return self.labels[pos]
+
+
+def prediction_arrays(messages: Sequence[dict], classes: Sequence[str]) -> dict[str, np.ndarray]:
+    """The prediction messages of a run (gap messages left out) as arrays: frame, stream_time,
+    proba (n, C) in `classes` order, latency_ms — for plots and checks."""
+    preds = [m for m in messages if not m["gap"]]
+    return {"frame": np.array([m["frame"] for m in preds], dtype=np.int64),
+            "stream_time": np.array([m["stream_time"] for m in preds], dtype=float),
+            "proba": np.array([[m["probabilities"][c] for c in classes] for m in preds],
+                              dtype=float).reshape(-1, len(classes)),
+            "latency_ms": np.array([m["latency_ms"] for m in preds], dtype=float)}
+
+
+# ----------------------------------------------------------------------------- image frames -> features
+
+class FrameFeaturizer:
+    """RGB-D `Frame` -> raw feature vector in `columns` order, as the extraction computes them.
+
+    pose: a PoseBackend (every person as COCO-18 joints) or extract.FramePoses (poses computed
+    beforehand, by frame index, e.g. OpenPose JSON); the operator is chosen by
+    openpose.choose_operator over the last `history` frames (default max_missing + 2: enough for
+    its gate and re-acquisition rules; an online approximation of the whole-recording choice the
+    extraction makes). depth: depth.depth_at_joints on frame.depth (NaN without depth). objects:
+    an ObjectBackend, presence per piece thresholded at `threshold` (objects.apply_threshold).
+    image_size: the (width, height) the model's pose coordinates refer to (the training dataset's
+    manifest `image_size`); joints are scaled to it when the camera's colour size differs.
+    Per-stage milliseconds of the last call are in `last_stages_ms`.
+    """
+
+    def __init__(self, pose: Any, objects: ObjectBackend | None = None, pieces: Sequence[str] = (),
+                 threshold: float = 0.0, image_size: tuple[int, int] | None = None, history: int | None = None,
+                 rule: OperatorRule | None = None):
+        self.pose, self.objects, self.pieces = pose, objects, list(pieces)
+        if objects is None and self.pieces:
+            raise ValueError(f"work pieces {self.pieces} given but no object backend to detect them")
+        self.threshold = float(threshold)
+        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        self.rule = rule or OperatorRule()
+        self.history = int(history) if history is not None else self.rule.max_missing + 2
+        self._people: deque[np.ndarray] = deque(maxlen=self.history)
+        self.columns = (pose2d_columns() + pose2d_conf_columns() + depth_columns()
+                        + (object_columns(self.pieces) if self.pieces else []))
+        self.last_stages_ms: dict[str, float] = {}
+
+    def __call__(self, frame: Frame) -> np.ndarray:
+        stages = {}
+        t = time.perf_counter()
+        people = people_in_frame(self.pose, frame, f"frame {frame.index}")      # (P, 18, 3), NaN where missing
+        stages["pose"] = _ms_since(t)
+        t = time.perf_counter()
+        self._people.append(people)
+        counts = np.array([len(p) for p in self._people])
+        offsets = np.concatenate([[0], np.cumsum(counts)])
+        choice = choose_operator(np.concatenate(list(self._people)) if offsets[-1] else np.zeros((0, 18, 3)),
+                                 offsets, self.rule).person[-1]
+        op = people[choice - offsets[-2]] if choice >= 0 else np.full((18, 3), np.nan)
+        stages["operator"] = _ms_since(t)
+        t = time.perf_counter()
+        h, w = frame.color.shape[:2]
+        if frame.depth is not None and choice >= 0:
+            depth = depth_at_joints(frame.depth, op[:, :2], (w, h))
+        else:
+            depth = np.full(18, np.nan, dtype=np.float32)
+        stages["depth"] = _ms_since(t)
+        xy = op[:, :2].copy()
+        if self.image_size is not None and self.image_size != (w, h):
+            xy *= np.array([self.image_size[0] / w, self.image_size[1] / h])
+        conf = np.where(np.isnan(xy[:, 0]), 0.0, np.nan_to_num(op[:, 2]))
+        parts = [xy.reshape(-1), conf, depth]
+        if self.pieces:
+            t = time.perf_counter()
+            dets = detections_for(self.objects, frame.index, frame.color)
+            parts.append(apply_threshold(max_scores(dets, self.pieces), self.threshold))
+            stages["objects"] = _ms_since(t)
+        self.last_stages_ms = stages
+        return np.concatenate(parts).astype(np.float32)
+
+
+def _ms_since(t0: float) -> float:
+    return 1000.0 * (time.perf_counter() - t0)
+
+
+# ----------------------------------------------------------------------------- the runner
+
+def _stats(values: Sequence[float]) -> dict[str, float]:
+    if len(values) == 0:
+        return {"n": 0}
+    v = np.asarray(values, dtype=float)
+    return {"n": int(len(v)), "p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)),
+            "max": float(v.max()), "mean": float(v.mean())}
+
+
+@dataclass
+class LiveSummary:
+    """What a live run did; `to_dict()` is JSON-ready, `table()` prints it."""
+    model_id: str
+    endpoint: str | None
+    frames: int = 0                 # frames predicted (one message each)
+    messages: int = 0               # messages built: predictions + gaps
+    gap_messages: int = 0
+    stalls: int = 0                 # times the source went silent for more than stall_periods
+    frames_skipped: int = 0         # frame numbers missing between processed frames (source or queue drops)
+    frames_dropped: int = 0         # of those, dropped by the runner's one-frame queue (a newer frame waited)
+    source_dropped: int = 0         # dropped by the source's own pacing (a deadline passed)
+    late_frames: int = 0            # frames not newer than the last processed one, discarded
+    low_confidence: int = 0
+    no_person: int = 0
+    sent: int = 0                   # messages handed to ZeroMQ
+    subscribers: int = 0            # subscriptions known at the end
+    seconds: float = 0.0
+    interrupted: bool = False
+    latency_ms: dict = field(default_factory=dict)
+    stages_ms: dict = field(default_factory=dict)
+    publish_ms: dict = field(default_factory=dict)
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else 0.0
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "fps": self.fps}
+
+    def table(self) -> str:
+        lines = [f"model {self.model_id}  ->  {self.endpoint or 'not published'}",
+                 f"{self.frames} frames in {self.seconds:.1f} s ({self.fps:.1f} fps), {self.messages} messages "
+                 f"({self.gap_messages} gap, {self.stalls} stalls), {self.sent} sent, {self.subscribers} subscribers",
+                 f"frames skipped {self.frames_skipped} (runner queue {self.frames_dropped}, source "
+                 f"{self.source_dropped}), late {self.late_frames}, low confidence {self.low_confidence}, "
+                 f"no person {self.no_person}"]
+        rows = [("latency", self.latency_ms), *self.stages_ms.items(), ("publish", self.publish_ms)]
+        lines.append(f"{'stage':<10} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}")
+        for name, s in rows:
+            if s.get("n"):
+                lines.append(f"{name:<10} {s['p50']:8.3f} {s['p99']:8.3f} {s['max']:8.3f}")
+        return "\n".join(lines)
+
+
+class LiveSourceError(RuntimeError):
+    """The source raised; `summary` holds what the run did until then."""
+
+    def __init__(self, message: str, summary: LiveSummary):
+        super().__init__(message)
+        self.summary = summary
+
+
+def _recognizer(model: Any, *, lstm_mode: str, decode_lag: int | None, low_confidence: float,
+                task: str | None) -> tuple[StreamingRecognizer, str]:
+    """A StreamingRecognizer and a model id from a URI, a LoadedModel, a predictor or a recogniser."""
+    if isinstance(model, StreamingRecognizer):
+        if decode_lag is not None:
+            raise ValueError("a ready StreamingRecognizer brings its own decoder: pass decoder= to it, not decode_lag")
+        return model, type(model.predictor).__name__
+    if isinstance(model, (str, Path)):
+        model = load_model(str(model))
+    if isinstance(model, LoadedModel):
+        task = task or model.task
+        predictor, classes, columns, model_id = model.predictor, model.classes, model.columns, model.model_id
+    elif isinstance(model, FramewisePredictor):
+        predictor, classes, columns = model, model.class_names, model.feature_names
+        model_id = type(model).__name__
+    else:
+        raise TypeError(f"model must be an MLflow model URI, a LoadedModel, a FramewisePredictor or a "
+                        f"StreamingRecognizer, got {type(model).__name__}")
+    decoder = None
+    if decode_lag is not None:
+        if not task or not classes:
+            raise ValueError("online task decoding needs the task and the model's class names")
+        decoder = decoder_for_task(task, classes, decode_lag)
+    rec = StreamingRecognizer(predictor, lstm_mode=lstm_mode, class_names=classes, feature_names=columns,
+                              decoder=decoder, low_confidence=low_confidence)
+    return rec, model_id
+
+
+def _column_index(source_columns: Sequence[str], model_columns: Sequence[str], what: str) -> np.ndarray:
+    index = {c: i for i, c in enumerate(source_columns)}
+    missing = [c for c in model_columns if c not in index]
+    if missing:
+        raise ValueError(f"the model needs feature columns {missing[:6]}{' ...' if len(missing) > 6 else ''} "
+                         f"that {what} does not provide (it has {len(source_columns)} columns: "
+                         f"{list(source_columns)[:4]} ...)")
+    return np.array([index[c] for c in model_columns], dtype=np.int64)
+
+
+class _Reader(threading.Thread):
+    """Iterates the source into a queue: keep-latest for realtime sources, blocking otherwise."""
+
+    def __init__(self, source: Any, keep_latest: bool):
+        super().__init__(name="har-live-source", daemon=True)
+        self.source, self.keep_latest = source, keep_latest
+        self.q: queue.Queue = queue.Queue(maxsize=1 if keep_latest else 8)
+        self.stop = threading.Event()
+        self.dropped = 0
+
+    def _put(self, item: Any, droppable: bool) -> None:
+        while not self.stop.is_set():
+            if droppable and self.keep_latest:
+                try:
+                    self.q.put_nowait(item)
+                    return
+                except queue.Full:
+                    try:
+                        self.q.get_nowait()            # the waiting frame is stale now: drop it
+                        self.dropped += 1
+                    except queue.Empty:
+                        pass
+                    continue
+            try:
+                self.q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def run(self) -> None:
+        try:
+            for frame in self.source:
+                if self.stop.is_set():
+                    break
+                self._put((frame, time.monotonic()), droppable=True)
+        except BaseException as e:  # handed to the main loop, which raises it with the frame named
+            self._put(("error", e), droppable=False)
+            return
+        self._put(_END, droppable=False)
+
+
+def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray] | None = None,
+             publish: bool | PredictionPublisher = True, endpoint: str = DEFAULT_ENDPOINT, fps: float | None = None,
+             lstm_mode: str = "staggered", decode_lag: int | None = None, task: str | None = None,
+             low_confidence: float = 0.5, stall_periods: float = DEFAULT_STALL_PERIODS,
+             realtime: bool | None = None, max_frames: int | None = None, max_seconds: float | None = None,
+             wait_for_subscribers: int = 0, subscriber_timeout: float = 5.0,
+             on_message: Callable[[dict], None] | None = None, threads: int | None = 1,
+             model_id: str | None = None) -> LiveSummary:
+    """Recognise frames from `source` live and publish one message per frame (module docstring).
+
+    source: a FeatureReplaySource (or any iterable of FeatureFrame with `columns`), or a
+      backends.Source of Frames together with `features`, a FrameFeaturizer (or any callable
+      Frame -> (F,) with `columns`).
+    model: an MLflow URI (runs:/<id>/model, models:/<name>/<version>), a streaming.LoadedModel, a
+      FramewisePredictor (with feature/class names) or a ready StreamingRecognizer (used as is: its
+      own lstm_mode, decoder and threshold).
+    publish: True binds a PredictionPublisher on `endpoint` (closed at the end), a publisher object
+      is used as is, False publishes nothing (messages still go to `on_message`).
+    fps: the expected frame rate (default: the source's `fps`/`nominal_fps`, else the model's run).
+    realtime: keep-latest queueing (default: the source's own `realtime` flag, True for cameras).
+    wait_for_subscribers: wait (up to subscriber_timeout s) for that many subscribers before the
+      first frame: the slow-joiner handshake of publish.PredictionPublisher.
+    on_message: called with every message dict after it was sent (plots, logs, tests).
+    model_id: the messages' `model_id` (default: the URI / run it was loaded from).
+    Returns a LiveSummary; Ctrl-C ends the run cleanly with `interrupted` set. A source that raises
+    ends it with LiveSourceError (carrying the summary).
+    """
+    if lstm_mode not in LSTM_MODES:
+        raise ValueError(f"unknown lstm_mode {lstm_mode!r}; choose one of {list(LSTM_MODES)}")
+    if not stall_periods > 0:
+        raise ValueError(f"stall_periods must be > 0, got {stall_periods!r}")
+    import torch
+    threads_before = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(int(threads))           # process-wide in torch: restored at the end
+    loaded_fps = model.fps if isinstance(model, LoadedModel) else None
+    recognizer, default_id = _recognizer(model, lstm_mode=lstm_mode, decode_lag=decode_lag,
+                                         low_confidence=low_confidence, task=task)
+    model_id = model_id or default_id
+    if recognizer.feature_names is None or recognizer.class_names is None:
+        raise ValueError("the model does not name its feature columns and classes; load it with "
+                         "streaming.load_model (which reads the run's model_info.json)")
+    featurizer = features
+    source_columns = getattr(featurizer if featurizer is not None else source, "columns", None)
+    if source_columns is None:
+        raise ValueError("cannot tell which feature columns the source delivers: give a FeatureReplaySource or "
+                         "a featurizer with a `columns` list (FrameFeaturizer)")
+    col_index = _column_index(source_columns, recognizer.feature_names,
+                              "the featurizer" if featurizer is not None else "the source")
+    fps = float(fps or getattr(source, "fps", None) or getattr(source, "nominal_fps", None) or loaded_fps or 13.0)
+    period = 1.0 / fps
+    keep_latest = bool(getattr(source, "realtime", True) if realtime is None else realtime)
+
+    publisher = PredictionPublisher(endpoint) if publish is True else (publish or None)
+    own_publisher = publish is True
+    summary = LiveSummary(model_id=model_id, endpoint=publisher.endpoint if publisher else None)
+    if publisher is not None and wait_for_subscribers:
+        publisher.wait_for_subscribers(int(wait_for_subscribers), subscriber_timeout)
+
+    latencies: list[float] = []
+    stage_values: dict[str, list[float]] = {}
+    publish_values: list[float] = []
+    decoded_frames: deque[int] = deque(maxlen=(recognizer.decoder.lag + 1) if recognizer.decoder else 1)
+    seq = 0
+
+    def emit(message: dict) -> None:
+        nonlocal seq
+        seq += 1
+        summary.messages += 1
+        if publisher is not None:
+            t = time.perf_counter()
+            publisher.send_bytes(to_json(message))
+            publish_values.append(_ms_since(t))
+        if on_message is not None:
+            on_message(message)
+
+    reader = _Reader(source, keep_latest)
+    start = time.monotonic()
+    last_arrival: float | None = None
+    last_index: int | None = None
+    last_time = 0.0
+    next_gap: float | None = None      # when the next gap message is due while stalled
+    stalled = False
+    error: BaseException | None = None
+    reader.start()
+    try:
+        while True:
+            now = time.monotonic()
+            if max_seconds is not None and now - start >= max_seconds:
+                break
+            silent_since = last_arrival if last_arrival is not None else start
+            first_gap = silent_since + stall_periods * period
+            due = next_gap if next_gap is not None else first_gap
+            try:
+                item = reader.q.get(timeout=max(0.0, min(period, due - now)) + 1e-4)
+            except queue.Empty:
+                now = time.monotonic()
+                if now >= first_gap and (next_gap is None or now >= next_gap):
+                    if not stalled:
+                        stalled = True
+                        summary.stalls += 1
+                    gap = now - silent_since
+                    emit(gap_message(seq=seq, last_frame=last_index, stream_time=last_time + gap,
+                                     gap_seconds=gap, model_id=model_id))
+                    summary.gap_messages += 1
+                    next_gap = (next_gap if next_gap is not None else first_gap) + period
+                    if next_gap < now:                 # fell behind (a long pause): restart the grid from now
+                        next_gap = now + period
+                continue
+            if item is _END:
+                break
+            frame, arrival = item
+            if isinstance(frame, str) and frame == "error":
+                error = arrival
+                break
+            taken = time.monotonic()
+            index = int(frame.index)
+            if last_index is not None and index <= last_index:
+                summary.late_frames += 1
+                continue
+            if stalled:                                # frames are back: new windows, same task progress
+                recognizer.reset(decoder=False)
+                stalled = False
+            next_gap = None
+            stages = {"queue": 1000.0 * (taken - arrival)}
+            t = time.perf_counter()
+            if featurizer is not None:
+                raw = np.asarray(featurizer(frame), dtype=np.float32)
+                stages.update(getattr(featurizer, "last_stages_ms", {}) or {"features": _ms_since(t)})
+            else:
+                raw = np.asarray(frame.features, dtype=np.float32)
+            x = raw[col_index]
+            if featurizer is None:
+                stages["features"] = _ms_since(t)
+            step = recognizer.step(x)
+            stages["model"] = step.model_ms
+            decoded_frame = None
+            if recognizer.decoder is not None:
+                decoded_frames.append(index)
+                stages["decode"] = step.decode_ms
+                if step.decoded_action is not None:
+                    decoded_frame = decoded_frames[0]
+            skipped = 0 if last_index is None else index - last_index - 1
+            latency = 1000.0 * (time.monotonic() - arrival)
+            message = prediction_message(seq=seq, frame=index, stream_time=float(frame.time), step=step,
+                                         classes=recognizer.class_names, model_id=model_id, latency_ms=latency,
+                                         stages_ms=stages, frames_skipped=skipped, decoded_frame=decoded_frame)
+            summary.frames += 1
+            summary.frames_skipped += skipped
+            summary.low_confidence += int(step.low_confidence)
+            summary.no_person += int(step.no_person)
+            latencies.append(latency)
+            for k, v in stages.items():
+                stage_values.setdefault(k, []).append(v)
+            last_index, last_time, last_arrival = index, float(frame.time), arrival
+            emit(message)
+            if max_frames is not None and summary.frames >= max_frames:
+                break
+    except KeyboardInterrupt:
+        summary.interrupted = True
+    finally:
+        reader.stop.set()
+        try:
+            source.close()
+        except Exception:  # closing is best effort; the run's outcome is what matters
+            pass
+        reader.join(timeout=2.0)
+        summary.seconds = time.monotonic() - start
+        summary.frames_dropped = reader.dropped
+        summary.source_dropped = int(getattr(source, "dropped", 0) or 0)
+        summary.latency_ms = _stats(latencies)
+        summary.stages_ms = {k: _stats(v) for k, v in stage_values.items()}
+        summary.publish_ms = _stats(publish_values)
+        if publisher is not None:
+            summary.sent = publisher.sent
+            summary.subscribers = publisher.subscribers
+            if own_publisher:
+                publisher.close()
+        torch.set_num_threads(threads_before)
+    if error is not None:
+        where = f"after frame {last_index}" if last_index is not None else "before its first frame"
+        raise LiveSourceError(f"source {getattr(source, 'spec', None) or type(source).__name__} failed {where}: "
+                              f"{type(error).__name__}: {error}", summary) from error
+    return summary
+
+
+# ----------------------------------------------------------------------------- command line
+
+POSE_HELP = "mediapipe | openpose_dnn:MODEL_FOLDER | openpose_json:FOLDER (see extract.open_pose_backend)"
+OBJECTS_HELP = "markers[:CONFIG.yaml] (colour markers; default config: the synthetic scene's) | yolo:MODEL,NAMES | none"
+
+
+def object_backend(spec: str, pieces: Sequence[str]) -> ObjectBackend | None:
+    """An object backend for the model's work pieces from a command-line spec (OBJECTS_HELP)."""
+    name, _, rest = spec.partition(":")
+    if name == "none":
+        if pieces:
+            raise ValueError(f"the model uses work-piece features {list(pieces)}: give --objects ({OBJECTS_HELP})")
+        return None
+    if name == "markers":
+        return ColourMarkerDetector(rest or "synthetic", pieces=list(pieces))
+    if name == "yolo":
+        files = [f for f in rest.split(",") if f]
+        if len(files) != 2:
+            raise ValueError(f"--objects {spec!r}: give yolo:MODEL,NAMES (Darknet .weights next to its .cfg, or .onnx)")
+        return YoloDnnDetector(files[0], files[1])
+    raise ValueError(f"unknown object backend {spec!r}; expected {OBJECTS_HELP}")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="har live", description="Live action recognition: frames -> model -> "
+                                "JSON prediction messages on a ZeroMQ PUB socket (docs/stream_schema.md).")
+    p.add_argument("--model", required=True, help="MLflow model URI: runs:/<run id>/model or models:/<name>/<version>")
+    p.add_argument("--source", required=True,
+                   help="replay:<dataset folder> (feature rows of a recording at its fps) or a camera/recording "
+                        "spec of har_utils.capture.sources (synthetic:ech, playback:PATH, realsense, kinect, webcam:0)")
+    p.add_argument("--recording", help="recording id for replay: (default: the dataset's first)")
+    p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (replay:)")
+    p.add_argument("--as-fast-as-possible", action="store_true", help="replay without pacing (every frame processed)")
+    p.add_argument("--pose", default="mediapipe", help=f"pose backend for image sources: {POSE_HELP}")
+    p.add_argument("--objects", default="none", help=f"work-piece detector for image sources: {OBJECTS_HELP}")
+    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
+                   help=f"ZeroMQ endpoint to bind (default {DEFAULT_ENDPOINT}: this machine only)")
+    p.add_argument("--no-publish", action="store_true", help="do not open a socket; print/summary only")
+    p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
+                   help="wait for N subscribers before the first frame (slow-joiner handshake)")
+    p.add_argument("--subscriber-timeout", type=float, default=10.0)
+    p.add_argument("--lstm-mode", choices=LSTM_MODES, default="staggered",
+                   help="staggered/window: exact; carried: cheaper, approximate (see har_utils.live.streaming)")
+    p.add_argument("--decode-lag", type=int, help="online task-order decoding with this many frames of delay")
+    p.add_argument("--stall-periods", type=float, default=DEFAULT_STALL_PERIODS,
+                   help="frame periods without a frame before gap messages start")
+    p.add_argument("--max-frames", type=int)
+    p.add_argument("--max-seconds", type=float)
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--print", dest="echo", action="store_true", help="print one line per message")
+    p.add_argument("--summary", help="write the run summary as JSON to this file")
+    return p
+
+
+def _echo(message: dict) -> None:
+    if message["gap"]:
+        print(f"#{message['seq']:<6} GAP {message['gap_seconds']:.2f} s since frame {message['frame']}", flush=True)
+        return
+    flags = " low" if message["low_confidence"] else ""
+    flags += " no-person" if message["no_person"] else ""
+    decoded = f"  decoded[{message['decoded']['frame']}]={message['decoded']['action']}" if message["decoded"] else ""
+    print(f"#{message['seq']:<6} frame {message['frame']:<6} {message['action']:<22} {message['confidence']:.2f}"
+          f"{flags}  {message['latency_ms']:.1f} ms{decoded}", flush=True)
+
+
+def _open(args: argparse.Namespace, loaded: LoadedModel) -> tuple[Any, Any]:
+    """(source, featurizer or None) from the command line."""
+    if args.source.startswith("replay:"):
+        path = args.source[len("replay:"):]
+        return FeatureReplaySource(path, args.recording, realtime=not args.as_fast_as_possible, speed=args.speed), None
+    pieces = [c.split(".", 1)[1] for c in loaded.columns if group_of(c) == OBJECTS]
+    objects = object_backend(args.objects, pieces)
+    threshold = 0.0
+    if pieces and loaded.task:
+        threshold = float(load_task(loaded.task)["object_threshold"])
+    image_size = loaded.info.get("image_size")
+    if image_size is None and loaded.task:
+        image_size = load_task(loaded.task)["image_size"]
+        print(f"har live: the run does not say which image size its pose coordinates refer to; assuming the "
+              f"task's {image_size[0]}x{image_size[1]}", file=sys.stderr)
+    featurizer = FrameFeaturizer(open_pose_backend(args.pose), objects, pieces, threshold, image_size=image_size)
+    return open_source(args.source), featurizer
+
+
+def _paced(spec: str) -> bool:
+    """Whether a source spec delivers at its own pace (a camera, or a file/scene asked for realtime=1):
+    then the runner keeps only the newest frame; a file read as fast as possible has every frame processed."""
+    scheme = spec.split(":", 1)[0].lower()
+    if scheme in ("webcam", "realsense", "kinect", "rtsp", "rtsps", "http", "https", "rtmp"):
+        return True
+    query = spec.partition("?")[2].lower()
+    return any(opt in query.split("&") for opt in ("realtime=1", "realtime=true", "realtime=yes"))
+
+
+def live_main(argv: Sequence[str] | None = None) -> int:
+    """`har live ...`: returns the process exit code (0 ok, 1 source failure, 2 bad arguments)."""
+    args = _parser().parse_args(argv)
+    try:
+        loaded = load_model(args.model)
+        source, featurizer = _open(args, loaded)
+    except (ValueError, OSError, ImportError) as e:   # bad spec, missing file, missing SDK/package
+        print(f"har live: {e}", file=sys.stderr)
+        return 2
+    try:
+        realtime = (not args.as_fast_as_possible) if featurizer is None else _paced(args.source)
+        summary = run_live(source, loaded, features=featurizer, publish=not args.no_publish, endpoint=args.endpoint,
+                           realtime=realtime,
+                           lstm_mode=args.lstm_mode, decode_lag=args.decode_lag, stall_periods=args.stall_periods,
+                           max_frames=args.max_frames, max_seconds=args.max_seconds,
+                           wait_for_subscribers=args.wait_subscribers, subscriber_timeout=args.subscriber_timeout,
+                           on_message=_echo if args.echo else None, threads=args.threads)
+        code = 0
+    except LiveSourceError as e:
+        print(f"har live: {e}", file=sys.stderr)
+        summary, code = e.summary, 1
+    except (ValueError, OSError) as e:
+        print(f"har live: {e}", file=sys.stderr)
+        return 2
+    print(summary.table())
+    if args.summary:
+        write_text_atomic(args.summary, json.dumps(summary.to_dict(), indent=2))
+    return code
+
+
+__all__ = ["FeatureFrame", "FeatureReplaySource", "FrameFeaturizer", "LiveSourceError", "LiveSummary", "live_main",
+           "object_backend", "prediction_arrays", "run_live"]

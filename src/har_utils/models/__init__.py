@@ -1,0 +1,1 @@
+"""The nets, their registry, hyper-parameters and training."""

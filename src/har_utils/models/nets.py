@@ -1,0 +1,283 @@
+"""The thesis's four classifiers (§5.4, Tables 6.2-6.10) as PyTorch modules.
+
+* `FNN`     Dense(F, relu) -> Dense(F//2, relu) -> Dense(C); one frame in.
+* `LSTM1S`  LSTM(F units, tanh) -> last hidden state -> Dropout(p) -> Dense(C); a window in.
+* `LSTM3S`  one LSTM1S stream per feature group (hidden = the group's width), each
+            stream's logits turned into class probabilities (the Keras streams end in
+            Dense(C, softmax)), the stream probabilities ADDED, then Dense(C).
+* TS-LSTM   an ensemble of LSTM1S over all features with different windows, each
+            trained on its own; `ts_lstm_members` builds them, `FramewisePredictor`
+            averages their per-frame probabilities.
+
+Every net returns LOGITS; the loss (cross-entropy) and `FramewisePredictor` apply the
+softmax. Weights are initialised as Keras initialises them (Glorot-uniform kernels,
+orthogonal recurrent kernels, zero biases except an LSTM forget-gate bias of 1),
+because the thesis's learning rates and epoch counts were tuned with that start.
+
+`FramewisePredictor` is the self-contained per-frame model that gets logged: it holds
+the feature standardisation fitted on the training frames (mean/std as buffers) and
+the net(s) with their window sizes. It takes ONE recording's raw features (T, F) and
+returns (T, C) probabilities, one row per frame, with end-aligned windows whose first
+w-1 frames repeat frame 0 (as `har_utils.core.windows`). Missing values: after
+standardisation NaN becomes 0, i.e. the training mean of that feature, so a missed
+joint or an invalid depth pixel reads as "average", not as a position at the origin.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+
+def _keras_dense_init(layer: nn.Linear) -> None:
+    nn.init.xavier_uniform_(layer.weight)
+    nn.init.zeros_(layer.bias)
+
+
+def _keras_lstm_init(lstm: nn.LSTM) -> None:
+    H = lstm.hidden_size
+    nn.init.xavier_uniform_(lstm.weight_ih_l0)        # Keras kernel (F, 4H): same fans
+    nn.init.orthogonal_(lstm.weight_hh_l0)            # Keras recurrent kernel (H, 4H)
+    nn.init.zeros_(lstm.bias_ih_l0)
+    nn.init.zeros_(lstm.bias_hh_l0)
+    with torch.no_grad():                             # unit_forget_bias; gate order i, f, g, o
+        lstm.bias_ih_l0[H:2 * H] = 1.0
+
+
+def _check_size(name: str, value: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+class FNN(nn.Module):
+    """Feed-forward net on single frames: (B, F) -> (B, C) logits."""
+
+    def __init__(self, n_features: int, n_classes: int):
+        super().__init__()
+        F, C = _check_size("n_features", n_features), _check_size("n_classes", n_classes)
+        hidden = max(1, F // 2)                       # F = 1 would otherwise give an empty layer
+        self.net = nn.Sequential(nn.Linear(F, F), nn.ReLU(), nn.Linear(F, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, C))
+        for layer in self.net:
+            if isinstance(layer, nn.Linear):
+                _keras_dense_init(layer)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class LSTM1S(nn.Module):
+    """Single-stream LSTM on windows: (B, w, F) -> (B, C) logits."""
+
+    def __init__(self, n_features: int, n_classes: int, dropout: float = 0.0):
+        super().__init__()
+        F, C = _check_size("n_features", n_features), _check_size("n_classes", n_classes)
+        if not 0.0 <= float(dropout) < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
+        self.lstm = nn.LSTM(input_size=F, hidden_size=F, batch_first=True)
+        self.dropout = nn.Dropout(float(dropout))
+        self.head = nn.Linear(F, C)
+        _keras_lstm_init(self.lstm)
+        _keras_dense_init(self.head)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        _, (h, _) = self.lstm(x)                      # h: (1, B, F), the last step's hidden state
+        return self.head(self.dropout(h[-1]))
+
+
+def check_groups(groups: dict[str, slice], n_features: int | None = None) -> int:
+    """Validate feature-group slices (contiguous, in order, covering 0..F) and return F."""
+    if not groups:
+        raise ValueError("no feature groups given")
+    pos = 0
+    for name, s in groups.items():
+        if not isinstance(s, slice) or s.step not in (None, 1) or s.start is None or s.stop is None:
+            raise ValueError(f"feature group {name!r}: expected slice(start, stop), got {s!r}")
+        if s.start != pos or s.stop <= s.start:
+            raise ValueError(f"feature group {name!r} is {s}; groups must be non-empty, in order and "
+                             f"contiguous from column 0 (groups: { {g: (v.start, v.stop) for g, v in groups.items()} })")
+        pos = s.stop
+    if n_features is not None and pos != n_features:
+        raise ValueError(f"feature groups {list(groups)} cover {pos} columns, the data has {n_features}")
+    return pos
+
+
+class LSTM3S(nn.Module):
+    """One LSTM1S stream per feature group; stream probabilities added, then Dense(C).
+
+    (B, w, F) -> (B, C) logits. The thesis uses three groups (2D joints, depth,
+    objects); two groups give two streams. One group would just be an LSTM1S with an
+    extra layer, so it is refused.
+    """
+
+    def __init__(self, groups: dict[str, slice], n_classes: int, dropout: float = 0.0):
+        super().__init__()
+        check_groups(groups)
+        if len(groups) < 2:
+            raise ValueError(f"LSTM3S needs at least two feature groups (one stream each), got "
+                             f"{list(groups)}; use LSTM1S for a single group")
+        C = _check_size("n_classes", n_classes)
+        self.group_names = list(groups)
+        self.slices = [(s.start, s.stop) for s in groups.values()]
+        self.streams = nn.ModuleList(LSTM1S(stop - start, C, dropout) for start, stop in self.slices)
+        self.head = nn.Linear(C, C)
+        _keras_dense_init(self.head)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        summed = sum(torch.softmax(stream(x[..., a:b]), dim=-1)
+                     for stream, (a, b) in zip(self.streams, self.slices))
+        return self.head(summed)
+
+
+def ts_lstm_members(n_features: int, n_classes: int, dropout: float, windows: Sequence[int]) -> list[LSTM1S]:
+    """The TS-LSTM ensemble: one LSTM1S per window size (trained separately, averaged later)."""
+    windows = list(windows)
+    if not windows:
+        raise ValueError("TS-LSTM needs at least one window size")
+    for w in windows:
+        _check_size("TS-LSTM window size", w)
+    return [LSTM1S(n_features, n_classes, dropout) for _ in windows]
+
+
+# ----------------------------------------------------------------------------- standardisation
+
+def fit_standardisation(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """NaN-aware per-feature mean and std (float32) of training frames (N, F).
+
+    A feature that is all-NaN gets mean 0, std 1; a constant feature (e.g. a work
+    piece never seen in training) gets std 1, so it standardises to 0 instead of
+    dividing by zero.
+    """
+    frames = np.asarray(frames, dtype=np.float64)
+    if frames.ndim != 2 or len(frames) == 0:
+        raise ValueError(f"expected a non-empty (frames, features) matrix, got shape {frames.shape}")
+    valid = ~np.isnan(frames)
+    n = valid.sum(axis=0)
+    filled = np.where(valid, frames, 0.0)
+    mean = np.divide(filled.sum(axis=0), n, out=np.zeros(frames.shape[1]), where=n > 0)
+    var = np.divide((np.where(valid, frames - mean, 0.0) ** 2).sum(axis=0), n,
+                    out=np.ones(frames.shape[1]), where=n > 0)
+    std = np.sqrt(var)
+    std[~(std > 1e-6)] = 1.0
+    return mean.astype(np.float32), std.astype(np.float32)
+
+
+def standardise(X: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """(X - mean) / std as float32 with NaN -> 0 (the training mean); numpy twin of the predictor's."""
+    Z = (np.asarray(X, dtype=np.float32) - mean) / std
+    Z[np.isnan(Z)] = 0.0
+    return Z
+
+
+# ----------------------------------------------------------------------------- per-frame predictor
+
+def windowed_logits(net: nn.Module, z: torch.Tensor, window: int | None) -> torch.Tensor:
+    """(T, C) logits of one net on standardised frames z (T, F), end-aligned windows.
+
+    window=None: a frame model (FNN). Otherwise the first frame is repeated window-1
+    times in front and `unfold` makes the (T, window, F) windows as a view.
+    """
+    if window is None:
+        return net(z)
+    if window > 1:
+        z = torch.cat([z[:1].expand(window - 1, -1), z], dim=0)
+    windows = z.unfold(0, window, 1).transpose(1, 2)   # (T, F, w) -> (T, w, F)
+    return net(windows)
+
+
+def windowed_logits_chunked(net: nn.Module, z: torch.Tensor, window: int | None, chunk: int = 4096) -> torch.Tensor:
+    """`windowed_logits` computed `chunk` frames at a time (identical result, bounded memory).
+
+    A chunk starting at frame s is preceded by window - 1 real frames, so its windows
+    are the ones the whole recording would give; only the first chunk is edge-padded.
+    """
+    chunk = _check_size("chunk", chunk)
+    if len(z) <= chunk:
+        return windowed_logits(net, z, window)
+    context = 0 if window is None else window - 1
+    parts = []
+    for start in range(0, len(z), chunk):
+        lo = max(0, start - context)
+        parts.append(windowed_logits(net, z[lo:start + chunk], window)[start - lo:])
+    return torch.cat(parts)
+
+
+class FramewisePredictor(nn.Module):
+    """Raw per-frame features of one recording (T, F) -> class probabilities (T, C).
+
+    Holds the standardisation (buffers `mean`, `std`), the net(s) and their window
+    sizes (None for a frame model). Several nets (TS-LSTM) are averaged in
+    probability space. Put it in eval() mode for inference (`predict_proba` does).
+    """
+
+    def __init__(self, nets: Sequence[nn.Module], windows: Sequence[int | None], mean: np.ndarray,
+                 std: np.ndarray, class_names: Sequence[str] | None = None,
+                 feature_names: Sequence[str] | None = None):
+        super().__init__()
+        if len(nets) == 0 or len(nets) != len(windows):
+            raise ValueError(f"need one window size per net, got {len(nets)} nets and {len(windows)} windows")
+        self.nets = nn.ModuleList(nets)
+        self.windows = tuple(None if w is None else _check_size("window size", w) for w in windows)
+        mean = torch.as_tensor(np.asarray(mean, dtype=np.float32))
+        std = torch.as_tensor(np.asarray(std, dtype=np.float32))
+        if mean.ndim != 1 or mean.shape != std.shape:
+            raise ValueError(f"mean and std must be 1-D of equal length, got {tuple(mean.shape)}, {tuple(std.shape)}")
+        if not (torch.isfinite(std).all() and (std > 0).all() and torch.isfinite(mean).all()):
+            raise ValueError("standardisation mean/std must be finite and std > 0")
+        self.register_buffer("mean", mean)
+        self.register_buffer("std", std)
+        self.class_names = list(class_names) if class_names is not None else None
+        self.feature_names = list(feature_names) if feature_names is not None else None
+        if self.feature_names is not None and len(self.feature_names) != len(mean):
+            raise ValueError(f"{len(self.feature_names)} feature names for {len(mean)} features")
+
+    @property
+    def n_features(self) -> int:
+        return int(self.mean.shape[0])
+
+    @property
+    def receptive_field(self) -> int:
+        """Frames a prediction depends on: the current one and receptive_field - 1 before it."""
+        return max(1 if w is None else w for w in self.windows)
+
+    def standardise(self, x: torch.Tensor) -> torch.Tensor:
+        z = (x - self.mean) / self.std
+        return torch.nan_to_num(z, nan=0.0)           # missing value -> training mean
+
+    def _check_input(self, x: torch.Tensor) -> None:
+        if x.ndim != 2 or x.shape[1] != self.n_features or x.shape[0] == 0:
+            raise ValueError(f"expected one recording's features (frames, {self.n_features}), "
+                             f"got shape {tuple(x.shape)}")
+
+    def member_logits(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Per-net (T, C) logits for raw features x (T, F)."""
+        self._check_input(x)
+        z = self.standardise(x.to(self.mean.dtype))
+        return [windowed_logits(net, z, w) for net, w in zip(self.nets, self.windows)]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        probs = [torch.softmax(logits, dim=-1) for logits in self.member_logits(x)]
+        return probs[0] if len(probs) == 1 else torch.stack(probs).mean(dim=0)
+
+    def predict_proba(self, X: np.ndarray, chunk: int = 4096) -> np.ndarray:
+        """(T, C) float32 probabilities of raw features X (T, F) under no_grad, in eval mode.
+
+        Same result as `forward`, computed `chunk` frames at a time to bound memory:
+        each chunk is extended backwards by window - 1 frames of real context.
+        """
+        x = torch.tensor(np.asarray(X, dtype=np.float32))   # a copy: inputs may be read-only (pandas views)
+        self._check_input(x)
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.no_grad():
+                z = self.standardise(x)
+                probs = [torch.softmax(windowed_logits_chunked(net, z, w, chunk), dim=-1)
+                         for net, w in zip(self.nets, self.windows)]
+                out = probs[0] if len(probs) == 1 else torch.stack(probs).mean(dim=0)
+                return out.numpy()
+        finally:
+            self.train(was_training)

@@ -1,0 +1,864 @@
+"""Recording -> dataset: pose, depth per joint and work-piece presence for every frame, resumably.
+
+`extract_recording` (one recording) and `extract_recordings` (several, one dataset) run a
+PoseBackend on every colour frame, read each person's joints' depth (depth.depth_at_joints), run
+an object source (objects.py: an ObjectBackend on the image, or detections read from files), and
+write the core dataset format (groups pose2d, pose2d_conf, depth, obj) with dataset.write_dataset.
+Documented choices:
+
+- Input: any iterable of backends.Frame plus a meta dict (a recording.RecordingReader is one and
+  carries its own `.meta`). Readers with `len()` and `[i]` are resumed by index; other iterables
+  are re-read from the start and the frames already done are skipped (and checked to be the same
+  frames). Recording id, operator and fps come from the arguments, else the meta (`id`, `operator`,
+  `fps`), else the reader's folder name and the source's nominal fps or the task's.
+- Registration: a depth frame of the colour size is read in place; another size by scaling the
+  joints' coordinates (depth.py, the thesis's resize). A recording whose camera.json says
+  "aligned" must have colour-sized depth frames (else an error naming the frame).
+- Chunks: frames are processed in chunks of `chunk_frames`; each finished chunk is written
+  atomically (temporary name, then rename) as `chunk_<first row>+<rows>.parquet` into the work
+  folder (default `<out parent>/.<out name>.extract/<recording>/`), one row per person seen
+  (person -1 when nobody was), holding every person's joints and depth and the frame's raw
+  per-piece scores and detections. An interruption loses at most the chunk in progress;
+  `resume=True` continues after the last complete chunk when the work folder was made with the
+  same pose input, object source, pieces, depth settings and recording (else an error says what
+  differs; `resume=False` starts afresh). `done.json` marks a recording whose frames are all done.
+- Operator and thresholds are decided at assembly, from the chunks: openpose.choose_operator picks
+  one person per frame over the whole recording (it is a recurrence over time, so it is not split
+  by chunks), and objects.apply_threshold sets scores below the task's `object_threshold` to 0.
+  Changing the threshold, the operator rule or the labels therefore needs no re-extraction.
+- Missing values: a joint the pose backend did not find, and every joint of a frame without the
+  operator, is NaN in pose2d and depth and 0 in pose2d_conf ("not found", as backends.PoseBackend
+  gives it); depth is NaN where the patch is invalid (never 0 mm). A recording without any depth
+  frame gets no depth group; no object source, no obj group.
+- Pose input: a PoseBackend run on each colour image, or poses computed beforehand and looked up
+  by frame index (`FramePoses`, e.g. `OpenPoseJsonPoses`: the OpenPose binary's --write_json
+  output for the recording's colour video, as the thesis ran it; its frame numbers are the
+  recording's frame indices). `open_pose_backend("openpose_dnn" | "mediapipe" |
+  "openpose_json:<folder>", **options)` builds one by name.
+- Labels: a segments file (or DataFrame) per recording through labels.labels_from_segments, classes
+  in the task's order; without labels every frame's label is empty (the dataset is still valid).
+- Errors name the recording and frame: an unreadable frame (the reader's error is kept as the
+  cause), a colour image that is not (H, W, 3) uint8 or changes size, a depth frame that is not 2-D
+  uint16, changes size, or is not the colour size although the recording says it is aligned, frame
+  indices or times going backwards, a pose backend returning another shape than (P, 18, 3).
+- Output: the dataset folder is written atomically at the end (dataset.write_dataset); then QA
+  files go to `<out>/qa/`: `<recording>_strip.png`, every `qa_every`-th frame (default: about 12 over
+  the recording) with the operator's skeleton (green), other people (grey) and the detection boxes
+  (solid when accepted by the threshold, thin when not), and with `qa_video=True` a
+  `<recording>_qa.avi` of every frame (Motion-JPEG in AVI, the codec opencv-python-headless writes
+  everywhere; "mp4" gives MPEG-4 part 2 in MP4; H.264 is not in the wheel). The video needs a
+  second pass over the frames, so it is made only for re-readable inputs (readers, lists).
+  The work folder is removed after success unless `keep_work=True`.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import (
+    Any,
+    Iterable,
+    Iterator,
+    Mapping,
+    Protocol,
+    Sequence,
+    runtime_checkable,
+)
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from ..capture.recording import RecordingReader
+from ..core.atomic import atomic_file, write_text_atomic
+from ..core.dataset import Dataset, frame_table, safe_name, write_dataset
+from ..core.features import (
+    DEPTH,
+    OBJECTS,
+    POSE2D,
+    POSE2D_CONF,
+    depth_columns,
+    object_columns,
+    pose2d_columns,
+    pose2d_conf_columns,
+)
+from ..core.interfaces import Detection, Frame, ObjectBackend, PoseBackend
+from ..core.labels import labels_from_segments
+from ..core.skeleton import COCO18_JOINTS, COCO18_LIMBS, JOINT_INDEX
+from ..core.tasks import load_task
+from .depth import DEFAULT_MIN_VALID, DEFAULT_WINDOW, VALID_RANGE_MM, depth_at_joints
+from .objects import FrameDetections, apply_threshold, detections_for, max_scores
+from .openpose_json import read_openpose_folder
+from .operator import OperatorRule, choose_operator
+
+STATE_FILE = "state.json"
+DONE_FILE = "done.json"
+THUMB_WIDTH = 320          # QA thumbnails are kept this wide
+QA_STRIP_FRAMES = 12
+QA_VIDEO_CODECS = {"avi": ("MJPG", ".avi"), "mp4": ("mp4v", ".mp4")}
+_J = len(COCO18_JOINTS)
+_X = [f"x.{j}" for j in COCO18_JOINTS]
+_Y = [f"y.{j}" for j in COCO18_JOINTS]
+_C = [f"c.{j}" for j in COCO18_JOINTS]
+_D = [f"d.{j}" for j in COCO18_JOINTS]
+
+
+class ExtractError(ValueError):
+    """A recording cannot be extracted; the message names the recording and frame."""
+
+
+@dataclass(frozen=True)
+class DepthSettings:
+    """How depth is read at the joints (depth.depth_at_joints)."""
+    window: float = DEFAULT_WINDOW
+    valid_range_mm: tuple[float, float] = VALID_RANGE_MM
+    min_valid: float = DEFAULT_MIN_VALID
+
+
+@dataclass
+class RecordingSummary:
+    """What extraction found in one recording (also stored in the manifest's `extra`)."""
+    id: str
+    frames: int
+    frames_with_people: int
+    frames_with_several_people: int
+    frames_with_operator: int
+    operator_acquisitions: int
+    frames_with_depth: int
+    depth_valid_fraction: float            # of the operator's found joints
+    frames_with_detections: int
+    resumed_from_row: int = 0
+    qa: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- pose input
+
+@runtime_checkable
+class FramePoses(Protocol):
+    """Poses computed beforehand, looked up by the recording's frame index."""
+    name: str
+
+    def poses_at(self, frame: int) -> np.ndarray: ...
+
+
+class OpenPoseJsonPoses:
+    """The OpenPose binary's JSON output (--write_json) of a recording's colour video, by frame index.
+
+    File numbers are frame indices (OpenPose numbers a video's frames from 0); read with
+    openpose.read_openpose_folder (BODY_25 -> COCO-18, missing joints NaN). Normalised coordinates
+    are scaled to `image_size`. A frame without a file is an error naming it.
+    """
+
+    def __init__(self, folder: str | os.PathLike, image_size: tuple[int, int] | None = None):
+        self.sequence = read_openpose_folder(folder, image_size=image_size)
+        if self.sequence.units != "pixels":
+            raise ExtractError(f"{folder}: normalised OpenPose coordinates need the colour image size (image_size=)")
+        self.row = {int(f): t for t, f in enumerate(self.sequence.frames)}
+        self.people = self.sequence.coco18()
+        self.name = f"openpose_json:{Path(folder).name}"
+
+    def poses_at(self, frame: int) -> np.ndarray:
+        t = self.row.get(int(frame))
+        if t is None:
+            raise ExtractError(f"{self.sequence.folder}: no keypoints file for frame {frame} (it has frames "
+                               f"{int(self.sequence.frames[0])}..{int(self.sequence.frames[-1])})")
+        a, b = self.sequence.offsets[t], self.sequence.offsets[t + 1]
+        return self.people[a:b]
+
+
+def open_pose_backend(spec: str, **options) -> PoseBackend | FramePoses:
+    """A pose input by name: "openpose_dnn" (options prototxt + caffemodel, or folder), "mediapipe",
+    or "openpose_json:<folder>" (option image_size). Backends are imported only when asked for."""
+    scheme, _, rest = str(spec).partition(":")
+    if scheme == "openpose_json":
+        return OpenPoseJsonPoses(rest, **options)
+    if scheme == "openpose_dnn":
+        from .pose_openpose_dnn import OpenPoseDnnBackend
+        folder = rest or options.pop("folder", None)
+        return OpenPoseDnnBackend.from_folder(folder, **options) if folder else OpenPoseDnnBackend(**options)
+    if scheme == "mediapipe":
+        from .pose_mediapipe import MediaPipePoseBackend
+        return MediaPipePoseBackend(**options)
+    raise ValueError(f"unknown pose backend {spec!r}; expected openpose_dnn, mediapipe or openpose_json:<folder>")
+
+
+# ----------------------------------------------------------------------------- public API
+
+def extract_recording(frames_or_reader: Iterable[Frame], meta: Mapping[str, Any] | None, out: str | os.PathLike,
+                      pose: PoseBackend | FramePoses, objects: ObjectBackend | FrameDetections | None = None,
+                      task: str | os.PathLike = "ech", pieces: Sequence[str] | None = None,
+                      threshold: float | None = None, labels: str | os.PathLike | pd.DataFrame | None = None,
+                      chunk_frames: int = 256, resume: bool = True, progress: bool = True, *,
+                      recording_id: str | None = None, operator: str | None = None, fps: float | None = None,
+                      **options) -> Dataset:
+    """Extract one recording into a one-recording dataset at `out` (module docstring).
+
+    Further keyword options (shared with `extract_recordings`): gaps, background (labels),
+    depth (DepthSettings), rule (openpose.OperatorRule), qa_every, qa_video ("avi"/"mp4"/True/False),
+    work_dir, overwrite, keep_work.
+    """
+    if isinstance(frames_or_reader, (str, os.PathLike)):
+        frames_or_reader = _open_recording(Path(frames_or_reader))
+    item = _Item(frames_or_reader, _meta_dict(meta if meta is not None else getattr(frames_or_reader, "meta", None)),
+                 labels, recording_id, operator, fps)
+    return _extract([item], out, pose, objects, task, pieces, threshold, chunk_frames, resume, progress, **options)
+
+
+def extract_recordings(recordings: Sequence[Any], out: str | os.PathLike,
+                       pose: PoseBackend | FramePoses | Sequence[FramePoses],
+                       objects: ObjectBackend | FrameDetections | Sequence[FrameDetections] | None = None,
+                       task: str | os.PathLike = "ech", pieces: Sequence[str] | None = None,
+                       threshold: float | None = None, labels: Mapping[str, Any] | None = None,
+                       chunk_frames: int = 256, resume: bool = True, progress: bool = True, **options) -> Dataset:
+    """Extract several recordings into one dataset (splits by recording need several).
+
+    Each item of `recordings` is a recording folder (opened with recording.RecordingReader), a
+    reader with `.meta`, or a (frames, meta) pair. `labels` maps recording id -> segments file. An
+    `objects` (or `pose`) sequence gives one per recording, e.g. one detection file (FrameDetections)
+    or OpenPose JSON folder (FramePoses) each. Resuming skips the
+    recordings already done without reading their frames.
+    """
+    items = []
+    for rec in recordings:
+        if isinstance(rec, (str, os.PathLike)):
+            frames, meta = _open_recording(Path(rec)), None
+        elif isinstance(rec, tuple) and len(rec) == 2:
+            frames, meta = rec
+        else:
+            frames, meta = rec, None
+        items.append(_Item(frames, _meta_dict(meta if meta is not None else getattr(frames, "meta", None)), None))
+    ids = [it.rec_id for it in items]
+    if len(set(ids)) != len(ids):
+        raise ExtractError(f"recording ids are not unique: {ids} (give each recording its own 'id' in its meta)")
+    for it in items:
+        it.labels = (labels or {}).get(it.rec_id)
+    unknown = sorted(set(labels or {}) - set(ids))
+    if unknown:
+        raise ExtractError(f"labels given for unknown recordings {unknown} (recordings: {ids})")
+    return _extract(items, out, pose, objects, task, pieces, threshold, chunk_frames, resume, progress, **options)
+
+
+# ----------------------------------------------------------------------------- one recording's inputs
+
+class _Item:
+    def __init__(self, frames, meta: dict, labels, rec_id: str | None = None, operator: str | None = None,
+                 fps: float | None = None):
+        self.frames, self.meta, self.labels = frames, meta, labels
+        path = meta.get("path") or getattr(frames, "path", None)
+        self.rec_id = str(rec_id or meta.get("id") or meta.get("recording") or (Path(path).name if path else "")
+                          or "recording")
+        self.operator = str(operator if operator is not None else meta.get("operator", "") or "")
+        self.fps = fps if fps is not None else meta.get("fps") or getattr(frames, "nominal_fps", None)
+        self.registration = _registration_of(frames, meta)
+
+
+def _meta_dict(meta) -> dict:
+    """A plain dict from a mapping or a recording.RecordingMeta; its `extra` entries fill in unset keys."""
+    if meta is None:
+        return {}
+    d = dict(meta.to_dict() if hasattr(meta, "to_dict") else meta)
+    extra = d.get("extra") if isinstance(d.get("extra"), Mapping) else {}
+    return {**extra, **{k: v for k, v in d.items() if v is not None}}
+
+
+def _registration_of(frames, meta: dict) -> str | None:
+    """'aligned' / 'resize' as the recording's camera description says, None when unknown."""
+    camera = meta.get("camera") or getattr(frames, "camera", None)
+    method = getattr(camera, "registration", None) or (camera.get("registration") if isinstance(camera, dict) else None)
+    return method or meta.get("registration")
+
+
+def _open_recording(path: Path):
+    return RecordingReader(path)
+
+
+# ----------------------------------------------------------------------------- the driver
+
+def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, chunk_frames: int,
+             resume: bool, progress: bool, *, gaps: str = "error", background: str = "transition",
+             depth: DepthSettings | None = None, rule: OperatorRule | None = None, qa_every: int | None = None,
+             qa_video: bool | str = False, work_dir: str | os.PathLike | None = None, overwrite: bool = False,
+             keep_work: bool = False) -> Dataset:
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists; pass overwrite=True to replace it (checked before extracting)")
+    if chunk_frames < 1:
+        raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+    video_kind = {True: "avi", False: None}.get(qa_video, qa_video)
+    if video_kind is not None and video_kind not in QA_VIDEO_CODECS:
+        raise ValueError(f"qa_video must be False, True, 'avi' or 'mp4', not {qa_video!r}")
+    spec = load_task(task)
+    pieces = list(spec["work_pieces"] if pieces is None else pieces)
+    threshold = float(spec["object_threshold"] if threshold is None else threshold)
+    rule = rule or OperatorRule()
+    depth = depth or DepthSettings()
+    sources = _per_recording(objects, len(items), "object sources")
+    poses = _per_recording(pose, len(items), "pose inputs")
+    if len({s is None for s in sources}) > 1:
+        raise ValueError("give every recording an object source, or none (one dataset has one set of groups)")
+    rates = {float(it.fps or spec["fps"]) for it in items}
+    if len(rates) > 1:
+        raise ExtractError(f"recordings have different frame rates {sorted(rates)}; one dataset has one fps")
+    work = Path(work_dir) if work_dir is not None else out.parent / f".{out.name}.extract"
+
+    tables, summaries, class_list = {}, [], None
+    for item, pose, source in zip(items, poses, sources):
+        folder = work / safe_name(item.rec_id)
+        settings = {"recording": item.rec_id, "pose": pose.name, "objects": source.name if source else None,
+                    "pieces": pieces if source else [], "depth": _jsonable(asdict(depth)),
+                    "source": _source_identity(item)}
+        store = _ChunkStore(folder, settings, resume)
+        start = store.rows_done()
+        if not store.done:
+            _process(item, start, store, pose, source, pieces, depth, chunk_frames, qa_every, progress)
+        rows = store.load()
+        fps = float(item.fps or spec["fps"])
+        table, summary, overlay = _assemble(rows, item, fps, pieces if source else None, threshold, rule,
+                                            spec["classes"], gaps, background)
+        classes = summary.pop("classes")
+        if class_list is not None and classes != class_list:
+            raise ExtractError(f"recording {item.rec_id!r}: its labels give the classes {classes}, the first "
+                               f"recording's give {class_list} (use the same gaps/background for all)")
+        class_list = classes
+        rec_summary = RecordingSummary(resumed_from_row=start, **summary)
+        rec_summary.qa = _write_qa(item, store, overlay, threshold, fps, video_kind)
+        tables[item.rec_id] = table
+        summaries.append(rec_summary)
+
+    groups = {POSE2D: pose2d_columns(), POSE2D_CONF: pose2d_conf_columns()}
+    if any(s.frames_with_depth for s in summaries):
+        groups[DEPTH] = depth_columns()
+    else:
+        for t in tables.values():
+            t.drop(columns=depth_columns(), inplace=True)
+    if sources[0] is not None:
+        groups[OBJECTS] = object_columns(pieces)
+    sizes = {tuple(t.attrs["image_size"]) for t in tables.values()}
+    if len(sizes) > 1:
+        raise ExtractError(f"recordings have different colour sizes {sorted(sizes)}; one dataset needs one size "
+                           f"(joints are pixels of it)")
+    extra = {
+        "source": {"kind": "rgbd_extraction", "recordings": [_source_identity(it) for it in items]},
+        "pose_backend": [p.name for p in poses] if len({p.name for p in poses}) > 1 else poses[0].name,
+        "object_backend": [s.name for s in sources] if sources[0] is not None else None,
+        "object_threshold": threshold if sources[0] is not None else None,
+        "pieces": pieces if sources[0] is not None else [],
+        "depth": {**_jsonable(asdict(depth)), "registration": {it.rec_id: it.registration or "size-based"
+                                                               for it in items}},
+        "operator_rule": asdict(rule),
+        "pose2d_units": "pixels",
+        "recordings": {s.id: _jsonable({k: v for k, v in asdict(s).items() if k not in ("id", "qa")})
+                       for s in summaries},
+    }
+    for t in tables.values():
+        t.attrs.clear()
+    description = (f"Extracted from {len(items)} RGB-D recording(s) with pose input {poses[0].name!r}"
+                   + (f" and object source {sources[0].name!r}" if sources[0] is not None else "") + ".")
+    ds = write_dataset(out, task=spec["name"], classes=class_list, fps=rates.pop(),
+                       groups=groups, tables=tables, image_size=list(sizes.pop()),
+                       simulated=any(bool(it.meta.get("simulated", False)) for it in items),
+                       description=description, extra=extra, overwrite=overwrite)
+    _publish_qa(summaries, out / "qa")
+    if not keep_work:
+        shutil.rmtree(work, ignore_errors=True)
+    return ds
+
+
+def _per_recording(value, n: int, what: str) -> list:
+    """One pose input / object source per recording: a sequence of them, or one shared by all."""
+    if isinstance(value, (list, tuple)):
+        if len(value) != n:
+            raise ValueError(f"got {len(value)} {what} for {n} recordings")
+        return list(value)
+    return [value] * n
+
+
+def _source_identity(item: _Item) -> dict:
+    """What names the input in the work state and the manifest (never the frames themselves)."""
+    keys = ("path", "id", "device", "source", "start_time", "task", "operator", "fps", "simulated", "seed")
+    ident = {k: item.meta[k] for k in keys if k in item.meta}
+    path = getattr(item.frames, "path", None)
+    if path is not None and "path" not in ident:
+        ident["path"] = str(path)
+    return _jsonable(ident)
+
+
+def _jsonable(value):
+    return json.loads(json.dumps(value, default=str))
+
+
+# ----------------------------------------------------------------------------- chunk store
+
+class _ChunkStore:
+    """The work folder of one recording: settings, complete chunks, thumbnails, done marker."""
+
+    def __init__(self, folder: Path, settings: dict, resume: bool):
+        self.folder = folder
+        state = folder / STATE_FILE
+        if folder.exists() and (not resume or not state.is_file()):
+            shutil.rmtree(folder)
+        if state.is_file():
+            old = json.loads(state.read_text())
+            if old != settings:
+                differ = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+                raise ExtractError(f"{folder}: holds a partial extraction made with other settings (differs in "
+                                   f"{differ}); delete the folder or pass resume=False to start afresh")
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "thumbs").mkdir(exist_ok=True)
+        write_text_atomic(state, json.dumps(settings, indent=1, sort_keys=True))
+
+    @property
+    def done(self) -> bool:
+        return (self.folder / DONE_FILE).is_file()
+
+    def chunk_files(self) -> list[tuple[int, int, Path]]:
+        """(first row, rows, path) of the complete chunks, in order; a gap between them is an error."""
+        found = []
+        for p in self.folder.glob("chunk_*.parquet"):
+            first, rows = p.stem[len("chunk_"):].split("+")
+            found.append((int(first), int(rows), p))
+        found.sort()
+        expected = 0
+        for first, rows, p in found:
+            if first != expected:
+                raise ExtractError(f"{p}: chunk starts at row {first} but the chunks before end at row {expected} "
+                                   f"(work folder damaged; pass resume=False)")
+            expected = first + rows
+        return found
+
+    def rows_done(self) -> int:
+        chunks = self.chunk_files()
+        return chunks[-1][0] + chunks[-1][1] if chunks else 0
+
+    def last_frame_index(self) -> int | None:
+        chunks = self.chunk_files()
+        if not chunks:
+            return None
+        return int(pd.read_parquet(chunks[-1][2], columns=["frame"])["frame"].iloc[-1])
+
+    def write_chunk(self, table: pd.DataFrame, first: int, rows: int) -> None:
+        with atomic_file(self.folder / f"chunk_{first:08d}+{rows:05d}.parquet") as tmp:
+            table.to_parquet(tmp, index=False)
+
+    def mark_done(self, rows: int) -> None:
+        write_text_atomic(self.folder / DONE_FILE, json.dumps({"rows": rows}))
+
+    def load(self) -> pd.DataFrame:
+        chunks = self.chunk_files()
+        if not chunks:
+            raise ExtractError(f"{self.folder}: the recording has no frames")
+        return pd.concat([pd.read_parquet(p) for _, _, p in chunks], ignore_index=True)
+
+    def thumb_path(self, row: int) -> Path:
+        return self.folder / "thumbs" / f"row_{row:08d}.png"
+
+    def thumbs(self) -> dict[int, Path]:
+        return {int(p.stem[4:]): p for p in (self.folder / "thumbs").glob("row_*.png")}
+
+
+def _atomic_imwrite(path: Path, image: np.ndarray) -> None:
+    with atomic_file(path) as tmp:      # the temporary keeps the suffix: cv2 picks the format from it
+        if not cv2.imwrite(str(tmp), image):
+            raise OSError(f"{path}: OpenCV could not write the image")
+
+
+# ----------------------------------------------------------------------------- processing frames
+
+def _frames_from(item: _Item, start: int, last_index: int | None) -> Iterator[tuple[int, Frame]]:
+    """(row, frame) from row `start` on; a frame the reader cannot read raises ExtractError naming it."""
+    frames, rid = item.frames, item.rec_id
+    if hasattr(frames, "__getitem__") and hasattr(frames, "__len__"):
+        if start and last_index is not None and _read(frames, start - 1, rid).index != last_index:
+            raise ExtractError(f"recording {rid!r}: frame at row {start - 1} is no longer frame {last_index}; the "
+                               f"recording changed since the partial extraction (pass resume=False)")
+        if not hasattr(frames, "iter_frames"):
+            for row in range(start, len(frames)):
+                yield row, _read(frames, row, rid)
+            return
+        it, row = frames.iter_frames(start), start    # recording.RecordingReader: decodes ahead in a thread
+        while True:
+            try:
+                frame = next(it)
+            except StopIteration:
+                return
+            except Exception as e:
+                raise ExtractError(f"recording {rid!r}: frame {row} cannot be read: {e}") from e
+            yield row, frame
+            row += 1
+    it = iter(frames)
+    row, previous = 0, None
+    while True:
+        try:
+            frame = next(it)
+        except StopIteration:
+            return
+        except Exception as e:
+            after = f"after frame {previous.index}" if previous is not None else "at the start"
+            raise ExtractError(f"recording {rid!r}: the frame at row {row} ({after}) cannot be read: {e}") from e
+        if row == start - 1 and last_index is not None and frame.index != last_index:
+            raise ExtractError(f"recording {rid!r}: frame at row {row} is frame {frame.index}, the partial extraction "
+                               f"had frame {last_index}; the input changed (pass resume=False)")
+        if row >= start:
+            yield row, frame
+        previous, row = frame, row + 1
+
+
+def _read(frames, row: int, rid: str) -> Frame:
+    try:
+        return frames[row]
+    except Exception as e:
+        raise ExtractError(f"recording {rid!r}: frame {row} cannot be read: {e}") from e
+
+
+class _Checker:
+    """Per-frame input checks; the first frame fixes the colour and depth sizes."""
+
+    def __init__(self, item: _Item, first: pd.Series | None):
+        self.item = item
+        self.colour = (int(first["color_w"]), int(first["color_h"])) if first is not None else None
+        self.depth = (int(first["depth_w"]), int(first["depth_h"])) if first is not None and first["depth_w"] else None
+        self.index = int(first["frame"]) if first is not None else None
+        self.time = float(first["time"]) if first is not None else None
+
+    def __call__(self, frame: Frame) -> None:
+        where = f"recording {self.item.rec_id!r} frame {getattr(frame, 'index', '?')}"
+        c = frame.color
+        if not isinstance(c, np.ndarray) or c.dtype != np.uint8 or c.ndim != 3 or c.shape[2] != 3:
+            raise ExtractError(f"{where}: colour image is {_describe(c)}, expected (H, W, 3) uint8 BGR")
+        size = (c.shape[1], c.shape[0])
+        self.colour = _same_size(where, "colour image", size, self.colour)
+        d = frame.depth
+        if d is not None:
+            if not isinstance(d, np.ndarray) or d.dtype != np.uint16 or d.ndim != 2:
+                raise ExtractError(f"{where}: depth frame is {_describe(d)}, expected (h, w) uint16 millimetres")
+            dsize = (d.shape[1], d.shape[0])
+            self.depth = _same_size(where, "depth frame", dsize, self.depth)
+            if self.item.registration == "aligned" and dsize != size:
+                raise ExtractError(f"{where}: depth frame is {dsize[0]}x{dsize[1]} but the recording says it is "
+                                   f"aligned to the {size[0]}x{size[1]} colour image")
+        if self.index is not None and frame.index <= self.index:
+            raise ExtractError(f"{where}: frame index does not increase (previous frame {self.index})")
+        t = float(frame.time)
+        if not math.isfinite(t) or (self.time is not None and t < self.time):
+            raise ExtractError(f"{where}: time {t} is not finite or goes back (previous {self.time})")
+        self.index, self.time = int(frame.index), t
+
+
+def _describe(a) -> str:
+    return f"{a.dtype} of shape {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__
+
+
+def _same_size(where: str, what: str, size: tuple[int, int], earlier: tuple[int, int] | None) -> tuple[int, int]:
+    """Every frame of a recording has the size of its first one; say which frame breaks that."""
+    if earlier is not None and size != earlier:
+        raise ExtractError(f"{where}: {what} is {size[0]}x{size[1]}, earlier frames are {earlier[0]}x{earlier[1]}")
+    return size
+
+
+def people_in_frame(pose: PoseBackend | FramePoses, frame: Frame, where: str) -> np.ndarray:
+    """(P, 18, 3) float64 from the pose input, missing joints NaN x/y and confidence 0."""
+    found = pose.poses_at(frame.index) if isinstance(pose, FramePoses) else pose.estimate(frame.color)
+    kp = np.asarray(found, dtype=np.float64)
+    if kp.ndim != 3 or kp.shape[1:] != (_J, 3):
+        raise ExtractError(f"{where}: pose backend {pose.name!r} returned shape {kp.shape}, expected (P, 18, 3)")
+    kp = kp.copy()
+    missing = ~np.isfinite(kp[..., :2]).all(axis=-1)
+    kp[missing, :2] = np.nan
+    conf = np.nan_to_num(kp[..., 2], nan=0.0)
+    kp[..., 2] = np.where(missing, 0.0, np.clip(conf, 0.0, 1.0))
+    return kp
+
+
+def _process(item: _Item, start: int, store: _ChunkStore, pose: PoseBackend | FramePoses, source, pieces: list[str],
+             depth: DepthSettings, chunk_frames: int, qa_every: int | None, progress: bool) -> None:
+    from tqdm.auto import tqdm
+
+    last = store.chunk_files()
+    first_row = pd.read_parquet(last[0][2]).iloc[0] if last else None
+    check = _Checker(item, first_row)
+    if last:
+        tail = pd.read_parquet(last[-1][2], columns=["frame", "time"]).iloc[-1]
+        check.index, check.time = int(tail["frame"]), float(tail["time"])
+    total = _length(item.frames)
+    every = qa_every or max(1, (total or 600) // QA_STRIP_FRAMES)
+    buffer: list[dict] = []
+    row = start
+    bar = tqdm(total=total, initial=start, desc=f"extract {item.rec_id}", unit="frame", disable=not progress)
+    try:
+        for row, frame in _frames_from(item, start, store.last_frame_index()):
+            check(frame)
+            where = f"recording {item.rec_id!r} frame {frame.index}"
+            people = people_in_frame(pose, frame, where)
+            if frame.depth is not None and len(people):
+                d = depth_at_joints(frame.depth, people[..., :2], check.colour, depth.window,
+                                    depth.valid_range_mm, depth.min_valid)
+            else:
+                d = np.full((len(people), _J), np.nan, dtype=np.float32)
+            dets = detections_for(source, frame.index, frame.color) if source is not None else []
+            buffer.append({"row": row, "frame": frame, "people": people, "depth": d, "dets": dets,
+                           "scores": max_scores(dets, pieces) if source is not None else np.zeros(0, np.float32)})
+            if row % every == 0:
+                h, w = frame.color.shape[:2]
+                thumb = cv2.resize(frame.color, (THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w))),
+                                   interpolation=cv2.INTER_AREA)
+                _atomic_imwrite(store.thumb_path(row), thumb)
+            if len(buffer) == chunk_frames:
+                store.write_chunk(_chunk_table(buffer, pieces), buffer[0]["row"], len(buffer))
+                buffer = []
+            bar.update(1)
+        if buffer:
+            store.write_chunk(_chunk_table(buffer, pieces), buffer[0]["row"], len(buffer))
+        store.mark_done(store.rows_done())
+    finally:
+        bar.close()
+
+
+def _chunk_table(buffer: list[dict], pieces: list[str]) -> pd.DataFrame:
+    """One row per person (person -1 for a frame without people); frame-level values repeat."""
+    counts = np.array([max(1, len(b["people"])) for b in buffer])
+    n = int(counts.sum())
+    kp = np.full((n, _J, 3), np.nan)
+    dp = np.full((n, _J), np.nan, dtype=np.float32)
+    person = np.full(n, -1, dtype=np.int16)
+    pos = 0
+    for b, c in zip(buffer, counts):
+        p = len(b["people"])
+        if p:
+            kp[pos:pos + p], dp[pos:pos + p], person[pos:pos + p] = b["people"], b["depth"], np.arange(p)
+        pos += c
+    frames = [b["frame"] for b in buffer]
+    rep = lambda values, dtype=None: np.repeat(np.asarray(values, dtype=dtype), counts)   # noqa: E731
+    data = {
+        "row": rep([b["row"] for b in buffer], np.int64),
+        "frame": rep([f.index for f in frames], np.int64),
+        "time": rep([f.time for f in frames], np.float64),
+        "depth_time": rep([np.nan if f.depth_time is None else f.depth_time for f in frames], np.float64),
+        "person": person,
+        "color_w": rep([f.color.shape[1] for f in frames], np.int32),
+        "color_h": rep([f.color.shape[0] for f in frames], np.int32),
+        "depth_w": rep([0 if f.depth is None else f.depth.shape[1] for f in frames], np.int32),
+        "depth_h": rep([0 if f.depth is None else f.depth.shape[0] for f in frames], np.int32),
+    }
+    for names, values in ((_X, kp[..., 0]), (_Y, kp[..., 1]), (_C, kp[..., 2]), (_D, dp)):
+        data.update(zip(names, values.astype(np.float32).T))
+    scores = np.stack([b["scores"] for b in buffer]) if pieces else np.zeros((len(buffer), 0))
+    for k, piece in enumerate(pieces if scores.shape[1] else []):
+        data[f"score.{piece}"] = rep(scores[:, k], np.float32)
+    data["detections"] = rep([json.dumps([[d.label, round(float(d.score), 6), *[round(float(v), 2) for v in d.box]]
+                                          for d in b["dets"]]) for b in buffer], object)
+    return pd.DataFrame(data)
+
+
+# ----------------------------------------------------------------------------- assembly
+
+def _assemble(rows: pd.DataFrame, item: _Item, fps: float, pieces: list[str] | None, threshold: float,
+              rule: OperatorRule, classes: list[str], gaps: str, background: str):
+    """The recording's feature table from its chunks: operator choice, thresholds, labels."""
+    first = np.r_[True, rows["row"].to_numpy()[1:] != rows["row"].to_numpy()[:-1]]
+    per_frame = rows[first].reset_index(drop=True)
+    n = len(per_frame)
+    is_person = rows["person"].to_numpy() >= 0
+    people = rows[is_person]
+    counts = np.bincount(np.searchsorted(per_frame["row"].to_numpy(), people["row"].to_numpy()), minlength=n)
+    offsets = np.r_[0, np.cumsum(counts)]
+    kp = np.stack([people[_X].to_numpy(np.float64), people[_Y].to_numpy(np.float64),
+                   people[_C].to_numpy(np.float64)], axis=-1)
+    kp_for_choice = kp.copy()
+    kp_for_choice[..., 2] = np.where(np.isnan(kp[..., 0]), np.nan, kp[..., 2])
+    choice = choose_operator(kp_for_choice, offsets, rule)
+    has = choice.person >= 0
+    pose = np.full((n, _J, 3), np.nan)
+    pose[has] = kp[choice.person[has]]
+    pose[..., 2] = np.nan_to_num(pose[..., 2], nan=0.0)
+    dp = np.full((n, _J), np.nan, dtype=np.float32)
+    dp[has] = people[_D].to_numpy(np.float32)[choice.person[has]]
+
+    frames = per_frame["frame"].to_numpy(np.int64)
+    features = dict(zip(pose2d_columns(), pose[:, :, :2].reshape(n, -1).T))
+    features.update(zip(pose2d_conf_columns(), pose[:, :, 2].T))
+    features.update(zip(depth_columns(), dp.T))
+    if pieces is not None:
+        raw = per_frame[[f"score.{p}" for p in pieces]].to_numpy(np.float32)
+        features.update(zip(object_columns(pieces), apply_threshold(raw, threshold).T))
+    frame_labels, class_list = None, list(classes)
+    if item.labels is not None:
+        frame_labels, class_list = labels_from_segments(item.labels, frames, classes, gaps=gaps, background=background)
+    table = frame_table(item.rec_id, item.operator, frames, fps, features, labels=frame_labels,
+                        time=per_frame["time"].to_numpy(np.float64))
+    table.attrs["image_size"] = [int(per_frame["color_w"].iloc[0]), int(per_frame["color_h"].iloc[0])]
+
+    found = ~np.isnan(pose[has][..., 0])
+    detections = per_frame["detections"].map(json.loads).tolist()
+    summary = dict(id=item.rec_id, frames=n, frames_with_people=int((counts > 0).sum()),
+                   frames_with_several_people=int((counts > 1).sum()), frames_with_operator=int(has.sum()),
+                   operator_acquisitions=int(choice.acquired.sum()),
+                   frames_with_depth=int((per_frame["depth_w"].to_numpy() > 0).sum()),
+                   depth_valid_fraction=float((~np.isnan(dp[has]) & found).sum() / max(int(found.sum()), 1)),
+                   frames_with_detections=int(sum(1 for d in detections if d)), classes=class_list)
+    overlay = _Overlay(rows=per_frame["row"].to_numpy(np.int64), frames=frames, pose=pose, people=kp,
+                       offsets=offsets, chosen=choice.person, detections=detections,
+                       labels=frame_labels, image_size=tuple(table.attrs["image_size"]))
+    return table, summary, overlay
+
+
+# ----------------------------------------------------------------------------- QA output
+
+@dataclass
+class _Overlay:
+    """What the QA drawings show per frame row."""
+    rows: np.ndarray
+    frames: np.ndarray
+    pose: np.ndarray                 # (T, 18, 3) the operator
+    people: np.ndarray               # (N, 18, 3) everyone
+    offsets: np.ndarray
+    chosen: np.ndarray
+    detections: list[list]
+    labels: np.ndarray | None
+    image_size: tuple[int, int]
+
+
+_PALETTE = [(60, 180, 255), (255, 120, 60), (80, 220, 80), (220, 80, 220), (60, 220, 220), (200, 200, 60),
+            (140, 90, 255), (255, 200, 140)]
+
+
+def draw_overlay(image: np.ndarray, operator: np.ndarray | None, detections: Sequence[Detection | Sequence],
+                 threshold: float = 0.0, scale: float = 1.0, others: Sequence[np.ndarray] = (),
+                 caption: str = "") -> np.ndarray:
+    """A copy of `image` with the operator's skeleton (green), other people (grey), detection boxes
+    (solid and labelled when the score passes `threshold`, thin otherwise) and a caption.
+    Coordinates are pixels of the original image; `scale` maps them onto `image`."""
+    out = image.copy()
+    thick = max(1, round(2 * min(out.shape[:2]) / 480))
+    for kp, colour, width in [(p, (160, 160, 160), 1) for p in others] + \
+                             ([(operator, (40, 220, 40), thick)] if operator is not None else []):
+        xy = kp[:, :2] * scale
+        for a, b in COCO18_LIMBS:
+            pa, pb = xy[JOINT_INDEX[a]], xy[JOINT_INDEX[b]]
+            if np.isfinite(pa).all() and np.isfinite(pb).all():
+                cv2.line(out, tuple(int(v) for v in pa), tuple(int(v) for v in pb), colour, width, cv2.LINE_AA)
+        for p in xy[np.isfinite(xy).all(axis=1)]:
+            cv2.circle(out, (int(p[0]), int(p[1])), width + 1, colour, -1, cv2.LINE_AA)
+    for d in detections:
+        label, score, box = (d.label, d.score, d.box) if isinstance(d, Detection) else (d[0], d[1], d[2:6])
+        x, y, w, h = (float(v) * scale for v in box)
+        colour = _PALETTE[sum(map(ord, label)) % len(_PALETTE)]
+        accepted = score >= threshold
+        cv2.rectangle(out, (int(x), int(y)), (int(x + w), int(y + h)), colour, thick if accepted else 1)
+        if accepted:
+            cv2.putText(out, f"{label} {score:.2f}", (int(x), max(10, int(y) - 3)), cv2.FONT_HERSHEY_SIMPLEX,
+                        0.35 * thick, colour, 1, cv2.LINE_AA)
+    if caption:
+        cv2.putText(out, caption, (4, 14 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick, (255, 255, 255), thick,
+                    cv2.LINE_AA)
+    return out
+
+
+def _caption(ov: _Overlay, t: int) -> str:
+    label = ov.labels[t] if ov.labels is not None and ov.labels[t] is not None else ""
+    return f"frame {ov.frames[t]} {label}".strip()
+
+
+def _others(ov: _Overlay, t: int) -> list[np.ndarray]:
+    a, b = ov.offsets[t], ov.offsets[t + 1]
+    return [ov.people[i] for i in range(a, b) if i != ov.chosen[t]]
+
+
+def qa_strip(thumbs: Mapping[int, Path], ov: _Overlay, threshold: float, columns: int = 4) -> np.ndarray | None:
+    """Up to QA_STRIP_FRAMES thumbnails, evenly spread, drawn and tiled into one image."""
+    position = {int(r): t for t, r in enumerate(ov.rows)}
+    rows = [r for r in sorted(thumbs) if r in position]
+    if not rows:
+        return None
+    pick = [rows[i] for i in np.unique(np.linspace(0, len(rows) - 1, min(QA_STRIP_FRAMES, len(rows))).round()
+                                       .astype(int))]
+    tiles = []
+    for r in pick:
+        img = cv2.imread(str(thumbs[r]))
+        if img is None:
+            continue
+        t = position[r]
+        scale = img.shape[1] / ov.image_size[0]
+        operator = ov.pose[t] if ov.chosen[t] >= 0 else None
+        tiles.append(draw_overlay(img, operator, ov.detections[t], threshold, scale, _others(ov, t), _caption(ov, t)))
+    if not tiles:
+        return None
+    h, w = tiles[0].shape[:2]
+    tiles = [cv2.resize(t, (w, h)) if t.shape[:2] != (h, w) else t for t in tiles]
+    tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % columns)
+    grid = [np.hstack(tiles[i:i + columns]) for i in range(0, len(tiles), columns)]
+    return np.vstack(grid)
+
+
+def write_qa_video(frames: Iterable[Frame], ov: _Overlay, path: Path, fps: float, threshold: float,
+                   kind: str = "avi", max_width: int = 960) -> Path:
+    """Every frame drawn (operator, boxes, caption) into a video; written under a temporary name."""
+    codec, suffix = QA_VIDEO_CODECS[kind]
+    path = path.with_suffix(suffix)
+    w0, h0 = ov.image_size
+    scale = min(1.0, max_width / w0)
+    size = (int(round(w0 * scale)), int(round(h0 * scale)))
+    position = {int(f): t for t, f in enumerate(ov.frames)}
+    with atomic_file(path) as tmp:
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*codec), float(fps), size)
+        if not writer.isOpened():
+            raise ExtractError(f"{path}: OpenCV cannot write {codec} video here (try qa_video='avi')")
+        try:
+            for frame in frames:
+                t = position.get(int(frame.index))
+                if t is None:
+                    continue
+                img = cv2.resize(frame.color, size, interpolation=cv2.INTER_AREA) if scale != 1.0 else frame.color
+                operator = ov.pose[t] if ov.chosen[t] >= 0 else None
+                writer.write(draw_overlay(img, operator, ov.detections[t], threshold, scale, _others(ov, t),
+                                          _caption(ov, t)))
+        finally:
+            writer.release()
+    return path
+
+
+def _write_qa(item: _Item, store: _ChunkStore, ov: _Overlay, threshold: float, fps: float,
+              video_kind: str | None) -> dict:
+    """QA files into the work folder (moved into the dataset by _publish_qa)."""
+    qa = {}
+    strip = qa_strip(store.thumbs(), ov, threshold)
+    if strip is not None:
+        path = store.folder / f"{safe_name(item.rec_id)}_strip.png"
+        _atomic_imwrite(path, strip)
+        qa["strip"] = path
+    if video_kind is not None and _rereadable(item.frames):
+        qa["video"] = write_qa_video(item.frames, ov, store.folder / f"{safe_name(item.rec_id)}_qa", fps,
+                                     threshold, video_kind)
+    return qa
+
+
+def _length(frames) -> int | None:
+    try:
+        return len(frames)
+    except TypeError:     # a generator, a camera, an endless synthetic source
+        return None
+
+
+def _rereadable(frames) -> bool:
+    return _length(frames) is not None and iter(frames) is not frames
+
+
+def _publish_qa(summaries: list[RecordingSummary], qa_dir: Path) -> None:
+    qa_dir.mkdir(parents=True, exist_ok=True)
+    for s in summaries:
+        for key, path in list(s.qa.items()):
+            with atomic_file(qa_dir / Path(path).name) as tmp:
+                shutil.copyfile(path, tmp)
+            s.qa[key] = qa_dir / Path(path).name
+
+
+def qa_files(dataset_path: str | os.PathLike) -> dict[str, list[Path]]:
+    """The QA files an extraction left in `<dataset>/qa/`: {'strip': [...], 'video': [...]}."""
+    qa = Path(dataset_path) / "qa"
+    return {"strip": sorted(qa.glob("*_strip.png")), "video": sorted(qa.glob("*_qa.*"))}
+
+
+__all__ = ["DepthSettings", "ExtractError", "FramePoses", "OpenPoseJsonPoses", "RecordingSummary", "draw_overlay",
+           "extract_recording", "extract_recordings", "open_pose_backend", "qa_files", "qa_strip", "write_qa_video"]

@@ -1,0 +1,689 @@
+"""Work-piece detectors (backends.ObjectBackend) and per-frame presence probabilities.
+
+The thesis ran a custom-trained YOLOv4 (Darknet) on every frame and kept, per work piece, the
+probability of its best detection, set to 0 below the task's threshold (ECH 0.85, CCD 0.95 in
+params/tasks/*.yaml `object_threshold`). Three ways to get detections, all giving
+backends.Detection (label = work-piece name, score in [0, 1], box x, y, w, h in colour pixels):
+
+1. `YoloDnnDetector`: a YOLO network the user trained, run with OpenCV's DNN module.
+   - Darknet cfg + weights (the thesis's YOLOv4; cv2.dnn.readNetFromDarknet; the cfg defaults to the
+     .cfg of the same name beside the weights). OpenCV silently
+     reads a truncated weights file as garbage, so the file size is checked against the size the
+     cfg implies (`darknet_weights_bytes`) before loading. Input size comes from the cfg's [net]
+     width/height; the image is resized without padding unless the cfg says `letter_box=1` (as
+     Darknet itself does). OpenCV's YOLO layer outputs rows (cx, cy, w, h relative to the input,
+     objectness, class scores already multiplied by the objectness).
+   - ONNX exports of newer YOLOs (cv2.dnn.readNetFromONNX), letterboxed with grey 114 padding as
+     Ultralytics does. Two output layouts, told apart by the class count of the names file:
+     YOLOv5 (1, N, 5 + C) = (cx, cy, w, h in input pixels, objectness, class probabilities) with
+     score = objectness x class probability, and YOLOv8/v11 (1, 4 + C, N) = (cx, cy, w, h, class
+     scores) without objectness.
+   Candidates above `conf_threshold` are mapped back to the image, clipped to it, and reduced by
+   class-wise NMS (cv2.dnn.NMSBoxesBatched). Decoding is split into pure functions
+   (`decode_darknet`, `decode_yolov5`, `decode_yolov8`, `select_detections`) tested on generated
+   tensors. Class names come from a Darknet `.names`/text file (one per line) or an Ultralytics
+   data YAML (`names:` list or {id: name}); `class_map` renames detector classes to work pieces.
+2. Detection files written by the detector beforehand, read as `PrecomputedDetections` (looked up
+   by frame index, not run on the image): Darknet's `detector test ... -ext_output -out result.json`
+   (a list of {frame_id, filename, objects: [{class_id, name, relative_coordinates{center_x,
+   center_y, width, height}, confidence}]}); frame_id counts from 1, so recording frame =
+   frame_id - 1, or the last number in `filename` with `frame_from="filename"`) and YOLO txt
+   folders (one `<stem><number>.txt` per frame, lines `class cx cy w h [conf]` normalised to the
+   image; a missing conf means a hand label, score 1; Ultralytics writes no file for a frame
+   without detections and numbers video frames from 1 — pass first_number=1). Errors name file and line.
+3. `ColourMarkerDetector`: saturated coloured parts (and the synthetic source's coloured boxes)
+   found by HSV ranges from params/markers/<name>.yaml: cv2.inRange per piece, external contours,
+   blobs below `min_area` dropped, score = solidity (pixel area / convex-hull pixel area: a whole
+   box seen from any angle ~1, a box partly covered by a hand lower) x a ramp from 0 at `min_area`
+   to 1 at `full_area` (a blob barely above the noise floor is not trusted fully). Areas are
+   fractions of the image, so one file fits every resolution.
+
+`open_object_source(spec)` builds any of them from a string (notebooks, command line):
+"markers[:<name or yaml>]", "yolo:<model.onnx|model.weights>?names=<file>[&config=<cfg>&conf=0.25&nms=0.45
+&size=640x640]", "darknet-json:<result.json>", "yolo-txt:<folder>?names=<file>[&first=1]", "none".
+
+`presence(detections, pieces, threshold)`: per piece the best score, 0 below the threshold (the
+thesis's rule); `max_scores` + `apply_threshold` are its two halves, used by extraction to store
+the raw scores and apply the threshold when the dataset is assembled.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Protocol, Sequence, runtime_checkable
+from urllib.parse import parse_qs
+
+import cv2
+import numpy as np
+import yaml
+
+from ..core.interfaces import Detection, ObjectBackend
+from ..core.markers import MarkerSpec, load_marker_config
+
+LETTERBOX_FILL = 114   # Ultralytics' padding grey
+
+
+class ObjectDetectorError(ValueError):
+    """A detector model, names file or marker configuration cannot be used; the message names the file."""
+
+
+class DetectionFileError(ValueError):
+    """A detection file is malformed; the message names the file and line."""
+
+
+# ----------------------------------------------------------------------------- presence
+
+def max_scores(detections: Sequence[Detection], pieces: Sequence[str]) -> np.ndarray:
+    """(len(pieces),) float32: the best score of each piece among `detections`, 0 where none."""
+    index = {p: i for i, p in enumerate(pieces)}
+    out = np.zeros(len(pieces), dtype=np.float32)
+    for d in detections:
+        i = index.get(d.label)
+        if i is not None and d.score > out[i]:
+            out[i] = d.score
+    return out
+
+
+def apply_threshold(scores: np.ndarray, threshold: float) -> np.ndarray:
+    """Scores below `threshold` set to 0 (the thesis's acceptance rule); the rest kept as probabilities."""
+    if not 0 <= threshold <= 1:
+        raise ValueError(f"object threshold must be in [0, 1], got {threshold!r}")
+    scores = np.asarray(scores, dtype=np.float32)
+    return np.where(scores >= threshold, scores, np.float32(0.0))
+
+
+def presence(detections: Sequence[Detection], pieces: Sequence[str], threshold: float) -> dict[str, float]:
+    """{piece: probability} for one frame: the best detection's score, 0 below `threshold` or when unseen."""
+    return dict(zip(pieces, apply_threshold(max_scores(detections, pieces), threshold).tolist()))
+
+
+@runtime_checkable
+class FrameDetections(Protocol):
+    """Detections computed beforehand, looked up by the recording's frame index."""
+    name: str
+
+    def detections_at(self, frame: int) -> list[Detection]: ...
+
+
+def detections_for(objects: ObjectBackend | FrameDetections, frame: int, image_bgr: np.ndarray) -> list[Detection]:
+    """Detections of one frame from either kind of object source."""
+    if isinstance(objects, FrameDetections):
+        return objects.detections_at(frame)
+    return objects.detect(image_bgr)
+
+
+# ----------------------------------------------------------------------------- class names
+
+def read_class_names(path: str | os.PathLike) -> list[str]:
+    """Class names in class-id order from a Darknet .names/text file or an Ultralytics data YAML."""
+    path = Path(path)
+    if not path.is_file():
+        raise ObjectDetectorError(f"{path}: class names file not found")
+    text = path.read_text(encoding="utf-8-sig")
+    if path.suffix.lower() in (".yaml", ".yml"):
+        doc = yaml.safe_load(text)
+        names = doc.get("names") if isinstance(doc, dict) else None
+        if isinstance(names, dict):
+            ids = sorted(names)
+            if ids != list(range(len(ids))):
+                raise ObjectDetectorError(f"{path}: 'names' ids must be 0..{len(ids) - 1}, got {ids}")
+            names = [names[i] for i in ids]
+        if not isinstance(names, list) or not names:
+            raise ObjectDetectorError(f"{path}: expected a non-empty 'names' list or {{id: name}} mapping")
+        return [str(n) for n in names]
+    names = [line.strip() for line in text.splitlines() if line.strip()]
+    if not names:
+        raise ObjectDetectorError(f"{path}: no class names (one per line expected)")
+    return names
+
+
+# ----------------------------------------------------------------------------- network input
+
+@dataclass(frozen=True)
+class InputTransform:
+    """How the image was fitted into the network input: input = image * scale + pad (per axis)."""
+    scale_x: float
+    scale_y: float
+    pad_x: float = 0.0
+    pad_y: float = 0.0
+
+    def to_image(self, boxes_cxcywh: np.ndarray) -> np.ndarray:
+        """(N, 4) centre boxes in network-input pixels -> (N, 4) x, y, w, h (top-left) in image pixels."""
+        b = np.asarray(boxes_cxcywh, dtype=np.float64).reshape(-1, 4)
+        cx = (b[:, 0] - self.pad_x) / self.scale_x
+        cy = (b[:, 1] - self.pad_y) / self.scale_y
+        w, h = b[:, 2] / self.scale_x, b[:, 3] / self.scale_y
+        return np.stack([cx - w / 2, cy - h / 2, w, h], axis=1)
+
+
+def input_transform(image_size: tuple[int, int], input_size: tuple[int, int], letterbox: bool) -> InputTransform:
+    """The transform for an image (width, height) fitted into the input (width, height)."""
+    (w, h), (iw, ih) = image_size, input_size
+    if not letterbox:
+        return InputTransform(iw / w, ih / h)
+    r = min(iw / w, ih / h)
+    nw, nh = int(round(w * r)), int(round(h * r))
+    return InputTransform(nw / w, nh / h, (iw - nw) // 2, (ih - nh) // 2)
+
+
+def make_blob(image_bgr: np.ndarray, input_size: tuple[int, int], letterbox: bool) -> tuple[np.ndarray, InputTransform]:
+    """NCHW float32 RGB blob in [0, 1] for a YOLO network, and how to map its boxes back."""
+    h, w = image_bgr.shape[:2]
+    t = input_transform((w, h), input_size, letterbox)
+    if letterbox:
+        nw, nh = int(round(w * t.scale_x)), int(round(h * t.scale_y))
+        resized = cv2.resize(image_bgr, (nw, nh), interpolation=cv2.INTER_LINEAR)
+        top, left = int(t.pad_y), int(t.pad_x)
+        image_bgr = cv2.copyMakeBorder(resized, top, input_size[1] - nh - top, left, input_size[0] - nw - left,
+                                       cv2.BORDER_CONSTANT, value=(LETTERBOX_FILL,) * 3)
+    blob = cv2.dnn.blobFromImage(image_bgr, 1 / 255.0, tuple(input_size), swapRB=True, crop=False)
+    return blob, t
+
+
+# ----------------------------------------------------------------------------- output decoding
+
+@dataclass(frozen=True)
+class Candidates:
+    """Boxes before NMS: (N, 4) cx, cy, w, h in network-input pixels, (N,) best score and class id."""
+    boxes: np.ndarray
+    scores: np.ndarray
+    class_ids: np.ndarray
+
+
+def _best_class(boxes: np.ndarray, class_scores: np.ndarray) -> Candidates:
+    ids = np.argmax(class_scores, axis=1) if class_scores.size else np.zeros(len(boxes), dtype=np.int64)
+    scores = class_scores[np.arange(len(ids)), ids] if class_scores.size else np.zeros(len(boxes))
+    return Candidates(boxes.astype(np.float64), scores.astype(np.float64), ids.astype(np.int64))
+
+
+def decode_darknet(outputs: Sequence[np.ndarray], input_size: tuple[int, int]) -> Candidates:
+    """OpenCV's Darknet YOLO-layer outputs: rows (cx, cy, w, h relative to the input, objectness,
+    class scores already times objectness), one array per YOLO layer."""
+    rows = np.concatenate([np.asarray(o, dtype=np.float64).reshape(-1, o.shape[-1]) for o in outputs], axis=0)
+    boxes = rows[:, :4] * np.array([input_size[0], input_size[1], input_size[0], input_size[1]], dtype=np.float64)
+    return _best_class(boxes, rows[:, 5:])
+
+
+def decode_yolov5(output: np.ndarray) -> Candidates:
+    """YOLOv5-style (1, N, 5 + C): cx, cy, w, h (input pixels), objectness, class probabilities."""
+    rows = np.asarray(output, dtype=np.float64).reshape(-1, output.shape[-1])
+    return _best_class(rows[:, :4], rows[:, 5:] * rows[:, 4:5])
+
+
+def decode_yolov8(output: np.ndarray) -> Candidates:
+    """YOLOv8/v11-style (1, 4 + C, N): cx, cy, w, h (input pixels), class scores; no objectness."""
+    rows = np.asarray(output, dtype=np.float64).reshape(output.shape[-2], output.shape[-1]).T
+    return _best_class(rows[:, :4], rows[:, 4:])
+
+
+def onnx_layout(shape: Sequence[int], n_classes: int) -> str:
+    """'yolov5' or 'yolov8' for an output of `shape` from a network of `n_classes` classes."""
+    shape = tuple(int(s) for s in shape)
+    if len(shape) == 2:
+        shape = (1, *shape)
+    if len(shape) != 3 or shape[0] != 1:
+        raise ObjectDetectorError(f"YOLO output of shape {shape} is neither (1, N, 5 + C) nor (1, 4 + C, N)")
+    v5, v8 = shape[2] == 5 + n_classes, shape[1] == 4 + n_classes
+    if v5 and v8:
+        raise ObjectDetectorError(f"YOLO output {shape} fits both layouts for {n_classes} classes; pass layout=")
+    if v5:
+        return "yolov5"
+    if v8:
+        return "yolov8"
+    raise ObjectDetectorError(f"YOLO output of shape {shape} does not fit {n_classes} classes: expected "
+                              f"(1, N, {5 + n_classes}) (YOLOv5) or (1, {4 + n_classes}, N) (YOLOv8); "
+                              f"does the names file belong to this model?")
+
+
+def select_detections(candidates: Candidates, transform: InputTransform, image_size: tuple[int, int],
+                      names: Sequence[str], conf_threshold: float = 0.25, nms_threshold: float = 0.45,
+                      class_map: Mapping[str, str] | None = None, max_candidates: int = 1000) -> list[Detection]:
+    """Candidates above `conf_threshold` (at most the `max_candidates` best: NMS is quadratic, and a
+    badly trained or mismatched network can put thousands above the threshold), mapped to image
+    pixels, clipped, class-wise NMS; best first."""
+    keep = np.flatnonzero(candidates.scores >= conf_threshold)
+    if not len(keep):
+        return []
+    if len(keep) > max_candidates:
+        keep = keep[np.argpartition(-candidates.scores[keep], max_candidates - 1)[:max_candidates]]
+    boxes = transform.to_image(candidates.boxes[keep])
+    scores, ids = candidates.scores[keep], candidates.class_ids[keep]
+    if (ids >= len(names)).any() or (ids < 0).any():
+        raise ObjectDetectorError(f"class id {int(ids.max())} is beyond the {len(names)} class names")
+    w, h = image_size
+    x0 = np.clip(boxes[:, 0], 0, w)
+    y0 = np.clip(boxes[:, 1], 0, h)
+    x1 = np.clip(boxes[:, 0] + boxes[:, 2], 0, w)
+    y1 = np.clip(boxes[:, 1] + boxes[:, 3], 0, h)
+    boxes = np.stack([x0, y0, x1 - x0, y1 - y0], axis=1)
+    ok = (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
+    boxes, scores, ids = boxes[ok], scores[ok], ids[ok]
+    if not len(boxes):
+        return []
+    chosen = np.asarray(cv2.dnn.NMSBoxesBatched(boxes, scores.astype(np.float32), ids.astype(np.int32),
+                                                float(conf_threshold), float(nms_threshold)), dtype=np.int64).ravel()
+    chosen = chosen[np.argsort(-scores[chosen], kind="stable")]
+    class_map = class_map or {}
+    return [Detection(label=class_map.get(names[ids[i]], names[ids[i]]), score=float(min(scores[i], 1.0)),
+                      box=tuple(float(v) for v in boxes[i])) for i in chosen]
+
+
+# ----------------------------------------------------------------------------- Darknet cfg
+
+def read_darknet_cfg(path: str | os.PathLike) -> list[tuple[str, dict[str, str]]]:
+    """The sections of a Darknet .cfg file as (type, {key: value}) in file order."""
+    path = Path(path)
+    sections: list[tuple[str, dict[str, str]]] = []
+    for n, raw in enumerate(path.read_text(errors="replace").splitlines(), start=1):
+        line = raw.split("#", 1)[0].split(";", 1)[0].strip()
+        if not line:
+            continue
+        if line.startswith("["):
+            if not line.endswith("]"):
+                raise ObjectDetectorError(f"{path} line {n}: section header {line!r} lacks ']'")
+            sections.append((line[1:-1].strip().lower(), {}))
+        elif "=" in line and sections:
+            key, value = line.split("=", 1)
+            sections[-1][1][key.strip()] = value.strip()
+        else:
+            raise ObjectDetectorError(f"{path} line {n}: {line!r} is neither '[section]' nor 'key=value' "
+                                      f"(is this a Darknet .cfg file?)")
+    if not sections or sections[0][0] not in ("net", "network"):
+        raise ObjectDetectorError(f"{path}: a Darknet .cfg starts with a [net] section")
+    return sections
+
+
+_SAME_CHANNELS = ("shortcut", "maxpool", "upsample", "dropout", "sam", "scale_channels")
+
+
+def darknet_weights_bytes(sections: list[tuple[str, dict[str, str]]]) -> int | None:
+    """Bytes of the .weights file the cfg implies (20-byte header + float32 parameters), or None
+    when the cfg uses a layer type this count does not know (then the size is not checked)."""
+    channels: list[int] = []
+    c = int(sections[0][1].get("channels", 3))
+    floats = 0
+    for i, (kind, opt) in enumerate(sections[1:]):
+        if kind == "convolutional":
+            f, size, groups = int(opt["filters"]), int(opt.get("size", 1)), int(opt.get("groups", 1))
+            floats += f * (4 if int(opt.get("batch_normalize", 0)) else 1) + f * (c // groups) * size * size
+            c = f
+        elif kind == "route":
+            refs = [int(v) for v in opt["layers"].split(",")]
+            c = sum(channels[r if r >= 0 else i + r] for r in refs) // int(opt.get("groups", 1))
+        elif kind == "reorg":
+            c *= int(opt.get("stride", 2)) ** 2
+        elif kind.startswith(("yolo", "region")) or kind in _SAME_CHANNELS:
+            pass
+        else:
+            return None
+        channels.append(c)
+    return 20 + 4 * floats
+
+
+# ----------------------------------------------------------------------------- YOLO with OpenCV DNN
+
+class YoloDnnDetector:
+    """A user's YOLO network (Darknet cfg + weights, or ONNX) run with OpenCV's DNN module."""
+
+    def __init__(self, model: str | os.PathLike, names: str | os.PathLike | Sequence[str],
+                 config: str | os.PathLike | None = None, input_size: tuple[int, int] | None = None,
+                 conf_threshold: float = 0.25, nms_threshold: float = 0.45, letterbox: bool | None = None,
+                 layout: str = "auto", class_map: Mapping[str, str] | None = None):
+        self.model = Path(model)
+        self.names = read_class_names(names) if isinstance(names, (str, os.PathLike)) else [str(n) for n in names]
+        self.conf_threshold, self.nms_threshold = float(conf_threshold), float(nms_threshold)
+        self.class_map = dict(class_map or {})
+        if layout not in ("auto", "yolov5", "yolov8"):
+            raise ValueError(f"layout must be 'auto', 'yolov5' or 'yolov8', not {layout!r}")
+        self.layout = layout
+        if not self.model.is_file():
+            raise ObjectDetectorError(f"{self.model}: YOLO model file not found (train or export it and give its "
+                                      f"path: Darknet .weights with its .cfg, or an ONNX export)")
+        self.darknet = self.model.suffix.lower() == ".weights"
+        if self.darknet:
+            self._load_darknet(config, input_size, letterbox)
+        elif self.model.suffix.lower() == ".onnx":
+            self.input_size = tuple(input_size or (640, 640))
+            self.letterbox = True if letterbox is None else bool(letterbox)
+            self.net = self._read(lambda: cv2.dnn.readNetFromONNX(str(self.model)), "an ONNX model")
+        else:
+            raise ObjectDetectorError(f"{self.model}: expected a Darknet '.weights' file (with config=<.cfg>) "
+                                      f"or an '.onnx' export")
+        self.name = f"yolo-dnn:{self.model.name}"
+
+    def _load_darknet(self, config, input_size, letterbox) -> None:
+        if config is None and self.model.with_suffix(".cfg").is_file():
+            config = self.model.with_suffix(".cfg")       # yolov4-obj.weights beside yolov4-obj.cfg
+        if config is None:
+            raise ObjectDetectorError(f"{self.model}: Darknet weights need their .cfg file (config=..., or a "
+                                      f"{self.model.with_suffix('.cfg').name} beside them)")
+        cfg = Path(config)
+        if not cfg.is_file():
+            raise ObjectDetectorError(f"{cfg}: Darknet .cfg file not found")
+        sections = read_darknet_cfg(cfg)
+        net_opts = sections[0][1]
+        expected = darknet_weights_bytes(sections)
+        if expected is not None:
+            header = self.model.read_bytes()[:12]
+            if len(header) == 12:
+                major, minor, _ = struct.unpack("<iii", header)
+                expected -= 0 if (major * 10 + minor) >= 2 and major < 1000 and minor < 1000 else 4
+            actual = self.model.stat().st_size
+            if actual != expected:
+                raise ObjectDetectorError(f"{self.model}: {actual} bytes, but {cfg.name} needs {expected} "
+                                          f"(truncated download, or weights trained with another cfg?)")
+        self.input_size = tuple(input_size or (int(net_opts.get("width", 416)), int(net_opts.get("height", 416))))
+        self.letterbox = bool(int(net_opts.get("letter_box", 0))) if letterbox is None else bool(letterbox)
+        self.net = self._read(lambda: cv2.dnn.readNetFromDarknet(str(cfg), str(self.model)),
+                              f"Darknet weights for {cfg.name}")
+
+    def _read(self, load, what: str):
+        try:
+            net = load()
+        except cv2.error as e:
+            raise ObjectDetectorError(f"{self.model}: OpenCV cannot read it as {what} "
+                                      f"({str(e).strip().splitlines()[-1]})") from None
+        if net.empty():
+            raise ObjectDetectorError(f"{self.model}: OpenCV read an empty network from it ({what})")
+        return net
+
+    def raw_outputs(self, image_bgr: np.ndarray) -> tuple[list[np.ndarray], InputTransform]:
+        """The network's output tensors for one image and the input transform used."""
+        blob, transform = make_blob(image_bgr, self.input_size, self.letterbox)
+        self.net.setInput(blob)
+        try:
+            outs = self.net.forward(self.net.getUnconnectedOutLayersNames())
+        except cv2.error as e:
+            raise ObjectDetectorError(f"{self.model}: forward pass failed at input size {self.input_size} "
+                                      f"({str(e).strip().splitlines()[-1]})") from None
+        return list(outs), transform
+
+    def decode(self, outputs: list[np.ndarray]) -> Candidates:
+        if self.darknet:
+            width = outputs[0].shape[-1]
+            if width != 5 + len(self.names):
+                raise ObjectDetectorError(f"{self.model}: YOLO layer rows have {width} values but {len(self.names)} "
+                                          f"class names give {5 + len(self.names)}; wrong names file?")
+            return decode_darknet(outputs, self.input_size)
+        if len(outputs) != 1:
+            raise ObjectDetectorError(f"{self.model}: expected one output tensor, got shapes "
+                                      f"{[o.shape for o in outputs]}")
+        layout = self.layout if self.layout != "auto" else onnx_layout(outputs[0].shape, len(self.names))
+        return decode_yolov5(outputs[0]) if layout == "yolov5" else decode_yolov8(outputs[0])
+
+    def detect(self, image_bgr: np.ndarray) -> list[Detection]:
+        outputs, transform = self.raw_outputs(image_bgr)
+        h, w = image_bgr.shape[:2]
+        return select_detections(self.decode(outputs), transform, (w, h), self.names, self.conf_threshold,
+                                 self.nms_threshold, self.class_map)
+
+
+# ----------------------------------------------------------------------------- detection files
+
+class PrecomputedDetections:
+    """Detections read from files, looked up by recording frame index (a FrameDetections)."""
+
+    def __init__(self, by_frame: dict[int, list[Detection]], name: str, source: str, missing: str = "error"):
+        if missing not in ("error", "empty"):
+            raise ValueError(f"missing must be 'error' or 'empty', not {missing!r}")
+        self.by_frame, self.name, self.source, self.missing = by_frame, name, source, missing
+
+    @property
+    def frames(self) -> list[int]:
+        return sorted(self.by_frame)
+
+    def detections_at(self, frame: int) -> list[Detection]:
+        found = self.by_frame.get(int(frame))
+        if found is not None:
+            return found
+        if self.missing == "empty":
+            return []
+        span = f"{min(self.by_frame)}..{max(self.by_frame)}" if self.by_frame else "none"
+        raise DetectionFileError(f"{self.source}: no entry for recording frame {frame} (it has frames {span}; "
+                                 f"check first_number / frame_from)")
+
+
+_LAST_NUMBER = re.compile(r"(\d+)\D*$")
+
+
+def _number_in(name: str, where: str) -> int:
+    m = _LAST_NUMBER.search(Path(name).stem)
+    if m is None:
+        raise DetectionFileError(f"{where}: no frame number in the name {name!r}")
+    return int(m.group(1))
+
+
+def _relative_box(cx: float, cy: float, w: float, h: float, image_size: tuple[int, int], where: str) -> tuple:
+    values = (cx, cy, w, h)
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in values):
+        raise DetectionFileError(f"{where}: box {list(values)} must be finite numbers")
+    if w <= 0 or h <= 0 or not (-0.5 <= cx <= 1.5 and -0.5 <= cy <= 1.5) or w > 1.5 or h > 1.5:
+        raise DetectionFileError(f"{where}: box {list(values)} is not a normalised (cx, cy, w, h) in [0, 1]")
+    W, H = image_size
+    return ((cx - w / 2) * W, (cy - h / 2) * H, w * W, h * H)
+
+
+def _score(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+        raise DetectionFileError(f"{where}: confidence {value!r} is not a number in [0, 1]")
+    return float(value)
+
+
+def _key_lines(text: str, key: str, count: int) -> list[int]:
+    """Line numbers of the occurrences of "key" when there are exactly `count`, else []."""
+    lines = [text.count("\n", 0, m.start()) + 1 for m in re.finditer(f'"{key}"', text)]
+    return lines if len(lines) == count else []
+
+
+def read_darknet_json(path: str | os.PathLike, image_size: tuple[int, int],
+                      class_map: Mapping[str, str] | None = None, frame_from: str = "frame_id",
+                      first_number: int | None = None, missing: str = "error") -> PrecomputedDetections:
+    """Darknet's `-out result.json` as detections per recording frame (module docstring, item 2).
+
+    `image_size` (width, height) turns its relative coordinates into pixels. Recording frame =
+    frame_id - first_number (default 1), or with frame_from="filename" the last number of the
+    image file name - first_number (default 0).
+    """
+    path = Path(path)
+    if frame_from not in ("frame_id", "filename"):
+        raise ValueError(f"frame_from must be 'frame_id' or 'filename', not {frame_from!r}")
+    first = first_number if first_number is not None else (1 if frame_from == "frame_id" else 0)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise DetectionFileError(f"{path}: detection file not found") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise DetectionFileError(f"{path} line {e.lineno}: not valid JSON ({e.msg})") from None
+    if not isinstance(doc, list):
+        raise DetectionFileError(f"{path} line 1: expected a list of frames (Darknet -out result.json)")
+    # Darknet writes each frame's keys and each object on a line of their own: the k-th "frame_id"
+    # (else "objects") key is the k-th entry, which gives entries line numbers for error messages.
+    frame_lines = _key_lines(text, "frame_id", len(doc)) or _key_lines(text, "objects", len(doc))
+    object_lines = [text.count("\n", 0, m.start()) + 1 for m in re.finditer('"class_id"', text)]
+    class_map = class_map or {}
+    by_frame: dict[int, list[Detection]] = {}
+    where_of: dict[int, str] = {}
+    k_obj = 0
+    for k, entry in enumerate(doc):
+        where = f"{path} line {frame_lines[k] if k < len(frame_lines) else '?'} (frame entry {k})"
+        if not isinstance(entry, dict) or not isinstance(entry.get("objects", None), list):
+            raise DetectionFileError(f"{where}: expected {{frame_id, filename, objects: [...]}}")
+        if frame_from == "frame_id":
+            fid = entry.get("frame_id")
+            if isinstance(fid, bool) or not isinstance(fid, int):
+                raise DetectionFileError(f"{where}: 'frame_id' is {fid!r}, expected an integer")
+            frame = fid - first
+        else:
+            frame = _number_in(str(entry.get("filename", "")), where) - first
+        if frame in by_frame:
+            raise DetectionFileError(f"{where}: recording frame {frame} already came from {where_of[frame]}")
+        dets = []
+        for j, obj in enumerate(entry["objects"]):
+            line = object_lines[k_obj] if k_obj < len(object_lines) else "?"
+            k_obj += 1
+            owhere = f"{path} line {line} (frame entry {k}, object {j})"
+            rel = obj.get("relative_coordinates") if isinstance(obj, dict) else None
+            if not isinstance(rel, dict) or not isinstance(obj.get("name"), str):
+                raise DetectionFileError(f"{owhere}: expected name, relative_coordinates and confidence")
+            try:
+                box = _relative_box(rel["center_x"], rel["center_y"], rel["width"], rel["height"], image_size, owhere)
+            except KeyError as e:
+                raise DetectionFileError(f"{owhere}: relative_coordinates lacks {e}") from None
+            dets.append(Detection(class_map.get(obj["name"], obj["name"]), _score(obj.get("confidence"), owhere), box))
+        by_frame[frame], where_of[frame] = dets, where
+    if min(by_frame, default=0) < 0:
+        raise DetectionFileError(f"{path}: frame numbers start below first_number={first} (frame {min(by_frame)})")
+    return PrecomputedDetections(by_frame, name=f"darknet-json:{path.name}", source=str(path), missing=missing)
+
+
+def read_yolo_txt(folder: str | os.PathLike, names: str | os.PathLike | Sequence[str], image_size: tuple[int, int],
+                  class_map: Mapping[str, str] | None = None, first_number: int = 0,
+                  missing: str = "empty") -> PrecomputedDetections:
+    """A folder of YOLO txt files (`class cx cy w h [conf]`, one file per frame) as detections per frame.
+
+    Recording frame = the last number in the file name - `first_number`. Frames without a file have
+    no detections (`missing="empty"`, as Ultralytics writes no file then).
+    """
+    folder = Path(folder)
+    names = read_class_names(names) if isinstance(names, (str, os.PathLike)) else [str(n) for n in names]
+    if not folder.is_dir():
+        raise DetectionFileError(f"{folder}: not a folder of YOLO txt files")
+    files = sorted(folder.glob("*.txt"))
+    if not files:
+        raise DetectionFileError(f"{folder}: no *.txt detection files")
+    class_map = class_map or {}
+    by_frame: dict[int, list[Detection]] = {}
+    file_of: dict[int, Path] = {}
+    for f in files:
+        frame = _number_in(f.name, str(f)) - first_number
+        if frame in by_frame:
+            raise DetectionFileError(f"{f}: frame {frame} already came from {file_of[frame].name}")
+        dets = []
+        for n, line in enumerate(f.read_text().splitlines(), start=1):
+            fields = line.split()
+            if not fields:
+                continue
+            where = f"{f} line {n}"
+            if len(fields) not in (5, 6):
+                raise DetectionFileError(f"{where}: {len(fields)} fields, expected 'class cx cy w h [conf]'")
+            try:
+                cls = int(fields[0])
+                values = [float(v) for v in fields[1:]]
+            except ValueError:
+                raise DetectionFileError(f"{where}: {line.strip()!r} is not 'class cx cy w h [conf]' numbers") from None
+            if not 0 <= cls < len(names):
+                raise DetectionFileError(f"{where}: class {cls} is not one of the {len(names)} class names")
+            score = _score(values[4], where) if len(values) == 5 else 1.0
+            label = class_map.get(names[cls], names[cls])
+            dets.append(Detection(label, score, _relative_box(*values[:4], image_size, where)))
+        by_frame[frame], file_of[frame] = dets, f
+    if min(by_frame) < 0:
+        raise DetectionFileError(f"{file_of[min(by_frame)]}: frame number below first_number={first_number}")
+    return PrecomputedDetections(by_frame, name=f"yolo-txt:{folder.name}", source=str(folder), missing=missing)
+
+
+def _pixel_area(polygon: np.ndarray) -> float:
+    """Pixels covered by a blob from its outline through the pixel centres: the polygon's area plus
+    half its perimeter plus one (exact for axis-aligned rectangles: a w x h box gives w * h, where
+    cv2.contourArea alone gives (w - 1)(h - 1), far too little for blobs of a few pixels)."""
+    return cv2.contourArea(polygon) + cv2.arcLength(polygon, True) / 2 + 1
+
+
+class ColourMarkerDetector:
+    """Coloured work pieces found by HSV ranges (module docstring, item 3).
+
+    `config` is a marker file name (params/markers/<name>.yaml), a YAML path, or what
+    `load_marker_config` returned; `pieces` keeps only those pieces (each must have a colour).
+    """
+
+    def __init__(self, config: str | os.PathLike | dict = "synthetic", pieces: Sequence[str] | None = None):
+        cfg = config if isinstance(config, dict) else load_marker_config(config)
+        markers = cfg["markers"]
+        if pieces is not None:
+            known = {m.piece for m in markers}
+            lacking = [p for p in pieces if p not in known]
+            if lacking:
+                raise ObjectDetectorError(f"{cfg.get('source', 'marker config')}: no colour for work pieces {lacking} "
+                                          f"(it has {sorted(known)})")
+            markers = [m for m in markers if m.piece in set(pieces)]
+        self.markers: list[MarkerSpec] = list(markers)
+        self.min_area, self.full_area = cfg["min_area"], cfg["full_area"]
+        self.max_per_piece = cfg["max_per_piece"]
+        self.name = f"colour-markers:{Path(cfg.get('source', 'config')).stem}"
+
+    def masks(self, image_bgr: np.ndarray) -> dict[str, np.ndarray]:
+        """{piece: uint8 mask} of the pixels inside the piece's HSV ranges."""
+        hsv = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2HSV)
+        out = {}
+        for m in self.markers:
+            mask = cv2.inRange(hsv, m.hsv_ranges[0][0], m.hsv_ranges[0][1])
+            for lo, hi in m.hsv_ranges[1:]:
+                mask |= cv2.inRange(hsv, lo, hi)
+            out[m.piece] = mask
+        return out
+
+    def detect(self, image_bgr: np.ndarray) -> list[Detection]:
+        h, w = image_bgr.shape[:2]
+        min_area, full_area = self.min_area * w * h, self.full_area * w * h
+        found = []
+        for piece, mask in self.masks(image_bgr).items():
+            contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            blobs = []
+            for c in contours:
+                area = _pixel_area(c)
+                if area < min_area:
+                    continue
+                ramp = 1.0 if full_area <= min_area else min(1.0, (area - min_area) / (full_area - min_area))
+                score = area / _pixel_area(cv2.convexHull(c)) * ramp
+                box = tuple(float(v) for v in cv2.boundingRect(c))
+                blobs.append((area, Detection(piece, float(min(score, 1.0)), box)))
+            blobs.sort(key=lambda b: -b[0])
+            found.extend(d for _, d in blobs[:self.max_per_piece])
+        return found
+
+
+# ----------------------------------------------------------------------------- by name
+
+def open_object_source(spec: str | None, pieces: Sequence[str] | None = None,
+                       image_size: tuple[int, int] | None = None):
+    """An object backend or detection file from a spec string (module docstring); None for "none"/"".
+
+    `pieces` limits colour markers to the task's work pieces; `image_size` (width, height) is needed
+    by the detection-file formats, whose coordinates are relative to the image.
+    """
+    if spec is None or str(spec).strip().lower() in ("", "none"):
+        return None
+    head, _, query = str(spec).strip().partition("?")
+    scheme, _, rest = head.partition(":")
+    opts = {k: v[-1] for k, v in parse_qs(query, keep_blank_values=True).items()}
+    allowed = {"markers": set(), "yolo": {"names", "config", "conf", "nms", "size", "layout"},
+               "darknet-json": {"frame_from", "first"}, "yolo-txt": {"names", "first"}}
+    if scheme not in allowed:
+        raise ValueError(f"unknown object source {spec!r}; expected markers[:name], yolo:MODEL?names=FILE, "
+                         f"darknet-json:FILE, yolo-txt:FOLDER?names=FILE or none")
+    unknown = sorted(set(opts) - allowed[scheme])
+    if unknown:
+        raise ValueError(f"object source {spec!r}: unknown options {unknown}; allowed: {sorted(allowed[scheme])}")
+    if scheme == "markers":
+        return ColourMarkerDetector(rest or "synthetic", pieces=pieces)
+    if scheme == "yolo":
+        if "names" not in opts:
+            raise ValueError(f"object source {spec!r}: give the class names file, ?names=FILE")
+        size = tuple(int(v) for v in opts["size"].lower().split("x")) if "size" in opts else None
+        return YoloDnnDetector(rest, opts["names"], config=opts.get("config"), input_size=size,
+                               conf_threshold=float(opts.get("conf", 0.25)), nms_threshold=float(opts.get("nms", 0.45)),
+                               layout=opts.get("layout", "auto"))
+    if image_size is None:
+        raise ValueError(f"object source {spec!r}: detection files need the colour image size (image_size=)")
+    first = int(opts["first"]) if "first" in opts else None
+    if scheme == "darknet-json":
+        return read_darknet_json(rest, image_size, frame_from=opts.get("frame_from", "frame_id"), first_number=first)
+    if "names" not in opts:
+        raise ValueError(f"object source {spec!r}: give the class names file, ?names=FILE")
+    return read_yolo_txt(rest, opts["names"], image_size, first_number=first or 0)

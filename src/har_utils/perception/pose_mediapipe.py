@@ -1,0 +1,142 @@
+"""MediaPipe Pose as a pose backend (the optional extra `mediapipe`), mapped to COCO-18.
+
+Why MediaPipe: its pose model ships inside the wheel, so a pose estimator runs here and on a user's
+laptop offline, without the OpenPose weights. Only mediapipe 0.10.14 fits: the 1.x wheels ship no
+models, and 0.10.14 ships `pose_landmark_full.tflite` (+ the pose detector) for the legacy
+`mp.solutions.pose` API. The Tasks API (`PoseLandmarker`) needs a `.task` bundle that no wheel
+ships, i.e. a download, so it is not used. The extra's pins (protobuf<5, opencv-contrib-python at
+the same version as opencv-python-headless) are in environment-mediapipe.lock; mediapipe is
+imported lazily, and a missing or unusable install is a `MediaPipeUnavailable` naming the extra.
+
+Choices
+- `model_complexity=1` is pose_landmark_full (0 = lite and 2 = heavy are not in the wheel).
+- `static_image_mode=False` (default) is video mode: the person detector runs only until a pose
+  is tracked, then the landmark model follows it frame to frame (what a 13 fps recording wants);
+  `True` runs the detector on every image (photos, shuffled frames).
+- MediaPipe Pose finds ONE person: P is 0 or 1. It is meant for a person at close range (selfie to
+  a few metres); small people far away are often not found at all.
+- 33 landmarks -> COCO-18 (`MEDIAPIPE_TO_COCO18`): nose 0, eyes 5 (right) / 2 (left, the centre
+  points, not the inner/outer corners), ears 8 / 7, shoulders 12 / 11, elbows 14 / 13, wrists
+  16 / 15, hips 24 / 23, knees 26 / 25, ankles 28 / 27 (MediaPipe's "left" is the person's left, as
+  in COCO). The neck, which MediaPipe lacks, is the shoulders' mid-point, with the lower of their
+  visibilities, and only when both shoulders are kept.
+- Confidence is MediaPipe's visibility. A landmark below `min_visibility` (0.5) or outside the
+  image (MediaPipe extrapolates occluded and out-of-frame body parts) is missing: NaN x/y,
+  confidence 0 (backends.PoseBackend). Pixels: normalised x * width, y * height.
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ..core.skeleton import COCO18_JOINTS, JOINT_INDEX
+
+N_LANDMARKS = 33
+EXTRA_HINT = ("MediaPipe Pose is the optional extra 'mediapipe': install mediapipe==0.10.14 with its pins by "
+              "`.venv/bin/python -m pip install -r environment-mediapipe.lock` (after environment.lock)")
+
+# COCO-18 joint -> MediaPipe Pose landmark index (the neck is derived from both shoulders).
+MEDIAPIPE_TO_COCO18: dict[str, int] = {
+    "nose": 0,
+    "r_shoulder": 12, "r_elbow": 14, "r_wrist": 16,
+    "l_shoulder": 11, "l_elbow": 13, "l_wrist": 15,
+    "r_hip": 24, "r_knee": 26, "r_ankle": 28,
+    "l_hip": 23, "l_knee": 25, "l_ankle": 27,
+    "r_eye": 5, "l_eye": 2, "r_ear": 8, "l_ear": 7,
+}
+_DIRECT = np.array([JOINT_INDEX[name] for name in MEDIAPIPE_TO_COCO18])
+_SOURCE = np.array(list(MEDIAPIPE_TO_COCO18.values()))
+_NECK = JOINT_INDEX["neck"]
+_SHOULDERS = (JOINT_INDEX["r_shoulder"], JOINT_INDEX["l_shoulder"])
+
+
+class MediaPipeUnavailable(ImportError):
+    """mediapipe is missing or not the usable 0.10.14 install; the message names the extra."""
+
+
+def coco18_from_landmarks(landmarks: np.ndarray, image_size: tuple[int, int],
+                          min_visibility: float = 0.5) -> np.ndarray:
+    """(18, 3) COCO-18 x, y in pixels and confidence from MediaPipe's (33, 3 or 4) landmarks
+    (normalised x, y, [z,] visibility; the last column is the visibility) for an image of
+    `image_size` = (width, height). Missing joints: NaN x/y, confidence 0."""
+    lm = np.asarray(landmarks, dtype=np.float64)
+    if lm.ndim != 2 or lm.shape[0] != N_LANDMARKS or lm.shape[1] not in (3, 4):
+        raise ValueError(f"MediaPipe Pose landmarks must have shape (33, 3) or (33, 4) (x, y, [z,] visibility), "
+                         f"got {lm.shape}")
+    width, height = image_size
+    x, y, visibility = lm[:, 0] * width, lm[:, 1] * height, lm[:, -1]
+    kept = ((visibility >= min_visibility) & np.isfinite(x) & np.isfinite(y)
+            & (x >= 0) & (x < width) & (y >= 0) & (y < height))
+    out = np.full((len(COCO18_JOINTS), 3), np.nan)
+    out[:, 2] = 0.0
+    src = _SOURCE[kept[_SOURCE]]
+    dst = _DIRECT[kept[_SOURCE]]
+    out[dst] = np.column_stack([x[src], y[src], np.clip(visibility[src], 0.0, 1.0)])
+    r, l = _SHOULDERS
+    if out[r, 2] > 0 and out[l, 2] > 0:
+        out[_NECK] = [(out[r, 0] + out[l, 0]) / 2, (out[r, 1] + out[l, 1]) / 2, min(out[r, 2], out[l, 2])]
+    return out
+
+
+def _import_mediapipe():
+    try:
+        import mediapipe as mp
+    except ImportError as err:
+        raise MediaPipeUnavailable(f"mediapipe is not installed. {EXTRA_HINT}.") from err
+    solutions = getattr(mp, "solutions", None)
+    if solutions is None or not hasattr(solutions, "pose"):
+        raise MediaPipeUnavailable(f"mediapipe {getattr(mp, '__version__', '?')} has no bundled pose model "
+                                   f"(mp.solutions.pose; 1.x wheels ship no models). {EXTRA_HINT}.")
+    import google.protobuf
+    if int(google.protobuf.__version__.split(".")[0]) >= 5:
+        # mediapipe 0.10.14's solution graphs break on protobuf >= 5 (AttributeError deep inside).
+        raise MediaPipeUnavailable(f"mediapipe {mp.__version__} needs protobuf<5, found protobuf "
+                                   f"{google.protobuf.__version__}. {EXTRA_HINT}.")
+    return mp
+
+
+class MediaPipePoseBackend:
+    """backends.PoseBackend with MediaPipe Pose (pose_landmark_full); one person per image."""
+    name = "mediapipe_pose"
+
+    def __init__(self, static_image_mode: bool = False, model_complexity: int = 1, min_visibility: float = 0.5,
+                 min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5) -> None:
+        mp = _import_mediapipe()
+        if model_complexity != 1:
+            raise ValueError(f"model_complexity={model_complexity}: only 1 (pose_landmark_full) ships in the "
+                             f"mediapipe wheel; 0 and 2 would be downloaded at run time")
+        self.min_visibility = float(min_visibility)
+        self._pose = mp.solutions.pose.Pose(static_image_mode=static_image_mode, model_complexity=model_complexity,
+                                            min_detection_confidence=min_detection_confidence,
+                                            min_tracking_confidence=min_tracking_confidence)
+
+    def landmarks(self, image_bgr: np.ndarray) -> np.ndarray | None:
+        """MediaPipe's raw (33, 4) landmarks (normalised x, y, z, visibility), None when nobody is found."""
+        image = np.asarray(image_bgr)
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or min(image.shape[:2]) < 1:
+            raise ValueError(f"expected a BGR uint8 image (H, W, 3), got {image.dtype} of shape {image.shape}")
+        rgb = np.ascontiguousarray(image[:, :, ::-1])
+        with warnings.catch_warnings():
+            # mediapipe 0.10.14 calls a protobuf 4 API deprecated in 4.25 on every frame.
+            warnings.filterwarnings("ignore", message="SymbolDatabase.GetPrototype", category=UserWarning)
+            result = self._pose.process(rgb)
+        if result.pose_landmarks is None:
+            return None
+        return np.array([(p.x, p.y, p.z, p.visibility) for p in result.pose_landmarks.landmark], dtype=np.float64)
+
+    def estimate(self, image_bgr: np.ndarray) -> np.ndarray:
+        lm = self.landmarks(image_bgr)
+        if lm is None:
+            return np.zeros((0, len(COCO18_JOINTS), 3))
+        height, width = np.asarray(image_bgr).shape[:2]
+        return coco18_from_landmarks(lm, (width, height), self.min_visibility)[None]
+
+    def close(self) -> None:
+        self._pose.close()
+
+    def __enter__(self) -> "MediaPipePoseBackend":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
