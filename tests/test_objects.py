@@ -331,7 +331,7 @@ def test_class_names_files(tmp_path):
     (tmp_path / "gap.yaml").write_text("names: {0: a, 2: b}\n")
     with pytest.raises(ObjectDetectorError, match="gap.yaml"):
         read_class_names(tmp_path / "gap.yaml")
-    with pytest.raises(MarkerConfigError, match="not found"):
+    with pytest.raises(ObjectDetectorError, match="not found"):
         read_class_names(tmp_path / "none.names")
 
 
