@@ -169,3 +169,14 @@ def test_import_arguments_are_checked(tmp_path):
     assert ds.recording_ids == ["stand_000", "stand_001", "wave_000"] and ds.manifest.image_size == [640, 480]
     assert ds.recordings["wave_000"].table["pose2d.nose.y"].iloc[0] == pytest.approx(0.75 * 480)
     np.testing.assert_allclose(ds.recordings["stand_001"].table["time"], [0.1])  # frame 1 at 10 fps
+
+
+def test_cli_import_csv_asks_for_the_frame_rate_then_imports(real_csv, tmp_path, capsys):
+    from har_utils.cli import main
+    assert main(["import-csv", str(real_csv), str(tmp_path / "no_fps")]) == 2
+    err = capsys.readouterr().err
+    assert "does not record its frame rate; pass --fps" in err and str(real_csv) in err
+    assert not (tmp_path / "no_fps").exists()
+    assert main(["import-csv", str(real_csv), str(tmp_path / "ds"), "--fps", "10"]) == 0
+    from har_utils.core.dataset import read_dataset
+    assert read_dataset(tmp_path / "ds").manifest.fps == 10

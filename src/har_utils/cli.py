@@ -64,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("csv", type=Path)
     p.add_argument("out", type=Path)
     p.add_argument("--block-frames", type=int, default=100, help="rows per pseudo-recording")
+    p.add_argument("--fps", type=float, default=None,
+                   help="the rate the rows were recorded at (required: the CSV does not record it)")
     _add_common_out(p)
 
     p = sub.add_parser("import-openpose", help="import a folder of OpenPose JSON files")
@@ -199,7 +201,11 @@ def _dispatch(args) -> int:
         print(f"wrote the TAS layout to {args.out}")
     elif args.command == "import-csv":
         from .importers.coco18_csv import import_coco18_csv
-        ds = import_coco18_csv(args.csv, args.out, block_frames=args.block_frames, overwrite=args.overwrite)
+        if args.fps is None:
+            raise ValueError(f"{args.csv}: a COCO-18 CSV does not record its frame rate; pass --fps "
+                             "(the rate it was recorded at, e.g. --fps 10)")
+        ds = import_coco18_csv(args.csv, args.out, block_frames=args.block_frames, fps=args.fps,
+                               overwrite=args.overwrite)
         print(f"wrote {ds} to {args.out}")
     elif args.command == "import-openpose":
         from .importers.openpose import import_openpose

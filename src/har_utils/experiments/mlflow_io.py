@@ -56,11 +56,15 @@ def setup_tracking() -> str:
 
 
 def ui_command() -> str:
+    """What a person types to look at the runs: a URL for a tracking server, else the `mlflow ui` command
+    that opens this very store (a database file or folder cannot be opened in a browser)."""
     uri = tracking_uri()
-    if not is_local_store():
-        return f"open {uri} in a browser (team server)"
-    return (f"mlflow ui --backend-store-uri {uri} --default-artifact-root {(mlruns_dir() / 'artifacts').as_uri()} "
-            f"--host 127.0.0.1 --port 5000   (or: make ui)")
+    if uri.startswith(("http://", "https://", "databricks")):
+        return f"open {uri} in a browser (tracking server)"
+    if is_local_store():
+        return (f"mlflow ui --backend-store-uri {uri} --default-artifact-root {(mlruns_dir() / 'artifacts').as_uri()} "
+                f"--host 127.0.0.1 --port 5000   (or: make ui)")
+    return f"mlflow ui --backend-store-uri {uri} --host 127.0.0.1 --port 5000"
 
 
 def get_experiment_id(name: str) -> str:
