@@ -101,12 +101,12 @@ def test_deterministic_under_seed(tiny_ech, mlflow_store):
 
 def test_task_order_decoding_is_reported_beside_raw_predictions(tiny_ech, mlflow_store):
     from har_utils.evaluation.decoding import TaskGraph
-    from har_utils.experiments.experiment import task_decoder
+    from har_utils.evaluation.decoding import task_graph
     res = run_experiment(tiny_ech, "fnn", overrides={"epochs": 2}, progress=False, log_model=False)
     m = res.summary
     for key in ("test_decoded_accuracy", "test_decoded_edit", "test_decoded_f1_50"):
         assert key in m
-    graph, _ = task_decoder(tiny_ech)
+    graph, _ = task_graph(tiny_ech.task, tiny_ech.classes, required=False)
     assert isinstance(graph, TaskGraph)
     pred = res.predictions
     index = {c: i for i, c in enumerate(tiny_ech.classes)}

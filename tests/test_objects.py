@@ -536,7 +536,10 @@ def test_object_sources_by_name(tmp_path):
         open_object_source(f"darknet-json:{tmp_path / 'result.json'}")
     with pytest.raises(ValueError, match=r"names=FILE"):
         open_object_source(f"yolo:{weights}")
-    with pytest.raises(ValueError, match=r"unknown options \['colour'\]"):
+    with pytest.raises(ValueError, match=r"'markers\?colour=red': unknown option 'colour'; allowed: none"):
         open_object_source("markers?colour=red")
     with pytest.raises(ValueError, match="unknown object source"):
         open_object_source("sam2:model.pt")
+    # the live command's old form is refused with the one grammar's spelling of it
+    with pytest.raises(ValueError, match=r"yolo:MODEL,NAMES is the old form; write yolo:m\.onnx\?names=obj\.names"):
+        open_object_source("yolo:m.onnx,obj.names")

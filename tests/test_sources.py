@@ -248,7 +248,7 @@ def test_open_source_parses_specs(lossless_recording):
     p = open_source(f"playback:{lossless_recording.path}?realtime=1&speed=2")
     assert isinstance(p, PlaybackSource) and p._pacing[1] == 2.0
     for bad, match in (("synthetic:ech?sede=3", "unknown option 'sede'"), ("synthetic:ech?size=64", "size"),
-                       ("synthetic:ech?realtime=maybe", "realtime"), ("webcam:front", "webcam is a number"),
+                       ("synthetic:ech?realtime=maybe", "realtime"), ("webcam:front", "INDEX 'front' is not a whole number"),
                        ("tape:xyz", "unknown source"), ("", "spec"), ("video:", "give the file"),
                        ("synthetic:nosuchtask", "nosuchtask")):
         with pytest.raises(Exception, match=match):

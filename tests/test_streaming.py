@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from har_utils.evaluation.decoding import OnlineDecoder
 from har_utils.core.features import POSE2D, group_of, group_slices
-from har_utils.live.streaming import StreamingRecognizer, decoder_for_task, load_model, recognizer_from_uri
+from har_utils.evaluation.decoding import OnlineDecoder, task_graph
+from har_utils.live.streaming import StreamingRecognizer, load_model, recognizer_from_uri
 from har_utils.sim.simulator import write_synthetic_dataset
 from har_utils.models.train import build_classifier
 
@@ -144,17 +144,21 @@ def test_a_non_causal_mstcn_is_refused_with_the_reason(sim):
         StreamingRecognizer(clf.predictor)
 
 
+def _ech_decoder(classes, lag: int) -> OnlineDecoder:
+    graph, eps = task_graph("ech", classes)          # the one task-graph builder (evaluation.decoding)
+    return OnlineDecoder(graph, lag, eps=eps)
+
+
 def test_online_task_decoding_matches_the_decoder_on_offline_probabilities(sim, predictors):
     ds, *_ = sim
     X = _test_frames(sim)
     lag = 6
-    rec = StreamingRecognizer(predictors["lstm1s"], decoder=decoder_for_task("ech", ds.classes, lag))
+    rec = StreamingRecognizer(predictors["lstm1s"], decoder=_ech_decoder(ds.classes, lag))
     steps = [rec.step(row) for row in X]
     assert all(s.decoded_action is None for s in steps[:lag])
     got = [(s.decoded_frame, s.decoded_index) for s in steps[lag:]]
 
-    reference = decoder_for_task("ech", ds.classes, lag)
-    assert isinstance(reference, OnlineDecoder)
+    reference = _ech_decoder(ds.classes, lag)
     labels = [reference.push(p) for p in predictors["lstm1s"].predict_proba(X)]
     assert got == [(t - lag, labels[t]) for t in range(lag, len(X))]
     assert all(s.decoded_action == ds.classes[s.decoded_index] for s in steps[lag:])

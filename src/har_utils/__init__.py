@@ -16,7 +16,7 @@ _FACADE = {
     "read_dataset": "core.dataset", "Dataset": "core.dataset", "load_task": "core.tasks",
     "write_synthetic_dataset": "sim.simulator",
     "open_source": "capture.sources", "record": "capture.record", "RecordingReader": "capture.recording",
-    "open_pose_backend": "perception.extract", "open_object_source": "perception.objects",
+    "open_pose_backend": "perception.pose_backends", "open_object_source": "perception.objects",
     "extract_recording": "perception.extract", "extract_recordings": "perception.extract",
     "qa_files": "perception.extract",
     "build_classifier": "models.train",

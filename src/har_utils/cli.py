@@ -24,8 +24,12 @@ from pathlib import Path
 
 import yaml
 
+from .capture.sources import SOURCES
 from .core.features import FEATURE_SETS
+from .core.specs import SIZE
 from .models.hparams import MODELS, parse_overrides
+from .perception.objects import OBJECT_SOURCES
+from .perception.pose_backends import POSE_BACKENDS
 
 
 def _add_common_out(p: argparse.ArgumentParser) -> None:
@@ -77,8 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--labels", type=Path, default=None, help="segments CSV: start,end,action")
     _add_common_out(p)
 
-    p = sub.add_parser("record", help="record RGB-D frames from a source into a crash-safe recording folder")
-    p.add_argument("source", help="synthetic:ech | webcam:0 | video:FILE | rtsp://... | realsense | kinect | playback:DIR")
+    p = sub.add_parser("record", help="record RGB-D frames from a source into a crash-safe recording folder",
+                       epilog=SOURCES.describe(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("source", help=f"{SOURCES.choices()} (options: below)")
     p.add_argument("out", type=Path)
     p.add_argument("--duration", type=float, default=None, help="seconds (default: until the source ends or Ctrl-C)")
     p.add_argument("--frames", type=int, default=None)
@@ -92,13 +97,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", type=Path)
     p.add_argument("--validate", action="store_true", help="decode every frame and check it")
 
-    p = sub.add_parser("extract", help="recordings -> a labelled dataset (pose, depth per joint, objects)")
+    p = sub.add_parser("extract", help="recordings -> a labelled dataset (pose, depth per joint, objects)",
+                       epilog=f"{POSE_BACKENDS.describe()}\n\n{OBJECT_SOURCES.describe()}",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("recordings", nargs="+", type=Path)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--task", default="ech", help="params/tasks/<task>.yaml (work pieces, object threshold)")
-    p.add_argument("--pose", default="mediapipe", help="mediapipe | openpose_dnn:MODELDIR | openpose_json:DIR")
-    p.add_argument("--objects", default="markers", help="markers[:name] | yolo:MODEL?names=F | darknet-json:F | "
-                                                        "yolo-txt:DIR?names=F | none")
+    p.add_argument("--pose", default="mediapipe", help=f"{POSE_BACKENDS.choices()} (options: below)")
+    p.add_argument("--objects", default="markers", help=f"{OBJECT_SOURCES.choices()} (options: below)")
     p.add_argument("--labels-dir", type=Path, default=None, help="segments files <recording id>.csv")
     p.add_argument("--chunk-frames", type=int, default=256)
     p.add_argument("--no-resume", action="store_true")
@@ -163,8 +169,7 @@ def _parse_size(text: str | None):
     if not text:
         return None
     try:
-        w, h = text.lower().split("x")
-        return [int(w), int(h)]
+        return list(SIZE.parse(text))
     except ValueError:
         raise SystemExit(f"--image-size expects WxH like 1920x1080, got {text!r}") from None
 
@@ -224,8 +229,9 @@ def _dispatch(args) -> int:
             print(f"validated {len(rec)} frames")
     elif args.command == "extract":
         from .core.tasks import load_task
-        from .perception.extract import extract_recordings, open_pose_backend
+        from .perception.extract import extract_recordings
         from .perception.objects import open_object_source
+        from .perception.pose_backends import open_pose_backend
         task = load_task(args.task)
         labels = None
         if args.labels_dir:

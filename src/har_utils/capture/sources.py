@@ -4,7 +4,8 @@ Every source yields backends.Frame (BGR uint8 colour, uint16 millimetre depth or
 since the stream's first frame) and has ``device``, ``nominal_fps``, ``camera``
 (registration.CameraModel or None), ``spec`` and ``dropped``; ``open_source(spec)`` builds one
 from a string such as "synthetic:ech", "video:take.mp4", "webcam:0", "realsense", "kinect" or
-"playback:recordings/ech_op1_run01". Documented choices:
+"playback:recordings/ech_op1_run01" (the registry `SOURCES`, in the grammar of core.specs;
+``SOURCES.describe()`` lists every scheme and option). Documented choices:
 
 - Camera SDKs are imported lazily, when a camera source is opened, so the package works without
   them; a missing SDK raises SDKMissingError naming the package and how to install it, a missing
@@ -41,13 +42,13 @@ import importlib
 import time
 from pathlib import Path
 from typing import Iterator, Sequence
-from urllib.parse import parse_qs
 
 import cv2
 import numpy as np
 
 from ..core.camera import CameraModel, Intrinsics
 from ..core.interfaces import Frame
+from ..core.specs import BOOL, FLOAT, INT, PATH, SIZE, Option, Registry, choice, or_none
 from ..core.tasks import load_task
 from ..sim import simulator
 from ..sim.scene import _Renderer, _Run, piece_colors
@@ -609,75 +610,63 @@ class SyntheticRGBDSource(_SourceBase):
 
 # ----------------------------------------------------------------------------- open_source
 
-_SPEC_HELP = ("synthetic[:task][?seed=0&fps=30&size=640x480&depth_size=WxH&operator=0&run=0&runs=1&scale=1&realtime=0], "
-              "video:PATH[?realtime=0], webcam:INDEX[?size=WxH&fps=30], rtsp://... or http(s)://..., "
-              "realsense[:SERIAL][?size=WxH&depth_size=WxH&fps=30&align=1], kinect[:SERIAL][?registered=1&pipeline=auto], "
-              "playback:PATH[?realtime=0&speed=1]")
-
-
-def _options(spec: str, query: str, allowed: dict) -> dict:
-    """Typed options from a query string; unknown keys and bad values raise ValueError naming them."""
-    out = {}
-    for key, values in parse_qs(query, keep_blank_values=True).items():
-        if key not in allowed:
-            raise ValueError(f"source {spec!r}: unknown option {key!r}; allowed: {sorted(allowed)}")
-        text = values[-1]
-        kind = allowed[key]
-        try:
-            if kind == "size":
-                w, h = text.lower().split("x")
-                out[key] = (int(w), int(h))
-            elif kind == "bool":
-                if text.lower() not in ("1", "0", "true", "false", "yes", "no"):
-                    raise ValueError(text)
-                out[key] = text.lower() in ("1", "true", "yes")
-            elif kind == "runs":
-                out[key] = None if text.lower() in ("none", "inf", "endless") else int(text)
-            else:
-                out[key] = kind(text)
-        except ValueError:
-            raise ValueError(f"source {spec!r}: option {key}={text!r} is not a valid "
-                             f"{kind if isinstance(kind, str) else kind.__name__}") from None
-    return out
+SOURCES = Registry("source")
+_REALTIME = Option(BOOL, "1: deliver at the recorded frame rate, dropping frames whose deadline passed")
+SOURCES.register(
+    "synthetic", lambda s: SyntheticRGBDSource(s.arg or "ech", **s.options),
+    "the simulated thesis task rendered as RGB-D frames (deterministic from the seed)",
+    arg="TASK", arg_help="task name or task YAML (default ech)", options={
+        "seed": Option(INT, "random seed", default=0), "fps": Option(FLOAT, "frame rate", default=30),
+        "size": Option(SIZE, "colour size", default="640x480"),
+        "depth_size": Option(SIZE, "depth size (default: the colour size, aligned)"),
+        "operator": Option(INT, "simulated operator 0 or 1", default=0),
+        "run": Option(INT, "first run index", default=0),
+        "runs": Option(or_none(INT, "none", "inf", "endless"), "runs in a row (none: endless)", default=1),
+        "scale": Option(FLOAT, "multiplies action durations", default=1),
+        "realtime": _REALTIME, "noise": Option(BOOL, "0: depth without ToF noise", default=1)})
+SOURCES.register("video", lambda s: VideoCaptureSource(s.arg, **s.options), "a video file through OpenCV (colour only)",
+                 arg="PATH", arg_help="file", arg_kind=PATH, arg_required=True, options={"realtime": _REALTIME})
+SOURCES.register("webcam", lambda s: VideoCaptureSource(0 if s.arg is None else s.arg, **s.options),
+                 "a camera through OpenCV (colour only)", arg="INDEX", arg_help="camera index (default 0)",
+                 arg_kind=INT, options={"size": Option(SIZE, "requested size"),
+                                        "fps": Option(FLOAT, "requested frame rate")},
+                 tags=frozenset({"camera"}))
+for _scheme in ("rtsp", "rtsps", "http", "https", "rtmp"):
+    SOURCES.register(_scheme, lambda s: VideoCaptureSource(s.arg), "a network stream through OpenCV (colour only)",
+                     url=True, tags=frozenset({"camera"}))
+SOURCES.register("realsense", lambda s: RealSenseSource(s.arg, **s.options),
+                 "an Intel RealSense camera (pyrealsense2), depth aligned to colour", arg="SERIAL",
+                 arg_help="camera serial number (default: the first camera)", options={
+                     "size": Option(SIZE, "colour size", default="640x480"),
+                     "depth_size": Option(SIZE, "depth size (default: the colour size)"),
+                     "fps": Option(INT, "frame rate", default=30),
+                     "align": Option(BOOL, "0: keep depth unaligned (registration by resize)", default=1)},
+                 tags=frozenset({"camera"}))
+SOURCES.register("kinect", lambda s: KinectV2Source(s.arg, **s.options),
+                 "a Kinect v2 (pylibfreenect2), depth registered to the 1920x1080 colour image", arg="SERIAL",
+                 arg_help="camera serial number (default: the first camera)", options={
+                     "registered": Option(BOOL, "0: the raw 512x424 depth (registration by resize)", default=1),
+                     "pipeline": Option(choice("auto", "opengl", "opencl", "cuda", "cpu"), "packet pipeline",
+                                        default="auto")},
+                 tags=frozenset({"camera"}))
+SOURCES.register("playback", lambda s: PlaybackSource(s.arg, **s.options), "a recording folder replayed",
+                 arg="PATH", arg_help="recording folder", arg_kind=PATH, arg_required=True,
+                 options={"realtime": _REALTIME, "speed": Option(FLOAT, "replay speed factor (realtime)", default=1)})
 
 
 def open_source(spec: str) -> _SourceBase:
-    """A source from a spec string (see _SPEC_HELP / the module docstring), e.g. "synthetic:ech?seed=2"."""
-    if not isinstance(spec, str) or not spec.strip():
-        raise ValueError(f"expected a source spec string, one of: {_SPEC_HELP}")
-    spec = spec.strip()
-    if spec.split("://", 1)[0].lower() in ("rtsp", "rtsps", "http", "https", "rtmp") and "://" in spec:
-        return VideoCaptureSource(spec)
-    scheme, _, rest = spec.partition(":")
-    rest, _, query = rest.partition("?")
-    scheme = scheme.lower()
-    if scheme == "synthetic":
-        opts = _options(spec, query, {"seed": int, "fps": float, "size": "size", "depth_size": "size", "operator": int,
-                                      "run": int, "runs": "runs", "scale": float, "realtime": "bool", "noise": "bool"})
-        return SyntheticRGBDSource(rest or "ech", **opts)
-    if scheme == "video":
-        if not rest:
-            raise ValueError(f"source {spec!r}: give the file, video:PATH")
-        return VideoCaptureSource(rest, **_options(spec, query, {"realtime": "bool"}))
-    if scheme == "webcam":
-        try:
-            index = int(rest or 0)
-        except ValueError:
-            raise ValueError(f"source {spec!r}: the webcam is a number, webcam:0") from None
-        return VideoCaptureSource(index, **_options(spec, query, {"size": "size", "fps": float}))
-    if scheme == "realsense":
-        opts = _options(spec, query, {"size": "size", "depth_size": "size", "fps": int, "align": "bool"})
-        return RealSenseSource(rest or None, **opts)
-    if scheme == "kinect":
-        return KinectV2Source(rest or None, **_options(spec, query, {"registered": "bool", "pipeline": str}))
-    if scheme == "playback":
-        if not rest:
-            raise ValueError(f"source {spec!r}: give the recording folder, playback:PATH")
-        return PlaybackSource(rest, **_options(spec, query, {"realtime": "bool", "speed": float}))
-    raise ValueError(f"unknown source {spec!r}; expected one of: {_SPEC_HELP}")
+    """A source from a spec string (SOURCES.describe(); the module docstring), e.g. "synthetic:ech?seed=2"."""
+    return SOURCES.open(spec)
+
+
+def source_is_paced(spec: str) -> bool:
+    """Whether the source a spec names delivers at its own pace: a camera or stream, or a file or scene
+    asked for realtime=1 (a live runner then keeps only the newest frame)."""
+    entry, parsed = SOURCES.parse(spec)
+    return "camera" in entry.tags or bool(parsed.options.get("realtime", False))
 
 
 __all__ = ["DeviceNotFoundError", "KinectV2Source", "Pacer", "PlaybackSource", "RealSenseSource", "SDKMissingError",
-           "SourceError", "SyntheticRGBDSource", "VideoCaptureSource", "kinect_bigdepth_to_mm", "kinect_color_to_bgr",
+           "SOURCES", "SourceError", "SyntheticRGBDSource", "VideoCaptureSource", "kinect_bigdepth_to_mm", "kinect_color_to_bgr",
            "kinect_depth_to_mm", "kinect_intrinsics", "open_source", "piece_colors", "realsense_extrinsics",
-           "realsense_frame_arrays", "realsense_intrinsics", "video_frame_to_bgr"]
+           "realsense_frame_arrays", "realsense_intrinsics", "source_is_paced", "video_frame_to_bgr"]

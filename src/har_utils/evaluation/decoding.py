@@ -73,7 +73,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..core.tasks import load_task
+from ..core.tasks import load_task, task_file
 
 # Probabilities may exceed 1 by float rounding of a softmax; anything beyond this is not a probability.
 _PROBA_TOLERANCE = 1e-6
@@ -494,9 +494,24 @@ def _min_durations(spec: Any, n_classes: int) -> np.ndarray:
     return np.array([_positive_int(d, f"min_duration[{c}]") for c, d in enumerate(arr.tolist())], dtype=np.int64)
 
 
-def task_graph(task: str, classes: Sequence[str]) -> tuple[TaskGraph, float]:
+def task_graph(task: str, classes: Sequence[str], *, required: bool = True) -> tuple[TaskGraph, float] | None:
     """The graph and probability floor (eps) of a known task (params/tasks/<task>.yaml:
-    `sequence` and the `decoding` options) over the model's class order."""
+    `sequence` and the `decoding` options) over the model's class order: the one builder that
+    experiments (offline decoding) and live streaming (``OnlineDecoder(graph, lag, eps=eps)``) use.
+
+    With ``required=False`` a task that cannot be decoded gives None instead of an error: no task
+    file of that name, no `sequence`, or classes other than the task's (an imported dataset).
+    """
+    if not required:
+        try:
+            path = task_file(task)
+        except (FileNotFoundError, ValueError):
+            return None
+        if not path.is_file():
+            return None
+        known = load_task(task)
+        if "sequence" not in known or set(known["classes"]) != set(classes):
+            return None
     spec = load_task(task)
     options = dict(spec.get("decoding") or {})
     eps = float(options.pop("eps", 1e-8))

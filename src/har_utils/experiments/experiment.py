@@ -9,7 +9,6 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import mlflow
 import mlflow.pytorch
@@ -19,7 +18,6 @@ import pandas as pd
 from ..core.dataset import Dataset, read_dataset
 from ..core.features import group_slices
 from ..core.splits import Fold, make_folds
-from ..core.tasks import load_task, task_file
 from ..evaluation import figures
 from ..evaluation.decoding import TaskGraph, task_graph, viterbi_decode
 from ..evaluation.metrics import aggregate, flat_metrics, frame_metrics
@@ -52,21 +50,6 @@ class RunResult:
     @property
     def predictions(self) -> pd.DataFrame:
         return pd.concat([f.predictions for f in self.folds], ignore_index=True)
-
-
-def task_decoder(dataset: Dataset) -> tuple[TaskGraph, float] | None:
-    """The task-order graph for a dataset of a known task (params/tasks/<task>.yaml with a
-    `sequence`), built for the dataset's class order; None when the task is unknown."""
-    try:
-        path = task_file(dataset.task)
-    except (FileNotFoundError, ValueError):
-        return None
-    if not Path(path).is_file():
-        return None
-    task = load_task(dataset.task)
-    if "sequence" not in task or set(task["classes"]) != set(dataset.classes):
-        return None
-    return task_graph(dataset.task, dataset.classes)
 
 
 def default_experiment(dataset: Dataset) -> str:
@@ -162,7 +145,7 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
         frames.append(prediction_table(rid, rec.table, proba, classes))
     infer_seconds = time.perf_counter() - t0
     predictions = pd.concat(frames, ignore_index=True)
-    decoder = task_decoder(ds)
+    decoder = task_graph(ds.task, ds.classes, required=False)
     if decoder is not None:
         predictions["pred_decoded"] = decode_predictions(predictions, classes, *decoder)
     metrics, details = evaluate_predictions(predictions, classes)

@@ -5,8 +5,8 @@
 * `FeatureReplaySource` (here): a dataset recording's feature rows replayed at its fps (or faster),
   yielding `FeatureFrame`s. It makes the whole live path runnable and testable without a camera.
 * any backends.Source of RGB-D `Frame`s (sources.open_source: cameras, PlaybackSource,
-  SyntheticRGBDSource) with a `FrameFeaturizer` (pose backend -> operator -> depth per joint ->
-  work-piece presence, the same feature columns the extraction writes).
+  SyntheticRGBDSource) with a perception.featurizer.FrameFeaturizer (pose backend -> depth per
+  joint -> work-piece presence -> operator, the very code the extraction runs per frame).
 
 and publishes one message per frame (publish.PredictionPublisher; schema in docs/stream_schema.md).
 
@@ -53,35 +53,21 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 
 from ..capture.sources import (
+    SOURCES,
     Pacer,  # the one pacing rule of every replayed source (sources.PlaybackSource's)
-    open_source,
+    source_is_paced,
 )
 from ..core.atomic import write_text_atomic
 from ..core.dataset import Dataset, read_dataset
-from ..core.features import (
-    OBJECTS,
-    depth_columns,
-    group_of,
-    object_columns,
-    pose2d_columns,
-    pose2d_conf_columns,
-)
-from ..core.interfaces import Frame, ObjectBackend
+from ..core.features import OBJECTS, group_of
+from ..core.interfaces import Frame
+from ..core.specs import PATH
 from ..core.tasks import load_task
+from ..evaluation.decoding import OnlineDecoder, task_graph
 from ..models.nets import FramewisePredictor
-from ..perception.depth import depth_at_joints
-from ..perception.extract import (
-    open_pose_backend,
-    people_in_frame,  # (P, 18, 3), missing joints NaN, exactly as the extraction reads poses
-)
-from ..perception.objects import (
-    ColourMarkerDetector,
-    YoloDnnDetector,
-    apply_threshold,
-    detections_for,
-    max_scores,
-)
-from ..perception.operator import OperatorRule, choose_operator
+from ..perception.featurizer import FrameFeaturizer
+from ..perception.objects import OBJECT_SOURCES, open_object_source, parse_object_source
+from ..perception.pose_backends import POSE_BACKENDS, open_pose_backend
 from .publish import (
     DEFAULT_ENDPOINT,
     PredictionPublisher,
@@ -93,7 +79,6 @@ from .streaming import (
     LSTM_MODES,
     LoadedModel,
     StreamingRecognizer,
-    decoder_for_task,
     load_model,
 )
 
@@ -191,69 +176,7 @@ def prediction_arrays(messages: Sequence[dict], classes: Sequence[str]) -> dict[
 
 
 # ----------------------------------------------------------------------------- image frames -> features
-
-class FrameFeaturizer:
-    """RGB-D `Frame` -> raw feature vector in `columns` order, as the extraction computes them.
-
-    pose: a PoseBackend (every person as COCO-18 joints) or extract.FramePoses (poses computed
-    beforehand, by frame index, e.g. OpenPose JSON); the operator is chosen by
-    openpose.choose_operator over the last `history` frames (default max_missing + 2: enough for
-    its gate and re-acquisition rules; an online approximation of the whole-recording choice the
-    extraction makes). depth: depth.depth_at_joints on frame.depth (NaN without depth). objects:
-    an ObjectBackend, presence per piece thresholded at `threshold` (objects.apply_threshold).
-    image_size: the (width, height) the model's pose coordinates refer to (the training dataset's
-    manifest `image_size`); joints are scaled to it when the camera's colour size differs.
-    Per-stage milliseconds of the last call are in `last_stages_ms`.
-    """
-
-    def __init__(self, pose: Any, objects: ObjectBackend | None = None, pieces: Sequence[str] = (),
-                 threshold: float = 0.0, image_size: tuple[int, int] | None = None, history: int | None = None,
-                 rule: OperatorRule | None = None):
-        self.pose, self.objects, self.pieces = pose, objects, list(pieces)
-        if objects is None and self.pieces:
-            raise ValueError(f"work pieces {self.pieces} given but no object backend to detect them")
-        self.threshold = float(threshold)
-        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
-        self.rule = rule or OperatorRule()
-        self.history = int(history) if history is not None else self.rule.max_missing + 2
-        self._people: deque[np.ndarray] = deque(maxlen=self.history)
-        self.columns = (pose2d_columns() + pose2d_conf_columns() + depth_columns()
-                        + (object_columns(self.pieces) if self.pieces else []))
-        self.last_stages_ms: dict[str, float] = {}
-
-    def __call__(self, frame: Frame) -> np.ndarray:
-        stages = {}
-        t = time.perf_counter()
-        people = people_in_frame(self.pose, frame, f"frame {frame.index}")      # (P, 18, 3), NaN where missing
-        stages["pose"] = _ms_since(t)
-        t = time.perf_counter()
-        self._people.append(people)
-        counts = np.array([len(p) for p in self._people])
-        offsets = np.concatenate([[0], np.cumsum(counts)])
-        choice = choose_operator(np.concatenate(list(self._people)) if offsets[-1] else np.zeros((0, 18, 3)),
-                                 offsets, self.rule).person[-1]
-        op = people[choice - offsets[-2]] if choice >= 0 else np.full((18, 3), np.nan)
-        stages["operator"] = _ms_since(t)
-        t = time.perf_counter()
-        h, w = frame.color.shape[:2]
-        if frame.depth is not None and choice >= 0:
-            depth = depth_at_joints(frame.depth, op[:, :2], (w, h))
-        else:
-            depth = np.full(18, np.nan, dtype=np.float32)
-        stages["depth"] = _ms_since(t)
-        xy = op[:, :2].copy()
-        if self.image_size is not None and self.image_size != (w, h):
-            xy *= np.array([self.image_size[0] / w, self.image_size[1] / h])
-        conf = np.where(np.isnan(xy[:, 0]), 0.0, np.nan_to_num(op[:, 2]))
-        parts = [xy.reshape(-1), conf, depth]
-        if self.pieces:
-            t = time.perf_counter()
-            dets = detections_for(self.objects, frame.index, frame.color)
-            parts.append(apply_threshold(max_scores(dets, self.pieces), self.threshold))
-            stages["objects"] = _ms_since(t)
-        self.last_stages_ms = stages
-        return np.concatenate(parts).astype(np.float32)
-
+# FrameFeaturizer (perception.featurizer) turns RGB-D frames into the extraction's feature columns.
 
 def _ms_since(t0: float) -> float:
     return 1000.0 * (time.perf_counter() - t0)
@@ -344,7 +267,8 @@ def _recognizer(model: Any, *, lstm_mode: str, decode_lag: int | None, low_confi
     if decode_lag is not None:
         if not task or not classes:
             raise ValueError("online task decoding needs the task and the model's class names")
-        decoder = decoder_for_task(task, classes, decode_lag)
+        graph, eps = task_graph(task, classes)
+        decoder = OnlineDecoder(graph, decode_lag, eps=eps)
     rec = StreamingRecognizer(predictor, lstm_mode=lstm_mode, class_names=classes, feature_names=columns,
                               decoder=decoder, low_confidence=low_confidence)
     return rec, model_id
@@ -589,39 +513,28 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
 
 # ----------------------------------------------------------------------------- command line
 
-POSE_HELP = "mediapipe | openpose_dnn:MODEL_FOLDER | openpose_json:FOLDER (see extract.open_pose_backend)"
-OBJECTS_HELP = "markers[:CONFIG.yaml] (colour markers; default config: the synthetic scene's) | yolo:MODEL,NAMES | none"
-
-
-def object_backend(spec: str, pieces: Sequence[str]) -> ObjectBackend | None:
-    """An object backend for the model's work pieces from a command-line spec (OBJECTS_HELP)."""
-    name, _, rest = spec.partition(":")
-    if name == "none":
-        if pieces:
-            raise ValueError(f"the model uses work-piece features {list(pieces)}: give --objects ({OBJECTS_HELP})")
-        return None
-    if name == "markers":
-        return ColourMarkerDetector(rest or "synthetic", pieces=list(pieces))
-    if name == "yolo":
-        files = [f for f in rest.split(",") if f]
-        if len(files) != 2:
-            raise ValueError(f"--objects {spec!r}: give yolo:MODEL,NAMES (Darknet .weights next to its .cfg, or .onnx)")
-        return YoloDnnDetector(files[0], files[1])
-    raise ValueError(f"unknown object backend {spec!r}; expected {OBJECTS_HELP}")
+# The live command's sources: every capture source plus the replay of a dataset's feature rows.
+LIVE_SOURCES = SOURCES.extended()
+LIVE_SOURCES.register("replay", lambda s, recording=None, realtime=True, speed=1.0: FeatureReplaySource(
+                          s.arg, recording, realtime=realtime, speed=speed),
+                      "a dataset recording's feature rows at its fps (no camera; see --recording, --speed)",
+                      arg="DATASET", arg_help="dataset folder", arg_kind=PATH, arg_required=True)
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="har live", description="Live action recognition: frames -> model -> "
-                                "JSON prediction messages on a ZeroMQ PUB socket (docs/stream_schema.md).")
+                                "JSON prediction messages on a ZeroMQ PUB socket (docs/stream_schema.md).",
+                                epilog="\n\n".join(r.describe() for r in (LIVE_SOURCES, POSE_BACKENDS,
+                                                                              OBJECT_SOURCES)),
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", required=True, help="MLflow model URI: runs:/<run id>/model or models:/<name>/<version>")
-    p.add_argument("--source", required=True,
-                   help="replay:<dataset folder> (feature rows of a recording at its fps) or a camera/recording "
-                        "spec of har_utils.capture.sources (synthetic:ech, playback:PATH, realsense, kinect, webcam:0)")
+    p.add_argument("--source", required=True, help=f"{LIVE_SOURCES.choices()} (options: below)")
     p.add_argument("--recording", help="recording id for replay: (default: the dataset's first)")
     p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (replay:)")
     p.add_argument("--as-fast-as-possible", action="store_true", help="replay without pacing (every frame processed)")
-    p.add_argument("--pose", default="mediapipe", help=f"pose backend for image sources: {POSE_HELP}")
-    p.add_argument("--objects", default="none", help=f"work-piece detector for image sources: {OBJECTS_HELP}")
+    p.add_argument("--pose", default="mediapipe", help=f"pose backend for image sources: {POSE_BACKENDS.choices()}")
+    p.add_argument("--objects", default="none",
+                   help=f"work-piece detector for image sources: {OBJECT_SOURCES.choices()}")
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"ZeroMQ endpoint to bind (default {DEFAULT_ENDPOINT}: this machine only)")
     p.add_argument("--no-publish", action="store_true", help="do not open a socket; print/summary only")
@@ -653,12 +566,19 @@ def _echo(message: dict) -> None:
 
 
 def _open(args: argparse.Namespace, loaded: LoadedModel) -> tuple[Any, Any]:
-    """(source, featurizer or None) from the command line."""
-    if args.source.startswith("replay:"):
-        path = args.source[len("replay:"):]
-        return FeatureReplaySource(path, args.recording, realtime=not args.as_fast_as_possible, speed=args.speed), None
+    """(source, featurizer or None) from the command line. Every spec is checked before anything
+    is opened, the source's first, so a bad --source is answered about the source."""
+    _, source_spec = LIVE_SOURCES.parse(args.source)
+    if source_spec.scheme == "replay":
+        replay = LIVE_SOURCES.open(args.source, recording=args.recording, realtime=not args.as_fast_as_possible,
+                                   speed=args.speed)
+        return replay, None
+    POSE_BACKENDS.parse(args.pose)
+    _, objects_spec = parse_object_source(args.objects)
     pieces = [c.split(".", 1)[1] for c in loaded.columns if group_of(c) == OBJECTS]
-    objects = object_backend(args.objects, pieces)
+    if pieces and objects_spec.scheme == "none":
+        raise ValueError(f"the model uses work-piece features {pieces}: give --objects "
+                         f"({OBJECT_SOURCES.choices()})")
     threshold = 0.0
     if pieces and loaded.task:
         threshold = float(load_task(loaded.task)["object_threshold"])
@@ -667,18 +587,10 @@ def _open(args: argparse.Namespace, loaded: LoadedModel) -> tuple[Any, Any]:
         image_size = load_task(loaded.task)["image_size"]
         print(f"har live: the run does not say which image size its pose coordinates refer to; assuming the "
               f"task's {image_size[0]}x{image_size[1]}", file=sys.stderr)
+    # A model without obj features needs no detector, whatever --objects says.
+    objects = open_object_source(args.objects, pieces) if pieces else None
     featurizer = FrameFeaturizer(open_pose_backend(args.pose), objects, pieces, threshold, image_size=image_size)
-    return open_source(args.source), featurizer
-
-
-def _paced(spec: str) -> bool:
-    """Whether a source spec delivers at its own pace (a camera, or a file/scene asked for realtime=1):
-    then the runner keeps only the newest frame; a file read as fast as possible has every frame processed."""
-    scheme = spec.split(":", 1)[0].lower()
-    if scheme in ("webcam", "realsense", "kinect", "rtsp", "rtsps", "http", "https", "rtmp"):
-        return True
-    query = spec.partition("?")[2].lower()
-    return any(opt in query.split("&") for opt in ("realtime=1", "realtime=true", "realtime=yes"))
+    return SOURCES.open(args.source), featurizer
 
 
 def live_main(argv: Sequence[str] | None = None) -> int:
@@ -691,7 +603,7 @@ def live_main(argv: Sequence[str] | None = None) -> int:
         print(f"har live: {e}", file=sys.stderr)
         return 2
     try:
-        realtime = (not args.as_fast_as_possible) if featurizer is None else _paced(args.source)
+        realtime = (not args.as_fast_as_possible) if featurizer is None else source_is_paced(args.source)
         summary = run_live(source, loaded, features=featurizer, publish=not args.no_publish, endpoint=args.endpoint,
                            realtime=realtime,
                            lstm_mode=args.lstm_mode, decode_lag=args.decode_lag, stall_periods=args.stall_periods,
@@ -711,5 +623,5 @@ def live_main(argv: Sequence[str] | None = None) -> int:
     return code
 
 
-__all__ = ["FeatureFrame", "FeatureReplaySource", "FrameFeaturizer", "LiveSourceError", "LiveSummary", "live_main",
-           "object_backend", "prediction_arrays", "run_live"]
+__all__ = ["LIVE_SOURCES", "FeatureFrame", "FeatureReplaySource", "FrameFeaturizer", "LiveSourceError", "LiveSummary",
+           "live_main", "prediction_arrays", "run_live"]

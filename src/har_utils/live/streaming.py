@@ -40,7 +40,7 @@ each frame. Each step also reports the fraction of NaN inputs and whether ALL po
 missing (the pose backend found nobody); the prediction is still made (the model has seen NaN
 frames in training) and `low_confidence` is set, so a robot controller can ignore it.
 
-Task-order decoding: pass an `OnlineDecoder` (or `decoder_for_task(task, classes, lag)`); each step
+Task-order decoding: pass an `OnlineDecoder` (over `decoding.task_graph(task, classes)`); each step
 then also carries the decoded label of frame t - lag (None while t < lag).
 """
 from __future__ import annotations
@@ -399,15 +399,6 @@ class StreamingRecognizer:
         return self.class_names[k] if self.class_names is not None else str(k)
 
 
-# ----------------------------------------------------------------------------- task-order decoding
-
-def decoder_for_task(task: str, classes: Sequence[str], lag: int) -> OnlineDecoder:
-    """An OnlineDecoder for a known task (params/tasks/<task>.yaml `sequence` and `decoding` options)
-    over the model's class order, emitting each label `lag` frames late."""
-    graph, eps = task_graph(task, classes)
-    return OnlineDecoder(graph, lag, eps=eps)
-
-
 # ----------------------------------------------------------------------------- loading from MLflow
 
 _RUNS_URI = re.compile(r"^runs:/(?P<run>[0-9a-zA-Z]+)/(?P<path>.+)$")
@@ -517,11 +508,12 @@ def recognizer_from_uri(uri: str, *, lstm_mode: str = "staggered", decode_lag: i
     if decode_lag is not None:
         if not loaded.task:
             raise ValueError(f"{uri}: the run names no task, so there is no action order to decode with")
-        decoder = decoder_for_task(loaded.task, loaded.classes, decode_lag)
+        graph, eps = task_graph(loaded.task, loaded.classes)
+        decoder = OnlineDecoder(graph, decode_lag, eps=eps)
     rec = StreamingRecognizer(loaded.predictor, lstm_mode=lstm_mode, class_names=loaded.classes,
                               feature_names=loaded.columns, decoder=decoder, low_confidence=low_confidence)
     return rec, loaded
 
 
-__all__ = ["LSTM_MODES", "LoadedModel", "StreamStep", "StreamingRecognizer", "decoder_for_task", "load_model",
+__all__ = ["LSTM_MODES", "LoadedModel", "StreamStep", "StreamingRecognizer", "load_model",
            "recognizer_from_uri", "resolve_run_id"]

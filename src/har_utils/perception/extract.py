@@ -33,8 +33,11 @@ Documented choices:
 - Pose input: a PoseBackend run on each colour image, or poses computed beforehand and looked up
   by frame index (`FramePoses`, e.g. `OpenPoseJsonPoses`: the OpenPose binary's --write_json
   output for the recording's colour video, as the thesis ran it; its frame numbers are the
-  recording's frame indices). `open_pose_backend("openpose_dnn" | "mediapipe" |
-  "openpose_json:<folder>", **options)` builds one by name.
+  recording's frame indices). `open_pose_backend("openpose_dnn:<folder>" | "mediapipe" |
+  "openpose_json:<folder>", **options)` (perception.pose_backends) builds one from a spec.
+- Per frame, perception is featurizer.FrameFeaturizer.observe (the same code the live runner
+  uses): every person's joints, depth per joint and the raw per-piece scores; the feature columns
+  are featurizer.operator_features of the chosen operator.
 - Labels: a segments file (or DataFrame) per recording through labels.labels_from_segments, classes
   in the task's order; without labels every frame's label is empty (the dataset is still valid).
 - Errors name the recording and frame: an unreadable frame (the reader's error is kept as the
@@ -63,9 +66,7 @@ from typing import (
     Iterable,
     Iterator,
     Mapping,
-    Protocol,
     Sequence,
-    runtime_checkable,
 )
 
 import cv2
@@ -89,10 +90,10 @@ from ..core.interfaces import Detection, Frame, ObjectBackend, PoseBackend
 from ..core.labels import labels_from_segments
 from ..core.skeleton import COCO18_JOINTS, COCO18_LIMBS, JOINT_INDEX
 from ..core.tasks import load_task
-from .depth import DEFAULT_MIN_VALID, DEFAULT_WINDOW, VALID_RANGE_MM, depth_at_joints
-from .objects import FrameDetections, apply_threshold, detections_for, max_scores
-from .openpose_json import read_openpose_folder
+from .featurizer import DepthSettings, FrameFeaturizer, operator_features
+from .objects import FrameDetections
 from .operator import OperatorRule, choose_operator
+from .pose_backends import FramePoses, OpenPoseJsonPoses, PoseInputError, open_pose_backend
 
 STATE_FILE = "state.json"
 DONE_FILE = "done.json"
@@ -110,14 +111,6 @@ class ExtractError(ValueError):
     """A recording cannot be extracted; the message names the recording and frame."""
 
 
-@dataclass(frozen=True)
-class DepthSettings:
-    """How depth is read at the joints (depth.depth_at_joints)."""
-    window: float = DEFAULT_WINDOW
-    valid_range_mm: tuple[float, float] = VALID_RANGE_MM
-    min_valid: float = DEFAULT_MIN_VALID
-
-
 @dataclass
 class RecordingSummary:
     """What extraction found in one recording (also stored in the manifest's `extra`)."""
@@ -132,57 +125,6 @@ class RecordingSummary:
     frames_with_detections: int
     resumed_from_row: int = 0
     qa: dict = field(default_factory=dict)
-
-
-# ----------------------------------------------------------------------------- pose input
-
-@runtime_checkable
-class FramePoses(Protocol):
-    """Poses computed beforehand, looked up by the recording's frame index."""
-    name: str
-
-    def poses_at(self, frame: int) -> np.ndarray: ...
-
-
-class OpenPoseJsonPoses:
-    """The OpenPose binary's JSON output (--write_json) of a recording's colour video, by frame index.
-
-    File numbers are frame indices (OpenPose numbers a video's frames from 0); read with
-    openpose.read_openpose_folder (BODY_25 -> COCO-18, missing joints NaN). Normalised coordinates
-    are scaled to `image_size`. A frame without a file is an error naming it.
-    """
-
-    def __init__(self, folder: str | os.PathLike, image_size: tuple[int, int] | None = None):
-        self.sequence = read_openpose_folder(folder, image_size=image_size)
-        if self.sequence.units != "pixels":
-            raise ExtractError(f"{folder}: normalised OpenPose coordinates need the colour image size (image_size=)")
-        self.row = {int(f): t for t, f in enumerate(self.sequence.frames)}
-        self.people = self.sequence.coco18()
-        self.name = f"openpose_json:{Path(folder).name}"
-
-    def poses_at(self, frame: int) -> np.ndarray:
-        t = self.row.get(int(frame))
-        if t is None:
-            raise ExtractError(f"{self.sequence.folder}: no keypoints file for frame {frame} (it has frames "
-                               f"{int(self.sequence.frames[0])}..{int(self.sequence.frames[-1])})")
-        a, b = self.sequence.offsets[t], self.sequence.offsets[t + 1]
-        return self.people[a:b]
-
-
-def open_pose_backend(spec: str, **options) -> PoseBackend | FramePoses:
-    """A pose input by name: "openpose_dnn" (options prototxt + caffemodel, or folder), "mediapipe",
-    or "openpose_json:<folder>" (option image_size). Backends are imported only when asked for."""
-    scheme, _, rest = str(spec).partition(":")
-    if scheme == "openpose_json":
-        return OpenPoseJsonPoses(rest, **options)
-    if scheme == "openpose_dnn":
-        from .pose_openpose_dnn import OpenPoseDnnBackend
-        folder = rest or options.pop("folder", None)
-        return OpenPoseDnnBackend.from_folder(folder, **options) if folder else OpenPoseDnnBackend(**options)
-    if scheme == "mediapipe":
-        from .pose_mediapipe import MediaPipePoseBackend
-        return MediaPipePoseBackend(**options)
-    raise ValueError(f"unknown pose backend {spec!r}; expected openpose_dnn, mediapipe or openpose_json:<folder>")
 
 
 # ----------------------------------------------------------------------------- public API
@@ -558,20 +500,6 @@ def _same_size(where: str, what: str, size: tuple[int, int], earlier: tuple[int,
     return size
 
 
-def people_in_frame(pose: PoseBackend | FramePoses, frame: Frame, where: str) -> np.ndarray:
-    """(P, 18, 3) float64 from the pose input, missing joints NaN x/y and confidence 0."""
-    found = pose.poses_at(frame.index) if isinstance(pose, FramePoses) else pose.estimate(frame.color)
-    kp = np.asarray(found, dtype=np.float64)
-    if kp.ndim != 3 or kp.shape[1:] != (_J, 3):
-        raise ExtractError(f"{where}: pose backend {pose.name!r} returned shape {kp.shape}, expected (P, 18, 3)")
-    kp = kp.copy()
-    missing = ~np.isfinite(kp[..., :2]).all(axis=-1)
-    kp[missing, :2] = np.nan
-    conf = np.nan_to_num(kp[..., 2], nan=0.0)
-    kp[..., 2] = np.where(missing, 0.0, np.clip(conf, 0.0, 1.0))
-    return kp
-
-
 def _process(item: _Item, start: int, store: _ChunkStore, pose: PoseBackend | FramePoses, source, pieces: list[str],
              depth: DepthSettings, chunk_frames: int, qa_every: int | None, progress: bool) -> None:
     from tqdm.auto import tqdm
@@ -586,20 +514,17 @@ def _process(item: _Item, start: int, store: _ChunkStore, pose: PoseBackend | Fr
     every = qa_every or max(1, (total or 600) // QA_STRIP_FRAMES)
     buffer: list[dict] = []
     row = start
+    featurizer = FrameFeaturizer(pose, source, pieces if source is not None else (), depth=depth)
     bar = tqdm(total=total, initial=start, desc=f"extract {item.rec_id}", unit="frame", disable=not progress)
     try:
         for row, frame in _frames_from(item, start, store.last_frame_index()):
             check(frame)
-            where = f"recording {item.rec_id!r} frame {frame.index}"
-            people = people_in_frame(pose, frame, where)
-            if frame.depth is not None and len(people):
-                d = depth_at_joints(frame.depth, people[..., :2], check.colour, depth.window,
-                                    depth.valid_range_mm, depth.min_valid)
-            else:
-                d = np.full((len(people), _J), np.nan, dtype=np.float32)
-            dets = detections_for(source, frame.index, frame.color) if source is not None else []
-            buffer.append({"row": row, "frame": frame, "people": people, "depth": d, "dets": dets,
-                           "scores": max_scores(dets, pieces) if source is not None else np.zeros(0, np.float32)})
+            try:
+                obs = featurizer.observe(frame, f"recording {item.rec_id!r} frame {frame.index}")
+            except PoseInputError as e:
+                raise ExtractError(str(e)) from e
+            buffer.append({"row": row, "frame": frame, "people": obs.people, "depth": obs.depth,
+                           "dets": obs.detections, "scores": obs.scores})
             if row % every == 0:
                 h, w = frame.color.shape[:2]
                 thumb = cv2.resize(frame.color, (THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w))),
@@ -677,12 +602,8 @@ def _assemble(rows: pd.DataFrame, item: _Item, fps: float, pieces: list[str] | N
     dp[has] = people[_D].to_numpy(np.float32)[choice.person[has]]
 
     frames = per_frame["frame"].to_numpy(np.int64)
-    features = dict(zip(pose2d_columns(), pose[:, :, :2].reshape(n, -1).T))
-    features.update(zip(pose2d_conf_columns(), pose[:, :, 2].T))
-    features.update(zip(depth_columns(), dp.T))
-    if pieces is not None:
-        raw = per_frame[[f"score.{p}" for p in pieces]].to_numpy(np.float32)
-        features.update(zip(object_columns(pieces), apply_threshold(raw, threshold).T))
+    raw = per_frame[[f"score.{p}" for p in pieces]].to_numpy(np.float32) if pieces is not None else None
+    features = operator_features(pose, dp, raw, pieces or (), threshold)
     frame_labels, class_list = None, list(classes)
     if item.labels is not None:
         frame_labels, class_list = labels_from_segments(item.labels, frames, classes, gaps=gaps, background=background)

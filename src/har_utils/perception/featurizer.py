@@ -1,0 +1,178 @@
+"""One frame's features, computed the same way for extraction and for live recognition.
+
+`FrameFeaturizer.observe(frame)` does the per-frame perception: every person's COCO-18 joints
+from the pose input (`people_in_frame`), each person's depth per joint (depth.depth_at_joints
+with `DepthSettings`), and the object source's detections and raw best score per work piece.
+`operator_features(...)` turns the chosen operator's joints, depth and scores into the feature
+columns (pose2d, pose2d_conf, depth, obj with the task's threshold applied).
+
+Extraction (perception.extract) stores the observations and chooses the operator once over the
+whole recording (openpose.choose_operator is a recurrence over time), then calls
+`operator_features` for all frames at once. Live (`FrameFeaturizer.__call__`) chooses online
+over the last `history` frames and calls it for one frame: the same code between the two, so a
+frame gives the same row whenever both choose the same person (tests/test_featurizer.py).
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..core.features import depth_columns, object_columns, pose2d_columns, pose2d_conf_columns
+from ..core.interfaces import Detection, Frame, ObjectBackend, PoseBackend
+from ..core.skeleton import COCO18_JOINTS
+from .depth import DEFAULT_MIN_VALID, DEFAULT_WINDOW, VALID_RANGE_MM, depth_at_joints
+from .objects import FrameDetections, apply_threshold, detections_for, max_scores
+from .operator import OperatorRule, choose_operator
+from .pose_backends import FramePoses, PoseInputError
+
+_J = len(COCO18_JOINTS)
+
+
+@dataclass(frozen=True)
+class DepthSettings:
+    """How depth is read at the joints (depth.depth_at_joints)."""
+    window: float = DEFAULT_WINDOW
+    valid_range_mm: tuple[float, float] = VALID_RANGE_MM
+    min_valid: float = DEFAULT_MIN_VALID
+
+
+@dataclass
+class FrameObservation:
+    """What perception found in one frame, before an operator is chosen."""
+    index: int
+    people: np.ndarray                  # (P, 18, 3) x, y pixels (NaN = missing), confidence (0 = missing)
+    depth: np.ndarray                   # (P, 18) float32 mm, NaN where missing or invalid
+    detections: list[Detection] = field(default_factory=list)
+    scores: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))   # raw best score per piece
+
+
+def people_in_frame(pose: PoseBackend | FramePoses, frame: Frame, where: str) -> np.ndarray:
+    """(P, 18, 3) float64 from the pose input, missing joints NaN x/y and confidence 0."""
+    found = pose.poses_at(frame.index) if isinstance(pose, FramePoses) else pose.estimate(frame.color)
+    kp = np.asarray(found, dtype=np.float64)
+    if kp.ndim != 3 or kp.shape[1:] != (_J, 3):
+        raise PoseInputError(f"{where}: pose backend {pose.name!r} returned shape {kp.shape}, expected (P, 18, 3)")
+    kp = kp.copy()
+    missing = ~np.isfinite(kp[..., :2]).all(axis=-1)
+    kp[missing, :2] = np.nan
+    conf = np.nan_to_num(kp[..., 2], nan=0.0)
+    kp[..., 2] = np.where(missing, 0.0, np.clip(conf, 0.0, 1.0))
+    return kp
+
+
+def feature_columns(pieces: Sequence[str] = ()) -> list[str]:
+    """The columns `operator_features` gives, in the order of the core feature groups."""
+    return (pose2d_columns() + pose2d_conf_columns() + depth_columns()
+            + (object_columns(list(pieces)) if pieces else []))
+
+
+def operator_features(pose: np.ndarray, depth: np.ndarray, scores: np.ndarray | None = None,
+                      pieces: Sequence[str] = (), threshold: float = 0.0,
+                      scale: tuple[float, float] | None = None) -> dict[str, np.ndarray]:
+    """{column: (T,) values} for T frames of the chosen operator.
+
+    pose (T, 18, 3) (NaN rows where no operator), depth (T, 18), scores (T, len(pieces)) raw best
+    scores (thresholded here, objects.apply_threshold), `scale` (sx, sy) maps the joints to the
+    image size a model was trained on. A missing joint has confidence 0.
+    """
+    pose = np.asarray(pose, dtype=np.float64)
+    n = len(pose)
+    xy = pose[..., :2] * np.asarray(scale, dtype=np.float64) if scale is not None else pose[..., :2]
+    conf = np.where(np.isnan(xy[..., 0]), 0.0, np.nan_to_num(pose[..., 2], nan=0.0))
+    out = dict(zip(pose2d_columns(), xy.reshape(n, -1).T))
+    out.update(zip(pose2d_conf_columns(), conf.T))
+    out.update(zip(depth_columns(), np.asarray(depth, dtype=np.float32).reshape(n, _J).T))
+    if pieces:
+        raw = np.asarray(scores, dtype=np.float32).reshape(n, len(pieces))
+        out.update(zip(object_columns(list(pieces)), apply_threshold(raw, threshold).T))
+    return out
+
+
+def _ms_since(t0: float) -> float:
+    return 1000.0 * (time.perf_counter() - t0)
+
+
+class FrameFeaturizer:
+    """RGB-D `Frame` -> raw feature vector in `columns` order (module docstring).
+
+    pose: a PoseBackend or a FramePoses; objects: an ObjectBackend or FrameDetections (None: no
+    obj features), scored for `pieces` and thresholded at `threshold`; depth: DepthSettings.
+    Calling it chooses the operator online with openpose.choose_operator over the last `history`
+    frames (default max_missing + 2: enough for its gate and re-acquisition rules; an online
+    approximation of the whole-recording choice the extraction makes). image_size: the (width,
+    height) a model's pose coordinates refer to (its training dataset's manifest `image_size`);
+    joints are scaled to it when the camera's colour size differs. Per-stage milliseconds of the
+    last call are in `last_stages_ms` (pose, depth, objects, operator).
+    """
+
+    def __init__(self, pose: Any, objects: ObjectBackend | FrameDetections | None = None, pieces: Sequence[str] = (),
+                 threshold: float = 0.0, image_size: tuple[int, int] | None = None, history: int | None = None,
+                 rule: OperatorRule | None = None, depth: DepthSettings | None = None):
+        self.pose, self.objects, self.pieces = pose, objects, list(pieces)
+        if objects is None and self.pieces:
+            raise ValueError(f"work pieces {self.pieces} given but no object backend to detect them")
+        self.threshold = float(threshold)
+        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        self.rule = rule or OperatorRule()
+        self.depth = depth or DepthSettings()
+        self.history = int(history) if history is not None else self.rule.max_missing + 2
+        self._people: deque[np.ndarray] = deque(maxlen=self.history)
+        self.columns = feature_columns(self.pieces)
+        self.last_stages_ms: dict[str, float] = {}
+
+    def observe(self, frame: Frame, where: str | None = None) -> FrameObservation:
+        """Pose, depth per joint of every person, detections and raw scores of one frame."""
+        stages = {}
+        t = time.perf_counter()
+        people = people_in_frame(self.pose, frame, where or f"frame {frame.index}")
+        stages["pose"] = _ms_since(t)
+        t = time.perf_counter()
+        if frame.depth is not None and len(people):
+            h, w = frame.color.shape[:2]
+            depth = depth_at_joints(frame.depth, people[..., :2], (w, h), self.depth.window,
+                                    self.depth.valid_range_mm, self.depth.min_valid)
+        else:
+            depth = np.full((len(people), _J), np.nan, dtype=np.float32)
+        stages["depth"] = _ms_since(t)
+        obs = FrameObservation(int(frame.index), people, depth)
+        if self.objects is not None:
+            t = time.perf_counter()
+            obs.detections = detections_for(self.objects, frame.index, frame.color)
+            obs.scores = max_scores(obs.detections, self.pieces)
+            stages["objects"] = _ms_since(t)
+        self.last_stages_ms = stages
+        return obs
+
+    def reset(self) -> None:
+        """Forget the operator-choice history (a new stream)."""
+        self._people.clear()
+
+    def __call__(self, frame: Frame) -> np.ndarray:
+        obs = self.observe(frame)
+        t = time.perf_counter()
+        self._people.append(obs.people)
+        counts = np.array([len(p) for p in self._people])
+        offsets = np.concatenate([[0], np.cumsum(counts)])
+        everyone = np.concatenate(list(self._people)) if offsets[-1] else np.zeros((0, _J, 3))
+        choice = int(choose_operator(everyone, offsets, self.rule).person[-1])
+        k = choice - offsets[-2]
+        if choice >= 0:
+            pose, depth = obs.people[k][None], obs.depth[k][None]
+        else:
+            pose, depth = np.full((1, _J, 3), np.nan), np.full((1, _J), np.nan, dtype=np.float32)
+        self.last_stages_ms["operator"] = _ms_since(t)
+        h, w = frame.color.shape[:2]
+        scale = None
+        if self.image_size is not None and self.image_size != (w, h):
+            scale = (self.image_size[0] / w, self.image_size[1] / h)
+        row = operator_features(pose, depth, obs.scores[None] if self.pieces else None, self.pieces,
+                                self.threshold, scale)
+        return np.array([row[c][0] for c in self.columns], dtype=np.float32)
+
+
+__all__ = ["DepthSettings", "FrameFeaturizer", "FrameObservation", "feature_columns", "operator_features",
+           "people_in_frame"]
