@@ -128,10 +128,12 @@ class Spec:
     options: Mapping[str, Any] = field(default_factory=dict)
 
 
-def parse_spec(text: str, what: str = "spec", url_schemes: Iterable[str] = ()) -> Spec:
-    """Split ``scheme[:arg][?key=value&...]`` (module docstring); values stay text."""
+def parse_spec(text: str, what: str = "", url_schemes: Iterable[str] = ()) -> Spec:
+    """Split ``scheme[:arg][?key=value&...]`` (module docstring); values stay text. `what` names
+    the kind of thing in errors ("source", "pose backend")."""
     if not isinstance(text, str) or not text.strip():
-        raise SpecError(f"expected a {what} spec string, got {text!r}")
+        raise SpecError(f"expected a {what + ' ' if what else ''}spec string, got {text!r}")
+    what = what or "spec"
     text = text.strip()
     head, sep, rest = text.partition("://")
     if sep and head.lower() in {u.lower() for u in url_schemes}:
