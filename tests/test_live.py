@@ -350,6 +350,13 @@ def test_live_main_says_what_is_missing_for_a_camera_source(sim, lstm, tmp_path,
     code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--objects", "markers",
                       "--pose", "openpose_json:/nope/keypoints", "--no-publish"])
     assert code == 2 and "/nope/keypoints" in capsys.readouterr().err
+    # a bad --source is answered about sources (listing replay: too), before --objects is looked at
+    code = live_main(["--model", str(folder), "--source", "foo:bar", "--no-publish"])
+    err = capsys.readouterr().err
+    assert code == 2 and "unknown source 'foo:bar'" in err and "replay:DATASET" in err and "--objects" not in err
+    code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--objects", "yolo:m.onnx,obj.names",
+                      "--no-publish"])
+    assert code == 2 and "write yolo:m.onnx?names=obj.names" in capsys.readouterr().err
 
 
 @pytest.mark.slow
