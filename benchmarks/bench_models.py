@@ -38,7 +38,9 @@ import torch
 from har_utils.core.atomic import write_text_atomic
 from har_utils.core.features import FEATURE_SETS, depth_columns, group_slices, object_columns, pose2d_columns
 from har_utils.models.nets import fit_standardisation, standardise
-from har_utils.models.train import DEFAULT_HPARAMS, MODEL_NAMES, build_classifier
+from har_utils.models.hparams import training_defaults
+from har_utils.models.registry import THESIS_MODELS
+from har_utils.models.train import build_classifier
 from har_utils.core.windows import WindowIndex, end_aligned_windows, loop_windows
 
 ECH_PIECES = ("roller", "labyrinth_hanger", "shunt_bracket", "bumper_bracket", "anti_opening_device")
@@ -144,7 +146,7 @@ def timed_fit(name: str, n_classes: int, groups, hp: dict, seed: int, train, val
 
 
 def time_model(name: str, train, val, test, groups, n_classes: int, epochs: int, seed: int) -> dict:
-    hp = {**DEFAULT_HPARAMS[name], "epochs": epochs, "patience": None}
+    hp = {**training_defaults(name), "epochs": epochs, "patience": None}
     clf, fit_s, mem = timed_fit(name, n_classes, groups, hp, seed, train, val)
     X = test[0][0]
     predictor = clf.predictor
@@ -220,7 +222,7 @@ def time_keras(train, val, n_classes: int, epochs: int, seed: int) -> tuple[list
             self.total = time.perf_counter() - self.t0
 
     # FNN, Table 6.2
-    hp = DEFAULT_HPARAMS["fnn"]
+    hp = training_defaults("fnn")
     fnn = keras.Sequential([keras.Input((F,)), keras.layers.Dense(F, activation="relu"),
                             keras.layers.Dense(max(1, F // 2), activation="relu"),
                             keras.layers.Dense(n_classes, activation="softmax")])
@@ -231,7 +233,7 @@ def time_keras(train, val, n_classes: int, epochs: int, seed: int) -> tuple[list
             validation_data=(np.concatenate(zva), np.concatenate(yva)), verbose=0, callbacks=[timer])
     rows.append({"model": "fnn", "keras_s_per_epoch": timer.total / epochs})
     # 1S-LSTM, Table 6.3
-    hp = DEFAULT_HPARAMS["lstm1s"]
+    hp = training_defaults("lstm1s")
     w = hp["window"]
     itr, iva = WindowIndex(ztr, w), WindowIndex(zva, w)
     Xw, yw = itr[np.arange(len(itr))], itr.labels(ytr, n_classes)
@@ -265,12 +267,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=19900, help="total frames (ECH: 19,894)")
     ap.add_argument("--recordings", type=int, default=20, help="recordings of generated data (ECH: 20)")
     ap.add_argument("--epochs", type=int, default=2, help="training epochs per model (thesis: 300)")
-    ap.add_argument("--models", default=",".join(MODEL_NAMES), help="comma-separated subset of " + ",".join(MODEL_NAMES))
+    ap.add_argument("--models", default=",".join(THESIS_MODELS), help="comma-separated subset of " + ",".join(THESIS_MODELS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, help="also write the results as JSON (atomically) to this file")
     args = ap.parse_args(argv)
     models = [m.strip() for m in args.models.split(",") if m.strip()]
-    bad = [m for m in models if m not in MODEL_NAMES]
+    bad = [m for m in models if m not in THESIS_MODELS]
     if bad or args.frames < 100 or args.epochs < 1 or args.recordings < 4:
         ap.error(f"unknown models {bad}" if bad else "need --frames >= 100, --epochs >= 1, --recordings >= 4")
 

@@ -33,14 +33,14 @@ import torch
 
 from bench_models import _timed, generated_ech, simulated_ech, table, timed_fit  # same folder: run as a script
 from har_utils.core.atomic import write_text_atomic
-from har_utils.models.train import DEFAULT_HPARAMS
+from har_utils.models.hparams import training_defaults
 
 FPS = 13.0                                                     # Kinect v2 recording rate in the thesis
 
 
 def time_variant(causal: bool, threads: int, train, val, test, groups, n_classes: int, epochs: int, seed: int,
                  rerun_samples: int) -> dict:
-    hp = {**DEFAULT_HPARAMS["mstcn"], "epochs": epochs, "patience": None, "causal": causal, "threads": threads}
+    hp = {**training_defaults("mstcn"), "epochs": epochs, "patience": None, "causal": causal, "threads": threads}
     clf, fit_s, mem = timed_fit("mstcn", n_classes, groups, hp, seed, train, val)
     X = test[0][0]
     predictor = clf.predictor
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"data: {source}; {len(recs)} recordings, {sum(len(y) for _, y in recs)} frames, "
           f"{sum(len(c) for c in groups.values())} features, {n_classes} classes; train {sum(len(y) for _, y in train)}"
           f" / val {sum(len(y) for _, y in val)} / test {len(test[0][1])} frames")
-    hp = DEFAULT_HPARAMS["mstcn"]
+    hp = training_defaults("mstcn")
     print(f"torch {torch.__version__}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; MS-TCN "
           f"{hp['stages']} stages x {hp['layers']} layers x {hp['channels']} channels, {args.epochs} epochs\n")
 

@@ -8,7 +8,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from har_utils.experiments.experiment import run_experiment
-from har_utils.models.hparams import MODELS
+from har_utils.models import registry
 
 QUICK = {"epochs": 2}
 
@@ -53,7 +53,7 @@ def test_run_logs_everything_and_model_round_trips(tiny_ech, mlflow_store):
     assert (pred["label"] == rec.table["label"].to_numpy()).all()
 
 
-@pytest.mark.parametrize("model", [m for m in MODELS if m != "lstm1s"])
+@pytest.mark.parametrize("model", [m for m in registry.names() if m != "lstm1s"])
 def test_every_model_predicts_every_test_frame(tiny_ech, mlflow_store, model):
     res = run_experiment(tiny_ech, model, features="3d", overrides={"epochs": 1}, progress=False, log_model=False)
     test_id = res.folds[0].fold.test[0]

@@ -9,7 +9,8 @@ from torch.nn import functional as F
 from har_utils.models.hparams import load_hparams
 from har_utils.models.nets import FramewisePredictor
 from har_utils.models.mstcn import MSTCN, CausalStream, DilatedResidualLayer, SequencePredictor, mstcn_loss, pad_batch, smoothing_loss
-from har_utils.models.train import ALL_MODELS, build_classifier
+from har_utils.models import registry
+from har_utils.models.train import build_classifier
 
 GROUPS = {"pose2d": slice(0, 4), "depth": slice(4, 6), "obj": slice(6, 8)}
 # One thread: on a busy 2-core machine two torch threads make these many small convolutions ~20x slower.
@@ -295,7 +296,7 @@ def test_progress_bar_names_the_model(capsys):
 
 
 def test_hyper_parameters_are_checked_and_shared_keys_reported():
-    assert "mstcn" in ALL_MODELS
+    assert "mstcn" in registry.names()
     for key, bad in (("stages", 0), ("layers", 1.5), ("channels", -1), ("batch_recordings", 0),
                      ("smooth_weight", -0.1), ("smooth_tau", 0), ("causal", "yes"), ("dropout", 1.0)):
         with pytest.raises(ValueError, match=f"mstcn: hyper-parameter {key}="):

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from har_utils.models.train import MODEL_NAMES, build_classifier
+from har_utils.models.registry import THESIS_MODELS
+from har_utils.models.train import build_classifier
 
 GROUPS = {"pose2d": slice(0, 4), "depth": slice(4, 6), "obj": slice(6, 8)}
 PATTERNS = np.array([[1, 1, -1, -1, 1, -1, 1, 0], [-1, 1, 1, -1, -1, 1, 0, 1], [1, -1, 1, 1, 1, 1, 1, 1]],
@@ -41,7 +42,7 @@ def val_acc(clf, recs=VAL):
     return np.mean(np.concatenate([clf.predict_proba(X).argmax(1) == y for X, y in recs]))
 
 
-@pytest.mark.parametrize("name", MODEL_NAMES)
+@pytest.mark.parametrize("name", THESIS_MODELS)
 def test_each_model_learns_a_separable_problem(name):
     clf, history = fit(name)
     assert val_acc(clf) > 0.9

@@ -1,19 +1,11 @@
-# Thesis hyper-parameters for the elevator cabin hanger task (ECH), Tables 6.2-6.5.
+# Thesis hyper-parameters for the elevator cabin hanger task (ECH), Tables 6.2-6.5. Defaults of
+# every key (and the MS-TCN, which is not from the thesis) are in params/models/; these are the
+# thesis's values for this task, above those defaults.
 # Where the thesis's prose and its tables disagree, the tables win: e.g. §6.1.4 says
 # "dropout 0.1 and batch size 1024" for the TS-LSTM, Table 6.5 says 512 and 0.15.
-# lr is Adam's initial learning rate; decay_steps/decay_rate are Keras' ExponentialDecay
-# (lr * rate ** (step / decay_steps), per optimiser step; null = constant).
 task: ech
-common:
-  seed: 0
-  lr: 1.0e-3
-  monitor: val_loss      # best-on-validation weights are kept (Keras ModelCheckpoint's default)
-  patience: null         # early stopping off, as in the thesis
-  label_rule: majority   # window label = most frequent frame label (thesis §5.4.2)
 models:
   fnn:    {batch_size: 32,  epochs: 300, decay_steps: null, decay_rate: null}
   lstm1s: {batch_size: 512, epochs: 300, decay_steps: 100000, decay_rate: 0.9, dropout: 0.15, window: 3}
   lstm3s: {batch_size: 512, epochs: 300, decay_steps: 100000, decay_rate: 0.9, dropout: 0.15, window: 3}
   tslstm: {batch_size: 512, epochs: 300, decay_steps: 100000, decay_rate: 0.9, dropout: 0.15, windows: [3, 7, 12, 15]}
-  # beyond the thesis: MS-TCN (Farha & Gall 2019) with the paper's values; causal: true for live use
-  mstcn:  {epochs: 50, lr: 5.0e-4, stages: 4, layers: 10, channels: 64, dropout: 0.5, smooth_weight: 0.15, smooth_tau: 4, causal: false, batch_recordings: 1}

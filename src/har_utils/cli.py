@@ -25,7 +25,8 @@ from pathlib import Path
 import yaml
 
 from .core.features import FEATURE_SETS
-from .models.hparams import MODELS, parse_overrides
+from .models import registry
+from .models.hparams import check_overrides, parse_overrides
 
 
 def _add_common_out(p: argparse.ArgumentParser) -> None:
@@ -113,7 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train and evaluate one model on one feature set; logs to MLflow")
     p.add_argument("dataset", type=Path)
-    p.add_argument("--model", required=True, choices=list(MODELS))
+    p.add_argument("--model", required=True, choices=list(registry.names()),
+                   help="a registered model (har_utils.models.registry)")
     p.add_argument("--features", default="all", choices=sorted(FEATURE_SETS))
     p.add_argument("--split", default="thesis", help="thesis | loro | operator | kfold:K | tas:N")
     p.add_argument("--profile", default=None, help="params/profiles/<name>.yaml, e.g. quick or thesis")
@@ -247,7 +249,9 @@ def _dispatch(args) -> int:
         from .experiments.experiment import run_experiment
         from .experiments.mlflow_io import ui_command
         overrides = _params_file_overrides(args.params, args.model) if args.params else {}
-        overrides.update(parse_overrides(args.sets))
+        sets = parse_overrides(args.sets)
+        check_overrides(args.model, sets)
+        overrides.update(sets)
         result = run_experiment(args.dataset, args.model, features=args.features, split=args.split,
                                 profile=args.profile, overrides=overrides, experiment=args.experiment,
                                 run_name=args.run_name, log_model=not args.no_model, progress=not args.quiet)

@@ -24,6 +24,7 @@ from ..evaluation import figures
 from ..evaluation.decoding import TaskGraph, task_graph, viterbi_decode
 from ..evaluation.metrics import aggregate, flat_metrics, frame_metrics
 from ..evaluation.segments import segment_metrics
+from ..models import registry
 from ..models.hparams import load_hparams
 from ..models.train import build_classifier
 from . import mlflow_io
@@ -87,8 +88,9 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
         hp["threads"] = int(threads)
     seed = int(hp.get("seed", 0))
     groups = ds.feature_groups(features)
-    if model == "lstm3s" and len(groups) < 2:
-        raise ValueError(f"lstm3s needs at least two feature groups; feature set {features!r} has {list(groups)}")
+    why = registry.get(model).needs_groups(len(groups), f"feature set {features!r} ({list(groups)})")
+    if why:
+        raise ValueError(why)
     n_val = int(hp.pop("n_val", 2))  # a split setting, not a model hyper-parameter
     folds = make_folds(ds, split, seed=seed, n_val=n_val)
     experiment = experiment or default_experiment(ds)

@@ -1,7 +1,7 @@
 """The ablation grid: one papermill run of notebooks/03_train.ipynb per cell, under one MLflow parent.
 
 A grid YAML (params/grids/<name>.yaml) lists models, feature sets and splits. Cells
-that cannot exist are skipped with a reason (the 3S-LSTM needs two feature groups).
+that cannot exist are skipped with a reason (a model's `min_groups`: the 3S-LSTM needs two feature groups).
 
 - Resumable: a cell whose child run already FINISHED with the same cell fingerprint
   (dataset fingerprint + model + features + split + resolved hyper-parameters) is not
@@ -31,7 +31,8 @@ from mlflow.tracking import MlflowClient
 from ..core.dataset import Dataset, read_dataset
 from ..core.features import FEATURE_SETS
 from ..core.paths import params_dir, project_root
-from ..models.hparams import MODELS, load_hparams
+from ..models import registry
+from ..models.hparams import check_overrides, load_hparams
 from . import mlflow_io
 from .report import write_grid_report
 
@@ -95,9 +96,9 @@ def load_grid(grid: str | os.PathLike) -> dict:
     for key in ("models", "features"):
         if not spec.get(key):
             raise ValueError(f"{path}: grid needs a non-empty {key!r} list")
-    bad = [m for m in spec["models"] if m not in MODELS]
+    bad = [m for m in spec["models"] if m not in registry.names()]
     if bad:
-        raise ValueError(f"{path}: unknown models {bad} (known: {list(MODELS)})")
+        raise ValueError(f"{path}: unknown models {bad} (known: {list(registry.names())})")
     bad = [f for f in spec["features"] if f not in FEATURE_SETS]
     if bad:
         raise ValueError(f"{path}: unknown feature sets {bad} (known: {sorted(FEATURE_SETS)})")
@@ -113,8 +114,9 @@ def expand_cells(spec: dict, dataset: Dataset) -> tuple[list[Cell], list[tuple[C
             groups = dataset.feature_groups(features)
             for model in spec["models"]:
                 cell = Cell(model, features, split)
-                if model == "lstm3s" and len(groups) < 2:
-                    skipped.append((cell, f"3S-LSTM needs two feature groups; {features!r} has one"))
+                why = registry.get(model).needs_groups(len(groups), repr(features))
+                if why:
+                    skipped.append((cell, why))
                 else:
                     cells.append(cell)
     return cells, skipped
@@ -136,6 +138,7 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
     ds = read_dataset(dataset)
     spec = load_grid(grid)
     overrides = dict(overrides or {})
+    check_overrides(spec["models"], overrides)
     cells, skipped = expand_cells(spec, ds)
     experiment = experiment or f"har-{ds.task}"
     mlflow_io.setup_tracking()

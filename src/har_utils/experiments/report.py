@@ -15,9 +15,8 @@ import pandas as pd
 from ..core.atomic import write_text_atomic
 from ..core.paths import project_root
 from ..evaluation import figures
-from ..models.hparams import MODELS
+from ..models import registry
 
-MODEL_NAMES = {"fnn": "FNN", "lstm1s": "1S-LSTM", "lstm3s": "3S-LSTM", "tslstm": "TS-LSTM", "mstcn": "MS-TCN"}
 FEATURE_NAMES = {"2d": "2D", "3d": "2D+depth", "2d_obj": "2D+objects", "all": "all"}
 
 
@@ -39,7 +38,8 @@ def ablation_tables(cells: pd.DataFrame, metric: str = "test_accuracy", split: s
     """(mean table, std table) of models x feature sets (fractions shown in percent); NaN where a
     cell does not exist."""
     part = cells if split is None else cells[cells["split"] == split]
-    models = [m for m in list(MODELS) + sorted(set(part["model"]) - set(MODELS)) if m in set(part["model"])]
+    known = registry.names()                  # registry order, then models no longer registered (old runs)
+    models = [m for m in list(known) + sorted(set(part["model"]) - set(known)) if m in set(part["model"])]
     feats = list(dict.fromkeys(part["features"]))
     mean = pd.DataFrame(np.nan, index=models, columns=feats)
     std = mean.copy()
@@ -57,7 +57,7 @@ def format_table(mean: pd.DataFrame, std: pd.DataFrame) -> pd.DataFrame:
         return f"{m:.2f}" if np.isnan(s) else f"{m:.2f} ± {s:.2f}"
     out = pd.DataFrame([[cell(mean.iloc[i, j], std.iloc[i, j]) for j in range(mean.shape[1])]
                         for i in range(mean.shape[0])],
-                       index=[MODEL_NAMES.get(m, m) for m in mean.index],
+                       index=[registry.display_name(m) for m in mean.index],
                        columns=[FEATURE_NAMES.get(f, f) for f in mean.columns])
     out.index.name = "model"
     return out
@@ -87,7 +87,7 @@ def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> 
         write_text_atomic(out / f"{stem}.csv", pd.concat({"mean": mean, "std": std}, axis=1).to_csv())
         md += [f"## Test frame accuracy (%), split `{split}`{sim}", "", table.to_markdown(disable_numparse=True), ""]
         heat = mean.copy()
-        heat.index = [MODEL_NAMES.get(m, m) for m in heat.index]
+        heat.index = [registry.display_name(m) for m in heat.index]
         heat.columns = [FEATURE_NAMES.get(f, f) for f in heat.columns]
         fig = figures.accuracy_heatmap_figure(heat, f"Test accuracy (%) — {title}, {split}{sim}", ".1f")
         figures.save_figure(fig, out / f"{stem}_heatmap", formats=("png", "svg"), dpi=300)
@@ -121,6 +121,6 @@ def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> 
 def _recall_table(cells: pd.DataFrame, classes: list[str]) -> pd.DataFrame:
     rows = {}
     for r in cells.to_dict("records"):
-        label = f"{MODEL_NAMES.get(r['model'], r['model'])} / {FEATURE_NAMES.get(r['features'], r['features'])}"
+        label = f"{registry.display_name(r['model'])} / {FEATURE_NAMES.get(r['features'], r['features'])}"
         rows[label] = [100 * _value(r, f"test_recall.{c}")[0] for c in classes]
     return pd.DataFrame.from_dict(rows, orient="index", columns=classes) if rows else pd.DataFrame()

@@ -6,7 +6,8 @@ outputs equal the offline `predictor.predict_proba` of the whole recording frame
 float32 rounding, tested to 1e-5), including the start of the stream: the first frame stands in for
 the w - 1 frames before it, exactly the edge padding of `windows.pad_start`.
 
-How each kind of net is streamed (documented choices):
+How each kind of net is streamed (documented choices; a model's `ModelSpec.streaming` in
+`models.registry` says which of these applies to its nets, found by the net's class):
 
 * FNN (window None): the frame itself; O(1) per frame.
 * 1S-LSTM / 3S-LSTM streams / TS-LSTM members (window w): these nets were trained on windows of w
@@ -28,8 +29,9 @@ How each kind of net is streamed (documented choices):
     0); after that it is NOT the trained model: the state remembers more than w frames. Offered
     because it is the cheapest recurrent option; its disagreement with the trained model is
     measured by the benchmark, never assumed small.
-* Any other net with a window w inside a FramewisePredictor (e.g. a future model): the ring buffer
-  with the net run on it (exact by construction).
+* A net whose spec says ``streaming="ring"``, or that no registered model builds, with a window w
+  inside a FramewisePredictor: the ring buffer with the net run on it (exact by construction). A
+  spec with ``streaming=None`` is refused with its `stream_note`.
 * A predictor that streams itself (has a `stream()` method): the MS-TCN's `tcn.SequencePredictor`,
   whose `CausalStream` keeps one ring buffer per dilated layer (its receptive field, 8,185 frames
   for 4 x 10 layers, is far too long to re-run per frame). Only a causal MS-TCN can stream; a
@@ -60,7 +62,8 @@ from torch import nn
 from ..core.features import POSE2D, group_of
 from ..evaluation.decoding import OnlineDecoder, task_graph
 from ..experiments.mlflow_io import setup_tracking
-from ..models.nets import FNN, LSTM1S, LSTM3S, FramewisePredictor
+from ..models.nets import LSTM1S, LSTM3S, FramewisePredictor
+from ..models.registry import spec_for_net
 
 LSTM_MODES = ("staggered", "window", "carried")
 EXACT_MODES = ("staggered", "window")
@@ -221,18 +224,30 @@ class _LSTM3SMember(_Member):
 
 
 def _member(net: nn.Module, window: int | None, mode: str) -> _Member:
+    """The stepper for one net, chosen by its model's `streaming` (models.registry, found by net class).
+
+    A net no registered model builds is streamed by the ring buffer when it has a window (exact by
+    construction) and refused without one."""
+    spec = spec_for_net(net)
+    how = spec.streaming if spec is not None else ("ring" if window is not None else None)
+    if how is None:
+        if spec is not None:
+            raise ValueError(f"model {spec.name!r} ({spec.display}) cannot be streamed frame by frame: "
+                             f"{spec.stream_note}")
+        raise ValueError(f"{type(net).__name__} has no window and no stream(), and no registered model builds it: "
+                         "only frame models (e.g. the FNN) stream frame by frame without one")
     if window is None:
-        if not isinstance(net, FNN):
-            raise ValueError(f"{type(net).__name__} has no window and no stream(): it sees whole recordings, and "
-                             "only frame models (FNN) can be streamed frame by frame without one")
+        if how != "frame":
+            raise ValueError(f"{type(net).__name__} (model {spec.name!r}) has no window and no stream(): it sees whole "
+                             "recordings, and only frame models stream frame by frame without one")
         return _FrameMember(net)
-    if mode == "window":
+    if mode == "window" or how == "ring":
         return _RingMember(net, window)
-    if isinstance(net, LSTM1S):
+    if how == "lstm":
         return _LSTM1SMember(net, window, mode)
-    if isinstance(net, LSTM3S):
+    if how == "lstm_streams":
         return _LSTM3SMember(net, window, mode)
-    return _RingMember(net, window)                   # unknown window net: the exact reference
+    raise ValueError(f"model {spec.name!r} streams as {how!r}, which a net with window {window} cannot")
 
 
 class _OwnStream(_Member):

@@ -1,9 +1,15 @@
-"""Hyper-parameters: thesis values per task in params/hparams/, profiles in params/profiles/.
+"""Hyper-parameters: model defaults in params/models/, thesis values per task in params/hparams/,
+profiles in params/profiles/.
 
-Resolution order (later wins): the task file's ``common`` -> its ``models.<model>`` ->
-the profile's ``common`` -> the profile's ``models.<model>`` -> explicit overrides
-(``--set key=value`` or a papermill parameter). Tasks without their own file use
-``params/hparams/default.yaml``.
+Resolution order (later wins): params/models/common.yaml -> params/models/<model>.yaml (the
+model's defaults, once) -> the task file's ``common`` -> its ``models.<model>`` -> the profile's
+``common`` -> the profile's ``models.<model>`` -> explicit overrides (``--set key=value`` or a
+papermill parameter). Tasks without their own file use ``params/hparams/default.yaml``.
+
+`load_hparams` returns the ``hparams`` blocks of the model files merged with the rest: what a
+run logs and a grid cell's fingerprint hashes. Their ``unlogged`` blocks (threads, shuffle, the
+MS-TCN's constant learning rate) are defaults that training fills in (`training_defaults`)
+without logging them, as before these files existed.
 """
 from __future__ import annotations
 
@@ -12,8 +18,9 @@ from pathlib import Path
 import yaml
 
 from ..core.paths import params_dir
+from . import registry
 
-MODELS = ("fnn", "lstm1s", "lstm3s", "tslstm", "mstcn")  # the thesis four, then MS-TCN
+SPLIT_KEYS = ("n_val",)   # read by the experiment's split (validation recordings), not by a model
 
 
 def _read_yaml(path: Path) -> dict:
@@ -28,30 +35,108 @@ def _read_yaml(path: Path) -> dict:
     return data
 
 
+def _block(data: dict, key: str, path: Path) -> dict:
+    value = data.get(key) or {}
+    if not isinstance(value, dict):
+        raise ValueError(f"{path}: {key!r} must be a mapping of hyper-parameters, got {type(value).__name__}")
+    return value
+
+
+def _check_keys(block: dict, allowed, path: Path, where: str) -> None:
+    unknown = sorted(set(block) - set(allowed))
+    if unknown:
+        raise ValueError(f"{path}: {where} has unknown hyper-parameters {unknown}; known: {sorted(allowed)}")
+
+
 def hparams_file(task: str) -> Path:
     path = params_dir() / "hparams" / f"{task}.yaml"
     return path if path.is_file() else params_dir() / "hparams" / "default.yaml"
 
 
+def model_file(model: str) -> Path:
+    return params_dir() / "models" / f"{model}.yaml"
+
+
+def model_defaults(model: str) -> tuple[dict, dict]:
+    """(logged, unlogged) defaults of a model: params/models/common.yaml under <model>.yaml.
+
+    Every key the model reads must get a default from one of the two files, and <model>.yaml
+    may only name keys the model reads; both are checked, naming the file and the key."""
+    try:
+        spec = registry.get(model)
+    except ValueError as e:
+        raise ValueError(f"no hyper-parameters for model {model!r}: {e}") from None
+    cpath, mpath = params_dir() / "models" / "common.yaml", model_file(model)
+    common = _read_yaml(cpath)
+    if not mpath.is_file():
+        raise FileNotFoundError(f"no hyper-parameters for model {model!r}: {mpath} is missing (each registered "
+                                "model has its defaults there)")
+    own = _read_yaml(mpath)
+    if own.get("model", model) != model:
+        raise ValueError(f"{mpath}: says model {own['model']!r}, expected {model!r}")
+    logged, unlogged = {}, {}
+    for path, data, allowed in ((cpath, common, registry.all_keys()), (mpath, own, spec.all_keys)):
+        for key, into in (("hparams", logged), ("unlogged", unlogged)):
+            block = _block(data, key, path)
+            _check_keys(block, allowed, path, key if path == cpath else f"{key} of model {model!r}")
+            into.update(block)
+    for key in set(logged) & set(unlogged):   # a model's logged value beats common's unlogged one and back
+        if key in _block(own, "hparams", mpath):
+            unlogged.pop(key)
+        else:
+            logged.pop(key)
+    missing = [k for k in spec.all_keys if k not in logged and k not in unlogged]
+    if missing:
+        raise ValueError(f"{mpath}: no default for {missing} (model {model!r} reads them; give them under hparams)")
+    return logged, unlogged
+
+
+def training_defaults(model: str) -> dict:
+    """What training uses for a key nobody set: both blocks of the model's defaults (no seed: the
+    seed is an argument of its own)."""
+    logged, unlogged = model_defaults(model)
+    return {k: v for k, v in {**logged, **unlogged}.items() if k != "seed"}
+
+
 def load_hparams(task: str, model: str, profile: str | None = None, overrides: dict | None = None) -> dict:
-    """The merged hyper-parameters for one model on one task."""
+    """The merged hyper-parameters for one model on one task (see the module docstring for the order)."""
+    hp, _ = model_defaults(model)
+    spec = registry.get(model)
+    shared = registry.all_keys() | set(SPLIT_KEYS)
+    own = set(spec.all_keys) | set(SPLIT_KEYS)
     path = hparams_file(task)
     base = _read_yaml(path)
-    models = base.get("models", {})
-    if model not in models:
-        raise ValueError(f"{path}: no hyper-parameters for model {model!r} (has {sorted(models)})")
-    hp = {**base.get("common", {}), **models[model]}
+    layers = [(path, base)]
     if profile:
         ppath = params_dir() / "profiles" / f"{profile}.yaml"
         if not ppath.is_file():
             known = sorted(p.stem for p in (params_dir() / "profiles").glob("*.yaml"))
             raise ValueError(f"unknown profile {profile!r} (params/profiles has {known})")
-        prof = _read_yaml(ppath)
-        hp.update(prof.get("common", {}) or {})
-        hp.update((prof.get("models", {}) or {}).get(model, {}) or {})
+        layers.append((ppath, _read_yaml(ppath)))
+    for lpath, data in layers:
+        common = _block(data, "common", lpath)
+        _check_keys(common, shared, lpath, "common")
+        block = _block(_block(data, "models", lpath), model, lpath)
+        _check_keys(block, own, lpath, f"models.{model}")
+        hp.update(common)
+        hp.update(block)
     for key, value in (overrides or {}).items():
         hp[key] = value
     return hp
+
+
+def check_overrides(models, overrides: dict, source: str = "--set") -> None:
+    """Refuse an override no given model reads, naming the key and the model(s).
+
+    One model (`har train`): the key must be one of its hyper-parameters. Several (a grid, whose
+    overrides go to every cell): at least one of them must read it; the others ignore it."""
+    models = [models] if isinstance(models, str) else list(models)
+    specs = [registry.get(m) for m in models]
+    known = set(SPLIT_KEYS).union(*(s.all_keys for s in specs))
+    for key in overrides:
+        if key not in known:
+            who = f"model {models[0]!r}" if len(models) == 1 else f"any of the models {models}"
+            raise ValueError(f"{source} {key}: not a hyper-parameter of {who}; known: {sorted(known)}")
 
 
 def parse_overrides(pairs: list[str]) -> dict:

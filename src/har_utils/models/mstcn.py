@@ -53,6 +53,7 @@ from torch.nn import functional as F_
 
 from .nets import FramewisePredictor, _check_size, standardise
 from .scoring import frame_scores
+from .spec import ModelSpec
 
 IGNORE = -100                                         # label of padded frames (cross-entropy's ignore_index)
 
@@ -361,3 +362,28 @@ class CausalStream:
 def _softmax(u: np.ndarray) -> np.ndarray:
     e = np.exp(u - u.max())
     return e / e.sum()
+
+
+# ----------------------------------------------------------------------------- registry entry
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+MSTCN_SPEC = ModelSpec(
+    "mstcn", "MS-TCN", "sequence",
+    lambda F, C, groups, hp: MSTCN(F, C, hp["stages"], hp["layers"], hp["channels"], hp["dropout"], hp["causal"]),
+    keys=("stages", "layers", "channels", "dropout", "smooth_weight", "smooth_tau", "causal", "batch_recordings"),
+    checks={"stages": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+            "layers": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+            "channels": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+            "batch_recordings": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+            "smooth_weight": (lambda v: _is_number(v) and v >= 0, ">= 0"),
+            "smooth_tau": (lambda v: _is_number(v) and v > 0, "a number > 0"),
+            "causal": (lambda v: isinstance(v, bool), "true or false")},
+    nets=(MSTCN,), streaming="self",
+    stream_note="only a causal MS-TCN (causal: true) streams; a non-causal one looks ahead")

@@ -9,6 +9,9 @@
             trained on its own; `ts_lstm_members` builds them, `FramewisePredictor`
             averages their per-frame probabilities.
 
+Each model's `ModelSpec` (name, kind, builder, hyper-parameter keys, streaming) is at the end
+of this module; `models.registry` lists them.
+
 Every net returns LOGITS; the loss (cross-entropy) and `FramewisePredictor` apply the
 softmax. Weights are initialised as Keras initialises them (Glorot-uniform kernels,
 orthogonal recurrent kernels, zero biases except an LSTM forget-gate bias of 1),
@@ -29,6 +32,8 @@ from typing import Sequence
 import numpy as np
 import torch
 from torch import nn
+
+from .spec import ModelSpec
 
 
 def _keras_dense_init(layer: nn.Linear) -> None:
@@ -281,3 +286,20 @@ class FramewisePredictor(nn.Module):
                 return out.numpy()
         finally:
             self.train(was_training)
+
+
+# ----------------------------------------------------------------------------- registry entries
+
+def _window_keys(*extra: str) -> tuple[str, ...]:
+    return ("batch_size", "dropout", "label_rule") + extra
+
+
+FNN_SPEC = ModelSpec("fnn", "FNN", "frame", lambda F, C, groups, hp: FNN(F, C), keys=("batch_size",),
+                     nets=(FNN,), streaming="frame")
+LSTM1S_SPEC = ModelSpec("lstm1s", "1S-LSTM", "window", lambda F, C, groups, hp: LSTM1S(F, C, hp["dropout"]),
+                        keys=_window_keys("window"), nets=(LSTM1S,), streaming="lstm")
+LSTM3S_SPEC = ModelSpec("lstm3s", "3S-LSTM", "window", lambda F, C, groups, hp: LSTM3S(groups, C, hp["dropout"]),
+                        keys=_window_keys("window"), nets=(LSTM3S,), streaming="lstm_streams", min_groups=2)
+TSLSTM_SPEC = ModelSpec("tslstm", "TS-LSTM", "ensemble",
+                        lambda F, C, groups, hp: ts_lstm_members(F, C, hp["dropout"], hp["windows"]),
+                        keys=_window_keys("windows"), nets=(LSTM1S,), streaming="lstm")

@@ -11,7 +11,10 @@ step (ExponentialDecay, not staircase; decay_steps or decay_rate None = constant
 The FNN trains on shuffled frames; the LSTMs on shuffled end-aligned windows labelled
 by `label_rule` (thesis: the window's majority label). Features are standardised
 with the training frames' NaN-aware mean/std, NaN -> 0 (= the training mean).
-The MS-TCN ("mstcn", `har_utils.models.mstcn`; in ALL_MODELS, not in the thesis's MODEL_NAMES)
+Which nets a model builds and how they are fed comes from its `ModelSpec` (`models.registry`):
+its kind (frame / window / ensemble / sequence), builder and hyper-parameter keys; its defaults
+come from params/models/<name>.yaml (`models.hparams.training_defaults`).
+The MS-TCN ("mstcn", `har_utils.models.mstcn`, kind "sequence"; not one of the thesis's four)
 goes through the same loop and Adam with whole recordings as the shuffled items
 (`batch_recordings` per optimiser step) and its multi-stage loss: its training `loss`
 is that objective, its val_loss the last stage's frame cross-entropy. Its predictor
@@ -54,50 +57,48 @@ from tqdm import (
 )
 
 from ..core.windows import LABEL_RULES, WindowIndex
-from .mstcn import MSTCN, SequenceBatches, SequencePredictor
+from . import registry
+from .hparams import training_defaults
+from .spec import count
+from .mstcn import SequenceBatches, SequencePredictor
 from .nets import (
-    FNN,
-    LSTM1S,
-    LSTM3S,
     FramewisePredictor,
     check_groups,
     fit_standardisation,
     standardise,
-    ts_lstm_members,
     windowed_logits_chunked,
 )
 from .scoring import Recording, frame_scores
 
-MODEL_NAMES = ("fnn", "lstm1s", "lstm3s", "tslstm")       # the thesis's four (window/frame models)
-SEQUENCE_MODELS = ("mstcn",)                              # beyond the thesis: whole-recording models
-ALL_MODELS = MODEL_NAMES + SEQUENCE_MODELS
 MONITORS = {"val_loss": "min", "val_acc": "max", "loss": "min", "acc": "max"}
 
-# Thesis values for ECH (Tables 6.2-6.5); params/hparams/<task>.yaml overrides them.
-DEFAULT_HPARAMS: dict[str, dict] = {
-    "fnn": {"epochs": 300, "batch_size": 32, "lr": 1e-3, "decay_steps": None, "decay_rate": None},
-    "lstm1s": {"epochs": 300, "batch_size": 512, "lr": 1e-3, "decay_steps": 100_000, "decay_rate": 0.9,
-               "dropout": 0.15, "window": 3},
-    "lstm3s": {"epochs": 300, "batch_size": 512, "lr": 1e-3, "decay_steps": 100_000, "decay_rate": 0.9,
-               "dropout": 0.15, "window": 3},
-    "tslstm": {"epochs": 300, "batch_size": 512, "lr": 1e-3, "decay_steps": 100_000, "decay_rate": 0.9,
-               "dropout": 0.15, "windows": [3, 7, 12, 15]},
-    # Not from the thesis: MS-TCN's paper values (Farha & Gall 2019), constant lr.
-    "mstcn": {"epochs": 50, "lr": 5e-4, "decay_steps": None, "decay_rate": None, "stages": 4, "layers": 10,
-              "channels": 64, "dropout": 0.5, "smooth_weight": 0.15, "smooth_tau": 4, "causal": False,
-              "batch_recordings": 1},
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float))
+
+
+# Checks of the keys several models share, in the order they are checked; a model's own keys
+# are checked by its spec's `checks`. Only keys the model reads are checked.
+CHECKS: dict[str, tuple[Callable[[object], bool], str]] = {
+    "epochs": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+    "batch_size": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+    "lr": (lambda v: _is_number(v) and v > 0, "a number > 0"),
+    "decay_steps": (lambda v: v is None or (_is_number(v) and v > 0), "None or > 0"),
+    "decay_rate": (lambda v: v is None or (_is_number(v) and v > 0), "None or > 0"),
+    "label_rule": (lambda v: v in LABEL_RULES, f"one of {list(LABEL_RULES)}"),
+    "monitor": (lambda v: v in MONITORS, f"one of {list(MONITORS)}"),
+    "patience": (lambda v: v is None or (_is_int(v) and v >= 1), "None or >= 1"),
+    "threads": (lambda v: v is None or (_is_int(v) and v >= 1), "None or >= 1"),
+    "shuffle": (lambda v: isinstance(v, bool), "true or false"),
+    "dropout": (lambda v: _is_number(v) and 0 <= v < 1, "in [0, 1)"),
+    "window": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+    "windows": (lambda v: isinstance(v, (list, tuple)) and len(v) >= 1 and all(_is_int(w) and w >= 1 for w in v)
+                and len(set(v)) == len(v), "a non-empty list of distinct integers >= 1"),
 }
-COMMON_DEFAULTS = {"label_rule": "majority", "patience": None, "monitor": "val_loss", "threads": None,
-                   "shuffle": True}
-# Keys a model does not use (e.g. "window" for the FNN) are accepted and ignored, so one
-# shared "common" block can feed every model; any other key is a typo and is refused.
-_MSTCN_ONLY = {"stages", "layers", "channels", "smooth_weight", "smooth_tau", "causal", "batch_recordings"}
-HPARAM_KEYS = frozenset({"epochs", "batch_size", "lr", "decay_steps", "decay_rate", "dropout", "window", "windows",
-                         "label_rule", "patience", "monitor", "threads", "shuffle", "seed"} | _MSTCN_ONLY)
-_UNUSED_BY = {"fnn": {"dropout", "window", "windows", "label_rule"}, "lstm1s": {"windows"}, "lstm3s": {"windows"},
-            "tslstm": {"window"}, "mstcn": {"batch_size", "window", "windows", "label_rule"}}
-for _name in ("fnn", "lstm1s", "lstm3s", "tslstm"):
-    _UNUSED_BY[_name] |= _MSTCN_ONLY
 
 EpochCallback = Callable[[int, dict], None]
 
@@ -110,14 +111,18 @@ class _Member:
 
 
 class Classifier:
-    """One of ALL_MODELS, its hyper-parameters and (after `fit`) its weights."""
+    """A registered model, its hyper-parameters and (after `fit`) its weights."""
 
     def __init__(self, name: str, n_classes: int, groups: dict[str, slice], hparams: dict, seed: int,
                  class_names: Sequence[str] | None = None, feature_names: Sequence[str] | None = None):
         self.name = name
+        self.spec = registry.get(name)
         self.n_classes = int(n_classes)
         self.groups = dict(groups)
         self.n_features = check_groups(self.groups)
+        if self.spec.needs_groups(len(self.groups)):
+            raise ValueError(f"{name}: needs at least {count(self.spec.min_groups)} feature groups, got "
+                             f"{list(self.groups)}")
         self.hparams, self.ignored_hparams = _resolve_hparams(name, hparams, seed)
         self.seed = int(seed)
         self.class_names = list(class_names) if class_names is not None else None
@@ -134,18 +139,18 @@ class Classifier:
     # ------------------------------------------------------------------ construction
     def _build_members(self) -> list[_Member]:
         torch.manual_seed(self.seed)
-        hp, F, C = self.hparams, self.n_features, self.n_classes
-        if self.name == "fnn":
-            return [_Member(FNN(F, C), None)]
-        if self.name == "lstm1s":
-            return [_Member(LSTM1S(F, C, hp["dropout"]), hp["window"])]
-        if self.name == "lstm3s":
-            return [_Member(LSTM3S(self.groups, C, hp["dropout"]), hp["window"])]
-        if self.name == "mstcn":
-            net = MSTCN(F, C, hp["stages"], hp["layers"], hp["channels"], hp["dropout"], hp["causal"])
-            return [_Member(net, None, sequence=True)]
-        nets = ts_lstm_members(F, C, hp["dropout"], hp["windows"])
-        return [_Member(net, w) for net, w in zip(nets, hp["windows"])]
+        spec, hp = self.spec, self.hparams
+        built = spec.builder(self.n_features, self.n_classes, self.groups, hp)
+        if spec.kind == "ensemble":
+            nets, windows = list(built), hp["windows"]
+            if len(nets) != len(windows):
+                raise ValueError(f"{self.name}: the builder made {len(nets)} nets for {len(windows)} windows")
+        else:
+            nets, windows = [built], [hp["window"] if spec.kind == "window" else None]
+        for net in nets:
+            if not isinstance(net, nn.Module):
+                raise TypeError(f"{self.name}: the builder returned {type(net).__name__}, not a torch nn.Module")
+        return [_Member(net, w, sequence=spec.sequence) for net, w in zip(nets, windows)]
 
     @property
     def windows(self) -> list[int | None]:
@@ -169,7 +174,7 @@ class Classifier:
         ztrain = [(standardise(X, self._mean, self._std), y) for X, y in train]
         zval = [(standardise(X, self._mean, self._std), y) for X, y in val]
         self.history, self.member_histories, self.best_epochs = [], {}, []
-        prefixed = self.name == "tslstm"
+        prefixed = self.spec.kind == "ensemble"
         for k, member in enumerate(self._members):
             prefix = f"w{member.window}/" if prefixed else ""
             desc = f"{self.name} w={member.window}" if prefixed else self.name
@@ -215,59 +220,34 @@ class Classifier:
 def build_classifier(name: str, n_classes: int, groups: dict[str, slice], hparams: dict, seed: int,
                      class_names: Sequence[str] | None = None,
                      feature_names: Sequence[str] | None = None) -> Classifier:
-    """A `Classifier` for one of ALL_MODELS; hparams override DEFAULT_HPARAMS[name]."""
-    if name not in ALL_MODELS:
-        raise ValueError(f"unknown model {name!r}; choose one of {list(ALL_MODELS)}")
+    """A `Classifier` for a registered model (`models.registry`); hparams override its defaults
+    (params/models/<name>.yaml)."""
+    registry.get(name)                                 # an unknown name is refused with the known ones
     return Classifier(name, n_classes, groups, hparams, seed, class_names, feature_names)
 
 
 # ----------------------------------------------------------------------------- helpers
 
 def _resolve_hparams(name: str, hparams: dict, seed: int) -> tuple[dict, list[str]]:
+    """The model's defaults under `hparams`, checked. Keys another registered model reads are
+    accepted and reported as ignored, so one shared "common" block can feed every model; any
+    other key is a typo and is refused."""
+    spec = registry.get(name)
     hparams = dict(hparams or {})
-    unknown = sorted(set(hparams) - HPARAM_KEYS)
+    known = registry.all_keys()
+    unknown = sorted(set(hparams) - known)
     if unknown:
-        raise ValueError(f"{name}: unknown hyper-parameters {unknown}; known: {sorted(HPARAM_KEYS)}")
+        raise ValueError(f"{name}: unknown hyper-parameters {unknown}; known: {sorted(known)}")
     if "seed" in hparams and hparams.pop("seed") != seed:
         raise ValueError(f"{name}: hparams seed differs from the seed argument {seed}; pass one seed")
-    ignored = sorted(set(hparams) & _UNUSED_BY[name])
-    hp = {**COMMON_DEFAULTS, **DEFAULT_HPARAMS[name], **{k: v for k, v in hparams.items() if k not in ignored}}
-
-    def need(key: str, ok: bool, what: str) -> None:
-        if not ok:
+    ignored = sorted(set(hparams) - set(spec.all_keys))
+    hp = {**training_defaults(name), **{k: v for k, v in hparams.items() if k not in ignored}}
+    checks = {**CHECKS, **spec.checks}
+    for key, (ok, what) in checks.items():
+        if key in hp and not ok(hp[key]):
             raise ValueError(f"{name}: hyper-parameter {key}={hp[key]!r} must be {what}")
-
-    def is_int(v) -> bool:
-        return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-
-    need("epochs", is_int(hp["epochs"]) and hp["epochs"] >= 1, "an integer >= 1")
-    if name != "mstcn":
-        need("batch_size", is_int(hp["batch_size"]) and hp["batch_size"] >= 1, "an integer >= 1")
-    need("lr", isinstance(hp["lr"], (int, float)) and hp["lr"] > 0, "a number > 0")
-    need("decay_steps", hp["decay_steps"] is None or (isinstance(hp["decay_steps"], (int, float))
-                                                      and hp["decay_steps"] > 0), "None or > 0")
-    need("decay_rate", hp["decay_rate"] is None or (isinstance(hp["decay_rate"], (int, float))
-                                                    and hp["decay_rate"] > 0), "None or > 0")
-    need("label_rule", hp["label_rule"] in LABEL_RULES, f"one of {list(LABEL_RULES)}")
-    need("monitor", hp["monitor"] in MONITORS, f"one of {list(MONITORS)}")
-    need("patience", hp["patience"] is None or (is_int(hp["patience"]) and hp["patience"] >= 1), "None or >= 1")
-    need("threads", hp["threads"] is None or (is_int(hp["threads"]) and hp["threads"] >= 1), "None or >= 1")
-    need("shuffle", isinstance(hp["shuffle"], bool), "true or false")
-    if name != "fnn":
-        need("dropout", isinstance(hp["dropout"], (int, float)) and 0 <= hp["dropout"] < 1, "in [0, 1)")
-    if name in ("lstm1s", "lstm3s"):
-        need("window", is_int(hp["window"]) and hp["window"] >= 1, "an integer >= 1")
-    if name == "tslstm":
-        ws = hp["windows"]
-        need("windows", isinstance(ws, (list, tuple)) and len(ws) >= 1 and all(is_int(w) and w >= 1 for w in ws)
-             and len(set(ws)) == len(ws), "a non-empty list of distinct integers >= 1")
-        hp["windows"] = [int(w) for w in ws]
-    if name == "mstcn":
-        for key in ("stages", "layers", "channels", "batch_recordings"):
-            need(key, is_int(hp[key]) and hp[key] >= 1, "an integer >= 1")
-        need("smooth_weight", isinstance(hp["smooth_weight"], (int, float)) and hp["smooth_weight"] >= 0, ">= 0")
-        need("smooth_tau", isinstance(hp["smooth_tau"], (int, float)) and hp["smooth_tau"] > 0, "a number > 0")
-        need("causal", isinstance(hp["causal"], bool), "true or false")
+    if "windows" in hp and "windows" in spec.all_keys:
+        hp["windows"] = [int(w) for w in hp["windows"]]
     return hp, ignored
 
 
