@@ -242,3 +242,84 @@ def test_figures_from_real_labels(tmp_path):
     fig = probabilities_figure(proba, labels, classes)
     (path,) = save_figure(fig, tmp_path / "probabilities")
     assert path.stat().st_size > 10_000
+
+
+# ----------------------------------------------------------------------------- recording and extraction QA
+
+def _frames(n, depth=True):
+    """n small frames; colour value = frame number, depth 1000 + 100 * frame mm with an invalid corner."""
+    from har_utils.core.interfaces import Frame
+    out = []
+    for i in range(n):
+        color = np.zeros((12, 16, 3), np.uint8)
+        color[..., 0] = i                                    # blue channel (BGR)
+        d = np.full((6, 8), 1000 + 100 * i, np.uint16) if depth else None
+        if d is not None:
+            d[0, 0] = 0
+        out.append(Frame(index=i, time=i / 30, color=color, depth=d))
+    return out
+
+
+def test_recording_preview_figure_colour_and_depth_on_one_scale():
+    from har_utils.evaluation.figures import recording_preview_figure
+    frames = _frames(10)
+    fig = recording_preview_figure(frames, n=4, title="take")
+    shown = [ax for ax in fig.axes if ax.images]
+    assert len(shown) == 8                                                   # 4 colour + 4 depth
+    assert [ax.get_title() for ax in shown[:4]] == ["frame 0 · 0.00 s", "frame 3 · 0.10 s",
+                                                    "frame 6 · 0.20 s", "frame 9 · 0.30 s"]
+    colour = shown[3].images[0].get_array()
+    assert colour[0, 0].tolist() == [0, 0, 9]                               # BGR shown as RGB
+    depth = [ax.images[0] for ax in shown[4:]]
+    assert len({(im.norm.vmin, im.norm.vmax) for im in depth}) == 1          # one scale for all frames
+    assert depth[0].get_array().mask[0, 0] and not depth[0].get_array().mask[1, 1]   # 0 mm = invalid
+    assert any(ax.get_ylabel() == "depth [mm]" for ax in fig.axes)          # the colour bar
+    assert fig.get_suptitle() == "take"
+
+
+def test_recording_preview_figure_colour_only_short_and_empty():
+    from har_utils.evaluation.figures import recording_preview_figure
+    fig = recording_preview_figure(_frames(3, depth=False), n=10)
+    assert len(fig.axes) == 3 and all(ax.images for ax in fig.axes)          # 3 frames, no depth row or bar
+    with pytest.raises(ValueError, match="no frames"):
+        recording_preview_figure([], n=4)
+    with pytest.raises(ValueError, match="n must be >= 1"):
+        recording_preview_figure(_frames(2), n=0)
+
+
+def test_frame_intervals_figure():
+    from har_utils.evaluation.figures import frame_intervals_figure
+    t = np.array([0.0, 0.1, 0.2, 0.4, 0.5])                                   # one dropped frame at 0.3 s
+    (ax,) = frame_intervals_figure(t, fps=10).axes
+    lines = {line.get_label(): line for line in ax.lines}
+    np.testing.assert_allclose(lines["measured"].get_xdata(), t[1:])
+    np.testing.assert_allclose(lines["measured"].get_ydata(), [100, 100, 200, 100])
+    np.testing.assert_allclose(lines["1/fps (10 fps)"].get_ydata(), [100, 100])
+    assert ax.get_ylim()[0] == 0 and ax.get_ylim()[1] > 200                  # the spike is inside the plot
+    (steady,) = frame_intervals_figure(np.arange(5) / 30, fps=30).axes
+    assert steady.get_ylim()[1] > 1.5 * 1000 / 30                           # a steady line is not on the frame
+    assert [line.get_label() for line in frame_intervals_figure(t).axes[0].lines] == ["measured"]
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        frame_intervals_figure([0.0])
+
+
+def test_extraction_coverage_figure():
+    from har_utils.core.features import depth_columns, pose2d_columns
+    from har_utils.evaluation.figures import extraction_coverage_figure
+    columns = pose2d_columns() + depth_columns()
+    table = pd.DataFrame(np.ones((4, len(columns))), columns=columns)
+    table.insert(0, "frame", [10, 11, 12, 13])
+    table.loc[1, pose2d_columns()[:18]] = np.nan                            # 9 joints missing (x and y)
+    table.loc[2, depth_columns()] = np.nan                                   # no valid depth at all
+    table["obj.roller"] = [0.0, 1.0, 1.0, 0.0]
+    top, pieces = extraction_coverage_figure(table).axes
+    lines = {line.get_label(): line for line in top.lines}
+    np.testing.assert_allclose(lines["joints found"].get_xdata(), [10, 11, 12, 13])
+    np.testing.assert_allclose(lines["joints found"].get_ydata(), [1, 0.5, 1, 1])
+    np.testing.assert_allclose(lines["joints with depth"].get_ydata(), [1, 1, 0, 1])
+    assert [line.get_label() for line in pieces.lines] == ["roller"]
+    np.testing.assert_allclose(pieces.lines[0].get_ydata(), [0, 1, 1, 0])
+    (only,) = extraction_coverage_figure(table[["frame", *pose2d_columns()]]).axes   # 2D only: one panel
+    assert [line.get_label() for line in only.lines] == ["joints found"]
+    with pytest.raises(ValueError, match="lacks columns"):
+        extraction_coverage_figure(table.drop(columns="frame"))

@@ -35,6 +35,7 @@ from matplotlib.patches import Patch
 from matplotlib.ticker import PercentFormatter
 
 from ..core.atomic import atomic_file
+from ..core.features import OBJECTS, depth_columns, pose2d_columns
 from .metrics import encode_labels
 from .segments import to_segments
 
@@ -312,6 +313,96 @@ def accuracy_heatmap_figure(table: pd.DataFrame, title: str = "Test accuracy [%]
     ax.set_xlabel(str(table.columns.name or "feature set"))
     ax.set_ylabel(str(table.index.name or "model"))
     ax.tick_params(axis="y", labelrotation=0)
+    return fig
+
+
+# ----------------------------------------------------------------------------- recording and extraction QA
+
+def recording_preview_figure(recording: Sequence[Any], n: int = 4, title: str | None = None) -> Figure:
+    """`n` evenly spaced frames of a recording: colour on top, depth below (when it has depth).
+
+    `recording` is any sequence of `core.interfaces.Frame` (a `capture.recording.RecordingReader`).
+    Depth is drawn in mm on ONE colour scale for all shown frames (so colours compare across
+    frames), invalid pixels (0 mm) black.
+    """
+    total = len(recording)
+    if total == 0:
+        raise ValueError("the recording has no frames to preview")
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    picks = np.unique(np.linspace(0, total - 1, min(int(n), total)).round().astype(int))
+    frames = [recording[int(i)] for i in picks]
+    depths = [f.depth for f in frames]
+    has_depth = all(d is not None for d in depths)
+    fig = _new_figure(3.2 * len(frames) + (1.0 if has_depth else 0.0), 5.0 if has_depth else 2.8)
+    axes = fig.subplots(2 if has_depth else 1, len(frames), squeeze=False)
+    for col, frame in enumerate(frames):
+        axes[0, col].imshow(frame.color[..., ::-1])         # BGR (OpenCV) -> RGB
+        axes[0, col].set_title(f"frame {frame.index} · {frame.time:.2f} s", fontsize=9)
+    if has_depth:
+        valid = np.concatenate([d[d > 0] for d in depths]).astype(np.float64)
+        norm = Normalize(*(np.percentile(valid, (1, 99)) if valid.size else (0.0, 1.0)))
+        cmap = matplotlib.colormaps["turbo"].with_extremes(bad="black")
+        for col, depth in enumerate(depths):
+            image = axes[1, col].imshow(np.ma.masked_equal(depth, 0), cmap=cmap, norm=norm)
+        fig.colorbar(image, ax=axes[1, :].tolist(), label="depth [mm]", shrink=0.8)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def frame_intervals_figure(times: Any, fps: float | None = None,
+                           title: str = "Frame intervals") -> Figure:
+    """Time between consecutive frames over the take; a dashed line at the nominal 1/fps.
+
+    Steady at 1/fps is a clean take; spikes are stalls; multiples of 1/fps are dropped frames.
+    """
+    t = np.asarray(times, dtype=np.float64)
+    if t.ndim != 1 or len(t) < 2:
+        raise ValueError(f"times must be one timestamp per frame for at least 2 frames, got shape {t.shape}")
+    intervals = 1000.0 * np.diff(t)
+    fig = _new_figure(8.0, 2.8)
+    ax = fig.add_subplot()
+    if fps:
+        ax.axhline(1000.0 / fps, color="dimgray", ls="--", lw=1, label=f"1/fps ({fps:g} fps)")
+    ax.plot(t[1:], intervals, lw=1.2, label="measured")
+    ax.legend(fontsize="small", loc="upper right")
+    ax.set(xlabel="time [s]", ylabel="frame interval [ms]", title=title)
+    # room above a steady take, so its line does not sit on the frame of the plot
+    top = max(float(np.nanmax(intervals)) * 1.15, 1.6 * 1000.0 / fps if fps else 0.0, 1.0)
+    ax.set_ylim(0, top)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def extraction_coverage_figure(table: pd.DataFrame, title: str = "What was found over time") -> Figure:
+    """An extracted recording's table over its frames: the share of the 18 joints found (and with
+    a valid depth, when the table has depth columns), and each work piece's presence (`obj.*`)."""
+    x_columns = pose2d_columns()[::2]
+    missing = [c for c in ["frame", *x_columns] if c not in table.columns]
+    if missing:
+        raise ValueError(f"table lacks columns {missing[:3]}{' ...' if len(missing) > 3 else ''}; "
+                         f"expected a dataset recording's table (frame, pose2d.<joint>.x|y, ...)")
+    frames = table["frame"].to_numpy()
+    pieces = [c for c in table.columns if str(c).startswith(f"{OBJECTS}.")]
+    has_depth = all(c in table.columns for c in depth_columns())
+    fig = _new_figure(10.0, 4.5 if pieces else 2.6)
+    axes = fig.subplots(2 if pieces else 1, 1, sharex=True, squeeze=False)[:, 0]
+    axes[0].plot(frames, table[x_columns].notna().mean(axis=1), label="joints found")
+    if has_depth:
+        axes[0].plot(frames, table[depth_columns()].notna().mean(axis=1), label="joints with depth")
+    axes[0].set(ylim=(-0.02, 1.02), ylabel="share of 18 joints", title=title)
+    axes[0].yaxis.set_major_formatter(PercentFormatter(1.0))
+    axes[0].legend(loc="lower right", fontsize="small")
+    if pieces:
+        for column in pieces:
+            axes[1].plot(frames, table[column], lw=1, label=str(column).split(".", 1)[1])
+        axes[1].set(ylim=(-0.05, 1.05), ylabel="presence")
+        axes[1].legend(loc="upper left", fontsize=7, ncol=3)
+    axes[-1].set_xlabel("frame")
     return fig
 
 
