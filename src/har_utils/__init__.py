@@ -11,7 +11,7 @@ import importlib
 
 __version__ = "0.1.0"
 
-# name -> module that defines it (a module name alone for sub-modules used as namespaces)
+# name -> module that defines it
 _FACADE = {
     "read_dataset": "core.dataset", "Dataset": "core.dataset", "load_task": "core.tasks",
     "write_synthetic_dataset": "sim.simulator",
@@ -22,21 +22,25 @@ _FACADE = {
     "build_classifier": "models.train",
     "run_experiment": "experiments.experiment", "run_grid": "experiments.grid",
     "run_importance": "experiments.importance_run", "setup_tracking": "experiments.mlflow_io",
-    "load_model": "live.streaming", "run_live": "live.runner",
-    "figures": "evaluation.figures", "notebook_support": "experiments.notebook_support",
+    "load_model": "live.streaming", "run_live": "live.runner", "FeatureReplaySource": "live.runner",
+    "replay_dataset": "live.notebook", "quick_model": "live.notebook", "run_live_plotted": "live.notebook",
 }
-__all__ = sorted(_FACADE)
+# sub-modules used as namespaces (`figures.barcode_figure(...)`); kept apart from _FACADE because a
+# module may be named like the function it defines (capture.record.record)
+_MODULES = {"figures": "evaluation.figures", "notebook_support": "experiments.notebook_support"}
+__all__ = sorted(_FACADE | _MODULES)
 
 
 def __getattr__(name: str):
-    module = _FACADE.get(name)
-    if module is None:
+    if name in _MODULES:
+        value = importlib.import_module(f".{_MODULES[name]}", __name__)
+    elif name in _FACADE:
+        value = getattr(importlib.import_module(f".{_FACADE[name]}", __name__), name)
+    else:
         raise AttributeError(f"module 'har_utils' has no attribute {name!r}")
-    mod = importlib.import_module(f".{module}", __name__)
-    value = mod if module.rsplit(".", 1)[-1] == name else getattr(mod, name)
     globals()[name] = value
     return value
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_FACADE))
+    return sorted(set(globals()) | set(_FACADE) | set(_MODULES))
