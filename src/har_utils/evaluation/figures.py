@@ -4,9 +4,10 @@ Every function builds and returns a `matplotlib.figure.Figure` drawn on an Agg
 canvas and never shows it. The figures are deliberately NOT created through
 pyplot: they are not registered in pyplot's figure list, so a batch run that makes
 hundreds of them leaks nothing, a notebook never displays one twice, and the global
-backend is left alone (in Jupyter, the returned figure displays when it is the last
-expression of a cell, or with `display(fig)`). `save_figure` writes one file per
-format atomically and closes the figure.
+backend is left alone. In a notebook, `experiments.notebook_support.setup()` registers a
+PNG display for `Figure`, so a returned figure that is a cell's last value (or is passed
+to `display`) shows as an image, in JupyterLab and under papermill. `save_figure` writes
+one file per format atomically and closes the figure.
 
 One colour per action across all figures: `class_colors` maps the class list, by
 position, onto tab10 (<= 10 classes, the thesis's colours: action 1 blue, 2 orange,
@@ -393,7 +394,7 @@ def extraction_coverage_figure(table: pd.DataFrame, title: str = "What was found
     axes = fig.subplots(2 if pieces else 1, 1, sharex=True, squeeze=False)[:, 0]
     axes[0].plot(frames, table[x_columns].notna().mean(axis=1), label="joints found")
     if has_depth:
-        axes[0].plot(frames, table[depth_columns()].notna().mean(axis=1), label="joints with depth")
+        axes[0].plot(frames, table[depth_columns()].notna().mean(axis=1), ls="--", label="joints with depth")  # dashed: often equal
     axes[0].set(ylim=(-0.02, 1.02), ylabel="share of 18 joints", title=title)
     axes[0].yaxis.set_major_formatter(PercentFormatter(1.0))
     axes[0].legend(loc="lower right", fontsize="small")
