@@ -436,6 +436,7 @@ def test_pose_backends_by_name(tmp_path):
 def test_extract_notebook_runs_on_a_synthetic_recording(tmp_path):
     """02_extract.ipynb under papermill: a recorded synthetic take, OpenPose-JSON poses, colour markers."""
     import papermill as pm
+    from notebook_checks import assert_figures_render
     from har_utils.core.paths import project_root
     from har_utils.capture.record import record
     from har_utils.capture.sources import SyntheticRGBDSource
@@ -459,6 +460,7 @@ def test_extract_notebook_runs_on_a_synthetic_recording(tmp_path):
                                                                                         "depth", "obj"}
     assert info["summary"]["frames_with_operator"] == len(src)
     assert qa_files(ds.path)["strip"]
+    assert_figures_render(tmp_path / "out.ipynb")          # the QA strip and what was found over time
 
 
 # ----------------------------------------------------------------------------- real data

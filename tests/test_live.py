@@ -356,6 +356,7 @@ def test_live_main_says_what_is_missing_for_a_camera_source(sim, lstm, tmp_path,
 def test_the_live_notebook_runs_on_a_simulated_replay(tmp_path):
     import nbformat
     import papermill as pm
+    from notebook_checks import assert_figures_render
     out = tmp_path / "live.ipynb"
     pm.execute_notebook(str(project_root() / "notebooks" / "06_live.ipynb"), str(out), kernel_name="python3",
                         progress_bar=False, parameters={"seconds": 2.0, "epochs": 1, "model": "fnn"})
@@ -364,6 +365,7 @@ def test_the_live_notebook_runs_on_a_simulated_replay(tmp_path):
     text = "".join(o.get("text", "") for o in outputs)
     assert "frames in" in text and "predictions" in text
     assert any("image/png" in o.get("data", {}) for o in outputs)      # the probability plot
+    assert_figures_render(out)
 
 
 def test_run_live_restores_the_torch_thread_count(sim, lstm):

@@ -13,6 +13,8 @@ from mlflow.tracking import MlflowClient
 from har_utils.experiments.grid import run_grid
 from har_utils.core.paths import project_root
 
+from notebook_checks import FIGURE_TAG, assert_figures_render, untagged_figure_cells
+
 NB = project_root() / "notebooks"
 
 
@@ -22,11 +24,53 @@ def _children(client, parent_id):
 
 
 def test_notebooks_are_committed_without_outputs_and_have_a_parameters_cell():
-    for path in sorted(NB.glob("*.ipynb")):
+    paths = sorted(NB.glob("*.ipynb"))
+    assert [p.stem[:2] for p in paths] == ["01", "02", "03", "04", "05", "06"]
+    for path in paths:
         nb = nbformat.read(path, as_version=4)
         code = [c for c in nb.cells if c.cell_type == "code"]
         assert not any(c.outputs or c.execution_count for c in code), f"{path.name} has outputs"
         assert sum("parameters" in c.metadata.get("tags", []) for c in code) == 1, path.name
+        # every plot is tagged, so the executed-notebook tests check that it renders as an image
+        assert untagged_figure_cells(path) == [], f"{path.name}: figure cells without the 'figure' tag"
+        assert any(FIGURE_TAG in c.metadata.get("tags", []) for c in code), f"{path.name} has no figure cell"
+        # thin: no plotting code of their own (figures come from har_utils.evaluation.figures)
+        assert not any("pyplot" in c.source or "plt." in c.source for c in code), f"{path.name} uses pyplot"
+
+
+def test_notebooks_import_har_utils_only_through_the_facade():
+    import ast
+    import types
+    import har_utils
+    for path in sorted(NB.glob("*.ipynb")):
+        for cell in nbformat.read(path, as_version=4).cells:
+            if cell.cell_type != "code":
+                continue
+            for node in ast.walk(ast.parse(cell.source)):
+                if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("har_utils"):
+                    assert node.module == "har_utils", f"{path.name}: from {node.module} import ... (use the facade)"
+                    names = [a.name for a in node.names]
+                    assert set(names) <= set(har_utils.__all__), f"{path.name}: {names} not all in the facade"
+    for name in har_utils.__all__:       # every facade name resolves; only the namespaces are modules
+        value = getattr(har_utils, name)
+        assert isinstance(value, types.ModuleType) == (name in ("figures", "notebook_support")), name
+
+
+def test_setup_makes_figures_display_as_png_in_an_ipython_shell():
+    from IPython.core.interactiveshell import InteractiveShell
+    from har_utils.evaluation.figures import frame_intervals_figure
+    from har_utils.experiments import notebook_support as nbs
+    shell = InteractiveShell.instance()
+    try:
+        fig = frame_intervals_figure([0.0, 0.1, 0.2])
+        data, _ = shell.display_formatter.format(fig)
+        assert "image/png" not in data and data["text/plain"].startswith("<Figure size")   # the old text-only cell
+        nbs.setup()
+        data, _ = shell.display_formatter.format(fig)
+        assert data["image/png"].startswith(b"\x89PNG\r\n\x1a\n")
+        assert data["image/png"] == nbs.figure_png(fig)
+    finally:
+        InteractiveShell.clear_instance()
 
 
 def test_train_notebook_applies_injected_parameters(tiny_ech, mlflow_store, tmp_path):
@@ -42,6 +86,7 @@ def test_train_notebook_applies_injected_parameters(tiny_ech, mlflow_store, tmp_
     assert run.data.params["epochs"] == "2" and run.data.params["profile"] == "quick"
     assert run.info.status == "FINISHED"
     assert [a.path for a in MlflowClient().list_artifacts(run_id, "notebook")] == ["notebook/train.ipynb"]
+    assert_figures_render(out)
 
 
 @pytest.fixture
@@ -109,6 +154,7 @@ def test_ablation_and_importance_notebooks(tiny_ech, mlflow_store, tmp_path, tin
                                     "result_file": str(result)})
     grid = json.loads(result.read_text())
     assert grid["failures"] == [] and Path(grid["report"]["markdown"]).is_file()
+    assert_figures_render(out)
 
     out5 = tmp_path / "importance.ipynb"
     result5 = tmp_path / "importance.json"
@@ -119,6 +165,7 @@ def test_ablation_and_importance_notebooks(tiny_ech, mlflow_store, tmp_path, tin
                                     "result_file": str(result5)})
     imp = json.loads(result5.read_text())
     assert Path(imp["report"]["heatmap"]).stat().st_size > 0
+    assert_figures_render(out5)
     # the notebook's numbers agree with a direct call of the library function
     client = MlflowClient()
     run = client.get_run(imp["run_id"])

@@ -381,6 +381,7 @@ def test_record_leaves_a_failing_source_incomplete_and_readable(tmp_path, frames
 def test_record_notebook_runs_on_the_synthetic_source(tmp_path):
     import nbformat
     import papermill as pm
+    from notebook_checks import assert_figures_render
     nb_path = project_root() / "notebooks" / "01_record.ipynb"
     nb = nbformat.read(nb_path, as_version=4)
     assert not any(c.get("outputs") for c in nb.cells if c.cell_type == "code")
@@ -393,3 +394,4 @@ def test_record_notebook_runs_on_the_synthetic_source(tmp_path):
     executed = nbformat.read(tmp_path / "01.ipynb", as_version=4)
     images = [o for c in executed.cells for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
     assert len(images) == 2                      # the preview and the frame intervals
+    assert_figures_render(tmp_path / "01.ipynb")

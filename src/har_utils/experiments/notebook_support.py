@@ -1,23 +1,89 @@
-"""What the thin notebooks share: threads, paths relative to the project, results for the grid,
-and logging the executed notebook itself to its MLflow run."""
+"""What the thin notebooks share: threads, figures that display, paths relative to the project,
+results for the grid, and logging the executed notebook itself to its MLflow run."""
 from __future__ import annotations
 
+import importlib.util
+import io
 import json
 import os
+import sys
+import warnings
 from pathlib import Path
+from typing import Any
 
 from ..core.atomic import write_text_atomic
 from ..core.paths import project_root
 
 
 def setup(threads: int | None = None) -> None:
-    """Set torch's thread count (the grid passes cores // workers) and headless plotting."""
+    """Set torch's thread count (the grid passes cores // workers) and headless plotting; in a
+    Jupyter kernel, also make figures display and progress bars plain text (`_kernel_display`)."""
     import matplotlib
     if "ipykernel" not in matplotlib.get_backend().lower() and not os.environ.get("MPLBACKEND"):
         matplotlib.use("Agg")
+    _kernel_display()
     if threads:
         import torch
         torch.set_num_threads(int(threads))
+
+
+def figure_png(fig: Any) -> bytes:
+    """A matplotlib figure as PNG bytes, cropped to its artists (what Jupyter's inline backend shows)."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", bbox_inches="tight")
+    return buffer.getvalue()
+
+
+def _kernel_shell() -> Any:
+    """The running IPython shell (a Jupyter kernel, papermill's too), or None outside IPython."""
+    if "IPython" not in sys.modules:     # not in IPython: do not pay for importing it
+        return None
+    return sys.modules["IPython"].get_ipython()
+
+
+def _kernel_display() -> None:
+    """In an IPython kernel (JupyterLab, papermill): show a `matplotlib.figure.Figure` as PNG.
+
+    evaluation.figures builds figures without pyplot, so the inline backend never registers them
+    and a cell would show only `<Figure size 1200x450 with 2 Axes>`; a PNG formatter for the Figure
+    type makes a figure that is a cell's last value (or passed to `display`) an image, under
+    JupyterLab and papermill alike.
+    """
+    shell = _kernel_shell()
+    if shell is None:
+        return
+    from matplotlib.figure import Figure
+    shell.display_formatter.formatters["image/png"].for_type(Figure, figure_png)
+    _quiet_tqdm()
+
+
+def _quiet_tqdm() -> None:
+    """In a kernel without ipywidgets, import `tqdm.auto` once with its `IProgress not found`
+    warning silenced: it falls back to the text bar either way, but `import mlflow` (and the
+    extraction) import it and print the warning as a red block in every executed notebook. Later
+    imports get the cached module, so the text bar becomes the quiet default. Runs when this module
+    is imported, because the notebooks import it first, before anything that imports mlflow."""
+    if _kernel_shell() is None or "tqdm.auto" in sys.modules or importlib.util.find_spec("ipywidgets"):
+        return
+    from tqdm import TqdmWarning
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="IProgress not found", category=TqdmWarning)
+        import tqdm.auto  # noqa: F401
+
+
+class LiveDisplay:
+    """One notebook output updated in place: call it with a figure to show that figure instead of
+    the previous one (a plot that follows a live run; works under papermill too)."""
+
+    def __init__(self) -> None:
+        self._handle = None
+
+    def __call__(self, fig: Any) -> None:
+        from IPython.display import display
+        if self._handle is None:
+            self._handle = display(fig, display_id=True)
+        else:
+            self._handle.update(fig)
 
 
 def resolve(path: str | os.PathLike) -> Path:
@@ -62,3 +128,6 @@ def log_executed_notebook(run_id: str, explicit: str | None = None) -> str | Non
     from mlflow.tracking import MlflowClient
     MlflowClient().log_artifact(run_id, str(path), "notebook")
     return str(path)
+
+
+_quiet_tqdm()
