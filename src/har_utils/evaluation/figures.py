@@ -394,7 +394,8 @@ def extraction_coverage_figure(table: pd.DataFrame, title: str = "What was found
     axes = fig.subplots(2 if pieces else 1, 1, sharex=True, squeeze=False)[:, 0]
     axes[0].plot(frames, table[x_columns].notna().mean(axis=1), label="joints found")
     if has_depth:
-        axes[0].plot(frames, table[depth_columns()].notna().mean(axis=1), ls="--", label="joints with depth")  # dashed: often equal
+        # dashed: it often equals "joints found" and would hide it
+        axes[0].plot(frames, table[depth_columns()].notna().mean(axis=1), ls="--", label="joints with depth")
     axes[0].set(ylim=(-0.02, 1.02), ylabel="share of 18 joints", title=title)
     axes[0].yaxis.set_major_formatter(PercentFormatter(1.0))
     axes[0].legend(loc="lower right", fontsize="small")
