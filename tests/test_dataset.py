@@ -111,3 +111,19 @@ def test_written_files_get_ordinary_permissions(tmp_path):
         os.umask(mask)
     assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o644
     assert stat.S_IMODE(ds.path.stat().st_mode) == 0o755
+
+
+def test_background_classes_in_the_manifest(tmp_path):
+    plain = _write(tmp_path)
+    assert plain.background == [] and "background" not in yaml.safe_load((tmp_path / "ds" / "manifest.yaml").read_text())
+    ds = _write(tmp_path, background=["x"], overwrite=True)
+    assert read_dataset(tmp_path / "ds").background == ["x"]
+    assert ds.fingerprint != plain.fingerprint                 # declaring background changes what is scored
+    with pytest.raises(DatasetError, match=r"background classes \['z'\] are not among the classes"):
+        _write(tmp_path, background=["z"], overwrite=True)
+    m = tmp_path / "ds" / "manifest.yaml"
+    d = yaml.safe_load(m.read_text())
+    d["background"] = ["nope"]
+    m.write_text(yaml.safe_dump(d))
+    with pytest.raises(DatasetError, match=r"manifest.yaml: field 'background' names \['nope'\]"):
+        read_dataset(tmp_path / "ds")

@@ -511,3 +511,17 @@ def test_real_photographs_through_a_real_pose_network(shared_data, tmp_path):
     found = ~np.isnan(xy[..., 0])
     assert found.any(axis=1).mean() >= 0.5                   # a person in most photographs
     assert (xy[found] >= 0).all() and (xy[found][:, 0] <= size[0]).all() and (xy[found][:, 1] <= size[1]).all()
+
+
+def test_the_gap_class_is_declared_background(tmp_path):
+    segs = tmp_path / "r1.csv"
+    segs.write_text("start,end,action\n0,19,handover\n30,47,handover\n")
+    ds = extract_recording(Frames(), {"id": "r1"}, tmp_path / "ds", ScriptedPose(), None, task="ech", labels=segs,
+                           gaps="background", progress=False)
+    assert ds.recordings["r1"].table["label"].iloc[20:30].eq("transition").all()
+    assert ds.background == ["transition"]                    # segment metrics will skip it
+    full = tmp_path / "full.csv"
+    full.write_text("start,end,action\n0,47,handover\n")
+    plain = extract_recording(Frames(), {"id": "r1"}, tmp_path / "ds2", ScriptedPose(), None, task="ech",
+                              labels=full, progress=False)
+    assert plain.background == []                              # no gap class asked for: nothing excluded

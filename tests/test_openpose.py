@@ -407,6 +407,7 @@ def test_import_with_segments_file_and_label_array(tmp_path):
     segs.write_text("start,end,action\n0,99,walk\n110,239,stand\n")
     ds = import_openpose(folder, tmp_path / "seg", task="t", labels=segs, gaps="background")
     assert ds.classes == ["walk", "stand", "transition"]
+    assert ds.background == ["transition"]           # the gap class is not an action to segment
     labels = ds.recordings["multi_person_standing_2"].table["label"].tolist()
     assert labels == ["walk"] * 100 + ["transition"] * 10 + ["stand"] * 130
     read_dataset(ds.path)  # fully labelled: passes the strict check

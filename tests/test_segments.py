@@ -12,6 +12,11 @@ from shared_data import COCO18_CSV as CSV
 
 
 # --- the reference algorithm, transcribed loop by loop from MS-TCN's eval.py ---------------
+# Source: GitHub yabufarha/ms-tcn, path eval.py (read at commit 4e70d318a84e5a517e72b2594c5e7c4690b96969):
+# get_labels_start_end_time -> ref_segments, levenstein -> ref_levenstein, edit_score(norm=True) ->
+# ref_edit, f_score -> ref_f_score, and main()'s loop (Edit summed then divided by the number of
+# videos; tp/fp/fn summed over videos, then F1 = nan_to_num(2PR / (P + R)) * 100) -> ref_main_loop.
+# The reference's default bg_class is ["background"]; ours is () unless a dataset declares one.
 
 def ref_segments(frame_wise_labels, bg_class):
     labels, starts, ends = [], [], []
@@ -78,6 +83,29 @@ def ref_f1(tp, fp, fn):
     recall = tp / (tp + fn) if tp + fn else float("nan")
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else float("nan")
     return 0.0 if f1 != f1 else 100 * f1                         # np.nan_to_num(f1) * 100
+
+
+def ref_main_loop(videos, bg_class=("background",), overlaps=(0.1, 0.25, 0.5)):
+    """eval.py's main(): frame accuracy, mean Edit and pooled F1@k over (recognized, ground_truth) videos."""
+    bg_class = list(bg_class)
+    tp, fp, fn = [0.0] * len(overlaps), [0.0] * len(overlaps), [0.0] * len(overlaps)
+    correct = total = 0
+    edit = 0.0
+    for recog_content, gt_content in videos:
+        for i in range(len(gt_content)):
+            total += 1
+            if gt_content[i] == recog_content[i]:
+                correct += 1
+        edit += ref_edit(recog_content, gt_content, bg_class)
+        for s, overlap in enumerate(overlaps):
+            tp1, fp1, fn1 = ref_f_score(recog_content, gt_content, overlap, bg_class)
+            tp[s] += tp1
+            fp[s] += fp1
+            fn[s] += fn1
+    out = {"acc": 100 * correct / total, "edit": edit / len(videos)}
+    for s, overlap in enumerate(overlaps):
+        out[f"f1@{round(overlap * 100)}"] = ref_f1(tp[s], fp[s], fn[s])
+    return out
 
 
 def random_sequence(rng, length, alphabet, mean_run):
@@ -256,3 +284,59 @@ def test_real_label_sequence():
     flicker[100] = "wave"                                     # one wrong frame: two extra segments
     assert segment_metrics(flicker, labels)["n_pred_segments"] == 6
     assert segment_counts(flicker, labels, 0.5) == ref_f_score(list(flicker), list(labels), 0.5, [])
+
+
+def _background_videos(seed):
+    """Recordings that start, pause and end in "background", and random predictions of them."""
+    rng = np.random.default_rng(seed)
+    alphabet = ["background", "take", "screw", "place"]
+    videos = []
+    for n in (60, 95, 140, 41, 77):
+        true = random_sequence(rng, n, alphabet, 10)
+        true[:3] = ["background"] * 3                                  # reference datasets start in bg
+        pred = random_sequence(rng, n, alphabet, int(rng.integers(2, 9)))
+        videos.append((pred, true))
+    return videos
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_pooled_with_background_matches_reference_main_loop(seed):
+    videos = _background_videos(seed)
+    ref = ref_main_loop(videos)
+    ours = pooled_segment_metrics(videos, background=["background"])
+    for key in ("edit", "f1@10", "f1@25", "f1@50"):
+        assert ours[key] == pytest.approx(ref[key], abs=1e-6), key
+    # the per-recording mean (what the project reported before) is a different number
+    per_recording = np.mean([f1_at(p, t, background=["background"])["f1@10"] for p, t in videos])
+    assert abs(per_recording - ref["f1@10"]) > 1e-6
+    # and without the background class the reference's numbers are not reproduced
+    assert pooled_segment_metrics(videos)["edit"] != pytest.approx(ref["edit"], abs=1e-6)
+
+
+def test_evaluate_predictions_pools_over_the_folds_recordings_like_the_reference():
+    import pandas as pd
+
+    from har_utils.experiments.experiment import evaluate_predictions
+
+    classes = ["background", "take", "screw", "place"]
+    rng = np.random.default_rng(5)
+    frames = []
+    videos = _background_videos(7)
+    for k, (pred, true) in enumerate(videos):
+        proba = rng.uniform(0.0, 0.2, size=(len(pred), len(classes)))
+        proba[np.arange(len(pred)), [classes.index(p) for p in pred]] = 1.0   # argmax = pred
+        proba /= proba.sum(axis=1, keepdims=True)
+        frame = pd.DataFrame({"recording": f"v{k}", "frame": np.arange(len(pred)), "time": np.arange(len(pred)) / 15,
+                              "label": true, "pred": pred})
+        for i, c in enumerate(classes):
+            frame[f"prob.{c}"] = proba[:, i]
+        frames.append(frame)
+    metrics, details = evaluate_predictions(pd.concat(frames, ignore_index=True), classes, ["background"])
+    ref = ref_main_loop(videos)
+    assert metrics["test_accuracy"] == pytest.approx(ref["acc"] / 100, abs=1e-9)    # frame accuracy keeps bg
+    assert metrics["test_edit"] == pytest.approx(ref["edit"], abs=1e-6)
+    for k in ("10", "25", "50"):
+        assert metrics[f"test_f1_{k}"] == pytest.approx(ref[f"f1@{k}"], abs=1e-6)
+    assert set(details["segments"]) == {f"v{k}" for k in range(len(videos))}       # per recording kept
+    with pytest.raises(ValueError, match="background classes \\['SIL'\\]"):
+        evaluate_predictions(pd.concat(frames, ignore_index=True), classes, ["SIL"])

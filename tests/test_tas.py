@@ -344,3 +344,51 @@ def test_real_coco18_recordings_survive_export_and_import(shared_data, tmp_path)
     for rid in ds.recording_ids:
         np.testing.assert_array_equal(back.recordings[rid].matrix(cols), ds.recordings[rid].matrix(cols))
         assert back.recordings[rid].table["label"].tolist() == ds.recordings[rid].table["label"].tolist()
+
+
+def test_background_classes_from_usual_names_or_given(tmp_path):
+    make_tas(tmp_path / "tas")
+    assert import_tas(tmp_path / "tas", tmp_path / "auto").background == ["background"]
+    assert read_dataset(tmp_path / "auto").manifest.background == ["background"]
+    assert import_tas(tmp_path / "tas", tmp_path / "given", background=["screw"]).background == ["screw"]
+    assert import_tas(tmp_path / "tas", tmp_path / "none", background=[]).background == []
+    with pytest.raises(TASError, match=r"mapping.txt: background class\(es\) \['SIL'\] are not in the mapping"):
+        import_tas(tmp_path / "tas", tmp_path / "bad", background=["SIL"])
+
+
+def test_har_train_on_tas_with_background_matches_the_reference_loop(tmp_path, mlflow_store, capsys):
+    """End to end: import-tas (background auto-declared), har train, then MS-TCN's eval.py loop on the
+    logged predictions gives the logged Edit and F1@k, pooled over the fold's test recordings."""
+    from mlflow.tracking import MlflowClient
+    from test_segments import random_sequence, ref_main_loop
+
+    from har_utils.cli import main
+
+    videos = {f"P{k:02d}_take{k}": n for k, n in enumerate((90, 120, 70, 110, 100, 85, 95))}
+    make_tas(tmp_path / "tas", videos=videos, bundles=False)
+    rng = np.random.default_rng(3)
+    for v, n in videos.items():   # background at the start, between actions and often at the end
+        labels = random_sequence(rng, n, CLASSES, 12)
+        (tmp_path / "tas" / "groundTruth" / f"{v}.txt").write_text("\n".join(labels) + "\n")
+    names = list(videos)
+    (tmp_path / "tas" / "splits").mkdir()
+    (tmp_path / "tas" / "splits" / "train.split1.bundle").write_text("\n".join(names[:4]) + "\n")
+    (tmp_path / "tas" / "splits" / "test.split1.bundle").write_text("\n".join(names[4:]) + "\n")
+    write_groups(tmp_path / "tas" / "groups.yaml", GROUPS_3)
+    assert main(["import-tas", str(tmp_path / "tas"), str(tmp_path / "ds")]) == 0
+    assert "background classes: ['background']" in capsys.readouterr().out
+    assert main(["train", str(tmp_path / "ds"), "--model", "fnn", "--split", "tas:1", "--set", "epochs=3",
+                 "--set", "n_val=1", "--no-model", "--quiet"]) == 0
+    run_id = capsys.readouterr().out.split("run_id ")[1].split()[0]
+    client = MlflowClient()
+    run = client.get_run(run_id)
+    pred = pd.read_parquet(client.download_artifacts(run_id, "predictions.parquet"))
+    assert sorted(pred["recording"].unique()) == sorted(names[4:])
+    pairs = [(part["pred"].tolist(), part["label"].tolist()) for _, part in pred.groupby("recording", sort=False)]
+    ref = ref_main_loop(pairs, bg_class=["background"])
+    m = run.data.metrics
+    assert m["test_accuracy"] == pytest.approx(ref["acc"] / 100, abs=1e-9)
+    assert m["test_edit"] == pytest.approx(ref["edit"], abs=1e-6)
+    for k in ("10", "25", "50"):
+        assert m[f"test_f1_{k}"] == pytest.approx(ref[f"f1@{k}"], abs=1e-6)
+    assert yaml.safe_load(run.data.params["background"]) == ["background"]

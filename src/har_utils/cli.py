@@ -52,6 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default=None)
     p.add_argument("--fps", type=float, default=None)
     p.add_argument("--operator-regex", default=None, help=r"regex with one group, e.g. '^(P\d+)_'")
+    p.add_argument("--background", action="append", default=None, metavar="NAME",
+                   help="a class that is not an action, excluded from Edit/F1 (repeatable; default: the "
+                        "mapping's 'background', 'SIL' or 'bg')")
+    p.add_argument("--no-background", action="store_true", help="declare no background class")
     _add_common_out(p)
 
     p = sub.add_parser("export-tas", help="write a dataset in the TAS layout")
@@ -191,8 +195,9 @@ def _dispatch(args) -> int:
     elif args.command == "import-tas":
         from .importers.tas import import_tas
         ds = import_tas(args.src, args.out, groups_yaml=args.groups, task=args.task, fps=args.fps,
-                        operator_from=args.operator_regex, overwrite=args.overwrite)
-        print(f"wrote {ds} to {args.out}")
+                        operator_from=args.operator_regex, overwrite=args.overwrite,
+                        background=[] if args.no_background else args.background)
+        print(f"wrote {ds} to {args.out}; background classes: {ds.background or 'none'}")
     elif args.command == "export-tas":
         from .importers.tas import export_tas
         export_tas(args.dataset, args.out, feature_set=args.features, overwrite=args.overwrite)
@@ -241,6 +246,8 @@ def _dispatch(args) -> int:
         ds = read_dataset(args.dataset, require_labels=False)
         print(ds)
         print(f"fingerprint {ds.fingerprint}; simulated={ds.manifest.simulated}; classes: {', '.join(ds.classes)}")
+        if ds.background:
+            print(f"background (not actions; excluded from Edit/F1): {', '.join(ds.background)}")
         for r in ds.manifest.recordings:
             print(f"  {r.id:<24} operator={r.operator or '-':<8} frames={r.frames}")
     elif args.command == "train":

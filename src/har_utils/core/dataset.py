@@ -60,12 +60,17 @@ class Manifest:
     simulated: bool = False
     description: str = ""
     splits: dict[str, dict[str, list[str]]] = field(default_factory=dict)  # e.g. {"tas:1": {"train": [...], "test": [...]}}
+    # classes that are not actions (MS-TCN's bg_class: "background", "SIL", a gap class): segment
+    # metrics drop them, frame accuracy keeps them
+    background: list[str] = field(default_factory=list)
     extra: dict = field(default_factory=dict)  # provenance: generator seed, source folder, thresholds, ...
     format: str = FORMAT
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["recordings"] = [asdict(r) for r in self.recordings]
+        if not d["background"]:  # datasets without background classes keep their manifest and fingerprint
+            del d["background"]
         return d
 
     @classmethod
@@ -90,6 +95,11 @@ class Manifest:
         m = cls(recordings=recs, **kw)
         if len(set(m.classes)) != len(m.classes):
             raise DatasetError(f"{source}: field 'classes' has duplicates: {m.classes}")
+        if not isinstance(m.background, list) or not all(isinstance(b, str) for b in m.background):
+            raise DatasetError(f"{source}: field 'background' must be a list of class names, got {m.background!r}")
+        stray = [b for b in m.background if b not in m.classes]
+        if stray:
+            raise DatasetError(f"{source}: field 'background' names {stray}, which are not in 'classes' {m.classes}")
         ids = [r.id for r in recs]
         if len(set(ids)) != len(ids):
             raise DatasetError(f"{source}: duplicate recording ids in 'recordings'")
@@ -140,6 +150,11 @@ class Dataset:
     @property
     def classes(self) -> list[str]:
         return self.manifest.classes
+
+    @property
+    def background(self) -> list[str]:
+        """Classes that are not actions (excluded from segment metrics, kept in frame accuracy)."""
+        return list(self.manifest.background)
 
     @property
     def task(self) -> str:
@@ -261,12 +276,14 @@ def validate_table(table: pd.DataFrame, manifest: Manifest, info: RecordingInfo,
 def write_dataset(path: str | os.PathLike, *, task: str, classes: list[str], fps: float,
                   groups: dict[str, list[str]], tables: dict[str, pd.DataFrame],
                   image_size: list[int] | None = None, simulated: bool = False, description: str = "",
-                  splits: dict | None = None, extra: dict | None = None, overwrite: bool = False) -> Dataset:
+                  splits: dict | None = None, extra: dict | None = None, overwrite: bool = False,
+                  background: list[str] | None = None) -> Dataset:
     """Write a dataset folder atomically and return it re-read (so it is validated).
 
     `tables` maps recording id to a DataFrame holding META_COLUMNS and every column
     of `groups`. The folder is built under a temporary sibling name and renamed into
-    place; an existing folder is only replaced when `overwrite` is true.
+    place; an existing folder is only replaced when `overwrite` is true. `background`
+    lists the classes that are not actions (segment metrics exclude them).
     """
     root = Path(path)
     if root.exists() and not overwrite:
@@ -278,7 +295,11 @@ def write_dataset(path: str | os.PathLike, *, task: str, classes: list[str], fps
     manifest = Manifest(task=task, classes=list(classes), fps=float(fps),
                         groups={g: list(c) for g, c in groups.items()}, recordings=infos,
                         image_size=list(image_size) if image_size is not None else None,
-                        simulated=simulated, description=description, splits=splits or {}, extra=extra or {})
+                        simulated=simulated, description=description, splits=splits or {}, extra=extra or {},
+                        background=list(background or []))
+    stray = [b for b in manifest.background if b not in manifest.classes]
+    if stray:
+        raise DatasetError(f"background classes {stray} are not among the classes {manifest.classes}")
     with atomic_dir(root, overwrite=overwrite) as tmp:
         (tmp / "recordings").mkdir()
         order = list(META_COLUMNS) + manifest.feature_columns

@@ -23,7 +23,7 @@ from ..core.tasks import load_task, task_file
 from ..evaluation import figures
 from ..evaluation.decoding import TaskGraph, task_graph, viterbi_decode
 from ..evaluation.metrics import aggregate, flat_metrics, frame_metrics
-from ..evaluation.segments import segment_metrics
+from ..evaluation.segments import pooled_segment_metrics, segment_metrics
 from ..models.hparams import load_hparams
 from ..models.train import build_classifier
 from . import mlflow_io
@@ -97,7 +97,7 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
         "model": model, "features": features, "feature_groups": list(groups),
         "n_features": sum(len(c) for c in groups.values()), "split": split, "profile": profile or "",
         "task": ds.task, "dataset": str(ds.path) if ds.path else "", "dataset_fingerprint": ds.fingerprint,
-        "classes": ds.classes, "n_classes": len(ds.classes), "simulated": ds.manifest.simulated, "n_val": n_val, **hp,
+        "classes": ds.classes, "n_classes": len(ds.classes), "background": ds.background, "simulated": ds.manifest.simulated, "n_val": n_val, **hp,
     }
     tags = {"task": ds.task, "model": model, "features": features, "split": split,
             "dataset_fingerprint": ds.fingerprint, "simulated": str(ds.manifest.simulated).lower(),
@@ -122,7 +122,7 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
         mlflow_io.log_dataframe(per_fold, "folds.csv")
         pooled = pd.concat([r.predictions for r in results], ignore_index=True)
         if log_figures:
-            _log_pooled_figures(pooled, ds.classes, f"{model} / {features} / {split} (all folds)")
+            _log_pooled_figures(pooled, ds.classes, f"{model} / {features} / {split} (all folds)", ds.background)
     return RunResult(parent.info.run_id, results, summary, experiment)
 
 
@@ -165,7 +165,7 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
     decoder = task_decoder(ds)
     if decoder is not None:
         predictions["pred_decoded"] = decode_predictions(predictions, classes, *decoder)
-    metrics, details = evaluate_predictions(predictions, classes)
+    metrics, details = evaluate_predictions(predictions, classes, ds.background)
     n_test = len(predictions)
     metrics.update({"train_seconds": train_seconds, "inference_ms_per_frame": 1000 * infer_seconds / max(n_test, 1)})
     mlflow.log_metrics(metrics)
@@ -210,32 +210,45 @@ def decode_predictions(predictions: pd.DataFrame, classes: list[str], graph: Tas
     return out
 
 
-def evaluate_predictions(predictions: pd.DataFrame, classes: list[str]) -> tuple[dict[str, float], dict]:
-    """Frame metrics over all test frames, segment metrics per recording then averaged; the same
-    for the task-order decoded predictions when the table has them (prefix test_decoded_)."""
+def evaluate_predictions(predictions: pd.DataFrame, classes: list[str],
+                         background: list[str] | tuple = ()) -> tuple[dict[str, float], dict]:
+    """Test metrics of one fold's per-frame predictions, as the literature computes them.
+
+    Frame metrics (accuracy, macro-F1, ...) over all test frames, background classes
+    included. Segment metrics as MS-TCN's eval.py: Edit is the mean over the fold's
+    recordings, F1@k pools TP/FP/FN over all of them before computing F1, and the
+    `background` classes are dropped from the segments (bg_class). The same for the
+    task-order decoded predictions when the table has them (prefix test_decoded_).
+    `details["segments"]` keeps every recording's own numbers for inspection.
+    """
     index = {c: i for i, c in enumerate(classes)}
+    unknown = [b for b in background if b not in index]
+    if unknown:
+        raise ValueError(f"background classes {unknown} are not among the classes {classes}")
     proba = predictions[[f"prob.{c}" for c in classes]].to_numpy(dtype=np.float64)
     y = predictions["label"].map(index).to_numpy()
     frame = frame_metrics(y, proba, classes)
     metrics = {TEST_PREFIX + k: v for k, v in flat_metrics(frame).items()}
-    seg_rows = {}
-    for rid, part in predictions.groupby("recording", sort=False):
-        seg_rows[rid] = segment_metrics(part["pred"].tolist(), part["label"].tolist())
-    seg_keys = [k for k in next(iter(seg_rows.values())).keys()]
-    for k in seg_keys:
-        metrics[TEST_PREFIX + _metric_name(k)] = float(np.mean([row[k] for row in seg_rows.values()]))
-    details = {"frame": frame, "segments": seg_rows}
+    groups = predictions.groupby("recording", sort=False)
+
+    def segments(column: str) -> tuple[dict, dict]:
+        pairs = {rid: (part[column].tolist(), part["label"].tolist()) for rid, part in groups}
+        per_recording = {rid: segment_metrics(p, t, background) for rid, (p, t) in pairs.items()}
+        return pooled_segment_metrics(pairs.values(), background), per_recording
+
+    pooled, seg_rows = segments("pred")
+    metrics.update({TEST_PREFIX + _metric_name(k): v for k, v in pooled.items()})
+    details = {"frame": frame, "segments": seg_rows, "segments_pooled": pooled, "background": list(background)}
     if "pred_decoded" in predictions:
         decoded = predictions["pred_decoded"].map(index).to_numpy()
         onehot = np.eye(len(classes))[decoded]
         dframe = frame_metrics(y, onehot, classes)
         metrics.update({DECODED_PREFIX + k: v for k, v in flat_metrics(dframe).items()
                         if not k.startswith("auc")})  # AUC of one-hot decisions says nothing
-        dseg = {rid: segment_metrics(part["pred_decoded"].tolist(), part["label"].tolist())
-                for rid, part in predictions.groupby("recording", sort=False)}
-        for k in seg_keys:
-            metrics[DECODED_PREFIX + _metric_name(k)] = float(np.mean([row[k] for row in dseg.values()]))
+        dpooled, dseg = segments("pred_decoded")
+        metrics.update({DECODED_PREFIX + _metric_name(k): v for k, v in dpooled.items()})
         details["decoded_segments"] = dseg
+        details["decoded_segments_pooled"] = dpooled
     return metrics, details
 
 
@@ -264,8 +277,8 @@ def _log_figures(predictions, frame, history, classes, title, max_recording_figu
                             f"figures/barcode_{rid}.png")
 
 
-def _log_pooled_figures(pooled: pd.DataFrame, classes, title) -> None:
-    _, details = evaluate_predictions(pooled, classes)
+def _log_pooled_figures(pooled: pd.DataFrame, classes, title, background=()) -> None:
+    _, details = evaluate_predictions(pooled, classes, background)
     mlflow_io.log_figure(figures.confusion_matrix_figure(details["frame"]["confusion_normalised"], classes, f"Confusion — {title}"),
                         "figures/confusion_matrix.png")
     mlflow_io.log_figure(figures.roc_figure(details["frame"]["roc"], classes, f"ROC — {title}"), "figures/roc.png")

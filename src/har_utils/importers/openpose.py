@@ -66,7 +66,9 @@ def import_openpose(folder: str | os.PathLike, out: str | os.PathLike, *, task: 
     return write_dataset(out, task=task, classes=class_list, fps=fps,
                          groups={POSE2D: pose2d_columns(), POSE2D_CONF: pose2d_conf_columns()},
                          tables={rec_id: table}, image_size=list(seq.image_size) if seq.image_size else None,
-                         description=description, extra=extra, overwrite=overwrite)
+                         description=description, extra=extra, overwrite=overwrite,
+                         background=[background] if labels is not None and gaps == "background"
+                         and background in class_list else [])
 
 
 def _frame_labels(labels, frames: np.ndarray, classes: list[str] | None, gaps: str,

@@ -36,6 +36,10 @@ Documented choices
   (MS-TCN silently truncates to the shorter one; we refuse, since it hides misalignment).
 - Recording ids are the video names. Bundle N becomes the manifest split ``tas:N`` with
   its parts (train, test, ...); a video in two parts of one split is an error (leakage).
+- Background classes (MS-TCN's ``bg_class``: not actions, excluded from Edit/F1 but kept in
+  frame accuracy) go into the manifest's ``background`` list: by default every mapping name
+  among ``background``, ``SIL`` and ``bg`` (the reference datasets' names, matched exactly);
+  ``background=[...]`` (``--background NAME``) names them instead, ``[]`` declares none.
 - fps defaults to 15, the rate of the reference datasets' features. The operator is ""
   (unknown) unless ``operator_from`` extracts it from the video name.
 """
@@ -64,6 +68,7 @@ DEFAULT_FPS = 15.0
 DEFAULT_GROUP = "feat"
 GROUPS_FILE = "groups.yaml"
 MAPPING_FILE = "mapping.txt"
+BACKGROUND_NAMES = ("background", "SIL", "bg")  # 50Salads/GTEA "background", Breakfast "SIL"
 
 _BUNDLE_NAME = re.compile(r"(?P<part>[A-Za-z0-9_-]+)\.split(?P<split>\d+)\.bundle")
 _PART_ORDER = ("train", "val", "validation", "test")
@@ -314,12 +319,14 @@ def read_bundles(splits_dir: Path, videos: list[str]) -> dict[str, dict[str, lis
 
 def import_tas(src: str | os.PathLike, out: str | os.PathLike, groups_yaml: str | os.PathLike | None = None,
                task: str | None = None, fps: float | None = None, operator_from: str | None = None,
-               overwrite: bool = False, image_size: tuple[int, int] | None = None) -> Dataset:
+               overwrite: bool = False, image_size: tuple[int, int] | None = None,
+               background: list[str] | None = None) -> Dataset:
     """Convert a TAS folder into a dataset at `out` (written atomically) and return it.
 
     `groups_yaml` defaults to ``<src>/groups.yaml`` when present, else one group ``feat``.
     `operator_from` is a regex searched in each video name; its group ``operator`` (or its
     first group) is the operator id. `image_size` is [width, height] when pose2d is in pixels.
+    `background`: the classes that are not actions (None: the usual names, BACKGROUND_NAMES).
     """
     if Path(out).exists() and not overwrite:  # fail before reading a large folder
         raise FileExistsError(f"{out} exists; pass overwrite=True to replace it")
@@ -333,6 +340,7 @@ def import_tas(src: str | os.PathLike, out: str | os.PathLike, groups_yaml: str 
         raise ValueError(f"fps must be a positive number, got {fps}")
     op_pattern = _operator_pattern(operator_from)
     classes = read_mapping(root / MAPPING_FILE)
+    background = background_classes(classes, background, root / MAPPING_FILE)
 
     feat_files = {p.stem: p for p in sorted(feat_dir.glob("*.npy"))}
     gt_files = {p.stem: p for p in sorted(gt_dir.glob("*.txt"))}
@@ -392,7 +400,18 @@ def import_tas(src: str | os.PathLike, out: str | os.PathLike, groups_yaml: str 
         description=f"imported from the TAS folder {root}", splits=splits,
         extra={"importer": "tas", "source": str(root.resolve()),
                "groups_yaml": str(gpath.resolve()) if spec is not None else None, "feature_rows": n_rows},
-        overwrite=overwrite)
+        overwrite=overwrite, background=background)
+
+
+def background_classes(classes: list[str], background: list[str] | None, mapping: Path | str) -> list[str]:
+    """The background classes of a mapping: the given names (each must be a class) or the usual ones."""
+    if background is None:
+        return [c for c in classes if c in BACKGROUND_NAMES]
+    names = [background] if isinstance(background, str) else list(background)
+    unknown = [b for b in names if b not in classes]
+    if unknown:
+        raise TASError(f"{mapping}: background class(es) {unknown} are not in the mapping {classes}")
+    return list(dict.fromkeys(names))
 
 
 def _operator_pattern(operator_from: str | None) -> re.Pattern | None:

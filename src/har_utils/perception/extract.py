@@ -360,7 +360,9 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
     ds = write_dataset(out, task=spec["name"], classes=class_list, fps=rates.pop(),
                        groups=groups, tables=tables, image_size=list(sizes.pop()),
                        simulated=any(bool(it.meta.get("simulated", False)) for it in items),
-                       description=description, extra=extra, overwrite=overwrite)
+                       description=description, extra=extra, overwrite=overwrite,
+                       # the gap class labels frames no segment covers: not an action to segment
+                       background=[background] if gaps == "background" and background in class_list else [])
     _publish_qa(summaries, out / "qa")
     if not keep_work:
         shutil.rmtree(work, ignore_errors=True)
