@@ -313,7 +313,7 @@ def test_parameter_files_configure_the_paper_model(task):
     clf = build_classifier("mstcn", 8, GROUPS, hp, seed=int(hp.get("seed", 0)))
     assert (clf.hparams["stages"], clf.hparams["layers"], clf.hparams["channels"]) == (4, 10, 64)
     assert clf.hparams["smooth_weight"] == 0.15 and clf.hparams["smooth_tau"] == 4 and clf.hparams["lr"] == 5e-4
-    assert clf.hparams["causal"] is False and clf.ignored_hparams == ["label_rule"]
+    assert clf.hparams["causal"] is False and clf.ignored_hparams == ["align", "label_rule"]
     quick = load_hparams(task, "mstcn", profile="quick")
     assert quick["epochs"] < hp["epochs"]
 

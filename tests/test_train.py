@@ -208,3 +208,39 @@ def test_learns_real_openpose_actions():
                            {"epochs": 6, "batch_size": 64, "window": 5, "dropout": 0.1}, seed=0)
     clf.fit(train, val, progress=False)
     assert val_acc(clf, val) > 0.95
+
+
+def test_window_models_train_on_the_scored_frames_label_by_default():
+    from har_utils.models.train import _WindowBatches
+    from har_utils.core.windows import window_labels
+
+    clf = build_classifier("lstm1s", 3, GROUPS, FAST, seed=0)
+    assert clf.hparams["label_rule"] == "last" and clf.hparams["align"] == "end"
+    y = TRAIN[0][1]
+    data = _WindowBatches(7, [TRAIN[0]], clf.hparams, 3)
+    np.testing.assert_array_equal(data.labels.numpy(), y)                          # the end frame's label
+    thesis = _WindowBatches(7, [TRAIN[0]], {**clf.hparams, "label_rule": "majority"}, 3)
+    np.testing.assert_array_equal(thesis.labels.numpy(), window_labels(y, 7, 3, "majority"))
+    assert (thesis.labels.numpy() != y).any()                                      # it trails the boundaries
+
+
+def test_centre_aligned_model_scores_each_frame_on_the_window_centred_on_it():
+    from har_utils.core.windows import end_aligned_windows
+    from har_utils.live.streaming import StreamingRecognizer
+
+    clf, _ = fit("lstm1s", {"align": "center", "label_rule": "middle", "window": 5, "epochs": 2})
+    p = clf.predictor
+    assert p.align == "center" and p.lookaheads() == [2] and not p.streamable
+    X = VAL[0][0]
+    z = p.standardise(torch.tensor(X))
+    windows = torch.tensor(np.array(end_aligned_windows(z.numpy(), 5, align="center")))
+    with torch.no_grad():
+        expect = torch.softmax(p.nets[0](windows), dim=-1).numpy()
+    np.testing.assert_allclose(p.predict_proba(X), expect, atol=1e-6)
+    np.testing.assert_allclose(p.predict_proba(X, chunk=37), expect, atol=1e-6)    # chunks see future context
+    with pytest.raises(ValueError, match="centre-aligned window .* cannot run live"):
+        StreamingRecognizer(p)
+    with pytest.raises(ValueError, match="label_rule=last trains it on its end frame"):
+        build_classifier("lstm1s", 3, GROUPS, {**FAST, "align": "center"}, seed=0)
+    with pytest.raises(ValueError, match="align='middle' must be one of"):
+        build_classifier("lstm1s", 3, GROUPS, {**FAST, "align": "middle"}, seed=0)

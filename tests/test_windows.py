@@ -75,21 +75,21 @@ def reference_majority(y, w):
 
 def test_majority_labels_hand_checked():
     y = np.array([0, 0, 1, 1, 1, 2])
-    np.testing.assert_array_equal(window_labels(y, 3, 3), [0, 0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(window_labels(y, 3, 3, rule="majority"), [0, 0, 0, 1, 1, 1])
     # w=2: every mixed window is a 1:1 tie, which the end frame's label wins.
-    np.testing.assert_array_equal(window_labels(np.array([0, 1, 1, 2]), 2, 3), [0, 1, 1, 2])
+    np.testing.assert_array_equal(window_labels(np.array([0, 1, 1, 2]), 2, 3, rule="majority"), [0, 1, 1, 2])
     # A tie the end frame is not part of: [0, 0, 1, 1, 2] -> 1, the more recent of 0 and 1.
-    assert window_labels(np.array([0, 0, 1, 1, 2]), 5, 3)[-1] == 1
+    assert window_labels(np.array([0, 0, 1, 1, 2]), 5, 3, rule="majority")[-1] == 1
 
 
 def test_majority_labels_match_reference_on_random_labels():
     rng = np.random.default_rng(7)
     for w in (2, 3, 4, 7, 12):
         y = rng.integers(0, 4, size=300)
-        np.testing.assert_array_equal(window_labels(y, w, 4), reference_majority(list(y), w))
+        np.testing.assert_array_equal(window_labels(y, w, 4, rule="majority"), reference_majority(list(y), w))
     # Segment-like labels (the realistic case) and a window longer than the recording.
     y = np.repeat([3, 1, 0, 2], [5, 2, 9, 1])
-    np.testing.assert_array_equal(window_labels(y, 25, 4), reference_majority(list(y), 25))
+    np.testing.assert_array_equal(window_labels(y, 25, 4, rule="majority"), reference_majority(list(y), 25))
 
 
 def test_last_rule_and_bad_labels():
@@ -143,3 +143,42 @@ def test_window_index_labels_and_errors():
         WindowIndex([frames(4, 3), frames(4, 2)], 3)
     with pytest.raises(ValueError, match="at least one recording"):
         WindowIndex([], 3)
+
+
+def test_default_rule_is_the_scored_frames_label():
+    y = np.repeat([0, 1, 2], [6, 2, 5])
+    np.testing.assert_array_equal(window_labels(y, 7, 3), y)           # end-aligned: the end frame's label
+    # the thesis's majority target trails the scored frame: here it never says 1 on frames 6..7
+    assert (window_labels(y, 7, 3, rule="majority")[6:8] == 0).all()
+
+
+def test_middle_rule_is_the_windows_middle_frame():
+    rng = np.random.default_rng(3)
+    y = rng.integers(0, 4, size=60)
+    for w in (1, 2, 3, 4, 12):
+        padded = np.concatenate([np.repeat(y[:1], w - 1), y])          # start padding as the windows have it
+        expect = [padded[t:t + w][w // 2] for t in range(len(y))]      # window ending on t, its middle entry
+        np.testing.assert_array_equal(window_labels(y, w, 4, rule="middle"), expect)
+
+
+@pytest.mark.parametrize("w", [1, 2, 3, 6, 7])
+def test_centre_aligned_windows_are_centred_on_the_scored_frame(w):
+    X = frames(9, 2)
+    V = end_aligned_windows(X, w, align="center")
+    L = (w - 1) // 2
+    assert V.shape == (9, w, 2) and not V.flags.writeable
+    padded = np.concatenate([np.repeat(X[:1], w - 1 - L, axis=0), X, np.repeat(X[-1:], L, axis=0)])
+    for t in range(9):
+        np.testing.assert_array_equal(V[t], padded[t:t + w])
+        np.testing.assert_array_equal(V[t][w // 2], X[t])              # its middle entry is frame t
+    y = np.array([0, 0, 1, 1, 1, 2, 2, 2, 2])
+    np.testing.assert_array_equal(window_labels(y, w, 3, rule="middle", align="center"), y)
+    ys = [y, y[:5]]
+    index = WindowIndex([X, X[:5]], w, align="center")
+    for k in range(len(index)):
+        r, t = index.recording[k], index.frame[k]
+        np.testing.assert_array_equal(index[k], end_aligned_windows([X, X[:5]][r], w, align="center")[t])
+    np.testing.assert_array_equal(index.labels(ys, 3, "majority"),
+                                  np.concatenate([window_labels(v, w, 3, "majority", "center") for v in ys]))
+    with pytest.raises(ValueError, match="unknown alignment 'middle'"):
+        end_aligned_windows(X, w, align="middle")

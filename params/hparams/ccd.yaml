@@ -7,7 +7,8 @@ common:
   lr: 1.0e-3
   monitor: val_loss
   patience: null
-  label_rule: majority
+  label_rule: last       # window label = its end frame's, the frame it is scored on (thesis: majority, §5.4.2)
+  align: end             # windows end on the scored frame (center: offline only, with label_rule: middle)
 models:
   fnn:    {batch_size: 128, epochs: 150, decay_steps: null, decay_rate: null}
   lstm1s: {batch_size: 512, epochs: 300, decay_steps: 100000, decay_rate: 0.9, dropout: 0.1, window: 12}

@@ -7,9 +7,13 @@ task: ech
 common:
   seed: 0
   lr: 1.0e-3
-  monitor: val_loss      # best-on-validation weights are kept (Keras ModelCheckpoint's default)
+  monitor: val_loss      # we keep the epoch best on validation loss (ModelCheckpoint save_best_only +
+                         # restore_best_weights). Keras by default keeps the LAST epoch's weights, and the
+                         # thesis kept its final epoch; the best-on-validation choice avoids an over-fitted
+                         # final epoch and never looks at the test recording
   patience: null         # early stopping off, as in the thesis
-  label_rule: majority   # window label = most frequent frame label (thesis §5.4.2)
+  label_rule: last       # window label = its end frame's, the frame it is scored on (thesis: majority, §5.4.2)
+  align: end             # windows end on the scored frame (center: offline only, with label_rule: middle)
 models:
   fnn:    {batch_size: 32,  epochs: 300, decay_steps: null, decay_rate: null}
   lstm1s: {batch_size: 512, epochs: 300, decay_steps: 100000, decay_rate: 0.9, dropout: 0.15, window: 3}

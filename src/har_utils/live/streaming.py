@@ -288,6 +288,10 @@ class StreamingRecognizer:
         if not isinstance(predictor, FramewisePredictor):
             raise TypeError(f"expected a har_utils FramewisePredictor (a trained model's .predictor or a logged "
                             f"model), got {type(predictor).__name__}")
+        if not getattr(predictor, "streamable", True):
+            raise ValueError(f"this model scores each frame with a centre-aligned window (align=center, "
+                             f"{max(predictor.lookaheads())} frames of look-ahead): it needs frames that have not "
+                             f"happened yet, so it cannot run live; train it with align=end (the default)")
         self.predictor = predictor.eval()
         self.lstm_mode = lstm_mode
         self.low_confidence_threshold = float(low_confidence)

@@ -30,6 +30,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..core.windows import ALIGNS, lookahead
+
 
 def _keras_dense_init(layer: nn.Linear) -> None:
     nn.init.xavier_uniform_(layer.weight)
@@ -174,34 +176,42 @@ def standardise(X: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- per-frame predictor
 
-def windowed_logits(net: nn.Module, z: torch.Tensor, window: int | None) -> torch.Tensor:
+def windowed_logits(net: nn.Module, z: torch.Tensor, window: int | None, lookahead: int = 0) -> torch.Tensor:
     """(T, C) logits of one net on standardised frames z (T, F), end-aligned windows.
 
     window=None: a frame model (FNN). Otherwise the first frame is repeated window-1
     times in front and `unfold` makes the (T, window, F) windows as a view.
+    lookahead=L > 0 (centre-aligned, offline only): frame t is scored by the window
+    ending on t+L, the last frame repeated L times behind (`core.windows`).
     """
     if window is None:
         return net(z)
+    if lookahead:
+        z = torch.cat([z, z[-1:].expand(lookahead, -1)], dim=0)
     if window > 1:
         z = torch.cat([z[:1].expand(window - 1, -1), z], dim=0)
     windows = z.unfold(0, window, 1).transpose(1, 2)   # (T, F, w) -> (T, w, F)
-    return net(windows)
+    return net(windows[lookahead:])
 
 
-def windowed_logits_chunked(net: nn.Module, z: torch.Tensor, window: int | None, chunk: int = 4096) -> torch.Tensor:
+def windowed_logits_chunked(net: nn.Module, z: torch.Tensor, window: int | None, chunk: int = 4096,
+                            lookahead: int = 0) -> torch.Tensor:
     """`windowed_logits` computed `chunk` frames at a time (identical result, bounded memory).
 
-    A chunk starting at frame s is preceded by window - 1 real frames, so its windows
-    are the ones the whole recording would give; only the first chunk is edge-padded.
+    A chunk starting at frame s is preceded by window - 1 - lookahead real frames and
+    followed by lookahead, so its windows are the ones the whole recording would give;
+    only the recording's own ends are edge-padded.
     """
     chunk = _check_size("chunk", chunk)
     if len(z) <= chunk:
-        return windowed_logits(net, z, window)
-    context = 0 if window is None else window - 1
+        return windowed_logits(net, z, window, lookahead)
+    before = 0 if window is None else window - 1 - lookahead
+    after = 0 if window is None else lookahead
     parts = []
     for start in range(0, len(z), chunk):
-        lo = max(0, start - context)
-        parts.append(windowed_logits(net, z[lo:start + chunk], window)[start - lo:])
+        lo, hi = max(0, start - before), min(len(z), start + chunk + after)
+        part = windowed_logits(net, z[lo:hi], window, lookahead)
+        parts.append(part[start - lo:start - lo + min(chunk, len(z) - start)])
     return torch.cat(parts)
 
 
@@ -215,8 +225,11 @@ class FramewisePredictor(nn.Module):
 
     def __init__(self, nets: Sequence[nn.Module], windows: Sequence[int | None], mean: np.ndarray,
                  std: np.ndarray, class_names: Sequence[str] | None = None,
-                 feature_names: Sequence[str] | None = None):
+                 feature_names: Sequence[str] | None = None, align: str = "end"):
         super().__init__()
+        if align not in ALIGNS:
+            raise ValueError(f"unknown alignment {align!r}; choose one of {list(ALIGNS)}")
+        self.align = align
         if len(nets) == 0 or len(nets) != len(windows):
             raise ValueError(f"need one window size per net, got {len(nets)} nets and {len(windows)} windows")
         self.nets = nn.ModuleList(nets)
@@ -238,6 +251,16 @@ class FramewisePredictor(nn.Module):
     def n_features(self) -> int:
         return int(self.mean.shape[0])
 
+    def lookaheads(self) -> list[int]:
+        """Future frames each net needs per prediction (0 for end-aligned windows and frame models)."""
+        align = getattr(self, "align", "end")           # predictors pickled before `align` existed
+        return [0 if w is None else lookahead(w, align) for w in self.windows]
+
+    @property
+    def streamable(self) -> bool:
+        """False for centre-aligned windows: a prediction needs frames that have not happened yet."""
+        return not any(self.lookaheads())
+
     @property
     def receptive_field(self) -> int:
         """Frames a prediction depends on: the current one and receptive_field - 1 before it."""
@@ -256,7 +279,7 @@ class FramewisePredictor(nn.Module):
         """Per-net (T, C) logits for raw features x (T, F)."""
         self._check_input(x)
         z = self.standardise(x.to(self.mean.dtype))
-        return [windowed_logits(net, z, w) for net, w in zip(self.nets, self.windows)]
+        return [windowed_logits(net, z, w, L) for net, w, L in zip(self.nets, self.windows, self.lookaheads())]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         probs = [torch.softmax(logits, dim=-1) for logits in self.member_logits(x)]
@@ -275,8 +298,8 @@ class FramewisePredictor(nn.Module):
         try:
             with torch.no_grad():
                 z = self.standardise(x)
-                probs = [torch.softmax(windowed_logits_chunked(net, z, w, chunk), dim=-1)
-                         for net, w in zip(self.nets, self.windows)]
+                probs = [torch.softmax(windowed_logits_chunked(net, z, w, chunk, L), dim=-1)
+                         for net, w, L in zip(self.nets, self.windows, self.lookaheads())]
                 out = probs[0] if len(probs) == 1 else torch.stack(probs).mean(dim=0)
                 return out.numpy()
         finally:

@@ -8,8 +8,9 @@ self-contained `FramewisePredictor` to evaluate or log.
 Schedule (Keras semantics, as in the thesis): Adam (eps 1e-7, Keras' default),
 cross-entropy, learning rate lr * decay_rate ** (step / decay_steps) per optimiser
 step (ExponentialDecay, not staircase; decay_steps or decay_rate None = constant).
-The FNN trains on shuffled frames; the LSTMs on shuffled end-aligned windows labelled
-by `label_rule` (thesis: the window's majority label). Features are standardised
+The FNN trains on shuffled frames; the LSTMs on shuffled windows (`align`: end, or
+center offline) labelled by `label_rule` (default "last": the frame the window is
+scored on; the thesis used the window's majority label, `label_rule: majority`). Features are standardised
 with the training frames' NaN-aware mean/std, NaN -> 0 (= the training mean).
 The MS-TCN ("mstcn", `har_utils.models.mstcn`; in ALL_MODELS, not in the thesis's MODEL_NAMES)
 goes through the same loop and Adam with whole recordings as the shuffled items
@@ -53,7 +54,7 @@ from tqdm import (
     tqdm,  # plain text bar: works in terminals and notebooks without ipywidgets
 )
 
-from ..core.windows import LABEL_RULES, WindowIndex
+from ..core.windows import ALIGNS, LABEL_RULES, WindowIndex, lookahead
 from .mstcn import MSTCN, SequenceBatches, SequencePredictor
 from .nets import (
     FNN,
@@ -87,15 +88,20 @@ DEFAULT_HPARAMS: dict[str, dict] = {
               "channels": 64, "dropout": 0.5, "smooth_weight": 0.15, "smooth_tau": 4, "causal": False,
               "batch_recordings": 1},
 }
-COMMON_DEFAULTS = {"label_rule": "majority", "patience": None, "monitor": "val_loss", "threads": None,
+COMMON_DEFAULTS = {"label_rule": "last", "patience": None, "monitor": "val_loss", "threads": None,
                    "shuffle": True}
+# Window alignment and label rule (issue 10, kept apart from the model defaults above): end-aligned
+# windows train on the label of the frame they are scored on ("last"); "majority" is the thesis's
+# rule; align "center" scores a window on its middle frame (offline only, train with "middle").
+COMMON_DEFAULTS["align"] = "end"
 # Keys a model does not use (e.g. "window" for the FNN) are accepted and ignored, so one
 # shared "common" block can feed every model; any other key is a typo and is refused.
 _MSTCN_ONLY = {"stages", "layers", "channels", "smooth_weight", "smooth_tau", "causal", "batch_recordings"}
 HPARAM_KEYS = frozenset({"epochs", "batch_size", "lr", "decay_steps", "decay_rate", "dropout", "window", "windows",
-                         "label_rule", "patience", "monitor", "threads", "shuffle", "seed"} | _MSTCN_ONLY)
-_UNUSED_BY = {"fnn": {"dropout", "window", "windows", "label_rule"}, "lstm1s": {"windows"}, "lstm3s": {"windows"},
-            "tslstm": {"window"}, "mstcn": {"batch_size", "window", "windows", "label_rule"}}
+                         "label_rule", "align", "patience", "monitor", "threads", "shuffle", "seed"} | _MSTCN_ONLY)
+_UNUSED_BY = {"fnn": {"dropout", "window", "windows", "label_rule", "align"}, "lstm1s": {"windows"},
+              "lstm3s": {"windows"}, "tslstm": {"window"},
+              "mstcn": {"batch_size", "window", "windows", "label_rule", "align"}}
 for _name in ("fnn", "lstm1s", "lstm3s", "tslstm"):
     _UNUSED_BY[_name] |= _MSTCN_ONLY
 
@@ -200,7 +206,8 @@ class Classifier:
             return SequencePredictor(self._members[0].net, self._mean, self._std, class_names=self.class_names,
                                      feature_names=self.feature_names).eval()
         p = FramewisePredictor([m.net for m in self._members], self.windows, self._mean, self._std,
-                               class_names=self.class_names, feature_names=self.feature_names)
+                               class_names=self.class_names, feature_names=self.feature_names,
+                               align=self.hparams.get("align", "end"))
         return p.eval()
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
@@ -249,6 +256,10 @@ def _resolve_hparams(name: str, hparams: dict, seed: int) -> tuple[dict, list[st
     need("decay_rate", hp["decay_rate"] is None or (isinstance(hp["decay_rate"], (int, float))
                                                     and hp["decay_rate"] > 0), "None or > 0")
     need("label_rule", hp["label_rule"] in LABEL_RULES, f"one of {list(LABEL_RULES)}")
+    need("align", hp["align"] in ALIGNS, f"one of {list(ALIGNS)}")
+    if hp["align"] == "center" and hp["label_rule"] == "last" and name in ("lstm1s", "lstm3s", "tslstm"):
+        raise ValueError(f"{name}: align=center scores each window on its middle frame, but label_rule=last "
+                         f"trains it on its end frame (a future frame); use label_rule middle (or majority)")
     need("monitor", hp["monitor"] in MONITORS, f"one of {list(MONITORS)}")
     need("patience", hp["patience"] is None or (is_int(hp["patience"]) and hp["patience"] >= 1), "None or >= 1")
     need("threads", hp["threads"] is None or (is_int(hp["threads"]) and hp["threads"] >= 1), "None or >= 1")
@@ -320,12 +331,13 @@ class _WindowBatches:
 
     def __init__(self, window: int | None, train: list[Recording], hp: dict, n_classes: int):
         self.window = window
+        self.lookahead = 0 if window is None else lookahead(window, hp["align"])
         if window is None:
             frames = np.concatenate([Z for Z, _ in train])
             labels = np.concatenate([y for _, y in train])
             self.gather = lambda idx: frames[idx]      # noqa: E731
         else:
-            index = WindowIndex([Z for Z, _ in train], window)
+            index = WindowIndex([Z for Z, _ in train], window, hp["align"])
             labels = index.labels([y for _, y in train], n_classes, hp["label_rule"])
             self.gather = index.__getitem__
         self.labels = torch.from_numpy(labels)
@@ -339,7 +351,7 @@ class _WindowBatches:
         return self.loss_fn(logits, yb), len(idx), int((logits.argmax(dim=1) == yb).sum())
 
     def evaluate(self, net: nn.Module, recs: list[Recording]) -> dict:
-        return _evaluate(net, self.window, recs)
+        return _evaluate(net, self.window, recs, self.lookahead)
 
 
 def _train_member(member: _Member, train: list[Recording], val: list[Recording], hp: dict, n_classes: int,
@@ -400,6 +412,6 @@ def _train_member(member: _Member, train: list[Recording], val: list[Recording],
     return history, best_epoch
 
 
-def _evaluate(net: nn.Module, window: int | None, recs: list[Recording]) -> dict:
-    """Frame-level loss/accuracy: each frame predicted from the window ending on it."""
-    return frame_scores(lambda Z: windowed_logits_chunked(net, Z, window), net, recs)
+def _evaluate(net: nn.Module, window: int | None, recs: list[Recording], ahead: int = 0) -> dict:
+    """Frame-level loss/accuracy: each frame predicted from the window scored on it (as inference)."""
+    return frame_scores(lambda Z: windowed_logits_chunked(net, Z, window, lookahead=ahead), net, recs)
