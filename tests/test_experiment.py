@@ -118,3 +118,48 @@ def test_task_order_decoding_is_reported_beside_raw_predictions(tiny_ech, mlflow
     ok = {(cls[i], cls[j]) for i, j in zip(*np.nonzero(allowed))}
     assert changes <= ok
     assert m["test_decoded_accuracy"] == pytest.approx((pred["pred_decoded"] == pred["label"]).mean())
+
+
+def test_repeats_train_the_same_split_with_several_weight_seeds(tiny_ech, mlflow_store):
+    res = run_experiment(tiny_ech, "fnn", features="2d", overrides={"epochs": 2, "repeats": 3}, progress=False,
+                         log_model=False, log_figures=False)
+    assert [f.seed for f in res.folds] == [0, 1, 2]
+    assert len({f.fold for f in res.folds}) == 1                       # one split, three initialisations
+    client = MlflowClient()
+    parent = client.get_run(res.run_id)
+    kids = client.search_runs([parent.info.experiment_id], f"tags.`mlflow.parentRunId` = '{res.run_id}'")
+    assert sorted(k.data.params["seed"] for k in kids) == ["0", "1", "2"]
+    assert len({k.data.params["test_recordings"] for k in kids}) == 1
+    accs = [f.metrics["test_accuracy"] for f in res.folds]
+    assert len(set(accs)) > 1                                          # the seeds really differ
+    assert res.summary["test_accuracy_mean"] == pytest.approx(np.mean(accs))
+    assert res.summary["test_accuracy_std"] == pytest.approx(np.std(accs, ddof=1))
+    assert res.summary["n_seeds"] == 3 and res.summary["n_folds"] == 1
+    assert np.isfinite(res.summary["val_accuracy_mean"])
+    # --seeds gives the seeds explicitly; seed 1 of it is the same training as seed 1 above
+    again = run_experiment(tiny_ech, "fnn", features="2d", overrides={"epochs": 2, "seeds": "1,5"}, progress=False,
+                           log_model=False, log_figures=False)
+    assert [f.seed for f in again.folds] == [1, 5]
+    assert again.folds[0].metrics["test_accuracy"] == res.folds[1].metrics["test_accuracy"]
+    with pytest.raises(ValueError, match="not both"):
+        run_experiment(tiny_ech, "fnn", overrides={"repeats": 2, "seeds": [0, 1]}, progress=False)
+    with pytest.raises(ValueError, match="repeats must be an integer >= 1"):
+        run_experiment(tiny_ech, "fnn", overrides={"repeats": 0}, progress=False)
+
+
+def test_split_seed_draws_the_split_and_seed_does_not(tiny_ech, mlflow_store):
+    def test_recording(**hp):
+        res = run_experiment(tiny_ech, "fnn", features="2d", overrides={"epochs": 1, **hp}, progress=False,
+                             log_model=False, log_figures=False)
+        return res.folds[0].fold.test, res.folds[0].fold.val
+    base = test_recording()
+    assert test_recording(seed=7) == base                              # weights only
+    assert any(test_recording(split_seed=s) != base for s in (1, 2, 3))
+
+
+def test_cli_seeds_print_mean_and_std(tiny_ech, mlflow_store, capsys):
+    from har_utils.cli import main
+    assert main(["train", str(tiny_ech.path), "--model", "fnn", "--features", "2d", "--seeds", "0,1",
+                 "--set", "epochs=1", "--no-model", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "1 fold(s) x 2 seed(s); mean ± std over 2 runs" in out and "accuracy=" in out and "±" in out

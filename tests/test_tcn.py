@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch.nn import functional as F
 
-from har_utils.models.hparams import load_hparams
+from har_utils.models.hparams import load_hparams, model_hparams
 from har_utils.models.nets import FramewisePredictor
 from har_utils.models.mstcn import MSTCN, CausalStream, DilatedResidualLayer, SequencePredictor, mstcn_loss, pad_batch, smoothing_loss
 from har_utils.models.train import ALL_MODELS, build_classifier
@@ -309,7 +309,7 @@ def test_hyper_parameters_are_checked_and_shared_keys_reported():
 
 @pytest.mark.parametrize("task", ["ech", "ccd", "some_new_task"])
 def test_parameter_files_configure_the_paper_model(task):
-    hp = load_hparams(task, "mstcn")
+    hp = model_hparams(load_hparams(task, "mstcn"))
     clf = build_classifier("mstcn", 8, GROUPS, hp, seed=int(hp.get("seed", 0)))
     assert (clf.hparams["stages"], clf.hparams["layers"], clf.hparams["channels"]) == (4, 10, 64)
     assert clf.hparams["smooth_weight"] == 0.15 and clf.hparams["smooth_tau"] == 4 and clf.hparams["lr"] == 5e-4

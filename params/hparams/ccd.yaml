@@ -3,7 +3,8 @@
 # Table 6.9 says window 12, batch 512; §6.2.4 says dropout 0.1, Table 6.10 says 0.15).
 task: ccd
 common:
-  seed: 0
+  seed: 0                # weights, dropout, shuffling (repeats: N or --seeds 0,1,2 train N of them)
+  split_seed: 0          # which recordings are test and validation, independent of seed
   lr: 1.0e-3
   monitor: val_loss
   patience: null

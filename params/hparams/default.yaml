@@ -2,7 +2,8 @@
 # datasets, the COCO-18 CSV, your own recordings). A starting point, not tuned.
 task: default
 common:
-  seed: 0
+  seed: 0                # weights, dropout, shuffling (repeats: N or --seeds 0,1,2 train N of them)
+  split_seed: 0          # which recordings are test and validation, independent of seed
   lr: 1.0e-3
   monitor: val_loss
   patience: 20

@@ -5,7 +5,8 @@
 # (lr * rate ** (step / decay_steps), per optimiser step; null = constant).
 task: ech
 common:
-  seed: 0
+  seed: 0                # weights, dropout, shuffling (repeats: N or --seeds 0,1,2 train N of them)
+  split_seed: 0          # which recordings are test and validation, independent of seed
   lr: 1.0e-3
   monitor: val_loss      # we keep the epoch best on validation loss (ModelCheckpoint save_best_only +
                          # restore_best_weights). Keras by default keeps the LAST epoch's weights, and the

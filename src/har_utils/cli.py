@@ -124,6 +124,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", type=Path, default=None, help="YAML of hyper-parameter overrides")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="override one hyper-parameter, e.g. --set epochs=3 (repeatable)")
+    p.add_argument("--seeds", default=None, metavar="S,S,...",
+                   help="train every fold once per weight seed (same split), e.g. 0,1,2; mean ± std reported")
+    p.add_argument("--repeats", type=int, default=None, help="train every fold N times (seeds seed .. seed+N-1)")
+    p.add_argument("--split-seed", type=int, default=None, help="the seed that draws the split (default 0)")
     p.add_argument("--experiment", default=None, help="MLflow experiment (default har-<task>)")
     p.add_argument("--run-name", default=None)
     p.add_argument("--no-model", action="store_true", help="do not log the model artifact")
@@ -255,10 +259,19 @@ def _dispatch(args) -> int:
         from .experiments.mlflow_io import ui_command
         overrides = _params_file_overrides(args.params, args.model) if args.params else {}
         overrides.update(parse_overrides(args.sets))
+        if args.seeds is not None:
+            overrides["seeds"] = args.seeds
+        if args.repeats is not None:
+            overrides["repeats"] = args.repeats
+        if args.split_seed is not None:
+            overrides["split_seed"] = args.split_seed
         result = run_experiment(args.dataset, args.model, features=args.features, split=args.split,
                                 profile=args.profile, overrides=overrides, experiment=args.experiment,
                                 run_name=args.run_name, log_model=not args.no_model, progress=not args.quiet)
-        print(f"run_id {result.run_id}  (experiment {result.experiment!r}; {len(result.folds)} fold(s))")
+        n_folds = len({f.fold.name for f in result.folds})
+        n_seeds = len({f.seed for f in result.folds})
+        over = f"; mean ± std over {len(result.folds)} runs" if len(result.folds) > 1 else ""
+        print(f"run_id {result.run_id}  (experiment {result.experiment!r}; {n_folds} fold(s) x {n_seeds} seed(s){over})")
         print(format_summary(result.summary))
         print(f"look at it: {ui_command()}")
     elif args.command == "demo":

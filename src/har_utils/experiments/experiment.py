@@ -1,8 +1,14 @@
 """One experiment cell: dataset x model x feature set x split -> MLflow run(s).
 
 Every model is scored on the same frames: one prediction per frame of every test
-recording. A split with several folds (cross-validation) gives one parent run with
-a nested child per fold; the parent carries mean and std of every test metric.
+recording. Two seeds, kept apart: `split_seed` draws the split (which recordings are
+test and validation), `seed` the weights, dropout and shuffling. `repeats: N` (seeds
+seed .. seed+N-1) or `seeds: [..]` (CLI `--seeds 0,1,2`) trains every fold once per
+seed on the SAME split. A cell with several runs (folds x seeds) gives one parent run
+with a nested child per run; the parent carries mean and sample std over its children
+of every metric (each child's segment metrics pooled over its test recordings), and
+`n_folds`/`n_seeds`. Every run also logs `val_accuracy` (its kept weights on its
+validation recordings), the score model selection may use; test metrics are only reported.
 """
 from __future__ import annotations
 
@@ -40,6 +46,32 @@ class FoldResult:
     predictions: pd.DataFrame
     history: dict[str, list[dict]]  # per ensemble member ("" for single-net models)
     classifier: object = field(repr=False, default=None)
+    seed: int = 0
+
+
+def resolve_seeds(hp: dict) -> list[int]:
+    """The weight seeds of a cell from (and removed from) its hyper-parameters: `seeds` or `repeats`."""
+    seed = int(hp.get("seed", 0))
+    seeds, repeats = hp.pop("seeds", None), hp.pop("repeats", None)
+    if seeds is not None and repeats is not None:
+        raise ValueError(f"give seeds ({seeds!r}) or repeats ({repeats!r}), not both")
+    if seeds is not None:
+        if isinstance(seeds, str):
+            seeds = [s for s in seeds.replace(" ", "").split(",") if s]
+        if not isinstance(seeds, (list, tuple)) or not seeds:
+            raise ValueError(f"seeds must be a non-empty list of integers, got {seeds!r}")
+        try:
+            out = [int(s) for s in seeds]
+        except (TypeError, ValueError):
+            raise ValueError(f"seeds must be integers, got {seeds!r}") from None
+        if len(set(out)) != len(out):
+            raise ValueError(f"seeds has duplicates: {out}")
+        return out
+    if repeats is None:
+        return [seed]
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
+    return [seed + k for k in range(repeats)]
 
 
 @dataclass
@@ -85,40 +117,46 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
     hp = load_hparams(ds.task, model, profile, overrides)
     if threads:
         hp["threads"] = int(threads)
-    seed = int(hp.get("seed", 0))
+    seeds = resolve_seeds(hp)
     groups = ds.feature_groups(features)
     if model == "lstm3s" and len(groups) < 2:
         raise ValueError(f"lstm3s needs at least two feature groups; feature set {features!r} has {list(groups)}")
-    n_val = int(hp.pop("n_val", 2))  # a split setting, not a model hyper-parameter
-    folds = make_folds(ds, split, seed=seed, n_val=n_val)
+    n_val = int(hp.pop("n_val", 2))  # split settings, not model hyper-parameters
+    split_seed = int(hp.pop("split_seed", 0))
+    folds = make_folds(ds, split, seed=split_seed, n_val=n_val)
     experiment = experiment or default_experiment(ds)
     run_name = run_name or f"{model}-{features}-{split}"
     base = {
         "model": model, "features": features, "feature_groups": list(groups),
         "n_features": sum(len(c) for c in groups.values()), "split": split, "profile": profile or "",
         "task": ds.task, "dataset": str(ds.path) if ds.path else "", "dataset_fingerprint": ds.fingerprint,
-        "classes": ds.classes, "n_classes": len(ds.classes), "background": ds.background, "simulated": ds.manifest.simulated, "n_val": n_val, **hp,
+        "classes": ds.classes, "n_classes": len(ds.classes), "background": ds.background, "simulated": ds.manifest.simulated, "n_val": n_val,
+        "split_seed": split_seed, "seeds": seeds, **hp,
     }
     tags = {"task": ds.task, "model": model, "features": features, "split": split,
             "dataset_fingerprint": ds.fingerprint, "simulated": str(ds.manifest.simulated).lower(),
             **(tags or {})}
-    cell = dict(ds=ds, model=model, groups=groups, hp=hp, seed=seed, base=base, log_model=log_model,
+    cell = dict(ds=ds, model=model, groups=groups, base=base, log_model=log_model,
                 progress=progress, max_recording_figures=max_recording_figures, log_figures=log_figures)
-    if len(folds) == 1:
+    if len(folds) == 1 and len(seeds) == 1:
         with mlflow_io.tracked_run(experiment, run_name, parent_run_id, tags) as run:
-            fr = _run_fold(folds[0], run.info.run_id, **cell)
+            fr = _run_fold(folds[0], run.info.run_id, hp={**hp, "seed": seeds[0]}, seed=seeds[0], **cell)
         return RunResult(run.info.run_id, [fr], fr.metrics, experiment)
 
     with mlflow_io.tracked_run(experiment, run_name, parent_run_id, {**tags, "cv": "parent"}) as parent:
-        mlflow_io.log_params({**base, "n_folds": len(folds)})
+        mlflow_io.log_params({**base, "n_folds": len(folds), "n_seeds": len(seeds)})
         results = []
         for fold in folds:
-            with mlflow_io.tracked_run(experiment, f"{run_name}/{fold.name}", parent.info.run_id,
-                                      {**tags, "cv": "fold"}) as child:
-                results.append(_run_fold(fold, child.info.run_id, **cell))
+            for seed in seeds:
+                name = f"{run_name}/{fold.name}" + (f"/seed{seed}" if len(seeds) > 1 else "")
+                with mlflow_io.tracked_run(experiment, name, parent.info.run_id,
+                                          {**tags, "cv": "fold", "seed": str(seed)}) as child:
+                    results.append(_run_fold(fold, child.info.run_id, hp={**hp, "seed": seed}, seed=seed, **cell))
         summary = aggregate([r.metrics for r in results])
+        summary.update({"n_folds": float(len(folds)), "n_seeds": float(len(seeds))})
         mlflow.log_metrics(summary)
-        per_fold = pd.DataFrame([{"fold": r.fold.name, "run_id": r.run_id, **r.metrics} for r in results])
+        per_fold = pd.DataFrame([{"fold": r.fold.name, "seed": r.seed, "run_id": r.run_id, **r.metrics}
+                                 for r in results])
         mlflow_io.log_dataframe(per_fold, "folds.csv")
         pooled = pd.concat([r.predictions for r in results], ignore_index=True)
         if log_figures:
@@ -134,7 +172,7 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
     def arrays(ids):
         return [(ds.recordings[r].matrix(columns), ds.recordings[r].label_ids(classes)) for r in ids]
 
-    mlflow_io.log_params({**base, **fold.as_params(),
+    mlflow_io.log_params({**base, **fold.as_params(), "seed": seed,
                          "n_train_frames": sum(len(ds.recordings[r]) for r in fold.train),
                          "n_val_frames": sum(len(ds.recordings[r]) for r in fold.val),
                          "n_test_frames": sum(len(ds.recordings[r]) for r in fold.test)})
@@ -148,8 +186,12 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
             mlflow.log_metrics(values, step=int(epoch))
 
     t0 = time.perf_counter()
-    clf.fit(arrays(fold.train), arrays(fold.val), progress=progress, on_epoch=on_epoch)
+    val = arrays(fold.val)
+    clf.fit(arrays(fold.train), val, progress=progress, on_epoch=on_epoch)
     train_seconds = time.perf_counter() - t0
+    # the kept weights on the validation recordings: what choosing a run after the fact may look at
+    val_hits = [clf.predict_proba(X).argmax(axis=1) == y for X, y in val]
+    val_accuracy = float(np.mean(np.concatenate(val_hits))) if val_hits else float("nan")
 
     frames = []
     t0 = time.perf_counter()
@@ -167,7 +209,8 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
         predictions["pred_decoded"] = decode_predictions(predictions, classes, *decoder)
     metrics, details = evaluate_predictions(predictions, classes, ds.background)
     n_test = len(predictions)
-    metrics.update({"train_seconds": train_seconds, "inference_ms_per_frame": 1000 * infer_seconds / max(n_test, 1)})
+    metrics.update({"train_seconds": train_seconds, "inference_ms_per_frame": 1000 * infer_seconds / max(n_test, 1),
+                    "val_accuracy": val_accuracy})
     mlflow.log_metrics(metrics)
 
     mlflow_io.log_dataframe(predictions, "predictions.parquet")
@@ -183,7 +226,7 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
         # streaming and importance; loading needs har_utils installed, as it is wherever runs are read
         mlflow.pytorch.log_model(clf.predictor, name="model", serialization_format="pickle",
                                  pip_requirements=["torch==2.13.0", "har-utils"])
-    return FoldResult(fold, run_id, metrics, predictions, clf.member_histories, clf)
+    return FoldResult(fold, run_id, metrics, predictions, clf.member_histories, clf, seed)
 
 
 def prediction_table(rec_id: str, table: pd.DataFrame, proba: np.ndarray, classes: list[str]) -> pd.DataFrame:

@@ -103,7 +103,21 @@ def load_grid(grid: str | os.PathLike) -> dict:
         raise ValueError(f"{path}: unknown feature sets {bad} (known: {sorted(FEATURE_SETS)})")
     spec.setdefault("splits", ["thesis"])
     spec.setdefault("name", path.stem)
+    # repeats: N / seeds: [..] train every cell's fold(s) once per weight seed on the same split
+    if "repeats" in spec and "seeds" in spec:
+        raise ValueError(f"{path}: give 'repeats' or 'seeds', not both")
+    if "repeats" in spec and (isinstance(spec["repeats"], bool) or not isinstance(spec["repeats"], int)
+                              or spec["repeats"] < 1):
+        raise ValueError(f"{path}: 'repeats' must be an integer >= 1, got {spec['repeats']!r}")
+    if "seeds" in spec and (not isinstance(spec["seeds"], list) or not spec["seeds"]
+                            or not all(isinstance(x, int) and not isinstance(x, bool) for x in spec["seeds"])):
+        raise ValueError(f"{path}: 'seeds' must be a non-empty list of integers, got {spec['seeds']!r}")
     return spec
+
+
+def seed_overrides(spec: dict) -> dict:
+    """The grid's repeats/seeds as cell overrides (explicit --set repeats/seeds win)."""
+    return {k: spec[k] for k in ("repeats", "seeds") if k in spec}
 
 
 def expand_cells(spec: dict, dataset: Dataset) -> tuple[list[Cell], list[tuple[Cell, str]]]:
@@ -136,6 +150,8 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
     ds = read_dataset(dataset)
     spec = load_grid(grid)
     overrides = dict(overrides or {})
+    if not {"repeats", "seeds"} & set(overrides):
+        overrides = {**seed_overrides(spec), **overrides}
     cells, skipped = expand_cells(spec, ds)
     experiment = experiment or f"har-{ds.task}"
     mlflow_io.setup_tracking()

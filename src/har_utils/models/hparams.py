@@ -14,6 +14,14 @@ import yaml
 from ..core.paths import params_dir
 
 MODELS = ("fnn", "lstm1s", "lstm3s", "tslstm", "mstcn")  # the thesis four, then MS-TCN
+# Run settings that may sit beside the hyper-parameters (task file, profile, --set) but belong
+# to the split and the repeats, not to the model: run_experiment takes them out before training.
+RUN_SETTINGS = ("split_seed", "n_val", "repeats", "seeds")
+
+
+def model_hparams(hp: dict) -> dict:
+    """hp without the RUN_SETTINGS, i.e. what build_classifier accepts."""
+    return {k: v for k, v in hp.items() if k not in RUN_SETTINGS}
 
 
 def _read_yaml(path: Path) -> dict:
