@@ -64,3 +64,42 @@ def test_heatmap_draws_a_circle_per_important_joint():
     radius = {round(p.center[0]): p.radius for p in rings}
     wrist_x, nose_x = 100 + 10 * COCO18_JOINTS.index("r_wrist"), 100
     assert radius[wrist_x] / radius[nose_x] == pytest.approx(np.sqrt(3))  # area proportional to importance
+
+
+class _FakeRun:
+    def __init__(self, run_id, metrics, params=None, tags=None):
+        from types import SimpleNamespace
+        self.info = SimpleNamespace(run_id=run_id, experiment_id="1")
+        self.data = SimpleNamespace(metrics=metrics, params=params or {"model": "fnn"}, tags=tags or {})
+
+
+class _FakeClient:
+    """Just enough of MlflowClient: runs by id, children by parent."""
+
+    def __init__(self, runs, children):
+        self.runs, self.children = {r.info.run_id: r for r in runs}, children
+
+    def get_run(self, run_id):
+        return self.runs[run_id]
+
+    def search_runs(self, _exp, query, **_kw):
+        parent = query.split("parentRunId` = '")[1].split("'")[0]
+        return [self.runs[k] for k in self.children[parent]]
+
+
+def test_the_explained_run_is_chosen_by_validation_never_by_test_score():
+    from har_utils.experiments.importance_run import _model_run, best_cell_run, selection_note
+
+    cells = [_FakeRun("lucky", {"test_accuracy": 0.99, "val_accuracy": 0.70}),
+             _FakeRun("sound", {"test_accuracy": 0.80, "val_accuracy": 0.90}),
+             _FakeRun("cv", {"test_accuracy_mean": 0.95, "val_accuracy_mean": 0.85}, tags={"cv": "parent"})]
+    folds = [_FakeRun("f1", {"test_accuracy": 0.99, "val_accuracy": 0.5}), _FakeRun("f2", {"test_accuracy": 0.6,
+                                                                                         "val_accuracy": 0.8})]
+    client = _FakeClient(cells + folds + [_FakeRun("grid", {})], {"grid": ["lucky", "sound", "cv"], "cv": ["f1", "f2"]})
+    assert best_cell_run(client, grid_parent_run_id="grid") == "sound"
+    assert _model_run(client, "cv") == "f2"
+    note = selection_note(client, "sound", "sound", explicit=False)
+    assert note["selected_by"] == "val_accuracy" and note["val_accuracy"] == 0.90 and "not looked at" in note["why"]
+    blind = _FakeClient([_FakeRun("a", {"test_accuracy": 0.9}), _FakeRun("grid", {})], {"grid": ["a"]})
+    with pytest.raises(ValueError, match="no run has a 'val_accuracy'"):
+        best_cell_run(blind, grid_parent_run_id="grid")

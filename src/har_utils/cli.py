@@ -151,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report-dir", type=Path, default=None)
 
     p = sub.add_parser("importance", help="ELI5 permutation importance + heat map for a run")
-    p.add_argument("--run-id", default=None, help="default: the best cell of the latest grid in --experiment")
+    p.add_argument("--run-id", default=None, help="default: the latest grid's cell best on validation accuracy in --experiment")
     p.add_argument("--experiment", default="har-ech")
     p.add_argument("--n-iter", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
@@ -290,7 +290,7 @@ def _dispatch(args) -> int:
         from .experiments.importance_run import run_importance
         imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed)
         print(imp.per_group.to_string(index=False))
-        print(f"run {imp.run_id}; heat map {imp.report['heatmap']}")
+        print(f"run {imp.run_id} ({imp.report['selection']['why']}); heat map {imp.report['heatmap']}")
     return 0
 
 

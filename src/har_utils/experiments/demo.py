@@ -71,7 +71,9 @@ def run_demo(profile: str = "quick", data_dir: Path | None = None, tasks=("ech",
         print(Path(r["grid"]["report"]["markdown"]).read_text().split("\n## ", 2)[1].split("\n", 1)[1].strip())
         if r["grid"]["failures"]:
             print(f"FAILED cells: {r['grid']['failures']}")
-        print(f"importance heat map of the best run {r['importance']['run_id']}: {r['importance']['report']['heatmap']}")
+        sel = r["importance"]["report"].get("selection", {})
+        print(f"importance heat map of run {r['importance']['run_id']} ({sel.get('why', 'best on validation')}): "
+              f"{r['importance']['report']['heatmap']}")
     print(f"\nreports: {report_dir}   executed notebooks: {executed}")
     print(f"MLflow:  {ui_command()}")
     return out

@@ -15,9 +15,29 @@ from ..evaluation.importance import ImportanceResult, compute_importance, heatma
 from .mlflow_io import setup_tracking
 
 # ----------------------------------------------------------------------------- MLflow glue
+# Which run to explain is chosen by VALIDATION accuracy, never by test accuracy: picking the
+# run that happened to score best on the test recording would make the explained model (and
+# any number quoted with it) an optimistic, test-selected one.
+SELECTION_METRIC = "val_accuracy"
+
+
+def _val_score(run) -> float:
+    m = run.data.metrics
+    value = m.get(SELECTION_METRIC, m.get(f"{SELECTION_METRIC}_mean"))
+    return float(value) if value is not None and value == value else float("-inf")
+
+
+def _best_by_validation(runs, what: str):
+    scored = [r for r in runs if _val_score(r) > float("-inf")]
+    if not scored:
+        raise ValueError(f"{what}: no run has a {SELECTION_METRIC!r} (trained without validation recordings, "
+                         f"or before it was logged); pass run_id to choose one yourself")
+    # ties go to the earliest run (stable), never to the test score
+    return max(scored, key=_val_score)
+
 
 def best_cell_run(client, experiment: str | None = None, grid_parent_run_id: str | None = None) -> str:
-    """The child with the highest test accuracy of a grid parent (default: the latest grid of `experiment`)."""
+    """The child with the highest validation accuracy of a grid parent (default: the latest grid of `experiment`)."""
     if grid_parent_run_id is None:
         exp = client.get_experiment_by_name(experiment)
         if exp is None:
@@ -29,25 +49,39 @@ def best_cell_run(client, experiment: str | None = None, grid_parent_run_id: str
         grid_parent_run_id = parents[0].info.run_id
     exp_id = client.get_run(grid_parent_run_id).info.experiment_id
     kids = client.search_runs([exp_id], f"tags.`mlflow.parentRunId` = '{grid_parent_run_id}' and "
-                              "attributes.status = 'FINISHED'", max_results=10000)
-
-    def acc(r):
-        m = r.data.metrics
-        return m.get("test_accuracy", m.get("test_accuracy_mean", -1))
+                              "attributes.status = 'FINISHED'", max_results=10000,
+                              order_by=["attributes.start_time ASC"])
     if not kids:
         raise ValueError(f"grid run {grid_parent_run_id} has no finished cells")
-    return max(kids, key=acc).info.run_id
+    return _best_by_validation(kids, f"grid run {grid_parent_run_id}").info.run_id
 
 
 def _model_run(client, run_id: str) -> str:
-    """A run with a logged model: the run itself, or (cross-validation parent) its best fold."""
+    """A run with a logged model: the run itself, or (a parent of folds/seeds) its child best on validation."""
     run = client.get_run(run_id)
     if "model" not in run.data.params:
         raise ValueError(f"run {run_id} is not a training run (no 'model' param)")
     if run.data.tags.get("cv") != "parent":
         return run_id
-    kids = client.search_runs([run.info.experiment_id], f"tags.`mlflow.parentRunId` = '{run_id}'", max_results=1000)
-    return max(kids, key=lambda r: r.data.metrics.get("test_accuracy", -1)).info.run_id
+    kids = client.search_runs([run.info.experiment_id], f"tags.`mlflow.parentRunId` = '{run_id}'", max_results=1000,
+                              order_by=["attributes.start_time ASC"])
+    return _best_by_validation(kids, f"run {run_id}").info.run_id
+
+
+def selection_note(client, chosen: str, model_run: str, explicit: bool) -> dict:
+    """Which run is explained and why, for the report."""
+    run = client.get_run(model_run)
+    if explicit and chosen == model_run:
+        why = "run given explicitly"
+    elif explicit:
+        why = f"run {chosen} given explicitly; of its folds/seeds the one best on {SELECTION_METRIC}"
+    else:
+        why = (f"the grid cell best on {SELECTION_METRIC} (validation recordings), then its fold/seed best on "
+               f"{SELECTION_METRIC}; test scores were not looked at")
+    return {"run_id": model_run, "chosen_from": chosen, "selected_by": SELECTION_METRIC,
+            "val_accuracy": run.data.metrics.get(SELECTION_METRIC), "why": why,
+            "model": run.data.params.get("model"), "features": run.data.params.get("features"),
+            "fold": run.data.params.get("fold"), "seed": run.data.params.get("seed")}
 
 
 def run_importance(run_id: str | None = None, experiment: str | None = "har-ech",
@@ -59,8 +93,10 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
 
     setup_tracking()
     client = MlflowClient()
-    run_id = run_id or best_cell_run(client, experiment, grid_parent_run_id)
-    run_id = _model_run(client, run_id)
+    explicit = run_id is not None
+    chosen = run_id or best_cell_run(client, experiment, grid_parent_run_id)
+    run_id = _model_run(client, chosen)
+    selection = selection_note(client, chosen, run_id, explicit)
     run = client.get_run(run_id)
     info = json.loads(Path(client.download_artifacts(run_id, "model_info.json")).read_text())
     predictor = mlflow.pytorch.load_model(f"runs:/{run_id}/model")
@@ -92,6 +128,8 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
     for name, df in (("per_feature", per_feature), ("per_joint", per_joint), ("per_group", per_group)):
         write_text_atomic(out / f"{name}.csv", df.to_csv(index=False))
         report[name] = str(out / f"{name}.csv")
+    write_text_atomic(out / "selection.json", json.dumps(selection, indent=2))
+    report["selection"] = selection
     sim = " (SIMULATED data)" if ds.manifest.simulated else ""
     title = (f"Permutation importance — {run.data.params['model']} / {run.data.params['features']} on "
              f"{ds.task}{sim}; base accuracy {100 * base:.1f}%")
