@@ -343,3 +343,37 @@ def test_bad_arguments_are_named():
         simulate_recording(load_task("ech"), Operator("x"), 0, np.random.default_rng(0), scale=0)
     with pytest.raises(ValueError, match="n_operators"):
         default_operators(0, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("task", ["ech", "ccd"])
+def test_realistic_variant_breaks_the_task_order_the_plain_one_keeps(tmp_path, task):
+    plain = write_synthetic_dataset(task, tmp_path / "plain", seed=4, runs_per_operator=2, scale=0.3)
+    real = write_synthetic_dataset(task, tmp_path / "real", seed=4, runs_per_operator=2, scale=0.3,
+                                   variant="realistic")
+    spec = load_task(task)
+    assert len({r.operator for r in real.manifest.recordings}) >= 5
+    assert real.manifest.extra["variant"] == "realistic" and real.manifest.simulated
+    edits = real.manifest.extra["realistic"]["edits"]
+    assert set(edits) == set(real.recording_ids)
+    for rid, rec in plain.recordings.items():                           # plain: exactly the task order
+        segs = [s for i, s in enumerate(rec.table["label"]) if i == 0 or s != rec.table["label"].iloc[i - 1]]
+        assert [s for s in segs] == list(spec["sequence"]), rid
+    broken = [rid for rid, rec in real.recordings.items()
+              if [s for i, s in enumerate(rec.table["label"]) if i == 0 or s != rec.table["label"].iloc[i - 1]]
+              != list(spec["sequence"])]
+    assert len(broken) >= len(real.recording_ids) // 2                  # most recordings leave the order
+    assert any(e["skipped"] for e in edits.values()) and any(e["repeated"] for e in edits.values())
+    assert any(e["rehandovers"] for e in edits.values())
+    assert any(e["start_cut"] for e in edits.values()) and any(e["end_cut"] for e in edits.values())
+    assert sum(e["crosstalk_frames"] for e in edits.values()) > 0
+    for rid, rec in real.recordings.items():                            # still a valid dataset, frames renumbered
+        assert list(rec.table["frame"]) == list(range(len(rec)))
+        e = edits[rid]
+        first = rec.table["label"].iloc[0]
+        assert (first == spec["sequence"][0]) or e["start_cut"], rid
+    # cross-talk: some piece scores before any handover of it, which the plain simulator never does
+    pieces = object_columns(spec["work_pieces"])
+    early = sum(int((rec.table[pieces].iloc[:5] > 0).to_numpy().sum()) for rec in plain.recordings.values())
+    assert early == 0
+    with pytest.raises(ValueError, match="unknown simulator variant 'noisy'"):
+        write_synthetic_dataset(task, tmp_path / "x", variant="noisy")

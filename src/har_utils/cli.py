@@ -40,7 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("task", choices=["ech", "ccd"])
     p.add_argument("out", type=Path)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--operators", type=int, default=2)
+    p.add_argument("--operators", type=int, default=None, help="default 2 (plain), 5 (realistic)")
+    p.add_argument("--variant", default="plain", choices=["plain", "realistic"],
+                   help="realistic: skipped/repeated steps, re-handovers, confusable pieces, detector cross-talk, "
+                        "recordings cut mid-task (plain follows the task order exactly: decoding's upper bound)")
     p.add_argument("--runs", type=int, default=None, help="runs per operator (thesis: ECH 10, CCD 7)")
     p.add_argument("--scale", type=float, default=1.0, help="multiplies action durations (small = quick tests)")
     _add_common_out(p)
@@ -194,7 +197,8 @@ def _dispatch(args) -> int:
     if args.command == "synth":
         from .sim.simulator import write_synthetic_dataset
         ds = write_synthetic_dataset(args.task, args.out, seed=args.seed, n_operators=args.operators,
-                                     runs_per_operator=args.runs, scale=args.scale, overwrite=args.overwrite)
+                                     runs_per_operator=args.runs, scale=args.scale, overwrite=args.overwrite,
+                                     variant=args.variant)
         print(f"wrote {ds} to {args.out} (SIMULATED data)")
     elif args.command == "import-tas":
         from .importers.tas import import_tas

@@ -36,6 +36,9 @@ from . import mlflow_io
 
 TEST_PREFIX = "test_"
 DECODED_PREFIX = "test_decoded_"
+# Decoded predictions per column: the full task order (start AND end required), and with
+# require_end=False as a live stream or a truncated recording must be decoded.
+DECODED_COLUMNS = {"pred_decoded": DECODED_PREFIX, "pred_decoded_open_end": "test_decoded_open_end_"}
 
 
 @dataclass
@@ -206,7 +209,9 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
     predictions = pd.concat(frames, ignore_index=True)
     decoder = task_decoder(ds)
     if decoder is not None:
-        predictions["pred_decoded"] = decode_predictions(predictions, classes, *decoder)
+        graph, eps = decoder
+        predictions["pred_decoded"] = decode_predictions(predictions, classes, graph, eps)
+        predictions["pred_decoded_open_end"] = decode_predictions(predictions, classes, open_end(graph), eps)
     metrics, details = evaluate_predictions(predictions, classes, ds.background)
     n_test = len(predictions)
     metrics.update({"train_seconds": train_seconds, "inference_ms_per_frame": 1000 * infer_seconds / max(n_test, 1),
@@ -237,6 +242,12 @@ def prediction_table(rec_id: str, table: pd.DataFrame, proba: np.ndarray, classe
     for i, c in enumerate(classes):
         out[f"prob.{c}"] = proba[:, i].astype(np.float32)
     return out
+
+
+def open_end(graph: TaskGraph) -> TaskGraph:
+    """The same task graph with require_end=False (a stream or recording that stops mid-task)."""
+    return TaskGraph(graph.sequence, graph.n_classes, repeatable=graph.repeatable, min_duration=graph.min_duration,
+                     slack=graph.slack, require_start=graph.require_start, require_end=False)
 
 
 def decode_predictions(predictions: pd.DataFrame, classes: list[str], graph: TaskGraph, eps: float) -> np.ndarray:
@@ -282,16 +293,18 @@ def evaluate_predictions(predictions: pd.DataFrame, classes: list[str],
     pooled, seg_rows = segments("pred")
     metrics.update({TEST_PREFIX + _metric_name(k): v for k, v in pooled.items()})
     details = {"frame": frame, "segments": seg_rows, "segments_pooled": pooled, "background": list(background)}
-    if "pred_decoded" in predictions:
-        decoded = predictions["pred_decoded"].map(index).to_numpy()
+    for column, prefix in DECODED_COLUMNS.items():
+        if column not in predictions:
+            continue
+        decoded = predictions[column].map(index).to_numpy()
         onehot = np.eye(len(classes))[decoded]
         dframe = frame_metrics(y, onehot, classes)
-        metrics.update({DECODED_PREFIX + k: v for k, v in flat_metrics(dframe).items()
+        metrics.update({prefix + k: v for k, v in flat_metrics(dframe).items()
                         if not k.startswith("auc")})  # AUC of one-hot decisions says nothing
-        dpooled, dseg = segments("pred_decoded")
-        metrics.update({DECODED_PREFIX + _metric_name(k): v for k, v in dpooled.items()})
-        details["decoded_segments"] = dseg
-        details["decoded_segments_pooled"] = dpooled
+        dpooled, dseg = segments(column)
+        metrics.update({prefix + _metric_name(k): v for k, v in dpooled.items()})
+        details[column.replace("pred_", "") + "_segments"] = dseg
+        details[column.replace("pred_", "") + "_segments_pooled"] = dpooled
     return metrics, details
 
 

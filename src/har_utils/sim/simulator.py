@@ -38,6 +38,18 @@ How one recording is made (all task geometry lives in params/tasks/<task>.yaml):
    visibility (size/reflectance, carried in the hand, laid aside, installed, covered by arms or
    torso, blur), AR noise and burst misses; below the task's threshold the score is set to 0.
 
+Variant ``realistic`` (``variant="realistic"``, ``har synth --variant realistic``). The plain
+simulator performs exactly the task's ``sequence``, the order the task-order decoder enforces, so
+decoded numbers on it are an UPPER BOUND. The realistic variant edits every recording at the level
+of its steps and sensors, with the rates of ``REALISTIC`` (overridable in the task YAML under
+``simulator.realistic``): work steps skipped or repeated (redone), re-handovers (a handover
+segment inserted again between two steps, a dropped piece handed over anew), confusable work
+pieces (the detector reports the look-alike piece instead, in bursts), detector cross-talk
+(bursts of spurious scores of pieces that are not there), and recordings that start or end
+mid-task (cut inside a step). It defaults to 5 operators. Limitation, on purpose simple: a
+skipped, repeated or inserted step reuses the simulated frames of that step, so the skeleton
+jumps at the splice points like a tracking glitch would; the labels stay exact frame by frame.
+
 Randomness comes only from the ``rng`` passed in; ``write_synthetic_dataset`` derives one generator
 per recording from (seed, operator, run), so a recording does not change when others are added.
 """
@@ -959,26 +971,142 @@ def simulate_recording(task_spec: dict, operator: Operator, run: int, rng: np.ra
     return frame_table(rid, operator.id, np.arange(n), float(task_spec["fps"]), features, labels=labels)
 
 
-def write_synthetic_dataset(task: str, out: str | os.PathLike, seed: int = 0, n_operators: int = 2,
+VARIANTS = ("plain", "realistic")
+# Per-recording rates of the realistic variant (module docstring); simulator.realistic overrides.
+REALISTIC = {
+    "operators": 5,            # default operator count of the variant
+    "skip": 0.15,              # probability that a work step is skipped (per work step)
+    "repeat": 0.15,            # probability that a work step is redone after the next step (A B A)
+    "rehandover": 0.15,        # probability of an extra handover after a work step
+    "confusable": {"rate": 0.01, "frames": 15},   # bursts where a piece is reported as its look-alike
+    "crosstalk": {"rate": 0.01, "frames": 6, "score": [0.86, 0.97]},  # spurious scores of absent pieces
+    "truncate_start": 0.3,     # probability the recording starts inside its first 1-3 steps
+    "truncate_end": 0.3,       # probability it ends inside its last 1-3 steps
+}
+
+
+def realistic_settings(spec: dict) -> dict:
+    """REALISTIC with the task's ``simulator.realistic`` overrides (validated)."""
+    given = (spec.get("simulator") or {}).get("realistic") or {}
+    unknown = sorted(set(given) - set(REALISTIC))
+    if unknown:
+        raise ValueError(f"{spec.get('source', spec.get('name'))}: unknown keys {unknown} in simulator.realistic "
+                         f"(known: {sorted(REALISTIC)})")
+    out = {**REALISTIC, **given}
+    for key in ("skip", "repeat", "rehandover", "truncate_start", "truncate_end"):
+        if not 0.0 <= float(out[key]) <= 1.0:
+            raise ValueError(f"simulator.realistic.{key} must be a probability, got {out[key]!r}")
+    return out
+
+
+def _segments(labels: np.ndarray) -> list[tuple[str, int, int]]:
+    change = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(labels)]])
+    return [(str(labels[a]), int(a), int(b)) for a, b in zip(starts, ends)]
+
+
+def realistic_edit(table: pd.DataFrame, spec: dict, rng: np.random.Generator, settings: dict | None = None
+                   ) -> tuple[pd.DataFrame, dict]:
+    """A plain simulated recording made realistic (module docstring); returns the table and what was done."""
+    cfg = settings or realistic_settings(spec)
+    labels = table["label"].to_numpy(dtype=object)
+    segs = _segments(labels)
+    fixed = {spec["handover_class"], spec["sequence"][0], spec["sequence"][-1]}
+    handovers = [s for s in segs if s[0] == spec["handover_class"]]
+    plan, log = [], {"skipped": [], "repeated": [], "rehandovers": 0}
+    redo = None                                   # a work step done again after the next step (A B A)
+    for k, (label, a, b) in enumerate(segs):
+        work = label not in fixed
+        if work and rng.random() < cfg["skip"]:
+            log["skipped"].append(label)
+            continue
+        plan.append((a, b))
+        if redo is not None and label != redo[0] and label != spec["sequence"][-1]:
+            plan.append(redo[1:])
+            log["repeated"].append(redo[0])
+            redo = None
+        if work and redo is None and rng.random() < cfg["repeat"]:
+            redo = (label, a, b)
+        if work and handovers and k + 1 < len(segs) and rng.random() < cfg["rehandover"]:
+            h = handovers[int(rng.integers(len(handovers)))]
+            plan.append((h[1], h[2]))
+            log["rehandovers"] += 1
+    rows = np.concatenate([np.arange(a, b) for a, b in plan])
+    # mid-task start/end: cut inside one of the first/last three kept segments
+    bounds = np.cumsum([0] + [b - a for a, b in plan])
+    lo, hi = 0, len(rows)
+    if rng.random() < cfg["truncate_start"] and len(plan) > 4:
+        j = int(rng.integers(1, 4))
+        lo = int(rng.integers(bounds[j], bounds[j + 1]))
+    if rng.random() < cfg["truncate_end"] and len(plan) > 4:
+        j = len(plan) - int(rng.integers(1, 4))
+        hi = int(rng.integers(bounds[j] + 1, bounds[j + 1] + 1))
+    if hi - lo < 10:
+        lo, hi = 0, len(rows)
+    rows = rows[lo:hi]
+    log.update(start_cut=bool(lo > 0), end_cut=bool(hi < bounds[-1]))
+    out = table.iloc[rows].reset_index(drop=True)
+    n = len(out)
+    fps = float(spec["fps"])
+    out["frame"] = np.arange(n, dtype=np.int64)
+    out["time"] = out["frame"] / fps
+    pieces = list(spec["work_pieces"])
+    cols = [f"{OBJECTS}.{p}" for p in pieces]
+    scores = out[cols].to_numpy(dtype=float).copy()
+    threshold = float(spec["object_threshold"])
+    # confusable pieces: in bursts the detector names a present piece as a look-alike (the next or
+    # previous piece of the list: ECH's labyrinth hanger/shunt bracket, CCD's hinges)
+    conf = _bursts(rng, n, (len(pieces),), float(cfg["confusable"]["rate"]), float(cfg["confusable"]["frames"]))
+    for k in range(len(pieces)):
+        other = k + 1 if k + 1 < len(pieces) else k - 1
+        if other < 0:
+            continue
+        hit = conf[:, k] & (scores[:, k] > 0)
+        scores[hit, other] = np.maximum(scores[hit, other], scores[hit, k])
+        scores[hit, k] = 0.0
+    # cross-talk: bursts of confident scores of a piece that is not there
+    talk = _bursts(rng, n, (len(pieces),), float(cfg["crosstalk"]["rate"]), float(cfg["crosstalk"]["frames"]))
+    lo_s, hi_s = (float(v) for v in cfg["crosstalk"]["score"])
+    fake = rng.uniform(lo_s, hi_s, size=scores.shape)
+    scores = np.where(talk & (scores == 0), fake, scores)
+    scores = np.where(scores >= threshold, scores, 0.0)
+    for k, c in enumerate(cols):
+        out[c] = scores[:, k].astype(np.float32)
+    log.update(confusable_frames=int(conf.any(axis=1).sum()), crosstalk_frames=int(talk.any(axis=1).sum()))
+    return out, log
+
+
+def write_synthetic_dataset(task: str, out: str | os.PathLike, seed: int = 0, n_operators: int | None = None,
                             runs_per_operator: int | None = None, scale: float = 1.0,
-                            overwrite: bool = False) -> Dataset:
+                            overwrite: bool = False, variant: str = "plain") -> Dataset:
     """Simulate ``n_operators`` x ``runs_per_operator`` recordings of ``task`` ("ech", "ccd" or a task
     YAML path) and write them atomically as a dataset marked ``simulated: true``.
 
     ``runs_per_operator`` defaults to the thesis's (ECH 10, CCD 7); ``scale`` multiplies durations
-    (small values give quick test datasets). Deterministic given ``seed``.
+    (small values give quick test datasets). Deterministic given ``seed``. ``variant="realistic"``
+    edits every recording (module docstring) and defaults to 5 operators; plain defaults to 2.
     """
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown simulator variant {variant!r}; choose one of {list(VARIANTS)}")
     spec = load_task(task)
+    settings = realistic_settings(spec) if variant == "realistic" else None
+    if n_operators is None:
+        n_operators = int(settings["operators"]) if settings else 2
+    if n_operators < 1:
+        raise ValueError(f"n_operators must be >= 1, got {n_operators}")
     if runs_per_operator is None:
         runs_per_operator = int(spec.get("thesis", {}).get("runs_per_operator", 1))
     if runs_per_operator < 1:
         raise ValueError(f"runs_per_operator must be >= 1, got {runs_per_operator}")
     operators = default_operators(n_operators, np.random.default_rng([seed, 0]))
-    tables = {}
+    tables, edits = {}, {}
     for i, op in enumerate(operators):
         for run in range(runs_per_operator):
             rng = np.random.default_rng([seed, 1 + i, run])
             t = simulate_recording(spec, op, run, rng, scale=scale)
+            if settings is not None:
+                t, edits[str(t["recording"].iloc[0])] = realistic_edit(t, spec, rng, settings)
             tables[str(t["recording"].iloc[0])] = t
     groups = {POSE2D: pose2d_columns(), POSE2D_CONF: pose2d_conf_columns(), DEPTH: depth_columns(),
               OBJECTS: object_columns(spec["work_pieces"])}
@@ -992,10 +1120,16 @@ def write_synthetic_dataset(task: str, out: str | os.PathLike, seed: int = 0, n_
              "runs_per_operator": int(runs_per_operator), "task_file": source.name,
              "task_sha256": hashlib.sha256(source.read_bytes()).hexdigest()[:16],
              "object_threshold": float(spec["object_threshold"]),
-             "sequence": list(spec["sequence"]), "operators": [asdict(op) for op in operators]}
+             "sequence": list(spec["sequence"]), "operators": [asdict(op) for op in operators],
+             "variant": variant}
+    if settings is not None:
+        extra["realistic"] = {"settings": settings, "edits": edits}
+        description += (" Variant 'realistic': skipped/repeated steps, re-handovers, confusable pieces, detector "
+                        "cross-talk, recordings cut mid-task (the task order does not always hold).")
     return write_dataset(out, task=spec["name"], classes=list(spec["classes"]), fps=float(spec["fps"]),
                          groups=groups, tables=tables, image_size=list(spec["image_size"]), simulated=True,
                          description=description, extra=extra, overwrite=overwrite)
 
 
-__all__ = ["Operator", "default_operators", "simulate_recording", "write_synthetic_dataset"]
+__all__ = ["Operator", "REALISTIC", "VARIANTS", "default_operators", "realistic_edit", "simulate_recording",
+           "write_synthetic_dataset"]
