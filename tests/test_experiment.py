@@ -118,6 +118,22 @@ def test_task_order_decoding_is_reported_beside_raw_predictions(tiny_ech, mlflow
     ok = {(cls[i], cls[j]) for i, j in zip(*np.nonzero(allowed))}
     assert changes <= ok
     assert m["test_decoded_accuracy"] == pytest.approx((pred["pred_decoded"] == pred["label"]).mean())
+    # the same probabilities decoded without requiring the task's end (a stream, a truncated recording)
+    assert m["test_decoded_open_end_accuracy"] == pytest.approx((pred["pred_decoded_open_end"] == pred["label"]).mean())
+    from har_utils.experiments.experiment import open_end
+    assert open_end(graph).require_end is False and open_end(graph).sequence == graph.sequence
+
+
+def test_report_shows_mean_std_over_seeds_and_labels_plain_decoding_an_upper_bound(tiny_ech, tmp_path):
+    from har_utils.experiments.grid import Cell, CellOutcome, GridResult
+    from har_utils.experiments.report import write_grid_report
+    cells = [CellOutcome(Cell("fnn", "all", "thesis"), "FINISHED", "r1",
+                         {"test_accuracy_mean": 0.8123, "test_accuracy_std": 0.0211, "test_decoded_accuracy_mean": 0.9,
+                          "test_decoded_accuracy_std": 0.01})]
+    paths = write_grid_report(GridResult("p", "har-ech", cells, []), tiny_ech, tmp_path, title="demo grid")
+    text = Path(paths["markdown"]).read_text()
+    assert "81.23 ± 2.11" in text and "90.00 ± 1.00" in text
+    assert "decoded_accuracy (%), split `thesis` — UPPER BOUND" in text
 
 
 def test_repeats_train_the_same_split_with_several_weight_seeds(tiny_ech, mlflow_store):
@@ -163,3 +179,38 @@ def test_cli_seeds_print_mean_and_std(tiny_ech, mlflow_store, capsys):
                  "--set", "epochs=1", "--no-model", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "1 fold(s) x 2 seed(s); mean ± std over 2 runs" in out and "accuracy=" in out and "±" in out
+
+
+def test_grid_variants_and_repeats_expand_into_named_cells(tiny_ech):
+    import pandas as pd
+
+    from har_utils.experiments.grid import cell_overrides, expand_cells, load_grid, seed_overrides
+    from har_utils.experiments.report import ablation_tables, format_table
+    spec = load_grid("label_rule")
+    cells, skipped = expand_cells(spec, tiny_ech)
+    assert not skipped and len(cells) == 3 * 4
+    assert {c.variant for c in cells} == {"end-last", "end-majority", "center-middle", "center-majority"}
+    assert len({c.name for c in cells}) == len(cells)
+    c = next(c for c in cells if c.variant == "center-middle")
+    assert cell_overrides(spec, c, {"epochs": 1}) == {"epochs": 1, "label_rule": "middle", "align": "center"}
+    assert seed_overrides(spec) == {"repeats": 3}
+    windows = load_grid("label_rule_windows")
+    assert len(expand_cells(windows, tiny_ech)[0]) == 8
+    rows = pd.DataFrame([{"model": "lstm1s", "features": "all", "split": "thesis", "variant": v,
+                          "test_accuracy_mean": a, "test_accuracy_std": 0.01}
+                         for v, a in (("end-last", 0.9), ("end-majority", 0.8))])
+    table = format_table(*ablation_tables(rows, "test_accuracy", "thesis"))
+    assert list(table.index) == ["1S-LSTM [end-last]", "1S-LSTM [end-majority]"]
+    assert table.iloc[1, 0] == "80.00 ± 1.00"
+
+
+def test_grid_spec_errors_name_the_file(tmp_path):
+    from har_utils.experiments.grid import load_grid
+    for body, message in (("repeats: 0", "'repeats' must be an integer >= 1"),
+                          ("repeats: 2\nseeds: [0, 1]", "not both"),
+                          ("seeds: [a]", "'seeds' must be a non-empty list of integers"),
+                          ("variants: {a: 3}", "'variants' must map names")):
+        path = tmp_path / "g.yaml"
+        path.write_text(f"models: [fnn]\nfeatures: [all]\n{body}\n")
+        with pytest.raises(ValueError, match=message):
+            load_grid(path)

@@ -48,10 +48,11 @@ class Cell:
     model: str
     features: str
     split: str
+    variant: str = ""           # a named set of hyper-parameter overrides (grid `variants:`)
 
     @property
     def name(self) -> str:
-        return f"{self.model}-{self.features}-{self.split}"
+        return f"{self.model}-{self.features}-{self.split}" + (f"-{self.variant}" if self.variant else "")
 
 
 @dataclass
@@ -80,7 +81,7 @@ class GridResult:
         rows = []
         for o in self.outcomes:
             rows.append({"model": o.cell.model, "features": o.cell.features, "split": o.cell.split,
-                         "status": o.status, "run_id": o.run_id, "seconds": round(o.seconds, 1), **o.metrics})
+                         "variant": o.cell.variant, "status": o.status, "run_id": o.run_id, "seconds": round(o.seconds, 1), **o.metrics})
         return pd.DataFrame(rows)
 
 
@@ -103,6 +104,11 @@ def load_grid(grid: str | os.PathLike) -> dict:
         raise ValueError(f"{path}: unknown feature sets {bad} (known: {sorted(FEATURE_SETS)})")
     spec.setdefault("splits", ["thesis"])
     spec.setdefault("name", path.stem)
+    # variants: {name: {key: value}} run every cell once per named set of overrides (an ablation
+    # of hyper-parameters such as label_rule x align); cells and tables name the variant
+    variants = spec.setdefault("variants", {})
+    if not isinstance(variants, dict) or not all(isinstance(v, dict) and v for v in variants.values()):
+        raise ValueError(f"{path}: 'variants' must map names to non-empty mappings of hyper-parameters")
     # repeats: N / seeds: [..] train every cell's fold(s) once per weight seed on the same split
     if "repeats" in spec and "seeds" in spec:
         raise ValueError(f"{path}: give 'repeats' or 'seeds', not both")
@@ -126,12 +132,18 @@ def expand_cells(spec: dict, dataset: Dataset) -> tuple[list[Cell], list[tuple[C
         for features in spec["features"]:
             groups = dataset.feature_groups(features)
             for model in spec["models"]:
-                cell = Cell(model, features, split)
-                if model == "lstm3s" and len(groups) < 2:
-                    skipped.append((cell, f"3S-LSTM needs two feature groups; {features!r} has one"))
-                else:
-                    cells.append(cell)
+                for variant in list(spec.get("variants") or {}) or [""]:
+                    cell = Cell(model, features, split, variant)
+                    if model == "lstm3s" and len(groups) < 2:
+                        skipped.append((cell, f"3S-LSTM needs two feature groups; {features!r} has one"))
+                    else:
+                        cells.append(cell)
     return cells, skipped
+
+
+def cell_overrides(spec: dict, cell: Cell, overrides: dict) -> dict:
+    """The overrides one cell trains with: the grid's, then its variant's."""
+    return {**overrides, **((spec.get("variants") or {}).get(cell.variant) or {})}
 
 
 def cell_fingerprint(dataset: Dataset, cell: Cell, profile: str | None, overrides: dict) -> str:
@@ -158,7 +170,8 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
     exp_id = mlflow_io.get_experiment_id(experiment)
     client = MlflowClient()
     grid_key = hashlib.sha256(json.dumps([spec["name"], ds.fingerprint, profile, overrides, spec["models"],
-                                          spec["features"], spec["splits"]], sort_keys=True,
+                                          spec["features"], spec["splits"]] + ([spec["variants"]] if spec["variants"]
+                                                                              else []), sort_keys=True,
                                          default=str).encode()).hexdigest()[:16]
     workers = max(1, int(workers or os.cpu_count() or 1))
     threads = max(1, (os.cpu_count() or 1) // min(workers, max(len(cells), 1)))
@@ -186,7 +199,7 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
         outcomes: list[CellOutcome] = []
         todo = []
         for cell in cells:
-            fp = cell_fingerprint(ds, cell, profile, overrides)
+            fp = cell_fingerprint(ds, cell, profile, cell_overrides(spec, cell, overrides))
             if fp in done:
                 run = done[fp]
                 outcomes.append(CellOutcome(cell, "SKIPPED", run.info.run_id, _cell_metrics(run.data.metrics)))
@@ -198,7 +211,8 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
         t_grid = time.perf_counter()
         with ThreadPoolExecutor(max_workers=workers) as pool:
             futures = [pool.submit(_execute_cell, client, exp_id, experiment, parent_id, ds, cell, fp, profile,
-                                   overrides, threads, notebook, output_dir, log_model) for cell, fp in todo]
+                                   cell_overrides(spec, cell, overrides), threads, notebook, output_dir, log_model)
+                       for cell, fp in todo]
             for n, fut in enumerate(as_completed(futures), 1):
                 o = fut.result()
                 with lock:

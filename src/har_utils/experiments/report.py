@@ -1,7 +1,8 @@
 """Thesis-style reports of a grid: Table 6.11/6.12 as CSV + Markdown, heat maps, per-class recall.
 
-Accuracies are shown in percent like the thesis; a cross-validated cell shows mean ± std
-over its folds. Figures are written as PNG (300 dpi) and SVG and logged to the grid's
+Accuracies are shown in percent like the thesis; a cell with several runs (folds and/or
+seeds) shows mean ± std over them. Task-order decoded numbers on the plain simulator are
+labelled an upper bound (`decoded_note`). Figures are written as PNG (300 dpi) and SVG and logged to the grid's
 parent run under ``report/``.
 """
 from __future__ import annotations
@@ -39,7 +40,12 @@ def ablation_tables(cells: pd.DataFrame, metric: str = "test_accuracy", split: s
     """(mean table, std table) of models x feature sets (fractions shown in percent); NaN where a
     cell does not exist."""
     part = cells if split is None else cells[cells["split"] == split]
-    models = [m for m in list(MODELS) + sorted(set(part["model"]) - set(MODELS)) if m in set(part["model"])]
+    if "variant" in part and part["variant"].fillna("").astype(bool).any():
+        # a grid with variants: one row per model and variant ("lstm1s [majority-end]")
+        part = part.assign(model=[f"{m} [{v}]" if v else m for m, v in zip(part["model"], part["variant"].fillna(""))])
+    present = list(dict.fromkeys(part["model"]))
+    models = sorted(present, key=lambda m: (list(MODELS).index(m.split(" [")[0]) if m.split(" [")[0] in MODELS
+                                            else len(MODELS), present.index(m)))
     feats = list(dict.fromkeys(part["features"]))
     mean = pd.DataFrame(np.nan, index=models, columns=feats)
     std = mean.copy()
@@ -57,7 +63,7 @@ def format_table(mean: pd.DataFrame, std: pd.DataFrame) -> pd.DataFrame:
         return f"{m:.2f}" if np.isnan(s) else f"{m:.2f} ± {s:.2f}"
     out = pd.DataFrame([[cell(mean.iloc[i, j], std.iloc[i, j]) for j in range(mean.shape[1])]
                         for i in range(mean.shape[0])],
-                       index=[MODEL_NAMES.get(m, m) for m in mean.index],
+                       index=[_model_label(m) for m in mean.index],
                        columns=[FEATURE_NAMES.get(f, f) for f in mean.columns])
     out.index.name = "model"
     return out
@@ -87,18 +93,21 @@ def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> 
         write_text_atomic(out / f"{stem}.csv", pd.concat({"mean": mean, "std": std}, axis=1).to_csv())
         md += [f"## Test frame accuracy (%), split `{split}`{sim}", "", table.to_markdown(disable_numparse=True), ""]
         heat = mean.copy()
-        heat.index = [MODEL_NAMES.get(m, m) for m in heat.index]
+        heat.index = [_model_label(m) for m in heat.index]
         heat.columns = [FEATURE_NAMES.get(f, f) for f in heat.columns]
         fig = figures.accuracy_heatmap_figure(heat, f"Test accuracy (%) — {title}, {split}{sim}", ".1f")
         figures.save_figure(fig, out / f"{stem}_heatmap", formats=("png", "svg"), dpi=300)
         paths[f"table_{split}"] = str(out / f"{stem}.csv")
         paths[f"heatmap_{split}"] = str(out / f"{stem}_heatmap.png")
         for extra in ("test_macro_f1", "test_edit", "test_f1_50", "test_over_segmentation",
-                      "test_decoded_accuracy", "test_decoded_edit", "test_decoded_f1_50"):
-            if any(k.startswith(extra) for k in ok.columns):
+                      "test_decoded_accuracy", "test_decoded_edit", "test_decoded_f1_50",
+                      "test_decoded_open_end_accuracy", "test_decoded_open_end_f1_50"):
+            if any(k == extra or k == f"{extra}_mean" for k in ok.columns):
                 em, es = ablation_tables(ok, extra, split)
                 unit = "" if extra == "test_over_segmentation" else " (%)"
-                md += [f"### {extra[5:]}{unit}, split `{split}`", "", format_table(em, es).to_markdown(disable_numparse=True), ""]
+                note = decoded_note(dataset) if extra.startswith("test_decoded") else ""
+                md += [f"### {extra[5:]}{unit}, split `{split}`{note}", "",
+                       format_table(em, es).to_markdown(disable_numparse=True), ""]
         recall = _recall_table(ok[ok["split"] == split], dataset.classes)
         if not recall.empty:
             fig = figures.accuracy_heatmap_figure(recall, f"Per-class recall (%) — {title}, {split}{sim}", ".0f")
@@ -118,9 +127,26 @@ def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> 
     return paths
 
 
+def _model_label(row: str) -> str:
+    model, _, variant = row.partition(" [")
+    return MODEL_NAMES.get(model, model) + (f" [{variant}" if variant else "")
+
+
+def is_upper_bound(dataset) -> bool:
+    """True on the plain simulator: it performs exactly the order the task-order decoder enforces."""
+    return bool(dataset.manifest.simulated) and dataset.manifest.extra.get("variant", "plain") == "plain"
+
+
+def decoded_note(dataset) -> str:
+    return (" — UPPER BOUND: the plain simulator performs exactly the task order the decoder enforces "
+            "(see the `realistic` variant)") if is_upper_bound(dataset) else ""
+
+
 def _recall_table(cells: pd.DataFrame, classes: list[str]) -> pd.DataFrame:
     rows = {}
     for r in cells.to_dict("records"):
         label = f"{MODEL_NAMES.get(r['model'], r['model'])} / {FEATURE_NAMES.get(r['features'], r['features'])}"
+        if r.get("variant"):
+            label += f" [{r['variant']}]"
         rows[label] = [100 * _value(r, f"test_recall.{c}")[0] for c in classes]
     return pd.DataFrame.from_dict(rows, orient="index", columns=classes) if rows else pd.DataFrame()
