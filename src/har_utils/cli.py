@@ -137,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = sub.add_parser("demo", help="the thesis grid on both simulated tasks via papermill, then feature importance")
-    p.add_argument("--profile", default="quick", help="params/profiles/<name>.yaml (quick | thesis)")
+    p.add_argument("--profile", default="demo", help="params/profiles/<name>.yaml (demo | quick | thesis)")
     p.add_argument("--grid", default="thesis", help="params/grids/<name>.yaml")
     p.add_argument("--tasks", default="ech,ccd")
     p.add_argument("--workers", type=int, default=None, help="parallel cells (default: number of cores)")

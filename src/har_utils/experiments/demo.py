@@ -1,5 +1,9 @@
 """The README's demo: the thesis's ablation grid on both simulated tasks, through papermill.
 
+The thesis grid trains every cell with 3 weight seeds on the same split (``repeats: 3``), so its
+tables show mean ± std; the ``demo`` profile gives each training a third of the quick profile's
+epochs to keep the wall time (README).
+
 For each task: simulate it (data/sim_<task>, reused when the seed matches), execute
 notebooks/04_ablation.ipynb (which runs notebooks/03_train.ipynb once per grid cell),
 then notebooks/05_feature_importance.ipynb on that grid's best run. Executed notebooks,
@@ -34,7 +38,7 @@ def ensure_simulated(task: str, data_dir: Path, seed: int = 0):
     return write_synthetic_dataset(task, path, seed=seed, overwrite=True)
 
 
-def run_demo(profile: str = "quick", data_dir: Path | None = None, tasks=("ech", "ccd"), grid: str = "thesis",
+def run_demo(profile: str = "demo", data_dir: Path | None = None, tasks=("ech", "ccd"), grid: str = "thesis",
              workers: int | None = None, report_dir: Path | None = None, seed: int = 0) -> dict:
     import papermill as pm
     root = project_root()
