@@ -24,7 +24,9 @@ literature:
   there is no true positive (the reference's nan_to_num), NaN when neither
   sequence has a segment (e.g. all background) since nothing was there to find.
 - Over several recordings the reference pools TP/FP/FN over all recordings before
-  computing F1 and averages the per-recording Edit; `pooled_segment_metrics` does so.
+  computing F1 and averages the per-recording Edit; `pooled_segment_metrics` does so,
+  and every run's test metrics come from it (`experiments.experiment.evaluate_predictions`,
+  pooled over the fold's test recordings, with the dataset's background classes).
 """
 from __future__ import annotations
 
