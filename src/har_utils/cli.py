@@ -45,7 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("task", choices=["ech", "ccd"])
     p.add_argument("out", type=Path)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--operators", type=int, default=2)
+    p.add_argument("--operators", type=int, default=None, help="default 2 (plain), 5 (realistic)")
+    p.add_argument("--variant", default="plain", choices=["plain", "realistic"],
+                   help="realistic: skipped/repeated steps, re-handovers, confusable pieces, detector cross-talk, "
+                        "recordings cut mid-task (plain follows the task order exactly: decoding's upper bound)")
     p.add_argument("--runs", type=int, default=None, help="runs per operator (thesis: ECH 10, CCD 7)")
     p.add_argument("--scale", type=float, default=1.0, help="multiplies action durations (small = quick tests)")
     _add_common_out(p)
@@ -57,6 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default=None)
     p.add_argument("--fps", type=float, default=None)
     p.add_argument("--operator-regex", default=None, help=r"regex with one group, e.g. '^(P\d+)_'")
+    p.add_argument("--background", action="append", default=None, metavar="NAME",
+                   help="a class that is not an action, excluded from Edit/F1 (repeatable; default: the "
+                        "mapping's 'background', 'SIL' or 'bg')")
+    p.add_argument("--no-background", action="store_true", help="declare no background class")
     _add_common_out(p)
 
     p = sub.add_parser("export-tas", help="write a dataset in the TAS layout")
@@ -130,13 +137,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", type=Path, default=None, help="YAML of hyper-parameter overrides")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="override one hyper-parameter, e.g. --set epochs=3 (repeatable)")
+    p.add_argument("--seeds", default=None, metavar="S,S,...",
+                   help="train every fold once per weight seed (same split), e.g. 0,1,2; mean ± std reported")
+    p.add_argument("--repeats", type=int, default=None, help="train every fold N times (seeds seed .. seed+N-1)")
+    p.add_argument("--split-seed", type=int, default=None, help="the seed that draws the split (default 0)")
     p.add_argument("--experiment", default=None, help="MLflow experiment (default har-<task>)")
     p.add_argument("--run-name", default=None)
     p.add_argument("--no-model", action="store_true", help="do not log the model artifact")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = sub.add_parser("demo", help="the thesis grid on both simulated tasks via papermill, then feature importance")
-    p.add_argument("--profile", default="quick", help="params/profiles/<name>.yaml (quick | thesis)")
+    p.add_argument("--profile", default="demo", help="params/profiles/<name>.yaml (demo | quick | thesis)")
     p.add_argument("--grid", default="thesis", help="params/grids/<name>.yaml")
     p.add_argument("--tasks", default="ech,ccd")
     p.add_argument("--workers", type=int, default=None, help="parallel cells (default: number of cores)")
@@ -153,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report-dir", type=Path, default=None)
 
     p = sub.add_parser("importance", help="ELI5 permutation importance + heat map for a run")
-    p.add_argument("--run-id", default=None, help="default: the best cell of the latest grid in --experiment")
+    p.add_argument("--run-id", default=None, help="default: the latest grid's cell best on validation accuracy in --experiment")
     p.add_argument("--experiment", default="har-ech")
     p.add_argument("--n-iter", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
@@ -195,13 +206,15 @@ def _dispatch(args) -> int:
     if args.command == "synth":
         from .sim.simulator import write_synthetic_dataset
         ds = write_synthetic_dataset(args.task, args.out, seed=args.seed, n_operators=args.operators,
-                                     runs_per_operator=args.runs, scale=args.scale, overwrite=args.overwrite)
+                                     runs_per_operator=args.runs, scale=args.scale, overwrite=args.overwrite,
+                                     variant=args.variant)
         print(f"wrote {ds} to {args.out} (SIMULATED data)")
     elif args.command == "import-tas":
         from .importers.tas import import_tas
         ds = import_tas(args.src, args.out, groups_yaml=args.groups, task=args.task, fps=args.fps,
-                        operator_from=args.operator_regex, overwrite=args.overwrite)
-        print(f"wrote {ds} to {args.out}")
+                        operator_from=args.operator_regex, overwrite=args.overwrite,
+                        background=[] if args.no_background else args.background)
+        print(f"wrote {ds} to {args.out}; background classes: {ds.background or 'none'}")
     elif args.command == "export-tas":
         from .importers.tas import export_tas
         export_tas(args.dataset, args.out, feature_set=args.features, overwrite=args.overwrite)
@@ -255,6 +268,8 @@ def _dispatch(args) -> int:
         ds = read_dataset(args.dataset, require_labels=False)
         print(ds)
         print(f"fingerprint {ds.fingerprint}; simulated={ds.manifest.simulated}; classes: {', '.join(ds.classes)}")
+        if ds.background:
+            print(f"background (not actions; excluded from Edit/F1): {', '.join(ds.background)}")
         for r in ds.manifest.recordings:
             print(f"  {r.id:<24} operator={r.operator or '-':<8} frames={r.frames}")
     elif args.command == "train":
@@ -264,10 +279,19 @@ def _dispatch(args) -> int:
         sets = parse_overrides(args.sets)
         check_overrides(args.model, sets)
         overrides.update(sets)
+        if args.seeds is not None:
+            overrides["seeds"] = args.seeds
+        if args.repeats is not None:
+            overrides["repeats"] = args.repeats
+        if args.split_seed is not None:
+            overrides["split_seed"] = args.split_seed
         result = run_experiment(args.dataset, args.model, features=args.features, split=args.split,
                                 profile=args.profile, overrides=overrides, experiment=args.experiment,
                                 run_name=args.run_name, log_model=not args.no_model, progress=not args.quiet)
-        print(f"run_id {result.run_id}  (experiment {result.experiment!r}; {len(result.folds)} fold(s))")
+        n_folds = len({f.fold.name for f in result.folds})
+        n_seeds = len({f.seed for f in result.folds})
+        over = f"; mean ± std over {len(result.folds)} runs" if len(result.folds) > 1 else ""
+        print(f"run_id {result.run_id}  (experiment {result.experiment!r}; {n_folds} fold(s) x {n_seeds} seed(s){over})")
         print(format_summary(result.summary))
         print(f"look at it: {ui_command()}")
     elif args.command == "demo":
@@ -286,7 +310,7 @@ def _dispatch(args) -> int:
         from .experiments.importance_run import run_importance
         imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed)
         print(imp.per_group.to_string(index=False))
-        print(f"run {imp.run_id}; heat map {imp.report['heatmap']}")
+        print(f"run {imp.run_id} ({imp.report['selection']['why']}); heat map {imp.report['heatmap']}")
     return 0
 
 

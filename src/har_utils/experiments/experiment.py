@@ -1,8 +1,14 @@
 """One experiment cell: dataset x model x feature set x split -> MLflow run(s).
 
 Every model is scored on the same frames: one prediction per frame of every test
-recording. A split with several folds (cross-validation) gives one parent run with
-a nested child per fold; the parent carries mean and std of every test metric.
+recording. Two seeds, kept apart: `split_seed` draws the split (which recordings are
+test and validation), `seed` the weights, dropout and shuffling. `repeats: N` (seeds
+seed .. seed+N-1) or `seeds: [..]` (CLI `--seeds 0,1,2`) trains every fold once per
+seed on the SAME split. A cell with several runs (folds x seeds) gives one parent run
+with a nested child per run; the parent carries mean and sample std over its children
+of every metric (each child's segment metrics pooled over its test recordings), and
+`n_folds`/`n_seeds`. Every run also logs `val_accuracy` (its kept weights on its
+validation recordings), the score model selection may use; test metrics are only reported.
 """
 from __future__ import annotations
 
@@ -21,7 +27,7 @@ from ..core.splits import Fold, make_folds
 from ..evaluation import figures
 from ..evaluation.decoding import TaskGraph, task_graph, viterbi_decode
 from ..evaluation.metrics import aggregate, flat_metrics, frame_metrics
-from ..evaluation.segments import segment_metrics
+from ..evaluation.segments import pooled_segment_metrics, segment_metrics
 from ..models import registry
 from ..models.hparams import load_hparams
 from ..models.train import build_classifier
@@ -29,6 +35,9 @@ from . import mlflow_io
 
 TEST_PREFIX = "test_"
 DECODED_PREFIX = "test_decoded_"
+# Decoded predictions per column: the full task order (start AND end required), and with
+# require_end=False as a live stream or a truncated recording must be decoded.
+DECODED_COLUMNS = {"pred_decoded": DECODED_PREFIX, "pred_decoded_open_end": "test_decoded_open_end_"}
 
 
 @dataclass
@@ -39,6 +48,32 @@ class FoldResult:
     predictions: pd.DataFrame
     history: dict[str, list[dict]]  # per ensemble member ("" for single-net models)
     classifier: object = field(repr=False, default=None)
+    seed: int = 0
+
+
+def resolve_seeds(hp: dict) -> list[int]:
+    """The weight seeds of a cell from (and removed from) its hyper-parameters: `seeds` or `repeats`."""
+    seed = int(hp.get("seed", 0))
+    seeds, repeats = hp.pop("seeds", None), hp.pop("repeats", None)
+    if seeds is not None and repeats is not None:
+        raise ValueError(f"give seeds ({seeds!r}) or repeats ({repeats!r}), not both")
+    if seeds is not None:
+        if isinstance(seeds, str):
+            seeds = [s for s in seeds.replace(" ", "").split(",") if s]
+        if not isinstance(seeds, (list, tuple)) or not seeds:
+            raise ValueError(f"seeds must be a non-empty list of integers, got {seeds!r}")
+        try:
+            out = [int(s) for s in seeds]
+        except (TypeError, ValueError):
+            raise ValueError(f"seeds must be integers, got {seeds!r}") from None
+        if len(set(out)) != len(out):
+            raise ValueError(f"seeds has duplicates: {out}")
+        return out
+    if repeats is None:
+        return [seed]
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
+    return [seed + k for k in range(repeats)]
 
 
 @dataclass
@@ -69,45 +104,51 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
     hp = load_hparams(ds.task, model, profile, overrides)
     if threads:
         hp["threads"] = int(threads)
-    seed = int(hp.get("seed", 0))
+    seeds = resolve_seeds(hp)
     groups = ds.feature_groups(features)
     why = registry.get(model).needs_groups(len(groups), f"feature set {features!r} ({list(groups)})")
     if why:
         raise ValueError(why)
-    n_val = int(hp.pop("n_val", 2))  # a split setting, not a model hyper-parameter
-    folds = make_folds(ds, split, seed=seed, n_val=n_val)
+    n_val = int(hp.pop("n_val", 2))  # split settings, not model hyper-parameters
+    split_seed = int(hp.pop("split_seed", 0))
+    folds = make_folds(ds, split, seed=split_seed, n_val=n_val)
     experiment = experiment or default_experiment(ds)
     run_name = run_name or f"{model}-{features}-{split}"
     base = {
         "model": model, "features": features, "feature_groups": list(groups),
         "n_features": sum(len(c) for c in groups.values()), "split": split, "profile": profile or "",
         "task": ds.task, "dataset": str(ds.path) if ds.path else "", "dataset_fingerprint": ds.fingerprint,
-        "classes": ds.classes, "n_classes": len(ds.classes), "simulated": ds.manifest.simulated, "n_val": n_val, **hp,
+        "classes": ds.classes, "n_classes": len(ds.classes), "background": ds.background, "simulated": ds.manifest.simulated, "n_val": n_val,
+        "split_seed": split_seed, "seeds": seeds, **hp,
     }
     tags = {"task": ds.task, "model": model, "features": features, "split": split,
             "dataset_fingerprint": ds.fingerprint, "simulated": str(ds.manifest.simulated).lower(),
             **(tags or {})}
-    cell = dict(ds=ds, model=model, groups=groups, hp=hp, seed=seed, base=base, log_model=log_model,
+    cell = dict(ds=ds, model=model, groups=groups, base=base, log_model=log_model,
                 progress=progress, max_recording_figures=max_recording_figures, log_figures=log_figures)
-    if len(folds) == 1:
+    if len(folds) == 1 and len(seeds) == 1:
         with mlflow_io.tracked_run(experiment, run_name, parent_run_id, tags) as run:
-            fr = _run_fold(folds[0], run.info.run_id, **cell)
+            fr = _run_fold(folds[0], run.info.run_id, hp={**hp, "seed": seeds[0]}, seed=seeds[0], **cell)
         return RunResult(run.info.run_id, [fr], fr.metrics, experiment)
 
     with mlflow_io.tracked_run(experiment, run_name, parent_run_id, {**tags, "cv": "parent"}) as parent:
-        mlflow_io.log_params({**base, "n_folds": len(folds)})
+        mlflow_io.log_params({**base, "n_folds": len(folds), "n_seeds": len(seeds)})
         results = []
         for fold in folds:
-            with mlflow_io.tracked_run(experiment, f"{run_name}/{fold.name}", parent.info.run_id,
-                                      {**tags, "cv": "fold"}) as child:
-                results.append(_run_fold(fold, child.info.run_id, **cell))
+            for seed in seeds:
+                name = f"{run_name}/{fold.name}" + (f"/seed{seed}" if len(seeds) > 1 else "")
+                with mlflow_io.tracked_run(experiment, name, parent.info.run_id,
+                                          {**tags, "cv": "fold", "seed": str(seed)}) as child:
+                    results.append(_run_fold(fold, child.info.run_id, hp={**hp, "seed": seed}, seed=seed, **cell))
         summary = aggregate([r.metrics for r in results])
+        summary.update({"n_folds": float(len(folds)), "n_seeds": float(len(seeds))})
         mlflow.log_metrics(summary)
-        per_fold = pd.DataFrame([{"fold": r.fold.name, "run_id": r.run_id, **r.metrics} for r in results])
+        per_fold = pd.DataFrame([{"fold": r.fold.name, "seed": r.seed, "run_id": r.run_id, **r.metrics}
+                                 for r in results])
         mlflow_io.log_dataframe(per_fold, "folds.csv")
         pooled = pd.concat([r.predictions for r in results], ignore_index=True)
         if log_figures:
-            _log_pooled_figures(pooled, ds.classes, f"{model} / {features} / {split} (all folds)")
+            _log_pooled_figures(pooled, ds.classes, f"{model} / {features} / {split} (all folds)", ds.background)
     return RunResult(parent.info.run_id, results, summary, experiment)
 
 
@@ -119,7 +160,7 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
     def arrays(ids):
         return [(ds.recordings[r].matrix(columns), ds.recordings[r].label_ids(classes)) for r in ids]
 
-    mlflow_io.log_params({**base, **fold.as_params(),
+    mlflow_io.log_params({**base, **fold.as_params(), "seed": seed,
                          "n_train_frames": sum(len(ds.recordings[r]) for r in fold.train),
                          "n_val_frames": sum(len(ds.recordings[r]) for r in fold.val),
                          "n_test_frames": sum(len(ds.recordings[r]) for r in fold.test)})
@@ -133,8 +174,12 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
             mlflow.log_metrics(values, step=int(epoch))
 
     t0 = time.perf_counter()
-    clf.fit(arrays(fold.train), arrays(fold.val), progress=progress, on_epoch=on_epoch)
+    val = arrays(fold.val)
+    clf.fit(arrays(fold.train), val, progress=progress, on_epoch=on_epoch)
     train_seconds = time.perf_counter() - t0
+    # the kept weights on the validation recordings: what choosing a run after the fact may look at
+    val_hits = [clf.predict_proba(X).argmax(axis=1) == y for X, y in val]
+    val_accuracy = float(np.mean(np.concatenate(val_hits))) if val_hits else float("nan")
 
     frames = []
     t0 = time.perf_counter()
@@ -149,10 +194,13 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
     predictions = pd.concat(frames, ignore_index=True)
     decoder = task_graph(ds.task, ds.classes, required=False)
     if decoder is not None:
-        predictions["pred_decoded"] = decode_predictions(predictions, classes, *decoder)
-    metrics, details = evaluate_predictions(predictions, classes)
+        graph, eps = decoder
+        predictions["pred_decoded"] = decode_predictions(predictions, classes, graph, eps)
+        predictions["pred_decoded_open_end"] = decode_predictions(predictions, classes, open_end(graph), eps)
+    metrics, details = evaluate_predictions(predictions, classes, ds.background)
     n_test = len(predictions)
-    metrics.update({"train_seconds": train_seconds, "inference_ms_per_frame": 1000 * infer_seconds / max(n_test, 1)})
+    metrics.update({"train_seconds": train_seconds, "inference_ms_per_frame": 1000 * infer_seconds / max(n_test, 1),
+                    "val_accuracy": val_accuracy})
     mlflow.log_metrics(metrics)
 
     mlflow_io.log_dataframe(predictions, "predictions.parquet")
@@ -168,7 +216,7 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
         # streaming and importance; loading needs har_utils installed, as it is wherever runs are read
         mlflow.pytorch.log_model(clf.predictor, name="model", serialization_format="pickle",
                                  pip_requirements=["torch==2.13.0", "har-utils"])
-    return FoldResult(fold, run_id, metrics, predictions, clf.member_histories, clf)
+    return FoldResult(fold, run_id, metrics, predictions, clf.member_histories, clf, seed)
 
 
 def prediction_table(rec_id: str, table: pd.DataFrame, proba: np.ndarray, classes: list[str]) -> pd.DataFrame:
@@ -179,6 +227,12 @@ def prediction_table(rec_id: str, table: pd.DataFrame, proba: np.ndarray, classe
     for i, c in enumerate(classes):
         out[f"prob.{c}"] = proba[:, i].astype(np.float32)
     return out
+
+
+def open_end(graph: TaskGraph) -> TaskGraph:
+    """The same task graph with require_end=False (a stream or recording that stops mid-task)."""
+    return TaskGraph(graph.sequence, graph.n_classes, repeatable=graph.repeatable, min_duration=graph.min_duration,
+                     slack=graph.slack, require_start=graph.require_start, require_end=False)
 
 
 def decode_predictions(predictions: pd.DataFrame, classes: list[str], graph: TaskGraph, eps: float) -> np.ndarray:
@@ -195,32 +249,47 @@ def decode_predictions(predictions: pd.DataFrame, classes: list[str], graph: Tas
     return out
 
 
-def evaluate_predictions(predictions: pd.DataFrame, classes: list[str]) -> tuple[dict[str, float], dict]:
-    """Frame metrics over all test frames, segment metrics per recording then averaged; the same
-    for the task-order decoded predictions when the table has them (prefix test_decoded_)."""
+def evaluate_predictions(predictions: pd.DataFrame, classes: list[str],
+                         background: list[str] | tuple = ()) -> tuple[dict[str, float], dict]:
+    """Test metrics of one fold's per-frame predictions, as the literature computes them.
+
+    Frame metrics (accuracy, macro-F1, ...) over all test frames, background classes
+    included. Segment metrics as MS-TCN's eval.py: Edit is the mean over the fold's
+    recordings, F1@k pools TP/FP/FN over all of them before computing F1, and the
+    `background` classes are dropped from the segments (bg_class). The same for the
+    task-order decoded predictions when the table has them (prefix test_decoded_).
+    `details["segments"]` keeps every recording's own numbers for inspection.
+    """
     index = {c: i for i, c in enumerate(classes)}
+    unknown = [b for b in background if b not in index]
+    if unknown:
+        raise ValueError(f"background classes {unknown} are not among the classes {classes}")
     proba = predictions[[f"prob.{c}" for c in classes]].to_numpy(dtype=np.float64)
     y = predictions["label"].map(index).to_numpy()
     frame = frame_metrics(y, proba, classes)
     metrics = {TEST_PREFIX + k: v for k, v in flat_metrics(frame).items()}
-    seg_rows = {}
-    for rid, part in predictions.groupby("recording", sort=False):
-        seg_rows[rid] = segment_metrics(part["pred"].tolist(), part["label"].tolist())
-    seg_keys = [k for k in next(iter(seg_rows.values())).keys()]
-    for k in seg_keys:
-        metrics[TEST_PREFIX + _metric_name(k)] = float(np.mean([row[k] for row in seg_rows.values()]))
-    details = {"frame": frame, "segments": seg_rows}
-    if "pred_decoded" in predictions:
-        decoded = predictions["pred_decoded"].map(index).to_numpy()
+    groups = predictions.groupby("recording", sort=False)
+
+    def segments(column: str) -> tuple[dict, dict]:
+        pairs = {rid: (part[column].tolist(), part["label"].tolist()) for rid, part in groups}
+        per_recording = {rid: segment_metrics(p, t, background) for rid, (p, t) in pairs.items()}
+        return pooled_segment_metrics(pairs.values(), background), per_recording
+
+    pooled, seg_rows = segments("pred")
+    metrics.update({TEST_PREFIX + _metric_name(k): v for k, v in pooled.items()})
+    details = {"frame": frame, "segments": seg_rows, "segments_pooled": pooled, "background": list(background)}
+    for column, prefix in DECODED_COLUMNS.items():
+        if column not in predictions:
+            continue
+        decoded = predictions[column].map(index).to_numpy()
         onehot = np.eye(len(classes))[decoded]
         dframe = frame_metrics(y, onehot, classes)
-        metrics.update({DECODED_PREFIX + k: v for k, v in flat_metrics(dframe).items()
+        metrics.update({prefix + k: v for k, v in flat_metrics(dframe).items()
                         if not k.startswith("auc")})  # AUC of one-hot decisions says nothing
-        dseg = {rid: segment_metrics(part["pred_decoded"].tolist(), part["label"].tolist())
-                for rid, part in predictions.groupby("recording", sort=False)}
-        for k in seg_keys:
-            metrics[DECODED_PREFIX + _metric_name(k)] = float(np.mean([row[k] for row in dseg.values()]))
-        details["decoded_segments"] = dseg
+        dpooled, dseg = segments(column)
+        metrics.update({prefix + _metric_name(k): v for k, v in dpooled.items()})
+        details[column.replace("pred_", "") + "_segments"] = dseg
+        details[column.replace("pred_", "") + "_segments_pooled"] = dpooled
     return metrics, details
 
 
@@ -249,8 +318,8 @@ def _log_figures(predictions, frame, history, classes, title, max_recording_figu
                             f"figures/barcode_{rid}.png")
 
 
-def _log_pooled_figures(pooled: pd.DataFrame, classes, title) -> None:
-    _, details = evaluate_predictions(pooled, classes)
+def _log_pooled_figures(pooled: pd.DataFrame, classes, title, background=()) -> None:
+    _, details = evaluate_predictions(pooled, classes, background)
     mlflow_io.log_figure(figures.confusion_matrix_figure(details["frame"]["confusion_normalised"], classes, f"Confusion — {title}"),
                         "figures/confusion_matrix.png")
     mlflow_io.log_figure(figures.roc_figure(details["frame"]["roc"], classes, f"ROC — {title}"), "figures/roc.png")

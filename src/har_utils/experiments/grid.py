@@ -49,10 +49,11 @@ class Cell:
     model: str
     features: str
     split: str
+    variant: str = ""           # a named set of hyper-parameter overrides (grid `variants:`)
 
     @property
     def name(self) -> str:
-        return f"{self.model}-{self.features}-{self.split}"
+        return f"{self.model}-{self.features}-{self.split}" + (f"-{self.variant}" if self.variant else "")
 
 
 @dataclass
@@ -81,7 +82,7 @@ class GridResult:
         rows = []
         for o in self.outcomes:
             rows.append({"model": o.cell.model, "features": o.cell.features, "split": o.cell.split,
-                         "status": o.status, "run_id": o.run_id, "seconds": round(o.seconds, 1), **o.metrics})
+                         "variant": o.cell.variant, "status": o.status, "run_id": o.run_id, "seconds": round(o.seconds, 1), **o.metrics})
         return pd.DataFrame(rows)
 
 
@@ -104,7 +105,26 @@ def load_grid(grid: str | os.PathLike) -> dict:
         raise ValueError(f"{path}: unknown feature sets {bad} (known: {sorted(FEATURE_SETS)})")
     spec.setdefault("splits", ["thesis"])
     spec.setdefault("name", path.stem)
+    # variants: {name: {key: value}} run every cell once per named set of overrides (an ablation
+    # of hyper-parameters such as label_rule x align); cells and tables name the variant
+    variants = spec.setdefault("variants", {})
+    if not isinstance(variants, dict) or not all(isinstance(v, dict) and v for v in variants.values()):
+        raise ValueError(f"{path}: 'variants' must map names to non-empty mappings of hyper-parameters")
+    # repeats: N / seeds: [..] train every cell's fold(s) once per weight seed on the same split
+    if "repeats" in spec and "seeds" in spec:
+        raise ValueError(f"{path}: give 'repeats' or 'seeds', not both")
+    if "repeats" in spec and (isinstance(spec["repeats"], bool) or not isinstance(spec["repeats"], int)
+                              or spec["repeats"] < 1):
+        raise ValueError(f"{path}: 'repeats' must be an integer >= 1, got {spec['repeats']!r}")
+    if "seeds" in spec and (not isinstance(spec["seeds"], list) or not spec["seeds"]
+                            or not all(isinstance(x, int) and not isinstance(x, bool) for x in spec["seeds"])):
+        raise ValueError(f"{path}: 'seeds' must be a non-empty list of integers, got {spec['seeds']!r}")
     return spec
+
+
+def seed_overrides(spec: dict) -> dict:
+    """The grid's repeats/seeds as cell overrides (explicit --set repeats/seeds win)."""
+    return {k: spec[k] for k in ("repeats", "seeds") if k in spec}
 
 
 def expand_cells(spec: dict, dataset: Dataset) -> tuple[list[Cell], list[tuple[Cell, str]]]:
@@ -113,13 +133,19 @@ def expand_cells(spec: dict, dataset: Dataset) -> tuple[list[Cell], list[tuple[C
         for features in spec["features"]:
             groups = dataset.feature_groups(features)
             for model in spec["models"]:
-                cell = Cell(model, features, split)
-                why = registry.get(model).needs_groups(len(groups), repr(features))
-                if why:
-                    skipped.append((cell, why))
-                else:
-                    cells.append(cell)
+                for variant in list(spec.get("variants") or {}) or [""]:
+                    cell = Cell(model, features, split, variant)
+                    why = registry.get(model).needs_groups(len(groups), repr(features))
+                    if why:
+                        skipped.append((cell, why))
+                    else:
+                        cells.append(cell)
     return cells, skipped
+
+
+def cell_overrides(spec: dict, cell: Cell, overrides: dict) -> dict:
+    """The overrides one cell trains with: the grid's, then its variant's."""
+    return {**overrides, **((spec.get("variants") or {}).get(cell.variant) or {})}
 
 
 def cell_fingerprint(dataset: Dataset, cell: Cell, profile: str | None, overrides: dict) -> str:
@@ -139,13 +165,16 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
     spec = load_grid(grid)
     overrides = dict(overrides or {})
     check_overrides(spec["models"], overrides)
+    if not {"repeats", "seeds"} & set(overrides):
+        overrides = {**seed_overrides(spec), **overrides}
     cells, skipped = expand_cells(spec, ds)
     experiment = experiment or f"har-{ds.task}"
     mlflow_io.setup_tracking()
     exp_id = mlflow_io.get_experiment_id(experiment)
     client = MlflowClient()
     grid_key = hashlib.sha256(json.dumps([spec["name"], ds.fingerprint, profile, overrides, spec["models"],
-                                          spec["features"], spec["splits"]], sort_keys=True,
+                                          spec["features"], spec["splits"]] + ([spec["variants"]] if spec["variants"]
+                                                                              else []), sort_keys=True,
                                          default=str).encode()).hexdigest()[:16]
     workers = max(1, int(workers or os.cpu_count() or 1))
     threads = max(1, (os.cpu_count() or 1) // min(workers, max(len(cells), 1)))
@@ -173,7 +202,7 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
         outcomes: list[CellOutcome] = []
         todo = []
         for cell in cells:
-            fp = cell_fingerprint(ds, cell, profile, overrides)
+            fp = cell_fingerprint(ds, cell, profile, cell_overrides(spec, cell, overrides))
             if fp in done:
                 run = done[fp]
                 outcomes.append(CellOutcome(cell, "SKIPPED", run.info.run_id, _cell_metrics(run.data.metrics)))
@@ -185,7 +214,8 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
         t_grid = time.perf_counter()
         with ThreadPoolExecutor(max_workers=workers) as pool:
             futures = [pool.submit(_execute_cell, client, exp_id, experiment, parent_id, ds, cell, fp, profile,
-                                   overrides, threads, notebook, output_dir, log_model) for cell, fp in todo]
+                                   cell_overrides(spec, cell, overrides), threads, notebook, output_dir, log_model)
+                       for cell, fp in todo]
             for n, fut in enumerate(as_completed(futures), 1):
                 o = fut.result()
                 with lock:

@@ -20,7 +20,14 @@ import yaml
 from ..core.paths import params_dir
 from . import registry
 
-SPLIT_KEYS = ("n_val",)   # read by the experiment's split (validation recordings), not by a model
+# Run settings that may sit beside the hyper-parameters (task file, profile, --set) but belong
+# to the split and the repeats, not to the model: run_experiment takes them out before training.
+RUN_SETTINGS = ("split_seed", "n_val", "repeats", "seeds")
+
+
+def model_hparams(hp: dict) -> dict:
+    """hp without the RUN_SETTINGS, i.e. what build_classifier accepts."""
+    return {k: v for k, v in hp.items() if k not in RUN_SETTINGS}
 
 
 def _read_yaml(path: Path) -> dict:
@@ -75,7 +82,7 @@ def model_defaults(model: str) -> tuple[dict, dict]:
     if own.get("model", model) != model:
         raise ValueError(f"{mpath}: says model {own['model']!r}, expected {model!r}")
     logged, unlogged = {}, {}
-    for path, data, allowed in ((cpath, common, registry.all_keys()), (mpath, own, spec.all_keys)):
+    for path, data, allowed in ((cpath, common, registry.all_keys() | set(RUN_SETTINGS)), (mpath, own, spec.all_keys)):
         for key, into in (("hparams", logged), ("unlogged", unlogged)):
             block = _block(data, key, path)
             _check_keys(block, allowed, path, key if path == cpath else f"{key} of model {model!r}")
@@ -95,15 +102,15 @@ def training_defaults(model: str) -> dict:
     """What training uses for a key nobody set: both blocks of the model's defaults (no seed: the
     seed is an argument of its own)."""
     logged, unlogged = model_defaults(model)
-    return {k: v for k, v in {**logged, **unlogged}.items() if k != "seed"}
+    return {k: v for k, v in {**logged, **unlogged}.items() if k != "seed" and k not in RUN_SETTINGS}
 
 
 def load_hparams(task: str, model: str, profile: str | None = None, overrides: dict | None = None) -> dict:
     """The merged hyper-parameters for one model on one task (see the module docstring for the order)."""
     hp, _ = model_defaults(model)
     spec = registry.get(model)
-    shared = registry.all_keys() | set(SPLIT_KEYS)
-    own = set(spec.all_keys) | set(SPLIT_KEYS)
+    shared = registry.all_keys() | set(RUN_SETTINGS)
+    own = set(spec.all_keys) | set(RUN_SETTINGS)
     path = hparams_file(task)
     base = _read_yaml(path)
     layers = [(path, base)]
@@ -132,7 +139,7 @@ def check_overrides(models, overrides: dict, source: str = "--set") -> None:
     overrides go to every cell): at least one of them must read it; the others ignore it."""
     models = [models] if isinstance(models, str) else list(models)
     specs = [registry.get(m) for m in models]
-    known = set(SPLIT_KEYS).union(*(s.all_keys for s in specs))
+    known = set(RUN_SETTINGS).union(*(s.all_keys for s in specs))
     for key in overrides:
         if key not in known:
             who = f"model {models[0]!r}" if len(models) == 1 else f"any of the models {models}"

@@ -8,8 +8,9 @@ self-contained `FramewisePredictor` to evaluate or log.
 Schedule (Keras semantics, as in the thesis): Adam (eps 1e-7, Keras' default),
 cross-entropy, learning rate lr * decay_rate ** (step / decay_steps) per optimiser
 step (ExponentialDecay, not staircase; decay_steps or decay_rate None = constant).
-The FNN trains on shuffled frames; the LSTMs on shuffled end-aligned windows labelled
-by `label_rule` (thesis: the window's majority label). Features are standardised
+The FNN trains on shuffled frames; the LSTMs on shuffled windows (`align`: end, or
+center offline) labelled by `label_rule` (default "last": the frame the window is
+scored on; the thesis used the window's majority label, `label_rule: majority`). Features are standardised
 with the training frames' NaN-aware mean/std, NaN -> 0 (= the training mean).
 Which nets a model builds and how they are fed comes from its `ModelSpec` (`models.registry`):
 its kind (frame / window / ensemble / sequence), builder and hyper-parameter keys; its defaults
@@ -56,7 +57,7 @@ from tqdm import (
     tqdm,  # plain text bar: works in terminals and notebooks without ipywidgets
 )
 
-from ..core.windows import LABEL_RULES, WindowIndex
+from ..core.windows import ALIGNS, LABEL_RULES, WindowIndex, lookahead
 from . import registry
 from .hparams import training_defaults
 from .spec import count
@@ -90,6 +91,7 @@ CHECKS: dict[str, tuple[Callable[[object], bool], str]] = {
     "decay_steps": (lambda v: v is None or (_is_number(v) and v > 0), "None or > 0"),
     "decay_rate": (lambda v: v is None or (_is_number(v) and v > 0), "None or > 0"),
     "label_rule": (lambda v: v in LABEL_RULES, f"one of {list(LABEL_RULES)}"),
+    "align": (lambda v: v in ALIGNS, f"one of {list(ALIGNS)}"),
     "monitor": (lambda v: v in MONITORS, f"one of {list(MONITORS)}"),
     "patience": (lambda v: v is None or (_is_int(v) and v >= 1), "None or >= 1"),
     "threads": (lambda v: v is None or (_is_int(v) and v >= 1), "None or >= 1"),
@@ -205,7 +207,8 @@ class Classifier:
             return SequencePredictor(self._members[0].net, self._mean, self._std, class_names=self.class_names,
                                      feature_names=self.feature_names).eval()
         p = FramewisePredictor([m.net for m in self._members], self.windows, self._mean, self._std,
-                               class_names=self.class_names, feature_names=self.feature_names)
+                               class_names=self.class_names, feature_names=self.feature_names,
+                               align=self.hparams.get("align", "end"))
         return p.eval()
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
@@ -248,6 +251,9 @@ def _resolve_hparams(name: str, hparams: dict, seed: int) -> tuple[dict, list[st
             raise ValueError(f"{name}: hyper-parameter {key}={hp[key]!r} must be {what}")
     if "windows" in hp and "windows" in spec.all_keys:
         hp["windows"] = [int(w) for w in hp["windows"]]
+    if hp.get("align") == "center" and hp.get("label_rule") == "last" and spec.kind in ("window", "ensemble"):
+        raise ValueError(f"{name}: align=center scores each window on its middle frame, but label_rule=last "
+                         f"trains it on its end frame (a future frame); use label_rule middle (or majority)")
     return hp, ignored
 
 
@@ -300,12 +306,13 @@ class _WindowBatches:
 
     def __init__(self, window: int | None, train: list[Recording], hp: dict, n_classes: int):
         self.window = window
+        self.lookahead = 0 if window is None else lookahead(window, hp["align"])
         if window is None:
             frames = np.concatenate([Z for Z, _ in train])
             labels = np.concatenate([y for _, y in train])
             self.gather = lambda idx: frames[idx]      # noqa: E731
         else:
-            index = WindowIndex([Z for Z, _ in train], window)
+            index = WindowIndex([Z for Z, _ in train], window, hp["align"])
             labels = index.labels([y for _, y in train], n_classes, hp["label_rule"])
             self.gather = index.__getitem__
         self.labels = torch.from_numpy(labels)
@@ -319,7 +326,7 @@ class _WindowBatches:
         return self.loss_fn(logits, yb), len(idx), int((logits.argmax(dim=1) == yb).sum())
 
     def evaluate(self, net: nn.Module, recs: list[Recording]) -> dict:
-        return _evaluate(net, self.window, recs)
+        return _evaluate(net, self.window, recs, self.lookahead)
 
 
 def _train_member(member: _Member, train: list[Recording], val: list[Recording], hp: dict, n_classes: int,
@@ -380,6 +387,6 @@ def _train_member(member: _Member, train: list[Recording], val: list[Recording],
     return history, best_epoch
 
 
-def _evaluate(net: nn.Module, window: int | None, recs: list[Recording]) -> dict:
-    """Frame-level loss/accuracy: each frame predicted from the window ending on it."""
-    return frame_scores(lambda Z: windowed_logits_chunked(net, Z, window), net, recs)
+def _evaluate(net: nn.Module, window: int | None, recs: list[Recording], ahead: int = 0) -> dict:
+    """Frame-level loss/accuracy: each frame predicted from the window scored on it (as inference)."""
+    return frame_scores(lambda Z: windowed_logits_chunked(net, Z, window, lookahead=ahead), net, recs)
