@@ -157,6 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--experiment", default="har-ech")
     p.add_argument("--n-iter", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--trust-pickle", action="store_true",
+                   help="also load a pickled model logged by an earlier har_utils (a pickle can run arbitrary code: "
+                        "only for models you logged yourself)")
     return ap
 
 
@@ -284,7 +287,8 @@ def _dispatch(args) -> int:
         return 1 if res.failures else 0
     elif args.command == "importance":
         from .experiments.importance_run import run_importance
-        imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed)
+        imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed,
+                             trust_pickle=args.trust_pickle)
         print(imp.per_group.to_string(index=False))
         print(f"run {imp.run_id}; heat map {imp.report['heatmap']}")
     return 0

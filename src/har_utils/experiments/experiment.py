@@ -11,7 +11,6 @@ import warnings
 from dataclasses import dataclass, field
 
 import mlflow
-import mlflow.pytorch
 import numpy as np
 import pandas as pd
 
@@ -25,7 +24,7 @@ from ..evaluation.segments import segment_metrics
 from ..models import registry
 from ..models.hparams import load_hparams
 from ..models.train import build_classifier
-from . import mlflow_io
+from . import mlflow_io, model_io
 
 TEST_PREFIX = "test_"
 DECODED_PREFIX = "test_decoded_"
@@ -164,10 +163,12 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
     if log_figures:
         _log_figures(predictions, details["frame"], clf.member_histories, classes, title, max_recording_figures)
     if log_model:
-        # pickle keeps the whole FramewisePredictor (predict_proba, windows, class names) for
-        # streaming and importance; loading needs har_utils installed, as it is wherever runs are read
-        mlflow.pytorch.log_model(clf.predictor, name="model", serialization_format="pickle",
-                                 pip_requirements=["torch==2.13.0", "har-utils"])
+        # weights + JSON (loading executes nothing) as a pyfunc from code, with a signature and an
+        # input example: the first frames of the first test recording
+        example = pd.DataFrame(ds.recordings[fold.test[0]].matrix(columns)[:model_io.INPUT_EXAMPLE_FRAMES],
+                               columns=columns)
+        model_io.log_har_model(clf, {"task": ds.task, "fps": ds.manifest.fps, "image_size": ds.manifest.image_size},
+                               example)
     return FoldResult(fold, run_id, metrics, predictions, clf.member_histories, clf)
 
 

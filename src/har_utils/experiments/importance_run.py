@@ -13,6 +13,7 @@ from ..core.paths import project_root
 from ..evaluation import figures
 from ..evaluation.importance import ImportanceResult, compute_importance, heatmap_figure
 from .mlflow_io import setup_tracking
+from .model_io import load_logged_model
 
 # ----------------------------------------------------------------------------- MLflow glue
 
@@ -52,9 +53,12 @@ def _model_run(client, run_id: str) -> str:
 
 def run_importance(run_id: str | None = None, experiment: str | None = "har-ech",
                    grid_parent_run_id: str | None = None, n_iter: int = 5, seed: int = 0,
-                   max_frames: int | None = None, report_dir: str | os.PathLike | None = None) -> ImportanceResult:
-    """Load a run's model and test recordings, compute importances, draw, export and log."""
-    import mlflow.pytorch
+                   max_frames: int | None = None, report_dir: str | os.PathLike | None = None,
+                   trust_pickle: bool = False) -> ImportanceResult:
+    """Load a run's model and test recordings, compute importances, draw, export and log.
+
+    The model is read as weights + JSON (`model_io.load_logged_model`); a pickled model of an
+    earlier version only with trust_pickle (a pickle can run arbitrary code)."""
     from mlflow.tracking import MlflowClient
 
     setup_tracking()
@@ -63,8 +67,7 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
     run_id = _model_run(client, run_id)
     run = client.get_run(run_id)
     info = json.loads(Path(client.download_artifacts(run_id, "model_info.json")).read_text())
-    predictor = mlflow.pytorch.load_model(f"runs:/{run_id}/model")
-    predictor.eval()
+    predictor, _ = load_logged_model(f"runs:/{run_id}/model", trust_pickle=trust_pickle)
     ds = read_dataset(run.data.params["dataset"])
     if ds.fingerprint != run.data.params.get("dataset_fingerprint"):
         raise ValueError(f"dataset {ds.path} changed since run {run_id} (fingerprint {ds.fingerprint} != "

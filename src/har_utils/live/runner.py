@@ -527,7 +527,11 @@ def _parser() -> argparse.ArgumentParser:
                                 epilog="\n\n".join(r.describe() for r in (LIVE_SOURCES, POSE_BACKENDS,
                                                                               OBJECT_SOURCES)),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", required=True, help="MLflow model URI: runs:/<run id>/model or models:/<name>/<version>")
+    p.add_argument("--model", required=True, help="MLflow model URI: runs:/<run id>/model or models:/<name>/<version>, "
+                   "or a model folder")
+    p.add_argument("--trust-pickle", action="store_true",
+                   help="also load a pickled model logged by an earlier har_utils (a pickle can run arbitrary code: "
+                        "only for models you logged yourself)")
     p.add_argument("--source", required=True, help=f"{LIVE_SOURCES.choices()} (options: below)")
     p.add_argument("--recording", help="recording id for replay: (default: the dataset's first)")
     p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (replay:)")
@@ -597,7 +601,7 @@ def live_main(argv: Sequence[str] | None = None) -> int:
     """`har live ...`: returns the process exit code (0 ok, 1 source failure, 2 bad arguments)."""
     args = _parser().parse_args(argv)
     try:
-        loaded = load_model(args.model)
+        loaded = load_model(args.model, trust_pickle=args.trust_pickle)
         source, featurizer = _open(args, loaded)
     except (ValueError, OSError, ImportError) as e:   # bad spec, missing file, missing SDK/package
         print(f"har live: {e}", file=sys.stderr)

@@ -47,12 +47,8 @@ then also carries the decoded label of frame t - lag (None while t < lag).
 """
 from __future__ import annotations
 
-import json
-import re
-import tempfile
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -61,7 +57,7 @@ from torch import nn
 
 from ..core.features import POSE2D, group_of
 from ..evaluation.decoding import OnlineDecoder, task_graph
-from ..experiments.mlflow_io import setup_tracking
+from ..experiments.model_io import load_logged_model, resolve_run_id, run_model_info
 from ..models.nets import LSTM1S, LSTM3S, FramewisePredictor
 from ..models.registry import spec_for_net
 
@@ -416,19 +412,15 @@ class StreamingRecognizer:
 
 # ----------------------------------------------------------------------------- loading from MLflow
 
-_RUNS_URI = re.compile(r"^runs:/(?P<run>[0-9a-zA-Z]+)/(?P<path>.+)$")
-_MODELS_URI = re.compile(r"^models:/(?P<name>[^/@]+)(?:/(?P<version>[^/]+)|@(?P<alias>[^/]+))$")
-
-
 @dataclass
 class LoadedModel:
-    """A logged model and what its run says about its inputs and outputs."""
+    """A logged model and what it says about its inputs and outputs."""
     uri: str
     predictor: nn.Module
     run_id: str | None
     columns: list[str]               # raw feature columns in the model's input order
     classes: list[str]
-    info: dict = field(default_factory=dict)  # the run's model_info.json (model, task, fps, groups, hparams)
+    info: dict = field(default_factory=dict)  # model, task, fps, image_size, groups, hparams
 
     @property
     def model_id(self) -> str:
@@ -445,48 +437,23 @@ class LoadedModel:
         return float(v) if v is not None else None
 
 
-def resolve_run_id(uri: str) -> str | None:
-    """The run that logged a `runs:/<id>/...` or `models:/<name>/<version|latest>` / `models:/<name>@alias`."""
-    m = _RUNS_URI.match(uri)
-    if m:
-        return m.group("run")
-    m = _MODELS_URI.match(uri)
-    if not m:
-        return None
-    from mlflow.tracking import MlflowClient
-    client = MlflowClient()
-    name = m.group("name")
-    if m.group("alias"):
-        mv = client.get_model_version_by_alias(name, m.group("alias"))
-    elif m.group("version") == "latest":
-        versions = client.search_model_versions(f"name = '{name}'")
-        if not versions:
-            raise ValueError(f"{uri}: registered model {name!r} has no versions")
-        mv = max(versions, key=lambda v: int(v.version))
-    else:
-        mv = client.get_model_version(name, m.group("version"))
-    return mv.run_id
+def load_model(uri: str, trust_pickle: bool = False) -> LoadedModel:
+    """Load a logged model (`runs:/<id>/model`, `models:/<name>/<version>`, a model folder or an MLflow
+    model folder) with `experiments.model_io.load_logged_model`: its har_model.json and weights only,
+    executing nothing from the model (see that module).
 
-
-def load_model(uri: str) -> LoadedModel:
-    """Load a logged FramewisePredictor (`runs:/<id>/model`, `models:/<name>/<version>`, a local model folder)
-    with mlflow.pytorch.load_model, plus its run's model_info.json (feature columns, classes).
-
-    Without a run (a local folder) the predictor's own feature_names/class_names are used; a model
-    that carries neither is refused, since the live features could not be put in its column order.
+    A pickled model of an earlier version is refused unless trust_pickle (`har live --trust-pickle`);
+    its columns and classes then come from its run's model_info.json, or from the predictor itself
+    for a local folder; a model that names neither is refused, since the live features could not be
+    put in its column order.
     """
-    import mlflow.pytorch
-    if uri.startswith(("runs:/", "models:/")):
-        setup_tracking()                               # the project's store unless MLFLOW_TRACKING_URI says otherwise
-    try:
-        predictor = mlflow.pytorch.load_model(uri, map_location="cpu")
-    except Exception as e:  # mlflow raises several types (MlflowException, OSError, pickle errors)
-        raise ValueError(f"{uri}: could not load the model ({type(e).__name__}: {e}); expected "
-                         "runs:/<run id>/model, models:/<name>/<version> or a logged model folder") from None
+    predictor, spec = load_logged_model(uri, trust_pickle=trust_pickle)
     run_id = resolve_run_id(uri)
-    info: dict = {}
-    if run_id is not None:
-        info = _model_info(run_id, uri)
+    if spec is not None:
+        info = {**spec["info"], "model": spec["model"], "columns": spec["columns"], "classes": spec["classes"],
+                "groups": spec["groups"], "hparams": spec["hparams"]}
+    else:
+        info = run_model_info(run_id, uri) if run_id is not None else {}
     columns = list(info.get("columns") or getattr(predictor, "feature_names", None) or [])
     classes = list(info.get("classes") or getattr(predictor, "class_names", None) or [])
     if not columns or not classes:
@@ -498,27 +465,12 @@ def load_model(uri: str) -> LoadedModel:
     return LoadedModel(uri=uri, predictor=predictor.eval(), run_id=run_id, columns=columns, classes=classes, info=info)
 
 
-def _model_info(run_id: str, uri: str) -> dict:
-    import mlflow
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="model_info.json", dst_path=tmp)
-        except Exception as e:  # artifact missing or store unreachable
-            raise ValueError(f"{uri}: run {run_id} has no readable model_info.json artifact ({e})") from None
-        try:
-            info = json.loads(Path(path).read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{uri}: model_info.json of run {run_id} is not valid JSON ({e})") from None
-    if not isinstance(info, dict):
-        raise ValueError(f"{uri}: model_info.json of run {run_id} is not a JSON object")
-    return info
-
-
 def recognizer_from_uri(uri: str, *, lstm_mode: str = "staggered", decode_lag: int | None = None,
-                        low_confidence: float = 0.5) -> tuple[StreamingRecognizer, LoadedModel]:
+                        low_confidence: float = 0.5, trust_pickle: bool = False
+                        ) -> tuple[StreamingRecognizer, LoadedModel]:
     """`load_model(uri)` and a StreamingRecognizer over it; with decode_lag, online task-order
     decoding of the run's task (refused when the run names no task with a sequence)."""
-    loaded = load_model(uri)
+    loaded = load_model(uri, trust_pickle=trust_pickle)
     decoder = None
     if decode_lag is not None:
         if not loaded.task:

@@ -139,18 +139,7 @@ class Classifier:
     # ------------------------------------------------------------------ construction
     def _build_members(self) -> list[_Member]:
         torch.manual_seed(self.seed)
-        spec, hp = self.spec, self.hparams
-        built = spec.builder(self.n_features, self.n_classes, self.groups, hp)
-        if spec.kind == "ensemble":
-            nets, windows = list(built), hp["windows"]
-            if len(nets) != len(windows):
-                raise ValueError(f"{self.name}: the builder made {len(nets)} nets for {len(windows)} windows")
-        else:
-            nets, windows = [built], [hp["window"] if spec.kind == "window" else None]
-        for net in nets:
-            if not isinstance(net, nn.Module):
-                raise TypeError(f"{self.name}: the builder returned {type(net).__name__}, not a torch nn.Module")
-        return [_Member(net, w, sequence=spec.sequence) for net, w in zip(nets, windows)]
+        return _build_members(self.name, self.n_features, self.n_classes, self.groups, self.hparams)
 
     @property
     def windows(self) -> list[int | None]:
@@ -201,12 +190,7 @@ class Classifier:
         """
         if self._mean is None:
             raise RuntimeError(f"{self.name}: call fit() before asking for the predictor")
-        if self._members[0].sequence:
-            return SequencePredictor(self._members[0].net, self._mean, self._std, class_names=self.class_names,
-                                     feature_names=self.feature_names).eval()
-        p = FramewisePredictor([m.net for m in self._members], self.windows, self._mean, self._std,
-                               class_names=self.class_names, feature_names=self.feature_names)
-        return p.eval()
+        return _wrap(self._members, self._mean, self._std, self.class_names, self.feature_names)
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """(T, C) class probabilities of one recording's raw features (T, F)."""
@@ -226,7 +210,59 @@ def build_classifier(name: str, n_classes: int, groups: dict[str, slice], hparam
     return Classifier(name, n_classes, groups, hparams, seed, class_names, feature_names)
 
 
+def resolve_hparams(name: str, hparams: dict, seed: int) -> dict:
+    """The hyper-parameters a Classifier of this model would train with (defaults under `hparams`, checked)."""
+    return _resolve_hparams(name, hparams, seed)[0]
+
+
+def rebuild_predictor(name: str, n_classes: int, groups: dict[str, slice], hparams: dict, mean: np.ndarray,
+                      std: np.ndarray, class_names: Sequence[str] | None = None,
+                      feature_names: Sequence[str] | None = None) -> FramewisePredictor:
+    """The predictor a fitted `Classifier` of this model gives, with freshly built nets whose weights
+    the caller loads (`models.model_file`). `hparams` are the RESOLVED ones (`Classifier.hparams`),
+    used as they are: today's defaults must not change a saved model's architecture."""
+    spec = registry.get(name)
+    n_features = check_groups(dict(groups))
+    if spec.needs_groups(len(groups)):
+        raise ValueError(f"{name}: needs at least {count(spec.min_groups)} feature groups, got {list(groups)}")
+    missing = [k for k in spec.keys if k not in hparams]
+    if missing:
+        raise ValueError(f"{name}: hyper-parameters {missing} are missing (the model reads {list(spec.keys)})")
+    for key, (ok, what) in {**CHECKS, **spec.checks}.items():
+        if key in hparams and key in spec.all_keys and not ok(hparams[key]):
+            raise ValueError(f"{name}: hyper-parameter {key}={hparams[key]!r} must be {what}")
+    with torch.random.fork_rng(devices=[]):             # the initial weights are overwritten: leave torch's RNG alone
+        members = _build_members(name, n_features, int(n_classes), dict(groups), dict(hparams))
+    return _wrap(members, mean, std, class_names, feature_names)
+
+
 # ----------------------------------------------------------------------------- helpers
+
+def _build_members(name: str, n_features: int, n_classes: int, groups: dict[str, slice], hp: dict) -> list[_Member]:
+    """The model's net(s) from its spec's builder, with the window each is fed."""
+    spec = registry.get(name)
+    built = spec.builder(n_features, n_classes, groups, hp)
+    if spec.kind == "ensemble":
+        nets, windows = list(built), hp["windows"]
+        if len(nets) != len(windows):
+            raise ValueError(f"{name}: the builder made {len(nets)} nets for {len(windows)} windows")
+    else:
+        nets, windows = [built], [hp["window"] if spec.kind == "window" else None]
+    for net in nets:
+        if not isinstance(net, nn.Module):
+            raise TypeError(f"{name}: the builder returned {type(net).__name__}, not a torch nn.Module")
+    return [_Member(net, w, sequence=spec.sequence) for net, w in zip(nets, windows)]
+
+
+def _wrap(members: list[_Member], mean: np.ndarray, std: np.ndarray, class_names, feature_names) -> FramewisePredictor:
+    """The per-frame predictor (eval mode) over these nets and standardisation."""
+    if members[0].sequence:
+        return SequencePredictor(members[0].net, mean, std, class_names=class_names,
+                                 feature_names=feature_names).eval()
+    return FramewisePredictor([m.net for m in members], [m.window for m in members], mean, std,
+                              class_names=class_names, feature_names=feature_names).eval()
+
+
 
 def _resolve_hparams(name: str, hparams: dict, seed: int) -> tuple[dict, list[str]]:
     """The model's defaults under `hparams`, checked. Keys another registered model reads are
