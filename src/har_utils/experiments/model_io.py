@@ -78,8 +78,8 @@ def load_logged_model(uri: str, trust_pickle: bool = False) -> tuple[FramewisePr
     with tempfile.TemporaryDirectory() as tmp:
         if not local.exists():
             if ":/" not in uri:
-                raise ValueError(f"{uri}: no such model folder; expected a folder, runs:/<run id>/model or "
-                                 "models:/<name>/<version>")
+                raise ValueError(f"{uri}: could not load the model (no such folder); expected a model folder, "
+                                 "runs:/<run id>/model or models:/<name>/<version>")
             setup_tracking()                          # the project's store unless MLFLOW_TRACKING_URI says otherwise
             try:
                 local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))

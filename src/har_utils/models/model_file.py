@@ -39,7 +39,7 @@ import yaml
 
 from ..core.atomic import atomic_dir
 from . import registry
-from .nets import FramewisePredictor
+from .nets import FramewisePredictor, check_groups
 from .train import Classifier, rebuild_predictor
 
 FORMAT = "har-model"
@@ -248,6 +248,10 @@ def _check_spec(spec: Any, where: str) -> dict:
     for g, r in groups.items():
         if not (isinstance(r, list) and len(r) == 2 and all(_is_int(x) for x in r)):
             raise bad(f"groups.{g}", f"must be [start, stop] integers, got {r!r}")
+    try:
+        check_groups({g: slice(a, b) for g, (a, b) in groups.items()}, F)
+    except ValueError as e:
+        raise bad("groups", f"do not fit n_features={F}: {e}") from None
     for key, n in (("classes", C), ("columns", F)):
         names = spec.get(key)
         if not (isinstance(names, list) and all(isinstance(x, str) for x in names)) or len(names) != n:
@@ -285,8 +289,6 @@ def _rebuild(spec: dict, folder: Path) -> FramewisePredictor:
                                       class_names=spec["classes"], feature_names=spec["columns"])
     except (ValueError, TypeError, KeyError) as e:
         raise ModelFileError(f"{where}: cannot rebuild model {spec['model']!r} ({e})") from None
-    if predictor.n_features != spec["n_features"]:
-        raise ModelFileError(f"{where}: groups cover {predictor.n_features} columns, n_features is {spec['n_features']}")
     if list(predictor.windows) != spec["windows"]:
         raise ModelFileError(f"{where}: windows {spec['windows']} disagree with the hparams "
                              f"(which give {list(predictor.windows)})")
