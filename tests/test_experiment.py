@@ -2,12 +2,12 @@
 import json
 from pathlib import Path
 
-import mlflow.pytorch
 import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
 
 from har_utils.experiments.experiment import run_experiment
+from har_utils.live.streaming import load_model
 from har_utils.models import registry
 
 QUICK = {"epochs": 2}
@@ -47,7 +47,7 @@ def test_run_logs_everything_and_model_round_trips(tiny_ech, mlflow_store):
     pred = res.predictions
     assert list(pred["frame"]) == list(rec.frames)
     info = json.loads(Path(client.download_artifacts(res.run_id, "model_info.json")).read_text())
-    model = mlflow.pytorch.load_model(f"runs:/{res.run_id}/model")
+    model = load_model(f"runs:/{res.run_id}/model").predictor
     proba = model.predict_proba(rec.matrix(info["columns"]))
     np.testing.assert_allclose(proba, pred[[f"prob.{c}" for c in info["classes"]]].to_numpy(), atol=1e-6)
     assert (pred["label"] == rec.table["label"].to_numpy()).all()

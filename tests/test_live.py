@@ -18,7 +18,8 @@ from har_utils.core.paths import project_root
 from har_utils.live.publish import DEFAULT_TOPIC, PredictionPublisher, validate_message
 from har_utils.live.streaming import StreamingRecognizer
 from har_utils.sim.simulator import write_synthetic_dataset
-from har_utils.models.train import build_classifier
+from har_utils.models.model_file import save_predictor
+from har_utils.models.train import build_classifier, resolve_hparams
 
 ANY_PORT = "tcp://127.0.0.1:*"
 SUBSCRIBER = project_root() / "examples" / "subscriber.py"
@@ -45,6 +46,13 @@ def _train(ds, name: str, features: str, **hp):
 @pytest.fixture(scope="module")
 def lstm(sim):
     return _train(sim, "lstm1s", "all", window=6)
+
+
+def _model_folder(ds, predictor, folder):
+    """`lstm` as a model folder (models.model_file), what `har live --model FOLDER` reads."""
+    return save_predictor(folder, predictor, model="lstm1s", groups=group_slices(ds.feature_groups("all")),
+                          hparams=resolve_hparams("lstm1s", {"epochs": 1, "threads": 1, "window": 6}, 0),
+                          info={"task": ds.task, "fps": ds.manifest.fps})
 
 
 class Collector(threading.Thread):
@@ -250,9 +258,7 @@ def test_real_openpose_recording_with_frames_without_anyone(shared_data, sim, tm
 
 
 def test_live_main_runs_a_logged_model_folder_on_a_replay(sim, lstm, tmp_path, capsys):
-    import mlflow.pytorch
-    folder = tmp_path / "model"
-    mlflow.pytorch.save_model(lstm, folder, serialization_format="pickle", pip_requirements=["torch", "har-utils"])
+    folder = _model_folder(sim, lstm, tmp_path / "model")
     summary_file = tmp_path / "summary.json"
     code = live_main(["--model", str(folder), "--source", f"replay:{sim.path}", "--recording", sim.recording_ids[1],
                       "--as-fast-as-possible", "--no-publish", "--max-frames", "25", "--print",
@@ -337,9 +343,7 @@ class _Tap:
 
 def test_live_main_says_what_is_missing_for_a_camera_source(sim, lstm, tmp_path, capsys):
     import importlib.util
-    import mlflow.pytorch
-    folder = tmp_path / "model"
-    mlflow.pytorch.save_model(lstm, folder, serialization_format="pickle", pip_requirements=["torch", "har-utils"])
+    folder = _model_folder(sim, lstm, tmp_path / "model")
     code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--no-publish", "--max-frames", "3"])
     err = capsys.readouterr().err
     assert code == 2 and "work-piece features" in err and "--objects" in err     # the lstm uses obj.*

@@ -100,7 +100,7 @@ def test_grid_survives_a_failing_cell(tiny_ech, mlflow_store, tmp_path):
 
 def test_ablation_and_importance_notebooks(tiny_ech, mlflow_store, tmp_path, tiny_grid):
     from har_utils.evaluation.importance import compute_importance
-    import mlflow.pytorch
+    from har_utils.live.streaming import load_model
     out = tmp_path / "ablation.ipynb"
     result = tmp_path / "ablation.json"
     pm.execute_notebook(str(NB / "04_ablation.ipynb"), str(out), kernel_name="python3", progress_bar=False,
@@ -123,7 +123,7 @@ def test_ablation_and_importance_notebooks(tiny_ech, mlflow_store, tmp_path, tin
     client = MlflowClient()
     run = client.get_run(imp["run_id"])
     info = json.loads(Path(client.download_artifacts(imp["run_id"], "model_info.json")).read_text())
-    model = mlflow.pytorch.load_model(f"runs:/{imp['run_id']}/model")
+    model = load_model(f"runs:/{imp['run_id']}/model").predictor
     recs = [(tiny_ech.recordings[r].matrix(info["columns"]), tiny_ech.recordings[r].label_ids(info["classes"]))
             for r in run.data.params["test_recordings"].split(",")]
     _, per_feature, per_joint, _ = compute_importance(model.predict_proba, recs, info["columns"], n_iter=2, seed=3)

@@ -321,14 +321,14 @@ def test_parameter_files_configure_the_paper_model(task):
 
 @pytest.mark.slow                                            # MLflow logging and figures: ~10-25 s
 def test_end_to_end_through_run_experiment_and_mlflow(tiny_ech, mlflow_store):
-    import mlflow.pytorch
     from har_utils.experiments.experiment import run_experiment
+    from har_utils.live.streaming import load_model
     res = run_experiment(tiny_ech, "mstcn", features="all", progress=False, max_recording_figures=1, threads=1,
                          overrides={"epochs": 2, "stages": 2, "layers": 6, "channels": 16, "causal": True})
     test_id = res.folds[0].fold.test[0]
     rec = tiny_ech.recordings[test_id]
     assert list(res.predictions["frame"]) == list(rec.frames)
-    model = mlflow.pytorch.load_model(f"runs:/{res.run_id}/model")
+    model = load_model(f"runs:/{res.run_id}/model").predictor
     cols = [c for c in model.feature_names]
     probs = res.predictions[[f"prob.{c}" for c in tiny_ech.classes]].to_numpy()
     np.testing.assert_allclose(model.predict_proba(rec.matrix(cols)), probs, atol=1e-6)
