@@ -19,7 +19,7 @@ _FACADE = {
     "open_pose_backend": "perception.pose_backends", "open_object_source": "perception.objects",
     "extract_recording": "perception.extract", "extract_recordings": "perception.extract",
     "qa_files": "perception.extract",
-    "build_classifier": "models.train",
+    "build_classifier": "models.train", "save_model": "models.model_file", "load_model_file": "models.model_file",
     "run_experiment": "experiments.experiment", "run_grid": "experiments.grid",
     "run_importance": "experiments.importance_run", "setup_tracking": "experiments.mlflow_io",
     "load_model": "live.streaming", "run_live": "live.runner",
