@@ -18,7 +18,7 @@ does not exist such as 3S-LSTM on 2D only) are drawn as "–" on grey, never as 
 from __future__ import annotations
 
 import os
-import textwrap
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -29,11 +29,12 @@ import pandas as pd
 import seaborn as sns
 from matplotlib import pyplot as plt
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Colormap, Normalize, to_rgba
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
-from matplotlib.ticker import PercentFormatter
+from matplotlib.ticker import MaxNLocator, PercentFormatter
 
 from ..core.atomic import atomic_file
 from ..core.features import OBJECTS, depth_columns, pose2d_columns
@@ -66,8 +67,25 @@ def _new_figure(width: float, height: float) -> Figure:
     return fig
 
 
-def _wrap(name: str) -> str:
-    return "\n".join(textwrap.wrap(str(name), LABEL_WIDTH)) or str(name)
+def _wrap(name: str, width: int = LABEL_WIDTH) -> str:
+    """Wrap a label at spaces, underscores and hyphens only, never inside a word: a class
+    such as `anti_opening_device` breaks as `anti_opening_` / `device`, and a single word longer
+    than `width` stays on one line."""
+    tokens = re.findall(r"[^ _-]+[_-]*| +", str(name))   # a word with the separators it ends in, or spaces
+    lines, line = [], ""
+    for token in tokens:
+        if token.isspace():
+            if line:
+                line += " "
+            continue
+        if line and len(line + token) > width:
+            lines.append(line.rstrip())
+            line = token
+        else:
+            line += token
+    if line.strip():
+        lines.append(line.rstrip())
+    return "\n".join(lines) or str(name)
 
 
 def _annotate_cells(ax: Any, values: np.ndarray, texts: np.ndarray, cmap: Colormap, norm: Normalize,
@@ -249,6 +267,7 @@ def training_curves_figure(history: Any, title: str = "Training curves") -> Figu
     for ax, (train_key, _) in zip(axes, panels):
         panel = PANEL_NAMES[train_key]
         ax.set(xlabel="epoch", ylabel=panel, title=f"{title}: {panel}" if title else panel)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))   # epochs are whole numbers
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small")
     return fig
@@ -289,31 +308,77 @@ def barcode_figure(y_true: Any, y_pred: Any, classes: Sequence[str],
     return fig
 
 
-def accuracy_heatmap_figure(table: pd.DataFrame, title: str = "Test accuracy [%]", fmt: str = ".2f",
-                            cmap: str = "viridis") -> Figure:
-    """Ablation table (models as rows, feature sets as columns) as an annotated heatmap; NaN -> "–"."""
+def _numeric_table(table: Any, what: str) -> np.ndarray:
     if not isinstance(table, pd.DataFrame) or table.empty:
-        raise ValueError("table must be a non-empty pandas DataFrame (models x feature sets)")
+        raise ValueError(f"{what} must be a non-empty pandas DataFrame (models x feature sets)")
     try:
-        values = table.to_numpy(dtype=np.float64)
+        return table.to_numpy(dtype=np.float64)
     except (TypeError, ValueError):
         bad = [c for c in table.columns if not pd.api.types.is_numeric_dtype(table[c])]
-        raise ValueError(f"table columns {bad} are not numeric") from None
+        raise ValueError(f"{what} columns {bad} are not numeric") from None
+
+
+def accuracy_heatmap_figure(table: pd.DataFrame, title: str = "Test accuracy [%]", fmt: str = ".2f",
+                            cmap: str = "viridis", *, std: pd.DataFrame | None = None,
+                            vmin: float | None = 0.0, vmax: float | None = 100.0,
+                            scale_label: str = "accuracy [%]", reference: pd.DataFrame | None = None,
+                            reference_title: str = "reference", xlabel: str | None = None,
+                            ylabel: str | None = None) -> Figure:
+    """Ablation table (models as rows, feature sets as columns) as an annotated heatmap; NaN -> "–".
+
+    The colour scale is FIXED (default 0-100 %, stated on the colour bar), so two heat maps
+    compare by colour; `vmin=vmax=None` scales to the data instead (also stated). `std` (same
+    shape) adds "± std" under each value. `reference` (e.g. the thesis's own table) is drawn in a
+    second panel to the right on the same scale, aligned to `table`'s rows and columns (a cell it
+    does not have shows "–"), under `reference_title`.
+    """
+    values = _numeric_table(table, "table")
     finite = values[np.isfinite(values)]
-    norm = Normalize(*(finite.min(), finite.max()) if finite.size else (0.0, 1.0))
+    fixed = vmin is not None and vmax is not None
+    if fixed:
+        outside = finite[(finite < vmin) | (finite > vmax)]
+        if outside.size:
+            raise ValueError(f"table has values {sorted(set(outside.round(3).tolist()))[:3]} outside the fixed colour "
+                             f"scale {vmin:g}..{vmax:g} (percent expected; pass vmin=vmax=None to scale to the data)")
+        norm = Normalize(vmin, vmax)
+    else:
+        norm = Normalize(*(finite.min(), finite.max()) if finite.size else (0.0, 1.0))
+        if norm.vmin == norm.vmax:
+            norm = Normalize(norm.vmin - 0.5, norm.vmax + 0.5)
+    panels = [(table, values, std, title)]
+    if reference is not None:
+        aligned = reference.reindex(index=table.index, columns=table.columns)
+        ref_values = _numeric_table(aligned, "reference")
+        if not np.isfinite(ref_values).any():
+            raise ValueError(f"reference shares no row and column with table (reference rows {list(reference.index)}, "
+                             f"columns {list(reference.columns)}; table rows {list(table.index)}, "
+                             f"columns {list(table.columns)})")
+        panels.append((aligned, ref_values, None, reference_title))
+    if std is not None:
+        std_values = _numeric_table(std.reindex(index=table.index, columns=table.columns), "std")
+        panels[0] = (table, values, std_values, title)
     colormap = matplotlib.colormaps[cmap]
     n_rows, n_cols = values.shape
-    fig = _new_figure(1.6 * n_cols + 3.0, 0.7 * n_rows + 1.8)
-    ax = fig.add_subplot()
-    sns.heatmap(values, ax=ax, cmap=colormap, vmin=norm.vmin, vmax=norm.vmax, linewidths=0.5, linecolor="white",
-                xticklabels=[_wrap(c) for c in table.columns], yticklabels=[_wrap(r) for r in table.index])
-    ax.set_facecolor(MISSING_COLOR)
-    texts = np.vectorize(lambda v: format(v, fmt))(np.nan_to_num(values))
-    _annotate_cells(ax, values, texts, colormap, norm, fontsize=10)
-    ax.set_title(title)
-    ax.set_xlabel(str(table.columns.name or "feature set"))
-    ax.set_ylabel(str(table.index.name or "model"))
-    ax.tick_params(axis="y", labelrotation=0)
+    fig = _new_figure(len(panels) * (1.6 * n_cols + 1.8) + 2.2, 0.8 * n_rows + 2.2)
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    for k, (ax, (frame, vals, spread, panel_title)) in enumerate(zip(axes, panels)):
+        sns.heatmap(vals, ax=ax, cmap=colormap, norm=norm, cbar=False, linewidths=0.5, linecolor="white",
+                    xticklabels=[_wrap(c) for c in frame.columns], yticklabels=[_wrap(r) for r in frame.index])
+        if k:
+            ax.tick_params(axis="y", labelleft=False)   # same rows as the first panel
+        ax.set_facecolor(MISSING_COLOR)
+        texts = np.vectorize(lambda v: format(v, fmt))(np.nan_to_num(vals))
+        if spread is not None:
+            spreads = np.vectorize(lambda v: format(v, fmt))(np.nan_to_num(spread))
+            texts = np.where(np.isfinite(spread), np.char.add(np.char.add(texts, "\n± "), spreads), texts)
+        _annotate_cells(ax, vals, texts, colormap, norm, fontsize=10 if spread is None else 9)
+        ax.set_title(_wrap(panel_title, 60), fontsize=10)
+        ax.set_xlabel(xlabel or str(table.columns.name or "feature set"))
+        ax.tick_params(axis="y", labelrotation=0)
+    axes[0].set_ylabel(ylabel or str(table.index.name or "model"))
+    scale = f"fixed scale {norm.vmin:g}–{norm.vmax:g}" if fixed else "scale: data range"
+    fig.colorbar(ScalarMappable(norm=norm, cmap=colormap), ax=list(axes), shrink=0.9,
+                 label=f"{scale_label} ({scale})")
     return fig
 
 

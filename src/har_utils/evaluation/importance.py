@@ -8,17 +8,23 @@ frames, so a feature's temporal pattern is destroyed as well as its values.
 
 The heat map draws a representative frame (the last frame of the test recording with
 most joints present): the skeleton from the recorded coordinates and a red circle on
-every joint and work piece, its area proportional to the importance. Recordings without
-video are drawn schematically; a work piece is placed where the operator's wrists were
-when it first became visible.
+every joint and work piece, its area proportional to the importance, over the recording's
+colour frame when the dataset was extracted from a recording that is still there (as the
+thesis did), schematically otherwise; a work piece is placed where the operator's wrists were
+when it first became visible. `importance_bars_figure` gives the same numbers with their std.
 """
 from __future__ import annotations
 
+import textwrap
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 from eli5.permutation_importance import iter_shuffled
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Patch, Rectangle
+from matplotlib.text import Text
 
 from ..core.features import OBJECTS, group_of, joint_of
 from ..core.skeleton import COCO18_JOINTS, COCO18_LIMBS
@@ -112,21 +118,121 @@ def piece_locations(table: pd.DataFrame, pieces: list[str], window: int = 40) ->
     return out
 
 
-def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size, title: str, background=None):
-    """The thesis's importance heat map for one recording's representative frame.
+def _display_name(key: str) -> str:
+    return f"work piece: {key[4:].replace('_', ' ')}" if key.startswith("obj:") else key
 
-    Circles are drawn in image coordinates with their AREA proportional to the importance;
+
+def importance_bars_figure(per_joint: pd.DataFrame, title: str, n_iter: int | None = None) -> Figure:
+    """Mean accuracy drop per joint / work piece as horizontal bars with ± std error bars (points).
+
+    `per_joint` is `compute_importance`'s per-joint table (joint, importance, std as fractions)."""
+    missing = [c for c in ("joint", "importance", "std") if c not in per_joint.columns]
+    if missing or per_joint.empty:
+        raise ValueError(f"per_joint must be compute_importance's per-joint table with columns joint, importance, "
+                         f"std and at least one row; missing {missing}")
+    table = per_joint.sort_values("importance", ascending=True, ignore_index=True)   # largest on top
+    mean, std = 100 * table["importance"].to_numpy(float), 100 * table["std"].to_numpy(float)
+    pieces = table["joint"].str.startswith("obj:").to_numpy()
+    fig = Figure(figsize=(8.0, 0.32 * len(table) + 1.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    y = np.arange(len(table))
+    ax.barh(y, mean, xerr=std, color=np.where(pieces, "#d62728", "#1f4e79"), alpha=0.85,
+            error_kw={"ecolor": "black", "capsize": 2, "lw": 1})
+    for yi, m, sd in zip(y, mean, std):
+        ax.annotate(f"{m:.2f} ± {sd:.2f}", (max(m + sd, 0.0), yi), xytext=(4, 0), textcoords="offset points",
+                    va="center", fontsize=7)
+    ax.set_yticks(y, [_display_name(j) for j in table["joint"]], fontsize=8)
+    ax.axvline(0, color="gray", lw=0.8)
+    ax.set_xlim(min(0.0, float(np.nanmin(mean - std))) * 1.1, max(float(np.nanmax(mean + std)), 1e-3) * 1.25)
+    shuffles = f"mean ± std over {n_iter} shuffles" if n_iter else "mean ± std over shuffles"
+    ax.set(xlabel=f"accuracy drop when shuffled [percentage points] ({shuffles})", ylabel="joint / work piece")
+    ax.set_title(textwrap.fill(title, 70), fontsize=10)
+    ax.legend(handles=[Patch(color="#1f4e79", label="joint (x, y and depth shuffled together)"),
+                       Patch(color="#d62728", label="work piece")], fontsize=7, loc="lower right")
+    ax.grid(axis="x", alpha=0.3)
+    return fig
+
+
+def _nice_floor(value: float) -> float:
+    """The largest 1, 2 or 5 x 10^k not above `value` (> 0): round numbers for the circle-size key."""
+    exp = np.floor(np.log10(value))
+    for mant in (5.0, 2.0, 1.0):
+        if mant * 10 ** exp <= value:
+            return float(mant * 10 ** exp)
+    return float(10 ** exp)
+
+
+def _overlaps_any(box, boxes) -> bool:
+    return any(box.overlaps(b) for b in boxes)
+
+
+def _text_box(ann, renderer):
+    """The display box of an annotation's text (not its leader line), with a little margin."""
+    ann.update_positions(renderer)          # an annotation's text position is only set when drawn
+    return Text.get_window_extent(ann, renderer).padded(3)
+
+
+def _place_label(ax, renderer, anchor, text: str, clearance_pt: float, placed: list, **kw):
+    """An annotation of `anchor` at the first of 16 directions x 3 distances (beyond `clearance_pt`)
+    where its box overlaps no box in `placed` and stays inside the axes; a thin leader line joins them."""
+    frame = ax.get_window_extent(renderer)
+    best = None
+    for distance in (clearance_pt + 6, clearance_pt + 22, clearance_pt + 40, clearance_pt + 64):
+        for angle in np.deg2rad(np.arange(0, 360, 22.5) + 30):
+            dx, dy = distance * np.cos(angle), distance * np.sin(angle)
+            ann = ax.annotate(text, anchor, xytext=(dx, dy), textcoords="offset points",
+                              ha="left" if dx > 1 else "right" if dx < -1 else "center",
+                              va="bottom" if dy > 1 else "top" if dy < -1 else "center",
+                              arrowprops={"arrowstyle": "-", "color": "dimgray", "lw": 0.6, "shrinkA": 0,
+                                          "shrinkB": 2}, zorder=6, **kw)
+            box = _text_box(ann, renderer)
+            inside = frame.contains(box.x0, box.y0) and frame.contains(box.x1, box.y1)
+            if inside and not _overlaps_any(box, placed):
+                placed.append(box)
+                return ann
+            if best is None:
+                best = (dx, dy, ann.get_ha(), ann.get_va())
+            ann.remove()
+    # nowhere free: the first candidate (still readable, the caller's test would show it)
+    ann = ax.annotate(text, anchor, xytext=best[:2], textcoords="offset points", ha=best[2], va=best[3],
+                      arrowprops={"arrowstyle": "-", "color": "dimgray", "lw": 0.6}, zorder=6, **kw)
+    placed.append(_text_box(ann, renderer))
+    return ann
+
+
+LABELLED_JOINTS = 5  # the most important joints get a value label; all work pieces do
+
+
+def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size, title: str, background=None,
+                   row: int | None = None, n_iter: int | None = None) -> Figure:
+    """The thesis's importance heat map for one recording's frame (`row`, default the representative one).
+
+    Circles are drawn in image coordinates with their AREA proportional to the mean accuracy drop;
     the largest has a radius of 12 % of the skeleton's height, so the picture reads the same
-    whether the operator is near or far. Without a background image the view is cropped to the
-    operator and the work pieces.
+    whether the operator is near or far. A key below the picture gives the drop (percentage
+    points) of three circle sizes; every work piece and the most important joints carry a label
+    "mean ± std" (points, over the shuffles), placed where it overlaps no other label.
+    `background` (an RGB image of `image_size`, the recording's colour frame) is drawn under the
+    skeleton when there is one; without it the view is schematic, cropped to the operator and the
+    work pieces. A work piece is placed where the wrists were when it first became visible (the
+    dataset keeps no detection boxes), so its circle marks where it was handled.
     """
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Circle
-    row = table.iloc[representative_frame(table)]
+    index = representative_frame(table) if row is None else int(row)
+    if not 0 <= index < len(table):
+        raise ValueError(f"row {index} is outside the table's {len(table)} frames")
+    frame_row = table.iloc[index]
     w, h = image_size or (1920, 1080)
+    if background is not None:
+        background = np.asarray(background)
+        if background.ndim != 3 or background.shape[:2] != (h, w):
+            raise ValueError(f"background has shape {background.shape}, expected ({h}, {w}, 3) for image_size "
+                             f"{w}x{h}")
     imp = dict(zip(per_joint["joint"], per_joint["importance"].clip(lower=0)))
+    spread = dict(zip(per_joint["joint"], per_joint["std"])) if "std" in per_joint else {}
+    raw = dict(zip(per_joint["joint"], per_joint["importance"]))
     scale = max(imp.values()) if imp and max(imp.values()) > 0 else 1.0
-    pos = {j: (row[f"pose2d.{j}.x"], row[f"pose2d.{j}.y"]) for j in COCO18_JOINTS}
+    pos = {j: (frame_row[f"pose2d.{j}.x"], frame_row[f"pose2d.{j}.y"]) for j in COCO18_JOINTS}
     pts = np.array([p for p in pos.values() if not np.isnan(p).any()]).reshape(-1, 2)
     pieces = piece_locations(table, [k[4:] for k in imp if k.startswith("obj:")])
     height = float(np.ptp(pts[:, 1])) if len(pts) > 1 else 0.2 * h
@@ -137,21 +243,34 @@ def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size, tit
         lo, hi = every.min(axis=0) - 2 * r_max, every.max(axis=0) + 2 * r_max
     else:
         lo, hi = np.array([0.0, 0.0]), np.array([w, h], dtype=float)
+    key_top = hi[1]
+    hi = hi.copy()
+    hi[1] += 2.9 * r_max                       # a band below the picture for the circle-size key
     span = hi - lo
-    fig = Figure(figsize=(8, 8 * span[1] / max(span[0], 1)) if span[0] >= span[1] else (8 * span[0] / span[1] + 2, 8))
-    ax = fig.add_subplot()
+    aspect = span[1] / max(span[0], 1.0)
+    fig_h = min(max(9.0 * aspect + 0.8, 4.0), 14.0)
+    fig = Figure(figsize=(9.0, fig_h))
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.02, 0.02, 0.96, 0.96 - 0.6 / fig_h))   # 0.6 in on top for the two-line title
+    ax.set_anchor("N")                       # the picture right under the title, spare room below
     if background is not None:
-        ax.imshow(background, extent=(0, w, h, 0))
-    else:
-        ax.set_facecolor("#f2f2f2")
+        ax.imshow(background, extent=(0, w, h, 0), zorder=0)
+    ax.add_patch(Rectangle((lo[0], key_top), span[0], hi[1] - key_top, facecolor="white", edgecolor="none",
+                           zorder=1))
+    if background is None:
+        ax.add_patch(Rectangle((lo[0], lo[1]), span[0], key_top - lo[1], facecolor="#f2f2f2", edgecolor="none",
+                               zorder=0))
     for a, b in COCO18_LIMBS:
         (xa, ya), (xb, yb) = pos[a], pos[b]
         if not np.isnan([xa, ya, xb, yb]).any():
             ax.plot([xa, xb], [ya, yb], color="#1f4e79", lw=2, zorder=2)
 
+    def radius(value: float) -> float:
+        return r_max * np.sqrt(value / scale)
+
     def ring(x, y, value, dashed=False):
         if value > 0:
-            ax.add_patch(Circle((x, y), r_max * np.sqrt(value / scale), fill=False, edgecolor="red", lw=2,
+            ax.add_patch(Circle((x, y), radius(value), fill=False, edgecolor="red", lw=2,
                                 ls="--" if dashed else "-", zorder=4))
     for j, (x, y) in pos.items():
         if not np.isnan([x, y]).any():
@@ -159,12 +278,42 @@ def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size, tit
             ring(x, y, imp.get(j, 0))
     for p, (x, y) in pieces.items():
         ax.plot([x], [y], "s", ms=7, color="#7f7f7f", zorder=3)
-        ax.annotate(p.replace("_", " "), (x, y), textcoords="offset points", xytext=(6, 4), fontsize=7)
         ring(x, y, imp.get(f"obj:{p}", 0), dashed=True)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(hi[1], lo[1])
     ax.set_aspect("equal")
-    ax.set_title(title + "\n(circle area ∝ accuracy drop when shuffled; dashed = work piece)", fontsize=9)
     ax.set_xticks([])
     ax.set_yticks([])
+    ax.apply_aspect()
+    renderer = fig.canvas.get_renderer()
+    points_per_unit = ax.get_window_extent(renderer).width / span[0] * 72.0 / fig.dpi
+
+    def value_text(key: str) -> str:
+        sd = spread.get(key, np.nan)
+        return f"{100 * raw[key]:.1f}" + ("" if np.isnan(sd) else f" ± {100 * sd:.1f}")
+
+    placed: list = []
+    font = {"fontsize": 7, "bbox": {"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8}}
+    for p, (x, y) in pieces.items():
+        key = f"obj:{p}"
+        _place_label(ax, renderer, (x, y), f"{p.replace('_', ' ')}\n{value_text(key)}",
+                     radius(imp.get(key, 0)) * points_per_unit, placed, **font)
+    top = [j for j in sorted((j for j in pos if imp.get(j, 0) > 0), key=lambda j: -imp[j])
+           if not np.isnan(pos[j]).any()][:LABELLED_JOINTS]
+    for j in top:
+        _place_label(ax, renderer, pos[j], f"{j}\n{value_text(j)}", radius(imp[j]) * points_per_unit, placed,
+                     **font)
+    # circle-size key in the band below the picture: three round drops up to the largest
+    largest = 100 * scale
+    steps = [_nice_floor(largest) * f for f in (1.0, 0.5, 0.25)] if largest > 0 else []
+    y_key = key_top + 1.25 * r_max
+    ax.text(lo[0] + 0.03 * span[0], y_key, "circle area ∝\naccuracy drop", va="center", fontsize=8, zorder=5)
+    for k, value in enumerate(steps):
+        x_key = lo[0] + span[0] * (0.45 + 0.2 * k)
+        ax.add_patch(Circle((x_key, y_key), radius(value / 100), fill=False, edgecolor="red", lw=2, zorder=4))
+        ax.text(x_key, y_key + 1.05 * r_max, f"{value:g} pts", ha="center", va="top", fontsize=8, zorder=5)
+    shuffles = f" over {n_iter} shuffles" if n_iter else ""
+    where = "on the recording's colour frame" if background is not None else "schematic (no video)"
+    fig.suptitle(textwrap.fill(title, 90) + f"\nframe {int(frame_row['frame']) if 'frame' in frame_row else index}, "
+                 f"{where}; dashed = work piece; labels: drop in points, mean ± std{shuffles}", fontsize=9)
     return fig

@@ -7,11 +7,20 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
+
+from ..capture.recording import RecordingError, RecordingReader
 from ..core.atomic import write_text_atomic
 from ..core.dataset import read_dataset
 from ..core.paths import project_root
 from ..evaluation import figures
-from ..evaluation.importance import ImportanceResult, compute_importance, heatmap_figure
+from ..evaluation.importance import (
+    ImportanceResult,
+    compute_importance,
+    heatmap_figure,
+    importance_bars_figure,
+    representative_frame,
+)
 from .mlflow_io import setup_tracking
 
 # ----------------------------------------------------------------------------- MLflow glue
@@ -48,6 +57,44 @@ def _model_run(client, run_id: str) -> str:
         return run_id
     kids = client.search_runs([run.info.experiment_id], f"tags.`mlflow.parentRunId` = '{run_id}'", max_results=1000)
     return max(kids, key=lambda r: r.data.metrics.get("test_accuracy", -1)).info.run_id
+
+
+def recording_frame(ds, rec_id: str, frame: int) -> tuple[np.ndarray | None, str]:
+    """(RGB colour image, note) of frame `frame` of the recording that dataset recording `rec_id` was
+    extracted from; (None, why) when the dataset was not extracted from a recording or it is not readable.
+
+    Extraction records each source recording's folder in the manifest (`extra.source.recordings`,
+    `dataset_recording` naming the dataset recording; older manifests are matched by position
+    with `extra.recordings`). A relative folder is looked up from the working directory, then
+    beside the dataset."""
+    source = ds.manifest.extra.get("source") or {}
+    if source.get("kind") != "rgbd_extraction":
+        return None, "schematic: the dataset was not extracted from a recording"
+    entries = list(source.get("recordings") or [])
+    by_position = list((ds.manifest.extra.get("recordings") or {}).keys())
+    for n, entry in enumerate(entries):
+        rid = entry.get("dataset_recording") or (by_position[n] if len(by_position) == len(entries) else None)
+        if rid != rec_id:
+            continue
+        if not entry.get("path"):
+            return None, f"schematic: the manifest names no folder for recording {rec_id!r}"
+        path = Path(entry["path"])
+        candidates = [path] if path.is_absolute() else [Path.cwd() / path, Path(ds.path).parent / path]
+        folder = next((c for c in candidates if c.is_dir()), None)
+        if folder is None:
+            return None, f"schematic: recording folder {entry['path']} not found"
+        try:
+            reader = RecordingReader(folder)
+            if not 0 <= frame < len(reader):
+                return None, f"schematic: {folder} has {len(reader)} frames, no frame {frame}"
+            image = reader.color(frame)[..., ::-1]            # BGR (OpenCV) -> RGB
+        except RecordingError as e:
+            return None, f"schematic: {e}"
+        w, h = ds.manifest.image_size or (image.shape[1], image.shape[0])
+        if image.shape[:2] != (h, w):
+            return None, f"schematic: {folder} frames are {image.shape[1]}x{image.shape[0]}, the dataset's {w}x{h}"
+        return np.ascontiguousarray(image), f"frame {frame} of {folder}"
+    return None, f"schematic: the manifest lists no source recording for {rec_id!r}"
 
 
 def run_importance(run_id: str | None = None, experiment: str | None = "har-ech",
@@ -95,11 +142,16 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
     sim = " (SIMULATED data)" if ds.manifest.simulated else ""
     title = (f"Permutation importance — {run.data.params['model']} / {run.data.params['features']} on "
              f"{ds.task}{sim}; base accuracy {100 * base:.1f}%")
-    fig = heatmap_figure(ds.recordings[tests[0]].table, per_joint, ds.manifest.image_size, title)
+    table = ds.recordings[tests[0]].table
+    row = representative_frame(table)
+    background, report["heatmap_background"] = recording_frame(ds, tests[0], int(table["frame"].iloc[row]))
+    fig = heatmap_figure(table, per_joint, ds.manifest.image_size, title, background=background, row=row,
+                         n_iter=n_iter)
     figures.save_figure(fig, out / "heatmap", formats=("png", "svg"), dpi=300)
     report["heatmap"] = str(out / "heatmap.png")
-    bar = figures.accuracy_heatmap_figure(per_joint.set_index("joint")[["importance"]].mul(100),
-                                          f"Accuracy drop (points) when shuffled — {ds.task}{sim}", ".1f")
+    bar = importance_bars_figure(per_joint, f"Accuracy drop when shuffled, per joint / work piece — "
+                                            f"{run.data.params['model']} / {run.data.params['features']} on "
+                                            f"{ds.task}{sim}", n_iter=n_iter)
     figures.save_figure(bar, out / "per_joint", formats=("png", "svg"), dpi=300)
     report["per_joint_figure"] = str(out / "per_joint.png")
     client.log_artifacts(run_id, str(out), "importance")

@@ -14,8 +14,10 @@ import pandas as pd
 
 from ..core.atomic import write_text_atomic
 from ..core.paths import project_root
+from ..core.thesis import thesis_results
 from ..evaluation import figures
 from ..models import registry
+from .best_cell import write_best_cell_figures
 
 FEATURE_NAMES = {"2d": "2D", "3d": "2D+depth", "2d_obj": "2D+objects", "all": "all"}
 
@@ -86,10 +88,12 @@ def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> 
         stem = f"ablation_accuracy_{split.replace(':', '')}"
         write_text_atomic(out / f"{stem}.csv", pd.concat({"mean": mean, "std": std}, axis=1).to_csv())
         md += [f"## Test frame accuracy (%), split `{split}`{sim}", "", table.to_markdown(disable_numparse=True), ""]
-        heat = mean.copy()
-        heat.index = [registry.display_name(m) for m in heat.index]
-        heat.columns = [FEATURE_NAMES.get(f, f) for f in heat.columns]
-        fig = figures.accuracy_heatmap_figure(heat, f"Test accuracy (%) — {title}, {split}{sim}", ".1f")
+        heat = _display(mean)
+        thesis = _thesis_reference(dataset.task, mean)
+        fig = figures.accuracy_heatmap_figure(
+            heat, f"Test accuracy (%) — {title}, {split}{sim}", ".1f", std=_display(std),
+            scale_label="test frame accuracy [%]", reference=None if thesis is None else _display(thesis[0]),
+            reference_title=thesis[1] if thesis else "")
         figures.save_figure(fig, out / f"{stem}_heatmap", formats=("png", "svg"), dpi=300)
         paths[f"table_{split}"] = str(out / f"{stem}.csv")
         paths[f"heatmap_{split}"] = str(out / f"{stem}_heatmap.png")
@@ -101,9 +105,15 @@ def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> 
                 md += [f"### {extra[5:]}{unit}, split `{split}`", "", format_table(em, es).to_markdown(disable_numparse=True), ""]
         recall = _recall_table(ok[ok["split"] == split], dataset.classes)
         if not recall.empty:
-            fig = figures.accuracy_heatmap_figure(recall, f"Per-class recall (%) — {title}, {split}{sim}", ".0f")
+            fig = figures.accuracy_heatmap_figure(recall, f"Per-class recall (%) — {title}, {split}{sim}", ".0f",
+                                                  scale_label="test recall [%]", xlabel="class",
+                                                  ylabel="model / feature set")
             figures.save_figure(fig, out / f"per_class_recall_{split.replace(':', '')}", formats=("png", "svg"), dpi=300)
             paths[f"recall_{split}"] = str(out / f"per_class_recall_{split.replace(':', '')}.png")
+        best, best_md = write_best_cell_figures(ok[ok["split"] == split], dataset.classes, out, split,
+                                                dataset.manifest.simulated, FEATURE_NAMES)
+        paths.update({f"best_{split}_{k}": v for k, v in best.items()})
+        md += best_md
     failed = cells[cells["status"] == "FAILED"] if len(cells) else cells
     if len(failed):
         md += ["## Failed cells", ""] + [f"- {r.model} / {r.features} / {r.split}: run `{r.run_id}`"
@@ -116,6 +126,27 @@ def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> 
         mlflow.log_artifacts(str(out), artifact_path="report")
     paths["folder"] = str(out)
     return paths
+
+
+def _display(table: pd.DataFrame) -> pd.DataFrame:
+    """Model keys and feature-set keys as the report shows them (1S-LSTM, 2D+depth)."""
+    out = table.copy()
+    out.index = [registry.display_name(m) for m in out.index]
+    out.columns = [FEATURE_NAMES.get(f, f) for f in out.columns]
+    return out
+
+
+def _thesis_reference(task: str, ours: pd.DataFrame) -> tuple[pd.DataFrame, str] | None:
+    """The thesis's table for a thesis task, aligned to our models and feature sets, with its panel
+    title; None when the task is not the thesis's or shares no cell with ours."""
+    results = thesis_results(task)
+    if results is None:
+        return None
+    aligned = results.accuracy.reindex(index=ours.index, columns=ours.columns)
+    if not np.isfinite(aligned.to_numpy(dtype=np.float64)).any():
+        return None
+    return aligned, (f"THESIS's numbers, on its own Kinect recordings ({results.source}; "
+                     f"{results.test_frames} test frames) — not this dataset")
 
 
 def _recall_table(cells: pd.DataFrame, classes: list[str]) -> pd.DataFrame:

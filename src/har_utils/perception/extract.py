@@ -283,7 +283,9 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
         raise ExtractError(f"recordings have different colour sizes {sorted(sizes)}; one dataset needs one size "
                            f"(joints are pixels of it)")
     extra = {
-        "source": {"kind": "rgbd_extraction", "recordings": [_source_identity(it) for it in items]},
+        # dataset_recording: which dataset recording each source became (figures draw on its frames)
+        "source": {"kind": "rgbd_extraction",
+                   "recordings": [{"dataset_recording": it.rec_id, **_source_identity(it)} for it in items]},
         "pose_backend": [p.name for p in poses] if len({p.name for p in poses}) > 1 else poses[0].name,
         "object_backend": [s.name for s in sources] if sources[0] is not None else None,
         "object_threshold": threshold if sources[0] is not None else None,

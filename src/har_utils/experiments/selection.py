@@ -1,0 +1,66 @@
+"""Choosing a run after the fact by its VALIDATION score, never by its test score.
+
+Picking the cell that scored best on the test recording(s) and then showing its figures (or
+explaining it) makes an optimistic, test-selected model look typical. The validation score of a
+run is, in this order:
+
+1. its `val_accuracy` (or `val_accuracy_mean` for a parent of folds) metric, when the run logged
+   the accuracy of its kept weights on the validation recordings as one number;
+2. for a cross-validation parent (tag cv=parent) without it: the mean over its folds;
+3. otherwise, rebuilt from the per-epoch curves every training logs (`val_acc`, and `w<N>/val_acc`
+   per TS-LSTM member, see models.train): the validation accuracy at the epoch whose weights were
+   kept, i.e. the best epoch on the run's `monitor` param (default val_loss). For an ensemble this
+   is the mean over its members (the members are validated one by one; the averaged ensemble is not).
+
+A run trained without validation recordings has no validation score (NaN) and is never chosen.
+"""
+from __future__ import annotations
+
+import math
+
+SELECTION_METRIC = "val_accuracy"
+MONITOR_MODE = {"val_loss": "min", "val_acc": "max", "loss": "min", "acc": "max"}
+
+
+def _kept_epoch_val_acc(client, run, prefix: str) -> float:
+    monitor = run.data.params.get("monitor", "val_loss")
+    mode = MONITOR_MODE.get(monitor)
+    if mode is None:
+        raise ValueError(f"run {run.info.run_id}: param monitor = {monitor!r}, expected one of {sorted(MONITOR_MODE)}")
+    acc = {m.step: m.value for m in client.get_metric_history(run.info.run_id, f"{prefix}val_acc")
+           if math.isfinite(m.value)}
+    watched = {m.step: m.value for m in client.get_metric_history(run.info.run_id, f"{prefix}{monitor}")
+               if math.isfinite(m.value)}
+    if not acc or not watched:
+        return math.nan
+    # the first best epoch, as training keeps it (a later equal value does not replace it)
+    steps = sorted(watched)
+    best = (min if mode == "min" else max)(steps, key=lambda s: (watched[s], s) if mode == "min" else (watched[s], -s))
+    return float(acc.get(best, math.nan))
+
+
+def validation_accuracy(client, run) -> float:
+    """The validation accuracy of `run` (an MLflow Run) as described in the module docstring; NaN if none."""
+    metrics = run.data.metrics
+    for key in (SELECTION_METRIC, f"{SELECTION_METRIC}_mean"):
+        if key in metrics and math.isfinite(metrics[key]):
+            return float(metrics[key])
+    if run.data.tags.get("cv") == "parent":
+        kids = client.search_runs([run.info.experiment_id], f"tags.`mlflow.parentRunId` = '{run.info.run_id}'",
+                                  max_results=1000)
+        scores = [v for v in (validation_accuracy(client, k) for k in kids) if math.isfinite(v)]
+        return float(sum(scores) / len(scores)) if scores else math.nan
+    prefixes = sorted({k[:-len("val_acc")] for k in metrics if k.endswith("val_acc")})
+    scores = [v for v in (_kept_epoch_val_acc(client, run, p) for p in prefixes) if math.isfinite(v)]
+    return float(sum(scores) / len(scores)) if scores else math.nan
+
+
+def best_by_validation(client, runs, what: str):
+    """(run, its validation accuracy) of the run best on validation; ties go to the first given."""
+    runs = list(runs)
+    scored = [(r, validation_accuracy(client, r)) for r in runs]
+    scored = [(r, v) for r, v in scored if math.isfinite(v)]
+    if not scored:
+        raise ValueError(f"{what}: none of {len(runs)} run(s) has a validation accuracy (trained without "
+                         f"validation recordings?); nothing can be chosen without looking at the test score")
+    return max(scored, key=lambda rv: rv[1])
