@@ -323,3 +323,56 @@ def test_extraction_coverage_figure():
     assert [line.get_label() for line in only.lines] == ["joints found"]
     with pytest.raises(ValueError, match="lacks columns"):
         extraction_coverage_figure(table.drop(columns="frame"))
+
+
+# ----------------------------------------------------------------------------- report-figure fixes (issue 12)
+
+def test_labels_wrap_between_words_never_inside_one():
+    from har_utils.evaluation.figures import _wrap
+    assert _wrap("anti_opening_device") == "anti_opening_\ndevice"       # was "anti_opening_devic\ne"
+    assert _wrap("screw on both rollers") == "screw on both\nrollers"
+    assert _wrap("labyrinth_hanger") == "labyrinth_hanger"
+    long_word = "x" * 30
+    assert _wrap(long_word) == long_word                                   # too long, but never cut
+
+
+def _colorbar(fig):
+    return [ax for ax in fig.axes if ax.get_label() == "<colorbar>"][0]
+
+
+def test_accuracy_heatmap_fixed_scale_std_and_labels():
+    table = pd.DataFrame({"2D": [40.0, 60.0], "all": [55.0, 70.0]}, index=["FNN", "1S-LSTM"])
+    std = pd.DataFrame({"2D": [1.25, np.nan], "all": [0.5, 2.0]}, index=["FNN", "1S-LSTM"])
+    fig = accuracy_heatmap_figure(table, "t", ".1f", std=std, xlabel="class", ylabel="model / feature set")
+    heat, bar = fig.axes[0], _colorbar(fig)
+    assert bar.get_ylim() == (0.0, 100.0)                                  # fixed, not the data's 40..70
+    assert "fixed scale 0–100" in bar.get_ylabel()
+    assert texts_of(heat) == ["40.0\n± 1.2", "55.0\n± 0.5", "60.0", "70.0\n± 2.0"]
+    assert heat.get_xlabel() == "class" and heat.get_ylabel() == "model / feature set"
+    scaled = accuracy_heatmap_figure(table, vmin=None, vmax=None)
+    assert _colorbar(scaled).get_ylim() == (40.0, 70.0) and "data range" in _colorbar(scaled).get_ylabel()
+    with pytest.raises(ValueError, match="outside the fixed colour scale 0..100"):
+        accuracy_heatmap_figure(table / 100 * 150)
+
+
+def test_accuracy_heatmap_draws_a_reference_panel_aligned_to_ours():
+    ours = pd.DataFrame({"2D": [40.0, np.nan], "all": [55.0, 70.0]}, index=["FNN", "3S-LSTM"])
+    thesis = pd.DataFrame({"all": [65.70, 75.68], "2D": [47.51, np.nan]}, index=["FNN", "3S-LSTM"])
+    fig = accuracy_heatmap_figure(ours, "ours", ".2f", reference=thesis, reference_title="THESIS's numbers")
+    ours_ax, ref_ax, bar = fig.axes
+    assert ref_ax.get_title() == "THESIS's numbers"
+    assert texts_of(ref_ax) == ["47.51", "65.70", MISSING_TEXT, "75.68"]   # aligned to our columns
+    assert bar.get_ylim() == (0.0, 100.0)
+    without = accuracy_heatmap_figure(ours)
+    assert len(without.axes) == 2                                          # heat map + colour bar only
+    with pytest.raises(ValueError, match="shares no row and column"):
+        accuracy_heatmap_figure(ours, reference=pd.DataFrame({"3d": [1.0]}, index=["TS-LSTM"]))
+
+
+def test_training_curves_have_integer_epoch_ticks():
+    history = [{"epoch": e, "loss": 1 / e, "acc": e / 4} for e in range(1, 4)]
+    fig = training_curves_figure(history)
+    fig.canvas.draw()
+    for ax in fig.axes:
+        ticks = [t for t in ax.get_xticks() if ax.get_xlim()[0] <= t <= ax.get_xlim()[1]]
+        assert ticks and all(float(t).is_integer() for t in ticks), ticks

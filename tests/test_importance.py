@@ -2,7 +2,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from har_utils.evaluation.importance import column_units, compute_importance, heatmap_figure, permutation_importance
+from har_utils.evaluation.importance import KEY_GID, column_units, compute_importance, heatmap_figure, permutation_importance
 from har_utils.core.skeleton import COCO18_JOINTS
 
 COLUMNS = ["pose2d.nose.x", "pose2d.nose.y", "depth.nose", "pose2d.neck.x", "obj.roller"]
@@ -59,8 +59,89 @@ def test_heatmap_draws_a_circle_per_important_joint():
                               "importance": [0.3, 0.1, 0.2, -0.01], "std": [0, 0, 0, 0]})
     fig = heatmap_figure(table, per_joint, (1920, 1080), "t")
     from matplotlib.patches import Circle
-    rings = [p for p in fig.axes[0].patches if isinstance(p, Circle)]
+    rings = [p for p in fig.axes[0].patches if isinstance(p, Circle) and p.get_gid() != KEY_GID]
     assert len(rings) == 3   # r_wrist, nose and the roller; a negative importance draws nothing
     radius = {round(p.center[0]): p.radius for p in rings}
     wrist_x, nose_x = 100 + 10 * COCO18_JOINTS.index("r_wrist"), 100
     assert radius[wrist_x] / radius[nose_x] == pytest.approx(np.sqrt(3))  # area proportional to importance
+
+
+# ----------------------------------------------------------------------------- report figures (issue 12)
+
+def _standing_table(n=50):
+    table = pd.DataFrame({f"pose2d.{j}.{a}": np.full(n, 100.0 + 10 * i + (a == "y") * 50)
+                          for i, j in enumerate(COCO18_JOINTS) for a in ("x", "y")})
+    table.insert(0, "frame", np.arange(n))
+    # two pieces that first appear at the same moment: both placed at the same wrists, labels must not collide
+    for piece in ("shunt_bracket", "labyrinth_hanger", "lock", "white_ring"):
+        table[f"obj.{piece}"] = np.r_[np.zeros(20), np.full(n - 20, 0.9)]
+    return table
+
+
+PER_JOINT = pd.DataFrame({"joint": ["r_wrist", "nose", "obj:shunt_bracket", "obj:labyrinth_hanger", "obj:lock",
+                                    "obj:white_ring", "l_ear"],
+                          "importance": [0.3, 0.1, 0.2, 0.15, 0.05, 0.04, -0.01],
+                          "std": [0.02, 0.01, 0.03, 0.0, 0.01, 0.02, 0.01]})
+
+
+def _label_texts(fig):
+    from matplotlib.text import Annotation
+    return [t for t in fig.axes[0].texts if isinstance(t, Annotation)]
+
+
+def test_heatmap_labels_do_not_overlap_and_carry_mean_and_std():
+    from matplotlib.text import Text
+    fig = heatmap_figure(_standing_table(), PER_JOINT, (1920, 1080), "t", n_iter=3)
+    renderer = fig.canvas.get_renderer()
+    labels = _label_texts(fig)
+    names = [t.get_text().split("\n")[0] for t in labels]
+    assert {"shunt bracket", "labyrinth hanger", "lock", "white ring", "r_wrist", "nose"} <= set(names)
+    assert "shunt bracket\n20.0 ± 3.0" in [t.get_text() for t in labels]
+    for t in labels:
+        t.update_positions(renderer)
+    boxes = [Text.get_window_extent(t, renderer) for t in labels]
+    for i in range(len(boxes)):
+        for k in range(i + 1, len(boxes)):
+            assert not boxes[i].overlaps(boxes[k]), (names[i], names[k])
+    frame = fig.axes[0].get_window_extent(renderer)
+    assert all(frame.contains(b.x0, b.y0) and frame.contains(b.x1, b.y1) for b in boxes)
+    assert "over 3 shuffles" in fig._suptitle.get_text() and "schematic" in fig._suptitle.get_text()
+
+
+def test_heatmap_has_a_circle_size_key():
+    from matplotlib.patches import Circle
+    fig = heatmap_figure(_standing_table(), PER_JOINT, (1920, 1080), "t")
+    ax = fig.axes[0]
+    keys = [t.get_text() for t in ax.texts if t.get_text().endswith(" pts")]
+    assert keys == ["20 pts", "10 pts", "5 pts"]                            # the largest drop is 30 points
+    rings = [p.radius for p in ax.patches if isinstance(p, Circle) and p.get_gid() != KEY_GID]
+    key = sorted((p.radius for p in ax.patches if p.get_gid() == KEY_GID), reverse=True)
+    wrist = max(rings)                                                     # r_wrist, 30 points: the largest
+    np.testing.assert_allclose(key, wrist * np.sqrt(np.array([20, 10, 5]) / 30))   # same area scale
+
+
+def test_heatmap_on_a_background_frame():
+    table = _standing_table()
+    image = np.zeros((1080, 1920, 3), np.uint8)
+    fig = heatmap_figure(table, PER_JOINT, (1920, 1080), "t", background=image, row=10)
+    ax = fig.axes[0]
+    assert len(ax.images) == 1 and ax.images[0].get_extent() == [0, 1920, 1080, 0]
+    assert "colour frame" in fig._suptitle.get_text() and "frame 10," in fig._suptitle.get_text()
+    with pytest.raises(ValueError, match=r"background has shape \(10, 10, 3\), expected \(1080, 1920, 3\)"):
+        heatmap_figure(table, PER_JOINT, (1920, 1080), "t", background=np.zeros((10, 10, 3)))
+
+
+def test_importance_bars_with_std():
+    from har_utils.evaluation.importance import importance_bars_figure
+    fig = importance_bars_figure(PER_JOINT, "a long title " * 10, n_iter=5)
+    (ax,) = fig.axes
+    labels = [t.get_text() for t in ax.get_yticklabels()]
+    assert labels[-1] == "r_wrist" and labels[-2] == "work piece: shunt bracket"   # largest on top
+    assert "30.00 ± 2.00" in [t.get_text() for t in ax.texts]
+    assert "percentage points" in ax.get_xlabel() and "5 shuffles" in ax.get_xlabel()
+    assert ax.get_ylabel() == "joint / work piece"
+    fig.canvas.draw()                                                       # the title fits the figure
+    title = ax.title.get_window_extent(fig.canvas.get_renderer())
+    assert title.x0 >= 0 and title.x1 <= fig.bbox.width
+    with pytest.raises(ValueError, match="missing \\['std'\\]"):
+        importance_bars_figure(PER_JOINT.drop(columns="std"), "t")

@@ -117,6 +117,22 @@ def test_grid_parent_children_resume_and_report(tiny_ech, mlflow_store, tmp_path
     assert Path(res.report["heatmap_thesis"]).stat().st_size > 0
     assert Path(res.report["heatmap_thesis"]).with_suffix(".svg").is_file()
     assert "report" in [a.path for a in client.list_artifacts(res.parent_run_id)]
+    # the best cell (by VALIDATION accuracy) has its figures in the report, 300 dpi PNG + SVG
+    from PIL import Image
+    from har_utils.experiments.selection import validation_accuracy
+    val = {k.info.run_id: validation_accuracy(client, k) for k in kids}
+    assert res.report["best_thesis_run_id"] == max(val, key=val.get)
+    figures_ = [k for k in res.report if k.startswith("best_thesis_") and k != "best_thesis_run_id"]
+    assert {"best_thesis_confusion_matrix", "best_thesis_roc"} <= set(figures_)
+    assert any(k.startswith("best_thesis_probabilities_") for k in figures_)
+    assert any(k.startswith("best_thesis_barcode_") for k in figures_)
+    for key in figures_:
+        png = Path(res.report[key])
+        assert png.with_suffix(".svg").is_file()
+        assert round(Image.open(png).info["dpi"][0]) == 300
+    readme = Path(res.report["markdown"]).read_text()
+    assert "Best cell on validation" in readme and "(SIMULATED data)" in readme
+    assert res.report["best_thesis_run_id"] in readme
 
     again = run_grid(tiny_ech.path, grid=tiny_grid, profile="quick", overrides={"epochs": 1}, workers=2,
                      experiment="grid-test", report_dir=tmp_path / "reports", output_dir=tmp_path / "nb2",

@@ -372,7 +372,7 @@ def accuracy_heatmap_figure(table: pd.DataFrame, title: str = "Test accuracy [%]
             spreads = np.vectorize(lambda v: format(v, fmt))(np.nan_to_num(spread))
             texts = np.where(np.isfinite(spread), np.char.add(np.char.add(texts, "\n± "), spreads), texts)
         _annotate_cells(ax, vals, texts, colormap, norm, fontsize=10 if spread is None else 9)
-        ax.set_title(_wrap(panel_title, 60), fontsize=10)
+        ax.set_title(_wrap(panel_title, int(9 * (1.6 * n_cols + 1.8))), fontsize=10)   # ~9 characters per inch
         ax.set_xlabel(xlabel or str(table.columns.name or "feature set"))
         ax.tick_params(axis="y", labelrotation=0)
     axes[0].set_ylabel(ylabel or str(table.index.name or "model"))

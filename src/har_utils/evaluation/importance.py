@@ -202,6 +202,7 @@ def _place_label(ax, renderer, anchor, text: str, clearance_pt: float, placed: l
 
 
 LABELLED_JOINTS = 5  # the most important joints get a value label; all work pieces do
+KEY_GID = "size key"  # the circles of the circle-size key (not importances)
 
 
 def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size, title: str, background=None,
@@ -310,7 +311,8 @@ def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size, tit
     ax.text(lo[0] + 0.03 * span[0], y_key, "circle area ∝\naccuracy drop", va="center", fontsize=8, zorder=5)
     for k, value in enumerate(steps):
         x_key = lo[0] + span[0] * (0.45 + 0.2 * k)
-        ax.add_patch(Circle((x_key, y_key), radius(value / 100), fill=False, edgecolor="red", lw=2, zorder=4))
+        ax.add_patch(Circle((x_key, y_key), radius(value / 100), fill=False, edgecolor="red", lw=2, zorder=4,
+                            gid=KEY_GID))
         ax.text(x_key, y_key + 1.05 * r_max, f"{value:g} pts", ha="center", va="top", fontsize=8, zorder=5)
     shuffles = f" over {n_iter} shuffles" if n_iter else ""
     where = "on the recording's colour frame" if background is not None else "schematic (no video)"
