@@ -90,3 +90,19 @@ def test_heatmap_frame_from_the_source_recording(tmp_path):
     assert "not found" in recording_frame(ds, "op1_run01", 0)[1]
     simulated = SimpleNamespace(manifest=SimpleNamespace(image_size=[32, 24], extra={"generator": "sim"}), path=None)
     assert recording_frame(simulated, "x", 0) == (None, "schematic: the dataset was not extracted from a recording")
+
+
+def test_an_extracted_dataset_knows_its_recording_frames(tmp_path):
+    """End to end: record, extract, and the heat map's background is that recording's frame."""
+    from har_utils.capture.recording import RecordingReader
+    from har_utils.perception.extract import extract_recording
+    from test_extract import ScriptedPose, make_frame
+    with RecordingWriter(tmp_path / "rec", {"device": "test", "fps": 13}, workers=0, color_format="png") as w:
+        for k in range(12):
+            w.write(make_frame(k, depth=False))
+    reader = RecordingReader(tmp_path / "rec")
+    ds = extract_recording(reader, {"id": "op1_run01"}, tmp_path / "ds", ScriptedPose(), None, progress=False)
+    assert ds.manifest.extra["source"]["recordings"][0]["dataset_recording"] == "op1_run01"
+    image, note = recording_frame(ds, "op1_run01", 5)
+    np.testing.assert_array_equal(image, reader.color(5)[..., ::-1])
+    assert str(tmp_path / "rec") in note
