@@ -131,7 +131,7 @@ def test_writer_rejects_bad_frames_naming_them(tmp_path, frames):
     other = tmp_path / "notes"
     other.mkdir()
     (other / "thesis.txt").write_text("precious")
-    with pytest.raises(FileExistsError, match="not a recording folder"):
+    with pytest.raises(FileExistsError, match="refusing to replace .*notes.*not look like a har-recording"):
         RecordingWriter(other, overwrite=True)
     assert (other / "thesis.txt").read_text() == "precious"
     RecordingWriter(tmp_path / "w", overwrite=True).close()

@@ -33,7 +33,8 @@ def __getattr__(name: str):
     if module is None:
         raise AttributeError(f"module 'har_utils' has no attribute {name!r}")
     mod = importlib.import_module(f".{module}", __name__)
-    value = mod if module.rsplit(".", 1)[-1] == name else getattr(mod, name)
+    # a module used as a namespace (figures), unless it defines its namesake (capture.record.record)
+    value = getattr(mod, name) if hasattr(mod, name) else mod
     globals()[name] = value
     return value
 

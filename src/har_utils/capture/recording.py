@@ -9,6 +9,8 @@ Layout (format ``har-recording/1``)::
     <recording>/color/000000.jpg   colour frame 0 (JPEG, or PNG with color_format="png")
     <recording>/depth/000000.png   depth frame 0: 16-bit PNG, millimetres, 0 = no measurement
     <recording>/complete.json   written last, only by a clean close: frame count and summary
+    <recording>/.har_output.json   written first: marks the folder as a har_utils recording, so that
+                                   `overwrite=True` replaces only such folders (core.outputs)
 
 Documented choices:
 
@@ -51,7 +53,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import threading
 import time
 from collections import deque
@@ -67,6 +68,7 @@ import numpy as np
 from .. import __version__
 from ..core.atomic import atomic_file, write_text_atomic
 from ..core.camera import CameraModel, CameraModelError
+from ..core.outputs import RECORDING, remove_output, write_marker
 from ..core.interfaces import Frame
 
 FORMAT = "har-recording/1"
@@ -260,10 +262,9 @@ class RecordingWriter:
         if p.exists() and (not p.is_dir() or any(p.iterdir())):
             if not overwrite:
                 raise FileExistsError(f"{p} exists and is not empty; pass overwrite=True to replace a recording")
-            if not (p / META).is_file():
-                raise FileExistsError(f"{p} is not a recording folder (no {META}); refusing to delete it")
-            shutil.rmtree(p)
+            remove_output(p, RECORDING)   # only a recording har_utils wrote (core.outputs), else a clear refusal
         p.mkdir(parents=True, exist_ok=True)
+        write_marker(p, RECORDING)
 
     # -- public API -----------------------------------------------------------------------
     @property

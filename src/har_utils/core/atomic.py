@@ -13,6 +13,8 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
+from .outputs import check_output, clean_stale_temps, temp_prefix, write_marker
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -50,24 +52,28 @@ def write_text_atomic(path: str | os.PathLike, text: str, encoding: str = "utf-8
 
 
 @contextlib.contextmanager
-def atomic_dir(target: str | os.PathLike, overwrite: bool = False) -> Iterator[Path]:
+def atomic_dir(target: str | os.PathLike, overwrite: bool = False, *, kind: str) -> Iterator[Path]:
     """Yield a temporary sibling folder of `target`; it becomes `target` only if the block succeeds.
 
-    An existing `target` is replaced only when `overwrite` is true (checked before and after the
-    block, in case another process created it meanwhile).
+    An existing `target` is replaced only when `overwrite` is true and outputs.check_replaceable
+    accepts it as an output of `kind` (checked before and after the block, in case another process
+    created it meanwhile). The temporary carries the outputs.MARKER of `kind` from the start, so the
+    temporaries of a killed writer are recognised and removed by the next run (outputs.clean_stale_temps).
     """
     target = Path(target)
-    if target.exists() and not overwrite:
-        raise FileExistsError(f"{target} exists; pass overwrite=True (or --overwrite) to replace it")
+    check_output(target, overwrite, kind)
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+    clean_stale_temps(target, kind)
+    tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(target), dir=target.parent))
     try:
+        write_marker(tmp, kind)
         yield tmp
         _as_if_created_normally(tmp, directory=True)
-        if target.exists():
+        if target.exists() or target.is_symlink():
             if not overwrite:
                 raise FileExistsError(f"{target} appeared while it was being written; pass overwrite=True")
-            old = target.with_name(f".{target.name}.old-{os.getpid()}")
+            check_output(target, overwrite, kind)
+            old = target.with_name(temp_prefix(target).replace(".tmp-", ".old-", 1).rstrip("-"))
             target.rename(old)
             tmp.rename(target)
             shutil.rmtree(old, ignore_errors=True)

@@ -15,15 +15,20 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
+import re
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
+from typing import Annotated, Literal
 
 import numpy as np
 import pandas as pd
 import yaml
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from .atomic import atomic_dir
+from .outputs import DATASET, check_output
 from .features import (
     NAN_ALLOWED_GROUPS,
     OBJECTS,
@@ -35,10 +40,148 @@ from .features import (
 FORMAT = "har-dataset/1"
 MANIFEST = "manifest.yaml"
 META_COLUMNS = ("recording", "operator", "frame", "time", "label")
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 class DatasetError(ValueError):
     """A dataset on disk is malformed; the message names file, column and frame."""
+
+
+# ----------------------------------------------------------------------------- the manifest's schema
+#
+# One pydantic model validates the whole manifest (on read and before every write). pydantic, not
+# jsonschema: the rules that matter here cross fields (split ids and `background` refer to
+# `recordings` and `classes`) or are not expressible in JSON Schema at all (a finite fps: NaN passes
+# `exclusiveMinimum`), and one typed model keeps them in one place with the field named in each error.
+
+SAFE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]{0,127}")
+SAFE_NAME_RULE = "1-128 letters, digits or _ . + -, not starting with . + or -"
+MAX_IMAGE_SIDE = 100_000
+
+
+def is_safe_name(name) -> bool:
+    """A task or recording id that is safe as one path component (report folders, MLflow artifacts)."""
+    return isinstance(name, str) and SAFE_NAME.fullmatch(name) is not None
+
+
+def _safe_name(v: str) -> str:
+    if not SAFE_NAME.fullmatch(v):
+        raise ValueError(f"{v!r} is not a safe name ({SAFE_NAME_RULE})")
+    return v
+
+
+def _inside_dataset(v: str) -> str:
+    p = PurePosixPath(v)
+    if not v or "\\" in v or p.is_absolute() or re.match(r"^[A-Za-z]:", v) or ".." in p.parts or "\0" in v:
+        raise ValueError(f"{v!r} must be a relative path inside the dataset folder (no absolute path, no '..')")
+    if p.suffix != ".parquet":
+        raise ValueError(f"{v!r} must be a .parquet file")
+    return v
+
+
+def _whole_number(v):
+    # [1920.0, 1080.0] is accepted as [1920, 1080] (older COCO-18 CSV imports wrote floats); 0.5 is not
+    if isinstance(v, float) and not isinstance(v, bool) and math.isfinite(v) and v == int(v):
+        return int(v)
+    return v
+
+
+def _no_duplicates(values: list, what: str) -> list:
+    seen = set()
+    for v in values:
+        if v in seen:
+            raise ValueError(f"{what} {v!r} is listed twice")
+        seen.add(v)
+    return values
+
+
+SafeName = Annotated[str, AfterValidator(_safe_name)]
+ClassName = Annotated[str, Field(min_length=1, max_length=256, pattern=r"^[^\x00-\x1f]*$")]
+Column = Annotated[str, Field(min_length=1, max_length=256, pattern=r"^[^\x00-\x1f]*$")]
+Side = Annotated[int, BeforeValidator(_whole_number), Field(gt=0, le=MAX_IMAGE_SIDE)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class RecordingSchema(_Strict):
+    id: SafeName
+    operator: Annotated[str, Field(max_length=256)] = ""
+    file: Annotated[str, AfterValidator(_inside_dataset)]
+    frames: Annotated[int, Field(ge=1)]
+
+
+class ManifestSchema(_Strict):
+    """The manifest as a schema (see Manifest for the meaning of each field)."""
+    format: Literal["har-dataset/1"]
+    task: SafeName
+    classes: Annotated[list[ClassName], AfterValidator(lambda v: _no_duplicates(v, "class"))]
+    fps: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    groups: Annotated[dict[SafeName, Annotated[list[Column], Field(min_length=1)]], Field(min_length=1)]
+    recordings: Annotated[list[RecordingSchema], Field(min_length=1)]
+    image_size: Annotated[list[Side], Field(min_length=2, max_length=2)] | None = None
+    simulated: bool = False
+    description: str = ""
+    splits: dict[Annotated[str, Field(min_length=1, max_length=64)],
+                 dict[SafeName, list[SafeName]]] = Field(default_factory=dict)
+    extra: dict = Field(default_factory=dict)
+    background: list[ClassName] = Field(default_factory=list)   # classes that are not actions
+
+    @model_validator(mode="after")
+    def _cross_references(self) -> "ManifestSchema":
+        _no_duplicates([r.id for r in self.recordings], "recording id")
+        _no_duplicates([r.file for r in self.recordings], "recording file")
+        columns = [c for cols in self.groups.values() for c in cols]
+        _no_duplicates(columns, "feature column")
+        for group, cols in self.groups.items():
+            for c in cols:
+                if c.split(".", 1)[0] != group or c in META_COLUMNS:
+                    raise ValueError(f"groups.{group}: column {c!r} must be named '{group}.<name>'")
+        _no_duplicates(self.background, "background class")
+        for c in self.background:
+            if c not in self.classes:
+                raise ValueError(f"background: {c!r} is not one of the classes {self.classes}")
+        ids = {r.id for r in self.recordings}
+        for name, parts in self.splits.items():
+            seen: dict[str, str] = {}
+            for part, members in parts.items():
+                for rid in members:
+                    if rid not in ids:
+                        raise ValueError(f"splits.{name}.{part}: recording {rid!r} is not in 'recordings'")
+                    if rid in seen:
+                        raise ValueError(f"splits.{name}: recording {rid!r} is in both {seen[rid]!r} and {part!r}")
+                    seen[rid] = part
+        return self
+
+
+def _location(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif not str(part).startswith("function-") and part not in ("list", "dict"):
+            out += ("." if out else "") + str(part)
+    return out or "(top level)"
+
+
+def validate_manifest(d, source: str = "manifest.yaml") -> ManifestSchema:
+    """Check a manifest mapping against ManifestSchema; DatasetError naming `source` and the field."""
+    if not isinstance(d, dict):
+        raise DatasetError(f"{source}: expected a mapping, got {type(d).__name__}")
+    if d.get("format") != FORMAT:
+        raise DatasetError(f"{source}: field 'format' is {d.get('format')!r}, expected {FORMAT!r}")
+    try:
+        return ManifestSchema.model_validate(d)
+    except ValidationError as e:
+        problems = []
+        for err in e.errors(include_url=False)[:3]:
+            where = _location(err["loc"])
+            msg = err["msg"].removeprefix("Value error, ")
+            got = "" if err["type"] in ("missing", "value_error") else f" (got {err.get('input')!r:.80})"
+            problems.append(f"field {where!r}: {msg}{got}")
+        more = f" (and {e.error_count() - 3} more)" if e.error_count() > 3 else ""
+        raise DatasetError(f"{source}: " + "; ".join(problems) + more) from None
 
 
 @dataclass
@@ -62,38 +205,21 @@ class Manifest:
     splits: dict[str, dict[str, list[str]]] = field(default_factory=dict)  # e.g. {"tas:1": {"train": [...], "test": [...]}}
     extra: dict = field(default_factory=dict)  # provenance: generator seed, source folder, thresholds, ...
     format: str = FORMAT
+    background: list[str] = field(default_factory=list)  # classes that are not actions (each one of `classes`)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["recordings"] = [asdict(r) for r in self.recordings]
+        if not d["background"]:      # absent unless set: manifests (and fingerprints) stay as before
+            del d["background"]
         return d
 
     @classmethod
     def from_dict(cls, d: dict, source: str = MANIFEST) -> "Manifest":
-        if not isinstance(d, dict):
-            raise DatasetError(f"{source}: expected a mapping, got {type(d).__name__}")
-        if d.get("format") != FORMAT:
-            raise DatasetError(f"{source}: field 'format' is {d.get('format')!r}, expected {FORMAT!r}")
-        for key in ("task", "classes", "fps", "groups", "recordings"):
-            if key not in d:
-                raise DatasetError(f"{source}: missing field {key!r}")
-        try:
-            recs = [RecordingInfo(id=str(r["id"]), operator=str(r.get("operator", "")), file=str(r["file"]),
-                                  frames=int(r["frames"])) for r in d["recordings"]]
-        except (KeyError, TypeError, ValueError) as e:
-            raise DatasetError(f"{source}: field 'recordings' entry is malformed ({e!r})") from None
-        known = {f.name for f in cls.__dataclass_fields__.values()}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise DatasetError(f"{source}: unknown fields {unknown}")
-        kw = {k: v for k, v in d.items() if k != "recordings"}
-        m = cls(recordings=recs, **kw)
-        if len(set(m.classes)) != len(m.classes):
-            raise DatasetError(f"{source}: field 'classes' has duplicates: {m.classes}")
-        ids = [r.id for r in recs]
-        if len(set(ids)) != len(ids):
-            raise DatasetError(f"{source}: duplicate recording ids in 'recordings'")
-        return m
+        """A Manifest from a mapping validated against ManifestSchema (DatasetError naming source and field)."""
+        m = validate_manifest(d, source)
+        kw = {k: getattr(m, k) for k in cls.__dataclass_fields__ if k != "recordings"}
+        return cls(recordings=[RecordingInfo(**r.model_dump()) for r in m.recordings], **kw)
 
     @property
     def feature_columns(self) -> list[str]:
@@ -179,8 +305,12 @@ def read_dataset(path: str | os.PathLike, require_labels: bool = True) -> Datase
     manifest = Manifest.from_dict(raw, source=str(mpath))
     digest = hashlib.sha256(json.dumps(manifest.to_dict(), sort_keys=True, default=str).encode())
     recordings = {}
+    inside = root.resolve()
     for info in manifest.recordings:
         fpath = root / info.file
+        if not fpath.resolve().is_relative_to(inside):   # a symbolic link out of the folder
+            raise DatasetError(f"{mpath}: field 'recordings' entry {info.id!r}: file {info.file!r} resolves to "
+                               f"{fpath.resolve()}, outside the dataset folder")
         if not fpath.is_file():
             raise DatasetError(f"{fpath}: recording {info.id!r} listed in {mpath} is missing")
         blob = fpath.read_bytes()
@@ -240,6 +370,11 @@ def validate_table(table: pd.DataFrame, manifest: Manifest, info: RecordingInfo,
                                f"(group {group_of(c)!r} does not allow missing values)")
         if np.isinf(v).any():
             raise DatasetError(f"{source}: column {c!r} is infinite at frame {frames[int(np.argmax(np.isinf(v)))]}")
+        big = np.abs(np.nan_to_num(v)) > _FLOAT32_MAX
+        if big.any():   # features become float32 for training: such a value would silently become inf
+            i = int(np.argmax(big))
+            raise DatasetError(f"{source}: column {c!r} = {v[i]:.6g} at frame {frames[i]} does not fit in float32 "
+                               f"(|x| > {_FLOAT32_MAX:.4g}), which models compute in")
         if group_of(c) in (OBJECTS, POSE2D_CONF):
             out = ~nan & ((v < 0) | (v > 1))
             if out.any():
@@ -269,8 +404,7 @@ def write_dataset(path: str | os.PathLike, *, task: str, classes: list[str], fps
     place; an existing folder is only replaced when `overwrite` is true.
     """
     root = Path(path)
-    if root.exists() and not overwrite:
-        raise FileExistsError(f"{root} exists; pass overwrite=True (or --overwrite) to replace it")
+    check_output(root, overwrite, DATASET)
     infos = []
     for rid, t in tables.items():
         op = str(t["operator"].iloc[0]) if "operator" in t and len(t) else ""
@@ -279,7 +413,10 @@ def write_dataset(path: str | os.PathLike, *, task: str, classes: list[str], fps
                         groups={g: list(c) for g, c in groups.items()}, recordings=infos,
                         image_size=list(image_size) if image_size is not None else None,
                         simulated=simulated, description=description, splits=splits or {}, extra=extra or {})
-    with atomic_dir(root, overwrite=overwrite) as tmp:
+    # the schema a reader applies, before anything is written (e.g. an importer's unsafe recording id)
+    validate_manifest(yaml.safe_load(yaml.safe_dump(manifest.to_dict(), sort_keys=False)),
+                      source=f"{root / MANIFEST} (being written)")
+    with atomic_dir(root, overwrite=overwrite, kind=DATASET) as tmp:
         (tmp / "recordings").mkdir()
         order = list(META_COLUMNS) + manifest.feature_columns
         for info in infos:
@@ -294,6 +431,12 @@ def write_dataset(path: str | os.PathLike, *, task: str, classes: list[str], fps
             t[order].to_parquet(tmp / info.file, index=False)
         (tmp / MANIFEST).write_text(yaml.safe_dump(manifest.to_dict(), sort_keys=False))
     return read_dataset(root, require_labels=False)
+
+
+def to_safe_name(text: str) -> str:
+    """`text` made a safe name (SAFE_NAME): other characters become _, a leading . + - gets a _ before it."""
+    name = re.sub(r"[^A-Za-z0-9_.+-]", "_", str(text)) or "_"
+    return (name if SAFE_NAME.match(name[0]) else "_" + name)[:128]
 
 
 def safe_name(rec_id: str) -> str:

@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..core.dataset import Dataset, frame_table, write_dataset
+from ..core.dataset import Dataset, frame_table, to_safe_name, write_dataset
+from ..core.outputs import DATASET, check_output
 from ..core.features import POSE2D, pose2d_columns
 from ..core.skeleton import COCO18_JOINTS
 
@@ -140,8 +141,7 @@ def import_coco18_csv(path: str | os.PathLike, out: str | os.PathLike, block_fra
         raise ValueError(f"block_frames must be a positive integer, got {block_frames!r}")
     if not np.isfinite(fps) or fps <= 0:
         raise ValueError(f"fps must be a positive number, got {fps!r}")
-    if Path(out).exists() and not overwrite:
-        raise FileExistsError(f"{out} exists; pass overwrite=True to replace it")
+    check_output(out, overwrite, DATASET)
     table = read_coco18_csv(path, image_size)
     labels = table["label"].to_numpy()
     frames = table.index.to_numpy() - 2
@@ -154,7 +154,7 @@ def import_coco18_csv(path: str | os.PathLike, out: str | os.PathLike, block_fra
     for s, e in zip(starts, ends):
         label = labels[s]
         k = per_class[label] = per_class.get(label, -1) + 1
-        rid = f"{label}_{k:03d}"
+        rid = to_safe_name(f"{label}_{k:03d}")   # a label such as "wave hand" makes no safe id as it is
         tables[rid] = frame_table(rid, "", frames[s:e], fps, dict(zip(cols, values[s:e].T)), labels[s:e])
     width, height = _check_size(image_size)
     normalised = (width, height) == (1, 1)

@@ -9,7 +9,7 @@ from dataclasses import asdict
 import numpy as np
 import pandas as pd
 
-from ..core.dataset import Dataset, frame_table, write_dataset
+from ..core.dataset import Dataset, frame_table, to_safe_name, write_dataset
 from ..core.features import POSE2D, POSE2D_CONF, pose2d_columns, pose2d_conf_columns
 from ..core.labels import labels_from_segments
 from ..perception.openpose_json import read_openpose_folder
@@ -34,7 +34,8 @@ def import_openpose(folder: str | os.PathLike, out: str | os.PathLike, *, task: 
         raise ValueError(f"fps must be positive, got {fps!r}")
     rule = rule or OperatorRule()
     seq = read_openpose_folder(folder, layout=layout, normalised=normalised, image_size=image_size)
-    rec_id = recording if recording is not None else seq.folder.resolve().name
+    # an id given is checked as it is (write_dataset names it if unsafe); one taken from the folder name is made safe
+    rec_id = recording if recording is not None else to_safe_name(seq.folder.resolve().name)
     kp = seq.coco18()
     choice = choose_operator(kp, seq.offsets, rule)
     pose = _pose_of(kp, choice)

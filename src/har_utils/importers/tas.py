@@ -50,6 +50,7 @@ import numpy as np
 import yaml
 
 from ..core.atomic import atomic_dir
+from ..core.outputs import DATASET, TAS_EXPORT, check_output
 from ..core.dataset import (
     META_COLUMNS,
     Dataset,
@@ -321,8 +322,7 @@ def import_tas(src: str | os.PathLike, out: str | os.PathLike, groups_yaml: str 
     `operator_from` is a regex searched in each video name; its group ``operator`` (or its
     first group) is the operator id. `image_size` is [width, height] when pose2d is in pixels.
     """
-    if Path(out).exists() and not overwrite:  # fail before reading a large folder
-        raise FileExistsError(f"{out} exists; pass overwrite=True to replace it")
+    check_output(out, overwrite, DATASET)  # fail before reading a large folder
     root = Path(src)
     feat_dir, gt_dir = root / "features", root / "groundTruth"
     for d in (feat_dir, gt_dir):
@@ -431,8 +431,7 @@ def export_tas(dataset_path: str | os.PathLike, out: str | os.PathLike,
     instead; that value must not also occur as a real value of the same group.
     """
     target = Path(out)
-    if target.exists() and not overwrite:
-        raise FileExistsError(f"{target} exists; pass overwrite=True to replace it")
+    check_output(target, overwrite, TAS_EXPORT)
     ds = read_dataset(dataset_path)
     groups = dict(ds.manifest.groups) if feature_set is None else ds.feature_groups(feature_set)
     columns = [c for cols in groups.values() for c in cols]
@@ -470,7 +469,7 @@ def export_tas(dataset_path: str | os.PathLike, out: str | os.PathLike,
         rows_yaml[g] = entry
         start += len(cols)
 
-    with atomic_dir(target, overwrite) as tmp:
+    with atomic_dir(target, overwrite, kind=TAS_EXPORT) as tmp:
         (tmp / "features").mkdir()
         (tmp / "groundTruth").mkdir()
         for rid, x in matrices.items():

@@ -75,7 +75,8 @@ import pandas as pd
 
 from ..capture.recording import RecordingReader
 from ..core.atomic import atomic_file, write_text_atomic
-from ..core.dataset import Dataset, frame_table, safe_name, write_dataset
+from ..core.outputs import DATASET, EXTRACT_WORK, check_output, check_replaceable, remove_output, write_marker
+from ..core.dataset import SAFE_NAME_RULE, Dataset, frame_table, is_safe_name, safe_name, write_dataset
 from ..core.features import (
     DEPTH,
     OBJECTS,
@@ -225,10 +226,13 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
              qa_video: bool | str = False, work_dir: str | os.PathLike | None = None, overwrite: bool = False,
              keep_work: bool = False) -> Dataset:
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out} exists; pass overwrite=True to replace it (checked before extracting)")
+    check_output(out, overwrite, DATASET)       # checked before extracting
     if chunk_frames < 1:
         raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+    unsafe = [it.rec_id for it in items if not is_safe_name(it.rec_id)]
+    if unsafe:   # checked before extracting: the dataset would refuse them at the end
+        raise ExtractError(f"recording ids {unsafe} are not safe names ({SAFE_NAME_RULE}); give each recording a "
+                           f"safe 'id' in its meta (or rename its folder)")
     video_kind = {True: "avi", False: None}.get(qa_video, qa_video)
     if video_kind is not None and video_kind not in QA_VIDEO_CODECS:
         raise ValueError(f"qa_video must be False, True, 'avi' or 'mp4', not {qa_video!r}")
@@ -304,8 +308,13 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
                        simulated=any(bool(it.meta.get("simulated", False)) for it in items),
                        description=description, extra=extra, overwrite=overwrite)
     _publish_qa(summaries, out / "qa")
-    if not keep_work:
-        shutil.rmtree(work, ignore_errors=True)
+    if not keep_work:   # only the recordings' work folders made here, and `work` itself once it is empty
+        for item in items:
+            remove_output(work / safe_name(item.rec_id), EXTRACT_WORK)
+        try:
+            work.rmdir()
+        except OSError:
+            pass        # holds something else (a work_dir given by the caller): left as it is
     return ds
 
 
@@ -341,7 +350,9 @@ class _ChunkStore:
         self.folder = folder
         state = folder / STATE_FILE
         if folder.exists() and (not resume or not state.is_file()):
-            shutil.rmtree(folder)
+            remove_output(folder, EXTRACT_WORK)     # refuses a folder extraction did not make
+        elif folder.exists():
+            check_replaceable(folder, EXTRACT_WORK)   # resuming writes into it: it must be ours
         if state.is_file():
             old = json.loads(state.read_text())
             if old != settings:
@@ -349,6 +360,7 @@ class _ChunkStore:
                 raise ExtractError(f"{folder}: holds a partial extraction made with other settings (differs in "
                                    f"{differ}); delete the folder or pass resume=False to start afresh")
         folder.mkdir(parents=True, exist_ok=True)
+        write_marker(folder, EXTRACT_WORK)
         (folder / "thumbs").mkdir(exist_ok=True)
         write_text_atomic(state, json.dumps(settings, indent=1, sort_keys=True))
 
