@@ -38,7 +38,12 @@ class Detection:
 
 @runtime_checkable
 class PoseBackend(Protocol):
-    """Estimates every person in a colour image as COCO-18 joints."""
+    """Estimates every person in a colour image as COCO-18 joints.
+
+    A backend whose result depends on the frames before (a tracker, e.g. MediaPipe's video mode)
+    says so with ``stateful = True`` and has ``reset()``, which forgets them (a new recording).
+    Backends without the attribute are taken as stateless: each image alone gives its result.
+    """
     name: str
 
     def estimate(self, image_bgr: np.ndarray) -> np.ndarray:

@@ -22,6 +22,15 @@ Documented choices:
   `resume=True` continues after the last complete chunk when the work folder was made with the
   same pose input, object source, pieces, depth settings and recording (else an error says what
   differs; `resume=False` starts afresh). `done.json` marks a recording whose frames are all done.
+- Exact resume with a stateful pose backend (one with `stateful = True`, e.g. MediaPipe's video
+  mode, whose tracker and landmark smoothing carry every earlier frame): its state cannot be
+  rebuilt from the chunks, and re-running an overlap before the boundary would only approximate it
+  (the smoothing never forgets the earliest frames exactly). So such a backend is `reset()` at the
+  start of every recording, and an interrupted recording's pose pass is restarted from its first
+  frame (its partial chunks are discarded, a warning says so, `pose_pass_restarted` in the
+  manifest's per-recording summary); recordings already done are kept. A resumed extraction then
+  equals an uninterrupted one (tests/test_extract_resume.py, with kill -9). Stateless backends
+  (OpenPose DNN, MediaPipe with static_image_mode, poses from files) resume after the last chunk.
 - Operator and thresholds are decided at assembly, from the chunks: openpose.choose_operator picks
   one person per frame over the whole recording (it is a recurrence over time, so it is not split
   by chunks), and objects.apply_threshold sets scores below the task's `object_threshold` to 0.
@@ -56,6 +65,7 @@ Documented choices:
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import shutil
@@ -96,6 +106,7 @@ from .objects import FrameDetections
 from .operator import OperatorRule, choose_operator
 from .pose_backends import FramePoses, OpenPoseJsonPoses, PoseInputError, open_pose_backend
 
+log = logging.getLogger(__name__)
 STATE_FILE = "state.json"
 DONE_FILE = "done.json"
 THUMB_WIDTH = 320          # QA thumbnails are kept this wide
@@ -125,6 +136,7 @@ class RecordingSummary:
     depth_valid_fraction: float            # of the operator's found joints
     frames_with_detections: int
     resumed_from_row: int = 0
+    pose_pass_restarted: bool = False      # a stateful pose backend's partial pass was started again
     qa: dict = field(default_factory=dict)
 
 
@@ -253,12 +265,22 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
     tables, summaries, class_list = {}, [], None
     for item, pose, source in zip(items, poses, sources):
         folder = work / safe_name(item.rec_id)
-        settings = {"recording": item.rec_id, "pose": pose.name, "objects": source.name if source else None,
+        settings = {"recording": item.rec_id, "pose": pose.name, "pose_settings": getattr(pose, "settings", None),
+                    "objects": source.name if source else None,
                     "pieces": pieces if source else [], "depth": _jsonable(asdict(depth)),
                     "source": _source_identity(item)}
         store = _ChunkStore(folder, settings, resume)
-        start = store.rows_done()
+        start, restarted = store.rows_done(), False
+        stateful = bool(getattr(pose, "stateful", False))
+        if not store.done and start and stateful:
+            log.warning("recording %r: the pose backend %r keeps state across frames, which the %d frames done "
+                        "cannot restore exactly; its pose pass starts again from the first frame", item.rec_id,
+                        pose.name, start)
+            store.restart()
+            start, restarted = 0, True
         if not store.done:
+            if stateful:
+                pose.reset()      # every recording's pass starts fresh: the same whether resumed or not
             _process(item, start, store, pose, source, pieces, depth, chunk_frames, qa_every, progress)
         rows = store.load()
         fps = float(item.fps or spec["fps"])
@@ -269,7 +291,7 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
             raise ExtractError(f"recording {item.rec_id!r}: its labels give the classes {classes}, the first "
                                f"recording's give {class_list} (use the same gaps/background for all)")
         class_list = classes
-        rec_summary = RecordingSummary(resumed_from_row=start, **summary)
+        rec_summary = RecordingSummary(resumed_from_row=start, pose_pass_restarted=restarted, **summary)
         rec_summary.qa = _write_qa(item, store, overlay, threshold, fps, video_kind)
         tables[item.rec_id] = table
         summaries.append(rec_summary)
@@ -396,6 +418,13 @@ class _ChunkStore:
     def write_chunk(self, table: pd.DataFrame, first: int, rows: int) -> None:
         with atomic_file(self.folder / f"chunk_{first:08d}+{rows:05d}.parquet") as tmp:
             table.to_parquet(tmp, index=False)
+
+    def restart(self) -> None:
+        """Discard the chunks and thumbnails (a pass that cannot be resumed starts again)."""
+        for _, _, p in self.chunk_files():
+            p.unlink()
+        for p in self.thumbs().values():
+            p.unlink()
 
     def mark_done(self, rows: int) -> None:
         write_text_atomic(self.folder / DONE_FILE, json.dumps({"rows": rows}))

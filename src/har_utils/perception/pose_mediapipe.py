@@ -20,6 +20,10 @@ Choices
   16 / 15, hips 24 / 23, knees 26 / 25, ankles 28 / 27 (MediaPipe's "left" is the person's left, as
   in COCO). The neck, which MediaPipe lacks, is the shoulders' mid-point, with the lower of their
   visibilities, and only when both shoulders are kept.
+- Video mode keeps state (the tracked region, landmark smoothing): a frame's result depends on
+  every frame before it. So the backend says `stateful` (video mode only) and `reset()` starts a
+  fresh graph; extraction resets it at the start of each recording and restarts a recording's
+  pose pass rather than resume it mid-way (perception.extract).
 - Confidence is MediaPipe's visibility. A landmark below `min_visibility` (0.5) or outside the
   image (MediaPipe extrapolates occluded and out-of-frame body parts) is missing: NaN x/y,
   confidence 0 (backends.PoseBackend). Pixels: normalised x * width, y * height.
@@ -107,9 +111,21 @@ class MediaPipePoseBackend:
             raise ValueError(f"model_complexity={model_complexity}: only 1 (pose_landmark_full) ships in the "
                              f"mediapipe wheel; 0 and 2 would be downloaded at run time")
         self.min_visibility = float(min_visibility)
-        self._pose = mp.solutions.pose.Pose(static_image_mode=static_image_mode, model_complexity=model_complexity,
-                                            min_detection_confidence=min_detection_confidence,
-                                            min_tracking_confidence=min_tracking_confidence)
+        self.stateful = not static_image_mode
+        # what the results depend on (an extraction's work folder is resumed only with the same)
+        self.settings = {"static_image_mode": bool(static_image_mode), "model_complexity": int(model_complexity),
+                         "min_visibility": self.min_visibility,
+                         "min_detection_confidence": float(min_detection_confidence),
+                         "min_tracking_confidence": float(min_tracking_confidence)}
+        self._make = lambda: mp.solutions.pose.Pose(
+            static_image_mode=static_image_mode, model_complexity=model_complexity,
+            min_detection_confidence=min_detection_confidence, min_tracking_confidence=min_tracking_confidence)
+        self._pose = self._make()
+
+    def reset(self) -> None:
+        """Forget the frames seen so far (video mode's tracker and smoothing): a fresh graph."""
+        self._pose.close()
+        self._pose = self._make()
 
     def landmarks(self, image_bgr: np.ndarray) -> np.ndarray | None:
         """MediaPipe's raw (33, 4) landmarks (normalised x, y, z, visibility), None when nobody is found."""
