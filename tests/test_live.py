@@ -354,6 +354,11 @@ def test_live_main_says_what_is_missing_for_a_camera_source(sim, lstm, tmp_path,
     code = live_main(["--model", str(folder), "--source", "foo:bar", "--no-publish"])
     err = capsys.readouterr().err
     assert code == 2 and "unknown source 'foo:bar'" in err and "replay:DATASET" in err and "--objects" not in err
+    # a camera that is not there is an error naming it, not a traceback (issue 11)
+    if importlib.util.find_spec("mediapipe") is not None:     # the pose backend is made before the source
+        code = live_main(["--model", str(folder), "--source", "webcam:7", "--objects", "markers", "--no-publish"])
+        err = capsys.readouterr().err
+        assert code == 2 and "no camera at index 7" in err, err
     code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--objects", "yolo:m.onnx,obj.names",
                       "--no-publish"])
     assert code == 2 and "write yolo:m.onnx?names=obj.names" in capsys.readouterr().err

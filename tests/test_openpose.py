@@ -254,7 +254,7 @@ def test_larger_person_walking_in_does_not_take_over(tmp_path):
     for t, op in enumerate(ops):
         people = [op]
         if t >= 10:  # walks in from the right, 60 px per frame, stops 700 px beside the operator
-            intruder = scaled_copy(ops[(t * 7) % 60], 1.5, (max(700.0, 2400.0 - 60.0 * (t - 10)), 40.0))
+            intruder = scaled_copy(ops[(t * 7) % 60], 1.5, (max(700.0, 2400.0 - 60.0 * (t - 10)), 60.0))  # y >= 0
             people = [intruder, op]  # listed first, and larger: both naive rules would take it
         if 30 <= t < 33:
             people = [p for p in people if p is not op]  # the operator is briefly not detected

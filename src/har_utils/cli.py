@@ -24,7 +24,7 @@ from pathlib import Path
 
 import yaml
 
-from .capture.sources import SOURCES
+from .capture.sources import SOURCES, SourceError
 from .core.features import FEATURE_SETS
 from .core.specs import SIZE
 from .models.hparams import MODELS, parse_overrides
@@ -159,7 +159,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _params_file_overrides(path: Path, model: str) -> dict:
-    data = yaml.safe_load(path.read_text()) or {}
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:   # also a !!python/... tag, which safe_load refuses
+        raise ValueError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
     if not isinstance(data, dict):
         raise SystemExit(f"{path}: expected a mapping of hyper-parameters")
     if "models" in data or "common" in data:
@@ -184,8 +187,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return _dispatch(args)
-    except (ValueError, FileNotFoundError, FileExistsError) as e:
+    except (ValueError, FileNotFoundError, FileExistsError, SourceError) as e:   # SourceError: e.g. no camera there
         print(f"har {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:   # e.g. disk full: name the file; the writers leave nothing half-written behind
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"har {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
 
 
@@ -240,9 +247,16 @@ def _dispatch(args) -> int:
         from .perception.pose_backends import open_pose_backend
         task = load_task(args.task)
         labels = None
-        if args.labels_dir:
-            labels = {p.name: args.labels_dir / f"{p.name}.csv" for p in args.recordings
-                      if (args.labels_dir / f"{p.name}.csv").is_file()}
+        if args.labels_dir:   # a missing or misspelt folder used to give an unlabelled dataset, exit 0
+            if not args.labels_dir.is_dir():
+                raise FileNotFoundError(f"--labels-dir {args.labels_dir}: no such folder")
+            missing = [str(args.labels_dir / f"{p.name}.csv") for p in args.recordings
+                       if not (args.labels_dir / f"{p.name}.csv").is_file()]
+            if missing:
+                raise FileNotFoundError(f"--labels-dir {args.labels_dir}: no segments file for {len(missing)} of the "
+                                        f"{len(args.recordings)} recordings: {', '.join(missing[:5])} (label every "
+                                        f"recording, or extract the unlabelled ones without --labels-dir)")
+            labels = {p.name: args.labels_dir / f"{p.name}.csv" for p in args.recordings}
         ds = extract_recordings([str(p) for p in args.recordings], args.out, pose=open_pose_backend(args.pose),
                                 objects=open_object_source(args.objects, task["work_pieces"]), task=args.task,
                                 labels=labels, chunk_frames=args.chunk_frames, resume=not args.no_resume,

@@ -13,6 +13,7 @@ everything and names the file, column and frame of the first problem it finds.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -428,9 +429,21 @@ def write_dataset(path: str | os.PathLike, *, task: str, classes: list[str], fps
             if missing:
                 raise DatasetError(f"recording {info.id!r}: missing columns {missing[:5]}")
             validate_table(t, manifest, info, source=f"recording {info.id!r}", require_labels=False)
-            t[order].to_parquet(tmp / info.file, index=False)
-        (tmp / MANIFEST).write_text(yaml.safe_dump(manifest.to_dict(), sort_keys=False))
+            with _naming_failed_write(root / info.file):
+                t[order].to_parquet(tmp / info.file, index=False)
+        with _naming_failed_write(root / MANIFEST):
+            (tmp / MANIFEST).write_text(yaml.safe_dump(manifest.to_dict(), sort_keys=False))
     return read_dataset(root, require_labels=False)
+
+
+@contextlib.contextmanager
+def _naming_failed_write(final: Path):
+    """An OSError while writing (e.g. disk full) names the file it was for (pyarrow's often names none)."""
+    try:
+        yield
+    except OSError as e:
+        raise OSError(e.errno, f"could not be written ({e.strerror or e}); nothing of it was kept",
+                      str(final)) from e
 
 
 def to_safe_name(text: str) -> str:

@@ -30,8 +30,8 @@ def import_openpose(folder: str | os.PathLike, out: str | os.PathLike, *, task: 
     the class order; by default it is the labels' order of first appearance, and []
     without labels (every frame's label is then None).
     """
-    if not fps > 0:
-        raise ValueError(f"fps must be positive, got {fps!r}")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a finite positive number, got {fps!r}")
     rule = rule or OperatorRule()
     seq = read_openpose_folder(folder, layout=layout, normalised=normalised, image_size=image_size)
     # an id given is checked as it is (write_dataset names it if unsafe); one taken from the folder name is made safe

@@ -54,6 +54,7 @@ import numpy as np
 
 from ..capture.sources import (
     SOURCES,
+    SourceError,
     Pacer,  # the one pacing rule of every replayed source (sources.PlaybackSource's)
     source_is_paced,
 )
@@ -599,7 +600,7 @@ def live_main(argv: Sequence[str] | None = None) -> int:
     try:
         loaded = load_model(args.model)
         source, featurizer = _open(args, loaded)
-    except (ValueError, OSError, ImportError) as e:   # bad spec, missing file, missing SDK/package
+    except (ValueError, OSError, ImportError, SourceError) as e:   # bad spec, missing file/SDK/package/camera
         print(f"har live: {e}", file=sys.stderr)
         return 2
     try:

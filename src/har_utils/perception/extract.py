@@ -416,8 +416,13 @@ class _ChunkStore:
         return int(pd.read_parquet(chunks[-1][2], columns=["frame"])["frame"].iloc[-1])
 
     def write_chunk(self, table: pd.DataFrame, first: int, rows: int) -> None:
-        with atomic_file(self.folder / f"chunk_{first:08d}+{rows:05d}.parquet") as tmp:
-            table.to_parquet(tmp, index=False)
+        path = self.folder / f"chunk_{first:08d}+{rows:05d}.parquet"
+        try:
+            with atomic_file(path) as tmp:
+                table.to_parquet(tmp, index=False)
+        except OSError as e:   # e.g. disk full: name the chunk; the chunks before it stay, for a resume
+            raise OSError(e.errno, f"could not be written ({e.strerror or e}); the extraction resumes from "
+                          f"the chunks before it when re-run", str(path)) from e
 
     def restart(self) -> None:
         """Discard the chunks and thumbnails (a pass that cannot be resumed starts again)."""

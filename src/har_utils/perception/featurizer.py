@@ -59,6 +59,15 @@ def people_in_frame(pose: PoseBackend | FramePoses, frame: Frame, where: str) ->
     kp = kp.copy()
     missing = ~np.isfinite(kp[..., :2]).all(axis=-1)
     kp[missing, :2] = np.nan
+    if isinstance(pose, FramePoses) and len(kp):
+        # poses computed beforehand (OpenPose JSON) may be of another video size than this recording's
+        h, w = frame.color.shape[:2]
+        xy = kp[..., :2][~missing]
+        outside = (xy[:, 0] < 0) | (xy[:, 0] > w) | (xy[:, 1] < 0) | (xy[:, 1] > h)
+        if outside.any():
+            x, y = xy[int(np.argmax(outside))]
+            raise PoseInputError(f"{where}: pose input {pose.name!r} has a joint at ({x:.1f}, {y:.1f}), outside "
+                                 f"the {w}x{h} colour image; were the poses computed on another video size?")
     conf = np.nan_to_num(kp[..., 2], nan=0.0)
     kp[..., 2] = np.where(missing, 0.0, np.clip(conf, 0.0, 1.0))
     return kp

@@ -8,13 +8,17 @@ Reading
 - Frame order and numbers come from the file names: the last integer group before
   `_keypoints.json` (`2_keypoints.json` -> 2, `sleeping_2_000000000012_keypoints.json`
   -> 12), sorted numerically, so unpadded names never sort 10 before 2. Two files with
-  the same number are an error.
+  the same number are an error, and so is a number beyond 10^15 (no video has that many
+  frames; it would not fit a frame index) or a folder named like a keypoints file.
 - 75 values per person is BODY_25, mapped to COCO-18 with skeleton.BODY25_TO_COCO18
   (MidHip and the six foot points are dropped); 54 values is COCO-18 as is; any other
   count is an error naming the file, person and count. A folder must use one layout.
 - Confidence is a heatmap peak and overshoots 1 by a few percent (1.06 in real
   output); it is clipped to 1 so `pose2d_conf` stays in [0, 1]. Above 1.5 or below 0
-  the triple cannot be (x, y, confidence) and the file is refused.
+  the triple cannot be (x, y, confidence) and the file is refused. A JSON `true`/`false`
+  where a number belongs is refused too (it is no coordinate, though Python reads it as 1/0),
+  and so is a negative coordinate (OpenPose never writes one: pixels and normalised
+  coordinates start at 0; a missing joint is 0,0,0).
 - A joint with confidence 0 or at (0, 0) is missing: x, y and confidence all become
   NaN (the dataset convention; OpenPose's 0,0 is never kept as a position).
 - Normalised coordinates (OpenPose `--keypoint_scale 3`) are detected when every
@@ -66,6 +70,7 @@ SUFFIX = "_keypoints.json"
 LAYOUT_VALUES = {"BODY_25": 75, "COCO": 54}  # values per person: joints x (x, y, confidence)
 _LAYOUT_OF_COUNT = {n: name for name, n in LAYOUT_VALUES.items()}
 MAX_CONFIDENCE = 1.5  # above this a value is no heatmap overshoot but a broken triple
+MAX_FRAME_NUMBER = 10**15  # 1000 years of 30 fps video; fits int64 with room
 _FRAME_NUMBER = re.compile(r"(\d+)\D*" + re.escape(SUFFIX) + r"$")
 
 
@@ -151,11 +156,12 @@ def read_openpose_folder(folder: str | os.PathLike, layout: str = "auto", normal
     kp = _as_numbers(flat, folder, files, counts, expected or 0).reshape(-1, joints, 3)
     person_file = np.repeat(np.arange(len(files)), counts)
 
-    bad = ~np.isfinite(kp).all(axis=2) | (kp[..., 2] > MAX_CONFIDENCE) | (kp[..., 2] < 0)
+    bad = (~np.isfinite(kp).all(axis=2) | (kp[..., 2] > MAX_CONFIDENCE) | (kp[..., 2] < 0)
+           | (kp[..., :2] < 0).any(axis=2))
     if bad.any():
         i, j = np.argwhere(bad)[0]
         raise OpenPoseError(f"{folder / files[person_file[i]]}: person {i - offsets[person_file[i]]} joint {j} is "
-                            f"{kp[i, j].tolist()}; expected finite x, y and a confidence in [0, 1] "
+                            f"{kp[i, j].tolist()}; expected finite x, y >= 0 and a confidence in [0, 1] "
                             f"(up to {MAX_CONFIDENCE} taken as heatmap overshoot)")
     np.minimum(kp[..., 2], 1.0, out=kp[..., 2])
     missing = (kp[..., 2] == 0) | ((kp[..., 0] == 0) & (kp[..., 1] == 0))
@@ -178,11 +184,17 @@ def _frame_files(folder: Path) -> tuple[list[str], np.ndarray]:
         raise OpenPoseError(f"{folder}: no *{SUFFIX} files (is this an OpenPose --write_json folder?)")
     numbers = []
     for n in names:
+        if not (folder / n).is_file():
+            raise OpenPoseError(f"{folder / n}: is a folder, not a keypoints file (move it out of {folder})")
         m = _FRAME_NUMBER.search(n)
         if m is None:
             raise OpenPoseError(f"{folder / n}: no frame number in the file name (expected e.g. "
                                 f"'video_000000000012{SUFFIX}' or '12{SUFFIX}')")
-        numbers.append(int(m.group(1)))
+        number = int(m.group(1))
+        if number > MAX_FRAME_NUMBER:
+            raise OpenPoseError(f"{folder / n}: frame number {number} is beyond {MAX_FRAME_NUMBER} (not a frame "
+                                f"number a video has)")
+        numbers.append(number)
     numbers = np.asarray(numbers, dtype=np.int64)
     order = np.argsort(numbers, kind="stable")
     frames = numbers[order]
@@ -222,7 +234,7 @@ def _as_numbers(flat: list, folder: Path, files: list[str], counts: np.ndarray, 
         arr = np.array(flat)
     except (ValueError, TypeError):  # ragged nested lists
         arr = None
-    if arr is not None and arr.ndim == 1 and arr.dtype.kind in "fi":
+    if arr is not None and arr.ndim == 1 and arr.dtype.kind in "fi" and not any(type(v) is bool for v in flat):
         return arr.astype(np.float64, copy=False)
     if arr is not None and arr.size == 0:
         return np.zeros(0, dtype=np.float64)
