@@ -482,6 +482,9 @@ class RecordingReader:
         self._color_ext = self.meta.color_format
         self._has_depth = self.meta.depth_size is not None
         table = self._read_frames_csv()
+        if len(table["index"]) and self.meta.color_size is None:
+            raise RecordingError(f"{self.path / META}: key 'color_size' is null but {FRAMES} lists "
+                                 f"{len(table['index'])} frames (the writer sets it at the first frame)")
         n = self._check_files(len(table["index"]))
         self._table = {k: v[:n] for k, v in table.items()}
         if self.complete and self.completion.get("frames") != n:

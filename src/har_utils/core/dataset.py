@@ -300,8 +300,8 @@ def read_dataset(path: str | os.PathLike, require_labels: bool = True) -> Datase
     if not mpath.is_file():
         raise DatasetError(f"{mpath}: no manifest (is {root} a dataset folder written by har_utils?)")
     try:
-        raw = yaml.safe_load(mpath.read_text())
-    except yaml.YAMLError as e:
+        raw = yaml.safe_load(mpath.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
         raise DatasetError(f"{mpath}: not valid YAML ({e})") from None
     manifest = Manifest.from_dict(raw, source=str(mpath))
     digest = hashlib.sha256(json.dumps(manifest.to_dict(), sort_keys=True, default=str).encode())
@@ -356,6 +356,8 @@ def validate_table(table: pd.DataFrame, manifest: Manifest, info: RecordingInfo,
         i = int(np.argmax(steps <= 0)) + 1
         raise DatasetError(f"{source}: column 'frame' is not increasing at row {i} (frame {frames[i - 1]} "
                            f"then {frames[i]})")
+    if not pd.api.types.is_numeric_dtype(table["time"]) or pd.api.types.is_bool_dtype(table["time"]):
+        raise DatasetError(f"{source}: column 'time' must be numeric seconds, got {table['time'].dtype}")
     time = table["time"].to_numpy(dtype=float)
     if np.isnan(time).any() or (np.diff(time) < 0).any():
         i = int(np.argmax(np.isnan(time))) if np.isnan(time).any() else int(np.argmax(np.diff(time) < 0)) + 1

@@ -34,8 +34,8 @@ def load_marker_config(name: str | os.PathLike = "synthetic") -> dict:
     if not path.is_file():
         raise MarkerConfigError(f"{path}: marker configuration not found")
     try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
         raise MarkerConfigError(f"{path}: not valid YAML ({e})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("pieces"), dict) or not doc["pieces"]:
         raise MarkerConfigError(f"{path}: expected a mapping with a non-empty 'pieces' mapping")
@@ -45,6 +45,9 @@ def load_marker_config(name: str | os.PathLike = "synthetic") -> dict:
             raise MarkerConfigError(f"{path}: key {key!r} must be a fraction of the image area in (0, 1), got {v!r}")
     if doc["full_area"] < doc["min_area"]:
         raise MarkerConfigError(f"{path}: key 'full_area' must be >= 'min_area'")
+    most = doc.get("max_per_piece", 4)
+    if isinstance(most, bool) or not isinstance(most, int) or most < 1:
+        raise MarkerConfigError(f"{path}: key 'max_per_piece' must be an integer >= 1, got {most!r}")
     specs = []
     for piece, entry in doc["pieces"].items():
         key = f"pieces.{piece}"
@@ -54,7 +57,7 @@ def load_marker_config(name: str | os.PathLike = "synthetic") -> dict:
         pairs = []
         for r in ranges:
             ok = (isinstance(r, list) and len(r) == 2 and all(isinstance(b, list) and len(b) == 3 for b in r)
-                  and all(isinstance(v, int) and 0 <= v <= 255 for b in r for v in b))
+                  and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255 for b in r for v in b))
             if not ok or not all(lo <= hi for lo, hi in zip(*r)) or r[1][0] > 179:
                 raise MarkerConfigError(f"{path}: key '{key}.hsv' range {r!r} must be [[h, s, v] low, [h, s, v] "
                                           f"high] with low <= high, H in 0..179, S and V in 0..255")
@@ -65,4 +68,4 @@ def load_marker_config(name: str | os.PathLike = "synthetic") -> dict:
             raise MarkerConfigError(f"{path}: key '{key}.bgr' must be [b, g, r] in 0..255")
         specs.append(MarkerSpec(str(piece), tuple(pairs), tuple(bgr) if bgr else None))
     return {"source": str(path), "min_area": float(doc["min_area"]), "full_area": float(doc["full_area"]),
-            "max_per_piece": int(doc.get("max_per_piece", 4)), "markers": specs}
+            "max_per_piece": most, "markers": specs}
