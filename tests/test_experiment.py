@@ -79,9 +79,15 @@ def test_cross_validation_gives_parent_with_children_and_mean_std(tiny_ech, mlfl
 
 
 def test_failing_run_ends_failed(tiny_ech, mlflow_store):
-    with pytest.raises(ValueError):
+    # a bad value is refused before any run starts (models.hparams.check_hparams) ...
+    with pytest.raises(ValueError, match="hyper-parameter 'batch_size' is 0"):
         run_experiment(tiny_ech, "fnn", overrides={"batch_size": 0}, progress=False, log_model=False)
     client = MlflowClient()
+    assert client.get_experiment_by_name("har-ech") is None or not client.search_runs(
+        [client.get_experiment_by_name("har-ech").experiment_id])
+    # ... and a run that fails once started (an unknown key, refused by the model) ends FAILED
+    with pytest.raises(ValueError):
+        run_experiment(tiny_ech, "fnn", overrides={"bacth_size": 32}, progress=False, log_model=False)
     exp = client.get_experiment_by_name("har-ech")
     runs = client.search_runs([exp.experiment_id], order_by=["attributes.start_time DESC"], max_results=1)
     assert runs[0].info.status == "FAILED"
