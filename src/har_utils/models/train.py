@@ -59,7 +59,7 @@ from tqdm import (
 
 from ..core.windows import ALIGNS, LABEL_RULES, WindowIndex, lookahead
 from . import registry
-from .hparams import training_defaults
+from .hparams import HPARAM_RULES, training_defaults
 from .spec import count
 from .mstcn import SequenceBatches, SequencePredictor
 from .nets import (
@@ -74,32 +74,20 @@ from .scoring import Recording, frame_scores
 MONITORS = {"val_loss": "min", "val_acc": "max", "loss": "min", "acc": "max"}
 
 
-def _is_int(v) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float))
 
 
 # Checks of the keys several models share, in the order they are checked; a model's own keys
 # are checked by its spec's `checks`. Only keys the model reads are checked.
+# The type and range rules are models.hparams.HPARAM_RULES (one table, also applied when hyper-parameters
+# are loaded); here the keys whose allowed values training defines. A model's own keys are checked by its
+# spec's `checks`. Only keys the model reads are checked.
 CHECKS: dict[str, tuple[Callable[[object], bool], str]] = {
-    "epochs": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
-    "batch_size": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
-    "lr": (lambda v: _is_number(v) and v > 0, "a number > 0"),
-    "decay_steps": (lambda v: v is None or (_is_number(v) and v > 0), "None or > 0"),
-    "decay_rate": (lambda v: v is None or (_is_number(v) and v > 0), "None or > 0"),
+    **HPARAM_RULES,
     "label_rule": (lambda v: v in LABEL_RULES, f"one of {list(LABEL_RULES)}"),
     "align": (lambda v: v in ALIGNS, f"one of {list(ALIGNS)}"),
     "monitor": (lambda v: v in MONITORS, f"one of {list(MONITORS)}"),
-    "patience": (lambda v: v is None or (_is_int(v) and v >= 1), "None or >= 1"),
-    "threads": (lambda v: v is None or (_is_int(v) and v >= 1), "None or >= 1"),
-    "shuffle": (lambda v: isinstance(v, bool), "true or false"),
-    "dropout": (lambda v: _is_number(v) and 0 <= v < 1, "in [0, 1)"),
-    "window": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
-    "windows": (lambda v: isinstance(v, (list, tuple)) and len(v) >= 1 and all(_is_int(w) and w >= 1 for w in v)
-                and len(set(v)) == len(v), "a non-empty list of distinct integers >= 1"),
+    "windows": (lambda v: HPARAM_RULES["windows"][0](list(v) if isinstance(v, tuple) else v) and len(set(v)) == len(v),
+                "a non-empty list of distinct integers >= 1"),
 }
 
 EpochCallback = Callable[[int, dict], None]

@@ -22,6 +22,15 @@ Documented choices:
   `resume=True` continues after the last complete chunk when the work folder was made with the
   same pose input, object source, pieces, depth settings and recording (else an error says what
   differs; `resume=False` starts afresh). `done.json` marks a recording whose frames are all done.
+- Exact resume with a stateful pose backend (one with `stateful = True`, e.g. MediaPipe's video
+  mode, whose tracker and landmark smoothing carry every earlier frame): its state cannot be
+  rebuilt from the chunks, and re-running an overlap before the boundary would only approximate it
+  (the smoothing never forgets the earliest frames exactly). So such a backend is `reset()` at the
+  start of every recording, and an interrupted recording's pose pass is restarted from its first
+  frame (its partial chunks are discarded, a warning says so, `pose_pass_restarted` in the
+  manifest's per-recording summary); recordings already done are kept. A resumed extraction then
+  equals an uninterrupted one (tests/test_extract_resume.py, with kill -9). Stateless backends
+  (OpenPose DNN, MediaPipe with static_image_mode, poses from files) resume after the last chunk.
 - Operator and thresholds are decided at assembly, from the chunks: openpose.choose_operator picks
   one person per frame over the whole recording (it is a recurrence over time, so it is not split
   by chunks), and objects.apply_threshold sets scores below the task's `object_threshold` to 0.
@@ -56,6 +65,7 @@ Documented choices:
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import shutil
@@ -75,7 +85,8 @@ import pandas as pd
 
 from ..capture.recording import RecordingReader
 from ..core.atomic import atomic_file, write_text_atomic
-from ..core.dataset import Dataset, frame_table, safe_name, write_dataset
+from ..core.outputs import DATASET, EXTRACT_WORK, check_output, check_replaceable, remove_output, write_marker
+from ..core.dataset import SAFE_NAME_RULE, Dataset, frame_table, is_safe_name, safe_name, write_dataset
 from ..core.features import (
     DEPTH,
     OBJECTS,
@@ -95,6 +106,7 @@ from .objects import FrameDetections
 from .operator import OperatorRule, choose_operator
 from .pose_backends import FramePoses, OpenPoseJsonPoses, PoseInputError, open_pose_backend
 
+log = logging.getLogger(__name__)
 STATE_FILE = "state.json"
 DONE_FILE = "done.json"
 THUMB_WIDTH = 320          # QA thumbnails are kept this wide
@@ -124,6 +136,7 @@ class RecordingSummary:
     depth_valid_fraction: float            # of the operator's found joints
     frames_with_detections: int
     resumed_from_row: int = 0
+    pose_pass_restarted: bool = False      # a stateful pose backend's partial pass was started again
     qa: dict = field(default_factory=dict)
 
 
@@ -225,10 +238,13 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
              qa_video: bool | str = False, work_dir: str | os.PathLike | None = None, overwrite: bool = False,
              keep_work: bool = False) -> Dataset:
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out} exists; pass overwrite=True to replace it (checked before extracting)")
+    check_output(out, overwrite, DATASET)       # checked before extracting
     if chunk_frames < 1:
         raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+    unsafe = [it.rec_id for it in items if not is_safe_name(it.rec_id)]
+    if unsafe:   # checked before extracting: the dataset would refuse them at the end
+        raise ExtractError(f"recording ids {unsafe} are not safe names ({SAFE_NAME_RULE}); give each recording a "
+                           f"safe 'id' in its meta (or rename its folder)")
     video_kind = {True: "avi", False: None}.get(qa_video, qa_video)
     if video_kind is not None and video_kind not in QA_VIDEO_CODECS:
         raise ValueError(f"qa_video must be False, True, 'avi' or 'mp4', not {qa_video!r}")
@@ -249,12 +265,22 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
     tables, summaries, class_list = {}, [], None
     for item, pose, source in zip(items, poses, sources):
         folder = work / safe_name(item.rec_id)
-        settings = {"recording": item.rec_id, "pose": pose.name, "objects": source.name if source else None,
+        settings = {"recording": item.rec_id, "pose": pose.name, "pose_settings": getattr(pose, "settings", None),
+                    "objects": source.name if source else None,
                     "pieces": pieces if source else [], "depth": _jsonable(asdict(depth)),
                     "source": _source_identity(item)}
         store = _ChunkStore(folder, settings, resume)
-        start = store.rows_done()
+        start, restarted = store.rows_done(), False
+        stateful = bool(getattr(pose, "stateful", False))
+        if not store.done and start and stateful:
+            log.warning("recording %r: the pose backend %r keeps state across frames, which the %d frames done "
+                        "cannot restore exactly; its pose pass starts again from the first frame", item.rec_id,
+                        pose.name, start)
+            store.restart()
+            start, restarted = 0, True
         if not store.done:
+            if stateful:
+                pose.reset()      # every recording's pass starts fresh: the same whether resumed or not
             _process(item, start, store, pose, source, pieces, depth, chunk_frames, qa_every, progress)
         rows = store.load()
         fps = float(item.fps or spec["fps"])
@@ -265,7 +291,7 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
             raise ExtractError(f"recording {item.rec_id!r}: its labels give the classes {classes}, the first "
                                f"recording's give {class_list} (use the same gaps/background for all)")
         class_list = classes
-        rec_summary = RecordingSummary(resumed_from_row=start, **summary)
+        rec_summary = RecordingSummary(resumed_from_row=start, pose_pass_restarted=restarted, **summary)
         rec_summary.qa = _write_qa(item, store, overlay, threshold, fps, video_kind)
         tables[item.rec_id] = table
         summaries.append(rec_summary)
@@ -308,8 +334,13 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
                        # the gap class labels frames no segment covers: not an action to segment
                        background=[background] if gaps == "background" and background in class_list else [])
     _publish_qa(summaries, out / "qa")
-    if not keep_work:
-        shutil.rmtree(work, ignore_errors=True)
+    if not keep_work:   # only the recordings' work folders made here, and `work` itself once it is empty
+        for item in items:
+            remove_output(work / safe_name(item.rec_id), EXTRACT_WORK)
+        try:
+            work.rmdir()
+        except OSError:
+            pass        # holds something else (a work_dir given by the caller): left as it is
     return ds
 
 
@@ -345,7 +376,9 @@ class _ChunkStore:
         self.folder = folder
         state = folder / STATE_FILE
         if folder.exists() and (not resume or not state.is_file()):
-            shutil.rmtree(folder)
+            remove_output(folder, EXTRACT_WORK)     # refuses a folder extraction did not make
+        elif folder.exists():
+            check_replaceable(folder, EXTRACT_WORK)   # resuming writes into it: it must be ours
         if state.is_file():
             old = json.loads(state.read_text())
             if old != settings:
@@ -353,6 +386,7 @@ class _ChunkStore:
                 raise ExtractError(f"{folder}: holds a partial extraction made with other settings (differs in "
                                    f"{differ}); delete the folder or pass resume=False to start afresh")
         folder.mkdir(parents=True, exist_ok=True)
+        write_marker(folder, EXTRACT_WORK)
         (folder / "thumbs").mkdir(exist_ok=True)
         write_text_atomic(state, json.dumps(settings, indent=1, sort_keys=True))
 
@@ -386,8 +420,20 @@ class _ChunkStore:
         return int(pd.read_parquet(chunks[-1][2], columns=["frame"])["frame"].iloc[-1])
 
     def write_chunk(self, table: pd.DataFrame, first: int, rows: int) -> None:
-        with atomic_file(self.folder / f"chunk_{first:08d}+{rows:05d}.parquet") as tmp:
-            table.to_parquet(tmp, index=False)
+        path = self.folder / f"chunk_{first:08d}+{rows:05d}.parquet"
+        try:
+            with atomic_file(path) as tmp:
+                table.to_parquet(tmp, index=False)
+        except OSError as e:   # e.g. disk full: name the chunk; the chunks before it stay, for a resume
+            raise OSError(e.errno, f"could not be written ({e.strerror or e}); the extraction resumes from "
+                          f"the chunks before it when re-run", str(path)) from e
+
+    def restart(self) -> None:
+        """Discard the chunks and thumbnails (a pass that cannot be resumed starts again)."""
+        for _, _, p in self.chunk_files():
+            p.unlink()
+        for p in self.thumbs().values():
+            p.unlink()
 
     def mark_done(self, rows: int) -> None:
         write_text_atomic(self.folder / DONE_FILE, json.dumps({"rows": rows}))
