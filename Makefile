@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MP_STAMP := $(VENV)/.installed-mediapipe
 
-.PHONY: demo test test-all bench lock ui clean-venv mediapipe
+.PHONY: demo test test-all bench lock ui clean-venv mediapipe cluster postgresql test-cluster server server-stop
 
 $(STAMP): environment.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,32 @@ $(MP_STAMP): $(STAMP) environment-mediapipe.lock
 	@touch $(MP_STAMP)
 
 mediapipe: $(MP_STAMP)
+
+# The optional cluster extra: Ray (har grid --executor ray) and the team tracking server's Python
+# side (psycopg2, MLflow basic auth). The PostgreSQL server is the Debian package: as root, this
+# installs it when its binaries are missing; otherwise install it yourself (apt-get install postgresql).
+CLUSTER_STAMP := $(VENV)/.installed-cluster
+$(CLUSTER_STAMP): $(STAMP) environment-cluster.lock
+	$(PY) -m pip install --quiet --disable-pip-version-check -r environment-cluster.lock
+	@touch $(CLUSTER_STAMP)
+
+postgresql:
+	@ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || command -v initdb >/dev/null || \
+	  { test "$$(id -u)" = 0 && apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql; } || \
+	  { echo "PostgreSQL is missing: apt-get install -y postgresql (as root)"; exit 1; }
+
+cluster: $(CLUSTER_STAMP) postgresql
+
+# PostgreSQL + mlflow server on 127.0.0.1 (state in .server/; `make server-stop` ends both)
+server: cluster
+	$(VENV)/bin/har server start
+
+server-stop: $(STAMP)
+	$(VENV)/bin/har server stop
+
+# The real-server/Ray tests (marked `cluster`, so `make test` leaves them out); .ci/run calls this too.
+test-cluster: cluster
+	HAR_REQUIRE_CLUSTER=1 $(PY) -m pytest -m cluster tests/test_cluster.py
 
 demo: $(STAMP)
 	$(VENV)/bin/har demo

@@ -11,7 +11,8 @@
     har live --model URI --source SPEC   live recognition, predictions published on tcp://127.0.0.1
     har info DATASET                     what a dataset holds
     har train DATASET --model M --features F [--split S] [--profile P] [--params FILE] [--set k=v ...]
-    har grid DATASET [--grid thesis]     the ablation grid through papermill (resumable)
+    har grid DATASET [--grid thesis]     the ablation grid through papermill (resumable; --executor ray)
+    har server start|stop|status|env     the team tracking server (PostgreSQL + mlflow server, loopback)
     har importance [--run-id R]          ELI5 permutation importance + heat map
     har demo                             the README's demo
 """
@@ -141,6 +142,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="re-run cells that already finished")
     p.add_argument("--experiment", default=None)
     p.add_argument("--report-dir", type=Path, default=None)
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="where cells run: local process pool (default) or Ray tasks (optional extra)")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster: auto, HOST:6379 or ray://HOST:10001 (default: a private local Ray)")
+    p.add_argument("--cpus-per-cell", type=int, default=1, help="Ray: CPUs (and torch threads) per cell")
+
+    p = sub.add_parser("server", help="the team tracking server: PostgreSQL + mlflow server on 127.0.0.1")
+    p.add_argument("action", choices=["start", "stop", "status", "env"],
+                   help="env prints the client's exports: eval \"$(har server env)\"")
+    p.add_argument("--dir", type=Path, default=None, help="server folder (default .server/, or HAR_SERVER_DIR)")
+    p.add_argument("--port", type=int, default=None, help="MLflow port (default 5001, or HAR_SERVER_PORT)")
+    p.add_argument("--auth", action="store_true", help="MLflow's basic-auth app (users in PostgreSQL)")
+    p.add_argument("--artifacts", default=None,
+                   help="artifact store for --artifacts-destination (default DIR/artifacts; e.g. s3://bucket/mlflow)")
 
     p = sub.add_parser("importance", help="ELI5 permutation importance + heat map for a run")
     p.add_argument("--run-id", default=None, help="default: the best cell of the latest grid in --experiment")
@@ -259,13 +274,40 @@ def _dispatch(args) -> int:
         run_demo(profile=args.profile, data_dir=args.data, tasks=tuple(args.tasks.split(",")), grid=args.grid,
                  workers=args.workers)
     elif args.command == "grid":
+        from .experiments.executors import ExecutorError
         from .experiments.grid import run_grid
         from .experiments.mlflow_io import ui_command
-        res = run_grid(args.dataset, grid=args.grid, profile=args.profile, overrides=parse_overrides(args.sets),
-                       workers=args.workers, force=args.force, experiment=args.experiment, report_dir=args.report_dir)
+        try:
+            res = run_grid(args.dataset, grid=args.grid, profile=args.profile, overrides=parse_overrides(args.sets),
+                           workers=args.workers, force=args.force, experiment=args.experiment,
+                           report_dir=args.report_dir, executor=args.executor, address=args.address,
+                           cpus_per_cell=args.cpus_per_cell)
+        except ExecutorError as e:
+            print(f"har grid: error: {e}", file=sys.stderr)
+            return 2
         print(f"parent run {res.parent_run_id}; report {res.report.get('markdown')}")
         print(f"look at it: {ui_command()}")
         return 1 if res.failures else 0
+    elif args.command == "server":
+        from .experiments import server
+        try:
+            if args.action == "start":
+                server.start(args.dir, port=args.port, auth=args.auth, artifacts=args.artifacts)
+            elif args.action == "stop":
+                server.stop(args.dir)
+            elif args.action == "env":
+                import shlex
+                for k, v in server.client_env(args.dir).items():
+                    print(f"export {k}={shlex.quote(v)}")
+            else:
+                st = server.status(args.dir)
+                up = st["postgres"] and st["mlflow"]
+                print(f"{st['url'] or 'no server'} ({st['dir']}): PostgreSQL {'up' if st['postgres'] else 'down'}, "
+                      f"MLflow {'up' if st['mlflow'] else 'down'}{', basic auth' if st['auth'] else ''}")
+                return 0 if up else 3
+        except server.ServerError as e:
+            print(f"har server {args.action}: error: {e}", file=sys.stderr)
+            return 2
     elif args.command == "importance":
         from .experiments.importance_run import run_importance
         imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed)

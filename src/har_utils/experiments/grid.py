@@ -10,17 +10,21 @@ that cannot exist are skipped with a reason (the 3S-LSTM needs two feature group
   FAILED, and the grid goes on; the summary lists failures.
 - Cells run in parallel kernels (``workers``, default: number of cores), each told to
   use ``cores // workers`` torch threads so the machine is not oversubscribed.
+- ``executor`` picks where (executors.py): the local pool, or Ray tasks on a cluster that log
+  to a shared tracking server. A cell is idempotent per submission (its ``cell_job`` tag): a
+  retried attempt first ends the dead attempt's RUNNING run KILLED, and reuses a run that did
+  finish, so a worker that dies leaves neither a RUNNING ghost nor a duplicate.
+- The parent run shows progress as metrics: ``cells_done``, ``cells_running``, ``cells_failed``.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import os
+import socket
 import tempfile
-import threading
 import time
 import uuid
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,10 +37,14 @@ from ..core.features import FEATURE_SETS
 from ..core.paths import params_dir, project_root
 from ..models.hparams import MODELS, load_hparams
 from . import mlflow_io
+from .executors import make_executor
 from .report import write_grid_report
 
 KERNEL = "python3"
 RUNNING = "RUNNING"
+# How long a retry waits before taking over a dead attempt's run: the dead worker's kernel notices
+# its parent is gone within ~1 s (ipykernel's parent poller) and exits without ending the run.
+GHOST_GRACE_S = 3.0
 
 
 def notebooks_dir() -> Path:
@@ -131,8 +139,12 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
              overrides: dict | None = None, workers: int | None = None, force: bool = False,
              experiment: str | None = None, report_dir: str | os.PathLike | None = None,
              output_dir: str | os.PathLike | None = None, log_model: bool = True,
-             notebook: str | os.PathLike | None = None, echo=print) -> GridResult:
-    """Run (or resume) a grid on one dataset; returns outcomes and the report's file paths."""
+             notebook: str | os.PathLike | None = None, executor: str = "local", address: str | None = None,
+             cpus_per_cell: int = 1, echo=print) -> GridResult:
+    """Run (or resume) a grid on one dataset; returns outcomes and the report's file paths.
+
+    ``executor="ray"`` runs each cell as a Ray task asking ``cpus_per_cell`` CPUs (and as many
+    torch threads) on the cluster at ``address`` (None: a private local Ray)."""
     ds = read_dataset(dataset)
     spec = load_grid(grid)
     overrides = dict(overrides or {})
@@ -144,8 +156,23 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
     grid_key = hashlib.sha256(json.dumps([spec["name"], ds.fingerprint, profile, overrides, spec["models"],
                                           spec["features"], spec["splits"]], sort_keys=True,
                                          default=str).encode()).hexdigest()[:16]
-    workers = max(1, int(workers or os.cpu_count() or 1))
-    threads = max(1, (os.cpu_count() or 1) // min(workers, max(len(cells), 1)))
+    pool = make_executor(executor, workers=workers, address=address)
+    try:
+        if pool.remote_workers:
+            refuse_local_store_for_remote_workers(client, exp_id)
+        if pool.name == "local":
+            workers = pool.slots
+            threads = max(1, (os.cpu_count() or 1) // min(workers, max(len(cells), 1)))
+        else:
+            workers, threads = pool.slots, max(1, int(cpus_per_cell))
+        return _run_cells(pool, client, exp_id, experiment, ds, spec, cells, skipped, grid_key, profile, overrides,
+                          workers, threads, notebook, output_dir, force, report_dir, log_model, echo)
+    finally:
+        pool.close()
+
+
+def _run_cells(pool, client, exp_id, experiment, ds, spec, cells, skipped, grid_key, profile, overrides, workers,
+               threads, notebook, output_dir, force, report_dir, log_model, echo) -> GridResult:
     notebook = Path(notebook) if notebook else notebooks_dir() / "03_train.ipynb"
     output_dir = Path(output_dir) if output_dir else Path(tempfile.mkdtemp(prefix=f"grid-{spec['name']}-"))
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -160,11 +187,11 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
             mlflow_io.log_params({"grid": spec["name"], "dataset": str(ds.path), "dataset_fingerprint": ds.fingerprint,
                                  "profile": profile or "", "overrides": overrides, "models": spec["models"],
                                  "features": spec["features"], "splits": spec["splits"], "workers": workers,
-                                 "threads_per_cell": threads})
+                                 "threads_per_cell": threads, "executor": pool.name})
         done = {} if force else _finished_children(client, exp_id, parent_id)
         echo(f"grid {spec['name']!r} on {ds.task} ({'SIMULATED ' if ds.manifest.simulated else ''}dataset "
-             f"{ds.fingerprint}): {len(cells)} cells, {len(skipped)} skipped by design, {workers} workers x "
-             f"{threads} threads; parent run {parent_id}{' (resumed)' if resumed else ''}")
+             f"{ds.fingerprint}): {len(cells)} cells, {len(skipped)} skipped by design, {pool.describe()}, "
+             f"{threads} thread(s) per cell; parent run {parent_id}{' (resumed)' if resumed else ''}")
         for cell, why in skipped:
             echo(f"  skip {cell.name}: {why}")
         outcomes: list[CellOutcome] = []
@@ -178,18 +205,22 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
                 todo.append((cell, fp))
         if outcomes:
             echo(f"  {len(outcomes)} cells already FINISHED with the same fingerprint: not re-run (force=True re-runs)")
-        lock = threading.Lock()
         t_grid = time.perf_counter()
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(_execute_cell, client, exp_id, experiment, parent_id, ds, cell, fp, profile,
-                                   overrides, threads, notebook, output_dir, log_model) for cell, fp in todo]
-            for n, fut in enumerate(as_completed(futures), 1):
-                o = fut.result()
-                with lock:
-                    outcomes.append(o)
-                    acc = o.metrics.get("test_accuracy", o.metrics.get("test_accuracy_mean"))
-                    what = f"accuracy {acc:.4f}" if acc is not None else o.error.splitlines()[0][:160]
-                    echo(f"  [{n}/{len(todo)}] {o.status:<8} {o.cell.name:<28} {what}  ({o.seconds:.0f} s)")
+        submission = uuid.uuid4().hex   # one per driver call: a Ray retry of a cell shares it
+        jobs = [CellJob(cell, fp, f"{submission}-{i}", exp_id, experiment, parent_id, str(ds.path), profile,
+                        overrides, threads, str(notebook), str(output_dir), log_model, mlflow_io.tracking_uri())
+                for i, (cell, fp) in enumerate(todo)]
+        failed = 0
+        _log_progress(client, exp_id, parent_id, len(outcomes), failed, 0)
+        for n, (job, o) in enumerate(pool.map(execute_cell, jobs, cpus=threads), 1):
+            if isinstance(o, BaseException):   # the task itself was lost (e.g. its worker died too often)
+                o = _lost_cell(client, job, f"{type(o).__name__}: {o}")
+            outcomes.append(o)
+            failed += o.status == "FAILED"
+            _log_progress(client, exp_id, parent_id, len(outcomes) - failed, failed, n)
+            acc = o.metrics.get("test_accuracy", o.metrics.get("test_accuracy_mean"))
+            what = f"accuracy {acc:.4f}" if acc is not None else o.error.splitlines()[0][:160]
+            echo(f"  [{n}/{len(todo)}] {o.status:<8} {o.cell.name:<28} {what}  ({o.seconds:.0f} s)")
         order = {c: i for i, c in enumerate(cells)}
         outcomes.sort(key=lambda o: order[o.cell])
         result = GridResult(parent_id, experiment, outcomes, skipped)
@@ -219,38 +250,128 @@ def _cell_metrics(metrics: dict) -> dict:
     return {k: v for k, v in metrics.items() if k.startswith("test_")}
 
 
-def _execute_cell(client: MlflowClient, exp_id: str, experiment: str, parent_id: str, ds: Dataset, cell: Cell,
-                  fp: str, profile, overrides, threads, notebook: Path, output_dir: Path,
-                  log_model: bool) -> CellOutcome:
+def refuse_local_store_for_remote_workers(client: MlflowClient, exp_id: str) -> None:
+    """Remote workers cannot share this machine's SQLite file or artifact folder: refuse up front."""
+    uri = mlflow_io.tracking_uri()
+    fix = ("Start the team server (`har server start`, README 'Team server and cluster') and set "
+           "MLFLOW_TRACKING_URI=http://HOST:PORT; it proxies artifacts (mlflow-artifacts:/) or points them "
+           "at an object store (s3://, MinIO).")
+    if not uri.startswith(("http://", "https://", "databricks")):
+        raise ValueError(f"remote workers cannot log to the local tracking store {uri}: each machine would "
+                         f"write its own copy of that path (and SQLite takes no writers from other machines), so "
+                         f"the grid's runs would be scattered or lost. {fix}")
+    location = client.get_experiment(exp_id).artifact_location or ""
+    if location.startswith(("file:", "/")) or "://" not in location and ":" not in location:
+        raise ValueError(f"remote workers cannot write artifacts to the local folder {location!r} (the "
+                         f"experiment's artifact location on {uri}): each worker would write to its own disk. "
+                         f"{fix} Create the experiment on a server started with --artifacts-destination, or "
+                         f"with an s3:// artifact location.")
+
+
+def _log_progress(client: MlflowClient, exp_id: str, parent_id: str, done: int, failed: int, step: int) -> None:
+    """The parent's progress metrics; `running` is what MLflow itself shows RUNNING under the parent."""
+    running = client.search_runs([exp_id], f"tags.`mlflow.parentRunId` = '{parent_id}' and "
+                                 f"attributes.status = 'RUNNING'", max_results=10000)
+    now = int(time.time() * 1000)
+    from mlflow.entities import Metric
+    client.log_batch(parent_id, metrics=[Metric("cells_done", done, now, step), Metric("cells_failed", failed, now, step),
+                                         Metric("cells_running", len(running), now, step)])
+
+
+@dataclass(frozen=True)
+class CellJob:
+    """Everything a worker (maybe on another machine) needs to run one cell; picklable."""
+    cell: Cell
+    fp: str
+    job: str                 # the same for every attempt of this cell in one grid call
+    exp_id: str
+    experiment: str
+    parent_id: str
+    dataset: str
+    profile: str | None
+    overrides: dict
+    threads: int
+    notebook: str
+    output_dir: str
+    log_model: bool
+    tracking_uri: str
+
+
+def _job_runs(client: MlflowClient, job: CellJob, status: str, cell_runs_only: bool = False) -> list:
+    """This job's runs in `status`: its cell runs, and (unless `cell_runs_only`) their fold children."""
+    query = f"tags.cell_job = '{job.job}' and attributes.status = '{status}'"
+    if cell_runs_only:
+        query += f" and tags.`mlflow.parentRunId` = '{job.parent_id}'"
+    return client.search_runs([job.exp_id], query, max_results=1000)
+
+
+def execute_cell(job: CellJob) -> CellOutcome:
+    """Run one cell's notebook (in this process's thread or on a Ray worker); idempotent per job.
+
+    A Ray retry of a cell whose worker died finds that attempt's run: FINISHED (it died after the
+    notebook ended) is reused as is; RUNNING (a ghost: the kernel died with its worker) is ended
+    KILLED before the cell runs again. So each cell ends with exactly one FINISHED run."""
+    import mlflow
     import papermill as pm
+    if job.tracking_uri != mlflow_io.tracking_uri():   # a worker that does not share the driver's environment
+        os.environ["MLFLOW_TRACKING_URI"] = job.tracking_uri
+    mlflow.set_tracking_uri(job.tracking_uri)
+    client = MlflowClient(job.tracking_uri)
+    cell = job.cell
+    t0 = time.perf_counter()
+    earlier = _job_runs(client, job, "FINISHED", cell_runs_only=True)
+    if earlier:
+        run = earlier[0]
+        return CellOutcome(cell, "FINISHED", run.info.run_id, _cell_metrics(run.data.metrics),
+                           time.perf_counter() - t0)
+    ghosts = _job_runs(client, job, RUNNING)
+    if ghosts:
+        time.sleep(GHOST_GRACE_S)
+        for g in ghosts:
+            now = client.get_run(g.info.run_id)
+            if now.info.status == "FINISHED":
+                if now.data.tags.get("mlflow.parentRunId") == job.parent_id:   # it ended just as its worker died
+                    return CellOutcome(cell, "FINISHED", now.info.run_id, _cell_metrics(now.data.metrics), 0.0)
+                continue   # a fold that finished; its cell run is among the ghosts
+            client.set_tag(g.info.run_id, "error", "superseded: this attempt's worker died; the cell was retried")
+            client.set_terminated(g.info.run_id, "KILLED")
+    output_dir = Path(job.output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)   # a temp folder of the driver's: made anew on another node
+    notebook = Path(job.notebook)
+    if not notebook.is_file():   # another node's checkout may live elsewhere
+        notebook = notebooks_dir() / notebook.name
     token = uuid.uuid4().hex
     out_nb = output_dir / f"{cell.name}.ipynb"
     result_file = output_dir / f"{cell.name}.result.json"
     result_file.unlink(missing_ok=True)
-    params = {"dataset": str(ds.path), "model": cell.model, "features": cell.features, "split": cell.split,
-              "profile": profile, "overrides": overrides, "experiment": experiment, "parent_run_id": parent_id,
-              "tags": {"cell_fingerprint": fp, "cell_token": token, "grid_role": "cell"}, "threads": threads,
-              "log_model": log_model, "result_file": str(result_file), "PAPERMILL_OUTPUT_PATH": str(out_nb)}
-    t0 = time.perf_counter()
+    params = {"dataset": job.dataset, "model": cell.model, "features": cell.features, "split": cell.split,
+              "profile": job.profile, "overrides": job.overrides, "experiment": job.experiment,
+              "parent_run_id": job.parent_id,
+              "tags": {"cell_fingerprint": job.fp, "cell_token": token, "cell_job": job.job, "grid_role": "cell",
+                       "cell_host": socket.gethostname(), "cell_pid": str(os.getpid())},
+              "threads": job.threads, "log_model": job.log_model, "result_file": str(result_file),
+              "PAPERMILL_OUTPUT_PATH": str(out_nb)}
     error = ""
-    try:
-        pm.execute_notebook(str(notebook), str(out_nb), parameters=params, kernel_name=KERNEL, progress_bar=False,
-                            log_output=False, cwd=str(project_root()))
-    except Exception as e:  # PapermillExecutionError carries the failing cell's traceback
-        error = f"{type(e).__name__}: {e}"
+    if not Path(job.dataset).is_dir():
+        error = (f"dataset {job.dataset} not found on worker {socket.gethostname()}: every node must see the "
+                 f"dataset at the same path (a shared or copied folder)")
+    elif not notebook.is_file():
+        error = f"notebook {job.notebook} not found on worker {socket.gethostname()} (nor {notebook})"
+    else:
+        try:
+            pm.execute_notebook(str(notebook), str(out_nb), parameters=params, kernel_name=KERNEL,
+                                progress_bar=False, log_output=False, cwd=str(project_root()))
+        except Exception as e:  # PapermillExecutionError carries the failing cell's traceback
+            error = f"{type(e).__name__}: {e}"
     seconds = time.perf_counter() - t0
     run_id = None
     if result_file.is_file():
         run_id = json.loads(result_file.read_text()).get("run_id")
     if run_id is None:
-        found = client.search_runs([exp_id], f"tags.cell_token = '{token}'", max_results=1)
+        found = client.search_runs([job.exp_id], f"tags.cell_token = '{token}'", max_results=1)
         run_id = found[0].info.run_id if found else None
     if run_id is None:  # the notebook failed before it could start its run: record the failure anyway
-        run = client.create_run(exp_id, run_name=cell.name, tags={
-            "mlflow.parentRunId": parent_id, "cell_fingerprint": fp, "cell_token": token, "grid_role": "cell",
-            "model": cell.model, "features": cell.features, "split": cell.split})
-        run_id = run.info.run_id
-        client.set_terminated(run_id, "FAILED")
+        run_id = _failed_run(client, job, token)
     run = client.get_run(run_id)
     if run.info.status == RUNNING:  # the kernel died under the run
         client.set_terminated(run_id, "FAILED")
@@ -260,3 +381,22 @@ def _execute_cell(client: MlflowClient, exp_id: str, experiment: str, parent_id:
         client.log_artifact(run_id, str(out_nb), "notebook")
     status = "FAILED" if error else client.get_run(run_id).info.status
     return CellOutcome(cell, status, run_id, _cell_metrics(client.get_run(run_id).data.metrics), seconds, error)
+
+
+def _failed_run(client: MlflowClient, job: CellJob, token: str) -> str:
+    cell = job.cell
+    run = client.create_run(job.exp_id, run_name=cell.name, tags={
+        "mlflow.parentRunId": job.parent_id, "cell_fingerprint": job.fp, "cell_token": token, "cell_job": job.job,
+        "grid_role": "cell", "model": cell.model, "features": cell.features, "split": cell.split})
+    client.set_terminated(run.info.run_id, "FAILED")
+    return run.info.run_id
+
+
+def _lost_cell(client: MlflowClient, job: CellJob, error: str) -> CellOutcome:
+    """The executor gave up on a cell (its worker kept dying): end its ghosts, record one FAILED run."""
+    for g in _job_runs(client, job, RUNNING):
+        client.set_tag(g.info.run_id, "error", f"superseded: the executor gave up on this cell ({error[:200]})")
+        client.set_terminated(g.info.run_id, "KILLED")
+    run_id = _failed_run(client, job, uuid.uuid4().hex)
+    client.set_tag(run_id, "error", error[-4000:])
+    return CellOutcome(job.cell, "FAILED", run_id, {}, 0.0, error)

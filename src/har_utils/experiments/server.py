@@ -359,6 +359,18 @@ def stop(directory: str | os.PathLike | None = None, echo=print) -> None:
         echo(f"PostgreSQL ({state.pg_dir}) stopped")
 
 
+def client_env(directory: str | os.PathLike | None = None) -> dict[str, str]:
+    """The environment a client needs for this server (tracking URI, and credentials with auth)."""
+    d = server_dir(directory)
+    state = ServerState.load(d)
+    if state is None:
+        raise ServerError(f"no server in {d}: `har server start` first")
+    env = {"MLFLOW_TRACKING_URI": state.url}
+    if state.auth:
+        env.update(MLFLOW_TRACKING_USERNAME=ADMIN_USER, MLFLOW_TRACKING_PASSWORD=state.admin_password)
+    return env
+
+
 def status(directory: str | os.PathLike | None = None) -> dict:
     """What runs: {'dir', 'url', 'postgres': bool, 'mlflow': bool, 'auth': bool}."""
     d = server_dir(directory)
