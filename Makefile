@@ -34,7 +34,7 @@ $(CLUSTER_STAMP): $(STAMP) environment-cluster.lock
 
 postgresql:
 	@ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || command -v initdb >/dev/null || \
-	  { test "$$(id -u)" = 0 && apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql; } || \
+	  { test "$$(id -u)" = 0 && apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql; } || \
 	  { echo "PostgreSQL is missing: apt-get install -y postgresql (as root)"; exit 1; }
 
 cluster: $(CLUSTER_STAMP) postgresql

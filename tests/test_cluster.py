@@ -244,8 +244,11 @@ def test_readme_team_server_commands_run_as_written(tiny_ech, team_server, ray_l
     (work / "data").mkdir(parents=True)
     (work / ".venv").symlink_to(Path(sys.prefix))
     (work / "data" / "sim_ech").symlink_to(tiny_ech.path)
+    for sub in ("params", "notebooks"):
+        (work / sub).symlink_to(ROOT / sub)
     env = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")])
+    env["HAR_ROOT"] = str(work)   # reports/ and the like land in the stand-in project, not the checkout
     script = "set -euo pipefail\nset -x\n" + block
     r = subprocess.run(["bash", "-c", script], cwd=work, env=env, capture_output=True, text=True, timeout=600)
     log = r.stdout + r.stderr
@@ -253,6 +256,7 @@ def test_readme_team_server_commands_run_as_written(tiny_ech, team_server, ray_l
     assert re.search(r"\[2/2\] FINISHED", log), log[-4000:]         # the smoke grid's two cells, through Ray
     assert "Ray (a private local Ray" in log
     assert "PostgreSQL up, MLflow up, basic auth" in log
+    assert (work / "reports" / "smoke_ech" / "README.md").is_file()
     assert not server.status(team_server.dir)["mlflow"]              # `har server stop` ran
     client_env = server.client_env(team_server.dir)
     assert client_env["MLFLOW_TRACKING_USERNAME"] == "admin"

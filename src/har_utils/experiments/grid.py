@@ -207,7 +207,9 @@ def _run_cells(pool, client, exp_id, experiment, ds, spec, cells, skipped, grid_
             echo(f"  {len(outcomes)} cells already FINISHED with the same fingerprint: not re-run (force=True re-runs)")
         t_grid = time.perf_counter()
         submission = uuid.uuid4().hex   # one per driver call: a Ray retry of a cell shares it
-        jobs = [CellJob(cell, fp, f"{submission}-{i}", exp_id, experiment, parent_id, str(ds.path), profile,
+        # absolute: the kernels run from the project root, a relative path was the caller's cwd
+        jobs = [CellJob(cell, fp, f"{submission}-{i}", exp_id, experiment, parent_id, str(Path(ds.path).resolve()),
+                        profile,
                         overrides, threads, str(notebook), str(output_dir), log_model, mlflow_io.tracking_uri())
                 for i, (cell, fp) in enumerate(todo)]
         failed = 0

@@ -256,16 +256,20 @@ def _auth_config(state: ServerState) -> Path:
     path = state.dir / "basic_auth.ini"
     write_text_atomic(path, "[mlflow]\ndefault_permission = READ\n"
                       f"database_uri = {state.auth_db_uri}\nadmin_username = {ADMIN_USER}\n"
-                      "authorization_function = mlflow.server.auth:authenticate_request_basic_auth\n")
+                      "authorization_function = mlflow.server.auth:authenticate_request_basic_auth\n"
+                      # each request's PBKDF2 check costs ~1 s on a busy 2-core machine; a verified password
+                      # is cached for 60 s per server worker (a changed password can work that much longer)
+                      "auth_cache_ttl_seconds = 60\n")
     os.chmod(path, 0o600)
     return path
 
 
 def _start_mlflow(state: ServerState, timeout: float) -> None:
     artifacts = state.artifacts or str(state.dir / "artifacts")
-    cmd = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", state.backend_uri,
-           "--artifacts-destination", artifacts, "--host", HOST, "--port", str(state.port), "--workers", "2"]
+    cmd = [sys.executable, "-m", "mlflow", "server", "--artifacts-destination", artifacts, "--host", HOST,
+           "--port", str(state.port), "--workers", "2"]
     env = dict(os.environ)
+    env["MLFLOW_BACKEND_STORE_URI"] = state.backend_uri   # = --backend-store-uri, without the password in `ps`
     for k in ("MLFLOW_TRACKING_URI", "MLFLOW_TRACKING_USERNAME", "MLFLOW_TRACKING_PASSWORD"):
         env.pop(k, None)
     if state.auth:
