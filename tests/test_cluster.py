@@ -209,7 +209,10 @@ def test_a_worker_killed_mid_cell_leaves_one_finished_run_per_cell(tiny_ech, on_
 
 def test_remote_workers_refuse_local_sqlite_and_local_artifact_folder(tiny_ech, ray_local, mlflow_store, tmp_path,
                                                                        team_server, monkeypatch):
+    from har_utils.experiments.executors import RayExecutor
     grid = _grid(tmp_path, "refuse", ["fnn"], ["2d"])
+    assert RayExecutor().remote_workers is False            # a private Ray on this machine may use SQLite
+    assert RayExecutor(address=ray_local).remote_workers is True
     # ray_local's address: a cluster joined by address may have other machines
     with pytest.raises(ValueError, match=r"remote workers cannot log to the local tracking store sqlite:.*"
                                          r"har server start.*MLFLOW_TRACKING_URI") as e:

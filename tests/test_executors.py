@@ -46,8 +46,9 @@ def test_local_executor_yields_each_result_and_each_failure():
 
 def test_local_default_does_not_import_ray(tiny_ech, mlflow_store, tmp_path, one_cell_grid, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)   # `import ray` would raise
-    res = run_grid(tiny_ech.path, grid=one_cell_grid, overrides={"epochs": 1}, workers=1, experiment="local-no-ray",
-                   log_model=False, output_dir=tmp_path / "nb", report_dir=tmp_path / "r", echo=lambda *_: None)
+    monkeypatch.chdir(tiny_ech.path.parent)          # a dataset relative to the caller's folder, not the project's
+    res = run_grid(tiny_ech.path.name, grid=one_cell_grid, overrides={"epochs": 1}, workers=1,
+                   experiment="local-no-ray", log_model=False, output_dir=tmp_path / "nb", report_dir=tmp_path / "r", echo=lambda *_: None)
     assert [o.status for o in res.outcomes] == ["FINISHED"]
     parent = MlflowClient().get_run(res.parent_run_id).data
     assert parent.params["executor"] == "local"

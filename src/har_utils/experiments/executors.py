@@ -93,7 +93,7 @@ class RayExecutor:
         nodes = [n for n in ray.nodes() if n.get("Alive")]
         self.nodes = len(nodes)
         self.slots = int(ray.cluster_resources().get("CPU", 1))
-        local_ips = _local_addresses()
+        local_ips = _local_addresses() | {ray.util.get_node_ip_address()}   # the address Ray uses for this machine
         # Another machine may join a cluster we connected to by address at any time; a private Ray
         # started here has only this machine. Simulated multi-node clusters count as remote too.
         self.remote_workers = (address not in (None, "local") or len(nodes) > 1

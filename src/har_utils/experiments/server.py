@@ -166,7 +166,7 @@ def start(directory: str | os.PathLike | None = None, port: int | None = None, a
         state = ServerState(dir=d, pg_port=free_port(), port=port or default_port(),
                             password=secrets.token_urlsafe(18), auth=auth, artifacts=artifacts)
     else:
-        state.port = port or state.port
+        state.port = port or (default_port() if os.environ.get("HAR_SERVER_PORT") else state.port)
         state.artifacts = artifacts or state.artifacts
         if auth != state.auth and _mlflow_alive(state):
             raise ServerError(f"the server in {d} runs with auth={state.auth}; `har server stop` first to change it")
