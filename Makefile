@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MP_STAMP := $(VENV)/.installed-mediapipe
 
-.PHONY: demo test test-all bench lock ui clean-venv mediapipe cluster postgresql test-cluster server server-stop
+.PHONY: demo test test-all test-slow bench lock ui clean-venv mediapipe cluster postgresql test-cluster server server-stop
 
 $(STAMP): environment.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -59,6 +59,10 @@ test: $(MP_STAMP)
 
 test-all: $(MP_STAMP)
 	$(PY) -m pytest -m ""
+
+# The slow tests alone (kill -9 resumes, real-data training, full notebooks); CI runs them after `make test`.
+test-slow: $(MP_STAMP)
+	$(PY) -m pytest -m "slow and not cluster"
 
 BENCH_STAMP := $(VENV)/.installed-bench
 $(BENCH_STAMP): $(MP_STAMP) benchmarks/requirements.txt
