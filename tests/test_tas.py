@@ -344,3 +344,41 @@ def test_real_coco18_recordings_survive_export_and_import(shared_data, tmp_path)
     for rid in ds.recording_ids:
         np.testing.assert_array_equal(back.recordings[rid].matrix(cols), ds.recordings[rid].matrix(cols))
         assert back.recordings[rid].table["label"].tolist() == ds.recordings[rid].table["label"].tolist()
+
+
+def test_cli_export_of_simulated_data_round_trips_metadata(tmp_path, tiny_ech, capsys):
+    """`har export-tas` works on simulated data as written (NaN joints filled by default) and
+    `har import-tas` of the export gives back task, fps, simulated, operators and every group."""
+    from har_utils.cli import main
+
+    src = read_dataset(tiny_ech.path)
+    tiny_ech = tiny_ech.path
+    cols = src.manifest.feature_columns
+    assert any(np.isnan(r.matrix(cols)).any() for r in src.recordings.values())  # the case that failed
+    assert main(["export-tas", str(tiny_ech), str(tmp_path / "tas")]) == 0
+    assert "missing" in yaml.safe_load((tmp_path / "tas" / "groups.yaml").read_text())["pose2d"]
+    assert main(["import-tas", str(tmp_path / "tas"), str(tmp_path / "back")]) == 0
+    back = read_dataset(tmp_path / "back")
+    m, b = src.manifest, back.manifest
+    assert (b.task, b.fps, b.simulated, b.image_size) == (m.task, m.fps, True, m.image_size)
+    assert b.groups == m.groups and "pose2d_conf" in b.groups
+    assert [(r.id, r.operator) for r in b.recordings] == [(r.id, r.operator) for r in m.recordings]
+    assert b.extra["exported_extra"]["seed"] == m.extra["seed"]
+    for rid in src.recording_ids:  # NaN comes back as NaN, values to float32
+        np.testing.assert_array_equal(src.recordings[rid].matrix(cols), back.recordings[rid].matrix(cols))
+    # explicit arguments win over the side file
+    ds = import_tas(tmp_path / "tas", tmp_path / "again", task="renamed", fps=30)
+    assert (ds.task, ds.manifest.fps) == ("renamed", 30.0)
+    # refusing NaN stays possible, with the error naming the option
+    assert main(["export-tas", str(tiny_ech), str(tmp_path / "strict"), "--fill-missing", "none"]) == 2
+    assert "fill_missing" in capsys.readouterr().err
+
+
+def test_import_rejects_malformed_side_file(tmp_path):
+    make_tas(tmp_path / "tas")
+    (tmp_path / "tas" / "har_dataset.yaml").write_text("format: har-tas-meta/1\nsimulated: 'yes'\n")
+    with pytest.raises(TASError, match=r"har_dataset.yaml: field 'simulated' has the wrong type"):
+        import_tas(tmp_path / "tas", tmp_path / "ds")
+    (tmp_path / "tas" / "har_dataset.yaml").write_text("format: har-tas-meta/1\ncolour: red\n")
+    with pytest.raises(TASError, match=r"unknown field 'colour'"):
+        import_tas(tmp_path / "tas", tmp_path / "ds")

@@ -59,10 +59,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--operator-regex", default=None, help=r"regex with one group, e.g. '^(P\d+)_'")
     _add_common_out(p)
 
-    p = sub.add_parser("export-tas", help="write a dataset in the TAS layout")
+    p = sub.add_parser("export-tas", help="write a dataset in the TAS layout (+ har_dataset.yaml, so import-tas "
+                                          "restores task, operators and 'simulated')")
     p.add_argument("dataset", type=Path)
     p.add_argument("out", type=Path)
-    p.add_argument("--features", default="all", choices=sorted(FEATURE_SETS))
+    p.add_argument("--features", default=None, choices=sorted(FEATURE_SETS),
+                   help="a feature set (default: every group, pose2d_conf included, so the round trip keeps it)")
+    p.add_argument("--fill-missing", default="0", metavar="VALUE|none",
+                   help="value written for a missing joint / invalid depth (NaN), recorded as 'missing' in "
+                        "groups.yaml so import-tas restores the NaN; default 0 (OpenPose's missing joint, a depth "
+                        "camera's invalid pixel); 'none' refuses data with NaN")
     _add_common_out(p)
 
     p = sub.add_parser("import-csv", help="import a COCO-18 CSV (x,y columns per joint, last column the class)")
@@ -169,6 +175,13 @@ def _params_file_overrides(path: Path, model: str) -> dict:
     return data
 
 
+def _parse_float(text: str, option: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise SystemExit(f"{option} expects a number or 'none', got {text!r}") from None
+
+
 def _parse_size(text: str | None):
     if not text:
         return None
@@ -204,7 +217,8 @@ def _dispatch(args) -> int:
         print(f"wrote {ds} to {args.out}")
     elif args.command == "export-tas":
         from .importers.tas import export_tas
-        export_tas(args.dataset, args.out, feature_set=args.features, overwrite=args.overwrite)
+        fill = None if args.fill_missing.lower() == "none" else _parse_float(args.fill_missing, "--fill-missing")
+        export_tas(args.dataset, args.out, feature_set=args.features, overwrite=args.overwrite, fill_missing=fill)
         print(f"wrote the TAS layout to {args.out}")
     elif args.command == "import-csv":
         from .importers.coco18_csv import import_coco18_csv

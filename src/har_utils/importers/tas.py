@@ -38,6 +38,11 @@ Documented choices
   its parts (train, test, ...); a video in two parts of one split is an error (leakage).
 - fps defaults to 15, the rate of the reference datasets' features. The operator is ""
   (unknown) unless ``operator_from`` extracts it from the video name.
+- What the layout cannot hold travels in a side file, ``har_dataset.yaml`` (written by
+  export, read back by import when present; other TAS tools ignore it): the task name,
+  fps, ``simulated``, image size, description, each recording's operator and the source
+  manifest's provenance. Explicit import arguments (task, fps, operator_from) win over it,
+  so export -> import gives back the dataset, not "real data of an unknown operator".
 """
 from __future__ import annotations
 
@@ -64,6 +69,8 @@ DEFAULT_FPS = 15.0
 DEFAULT_GROUP = "feat"
 GROUPS_FILE = "groups.yaml"
 MAPPING_FILE = "mapping.txt"
+META_FILE = "har_dataset.yaml"
+META_FORMAT = "har-tas-meta/1"
 
 _BUNDLE_NAME = re.compile(r"(?P<part>[A-Za-z0-9_-]+)\.split(?P<split>\d+)\.bundle")
 _PART_ORDER = ("train", "val", "validation", "test")
@@ -328,7 +335,8 @@ def import_tas(src: str | os.PathLike, out: str | os.PathLike, groups_yaml: str 
     for d in (feat_dir, gt_dir):
         if not d.is_dir():
             raise TASError(f"{d}: missing (is {root} a TAS folder with features/ and groundTruth/?)")
-    fps = DEFAULT_FPS if fps is None else float(fps)
+    meta = read_meta(root / META_FILE)
+    fps = float(fps) if fps is not None else float(meta.get("fps", DEFAULT_FPS))
     if not np.isfinite(fps) or fps <= 0:
         raise ValueError(f"fps must be a positive number, got {fps}")
     op_pattern = _operator_pattern(operator_from)
@@ -381,18 +389,47 @@ def import_tas(src: str | os.PathLike, out: str | os.PathLike, groups_yaml: str 
                 marker = raw.dtype.type(g.missing) if raw.dtype.kind == "f" else g.missing
                 values[raw == marker] = np.nan
             features.update(zip(g.columns, values))
-        operator = _operator_of(v, op_pattern, operator_from)
+        operator = (_operator_of(v, op_pattern, operator_from) if op_pattern is not None
+                    else str(meta.get("operators", {}).get(v, "")))
         tables[v] = frame_table(v, operator, np.arange(arr.shape[1]), fps, features, labels)
 
     splits = read_bundles(root / "splits", videos) if (root / "splits").is_dir() else {}
+    image_size = image_size if image_size is not None else meta.get("image_size")
+    extra = {"importer": "tas", "source": str(root.resolve()),
+             "groups_yaml": str(gpath.resolve()) if spec is not None else None, "feature_rows": n_rows}
+    if meta.get("extra"):
+        extra["exported_extra"] = meta["extra"]
+    description = f"imported from the TAS folder {root}"
+    if meta.get("description"):
+        description += f" (exported: {meta['description']})"
     return write_dataset(
-        out, task=task or root.resolve().name, classes=classes, fps=fps,
+        out, task=task or meta.get("task") or root.resolve().name, classes=classes, fps=fps,
         groups={g.group: list(g.columns) for g in layout}, tables=tables,
         image_size=list(image_size) if image_size is not None else None,
-        description=f"imported from the TAS folder {root}", splits=splits,
-        extra={"importer": "tas", "source": str(root.resolve()),
-               "groups_yaml": str(gpath.resolve()) if spec is not None else None, "feature_rows": n_rows},
-        overwrite=overwrite)
+        simulated=bool(meta.get("simulated", False)), description=description, splits=splits,
+        extra=extra, overwrite=overwrite)
+
+
+def read_meta(path: Path) -> dict:
+    """The export side file (see the module docstring) as a checked dict; {} when absent."""
+    if not path.is_file():
+        return {}
+    try:
+        meta = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as e:
+        raise TASError(f"{path}: not valid YAML ({e})") from None
+    if not isinstance(meta, dict) or meta.get("format") != META_FORMAT:
+        raise TASError(f"{path}: expected a mapping with format: {META_FORMAT}")
+    checks = {"task": str, "fps": (int, float), "simulated": bool, "description": str, "operators": dict,
+              "extra": dict, "image_size": list}
+    for key, value in meta.items():
+        if key == "format":
+            continue
+        if key not in checks:
+            raise TASError(f"{path}: unknown field {key!r} (known: {sorted(checks)})")
+        if value is not None and (not isinstance(value, checks[key]) or (key == "fps" and isinstance(value, bool))):
+            raise TASError(f"{path}: field {key!r} has the wrong type ({type(value).__name__})")
+    return {k: v for k, v in meta.items() if v is not None}
 
 
 def _operator_pattern(operator_from: str | None) -> re.Pattern | None:
@@ -482,6 +519,13 @@ def export_tas(dataset_path: str | os.PathLike, out: str | os.PathLike,
         (tmp / GROUPS_FILE).write_text(
             f"# feature rows of features/*.npy per har_utils group (exported from {ds.path})\n"
             + yaml.safe_dump(rows_yaml, sort_keys=False), encoding="utf-8")
+        m = ds.manifest
+        (tmp / META_FILE).write_text(
+            "# what the TAS layout cannot hold; read back by har_utils' import_tas\n" + yaml.safe_dump(
+                {"format": META_FORMAT, "task": m.task, "fps": float(m.fps), "simulated": bool(m.simulated),
+                 "image_size": m.image_size, "description": m.description,
+                 "operators": {r.id: r.operator for r in m.recordings}, "extra": m.extra or None},
+                sort_keys=False), encoding="utf-8")
         bundles = _bundles(ds)
         if bundles:
             (tmp / "splits").mkdir()
