@@ -78,15 +78,30 @@ def test_train_notebook_applies_injected_parameters(tiny_ech, mlflow_store, tmp_
     result = tmp_path / "result.json"
     pm.execute_notebook(str(NB / "03_train.ipynb"), str(out), kernel_name="python3", progress_bar=False,
                         parameters={"dataset": str(tiny_ech.path), "model": "fnn", "features": "2d_obj",
-                                    "overrides": {"epochs": 2}, "experiment": "nb-test", "log_model": False,
+                                    # a string, as `papermill -p overrides '{...}'` passes it; epochs wins
+                                    "overrides": '{"epochs": 5, "lr": 0.002}', "epochs": 2,
+                                    "experiment": "nb-test", "log_model": False,
                                     "result_file": str(result), "PAPERMILL_OUTPUT_PATH": str(out)})
     run_id = json.loads(result.read_text())["run_id"]
     run = MlflowClient().get_run(run_id)
     assert run.data.params["model"] == "fnn" and run.data.params["features"] == "2d_obj"
     assert run.data.params["epochs"] == "2" and run.data.params["profile"] == "quick"
+    assert float(run.data.params["lr"]) == 0.002
     assert run.info.status == "FINISHED"
     assert [a.path for a in MlflowClient().list_artifacts(run_id, "notebook")] == ["notebook/train.ipynb"]
     assert_figures_render(out)
+
+
+def test_notebook_overrides_accept_a_mapping_or_a_json_yaml_string():
+    from har_utils.experiments.notebook_support import parse_overrides
+    assert parse_overrides({"epochs": 3}) == {"epochs": 3}
+    assert parse_overrides('{"epochs": 3}') == parse_overrides("epochs: 3") == {"epochs": 3}
+    assert parse_overrides("", epochs=None) == {} and parse_overrides(None) == {}
+    assert parse_overrides('{"epochs": 3, "lr": 0.1}', epochs=1) == {"epochs": 1, "lr": 0.1}
+    with pytest.raises(ValueError, match="must be a mapping"):
+        parse_overrides("[1, 2]")
+    with pytest.raises(ValueError, match="not JSON/YAML"):
+        parse_overrides('{"epochs": 3')
 
 
 @pytest.fixture

@@ -163,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--experiment", default="har-ech")
     p.add_argument("--n-iter", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--report-dir", type=Path, default=None,
+                   help="parent folder of the report (default reports/); the report gets its own timestamped "
+                        "folder importance_<task>_<run>_<time>/, so the demo's report is never overwritten")
     return ap
 
 
@@ -298,22 +301,30 @@ def _dispatch(args) -> int:
         return 1 if res.failures else 0
     elif args.command == "importance":
         from .experiments.importance_run import run_importance
-        imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed)
-        print(imp.per_group.to_string(index=False))
+        imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed,
+                             report_dir=args.report_dir, new_folder=True)
+        print(imp.per_group.to_string(index=False, formatters={"importance": percent_points, "std": percent_points}))
         print(f"run {imp.run_id}; heat map {imp.report['heatmap']}")
     return 0
 
 
 def format_summary(summary: dict[str, float]) -> str:
-    keys = ["test_accuracy", "test_macro_f1", "test_auc_macro", "test_edit", "test_f1_50"]
+    """Headline test metrics in percent, the one unit a person reads: accuracy, macro-F1 and AUC are
+    stored as fractions, Edit and F1@50 already on MS-TCN's 0-100 scale (MLflow keeps both as logged)."""
+    keys = [("test_accuracy", "accuracy", 100), ("test_macro_f1", "macro-F1", 100), ("test_auc_macro", "AUC", 100),
+            ("test_edit", "Edit", 1), ("test_f1_50", "F1@50", 1)]
     parts = []
-    for k in keys:
+    for k, name, scale in keys:
         if k in summary:
-            parts.append(f"{k[5:]}={summary[k]:.4f}")
+            parts.append(f"{name} {scale * summary[k]:.1f} %")
         elif f"{k}_mean" in summary:
-            parts.append(f"{k[5:]}={summary[k + '_mean']:.4f}±{summary.get(k + '_std', float('nan')):.4f}")
-    return "  ".join(parts)
+            parts.append(f"{name} {scale * summary[k + '_mean']:.1f} ± {scale * summary.get(k + '_std', float('nan')):.1f} %")
+    return "   ".join(parts)
 
+
+def percent_points(value: float) -> str:
+    """An accuracy drop (a fraction) as percentage points."""
+    return f"{100 * value:.1f} pp"
 
 if __name__ == "__main__":
     sys.exit(main())

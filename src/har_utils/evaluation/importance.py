@@ -36,11 +36,12 @@ class ImportanceResult:
 
 def permutation_importance(predict_proba, recordings: list[tuple[np.ndarray, np.ndarray]],
                            columns_to_shuffle: list[list[int]], n_iter: int = 5,
-                           seed: int = 0) -> tuple[float, np.ndarray, np.ndarray]:
+                           seed: int = 0, on_step=None) -> tuple[float, np.ndarray, np.ndarray]:
     """(base accuracy, mean drop, std drop) for each entry of `columns_to_shuffle`.
 
     `predict_proba(X)` maps one recording's (T, F) features to (T, C) probabilities;
-    recordings are concatenated for shuffling and split again for prediction.
+    recordings are concatenated for shuffling and split again for prediction. `on_step()`, when
+    given, is called after each shuffled unit is scored (n_iter x units calls: a progress bar).
     """
     X = np.concatenate([x for x, _ in recordings]).astype(np.float32)
     y = np.concatenate([t for _, t in recordings])
@@ -55,8 +56,13 @@ def permutation_importance(predict_proba, recordings: list[tuple[np.ndarray, np.
     # copy instead, which works for single columns and groups alike (a group keeps its rows together).
     rng = np.random.RandomState(seed)
     base = score(X, y)
-    d = np.array([[base - score(Xs, y) for Xs in iter_shuffled(X, columns_to_shuffle, pre_shuffle=True,
-                                                                  random_state=rng)]
+    def drop(Xs):
+        value = base - score(Xs, y)
+        if on_step is not None:
+            on_step()
+        return value
+
+    d = np.array([[drop(Xs) for Xs in iter_shuffled(X, columns_to_shuffle, pre_shuffle=True, random_state=rng)]
                   for _ in range(n_iter)])  # (n_iter, n_units)
     return base, d.mean(axis=0), d.std(axis=0, ddof=1) if n_iter > 1 else np.zeros(d.shape[1])
 
@@ -74,11 +80,18 @@ def column_units(columns: list[str]) -> tuple[list[str], list[list[int]], list[s
     return columns, feats, list(joints), list(joints.values()), list(groups), list(groups.values())
 
 
-def compute_importance(predict_proba, recordings, columns: list[str], n_iter: int = 5, seed: int = 0):
+def importance_steps(columns: list[str], n_iter: int = 5) -> int:
+    """How many times `compute_importance` calls `on_step` (the total of its progress bar)."""
+    _, feats, _, jcols, _, gcols = column_units(columns)
+    return n_iter * (len(feats) + len(jcols) + len(gcols))
+
+
+def compute_importance(predict_proba, recordings, columns: list[str], n_iter: int = 5, seed: int = 0,
+                       on_step=None):
     names, feats, jnames, jcols, gnames, gcols = column_units(columns)
-    base, fm, fs = permutation_importance(predict_proba, recordings, feats, n_iter, seed)
-    _, jm, js = permutation_importance(predict_proba, recordings, jcols, n_iter, seed)
-    _, gm, gs = permutation_importance(predict_proba, recordings, gcols, n_iter, seed)
+    base, fm, fs = permutation_importance(predict_proba, recordings, feats, n_iter, seed, on_step)
+    _, jm, js = permutation_importance(predict_proba, recordings, jcols, n_iter, seed, on_step)
+    _, gm, gs = permutation_importance(predict_proba, recordings, gcols, n_iter, seed, on_step)
 
     def frame(keys, m, s, key):
         return (pd.DataFrame({key: keys, "importance": m, "std": s})

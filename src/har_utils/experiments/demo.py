@@ -19,6 +19,7 @@ from ..core.dataset import read_dataset
 from ..core.paths import project_root
 from ..sim.simulator import write_synthetic_dataset
 from .mlflow_io import setup_tracking, ui_command
+from .progress import Progress, papermill_kwargs
 
 
 def ensure_simulated(task: str, data_dir: Path, seed: int = 0):
@@ -45,6 +46,8 @@ def run_demo(profile: str = "quick", data_dir: Path | None = None, tasks=("ech",
     setup_tracking()
     t0 = time.perf_counter()
     out = {}
+    # the demo's overall state: a grid and an importance run per task (each grid prints its own cells)
+    overall = Progress(2 * len(tasks), "steps", "demo", stream=sys.stdout, bar=False)
     for task in tasks:
         ds = ensure_simulated(task, data_dir, seed)
         print(f"\n[{task}] {ds} — SIMULATED data", flush=True)
@@ -54,15 +57,18 @@ def run_demo(profile: str = "quick", data_dir: Path | None = None, tasks=("ech",
                                         "experiment": f"har-{task}", "report_dir": str(report_dir),
                                         "result_file": str(result)},
                             kernel_name="python3", progress_bar=False, log_output=True, stdout_file=sys.stdout,
-                            cwd=str(root))
+                            cwd=str(root), **papermill_kwargs())
         g = json.loads(result.read_text())
+        overall.step(f"[{task}] grid done; next: feature importance on its best run (ELI5, a few minutes)")
         imp_result = executed / f"05_feature_importance_{task}.json"
         pm.execute_notebook(str(root / "notebooks" / "05_feature_importance.ipynb"),
                             str(executed / f"05_feature_importance_{task}.ipynb"),
                             parameters={"experiment": f"har-{task}", "grid_parent_run_id": g["parent_run_id"],
                                         "report_dir": str(report_dir), "result_file": str(imp_result)},
-                            kernel_name="python3", progress_bar=False, cwd=str(root))
+                            kernel_name="python3", progress_bar=False, log_output=True, stdout_file=sys.stdout,
+                            cwd=str(root), **papermill_kwargs())
         imp = json.loads(imp_result.read_text())
+        overall.step(f"[{task}] importance done")
         out[task] = {"grid": g, "importance": imp}
     minutes = (time.perf_counter() - t0) / 60
     print(f"\n==== demo finished in {minutes:.1f} min (profile {profile!r}, grid {grid!r}) — SIMULATED data ====")

@@ -97,10 +97,11 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
     with mlflow_io.tracked_run(experiment, run_name, parent_run_id, {**tags, "cv": "parent"}) as parent:
         mlflow_io.log_params({**base, "n_folds": len(folds)})
         results = []
-        for fold in folds:
+        for k, fold in enumerate(folds, 1):
             with mlflow_io.tracked_run(experiment, f"{run_name}/{fold.name}", parent.info.run_id,
                                       {**tags, "cv": "fold"}) as child:
-                results.append(_run_fold(fold, child.info.run_id, **cell))
+                results.append(_run_fold(fold, child.info.run_id, **cell,
+                                         bar_label=f"{model} {features} fold {k}/{len(folds)} ({fold.name})"))
         summary = aggregate([r.metrics for r in results])
         mlflow.log_metrics(summary)
         per_fold = pd.DataFrame([{"fold": r.fold.name, "run_id": r.run_id, **r.metrics} for r in results])
@@ -112,7 +113,8 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
 
 
 def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict, hp: dict, seed: int, base: dict,
-              log_model: bool, progress: bool, max_recording_figures: int, log_figures: bool) -> FoldResult:
+              log_model: bool, progress: bool, max_recording_figures: int, log_figures: bool,
+              bar_label: str | None = None) -> FoldResult:
     columns = [c for cols in groups.values() for c in cols]
     classes = ds.classes
 
@@ -133,7 +135,8 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
             mlflow.log_metrics(values, step=int(epoch))
 
     t0 = time.perf_counter()
-    clf.fit(arrays(fold.train), arrays(fold.val), progress=progress, on_epoch=on_epoch)
+    clf.fit(arrays(fold.train), arrays(fold.val), progress=progress, on_epoch=on_epoch,
+            desc=bar_label or f"{model} {base['features']}")
     train_seconds = time.perf_counter() - t0
 
     frames = []

@@ -34,6 +34,7 @@ from ..core.paths import params_dir, project_root
 from ..models import registry
 from ..models.hparams import check_overrides, load_hparams
 from . import mlflow_io
+from .progress import Progress, papermill_kwargs, percent
 from .report import write_grid_report
 
 KERNEL = "python3"
@@ -183,16 +184,17 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
             echo(f"  {len(outcomes)} cells already FINISHED with the same fingerprint: not re-run (force=True re-runs)")
         lock = threading.Lock()
         t_grid = time.perf_counter()
-        with ThreadPoolExecutor(max_workers=workers) as pool:
+        bar = Progress(len(todo), "cells", f"{spec['name']} {ds.task}", echo=echo, bar=None if echo is print else False)
+        with ThreadPoolExecutor(max_workers=workers) as pool, bar:
             futures = [pool.submit(_execute_cell, client, exp_id, experiment, parent_id, ds, cell, fp, profile,
                                    overrides, threads, notebook, output_dir, log_model) for cell, fp in todo]
-            for n, fut in enumerate(as_completed(futures), 1):
+            for fut in as_completed(futures):
                 o = fut.result()
                 with lock:
                     outcomes.append(o)
                     acc = o.metrics.get("test_accuracy", o.metrics.get("test_accuracy_mean"))
-                    what = f"accuracy {acc:.4f}" if acc is not None else o.error.splitlines()[0][:160]
-                    echo(f"  [{n}/{len(todo)}] {o.status:<8} {o.cell.name:<28} {what}  ({o.seconds:.0f} s)")
+                    what = f"accuracy {percent(acc)}" if acc is not None else o.error.splitlines()[0][:160]
+                    bar.step(f"  {o.status:<8} {o.cell.name:<28} {what}  ({o.seconds:.0f} s)")
         order = {c: i for i, c in enumerate(cells)}
         outcomes.sort(key=lambda o: order[o.cell])
         result = GridResult(parent_id, experiment, outcomes, skipped)
@@ -238,7 +240,7 @@ def _execute_cell(client: MlflowClient, exp_id: str, experiment: str, parent_id:
     error = ""
     try:
         pm.execute_notebook(str(notebook), str(out_nb), parameters=params, kernel_name=KERNEL, progress_bar=False,
-                            log_output=False, cwd=str(project_root()))
+                            log_output=False, cwd=str(project_root()), **papermill_kwargs())
     except Exception as e:  # PapermillExecutionError carries the failing cell's traceback
         error = f"{type(e).__name__}: {e}"
     seconds = time.perf_counter() - t0

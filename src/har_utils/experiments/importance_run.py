@@ -5,14 +5,16 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 
 from ..core.atomic import write_text_atomic
 from ..core.dataset import read_dataset
 from ..core.paths import project_root
 from ..evaluation import figures
-from ..evaluation.importance import ImportanceResult, compute_importance, heatmap_figure
+from ..evaluation.importance import ImportanceResult, compute_importance, heatmap_figure, importance_steps
 from .mlflow_io import setup_tracking
+from .progress import Progress
 
 # ----------------------------------------------------------------------------- MLflow glue
 
@@ -52,8 +54,12 @@ def _model_run(client, run_id: str) -> str:
 
 def run_importance(run_id: str | None = None, experiment: str | None = "har-ech",
                    grid_parent_run_id: str | None = None, n_iter: int = 5, seed: int = 0,
-                   max_frames: int | None = None, report_dir: str | os.PathLike | None = None) -> ImportanceResult:
-    """Load a run's model and test recordings, compute importances, draw, export and log."""
+                   max_frames: int | None = None, report_dir: str | os.PathLike | None = None,
+                   new_folder: bool = False, progress: bool = True) -> ImportanceResult:
+    """Load a run's model and test recordings, compute importances, draw, export and log.
+
+    The report goes to `report_dir`/importance_<task>_<run>/ (the demo's place); `new_folder`
+    adds a timestamp so a later `har importance` never overwrites the demo's report."""
     import mlflow.pytorch
     from mlflow.tracking import MlflowClient
 
@@ -83,11 +89,16 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
             recs.append((X, y))
         if budget is not None and budget <= 0:
             break
-    base, per_feature, per_joint, per_group = compute_importance(predictor.predict_proba, recs, columns, n_iter, seed)
+    frames = sum(len(y) for _, y in recs)
+    with Progress(importance_steps(columns, n_iter), "shuffles",
+                  f"importance of {run.data.params['model']}/{run.data.params['features']} ({frames} test frames)",
+                  bar=None if progress else False, min_interval_s=15) as bar:
+        base, per_feature, per_joint, per_group = compute_importance(
+            predictor.predict_proba, recs, columns, n_iter, seed, on_step=bar.step if progress else None)
 
     out = Path(report_dir) if report_dir else project_root() / "reports"
-    out = out / f"importance_{ds.task}_{run_id[:8]}"
-    out.mkdir(parents=True, exist_ok=True)
+    out = out / (f"importance_{ds.task}_{run_id[:8]}" + (time.strftime("_%Y%m%d-%H%M%S") if new_folder else ""))
+    out.mkdir(parents=True, exist_ok=new_folder is False)
     report = {}
     for name, df in (("per_feature", per_feature), ("per_joint", per_joint), ("per_group", per_group)):
         write_text_atomic(out / f"{name}.csv", df.to_csv(index=False))

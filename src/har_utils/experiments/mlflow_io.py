@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -48,6 +49,11 @@ def is_local_store() -> bool:
 
 def setup_tracking() -> str:
     """Point MLflow at the project's store (idempotent); returns the URI."""
+    # "Creating initial MLflow database tables..." / "Updating database tables" (and alembic's
+    # migration lines) are INFO from every process that opens a new SQLite store: every grid
+    # kernel. Warnings and errors of the same loggers still show.
+    for name in ("mlflow.store.db.utils", "alembic"):
+        logging.getLogger(name).setLevel(logging.WARNING)
     uri = tracking_uri()
     if uri.startswith("sqlite:///"):
         Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)

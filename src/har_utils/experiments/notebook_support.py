@@ -94,6 +94,27 @@ def resolve(path: str | os.PathLike) -> Path:
     return (project_root() / p).resolve()
 
 
+def parse_overrides(overrides: Any, **named: Any) -> dict:
+    """A notebook's `overrides` parameter as a dict, plus the named parameters that are set.
+
+    papermill's `-p overrides '{"epochs": 3}'` passes a string, `-y`/`-f` and the grid a mapping:
+    both are accepted (a string is read as YAML, of which JSON is a subset). `named` are the
+    notebook's own hyper-parameter parameters (e.g. `epochs`); those not None win over `overrides`.
+    """
+    if overrides is None or overrides == "":
+        overrides = {}
+    if isinstance(overrides, str):
+        import yaml
+        try:
+            overrides = yaml.safe_load(overrides)
+        except yaml.YAMLError as e:
+            raise ValueError(f"parameter 'overrides': {overrides!r} is not JSON/YAML ({e})") from None
+        overrides = {} if overrides is None else overrides
+    if not isinstance(overrides, dict):
+        raise ValueError(f"parameter 'overrides' must be a mapping like '{{\"epochs\": 3}}', got {overrides!r}")
+    return {**overrides, **{k: v for k, v in named.items() if v is not None}}
+
+
 def write_result(path: str | os.PathLike | None, **values) -> None:
     """Atomically write the cell's outcome (run id, metrics) for the grid driver."""
     if not path:

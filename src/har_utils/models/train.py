@@ -161,8 +161,10 @@ class Classifier:
 
     # ------------------------------------------------------------------ training
     def fit(self, train: Sequence[Recording], val: Sequence[Recording], progress: bool = True,
-            on_epoch: EpochCallback | None = None) -> list[dict]:
-        """Train on whole recordings; returns the per-epoch history (see module docstring)."""
+            on_epoch: EpochCallback | None = None, desc: str | None = None) -> list[dict]:
+        """Train on whole recordings; returns the per-epoch history (see module docstring).
+
+        `desc` labels the progress bar (default: the model's name), e.g. "fnn fold 3/5"."""
         hp = self.hparams
         train = _check_recordings(train, "train", self.n_features, self.n_classes)
         val = _check_recordings(val, "val", self.n_features, self.n_classes)
@@ -177,7 +179,8 @@ class Classifier:
         prefixed = self.spec.kind == "ensemble"
         for k, member in enumerate(self._members):
             prefix = f"w{member.window}/" if prefixed else ""
-            desc = f"{self.name} w={member.window}" if prefixed else self.name
+            label = desc or self.name
+            bar_desc = f"{label} w={member.window}" if prefixed else label
 
             def log(epoch: int, entry: dict, prefix: str = prefix) -> None:
                 row = {"epoch": epoch, **{prefix + key: v for key, v in entry.items() if key != "epoch"}}
@@ -186,7 +189,7 @@ class Classifier:
                     on_epoch(epoch, row)
 
             hist, best = _train_member(member, ztrain, zval, hp, self.n_classes, _derive_seed(self.seed, k),
-                                       progress, desc, log)
+                                       progress, bar_desc, log)
             self.member_histories[prefix.rstrip("/")] = hist
             self.best_epochs.append(best)
         return self.history
