@@ -6,18 +6,25 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MP_STAMP := $(VENV)/.installed-mediapipe
 
-.PHONY: demo test test-all bench lock ui clean-venv mediapipe
+.PHONY: demo test test-all bench lock ui lab clean-venv mediapipe
 
-$(STAMP): environment.lock pyproject.toml
-	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+$(STAMP): environment.lock pyproject.toml etc/jupyter/jupyter_server_config.py
+	@test -x $(PY) || { echo "==> creating $(VENV) with $(PYTHON)"; $(PYTHON) -m venv $(VENV); }
+	@echo "==> installing the $$(grep -c '==' environment.lock) pinned packages of environment.lock into $(VENV)"
+	@echo "    (torch, MLflow, JupyterLab, papermill, OpenCV, ...; about 2.5 min the first time, silent meanwhile)"
 	$(PY) -m pip install --quiet --disable-pip-version-check -r environment.lock
+	@echo "==> installing har_utils itself (editable: src/ is used as you edit it)"
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	@# JupyterLab config read only by this venv's jupyter: 127.0.0.1, --allow-root when root (containers)
+	@mkdir -p $(VENV)/etc/jupyter && cp etc/jupyter/jupyter_server_config.py $(VENV)/etc/jupyter/
 	@touch $(STAMP)
+	@echo "==> $(VENV) ready"
 
 # The optional MediaPipe extra (pose from photos/video offline). It shares cv2/ with
 # opencv-python-headless, so after installing we check that OpenCV is still 4.14 with the
 # Caffe and Darknet importers the OpenPose and YOLOv4 backends need.
 $(MP_STAMP): $(STAMP) environment-mediapipe.lock
+	@echo "==> installing the optional MediaPipe extra (environment-mediapipe.lock; about 30 s)"
 	$(PY) -m pip install --quiet --disable-pip-version-check -r environment-mediapipe.lock
 	$(PY) -c "import cv2, mediapipe; assert cv2.__version__.startswith('4.14.') and hasattr(cv2.dnn, 'readNetFromCaffe') and hasattr(cv2.dnn, 'readNetFromDarknet'), cv2.__version__"
 	@touch $(MP_STAMP)
@@ -41,6 +48,10 @@ $(BENCH_STAMP): $(MP_STAMP) benchmarks/requirements.txt
 
 bench: $(BENCH_STAMP)
 	KERAS_BACKEND=torch $(PY) benchmarks/run_all.py
+
+# JupyterLab on 127.0.0.1 (the venv's config adds --allow-root when run as root); same as `.venv/bin/jupyter lab`.
+lab: $(STAMP)
+	$(VENV)/bin/jupyter lab
 
 ui: $(STAMP)
 	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///mlruns/mlflow.db --default-artifact-root ./mlruns/artifacts --host 127.0.0.1 --port 5000

@@ -395,7 +395,9 @@ def test_import_without_labels(assembly_dataset):
     assert choice["frames_with_operator"] == int(rec.table[pose_cols].notna().any(axis=1).sum()) == 2250
     again = read_dataset(ds.path, require_labels=False)  # classes [] with label None is a valid dataset
     assert again.fingerprint == ds.fingerprint
-    with pytest.raises(DatasetError, match="column 'label' is empty at frame 0"):
+    # an unlabelled import says so and how to add labels (the segments format included)
+    with pytest.raises(DatasetError, match=r"has no labels .*--labels segments.csv.*'start,end,action', frame "
+                                           r"numbers, end inclusive"):
         read_dataset(ds.path)
     with pytest.raises(FileExistsError):
         import_openpose(clip(ASSEMBLY), ds.path, task="assembly")

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import yaml
 
-from .capture.sources import SOURCES
+from .capture.sources import SOURCES, SDKMissingError
 from .core.features import FEATURE_SETS
 from .core.specs import SIZE
 from .models import registry
@@ -202,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return _dispatch(args)
-    except (ValueError, FileNotFoundError, FileExistsError) as e:
+    except (ValueError, FileNotFoundError, FileExistsError, SDKMissingError) as e:  # SDK: no camera driver
         print(f"har {args.command}: error: {e}", file=sys.stderr)
         return 2
 

@@ -247,6 +247,11 @@ def validate_table(table: pd.DataFrame, manifest: Manifest, info: RecordingInfo,
                 raise DatasetError(f"{source}: column {c!r} = {v[i]} at frame {frames[i]} is outside [0, 1]")
     labels = table["label"]
     null = labels.isna().to_numpy()
+    if require_labels and null.all():
+        raise DatasetError(f"{source}: recording {info.id!r} has no labels (imported without them?). Training "
+                           f"needs one action per frame: import again with a segments file (`--labels "
+                           f"segments.csv` for import-openpose, `--labels-dir` for extract; lines 'start,end,"
+                           f"action', frame numbers, end inclusive; README 'Bring your own data')")
     if require_labels and null.any():
         raise DatasetError(f"{source}: column 'label' is empty at frame {frames[int(np.argmax(null))]}")
     known = labels[~null].astype(str).isin(manifest.classes).to_numpy()
