@@ -26,6 +26,7 @@ from ..models import registry
 from ..models.hparams import load_hparams
 from ..models.train import build_classifier
 from . import mlflow_io
+from .run_info import headline_metrics, log_dataset_input, run_description, source_tags
 
 TEST_PREFIX = "test_"
 DECODED_PREFIX = "test_decoded_"
@@ -89,12 +90,15 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
             **(tags or {})}
     cell = dict(ds=ds, model=model, groups=groups, hp=hp, seed=seed, base=base, log_model=log_model,
                 progress=progress, max_recording_figures=max_recording_figures, log_figures=log_figures)
+    described = {"mlflow.note.content": run_description(ds, model, features, split, len(folds)), **source_tags()}
     if len(folds) == 1:
-        with mlflow_io.tracked_run(experiment, run_name, parent_run_id, tags) as run:
+        with mlflow_io.tracked_run(experiment, run_name, parent_run_id, {**described, **tags}) as run:
+            log_dataset_input(ds, folds[0].test)
             fr = _run_fold(folds[0], run.info.run_id, **cell)
         return RunResult(run.info.run_id, [fr], fr.metrics, experiment)
 
-    with mlflow_io.tracked_run(experiment, run_name, parent_run_id, {**tags, "cv": "parent"}) as parent:
+    with mlflow_io.tracked_run(experiment, run_name, parent_run_id, {**described, **tags, "cv": "parent"}) as parent:
+        log_dataset_input(ds)
         mlflow_io.log_params({**base, "n_folds": len(folds)})
         results = []
         for k, fold in enumerate(folds, 1):
@@ -103,7 +107,7 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
                 results.append(_run_fold(fold, child.info.run_id, **cell,
                                          bar_label=f"{model} {features} fold {k}/{len(folds)} ({fold.name})"))
         summary = aggregate([r.metrics for r in results])
-        mlflow.log_metrics(summary)
+        mlflow.log_metrics({**summary, **headline_metrics(summary)})
         per_fold = pd.DataFrame([{"fold": r.fold.name, "run_id": r.run_id, **r.metrics} for r in results])
         mlflow_io.log_dataframe(per_fold, "folds.csv")
         pooled = pd.concat([r.predictions for r in results], ignore_index=True)
@@ -156,7 +160,7 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
     metrics, details = evaluate_predictions(predictions, classes)
     n_test = len(predictions)
     metrics.update({"train_seconds": train_seconds, "inference_ms_per_frame": 1000 * infer_seconds / max(n_test, 1)})
-    mlflow.log_metrics(metrics)
+    mlflow.log_metrics({**metrics, **headline_metrics(metrics)})
 
     mlflow_io.log_dataframe(predictions, "predictions.parquet")
     mlflow_io.log_json(_jsonable(details), "metrics.json")

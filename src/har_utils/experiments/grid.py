@@ -36,6 +36,7 @@ from ..models.hparams import check_overrides, load_hparams
 from . import mlflow_io
 from .progress import Progress, papermill_kwargs, percent
 from .report import write_grid_report
+from .run_info import describe_grid_parent
 
 KERNEL = "python3"
 RUNNING = "RUNNING"
@@ -199,6 +200,7 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
         outcomes.sort(key=lambda o: order[o.cell])
         result = GridResult(parent_id, experiment, outcomes, skipped)
         result.report = write_grid_report(result, ds, report_dir, title=f"{spec['name']} grid — {ds.task}")
+        describe_grid_parent(result.table(), ds, spec["name"], result.report)
         import mlflow
         mlflow.log_metrics({"cells_finished": sum(o.status != "FAILED" for o in outcomes),
                             "cells_failed": len(result.failures), "grid_seconds": time.perf_counter() - t_grid})

@@ -554,15 +554,33 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _echo(message: dict) -> None:
+def _echo(message: dict, truth: dict | None = None) -> None:
+    """One line per message; with `truth` (frame -> true label, a replay) the true label beside it."""
     if message["gap"]:
         print(f"#{message['seq']:<6} GAP {message['gap_seconds']:.2f} s since frame {message['frame']}", flush=True)
         return
     flags = " low" if message["low_confidence"] else ""
     flags += " no-person" if message["no_person"] else ""
     decoded = f"  decoded[{message['decoded']['frame']}]={message['decoded']['action']}" if message["decoded"] else ""
+    true = ""
+    if truth is not None:
+        label = truth.get(int(message["frame"]))
+        true = f"  true={label} {'ok' if label == message['action'] else 'WRONG'}" if label is not None else ""
     print(f"#{message['seq']:<6} frame {message['frame']:<6} {message['action']:<22} {message['confidence']:.2f}"
-          f"{flags}  {message['latency_ms']:.1f} ms{decoded}", flush=True)
+          f"{flags}  {message['latency_ms']:.1f} ms{true}{decoded}", flush=True)
+
+
+def _test_recording(loaded: LoadedModel) -> str | None:
+    """The first test recording of the model's run (its logged split), or None when the run does not say."""
+    if loaded.run_id is None:
+        return None
+    from mlflow.tracking import MlflowClient
+    try:
+        params = MlflowClient().get_run(loaded.run_id).data.params
+    except Exception:  # a models:/ URI on a server without the run: fall back to the dataset's first
+        return None
+    tests = [r for r in params.get("test_recordings", "").split(",") if r]
+    return tests[0] if tests else None
 
 
 def _open(args: argparse.Namespace, loaded: LoadedModel) -> tuple[Any, Any]:
@@ -570,8 +588,13 @@ def _open(args: argparse.Namespace, loaded: LoadedModel) -> tuple[Any, Any]:
     is opened, the source's first, so a bad --source is answered about the source."""
     _, source_spec = LIVE_SOURCES.parse(args.source)
     if source_spec.scheme == "replay":
-        replay = LIVE_SOURCES.open(args.source, recording=args.recording, realtime=not args.as_fast_as_possible,
+        # by default a recording the model never trained on: the first test recording of its run
+        recording = args.recording or _test_recording(loaded)
+        replay = LIVE_SOURCES.open(args.source, recording=recording, realtime=not args.as_fast_as_possible,
                                    speed=args.speed)
+        why = "given by --recording" if args.recording else (
+            "a test recording of the model's run" if recording else "the dataset's first; the run logs no test split")
+        print(f"har live: replaying {replay.recording_id} ({why})", file=sys.stderr)
         return replay, None
     POSE_BACKENDS.parse(args.pose)
     _, objects_spec = parse_object_source(args.objects)
@@ -593,6 +616,15 @@ def _open(args: argparse.Namespace, loaded: LoadedModel) -> tuple[Any, Any]:
     return SOURCES.open(args.source), featurizer
 
 
+def _echoer(source: Any):
+    """`--print`'s callback: a replay knows the true labels, so they are printed beside the prediction."""
+    labels = getattr(source, "labels", None)
+    if isinstance(source, FeatureReplaySource) and labels is not None:
+        truth = {int(f): lab for f, lab in zip(source.frames, labels) if lab is not None}
+        return lambda message: _echo(message, truth)
+    return _echo
+
+
 def live_main(argv: Sequence[str] | None = None) -> int:
     """`har live ...`: returns the process exit code (0 ok, 1 source failure, 2 bad arguments)."""
     args = _parser().parse_args(argv)
@@ -609,7 +641,7 @@ def live_main(argv: Sequence[str] | None = None) -> int:
                            lstm_mode=args.lstm_mode, decode_lag=args.decode_lag, stall_periods=args.stall_periods,
                            max_frames=args.max_frames, max_seconds=args.max_seconds,
                            wait_for_subscribers=args.wait_subscribers, subscriber_timeout=args.subscriber_timeout,
-                           on_message=_echo if args.echo else None, threads=args.threads)
+                           on_message=_echoer(source) if args.echo else None, threads=args.threads)
         code = 0
     except LiveSourceError as e:
         print(f"har live: {e}", file=sys.stderr)
