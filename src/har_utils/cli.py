@@ -25,7 +25,7 @@ from pathlib import Path
 
 import yaml
 
-from .capture.sources import SOURCES, SourceError
+from .capture.sources import SOURCES, SDKMissingError, SourceError
 from .core.features import FEATURE_SETS
 from .core.specs import SIZE
 from .models import registry
@@ -67,10 +67,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-background", action="store_true", help="declare no background class")
     _add_common_out(p)
 
-    p = sub.add_parser("export-tas", help="write a dataset in the TAS layout")
+    p = sub.add_parser("export-tas", help="write a dataset in the TAS layout (+ har_dataset.yaml, so import-tas "
+                                          "restores task, operators and 'simulated')")
     p.add_argument("dataset", type=Path)
     p.add_argument("out", type=Path)
-    p.add_argument("--features", default="all", choices=sorted(FEATURE_SETS))
+    p.add_argument("--features", default=None, choices=sorted(FEATURE_SETS),
+                   help="a feature set (default: every group, pose2d_conf included, so the round trip keeps it)")
+    p.add_argument("--fill-missing", default="0", metavar="VALUE|none",
+                   help="value written for a missing joint / invalid depth (NaN), recorded as 'missing' in "
+                        "groups.yaml so import-tas restores the NaN; default 0 (OpenPose's missing joint, a depth "
+                        "camera's invalid pixel); 'none' refuses data with NaN")
     _add_common_out(p)
 
     p = sub.add_parser("import-csv", help="import a COCO-18 CSV (x,y columns per joint, last column the class)")
@@ -186,6 +192,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trust-pickle", action="store_true",
                    help="also load a pickled model logged by an earlier har_utils (a pickle can run arbitrary code: "
                         "only for models you logged yourself)")
+    p.add_argument("--report-dir", type=Path, default=None,
+                   help="parent folder of the report (default reports/); the report gets its own timestamped "
+                        "folder importance_<task>_<run>_<time>/, so the demo's report is never overwritten")
     return ap
 
 
@@ -199,6 +208,13 @@ def _params_file_overrides(path: Path, model: str) -> dict:
     if "models" in data or "common" in data:
         return {**(data.get("common") or {}), **((data.get("models") or {}).get(model) or {})}
     return data
+
+
+def _parse_float(text: str, option: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise SystemExit(f"{option} expects a number or 'none', got {text!r}") from None
 
 
 def _parse_size(text: str | None):
@@ -218,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return _dispatch(args)
-    except (ValueError, FileNotFoundError, FileExistsError, SourceError) as e:   # SourceError: e.g. no camera there
+    except (ValueError, FileNotFoundError, FileExistsError, SourceError, SDKMissingError) as e:  # no camera / driver
         print(f"har {args.command}: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:   # e.g. disk full: name the file; the writers leave nothing half-written behind
@@ -242,7 +258,8 @@ def _dispatch(args) -> int:
         print(f"wrote {ds} to {args.out}; background classes: {ds.background or 'none'}")
     elif args.command == "export-tas":
         from .importers.tas import export_tas
-        export_tas(args.dataset, args.out, feature_set=args.features, overwrite=args.overwrite)
+        fill = None if args.fill_missing.lower() == "none" else _parse_float(args.fill_missing, "--fill-missing")
+        export_tas(args.dataset, args.out, feature_set=args.features, overwrite=args.overwrite, fill_missing=fill)
         print(f"wrote the TAS layout to {args.out}")
     elif args.command == "import-csv":
         from .importers.coco18_csv import import_coco18_csv
@@ -368,22 +385,29 @@ def _dispatch(args) -> int:
     elif args.command == "importance":
         from .experiments.importance_run import run_importance
         imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed,
-                             trust_pickle=args.trust_pickle)
-        print(imp.per_group.to_string(index=False))
+                             trust_pickle=args.trust_pickle, report_dir=args.report_dir, new_folder=True)
+        print(imp.per_group.to_string(index=False, formatters={"importance": percent_points, "std": percent_points}))
         print(f"run {imp.run_id} ({imp.report['selection']['why']}); heat map {imp.report['heatmap']}")
     return 0
 
 
 def format_summary(summary: dict[str, float]) -> str:
-    keys = ["test_accuracy", "test_macro_f1", "test_auc_macro", "test_edit", "test_f1_50"]
+    """Headline test metrics in percent, the one unit a person reads: accuracy, macro-F1 and AUC are
+    stored as fractions, Edit and F1@50 already on MS-TCN's 0-100 scale (MLflow keeps both as logged)."""
+    keys = [("test_accuracy", "accuracy", 100), ("test_macro_f1", "macro-F1", 100), ("test_auc_macro", "AUC", 100),
+            ("test_edit", "Edit", 1), ("test_f1_50", "F1@50", 1)]
     parts = []
-    for k in keys:
+    for k, name, scale in keys:
         if k in summary:
-            parts.append(f"{k[5:]}={summary[k]:.4f}")
+            parts.append(f"{name} {scale * summary[k]:.1f} %")
         elif f"{k}_mean" in summary:
-            parts.append(f"{k[5:]}={summary[k + '_mean']:.4f}±{summary.get(k + '_std', float('nan')):.4f}")
-    return "  ".join(parts)
+            parts.append(f"{name} {scale * summary[k + '_mean']:.1f} ± {scale * summary.get(k + '_std', float('nan')):.1f} %")
+    return "   ".join(parts)
 
+
+def percent_points(value: float) -> str:
+    """An accuracy drop (a fraction) as percentage points."""
+    return f"{100 * value:.1f} pp"
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -31,6 +31,7 @@ from ..models import registry
 from ..models.hparams import load_hparams
 from ..models.train import build_classifier
 from . import mlflow_io, model_io
+from .run_info import headline_metrics, log_dataset_input, run_description, source_tags
 
 TEST_PREFIX = "test_"
 DECODED_PREFIX = "test_decoded_"
@@ -125,23 +126,29 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
             **(tags or {})}
     cell = dict(ds=ds, model=model, groups=groups, base=base, log_model=log_model,
                 progress=progress, max_recording_figures=max_recording_figures, log_figures=log_figures)
+    described = {"mlflow.note.content": run_description(ds, model, features, split, len(folds)), **source_tags()}
     if len(folds) == 1 and len(seeds) == 1:
-        with mlflow_io.tracked_run(experiment, run_name, parent_run_id, tags) as run:
+        with mlflow_io.tracked_run(experiment, run_name, parent_run_id, {**described, **tags}) as run:
+            log_dataset_input(ds, folds[0].test)
             fr = _run_fold(folds[0], run.info.run_id, hp={**hp, "seed": seeds[0]}, seed=seeds[0], **cell)
         return RunResult(run.info.run_id, [fr], fr.metrics, experiment)
 
-    with mlflow_io.tracked_run(experiment, run_name, parent_run_id, {**tags, "cv": "parent"}) as parent:
+    with mlflow_io.tracked_run(experiment, run_name, parent_run_id, {**described, **tags, "cv": "parent"}) as parent:
+        log_dataset_input(ds)
         mlflow_io.log_params({**base, "n_folds": len(folds), "n_seeds": len(seeds)})
         results = []
-        for fold in folds:
+        for k, fold in enumerate(folds, 1):
             for seed in seeds:
                 name = f"{run_name}/{fold.name}" + (f"/seed{seed}" if len(seeds) > 1 else "")
+                label = f"{model} {features} fold {k}/{len(folds)} ({fold.name})" + (
+                    f" seed {seed}" if len(seeds) > 1 else "")
                 with mlflow_io.tracked_run(experiment, name, parent.info.run_id,
                                           {**tags, "cv": "fold", "seed": str(seed)}) as child:
-                    results.append(_run_fold(fold, child.info.run_id, hp={**hp, "seed": seed}, seed=seed, **cell))
+                    results.append(_run_fold(fold, child.info.run_id, hp={**hp, "seed": seed}, seed=seed, **cell,
+                                             bar_label=label))
         summary = aggregate([r.metrics for r in results])
         summary.update({"n_folds": float(len(folds)), "n_seeds": float(len(seeds))})
-        mlflow.log_metrics(summary)
+        mlflow.log_metrics({**summary, **headline_metrics(summary)})
         per_fold = pd.DataFrame([{"fold": r.fold.name, "seed": r.seed, "run_id": r.run_id, **r.metrics}
                                  for r in results])
         mlflow_io.log_dataframe(per_fold, "folds.csv")
@@ -152,7 +159,8 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
 
 
 def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict, hp: dict, seed: int, base: dict,
-              log_model: bool, progress: bool, max_recording_figures: int, log_figures: bool) -> FoldResult:
+              log_model: bool, progress: bool, max_recording_figures: int, log_figures: bool,
+              bar_label: str | None = None) -> FoldResult:
     columns = [c for cols in groups.values() for c in cols]
     classes = ds.classes
 
@@ -174,7 +182,8 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
 
     t0 = time.perf_counter()
     val = arrays(fold.val)
-    clf.fit(arrays(fold.train), val, progress=progress, on_epoch=on_epoch)
+    clf.fit(arrays(fold.train), val, progress=progress, on_epoch=on_epoch,
+            desc=bar_label or f"{model} {base['features']}")
     train_seconds = time.perf_counter() - t0
     # the kept weights on the validation recordings: what choosing a run after the fact may look at
     val_hits = [clf.predict_proba(X).argmax(axis=1) == y for X, y in val]
@@ -200,7 +209,7 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
     n_test = len(predictions)
     metrics.update({"train_seconds": train_seconds, "inference_ms_per_frame": 1000 * infer_seconds / max(n_test, 1),
                     "val_accuracy": val_accuracy})
-    mlflow.log_metrics(metrics)
+    mlflow.log_metrics({**metrics, **headline_metrics(metrics)})
 
     mlflow_io.log_dataframe(predictions, "predictions.parquet")
     mlflow_io.log_json(_jsonable(details), "metrics.json")

@@ -39,7 +39,9 @@ from ..models import registry
 from ..models.hparams import check_overrides, load_hparams
 from . import mlflow_io
 from .executors import make_executor
+from .progress import Progress, papermill_kwargs, percent
 from .report import write_grid_report
+from .run_info import describe_grid_parent
 
 KERNEL = "python3"
 RUNNING = "RUNNING"
@@ -245,20 +247,24 @@ def _run_cells(pool, client, exp_id, experiment, ds, spec, cells, skipped, grid_
                         cell_overrides(spec, cell, overrides), threads, str(notebook), str(output_dir), log_model, mlflow_io.tracking_uri())
                 for i, (cell, fp) in enumerate(todo)]
         failed = 0
+        bar = Progress(len(todo), "cells", f"{spec['name']} {ds.task}", echo=echo,
+                       bar=None if echo is print else False)
         _log_progress(client, exp_id, parent_id, len(outcomes), failed, 0)
-        for n, (job, o) in enumerate(pool.map(execute_cell, jobs, cpus=threads), 1):
-            if isinstance(o, BaseException):   # the task itself was lost (e.g. its worker died too often)
-                o = _lost_cell(client, job, f"{type(o).__name__}: {o}")
-            outcomes.append(o)
-            failed += o.status == "FAILED"
-            _log_progress(client, exp_id, parent_id, len(outcomes) - failed, failed, n)
-            acc = o.metrics.get("test_accuracy", o.metrics.get("test_accuracy_mean"))
-            what = f"accuracy {acc:.4f}" if acc is not None else o.error.splitlines()[0][:160]
-            echo(f"  [{n}/{len(todo)}] {o.status:<8} {o.cell.name:<28} {what}  ({o.seconds:.0f} s)")
+        with bar:
+            for n, (job, o) in enumerate(pool.map(execute_cell, jobs, cpus=threads), 1):
+                if isinstance(o, BaseException):   # the task itself was lost (e.g. its worker died too often)
+                    o = _lost_cell(client, job, f"{type(o).__name__}: {o}")
+                outcomes.append(o)
+                failed += o.status == "FAILED"
+                _log_progress(client, exp_id, parent_id, len(outcomes) - failed, failed, n)
+                acc = o.metrics.get("test_accuracy", o.metrics.get("test_accuracy_mean"))
+                what = f"accuracy {percent(acc)}" if acc is not None else o.error.splitlines()[0][:160]
+                bar.step(f"  {o.status:<8} {o.cell.name:<28} {what}  ({o.seconds:.0f} s)")
         order = {c: i for i, c in enumerate(cells)}
         outcomes.sort(key=lambda o: order[o.cell])
         result = GridResult(parent_id, experiment, outcomes, skipped)
         result.report = write_grid_report(result, ds, report_dir, title=f"{spec['name']} grid — {ds.task}")
+        describe_grid_parent(result.table(), ds, spec["name"], result.report)
         import mlflow
         mlflow.log_metrics({"cells_finished": sum(o.status != "FAILED" for o in outcomes),
                             "cells_failed": len(result.failures), "grid_seconds": time.perf_counter() - t_grid})
@@ -394,7 +400,8 @@ def execute_cell(job: CellJob) -> CellOutcome:
     else:
         try:
             pm.execute_notebook(str(notebook), str(out_nb), parameters=params, kernel_name=KERNEL,
-                                progress_bar=False, log_output=False, cwd=str(project_root()))
+                                progress_bar=False, log_output=False, cwd=str(project_root()),
+                                **papermill_kwargs())
         except Exception as e:  # PapermillExecutionError carries the failing cell's traceback
             error = f"{type(e).__name__}: {e}"
     seconds = time.perf_counter() - t0
