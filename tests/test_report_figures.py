@@ -106,3 +106,30 @@ def test_an_extracted_dataset_knows_its_recording_frames(tmp_path):
     image, note = recording_frame(ds, "op1_run01", 5)
     np.testing.assert_array_equal(image, reader.color(5)[..., ::-1])
     assert str(tmp_path / "rec") in note
+
+
+def test_the_thesis_tables_in_docs_equal_the_yaml_the_figures_draw():
+    """docs/thesis_numbers.md (for people) and params/thesis/results.yaml (for the figures) say the same."""
+    import re
+    from pathlib import Path
+
+    from har_utils.core.thesis import thesis_results
+    from har_utils.models import registry
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "thesis_numbers.md").read_text()
+    feats = ["2d", "3d", "2d_obj", "all"]
+    by_display = {registry.display_name(m): m for m in registry.names()}
+    for task in ("ech", "ccd"):
+        block = re.search(rf"^\| {task.upper()} \(\d+ test frames\).*?\n\n", text, flags=re.S | re.M).group(0)
+        ours = thesis_results(task).accuracy
+        rows = [line.strip("|").split("|") for line in block.splitlines()[2:] if line.startswith("|")]
+        assert len(rows) == 4
+        for cells in rows:
+            model = by_display[cells[0].strip()]
+            for f, v in zip(feats, cells[1:]):
+                v = v.strip()
+                expected = ours.loc[model, f]
+                if v == "–":
+                    assert expected != expected, (task, model, f)   # NaN: not run
+                else:
+                    assert float(v) == pytest.approx(expected), (task, model, f)
