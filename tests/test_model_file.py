@@ -81,7 +81,7 @@ def test_every_registered_model_round_trips_bit_identically(tiny_ech, tmp_path):
         spec = read_model_spec(path)
         assert spec["model"] == name and spec["columns"] == columns and spec["classes"] == tiny_ech.classes
         assert spec["hparams"] == json.loads(json.dumps(clf.hparams))       # resolved, as trained
-        assert sorted(p.name for p in path.iterdir()) == ["har_model.json", "weights.pt"]
+        assert sorted(p.name for p in path.iterdir()) == [".har_output.json", "har_model.json", "weights.pt"]
 
 
 def test_a_spec_with_hparams_missing_or_wrong_is_refused_naming_the_field(folder):

@@ -39,6 +39,7 @@ from .. import __version__
 MARKER = ".har_output.json"
 
 DATASET, RECORDING, TAS_EXPORT, EXTRACT_WORK = "har-dataset", "har-recording", "tas-export", "extract-work"
+MODEL = "har-model"
 
 # kind -> {top-level name pattern: None for a file, or the patterns of the files allowed in that folder}.
 # Names starting with "." followed by a listed name and ".tmp-" are torn atomic writes and allowed too.
@@ -46,10 +47,11 @@ LAYOUTS: dict[str, dict[str, tuple[str, ...] | None]] = {
     DATASET: {"manifest.yaml": None, "recordings": ("*.parquet",), "qa": ("*_strip.png", "*_qa.avi", "*_qa.mp4")},
     RECORDING: {"meta.json": None, "camera.json": None, "frames.csv": None, "complete.json": None,
                 "color": ("[0-9]*.jpg", "[0-9]*.png"), "depth": ("[0-9]*.png",)},
-    TAS_EXPORT: {"mapping.txt": None, "groups.yaml": None, "features": ("*.npy",), "groundTruth": ("*.txt",),
-                 "splits": ("*.bundle",)},
+    TAS_EXPORT: {"mapping.txt": None, "groups.yaml": None, "har_dataset.yaml": None, "features": ("*.npy",),
+                 "groundTruth": ("*.txt",), "splits": ("*.bundle",)},
     EXTRACT_WORK: {"state.json": None, "done.json": None, "chunk_*.parquet": None, "*_strip.png": None,
                    "*_qa.avi": None, "*_qa.mp4": None, "thumbs": ("row_*.png",)},
+    MODEL: {"har_model.json": None, "weights.pt": None},   # models.model_file
 }
 # What a folder of the previous version (no marker) must hold to be accepted: file -> its 'format'.
 _LEGACY = {DATASET: ("manifest.yaml", "har-dataset/1"), RECORDING: ("meta.json", "har-recording/1"),
@@ -229,5 +231,5 @@ def clean_stale_temps(target: str | os.PathLike, kind: str) -> list[Path]:
     return removed
 
 
-__all__ = ["DATASET", "EXTRACT_WORK", "LAYOUTS", "MARKER", "RECORDING", "TAS_EXPORT", "check_output",
+__all__ = ["DATASET", "EXTRACT_WORK", "LAYOUTS", "MARKER", "MODEL", "RECORDING", "TAS_EXPORT", "check_output",
            "check_replaceable", "clean_stale_temps", "read_marker", "remove_output", "temp_prefix", "write_marker"]

@@ -38,6 +38,7 @@ import torch
 import yaml
 
 from ..core.atomic import atomic_dir
+from ..core.outputs import MODEL
 from . import registry
 from .nets import FramewisePredictor, check_groups
 from .train import Classifier, rebuild_predictor
@@ -111,7 +112,7 @@ def save_predictor(folder: str | os.PathLike, predictor: FramewisePredictor, *, 
     # Check before writing: the folder must load back into exactly this predictor.
     rebuilt = _rebuild(_check_spec(spec, f"{folder / SPEC_FILE} (being written)"), folder)
     _load_state(rebuilt, state, f"{folder / WEIGHTS_FILE} (being written)")
-    with atomic_dir(folder, overwrite=overwrite) as tmp:
+    with atomic_dir(folder, overwrite=overwrite, kind=MODEL) as tmp:
         (tmp / WEIGHTS_FILE).write_bytes(weights)
         (tmp / SPEC_FILE).write_text(json.dumps(spec, indent=1, allow_nan=False) + "\n")
     return folder
