@@ -1,0 +1,239 @@
+"""Screenshots of the MLflow UI on a tiny grid, taken in a real headless Chromium.
+
+    PYTHONPATH=src .venv/bin/python docs/mlflow_screenshots.py      # writes docs/mlflow_runs.png, docs/mlflow_run.png
+
+It simulates a small ECH dataset, runs the `smoke` grid on it (1 epoch) into a private SQLite store,
+starts `mlflow ui` on that store (127.0.0.1, a free port) and drives Chromium through the Chrome
+DevTools protocol over a websocket (websocket-client, already in environment.lock; no chromedriver or
+selenium). tests/test_mlflow_ui.py runs the same functions and checks what the rendered pages show.
+"""
+from __future__ import annotations
+
+import base64
+import contextlib
+import itertools
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import websocket
+
+DOCS = Path(__file__).resolve().parent
+CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
+# Headless and quiet: no GPU, no network of its own (updates, sync, QUIC), a fresh profile per run.
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic",
+                  "--disable-dev-shm-usage", "--hide-scrollbars", "--remote-debugging-port=0")
+HEADLINE_COLUMNS = ("01_accuracy_pct", "02_macro_f1_pct", "03_edit")
+
+
+def find_chromium() -> str | None:
+    """Path of a Chromium/Chrome binary ($HAR_CHROMIUM first), None when there is none."""
+    if os.environ.get("HAR_CHROMIUM"):
+        return shutil.which(os.environ["HAR_CHROMIUM"])
+    return next((p for p in map(shutil.which, CHROMIUM_NAMES) if p), None)
+
+
+def _wait_http(url: str, timeout: float, proc: subprocess.Popen, what: str, log: Path) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"{what} exited with code {proc.returncode}; its log {log}:\n"
+                               + log.read_text(errors="replace")[-2000:])
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            pass
+        time.sleep(0.3)
+    raise TimeoutError(f"{what} did not answer {url} within {timeout:.0f} s; its log {log}:\n"
+                       + log.read_text(errors="replace")[-2000:])
+
+
+@contextlib.contextmanager
+def mlflow_ui(mlruns: Path, timeout: float = 90.0) -> Iterator[str]:
+    """`mlflow ui` of this venv on `mlruns`/mlflow.db (artifacts in `mlruns`/artifacts) at 127.0.0.1:<free
+    port>; yields its URL and stops it afterwards."""
+    from har_utils.experiments.server import free_port   # the team server's helper: a free loopback port
+    db = Path(mlruns) / "mlflow.db"
+    if not db.is_file():
+        raise FileNotFoundError(f"{db}: no MLflow store there (run a grid into it first)")
+    mlflow_bin = Path(sys.executable).with_name("mlflow")
+    port = free_port()
+    log = Path(mlruns) / "mlflow-ui.log"
+    cmd = [str(mlflow_bin), "ui", "--backend-store-uri", f"sqlite:///{db}", "--default-artifact-root",
+           (Path(mlruns) / "artifacts").as_uri(), "--host", "127.0.0.1", "--port", str(port), "--workers", "1"]
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        _wait_http(f"{url}/health", timeout, proc, "mlflow ui", log)
+        yield url
+    finally:
+        _stop(proc)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """End `proc` and its children (mlflow ui forks uvicorn/gunicorn; Chromium its renderers): its own
+    process group, started with start_new_session."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, 15)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, 9)
+            proc.wait(10)
+
+
+class Browser:
+    """One headless Chromium page driven over the DevTools protocol."""
+
+    def __init__(self, chromium: str, width: int = 1600, height: int = 1000, timeout: float = 30.0):
+        self.width, self.height = width, height
+        self._ids = itertools.count(1)
+        self.profile = Path(tempfile.mkdtemp(prefix="har-chromium-"))
+        self.log = self.profile / "chromium.log"
+        with open(self.log, "wb") as out:
+            self.proc = subprocess.Popen([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={self.profile}",
+                                          f"--window-size={width},{height}", "about:blank"],
+                                         stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            port = self._devtools_port(timeout)
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as r:
+                page = next(t for t in json.load(r) if t["type"] == "page")
+            # no Origin header: Chromium refuses DevTools websockets from origins it was not told to allow
+            self.ws = websocket.create_connection(page["webSocketDebuggerUrl"], timeout=timeout, suppress_origin=True)
+            self.call("Page.enable")
+            self.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1,
+                      mobile=False)
+        except BaseException:
+            self.close()
+            raise
+
+    def _devtools_port(self, timeout: float) -> int:
+        marker = self.profile / "DevToolsActivePort"   # Chromium writes its chosen port here
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"chromium exited with code {self.proc.returncode}: "
+                                   + self.log.read_text(errors="replace")[-2000:])
+            if marker.is_file() and marker.read_text().strip():
+                return int(marker.read_text().split()[0])
+            time.sleep(0.1)
+        raise TimeoutError(f"chromium wrote no DevToolsActivePort within {timeout:.0f} s ({self.log})")
+
+    def call(self, method: str, **params):
+        """Send one DevTools command and return its result (events that arrive meanwhile are dropped)."""
+        msg_id = next(self._ids)
+        self.ws.send(json.dumps({"id": msg_id, "method": method, "params": params}))
+        while True:
+            msg = json.loads(self.ws.recv())
+            if msg.get("id") == msg_id:
+                if "error" in msg:
+                    raise RuntimeError(f"DevTools {method}: {msg['error']}")
+                return msg["result"]
+
+    def evaluate(self, expression: str):
+        res = self.call("Runtime.evaluate", expression=expression, returnByValue=True, awaitPromise=True)
+        if "exceptionDetails" in res:
+            raise RuntimeError(f"page script failed: {res['exceptionDetails'].get('exception', {}).get('description')}"
+                               f"\n{expression}")
+        return res["result"].get("value")
+
+    def goto(self, url: str) -> None:
+        self.call("Page.navigate", url=url)
+
+    def text(self) -> str:
+        return self.evaluate("document.body ? document.body.innerText : ''") or ""
+
+    def wait_for_text(self, needles: tuple[str, ...] | list[str], timeout: float = 60.0, what: str = "") -> str:
+        """Poll until the page's visible text holds every needle (the React UI renders asynchronously);
+        returns that text. The timeout error names what is missing and shows what the page says."""
+        deadline = time.monotonic() + timeout
+        while True:
+            text = self.text()
+            missing = [n for n in needles if n not in text]
+            if not missing:
+                return text
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{what or 'page'}: {missing} not shown within {timeout:.0f} s; "
+                                   f"the page says:\n{text[:3000]}")
+            time.sleep(0.5)
+
+    def screenshot(self, path: Path) -> Path:
+        data = self.call("Page.captureScreenshot", format="png")["data"]
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(base64.b64decode(data))
+        return path
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.ws.close()
+        _stop(self.proc)
+        shutil.rmtree(self.profile, ignore_errors=True)
+
+    def __enter__(self) -> "Browser":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+@dataclass
+class Pages:
+    """What the two rendered pages showed (visible text) and where their screenshots went."""
+    runs_text: str
+    run_text: str
+    runs_png: Path
+    run_png: Path
+    headers: list[str]
+
+
+def _metric_col(name: str) -> str:
+    return f"metrics.`{name}`"
+
+
+def capture(ui_url: str, experiment_id: str, parent_run_id: str, cell_names: list[str], report_text: str,
+            runs_png: Path, run_png: Path, chromium: str, timeout: float = 120.0) -> Pages:
+    """Open the experiment's run table (grid parent expanded, headline metric columns shown, as a person
+    would pick them under Columns, where their names sort first) and the parent's run page; wait until
+    the cell runs, the headline columns and `report_text` (from the parent's description) are rendered;
+    save both screenshots."""
+    runs_url = f"{ui_url}/#/experiments/{experiment_id}/runs?workflowType=machine_learning"
+    with Browser(chromium) as b:
+        b.goto(runs_url)
+        b.wait_for_text(["Run Name"], timeout, "the experiment's run table")
+        # The UI keeps its table state in localStorage: show the headline metrics, expand the grid parent
+        # (cells are its child runs, folded by default) and keep the assistant panel closed.
+        key = f'MLflowLocalStorage-1.1-ExperimentPage-["{experiment_id}"]-ReactComponentState'
+        state = json.loads(b.evaluate(f"localStorage.getItem({json.dumps(key)})") or "{}")
+        state["selectedColumns"] = (["attributes.`Dataset`", "attributes.`Source`"]
+                                    + [_metric_col(c) for c in HEADLINE_COLUMNS])
+        state["columnWidths"] = {_metric_col(c): 170 for c in HEADLINE_COLUMNS}   # names in full
+        state["runsExpanded"] = {parent_run_id: True}
+        b.evaluate(f"localStorage.setItem({json.dumps(key)}, {json.dumps(json.dumps(state))});"
+                   f"localStorage.setItem('MLflowLocalStorage-1.1-ExperimentView-{experiment_id}-expandRows', 'true');"
+                   "localStorage.setItem('mlflow.assistant.panelOpen_v1', 'false');"
+                   "localStorage.setItem('mlflow.assistant.fab.autoOpenedOnFirstLoad_v1', 'true');")
+        b.call("Page.reload")
+        runs_text = b.wait_for_text([*cell_names, *HEADLINE_COLUMNS], timeout, "run table with the grid's cells")
+        time.sleep(1)   # let the last cells paint (text is in the DOM a frame before the pixels)
+        headers = b.evaluate("[...document.querySelectorAll('.ag-header-cell')].map(e => e.getAttribute('col-id'))")
+        b.screenshot(runs_png)
+        b.goto(f"{ui_url}/#/experiments/{experiment_id}/runs/{parent_run_id}?workflowType=machine_learning")
+        run_text = b.wait_for_text(["Description", report_text], timeout, "grid parent's run page")
+        time.sleep(1)
+        b.screenshot(run_png)
+    return Pages(runs_text, run_text, Path(runs_png), Path(run_png), headers)
