@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MP_STAMP := $(VENV)/.installed-mediapipe
 
-.PHONY: demo test test-all test-slow bench lock ui lab clean-venv mediapipe cluster postgresql test-cluster server server-stop
+.PHONY: demo test test-all test-slow browser bench lock ui lab clean-venv mediapipe cluster postgresql test-cluster server server-stop
 
 $(STAMP): environment.lock pyproject.toml etc/jupyter/jupyter_server_config.py
 	@test -x $(PY) || { echo "==> creating $(VENV) with $(PYTHON)"; $(PYTHON) -m venv $(VENV); }
@@ -67,8 +67,16 @@ test: $(MP_STAMP)
 test-all: $(MP_STAMP)
 	$(PY) -m pytest -m ""
 
-# The slow tests alone (kill -9 resumes, real-data training, full notebooks); CI runs them after `make test`.
-test-slow: $(MP_STAMP)
+# Headless Chromium for the MLflow UI test (tests/test_mlflow_ui.py, docs/mlflow_screenshots.py): the
+# Debian package; as root, installed when missing; otherwise install it yourself.
+browser:
+	@command -v chromium >/dev/null || \
+	  { test "$$(id -u)" = 0 && apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium; } || \
+	  { echo "Chromium is missing: apt-get install -y chromium (as root)"; exit 1; }
+
+# The slow tests alone (kill -9 resumes, real-data training, full notebooks, the MLflow UI in Chromium);
+# CI runs them after `make test`.
+test-slow: $(MP_STAMP) browser
 	$(PY) -m pytest -m "slow and not cluster"
 
 BENCH_STAMP := $(VENV)/.installed-bench

@@ -221,7 +221,6 @@ def capture(ui_url: str, experiment_id: str, parent_run_id: str, cell_names: lis
         state = json.loads(b.evaluate(f"localStorage.getItem({json.dumps(key)})") or "{}")
         state["selectedColumns"] = (["attributes.`Dataset`", "attributes.`Source`"]
                                     + [_metric_col(c) for c in HEADLINE_COLUMNS])
-        state["columnWidths"] = {_metric_col(c): 170 for c in HEADLINE_COLUMNS}   # names in full
         state["runsExpanded"] = {parent_run_id: True}
         b.evaluate(f"localStorage.setItem({json.dumps(key)}, {json.dumps(json.dumps(state))});"
                    f"localStorage.setItem('MLflowLocalStorage-1.1-ExperimentView-{experiment_id}-expandRows', 'true');"
@@ -237,3 +236,46 @@ def capture(ui_url: str, experiment_id: str, parent_run_id: str, cell_names: lis
         time.sleep(1)
         b.screenshot(run_png)
     return Pages(runs_text, run_text, Path(runs_png), Path(run_png), headers)
+
+
+def run_tiny_grid(work: Path, grid: str = "smoke"):
+    """Simulate a small ECH dataset in `work` and run `grid` on it (1 epoch) into the MLflow store that
+    HAR_MLRUNS points at; returns the GridResult. Models are not logged: the UI pages shown here do not
+    depend on them and it keeps the run short."""
+    from har_utils.experiments.grid import run_grid
+    from har_utils.sim.simulator import write_synthetic_dataset
+    ds = write_synthetic_dataset("ech", Path(work) / "tiny_ech", seed=1, runs_per_operator=3, scale=0.3,
+                                 overwrite=True)
+    return run_grid(ds.path, grid=grid, profile="quick", overrides={"epochs": 1}, experiment="har-ech-ui",
+                    report_dir=Path(work) / "reports", log_model=False, echo=lambda *a: None)
+
+
+def screenshots(result, mlruns: Path, runs_png: Path, run_png: Path, chromium: str) -> Pages:
+    """Start `mlflow ui` on `mlruns` and capture the grid `result`'s run table and parent page."""
+    from mlflow.tracking import MlflowClient
+    exp = MlflowClient().get_experiment_by_name(result.experiment)
+    cells = [o.cell.name for o in result.outcomes]
+    with mlflow_ui(mlruns) as url:
+        return capture(url, exp.experiment_id, result.parent_run_id, cells, f"markdown: {result.report['markdown']}",
+                       runs_png, run_png, chromium)
+
+
+def main() -> int:
+    chromium = find_chromium()
+    if chromium is None:
+        print("no chromium on PATH: apt-get install -y chromium (or `make browser` as root)", file=sys.stderr)
+        return 1
+    os.environ.pop("MLFLOW_TRACKING_URI", None)   # always a private store, never the team server
+    with tempfile.TemporaryDirectory(prefix="har-ui-") as tmp:
+        os.environ["HAR_MLRUNS"] = str(Path(tmp) / "mlruns")
+        result = run_tiny_grid(Path(tmp))
+        if result.failures:
+            print(f"grid cells failed: {[o.cell.name for o in result.failures]}", file=sys.stderr)
+            return 1
+        pages = screenshots(result, Path(tmp) / "mlruns", DOCS / "mlflow_runs.png", DOCS / "mlflow_run.png", chromium)
+    print(f"wrote {pages.runs_png} and {pages.run_png}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
