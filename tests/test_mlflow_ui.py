@@ -4,6 +4,7 @@ driving; the same code makes docs/mlflow_runs.png and docs/mlflow_run.png)."""
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("mlflow_screenshots", ROOT / "docs" / "mlflow_screenshots.py")
 shots = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = shots   # its dataclasses look their module up there
 _spec.loader.exec_module(shots)
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
