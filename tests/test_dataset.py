@@ -119,11 +119,11 @@ def test_background_classes_in_the_manifest(tmp_path):
     ds = _write(tmp_path, background=["x"], overwrite=True)
     assert read_dataset(tmp_path / "ds").background == ["x"]
     assert ds.fingerprint != plain.fingerprint                 # declaring background changes what is scored
-    with pytest.raises(DatasetError, match=r"background classes \['z'\] are not among the classes"):
+    with pytest.raises(DatasetError, match=r"field 'background': 'z' is not one of the classes"):
         _write(tmp_path, background=["z"], overwrite=True)
     m = tmp_path / "ds" / "manifest.yaml"
     d = yaml.safe_load(m.read_text())
     d["background"] = ["nope"]
     m.write_text(yaml.safe_dump(d))
-    with pytest.raises(DatasetError, match=r"manifest.yaml: field 'background' names \['nope'\]"):
+    with pytest.raises(DatasetError, match=r"manifest.yaml: field 'background': 'nope' is not one of the classes"):
         read_dataset(tmp_path / "ds")

@@ -179,6 +179,9 @@ def validate_manifest(d, source: str = "manifest.yaml") -> ManifestSchema:
         for err in e.errors(include_url=False)[:3]:
             where = _location(err["loc"])
             msg = err["msg"].removeprefix("Value error, ")
+            field_, sep, rest = msg.partition(": ")
+            if where == "(top level)" and sep and re.fullmatch(r"[\w.\[\]]+", field_):
+                where, msg = field_, rest     # a cross-field check names its field first ("background: ...")
             got = "" if err["type"] in ("missing", "value_error") else f" (got {err.get('input')!r:.80})"
             problems.append(f"field {where!r}: {msg}{got}")
         more = f" (and {e.error_count() - 3} more)" if e.error_count() > 3 else ""

@@ -37,7 +37,8 @@ def _predictions(client: MlflowClient, run) -> pd.DataFrame:
 
 def write_best_cell_figures(cells: pd.DataFrame, classes: list[str], out: Path, split: str, simulated: bool,
                             feature_names: Mapping[str, str] | None = None,
-                            client: MlflowClient | None = None) -> tuple[dict[str, str], list[str]]:
+                            client: MlflowClient | None = None, background: list[str] | tuple = ()
+                            ) -> tuple[dict[str, str], list[str]]:
     """Figures of the cell best on validation among `cells` (rows of one split with a run_id) into `out`;
     `feature_names` maps feature-set keys to the names the report shows.
 
@@ -51,7 +52,7 @@ def write_best_cell_figures(cells: pd.DataFrame, classes: list[str], out: Path, 
     sim = " (SIMULATED data)" if simulated else ""
     label = f"{registry.display_name(model)} / {(feature_names or {}).get(features, features)} / {split}"
     predictions = _predictions(client, run)
-    _, details = evaluate_predictions(predictions, classes)
+    _, details = evaluate_predictions(predictions, classes, background)
     frame = details["frame"]
     stem = f"best_cell_{split.replace(':', '')}"
     paths: dict[str, str] = {}

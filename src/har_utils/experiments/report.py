@@ -12,6 +12,7 @@ from pathlib import Path
 import mlflow
 import numpy as np
 import pandas as pd
+from mlflow.exceptions import MlflowException
 
 from ..core.atomic import write_text_atomic
 from ..core.paths import project_root
@@ -119,8 +120,13 @@ def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> 
                                                   ylabel="model / feature set")
             figures.save_figure(fig, out / f"per_class_recall_{split.replace(':', '')}", formats=("png", "svg"), dpi=300)
             paths[f"recall_{split}"] = str(out / f"per_class_recall_{split.replace(':', '')}.png")
-        best, best_md = write_best_cell_figures(ok[ok["split"] == split], dataset.classes, out, split,
-                                                dataset.manifest.simulated, FEATURE_NAMES)
+        try:
+            best, best_md = write_best_cell_figures(ok[ok["split"] == split], dataset.classes, out, split,
+                                                    dataset.manifest.simulated, FEATURE_NAMES,
+                                                    background=dataset.background)
+        except (ValueError, FileNotFoundError, MlflowException) as e:
+            # the tables stand without the figures: say why they are missing rather than lose the report
+            best, best_md = {}, [f"Figures of the best cell (split `{split}`) not drawn: {e}", ""]
         paths.update({f"best_{split}_{k}": v for k, v in best.items()})
         md += best_md
     failed = cells[cells["status"] == "FAILED"] if len(cells) else cells
