@@ -165,7 +165,7 @@ def test_repeats_train_the_same_split_with_several_weight_seeds(tiny_ech, mlflow
     assert again.folds[0].metrics["test_accuracy"] == res.folds[1].metrics["test_accuracy"]
     with pytest.raises(ValueError, match="not both"):
         run_experiment(tiny_ech, "fnn", overrides={"repeats": 2, "seeds": [0, 1]}, progress=False)
-    with pytest.raises(ValueError, match="repeats must be an integer >= 1"):
+    with pytest.raises(ValueError, match="'repeats' is 0; it must be an integer >= 1"):
         run_experiment(tiny_ech, "fnn", overrides={"repeats": 0}, progress=False)
 
 
@@ -184,7 +184,7 @@ def test_cli_seeds_print_mean_and_std(tiny_ech, mlflow_store, capsys):
     assert main(["train", str(tiny_ech.path), "--model", "fnn", "--features", "2d", "--seeds", "0,1",
                  "--set", "epochs=1", "--no-model", "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "1 fold(s) x 2 seed(s); mean ± std over 2 runs" in out and "accuracy=" in out and "±" in out
+    assert "1 fold(s) x 2 seed(s); mean ± std over 2 runs" in out and "accuracy " in out and " %" in out and "±" in out
 
 
 def test_grid_variants_and_repeats_expand_into_named_cells(tiny_ech):

@@ -100,9 +100,10 @@ def test_bad_hyper_parameters_are_refused_naming_them(pair, says):
 
 
 def test_hyper_parameters_of_the_shipped_files_pass():
-    from har_utils.models.hparams import MODELS, load_hparams
+    from har_utils.models.hparams import load_hparams
+    from har_utils.models.registry import names as model_names
     for task in ("ech", "ccd"):
-        for model in MODELS:
+        for model in model_names():
             for profile in (None, "quick", "thesis"):
                 load_hparams(task, model, profile)          # raises on any bad value
 

@@ -160,14 +160,14 @@ def test_grid_parent_children_resume_and_report(tiny_ech, mlflow_store, tmp_path
 def test_grid_survives_a_failing_cell(tiny_ech, mlflow_store, tmp_path):
     grid = tmp_path / "fail.yaml"
     grid.write_text(yaml.safe_dump({"name": "fail", "models": ["fnn", "lstm1s"], "features": ["2d"]}))
-    # window 0 is invalid for the LSTM but ignored by the FNN: exactly one cell fails
-    res = run_grid(tiny_ech.path, grid=grid, profile="quick", overrides={"epochs": 1, "window": 0}, workers=2,
+    # an unknown label rule fails the LSTM's training (the FNN reads no label rule): exactly one cell fails
+    res = run_grid(tiny_ech.path, grid=grid, profile="quick", overrides={"epochs": 1, "label_rule": "bogus"}, workers=2,
                    experiment="grid-fail", report_dir=tmp_path / "r", output_dir=tmp_path / "nb", log_model=False,
                    echo=lambda *_: None)
     assert [o.cell.model for o in res.failures] == ["lstm1s"]
     client = MlflowClient()
     failed = client.get_run(res.failures[0].run_id)
-    assert failed.info.status == "FAILED" and "window" in failed.data.tags["error"]
+    assert failed.info.status == "FAILED" and "label_rule" in failed.data.tags["error"]
     assert [a.path for a in client.list_artifacts(failed.info.run_id, "notebook")]
     ok = [o for o in res.outcomes if o.status == "FINISHED"]
     assert [o.cell.model for o in ok] == ["fnn"]

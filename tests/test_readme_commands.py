@@ -58,6 +58,9 @@ SERVICES = {
     r"har live .*--source replay:": ("output", r"(?s)replaying \S+ \(a test recording.*frame \d+ .* true=\w+ (ok|WRONG)"),
 }
 CI_RUNS = ("make demo", "make test")
+# The team-server section needs PostgreSQL run as its own user and Ray: tests/test_cluster.py::
+# test_readme_team_server_commands_run_as_written runs exactly these lines (`make test-cluster`, in CI).
+CLUSTER_RUNS = r"har server |har server env|--executor ray|^\.venv/bin/har train data/sim_ech --model fnn --features 2d --set epochs=2$"
 LINE_TIMEOUT_S = 420
 
 
@@ -184,6 +187,12 @@ def _service(line: str, project: Path, env: dict, ready) -> str:
                 proc.wait()
 
 
+def _server_block() -> str:
+    """The README's team-server section (the lines tests/test_cluster.py runs)."""
+    from test_cluster import _readme_block
+    return _readme_block()
+
+
 def test_readme_lists_the_two_commands_ci_runs():
     assert readme_commands(README.read_text())[:2] == list(CI_RUNS)
 
@@ -207,6 +216,9 @@ def test_every_readme_command_runs_as_written(tmp_path):
     for line in commands:
         if line in CI_RUNS:
             log.append(f"CI      {line}")
+            continue
+        if re.search(CLUSTER_RUNS, line) and line in _server_block():
+            log.append(f"CLUSTER {line}  (tests/test_cluster.py runs it with the real server)")
             continue
         if "../shared/" in line and not SHARED_DATA.is_dir():
             log.append(f"NO DATA {line}")  # the real data folder is absent on this machine

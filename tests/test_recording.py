@@ -199,9 +199,12 @@ for k in range(int(sys.argv[2])):
 if sys.argv[4] == "exit":
     time.sleep(0.5)       # let the writer threads finish; then die without close()
     os._exit(3)
-while True:               # keep writing until killed
+parent, t0 = os.getppid(), time.monotonic()
+while True:               # keep writing until killed, but never outlive the test (a killed pytest) or 2 min
     k += 1
     w.write(frame(k))
+    if os.getppid() != parent or time.monotonic() - t0 > 120:
+        os._exit(4)
 """
 
 

@@ -297,6 +297,9 @@ def _dispatch(args) -> int:
         from .perception.pose_backends import open_pose_backend
         task = load_task(args.task)
         labels = None
+        for p in args.recordings:   # the recordings first: without them the labels do not matter
+            if not p.is_dir():
+                raise FileNotFoundError(f"{p}: recording folder not found")
         if args.labels_dir:   # a missing or misspelt folder used to give an unlabelled dataset, exit 0
             if not args.labels_dir.is_dir():
                 raise FileNotFoundError(f"--labels-dir {args.labels_dir}: no such folder")
