@@ -101,7 +101,16 @@ def load_grid(grid: str | os.PathLike) -> dict:
     if not path.is_file():
         known = sorted(p.stem for p in (params_dir() / "grids").glob("*.yaml"))
         raise FileNotFoundError(f"grid {grid!r} not found ({path}); known grids: {known}")
-    spec = yaml.safe_load(path.read_text()) or {}
+    try:   # safe_load: a `!!python/...` tag is refused, never run
+        spec = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        where = getattr(e, "problem_mark", None)
+        at = f" (line {where.line + 1}, column {where.column + 1})" if where else ""
+        what = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise ValueError(f"{path}: not a valid grid YAML{at}: {what}") from None
+    if not isinstance(spec, dict):
+        raise ValueError(f"{path}: a grid YAML must be a mapping (models:, features:, ...), got "
+                         f"{type(spec).__name__}")
     for key in ("models", "features"):
         if not spec.get(key):
             raise ValueError(f"{path}: grid needs a non-empty {key!r} list")
@@ -188,6 +197,19 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
                                           spec["features"], spec["splits"]] + ([spec["variants"]] if spec["variants"]
                                                                               else []), sort_keys=True,
                                          default=str).encode()).hexdigest()[:16]
+    # the kernels run from the project root: every path the caller gave is made absolute here, against
+    # the caller's folder (a relative dataset/report/output/notebook path was the caller's cwd)
+    report_dir = Path(report_dir).resolve() if report_dir else None
+    output_dir = Path(output_dir).resolve() if output_dir else None
+    notebook = Path(notebook).resolve() if notebook else None
+    # one driver per grid and dataset at a time: a second one would re-run every cell beside the first
+    with mlflow_io.exclusive(f"grid-{grid_key}", f"grid {spec['name']!r} on dataset {ds.fingerprint} ({ds.path})"):
+        return _run_pool(executor, workers, address, client, exp_id, experiment, ds, spec, cells, skipped, grid_key,
+                         profile, overrides, cpus_per_cell, notebook, output_dir, force, report_dir, log_model, echo)
+
+
+def _run_pool(executor, workers, address, client, exp_id, experiment, ds, spec, cells, skipped, grid_key, profile,
+              overrides, cpus_per_cell, notebook, output_dir, force, report_dir, log_model, echo) -> GridResult:
     pool = make_executor(executor, workers=workers, address=address)
     try:
         if pool.remote_workers:
@@ -382,7 +404,9 @@ def execute_cell(job: CellJob) -> CellOutcome:
               "profile": job.profile, "overrides": job.overrides, "experiment": job.experiment,
               "parent_run_id": job.parent_id,
               "tags": {"cell_fingerprint": job.fp, "cell_token": token, "cell_job": job.job, "grid_role": "cell",
-                       "cell_host": socket.gethostname(), "cell_pid": str(os.getpid())},
+                       # the driver waiting for this cell: if it dies, the run is an orphan too
+                       "cell_host": socket.gethostname(), "cell_pid": str(os.getpid()),
+                       "cell_pid_started": mlflow_io.owner_tags()["run_pid_started"]},
               "threads": job.threads, "log_model": job.log_model, "result_file": str(result_file),
               "PAPERMILL_OUTPUT_PATH": str(out_nb)}
     error = ""

@@ -6,21 +6,33 @@ Default store: a SQLite database ``mlruns/mlflow.db`` with artifacts under
 wherever that server says.
 
 `tracked_run` ends a run FINISHED, FAILED (exception) or KILLED (Ctrl-C or SIGTERM),
-so an interrupted grid never leaves a run looking alive.
+so an interrupted grid never leaves a run looking alive. What no handler sees (kill -9, a
+power cut) is caught afterwards: every run records its owner (``run_host``, ``run_pid`` and
+the process's start time ``run_pid_started``), and each top-level run started later on the
+same host (``har train``, ``har grid``, ``run_experiment``) first ends the experiment's
+orphans - RUNNING, owned by this host, owner process dead or its pid reused - FAILED with an
+``orphaned`` note (`reap_orphans`). Runs owned by other hosts are left alone: their processes
+cannot be checked from here.
 """
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import json
 import os
 import signal
+import socket
 import subprocess
 import tempfile
 import threading
+import time
 from pathlib import Path
 from typing import Iterator
+from urllib.parse import urlparse
 
 import mlflow
+import psutil
 from mlflow.entities import RunStatus
 from mlflow.tracking import MlflowClient
 
@@ -46,11 +58,43 @@ def is_local_store() -> bool:
     return tracking_uri() == local_uri()
 
 
+_READY_STORES: set[str] = set()
+
+
+@contextlib.contextmanager
+def file_lock(path: Path, blocking: bool = True) -> Iterator[bool]:
+    """An exclusive advisory lock on `path` (created), held for the block; the OS drops it when the
+    holder dies, even by kill -9, so it can never go stale. Yields False when not `blocking` and
+    another process holds it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+        except OSError as e:
+            if e.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def setup_tracking() -> str:
-    """Point MLflow at the project's store (idempotent); returns the URI."""
+    """Point MLflow at the project's store (idempotent); returns the URI.
+
+    A fresh SQLite store gets its tables created here, once, under a file lock beside the database:
+    MLflow's migrations are not safe to run from two processes at once (two `har train` on a new
+    store failed with 'table already exists' / 'database is locked')."""
     uri = tracking_uri()
     if uri.startswith("sqlite:///"):
-        Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
+        db = Path(uri[len("sqlite:///"):])
+        db.parent.mkdir(parents=True, exist_ok=True)
+        if uri not in _READY_STORES:
+            with file_lock(db.with_name(db.name + ".lock")):
+                MlflowClient(uri).search_experiments(max_results=1)   # builds (and caches) the store: migrations
+            _READY_STORES.add(uri)
     mlflow.set_tracking_uri(uri)
     return uri
 
@@ -111,6 +155,57 @@ def _sigterm_as_exception() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
+def owner_tags() -> dict[str, str]:
+    """Who runs this run: host, pid and the pid's start time (a pid alone may be reused later)."""
+    pid = os.getpid()
+    return {"run_host": socket.gethostname(), "run_pid": str(pid),
+            "run_pid_started": f"{psutil.Process(pid).create_time():.3f}"}
+
+
+def _process_alive(pid: str, started: str | None) -> bool:
+    try:
+        proc = psutil.Process(int(pid))
+        if proc.status() == psutil.STATUS_ZOMBIE:
+            return False
+        now = proc.create_time()
+    except (psutil.NoSuchProcess, ValueError):
+        return False
+    except psutil.AccessDenied:   # cannot look: do not end what may be alive
+        return True
+    # create_time comes from boot time and clock ticks: one process gives the same value to well under 1 s
+    return started is None or abs(now - float(started)) < 1.0
+
+
+def owner_alive(tags: dict) -> bool | None:
+    """Whether the processes that own a run still run: its own (``run_*`` tags) and, for a grid cell,
+    the grid driver that waits for it (``cell_*``). False when one of them on this host is gone (or
+    its pid is now another process); None when none is on this host (nothing can be said here)."""
+    host = socket.gethostname()
+    owners = [(tags.get(f"{k}_pid"), tags.get(f"{k}_pid_started")) for k in ("run", "cell")
+              if tags.get(f"{k}_host") == host and tags.get(f"{k}_pid")]
+    if not owners:
+        return None
+    return all(_process_alive(pid, started) for pid, started in owners)
+
+
+def reap_orphans(client: MlflowClient, exp_id: str) -> list[str]:
+    """End the experiment's orphaned runs FAILED with a note: RUNNING, owned by this host, owner dead
+    (or its pid now another process). Other hosts' runs are left alone. Returns the run ids ended."""
+    host = socket.gethostname()
+    runs = client.search_runs([exp_id], f"attributes.status = 'RUNNING' and tags.run_host = '{host}'",
+                              max_results=10000)
+    ended = []
+    for run in runs:
+        if owner_alive(run.data.tags) is not False:
+            continue
+        note = (f"orphaned: found RUNNING but its process {run.data.tags.get('run_pid')} on {host} is gone "
+                f"(killed, e.g. kill -9, or the machine restarted); ended FAILED by process {os.getpid()}")
+        client.set_tag(run.info.run_id, "orphaned", note)
+        client.set_terminated(run.info.run_id, "FAILED")
+        ended.append(run.info.run_id)
+    return ended
+
+
 @contextlib.contextmanager
 def tracked_run(experiment: str, run_name: str | None = None, parent_run_id: str | None = None,
                 tags: dict | None = None, run_id: str | None = None) -> Iterator[mlflow.ActiveRun]:
@@ -118,12 +213,19 @@ def tracked_run(experiment: str, run_name: str | None = None, parent_run_id: str
     ends with a final status."""
     exp_id = get_experiment_id(experiment)
     nested = parent_run_id is not None or mlflow.active_run() is not None
+    if not nested:   # a top-level start (har train / har grid): end this host's ghosts of earlier kills first
+        reap_orphans(MlflowClient(), exp_id)
+    tags = {**git_tags(), **(tags or {}), **owner_tags()}
     if run_id is not None:
         run = mlflow.start_run(run_id=run_id, nested=nested)
-        mlflow.set_tags({**git_tags(), **(tags or {})})
+        note = run.data.tags.get("orphaned") if run.data else None
+        if note:   # resumed (a grid's parent): keep why it was ended, but it is no longer an orphan
+            MlflowClient().delete_tag(run_id, "orphaned")
+            tags["resumed_after"] = note
+        mlflow.set_tags(tags)
     else:
         run = mlflow.start_run(experiment_id=exp_id, run_name=run_name, parent_run_id=parent_run_id,
-                               nested=nested, tags={**git_tags(), **(tags or {})})
+                               nested=nested, tags=tags)
     status = RunStatus.to_string(RunStatus.FINISHED)
     try:
         with _sigterm_as_exception():
@@ -192,3 +294,77 @@ def log_figure(fig, artifact_file: str) -> None:
     import matplotlib.pyplot as plt
     mlflow.log_figure(fig, artifact_file, save_kwargs={"dpi": 120, "bbox_inches": "tight"})
     plt.close(fig)
+
+
+class LockBusy(ValueError):
+    """Another process holds the lock (a ValueError: the CLI reports it as a clear error)."""
+
+
+LOCK_EXPERIMENT_PREFIX = "har-lock/"
+
+
+def _store_folder(uri: str) -> Path | None:
+    """The folder of a store on this machine's disk (sqlite:/// or file:), else None (a server)."""
+    if uri.startswith("sqlite:///"):
+        return Path(uri[len("sqlite:///"):]).parent
+    if uri.startswith("file:"):
+        return Path(urlparse(uri).path)
+    if ":" not in uri:
+        return Path(uri)
+    return None
+
+
+@contextlib.contextmanager
+def exclusive(name: str, what: str) -> Iterator[None]:
+    """Hold the store-wide lock `name` for the block, or raise LockBusy naming `what` and the holder.
+
+    A store on this disk: a file lock under it (``locks/<name>.lock``); the OS drops it when the
+    holder dies, so a kill -9 leaves nothing to clean up. A tracking server: processes on other
+    machines share no disk, so the lock is an MLflow experiment named ``har-lock/<name>`` -
+    creating an experiment is atomic on the server (names are unique), and its tags say who holds
+    it. A holder on this host that died is taken over; one on another host that died must be
+    cleared by hand (the message says how), since its process cannot be checked from here."""
+    uri = tracking_uri()
+    folder = _store_folder(uri)
+    if folder is not None:
+        path = folder / "locks" / f"{name}.lock"
+        with file_lock(path, blocking=False) as got:
+            if not got:
+                holder = path.with_suffix(".owner")
+                who = holder.read_text().strip() if holder.is_file() else "another process"
+                raise LockBusy(f"{what} is already running ({who}; lock {path}): wait for it to end, then "
+                               f"run again (it resumes: finished cells are not re-run)")
+            path.with_suffix(".owner").write_text(f"pid {os.getpid()} on {socket.gethostname()}\n")
+            yield
+        return
+    client = MlflowClient(uri)
+    exp_name = LOCK_EXPERIMENT_PREFIX + name
+    mine = owner_tags()
+    for _attempt in range(2):
+        try:
+            exp_id = client.create_experiment(exp_name, tags=mine)
+            break
+        except mlflow.exceptions.MlflowException:
+            exp = client.get_experiment_by_name(exp_name)
+            if exp is None:
+                continue   # released between our create and our look
+            if owner_alive(exp.tags) is False:   # its holder on this host died: take it over
+                _release_marker(client, exp.experiment_id)
+                continue
+            raise LockBusy(f"{what} is already running (process {exp.tags.get('run_pid')} on "
+                           f"{exp.tags.get('run_host')}; lock: experiment {exp_name!r}, id {exp.experiment_id}, "
+                           f"on {uri}). Wait for it to end. If that process is gone, run again on "
+                           f"{exp.tags.get('run_host')} (a dead holder there is taken over) or rename and "
+                           f"delete that experiment in the MLflow UI") from None
+    else:
+        raise LockBusy(f"{what}: could not take the lock experiment {exp_name!r} on {uri} (contended)")
+    try:
+        yield
+    finally:
+        _release_marker(client, exp_id)
+
+
+def _release_marker(client: MlflowClient, exp_id: str) -> None:
+    # rename first: a deleted experiment keeps its name reserved, a renamed one frees it at once
+    client.rename_experiment(exp_id, f"{LOCK_EXPERIMENT_PREFIX}released-{os.getpid()}-{time.time_ns()}")
+    client.delete_experiment(exp_id)
