@@ -107,6 +107,8 @@ def load_grid(grid: str | os.PathLike) -> dict:
         where = getattr(e, "problem_mark", None)
         at = f" (line {where.line + 1}, column {where.column + 1})" if where else ""
         what = getattr(e, "problem", None) or str(e).splitlines()[0]
+        if isinstance(e, yaml.constructor.ConstructorError):
+            what += " (tags such as !!python/... are refused: they would run code)"
         raise ValueError(f"{path}: not a valid grid YAML{at}: {what}") from None
     if not isinstance(spec, dict):
         raise ValueError(f"{path}: a grid YAML must be a mapping (models:, features:, ...), got "
