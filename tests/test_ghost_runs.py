@@ -37,7 +37,9 @@ def _har(*args) -> list[str]:
 
 
 def _client(mlruns: Path) -> MlflowClient:
-    return MlflowClient(f"sqlite:///{mlruns / 'mlflow.db'}")
+    # under the store's creation lock: the `har` subprocess may be building the fresh store right now
+    with mlflow_io.file_lock(mlruns / "mlflow.db.lock"):
+        return MlflowClient(f"sqlite:///{mlruns / 'mlflow.db'}")
 
 
 def _runs(client: MlflowClient, experiment: str, query: str = "") -> list:
@@ -162,10 +164,7 @@ def test_two_grids_at_once_run_each_cell_once(tiny_ech, tmp_path):
     grid = tmp_path / "four.yaml"
     grid.write_text(yaml.safe_dump({"name": "four", "models": ["fnn"], "features": ["2d", "3d"],
                                     "variants": {"a": {"lr": 0.001}, "b": {"lr": 0.002}}}))
-    mlflow_io_env = _env(mlruns)
-    # a fresh store first, so both drivers race on the grid, not on the schema (tested on its own below)
-    subprocess.run([PY, "-c", "from har_utils.experiments.mlflow_io import setup_tracking; setup_tracking()"],
-                   env=mlflow_io_env, check=True)
+    mlflow_io_env = _env(mlruns)   # a fresh store: both drivers also race on creating it
     args = _har("grid", str(tiny_ech.path), "--grid", str(grid), "--set", "epochs=1", "--workers", "2",
                 "--experiment", exp, "--report-dir", str(tmp_path / "report"))
     procs = [subprocess.Popen(args, env=mlflow_io_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -270,3 +269,32 @@ def test_two_processes_create_a_fresh_sqlite_store_once(tmp_path):
     runs = _runs(_client(mlruns), "race")
     assert sorted(r.info.run_name for r in runs) == ["p0", "p1"]
     assert all(r.info.status == "FINISHED" for r in runs)
+
+
+# ---- disk full during training --------------------------------------------------------------------------------
+
+def test_disk_full_during_train_names_the_file_and_keeps_nothing_half_written(tiny_ech, mlflow_store, tmp_path,
+                                                                               monkeypatch, capsys):
+    # ENOSPC simulated in MLflow's local artifact writer: half of predictions.parquet is written, then the disk is full
+    import errno
+    import shutil
+
+    import mlflow.store.artifact.local_artifact_repo as repo
+    real = shutil.copyfileobj
+
+    def full_disk(src, dst, length=0):
+        if getattr(src, "name", "").endswith("predictions.parquet"):
+            dst.write(src.read(100))
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(src, dst, length) if length else real(src, dst)
+    monkeypatch.setattr(repo.shutil, "copyfileobj", full_disk)
+    code = har(["train", str(tiny_ech.path), "--model", "fnn", "--features", "2d", "--set", "epochs=1",
+                "--experiment", "full", "--no-model", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert "predictions.parquet: could not write the run's artifact predictions.parquet (No space left on device)" in err
+    (run,) = _runs(MlflowClient(), "full")
+    assert run.info.status == "FAILED"
+    folder = Path(run.info.artifact_uri.removeprefix("file://"))
+    left = sorted(p.name for p in folder.rglob("*") if p.is_file())
+    assert "predictions.parquet" not in left and not [n for n in left if n.startswith(".")], left

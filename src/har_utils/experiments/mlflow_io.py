@@ -274,13 +274,29 @@ def log_params(params: dict) -> None:
         mlflow.log_params(dict(items[i:i + 100]))
 
 
+@contextlib.contextmanager
+def writing_artifact(artifact_file: str) -> Iterator[None]:
+    """Around one artifact write: an OSError (disk full, quota, permissions) becomes one that names
+    the file. Nothing half-written stays: our own files are written in temporary folders that go
+    with the error, and MLflow's local store stages each artifact in a hidden file it renames into
+    place or removes (tests/test_ghost_runs.py checks both); the run then ends FAILED (tracked_run)."""
+    try:
+        yield
+    except OSError as e:
+        uri = mlflow.get_artifact_uri(artifact_file) if mlflow.active_run() else ""
+        where = urlparse(uri).path if uri.startswith("file:") else uri or artifact_file
+        raise OSError(e.errno, f"could not write the run's artifact {artifact_file} ({e.strerror or e}); "
+                               f"nothing of it was kept", where) from e
+
+
 def log_json(obj, artifact_file: str) -> None:
-    mlflow.log_dict(obj, artifact_file)
+    with writing_artifact(artifact_file):
+        mlflow.log_dict(obj, artifact_file)
 
 
 def log_dataframe(df, artifact_file: str) -> None:
     """Write a DataFrame (Parquet or CSV by suffix) into the active run's artifacts."""
-    with tempfile.TemporaryDirectory() as tmp:
+    with writing_artifact(artifact_file), tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / Path(artifact_file).name
         if path.suffix == ".parquet":
             df.to_parquet(path, index=False)
@@ -292,8 +308,11 @@ def log_dataframe(df, artifact_file: str) -> None:
 
 def log_figure(fig, artifact_file: str) -> None:
     import matplotlib.pyplot as plt
-    mlflow.log_figure(fig, artifact_file, save_kwargs={"dpi": 120, "bbox_inches": "tight"})
-    plt.close(fig)
+    try:
+        with writing_artifact(artifact_file):
+            mlflow.log_figure(fig, artifact_file, save_kwargs={"dpi": 120, "bbox_inches": "tight"})
+    finally:
+        plt.close(fig)
 
 
 class LockBusy(ValueError):

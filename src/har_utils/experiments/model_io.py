@@ -31,7 +31,7 @@ from ..core.features import group_slices
 from ..models import model_file
 from ..models.nets import FramewisePredictor
 from ..models.train import Classifier, resolve_hparams
-from .mlflow_io import setup_tracking
+from .mlflow_io import setup_tracking, writing_artifact
 
 PYFUNC_CODE = Path(model_file.__file__).with_name("mlflow_pyfunc.py")   # logged as the model's code, never imported here
 INPUT_EXAMPLE_FRAMES = 20                 # frames of a recording logged as the input example
@@ -62,11 +62,12 @@ def log_har_model(clf: Classifier, info: dict, example: pd.DataFrame, name: str 
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
         # MLflow's own `df.columns == range(...)` check warns under pandas 3 for every DataFrame example
         warnings.filterwarnings("ignore", message="Operation with range is deprecated", module="mlflow")
-        folder = model_file.save_model(Path(tmp) / model_file.PYFUNC_ARTIFACT, clf, info)
-        return mlflow.pyfunc.log_model(name=name, python_model=str(PYFUNC_CODE),
-                                       artifacts={model_file.PYFUNC_ARTIFACT: str(folder)},
-                                       signature=signature, input_example=example,
-                                       pip_requirements=pip_requirements())
+        with writing_artifact(name):   # disk full: an error naming the model, not a bare traceback
+            folder = model_file.save_model(Path(tmp) / model_file.PYFUNC_ARTIFACT, clf, info)
+            return mlflow.pyfunc.log_model(name=name, python_model=str(PYFUNC_CODE),
+                                           artifacts={model_file.PYFUNC_ARTIFACT: str(folder)},
+                                           signature=signature, input_example=example,
+                                           pip_requirements=pip_requirements())
 
 
 def load_logged_model(uri: str, trust_pickle: bool = False) -> tuple[FramewisePredictor, dict | None]:
