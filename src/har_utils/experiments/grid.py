@@ -14,6 +14,13 @@ that cannot exist are skipped with a reason (a model's `min_groups`: the 3S-LSTM
   to a shared tracking server. A cell is idempotent per submission (its ``cell_job`` tag): a
   retried attempt first ends the dead attempt's RUNNING run KILLED, and reuses a run that did
   finish, so a worker that dies leaves neither a RUNNING ghost nor a duplicate.
+- No ghosts after kill -9 either: every run records its host and pid (and the cell's run the grid
+  driver's), and a resumed grid first ends this host's orphans FAILED with an ``orphaned`` note
+  (mlflow_io.reap_orphans); runs owned by other hosts are left alone.
+- One driver per grid key at a time (mlflow_io.exclusive): a second `har grid` on the same grid and
+  dataset is refused with a message naming the holder, instead of re-running every cell beside it.
+- Paths the caller gives (dataset, report_dir, output_dir, notebook, grid file) are resolved against
+  the caller's folder before the kernels, which run from the project root, see them.
 - The parent run shows progress as metrics: ``cells_done``, ``cells_running``, ``cells_failed``.
 """
 from __future__ import annotations
