@@ -36,6 +36,17 @@ def _har(*args) -> list[str]:
     return [PY, "-c", "import sys; from har_utils.cli import main; sys.exit(main())", *args]
 
 
+def _grid(dataset, grid, epochs: int, workers: int, experiment: str, report: Path) -> list[str]:
+    """A grid driver process: `har grid` without logging models (faster; the kill -9 point is the same)."""
+    code = ("import sys; from har_utils.experiments.grid import run_grid\n"
+            f"res = run_grid({str(dataset)!r}, grid={str(grid)!r}, overrides={{'epochs': {epochs}}}, workers={workers}, "
+            f"experiment={experiment!r}, report_dir={str(report)!r}, log_model=False)\n"
+            "sys.exit(1 if res.failures else 0)")
+    return [PY, "-c", "import sys; from har_utils.cli import main\n"
+            "from har_utils.experiments.mlflow_io import LockBusy\n"
+            "try:\n exec(sys.argv[1])\nexcept LockBusy as e:\n print(e, file=sys.stderr); sys.exit(2)", code]
+
+
 def _client(mlruns: Path) -> MlflowClient:
     # under the store's creation lock: the `har` subprocess may be building the fresh store right now
     with mlflow_io.file_lock(mlruns / "mlflow.db.lock"):
@@ -105,8 +116,7 @@ def test_every_run_records_its_owner(mlflow_store):
 @pytest.mark.slow
 def test_kill9_grid_then_rerun_leaves_one_finished_run_per_cell(tiny_ech, tmp_path):
     mlruns, exp = tmp_path / "mlruns", "kill9-grid"
-    args = _har("grid", str(tiny_ech.path), "--grid", "smoke", "--set", "epochs=3", "--workers", "1",
-                "--experiment", exp, "--report-dir", str(tmp_path / "report"))
+    args = _grid(tiny_ech.path, "smoke", 3, 1, exp, tmp_path / "report")
     proc = subprocess.Popen(args, env=_env(mlruns), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         _wait_for(lambda: mlruns.joinpath("mlflow.db").exists() and
@@ -120,7 +130,7 @@ def test_kill9_grid_then_rerun_leaves_one_finished_run_per_cell(tiny_ech, tmp_pa
     assert len(killed) == 1
     time.sleep(3)   # the orphaned kernel notices its parent is gone (ipykernel's poller) and exits
     done = subprocess.run(args, env=_env(mlruns), capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.returncode == 0, done.stdout[-3000:]
     cells = _runs(client, exp, "tags.grid_role = 'cell'")
     finished = [r for r in cells if r.info.status == "FINISHED"]
     assert sorted(r.data.tags["features"] for r in finished) == ["2d", "3d"]   # each cell exactly once
@@ -165,13 +175,12 @@ def test_two_grids_at_once_run_each_cell_once(tiny_ech, tmp_path):
     grid.write_text(yaml.safe_dump({"name": "four", "models": ["fnn"], "features": ["2d", "3d"],
                                     "variants": {"a": {"lr": 0.001}, "b": {"lr": 0.002}}}))
     mlflow_io_env = _env(mlruns)   # a fresh store: both drivers also race on creating it
-    args = _har("grid", str(tiny_ech.path), "--grid", str(grid), "--set", "epochs=1", "--workers", "2",
-                "--experiment", exp, "--report-dir", str(tmp_path / "report"))
+    args = _grid(tiny_ech.path, grid, 1, 2, exp, tmp_path / "report")
     procs = [subprocess.Popen(args, env=mlflow_io_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for _ in range(2)]
     outs = [p.communicate(timeout=600) for p in procs]
     codes = sorted(p.returncode for p in procs)
-    assert codes == [0, 2], outs
+    assert codes == [0, 2], [out[-2000:] for out, _ in outs]
     refused = next(err for p, (_, err) in zip(procs, outs) if p.returncode == 2)
     assert "is already running" in refused and "Traceback" not in refused
     cells = _runs(_client(mlruns), exp, "tags.grid_role = 'cell'")
