@@ -42,7 +42,7 @@ def _grid(dataset, grid, epochs: int, workers: int, experiment: str, report: Pat
             f"res = run_grid({str(dataset)!r}, grid={str(grid)!r}, overrides={{'epochs': {epochs}}}, workers={workers}, "
             f"experiment={experiment!r}, report_dir={str(report)!r}, log_model=False)\n"
             "sys.exit(1 if res.failures else 0)")
-    return [PY, "-c", "import sys; from har_utils.cli import main\n"
+    return [PY, "-c", "import sys\n"
             "from har_utils.experiments.mlflow_io import LockBusy\n"
             "try:\n exec(sys.argv[1])\nexcept LockBusy as e:\n print(e, file=sys.stderr); sys.exit(2)", code]
 
