@@ -14,6 +14,13 @@ that cannot exist are skipped with a reason (a model's `min_groups`: the 3S-LSTM
   to a shared tracking server. A cell is idempotent per submission (its ``cell_job`` tag): a
   retried attempt first ends the dead attempt's RUNNING run KILLED, and reuses a run that did
   finish, so a worker that dies leaves neither a RUNNING ghost nor a duplicate.
+- No ghosts after kill -9 either: every run records its host and pid (and the cell's run the grid
+  driver's), and a resumed grid first ends this host's orphans FAILED with an ``orphaned`` note
+  (mlflow_io.reap_orphans); runs owned by other hosts are left alone.
+- One driver per grid key at a time (mlflow_io.exclusive): a second `har grid` on the same grid and
+  dataset is refused with a message naming the holder, instead of re-running every cell beside it.
+- Paths the caller gives (dataset, report_dir, output_dir, notebook, grid file) are resolved against
+  the caller's folder before the kernels, which run from the project root, see them.
 - The parent run shows progress as metrics: ``cells_done``, ``cells_running``, ``cells_failed``.
 """
 from __future__ import annotations
@@ -103,7 +110,18 @@ def load_grid(grid: str | os.PathLike) -> dict:
     if not path.is_file():
         known = sorted(p.stem for p in (params_dir() / "grids").glob("*.yaml"))
         raise FileNotFoundError(f"grid {grid!r} not found ({path}); known grids: {known}")
-    spec = yaml.safe_load(path.read_text()) or {}
+    try:   # safe_load: a `!!python/...` tag is refused, never run
+        spec = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        where = getattr(e, "problem_mark", None)
+        at = f" (line {where.line + 1}, column {where.column + 1})" if where else ""
+        what = getattr(e, "problem", None) or str(e).splitlines()[0]
+        if isinstance(e, yaml.constructor.ConstructorError):
+            what += " (tags such as !!python/... are refused: they would run code)"
+        raise ValueError(f"{path}: not a valid grid YAML{at}: {what}") from None
+    if not isinstance(spec, dict):
+        raise ValueError(f"{path}: a grid YAML must be a mapping (models:, features:, ...), got "
+                         f"{type(spec).__name__}")
     for key in ("models", "features"):
         if not spec.get(key):
             raise ValueError(f"{path}: grid needs a non-empty {key!r} list")
@@ -190,6 +208,19 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
                                           spec["features"], spec["splits"]] + ([spec["variants"]] if spec["variants"]
                                                                               else []), sort_keys=True,
                                          default=str).encode()).hexdigest()[:16]
+    # the kernels run from the project root: every path the caller gave is made absolute here, against
+    # the caller's folder (a relative dataset/report/output/notebook path was the caller's cwd)
+    report_dir = Path(report_dir).resolve() if report_dir else None
+    output_dir = Path(output_dir).resolve() if output_dir else None
+    notebook = Path(notebook).resolve() if notebook else None
+    # one driver per grid and dataset at a time: a second one would re-run every cell beside the first
+    with mlflow_io.exclusive(f"grid-{grid_key}", f"grid {spec['name']!r} on dataset {ds.fingerprint} ({ds.path})"):
+        return _run_pool(executor, workers, address, client, exp_id, experiment, ds, spec, cells, skipped, grid_key,
+                         profile, overrides, cpus_per_cell, notebook, output_dir, force, report_dir, log_model, echo)
+
+
+def _run_pool(executor, workers, address, client, exp_id, experiment, ds, spec, cells, skipped, grid_key, profile,
+              overrides, cpus_per_cell, notebook, output_dir, force, report_dir, log_model, echo) -> GridResult:
     pool = make_executor(executor, workers=workers, address=address)
     try:
         if pool.remote_workers:
@@ -388,7 +419,9 @@ def execute_cell(job: CellJob) -> CellOutcome:
               "profile": job.profile, "overrides": job.overrides, "experiment": job.experiment,
               "parent_run_id": job.parent_id,
               "tags": {"cell_fingerprint": job.fp, "cell_token": token, "cell_job": job.job, "grid_role": "cell",
-                       "cell_host": socket.gethostname(), "cell_pid": str(os.getpid())},
+                       # the driver waiting for this cell: if it dies, the run is an orphan too
+                       "cell_host": socket.gethostname(), "cell_pid": str(os.getpid()),
+                       "cell_pid_started": mlflow_io.owner_tags()["run_pid_started"]},
               "threads": job.threads, "log_model": job.log_model, "result_file": str(result_file),
               "PAPERMILL_OUTPUT_PATH": str(out_nb)}
     error = ""
