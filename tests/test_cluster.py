@@ -256,7 +256,8 @@ def test_readme_team_server_commands_run_as_written(tiny_ech, team_server, ray_l
     r = subprocess.run(["bash", "-c", script], cwd=work, env=env, capture_output=True, text=True, timeout=600)
     log = r.stdout + r.stderr
     assert r.returncode == 0, log[-6000:]
-    assert re.search(r"\[2/2\] FINISHED", log), log[-4000:]         # the smoke grid's two cells, through Ray
+    # the smoke grid's two cells, through Ray (each line: status, cell, then the grid's progress)
+    assert len(re.findall(r"FINISHED \S+-thesis .*\[smoke ech [12]/2 cells", log)) == 2, log[-4000:]
     assert "Ray (a private local Ray" in log
     assert "PostgreSQL up, MLflow up, basic auth" in log
     assert (work / "reports" / "smoke_ech" / "README.md").is_file()
