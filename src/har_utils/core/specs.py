@@ -171,12 +171,16 @@ class Entry:
     url: bool = False                 # scheme://... : the whole spec is the argument
     tags: frozenset = frozenset()     # free-form facts callers ask about (e.g. "camera")
 
-    def usage(self) -> str:
+    def _head(self) -> str:
+        """scheme[:ARG] (or scheme://... for a URL scheme): what usage() and short() both start with."""
         if self.url:
             return f"{self.name}://..."
-        out = self.name
-        if self.arg:
-            out += f":{self.arg}" if self.arg_required else f"[:{self.arg}]"
+        return self.name + ((f":{self.arg}" if self.arg_required else f"[:{self.arg}]") if self.arg else "")
+
+    def usage(self) -> str:
+        if self.url:
+            return self._head()
+        out = self._head()
         required = [k for k, o in self.options.items() if o.required]
         optional = [k for k, o in self.options.items() if not o.required]
 
@@ -191,10 +195,8 @@ class Entry:
 
     def short(self) -> str:
         if self.url:
-            return f"{self.name}://..."
-        out = self.name
-        if self.arg:
-            out += f":{self.arg}" if self.arg_required else f"[:{self.arg}]"
+            return self._head()
+        out = self._head()
         required = [k for k, o in self.options.items() if o.required]
         if required:
             out += "?" + "&".join(f"{k}={self.options[k].shown}" for k in required)
