@@ -15,7 +15,7 @@ from mlflow.tracking import MlflowClient
 
 from ..evaluation import figures
 from ..models import registry
-from .experiment import evaluate_predictions
+from .experiment import evaluate_predictions, recording_figures
 from .selection import SELECTION_METRIC, best_by_validation
 
 MAX_RECORDING_FIGURES = 2  # probabilities + barcode for this many test recordings (LORO has one per recording)
@@ -64,18 +64,8 @@ def write_best_cell_figures(cells: pd.DataFrame, classes: list[str], out: Path, 
     save(figures.confusion_matrix_figure(frame["confusion_normalised"], classes, f"Confusion — {label}{sim}"),
          "confusion_matrix")
     save(figures.roc_figure(frame["roc"], classes, f"ROC — {label}{sim}"), "roc")
-    index = {c: i for i, c in enumerate(classes)}
-    for n, (rid, part) in enumerate(predictions.groupby("recording", sort=False)):
-        if n >= MAX_RECORDING_FIGURES:
-            break
-        proba = part[[f"prob.{c}" for c in classes]].to_numpy()
-        y = part["label"].map(index).to_numpy()
-        save(figures.probabilities_figure(proba, y, classes, f"{rid} — {label}{sim}", time=part["time"].to_numpy()),
-             f"probabilities_{rid}")
-        rows_ = {"prediction": part["pred"].map(index).to_numpy()}
-        if "pred_decoded" in part:
-            rows_["decoded (task order)"] = part["pred_decoded"].map(index).to_numpy()
-        save(figures.barcode_figure(y, rows_, classes, f"{rid} — {label}{sim}"), f"barcode_{rid}")
+    for name, fig in recording_figures(predictions, classes, f"{label}{sim}", MAX_RECORDING_FIGURES):
+        save(fig, name)
     md = [f"### Best cell on validation, split `{split}`{sim}", "",
           f"{label}: run `{run.info.run_id}`, chosen by {SELECTION_METRIC} {100 * score:.2f} % on the "
           f"validation recordings (test scores were not looked at). Its test figures:", ""]

@@ -312,20 +312,25 @@ def _log_figures(predictions, frame, history, classes, title, max_recording_figu
                         "figures/confusion_matrix.png")
     mlflow_io.log_figure(figures.roc_figure(frame["roc"], classes, f"ROC — {title}"), "figures/roc.png")
     mlflow_io.log_figure(figures.training_curves_figure(history, f"Training — {title}"), "figures/training_curves.png")
+    for name, fig in recording_figures(predictions, classes, title, max_recording_figures):
+        mlflow_io.log_figure(fig, f"figures/{name}.png")
+
+
+def recording_figures(predictions: pd.DataFrame, classes: list[str], title: str, limit: int):
+    """(name, figure) of the per-frame probabilities and the barcode of the first `limit` recordings of a
+    prediction table (`prediction_table`'s columns), named probabilities_<id> / barcode_<id>."""
     index = {c: i for i, c in enumerate(classes)}
     for n, (rid, part) in enumerate(predictions.groupby("recording", sort=False)):
-        if n >= max_recording_figures:
+        if n >= limit:
             break
         proba = part[[f"prob.{c}" for c in classes]].to_numpy()
         y = part["label"].map(index).to_numpy()
-        mlflow_io.log_figure(figures.probabilities_figure(proba, y, classes, f"{rid} — {title}",
-                                                         time=part["time"].to_numpy()),
-                            f"figures/probabilities_{rid}.png")
+        yield f"probabilities_{rid}", figures.probabilities_figure(proba, y, classes, f"{rid} — {title}",
+                                                                   time=part["time"].to_numpy())
         rows = {"prediction": proba.argmax(1)}
         if "pred_decoded" in part:
             rows["decoded (task order)"] = part["pred_decoded"].map(index).to_numpy()
-        mlflow_io.log_figure(figures.barcode_figure(y, rows, classes, f"{rid} — {title}"),
-                            f"figures/barcode_{rid}.png")
+        yield f"barcode_{rid}", figures.barcode_figure(y, rows, classes, f"{rid} — {title}")
 
 
 def _log_pooled_figures(pooled: pd.DataFrame, classes, title, background=()) -> None:
