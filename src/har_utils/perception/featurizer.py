@@ -116,6 +116,9 @@ class FrameFeaturizer:
     height) a model's pose coordinates refer to (its training dataset's manifest `image_size`);
     joints are scaled to it when the camera's colour size differs. Per-stage milliseconds of the
     last call are in `last_stages_ms` (pose, depth, objects, operator).
+
+    A call is `pose_of(frame)` then `features_from(frame, people)`: the live runner runs the two
+    halves in two threads (the pose of frame k+1 overlaps the rest of frame k), with the same result.
     """
 
     def __init__(self, pose: Any, objects: ObjectBackend | FrameDetections | None = None, pieces: Sequence[str] = (),
@@ -133,12 +136,17 @@ class FrameFeaturizer:
         self.columns = feature_columns(self.pieces)
         self.last_stages_ms: dict[str, float] = {}
 
-    def observe(self, frame: Frame, where: str | None = None) -> FrameObservation:
-        """Pose, depth per joint of every person, detections and raw scores of one frame."""
-        stages = {}
-        t = time.perf_counter()
-        people = people_in_frame(self.pose, frame, where or f"frame {frame.index}")
-        stages["pose"] = _ms_since(t)
+    def pose_of(self, frame: Frame, where: str | None = None) -> np.ndarray:
+        """Every person's joints in one frame (people_in_frame): the first half of a frame's features.
+
+        It touches only the pose backend, so a live pipeline runs it in its own thread, one frame
+        ahead of `features_from` (which touches everything else)."""
+        return people_in_frame(self.pose, frame, where or f"frame {frame.index}")
+
+    def observe_people(self, frame: Frame, people: np.ndarray, stages: dict | None = None) -> FrameObservation:
+        """Depth per joint of every person in `people` (from `pose_of`), detections and raw scores;
+        the milliseconds of each part go into `stages` (depth, objects)."""
+        stages = {} if stages is None else stages
         t = time.perf_counter()
         if frame.depth is not None and len(people):
             h, w = frame.color.shape[:2]
@@ -153,6 +161,14 @@ class FrameFeaturizer:
             obs.detections = detections_for(self.objects, frame.index, frame.color)
             obs.scores = max_scores(obs.detections, self.pieces)
             stages["objects"] = _ms_since(t)
+        return obs
+
+    def observe(self, frame: Frame, where: str | None = None) -> FrameObservation:
+        """Pose, depth per joint of every person, detections and raw scores of one frame."""
+        t = time.perf_counter()
+        people = self.pose_of(frame, where)
+        stages = {"pose": _ms_since(t)}
+        obs = self.observe_people(frame, people, stages)
         self.last_stages_ms = stages
         return obs
 
@@ -161,7 +177,19 @@ class FrameFeaturizer:
         self._people.clear()
 
     def __call__(self, frame: Frame) -> np.ndarray:
-        obs = self.observe(frame)
+        t = time.perf_counter()
+        people = self.pose_of(frame)
+        stages = {"pose": _ms_since(t)}
+        row = self.features_from(frame, people, stages)
+        self.last_stages_ms = stages
+        return row
+
+    def features_from(self, frame: Frame, people: np.ndarray, stages: dict | None = None) -> np.ndarray:
+        """The feature row of `frame` given its `people` (from `pose_of`): depth, objects, the online
+        operator choice (which advances the history: call it once per frame, in frame order).
+        `self(frame)` is `features_from(frame, pose_of(frame))`; milliseconds go into `stages`."""
+        stages = {} if stages is None else stages
+        obs = self.observe_people(frame, people, stages)
         t = time.perf_counter()
         self._people.append(obs.people)
         counts = np.array([len(p) for p in self._people])
@@ -173,7 +201,7 @@ class FrameFeaturizer:
             pose, depth = obs.people[k][None], obs.depth[k][None]
         else:
             pose, depth = np.full((1, _J, 3), np.nan), np.full((1, _J), np.nan, dtype=np.float32)
-        self.last_stages_ms["operator"] = _ms_since(t)
+        stages["operator"] = _ms_since(t)
         h, w = frame.color.shape[:2]
         scale = None
         if self.image_size is not None and self.image_size != (w, h):
