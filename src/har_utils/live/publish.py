@@ -172,16 +172,18 @@ class PredictionPublisher:
 
 def prediction_message(*, seq: int, frame: int, stream_time: float, step: "StreamStep", classes: Sequence[str],
                        model_id: str, latency_ms: float, stages_ms: Mapping[str, float], frames_skipped: int = 0,
-                       decoded_frame: int | None = None) -> dict:
+                       decoded_frame: int | None = None, skipped_by: Mapping[str, int] | None = None) -> dict:
     """The message for one predicted frame (field meanings: docs/stream_schema.md).
 
     `decoded_frame` is the source frame index the decoder's label belongs to (the runner knows it;
-    the recogniser counts frames since its own start)."""
+    the recogniser counts frames since its own start). `skipped_by` splits `frames_skipped` by
+    where the frames were lost (source, pose, recognition); stages that lost none are left out."""
     decoded = (None if step.decoded_action is None or decoded_frame is None else
                {"frame": int(decoded_frame), "action": step.decoded_action})
     return {
         "schema": SCHEMA_VERSION, "seq": int(seq), "time": time.time(), "stream_time": float(stream_time),
         "frame": int(frame), "gap": False, "gap_seconds": 0.0, "frames_skipped": int(frames_skipped),
+        "frames_skipped_by": {k: int(v) for k, v in (skipped_by or {}).items() if v},
         "action": step.action, "confidence": float(step.confidence), "low_confidence": bool(step.low_confidence),
         "no_person": bool(step.no_person), "missing_fraction": float(step.missing_fraction),
         "probabilities": {c: float(p) for c, p in zip(classes, step.proba)},
@@ -195,8 +197,8 @@ def gap_message(*, seq: int, last_frame: int | None, stream_time: float, gap_sec
     return {
         "schema": SCHEMA_VERSION, "seq": int(seq), "time": time.time(), "stream_time": float(stream_time),
         "frame": None if last_frame is None else int(last_frame), "gap": True, "gap_seconds": float(gap_seconds),
-        "frames_skipped": 0, "action": None, "confidence": None, "low_confidence": True, "no_person": False,
-        "missing_fraction": 1.0, "probabilities": None, "decoded": None, "model_id": model_id,
+        "frames_skipped": 0, "frames_skipped_by": {}, "action": None, "confidence": None, "low_confidence": True,
+        "no_person": False, "missing_fraction": 1.0, "probabilities": None, "decoded": None, "model_id": model_id,
         "latency_ms": None, "stages_ms": {},
     }
 

@@ -205,6 +205,7 @@ class LiveSummary:
     frames_skipped: int = 0         # frame numbers missing between processed frames (source or queue drops)
     frames_dropped: int = 0         # of those, dropped by the runner's one-frame queue (a newer frame waited)
     source_dropped: int = 0         # dropped by the source's own pacing (a deadline passed)
+    skipped_by: dict = field(default_factory=dict)   # frames_skipped by where: source, pose, recognition
     late_frames: int = 0            # frames not newer than the last processed one, discarded
     low_confidence: int = 0
     no_person: int = 0
@@ -212,6 +213,7 @@ class LiveSummary:
     subscribers: int = 0            # subscriptions known at the end
     seconds: float = 0.0
     interrupted: bool = False
+    pipelined: bool = False         # the pose stage ran in its own thread (run_live's `pipeline`)
     latency_ms: dict = field(default_factory=dict)
     stages_ms: dict = field(default_factory=dict)
     publish_ms: dict = field(default_factory=dict)
@@ -228,8 +230,10 @@ class LiveSummary:
                  f"{self.frames} frames in {self.seconds:.1f} s ({self.fps:.1f} fps), {self.messages} messages "
                  f"({self.gap_messages} gap, {self.stalls} stalls), {self.sent} sent, {self.subscribers} subscribers",
                  f"frames skipped {self.frames_skipped} (runner queue {self.frames_dropped}, source "
-                 f"{self.source_dropped}), late {self.late_frames}, low confidence {self.low_confidence}, "
-                 f"no person {self.no_person}"]
+                 f"{self.source_dropped}; by stage: "
+                 f"{', '.join(f'{k} {v}' for k, v in self.skipped_by.items()) or 'none'}), late {self.late_frames}, "
+                 f"low confidence {self.low_confidence}, no person {self.no_person}",
+                 f"{'pipelined: pose in its own thread' if self.pipelined else 'sequential: one stage after the other'}"]
         rows = [("latency", self.latency_ms), *self.stages_ms.items(), ("publish", self.publish_ms)]
         lines.append(f"{'stage':<10} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}")
         for name, s in rows:
@@ -244,6 +248,15 @@ class LiveSourceError(RuntimeError):
     def __init__(self, message: str, summary: LiveSummary):
         super().__init__(message)
         self.summary = summary
+
+
+class LiveStageError(LiveSourceError):
+    """A stage after the source raised on a frame: `stage` (pose: the pose backend; recognition:
+    the rest of the features, the model or publishing) and `frame` (its number) say where."""
+
+    def __init__(self, message: str, summary: LiveSummary, stage: str, frame: int | None):
+        super().__init__(message, summary)
+        self.stage, self.frame = stage, frame
 
 
 def _recognizer(model: Any, *, lstm_mode: str, decode_lag: int | None, low_confidence: float,
@@ -285,15 +298,30 @@ def _column_index(source_columns: Sequence[str], model_columns: Sequence[str], w
     return np.array([index[c] for c in model_columns], dtype=np.int64)
 
 
-class _Reader(threading.Thread):
-    """Iterates the source into a queue: keep-latest for realtime sources, blocking otherwise."""
+class _Failure:
+    """A stage raised: handed down the pipeline in frame order, so the frames before it are still
+    predicted, and raised by the last stage as LiveSourceError/LiveStageError."""
 
-    def __init__(self, source: Any, keep_latest: bool):
+    def __init__(self, stage: str, frame: int | None, error: BaseException):
+        self.stage, self.frame, self.error = stage, frame, error
+
+
+class _Reader(threading.Thread):
+    """Stage 1: iterates the source (capture and decode happen in its iterator) into a queue:
+    keep-latest for realtime sources, blocking otherwise.
+
+    A frame pushed out of the keep-latest queue by a newer one is recorded in `drops` as (frame
+    number, the stage that was busy: `busy()`), for the next message's `frames_skipped_by`.
+    `last_arrival` is when the source last delivered (the stall clock)."""
+
+    def __init__(self, source: Any, keep_latest: bool, busy: Callable[[], str]):
         super().__init__(name="har-live-source", daemon=True)
-        self.source, self.keep_latest = source, keep_latest
+        self.source, self.keep_latest, self.busy = source, keep_latest, busy
         self.q: queue.Queue = queue.Queue(maxsize=1 if keep_latest else 8)
         self.stop = threading.Event()
         self.dropped = 0
+        self.drops: deque[tuple[int, str]] = deque()
+        self.last_arrival: float | None = None
 
     def _put(self, item: Any, droppable: bool) -> None:
         while not self.stop.is_set():
@@ -303,10 +331,11 @@ class _Reader(threading.Thread):
                     return
                 except queue.Full:
                     try:
-                        self.q.get_nowait()            # the waiting frame is stale now: drop it
-                        self.dropped += 1
+                        stale = self.q.get_nowait()    # the waiting frame is stale now: drop it
                     except queue.Empty:
-                        pass
+                        continue
+                    self.dropped += 1
+                    self.drops.append((int(stale[0].index), self.busy()))
                     continue
             try:
                 self.q.put(item, timeout=0.1)
@@ -319,11 +348,100 @@ class _Reader(threading.Thread):
             for frame in self.source:
                 if self.stop.is_set():
                     break
-                self._put((frame, time.monotonic()), droppable=True)
-        except BaseException as e:  # handed to the main loop, which raises it with the frame named
-            self._put(("error", e), droppable=False)
+                self.last_arrival = time.monotonic()
+                self._put((frame, self.last_arrival), droppable=True)
+        except BaseException as e:  # handed to the last stage, which raises it with the frame named
+            self._put(_Failure("source", None, e), droppable=False)
             return
         self._put(_END, droppable=False)
+
+
+class _PoseStage(threading.Thread):
+    """Stage 2: the pose half of each frame's features (`prepare`), in frame order.
+
+    Its output queue blocks (no dropping here): when stage 3 is behind, this thread waits with a
+    finished frame (`busy` = "recognition") and newer frames are dropped at the reader's queue,
+    before any pose work is spent on them. MediaPipe's graph runs in C++ threads without the GIL,
+    so this overlaps the Python of stage 3 on the other core. Late frames (a number not after the
+    last one) are discarded here, as the sequential loop does before the pose backend sees them:
+    a stateful tracker gets exactly the same frames in both modes."""
+
+    def __init__(self, inq: queue.Queue, prepare: Callable[[Any, dict], Any], slots: int,
+                 max_frames: int | None = None):
+        super().__init__(name="har-live-pose", daemon=True)
+        self.inq, self.prepare, self.max_frames = inq, prepare, max_frames
+        self.q: queue.Queue = queue.Queue(maxsize=slots)
+        self.stop = threading.Event()
+        self.busy = "pose"
+        self.late = 0
+
+    def _put(self, item: Any) -> None:
+        while not self.stop.is_set():
+            try:
+                self.q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def run(self) -> None:
+        last: int | None = None
+        done = 0
+        while not self.stop.is_set():
+            if self.max_frames is not None and done >= self.max_frames:
+                self._put(_END)              # every frame posed is predicted: no pose work past the run's end
+                return
+            try:
+                item = self.inq.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if item is _END or isinstance(item, _Failure):
+                self._put(item)
+                return
+            frame, arrival = item
+            index = int(frame.index)
+            if last is not None and index <= last:
+                self.late += 1
+                continue
+            last = index
+            stages = {"queue": 1000.0 * (time.monotonic() - arrival)}
+            try:
+                payload = self.prepare(frame, stages)
+            except BaseException as e:  # handed on in order; the last stage raises it with the frame named
+                self._put(_Failure("pose", index, e))
+                return
+            self.busy = "recognition"
+            self._put((frame, arrival, stages, payload, time.monotonic()))
+            self.busy = "pose"
+            done += 1
+
+
+def _halves(featurizer: Any) -> tuple[Callable[[Any, dict], Any] | None, Callable[[Any, Any, dict], np.ndarray]]:
+    """(prepare, finish): a frame's features as two calls, prepare(frame, stages) -> payload for the
+    pose stage and finish(frame, payload, stages) -> raw row for the last stage; both add their
+    milliseconds to `stages`. A FrameFeaturizer splits at the pose (pose_of / features_from); any
+    other featurizer runs whole in `prepare`; without one (feature frames) there is no prepare."""
+    if featurizer is None:
+        def finish_features(frame, payload, stages):
+            t = time.perf_counter()
+            raw = np.asarray(frame.features, dtype=np.float32)
+            stages["features"] = _ms_since(t)
+            return raw
+        return None, finish_features
+    if callable(getattr(featurizer, "pose_of", None)) and callable(getattr(featurizer, "features_from", None)):
+        def prepare_pose(frame, stages):
+            t = time.perf_counter()
+            people = featurizer.pose_of(frame)
+            stages["pose"] = _ms_since(t)
+            return people
+        return prepare_pose, lambda frame, people, stages: np.asarray(
+            featurizer.features_from(frame, people, stages), dtype=np.float32)
+
+    def prepare_whole(frame, stages):
+        t = time.perf_counter()
+        raw = np.asarray(featurizer(frame), dtype=np.float32)
+        stages.update(getattr(featurizer, "last_stages_ms", {}) or {"features": _ms_since(t)})
+        return raw
+    return prepare_whole, lambda frame, raw, stages: raw
 
 
 def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray] | None = None,
@@ -333,7 +451,7 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
              realtime: bool | None = None, max_frames: int | None = None, max_seconds: float | None = None,
              wait_for_subscribers: int = 0, subscriber_timeout: float = 5.0,
              on_message: Callable[[dict], None] | None = None, threads: int | None = 1,
-             model_id: str | None = None) -> LiveSummary:
+             model_id: str | None = None, pipeline: bool = True) -> LiveSummary:
     """Recognise frames from `source` live and publish one message per frame (module docstring).
 
     source: a FeatureReplaySource (or any iterable of FeatureFrame with `columns`), or a
@@ -350,8 +468,11 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
       first frame: the slow-joiner handshake of publish.PredictionPublisher.
     on_message: called with every message dict after it was sent (plots, logs, tests).
     model_id: the messages' `model_id` (default: the URI / run it was loaded from).
+    pipeline: with a featurizer, run its pose half in its own thread (module docstring); False runs
+      every stage of a frame one after the other in this thread (the same messages, slower).
     Returns a LiveSummary; Ctrl-C ends the run cleanly with `interrupted` set. A source that raises
-    ends it with LiveSourceError (carrying the summary).
+    ends it with LiveSourceError, a stage that raises (pose, features, model, publishing) with
+    LiveStageError naming the stage and the frame; both carry the summary.
     """
     if lstm_mode not in LSTM_MODES:
         raise ValueError(f"unknown lstm_mode {lstm_mode!r}; choose one of {list(LSTM_MODES)}")
@@ -378,10 +499,12 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
     fps = float(fps or getattr(source, "fps", None) or getattr(source, "nominal_fps", None) or loaded_fps or 13.0)
     period = 1.0 / fps
     keep_latest = bool(getattr(source, "realtime", True) if realtime is None else realtime)
+    prepare, finish = _halves(featurizer)
 
     publisher = PredictionPublisher(endpoint) if publish is True else (publish or None)
     own_publisher = publish is True
-    summary = LiveSummary(model_id=model_id, endpoint=publisher.endpoint if publisher else None)
+    summary = LiveSummary(model_id=model_id, endpoint=publisher.endpoint if publisher else None,
+                          pipelined=bool(pipeline and prepare is not None))
     if publisher is not None and wait_for_subscribers:
         publisher.wait_for_subscribers(int(wait_for_subscribers), subscriber_timeout)
 
@@ -391,7 +514,7 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
     decoded_frames: deque[int] = deque(maxlen=(recognizer.decoder.lag + 1) if recognizer.decoder else 1)
     seq = 0
 
-    def emit(message: dict) -> None:
+    def send(message: dict) -> None:
         nonlocal seq
         seq += 1
         summary.messages += 1
@@ -399,28 +522,35 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
             t = time.perf_counter()
             publisher.send_bytes(to_json(message))
             publish_values.append(_ms_since(t))
-        if on_message is not None:
-            on_message(message)
 
-    reader = _Reader(source, keep_latest)
+    # What the one worker of the sequential loop is doing, for the reader's drop attribution
+    # (the pipeline's pose stage keeps its own `busy`).
+    doing = "pose" if prepare is not None else "recognition"
+    pose_stage: _PoseStage | None = None
+    reader = _Reader(source, keep_latest, lambda: pose_stage.busy if pose_stage is not None else doing)
+    if summary.pipelined:
+        pose_stage = _PoseStage(reader.q, prepare, slots=1 if keep_latest else 8, max_frames=max_frames)
+    inq = pose_stage.q if pose_stage is not None else reader.q
     start = time.monotonic()
-    last_arrival: float | None = None
     last_index: int | None = None
     last_time = 0.0
     next_gap: float | None = None      # when the next gap message is due while stalled
     stalled = False
-    error: BaseException | None = None
+    failure: _Failure | None = None
     reader.start()
+    if pose_stage is not None:
+        pose_stage.start()
     try:
         while True:
             now = time.monotonic()
             if max_seconds is not None and now - start >= max_seconds:
                 break
-            silent_since = last_arrival if last_arrival is not None else start
+            # silence is measured at the source, not here: a frame still in the pose stage is news
+            silent_since = reader.last_arrival if reader.last_arrival is not None else start
             first_gap = silent_since + stall_periods * period
             due = next_gap if next_gap is not None else first_gap
             try:
-                item = reader.q.get(timeout=max(0.0, min(period, due - now)) + 1e-4)
+                item = inq.get(timeout=max(0.0, min(period, due - now)) + 1e-4)
             except queue.Empty:
                 now = time.monotonic()
                 if now >= first_gap and (next_gap is None or now >= next_gap):
@@ -428,87 +558,121 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
                         stalled = True
                         summary.stalls += 1
                     gap = now - silent_since
-                    emit(gap_message(seq=seq, last_frame=last_index, stream_time=last_time + gap,
-                                     gap_seconds=gap, model_id=model_id))
+                    message = gap_message(seq=seq, last_frame=last_index, stream_time=last_time + gap,
+                                          gap_seconds=gap, model_id=model_id)
+                    send(message)
                     summary.gap_messages += 1
+                    if on_message is not None:
+                        on_message(message)
                     next_gap = (next_gap if next_gap is not None else first_gap) + period
                     if next_gap < now:                 # fell behind (a long pause): restart the grid from now
                         next_gap = now + period
                 continue
             if item is _END:
                 break
-            frame, arrival = item
-            if isinstance(frame, str) and frame == "error":
-                error = arrival
+            if isinstance(item, _Failure):
+                failure = item
                 break
-            taken = time.monotonic()
-            index = int(frame.index)
-            if last_index is not None and index <= last_index:
-                summary.late_frames += 1
-                continue
+            if pose_stage is not None:
+                frame, arrival, stages, payload, posed = item
+                stages["handoff"] = 1000.0 * (time.monotonic() - posed)
+                index = int(frame.index)
+            else:
+                frame, arrival = item
+                index = int(frame.index)
+                if last_index is not None and index <= last_index:
+                    summary.late_frames += 1
+                    continue
+                stages = {"queue": 1000.0 * (time.monotonic() - arrival)}
+                payload = None
+                if prepare is not None:
+                    doing = "pose"
+                    try:
+                        payload = prepare(frame, stages)
+                    except Exception as e:
+                        failure = _Failure("pose", index, e)
+                        break
+                    doing = "recognition"
             if stalled:                                # frames are back: new windows, same task progress
                 recognizer.reset(decoder=False)
                 stalled = False
             next_gap = None
-            stages = {"queue": 1000.0 * (taken - arrival)}
-            t = time.perf_counter()
-            if featurizer is not None:
-                raw = np.asarray(featurizer(frame), dtype=np.float32)
-                stages.update(getattr(featurizer, "last_stages_ms", {}) or {"features": _ms_since(t)})
-            else:
-                raw = np.asarray(frame.features, dtype=np.float32)
-            x = raw[col_index]
-            if featurizer is None:
-                stages["features"] = _ms_since(t)
-            step = recognizer.step(x)
-            stages["model"] = step.model_ms
-            decoded_frame = None
-            if recognizer.decoder is not None:
-                decoded_frames.append(index)
-                stages["decode"] = step.decode_ms
-                if step.decoded_action is not None:
-                    decoded_frame = decoded_frames[0]
             skipped = 0 if last_index is None else index - last_index - 1
-            latency = 1000.0 * (time.monotonic() - arrival)
-            message = prediction_message(seq=seq, frame=index, stream_time=float(frame.time), step=step,
-                                         classes=recognizer.class_names, model_id=model_id, latency_ms=latency,
-                                         stages_ms=stages, frames_skipped=skipped, decoded_frame=decoded_frame)
+            by = {"pose": 0, "recognition": 0}
+            while reader.drops and reader.drops[0][0] < index:
+                dropped_index, where = reader.drops.popleft()
+                if last_index is not None and dropped_index > last_index:
+                    by[where] += 1
+            skipped_by = {"source": max(0, skipped - by["pose"] - by["recognition"]), **by}
+            try:
+                x = finish(frame, payload, stages)[col_index]
+                step = recognizer.step(x)
+                stages["model"] = step.model_ms
+                decoded_frame = None
+                if recognizer.decoder is not None:
+                    decoded_frames.append(index)
+                    stages["decode"] = step.decode_ms
+                    if step.decoded_action is not None:
+                        decoded_frame = decoded_frames[0]
+                latency = 1000.0 * (time.monotonic() - arrival)
+                message = prediction_message(seq=seq, frame=index, stream_time=float(frame.time), step=step,
+                                             classes=recognizer.class_names, model_id=model_id,
+                                             latency_ms=latency, stages_ms=stages, frames_skipped=skipped,
+                                             decoded_frame=decoded_frame, skipped_by=skipped_by)
+                send(message)
+            except Exception as e:
+                failure = _Failure("recognition", index, e)
+                break
             summary.frames += 1
             summary.frames_skipped += skipped
+            for k, v in skipped_by.items():
+                summary.skipped_by[k] = summary.skipped_by.get(k, 0) + v
             summary.low_confidence += int(step.low_confidence)
             summary.no_person += int(step.no_person)
             latencies.append(latency)
             for k, v in stages.items():
                 stage_values.setdefault(k, []).append(v)
-            last_index, last_time, last_arrival = index, float(frame.time), arrival
-            emit(message)
+            last_index, last_time = index, float(frame.time)
+            if on_message is not None:
+                on_message(message)
             if max_frames is not None and summary.frames >= max_frames:
                 break
     except KeyboardInterrupt:
         summary.interrupted = True
     finally:
         reader.stop.set()
+        if pose_stage is not None:
+            pose_stage.stop.set()
         try:
             source.close()
         except Exception:  # closing is best effort; the run's outcome is what matters
             pass
         reader.join(timeout=2.0)
+        if pose_stage is not None:
+            pose_stage.join(timeout=2.0)           # a pose call in flight finishes first
+            summary.late_frames += pose_stage.late
         summary.seconds = time.monotonic() - start
         summary.frames_dropped = reader.dropped
         summary.source_dropped = int(getattr(source, "dropped", 0) or 0)
         summary.latency_ms = _stats(latencies)
         summary.stages_ms = {k: _stats(v) for k, v in stage_values.items()}
         summary.publish_ms = _stats(publish_values)
+        summary.skipped_by = {k: v for k, v in summary.skipped_by.items() if v}
         if publisher is not None:
             summary.sent = publisher.sent
             summary.subscribers = publisher.subscribers
             if own_publisher:
                 publisher.close()
         torch.set_num_threads(threads_before)
-    if error is not None:
-        where = f"after frame {last_index}" if last_index is not None else "before its first frame"
-        raise LiveSourceError(f"source {getattr(source, 'spec', None) or type(source).__name__} failed {where}: "
-                              f"{type(error).__name__}: {error}", summary) from error
+    if failure is not None:
+        name = getattr(source, "spec", None) or type(source).__name__
+        error = failure.error
+        if failure.stage == "source":
+            where = f"after frame {last_index}" if last_index is not None else "before its first frame"
+            raise LiveSourceError(f"source {name} failed {where}: {type(error).__name__}: {error}",
+                                  summary) from error
+        raise LiveStageError(f"the {failure.stage} stage failed on frame {failure.frame} of {name}: "
+                             f"{type(error).__name__}: {error}", summary, failure.stage, failure.frame) from error
     return summary
 
 
@@ -660,5 +824,6 @@ def live_main(argv: Sequence[str] | None = None) -> int:
     return code
 
 
-__all__ = ["LIVE_SOURCES", "FeatureFrame", "FeatureReplaySource", "FrameFeaturizer", "LiveSourceError", "LiveSummary",
+__all__ = ["LIVE_SOURCES", "FeatureFrame", "FeatureReplaySource", "FrameFeaturizer", "LiveSourceError", "LiveStageError",
+           "LiveSummary",
            "live_main", "prediction_arrays", "run_live"]
