@@ -19,11 +19,14 @@ Everything runs on ONE core (torch.set_num_threads(1)), as the live runner does.
 3. End to end: `run_live` on a FeatureReplaySource of a simulated recording -> model -> JSON ->
    ZeroMQ PUB with a subscriber reading in another thread: frames/s as fast as possible, and the
    latency breakdown when paced at the recording's 13 fps.
-4. Camera path: a recorded 640x480 synthetic RGB-D scene played back in real time (13 fps) ->
-   pose -> operator -> depth per joint -> colour-marker objects -> model -> message, fps and
-   per-stage breakdown (target >= 13 fps) with MediaPipe when it is importable; always also with
-   the scene's true joints in place of a pose estimator (labelled so), which measures every other
-   stage of the camera path.
+4. Camera path, end to end at 30 fps (issue 13): a recorded 640x480 synthetic RGB-D scene delivered
+   as a camera delivers (each frame captured at its timestamp, late ones dropped), decoded, pose
+   (MediaPipe when importable) -> operator -> depth per joint -> colour-marker objects -> 3S-LSTM
+   -> JSON -> ZeroMQ -> a subscriber thread, 60 s, with run_live sequential (the old loop) and
+   pipelined (the pose stage in its own thread) in the same process one after the other: fps,
+   frames skipped and where, camera-to-message latency (capture -> subscriber), every stage's
+   p50/p99, peak RSS. Target: 0 skipped and p99 <= 60 ms. Also with the scene's true joints in
+   place of a pose estimator (labelled so), which measures every other stage.
 
 Wall-clock latency is what a robot sees; the thread's CPU time is what the model costs (on a virtual
 machine it also counts time the hypervisor gave to other guests). On a shared machine p99 is set by
@@ -64,7 +67,7 @@ CONFIGS = [
 ]
 TARGET_P99_MS = 2.0
 BLOCK = 100                # frames per model and turn in the latency measurement
-TARGET_FPS = 13.0
+TARGET_CAMERA_P99_MS = 60.0     # camera-to-message p99 at 30 fps (issue 13), with 0 frames skipped
 
 
 def load_average() -> str:
@@ -250,21 +253,143 @@ class _TruthPoses:
         return np.concatenate([xy, np.ones((18, 1))], axis=1)[None]
 
 
-def camera_path(seconds: float) -> tuple[list[dict], list[str]]:
-    """Recorded 640x480 playback (real time, 13 fps) -> pose -> operator -> depth -> markers -> 3S-LSTM -> message."""
-    from har_utils.perception.extract import open_pose_backend
-    from har_utils.live.runner import FrameFeaturizer
+class _PacedCamera:
+    """A recording delivered as a camera delivers: frame k is captured at its timestamp (the pacing
+    rule of PlaybackSource(realtime=True), sources.Pacer: a frame whose deadline passed before it
+    was asked for is dropped), then read and decoded from its PNGs. `captured[k]` is the capture
+    moment (the frame's due time on the monotonic clock, not when a late reader got to it) and
+    `decode_ms[k]` the read + decode, so the subscriber can measure camera-to-message latency."""
+    realtime = True
+
+    def __init__(self, folder: Path, frames: int | None = None):
+        from har_utils.capture.recording import RecordingReader
+        self.reader = RecordingReader(folder)
+        self.times = np.asarray(self.reader.times, dtype=float)[:frames]
+        self.nominal_fps = float(self.reader.meta.fps)
+        self.spec = f"paced camera replay of {folder.name}"
+        self.captured: dict[int, float] = {}
+        self.decode_ms: dict[int, float] = {}
+        self._pacer = None
+        self._closed = threading.Event()
+
+    @property
+    def dropped(self) -> int:
+        return self._pacer.dropped if self._pacer is not None else 0
+
+    def __iter__(self):
+        from har_utils.capture.sources import Pacer
+        self._pacer = Pacer(float(np.median(np.diff(self.times))))
+        origin = None
+        for k in range(len(self.times)):
+            if self._closed.is_set():
+                return
+            t = float(self.times[k] - self.times[0])
+            if self._pacer.admit(t):
+                origin = time.monotonic() - t if origin is None else origin
+                self.captured[k] = origin + t
+                t0 = time.perf_counter()
+                frame = self.reader[k]
+                self.decode_ms[k] = 1000 * (time.perf_counter() - t0)
+                yield frame
+
+    def close(self) -> None:
+        self._closed.set()
+
+
+class _Subscriber(_Drain):
+    """A subscriber that stamps each message's arrival (monotonic clock, as the camera's capture)."""
+
+    def __init__(self, endpoint: str):
+        super().__init__(endpoint)
+        self.arrivals: list[tuple[float, bytes]] = []
+
+    def run(self):
+        while not (self.stop.is_set() and not self.sock.poll(100)):
+            if self.sock.poll(100):
+                payload = self.sock.recv_multipart()[1]
+                self.arrivals.append((time.monotonic(), payload))
+        self.sock.close(0)
+        self.ctx.term()
+
+
+def _p(values) -> dict:
+    v = np.asarray(list(values), dtype=float)
+    return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99))} if len(v) else {}
+
+
+CAMERA_STAGES = ["decode", "queue", "pose", "handoff", "operator", "depth", "objects", "model", "publish",
+                 "runner latency", "camera to message"]
+
+
+def camera_run(folder: Path, frames: int, predictor, make_pose, pieces, pipeline: bool,
+               warm: bool) -> tuple[dict, dict]:
+    """One paced run of the whole camera path through ZeroMQ to a subscriber: (row, per-stage p50/p99)."""
+    from har_utils.perception.featurizer import FrameFeaturizer
     from har_utils.perception.objects import ColourMarkerDetector
+    from bench_models import PeakRSS
+    camera = _PacedCamera(folder, frames)
+    pose = make_pose()
+    warm_ms = None
+    if warm:                    # a live app starts its pose backend before the camera: a fresh graph's
+        first = camera.reader[0].color          # first images cost 100-200 ms each (printed, not hidden)
+        t0 = time.perf_counter()
+        for _ in range(3):
+            pose.estimate(first)
+        warm_ms = 1000 * (time.perf_counter() - t0)
+    featurizer = FrameFeaturizer(pose, ColourMarkerDetector("synthetic", pieces), pieces, threshold=0.85,
+                                 image_size=(1920, 1080))
+    load = os.getloadavg()[0]
+    try:
+        with PredictionPublisher("tcp://127.0.0.1:*", sndhwm=100000) as pub, PeakRSS() as mem:
+            sub = _Subscriber(pub.endpoint)
+            sub.start()
+            s = run_live(camera, predictor, features=featurizer, publish=pub, realtime=True, wait_for_subscribers=1,
+                         subscriber_timeout=10, model_id="bench camera path", pipeline=pipeline)
+            sub.stop.set()
+            sub.join(10)
+    finally:
+        if hasattr(pose, "close"):
+            pose.close()                # a MediaPipe graph holds ~100 MB until closed
+    c2m = []
+    for arrived, payload in sub.arrivals:
+        m = json.loads(payload)
+        if not m["gap"]:
+            c2m.append(1000 * (arrived - camera.captured[m["frame"]]))
+    st = {k: {"p50": v["p50"], "p99": v["p99"]} for k, v in s.stages_ms.items() if v.get("n")}
+    st["decode"] = _p(camera.decode_ms.values())
+    st["publish"] = {"p50": s.publish_ms["p50"], "p99": s.publish_ms["p99"]}
+    st["runner latency"] = {"p50": s.latency_ms["p50"], "p99": s.latency_ms["p99"]}
+    st["camera to message"] = _p(c2m)
+    frames = len(camera.times)
+    row = {"mode": "pipelined" if s.pipelined else "sequential", "frames": s.frames, "of": frames,
+           "fps": s.frames / (frames / camera.nominal_fps), "received": len(c2m),
+           "skipped": frames - s.frames,
+           "where": ", ".join(f"{k} {v}" for k, v in s.skipped_by.items()) or "-",
+           "c2m_p50": st["camera to message"].get("p50", float("nan")),
+           "c2m_p99": st["camera to message"].get("p99", float("nan")),
+           "rss_mb": mem.peak / 2**20, "rss_start_mb": mem.baseline / 2**20, "load": load}
+    if warm_ms is not None:
+        row["warm_ms"] = warm_ms
+    row["target"] = "met" if row["skipped"] == 0 and row["c2m_p99"] <= TARGET_CAMERA_P99_MS else "MISSED"
+    return row, st
+
+
+def camera_path(seconds: float, fps: float) -> tuple[list[dict], dict, list[str]]:
+    """A recorded 640x480 RGB-D scene delivered at `fps` for `seconds` -> decode -> pose -> operator ->
+    depth -> colour markers -> 3S-LSTM -> JSON -> ZeroMQ -> subscriber, run sequentially (the old loop)
+    and pipelined, one after the other in this process, so the ratio is of the same machine state."""
+    from har_utils.perception.extract import open_pose_backend
     from har_utils.capture.record import record
-    from har_utils.capture.sources import PlaybackSource, SyntheticRGBDSource
+    from har_utils.capture.sources import SyntheticRGBDSource
     notes, poses = [], []
-    scene = SyntheticRGBDSource("ech", seed=0, fps=13, size=(640, 480))
+    scene = SyntheticRGBDSource("ech", seed=0, fps=fps, size=(640, 480))
     if importlib.util.find_spec("mediapipe") is None:
         notes.append("MediaPipe: not importable (the optional extra is not installed here), so no pose estimator "
-                     "was measured; the row below replaces ONLY the pose stage by the scene's true joints")
+                     "was measured; the rows below replace ONLY the pose stage by the scene's true joints")
     else:
-        poses.append(("mediapipe", open_pose_backend("mediapipe")))
-    poses.append(("truth (no estimator)", _TruthPoses(scene)))
+        poses.append(("mediapipe", lambda: open_pose_backend("mediapipe"), True, seconds))
+    # every stage but the pose estimator, for a third of the time
+    poses.append(("truth (no estimator)", lambda: _TruthPoses(scene), False, max(5.0, seconds / 3)))
     ds = write_synthetic_dataset("ech", Path(tempfile.mkdtemp()) / "ds", seed=0, runs_per_operator=1, scale=0.3)
     groups = ds.feature_groups("all")
     columns = [c for cols in groups.values() for c in cols]
@@ -274,20 +399,21 @@ def camera_path(seconds: float) -> tuple[list[dict], list[str]]:
                            feature_names=columns)
     predictor = _quick_fit(clf, [(ds.recordings[r].matrix(columns), ds.recordings[r].label_ids(ds.classes))
                                  for r in ds.recording_ids])
-    rows = []
+    rows, stages = [], {}
     with tempfile.TemporaryDirectory() as tmp:
-        record(scene, Path(tmp) / "rec", frames=int(seconds * 13), progress=False)
-        for label, pose in poses:
-            featurizer = FrameFeaturizer(pose, ColourMarkerDetector("synthetic", pieces), pieces, threshold=0.85,
-                                         image_size=(1920, 1080))
-            s = run_live(PlaybackSource(Path(tmp) / "rec", realtime=True), predictor, features=featurizer,
-                         publish=False, realtime=True, model_id="bench camera path")
-            rows.append({"pose": label, "frames": s.frames, "fps": s.fps, "skipped": s.frames_skipped,
-                         "latency_p50": s.latency_ms["p50"], "latency_p99": s.latency_ms["p99"],
-                         **{f"{k}_p50": v["p50"] for k, v in s.stages_ms.items()},
-                         "target": ("ok" if s.fps >= TARGET_FPS * 0.97 else "MISSED") if label == "mediapipe"
-                         else "n/a"})
-    return rows, notes
+        longest = max(secs for *_, secs in poses)
+        record(scene, Path(tmp) / "rec", frames=int(round(longest * fps)), progress=False)
+        for label, make_pose, warm, secs in poses:
+            for pipeline in (False, True):
+                row, st = camera_run(Path(tmp) / "rec", int(round(secs * fps)), predictor, make_pose, pieces,
+                                     pipeline, warm)
+                rows.append({"pose": label, **row})
+                stages[f"{label[:9]} {row['mode'][:4]}"] = st
+    if any("warm_ms" in r for r in rows):
+        notes.append("the pose backend is warmed on the first image (3 calls) before the camera starts, as a live "
+                     "app does at start-up: " + ", ".join(f"{r['mode']} {r['warm_ms']:.0f} ms" for r in rows
+                                                          if "warm_ms" in r))
+    return rows, stages, notes
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -295,6 +421,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=2000, help="frames per latency measurement")
     ap.add_argument("--epochs", type=int, default=10, help="training epochs of the carried-state accuracy check")
     ap.add_argument("--seconds", type=float, default=20.0, help="length of the paced end-to-end runs")
+    ap.add_argument("--fps", type=float, default=30.0, help="camera frame rate of the camera path (section 4)")
+    ap.add_argument("--camera-seconds", type=float, default=60.0,
+                    help="length of each MediaPipe run of the camera path (the pose-free runs take a third)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--sections", default="1,2,3,4", help="which of the four parts to run, e.g. 1,2")
     ap.add_argument("--json", type=Path, help="also write the results as JSON (atomically) to this file")
@@ -303,7 +432,7 @@ def main(argv: list[str] | None = None) -> int:
     if not sections or not sections <= {1, 2, 3, 4}:
         ap.error(f"--sections takes numbers 1-4, got {args.sections!r}")
     torch.set_num_threads(1)
-    lat, cost, dis, e2e, cam, notes = [], [], [], [], [], []
+    lat, cost, dis, e2e, cam, notes, cam_stages = [], [], [], [], [], [], {}
 
     with tempfile.TemporaryDirectory() as tmp:
         ds, groups, columns, recs = simulated(Path(tmp), args.seed)
@@ -344,23 +473,37 @@ def main(argv: list[str] | None = None) -> int:
                               ("model_p99", "model p99", ".3f"), ("publish_p50", "publish p50", ".3f"),
                               ("publish_p99", "publish p99", ".3f"), ("skipped", "skipped", "d")]))
     if 4 in sections:
-        cam, notes = camera_path(args.seconds)
-        print("\n4. Camera path: recorded synthetic 640x480 RGB-D played back at 13 fps -> pose -> operator -> depth "
-              "-> colour markers -> 3S-LSTM -> message (ms)")
+        cam, cam_stages, notes = camera_path(args.camera_seconds, args.fps)
+        print(f"\n4. Camera path, end to end: a recorded synthetic 640x480 RGB-D scene delivered at {args.fps:g} fps "
+              f"({args.camera_seconds:g} s) -> decode -> pose -> operator -> depth -> colour markers -> 3S-LSTM -> "
+              f"JSON -> ZeroMQ -> subscriber thread; sequential (one stage after the other) vs pipelined (pose in "
+              f"its own thread), one after the other in this process. Target: 0 frames skipped and camera-to-"
+              f"message p99 <= {TARGET_CAMERA_P99_MS:g} ms (ms; load = 1-min load average at the run's start)")
         for note in notes:
             print(f"   {note}")
-        keys = [k for k in cam[0] if k not in ("pose", "frames", "fps", "skipped", "target")]
-        print(table(cam, [("pose", "pose", "s"), ("frames", "frames", "d"), ("fps", "fps", ".1f"),
-                          ("skipped", "skipped", "d")] + [(k, k, ".3f") for k in keys]
-                    + [("target", f">= {TARGET_FPS:g} fps", "s")]))
+        print(table(cam, [("pose", "pose", "s"), ("mode", "mode", "s"), ("frames", "frames", "d"), ("of", "of", "d"),
+                          ("fps", "fps", ".1f"), ("skipped", "skipped", "d"), ("where", "skipped where", "s"),
+                          ("received", "received", "d"), ("c2m_p50", "cam->msg p50", ".1f"),
+                          ("c2m_p99", "cam->msg p99", ".1f"), ("rss_start_mb", "RSS at start MB", ".0f"),
+                          ("rss_mb", "peak RSS MB", ".0f"),
+                          ("load", "load", ".1f"), ("target", "target", "s")]))
+        runs = list(cam_stages)
+        stage_rows = [{"stage": k, **{f"{r} {q}": cam_stages[r][k][q] for r in runs if cam_stages[r].get(k)
+                                      for q in ("p50", "p99")}} for k in CAMERA_STAGES]
+        print("\n4b. Per stage of the rows above (ms, p50 / p99; queue: waiting for the pose stage, handoff: pose "
+              "done -> features; runner latency: source -> message built; camera to message: capture -> subscriber)")
+        print(table(stage_rows, [("stage", "stage", "s")] + [(f"{r} {q}", f"{r} {q}", ".2f") for r in runs
+                                                             for q in ("p50", "p99")]))
     print(f"\nload average at the end: {load_average()}")
     if args.json:
         payload = {"latency": lat, "recurrent_cost": cost, "carried_disagreement": dis, "end_to_end": e2e,
-                   "camera": cam, "camera_notes": notes, "load_average": load_average()}
+                   "camera": cam, "camera_stages": cam_stages, "camera_notes": notes, "load_average": load_average()}
         tmp = args.json.with_name(f".{args.json.name}.tmp-{os.getpid()}")
         tmp.write_text(json.dumps(payload, indent=2, default=float))
         tmp.replace(args.json)
-    missed = [r for r in lat if r["target"] != "ok"] + [r for r in cam if r["target"] == "MISSED"]
+    # the target is the pipelined runner's with a real pose estimator; the other rows are for comparison
+    missed = [r for r in lat if r["target"] != "ok"] + [r for r in cam if r["target"] == "MISSED" and
+                                                          r["pose"] == "mediapipe" and r["mode"] == "pipelined"]
     return 1 if missed else 0
 
 
