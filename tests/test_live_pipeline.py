@@ -1,0 +1,222 @@
+"""The live runner as a pipeline (source thread -> pose thread -> features + model + publish): the same
+messages as one stage after the other, drops counted where they happen, errors and Ctrl-C end it cleanly."""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from har_utils.capture.sources import SyntheticRGBDSource
+from har_utils.core.features import group_slices
+from har_utils.core.interfaces import Frame
+from har_utils.live.publish import validate_message
+from har_utils.live.runner import LiveStageError, run_live
+from har_utils.models.train import build_classifier
+from har_utils.perception.featurizer import FrameFeaturizer, feature_columns
+from har_utils.perception.objects import ColourMarkerDetector
+from har_utils.sim.simulator import write_synthetic_dataset
+
+PIECES = ["roller", "labyrinth_hanger", "shunt_bracket", "bumper_bracket", "anti_opening_device"]
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    return write_synthetic_dataset("ech", tmp_path_factory.mktemp("pipe") / "ds", seed=5, runs_per_operator=1,
+                                   scale=0.3)
+
+
+def _train(ds, name: str, features: str, **hp):
+    groups = ds.feature_groups(features)
+    columns = [c for cols in groups.values() for c in cols]
+    recs = [(ds.recordings[r].matrix(columns), ds.recordings[r].label_ids(ds.classes)) for r in ds.recording_ids]
+    clf = build_classifier(name, len(ds.classes), group_slices(groups), {"epochs": 1, "threads": 1, **hp}, seed=0,
+                           class_names=ds.classes, feature_names=columns)
+    clf.fit(recs[:1], [], progress=False)
+    return clf.predictor
+
+
+@pytest.fixture(scope="module")
+def lstm3s(sim):
+    return _train(sim, "lstm3s", "all", window=3)
+
+
+@pytest.fixture(scope="module")
+def fnn2d(sim):
+    return _train(sim, "fnn", "2d")
+
+
+def _live_threads() -> list[str]:
+    return [t.name for t in threading.enumerate() if t.name.startswith("har-live") and t.is_alive()]
+
+
+class TruthPoses:
+    """The synthetic scene's true joints by frame index (a FramePoses); nobody in `hide`."""
+    name = "synthetic-truth"
+
+    def __init__(self, source, hide: range = range(0)):
+        self.source, self.hide = source, hide
+
+    def poses_at(self, frame: int) -> np.ndarray:
+        if frame in self.hide:
+            return np.zeros((0, 18, 3))
+        xy = self.source.truth(frame)["joints_px"]
+        return np.concatenate([xy, np.ones((18, 1))], axis=1)[None]
+
+
+class Recording(FrameFeaturizer):
+    """A FrameFeaturizer that keeps every feature row it computed, and may fail or stall on chosen frames."""
+
+    def __init__(self, *args, fail_at: int | None = None, slow: float = 0.0, **kw):
+        super().__init__(*args, **kw)
+        self.rows, self.fail_at, self.slow = [], fail_at, slow
+
+    def features_from(self, frame, people, stages=None):
+        if frame.index == self.fail_at:
+            raise ValueError("depth image torn")
+        time.sleep(self.slow)
+        row = super().features_from(frame, people, stages)
+        self.rows.append(row)
+        return row
+
+
+class FixedPose:
+    """A pose backend (estimate on the image) that sleeps `delay` s per image and may raise on its n-th call."""
+    name = "fixed"
+
+    def __init__(self, delay: float = 0.0, fail_on_call: int | None = None):
+        self.delay, self.fail_on_call, self.calls = delay, fail_on_call, 0
+        xy = np.stack([np.linspace(20, 140, 18), np.linspace(10, 110, 18)], axis=1)
+        self.people = np.concatenate([xy, np.ones((18, 1))], axis=1)[None]
+
+    def estimate(self, image):
+        self.calls += 1
+        if self.calls == self.fail_on_call:
+            raise RuntimeError("pose graph crashed")
+        time.sleep(self.delay)
+        return self.people
+
+
+class Camera:
+    """`n` copies of one RGB-D image delivered every 1/fps s like a camera (realtime: the runner keeps the latest)."""
+
+    def __init__(self, n: int, fps: float = 100.0, endless: bool = False):
+        self.n, self.fps, self.endless, self.realtime = n, fps, endless, True
+        self.color = np.full((120, 160, 3), 90, np.uint8)
+        self.depth = np.full((120, 160), 2000, np.uint16)
+        self.closed = threading.Event()
+
+    def __iter__(self):
+        k = 0
+        while (self.endless or k < self.n) and not self.closed.is_set():
+            yield Frame(index=k, time=k / self.fps, color=self.color, depth=self.depth)
+            k += 1
+            time.sleep(1.0 / self.fps)
+
+    def close(self):
+        self.closed.set()
+
+
+def _image_run(sim, model, pipeline: bool, n: int = 50):
+    source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(320, 240), scale=0.3)
+    featurizer = Recording(TruthPoses(source, hide=range(20, 26)), ColourMarkerDetector("synthetic", PIECES),
+                           PIECES, threshold=0.85, image_size=(1920, 1080))
+    msgs = []
+    summary = run_live(source, model, features=featurizer, publish=False, realtime=False, max_frames=n,
+                       stall_periods=1000, on_message=msgs.append, pipeline=pipeline)
+    return summary, msgs, np.array(featurizer.rows)
+
+
+def test_pipelined_gives_the_sequential_messages_which_equal_offline(sim, lstm3s):
+    seq_summary, seq, seq_rows = _image_run(sim, lstm3s, pipeline=False)
+    pipe_summary, pipe, pipe_rows = _image_run(sim, lstm3s, pipeline=True)
+    assert not seq_summary.pipelined and pipe_summary.pipelined
+    assert seq_summary.frames == pipe_summary.frames == 50 and pipe_summary.frames_skipped == 0
+    assert [m["frame"] for m in pipe] == [m["frame"] for m in seq] == list(range(50))
+    for key in ("probabilities", "action", "confidence", "no_person", "frames_skipped", "frames_skipped_by"):
+        assert [m[key] for m in pipe] == [m[key] for m in seq], key       # bit for bit, not approximately
+    np.testing.assert_array_equal(pipe_rows, seq_rows)
+    assert "handoff" in pipe[0]["stages_ms"] and "handoff" not in seq[0]["stages_ms"]
+    assert {"queue", "pose", "operator", "depth", "objects", "model"} <= set(pipe[0]["stages_ms"])
+    for m in pipe:
+        validate_message(m)
+    # and both are the offline model on the same feature rows
+    columns = feature_columns(PIECES)
+    index = [columns.index(c) for c in lstm3s.feature_names]
+    proba = np.array([[m["probabilities"][c] for c in sim.classes] for m in pipe])
+    np.testing.assert_allclose(proba, lstm3s.predict_proba(pipe_rows[:, index]), atol=1e-5, rtol=0)
+    assert [m["no_person"] for m in pipe] == [20 <= k < 26 for k in range(50)]
+
+
+@pytest.mark.parametrize("slow_stage", ["pose", "recognition"])
+def test_a_stage_too_slow_drops_frames_and_every_drop_is_in_the_stream(fnn2d, slow_stage):
+    n = 40
+    pose = FixedPose(delay=0.04 if slow_stage == "pose" else 0.0)       # frames come every 10 ms
+    featurizer = Recording(pose, slow=0.04 if slow_stage == "recognition" else 0.0)
+    msgs = []
+    summary = run_live(Camera(n), fnn2d, features=featurizer, publish=False, stall_periods=1000,
+                       on_message=msgs.append)
+    assert summary.pipelined and summary.frames < n
+    assert summary.frames + summary.frames_skipped == n                  # none lost silently
+    assert summary.frames_dropped == summary.frames_skipped and summary.source_dropped == 0
+    assert sum(m["frames_skipped"] for m in msgs) == summary.frames_skipped
+    for m in msgs:
+        assert sum(m["frames_skipped_by"].values()) == m["frames_skipped"]
+        validate_message(m)
+    by = {}
+    for m in msgs:
+        for k, v in m["frames_skipped_by"].items():
+            by[k] = by.get(k, 0) + v
+    assert by == summary.skipped_by and "source" not in by
+    # the stage that could not keep up is named for (most of) the drops
+    assert by.get(slow_stage, 0) > summary.frames_skipped / 2
+    # frames that were posed were all predicted, and the pose backend saw no dropped frame
+    assert pose.calls == summary.frames == len(featurizer.rows)
+
+
+@pytest.mark.parametrize("pipeline", [True, False])
+def test_a_failing_pose_stage_ends_the_run_naming_the_frame(fnn2d, pipeline):
+    featurizer = FrameFeaturizer(FixedPose(fail_on_call=8))
+    source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(160, 120), scale=0.3)
+    with pytest.raises(LiveStageError, match="the pose stage failed on frame 7 of synthetic:ech.*: RuntimeError: "
+                                             "pose graph crashed") as err:
+        run_live(source, fnn2d, features=featurizer, publish=False, realtime=False, pipeline=pipeline,
+                 stall_periods=1000)
+    assert err.value.stage == "pose" and err.value.frame == 7
+    assert err.value.summary.frames == 7                                 # the frames before it were predicted
+    assert _live_threads() == []
+
+
+@pytest.mark.parametrize("pipeline", [True, False])
+def test_a_failing_features_stage_ends_the_run_naming_the_frame(fnn2d, pipeline):
+    featurizer = Recording(FixedPose(), fail_at=5)
+    source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(160, 120), scale=0.3)
+    with pytest.raises(LiveStageError, match="the recognition stage failed on frame 5 .*ValueError: depth image "
+                                             "torn") as err:
+        run_live(source, fnn2d, features=featurizer, publish=False, realtime=False, pipeline=pipeline,
+                 stall_periods=1000)
+    assert err.value.stage == "recognition" and err.value.summary.frames == 5
+    assert _live_threads() == []
+
+
+@pytest.mark.parametrize("pipeline", [True, False])
+def test_ctrl_c_and_the_time_limit_leave_no_thread_behind(fnn2d, pipeline):
+    seen = []
+
+    def ctrl_c_at_the_4th_message(message):      # not "at frame 3": that frame may well be dropped
+        seen.append(message)
+        if len(seen) == 4:
+            raise KeyboardInterrupt
+
+    camera = Camera(0, fps=50, endless=True)
+    # the pose call in flight when Ctrl-C comes (0.1 s) is waited for, not abandoned
+    summary = run_live(camera, fnn2d, features=FrameFeaturizer(FixedPose(delay=0.1)), publish=False,
+                       on_message=ctrl_c_at_the_4th_message, pipeline=pipeline)
+    assert summary.interrupted and summary.frames == 4 and camera.closed.is_set()
+    assert _live_threads() == []
+    camera = Camera(0, fps=50, endless=True)
+    summary = run_live(camera, fnn2d, features=FrameFeaturizer(FixedPose(delay=0.02)), publish=False,
+                       max_seconds=0.5, pipeline=pipeline)
+    assert not summary.interrupted and summary.frames > 0 and camera.closed.is_set()
+    assert _live_threads() == []
