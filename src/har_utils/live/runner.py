@@ -12,28 +12,48 @@ and publishes one message per frame (publish.PredictionPublisher; schema in docs
 
 Documented choices (robustness):
 
-* The source is read in its own thread into a one-frame queue. A realtime source (a camera, a
-  replay with realtime=True) never waits for the recogniser: when a newer frame arrives before the
-  last one was taken, the older one is dropped (`frames_dropped`), like a camera's one-frame
-  buffer, so latency never accumulates. A non-realtime source (a file read as fast as possible)
-  blocks instead, so every frame is processed.
-* Dropped frames (gaps in the frame numbers, by the source or by the queue) are predicted through:
-  windows then span the missing frames, as they would offline on a recording with drops. Each
-  message says how many frame numbers were skipped before it. A frame whose number is not after
-  the last processed one arrived late or out of order and is discarded (`late_frames`).
-* Stalled source: when no frame has arrived for more than `stall_periods` frame periods, a gap
-  message (`gap: true`, no action, no probabilities) is published at the frame rate until frames
-  resume, so a subscriber can tell "no news" from "a dead recogniser". When they resume, the
-  recogniser restarts its windows (start padding again: a window must not join frames from before
-  and after a stall) while the online task decoder keeps its progress (the task went on).
+* A pipeline of three stages in three threads, joined by bounded FIFO queues, so frames keep
+  their order: (1) the source's iteration (capture, decode) in a reader thread; (2) with a
+  featurizer, its pose half (`FrameFeaturizer.pose_of`: the pose backend, MediaPipe's C++ graph,
+  which runs without the GIL) in a pose thread; (3) in the calling thread the rest of the
+  features (`features_from`: depth per joint, objects, the online operator choice), the model,
+  JSON and publishing. So the pose of frame k+1 overlaps the rest of frame k. Stage 3 steps the
+  recogniser once per frame in frame order on the very feature rows the sequential loop computes,
+  so the messages are the same (tests/test_live_pipeline.py); `pipeline=False` runs stages 2 and
+  3 one after the other in the calling thread (the loop before issue 13, for comparison).
+* Where frames are dropped: only at the reader's queue, never after work was spent on them. A
+  realtime source (a camera, a replay with realtime=True) never waits for the recogniser: when a
+  newer frame arrives before the last one was taken, the older one is dropped (`frames_dropped`),
+  like a camera's one-frame buffer, so latency never accumulates. The pose stage's output queue
+  (one slot) blocks instead: when stage 3 is behind, the pose stage waits and the drops happen
+  at the reader's queue. Each drop is recorded with the stage that was busy (`pose`, or
+  `recognition` when the pose stage was held up by stage 3), and the next message's
+  `frames_skipped_by` splits its `frames_skipped` into those and `source` (numbers the source
+  itself never delivered: a camera's or a replay's pacing). A non-realtime source (a file read as
+  fast as possible) blocks instead, so every frame is processed.
+* Dropped frames are predicted through: windows then span the missing frames, as they would
+  offline on a recording with drops. A frame whose number is not after the last processed one
+  arrived late or out of order and is discarded (`late_frames`) before the pose backend sees it.
+* Stalled source: when the source has delivered no frame for more than `stall_periods` frame
+  periods (a frame still in the pose stage is news, not silence), a gap message (`gap: true`, no
+  action, no probabilities) is published at the frame rate until frames resume, so a subscriber
+  can tell "no news" from "a dead recogniser". When they resume, the recogniser restarts its
+  windows (start padding again: a window must not join frames from before and after a stall)
+  while the online task decoder keeps its progress (the task went on).
+* Errors: a stage that raises hands the error down the pipeline in frame order, so the frames
+  before it are still predicted; the run then ends with LiveSourceError (the source) or
+  LiveStageError (pose or recognition, with the frame number). Ctrl-C, the time limit, the frame
+  limit or an error stop every thread; a pose call in flight is waited for (up to 2 s).
 * The pose backend finding nobody gives NaN pose features: the model still predicts (it saw such
   frames in training) and the message has `no_person` and `low_confidence` set.
 * Latency: `latency_ms` in each message runs from the moment the frame left the source to the
-  message being built; `stages_ms` splits it into queue (waiting to be taken), the featurizer's
-  stages (pose, operator, depth, objects; `features` for a replay: column selection), model and
-  decode. Serialising + sending is measured per message and reported in the summary (`publish`).
+  message being built; `stages_ms` splits it into queue (waiting for the pose stage, or for the
+  loop without one), the featurizer's stages (pose, operator, depth, objects; `features` for a
+  replay: column selection), handoff (pose done -> stage 3 took it), model and decode.
+  Serialising + sending is measured per message and reported in the summary (`publish`).
 * Threads: torch is set to `threads` (default 1) for the run because these nets are tiny: extra
-  threads add scheduling jitter, not speed, and leave a core for the pose backend.
+  threads add scheduling jitter, not speed, and leave a core for the pose backend (measured on
+  2 cores: 2 torch threads made the pipelined camera path slower, benchmarks/bench_live.py).
 
 `live_main(argv)` is the `har live` command line (argparse).
 """
