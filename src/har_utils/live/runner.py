@@ -738,6 +738,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int)
     p.add_argument("--max-seconds", type=float)
     p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--sequential", action="store_true",
+                   help="run pose, features, model and publishing one after the other (no pose thread)")
     p.add_argument("--print", dest="echo", action="store_true", help="print one line per message")
     p.add_argument("--summary", help="write the run summary as JSON to this file")
     return p
@@ -830,7 +832,8 @@ def live_main(argv: Sequence[str] | None = None) -> int:
                            lstm_mode=args.lstm_mode, decode_lag=args.decode_lag, stall_periods=args.stall_periods,
                            max_frames=args.max_frames, max_seconds=args.max_seconds,
                            wait_for_subscribers=args.wait_subscribers, subscriber_timeout=args.subscriber_timeout,
-                           on_message=_echoer(source) if args.echo else None, threads=args.threads)
+                           on_message=_echoer(source) if args.echo else None, threads=args.threads,
+                           pipeline=not args.sequential)
         code = 0
     except LiveSourceError as e:
         print(f"har live: {e}", file=sys.stderr)
