@@ -343,8 +343,10 @@ def camera_run(folder: Path, frames: int, predictor, make_pose, pieces, pipeline
         with PredictionPublisher("tcp://127.0.0.1:*", sndhwm=100000) as pub, PeakRSS() as mem:
             sub = _Subscriber(pub.endpoint)
             sub.start()
+            cpu0 = time.process_time()
             s = run_live(camera, predictor, features=featurizer, publish=pub, realtime=True, wait_for_subscribers=1,
                          subscriber_timeout=10, model_id="bench camera path", pipeline=pipeline)
+            cpu = time.process_time() - cpu0       # every thread of the process, MediaPipe's graph threads too
             sub.stop.set()
             sub.join(10)
     finally:
@@ -367,6 +369,7 @@ def camera_run(folder: Path, frames: int, predictor, make_pose, pieces, pipeline
            "where": ", ".join(f"{k} {v}" for k, v in s.skipped_by.items()) or "-",
            "c2m_p50": st["camera to message"].get("p50", float("nan")),
            "c2m_p99": st["camera to message"].get("p99", float("nan")),
+           "cpu_per_frame": 1000 * cpu / max(s.frames, 1), "cores": cpu / s.seconds,
            "rss_mb": mem.peak / 2**20, "rss_start_mb": mem.baseline / 2**20, "load": load}
     if warm_ms is not None:
         row["warm_ms"] = warm_ms
@@ -478,13 +481,15 @@ def main(argv: list[str] | None = None) -> int:
               f"({args.camera_seconds:g} s) -> decode -> pose -> operator -> depth -> colour markers -> 3S-LSTM -> "
               f"JSON -> ZeroMQ -> subscriber thread; sequential (one stage after the other) vs pipelined (pose in "
               f"its own thread), one after the other in this process. Target: 0 frames skipped and camera-to-"
-              f"message p99 <= {TARGET_CAMERA_P99_MS:g} ms (ms; load = 1-min load average at the run's start)")
+              f"message p99 <= {TARGET_CAMERA_P99_MS:g} ms (ms; CPU: the process's CPU time per predicted frame, all "
+              f"threads; load = 1-min load average at the run's start)")
         for note in notes:
             print(f"   {note}")
         print(table(cam, [("pose", "pose", "s"), ("mode", "mode", "s"), ("frames", "frames", "d"), ("of", "of", "d"),
                           ("fps", "fps", ".1f"), ("skipped", "skipped", "d"), ("where", "skipped where", "s"),
                           ("received", "received", "d"), ("c2m_p50", "cam->msg p50", ".1f"),
-                          ("c2m_p99", "cam->msg p99", ".1f"), ("rss_start_mb", "RSS at start MB", ".0f"),
+                          ("c2m_p99", "cam->msg p99", ".1f"), ("cpu_per_frame", "CPU ms/frame", ".1f"),
+                          ("cores", "cores busy", ".2f"), ("rss_start_mb", "RSS at start MB", ".0f"),
                           ("rss_mb", "peak RSS MB", ".0f"),
                           ("load", "load", ".1f"), ("target", "target", "s")]))
         runs = list(cam_stages)
