@@ -39,6 +39,7 @@ from a string such as "synthetic:ech", "video:take.mp4", "webcam:0", "realsense"
 from __future__ import annotations
 
 import importlib
+import math
 import time
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -496,23 +497,50 @@ class PlaybackSource(_SourceBase):
                 yield self.reader[k]
 
 
+# The image sizes the real cameras deliver, by the name of the `synthetic` source's `geometry` option:
+# (colour size, depth size or None for depth aligned to colour) and the camera spec they mirror.
+GEOMETRIES = {
+    "vga": ((640, 480), None, "realsense (its default 640x480, depth aligned)"),
+    "realsense": ((1280, 720), None, "realsense?size=1280x720 (depth aligned to colour)"),
+    "kinect": (KINECT_COLOR_SIZE, None, "kinect (depth registered to the 1920x1080 colour image)"),
+    "kinect-raw": (KINECT_COLOR_SIZE, KINECT_DEPTH_SIZE, "kinect?registered=0 (the raw 512x424 depth)"),
+}
+
+
 class SyntheticRGBDSource(_SourceBase):
     """A rendered RGB-D view of the simulated thesis task (module docstring), deterministic from ``seed``.
 
     ``operator`` picks one of the two simulated operators, ``run`` the first run index (early runs
     are slower), ``runs`` how many runs follow each other (None: endless); ``scale`` multiplies all
-    action durations. ``depth_size`` renders depth at another resolution (as a Kinect's 512x424).
+    action durations. ``size`` (default 640x480) and ``depth_size`` (default: aligned to colour)
+    set the images; ``geometry`` sets both as a real camera delivers them (`GEOMETRIES`: "vga",
+    "realsense", "kinect", "kinect-raw"). A depth camera of another size renders at the colour
+    size and is resized (nearest), with the colour camera's field of view ("resize" registration).
+    ``color_noise`` adds Gaussian sensor noise (sd in grey levels) to the colour image: a clean
+    render is far cheaper to JPEG-encode, and smaller, than a camera image.
     """
 
-    def __init__(self, task: str = "ech", seed: int = 0, fps: float = 30.0, size: tuple[int, int] = (640, 480), *,
-                 depth_size: tuple[int, int] | None = None, operator: int = 0, run: int = 0, runs: int | None = 1,
-                 scale: float = 1.0, realtime: bool = False, noise: bool = True):
+    def __init__(self, task: str = "ech", seed: int = 0, fps: float = 30.0, size: tuple[int, int] | None = None, *,
+                 depth_size: tuple[int, int] | None = None, geometry: str | None = None, operator: int = 0,
+                 run: int = 0, runs: int | None = 1, scale: float = 1.0, realtime: bool = False, noise: bool = True,
+                 color_noise: float = 0.0):
         if not fps > 0 or not scale > 0:
             raise ValueError(f"fps and scale must be positive, got {fps}, {scale}")
         if runs is not None and runs < 1:
             raise ValueError(f"runs must be >= 1 or None, got {runs}")
-        if not (len(size) == 2 and all(int(v) >= 16 for v in size)):
-            raise ValueError(f"size must be (width, height) of at least 16 pixels, got {size}")
+        if geometry is not None:
+            if geometry not in GEOMETRIES:
+                raise ValueError(f"geometry must be one of {', '.join(GEOMETRIES)}, got {geometry!r}")
+            if size is not None or depth_size is not None:
+                raise ValueError(f"geometry={geometry} sets size and depth_size; give either geometry or "
+                                 f"size/depth_size, not both")
+            size, depth_size, _ = GEOMETRIES[geometry]
+        size = (640, 480) if size is None else size
+        for name, value in (("size", size), ("depth_size", depth_size)):
+            if value is not None and not (len(value) == 2 and all(int(v) >= 16 for v in value)):
+                raise ValueError(f"{name} must be (width, height) of at least 16 pixels, got {value}")
+        if not (math.isfinite(color_noise) and 0 <= color_noise <= 64):
+            raise ValueError(f"color_noise must lie in 0..64 (sd in grey levels), got {color_noise}")
         self.task_spec = load_task(task)
         self.seed, self.fps, self.scale = int(seed), float(fps), float(scale)
         self.size = (int(size[0]), int(size[1]))
@@ -523,7 +551,7 @@ class SyntheticRGBDSource(_SourceBase):
         self.operator = ops[operator]
         self._operator_slot = int(operator)
         self.first_run, self.runs = int(run), runs
-        self._renderer = _Renderer(self.task_spec, self.size, self.seed, noise)
+        self._renderer = _Renderer(self.task_spec, self.size, self.seed, noise, float(color_noise))
         self._runs: dict[int, _Run] = {}            # the run being rendered (one at a time: memory)
         self._lengths: dict[int, int] = {}          # frames per run, once simulated
         self.colors = self._renderer.colors
@@ -537,7 +565,8 @@ class SyntheticRGBDSource(_SourceBase):
         options = {"seed": self.seed, "fps": f"{self.fps:g}", "size": f"{self.size[0]}x{self.size[1]}",
                    "depth_size": None if aligned else f"{self.depth_size[0]}x{self.depth_size[1]}",
                    "operator": operator or None, "run": run or None, "runs": None if runs == 1 else runs,
-                   "scale": None if scale == 1.0 else f"{scale:g}", "noise": None if noise else 0}
+                   "scale": None if scale == 1.0 else f"{scale:g}", "noise": None if noise else 0,
+                   "color_noise": f"{color_noise:g}" if color_noise else None}
         # The spec that reopens this very source (written into a recording's meta.json as its source).
         self.spec = f"synthetic:{self.task_spec['name']}?" + "&".join(
             f"{k}={v}" for k, v in options.items() if v is not None or (k == "runs" and runs is None))
@@ -619,6 +648,10 @@ SOURCES.register(
         "seed": Option(INT, "random seed", default=0), "fps": Option(FLOAT, "frame rate", default=30),
         "size": Option(SIZE, "colour size", default="640x480"),
         "depth_size": Option(SIZE, "depth size (default: the colour size, aligned)"),
+        "geometry": Option(choice(*GEOMETRIES), "size and depth_size of a real camera: " + "; ".join(
+            f"{k} = {c[0]}x{c[1]} + {(d or c)[0]}x{(d or c)[1]} depth, as {spec}"
+            for k, (c, d, spec) in GEOMETRIES.items()) + " (not with size/depth_size)"),
+        "color_noise": Option(FLOAT, "sd of Gaussian colour noise in grey levels, camera-like JPEG cost", default=0),
         "operator": Option(INT, "simulated operator 0 or 1", default=0),
         "run": Option(INT, "first run index", default=0),
         "runs": Option(or_none(INT, "none", "inf", "endless"), "runs in a row (none: endless)", default=1),
@@ -666,7 +699,7 @@ def source_is_paced(spec: str) -> bool:
     return "camera" in entry.tags or bool(parsed.options.get("realtime", False))
 
 
-__all__ = ["DeviceNotFoundError", "KinectV2Source", "Pacer", "PlaybackSource", "RealSenseSource", "SDKMissingError",
+__all__ = ["DeviceNotFoundError", "GEOMETRIES", "KinectV2Source", "Pacer", "PlaybackSource", "RealSenseSource", "SDKMissingError",
            "SOURCES", "SourceError", "SyntheticRGBDSource", "VideoCaptureSource", "kinect_bigdepth_to_mm", "kinect_color_to_bgr",
            "kinect_depth_to_mm", "kinect_intrinsics", "open_source", "piece_colors", "realsense_extrinsics",
            "realsense_frame_arrays", "realsense_intrinsics", "source_is_paced", "video_frame_to_bgr"]

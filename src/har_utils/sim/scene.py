@@ -27,6 +27,7 @@ _BODY_BGR = {"shirt": (120, 110, 100), "skin": (150, 170, 200), "trousers": (70,
 _HEAD_RADIUS, _HAND_RADIUS, _NECK_RADIUS = 0.1, 0.045, 0.05
 _SURFACE_BGR, _TABLE_BGR = (122, 126, 130), (105, 110, 115)
 _NOISE_POOL = 8
+_COLOR_NOISE_POOL = 4     # colour noise fields cycled per frame (each JPEG is coded alone, so 4 suffice)
 
 
 def piece_colors(pieces: Sequence[str]) -> dict[str, tuple[int, int, int]]:
@@ -83,7 +84,7 @@ class _Run:
 class _Renderer:
     """Draws a run's frame k as colour and depth images with one camera model."""
 
-    def __init__(self, spec: dict, size: tuple[int, int], seed: int, noise: bool):
+    def __init__(self, spec: dict, size: tuple[int, int], seed: int, noise: bool, color_noise: float = 0.0):
         sim = spec["simulator"]
         w, h = size
         s = w / float(spec["image_size"][0])       # keep the task camera's horizontal field of view
@@ -100,8 +101,20 @@ class _Renderer:
         rng = np.random.default_rng([seed, 7])
         self._noise = rng.standard_normal((_NOISE_POOL, h, w)).astype(np.float32) if noise else None
         self._static_depth = [self._sensor_depth(self._static_z, i) for i in range(_NOISE_POOL if noise else 1)]
+        self._color_noise = self._color_noise_pool(float(color_noise), seed) if color_noise else None
         self._dyn_color = np.zeros((h, w, 3), np.uint8)
         self._dyn_depth = np.zeros((h, w), np.uint16)
+
+    def _color_noise_pool(self, sigma: float, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Gaussian sensor noise (sd ``sigma`` grey levels) as (positive, negative) uint8 parts, so that
+        adding it is two saturating OpenCV passes (~1.5 ms at 1920x1080) instead of an int16 round trip."""
+        w, h = self.size
+        rng = np.random.default_rng([seed, 8])
+        pool = []
+        for _ in range(_COLOR_NOISE_POOL):
+            n = np.rint(rng.standard_normal((h, w, 3), np.float32) * np.float32(sigma))
+            pool.append((np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)))
+        return pool
 
     # -- the static scene: wall, floor, work surface, occluders ---------------------------------
     def _static_scene(self, spec: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -192,6 +205,10 @@ class _Renderer:
             front = (dyn_d > 0) & (dyn_d < self._static_z[region])
             color[region][front] = self._dyn_color[region][front]
             depth[region] = np.where(front, self._sensor_depth(dyn_d, frame_number, region), depth[region])
+        if self._color_noise is not None:
+            up, down = self._color_noise[frame_number % _COLOR_NOISE_POOL]
+            cv2.add(color, up, dst=color)
+            cv2.subtract(color, down, dst=color)
         return color, depth
 
     def _draw(self, prims) -> tuple[int, int, int, int] | None:
