@@ -18,20 +18,26 @@ Documented choices:
   unreadable as a whole (its index is written at the end); a per-frame file is either complete or
   it is the one torn frame. Each file is written under a temporary dot-name and renamed into place
   (atomic on one file system), so a frame file is never half-written under its final name.
-- JPEG colour by default (quality 95: 1-3 ms per 640x480 frame and a third of PNG's size on the
-  synthetic scene, far less than that on camera images with sensor noise); PNG when colour must
-  be lossless. Depth is always lossless PNG-16: `png_compression` 1 with the "up"
-  filter and zlib's RLE strategy by default (~10 ms per noisy 640x480 depth frame, ~60% of raw);
-  0 stores it uncompressed (~4x faster, 1.6x larger), for 1080p depth at 30 fps.
+- JPEG colour by default (quality 95; one thread, quiet machine, colour with sensor noise sd 2-3:
+  0.8 ms and 66 kB at 640x480, 6 ms and 410 kB at 1920x1080; q90 saves 20% of the time and half
+  the bytes); PNG when colour must be lossless. Depth is always lossless PNG-16: `png_compression`
+  1 with the "up" filter and zlib's RLE strategy by default (noisy ToF depth: 4 ms at 512x424,
+  6 ms at 640x480, 17 ms at 1280x720, 39 ms at 1920x1080, ~60% of raw; other filters, strategies
+  and levels 2, TIFF-LZW are no faster); 0 stores it uncompressed (~10x faster, 1.7x larger):
+  the choice for registered 1920x1080 depth at 30 fps on two cores (124 MB/s of disk).
 - Commit order: colour file, depth file, then the frame's line in frames.csv (flushed at once).
   A frame exists only once its line is there; frames.csv is append-only, so a crash can only
   leave its LAST line torn. Frame files without a line (frames in flight when the process died)
   are ignored. frames.csv is fsync'ed every `fsync_interval_s` and at close; frame files are not
   fsync'ed (too slow per frame), so a process crash loses nothing committed, a power cut may lose
   the last second.
-- Encoding runs in `workers` threads (OpenCV releases the GIL); lines are still committed in frame
-  order. At most `max_pending` frames wait; beyond that `write` blocks, which a live source turns
-  into dropped frames, counted, rather than unbounded memory. While half the queue is waiting
+- Encoding runs in `workers` threads (OpenCV releases the GIL while it encodes, so threads use both
+  cores; worker processes measured no faster and would copy every 6 MB frame across: see
+  benchmarks/bench_recording.py); lines are still committed in frame order. At most `max_pending`
+  frames wait (default: as many as fit in `max_pending_mb`, 256 MB, at most 64); beyond that
+  `write` blocks, which a live source turns into dropped frames, counted, rather than unbounded
+  memory. complete.json's ``streams`` gives per stream the bytes, the writer threads' CPU seconds
+  and the store milliseconds per frame (mean, p50, p99). While half the queue is waiting
   (`adaptive_compression`), depth frames are stored as uncompressed PNG (a valid PNG-16 all the
   same, ~5x cheaper), so a busy machine costs disk space before it costs frames; complete.json
   counts them (`depth_stored_uncompressed`).
@@ -52,6 +58,7 @@ from __future__ import annotations
 
 import json
 import math
+from array import array
 import os
 import threading
 import time
@@ -208,16 +215,18 @@ class RecordingWriter:
 
     def __init__(self, path: str | os.PathLike, meta: RecordingMeta | Mapping | None = None,
                  camera: CameraModel | None = None, *, color_format: str = "jpg", jpeg_quality: int = 95,
-                 png_compression: int = 1, workers: int = 2, max_pending: int = 8, overwrite: bool = False,
-                 fsync_interval_s: float = 1.0, adaptive_compression: bool = True):
+                 png_compression: int = 1, workers: int = 2, max_pending: int | None = None,
+                 max_pending_mb: float = 256.0, overwrite: bool = False, fsync_interval_s: float = 1.0,
+                 adaptive_compression: bool = True):
         if color_format not in COLOR_FORMATS:
             raise ValueError(f"color_format must be one of {COLOR_FORMATS}, got {color_format!r}")
         if not 0 <= int(jpeg_quality) <= 100:
             raise ValueError(f"jpeg_quality must lie in 0..100, got {jpeg_quality}")
         if not 0 <= int(png_compression) <= 9:
             raise ValueError(f"png_compression must lie in 0..9, got {png_compression}")
-        if workers < 0 or max_pending < 1:
-            raise ValueError(f"need workers >= 0 and max_pending >= 1, got {workers}, {max_pending}")
+        if workers < 0 or (max_pending is not None and max_pending < 1) or not max_pending_mb > 0:
+            raise ValueError(f"need workers >= 0, max_pending >= 1 (or None) and max_pending_mb > 0, got {workers}, "
+                             f"{max_pending}, {max_pending_mb}")
         self.path = Path(path)
         self._prepare_folder(overwrite)
         self.meta = replace(RecordingMeta.coerce(meta), color_format=color_format,
@@ -242,8 +251,9 @@ class RecordingWriter:
         self._fsync_interval = float(fsync_interval_s)
         self._last_fsync = time.monotonic()
         self._pool = ThreadPoolExecutor(workers, thread_name_prefix="recording") if workers else None
-        self._slots = threading.BoundedSemaphore(max_pending)
-        self._max_pending = int(max_pending)
+        self._max_pending = None if max_pending is None else int(max_pending)    # None: set by the first frame
+        self._max_pending_mb = float(max_pending_mb)
+        self._slots: threading.BoundedSemaphore | None = None
         self._lock = threading.Lock()
         self._pending: deque[_Job] = deque()
         self._error: BaseException | None = None
@@ -256,6 +266,10 @@ class RecordingWriter:
         self._first_time: float | None = None
         self._last_committed_time: float | None = None
         self._store_seconds = 0.0
+        # Per stream: store (encode + write) milliseconds of every committed frame, CPU seconds, bytes.
+        self._stream_ms: dict[str, array] = {COLOR_DIR: array("f"), DEPTH_DIR: array("f")}
+        self._stream_cpu = {COLOR_DIR: 0.0, DEPTH_DIR: 0.0}
+        self._stream_bytes = {COLOR_DIR: 0, DEPTH_DIR: 0}
 
     def _prepare_folder(self, overwrite: bool) -> None:
         p = self.path
@@ -267,6 +281,11 @@ class RecordingWriter:
         write_marker(p, RECORDING)
 
     # -- public API -----------------------------------------------------------------------
+    @property
+    def max_pending(self) -> int | None:
+        """Frames that may be in flight before `write` blocks (None until the first frame sets it)."""
+        return self._max_pending
+
     @property
     def queued(self) -> int:
         """Frames accepted by `write` so far (committed or in flight)."""
@@ -281,6 +300,8 @@ class RecordingWriter:
         color, depth, dropped = self._check(frame)
         if self._pool is not None:     # copies: the source may reuse its buffers for the next frame
             color, depth = color.copy(), None if depth is None else depth.copy()
+        if self._slots is None:
+            self._slots = threading.BoundedSemaphore(self._max_pending)
         self._slots.acquire()
         i = self._next
         depth_time = "" if frame.depth_time is None else f"{float(frame.depth_time):.6f}"
@@ -326,7 +347,21 @@ class RecordingWriter:
                 "duration_s": round(duration, 6), "fps_achieved": round((n - 1) / duration, 3) if duration > 0 else None,
                 "dropped_frames": int(self.dropped), "bytes": int(self.bytes_written),
                 "depth_stored_uncompressed": int(self.stored_frames),
-                "mean_store_ms": round(1000 * self._store_seconds / n, 3) if n else None}
+                "mean_store_ms": round(1000 * self._store_seconds / n, 3) if n else None,
+                "max_pending": self._max_pending, "streams": self.stream_stats()}
+
+    def stream_stats(self) -> dict:
+        """Per stream (color, depth) of the committed frames: bytes, CPU seconds of the writer threads,
+        and store (encode + write) milliseconds per frame: mean, median and 99th percentile."""
+        out = {}
+        for name, ms in self._stream_ms.items():
+            if len(ms):
+                v = np.frombuffer(ms, np.float32)
+                out[name] = {"frames": len(ms), "bytes": int(self._stream_bytes[name]),
+                             "cpu_s": round(self._stream_cpu[name], 3), "ms_mean": round(float(v.mean()), 3),
+                             "ms_p50": round(float(np.percentile(v, 50)), 3),
+                             "ms_p99": round(float(np.percentile(v, 99)), 3)}
+        return out
 
     def __enter__(self) -> "RecordingWriter":
         return self
@@ -382,6 +417,12 @@ class RecordingWriter:
                 raise ValueError(f"frame 0: the camera model's {name} intrinsics are {intr.width}x{intr.height} but "
                                  f"the frame's {name} image is {size[0]}x{size[1]}")
         self.meta.color_size, self.meta.depth_size = color_size, depth_size
+        if self._max_pending is None:
+            # Bound the queue by memory, not frames: 256 MB hold 55 frames of 1280x720 RGB-D, 38 of 1920x1080
+            # colour + 512x424 depth, 24 with 1920x1080 depth. At most 64 (2 s at 30 fps; 98 MB of 640x480):
+            # a crash loses the frames in flight, and close() has to finish them.
+            frame_bytes = 3 * color_size[0] * color_size[1] + (2 * depth_size[0] * depth_size[1] if depth_size else 0)
+            self._max_pending = int(min(64, max(4, self._max_pending_mb * 1e6 // frame_bytes)))
         self._first_time = float(frame.time)
         (self.path / COLOR_DIR).mkdir(exist_ok=True)
         if depth_size is not None:
@@ -389,14 +430,20 @@ class RecordingWriter:
         _write_json(self.path / CAMERA, cam.to_dict())
         _write_json(self.path / META, self.meta.to_dict())
 
-    def _store(self, i: int, color: np.ndarray, depth: np.ndarray | None, stored: bool) -> tuple[int, float]:
-        """Encode and write one frame's files (in a worker thread); returns bytes written and seconds taken."""
-        t0 = time.perf_counter()
-        nbytes = _write_image(self.path / COLOR_DIR / frame_file(i, self.meta.color_format), color, self._color_params)
+    def _store(self, i: int, color: np.ndarray, depth: np.ndarray | None,
+               stored: bool) -> list[tuple[str, int, float, float]]:
+        """Encode and write one frame's files (in a worker thread); per file (stream, bytes, seconds, CPU seconds
+        of this thread: cv2 encodes in the calling thread, so thread_time is the file's own cost)."""
+        jobs = [(COLOR_DIR, frame_file(i, self.meta.color_format), color, self._color_params)]
         if depth is not None:
-            nbytes += _write_image(self.path / DEPTH_DIR / frame_file(i, "png"), depth,
-                                   self._depth_params_stored if stored else self._depth_params)
-        return nbytes, time.perf_counter() - t0
+            jobs.append((DEPTH_DIR, frame_file(i, "png"), depth,
+                         self._depth_params_stored if stored else self._depth_params))
+        out = []
+        for stream, name, image, params in jobs:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            nbytes = _write_image(self.path / stream / name, image, params)
+            out.append((stream, nbytes, time.perf_counter() - t0, time.thread_time() - c0))
+        return out
 
     def _on_done(self, _future: Future) -> None:
         """Commit every finished frame at the head of the queue, in frame order."""
@@ -410,9 +457,12 @@ class RecordingWriter:
                     self._csv.write(job.line)
                     self._csv.flush()
                     self.committed += 1
-                    nbytes, seconds = job.future.result()
-                    self.bytes_written += nbytes
-                    self._store_seconds += seconds
+                    for stream, nbytes, seconds, cpu in job.future.result():
+                        self.bytes_written += nbytes
+                        self._store_seconds += seconds
+                        self._stream_ms[stream].append(1000 * seconds)
+                        self._stream_cpu[stream] += cpu
+                        self._stream_bytes[stream] += nbytes
                     self._last_committed_time = job.time
                     if time.monotonic() - self._last_fsync >= self._fsync_interval:
                         os.fsync(self._csv.fileno())
