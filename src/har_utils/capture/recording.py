@@ -37,10 +37,10 @@ Documented choices:
   frames wait (default: as many as fit in `max_pending_mb`, 256 MB, at most 64); beyond that
   `write` blocks, which a live source turns into dropped frames, counted, rather than unbounded
   memory. complete.json's ``streams`` gives per stream the bytes, the writer threads' CPU seconds
-  and the store milliseconds per frame (mean, p50, p99). While half the queue is waiting
-  (`adaptive_compression`), depth frames are stored as uncompressed PNG (a valid PNG-16 all the
-  same, ~5x cheaper), so a busy machine costs disk space before it costs frames; complete.json
-  counts them (`depth_stored_uncompressed`).
+  and the store milliseconds per frame (mean, p50, p99). While two frames per worker (or half of a
+  smaller queue) are waiting (`adaptive_compression`), depth frames are stored as uncompressed PNG
+  (a valid PNG-16 all the same, ~10x cheaper), so a busy machine costs disk space before it costs
+  frames; complete.json counts them (`depth_stored_uncompressed`).
 - Timestamps: ``time`` (colour, seconds) must increase strictly from frame to frame;
   ``depth_time`` may repeat (a depth frame reused by two colour frames) but never go back.
   ``source_index`` is the source's frame number, so gaps are frames the source dropped.
@@ -251,6 +251,7 @@ class RecordingWriter:
         self._fsync_interval = float(fsync_interval_s)
         self._last_fsync = time.monotonic()
         self._pool = ThreadPoolExecutor(workers, thread_name_prefix="recording") if workers else None
+        self._workers = int(workers)
         self._max_pending = None if max_pending is None else int(max_pending)    # None: set by the first frame
         self._max_pending_mb = float(max_pending_mb)
         self._slots: threading.BoundedSemaphore | None = None
@@ -302,14 +303,17 @@ class RecordingWriter:
             color, depth = color.copy(), None if depth is None else depth.copy()
         if self._slots is None:
             self._slots = threading.BoundedSemaphore(self._max_pending)
+            # "Behind": more frames waiting than two per worker (or half a small queue). Not half of the deep
+            # queue: the writer should turn cheap long before the queue is full and frames drop.
+            self._behind = max(1, min(self._max_pending // 2, 2 * max(1, self._workers)))
         self._slots.acquire()
         i = self._next
         depth_time = "" if frame.depth_time is None else f"{float(frame.depth_time):.6f}"
         job = _Job(i, f"{i},{int(frame.index)},{float(frame.time):.6f},{depth_time},{time.time():.6f}\n",
                    int(frame.index), float(frame.time))
         with self._lock:
-            # Falling behind (half the queue waiting): store this depth frame uncompressed, ~5x cheaper.
-            behind = self._adaptive and self._pool is not None and len(self._pending) >= self._max_pending // 2
+            # Falling behind (self._behind frames waiting): store this depth frame uncompressed, ~10x cheaper.
+            behind = self._adaptive and self._pool is not None and len(self._pending) >= self._behind
             self._pending.append(job)
         self.stored_frames += behind and depth is not None
         self._next += 1
