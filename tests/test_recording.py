@@ -5,6 +5,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import cv2
@@ -100,6 +101,49 @@ def test_a_writer_that_falls_behind_stores_depth_uncompressed_and_still_lossless
         assert np.array_equal(f.depth, g.depth)
 
 
+def test_the_queue_is_bounded_by_memory_and_write_blocks_at_the_bound(tmp_path, frames, monkeypatch):
+    # 160x120 colour + depth = 96 kB a frame: 0.4 MB hold 4 frames (the minimum); by default (256 MB) 64.
+    assert _write(tmp_path / "default", frames[:1]).completion["max_pending"] == 64
+    gate = threading.Event()
+    real = recording._write_image
+
+    def held(path, image, params):
+        gate.wait(timeout=60)
+        return real(path, image, params)
+
+    monkeypatch.setattr(recording, "_write_image", held)
+    w = RecordingWriter(tmp_path / "q", workers=1, max_pending_mb=0.4)
+    producer = threading.Thread(target=lambda: [w.write(f) for f in frames])
+    producer.start()
+    deadline = time.monotonic() + 30
+    while w.queued < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    producer.join(timeout=0.3)
+    # Nothing is written yet, so the producer waits in write() with 4 frames in flight, not 12.
+    assert w.max_pending == 4 and w.queued == 4 and producer.is_alive()
+    gate.set()
+    producer.join(timeout=60)
+    summary = w.close()
+    assert summary["frames"] == len(frames) and summary["max_pending"] == 4
+    assert summary["streams"]["depth"]["frames"] == len(frames)
+
+
+def test_a_deep_queue_turns_cheap_at_two_frames_per_worker_not_when_half_full(tmp_path, frames, monkeypatch):
+    gate = threading.Event()
+    real = recording._write_image
+    monkeypatch.setattr(recording, "_write_image", lambda *a: gate.wait(timeout=60) and real(*a))
+    w = RecordingWriter(tmp_path / "d", workers=1)          # default queue: 64 frames of this size
+    for f in frames[:6]:
+        w.write(f)            # nothing finishes while the gate is shut: frame k finds k frames waiting
+    assert w.max_pending == 64 and w.stored_frames == 4     # frames 2..5
+    gate.set()
+    w.close()
+    r = RecordingReader(tmp_path / "d")
+    sizes = [(r.path / "depth" / f"{k:06d}.png").stat().st_size for k in range(6)]
+    assert max(sizes[:2]) < 160 * 120 * 2 <= min(sizes[2:])
+    assert all(np.array_equal(f.depth, g.depth) for f, g in zip(frames, r))
+
+
 def test_colour_only_frames_and_dropped_frame_gaps(tmp_path):
     img = np.full((30, 40, 3), 90, np.uint8)
     with RecordingWriter(tmp_path / "c", {"device": "webcam 0"}, workers=0) as w:
@@ -161,7 +205,11 @@ def test_an_exception_inside_the_block_leaves_an_incomplete_readable_recording(t
     r.validate()
 
 
-def test_a_failing_frame_write_stops_the_recording_without_marking_it_complete(tmp_path, frames, monkeypatch):
+@pytest.mark.parametrize("depth_hw", [None, (53, 64)])
+def test_a_failing_frame_write_stops_the_recording_without_marking_it_complete(tmp_path, frames, monkeypatch, depth_hw):
+    if depth_hw is not None:     # depth of another size than colour, as a Kinect's raw depth
+        frames = [Frame(f.index, f.time, f.color, cv2.resize(f.depth, depth_hw[::-1], interpolation=cv2.INTER_NEAREST),
+                        f.depth_time) for f in frames]
     real = recording._write_image
 
     def flaky(path, image, params):
@@ -179,6 +227,7 @@ def test_a_failing_frame_write_stops_the_recording_without_marking_it_complete(t
     w.abort()
     r = RecordingReader(tmp_path / "f")
     assert not r.complete and len(r) == 3
+    assert (tmp_path / "f" / "color" / "000003.jpg").is_file()   # frame 3's colour made it, its depth did not
     r.validate()
 
 
@@ -188,10 +237,12 @@ import numpy as np
 from har_utils.core.interfaces import Frame
 from har_utils.capture.recording import RecordingWriter
 
+DEPTH_HW = tuple(int(v) for v in sys.argv[5].split("x"))[::-1]   # colour is 160x120; depth WxH as a Kinect's may differ
+
 def frame(k):
     rng = np.random.default_rng(k)
     return Frame(k, k / 30, rng.integers(0, 255, (120, 160, 3), dtype=np.uint8),
-                 rng.integers(500, 4500, (120, 160), dtype=np.uint16), k / 30)
+                 rng.integers(500, 4500, DEPTH_HW, dtype=np.uint16), k / 30)
 
 w = RecordingWriter(sys.argv[1], {"task": "ech"}, workers=int(sys.argv[3]))
 for k in range(int(sys.argv[2])):
@@ -208,24 +259,30 @@ while True:               # keep writing until killed, but never outlive the tes
 """
 
 
-def _run_crash(tmp_path, n, workers, mode):
+def _run_crash(tmp_path, n, workers, mode, depth_size="160x120"):
     script = tmp_path / "crash.py"
     script.write_text(_CRASH_SCRIPT)
     env = dict(os.environ, PYTHONPATH=str(project_root() / "src"))
-    return subprocess.Popen([sys.executable, str(script), str(tmp_path / "rec"), str(n), str(workers), mode], env=env)
+    return subprocess.Popen([sys.executable, str(script), str(tmp_path / "rec"), str(n), str(workers), mode, depth_size],
+                            env=env)
 
 
-def test_process_exit_without_close_keeps_every_committed_frame(tmp_path):
-    assert _run_crash(tmp_path, 8, 2, "exit").wait(timeout=60) == 3
+# Depth the colour's size (aligned) and of another size (the Kinect's raw depth, scaled down).
+@pytest.mark.parametrize("depth_size", ["160x120", "64x53"])
+def test_process_exit_without_close_keeps_every_committed_frame(tmp_path, depth_size):
+    assert _run_crash(tmp_path, 8, 2, "exit", depth_size).wait(timeout=60) == 3
     r = RecordingReader(tmp_path / "rec")
     assert not r.complete and len(r) == 8 and r.issues == []
+    assert r.meta.depth_size == [int(v) for v in depth_size.split("x")]
     rng = np.random.default_rng(7)       # frame 7 as the script made it
     rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
-    assert np.array_equal(r[7].depth, rng.integers(500, 4500, (120, 160), dtype=np.uint16))
+    want = rng.integers(500, 4500, tuple(int(v) for v in depth_size.split("x"))[::-1], dtype=np.uint16)
+    assert np.array_equal(r[7].depth, want)
 
 
-def test_a_killed_recorder_leaves_a_readable_recording(tmp_path):
-    proc = _run_crash(tmp_path, 5, 2, "loop")
+@pytest.mark.parametrize("depth_size", ["160x120", "64x53"])
+def test_a_killed_recorder_leaves_a_readable_recording(tmp_path, depth_size):
+    proc = _run_crash(tmp_path, 5, 2, "loop", depth_size)
     csv = tmp_path / "rec" / "frames.csv"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (csv.is_file() and csv.read_text().count("\n") > 40):
@@ -233,7 +290,7 @@ def test_a_killed_recorder_leaves_a_readable_recording(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     r = RecordingReader(tmp_path / "rec")
-    assert not r.complete and len(r) >= 40
+    assert not r.complete and len(r) >= 40 and r.meta.depth_size == [int(v) for v in depth_size.split("x")]
     r.validate()                                         # every frame it reports decodes
     assert r.frames_table()["index"].tolist() == list(range(len(r)))
 

@@ -14,6 +14,7 @@ from har_utils.capture.recording import RecordingReader, RecordingWriter
 from har_utils.capture.record import record
 from har_utils.core.camera import CameraModel, CameraModelError, Intrinsics, depth_at_colour
 from har_utils.core.skeleton import JOINT_INDEX
+from har_utils.core.specs import SpecError
 from har_utils.capture.sources import DeviceNotFoundError, KinectV2Source, PlaybackSource, RealSenseSource, SDKMissingError, SourceError, SyntheticRGBDSource, VideoCaptureSource, kinect_bigdepth_to_mm, kinect_color_to_bgr, kinect_depth_to_mm, kinect_intrinsics, open_source, realsense_extrinsics, realsense_frame_arrays, realsense_intrinsics, video_frame_to_bgr
 
 SMALL = (160, 120)
@@ -503,3 +504,79 @@ def test_frames_from_a_source_record_with_its_camera(tmp_path):
     with pytest.raises(ValueError, match="intrinsics are 160x120"):
         with RecordingWriter(tmp_path / "bad", camera=src.camera, workers=0) as w:
             w.write(Frame(0, 0.0, np.zeros((60, 80, 3), np.uint8), np.zeros((60, 80), np.uint16)))
+
+
+# ----------------------------------------------------------------------------- the cameras' geometries
+
+@pytest.fixture(scope="module")
+def kinect_raw():       # one 1080p renderer for the tests below (~2 s to build)
+    return open_source("synthetic:ech?seed=1&geometry=kinect-raw&scale=0.1&noise=0&color_noise=2")
+
+
+@pytest.mark.parametrize("geometry, color_hw, depth_hw, registration", [
+    ("vga", (480, 640), (480, 640), "aligned"), ("realsense", (720, 1280), (720, 1280), "aligned"),
+    ("kinect-raw", (1080, 1920), (424, 512), "resize")])
+def test_geometry_presets_deliver_the_cameras_image_sizes(geometry, color_hw, depth_hw, registration, kinect_raw):
+    src = kinect_raw if geometry == "kinect-raw" else open_source(f"synthetic:ech?geometry={geometry}&scale=0.1&noise=0")
+    f = src.frame(3)
+    assert f.color.shape == color_hw + (3,) and f.color.dtype == np.uint8 and f.color.flags.c_contiguous
+    assert f.depth.shape == depth_hw and f.depth.dtype == np.uint16 and f.depth.max() > 0
+    assert src.camera.registration == registration
+    assert src.camera.color.size == color_hw[::-1] and src.camera.depth.size == depth_hw[::-1]
+    assert f"size={color_hw[1]}x{color_hw[0]}" in src.spec     # the spec it records names the same geometry
+    assert ("depth_size=512x424" in src.spec) == (geometry == "kinect-raw")
+
+
+def test_kinect_registered_geometry_mirrors_the_kinect_source_default():
+    assert sources.GEOMETRIES["kinect"][:2] == (sources.KINECT_COLOR_SIZE, None)
+    assert sources.GEOMETRIES["kinect-raw"][:2] == (sources.KINECT_COLOR_SIZE, sources.KINECT_DEPTH_SIZE)
+
+
+def test_a_kinect_raw_recording_reads_back_with_its_two_sizes(tmp_path, kinect_raw):
+    src = kinect_raw
+    rec = record(src, tmp_path / "k", frames=3, progress=False)      # the default writer: threads, JPEG, PNG-16
+    assert rec.complete and len(rec) == 3 and rec.issues == []
+    assert rec.meta.color_size == [1920, 1080] and rec.meta.depth_size == [512, 424]
+    assert rec.camera == src.camera and rec.camera.registration == "resize"
+    for k, g in enumerate(rec):
+        f = src.frame(k)
+        assert g.color.shape == (1080, 1920, 3) and np.array_equal(g.depth, f.depth)
+        assert np.abs(g.color.astype(int) - f.color).mean() < 3         # JPEG q95
+    streams = rec.completion["streams"]
+    assert streams["color"]["frames"] == streams["depth"]["frames"] == 3
+    assert streams["color"]["bytes"] + streams["depth"]["bytes"] == rec.completion["bytes"]
+
+
+def test_colour_noise_is_camera_like_and_deterministic():
+    clean = SyntheticRGBDSource("ech", seed=2, size=SMALL, scale=0.1)
+    noisy = SyntheticRGBDSource("ech", seed=2, size=SMALL, scale=0.1, color_noise=3)
+    a, b = clean.frame(5), noisy.frame(5)
+    diff = b.color.astype(int) - a.color
+    assert 2.5 < diff.std() < 3.5 and abs(diff.mean()) < 0.3
+    assert np.array_equal(a.depth, b.depth)                             # depth is untouched
+    assert np.array_equal(b.color, SyntheticRGBDSource("ech", seed=2, size=SMALL, scale=0.1,
+                                                       color_noise=3).frame(5).color)
+    assert not np.array_equal(noisy.frame(6).color.astype(int) - clean.frame(6).color, diff)   # cycles fields
+    jpeg = [cv2.imencode(".jpg", c, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].size for c in (a.color, b.color)]
+    assert jpeg[1] > 1.3 * jpeg[0]
+    assert "color_noise=3" in noisy.spec and "color_noise" not in clean.spec
+
+
+def test_bad_geometry_options_name_the_option():
+    with pytest.raises(ValueError, match="geometry must be one of vga, realsense, kinect, kinect-raw, got 'kinect2'"):
+        SyntheticRGBDSource("ech", geometry="kinect2")
+    with pytest.raises(ValueError, match="geometry=kinect sets size and depth_size"):
+        SyntheticRGBDSource("ech", geometry="kinect", size=SMALL)
+    with pytest.raises(ValueError, match="geometry=realsense sets size and depth_size"):
+        SyntheticRGBDSource("ech", geometry="realsense", depth_size=(80, 60))
+    with pytest.raises(ValueError, match="depth_size must be .* at least 16 pixels"):
+        SyntheticRGBDSource("ech", size=SMALL, depth_size=(8, 6))
+    with pytest.raises(ValueError, match="color_noise must lie in 0..64"):
+        SyntheticRGBDSource("ech", size=SMALL, color_noise=-1)
+    with pytest.raises(SpecError, match="option geometry='kinect2' is not one of"):
+        open_source("synthetic:ech?geometry=kinect2")
+    with pytest.raises(ValueError, match="geometry=kinect-raw sets size"):
+        open_source("synthetic:ech?geometry=kinect-raw&size=640x480")
+    with pytest.raises(SpecError, match="option color_noise='lots'"):
+        open_source("synthetic:ech?color_noise=lots")
+    assert "kinect-raw = 1920x1080 + 512x424 depth, as kinect?registered=0" in sources.SOURCES.describe()
