@@ -58,10 +58,10 @@ from __future__ import annotations
 
 import json
 import math
-from array import array
 import os
 import threading
 import time
+from array import array
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields, replace

@@ -27,6 +27,7 @@ _BODY_BGR = {"shirt": (120, 110, 100), "skin": (150, 170, 200), "trousers": (70,
 _HEAD_RADIUS, _HAND_RADIUS, _NECK_RADIUS = 0.1, 0.045, 0.05
 _SURFACE_BGR, _TABLE_BGR = (122, 126, 130), (105, 110, 115)
 _NOISE_POOL = 8
+_STATIC_ROWS = 64          # rows of the static scene traced at a time
 _COLOR_NOISE_POOL = 4     # colour noise fields cycled per frame (each JPEG is coded alone, so 4 suffice)
 
 
@@ -121,12 +122,25 @@ class _Renderer:
     def _static_scene(self, spec: dict) -> tuple[np.ndarray, np.ndarray]:
         sim = spec["simulator"]
         w, h = self.size
-        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        color = np.empty((h, w, 3), np.uint8)
+        z = np.empty((h, w), np.uint16)
+        quads = self._quads(sim)
+        # In bands of rows: every pixel is traced alone, and at 1920x1080 the whole image's float64
+        # rays and hit points would take ~400 MB at once (the recorder's peak memory).
+        for y0 in range(0, h, _STATIC_ROWS):
+            rows = slice(y0, min(h, y0 + _STATIC_ROWS))
+            color[rows], z[rows] = self._trace(sim, quads, rows)
+        return color, z
+
+    def _trace(self, sim: dict, quads, rows: slice) -> tuple[np.ndarray, np.ndarray]:
+        """Colour and noise-free z (mm) of the static scene in image rows ``rows``."""
+        w, h = self.size
+        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)[rows])
         ray_cam = np.stack([(u - self.cam.cx) / self.cam.fx, (v - self.cam.cy) / self.cam.fy, np.ones_like(u)], -1)
         ray = ray_cam @ self.cam.R                      # world direction whose camera z-component is 1
         pos = self.cam.pos
         wall_z = float(sim["scene"]["background_m"])
-        z = np.full((h, w), wall_z)
+        z = np.full(u.shape, wall_z)
         shade = np.clip(0.85 + 0.15 * (v / h), 0, 1)
         color = np.stack([175 * shade, 172 * shade, 168 * shade], -1)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -136,7 +150,7 @@ class _Renderer:
         tile = ((np.floor(p[..., 0] / 0.5) + np.floor(p[..., 1] / 0.5)) % 2)[..., None]
         color = np.where(hit[..., None], 95 + 12 * tile, color)
         z = np.where(hit, s, z)
-        for origin, e1, e2, bgr in self._quads(sim):
+        for origin, e1, e2, bgr in quads:
             normal = np.cross(e1, e2)
             with np.errstate(divide="ignore", invalid="ignore"):
                 s = ((origin - pos) @ normal) / (ray @ normal)
@@ -145,7 +159,7 @@ class _Renderer:
             hit = np.isfinite(s) & (s > 0) & (s < z) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1)
             color = np.where(hit[..., None], np.asarray(bgr, float), color)
             z = np.where(hit, s, z)
-        return np.ascontiguousarray(np.clip(color, 0, 255).astype(np.uint8)), np.rint(z * 1000).astype(np.uint16)
+        return np.clip(color, 0, 255).astype(np.uint8), np.rint(z * 1000).astype(np.uint16)
 
     @staticmethod
     def _quads(sim: dict):
