@@ -14,7 +14,8 @@ Three parts, every figure beside the machine's load average (other processes sha
    same while a busy-loop process takes one core ("vga+busy"), RealSense 1280x720 and Kinect v2
    1920x1080 + 512x424 ("kinect-raw"); `--geometries` may add "kinect" (registered 1920x1080
    depth). Printed: frames, dropped, fps, MB/s, CPU (process, main thread = render + queueing,
-   writer threads per stream, in cores), store ms p50/p99 per stream, largest gap, depth frames
+   writer threads per stream, in cores; "needs" = CPU seconds per recorded frame x fps, what keeping
+   up takes whatever the machine gave), store ms p50/p99 per stream, largest gap, depth frames
    stored uncompressed while behind, peak RSS, and the target (0 dropped at 30 fps, peak RSS
    < 1 GB): met or missed. Exits non-zero if a target is missed.
 
@@ -252,8 +253,10 @@ def realtime_runs(args, runs: list[str]) -> bool:
                   f"{r['dropped']} dropped, {r['fps']:.2f} fps, {r['mb_s']:.1f} MB/s, largest gap "
                   f"{r['max_gap_ms']:.0f} ms, {r['stored']} depth frames stored uncompressed, queue "
                   f"{r['max_pending']} frames, peak RSS {r['rss_mb']:.0f} MB, target {'met' if ok else 'MISSED'}")
-            print(f"  {'':<10} CPU: process {r['cpu_process']:.2f}, main thread (render + queue) {r['cpu_main']:.2f}, "
-                  f"{per}")
+            # What keeping up takes, whatever the machine gave: CPU seconds per recorded frame x fps.
+            need = r["cpu_process"] * r["wall_s"] / max(1, r["frames"]) * args.fps
+            print(f"  {'':<10} CPU: process {r['cpu_process']:.2f} (needs {need:.2f} at {args.fps:g} fps), main thread "
+                  f"(render + queue) {r['cpu_main']:.2f}, {per}")
             print(f"  {'':<10} control (source alone, no writing): {control['frames']} frames, {control['dropped']} "
                   f"dropped, largest gap {control['max_gap_ms']:.0f} ms, CPU {control['cpu_process']:.2f}, peak RSS "
                   f"{control['rss_mb']:.0f} MB; load {r['load']} at the end")
