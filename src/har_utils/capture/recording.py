@@ -31,9 +31,11 @@ Documented choices:
   are ignored. frames.csv is fsync'ed every `fsync_interval_s` and at close; frame files are not
   fsync'ed (too slow per frame), so a process crash loses nothing committed, a power cut may lose
   the last second.
-- Encoding runs in `workers` threads (OpenCV releases the GIL while it encodes, so threads use both
-  cores; worker processes measured no faster and would copy every 6 MB frame across: see
-  benchmarks/bench_recording.py); lines are still committed in frame order. At most `max_pending`
+- Encoding runs in `workers` threads, 2 by default (OpenCV releases the GIL while it encodes, so
+  threads use both cores). Measured at 1920x1080 + 512x424 while rendering (bench_recording.py,
+  load 6-7): 2 threads 28-31 frames/s encoded, 2 processes 16-24 (each 6 MB frame pickled
+  across), 3 threads no more than 2 but the renderer slowed by a third. Lines are still committed
+  in frame order. At most `max_pending`
   frames wait (default: as many as fit in `max_pending_mb`, 256 MB, at most 64); beyond that
   `write` blocks, which a live source turns into dropped frames, counted, rather than unbounded
   memory. complete.json's ``streams`` gives per stream the bytes, the writer threads' CPU seconds
