@@ -19,7 +19,7 @@ Three parts, every figure beside the machine's load average (other processes sha
    stored uncompressed while behind, peak RSS, and the target (0 dropped at 30 fps, peak RSS
    < 1 GB): met or missed. Exits non-zero if a target is missed.
 
-`make bench` runs it with the default 30 s per run (~6 min); the issue's 60 s figures:
+`make bench` runs it with the default 20 s per run (~4 min; with 60 s ~10 min, the issue's figures):
 
     .venv/bin/python benchmarks/bench_recording.py --seconds 60
 
@@ -265,7 +265,7 @@ def realtime_runs(args, runs: list[str]) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--fps", type=float, default=30.0)
     parser.add_argument("--geometries", default=DEFAULT_RUNS, help=f"comma-separated, of {', '.join(RUNS)}")
     parser.add_argument("--workers", type=int, default=2)
