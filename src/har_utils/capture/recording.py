@@ -33,9 +33,9 @@ Documented choices:
   the last second.
 - Encoding runs in `workers` threads, 2 by default (OpenCV releases the GIL while it encodes, so
   threads use both cores). Measured at 1920x1080 + 512x424 while rendering (bench_recording.py,
-  load 6-7): 2 threads 28-31 frames/s encoded, 2 processes 16-24 (each 6 MB frame pickled
-  across), 3 threads no more than 2 but the renderer slowed by a third. Lines are still committed
-  in frame order. At most `max_pending`
+  load 6-8, three runs): 2 threads 25-31 frames/s encoded, 2 processes 16-28 (each 6 MB frame
+  pickled across) and never ahead on encoding + rendering together; 3 threads encode no more than
+  2 but slow the renderer by a third. Lines are still committed in frame order. At most `max_pending`
   frames wait (default: as many as fit in `max_pending_mb`, 256 MB, at most 64); beyond that
   `write` blocks, which a live source turns into dropped frames, counted, rather than unbounded
   memory. complete.json's ``streams`` gives per stream the bytes, the writer threads' CPU seconds
