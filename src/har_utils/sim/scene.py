@@ -27,6 +27,8 @@ _BODY_BGR = {"shirt": (120, 110, 100), "skin": (150, 170, 200), "trousers": (70,
 _HEAD_RADIUS, _HAND_RADIUS, _NECK_RADIUS = 0.1, 0.045, 0.05
 _SURFACE_BGR, _TABLE_BGR = (122, 126, 130), (105, 110, 115)
 _NOISE_POOL = 8
+_STATIC_ROWS = 64          # rows of the static scene traced at a time
+_COLOR_NOISE_POOL = 4     # colour noise fields cycled per frame (each JPEG is coded alone, so 4 suffice)
 
 
 def piece_colors(pieces: Sequence[str]) -> dict[str, tuple[int, int, int]]:
@@ -83,7 +85,7 @@ class _Run:
 class _Renderer:
     """Draws a run's frame k as colour and depth images with one camera model."""
 
-    def __init__(self, spec: dict, size: tuple[int, int], seed: int, noise: bool):
+    def __init__(self, spec: dict, size: tuple[int, int], seed: int, noise: bool, color_noise: float = 0.0):
         sim = spec["simulator"]
         w, h = size
         s = w / float(spec["image_size"][0])       # keep the task camera's horizontal field of view
@@ -100,19 +102,45 @@ class _Renderer:
         rng = np.random.default_rng([seed, 7])
         self._noise = rng.standard_normal((_NOISE_POOL, h, w)).astype(np.float32) if noise else None
         self._static_depth = [self._sensor_depth(self._static_z, i) for i in range(_NOISE_POOL if noise else 1)]
+        self._color_noise = self._color_noise_pool(float(color_noise), seed) if color_noise else None
         self._dyn_color = np.zeros((h, w, 3), np.uint8)
         self._dyn_depth = np.zeros((h, w), np.uint16)
+        self._drawn: tuple[slice, slice] | None = None    # the dynamic layer's box of the last frame
+
+    def _color_noise_pool(self, sigma: float, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Gaussian sensor noise (sd ``sigma`` grey levels) as (positive, negative) uint8 parts, so that
+        adding it is two saturating OpenCV passes (~1.5 ms at 1920x1080) instead of an int16 round trip."""
+        w, h = self.size
+        rng = np.random.default_rng([seed, 8])
+        pool = []
+        for _ in range(_COLOR_NOISE_POOL):
+            n = np.rint(rng.standard_normal((h, w, 3), np.float32) * np.float32(sigma))
+            pool.append((np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)))
+        return pool
 
     # -- the static scene: wall, floor, work surface, occluders ---------------------------------
     def _static_scene(self, spec: dict) -> tuple[np.ndarray, np.ndarray]:
         sim = spec["simulator"]
         w, h = self.size
-        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        color = np.empty((h, w, 3), np.uint8)
+        z = np.empty((h, w), np.uint16)
+        quads = self._quads(sim)
+        # In bands of rows: every pixel is traced alone, and at 1920x1080 the whole image's float64
+        # rays and hit points would take ~400 MB at once (the recorder's peak memory).
+        for y0 in range(0, h, _STATIC_ROWS):
+            rows = slice(y0, min(h, y0 + _STATIC_ROWS))
+            color[rows], z[rows] = self._trace(sim, quads, rows)
+        return color, z
+
+    def _trace(self, sim: dict, quads, rows: slice) -> tuple[np.ndarray, np.ndarray]:
+        """Colour and noise-free z (mm) of the static scene in image rows ``rows``."""
+        w, h = self.size
+        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)[rows])
         ray_cam = np.stack([(u - self.cam.cx) / self.cam.fx, (v - self.cam.cy) / self.cam.fy, np.ones_like(u)], -1)
         ray = ray_cam @ self.cam.R                      # world direction whose camera z-component is 1
         pos = self.cam.pos
         wall_z = float(sim["scene"]["background_m"])
-        z = np.full((h, w), wall_z)
+        z = np.full(u.shape, wall_z)
         shade = np.clip(0.85 + 0.15 * (v / h), 0, 1)
         color = np.stack([175 * shade, 172 * shade, 168 * shade], -1)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -122,7 +150,7 @@ class _Renderer:
         tile = ((np.floor(p[..., 0] / 0.5) + np.floor(p[..., 1] / 0.5)) % 2)[..., None]
         color = np.where(hit[..., None], 95 + 12 * tile, color)
         z = np.where(hit, s, z)
-        for origin, e1, e2, bgr in self._quads(sim):
+        for origin, e1, e2, bgr in quads:
             normal = np.cross(e1, e2)
             with np.errstate(divide="ignore", invalid="ignore"):
                 s = ((origin - pos) @ normal) / (ray @ normal)
@@ -131,7 +159,7 @@ class _Renderer:
             hit = np.isfinite(s) & (s > 0) & (s < z) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1)
             color = np.where(hit[..., None], np.asarray(bgr, float), color)
             z = np.where(hit, s, z)
-        return np.ascontiguousarray(np.clip(color, 0, 255).astype(np.uint8)), np.rint(z * 1000).astype(np.uint16)
+        return np.clip(color, 0, 255).astype(np.uint8), np.rint(z * 1000).astype(np.uint16)
 
     @staticmethod
     def _quads(sim: dict):
@@ -190,14 +218,20 @@ class _Renderer:
             region = (slice(y0, y1), slice(x0, x1))
             dyn_d = self._dyn_depth[region]
             front = (dyn_d > 0) & (dyn_d < self._static_z[region])
-            color[region][front] = self._dyn_color[region][front]
-            depth[region] = np.where(front, self._sensor_depth(dyn_d, frame_number, region), depth[region])
+            # copyto(where=): the same pixels as boolean indexing, ~4x faster on a 1080p body region.
+            np.copyto(color[region], self._dyn_color[region], where=front[..., None])
+            np.copyto(depth[region], self._sensor_depth(dyn_d, frame_number, region), where=front)
+        if self._color_noise is not None:
+            up, down = self._color_noise[frame_number % _COLOR_NOISE_POOL]
+            cv2.add(color, up, dst=color)
+            cv2.subtract(color, down, dst=color)
         return color, depth
 
     def _draw(self, prims) -> tuple[int, int, int, int] | None:
         """Paint the primitives far to near into the dynamic layer; returns its bounding box."""
         w, h = self.size
-        self._dyn_depth.fill(0)
+        if self._drawn is not None:     # every pixel drawn lies in the last box: clear that, not the image
+            self._dyn_depth[self._drawn].fill(0)
         f = self.cam.fx
         xs, ys = [], []
         for z, kind, args in prims:
@@ -236,7 +270,9 @@ class _Renderer:
                 xs += [p[0] for p in pts]
                 ys += [p[1] for p in pts]
         if not xs:
+            self._drawn = None
             return None
         x0, x1 = int(np.clip(np.floor(min(xs)) - 2, 0, w)), int(np.clip(np.ceil(max(xs)) + 2, 0, w))
         y0, y1 = int(np.clip(np.floor(min(ys)) - 2, 0, h)), int(np.clip(np.ceil(max(ys)) + 2, 0, h))
+        self._drawn = (slice(y0, y1), slice(x0, x1))
         return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
