@@ -1,6 +1,6 @@
 """Speed and memory of the four models and of the windowing, on ECH-sized data.
 
-    python benchmarks/bench_models.py [--frames 19900] [--epochs 2] [--json out.json]
+    python benchmarks/bench_models.py [--frames 19900] [--epochs 5] [--json out.json]
 
 Data: the project simulator `har_utils.sim.simulator.write_synthetic_dataset("ech", ...)` when
 it is importable, else arrays generated here with the same shape as the thesis's ECH
@@ -16,8 +16,12 @@ receptive-field frames, median), and peak memory: the process's resident set siz
 (RSS, psutil, sampled every 5 ms) during fit, as the rise above the RSS before fit.
 Then the windowing: Algorithm 1 (`loop_windows`) against the strided views
 (`end_aligned_windows`, and `WindowIndex` gathering every batch of an epoch).
-If Keras 3 is importable (KERAS_BACKEND from the environment, default "torch"), the
-same FNN and 1S-LSTM are timed in Keras for a seconds-per-epoch ratio.
+If Keras 3 is importable (KERAS_BACKEND from the environment, default "torch"), the same
+four nets are trained in plain Keras right after each torch model (same data, windows, labels,
+hyper-parameters, per-epoch validation and best-on-val_loss weights; TS-LSTM: its four members'
+fits summed), for the keras/torch seconds-per-epoch ratio against the >= 3x target (issue 13)
+and the Keras val acc beside ours. Timings on a shared machine are noisy: the load average is
+printed with them.
 """
 from __future__ import annotations
 
@@ -47,6 +51,7 @@ ECH_PIECES = ("roller", "labyrinth_hanger", "shunt_bracket", "bumper_bracket", "
 # ECH action order (0-based classes): start, then handover before each work piece, final pose.
 ECH_ORDER = (0, 1, 2, 1, 3, 1, 4, 1, 5, 1, 6, 7)
 ECH_MEAN_FRAMES = (8, 20, 380, 20, 230, 20, 170, 20, 190, 20, 180, 9)   # ~1000 frames per run
+TARGET_RATIO = 3.0        # issue 13: every thesis model trains >= 3x faster per epoch than the same Keras model
 
 
 class PeakRSS:
@@ -166,6 +171,10 @@ def time_model(name: str, train, val, test, groups, n_classes: int, epochs: int,
             "peak_rss_mb": mem.peak / 2**20, "rss_rise_mb": (mem.peak - mem.baseline) / 2**20, "val_acc": val_acc}
 
 
+def _load() -> str:
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
 def _timed(fn) -> float:
     t0 = time.perf_counter()
     fn()
@@ -194,61 +203,92 @@ def time_windowing(recs, windows=(3, 15, 25), batch: int = 512, seed: int = 0) -
     return rows
 
 
-def time_keras(train, val, n_classes: int, epochs: int, seed: int) -> tuple[list[dict], str]:
-    """Plain Keras 3 FNN and 1S-LSTM on the same standardised data; ([], reason) when skipped."""
+def keras_or_reason():
+    """(the keras module, "") when Keras 3 is importable, else (None, why the comparison is skipped)."""
     if importlib.util.find_spec("keras") is None:
-        return [], "keras is not importable in this environment (not installed); Keras comparison skipped"
+        return None, "keras is not importable in this environment (not installed); Keras comparison skipped"
     os.environ.setdefault("KERAS_BACKEND", "torch")
     try:
         import keras
     except Exception as e:  # a broken backend install should not sink the torch benchmark
-        return [], f"import keras failed ({type(e).__name__}: {e}); Keras comparison skipped"
+        return None, f"import keras failed ({type(e).__name__}: {e}); Keras comparison skipped"
     if not keras.__version__.startswith("3"):
-        return [], f"keras {keras.__version__} is not Keras 3; comparison skipped"
+        return None, f"keras {keras.__version__} is not Keras 3; comparison skipped"
+    return keras, f"keras {keras.__version__}, backend {keras.backend.backend()}"
+
+
+def _keras_net(keras, name: str, F: int, n_classes: int, groups: dict[str, slice], hp: dict):
+    """The thesis net in plain Keras, as nets.py builds it in torch (Keras' default initialisers are
+    the ones nets.py copies). The 3S-LSTM takes one input per feature group (its streams' slices)."""
+    L = keras.layers
+    if name == "fnn":
+        return keras.Sequential([keras.Input((F,)), L.Dense(F, activation="relu"),
+                                 L.Dense(max(1, F // 2), activation="relu"), L.Dense(n_classes, activation="softmax")])
+    w = hp["window"]
+    if name == "lstm1s":
+        return keras.Sequential([keras.Input((w, F)), L.LSTM(F, activation="tanh"), L.Dropout(hp["dropout"]),
+                                 L.Dense(n_classes, activation="softmax")])
+    inputs = [keras.Input((w, s.stop - s.start)) for s in groups.values()]
+    streams = [L.Dense(n_classes, activation="softmax")(L.Dropout(hp["dropout"])(L.LSTM(x.shape[-1])(x)))
+               for x in inputs]
+    return keras.Model(inputs, L.Dense(n_classes, activation="softmax")(L.Add()(streams)))
+
+
+def _keras_fit(keras, name: str, F: int, n_classes: int, groups, hp: dict, data, epochs: int, seed: int):
+    """(seconds of fit, validation probabilities with the best-on-val_loss weights) for one net.
+
+    `data` = (x, y, x_val, y_val). Like our trainer: a validation pass every epoch, the best epoch
+    on val_loss restored at the end (EarlyStopping never stops: patience > epochs)."""
     keras.utils.set_random_seed(seed)
+    x, y, xv, yv = data
+    if hp["decay_steps"] is not None and hp["decay_rate"] is not None:
+        lr = keras.optimizers.schedules.ExponentialDecay(hp["lr"], hp["decay_steps"], hp["decay_rate"])
+    else:
+        lr = hp["lr"]
+    net = _keras_net(keras, name, F, n_classes, groups, hp)
+    net.compile(optimizer=keras.optimizers.Adam(lr), loss="sparse_categorical_crossentropy", metrics=["accuracy"])
+    best = keras.callbacks.EarlyStopping(monitor="val_loss", patience=epochs + 1, restore_best_weights=True)
+    t0 = time.perf_counter()
+    net.fit(x, y, batch_size=hp["batch_size"], epochs=epochs, shuffle=True, validation_data=(xv, yv), verbose=0,
+            callbacks=[best])
+    seconds = time.perf_counter() - t0
+    return seconds, net.predict(xv, batch_size=4096, verbose=0)
+
+
+def time_keras(keras, name: str, train, val, groups: dict[str, slice], n_classes: int, epochs: int,
+               seed: int) -> dict:
+    """Keras s/epoch and val acc of one thesis model on the same standardised data, windows and labels.
+
+    Window models train on the end-aligned windows labelled by `label_rule` and are validated on each
+    val frame's own window and label, as our trainer; the TS-LSTM's members are fitted one after another
+    (time = their sum) and their probabilities averaged. Each net gets a one-recording warm-up fit first,
+    as `timed_fit` gives the torch side."""
+    hp = training_defaults(name)
     mean, std = fit_standardisation(np.concatenate([X for X, _ in train]))
     ztr = [standardise(X, mean, std) for X, _ in train]
     zva = [standardise(X, mean, std) for X, _ in val]
-    ytr = [y for _, y in train]
-    yva = [y for _, y in val]
+    ytr, yva = [y for _, y in train], np.concatenate([y for _, y in val])
     F = ztr[0].shape[1]
-    rows = []
+    members = [{**hp, "window": w} for w in hp["windows"]] if name == "tslstm" else [hp]
+    kind = "lstm1s" if name == "tslstm" else name
 
-    class EpochTimer(keras.callbacks.Callback):
-        def on_train_begin(self, logs=None):
-            self.t0 = time.perf_counter()
+    def arrays(m: dict, rec: slice):
+        if kind == "fnn":
+            return np.concatenate(ztr[rec]), np.concatenate(ytr[rec]), np.concatenate(zva), yva
+        itr, iva = WindowIndex(ztr[rec], m["window"], m["align"]), WindowIndex(zva, m["window"], m["align"])
+        x, xv = itr[np.arange(len(itr))], iva[np.arange(len(iva))]
+        if kind == "lstm3s":
+            x, xv = [x[..., s] for s in groups.values()], [xv[..., s] for s in groups.values()]
+        return x, itr.labels(ytr[rec], n_classes, m["label_rule"]), xv, yva
 
-        def on_train_end(self, logs=None):
-            self.total = time.perf_counter() - self.t0
-
-    # FNN, Table 6.2
-    hp = training_defaults("fnn")
-    fnn = keras.Sequential([keras.Input((F,)), keras.layers.Dense(F, activation="relu"),
-                            keras.layers.Dense(max(1, F // 2), activation="relu"),
-                            keras.layers.Dense(n_classes, activation="softmax")])
-    fnn.compile(optimizer=keras.optimizers.Adam(hp["lr"]), loss="sparse_categorical_crossentropy",
-                metrics=["accuracy"])
-    timer = EpochTimer()
-    fnn.fit(np.concatenate(ztr), np.concatenate(ytr), batch_size=hp["batch_size"], epochs=epochs, shuffle=True,
-            validation_data=(np.concatenate(zva), np.concatenate(yva)), verbose=0, callbacks=[timer])
-    rows.append({"model": "fnn", "keras_s_per_epoch": timer.total / epochs})
-    # 1S-LSTM, Table 6.3
-    hp = training_defaults("lstm1s")
-    w = hp["window"]
-    itr, iva = WindowIndex(ztr, w), WindowIndex(zva, w)
-    Xw, yw = itr[np.arange(len(itr))], itr.labels(ytr, n_classes)
-    Xv, yv = iva[np.arange(len(iva))], np.concatenate(yva)       # validation against each frame's label
-    schedule = keras.optimizers.schedules.ExponentialDecay(hp["lr"], hp["decay_steps"], hp["decay_rate"])
-    lstm = keras.Sequential([keras.Input((w, F)), keras.layers.LSTM(F, activation="tanh"),
-                             keras.layers.Dropout(hp["dropout"]),
-                             keras.layers.Dense(n_classes, activation="softmax")])
-    lstm.compile(optimizer=keras.optimizers.Adam(schedule), loss="sparse_categorical_crossentropy",
-                 metrics=["accuracy"])
-    timer = EpochTimer()
-    lstm.fit(Xw, yw, batch_size=hp["batch_size"], epochs=epochs, shuffle=True, validation_data=(Xv, yv),
-             verbose=0, callbacks=[timer])
-    rows.append({"model": "lstm1s", "keras_s_per_epoch": timer.total / epochs})
-    return rows, f"keras {keras.__version__}, backend {keras.backend.backend()}"
+    seconds, probs = 0.0, []
+    for m in members:
+        _keras_fit(keras, kind, F, n_classes, groups, m, arrays(m, slice(0, 1)), 1, seed)     # warm-up
+        s, p = _keras_fit(keras, kind, F, n_classes, groups, m, arrays(m, slice(None)), epochs, seed)
+        seconds += s
+        probs.append(p)
+    acc = float((np.mean(probs, axis=0).argmax(axis=1) == yva).mean())
+    return {"keras_s_per_epoch": seconds / epochs, "keras_val_acc": acc}
 
 
 # ----------------------------------------------------------------------------- report
@@ -266,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=19900, help="total frames (ECH: 19,894)")
     ap.add_argument("--recordings", type=int, default=20, help="recordings of generated data (ECH: 20)")
-    ap.add_argument("--epochs", type=int, default=2, help="training epochs per model (thesis: 300)")
+    ap.add_argument("--epochs", type=int, default=5, help="training epochs per model (thesis: 300)")
     ap.add_argument("--models", default=",".join(THESIS_MODELS), help="comma-separated subset of " + ",".join(THESIS_MODELS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, help="also write the results as JSON (atomically) to this file")
@@ -291,26 +331,29 @@ def main(argv: list[str] | None = None) -> int:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} cores, "
           f"{args.epochs} epochs per model\n")
 
+    keras, keras_note = keras_or_reason()
+    print(f"load average before: {_load()}", file=sys.stderr)
     model_rows = []
-    for name in models:
+    for name in models:                       # torch then Keras per model: the two see the same machine load
         t0 = time.perf_counter()
-        model_rows.append(time_model(name, train, val, test, groups, n_classes, args.epochs, args.seed))
-        print(f"  {name}: done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    keras_rows, keras_note = time_keras(train, val, n_classes, args.epochs, args.seed)
-    for r in model_rows:
-        for k in keras_rows:
-            if k["model"] == r["model"]:
-                r["keras_s_per_epoch"] = k["keras_s_per_epoch"]
-                r["keras_over_torch"] = k["keras_s_per_epoch"] / r["s_per_epoch"]
-    print("Models (thesis ECH hyper-parameters; memory = process RSS via psutil, sampled every 5 ms)")
+        row = time_model(name, train, val, test, groups, n_classes, args.epochs, args.seed)
+        if keras is not None:
+            row.update(time_keras(keras, name, train, val, group_slices(groups), n_classes, args.epochs, args.seed))
+            row["keras_over_torch"] = row["keras_s_per_epoch"] / row["s_per_epoch"]
+            row["target"] = "met" if row["keras_over_torch"] >= TARGET_RATIO else "MISSED"
+        model_rows.append(row)
+        print(f"  {name}: done in {time.perf_counter() - t0:.1f} s, load average {_load()}", file=sys.stderr)
+    print(f"Models (thesis ECH hyper-parameters, {args.epochs} epochs; val acc with the kept weights, best on "
+          f"val_loss; memory = process RSS via psutil, sampled every 5 ms)")
     print(table(model_rows, [("model", "model", "s"), ("batch", "batch", "d"), ("window", "window", "s"),
-                             ("params", "params", ",d"), ("s_per_epoch", "s/epoch", ".2f"),
+                             ("params", "params", ",d"), ("s_per_epoch", "s/epoch", ".3f"),
                              ("infer_ms_per_frame", "offline ms/frame", ".4f"),
                              ("online_ms_per_frame", "online ms/frame", ".3f"),
                              ("peak_rss_mb", "peak RSS MB", ".0f"), ("rss_rise_mb", "RSS rise MB", ".1f"),
-                             ("val_acc", "val acc", ".3f"), ("keras_s_per_epoch", "keras s/epoch", ".2f"),
-                             ("keras_over_torch", "keras/torch", ".2f")]))
-    print(f"Keras: {keras_note}\n")
+                             ("val_acc", "val acc", ".3f"), ("keras_s_per_epoch", "keras s/epoch", ".3f"),
+                             ("keras_val_acc", "keras val acc", ".3f"),
+                             ("keras_over_torch", "keras/torch", ".2f"), ("target", f">={TARGET_RATIO:g}x", "s")]))
+    print(f"Keras: {keras_note}; load average after: {_load()}\n")
 
     win_rows = time_windowing(train + val + test, seed=args.seed)
     print("Windowing all recordings: Algorithm 1 loop (copies) vs strided view vs WindowIndex "
