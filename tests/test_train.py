@@ -245,3 +245,21 @@ def test_centre_aligned_model_scores_each_frame_on_the_window_centred_on_it():
         build_classifier("lstm1s", 3, GROUPS, {**FAST, "align": "center"}, seed=0)
     with pytest.raises(ValueError, match="align='middle' must be one of"):
         build_classifier("lstm1s", 3, GROUPS, {**FAST, "align": "middle"}, seed=0)
+
+
+@pytest.mark.parametrize("window,align", [(None, "end"), (1, "end"), (4, "end"), (5, "center")])
+def test_batches_gathered_from_the_frame_tensor_are_the_window_index_batches(window, align):
+    from har_utils.core.windows import WindowIndex
+    from har_utils.models.train import _WindowBatches
+
+    hp = {**build_classifier("lstm1s", 3, GROUPS, FAST, seed=0).hparams, "align": align,
+          "label_rule": "middle" if align == "center" else "last"}
+    data = _WindowBatches(window, TRAIN, hp, 3)
+    idx = np.random.default_rng(0).permutation(data.n_items)[:50]
+    xb = data.gather(torch.from_numpy(idx))
+    if window is None:
+        expect = np.concatenate([X for X, _ in TRAIN])[idx]
+    else:
+        expect = WindowIndex([X for X, _ in TRAIN], window, align)[idx]
+        assert xb.transpose(0, 1).is_contiguous()              # time-major in memory, as the LSTM reads it
+    np.testing.assert_array_equal(xb.numpy(), expect)          # NaN where the recordings have NaN

@@ -20,7 +20,7 @@ def frame_scores(logits_of, net: nn.Module, recs: Sequence[Recording]) -> dict:
         return {"val_loss": math.nan, "val_acc": math.nan}
     net.eval()
     loss_sum, correct, total = 0.0, 0, 0
-    with torch.no_grad():
+    with torch.inference_mode():                   # no autograd bookkeeping at all, unlike no_grad
         for Z, y in recs:
             logits = logits_of(torch.from_numpy(np.ascontiguousarray(Z)))
             yt = torch.from_numpy(y)

@@ -330,6 +330,12 @@ class _WindowBatches:
 
     Same interface as `tcn.SequenceBatches`: `n_items` to shuffle, `batch_size` items per
     step, `batch(net, idx)` -> (loss, frames scored, frames right), `evaluate(net, recs)`.
+
+    The standardised frames are one torch tensor built once per member (the padded
+    `WindowIndex.data` for windows), and `gather` copies a batch out of it with one
+    `index_select`: no per-batch numpy fancy indexing and tensor wrapping. Windows are
+    gathered time-major, (w, B, F) in memory, and handed to the net as the (B, w, F)
+    transposed view: the LSTM kernel works time-major, so it reads them without a copy.
     """
 
     def __init__(self, window: int | None, train: list[Recording], hp: dict, n_classes: int):
@@ -338,18 +344,30 @@ class _WindowBatches:
         if window is None:
             frames = np.concatenate([Z for Z, _ in train])
             labels = np.concatenate([y for _, y in train])
-            self.gather = lambda idx: frames[idx]      # noqa: E731
+            self.rows = None
         else:
             index = WindowIndex([Z for Z, _ in train], window, hp["align"])
+            frames = index.data
             labels = index.labels([y for _, y in train], n_classes, hp["label_rule"])
-            self.gather = index.__getitem__
+            # data row of step j of each window: its view row (first frame) + j
+            self.rows = torch.from_numpy(index.rows)
+            self.steps = torch.arange(window).unsqueeze(1)
+        self.frames = torch.from_numpy(np.ascontiguousarray(frames, dtype=np.float32))
         self.labels = torch.from_numpy(labels)
         self.n_items = len(labels)
         self.batch_size = hp["batch_size"]
         self.loss_fn = nn.CrossEntropyLoss()
 
+    def gather(self, idx: torch.Tensor) -> torch.Tensor:
+        """The inputs of items idx: frames (B, F), or windows (B, w, F) laid out time-major."""
+        if self.rows is None:
+            return self.frames.index_select(0, idx)
+        flat = (self.rows.index_select(0, idx).unsqueeze(0) + self.steps).reshape(-1)
+        return self.frames.index_select(0, flat).view(self.window, len(idx), -1).transpose(0, 1)
+
     def batch(self, net: nn.Module, idx: np.ndarray) -> tuple[torch.Tensor, int, int]:
-        xb, yb = torch.from_numpy(self.gather(idx)), self.labels[idx]
+        idx = torch.from_numpy(idx)
+        xb, yb = self.gather(idx), self.labels.index_select(0, idx)
         logits = net(xb)
         return self.loss_fn(logits, yb), len(idx), int((logits.argmax(dim=1) == yb).sum())
 
