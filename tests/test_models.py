@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from har_utils.models.nets import FNN, LSTM1S, LSTM3S, FramewisePredictor, check_groups, fit_standardisation, standardise, ts_lstm_members, windowed_logits
+from har_utils.models.nets import FNN, LSTM1S, LSTM3S, FramewisePredictor, MaskDropout, check_groups, fit_standardisation, standardise, ts_lstm_members, windowed_logits
 from har_utils.core.windows import end_aligned_windows
 
 F, C = 9, 4
@@ -161,6 +161,38 @@ def test_windowed_logits_unfold_is_end_aligned():
     z = torch.arange(4.0)[:, None]
     out = windowed_logits(net, z, 3)
     torch.testing.assert_close(out, torch.tensor([[0.0, 0, 0], [0, 0, 1], [0, 1, 2], [1, 2, 3]]))
+
+
+@pytest.mark.parametrize("window,align", [(1, "end"), (5, "end"), (5, "center")])
+def test_windowed_logits_hands_the_net_the_windows_time_major(window, align):
+    from har_utils.core.windows import end_aligned_windows, lookahead
+
+    seen = []
+
+    class Probe(torch.nn.Module):
+        def forward(self, x):
+            seen.append(x)
+            return x.flatten(1)
+
+    z = torch.randn(10, 3)
+    windowed_logits(Probe(), z, window, lookahead=lookahead(window, align))
+    assert torch.equal(seen[0], torch.from_numpy(np.array(end_aligned_windows(z.numpy(), window, align))))
+    assert seen[0].transpose(0, 1).is_contiguous()
+
+
+def test_mask_dropout_is_inverted_dropout_drawn_from_the_seed():
+    d = MaskDropout(0.25)
+    x = torch.ones(4000, 50, requires_grad=True)
+    torch.manual_seed(0)
+    a = d(x)
+    torch.manual_seed(0)
+    assert torch.equal(d(x), a)
+    kept = a != 0
+    assert abs(kept.float().mean().item() - 0.75) < 0.01
+    torch.testing.assert_close(a[kept], torch.full_like(a[kept], 1 / 0.75))
+    a.sum().backward()
+    torch.testing.assert_close(x.grad, a.detach())             # the gradient goes through the kept units only
+    assert d.eval()(x) is x and MaskDropout(0.0)(x) is x
 
 
 def test_predictor_survives_save_and_load(tmp_path):

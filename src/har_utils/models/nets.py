@@ -75,6 +75,20 @@ class FNN(nn.Module):
         return self.net(x)
 
 
+class MaskDropout(nn.Dropout):
+    """nn.Dropout's inverted dropout (each unit zeroed with probability p, the kept ones scaled by
+    1/(1-p)) with the mask drawn by one `torch.rand` from torch's global generator.
+
+    Why: on CPU, nn.Dropout's `bernoulli_` costs ~0.45 ms for a (512, 59) batch of LSTM states
+    against ~0.13 ms for `rand` (2 threads or 1), a large share of a ~3 ms 1S-LSTM training step
+    and three times that for the 3S-LSTM's streams. Same distribution, not the same masks."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        return x * ((torch.rand_like(x) >= self.p) * (1.0 / (1.0 - self.p)))
+
+
 class LSTM1S(nn.Module):
     """Single-stream LSTM on windows: (B, w, F) -> (B, C) logits."""
 
@@ -84,7 +98,7 @@ class LSTM1S(nn.Module):
         if not 0.0 <= float(dropout) < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
         self.lstm = nn.LSTM(input_size=F, hidden_size=F, batch_first=True)
-        self.dropout = nn.Dropout(float(dropout))
+        self.dropout = MaskDropout(float(dropout))
         self.head = nn.Linear(F, C)
         _keras_lstm_init(self.lstm)
         _keras_dense_init(self.head)
@@ -184,9 +198,11 @@ def windowed_logits(net: nn.Module, z: torch.Tensor, window: int | None, lookahe
     """(T, C) logits of one net on standardised frames z (T, F), end-aligned windows.
 
     window=None: a frame model (FNN). Otherwise the first frame is repeated window-1
-    times in front and `unfold` makes the (T, window, F) windows as a view.
+    times in front and `unfold` makes the windows.
     lookahead=L > 0 (centre-aligned, offline only): frame t is scored by the window
     ending on t+L, the last frame repeated L times behind (`core.windows`).
+    The windows are stacked time-major, (w, T, F) in memory, and passed as the (T, w, F)
+    transposed view: the LSTM kernel works time-major and would otherwise copy them so.
     """
     if window is None:
         return net(z)
@@ -194,8 +210,8 @@ def windowed_logits(net: nn.Module, z: torch.Tensor, window: int | None, lookahe
         z = torch.cat([z, z[-1:].expand(lookahead, -1)], dim=0)
     if window > 1:
         z = torch.cat([z[:1].expand(window - 1, -1), z], dim=0)
-    windows = z.unfold(0, window, 1).transpose(1, 2)   # (T, F, w) -> (T, w, F)
-    return net(windows[lookahead:])
+    windows = z.unfold(0, window, 1).permute(2, 0, 1)[:, lookahead:].contiguous()   # (T, F, w) -> (w, T, F)
+    return net(windows.transpose(0, 1))
 
 
 def windowed_logits_chunked(net: nn.Module, z: torch.Tensor, window: int | None, chunk: int = 4096,
