@@ -21,7 +21,7 @@ four nets are trained in plain Keras right after each torch model (same data, wi
 hyper-parameters, per-epoch validation and best-on-val_loss weights; TS-LSTM: its four members'
 fits summed), for the keras/torch seconds-per-epoch ratio against the >= 3x target (issue 13)
 and the Keras val acc beside ours. Timings on a shared machine are noisy: the load average is
-printed with them.
+printed with them, and the CPU seconds per epoch beside the wall seconds.
 """
 from __future__ import annotations
 
@@ -138,21 +138,21 @@ def simulated_ech(frames: int, seed: int):
 # ----------------------------------------------------------------------------- measurements
 
 def timed_fit(name: str, n_classes: int, groups, hp: dict, seed: int, train, val):
-    """(fitted classifier, seconds, PeakRSS) after a one-recording warm-up fit: torch's first
-    steps in a process pay one-off set-up costs (~1 s) that are not training time."""
+    """(fitted classifier, seconds, CPU seconds, PeakRSS) after a one-recording warm-up fit: torch's
+    first steps in a process pay one-off set-up costs (~1 s) that are not training time."""
     build_classifier(name, n_classes, group_slices(groups), {**hp, "epochs": 1}, seed=seed).fit(
         train[:1], val[:1], progress=False)
     clf = build_classifier(name, n_classes, group_slices(groups), hp, seed=seed)
     with PeakRSS() as mem:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         clf.fit(train, val, progress=False)
-        fit_s = time.perf_counter() - t0
-    return clf, fit_s, mem
+        fit_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    return clf, fit_s, cpu_s, mem
 
 
 def time_model(name: str, train, val, test, groups, n_classes: int, epochs: int, seed: int) -> dict:
     hp = {**training_defaults(name), "epochs": epochs, "patience": None}
-    clf, fit_s, mem = timed_fit(name, n_classes, groups, hp, seed, train, val)
+    clf, fit_s, cpu_s, mem = timed_fit(name, n_classes, groups, hp, seed, train, val)
     X = test[0][0]
     predictor = clf.predictor
     predictor.predict_proba(X)                                   # warm-up
@@ -167,6 +167,7 @@ def time_model(name: str, train, val, test, groups, n_classes: int, epochs: int,
     return {"model": name, "batch": hp["batch_size"], "window": str(clf.windows[0] if len(clf.windows) == 1
                                                                      else clf.windows),
             "params": clf.n_parameters(), "s_per_epoch": fit_s / epochs,
+            "cpu_s_per_epoch": cpu_s / epochs,
             "infer_ms_per_frame": 1000 * offline / len(X), "online_ms_per_frame": 1000 * float(np.median(latencies)),
             "peak_rss_mb": mem.peak / 2**20, "rss_rise_mb": (mem.peak - mem.baseline) / 2**20, "val_acc": val_acc}
 
@@ -235,7 +236,7 @@ def _keras_net(keras, name: str, F: int, n_classes: int, groups: dict[str, slice
 
 
 def _keras_fit(keras, name: str, F: int, n_classes: int, groups, hp: dict, data, epochs: int, seed: int):
-    """(seconds of fit, validation probabilities with the best-on-val_loss weights) for one net.
+    """(seconds, CPU seconds of fit, validation probabilities with the best-on-val_loss weights) for one net.
 
     `data` = (x, y, x_val, y_val). Like our trainer: a validation pass every epoch, the best epoch
     on val_loss restored at the end (EarlyStopping never stops: patience > epochs)."""
@@ -248,11 +249,11 @@ def _keras_fit(keras, name: str, F: int, n_classes: int, groups, hp: dict, data,
     net = _keras_net(keras, name, F, n_classes, groups, hp)
     net.compile(optimizer=keras.optimizers.Adam(lr), loss="sparse_categorical_crossentropy", metrics=["accuracy"])
     best = keras.callbacks.EarlyStopping(monitor="val_loss", patience=epochs + 1, restore_best_weights=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     net.fit(x, y, batch_size=hp["batch_size"], epochs=epochs, shuffle=True, validation_data=(xv, yv), verbose=0,
             callbacks=[best])
-    seconds = time.perf_counter() - t0
-    return seconds, net.predict(xv, batch_size=4096, verbose=0)
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return seconds, cpu, net.predict(xv, batch_size=4096, verbose=0)
 
 
 def time_keras(keras, name: str, train, val, groups: dict[str, slice], n_classes: int, epochs: int,
@@ -281,14 +282,14 @@ def time_keras(keras, name: str, train, val, groups: dict[str, slice], n_classes
             x, xv = [x[..., s] for s in groups.values()], [xv[..., s] for s in groups.values()]
         return x, itr.labels(ytr[rec], n_classes, m["label_rule"]), xv, yva
 
-    seconds, probs = 0.0, []
+    seconds, cpu, probs = 0.0, 0.0, []
     for m in members:
         _keras_fit(keras, kind, F, n_classes, groups, m, arrays(m, slice(0, 1)), 1, seed)     # warm-up
-        s, p = _keras_fit(keras, kind, F, n_classes, groups, m, arrays(m, slice(None)), epochs, seed)
-        seconds += s
+        s, c, p = _keras_fit(keras, kind, F, n_classes, groups, m, arrays(m, slice(None)), epochs, seed)
+        seconds, cpu = seconds + s, cpu + c
         probs.append(p)
     acc = float((np.mean(probs, axis=0).argmax(axis=1) == yva).mean())
-    return {"keras_s_per_epoch": seconds / epochs, "keras_val_acc": acc}
+    return {"keras_s_per_epoch": seconds / epochs, "keras_cpu_s_per_epoch": cpu / epochs, "keras_val_acc": acc}
 
 
 # ----------------------------------------------------------------------------- report
@@ -340,6 +341,7 @@ def main(argv: list[str] | None = None) -> int:
         if keras is not None:
             row.update(time_keras(keras, name, train, val, group_slices(groups), n_classes, args.epochs, args.seed))
             row["keras_over_torch"] = row["keras_s_per_epoch"] / row["s_per_epoch"]
+            row["cpu_keras_over_torch"] = row["keras_cpu_s_per_epoch"] / row["cpu_s_per_epoch"]
             row["target"] = "met" if row["keras_over_torch"] >= TARGET_RATIO else "MISSED"
         model_rows.append(row)
         print(f"  {name}: done in {time.perf_counter() - t0:.1f} s, load average {_load()}", file=sys.stderr)
@@ -352,7 +354,11 @@ def main(argv: list[str] | None = None) -> int:
                              ("peak_rss_mb", "peak RSS MB", ".0f"), ("rss_rise_mb", "RSS rise MB", ".1f"),
                              ("val_acc", "val acc", ".3f"), ("keras_s_per_epoch", "keras s/epoch", ".3f"),
                              ("keras_val_acc", "keras val acc", ".3f"),
-                             ("keras_over_torch", "keras/torch", ".2f"), ("target", f">={TARGET_RATIO:g}x", "s")]))
+                             ("keras_over_torch", "keras/torch", ".2f"), ("target", f">={TARGET_RATIO:g}x", "s"),
+                             ("cpu_s_per_epoch", "cpu s/epoch", ".3f"), ("keras_cpu_s_per_epoch", "keras cpu s/epoch", ".3f"),
+                             ("cpu_keras_over_torch", "keras/torch cpu", ".2f")]))
+    print("s/epoch is wall time (what the target is about); cpu s/epoch is this process's CPU time, steadier on a\n"
+          "loaded machine but it counts the two threads' spin-waiting too")
     print(f"Keras: {keras_note}; load average after: {_load()}\n")
 
     win_rows = time_windowing(train + val + test, seed=args.seed)
