@@ -373,7 +373,10 @@ def main(argv: list[str] | None = None) -> int:
         payload = {"source": source, "epochs": args.epochs, "threads": torch.get_num_threads(),
                    "models": model_rows, "keras": keras_note, "windowing": win_rows}
         write_text_atomic(args.json, json.dumps(payload, indent=2))
-    return 0
+    missed = [r["model"] for r in model_rows if r.get("target") == "MISSED"]
+    if missed:                                 # README: a benchmark exits non-zero when it misses its target
+        print(f"target missed (Keras/torch s/epoch < {TARGET_RATIO:g}): {missed}")
+    return 1 if missed else 0
 
 
 if __name__ == "__main__":
