@@ -322,7 +322,7 @@ CAMERA_STAGES = ["decode", "queue", "pose", "handoff", "operator", "depth", "obj
 
 
 def camera_run(folder: Path, frames: int, predictor, make_pose, pieces, pipeline: bool,
-               warm: bool) -> tuple[dict, dict]:
+               warm: bool, buffer_frames: int = 1) -> tuple[dict, dict]:
     """One paced run of the whole camera path through ZeroMQ to a subscriber: (row, per-stage p50/p99)."""
     from har_utils.perception.featurizer import FrameFeaturizer
     from har_utils.perception.objects import ColourMarkerDetector
@@ -345,7 +345,8 @@ def camera_run(folder: Path, frames: int, predictor, make_pose, pieces, pipeline
             sub.start()
             cpu0 = time.process_time()
             s = run_live(camera, predictor, features=featurizer, publish=pub, realtime=True, wait_for_subscribers=1,
-                         subscriber_timeout=10, model_id="bench camera path", pipeline=pipeline)
+                         subscriber_timeout=10, model_id="bench camera path", pipeline=pipeline,
+                         buffer_frames=buffer_frames)
             cpu = time.process_time() - cpu0       # every thread of the process, MediaPipe's graph threads too
             sub.stop.set()
             sub.join(10)
@@ -363,7 +364,7 @@ def camera_run(folder: Path, frames: int, predictor, make_pose, pieces, pipeline
     st["runner latency"] = {"p50": s.latency_ms["p50"], "p99": s.latency_ms["p99"]}
     st["camera to message"] = _p(c2m)
     frames = len(camera.times)
-    row = {"mode": "pipelined" if s.pipelined else "sequential", "frames": s.frames, "of": frames,
+    row = {"mode": ("pipelined" if s.pipelined else "sequential") + f" b{buffer_frames}", "frames": s.frames, "of": frames,
            "fps": s.frames / (frames / camera.nominal_fps), "received": len(c2m),
            "skipped": frames - s.frames,
            "where": ", ".join(f"{k} {v}" for k, v in s.skipped_by.items()) or "-",
@@ -407,11 +408,13 @@ def camera_path(seconds: float, fps: float) -> tuple[list[dict], dict, list[str]
         longest = max(secs for *_, secs in poses)
         record(scene, Path(tmp) / "rec", frames=int(round(longest * fps)), progress=False)
         for label, make_pose, warm, secs in poses:
-            for pipeline in (False, True):
+            # b1 / b2: frames a realtime source may have waiting (run_live's buffer_frames); sequential b1 is
+            # the loop before the pipeline
+            for pipeline, buffer_frames in ((False, 1), (True, 1), (True, 2)):
                 row, st = camera_run(Path(tmp) / "rec", int(round(secs * fps)), predictor, make_pose, pieces,
-                                     pipeline, warm)
+                                     pipeline, warm, buffer_frames)
                 rows.append({"pose": label, **row})
-                stages[f"{label[:9]} {row['mode'][:4]}"] = st
+                stages[f"{label[:9]} {row['mode'][:4]} {row['mode'][-2:]}"] = st
     if any("warm_ms" in r for r in rows):
         notes.append("the pose backend is warmed on the first image (3 calls) before the camera starts, as a live "
                      "app does at start-up: " + ", ".join(f"{r['mode']} {r['warm_ms']:.0f} ms" for r in rows

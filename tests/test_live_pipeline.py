@@ -220,3 +220,16 @@ def test_ctrl_c_and_the_time_limit_leave_no_thread_behind(fnn2d, pipeline):
                        max_seconds=0.5, pipeline=pipeline)
     assert not summary.interrupted and summary.frames > 0 and camera.closed.is_set()
     assert _live_threads() == []
+
+
+@pytest.mark.parametrize("buffer_frames", [1, 2])
+def test_every_drop_is_counted_whatever_the_buffer(fnn2d, buffer_frames):
+    n = 40
+    summary = run_live(Camera(n), fnn2d, features=Recording(FixedPose(delay=0.04)), publish=False,
+                       stall_periods=1000, buffer_frames=buffer_frames)
+    assert 0 < summary.frames < n and summary.frames + summary.frames_skipped == n
+
+
+def test_a_buffer_of_no_frames_is_refused(fnn2d):
+    with pytest.raises(ValueError, match="buffer_frames must be >= 1"):
+        run_live(Camera(3), fnn2d, features=Recording(FixedPose()), publish=False, buffer_frames=0)

@@ -334,10 +334,10 @@ class _Reader(threading.Thread):
     number, the stage that was busy: `busy()`), for the next message's `frames_skipped_by`.
     `last_arrival` is when the source last delivered (the stall clock)."""
 
-    def __init__(self, source: Any, keep_latest: bool, busy: Callable[[], str]):
+    def __init__(self, source: Any, keep_latest: bool, busy: Callable[[], str], buffer_frames: int = 1):
         super().__init__(name="har-live-source", daemon=True)
         self.source, self.keep_latest, self.busy = source, keep_latest, busy
-        self.q: queue.Queue = queue.Queue(maxsize=1 if keep_latest else 8)
+        self.q: queue.Queue = queue.Queue(maxsize=buffer_frames if keep_latest else 8)
         self.stop = threading.Event()
         self.dropped = 0
         self.drops: deque[tuple[int, str]] = deque()
@@ -471,7 +471,7 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
              realtime: bool | None = None, max_frames: int | None = None, max_seconds: float | None = None,
              wait_for_subscribers: int = 0, subscriber_timeout: float = 5.0,
              on_message: Callable[[dict], None] | None = None, threads: int | None = 1,
-             model_id: str | None = None, pipeline: bool = True) -> LiveSummary:
+             model_id: str | None = None, pipeline: bool = True, buffer_frames: int = 2) -> LiveSummary:
     """Recognise frames from `source` live and publish one message per frame (module docstring).
 
     source: a FeatureReplaySource (or any iterable of FeatureFrame with `columns`), or a
@@ -484,6 +484,10 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
       is used as is, False publishes nothing (messages still go to `on_message`).
     fps: the expected frame rate (default: the source's `fps`/`nominal_fps`, else the model's run).
     realtime: keep-latest queueing (default: the source's own `realtime` flag, True for cameras).
+    buffer_frames: how many newest frames a realtime source may have waiting before the oldest is
+      dropped. 2 rides out one slow pose call (MediaPipe's tracker re-detecting a lost person takes
+      more than a 30 fps period now and then) at the price of one period's latency for the frame
+      behind it; 1 keeps only the newest frame.
     wait_for_subscribers: wait (up to subscriber_timeout s) for that many subscribers before the
       first frame: the slow-joiner handshake of publish.PredictionPublisher.
     on_message: called with every message dict after it was sent (plots, logs, tests).
@@ -547,7 +551,10 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
     # (the pipeline's pose stage keeps its own `busy`).
     doing = "pose" if prepare is not None else "recognition"
     pose_stage: _PoseStage | None = None
-    reader = _Reader(source, keep_latest, lambda: pose_stage.busy if pose_stage is not None else doing)
+    if int(buffer_frames) < 1:
+        raise ValueError(f"buffer_frames must be >= 1, got {buffer_frames!r}")
+    reader = _Reader(source, keep_latest, lambda: pose_stage.busy if pose_stage is not None else doing,
+                     int(buffer_frames))
     if summary.pipelined:
         pose_stage = _PoseStage(reader.q, prepare, slots=1 if keep_latest else 8, max_frames=max_frames)
     inq = pose_stage.q if pose_stage is not None else reader.q
