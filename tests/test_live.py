@@ -19,7 +19,8 @@ from har_utils.live.publish import DEFAULT_TOPIC, PredictionPublisher, validate_
 from har_utils.live.streaming import StreamingRecognizer
 from har_utils.sim.simulator import write_synthetic_dataset
 from har_utils.models.model_file import save_predictor
-from har_utils.models.train import build_classifier, resolve_hparams
+from har_utils.models.train import resolve_hparams
+from live_models import train_predictor
 
 ANY_PORT = "tcp://127.0.0.1:*"
 SUBSCRIBER = project_root() / "examples" / "subscriber.py"
@@ -33,19 +34,10 @@ def sim(tmp_path_factory):
                                    scale=0.3)
 
 
-def _train(ds, name: str, features: str, **hp):
-    groups = ds.feature_groups(features)
-    columns = [c for cols in groups.values() for c in cols]
-    recs = [(ds.recordings[r].matrix(columns), ds.recordings[r].label_ids(ds.classes)) for r in ds.recording_ids]
-    clf = build_classifier(name, len(ds.classes), group_slices(groups), {"epochs": 1, "threads": 1, **hp}, seed=0,
-                           class_names=ds.classes, feature_names=columns)
-    clf.fit(recs[:1], [], progress=False)
-    return clf.predictor
-
 
 @pytest.fixture(scope="module")
 def lstm(sim):
-    return _train(sim, "lstm1s", "all", window=6)
+    return train_predictor(sim, "lstm1s", "all", window=6)
 
 
 def _model_folder(ds, predictor, folder):
@@ -231,7 +223,7 @@ def test_a_failing_source_ends_the_run_with_the_frame_named(sim, lstm):
 
 
 def test_missing_columns_are_named(sim):
-    pred = _train(sim, "fnn", "2d")
+    pred = train_predictor(sim, "fnn", "2d")
     source = FeatureReplaySource(sim, realtime=False, stop=5)
     source.columns = source.columns[2:]                               # pose2d.nose.x/y missing
     with pytest.raises(ValueError, match=r"feature columns \['pose2d.nose.x', 'pose2d.nose.y'\]"):
@@ -243,7 +235,7 @@ def test_real_openpose_recording_with_frames_without_anyone(shared_data, sim, tm
     from har_utils.importers.openpose import import_openpose
     real = import_openpose(shared_data / "openpose_json" / "assembly_lab_testo1", tmp_path / "real", task="ech",
                            image_size=(1920, 1080))
-    pred = _train(sim, "lstm1s", "2d", window=4)
+    pred = train_predictor(sim, "lstm1s", "2d", window=4)
     source = FeatureReplaySource(real, realtime=False)
     msgs = []
     summary = run_live(source, pred, publish=False, on_message=msgs.append)
@@ -299,7 +291,7 @@ def test_the_camera_path_extracts_the_models_features_from_rgbd_frames(sim):
     pieces = ["roller", "labyrinth_hanger", "shunt_bracket", "bumper_bracket", "anti_opening_device"]
     featurizer = FrameFeaturizer(TruthPoses(source, hide=range(60, 70)), ColourMarkerDetector("synthetic", pieces),
                                  pieces, threshold=0.85, image_size=(1920, 1080))
-    pred = _train(sim, "lstm3s", "all", window=3)
+    pred = train_predictor(sim, "lstm3s", "all", window=3)
     msgs, features = [], []
     summary = run_live(source, pred, features=_Tap(featurizer, features), publish=False, realtime=False,
                        max_frames=n, on_message=msgs.append)

@@ -9,14 +9,13 @@ import numpy as np
 import pytest
 
 from har_utils.capture.sources import SyntheticRGBDSource
-from har_utils.core.features import group_slices
 from har_utils.core.interfaces import Frame
 from har_utils.live.publish import validate_message
 from har_utils.live.runner import LiveStageError, run_live
-from har_utils.models.train import build_classifier
 from har_utils.perception.featurizer import FrameFeaturizer, feature_columns
 from har_utils.perception.objects import ColourMarkerDetector
 from har_utils.sim.simulator import write_synthetic_dataset
+from live_models import train_predictor
 
 PIECES = ["roller", "labyrinth_hanger", "shunt_bracket", "bumper_bracket", "anti_opening_device"]
 
@@ -27,24 +26,15 @@ def sim(tmp_path_factory):
                                    scale=0.3)
 
 
-def _train(ds, name: str, features: str, **hp):
-    groups = ds.feature_groups(features)
-    columns = [c for cols in groups.values() for c in cols]
-    recs = [(ds.recordings[r].matrix(columns), ds.recordings[r].label_ids(ds.classes)) for r in ds.recording_ids]
-    clf = build_classifier(name, len(ds.classes), group_slices(groups), {"epochs": 1, "threads": 1, **hp}, seed=0,
-                           class_names=ds.classes, feature_names=columns)
-    clf.fit(recs[:1], [], progress=False)
-    return clf.predictor
-
 
 @pytest.fixture(scope="module")
 def lstm3s(sim):
-    return _train(sim, "lstm3s", "all", window=3)
+    return train_predictor(sim, "lstm3s", "all", window=3)
 
 
 @pytest.fixture(scope="module")
 def fnn2d(sim):
-    return _train(sim, "fnn", "2d")
+    return train_predictor(sim, "fnn", "2d")
 
 
 def _live_threads() -> list[str]:

@@ -326,6 +326,16 @@ class _Failure:
         self.stage, self.frame, self.error = stage, frame, error
 
 
+def _put_until_stopped(q: queue.Queue, item: Any, stop: threading.Event) -> None:
+    """Block until `item` is in `q`, but give up once `stop` is set (a stage must never hang on exit)."""
+    while not stop.is_set():
+        try:
+            q.put(item, timeout=0.1)
+            return
+        except queue.Full:
+            continue
+
+
 class _Reader(threading.Thread):
     """Stage 1: iterates the source (capture and decode happen in its iterator) into a queue:
     keep-latest for realtime sources, blocking otherwise.
@@ -357,11 +367,8 @@ class _Reader(threading.Thread):
                     self.dropped += 1
                     self.drops.append((int(stale[0].index), self.busy()))
                     continue
-            try:
-                self.q.put(item, timeout=0.1)
-                return
-            except queue.Full:
-                continue
+            _put_until_stopped(self.q, item, self.stop)
+            return
 
     def run(self) -> None:
         try:
@@ -396,12 +403,7 @@ class _PoseStage(threading.Thread):
         self.late = 0
 
     def _put(self, item: Any) -> None:
-        while not self.stop.is_set():
-            try:
-                self.q.put(item, timeout=0.1)
-                return
-            except queue.Full:
-                continue
+        _put_until_stopped(self.q, item, self.stop)
 
     def run(self) -> None:
         last: int | None = None
