@@ -1,5 +1,8 @@
-"""Briefly trained predictors for the live tests (one epoch on one recording: fast, and real nets)."""
+"""Shared parts of the live tests: briefly trained predictors (one epoch on one recording: fast, and
+real nets) and the synthetic scene's true joints as a pose source."""
 from __future__ import annotations
+
+import numpy as np
 
 from har_utils.core.features import group_slices
 from har_utils.models.train import build_classifier
@@ -13,3 +16,18 @@ def train_predictor(ds, name: str, features: str, **hp):
                            class_names=ds.classes, feature_names=columns)
     clf.fit(recs[:1], [], progress=False)
     return clf.predictor
+
+
+class TruthPoses:
+    """Poses by frame index (a FramePoses, as OpenPose JSON output is): the synthetic scene's true
+    joints; nobody in the frames of `hide`."""
+    name = "synthetic-truth"
+
+    def __init__(self, source, hide: range = range(0)):
+        self.source, self.hide = source, hide
+
+    def poses_at(self, frame: int) -> np.ndarray:
+        if frame in self.hide:
+            return np.zeros((0, 18, 3))
+        xy = self.source.truth(frame)["joints_px"]
+        return np.concatenate([xy, np.ones((18, 1))], axis=1)[None]

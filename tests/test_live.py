@@ -20,7 +20,7 @@ from har_utils.live.streaming import StreamingRecognizer
 from har_utils.sim.simulator import write_synthetic_dataset
 from har_utils.models.model_file import save_predictor
 from har_utils.models.train import resolve_hparams
-from live_models import train_predictor
+from live_models import TruthPoses, train_predictor
 
 ANY_PORT = "tcp://127.0.0.1:*"
 SUBSCRIBER = project_root() / "examples" / "subscriber.py"
@@ -267,19 +267,6 @@ def test_live_main_runs_a_logged_model_folder_on_a_replay(sim, lstm, tmp_path, c
                       "--no-publish"]) == 2
     assert "no recording 'x'" in capsys.readouterr().err
 
-
-class TruthPoses:
-    """Poses by frame index (extract.FramePoses, as OpenPose JSON output is): the synthetic scene's true joints."""
-    name = "synthetic-truth"
-
-    def __init__(self, source, hide: range = range(0)):
-        self.source, self.hide = source, hide
-
-    def poses_at(self, frame: int) -> np.ndarray:
-        if frame in self.hide:
-            return np.zeros((0, 18, 3))
-        xy = self.source.truth(frame)["joints_px"]
-        return np.concatenate([xy, np.ones((18, 1))], axis=1)[None]
 
 
 def test_the_camera_path_extracts_the_models_features_from_rgbd_frames(sim):

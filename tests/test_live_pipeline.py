@@ -15,7 +15,7 @@ from har_utils.live.runner import LiveStageError, run_live
 from har_utils.perception.featurizer import FrameFeaturizer, feature_columns
 from har_utils.perception.objects import ColourMarkerDetector
 from har_utils.sim.simulator import write_synthetic_dataset
-from live_models import train_predictor
+from live_models import TruthPoses, train_predictor
 
 PIECES = ["roller", "labyrinth_hanger", "shunt_bracket", "bumper_bracket", "anti_opening_device"]
 
@@ -40,19 +40,6 @@ def fnn2d(sim):
 def _live_threads() -> list[str]:
     return [t.name for t in threading.enumerate() if t.name.startswith("har-live") and t.is_alive()]
 
-
-class TruthPoses:
-    """The synthetic scene's true joints by frame index (a FramePoses); nobody in `hide`."""
-    name = "synthetic-truth"
-
-    def __init__(self, source, hide: range = range(0)):
-        self.source, self.hide = source, hide
-
-    def poses_at(self, frame: int) -> np.ndarray:
-        if frame in self.hide:
-            return np.zeros((0, 18, 3))
-        xy = self.source.truth(frame)["joints_px"]
-        return np.concatenate([xy, np.ones((18, 1))], axis=1)[None]
 
 
 class Recording(FrameFeaturizer):
