@@ -23,8 +23,8 @@ Documented choices (robustness):
   3 one after the other in the calling thread (the loop before issue 13, for comparison).
 * Where frames are dropped: only at the reader's queue, never after work was spent on them. A
   realtime source (a camera, a replay with realtime=True) never waits for the recogniser: when a
-  newer frame arrives before the last one was taken, the older one is dropped (`frames_dropped`),
-  like a camera's one-frame buffer, so latency never accumulates. The pose stage's output queue
+  newer frame arrives while `buffer_frames` (default 2) are already waiting, the oldest is dropped
+  (`frames_dropped`), like a camera's small frame buffer, so latency never accumulates. The pose stage's output queue
   (one slot) blocks instead: when stage 3 is behind, the pose stage waits and the drops happen
   at the reader's queue. Each drop is recorded with the stage that was busy (`pose`, or
   `recognition` when the pose stage was held up by stage 3), and the next message's
@@ -450,12 +450,7 @@ def _halves(featurizer: Any) -> tuple[Callable[[Any, dict], Any] | None, Callabl
             return raw
         return None, finish_features
     if callable(getattr(featurizer, "pose_of", None)) and callable(getattr(featurizer, "features_from", None)):
-        def prepare_pose(frame, stages):
-            t = time.perf_counter()
-            people = featurizer.pose_of(frame)
-            stages["pose"] = _ms_since(t)
-            return people
-        return prepare_pose, lambda frame, people, stages: np.asarray(
+        return lambda frame, stages: featurizer.pose_of(frame, stages=stages), lambda frame, people, stages: np.asarray(
             featurizer.features_from(frame, people, stages), dtype=np.float32)
 
     def prepare_whole(frame, stages):
@@ -504,6 +499,8 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
         raise ValueError(f"unknown lstm_mode {lstm_mode!r}; choose one of {list(LSTM_MODES)}")
     if not stall_periods > 0:
         raise ValueError(f"stall_periods must be > 0, got {stall_periods!r}")
+    if int(buffer_frames) < 1:
+        raise ValueError(f"buffer_frames must be >= 1, got {buffer_frames!r}")
     import torch
     threads_before = torch.get_num_threads()
     if threads:
@@ -553,8 +550,6 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
     # (the pipeline's pose stage keeps its own `busy`).
     doing = "pose" if prepare is not None else "recognition"
     pose_stage: _PoseStage | None = None
-    if int(buffer_frames) < 1:
-        raise ValueError(f"buffer_frames must be >= 1, got {buffer_frames!r}")
     reader = _Reader(source, keep_latest, lambda: pose_stage.busy if pose_stage is not None else doing,
                      int(buffer_frames))
     if summary.pipelined:

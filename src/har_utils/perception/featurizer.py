@@ -136,12 +136,17 @@ class FrameFeaturizer:
         self.columns = feature_columns(self.pieces)
         self.last_stages_ms: dict[str, float] = {}
 
-    def pose_of(self, frame: Frame, where: str | None = None) -> np.ndarray:
-        """Every person's joints in one frame (people_in_frame): the first half of a frame's features.
+    def pose_of(self, frame: Frame, where: str | None = None, stages: dict | None = None) -> np.ndarray:
+        """Every person's joints in one frame (people_in_frame): the first half of a frame's features;
+        its milliseconds go into `stages` (pose).
 
         It touches only the pose backend, so a live pipeline runs it in its own thread, one frame
         ahead of `features_from` (which touches everything else)."""
-        return people_in_frame(self.pose, frame, where or f"frame {frame.index}")
+        t = time.perf_counter()
+        people = people_in_frame(self.pose, frame, where or f"frame {frame.index}")
+        if stages is not None:
+            stages["pose"] = _ms_since(t)
+        return people
 
     def observe_people(self, frame: Frame, people: np.ndarray, stages: dict | None = None) -> FrameObservation:
         """Depth per joint of every person in `people` (from `pose_of`), detections and raw scores;
@@ -165,10 +170,8 @@ class FrameFeaturizer:
 
     def observe(self, frame: Frame, where: str | None = None) -> FrameObservation:
         """Pose, depth per joint of every person, detections and raw scores of one frame."""
-        t = time.perf_counter()
-        people = self.pose_of(frame, where)
-        stages = {"pose": _ms_since(t)}
-        obs = self.observe_people(frame, people, stages)
+        stages: dict = {}
+        obs = self.observe_people(frame, self.pose_of(frame, where, stages), stages)
         self.last_stages_ms = stages
         return obs
 
@@ -177,10 +180,8 @@ class FrameFeaturizer:
         self._people.clear()
 
     def __call__(self, frame: Frame) -> np.ndarray:
-        t = time.perf_counter()
-        people = self.pose_of(frame)
-        stages = {"pose": _ms_since(t)}
-        row = self.features_from(frame, people, stages)
+        stages: dict = {}
+        row = self.features_from(frame, self.pose_of(frame, stages=stages), stages)
         self.last_stages_ms = stages
         return row
 
