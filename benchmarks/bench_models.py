@@ -10,10 +10,12 @@ test recordings). Hyper-parameters: the thesis's ECH tables (batch 32 for the FN
 for the LSTMs, windows 3 and [3, 7, 12, 15]); only the epoch count is shortened.
 
 Printed per model: seconds per training epoch (including the per-epoch validation
-pass; TS-LSTM: all four members), offline inference time per frame (a whole test
-recording in one call), online latency (one call per new frame on the last
-receptive-field frames, median), and peak memory: the process's resident set size
-(RSS, psutil, sampled every 5 ms) during fit, as the rise above the RSS before fit.
+pass; TS-LSTM: all four members) and, for the LSTMs, of the same fit through nn.LSTM
+instead of the fused training kernel (`har_utils.models.lstm_kernel`, HAR_LSTM_KERNEL=0),
+offline inference time per frame (a whole test recording in one call), online latency
+(one call per new frame on the last receptive-field frames, median), and peak memory: the
+process's resident set size (RSS, psutil, sampled every 5 ms) during fit, as the rise
+above the RSS before fit.
 Then the windowing: Algorithm 1 (`loop_windows`) against the strided views
 (`end_aligned_windows`, and `WindowIndex` gathering every batch of an epoch).
 If Keras 3 is importable (KERAS_BACKEND from the environment, default "torch"), the same
@@ -42,6 +44,7 @@ import torch
 from har_utils.core.atomic import write_text_atomic
 from har_utils.core.features import FEATURE_SETS, depth_columns, group_slices, object_columns, pose2d_columns
 from har_utils.models.nets import fit_standardisation, standardise
+from har_utils.models import lstm_kernel
 from har_utils.models.hparams import training_defaults
 from har_utils.models.registry import THESIS_MODELS
 from har_utils.models.train import build_classifier
@@ -150,9 +153,30 @@ def timed_fit(name: str, n_classes: int, groups, hp: dict, seed: int, train, val
     return clf, fit_s, cpu_s, mem
 
 
+def without_kernel(fn):
+    """fn() with the LSTM nets trained through nn.LSTM instead of the fused kernel (models.lstm_kernel)."""
+    before = os.environ.get(lstm_kernel.ENV_SWITCH)
+    os.environ[lstm_kernel.ENV_SWITCH] = "0"
+    lstm_kernel.load.cache_clear()
+    try:
+        return fn()
+    finally:
+        if before is None:
+            os.environ.pop(lstm_kernel.ENV_SWITCH)
+        else:
+            os.environ[lstm_kernel.ENV_SWITCH] = before
+        lstm_kernel.load.cache_clear()
+
+
 def time_model(name: str, train, val, test, groups, n_classes: int, epochs: int, seed: int) -> dict:
     hp = {**training_defaults(name), "epochs": epochs, "patience": None}
+    nn_lstm = {}
+    if name != "fnn" and lstm_kernel.available():   # the same fit through nn.LSTM, just before
+        _, s, _, _ = without_kernel(lambda: timed_fit(name, n_classes, groups, hp, seed, train, val))
+        nn_lstm = {"nn_lstm_s_per_epoch": s / epochs}
     clf, fit_s, cpu_s, mem = timed_fit(name, n_classes, groups, hp, seed, train, val)
+    if nn_lstm:
+        nn_lstm["kernel_speedup"] = nn_lstm["nn_lstm_s_per_epoch"] / (fit_s / epochs)
     X = test[0][0]
     predictor = clf.predictor
     predictor.predict_proba(X)                                   # warm-up
@@ -169,7 +193,8 @@ def time_model(name: str, train, val, test, groups, n_classes: int, epochs: int,
             "params": clf.n_parameters(), "s_per_epoch": fit_s / epochs,
             "cpu_s_per_epoch": cpu_s / epochs,
             "infer_ms_per_frame": 1000 * offline / len(X), "online_ms_per_frame": 1000 * float(np.median(latencies)),
-            "peak_rss_mb": mem.peak / 2**20, "rss_rise_mb": (mem.peak - mem.baseline) / 2**20, "val_acc": val_acc}
+            "peak_rss_mb": mem.peak / 2**20, "rss_rise_mb": (mem.peak - mem.baseline) / 2**20, "val_acc": val_acc,
+            **nn_lstm}
 
 
 def _load() -> str:
@@ -332,6 +357,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} cores, "
           f"{args.epochs} epochs per model\n")
 
+    kernel = lstm_kernel.load()
+    print("LSTM training: " + ("the fused kernel (models/lstm_kernel.py); nn.LSTM s/epoch = the same fit through "
+                               "nn.LSTM, run just before it" if kernel is None else f"nn.LSTM ({kernel})") + "\n")
     keras, keras_note = keras_or_reason()
     print(f"load average before: {_load()}", file=sys.stderr)
     model_rows = []
@@ -349,6 +377,8 @@ def main(argv: list[str] | None = None) -> int:
           f"val_loss; memory = process RSS via psutil, sampled every 5 ms)")
     print(table(model_rows, [("model", "model", "s"), ("batch", "batch", "d"), ("window", "window", "s"),
                              ("params", "params", ",d"), ("s_per_epoch", "s/epoch", ".3f"),
+                             ("nn_lstm_s_per_epoch", "nn.LSTM s/epoch", ".3f"),
+                             ("kernel_speedup", "kernel speed-up", ".2f"),
                              ("infer_ms_per_frame", "offline ms/frame", ".4f"),
                              ("online_ms_per_frame", "online ms/frame", ".3f"),
                              ("peak_rss_mb", "peak RSS MB", ".0f"), ("rss_rise_mb", "RSS rise MB", ".1f"),

@@ -2,6 +2,7 @@
 
 * `FNN`     Dense(F, relu) -> Dense(F//2, relu) -> Dense(C); one frame in.
 * `LSTM1S`  LSTM(F units, tanh) -> last hidden state -> Dropout(p) -> Dense(C); a window in.
+            Trained through a fused kernel for that LSTM (`models.lstm_kernel`).
 * `LSTM3S`  one LSTM1S stream per feature group (hidden = the group's width), each
             stream's logits turned into class probabilities (the Keras streams end in
             Dense(C, softmax)), the stream probabilities ADDED, then Dense(C).
@@ -34,6 +35,7 @@ import torch
 from torch import nn
 
 from ..core.windows import ALIGNS, lookahead
+from .lstm_kernel import last_hidden
 from .spec import ModelSpec
 
 
@@ -104,8 +106,8 @@ class LSTM1S(nn.Module):
         _keras_dense_init(self.head)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        _, (h, _) = self.lstm(x)                      # h: (1, B, F), the last step's hidden state
-        return self.head(self.dropout(h[-1]))
+        # the last step's hidden state (B, F); in training from the fused kernel (models.lstm_kernel)
+        return self.head(self.dropout(last_hidden(self.lstm, x)))
 
 
 def check_groups(groups: dict[str, slice], n_features: int | None = None) -> int:

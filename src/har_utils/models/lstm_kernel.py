@@ -1,0 +1,127 @@
+"""A fused training kernel for the LSTM streams' `nn.LSTM` -> last hidden state.
+
+The thesis's LSTMs (1S, 3S, TS) feed only the last step's hidden state of a one-layer LSTM to a
+Dense layer. `last_hidden(lstm, x)` returns exactly that. In training (grad enabled, float32 on
+the CPU) it runs the C++ kernel `lstm_kernel.cpp`: the same equations as nn.LSTM, but it skips
+work these nets never need (the zero initial state's recurrent product, the input gradient,
+the gradients of every step's outputs) and it splits the batch over torch's threads once per
+call instead of once per tiny operation. Measured on the ECH-sized benchmark
+(benchmarks/bench_models.py, `HAR_LSTM_KERNEL=0` for nn.LSTM in the same run): the 1S-LSTM's
+and 3S-LSTM's epochs take a quarter to a third less time; long windows (TS-LSTM's 12 and 15)
+are bound by their matrix products and gain little. Everywhere else (inference, validation,
+streaming, float64, no compiler) it is nn.LSTM itself.
+
+The kernel is compiled on first use with torch's own extension builder
+(`torch.utils.cpp_extension.load`, about 20 s, needs g++ and ninja, both on the machines we run
+on) into torch's extension cache (~/.cache/torch_extensions, or $TORCH_EXTENSIONS_DIR). It is
+built for the CPU it runs on (-march=native); the build's name carries a digest of that CPU, so
+machines that share a home directory never load each other's build. If it cannot be built or
+loaded, training warns once, says why, and uses nn.LSTM: same results up to float rounding,
+slower. Set HAR_LSTM_KERNEL=0 to use nn.LSTM always (the benchmark's before/after).
+
+Tested against nn.LSTM's own forward and autograd gradients (tests/test_lstm_kernel.py).
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import logging
+import os
+import platform
+from pathlib import Path
+
+import torch
+from torch import nn
+
+log = logging.getLogger(__name__)
+
+SOURCE = Path(__file__).with_name("lstm_kernel.cpp")
+# -ffast-math lets gcc vectorise expf (glibc's libmvec); compile flags only, see the source's header
+CFLAGS = ["-O3", "-march=native", "-ffast-math", "-fopenmp"]
+ENV_SWITCH = "HAR_LSTM_KERNEL"
+
+
+def _cpu_digest() -> str:
+    """What -march=native depends on: the machine, the CPU model and its instruction-set flags."""
+    parts = [platform.machine()]
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.split(":")[0].strip() in ("model name", "flags", "Features", "CPU part"):
+                parts.append(line)
+                if len(parts) >= 3:
+                    break
+    except OSError:
+        parts.append(platform.processor())
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:12]
+
+
+def _ninja_on_path() -> None:
+    """torch's builder runs `ninja` from PATH; the pip package's binary is in the venv's bin,
+    which is not on PATH when the venv's python is called without activating it."""
+    try:
+        import ninja
+    except ImportError:
+        return
+    bin_dir = getattr(ninja, "BIN_DIR", None)
+    if bin_dir and bin_dir not in os.environ.get("PATH", "").split(os.pathsep):
+        os.environ["PATH"] = bin_dir + os.pathsep + os.environ.get("PATH", "")
+
+
+@functools.lru_cache(maxsize=1)
+def load() -> str | None:
+    """Build (once per machine) and load the kernel; None when it is usable, else why not."""
+    if os.environ.get(ENV_SWITCH, "1").strip().lower() in ("0", "false", "no", "off"):
+        return f"{ENV_SWITCH}=0"
+    if platform.system() != "Linux":
+        return f"the kernel is built for Linux only (this is {platform.system()})"
+    try:
+        from torch.utils import cpp_extension
+        _ninja_on_path()
+        cpp_extension.load(name=f"har_lstm_{_cpu_digest()}", sources=[str(SOURCE)], extra_cflags=CFLAGS,
+                           is_python_module=False, verbose=False)
+        torch.ops.har_lstm.forward               # registered by the library's TORCH_LIBRARY block
+    except Exception as exc:                      # no compiler, no ninja, a failed build: nn.LSTM
+        reason = f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''}"
+        log.warning("har_utils: the fused LSTM training kernel is unavailable (%s); training uses "
+                    "nn.LSTM instead (same results up to float rounding, slower)", reason)
+        return reason
+    return None
+
+
+def available() -> bool:
+    return load() is None
+
+
+class _LastHidden(torch.autograd.Function):
+    """h_last of a one-layer, zero-initialised LSTM over time-major x (w, B, F)."""
+
+    @staticmethod
+    def forward(ctx, x, w_ih, w_hh, b_ih, b_hh):
+        h_last, *saved = torch.ops.har_lstm.forward(x, w_ih, w_hh, b_ih, b_hh)
+        ctx.save_for_backward(x, w_ih, w_hh, *saved)
+        return h_last
+
+    @staticmethod
+    def backward(ctx, dh_last):
+        need_dx = ctx.needs_input_grad[0]
+        dx, dw_ih, dw_hh, db = torch.ops.har_lstm.backward(dh_last, *ctx.saved_tensors, need_dx)
+        return (dx if need_dx else None), dw_ih, dw_hh, db, db
+
+
+def _fusable(lstm: nn.LSTM, x: torch.Tensor) -> bool:
+    return (torch.is_grad_enabled() and lstm.training and x.dtype == torch.float32 and x.device.type == "cpu"
+            and x.dim() == 3 and lstm.batch_first and lstm.num_layers == 1 and lstm.bias
+            and not lstm.bidirectional and lstm.proj_size == 0 and lstm.weight_ih_l0.dtype == torch.float32
+            and (x.requires_grad or lstm.weight_ih_l0.requires_grad) and available())
+
+
+def last_hidden(lstm: nn.LSTM, x: torch.Tensor) -> torch.Tensor:
+    """The last step's hidden state (B, H) of `lstm` (batch_first) over x (B, w, F), zero initial state.
+
+    The fused kernel in training, nn.LSTM otherwise (see the module docstring); the same value
+    either way, up to float rounding. Dropout between LSTM layers does not arise (one layer)."""
+    if _fusable(lstm, x):
+        return _LastHidden.apply(x.transpose(0, 1).contiguous(), lstm.weight_ih_l0, lstm.weight_hh_l0,
+                                 lstm.bias_ih_l0, lstm.bias_hh_l0)
+    _, (h, _) = lstm(x)
+    return h[-1]

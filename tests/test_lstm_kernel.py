@@ -1,0 +1,177 @@
+"""The fused LSTM training kernel (models/lstm_kernel.py) against nn.LSTM, its reference: the last
+hidden state and every gradient, for the window sizes and widths the thesis models use."""
+from __future__ import annotations
+
+import logging
+import shutil
+
+import pytest
+import torch
+from torch import nn
+
+from har_utils.models import lstm_kernel
+from har_utils.models.nets import LSTM1S
+
+
+@pytest.fixture
+def threads():
+    before = torch.get_num_threads()
+    yield torch.set_num_threads
+    torch.set_num_threads(before)
+
+
+@pytest.fixture
+def fresh_load(monkeypatch):
+    """lstm_kernel.load() decided again inside the test, and the process's decision restored after."""
+    lstm_kernel.load.cache_clear()
+    yield monkeypatch
+    monkeypatch.undo()
+    lstm_kernel.load.cache_clear()
+
+
+def _reference(lstm: nn.LSTM, x: torch.Tensor, grad_out: torch.Tensor):
+    """nn.LSTM's h_last and the gradients of <h_last, grad_out> w.r.t. x and the four parameters."""
+    x = x.clone().requires_grad_()
+    _, (h, _) = lstm(x)
+    params = [lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0]
+    grads = torch.autograd.grad((h[-1] * grad_out).sum(), [x, *params])
+    return h[-1].detach(), grads
+
+
+def _fused(lstm: nn.LSTM, x: torch.Tensor, grad_out: torch.Tensor, input_grad: bool = True):
+    x = x.clone().requires_grad_(input_grad)
+    assert lstm_kernel._fusable(lstm, x)
+    h = lstm_kernel.last_hidden(lstm, x)
+    params = [lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0]
+    grads = torch.autograd.grad((h * grad_out).sum(), [x, *params] if input_grad else params)
+    return h.detach(), grads
+
+
+@pytest.fixture(scope="module")
+def kernel():
+    if lstm_kernel.load() is not None:
+        if shutil.which("g++") and shutil.which("gcc"):
+            pytest.fail(f"a compiler is here but the fused LSTM kernel did not build: {lstm_kernel.load()}")
+        pytest.skip(f"no fused LSTM kernel on this machine: {lstm_kernel.load()}")
+    return True
+
+
+def test_the_kernel_builds_where_a_compiler_is():
+    """CI has g++: the training there must run the kernel, not silently nn.LSTM."""
+    if not shutil.which("g++"):
+        pytest.skip("no g++ on this machine")
+    assert lstm_kernel.load() is None
+
+
+@pytest.mark.parametrize("n_threads", [1, 2])
+@pytest.mark.parametrize("window", [1, 2, 3, 15])
+@pytest.mark.parametrize("batch,features,hidden", [(1, 5, 5), (7, 23, 11), (300, 59, 59)])
+def test_last_hidden_and_gradients_equal_nn_lstm(kernel, threads, n_threads, window, batch, features, hidden):
+    threads(n_threads)
+    torch.manual_seed(window * 1000 + batch)
+    lstm = nn.LSTM(features, hidden, batch_first=True)
+    x = torch.randn(batch, window, features) * 2           # gates well into saturation for some units
+    grad_out = torch.randn(batch, hidden)
+    h_ref, g_ref = _reference(lstm, x, grad_out)
+    h, g = _fused(lstm, x, grad_out)
+    torch.testing.assert_close(h, h_ref, rtol=1e-5, atol=1e-6)
+    for name, a, b in zip(["x", "weight_ih", "weight_hh", "bias_ih", "bias_hh"], g, g_ref):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=2e-5, msg=lambda m, name=name: f"d{name}: {m}")
+
+
+def test_a_time_major_view_and_a_feature_slice_as_the_nets_pass_them(kernel):
+    """LSTM1S gets (B, w, F) transposed views of time-major batches, LSTM3S column slices of them."""
+    torch.manual_seed(1)
+    lstm = nn.LSTM(7, 7, batch_first=True)
+    time_major = torch.randn(3, 64, 20)
+    x = time_major.transpose(0, 1)[..., 4:11]
+    grad_out = torch.randn(64, 7)
+    h_ref, g_ref = _reference(lstm, x, grad_out)
+    h, g = _fused(lstm, x, grad_out)
+    torch.testing.assert_close(h, h_ref, rtol=1e-5, atol=1e-6)
+    for a, b in zip(g, g_ref):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=2e-5)
+
+
+def test_without_an_input_gradient_the_parameter_gradients_are_the_same(kernel):
+    torch.manual_seed(2)
+    lstm = nn.LSTM(12, 12, batch_first=True)
+    x, grad_out = torch.randn(40, 3, 12), torch.randn(40, 12)
+    _, g_ref = _reference(lstm, x, grad_out)
+    _, g = _fused(lstm, x, grad_out, input_grad=False)
+    for a, b in zip(g, g_ref[1:]):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=2e-5)
+
+
+def test_nan_stays_in_its_window(kernel):
+    """-ffast-math must not change how NaN flows: a NaN input spoils its own window's state only."""
+    torch.manual_seed(3)
+    lstm = nn.LSTM(6, 6, batch_first=True)
+    x = torch.randn(10, 3, 6)
+    x[4, 1, 2] = float("nan")
+    h = lstm_kernel.last_hidden(lstm, x.requires_grad_())
+    _, (h_ref, _) = lstm(x)
+    assert torch.equal(torch.isnan(h), torch.isnan(h_ref[-1]))
+    assert torch.isnan(h[4]).all() and not torch.isnan(h[torch.arange(10) != 4]).any()
+
+
+def test_loading_the_kernel_keeps_denormals(kernel):
+    """Linking with -ffast-math would set flush-to-zero for the whole process; we only compile with it."""
+    tiny = torch.tensor([1e-39]) * torch.tensor([1.0])
+    assert tiny.item() != 0.0
+
+
+def test_training_uses_the_kernel_and_follows_nn_lstm(kernel, fresh_load):
+    """Five Adam steps of an LSTM1S with the kernel and with nn.LSTM from the same start."""
+    x = torch.randn(256, 3, 20)
+    y = torch.randint(0, 4, (256,))
+
+    def train(env: str) -> list[torch.Tensor]:
+        fresh_load.setenv(lstm_kernel.ENV_SWITCH, env)
+        lstm_kernel.load.cache_clear()
+        torch.manual_seed(0)
+        net = LSTM1S(20, 4, dropout=0.0).train()
+        opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+        for _ in range(5):
+            opt.zero_grad()
+            nn.functional.cross_entropy(net(x), y).backward()
+            opt.step()
+        return [p.detach().clone() for p in net.parameters()]
+
+    fused, plain = train("1"), train("0")
+    assert lstm_kernel.load() == f"{lstm_kernel.ENV_SWITCH}=0"
+    for a, b in zip(fused, plain):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_inference_float64_and_the_switch_use_nn_lstm(fresh_load):
+    torch.manual_seed(4)
+    lstm = nn.LSTM(5, 5, batch_first=True)
+    x = torch.randn(8, 3, 5)
+    with torch.no_grad():
+        _, (h_ref, _) = lstm(x)
+        assert torch.equal(lstm_kernel.last_hidden(lstm, x), h_ref[-1])
+    assert not lstm_kernel._fusable(lstm.eval(), x)
+    assert not lstm_kernel._fusable(lstm.train().double(), x.double())
+    fresh_load.setenv(lstm_kernel.ENV_SWITCH, "0")
+    lstm_kernel.load.cache_clear()
+    assert not lstm_kernel._fusable(lstm.float(), x)
+
+
+def test_a_failed_build_warns_once_and_training_falls_back(fresh_load, caplog):
+    from torch.utils import cpp_extension
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("Error building extension 'har_lstm': g++: not found")
+
+    fresh_load.delenv(lstm_kernel.ENV_SWITCH, raising=False)
+    fresh_load.setattr(cpp_extension, "load", broken)
+    lstm_kernel.load.cache_clear()
+    with caplog.at_level(logging.WARNING, logger=lstm_kernel.__name__):
+        net = LSTM1S(6, 3).train()
+        out = net(torch.randn(4, 3, 6))
+        out.sum().backward()
+        net(torch.randn(4, 3, 6))
+    warnings = [r for r in caplog.records if "fused LSTM training kernel is unavailable" in r.getMessage()]
+    assert len(warnings) == 1 and "g++: not found" in warnings[0].getMessage()
+    assert net.lstm.weight_hh_l0.grad is not None
