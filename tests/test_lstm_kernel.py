@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -175,3 +176,23 @@ def test_a_failed_build_warns_once_and_training_falls_back(fresh_load, caplog):
     warnings = [r for r in caplog.records if "fused LSTM training kernel is unavailable" in r.getMessage()]
     assert len(warnings) == 1 and "g++: not found" in warnings[0].getMessage()
     assert net.lstm.weight_hh_l0.grad is not None
+
+
+def test_a_build_killed_halfway_does_not_hang_later_ones(fresh_load, tmp_path):
+    """torch's builder waits while its lock file exists; one left by a killed build is removed first."""
+    from torch.utils import cpp_extension
+
+    fresh_load.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
+    build_dir = Path(cpp_extension._get_build_directory("har_lstm_test", verbose=False))
+    build_dir.mkdir(parents=True, exist_ok=True)      # torch makes it already
+    (build_dir / "lock").write_text("")                # what a build killed by Ctrl-C leaves
+    (build_dir / "notes.txt").write_text("not ours")
+    seen = {}
+
+    def fake_load(name, sources, build_directory, **kwargs):
+        seen.update(name=name, lock_left=(Path(build_directory) / "lock").exists(), build_directory=build_directory)
+
+    fresh_load.setattr(cpp_extension, "load", fake_load)
+    lstm_kernel._build_and_load("har_lstm_test")
+    assert seen == {"name": "har_lstm_test", "lock_left": False, "build_directory": str(build_dir)}
+    assert (build_dir / "notes.txt").read_text() == "not ours"

@@ -23,6 +23,7 @@ Tested against nn.LSTM's own forward and autograd gradients (tests/test_lstm_ker
 """
 from __future__ import annotations
 
+import fcntl
 import functools
 import hashlib
 import logging
@@ -67,6 +68,27 @@ def _ninja_on_path() -> None:
         os.environ["PATH"] = bin_dir + os.pathsep + os.environ.get("PATH", "")
 
 
+def _build_and_load(name: str) -> None:
+    """torch's builder, with a lock the OS releases when its holder dies.
+
+    torch's own lock is a file that only a finished build removes: a build killed halfway (Ctrl-C
+    in the first training) would leave every later process waiting on it forever. Every build of
+    ours goes through the flock below, so a torch lock found while holding it is such a leftover."""
+    from torch.utils import cpp_extension
+    _ninja_on_path()
+    build_dir = Path(cpp_extension._get_build_directory(name, verbose=False))
+    build_dir.mkdir(parents=True, exist_ok=True)
+    with open(build_dir.with_name(build_dir.name + ".har-lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        leftover = build_dir / "lock"
+        if leftover.exists():
+            log.warning("har_utils: removing %s, left by an LSTM kernel build that did not finish", leftover)
+            leftover.unlink()
+        log.info("har_utils: loading the fused LSTM kernel (the first time on a machine it is built, ~20 s)")
+        cpp_extension.load(name=name, sources=[str(SOURCE)], extra_cflags=CFLAGS, build_directory=str(build_dir),
+                           is_python_module=False, verbose=False)
+
+
 @functools.lru_cache(maxsize=1)
 def load() -> str | None:
     """Build (once per machine) and load the kernel; None when it is usable, else why not."""
@@ -75,10 +97,7 @@ def load() -> str | None:
     if platform.system() != "Linux":
         return f"the kernel is built for Linux only (this is {platform.system()})"
     try:
-        from torch.utils import cpp_extension
-        _ninja_on_path()
-        cpp_extension.load(name=f"har_lstm_{_cpu_digest()}", sources=[str(SOURCE)], extra_cflags=CFLAGS,
-                           is_python_module=False, verbose=False)
+        _build_and_load(f"har_lstm_{_cpu_digest()}")
         torch.ops.har_lstm.forward               # registered by the library's TORCH_LIBRARY block
     except Exception as exc:                      # no compiler, no ninja, a failed build: nn.LSTM
         reason = f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''}"
