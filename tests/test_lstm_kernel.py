@@ -196,3 +196,17 @@ def test_a_build_killed_halfway_does_not_hang_later_ones(fresh_load, tmp_path):
     lstm_kernel._build_and_load("har_lstm_test")
     assert seen == {"name": "har_lstm_test", "lock_left": False, "build_directory": str(build_dir)}
     assert (build_dir / "notes.txt").read_text() == "not ours"
+
+
+def test_a_failed_compile_is_reported_by_the_compilers_own_error_line(fresh_load):
+    from torch.utils import cpp_extension
+
+    def broken(*args, **kwargs):   # what torch raises when ninja's compile step fails
+        raise RuntimeError("Error building extension 'har_lstm_x': [1/2] c++ -MMD -c lstm_kernel.cpp\n"
+                           "FAILED: lstm_kernel.o\nlstm_kernel.cpp:140:27: error: cannot bind non-const lvalue\n"
+                           "ninja: build stopped: subcommand failed.")
+
+    fresh_load.delenv(lstm_kernel.ENV_SWITCH, raising=False)
+    fresh_load.setattr(cpp_extension, "load", broken)
+    lstm_kernel.load.cache_clear()
+    assert lstm_kernel.load() == "RuntimeError: lstm_kernel.cpp:140:27: error: cannot bind non-const lvalue"

@@ -100,7 +100,10 @@ def load() -> str | None:
         _build_and_load(f"har_lstm_{_cpu_digest()}")
         torch.ops.har_lstm.forward               # registered by the library's TORCH_LIBRARY block
     except Exception as exc:                      # no compiler, no ninja, a failed build: nn.LSTM
-        reason = f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''}"
+        lines = str(exc).strip().splitlines() or [""]
+        errors = ([line.strip() for line in lines if "error:" in line]    # the compiler's own message first
+                  or [line.strip() for line in lines if "error" in line.lower() and "subcommand failed" not in line])
+        reason = f"{type(exc).__name__}: {(errors or lines)[0 if errors else -1]}"
         log.warning("har_utils: the fused LSTM training kernel is unavailable (%s); training uses "
                     "nn.LSTM instead (same results up to float rounding, slower)", reason)
         return reason
