@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import inspect
 import json
 import os
 import sys
@@ -364,7 +365,8 @@ def camera_run(folder: Path, frames: int, predictor, make_pose, pieces, pipeline
     st["runner latency"] = {"p50": s.latency_ms["p50"], "p99": s.latency_ms["p99"]}
     st["camera to message"] = _p(c2m)
     frames = len(camera.times)
-    row = {"mode": ("pipelined" if s.pipelined else "sequential") + f" b{buffer_frames}", "frames": s.frames, "of": frames,
+    row = {"mode": ("pipelined" if s.pipelined else "sequential") + f" b{buffer_frames}", "pipelined": s.pipelined,
+           "buffer_frames": buffer_frames, "frames": s.frames, "of": frames,
            "fps": s.frames / (frames / camera.nominal_fps), "received": len(c2m),
            "skipped": frames - s.frames,
            "where": ", ".join(f"{k} {v}" for k, v in s.skipped_by.items()) or "-",
@@ -509,9 +511,12 @@ def main(argv: list[str] | None = None) -> int:
         tmp = args.json.with_name(f".{args.json.name}.tmp-{os.getpid()}")
         tmp.write_text(json.dumps(payload, indent=2, default=float))
         tmp.replace(args.json)
-    # the target is the pipelined runner's with a real pose estimator; the other rows are for comparison
-    missed = [r for r in lat if r["target"] != "ok"] + [r for r in cam if r["target"] == "MISSED" and
-                                                          r["pose"] == "mediapipe" and r["mode"] == "pipelined"]
+    # the target is the runner as `har live` runs it (pipelined, run_live's default buffer) with a real pose
+    # estimator; the other rows are for comparison
+    default_buffer = inspect.signature(run_live).parameters["buffer_frames"].default
+    missed = [r for r in lat if r["target"] != "ok"] + [
+        r for r in cam if r["target"] == "MISSED" and r["pose"] == "mediapipe" and r["pipelined"]
+        and r["buffer_frames"] == default_buffer]
     return 1 if missed else 0
 
 
