@@ -210,3 +210,10 @@ def test_a_failed_compile_is_reported_by_the_compilers_own_error_line(fresh_load
     fresh_load.setattr(cpp_extension, "load", broken)
     lstm_kernel.load.cache_clear()
     assert lstm_kernel.load() == "RuntimeError: lstm_kernel.cpp:140:27: error: cannot bind non-const lvalue"
+
+
+def test_a_misspelt_switch_is_an_error_naming_it(fresh_load):
+    fresh_load.setenv(lstm_kernel.ENV_SWITCH, "of")
+    lstm_kernel.load.cache_clear()
+    with pytest.raises(ValueError, match="HAR_LSTM_KERNEL='of' is not a yes/no value"):
+        lstm_kernel.load()

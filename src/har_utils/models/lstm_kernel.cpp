@@ -126,7 +126,8 @@ std::vector<at::Tensor> backward(const at::Tensor& dh_last, const at::Tensor& x,
                                  const at::Tensor& w_hh, const at::Tensor& gates, const at::Tensor& hs,
                                  const at::Tensor& cs, const at::Tensor& tcs, bool need_dx) {
   const int64_t w = x.size(0), B = x.size(1), F = x.size(2), H = w_hh.size(1);
-  at::Tensor dh = dh_last.to(at::kFloat).contiguous().clone();   // overwritten step by step
+  at::Tensor dh = dh_last.to(x.options(), /*non_blocking=*/false, /*copy=*/true,   // one copy, overwritten
+                             at::MemoryFormat::Contiguous);                       // step by step
   at::Tensor dc = at::zeros({B, H}, x.options());
   at::Tensor dgates = at::empty({w, B, 4 * H}, x.options());
   at::parallel_for(0, B, grain(B), [&](int64_t b0, int64_t b1) {

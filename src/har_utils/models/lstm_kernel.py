@@ -34,6 +34,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from ..core.specs import BOOL
+
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("lstm_kernel.cpp")
@@ -92,8 +94,14 @@ def _build_and_load(name: str) -> None:
 @functools.lru_cache(maxsize=1)
 def load() -> str | None:
     """Build (once per machine) and load the kernel; None when it is usable, else why not."""
-    if os.environ.get(ENV_SWITCH, "1").strip().lower() in ("0", "false", "no", "off"):
-        return f"{ENV_SWITCH}=0"
+    switch = os.environ.get(ENV_SWITCH, "").strip()
+    if switch:
+        try:
+            on = BOOL.parse(switch)
+        except ValueError:
+            raise ValueError(f"{ENV_SWITCH}={switch!r} is not {BOOL.expected}") from None
+        if not on:
+            return f"{ENV_SWITCH}=0"
     if platform.system() != "Linux":
         return f"the kernel is built for Linux only (this is {platform.system()})"
     try:
@@ -103,7 +111,7 @@ def load() -> str | None:
         lines = str(exc).strip().splitlines() or [""]
         errors = ([line.strip() for line in lines if "error:" in line]    # the compiler's own message first
                   or [line.strip() for line in lines if "error" in line.lower() and "subcommand failed" not in line])
-        reason = f"{type(exc).__name__}: {(errors or lines)[0 if errors else -1]}"
+        reason = f"{type(exc).__name__}: {errors[0] if errors else lines[-1]}"
         log.warning("har_utils: the fused LSTM training kernel is unavailable (%s); training uses "
                     "nn.LSTM instead (same results up to float rounding, slower)", reason)
         return reason
