@@ -122,27 +122,97 @@ def test_loading_the_kernel_keeps_denormals(kernel):
     assert tiny.item() != 0.0
 
 
-def test_training_uses_the_kernel_and_follows_nn_lstm(kernel, fresh_load):
-    """Five Adam steps of an LSTM1S with the kernel and with nn.LSTM from the same start."""
+@pytest.mark.parametrize("dropout", [0.0, 0.3])
+def test_training_uses_the_kernel_and_follows_nn_lstm(kernel, fresh_load, dropout):
+    """Five Adam steps of an LSTM1S as the trainer takes them (loss_and_hits), with the kernel and with
+    nn.LSTM from the same start and seed: the same dropout masks, so the same weights up to rounding."""
     x = torch.randn(256, 3, 20)
     y = torch.randint(0, 4, (256,))
 
-    def train(env: str) -> list[torch.Tensor]:
+    def train(env: str) -> tuple[list[torch.Tensor], list[int]]:
         fresh_load.setenv(lstm_kernel.ENV_SWITCH, env)
         lstm_kernel.load.cache_clear()
         torch.manual_seed(0)
-        net = LSTM1S(20, 4, dropout=0.0).train()
+        net = LSTM1S(20, 4, dropout=dropout).train()
         opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+        hits = []
         for _ in range(5):
             opt.zero_grad()
-            nn.functional.cross_entropy(net(x), y).backward()
+            loss, right = net.loss_and_hits(x, y)
+            loss.backward()
             opt.step()
-        return [p.detach().clone() for p in net.parameters()]
+            hits.append(int(right))
+        return [p.detach().clone() for p in net.parameters()], hits
 
-    fused, plain = train("1"), train("0")
+    (fused, fused_hits), (plain, plain_hits) = train("1"), train("0")
     assert lstm_kernel.load() == f"{lstm_kernel.ENV_SWITCH}=0"
     for a, b in zip(fused, plain):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    assert fused_hits == plain_hits
+
+
+def _modules_loss(net: LSTM1S, x: torch.Tensor, y: torch.Tensor):
+    """The reference: nn.LSTM, the net's own dropout module and head, nn.CrossEntropyLoss, autograd."""
+    _, (h, _) = net.lstm(x)
+    logits = net.head(net.dropout(h[-1]))
+    return nn.CrossEntropyLoss()(logits, y), (logits.argmax(dim=1) == y).sum()
+
+
+@pytest.mark.parametrize("n_threads", [1, 2])
+@pytest.mark.parametrize("window,batch,features,classes", [(1, 1, 5, 2), (3, 7, 23, 3), (3, 512, 59, 8),
+                                                           (15, 300, 59, 8)])
+@pytest.mark.parametrize("dropout", [0.0, 0.15])
+def test_the_fused_head_loss_equals_the_modules(kernel, threads, n_threads, window, batch, features, classes,
+                                                dropout):
+    """lstm_kernel.head_loss: loss, hits and all six parameter gradients as the modules give them, with
+    the same dropout masks for the same seed (one rand_like after the LSTM, as MaskDropout)."""
+    threads(n_threads)
+    torch.manual_seed(batch + window)
+    net = LSTM1S(features, classes, dropout=dropout).train()
+    x, y = torch.randn(batch, window, features) * 2, torch.randint(0, classes, (batch,))
+    params = list(net.parameters())
+    torch.manual_seed(1)
+    ref_loss, ref_hits = _modules_loss(net, x, y)
+    ref_grads = torch.autograd.grad(ref_loss, params)
+    torch.manual_seed(1)
+    loss, hits = lstm_kernel.head_loss(net.lstm, net.dropout.p, net.head, x, y)
+    grads = torch.autograd.grad(loss, params)
+    torch.testing.assert_close(loss, ref_loss, rtol=1e-5, atol=1e-6)
+    assert int(hits) == int(ref_hits)
+    for g, r in zip(grads, ref_grads):
+        torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6)
+    # the loss's incoming gradient scales every gradient, as autograd would
+    torch.manual_seed(1)
+    loss, _ = lstm_kernel.head_loss(net.lstm, net.dropout.p, net.head, x, y)
+    for g, r in zip(torch.autograd.grad(3 * loss, params), ref_grads):
+        torch.testing.assert_close(g, 3 * r, rtol=1e-4, atol=1e-6)
+
+
+def test_a_label_outside_the_classes_is_an_error_naming_the_window(kernel):
+    net = LSTM1S(5, 3).train()
+    y = torch.tensor([0, 2, 3, 1])
+    with pytest.raises(RuntimeError, match=r"label 3 of window 2 is not a class in \[0, 3\)"):
+        lstm_kernel.head_loss(net.lstm, 0.0, net.head, torch.randn(4, 3, 5), y)
+
+
+def test_outside_training_the_loss_comes_from_the_modules(fresh_load):
+    """Evaluation, no grad, float64 or the switch off: head_loss declines and loss_and_hits runs forward()."""
+    torch.manual_seed(2)
+    net = LSTM1S(6, 3, dropout=0.2)
+    x, y = torch.randn(9, 4, 6), torch.randint(0, 3, (9,))
+    assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y.int()) is None           # labels not int64
+    net.eval()
+    assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y) is None
+    loss, hits = net.loss_and_hits(x, y)
+    logits = net(x)
+    assert torch.equal(loss, nn.functional.cross_entropy(logits, y))
+    assert int(hits) == int((logits.argmax(1) == y).sum())
+    net.train()
+    with torch.no_grad():
+        assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y) is None
+    fresh_load.setenv(lstm_kernel.ENV_SWITCH, "0")
+    lstm_kernel.load.cache_clear()
+    assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y) is None
 
 
 def test_inference_float64_and_the_switch_use_nn_lstm(fresh_load):

@@ -6,17 +6,20 @@
 //  * the first step's recurrent product and its gradient (the initial state is zero);
 //  * the input gradient when the input needs none (training data);
 //  * gradients of every step's h and c output (only h_last has one);
-//  * per-operation overhead: each step's gates are activated in one pass, and the batch is split
-//    once per call over torch's threads (each thread runs its rows' recurrent products itself)
-//    instead of every tiny product and elementwise operation being split and synchronised.
+//  * per-operation overhead: each step's gates get their bias and activations in one pass, and
+//    the batch is split once per call over torch's threads (each thread runs its rows' recurrent
+//    products itself) instead of every tiny product and elementwise operation being split and
+//    synchronised.
+// `head_loss` adds the 1S-LSTM's dropout, Dense head and cross-entropy to the same call.
 // Built with -O3 -march=native -ffast-math -fopenmp (compile only, never at link time: linking
 // with -ffast-math would switch the whole process's float unit to flush denormals to zero).
-// -ffast-math is what lets gcc call glibc's vector expf; nothing here compares floats or relies
-// on the signs of zeros, so inf and NaN flow through as in nn.LSTM.
+// -ffast-math is what lets gcc call glibc's vector expf; the only float comparisons (dropout
+// mask, argmax) are on values that are never NaN, so inf and NaN flow through as in nn.LSTM.
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 #include <math.h>
+#include <cmath>
 #include <vector>
 
 namespace {
@@ -28,11 +31,12 @@ inline float sigmoid(float x) { return 1.0f / (1.0f + expf(-x)); }
 // The transcendental work runs in flat loops over contiguous rows (tanh x = 2 sigmoid(2x) - 1),
 // which gcc turns into calls of glibc's vector expf: loops of H (59) per row would leave a
 // scalar remainder per row that costs more than all the vector work.
-void cell_forward(int64_t b0, int64_t b1, int64_t H, float* gates, const float* c_prev, float* c,
-                  float* tanh_c, float* h) {
+void cell_forward(int64_t b0, int64_t b1, int64_t H, const float* __restrict__ bias, const float* __restrict__ mult,
+                  float* __restrict__ gates, const float* __restrict__ c_prev, float* __restrict__ c,
+                  float* __restrict__ tanh_c, float* __restrict__ h) {
   const int64_t G = 4 * H;
   for (int64_t b = b0; b < b1; b++)
-    for (int64_t j = 2 * H; j < 3 * H; j++) gates[b * G + j] *= 2.0f;
+    for (int64_t j = 0; j < G; j++) gates[b * G + j] = (gates[b * G + j] + bias[j]) * mult[j];
   for (int64_t k = b0 * G; k < b1 * G; k++) gates[k] = sigmoid(gates[k]);
   for (int64_t b = b0; b < b1; b++) {
     const float* gi = gates + b * G;
@@ -55,6 +59,28 @@ void cell_forward(int64_t b0, int64_t b1, int64_t H, float* gates, const float* 
   }
 }
 
+// One row of cell_backward; HAS_PREV false = the first step (zero c_prev, no forget-gate gradient).
+template <bool HAS_PREV>
+inline void cell_backward_row(int64_t H, const float* __restrict__ ai, const float* __restrict__ cp,
+                              const float* __restrict__ tb, const float* __restrict__ db, float* __restrict__ dcb,
+                              float* __restrict__ di) {
+  const float* __restrict__ af = ai + H;
+  const float* __restrict__ ag = ai + 2 * H;
+  const float* __restrict__ ao = ai + 3 * H;
+  float* __restrict__ df = di + H;
+  float* __restrict__ dg = di + 2 * H;
+  float* __restrict__ dout = di + 3 * H;
+  for (int64_t j = 0; j < H; j++) {
+    const float i = ai[j], f = af[j], g = ag[j], o = ao[j], t = tb[j], d = db[j];
+    const float dcc = dcb[j] + d * o * (1.0f - t * t);
+    dout[j] = d * t * o * (1.0f - o);
+    di[j] = dcc * g * i * (1.0f - i);
+    dg[j] = dcc * i * (1.0f - g * g);
+    df[j] = HAS_PREV ? dcc * cp[j] * f * (1.0f - f) : 0.0f;
+    dcb[j] = dcc * f;
+  }
+}
+
 // Back through rows [b0, b1) of one step: act = that step's activations, dh = gradient of its h,
 // dc = gradient of its c from later steps in, of the previous step's c out; writes the
 // pre-activation gradients dgates (B, 4H).
@@ -62,27 +88,10 @@ void cell_backward(int64_t b0, int64_t b1, int64_t H, const float* act, const fl
                    const float* tanh_c, const float* dh, float* dc, float* dgates) {
   const int64_t G = 4 * H;
   for (int64_t b = b0; b < b1; b++) {
-    const float* ai = act + b * G;
-    const float* af = ai + H;
-    const float* ag = ai + 2 * H;
-    const float* ao = ai + 3 * H;
-    const float* tb = tanh_c + b * H;
-    const float* db = dh + b * H;
-    float* dcb = dc + b * H;
-    float* di = dgates + b * G;
-    float* df = di + H;
-    float* dg = di + 2 * H;
-    float* dout = di + 3 * H;
-    const float* cp = c_prev ? c_prev + b * H : nullptr;
-    for (int64_t j = 0; j < H; j++) {
-      const float i = ai[j], f = af[j], g = ag[j], o = ao[j], t = tb[j], d = db[j];
-      const float dcc = dcb[j] + d * o * (1.0f - t * t);
-      dout[j] = d * t * o * (1.0f - o);
-      di[j] = dcc * g * i * (1.0f - i);
-      dg[j] = dcc * i * (1.0f - g * g);
-      df[j] = cp ? dcc * cp[j] * f * (1.0f - f) : 0.0f;
-      dcb[j] = dcc * f;
-    }
+    if (c_prev)
+      cell_backward_row<true>(H, act + b * G, c_prev + b * H, tanh_c + b * H, dh + b * H, dc + b * H, dgates + b * G);
+    else
+      cell_backward_row<false>(H, act + b * G, nullptr, tanh_c + b * H, dh + b * H, dc + b * H, dgates + b * G);
   }
 }
 
@@ -106,28 +115,34 @@ std::vector<at::Tensor> forward(const at::Tensor& x, const at::Tensor& w_ih, con
   const int64_t w = x.size(0), B = x.size(1), F = x.size(2), H = w_hh.size(1);
   TORCH_CHECK(w >= 1 && B >= 1 && w_ih.size(0) == 4 * H && w_ih.size(1) == F && w_hh.size(0) == 4 * H &&
               b_ih.size(0) == 4 * H && b_hh.size(0) == 4 * H, "har_lstm: shapes do not match");
-  at::Tensor gates = at::addmm(b_ih + b_hh, x.view({w * B, F}), w_ih.t()).view({w, B, 4 * H});
-  at::Tensor hs = at::empty({w, B, H}, x.options()), cs = at::empty_like(hs), tcs = at::empty_like(hs);
+  // the bias is added in the activation pass, where the gates are in cache anyway (addmm would
+  // first copy the broadcast bias into all w * B rows)
+  at::Tensor gates = at::mm(x.view({w * B, F}), w_ih.t()).view({w, B, 4 * H});
+  at::Tensor bias = b_ih + b_hh, mult = at::ones({4 * H}, x.options());
+  mult.narrow(0, 2 * H, H).fill_(2.0f);       // the g gate's tanh x = 2 sigmoid(2x) - 1
+  // h of steps 0 .. w-2 (the recurrent weights' gradient needs them) and h_last, the output
+  at::Tensor hs = at::empty({w - 1, B, H}, x.options()), h_last = at::empty({B, H}, x.options());
+  at::Tensor cs = at::empty({w, B, H}, x.options()), tcs = at::empty_like(cs);
   const at::Tensor w_hh_t = w_hh.t();
   at::parallel_for(0, B, grain(B), [&](int64_t b0, int64_t b1) {
     at::NoGradGuard no_grad;   // worker threads start with grad mode on
     for (int64_t t = 0; t < w; t++) {
       at::Tensor g = gates[t];
       if (t) g.narrow(0, b0, b1 - b0).addmm_(hs[t - 1].narrow(0, b0, b1 - b0), w_hh_t);
-      cell_forward(b0, b1, H, g.data_ptr<float>(), t ? cs[t - 1].data_ptr<float>() : nullptr,
-                   cs[t].data_ptr<float>(), tcs[t].data_ptr<float>(), hs[t].data_ptr<float>());
+      cell_forward(b0, b1, H, bias.data_ptr<float>(), mult.data_ptr<float>(), g.data_ptr<float>(),
+                   t ? cs[t - 1].data_ptr<float>() : nullptr, cs[t].data_ptr<float>(), tcs[t].data_ptr<float>(),
+                   t < w - 1 ? hs[t].data_ptr<float>() : h_last.data_ptr<float>());
     }
   });
-  return {hs[w - 1].clone(), gates, hs, cs, tcs};
+  return {h_last, gates, hs, cs, tcs};
 }
 
 // Gradients of x (if wanted, else an empty tensor), w_ih, w_hh and the bias (both biases get it).
-std::vector<at::Tensor> backward(const at::Tensor& dh_last, const at::Tensor& x, const at::Tensor& w_ih,
-                                 const at::Tensor& w_hh, const at::Tensor& gates, const at::Tensor& hs,
-                                 const at::Tensor& cs, const at::Tensor& tcs, bool need_dx) {
+// dh: the gradient of h_last, a contiguous float32 (B, H) tensor of the caller's that is overwritten.
+std::vector<at::Tensor> backward_consuming(at::Tensor dh, const at::Tensor& x, const at::Tensor& w_ih,
+                                           const at::Tensor& w_hh, const at::Tensor& gates, const at::Tensor& hs,
+                                           const at::Tensor& cs, const at::Tensor& tcs, bool need_dx) {
   const int64_t w = x.size(0), B = x.size(1), F = x.size(2), H = w_hh.size(1);
-  at::Tensor dh = dh_last.to(x.options(), /*non_blocking=*/false, /*copy=*/true,   // one copy, overwritten
-                             at::MemoryFormat::Contiguous);                       // step by step
   at::Tensor dc = at::zeros({B, H}, x.options());
   at::Tensor dgates = at::empty({w, B, 4 * H}, x.options());
   at::parallel_for(0, B, grain(B), [&](int64_t b0, int64_t b1) {
@@ -146,20 +161,92 @@ std::vector<at::Tensor> backward(const at::Tensor& dh_last, const at::Tensor& x,
   // autograd copies the transposed result into the weights' layout (a few microseconds).
   const at::Tensor G = dgates.view({w * B, 4 * H});
   at::Tensor dw_ih = x.view({w * B, F}).t().mm(G).t().contiguous();
-  at::Tensor dw_hh = w > 1 ? hs.narrow(0, 0, w - 1).reshape({-1, H}).t().mm(dgates.narrow(0, 1, w - 1).reshape({-1, 4 * H})).t().contiguous()
+  at::Tensor dw_hh = w > 1 ? hs.view({-1, H}).t().mm(dgates.narrow(0, 1, w - 1).reshape({-1, 4 * H})).t().contiguous()
                            : at::zeros_like(w_hh);
   at::Tensor db = G.sum(0);
   at::Tensor dx = need_dx ? G.mm(w_ih).view({w, B, F}) : at::Tensor();
   return {dx, dw_ih, dw_hh, db};
 }
 
+std::vector<at::Tensor> backward(const at::Tensor& dh_last, const at::Tensor& x, const at::Tensor& w_ih,
+                                 const at::Tensor& w_hh, const at::Tensor& gates, const at::Tensor& hs,
+                                 const at::Tensor& cs, const at::Tensor& tcs, bool need_dx) {
+  return backward_consuming(dh_last.to(x.options(), /*non_blocking=*/false, /*copy=*/true, at::MemoryFormat::Contiguous),
+                            x, w_ih, w_hh, gates, hs, cs, tcs, need_dx);
+}
+
+
+// One training step's loss of the thesis's LSTM stream with its head (nets.LSTM1S):
+// LSTM -> h_last -> inverted dropout (p) -> Linear(w_out, b_out) -> mean cross-entropy over the
+// batch (nn.CrossEntropyLoss). Returns the loss, the number of windows whose argmax is their
+// label, and the loss's gradients of w_ih, w_hh, the bias, w_out and b_out: the whole step in one
+// call, so it pays the dispatcher and autograd once instead of for a dozen small operations
+// around the kernel, and the C-class softmax runs as one loop instead of six operations.
+// The dropout mask is drawn as nets.MaskDropout draws it (one rand_like from torch's generator
+// after the LSTM, unit kept where rand >= p, kept units scaled by 1/(1-p)): a seed gives the
+// same masks through this and through nn.LSTM. The comparisons never see a NaN: rand's values,
+// and logits, which are finite unless inputs or weights are not (the loss is then NaN anyway).
+std::vector<at::Tensor> head_loss(const at::Tensor& x, const at::Tensor& y, const at::Tensor& w_ih,
+                                  const at::Tensor& w_hh, const at::Tensor& b_ih, const at::Tensor& b_hh,
+                                  const at::Tensor& w_out, const at::Tensor& b_out, double p) {
+  check(w_out, "w_out", 2); check(b_out, "b_out", 1);
+  const int64_t B = x.size(1), C = w_out.size(0);
+  TORCH_CHECK(y.dim() == 1 && y.size(0) == B && y.scalar_type() == at::kLong && y.is_contiguous(),
+              "har_lstm: y must be contiguous int64 labels, one per window");
+  TORCH_CHECK(w_out.size(1) == w_hh.size(1) && b_out.size(0) == C, "har_lstm: head shapes do not match");
+  TORCH_CHECK(p >= 0.0 && p < 1.0, "har_lstm: dropout must be in [0, 1), got ", p);
+  std::vector<at::Tensor> lstm = forward(x, w_ih, w_hh, b_ih, b_hh);
+  at::Tensor h = lstm[0], scale;
+  if (p > 0.0) {
+    scale = at::rand_like(h);
+    at::Tensor dropped = at::empty_like(h);
+    float* s = scale.data_ptr<float>();
+    float* d = dropped.data_ptr<float>();
+    const float* hl = h.data_ptr<float>();
+    const float p_f = static_cast<float>(p), keep = static_cast<float>(1.0 / (1.0 - p));
+    for (int64_t k = 0; k < h.numel(); k++) { s[k] = s[k] >= p_f ? keep : 0.0f; d[k] = hl[k] * s[k]; }
+    h = dropped;
+  }
+  const at::Tensor logits = at::addmm(b_out, h, w_out.t());
+  at::Tensor dlogits = at::empty_like(logits);      // d loss / d logits = (softmax - one-hot) / B
+  const float* lg = logits.data_ptr<float>();
+  const int64_t* lab = y.data_ptr<int64_t>();
+  float* dl = dlogits.data_ptr<float>();
+  double total = 0.0;
+  int64_t right = 0;
+  for (int64_t b = 0; b < B; b++) {
+    const float* row = lg + b * C;
+    float* drow = dl + b * C;
+    const int64_t label = lab[b];
+    TORCH_CHECK(label >= 0 && label < C, "har_lstm: label ", label, " of window ", b, " is not a class in [0, ", C, ")");
+    int64_t arg = 0;                                 // the first maximum, as torch.argmax
+    for (int64_t c = 1; c < C; c++) if (row[c] > row[arg]) arg = c;
+    const float top = row[arg];
+    float sum = 0.0f;
+    for (int64_t c = 0; c < C; c++) { drow[c] = expf(row[c] - top); sum += drow[c]; }
+    total += static_cast<double>(top) + std::log(static_cast<double>(sum)) - row[label];
+    const float inv = 1.0f / (sum * static_cast<float>(B));
+    for (int64_t c = 0; c < C; c++) drow[c] *= inv;
+    drow[label] -= 1.0f / static_cast<float>(B);
+    right += arg == label;
+  }
+  at::Tensor dw_out = dlogits.t().mm(h), db_out = dlogits.sum(0);
+  at::Tensor dh = dlogits.mm(w_out);
+  if (p > 0.0) dh.mul_(scale);
+  std::vector<at::Tensor> g = backward_consuming(dh, x, w_ih, w_hh, lstm[1], lstm[2], lstm[3], lstm[4], false);
+  return {at::scalar_tensor(total / B, x.options()), at::scalar_tensor(right, y.options()), g[1], g[2], g[3],
+          dw_out, db_out};
+}
+
 }  // namespace
 
 TORCH_LIBRARY(har_lstm, m) {
   m.def("forward(Tensor x, Tensor w_ih, Tensor w_hh, Tensor b_ih, Tensor b_hh) -> Tensor[]");
+  m.def("head_loss(Tensor x, Tensor y, Tensor w_ih, Tensor w_hh, Tensor b_ih, Tensor b_hh, Tensor w_out, Tensor b_out, float p) -> Tensor[]");
   m.def("backward(Tensor dh, Tensor x, Tensor w_ih, Tensor w_hh, Tensor gates, Tensor hs, Tensor cs, Tensor tcs, bool need_dx) -> Tensor[]");
 }
 TORCH_LIBRARY_IMPL(har_lstm, CPU, m) {
   m.impl("forward", &forward);
   m.impl("backward", &backward);
+  m.impl("head_loss", &head_loss);
 }

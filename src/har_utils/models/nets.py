@@ -2,7 +2,8 @@
 
 * `FNN`     Dense(F, relu) -> Dense(F//2, relu) -> Dense(C); one frame in.
 * `LSTM1S`  LSTM(F units, tanh) -> last hidden state -> Dropout(p) -> Dense(C); a window in.
-            Trained through a fused kernel for that LSTM (`models.lstm_kernel`).
+            Trained through a fused kernel for that LSTM, its dropout, head and loss
+            (`models.lstm_kernel`, `LSTM1S.loss_and_hits`).
 * `LSTM3S`  one LSTM1S stream per feature group (hidden = the group's width), each
             stream's logits turned into class probabilities (the Keras streams end in
             Dense(C, softmax)), the stream probabilities ADDED, then Dense(C).
@@ -35,7 +36,7 @@ import torch
 from torch import nn
 
 from ..core.windows import ALIGNS, lookahead
-from .lstm_kernel import last_hidden
+from .lstm_kernel import head_loss, last_hidden
 from .spec import ModelSpec
 
 
@@ -108,6 +109,16 @@ class LSTM1S(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # the last step's hidden state (B, F); in training from the fused kernel (models.lstm_kernel)
         return self.head(self.dropout(last_hidden(self.lstm, x)))
+
+    def loss_and_hits(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The trainer's loss, mean cross-entropy of forward(x) against labels y, and how many windows'
+        argmax is their label: in training in one fused kernel call (`lstm_kernel.head_loss`, the
+        same value and gradients up to float rounding), else through forward()."""
+        fused = head_loss(self.lstm, self.dropout.p, self.head, x, y)
+        if fused is not None:
+            return fused
+        logits = self(x)
+        return nn.functional.cross_entropy(logits, y), (logits.argmax(dim=1) == y).sum()
 
 
 def check_groups(groups: dict[str, slice], n_features: int | None = None) -> int:

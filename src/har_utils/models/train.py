@@ -368,8 +368,12 @@ class _WindowBatches:
     def batch(self, net: nn.Module, idx: np.ndarray) -> tuple[torch.Tensor, int, int]:
         idx = torch.from_numpy(idx)
         xb, yb = self.gather(idx), self.labels.index_select(0, idx)
-        logits = net(xb)
-        return self.loss_fn(logits, yb), len(idx), int((logits.argmax(dim=1) == yb).sum())
+        if hasattr(net, "loss_and_hits"):          # the same cross-entropy, fused with the net (nets.LSTM1S)
+            loss, hits = net.loss_and_hits(xb, yb)
+        else:
+            logits = net(xb)
+            loss, hits = self.loss_fn(logits, yb), (logits.argmax(dim=1) == yb).sum()
+        return loss, len(idx), int(hits)
 
     def evaluate(self, net: nn.Module, recs: list[Recording]) -> dict:
         return _evaluate(net, self.window, recs, self.lookahead)
