@@ -10,7 +10,11 @@ test recordings). Hyper-parameters: the thesis's ECH tables (batch 32 for the FN
 for the LSTMs, windows 3 and [3, 7, 12, 15]); only the epoch count is shortened.
 
 Printed per model: seconds per training epoch (including the per-epoch validation
-pass; TS-LSTM: all four members) and, for the LSTMs, of the same fit through nn.LSTM
+pass; TS-LSTM: all four members), timed the same way on both sides as the mean interval between
+consecutive epoch ends (from the 1st to the last epoch's end, so each fit's one-off set-up before
+its first epoch - standardisation and windowing here, Keras' data adapter there - counts on
+neither side; the whole fit's seconds / epochs are printed beside it), and, for the LSTMs, of the
+same fit through nn.LSTM
 instead of the fused training kernel (`har_utils.models.lstm_kernel`, HAR_LSTM_KERNEL=0),
 offline inference time per frame (a whole test recording in one call), online latency
 (one call per new frame on the last receptive-field frames, median), and peak memory: the
@@ -140,17 +144,37 @@ def simulated_ech(frames: int, seed: int):
 
 # ----------------------------------------------------------------------------- measurements
 
+class EpochClock:
+    """Wall time per epoch as the intervals between consecutive epoch ends of one fit (or one
+    ensemble member's fit): `end(epoch)` is called at each epoch's end, epochs counted from 1."""
+
+    def __init__(self):
+        self.intervals: list[float] = []
+        self._last: tuple[int, float] | None = None
+
+    def end(self, epoch: int) -> None:
+        now = time.perf_counter()
+        if self._last is not None and epoch == self._last[0] + 1:     # a new member restarts at 1
+            self.intervals.append(now - self._last[1])
+        self._last = (epoch, now)
+
+    def seconds(self, members: int = 1) -> float:
+        """Seconds per epoch; an ensemble's epoch is one epoch of each of its `members`."""
+        return members * float(np.mean(self.intervals))
+
+
 def timed_fit(name: str, n_classes: int, groups, hp: dict, seed: int, train, val):
-    """(fitted classifier, seconds, CPU seconds, PeakRSS) after a one-recording warm-up fit: torch's
-    first steps in a process pay one-off set-up costs (~1 s) that are not training time."""
+    """(fitted classifier, seconds, CPU seconds, PeakRSS, EpochClock) after a one-recording warm-up
+    fit: torch's first steps in a process pay one-off set-up costs (~1 s) that are not training time."""
     build_classifier(name, n_classes, group_slices(groups), {**hp, "epochs": 1}, seed=seed).fit(
         train[:1], val[:1], progress=False)
     clf = build_classifier(name, n_classes, group_slices(groups), hp, seed=seed)
+    clock = EpochClock()
     with PeakRSS() as mem:
         t0, c0 = time.perf_counter(), time.process_time()
-        clf.fit(train, val, progress=False)
+        clf.fit(train, val, progress=False, on_epoch=lambda epoch, row: clock.end(epoch))
         fit_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
-    return clf, fit_s, cpu_s, mem
+    return clf, fit_s, cpu_s, mem, clock
 
 
 def without_kernel(fn):
@@ -172,11 +196,12 @@ def time_model(name: str, train, val, test, groups, n_classes: int, epochs: int,
     hp = {**training_defaults(name), "epochs": epochs, "patience": None}
     nn_lstm = {}
     if name != "fnn" and lstm_kernel.available():   # the same fit through nn.LSTM, just before
-        _, s, _, _ = without_kernel(lambda: timed_fit(name, n_classes, groups, hp, seed, train, val))
-        nn_lstm = {"nn_lstm_s_per_epoch": s / epochs}
-    clf, fit_s, cpu_s, mem = timed_fit(name, n_classes, groups, hp, seed, train, val)
+        clf, _, _, _, clock = without_kernel(lambda: timed_fit(name, n_classes, groups, hp, seed, train, val))
+        nn_lstm = {"nn_lstm_s_per_epoch": clock.seconds(len(clf.windows))}
+    clf, fit_s, cpu_s, mem, clock = timed_fit(name, n_classes, groups, hp, seed, train, val)
+    s_per_epoch = clock.seconds(len(clf.windows))
     if nn_lstm:
-        nn_lstm["kernel_speedup"] = nn_lstm["nn_lstm_s_per_epoch"] / (fit_s / epochs)
+        nn_lstm["kernel_speedup"] = nn_lstm["nn_lstm_s_per_epoch"] / s_per_epoch
     X = test[0][0]
     predictor = clf.predictor
     predictor.predict_proba(X)                                   # warm-up
@@ -190,7 +215,7 @@ def time_model(name: str, train, val, test, groups, n_classes: int, epochs: int,
     val_acc = float(np.mean(np.concatenate([clf.predict_proba(Xv).argmax(1) == yv for Xv, yv in val])))
     return {"model": name, "batch": hp["batch_size"], "window": str(clf.windows[0] if len(clf.windows) == 1
                                                                      else clf.windows),
-            "params": clf.n_parameters(), "s_per_epoch": fit_s / epochs,
+            "params": clf.n_parameters(), "s_per_epoch": s_per_epoch, "fit_s_per_epoch": fit_s / epochs,
             "cpu_s_per_epoch": cpu_s / epochs,
             "infer_ms_per_frame": 1000 * offline / len(X), "online_ms_per_frame": 1000 * float(np.median(latencies)),
             "peak_rss_mb": mem.peak / 2**20, "rss_rise_mb": (mem.peak - mem.baseline) / 2**20, "val_acc": val_acc,
@@ -261,7 +286,8 @@ def _keras_net(keras, name: str, F: int, n_classes: int, groups: dict[str, slice
 
 
 def _keras_fit(keras, name: str, F: int, n_classes: int, groups, hp: dict, data, epochs: int, seed: int):
-    """(seconds, CPU seconds of fit, validation probabilities with the best-on-val_loss weights) for one net.
+    """(seconds, CPU seconds of fit, seconds per epoch as EpochClock times ours, validation probabilities
+    with the best-on-val_loss weights) for one net.
 
     `data` = (x, y, x_val, y_val). Like our trainer: a validation pass every epoch, the best epoch
     on val_loss restored at the end (EarlyStopping never stops: patience > epochs)."""
@@ -274,11 +300,13 @@ def _keras_fit(keras, name: str, F: int, n_classes: int, groups, hp: dict, data,
     net = _keras_net(keras, name, F, n_classes, groups, hp)
     net.compile(optimizer=keras.optimizers.Adam(lr), loss="sparse_categorical_crossentropy", metrics=["accuracy"])
     best = keras.callbacks.EarlyStopping(monitor="val_loss", patience=epochs + 1, restore_best_weights=True)
+    clock = EpochClock()                     # Keras counts epochs from 0, our trainer from 1
+    ends = keras.callbacks.LambdaCallback(on_epoch_end=lambda epoch, logs: clock.end(epoch + 1))
     t0, c0 = time.perf_counter(), time.process_time()
     net.fit(x, y, batch_size=hp["batch_size"], epochs=epochs, shuffle=True, validation_data=(xv, yv), verbose=0,
-            callbacks=[best])
+            callbacks=[best, ends])
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return seconds, cpu, net.predict(xv, batch_size=4096, verbose=0)
+    return seconds, cpu, clock.seconds() if clock.intervals else None, net.predict(xv, batch_size=4096, verbose=0)
 
 
 def time_keras(keras, name: str, train, val, groups: dict[str, slice], n_classes: int, epochs: int,
@@ -307,14 +335,15 @@ def time_keras(keras, name: str, train, val, groups: dict[str, slice], n_classes
             x, xv = [x[..., s] for s in groups.values()], [xv[..., s] for s in groups.values()]
         return x, itr.labels(ytr[rec], n_classes, m["label_rule"]), xv, yva
 
-    seconds, cpu, probs = 0.0, 0.0, []
+    seconds, cpu, per_epoch, probs = 0.0, 0.0, 0.0, []
     for m in members:
         _keras_fit(keras, kind, F, n_classes, groups, m, arrays(m, slice(0, 1)), 1, seed)     # warm-up
-        s, c, p = _keras_fit(keras, kind, F, n_classes, groups, m, arrays(m, slice(None)), epochs, seed)
-        seconds, cpu = seconds + s, cpu + c
+        s, c, e, p = _keras_fit(keras, kind, F, n_classes, groups, m, arrays(m, slice(None)), epochs, seed)
+        seconds, cpu, per_epoch = seconds + s, cpu + c, per_epoch + e
         probs.append(p)
     acc = float((np.mean(probs, axis=0).argmax(axis=1) == yva).mean())
-    return {"keras_s_per_epoch": seconds / epochs, "keras_cpu_s_per_epoch": cpu / epochs, "keras_val_acc": acc}
+    return {"keras_s_per_epoch": per_epoch, "keras_fit_s_per_epoch": seconds / epochs,
+            "keras_cpu_s_per_epoch": cpu / epochs, "keras_val_acc": acc}
 
 
 # ----------------------------------------------------------------------------- report
@@ -339,8 +368,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     models = [m.strip() for m in args.models.split(",") if m.strip()]
     bad = [m for m in models if m not in THESIS_MODELS]
-    if bad or args.frames < 100 or args.epochs < 1 or args.recordings < 4:
-        ap.error(f"unknown models {bad}" if bad else "need --frames >= 100, --epochs >= 1, --recordings >= 4")
+    if bad or args.frames < 100 or args.epochs < 2 or args.recordings < 4:
+        ap.error(f"unknown models {bad}" if bad else "need --frames >= 100, --epochs >= 2 (an epoch's time is the "
+                 "interval between two epoch ends), --recordings >= 4")
 
     torch.set_num_threads(min(2, os.cpu_count() or 1))
     data = simulated_ech(args.frames, args.seed) or generated_ech(args.frames, args.recordings, args.seed)
@@ -369,6 +399,7 @@ def main(argv: list[str] | None = None) -> int:
         if keras is not None:
             row.update(time_keras(keras, name, train, val, group_slices(groups), n_classes, args.epochs, args.seed))
             row["keras_over_torch"] = row["keras_s_per_epoch"] / row["s_per_epoch"]
+            row["fit_keras_over_torch"] = row["keras_fit_s_per_epoch"] / row["fit_s_per_epoch"]
             row["cpu_keras_over_torch"] = row["keras_cpu_s_per_epoch"] / row["cpu_s_per_epoch"]
             row["target"] = "met" if row["keras_over_torch"] >= TARGET_RATIO else "MISSED"
         model_rows.append(row)
@@ -386,9 +417,12 @@ def main(argv: list[str] | None = None) -> int:
                              ("keras_val_acc", "keras val acc", ".3f"),
                              ("keras_over_torch", "keras/torch", ".2f"), ("target", f">={TARGET_RATIO:g}x", "s"),
                              ("cpu_s_per_epoch", "cpu s/epoch", ".3f"), ("keras_cpu_s_per_epoch", "keras cpu s/epoch", ".3f"),
-                             ("cpu_keras_over_torch", "keras/torch cpu", ".2f")]))
-    print("s/epoch is wall time (what the target is about); cpu s/epoch is this process's CPU time, steadier on a\n"
-          "loaded machine but it counts the two threads' spin-waiting too")
+                             ("cpu_keras_over_torch", "keras/torch cpu", ".2f"),
+                             ("fit_s_per_epoch", "fit s/epoch", ".3f"), ("keras_fit_s_per_epoch", "keras fit s/epoch", ".3f"),
+                             ("fit_keras_over_torch", "keras/torch fit", ".2f")]))
+    print("s/epoch is wall time between epoch ends, the same on both sides (what the target is about); fit s/epoch\n"
+          "is a whole fit's wall time / epochs, its one-off set-up included; cpu s/epoch is this process's CPU time\n"
+          "per epoch of the whole fit, steadier on a loaded machine but it counts the two threads' spin-waiting too")
     print(f"Keras: {keras_note}; load average after: {_load()}\n")
 
     win_rows = time_windowing(train + val + test, seed=args.seed)
