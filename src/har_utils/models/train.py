@@ -389,7 +389,8 @@ def _train_member(member: _Member, train: list[Recording], val: list[Recording],
     data = SequenceBatches(train, hp) if member.sequence else _WindowBatches(member.window, train, hp, n_classes)
     # fused: one kernel for all parameters instead of a Python loop over them; these nets are so
     # small that the optimiser's per-parameter overhead is a large share of a training step
-    opt = torch.optim.Adam(net.parameters(), lr=hp["lr"], eps=1e-7, fused=True)
+    params = list(net.parameters())
+    opt = torch.optim.Adam(params, lr=hp["lr"], eps=1e-7, fused=True)
     if hp["decay_steps"] is not None and hp["decay_rate"] is not None:
         rate, steps = float(hp["decay_rate"]), float(hp["decay_steps"])
         schedule = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: rate ** (step / steps))
@@ -407,7 +408,8 @@ def _train_member(member: _Member, train: list[Recording], val: list[Recording],
         loss_sum, correct, total = 0.0, 0, 0
         for start in range(0, n, data.batch_size):
             loss, frames, hits = data.batch(net, order[start:start + data.batch_size])
-            opt.zero_grad(set_to_none=True)
+            for p in params:        # = opt.zero_grad(set_to_none=True), without its ~70 us of
+                p.grad = None       # profiler-hook overhead per step (measured in a 1S-LSTM epoch)
             loss.backward()
             opt.step()
             if schedule is not None:
