@@ -124,7 +124,7 @@ def test_loading_the_kernel_keeps_denormals(kernel):
 
 @pytest.mark.parametrize("dropout", [0.0, 0.3])
 def test_training_uses_the_kernel_and_follows_nn_lstm(kernel, fresh_load, dropout):
-    """Five Adam steps of an LSTM1S as the trainer takes them (loss_and_hits), with the kernel and with
+    """Five Adam steps of an LSTM1S as the trainer takes them (loss_and_grads), with the kernel and with
     nn.LSTM from the same start and seed: the same dropout masks, so the same weights up to rounding."""
     x = torch.randn(256, 3, 20)
     y = torch.randint(0, 4, (256,))
@@ -138,8 +138,8 @@ def test_training_uses_the_kernel_and_follows_nn_lstm(kernel, fresh_load, dropou
         hits = []
         for _ in range(5):
             opt.zero_grad()
-            loss, right = net.loss_and_hits(x, y)
-            loss.backward()
+            loss, right = net.loss_and_grads(x, y)
+            assert not loss.requires_grad
             opt.step()
             hits.append(int(right))
         return [p.detach().clone() for p in net.parameters()], hits
@@ -164,8 +164,8 @@ def _modules_loss(net: LSTM1S, x: torch.Tensor, y: torch.Tensor):
 @pytest.mark.parametrize("dropout", [0.0, 0.15])
 def test_the_fused_head_loss_equals_the_modules(kernel, threads, n_threads, window, batch, features, classes,
                                                 dropout):
-    """lstm_kernel.head_loss: loss, hits and all six parameter gradients as the modules give them, with
-    the same dropout masks for the same seed (one rand_like after the LSTM, as MaskDropout)."""
+    """lstm_kernel.head_loss: loss, hits and all six parameter gradients as the modules and autograd give
+    them, with the same dropout masks for the same seed (one rand_like after the LSTM, as MaskDropout)."""
     threads(n_threads)
     torch.manual_seed(batch + window)
     net = LSTM1S(features, classes, dropout=dropout).train()
@@ -175,17 +175,20 @@ def test_the_fused_head_loss_equals_the_modules(kernel, threads, n_threads, wind
     ref_loss, ref_hits = _modules_loss(net, x, y)
     ref_grads = torch.autograd.grad(ref_loss, params)
     torch.manual_seed(1)
-    loss, hits = lstm_kernel.head_loss(net.lstm, net.dropout.p, net.head, x, y)
-    grads = torch.autograd.grad(loss, params)
-    torch.testing.assert_close(loss, ref_loss, rtol=1e-5, atol=1e-6)
+    loss, hits, grads = lstm_kernel.head_loss(net.lstm, net.dropout.p, net.head, x, y)
+    torch.testing.assert_close(loss, ref_loss.detach(), rtol=1e-5, atol=1e-6)
     assert int(hits) == int(ref_hits)
-    for g, r in zip(grads, ref_grads):
+    assert [p for p, _ in grads] == params and not loss.requires_grad
+    for (_, g), r in zip(grads, ref_grads):
         torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6)
-    # the loss's incoming gradient scales every gradient, as autograd would
+    # loss_and_grads adds them to .grad as loss.backward() does: twice = double
     torch.manual_seed(1)
-    loss, _ = lstm_kernel.head_loss(net.lstm, net.dropout.p, net.head, x, y)
-    for g, r in zip(torch.autograd.grad(3 * loss, params), ref_grads):
-        torch.testing.assert_close(g, 3 * r, rtol=1e-4, atol=1e-6)
+    net.loss_and_grads(x, y)
+    torch.manual_seed(1)
+    net.loss_and_grads(x, y)
+    for p, r in zip(params, ref_grads):
+        torch.testing.assert_close(p.grad, 2 * r, rtol=1e-4, atol=1e-6)
+    assert net.lstm.bias_ih_l0.grad is not net.lstm.bias_hh_l0.grad
 
 
 def test_a_label_outside_the_classes_is_an_error_naming_the_window(kernel):
@@ -196,17 +199,21 @@ def test_a_label_outside_the_classes_is_an_error_naming_the_window(kernel):
 
 
 def test_outside_training_the_loss_comes_from_the_modules(fresh_load):
-    """Evaluation, no grad, float64 or the switch off: head_loss declines and loss_and_hits runs forward()."""
+    """Evaluation, no grad, float64 or the switch off: head_loss declines and loss_and_grads runs forward()
+    and autograd."""
     torch.manual_seed(2)
     net = LSTM1S(6, 3, dropout=0.2)
     x, y = torch.randn(9, 4, 6), torch.randint(0, 3, (9,))
     assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y.int()) is None           # labels not int64
     net.eval()
     assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y) is None
-    loss, hits = net.loss_and_hits(x, y)
+    loss, hits = net.loss_and_grads(x, y)
     logits = net(x)
-    assert torch.equal(loss, nn.functional.cross_entropy(logits, y))
+    expected = nn.functional.cross_entropy(logits, y)
+    assert torch.equal(loss, expected.detach())
     assert int(hits) == int((logits.argmax(1) == y).sum())
+    for p, g in zip(net.parameters(), torch.autograd.grad(expected, list(net.parameters()))):
+        torch.testing.assert_close(p.grad, g)
     net.train()
     with torch.no_grad():
         assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y) is None

@@ -13,7 +13,8 @@ streaming, float64, no compiler) it is nn.LSTM itself.
 
 `head_loss(lstm, p, head, x, y)` goes one step further for the 1S-LSTM (and the TS-LSTM's
 members): dropout, the Dense head and the cross-entropy run in the same kernel call, which returns
-the loss with all its gradients (tests/test_lstm_kernel.py checks them against autograd's).
+the loss with all its gradients (tests/test_lstm_kernel.py checks them against autograd's), so
+training skips autograd for these nets (`nets.LSTM1S.loss_and_grads`).
 
 The kernel is compiled on first use with torch's own extension builder
 (`torch.utils.cpp_extension.load`, about 20 s, needs g++ and ninja, both on the machines we run
@@ -149,37 +150,23 @@ def _fusable(lstm: nn.LSTM, x: torch.Tensor) -> bool:
             and (x.requires_grad or lstm.weight_ih_l0.requires_grad) and available())
 
 
-class _HeadLoss(torch.autograd.Function):
-    """The 1S-LSTM's mean cross-entropy (LSTM -> h_last -> dropout -> Linear) over time-major x (w, B, F).
-
-    The kernel computes the loss and all its parameter gradients in one call; backward only scales
-    them by the loss's incoming gradient (1 for `loss.backward()`)."""
-
-    @staticmethod
-    def forward(ctx, x, y, w_ih, w_hh, b_ih, b_hh, w_out, b_out, p):
-        loss, hits, *grads = torch.ops.har_lstm.head_loss(x, y, w_ih, w_hh, b_ih, b_hh, w_out, b_out, p)
-        ctx.save_for_backward(*grads)
-        ctx.mark_non_differentiable(hits)
-        return loss, hits
-
-    @staticmethod
-    def backward(ctx, dloss, _dhits):
-        d_ih, d_hh, d_b, d_out, d_bout = (g * dloss for g in ctx.saved_tensors)
-        return None, None, d_ih, d_hh, d_b, d_b, d_out, d_bout, None
-
-
 def head_loss(lstm: nn.LSTM, dropout: float, head: nn.Linear, x: torch.Tensor, y: torch.Tensor
-              ) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """(mean cross-entropy, number of windows whose argmax is y) of head(dropout(last_hidden(lstm, x)))
-    against labels y, as `nn.CrossEntropyLoss` and `nets.MaskDropout` compute them (the same dropout
-    masks for the same seed), through one kernel call; None where the kernel does not apply (see
-    `_fusable`; the caller then runs the modules). The 1S-LSTM's whole training step: around the
-    LSTM itself it saves a dozen small operations and their autograd nodes."""
+              ) -> tuple[torch.Tensor, torch.Tensor, list[tuple[nn.Parameter, torch.Tensor]]] | None:
+    """(mean cross-entropy, number of windows whose argmax is y, [(parameter, its gradient)]) of
+    head(dropout(last_hidden(lstm, x))) against labels y, as `nn.CrossEntropyLoss`, `nets.MaskDropout`
+    (the same dropout masks for the same seed) and autograd compute them, in one kernel call; None
+    where the kernel does not apply (see `_fusable`; the caller then runs the modules). The 1S-LSTM's
+    whole training step: around the LSTM itself it saves a dozen small operations and the autograd
+    graph. The loss and the gradients carry no graph."""
     if not (_fusable(lstm, x) and head.bias is not None and head.weight.dtype == torch.float32
             and y.dtype == torch.int64 and y.dim() == 1):
         return None
-    return _HeadLoss.apply(x.transpose(0, 1).contiguous(), y.contiguous(), lstm.weight_ih_l0, lstm.weight_hh_l0,
-                           lstm.bias_ih_l0, lstm.bias_hh_l0, head.weight, head.bias, float(dropout))
+    with torch.no_grad():
+        loss, hits, d_ih, d_hh, d_b, d_out, d_bout = torch.ops.har_lstm.head_loss(
+            x.transpose(0, 1).contiguous(), y.contiguous(), lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0,
+            lstm.bias_hh_l0, head.weight, head.bias, float(dropout))
+    return loss, hits, [(lstm.weight_ih_l0, d_ih), (lstm.weight_hh_l0, d_hh), (lstm.bias_ih_l0, d_b),
+                        (lstm.bias_hh_l0, d_b.clone()), (head.weight, d_out), (head.bias, d_bout)]
 
 
 def last_hidden(lstm: nn.LSTM, x: torch.Tensor) -> torch.Tensor:

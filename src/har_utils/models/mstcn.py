@@ -208,7 +208,8 @@ def pad_batch(recordings: Sequence[tuple[torch.Tensor, torch.Tensor]]
 class SequenceBatches:
     """The sequence trainer's data for `train._train_member`: items are whole recordings.
 
-    `batch(net, idx)` returns (objective, frames scored, frames right by the last stage);
+    `batch(net, idx)` adds the batch objective's gradients to the net's parameters and returns
+    (objective, frames scored, frames right by the last stage);
     `evaluate(net, recs)` scores every frame of each recording exactly as `SequencePredictor`.
     """
 
@@ -224,7 +225,8 @@ class SequenceBatches:
         loss = mstcn_loss(stage_logits, y, mask, self.smooth_weight, self.tau)
         valid = y != IGNORE
         correct = int(((stage_logits[-1].argmax(dim=-1) == y) & valid).sum())
-        return loss, int(valid.sum()), correct
+        loss.backward()
+        return loss.detach(), int(valid.sum()), correct
 
     @staticmethod
     def evaluate(net: MSTCN, recs: Sequence[tuple[np.ndarray, np.ndarray]]) -> dict:

@@ -3,7 +3,7 @@
 * `FNN`     Dense(F, relu) -> Dense(F//2, relu) -> Dense(C); one frame in.
 * `LSTM1S`  LSTM(F units, tanh) -> last hidden state -> Dropout(p) -> Dense(C); a window in.
             Trained through a fused kernel for that LSTM, its dropout, head and loss
-            (`models.lstm_kernel`, `LSTM1S.loss_and_hits`).
+            (`models.lstm_kernel`, `LSTM1S.loss_and_grads`).
 * `LSTM3S`  one LSTM1S stream per feature group (hidden = the group's width), each
             stream's logits turned into class probabilities (the Keras streams end in
             Dense(C, softmax)), the stream probabilities ADDED, then Dense(C).
@@ -110,15 +110,23 @@ class LSTM1S(nn.Module):
         # the last step's hidden state (B, F); in training from the fused kernel (models.lstm_kernel)
         return self.head(self.dropout(last_hidden(self.lstm, x)))
 
-    def loss_and_hits(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The trainer's loss, mean cross-entropy of forward(x) against labels y, and how many windows'
-        argmax is their label: in training in one fused kernel call (`lstm_kernel.head_loss`, the
-        same value and gradients up to float rounding), else through forward()."""
+    def loss_and_grads(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One training step's loss (the trainer's: mean cross-entropy of forward(x) against labels y,
+        detached) and how many windows' argmax is their label, with the loss's gradients added to the
+        parameters' .grad as loss.backward() adds them: in training from one fused kernel call
+        (`lstm_kernel.head_loss`: the same loss and gradients up to float rounding, no autograd
+        graph), else through forward() and autograd."""
         fused = head_loss(self.lstm, self.dropout.p, self.head, x, y)
-        if fused is not None:
-            return fused
-        logits = self(x)
-        return nn.functional.cross_entropy(logits, y), (logits.argmax(dim=1) == y).sum()
+        if fused is None:
+            logits = self(x)
+            loss = nn.functional.cross_entropy(logits, y)
+            if loss.requires_grad:
+                loss.backward()
+            return loss.detach(), (logits.argmax(dim=1) == y).sum()
+        loss, hits, grads = fused
+        for p, g in grads:
+            p.grad = g if p.grad is None else p.grad + g
+        return loss, hits
 
 
 def check_groups(groups: dict[str, slice], n_features: int | None = None) -> int:

@@ -329,7 +329,8 @@ class _WindowBatches:
     """The thesis models' training data: shuffled frames (FNN) or end-aligned windows (LSTMs).
 
     Same interface as `tcn.SequenceBatches`: `n_items` to shuffle, `batch_size` items per
-    step, `batch(net, idx)` -> (loss, frames scored, frames right), `evaluate(net, recs)`.
+    step, `batch(net, idx)` -> (loss, frames scored, frames right) with the loss's gradients added
+    to the net's parameters, `evaluate(net, recs)`.
 
     The standardised frames are one torch tensor built once per member (the padded
     `WindowIndex.data` for windows), and `gather` copies a batch out of it with one
@@ -368,12 +369,13 @@ class _WindowBatches:
     def batch(self, net: nn.Module, idx: np.ndarray) -> tuple[torch.Tensor, int, int]:
         idx = torch.from_numpy(idx)
         xb, yb = self.gather(idx), self.labels.index_select(0, idx)
-        if hasattr(net, "loss_and_hits"):          # the same cross-entropy, fused with the net (nets.LSTM1S)
-            loss, hits = net.loss_and_hits(xb, yb)
+        if hasattr(net, "loss_and_grads"):         # the same loss and gradients, fused (nets.LSTM1S)
+            loss, hits = net.loss_and_grads(xb, yb)
         else:
             logits = net(xb)
             loss, hits = self.loss_fn(logits, yb), (logits.argmax(dim=1) == yb).sum()
-        return loss, len(idx), int(hits)
+            loss.backward()
+        return loss.detach(), len(idx), int(hits)
 
     def evaluate(self, net: nn.Module, recs: list[Recording]) -> dict:
         return _evaluate(net, self.window, recs, self.lookahead)
@@ -407,14 +409,13 @@ def _train_member(member: _Member, train: list[Recording], val: list[Recording],
         order = torch.randperm(n, generator=shuffler).numpy() if hp["shuffle"] else np.arange(n)
         loss_sum, correct, total = 0.0, 0, 0
         for start in range(0, n, data.batch_size):
-            loss, frames, hits = data.batch(net, order[start:start + data.batch_size])
             for p in params:        # = opt.zero_grad(set_to_none=True), without its ~70 us of
                 p.grad = None       # profiler-hook overhead per step (measured in a 1S-LSTM epoch)
-            loss.backward()
+            loss, frames, hits = data.batch(net, order[start:start + data.batch_size])   # forward + backward
             opt.step()
             if schedule is not None:
                 schedule.step()
-            loss_sum += float(loss.detach()) * frames
+            loss_sum += float(loss) * frames
             correct += hits
             total += frames
         entry = {"epoch": epoch, "loss": loss_sum / total, "acc": correct / total}
