@@ -294,3 +294,71 @@ def test_a_misspelt_switch_is_an_error_naming_it(fresh_load):
     lstm_kernel.load.cache_clear()
     with pytest.raises(ValueError, match="HAR_LSTM_KERNEL='of' is not a yes/no value"):
         lstm_kernel.load()
+
+
+def _stream_groups(widths):
+    pos, groups = 0, {}
+    for k, w in enumerate(widths):
+        groups[f"g{k}"] = slice(pos, pos + w)
+        pos += w
+    return groups, pos
+
+
+@pytest.mark.parametrize("n_threads", [1, 2])
+@pytest.mark.parametrize("widths,window,batch,classes", [((36, 18, 5), 3, 512, 8), ((4, 3), 1, 7, 3),
+                                                         ((36, 18, 5), 15, 300, 8)])
+@pytest.mark.parametrize("dropout", [0.0, 0.15])
+def test_the_fused_streams_loss_equals_the_3s_lstms_modules(kernel, threads, n_threads, widths, window, batch,
+                                                            classes, dropout):
+    """lstm_kernel.streams_loss (LSTM3S.loss_and_grads): loss, hits and every parameter's gradient as the
+    LSTM3S modules (through nn.LSTM) and autograd give them, with the same dropout masks for a seed."""
+    from har_utils.models.nets import LSTM3S
+    threads(n_threads)
+    groups, F = _stream_groups(widths)
+    torch.manual_seed(batch + window)
+    net = LSTM3S(groups, classes, dropout=dropout).train()
+    x, y = torch.randn(batch, window, F) * 2, torch.randint(0, classes, (batch,))
+    params = list(net.parameters())
+
+    def modules():
+        summed = 0
+        for stream, (a, b) in zip(net.streams, net.slices):
+            _, (h, _) = stream.lstm(x[..., a:b])
+            summed = summed + torch.softmax(stream.head(stream.dropout(h[-1])), dim=-1)
+        logits = net.head(summed)
+        return nn.CrossEntropyLoss()(logits, y), (logits.argmax(dim=1) == y).sum()
+
+    torch.manual_seed(1)
+    ref_loss, ref_hits = modules()
+    ref_grads = torch.autograd.grad(ref_loss, params)
+    torch.manual_seed(1)
+    fused = lstm_kernel.streams_loss(net.streams, net.head, [x[..., a:b] for a, b in net.slices], y)
+    assert fused is not None
+    loss, hits, grads = fused
+    torch.testing.assert_close(loss, ref_loss.detach(), rtol=1e-5, atol=1e-6)
+    assert int(hits) == int(ref_hits)
+    assert [p for p, _ in grads] == params
+    for (_, g), r in zip(grads, ref_grads):
+        torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6)
+    torch.manual_seed(1)
+    loss, _ = net.loss_and_grads(x, y)
+    for p, r in zip(params, ref_grads):
+        torch.testing.assert_close(p.grad, r, rtol=1e-4, atol=1e-6)
+
+
+def test_the_3s_lstm_outside_training_and_with_mixed_dropout_uses_the_modules(kernel):
+    from har_utils.models.nets import LSTM3S
+    groups, F = _stream_groups((4, 3))
+    net = LSTM3S(groups, 3, dropout=0.2).train()
+    x, y = torch.randn(6, 3, F), torch.randint(0, 3, (6,))
+    xs = [x[..., a:b] for a, b in net.slices]
+    net.streams[1].dropout.p = 0.3                      # one p per call: the modules' path
+    assert lstm_kernel.streams_loss(net.streams, net.head, xs, y) is None
+    net.streams[1].dropout.p = 0.2
+    assert lstm_kernel.streams_loss(net.streams, net.head, xs, y) is not None
+    net.eval()
+    assert lstm_kernel.streams_loss(net.streams, net.head, xs, y) is None
+    loss, hits = net.loss_and_grads(x, y)
+    logits = net(x)
+    assert torch.equal(loss, nn.functional.cross_entropy(logits, y).detach())
+    assert int(hits) == int((logits.argmax(1) == y).sum())

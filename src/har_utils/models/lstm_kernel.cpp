@@ -10,7 +10,9 @@
 //    the batch is split once per call over torch's threads (each thread runs its rows' recurrent
 //    products itself) instead of every tiny product and elementwise operation being split and
 //    synchronised.
-// `head_loss` adds the 1S-LSTM's dropout, Dense head and cross-entropy to the same call.
+// `head_loss` adds the 1S-LSTM's dropout, Dense head and cross-entropy to the same call,
+// `streams_loss` the 3S-LSTM's streams, their heads, the sum of their probabilities, its Dense and
+// cross-entropy.
 // Built with -O3 -march=native -ffast-math -fopenmp (compile only, never at link time: linking
 // with -ffast-math would switch the whole process's float unit to flush denormals to zero).
 // -ffast-math is what lets gcc call glibc's vector expf; the only float comparisons (dropout
@@ -176,39 +178,73 @@ std::vector<at::Tensor> backward(const at::Tensor& dh_last, const at::Tensor& x,
 }
 
 
-// One training step's loss of the thesis's LSTM stream with its head (nets.LSTM1S):
-// LSTM -> h_last -> inverted dropout (p) -> Linear(w_out, b_out) -> mean cross-entropy over the
-// batch (nn.CrossEntropyLoss). Returns the loss, the number of windows whose argmax is their
-// label, and the loss's gradients of w_ih, w_hh, the bias, w_out and b_out: the whole step in one
-// call, so it pays the dispatcher and autograd once instead of for a dozen small operations
-// around the kernel, and the C-class softmax runs as one loop instead of six operations.
-// The dropout mask is drawn as nets.MaskDropout draws it (one rand_like from torch's generator
-// after the LSTM, unit kept where rand >= p, kept units scaled by 1/(1-p)): a seed gives the
-// same masks through this and through nn.LSTM. The comparisons never see a NaN: rand's values,
-// and logits, which are finite unless inputs or weights are not (the loss is then NaN anyway).
-std::vector<at::Tensor> head_loss(const at::Tensor& x, const at::Tensor& y, const at::Tensor& w_ih,
-                                  const at::Tensor& w_hh, const at::Tensor& b_ih, const at::Tensor& b_hh,
-                                  const at::Tensor& w_out, const at::Tensor& b_out, double p) {
-  check(w_out, "w_out", 2); check(b_out, "b_out", 1);
-  const int64_t B = x.size(1), C = w_out.size(0);
+// The pieces of the fused training losses below (head_loss: nets.LSTM1S, streams_loss: nets.LSTM3S).
+// Their dropout masks are drawn as nets.MaskDropout draws them (one rand_like from torch's
+// generator right after each stream's LSTM, unit kept where rand >= p, kept units scaled by
+// 1/(1-p)): a seed gives the same masks through these and through the modules. Their float
+// comparisons never see a NaN: rand's values, and logits, which are finite unless inputs or
+// weights are not (the loss is then NaN anyway).
+
+struct Stream {                    // one LSTM -> h_last -> dropout -> Dense, forward state kept
+  std::vector<at::Tensor> lstm;    // forward(): h_last, gates, hs, cs, tcs
+  at::Tensor h, scale;             // h_last after dropout; the mask's scale (undefined: p = 0)
+};
+
+Stream stream_forward(const at::Tensor& x, const at::Tensor& w_ih, const at::Tensor& w_hh, const at::Tensor& b_ih,
+                      const at::Tensor& b_hh, double p) {
+  TORCH_CHECK(p >= 0.0 && p < 1.0, "har_lstm: dropout must be in [0, 1), got ", p);
+  Stream s{forward(x, w_ih, w_hh, b_ih, b_hh), {}, {}};
+  s.h = s.lstm[0];
+  if (p > 0.0) {
+    s.scale = at::rand_like(s.h);
+    at::Tensor dropped = at::empty_like(s.h);
+    float* m = s.scale.data_ptr<float>();
+    float* d = dropped.data_ptr<float>();
+    const float* hl = s.h.data_ptr<float>();
+    const float p_f = static_cast<float>(p), keep = static_cast<float>(1.0 / (1.0 - p));
+    for (int64_t k = 0; k < s.h.numel(); k++) { m[k] = m[k] >= p_f ? keep : 0.0f; d[k] = hl[k] * m[k]; }
+    s.h = dropped;
+  }
+  return s;
+}
+
+// Gradients {w_ih, w_hh, bias} of a stream from dh, the gradient of its h after dropout (consumed).
+std::vector<at::Tensor> stream_backward(Stream& s, at::Tensor dh, const at::Tensor& x, const at::Tensor& w_ih,
+                                        const at::Tensor& w_hh) {
+  if (s.scale.defined()) dh.mul_(s.scale);
+  std::vector<at::Tensor> g = backward_consuming(dh, x, w_ih, w_hh, s.lstm[1], s.lstm[2], s.lstm[3], s.lstm[4], false);
+  return {g[1], g[2], g[3]};
+}
+
+// Softmax of each row of (B, C) logits, times `scale`, into out, as one loop (torch.softmax costs
+// ~50 us on a (512, 8) tensor, most of it per-operation overhead); each row's log-sum-exp to lse.
+void softmax_rows(const at::Tensor& logits, at::Tensor& out, std::vector<double>* lse = nullptr, float scale = 1.0f) {
+  const int64_t B = logits.size(0), C = logits.size(1);
+  const float* lg = logits.data_ptr<float>();
+  float* o = out.data_ptr<float>();
+  if (lse) lse->resize(B);
+  for (int64_t b = 0; b < B; b++) {
+    const float* row = lg + b * C;
+    float* orow = o + b * C;
+    float top = row[0];
+    for (int64_t c = 1; c < C; c++) top = row[c] > top ? row[c] : top;
+    float sum = 0.0f;
+    for (int64_t c = 0; c < C; c++) { orow[c] = expf(row[c] - top); sum += orow[c]; }
+    const float inv = scale / sum;
+    for (int64_t c = 0; c < C; c++) orow[c] *= inv;
+    if (lse) (*lse)[b] = static_cast<double>(top) + std::log(static_cast<double>(sum));
+  }
+}
+
+// Mean cross-entropy of (B, C) logits against labels y (nn.CrossEntropyLoss), the number of rows
+// whose first maximum (torch.argmax) is the label, and d loss / d logits = (softmax - one-hot) / B.
+std::vector<at::Tensor> cross_entropy(const at::Tensor& logits, const at::Tensor& y) {
+  const int64_t B = logits.size(0), C = logits.size(1);
   TORCH_CHECK(y.dim() == 1 && y.size(0) == B && y.scalar_type() == at::kLong && y.is_contiguous(),
               "har_lstm: y must be contiguous int64 labels, one per window");
-  TORCH_CHECK(w_out.size(1) == w_hh.size(1) && b_out.size(0) == C, "har_lstm: head shapes do not match");
-  TORCH_CHECK(p >= 0.0 && p < 1.0, "har_lstm: dropout must be in [0, 1), got ", p);
-  std::vector<at::Tensor> lstm = forward(x, w_ih, w_hh, b_ih, b_hh);
-  at::Tensor h = lstm[0], scale;
-  if (p > 0.0) {
-    scale = at::rand_like(h);
-    at::Tensor dropped = at::empty_like(h);
-    float* s = scale.data_ptr<float>();
-    float* d = dropped.data_ptr<float>();
-    const float* hl = h.data_ptr<float>();
-    const float p_f = static_cast<float>(p), keep = static_cast<float>(1.0 / (1.0 - p));
-    for (int64_t k = 0; k < h.numel(); k++) { s[k] = s[k] >= p_f ? keep : 0.0f; d[k] = hl[k] * s[k]; }
-    h = dropped;
-  }
-  const at::Tensor logits = at::addmm(b_out, h, w_out.t());
-  at::Tensor dlogits = at::empty_like(logits);      // d loss / d logits = (softmax - one-hot) / B
+  at::Tensor dlogits = at::empty_like(logits);
+  std::vector<double> lse;
+  softmax_rows(logits, dlogits, &lse, 1.0f / static_cast<float>(B));
   const float* lg = logits.data_ptr<float>();
   const int64_t* lab = y.data_ptr<int64_t>();
   float* dl = dlogits.data_ptr<float>();
@@ -219,23 +255,73 @@ std::vector<at::Tensor> head_loss(const at::Tensor& x, const at::Tensor& y, cons
     float* drow = dl + b * C;
     const int64_t label = lab[b];
     TORCH_CHECK(label >= 0 && label < C, "har_lstm: label ", label, " of window ", b, " is not a class in [0, ", C, ")");
-    int64_t arg = 0;                                 // the first maximum, as torch.argmax
+    int64_t arg = 0;
     for (int64_t c = 1; c < C; c++) if (row[c] > row[arg]) arg = c;
-    const float top = row[arg];
-    float sum = 0.0f;
-    for (int64_t c = 0; c < C; c++) { drow[c] = expf(row[c] - top); sum += drow[c]; }
-    total += static_cast<double>(top) + std::log(static_cast<double>(sum)) - row[label];
-    const float inv = 1.0f / (sum * static_cast<float>(B));
-    for (int64_t c = 0; c < C; c++) drow[c] *= inv;
-    drow[label] -= 1.0f / static_cast<float>(B);
     right += arg == label;
+    total += lse[b] - row[label];
+    drow[label] -= 1.0f / static_cast<float>(B);
   }
-  at::Tensor dw_out = dlogits.t().mm(h), db_out = dlogits.sum(0);
-  at::Tensor dh = dlogits.mm(w_out);
-  if (p > 0.0) dh.mul_(scale);
-  std::vector<at::Tensor> g = backward_consuming(dh, x, w_ih, w_hh, lstm[1], lstm[2], lstm[3], lstm[4], false);
-  return {at::scalar_tensor(total / B, x.options()), at::scalar_tensor(right, y.options()), g[1], g[2], g[3],
-          dw_out, db_out};
+  return {at::scalar_tensor(total / B, logits.options()), at::scalar_tensor(right, y.options()), dlogits};
+}
+
+// One training step's loss of the thesis's LSTM stream with its head (nets.LSTM1S):
+// LSTM -> h_last -> inverted dropout (p) -> Linear(w_out, b_out) -> mean cross-entropy over the
+// batch. Returns the loss, the number of windows whose argmax is their label, and the loss's
+// gradients of w_ih, w_hh, the bias, w_out and b_out: the whole step in one call, so it pays the
+// dispatcher and autograd once instead of for a dozen small operations around the kernel.
+std::vector<at::Tensor> head_loss(const at::Tensor& x, const at::Tensor& y, const at::Tensor& w_ih,
+                                  const at::Tensor& w_hh, const at::Tensor& b_ih, const at::Tensor& b_hh,
+                                  const at::Tensor& w_out, const at::Tensor& b_out, double p) {
+  check(w_out, "w_out", 2); check(b_out, "b_out", 1);
+  TORCH_CHECK(w_out.size(1) == w_hh.size(1) && b_out.size(0) == w_out.size(0), "har_lstm: head shapes do not match");
+  Stream s = stream_forward(x, w_ih, w_hh, b_ih, b_hh, p);
+  std::vector<at::Tensor> ce = cross_entropy(at::addmm(b_out, s.h, w_out.t()), y);
+  const at::Tensor& dlogits = ce[2];
+  at::Tensor dw_out = dlogits.t().mm(s.h), db_out = dlogits.sum(0);
+  std::vector<at::Tensor> g = stream_backward(s, dlogits.mm(w_out), x, w_ih, w_hh);
+  return {ce[0], ce[1], g[0], g[1], g[2], dw_out, db_out};
+}
+
+// The same for nets.LSTM3S: per stream k (input xs[k], its feature group, time-major; LSTM weights
+// lstm[4k .. 4k+3] = w_ih, w_hh, b_ih, b_hh; Dense heads[2k], heads[2k+1]), the probabilities
+// softmax(Dense_k(dropout(h_last_k))) are summed over the streams, then Dense(w_out, b_out) and the
+// mean cross-entropy. Returns the loss, the hits, per stream its gradients of w_ih, w_hh, the bias,
+// its Dense weight and bias, then those of w_out and b_out.
+std::vector<at::Tensor> streams_loss(at::TensorList xs, const at::Tensor& y, at::TensorList lstm, at::TensorList heads,
+                                     const at::Tensor& w_out, const at::Tensor& b_out, double p) {
+  const int64_t n = static_cast<int64_t>(xs.size());
+  TORCH_CHECK(n >= 1 && lstm.size() == static_cast<size_t>(4 * n) && heads.size() == static_cast<size_t>(2 * n),
+              "har_lstm: streams_loss needs 4 LSTM and 2 head tensors per stream");
+  check(w_out, "w_out", 2); check(b_out, "b_out", 1);
+  std::vector<Stream> streams;
+  std::vector<at::Tensor> probs;
+  at::Tensor summed;
+  for (int64_t k = 0; k < n; k++) {            // in the modules' order: the same dropout draws
+    const at::Tensor &w = heads[2 * k], &b = heads[2 * k + 1];
+    check(w, "stream head weight", 2); check(b, "stream head bias", 1);
+    TORCH_CHECK(w.size(1) == lstm[4 * k + 1].size(1) && w.size(0) == w_out.size(1),
+                "har_lstm: stream ", k, "'s head shapes do not match");
+    streams.push_back(stream_forward(xs[k], lstm[4 * k], lstm[4 * k + 1], lstm[4 * k + 2], lstm[4 * k + 3], p));
+    at::Tensor z = at::addmm(b, streams.back().h, w.t()), pk = at::empty_like(z);
+    softmax_rows(z, pk);
+    summed = k ? summed.add_(pk) : pk.clone();
+    probs.push_back(pk);
+  }
+  std::vector<at::Tensor> ce = cross_entropy(at::addmm(b_out, summed, w_out.t()), y);
+  const at::Tensor& dlogits = ce[2];
+  std::vector<at::Tensor> out = {ce[0], ce[1]};
+  at::Tensor dsummed = dlogits.mm(w_out);                   // (B, C), the same for every stream
+  for (int64_t k = 0; k < n; k++) {
+    // softmax backward: dz = p * (dsummed - sum_c p * dsummed)
+    at::Tensor dz = probs[k] * dsummed;
+    dz.sub_(probs[k] * dz.sum(1, /*keepdim=*/true));
+    const at::Tensor& w = heads[2 * k];
+    std::vector<at::Tensor> g = stream_backward(streams[k], dz.mm(w), xs[k], lstm[4 * k], lstm[4 * k + 1]);
+    out.insert(out.end(), {g[0], g[1], g[2], dz.t().mm(streams[k].h), dz.sum(0)});
+  }
+  out.push_back(dlogits.t().mm(summed));
+  out.push_back(dlogits.sum(0));
+  return out;
 }
 
 }  // namespace
@@ -243,10 +329,12 @@ std::vector<at::Tensor> head_loss(const at::Tensor& x, const at::Tensor& y, cons
 TORCH_LIBRARY(har_lstm, m) {
   m.def("forward(Tensor x, Tensor w_ih, Tensor w_hh, Tensor b_ih, Tensor b_hh) -> Tensor[]");
   m.def("head_loss(Tensor x, Tensor y, Tensor w_ih, Tensor w_hh, Tensor b_ih, Tensor b_hh, Tensor w_out, Tensor b_out, float p) -> Tensor[]");
+  m.def("streams_loss(Tensor[] xs, Tensor y, Tensor[] lstm, Tensor[] heads, Tensor w_out, Tensor b_out, float p) -> Tensor[]");
   m.def("backward(Tensor dh, Tensor x, Tensor w_ih, Tensor w_hh, Tensor gates, Tensor hs, Tensor cs, Tensor tcs, bool need_dx) -> Tensor[]");
 }
 TORCH_LIBRARY_IMPL(har_lstm, CPU, m) {
   m.impl("forward", &forward);
   m.impl("backward", &backward);
   m.impl("head_loss", &head_loss);
+  m.impl("streams_loss", &streams_loss);
 }

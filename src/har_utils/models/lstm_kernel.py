@@ -12,7 +12,8 @@ are bound by their matrix products and gain little. Everywhere else (inference, 
 streaming, float64, no compiler) it is nn.LSTM itself.
 
 `head_loss(lstm, p, head, x, y)` goes one step further for the 1S-LSTM (and the TS-LSTM's
-members): dropout, the Dense head and the cross-entropy run in the same kernel call, which returns
+members), `streams_loss` for the 3S-LSTM: dropout, the Dense heads (and the 3S-LSTM's sum of
+stream probabilities) and the cross-entropy run in the same kernel call, which returns
 the loss with all its gradients (tests/test_lstm_kernel.py checks them against autograd's), so
 training skips autograd for these nets (`nets.LSTM1S.loss_and_grads`).
 
@@ -35,6 +36,7 @@ import logging
 import os
 import platform
 from pathlib import Path
+from typing import Sequence
 
 import torch
 from torch import nn
@@ -167,6 +169,35 @@ def head_loss(lstm: nn.LSTM, dropout: float, head: nn.Linear, x: torch.Tensor, y
             lstm.bias_hh_l0, head.weight, head.bias, float(dropout))
     return loss, hits, [(lstm.weight_ih_l0, d_ih), (lstm.weight_hh_l0, d_hh), (lstm.bias_ih_l0, d_b),
                         (lstm.bias_hh_l0, d_b.clone()), (head.weight, d_out), (head.bias, d_bout)]
+
+
+def streams_loss(streams: Sequence[nn.Module], head: nn.Linear, xs: Sequence[torch.Tensor], y: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor, list[tuple[nn.Parameter, torch.Tensor]]] | None:
+    """`head_loss` for the 3S-LSTM: each stream (an `nets.LSTM1S`: .lstm, .dropout, .head) on its input
+    xs[k] gives softmax(stream(xs[k])); their sum goes through `head` to the mean cross-entropy
+    against y. (loss, hits, [(parameter, gradient)] in the modules' parameter order: the streams',
+    then the head's), or None where the kernel does not apply."""
+    ps = {float(s.dropout.p) for s in streams}
+    if not (len(ps) == 1 and len(xs) == len(streams) and head.bias is not None and y.dtype == torch.int64
+            and y.dim() == 1 and all(s.head.bias is not None and _fusable(s.lstm, x) for s, x in zip(streams, xs))):
+        return None
+    lstm = [p for s in streams for p in (s.lstm.weight_ih_l0, s.lstm.weight_hh_l0, s.lstm.bias_ih_l0, s.lstm.bias_hh_l0)]
+    heads = [p for s in streams for p in (s.head.weight, s.head.bias)]
+    with torch.no_grad():
+        loss, hits, *grads = torch.ops.har_lstm.streams_loss([x.transpose(0, 1).contiguous() for x in xs],
+                                                           y.contiguous(), lstm, heads, head.weight, head.bias, ps.pop())
+    pairs = []
+    for k, s in enumerate(streams):
+        d_ih, d_hh, d_b, d_w, d_bias = grads[5 * k:5 * k + 5]
+        pairs += [(s.lstm.weight_ih_l0, d_ih), (s.lstm.weight_hh_l0, d_hh), (s.lstm.bias_ih_l0, d_b),
+                  (s.lstm.bias_hh_l0, d_b.clone()), (s.head.weight, d_w), (s.head.bias, d_bias)]
+    return loss, hits, pairs + [(head.weight, grads[-2]), (head.bias, grads[-1])]
+
+
+def add_grads(grads: Sequence[tuple[nn.Parameter, torch.Tensor]]) -> None:
+    """Add each gradient to its parameter's .grad, as loss.backward() adds them."""
+    for p, g in grads:
+        p.grad = g if p.grad is None else p.grad + g
 
 
 def last_hidden(lstm: nn.LSTM, x: torch.Tensor) -> torch.Tensor:

@@ -36,7 +36,7 @@ import torch
 from torch import nn
 
 from ..core.windows import ALIGNS, lookahead
-from .lstm_kernel import head_loss, last_hidden
+from .lstm_kernel import add_grads, head_loss, last_hidden, streams_loss
 from .spec import ModelSpec
 
 
@@ -92,6 +92,20 @@ class MaskDropout(nn.Dropout):
         return x * ((torch.rand_like(x) >= self.p) * (1.0 / (1.0 - self.p)))
 
 
+def _loss_and_grads(net: nn.Module, x: torch.Tensor, y: torch.Tensor, fused) -> tuple[torch.Tensor, torch.Tensor]:
+    """The nets' loss_and_grads: the fused kernel's (loss, hits, gradients) with the gradients added
+    to .grad, or, where it declined (None), forward(), the cross-entropy and autograd's backward."""
+    if fused is not None:
+        loss, hits, grads = fused
+        add_grads(grads)
+        return loss, hits
+    logits = net(x)
+    loss = nn.functional.cross_entropy(logits, y)
+    if loss.requires_grad:
+        loss.backward()
+    return loss.detach(), (logits.argmax(dim=1) == y).sum()
+
+
 class LSTM1S(nn.Module):
     """Single-stream LSTM on windows: (B, w, F) -> (B, C) logits."""
 
@@ -116,17 +130,7 @@ class LSTM1S(nn.Module):
         parameters' .grad as loss.backward() adds them: in training from one fused kernel call
         (`lstm_kernel.head_loss`: the same loss and gradients up to float rounding, no autograd
         graph), else through forward() and autograd."""
-        fused = head_loss(self.lstm, self.dropout.p, self.head, x, y)
-        if fused is None:
-            logits = self(x)
-            loss = nn.functional.cross_entropy(logits, y)
-            if loss.requires_grad:
-                loss.backward()
-            return loss.detach(), (logits.argmax(dim=1) == y).sum()
-        loss, hits, grads = fused
-        for p, g in grads:
-            p.grad = g if p.grad is None else p.grad + g
-        return loss, hits
+        return _loss_and_grads(self, x, y, head_loss(self.lstm, self.dropout.p, self.head, x, y))
 
 
 def check_groups(groups: dict[str, slice], n_features: int | None = None) -> int:
@@ -171,6 +175,12 @@ class LSTM3S(nn.Module):
         summed = sum(torch.softmax(stream(x[..., a:b]), dim=-1)
                      for stream, (a, b) in zip(self.streams, self.slices))
         return self.head(summed)
+
+    def loss_and_grads(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """As `LSTM1S.loss_and_grads`: in training the streams, the sum and the head in one fused
+        kernel call (`lstm_kernel.streams_loss`), else forward() and autograd."""
+        return _loss_and_grads(self, x, y, streams_loss(self.streams, self.head,
+                                                        [x[..., a:b] for a, b in self.slices], y))
 
 
 def ts_lstm_members(n_features: int, n_classes: int, dropout: float, windows: Sequence[int]) -> list[LSTM1S]:
