@@ -119,7 +119,7 @@ def seconds_per_epoch(models) -> dict:
     out = {}
     for m in models:
         hp = {**load_hparams("ech", m, "thesis", {}), "epochs": 1, "patience": None}   # the thesis's batch sizes
-        _, fit_s, _cpu_s, _ = timed_fit(m, n_classes, groups, hp, 0, train, val)
+        _, fit_s, _cpu_s, _, _ = timed_fit(m, n_classes, groups, hp, 0, train, val)
         out[m] = fit_s
         print(f"  {m:<7} {fit_s:7.2f} s/epoch", flush=True)
     return out

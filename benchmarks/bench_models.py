@@ -1,6 +1,6 @@
 """Speed and memory of the four models and of the windowing, on ECH-sized data.
 
-    python benchmarks/bench_models.py [--frames 19900] [--epochs 5] [--json out.json]
+    python benchmarks/bench_models.py [--frames 19900] [--epochs 5] [--rounds 3] [--json out.json]
 
 Data: the project simulator `har_utils.sim.simulator.write_synthetic_dataset("ech", ...)` when
 it is importable, else arrays generated here with the same shape as the thesis's ECH
@@ -26,8 +26,10 @@ If Keras 3 is importable (KERAS_BACKEND from the environment, default "torch"), 
 four nets are trained in plain Keras right after each torch model (same data, windows, labels,
 hyper-parameters, per-epoch validation and best-on-val_loss weights; TS-LSTM: its four members'
 fits summed), for the keras/torch seconds-per-epoch ratio against the >= 3x target (issue 13)
-and the Keras val acc beside ours. Timings on a shared machine are noisy: the load average is
-printed with them, and the CPU seconds per epoch beside the wall seconds.
+and the Keras val acc beside ours. Timings on a shared machine are noisy (this one's speed drifts by
+up to a half over seconds): each model is measured in --rounds torch-then-Keras rounds and its times
+and ratios are the rounds' medians, with every round's Keras/torch ratio printed; the load average
+is printed with them, and the CPU seconds per epoch beside the wall seconds.
 """
 from __future__ import annotations
 
@@ -222,6 +224,27 @@ def time_model(name: str, train, val, test, groups, n_classes: int, epochs: int,
             **nn_lstm}
 
 
+TIMES = ("s_per_epoch", "cpu_s_per_epoch", "fit_s_per_epoch", "nn_lstm_s_per_epoch", "kernel_speedup",
+         "keras_s_per_epoch", "keras_cpu_s_per_epoch", "keras_fit_s_per_epoch", "keras_over_torch",
+         "fit_keras_over_torch", "cpu_keras_over_torch")
+
+
+def median_of_rounds(rounds: list[dict]) -> dict:
+    """One row for a model measured in several torch-then-Keras rounds: each time and each ratio is the
+    median over the rounds (a ratio's median is that of the per-round ratios, each measured torch just
+    before Keras), the per-round Keras/torch ratios are listed, peak memory is the largest; the rest
+    (accuracies, inference) comes from the first round."""
+    row = dict(rounds[0])
+    for key in TIMES:
+        if key in row:
+            row[key] = float(np.median([r[key] for r in rounds]))
+    row["peak_rss_mb"] = max(r["peak_rss_mb"] for r in rounds)
+    row["rss_rise_mb"] = max(r["rss_rise_mb"] for r in rounds)
+    if "keras_over_torch" in row:
+        row["ratios"] = " ".join(f"{r['keras_over_torch']:.2f}" for r in rounds)
+    return row
+
+
 def _load() -> str:
     return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
@@ -306,7 +329,9 @@ def _keras_fit(keras, name: str, F: int, n_classes: int, groups, hp: dict, data,
     net.fit(x, y, batch_size=hp["batch_size"], epochs=epochs, shuffle=True, validation_data=(xv, yv), verbose=0,
             callbacks=[best, ends])
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return seconds, cpu, clock.seconds() if clock.intervals else None, net.predict(xv, batch_size=4096, verbose=0)
+    probs = net.predict(xv, batch_size=4096, verbose=0)
+    keras.backend.clear_session()      # Keras' global state would otherwise grow round by round (peak RSS)
+    return seconds, cpu, clock.seconds() if clock.intervals else None, probs
 
 
 def time_keras(keras, name: str, train, val, groups: dict[str, slice], n_classes: int, epochs: int,
@@ -362,15 +387,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=19900, help="total frames (ECH: 19,894)")
     ap.add_argument("--recordings", type=int, default=20, help="recordings of generated data (ECH: 20)")
     ap.add_argument("--epochs", type=int, default=5, help="training epochs per model (thesis: 300)")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="torch-then-Keras rounds per model; times and ratios are the rounds' medians")
     ap.add_argument("--models", default=",".join(THESIS_MODELS), help="comma-separated subset of " + ",".join(THESIS_MODELS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, help="also write the results as JSON (atomically) to this file")
     args = ap.parse_args(argv)
     models = [m.strip() for m in args.models.split(",") if m.strip()]
     bad = [m for m in models if m not in THESIS_MODELS]
-    if bad or args.frames < 100 or args.epochs < 2 or args.recordings < 4:
+    if bad or args.frames < 100 or args.epochs < 2 or args.recordings < 4 or args.rounds < 1:
         ap.error(f"unknown models {bad}" if bad else "need --frames >= 100, --epochs >= 2 (an epoch's time is the "
-                 "interval between two epoch ends), --recordings >= 4")
+                 "interval between two epoch ends), --recordings >= 4, --rounds >= 1")
 
     torch.set_num_threads(min(2, os.cpu_count() or 1))
     data = simulated_ech(args.frames, args.seed) or generated_ech(args.frames, args.recordings, args.seed)
@@ -393,18 +420,25 @@ def main(argv: list[str] | None = None) -> int:
     keras, keras_note = keras_or_reason()
     print(f"load average before: {_load()}", file=sys.stderr)
     model_rows = []
-    for name in models:                       # torch then Keras per model: the two see the same machine load
+    for name in models:
         t0 = time.perf_counter()
-        row = time_model(name, train, val, test, groups, n_classes, args.epochs, args.seed)
+        rounds = []
+        for _ in range(args.rounds):          # torch then Keras per round: the two see the same machine load
+            row = time_model(name, train, val, test, groups, n_classes, args.epochs, args.seed)
+            if keras is not None:
+                row.update(time_keras(keras, name, train, val, group_slices(groups), n_classes, args.epochs,
+                                      args.seed))
+                row["keras_over_torch"] = row["keras_s_per_epoch"] / row["s_per_epoch"]
+                row["fit_keras_over_torch"] = row["keras_fit_s_per_epoch"] / row["fit_s_per_epoch"]
+                row["cpu_keras_over_torch"] = row["keras_cpu_s_per_epoch"] / row["cpu_s_per_epoch"]
+            rounds.append(row)
+        row = median_of_rounds(rounds)
         if keras is not None:
-            row.update(time_keras(keras, name, train, val, group_slices(groups), n_classes, args.epochs, args.seed))
-            row["keras_over_torch"] = row["keras_s_per_epoch"] / row["s_per_epoch"]
-            row["fit_keras_over_torch"] = row["keras_fit_s_per_epoch"] / row["fit_s_per_epoch"]
-            row["cpu_keras_over_torch"] = row["keras_cpu_s_per_epoch"] / row["cpu_s_per_epoch"]
             row["target"] = "met" if row["keras_over_torch"] >= TARGET_RATIO else "MISSED"
         model_rows.append(row)
         print(f"  {name}: done in {time.perf_counter() - t0:.1f} s, load average {_load()}", file=sys.stderr)
-    print(f"Models (thesis ECH hyper-parameters, {args.epochs} epochs; val acc with the kept weights, best on "
+    print(f"Models (thesis ECH hyper-parameters, {args.epochs} epochs, medians of {args.rounds} torch-then-Keras "
+          f"rounds; val acc with the kept weights, best on "
           f"val_loss; memory = process RSS via psutil, sampled every 5 ms)")
     print(table(model_rows, [("model", "model", "s"), ("batch", "batch", "d"), ("window", "window", "s"),
                              ("params", "params", ",d"), ("s_per_epoch", "s/epoch", ".3f"),
@@ -415,7 +449,8 @@ def main(argv: list[str] | None = None) -> int:
                              ("peak_rss_mb", "peak RSS MB", ".0f"), ("rss_rise_mb", "RSS rise MB", ".1f"),
                              ("val_acc", "val acc", ".3f"), ("keras_s_per_epoch", "keras s/epoch", ".3f"),
                              ("keras_val_acc", "keras val acc", ".3f"),
-                             ("keras_over_torch", "keras/torch", ".2f"), ("target", f">={TARGET_RATIO:g}x", "s"),
+                             ("keras_over_torch", "keras/torch", ".2f"), ("ratios", "per round", "s"),
+                             ("target", f">={TARGET_RATIO:g}x", "s"),
                              ("cpu_s_per_epoch", "cpu s/epoch", ".3f"), ("keras_cpu_s_per_epoch", "keras cpu s/epoch", ".3f"),
                              ("cpu_keras_over_torch", "keras/torch cpu", ".2f"),
                              ("fit_s_per_epoch", "fit s/epoch", ".3f"), ("keras_fit_s_per_epoch", "keras fit s/epoch", ".3f"),

@@ -41,7 +41,7 @@ FPS = 13.0                                                     # Kinect v2 recor
 def time_variant(causal: bool, threads: int, train, val, test, groups, n_classes: int, epochs: int, seed: int,
                  rerun_samples: int) -> dict:
     hp = {**training_defaults("mstcn"), "epochs": epochs, "patience": None, "causal": causal, "threads": threads}
-    clf, fit_s, _cpu_s, mem = timed_fit("mstcn", n_classes, groups, hp, seed, train, val)
+    clf, fit_s, _cpu_s, mem, _ = timed_fit("mstcn", n_classes, groups, hp, seed, train, val)
     X = test[0][0]
     predictor = clf.predictor
     offline_proba = predictor.predict_proba(X)                 # also the warm-up
