@@ -160,7 +160,7 @@ std::vector<at::Tensor> backward_consuming(at::Tensor dh, const at::Tensor& x, c
     }
   });
   // Weight gradients as (X^T G)^T: MKL runs that product ~1.4x faster than G^T X on these shapes;
-  // autograd copies the transposed result into the weights' layout (a few microseconds).
+  // the transposed result is then copied into the weights' layout (a few microseconds).
   const at::Tensor G = dgates.view({w * B, 4 * H});
   at::Tensor dw_ih = x.view({w * B, F}).t().mm(G).t().contiguous();
   at::Tensor dw_hh = w > 1 ? hs.view({-1, H}).t().mm(dgates.narrow(0, 1, w - 1).reshape({-1, 4 * H})).t().contiguous()

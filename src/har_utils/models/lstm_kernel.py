@@ -160,15 +160,13 @@ def head_loss(lstm: nn.LSTM, dropout: float, head: nn.Linear, x: torch.Tensor, y
     where the kernel does not apply (see `_fusable`; the caller then runs the modules). The 1S-LSTM's
     whole training step: around the LSTM itself it saves a dozen small operations and the autograd
     graph. The loss and the gradients carry no graph."""
-    if not (_fusable(lstm, x) and head.bias is not None and head.weight.dtype == torch.float32
-            and y.dtype == torch.int64 and y.dim() == 1):
+    if not (_fusable(lstm, x) and _head_fusable(head) and _labels_fusable(y)):
         return None
     with torch.no_grad():
-        loss, hits, d_ih, d_hh, d_b, d_out, d_bout = torch.ops.har_lstm.head_loss(
+        loss, hits, *grads = torch.ops.har_lstm.head_loss(
             x.transpose(0, 1).contiguous(), y.contiguous(), lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0,
             lstm.bias_hh_l0, head.weight, head.bias, float(dropout))
-    return loss, hits, [(lstm.weight_ih_l0, d_ih), (lstm.weight_hh_l0, d_hh), (lstm.bias_ih_l0, d_b),
-                        (lstm.bias_hh_l0, d_b.clone()), (head.weight, d_out), (head.bias, d_bout)]
+    return loss, hits, _stream_grads(lstm, head, *grads)
 
 
 def streams_loss(streams: Sequence[nn.Module], head: nn.Linear, xs: Sequence[torch.Tensor], y: torch.Tensor
@@ -178,20 +176,32 @@ def streams_loss(streams: Sequence[nn.Module], head: nn.Linear, xs: Sequence[tor
     against y. (loss, hits, [(parameter, gradient)] in the modules' parameter order: the streams',
     then the head's), or None where the kernel does not apply."""
     ps = {float(s.dropout.p) for s in streams}
-    if not (len(ps) == 1 and len(xs) == len(streams) and head.bias is not None and y.dtype == torch.int64
-            and y.dim() == 1 and all(s.head.bias is not None and _fusable(s.lstm, x) for s, x in zip(streams, xs))):
+    if not (len(ps) == 1 and len(xs) == len(streams) and _head_fusable(head) and _labels_fusable(y)
+            and all(_head_fusable(s.head) and _fusable(s.lstm, x) for s, x in zip(streams, xs))):
         return None
     lstm = [p for s in streams for p in (s.lstm.weight_ih_l0, s.lstm.weight_hh_l0, s.lstm.bias_ih_l0, s.lstm.bias_hh_l0)]
     heads = [p for s in streams for p in (s.head.weight, s.head.bias)]
     with torch.no_grad():
         loss, hits, *grads = torch.ops.har_lstm.streams_loss([x.transpose(0, 1).contiguous() for x in xs],
                                                            y.contiguous(), lstm, heads, head.weight, head.bias, ps.pop())
-    pairs = []
-    for k, s in enumerate(streams):
-        d_ih, d_hh, d_b, d_w, d_bias = grads[5 * k:5 * k + 5]
-        pairs += [(s.lstm.weight_ih_l0, d_ih), (s.lstm.weight_hh_l0, d_hh), (s.lstm.bias_ih_l0, d_b),
-                  (s.lstm.bias_hh_l0, d_b.clone()), (s.head.weight, d_w), (s.head.bias, d_bias)]
+    pairs = [pair for k, s in enumerate(streams) for pair in _stream_grads(s.lstm, s.head, *grads[5 * k:5 * k + 5])]
     return loss, hits, pairs + [(head.weight, grads[-2]), (head.bias, grads[-1])]
+
+
+def _head_fusable(head: nn.Linear) -> bool:
+    return head.bias is not None and head.weight.dtype == torch.float32
+
+
+def _labels_fusable(y: torch.Tensor) -> bool:
+    return y.dtype == torch.int64 and y.dim() == 1
+
+
+def _stream_grads(lstm: nn.LSTM, head: nn.Linear, d_ih, d_hh, d_b, d_w, d_bias
+                  ) -> list[tuple[nn.Parameter, torch.Tensor]]:
+    """One stream's kernel gradients paired with its parameters (in their module order); the LSTM's
+    two biases share one gradient, each gets its own tensor."""
+    return [(lstm.weight_ih_l0, d_ih), (lstm.weight_hh_l0, d_hh), (lstm.bias_ih_l0, d_b),
+            (lstm.bias_hh_l0, d_b.clone()), (head.weight, d_w), (head.bias, d_bias)]
 
 
 def add_grads(grads: Sequence[tuple[nn.Parameter, torch.Tensor]]) -> None:

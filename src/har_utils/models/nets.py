@@ -92,9 +92,11 @@ class MaskDropout(nn.Dropout):
         return x * ((torch.rand_like(x) >= self.p) * (1.0 / (1.0 - self.p)))
 
 
-def _loss_and_grads(net: nn.Module, x: torch.Tensor, y: torch.Tensor, fused) -> tuple[torch.Tensor, torch.Tensor]:
-    """The nets' loss_and_grads: the fused kernel's (loss, hits, gradients) with the gradients added
-    to .grad, or, where it declined (None), forward(), the cross-entropy and autograd's backward."""
+def loss_and_grads(net: nn.Module, x: torch.Tensor, y: torch.Tensor, fused=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """A training step's (mean cross-entropy, detached; number of argmaxes equal to y) with the loss's
+    gradients added to .grad: a fused kernel's (loss, hits, gradients) when given, else (None: no kernel,
+    or it declined) forward(), the cross-entropy and autograd's backward. The trainer's loss for every
+    window/frame net; the LSTM nets' `loss_and_grads` methods pass their fused result."""
     if fused is not None:
         loss, hits, grads = fused
         add_grads(grads)
@@ -130,7 +132,7 @@ class LSTM1S(nn.Module):
         parameters' .grad as loss.backward() adds them: in training from one fused kernel call
         (`lstm_kernel.head_loss`: the same loss and gradients up to float rounding, no autograd
         graph), else through forward() and autograd."""
-        return _loss_and_grads(self, x, y, head_loss(self.lstm, self.dropout.p, self.head, x, y))
+        return loss_and_grads(self, x, y, head_loss(self.lstm, self.dropout.p, self.head, x, y))
 
 
 def check_groups(groups: dict[str, slice], n_features: int | None = None) -> int:
@@ -179,8 +181,8 @@ class LSTM3S(nn.Module):
     def loss_and_grads(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """As `LSTM1S.loss_and_grads`: in training the streams, the sum and the head in one fused
         kernel call (`lstm_kernel.streams_loss`), else forward() and autograd."""
-        return _loss_and_grads(self, x, y, streams_loss(self.streams, self.head,
-                                                        [x[..., a:b] for a, b in self.slices], y))
+        return loss_and_grads(self, x, y, streams_loss(self.streams, self.head,
+                                                       [x[..., a:b] for a, b in self.slices], y))
 
 
 def ts_lstm_members(n_features: int, n_classes: int, dropout: float, windows: Sequence[int]) -> list[LSTM1S]:

@@ -66,6 +66,7 @@ from .nets import (
     FramewisePredictor,
     check_groups,
     fit_standardisation,
+    loss_and_grads,
     standardise,
     windowed_logits_chunked,
 )
@@ -357,7 +358,6 @@ class _WindowBatches:
         self.labels = torch.from_numpy(labels)
         self.n_items = len(labels)
         self.batch_size = hp["batch_size"]
-        self.loss_fn = nn.CrossEntropyLoss()
 
     def gather(self, idx: torch.Tensor) -> torch.Tensor:
         """The inputs of items idx: frames (B, F), or windows (B, w, F) laid out time-major."""
@@ -369,13 +369,9 @@ class _WindowBatches:
     def batch(self, net: nn.Module, idx: np.ndarray) -> tuple[torch.Tensor, int, int]:
         idx = torch.from_numpy(idx)
         xb, yb = self.gather(idx), self.labels.index_select(0, idx)
-        if hasattr(net, "loss_and_grads"):         # the same loss and gradients, fused (nets.LSTM1S)
-            loss, hits = net.loss_and_grads(xb, yb)
-        else:
-            logits = net(xb)
-            loss, hits = self.loss_fn(logits, yb), (logits.argmax(dim=1) == yb).sum()
-            loss.backward()
-        return loss.detach(), len(idx), int(hits)
+        # a net with its own (fused) loss_and_grads (nets.LSTM1S, LSTM3S), else forward + autograd
+        loss, hits = net.loss_and_grads(xb, yb) if hasattr(net, "loss_and_grads") else loss_and_grads(net, xb, yb)
+        return loss, len(idx), int(hits)
 
     def evaluate(self, net: nn.Module, recs: list[Recording]) -> dict:
         return _evaluate(net, self.window, recs, self.lookahead)
