@@ -180,3 +180,39 @@ def test_protobuf_too_new_is_named_before_mediapipe_fails(monkeypatch):
     monkeypatch.setattr(google.protobuf, "__version__", "7.37.0")
     with pytest.raises(MediaPipeUnavailable, match=r"protobuf<5, found protobuf 7.37.0.*environment-mediapipe"):
         MediaPipePoseBackend()
+
+
+@needs_mediapipe
+def test_threads_change_the_speed_not_the_landmarks(shared_data):
+    # threads= sets XNNPACK's thread count in the graph's two InferenceCalculator nodes; the same images
+    # in video mode (detector, then tracking) give the same landmarks with 1 and 2 threads.
+    from har_utils.perception.pose_backends import open_pose_backend
+    images = [read_photo(shared_data, stem) for stem in ("000294", "000294", "000459", "000459", "000192")]
+    results = {}
+    for threads in (1, 2):
+        with open_pose_backend(f"mediapipe?threads={threads}") as backend:
+            assert backend.threads == threads
+            results[threads] = [backend.landmarks(image) for image in images]
+    assert [lm is None for lm in results[1]] == [False, False, False, False, True]
+    for one, two in zip(results[1], results[2]):
+        if one is not None:
+            np.testing.assert_allclose(two, one, atol=1e-5)
+    with pytest.raises(ValueError, match="threads=0"):
+        open_pose_backend("mediapipe?threads=0")
+
+
+@needs_mediapipe
+def test_a_graph_without_inference_nodes_is_named(monkeypatch):
+    # the thread setting relies on 0.10.14's graph; a mediapipe whose graph has no InferenceCalculator says so
+    from mediapipe.python import solution_base
+    from har_utils.perception.pose_mediapipe import MediaPipePoseBackend
+    real = solution_base.SolutionBase._modify_calculator_options
+
+    def without_inference(self, config, params):
+        real(self, config, params)
+        for node in config.node:
+            if node.calculator.startswith("InferenceCalculator"):
+                node.calculator = "PassThroughCalculator"
+    monkeypatch.setattr(solution_base.SolutionBase, "_modify_calculator_options", without_inference)
+    with pytest.raises(MediaPipeUnavailable, match="no InferenceCalculator"):
+        MediaPipePoseBackend(threads=2)

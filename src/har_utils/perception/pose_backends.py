@@ -82,7 +82,8 @@ POSE_BACKENDS.register(
         "static_image_mode": Option(BOOL, "1: detect on every image (photographs), 0: track (video)", default=0),
         "min_visibility": Option(FLOAT, "landmark visibility below which a joint is missing", default=0.5),
         "min_detection_confidence": Option(FLOAT, "person detection threshold", default=0.5),
-        "min_tracking_confidence": Option(FLOAT, "tracking threshold", default=0.5)})
+        "min_tracking_confidence": Option(FLOAT, "tracking threshold", default=0.5),
+        "threads": Option(INT, "threads of its two TFLite models (XNNPACK)", default=1)})
 POSE_BACKENDS.register(
     "openpose_dnn", _openpose_dnn, "OpenPose's COCO Caffe model through OpenCV DNN, every person",
     arg="FOLDER", arg_help="folder with pose_deploy_linevec.prototxt and pose_iter_440000.caffemodel",

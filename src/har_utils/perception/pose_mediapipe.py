@@ -101,13 +101,36 @@ def _import_mediapipe():
     return mp
 
 
+def _pose_with_threads(mp, threads: int):
+    """mp.solutions.pose.Pose whose two TFLite models (detector, landmarks) run on `threads` XNNPACK
+    threads. MediaPipe's desktop default is 1 and 0.10.14's Python API has no setting for it, so the
+    InferenceCalculator nodes of the expanded graph get delegate.xnnpack.num_threads here; the
+    results do not depend on it (the same landmarks, tests/test_pose_mediapipe.py)."""
+    from mediapipe.calculators.tensor import inference_calculator_pb2 as inference
+
+    class Pose(mp.solutions.pose.Pose):
+        def _modify_calculator_options(self, config, calculator_params):
+            super()._modify_calculator_options(config, calculator_params)
+            nodes = [n for n in config.node if n.calculator.startswith("InferenceCalculator")]
+            if not nodes:
+                raise MediaPipeUnavailable(f"mediapipe {mp.__version__}: no InferenceCalculator in the pose graph "
+                                           f"to give {threads} threads. {EXTRA_HINT}.")
+            for node in nodes:
+                node.options.Extensions[inference.InferenceCalculatorOptions.ext].delegate.xnnpack.num_threads = threads
+    return Pose
+
+
 class MediaPipePoseBackend:
     """backends.PoseBackend with MediaPipe Pose (pose_landmark_full); one person per image."""
     name = "mediapipe_pose"
 
     def __init__(self, static_image_mode: bool = False, model_complexity: int = 1, min_visibility: float = 0.5,
-                 min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5) -> None:
+                 min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
+                 threads: int = 1) -> None:
         mp = _import_mediapipe()
+        if int(threads) < 1:
+            raise ValueError(f"threads={threads!r}: MediaPipe's inference needs at least 1 thread")
+        self.threads = int(threads)
         if model_complexity != 1:
             raise ValueError(f"model_complexity={model_complexity}: only 1 (pose_landmark_full) ships in the "
                              f"mediapipe wheel; 0 and 2 would be downloaded at run time")
@@ -118,7 +141,8 @@ class MediaPipePoseBackend:
                          "min_visibility": self.min_visibility,
                          "min_detection_confidence": float(min_detection_confidence),
                          "min_tracking_confidence": float(min_tracking_confidence)}
-        self._make = lambda: mp.solutions.pose.Pose(
+        pose_class = _pose_with_threads(mp, self.threads)
+        self._make = lambda: pose_class(
             static_image_mode=static_image_mode, model_complexity=model_complexity,
             min_detection_confidence=min_detection_confidence, min_tracking_confidence=min_tracking_confidence)
         self._pose = self._make()
