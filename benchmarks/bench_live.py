@@ -318,7 +318,7 @@ def _p(values) -> dict:
     return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99))} if len(v) else {}
 
 
-CAMERA_STAGES = ["decode", "queue", "pose", "handoff", "operator", "depth", "objects", "model", "publish",
+CAMERA_STAGES = ["decode", "queue", "pose", "handoff", "operator", "depth", "objects", "objects wait", "model", "publish",
                  "runner latency", "camera to message"]
 
 

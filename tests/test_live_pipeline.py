@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from har_utils.capture.sources import SyntheticRGBDSource
-from har_utils.core.interfaces import Frame
+from har_utils.core.interfaces import Detection, Frame
 from har_utils.live.publish import validate_message
 from har_utils.live.runner import LiveStageError, run_live
 from har_utils.perception.featurizer import FrameFeaturizer, feature_columns
@@ -49,11 +49,11 @@ class Recording(FrameFeaturizer):
         super().__init__(*args, **kw)
         self.rows, self.fail_at, self.slow = [], fail_at, slow
 
-    def features_from(self, frame, people, stages=None):
+    def features_from(self, frame, people, stages=None, objects=None):
         if frame.index == self.fail_at:
             raise ValueError("depth image torn")
         time.sleep(self.slow)
-        row = super().features_from(frame, people, stages)
+        row = super().features_from(frame, people, stages, objects)
         self.rows.append(row)
         return row
 
@@ -73,6 +73,38 @@ class FixedPose:
             raise RuntimeError("pose graph crashed")
         time.sleep(self.delay)
         return self.people
+
+
+class TimedPose(FixedPose):
+    """FixedPose that records when each call ran: (frame number in call order, start, end)."""
+
+    def __init__(self, delay: float):
+        super().__init__(delay)
+        self.spans = []
+
+    def estimate(self, image):
+        t0 = time.monotonic()
+        people = super().estimate(image)
+        self.spans.append((t0, time.monotonic()))
+        return people
+
+
+class TimedDetector:
+    """An object backend that takes `delay` s per image, records when and in which thread it ran,
+    and raises on its n-th call."""
+    name = "timed"
+
+    def __init__(self, delay: float, fail_on_call: int | None = None):
+        self.delay, self.fail_on_call, self.spans, self.threads = delay, fail_on_call, [], []
+
+    def detect(self, image):
+        if len(self.spans) + 1 == self.fail_on_call:
+            raise RuntimeError("detector weights unreadable")
+        t0 = time.monotonic()
+        time.sleep(self.delay)
+        self.spans.append((t0, time.monotonic()))
+        self.threads.append(threading.current_thread().name)
+        return [Detection("roller", 0.9, (1.0, 2.0, 3.0, 4.0))]
 
 
 class Camera:
@@ -210,3 +242,38 @@ def test_every_drop_is_counted_whatever_the_buffer(fnn2d, buffer_frames):
 def test_a_buffer_of_no_frames_is_refused(fnn2d):
     with pytest.raises(ValueError, match="buffer_frames must be >= 1"):
         run_live(Camera(3), fnn2d, features=Recording(FixedPose()), publish=False, buffer_frames=0)
+
+
+@pytest.mark.parametrize("pipeline", [True, False])
+def test_the_object_detector_runs_beside_the_frames_pose_when_pipelined(fnn2d, pipeline):
+    # objects need the image only: pipelined, each frame's detection runs in its own thread while that
+    # frame's pose runs (their spans overlap), and gives the same rows as one after the other
+    n = 8
+    pose, detector = TimedPose(delay=0.05), TimedDetector(delay=0.05)
+    featurizer = Recording(pose, detector, ["roller"], threshold=0.5)
+    msgs = []
+    summary = run_live(Camera(n, fps=5), fnn2d, features=featurizer, publish=False, realtime=False,
+                       stall_periods=1000, pipeline=pipeline, on_message=msgs.append)
+    assert summary.frames == n and len(pose.spans) == len(detector.spans) == n
+    overlapping = [d0 < p1 and p0 < d1 for (p0, p1), (d0, d1) in zip(pose.spans, detector.spans)]
+    if pipeline:
+        assert all(overlapping) and set(detector.threads) == {"har-live-objects_0"}
+        assert all({"objects", "objects wait"} <= set(m["stages_ms"]) for m in msgs)
+    else:
+        assert not any(overlapping) and set(detector.threads) == {threading.main_thread().name}
+        assert all("objects wait" not in m["stages_ms"] for m in msgs)
+    columns = feature_columns(["roller"])
+    np.testing.assert_array_equal(np.array(featurizer.rows)[:, columns.index("obj.roller")], np.float32(0.9))
+    assert _live_threads() == []
+
+
+@pytest.mark.parametrize("pipeline", [True, False])
+def test_a_failing_object_detector_ends_the_run_naming_the_frame(fnn2d, pipeline):
+    featurizer = FrameFeaturizer(FixedPose(), TimedDetector(0.0, fail_on_call=4), ["roller"], threshold=0.5)
+    source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(160, 120), scale=0.3)
+    with pytest.raises(LiveStageError, match="the recognition stage failed on frame 3 .*RuntimeError: detector "
+                                             "weights unreadable") as err:
+        run_live(source, fnn2d, features=featurizer, publish=False, realtime=False, pipeline=pipeline,
+                 stall_periods=1000)
+    assert err.value.stage == "recognition" and err.value.frame == 3 and err.value.summary.frames == 3
+    assert _live_threads() == []

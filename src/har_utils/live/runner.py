@@ -17,7 +17,10 @@ Documented choices (robustness):
   featurizer, its pose half (`FrameFeaturizer.pose_of`: the pose backend, MediaPipe's C++ graph,
   which runs without the GIL) in a pose thread; (3) in the calling thread the rest of the
   features (`features_from`: depth per joint, objects, the online operator choice), the model,
-  JSON and publishing. So the pose of frame k+1 overlaps the rest of frame k. Stage 3 steps the
+  JSON and publishing. So the pose of frame k+1 overlaps the rest of frame k. The object
+  detector needs the image only, so it runs for frame k in a fourth thread (`objects_of`) while
+  frame k's pose runs, and stage 3 collects it (`objects wait`): it leaves the latency's
+  critical path (measured: benchmarks/bench_live.py section 4). Stage 3 steps the
   recogniser once per frame in frame order on the very feature rows the sequential loop computes,
   so the messages are the same (tests/test_live_pipeline.py); `pipeline=False` runs stages 2 and
   3 one after the other in the calling thread (the loop before issue 13, for comparison).
@@ -66,6 +69,7 @@ import sys
 import threading
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
@@ -437,11 +441,15 @@ class _PoseStage(threading.Thread):
             done += 1
 
 
-def _halves(featurizer: Any) -> tuple[Callable[[Any, dict], Any] | None, Callable[[Any, Any, dict], np.ndarray]]:
+def _halves(featurizer: Any, objects_pool: ThreadPoolExecutor | None = None
+            ) -> tuple[Callable[[Any, dict], Any] | None, Callable[[Any, Any, dict], np.ndarray]]:
     """(prepare, finish): a frame's features as two calls, prepare(frame, stages) -> payload for the
     pose stage and finish(frame, payload, stages) -> raw row for the last stage; both add their
-    milliseconds to `stages`. A FrameFeaturizer splits at the pose (pose_of / features_from); any
-    other featurizer runs whole in `prepare`; without one (feature frames) there is no prepare."""
+    milliseconds to `stages`. A FrameFeaturizer splits at the pose (pose_of / features_from); with
+    `objects_pool` its `objects_of` (which needs the image only) is submitted there as the pose
+    starts, so the object detector runs on the other core while the pose backend runs, and finish
+    collects it. Any other featurizer runs whole in `prepare`; without one (feature frames) there
+    is no prepare."""
     if featurizer is None:
         def finish_features(frame, payload, stages):
             t = time.perf_counter()
@@ -450,8 +458,23 @@ def _halves(featurizer: Any) -> tuple[Callable[[Any, dict], Any] | None, Callabl
             return raw
         return None, finish_features
     if callable(getattr(featurizer, "pose_of", None)) and callable(getattr(featurizer, "features_from", None)):
-        return lambda frame, stages: featurizer.pose_of(frame, stages=stages), lambda frame, people, stages: np.asarray(
-            featurizer.features_from(frame, people, stages), dtype=np.float32)
+        if objects_pool is None or not callable(getattr(featurizer, "objects_of", None)):
+            return lambda frame, stages: featurizer.pose_of(frame, stages=stages), lambda frame, people, stages: np.asarray(
+                featurizer.features_from(frame, people, stages), dtype=np.float32)
+
+        def prepare_overlapped(frame, stages):
+            object_stages: dict = {}
+            found = objects_pool.submit(featurizer.objects_of, frame, object_stages)
+            return featurizer.pose_of(frame, stages=stages), found, object_stages
+
+        def finish_overlapped(frame, payload, stages):
+            people, found, object_stages = payload
+            t = time.perf_counter()
+            objects = found.result()          # raises the detector's error here, on this frame
+            stages.update(object_stages)
+            stages["objects wait"] = _ms_since(t)
+            return np.asarray(featurizer.features_from(frame, people, stages, objects=objects), dtype=np.float32)
+        return prepare_overlapped, finish_overlapped
 
     def prepare_whole(frame, stages):
         t = time.perf_counter()
@@ -522,7 +545,10 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
     fps = float(fps or getattr(source, "fps", None) or getattr(source, "nominal_fps", None) or loaded_fps or 13.0)
     period = 1.0 / fps
     keep_latest = bool(getattr(source, "realtime", True) if realtime is None else realtime)
-    prepare, finish = _halves(featurizer)
+    # pipelined: the object detector runs in its own thread beside the pose (one worker: frame order)
+    objects_pool = (ThreadPoolExecutor(1, thread_name_prefix="har-live-objects")
+                    if pipeline and getattr(featurizer, "objects", None) is not None else None)
+    prepare, finish = _halves(featurizer, objects_pool)
 
     publisher = PredictionPublisher(endpoint) if publish is True else (publish or None)
     own_publisher = publish is True
@@ -675,6 +701,8 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
         if pose_stage is not None:
             pose_stage.join(timeout=2.0)           # a pose call in flight finishes first
             summary.late_frames += pose_stage.late
+        if objects_pool is not None:
+            objects_pool.shutdown(wait=True, cancel_futures=True)    # a detection in flight finishes first
         summary.seconds = time.monotonic() - start
         summary.frames_dropped = reader.dropped
         summary.source_dropped = int(getattr(source, "dropped", 0) or 0)

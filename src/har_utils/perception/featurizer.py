@@ -118,7 +118,8 @@ class FrameFeaturizer:
     last call are in `last_stages_ms` (pose, depth, objects, operator).
 
     A call is `pose_of(frame)` then `features_from(frame, people)`: the live runner runs the two
-    halves in two threads (the pose of frame k+1 overlaps the rest of frame k), with the same result.
+    halves in two threads (the pose of frame k+1 overlaps the rest of frame k), with the same result,
+    and computes the frame's `objects_of(frame)` in a third while its pose runs.
     """
 
     def __init__(self, pose: Any, objects: ObjectBackend | FrameDetections | None = None, pieces: Sequence[str] = (),
@@ -148,9 +149,24 @@ class FrameFeaturizer:
             stages["pose"] = _ms_since(t)
         return people
 
-    def observe_people(self, frame: Frame, people: np.ndarray, stages: dict | None = None) -> FrameObservation:
-        """Depth per joint of every person in `people` (from `pose_of`), detections and raw scores;
-        the milliseconds of each part go into `stages` (depth, objects)."""
+    def objects_of(self, frame: Frame, stages: dict | None = None) -> tuple[list[Detection], np.ndarray]:
+        """The object source's detections in `frame` and the raw best score of each work piece (no
+        object source: none). They depend on the colour image alone, not on the pose, so a live
+        pipeline computes them while the pose backend runs (live.runner); milliseconds: `objects`."""
+        if self.objects is None:
+            return [], np.zeros(0, np.float32)
+        t = time.perf_counter()
+        detections = detections_for(self.objects, frame.index, frame.color)
+        scores = max_scores(detections, self.pieces)
+        if stages is not None:
+            stages["objects"] = _ms_since(t)
+        return detections, scores
+
+    def observe_people(self, frame: Frame, people: np.ndarray, stages: dict | None = None,
+                       objects: tuple[list[Detection], np.ndarray] | None = None) -> FrameObservation:
+        """Depth per joint of every person in `people` (from `pose_of`), detections and raw scores
+        (`objects`: this frame's `objects_of`, computed here when not given); the milliseconds of
+        each part go into `stages` (depth, objects)."""
         stages = {} if stages is None else stages
         t = time.perf_counter()
         if frame.depth is not None and len(people):
@@ -162,10 +178,7 @@ class FrameFeaturizer:
         stages["depth"] = _ms_since(t)
         obs = FrameObservation(int(frame.index), people, depth)
         if self.objects is not None:
-            t = time.perf_counter()
-            obs.detections = detections_for(self.objects, frame.index, frame.color)
-            obs.scores = max_scores(obs.detections, self.pieces)
-            stages["objects"] = _ms_since(t)
+            obs.detections, obs.scores = objects if objects is not None else self.objects_of(frame, stages)
         return obs
 
     def observe(self, frame: Frame, where: str | None = None) -> FrameObservation:
@@ -185,12 +198,14 @@ class FrameFeaturizer:
         self.last_stages_ms = stages
         return row
 
-    def features_from(self, frame: Frame, people: np.ndarray, stages: dict | None = None) -> np.ndarray:
-        """The feature row of `frame` given its `people` (from `pose_of`): depth, objects, the online
-        operator choice (which advances the history: call it once per frame, in frame order).
-        `self(frame)` is `features_from(frame, pose_of(frame))`; milliseconds go into `stages`."""
+    def features_from(self, frame: Frame, people: np.ndarray, stages: dict | None = None,
+                      objects: tuple[list[Detection], np.ndarray] | None = None) -> np.ndarray:
+        """The feature row of `frame` given its `people` (from `pose_of`) and, when already computed,
+        its `objects` (`objects_of`): depth, objects, the online operator choice (which advances the
+        history: call it once per frame, in frame order). `self(frame)` is
+        `features_from(frame, pose_of(frame))`; milliseconds go into `stages`."""
         stages = {} if stages is None else stages
-        obs = self.observe_people(frame, people, stages)
+        obs = self.observe_people(frame, people, stages, objects)
         t = time.perf_counter()
         self._people.append(obs.people)
         counts = np.array([len(p) for p in self._people])
