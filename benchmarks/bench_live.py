@@ -22,7 +22,7 @@ Everything runs on ONE core (torch.set_num_threads(1)), as the live runner does.
 4. Camera path, end to end at 30 fps (issue 13): a recorded 640x480 synthetic RGB-D scene delivered
    as a camera delivers (each frame captured at its timestamp, late ones dropped), decoded, pose
    (MediaPipe when importable) -> operator -> depth per joint -> colour-marker objects -> 3S-LSTM
-   -> JSON -> ZeroMQ -> a subscriber thread, 60 s, with run_live sequential (the old loop) and
+   -> JSON -> ZeroMQ -> a subscriber process, 60 s, with run_live sequential (the old loop) and
    pipelined (the pose stage in its own thread) in the same process one after the other: fps,
    frames skipped and where, camera-to-message latency (capture -> subscriber), every stage's
    p50/p99, peak RSS. Target: 0 skipped and p99 <= 60 ms. Also with the scene's true joints in
@@ -39,6 +39,8 @@ import importlib.util
 import inspect
 import json
 import os
+import signal
+import subprocess
 import sys
 import tempfile
 import threading
@@ -297,20 +299,49 @@ class _PacedCamera:
         self._closed.set()
 
 
-class _Subscriber(_Drain):
-    """A subscriber that stamps each message's arrival (monotonic clock, as the camera's capture)."""
+# The robot's side: a subscriber in a process of its own (as a controller is), so its receiving and
+# JSON parsing share the cores but not this process's GIL. It stamps each arrival on the monotonic
+# clock (CLOCK_MONOTONIC: one clock for every process on the machine, as the camera's capture) and
+# prints [arrival, frame, gap] for every message once SIGTERM asks it to finish.
+_SUBSCRIBER = r"""
+import json, signal, sys, time, zmq
+stop = []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+ctx = zmq.Context()
+sock = ctx.socket(zmq.SUB)
+sock.setsockopt(zmq.SUBSCRIBE, sys.argv[2].encode())
+sock.connect(sys.argv[1])
+got = []
+while True:
+    if sock.poll(100):
+        got.append((time.monotonic(), sock.recv_multipart()[1]))
+    elif stop:
+        break
+sock.close(0)
+ctx.term()
+json.dump([[t, m["frame"], m["gap"]] for t, m in ((t, json.loads(p)) for t, p in got)], sys.stdout)
+"""
+
+
+class _SubscriberProcess:
+    """A subscriber process (above); `finish()` returns its [(arrival, frame, gap)]."""
 
     def __init__(self, endpoint: str):
-        super().__init__(endpoint)
-        self.arrivals: list[tuple[float, bytes]] = []
+        self.proc = subprocess.Popen([sys.executable, "-c", _SUBSCRIBER, endpoint, DEFAULT_TOPIC],
+                                     stdout=subprocess.PIPE, text=True)
 
-    def run(self):
-        while not (self.stop.is_set() and not self.sock.poll(100)):
-            if self.sock.poll(100):
-                payload = self.sock.recv_multipart()[1]
-                self.arrivals.append((time.monotonic(), payload))
-        self.sock.close(0)
-        self.ctx.term()
+    def finish(self) -> list[tuple[float, int, bool]]:
+        time.sleep(0.3)                         # the last messages are on their way
+        self.proc.send_signal(signal.SIGTERM)
+        out, _ = self.proc.communicate(timeout=30)
+        if self.proc.returncode != 0:
+            raise RuntimeError(f"the subscriber process exited with {self.proc.returncode}")
+        return [(float(t), int(f), bool(g)) for t, f, g in json.loads(out)]
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
 
 
 def _p(values) -> dict:
@@ -342,23 +373,23 @@ def camera_run(folder: Path, frames: int, predictor, make_pose, pieces, pipeline
     load = os.getloadavg()[0]
     try:
         with PredictionPublisher("tcp://127.0.0.1:*", sndhwm=100000) as pub, PeakRSS() as mem:
-            sub = _Subscriber(pub.endpoint)
-            sub.start()
-            cpu0 = time.process_time()
-            s = run_live(camera, predictor, features=featurizer, publish=pub, realtime=True, wait_for_subscribers=1,
-                         subscriber_timeout=10, model_id="bench camera path", pipeline=pipeline,
-                         buffer_frames=buffer_frames)
-            cpu = time.process_time() - cpu0       # every thread of the process, MediaPipe's graph threads too
-            sub.stop.set()
-            sub.join(10)
+            sub = _SubscriberProcess(pub.endpoint)
+            try:
+                cpu0 = time.process_time()
+                s = run_live(camera, predictor, features=featurizer, publish=pub, realtime=True,
+                             wait_for_subscribers=1, subscriber_timeout=10, model_id="bench camera path",
+                             pipeline=pipeline, buffer_frames=buffer_frames)
+                cpu = time.process_time() - cpu0   # every thread of this process, MediaPipe's graph threads too
+                arrivals = sub.finish()
+            finally:
+                sub.kill()
     finally:
         if hasattr(pose, "close"):
             pose.close()                # a MediaPipe graph holds ~100 MB until closed
     c2m = []
-    for arrived, payload in sub.arrivals:
-        m = json.loads(payload)
-        if not m["gap"]:
-            c2m.append(1000 * (arrived - camera.captured[m["frame"]]))
+    for arrived, frame, gap in arrivals:
+        if not gap:
+            c2m.append(1000 * (arrived - camera.captured[frame]))
     st = {k: {"p50": v["p50"], "p99": v["p99"]} for k, v in s.stages_ms.items() if v.get("n")}
     st["decode"] = _p(camera.decode_ms.values())
     st["publish"] = {"p50": s.publish_ms["p50"], "p99": s.publish_ms["p99"]}
@@ -484,10 +515,10 @@ def main(argv: list[str] | None = None) -> int:
         cam, cam_stages, notes = camera_path(args.camera_seconds, args.fps)
         print(f"\n4. Camera path, end to end: a recorded synthetic 640x480 RGB-D scene delivered at {args.fps:g} fps "
               f"({args.camera_seconds:g} s) -> decode -> pose -> operator -> depth -> colour markers -> 3S-LSTM -> "
-              f"JSON -> ZeroMQ -> subscriber thread; sequential (one stage after the other) vs pipelined (pose in "
-              f"its own thread), one after the other in this process. Target: 0 frames skipped and camera-to-"
-              f"message p99 <= {TARGET_CAMERA_P99_MS:g} ms (ms; CPU: the process's CPU time per predicted frame, all "
-              f"threads; load = 1-min load average at the run's start)")
+              f"JSON -> ZeroMQ -> subscriber process; sequential (one stage after the other) vs pipelined (pose in "
+              f"its own thread, objects beside it), one after the other in this process. Target: 0 frames skipped and camera-to-"
+              f"message p99 <= {TARGET_CAMERA_P99_MS:g} ms (ms; CPU: the recogniser process's CPU time per predicted "
+              f"frame, all threads, the subscriber's not counted; load = 1-min load average at the run's start)")
         for note in notes:
             print(f"   {note}")
         print(table(cam, [("pose", "pose", "s"), ("mode", "mode", "s"), ("frames", "frames", "d"), ("of", "of", "d"),
