@@ -77,3 +77,28 @@ def test_server_env_without_a_server_is_a_clear_error(tmp_path, capsys):
     assert har(["server", "env", "--dir", str(tmp_path / "none")]) == 2
     assert "no server in" in capsys.readouterr().err
     assert har(["server", "status", "--dir", str(tmp_path / "none")]) == 3
+
+
+@pytest.mark.parametrize("failures, status", [(1, "FINISHED"), (3, "FAILED")])
+def test_a_kernel_that_dies_at_start_up_is_started_again(tiny_ech, mlflow_store, tmp_path, one_cell_grid,
+                                                         monkeypatch, failures, status):
+    # jupyter_client's port race (two workers' kernels handed one port): the kernel dies before any cell
+    # ran. The cell starts a fresh kernel, up to KERNEL_START_ATTEMPTS in all, and fails naming the cause.
+    import papermill
+    from har_utils.experiments.grid import KERNEL_START_ATTEMPTS, kernel_never_started
+    real, calls = papermill.execute_notebook, []
+
+    def flaky(*args, **kwargs):
+        calls.append(1)
+        if len(calls) <= failures:
+            raise RuntimeError("Kernel died before replying to kernel_info")
+        return real(*args, **kwargs)
+    monkeypatch.setattr(papermill, "execute_notebook", flaky)
+    res = run_grid(tiny_ech.path, grid=one_cell_grid, overrides={"epochs": 1}, workers=1, experiment=f"flaky{failures}",
+                   log_model=False, output_dir=tmp_path / "nb", report_dir=tmp_path / "r", echo=lambda *_: None)
+    (outcome,) = res.outcomes
+    assert outcome.status == status and len(calls) == min(failures + 1, KERNEL_START_ATTEMPTS)
+    if status == "FAILED":
+        assert "Kernel died before replying to kernel_info" in outcome.error
+    assert kernel_never_started(RuntimeError("Kernel didn't respond in 60 seconds"))
+    assert not kernel_never_started(RuntimeError("Kernel died"))          # mid-notebook: not retried

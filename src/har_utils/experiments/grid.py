@@ -376,6 +376,19 @@ def _job_runs(client: MlflowClient, job: CellJob, status: str, cell_runs_only: b
     return client.search_runs([job.exp_id], query, max_results=1000)
 
 
+# jupyter_client picks a new kernel's TCP ports by binding port 0 and closing it; the kernel binds
+# them a second later, so two workers starting kernels at once can be handed the same port and one
+# kernel dies with "Address already in use" before any cell ran (papermill issue 511). Such a cell
+# is started again with a fresh kernel; a kernel that dies after the notebook began is not retried.
+KERNEL_START_ATTEMPTS = 3
+_KERNEL_START_FAILURES = ("Kernel died before replying to kernel_info", "Kernel didn't respond in")
+
+
+def kernel_never_started(error: BaseException) -> bool:
+    """The error is a kernel that died or hung at start-up (nbclient/jupyter_client), before any cell."""
+    return isinstance(error, RuntimeError) and any(text in str(error) for text in _KERNEL_START_FAILURES)
+
+
 def execute_cell(job: CellJob) -> CellOutcome:
     """Run one cell's notebook (in this process's thread or on a Ray worker); idempotent per job.
 
@@ -431,12 +444,19 @@ def execute_cell(job: CellJob) -> CellOutcome:
     elif not notebook.is_file():
         error = f"notebook {job.notebook} not found on worker {socket.gethostname()} (nor {notebook})"
     else:
-        try:
-            pm.execute_notebook(str(notebook), str(out_nb), parameters=params, kernel_name=KERNEL,
-                                progress_bar=False, log_output=False, cwd=str(project_root()),
-                                **papermill_kwargs())
-        except Exception as e:  # PapermillExecutionError carries the failing cell's traceback
-            error = f"{type(e).__name__}: {e}"
+        for attempt in range(1, KERNEL_START_ATTEMPTS + 1):
+            try:
+                pm.execute_notebook(str(notebook), str(out_nb), parameters=params, kernel_name=KERNEL,
+                                    progress_bar=False, log_output=False, cwd=str(project_root()),
+                                    **papermill_kwargs())
+                error = ""
+                break
+            except Exception as e:  # PapermillExecutionError carries the failing cell's traceback
+                error = f"{type(e).__name__}: {e}"
+                ran = result_file.is_file() or client.search_runs(
+                    [job.exp_id], f"tags.cell_token = '{token}'", max_results=1)
+                if not (kernel_never_started(e) and not ran and attempt < KERNEL_START_ATTEMPTS):
+                    break
     seconds = time.perf_counter() - t0
     run_id = None
     if result_file.is_file():
