@@ -453,17 +453,15 @@ def execute_cell(job: CellJob) -> CellOutcome:
                 break
             except Exception as e:  # PapermillExecutionError carries the failing cell's traceback
                 error = f"{type(e).__name__}: {e}"
-                ran = result_file.is_file() or client.search_runs(
-                    [job.exp_id], f"tags.cell_token = '{token}'", max_results=1)
-                if not (kernel_never_started(e) and not ran and attempt < KERNEL_START_ATTEMPTS):
+                if (attempt == KERNEL_START_ATTEMPTS or not kernel_never_started(e) or result_file.is_file()
+                        or _token_run(client, job, token) is not None):   # the notebook began: not retried
                     break
     seconds = time.perf_counter() - t0
     run_id = None
     if result_file.is_file():
         run_id = json.loads(result_file.read_text()).get("run_id")
     if run_id is None:
-        found = client.search_runs([job.exp_id], f"tags.cell_token = '{token}'", max_results=1)
-        run_id = found[0].info.run_id if found else None
+        run_id = _token_run(client, job, token)
     if run_id is None:  # the notebook failed before it could start its run: record the failure anyway
         run_id = _failed_run(client, job, token)
     run = client.get_run(run_id)
@@ -475,6 +473,12 @@ def execute_cell(job: CellJob) -> CellOutcome:
         client.log_artifact(run_id, str(out_nb), "notebook")
     status = "FAILED" if error else client.get_run(run_id).info.status
     return CellOutcome(cell, status, run_id, _cell_metrics(client.get_run(run_id).data.metrics), seconds, error)
+
+
+def _token_run(client: MlflowClient, job: CellJob, token: str) -> str | None:
+    """The id of the run this attempt's notebook started (tagged with its token), None before it did."""
+    found = client.search_runs([job.exp_id], f"tags.cell_token = '{token}'", max_results=1)
+    return found[0].info.run_id if found else None
 
 
 def _failed_run(client: MlflowClient, job: CellJob, token: str) -> str:
