@@ -8,3 +8,4 @@ from pathlib import Path
 
 SHARED_DATA = Path(os.environ.get("HAR_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 COCO18_CSV = SHARED_DATA / "coco18_csv" / "stand_walk_squat_wave.csv"
+REACH_TO_GRASP = SHARED_DATA / "reach_to_grasp"

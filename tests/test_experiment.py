@@ -220,3 +220,21 @@ def test_grid_spec_errors_name_the_file(tmp_path):
         path.write_text(f"models: [fnn]\nfeatures: [all]\n{body}\n")
         with pytest.raises(ValueError, match=message):
             load_grid(path)
+
+
+def test_a_diverging_training_stops_with_a_clear_error_and_a_failed_run_without_a_model(tiny_ech, mlflow_store,
+                                                                                         capsys):
+    """Issue 25: a non-finite loss or gradient ends `har train` at once, naming the epoch and batch; the
+    MLflow run is FAILED with that message and holds no model (an lr of 1e35 makes the first Adam step
+    give infinite weights, so the second batch's loss is not finite)."""
+    from har_utils.cli import main
+    assert main(["train", str(tiny_ech.path), "--model", "fnn", "--features", "2d", "--set", "epochs=2",
+                 "--set", "lr=1e35", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "training diverged in epoch 1, batch 2 of" in err and "lower learning rate" in err, err
+    client = MlflowClient()
+    exp = client.get_experiment_by_name("har-ech")
+    run = client.search_runs([exp.experiment_id], order_by=["attributes.start_time DESC"], max_results=1)[0]
+    assert run.info.status == "FAILED"
+    assert "TrainingDiverged" in run.data.tags["failure"] and "epoch 1, batch 2" in run.data.tags["failure"]
+    assert not [a for a in _artifacts(client, run.info.run_id) if a.startswith("model")]

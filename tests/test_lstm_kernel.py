@@ -10,7 +10,7 @@ import pytest
 import torch
 from torch import nn
 
-from har_utils.models import lstm_kernel
+from har_utils.models import lstm_kernel, nets
 from har_utils.models.nets import LSTM1S
 
 
@@ -138,7 +138,7 @@ def test_training_uses_the_kernel_and_follows_nn_lstm(kernel, fresh_load, dropou
         hits = []
         for _ in range(5):
             opt.zero_grad()
-            loss, right = net.loss_and_grads(x, y)
+            loss, right = nets.loss_and_grads(net, x, y)
             assert not loss.requires_grad
             opt.step()
             hits.append(int(right))
@@ -183,9 +183,9 @@ def test_the_fused_head_loss_equals_the_modules(kernel, threads, n_threads, wind
         torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6)
     # loss_and_grads adds them to .grad as loss.backward() does: twice = double
     torch.manual_seed(1)
-    net.loss_and_grads(x, y)
+    nets.loss_and_grads(net, x, y)
     torch.manual_seed(1)
-    net.loss_and_grads(x, y)
+    nets.loss_and_grads(net, x, y)
     for p, r in zip(params, ref_grads):
         torch.testing.assert_close(p.grad, 2 * r, rtol=1e-4, atol=1e-6)
     assert net.lstm.bias_ih_l0.grad is not net.lstm.bias_hh_l0.grad
@@ -207,7 +207,7 @@ def test_outside_training_the_loss_comes_from_the_modules(fresh_load):
     assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y.int()) is None           # labels not int64
     net.eval()
     assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y) is None
-    loss, hits = net.loss_and_grads(x, y)
+    loss, hits = nets.loss_and_grads(net, x, y)
     logits = net(x)
     expected = nn.functional.cross_entropy(logits, y)
     assert torch.equal(loss, expected.detach())
@@ -310,7 +310,7 @@ def _stream_groups(widths):
 @pytest.mark.parametrize("dropout", [0.0, 0.15])
 def test_the_fused_streams_loss_equals_the_3s_lstms_modules(kernel, threads, n_threads, widths, window, batch,
                                                             classes, dropout):
-    """lstm_kernel.streams_loss (LSTM3S.loss_and_grads): loss, hits and every parameter's gradient as the
+    """lstm_kernel.streams_loss (LSTM3S.fused_loss): loss, hits and every parameter's gradient as the
     LSTM3S modules (through nn.LSTM) and autograd give them, with the same dropout masks for a seed."""
     from har_utils.models.nets import LSTM3S
     threads(n_threads)
@@ -341,7 +341,7 @@ def test_the_fused_streams_loss_equals_the_3s_lstms_modules(kernel, threads, n_t
     for (_, g), r in zip(grads, ref_grads):
         torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6)
     torch.manual_seed(1)
-    loss, _ = net.loss_and_grads(x, y)
+    loss, _ = nets.loss_and_grads(net, x, y)
     for p, r in zip(params, ref_grads):
         torch.testing.assert_close(p.grad, r, rtol=1e-4, atol=1e-6)
 
@@ -358,7 +358,92 @@ def test_the_3s_lstm_outside_training_and_with_mixed_dropout_uses_the_modules(ke
     assert lstm_kernel.streams_loss(net.streams, net.head, xs, y) is not None
     net.eval()
     assert lstm_kernel.streams_loss(net.streams, net.head, xs, y) is None
-    loss, hits = net.loss_and_grads(x, y)
+    loss, hits = nets.loss_and_grads(net, x, y)
     logits = net(x)
     assert torch.equal(loss, nn.functional.cross_entropy(logits, y).detach())
     assert int(hits) == int((logits.argmax(1) == y).sum())
+
+
+# ----------------------------------------------------------------------------- saturated gates (issue 25)
+
+def _real_windows(window: int = 12, batch: int = 96) -> torch.Tensor:
+    """Standardised windows (B, w, 100) of one real Reach-to-Grasp recording: x, y of its 50 OpenPose
+    joints in pixels, 0 where a joint was not found, standardised with the recording's own mean and std
+    as training standardises (a joint found in few frames then reads as a large value)."""
+    import gzip
+
+    import numpy as np
+    from shared_data import REACH_TO_GRASP
+
+    from har_utils.models.nets import fit_standardisation, standardise
+    path = REACH_TO_GRASP / "P1" / "P1_L_01.csv.gz"
+    if not path.is_file():
+        pytest.skip(f"real data not available at {path}")
+    with gzip.open(path, "rt") as f:
+        header = f.readline().strip().split(",")
+        rows = np.loadtxt(f, delimiter=",", dtype=np.float32)
+    xy = [i for i, h in enumerate(header) if h.endswith((".x", ".y"))]
+    frames = rows[:, xy]
+    z = standardise(frames, *fit_standardisation(frames))
+    starts = np.linspace(0, len(z) - window, batch).astype(int)
+    return torch.from_numpy(np.stack([z[s:s + window] for s in starts]))
+
+
+def _saturating_lstm1s(n_features: int, n_classes: int, gain: float) -> LSTM1S:
+    """An LSTM1S whose input weights are `gain` times Keras' initial ones: gate pre-activations far
+    beyond the float32 range of exp (|a| > 88), where trained weights took them on real data."""
+    torch.manual_seed(3)
+    net = LSTM1S(n_features, n_classes, dropout=0.0).train()
+    with torch.no_grad():
+        net.lstm.weight_ih_l0.mul_(gain)
+    return net
+
+
+def test_saturated_gates_on_real_skeletons_give_nn_lstms_values_not_nan(kernel):
+    """The regression of issue 25: the 1S-LSTM trained through the kernel on the real Reach-to-Grasp
+    skeletons turned NaN in its 30th epoch. Cause: the sigmoid 1 / (1 + exp(-a)), which -ffast-math
+    vectorises as a reciprocal estimate plus a Newton step, is 0 * (2 - inf * 0) = NaN once exp(-a)
+    overflows (a < -88; c < -44 in tanh). nn.LSTM gives 0 there. The kernel now never divides by
+    an infinite value; its h_last, loss and every gradient equal nn.LSTM + autograd's."""
+    x = _real_windows()
+    net = _saturating_lstm1s(x.shape[2], 5, gain=60.0)
+    pre = x.reshape(-1, x.shape[2]) @ net.lstm.weight_ih_l0.detach().t()
+    assert float(pre.min()) < -100 and float(pre.max()) > 100     # the test reaches the overflow
+    grad_out = torch.randn(x.shape[0], x.shape[2], generator=torch.Generator().manual_seed(1))
+    h_ref, g_ref = _reference(net.lstm, x, grad_out)
+    h, g = _fused(net.lstm, x, grad_out)
+    assert torch.isfinite(h).all() and all(torch.isfinite(t).all() for t in g)
+    torch.testing.assert_close(h, h_ref, rtol=1e-4, atol=1e-5)
+    for got, want in zip(g, g_ref):
+        torch.testing.assert_close(got, want, rtol=1e-3, atol=1e-4)
+    # the fused step the trainer takes (dropout off: the same function either way)
+    y = torch.arange(x.shape[0]) % 5
+    loss, hits, grads = lstm_kernel.head_loss(net.lstm, 0.0, net.head, x, y)
+    net.zero_grad()
+    logits = net(x)
+    ref = nn.functional.cross_entropy(logits, y)
+    ref.backward()
+    assert torch.isfinite(loss) and int(hits) == int((logits.argmax(1) == y).sum())
+    torch.testing.assert_close(loss, ref.detach(), rtol=1e-4, atol=1e-5)
+    for p, got in grads:
+        torch.testing.assert_close(got, p.grad, rtol=1e-3, atol=1e-4)
+
+
+def test_saturated_gates_in_the_3s_lstm_streams_give_the_modules_values(kernel):
+    """The same fault cannot hide in the 3S-LSTM's fused streams (nor the TS-LSTM's members, which are
+    LSTM1S nets): the streams share the cell, and their loss and gradients equal the modules'."""
+    x = _real_windows(window=7, batch=64)
+    net = nets.LSTM3S({"body": slice(0, 16), "hands": slice(16, 100)}, 5, dropout=0.0).train()
+    with torch.no_grad():
+        for stream in net.streams:
+            stream.lstm.weight_ih_l0.mul_(60.0)
+    y = torch.arange(x.shape[0]) % 5
+    loss, hits, grads = net.fused_loss(x, y)
+    net.zero_grad()
+    ref = nn.functional.cross_entropy(net(x), y)
+    ref.backward()
+    assert torch.isfinite(loss)
+    torch.testing.assert_close(loss, ref.detach(), rtol=1e-4, atol=1e-5)
+    for p, got in grads:
+        assert torch.isfinite(got).all()
+        torch.testing.assert_close(got, p.grad, rtol=1e-3, atol=1e-4)

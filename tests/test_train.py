@@ -263,3 +263,26 @@ def test_batches_gathered_from_the_frame_tensor_are_the_window_index_batches(win
         expect = WindowIndex([X for X, _ in TRAIN], window, align)[idx]
         assert xb.transpose(0, 1).is_contiguous()              # time-major in memory, as the LSTM reads it
     np.testing.assert_array_equal(xb.numpy(), expect)          # NaN where the recordings have NaN
+
+
+def test_a_non_finite_step_stops_the_fit_before_the_weights_are_spoilt():
+    """Issue 25: the fit stops at the first non-finite loss or gradient, naming model, epoch and batch,
+    as a HarError (the CLI's one-line error); the weights are those of before that step."""
+    from har_utils.core.errors import HarError
+    from har_utils.models.train import TrainingDiverged
+    clf = build_classifier("fnn", 3, GROUPS, {**FAST, "lr": 1e35}, seed=0)
+    with pytest.raises(TrainingDiverged, match=r"fnn: training diverged in epoch 1, batch 2 of \d+: the loss is"):
+        clf.fit(TRAIN, VAL, progress=False)
+    assert issubclass(TrainingDiverged, HarError)
+
+
+def test_a_model_with_non_finite_weights_is_never_written(tmp_path):
+    from har_utils.models.model_file import ModelFileError, save_model
+    clf = build_classifier("fnn", 3, GROUPS, {**FAST, "epochs": 1}, seed=0, class_names=["a", "b", "c"],
+                           feature_names=[f"f{i}" for i in range(8)])
+    clf.fit(TRAIN, VAL, progress=False)
+    with torch.no_grad():
+        next(clf._members[0].net.parameters())[0, 0] = float("nan")
+    with pytest.raises(ModelFileError, match=r"not written: the weights \['nets.0.net.0.weight'\] hold NaN"):
+        save_model(tmp_path / "m", clf)
+    assert not (tmp_path / "m").exists()

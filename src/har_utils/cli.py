@@ -26,6 +26,7 @@ from pathlib import Path
 import yaml
 
 from .capture.sources import SOURCES, SDKMissingError, SourceError
+from .core.errors import HarError
 from .core.features import FEATURE_SETS
 from .core.specs import SIZE
 from .models import registry
@@ -234,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return _dispatch(args)
-    except (ValueError, FileNotFoundError, FileExistsError, SourceError, SDKMissingError) as e:  # no camera / driver
+    except (HarError, ValueError, FileNotFoundError, FileExistsError, SourceError, SDKMissingError) as e:  # no camera / driver
         print(f"har {args.command}: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:   # e.g. disk full: name the file; the writers leave nothing half-written behind

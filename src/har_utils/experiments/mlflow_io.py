@@ -239,8 +239,12 @@ def tracked_run(experiment: str, run_name: str | None = None, parent_run_id: str
     except (KeyboardInterrupt, RunKilled):
         status = RunStatus.to_string(RunStatus.KILLED)
         raise
-    except BaseException:
+    except BaseException as e:
         status = RunStatus.to_string(RunStatus.FAILED)
+        try:   # why, on the run itself (MLflow's FAILED says only that it failed)
+            mlflow.set_tag("failure", f"{type(e).__name__}: {e}"[:5000])
+        except Exception:  # noqa: BLE001 - the store may be what failed; the original error matters
+            pass
         raise
     finally:
         mlflow.end_run(status=status)

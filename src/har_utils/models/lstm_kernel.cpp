@@ -15,8 +15,10 @@
 // cross-entropy.
 // Built with -O3 -march=native -ffast-math -fopenmp (compile only, never at link time: linking
 // with -ffast-math would switch the whole process's float unit to flush denormals to zero).
-// -ffast-math is what lets gcc call glibc's vector expf; the only float comparisons (dropout
-// mask, argmax) are on values that are never NaN, so inf and NaN flow through as in nn.LSTM.
+// -ffast-math is what lets gcc call glibc's vector expf; it also lets it divide by a reciprocal
+// estimate, so no division here may see an infinite divisor (see sigmoid). The float comparisons
+// (sigmoid's sign, dropout mask, argmax) pick between values that are NaN together, or compare
+// values that are never NaN, so a NaN flows through as in nn.LSTM.
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
@@ -26,7 +28,16 @@
 
 namespace {
 
-inline float sigmoid(float x) { return 1.0f / (1.0f + expf(-x)); }
+// Never 1 / (1 + expf(-x)): with -ffast-math gcc vectorises that division as a reciprocal
+// estimate plus a Newton step, which gives 0 * (2 - inf * 0) = NaN where expf(-x) overflows
+// (x < -88, or c < -44 in tanh c = 2 sigmoid(2c) - 1), the NaN the 1S-LSTM met in its 30th epoch
+// on real skeletons (issue 25). e = expf(-|x|) is in (0, 1], so 1 + e is in [1, 2]; a NaN x
+// stays NaN (no clamp that a max instruction could turn into a finite value).
+inline float sigmoid(float x) {
+  const float e = expf(-fabsf(x));
+  const float s = 1.0f / (1.0f + e);
+  return x >= 0.0f ? s : e * s;
+}
 
 // Rows [b0, b1) of one step. gates (B, 4H), gate order i, f, g, o (nn.LSTM's): pre-activations
 // in, activations out. c_prev nullptr = zero state. Writes c, tanh(c), h = o * tanh(c).

@@ -15,13 +15,15 @@ streaming, float64, no compiler) it is nn.LSTM itself.
 members), `streams_loss` for the 3S-LSTM: dropout, the Dense heads (and the 3S-LSTM's sum of
 stream probabilities) and the cross-entropy run in the same kernel call, which returns
 the loss with all its gradients (tests/test_lstm_kernel.py checks them against autograd's), so
-training skips autograd for these nets (`nets.LSTM1S.loss_and_grads`).
+training skips autograd for these nets (`nets.LSTM1S.fused_loss`, the trainer's hook).
 
 The kernel is compiled on first use with torch's own extension builder
 (`torch.utils.cpp_extension.load`, about 20 s, needs g++ and ninja, both on the machines we run
 on) into torch's extension cache (~/.cache/torch_extensions, or $TORCH_EXTENSIONS_DIR). It is
-built for the CPU it runs on (-march=native); the build's name carries a digest of that CPU, so
-machines that share a home directory never load each other's build. If it cannot be built or
+built for the CPU it runs on (-march=native); the build's name carries a digest of that CPU and of
+the kernel's source, so machines that share a home directory never load each other's build, and
+two checkouts of different versions never rebuild over each other. The first build is announced
+(and timed) at the default log level. If it cannot be built or
 loaded, training warns once, says why, and uses nn.LSTM: same results up to float rounding,
 slower. Set HAR_LSTM_KERNEL=0 to use nn.LSTM always (the benchmark's before/after).
 
@@ -29,12 +31,12 @@ Tested against nn.LSTM's own forward and autograd gradients (tests/test_lstm_ker
 """
 from __future__ import annotations
 
-import fcntl
 import functools
 import hashlib
 import logging
 import os
 import platform
+import time
 from pathlib import Path
 from typing import Sequence
 
@@ -77,12 +79,20 @@ def _ninja_on_path() -> None:
         os.environ["PATH"] = bin_dir + os.pathsep + os.environ.get("PATH", "")
 
 
+def _source_digest() -> str:
+    """The kernel's source and flags: a checkout with another version of lstm_kernel.cpp gets a build of
+    its own beside this one's, instead of the two rebuilding over each other in torch's cache."""
+    return hashlib.sha256(SOURCE.read_bytes() + " ".join(CFLAGS).encode()).hexdigest()[:8]
+
+
 def _build_and_load(name: str) -> None:
     """torch's builder, with a lock the OS releases when its holder dies.
 
     torch's own lock is a file that only a finished build removes: a build killed halfway (Ctrl-C
     in the first training) would leave every later process waiting on it forever. Every build of
     ours goes through the flock below, so a torch lock found while holding it is such a leftover."""
+    import fcntl   # here, not at import: the package must import where fcntl does not exist (not Linux)
+
     from torch.utils import cpp_extension
     _ninja_on_path()
     build_dir = Path(cpp_extension._get_build_directory(name, verbose=False))
@@ -93,9 +103,15 @@ def _build_and_load(name: str) -> None:
         if leftover.exists():
             log.warning("har_utils: removing %s, left by an LSTM kernel build that did not finish", leftover)
             leftover.unlink()
-        log.info("har_utils: loading the fused LSTM kernel (the first time on a machine it is built, ~20 s)")
+        building = not (build_dir / f"{name}.so").is_file()
+        if building:   # ~20 s of silence otherwise: say it at the default log level, and how long it took
+            log.warning("har_utils: building the fused LSTM training kernel in %s (once per machine and "
+                        "kernel version, about 20 s)", build_dir)
+        t0 = time.perf_counter()
         cpp_extension.load(name=name, sources=[str(SOURCE)], extra_cflags=CFLAGS, build_directory=str(build_dir),
                            is_python_module=False, verbose=False)
+        if building:
+            log.warning("har_utils: built the fused LSTM training kernel in %.0f s", time.perf_counter() - t0)
 
 
 @functools.lru_cache(maxsize=1)
@@ -112,7 +128,7 @@ def load() -> str | None:
     if platform.system() != "Linux":
         return f"the kernel is built for Linux only (this is {platform.system()})"
     try:
-        _build_and_load(f"har_lstm_{_cpu_digest()}")
+        _build_and_load(f"har_lstm_{_cpu_digest()}_{_source_digest()}")
         torch.ops.har_lstm.forward               # registered by the library's TORCH_LIBRARY block
     except Exception as exc:                      # no compiler, no ninja, a failed build: nn.LSTM
         lines = str(exc).strip().splitlines() or [""]

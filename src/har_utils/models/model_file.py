@@ -87,6 +87,9 @@ def save_predictor(folder: str | os.PathLike, predictor: FramewisePredictor, *, 
         raise ValueError("the predictor must name its classes and feature columns (build_classifier(..., "
                          "class_names=, feature_names=)): a model file without them cannot be fed")
     state = {k: v.detach().cpu().clone() for k, v in predictor.state_dict().items()}
+    spoilt = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if spoilt:   # a diverged training (models.train stops one; this guards every other way in)
+        raise ModelFileError(f"{folder}: not written: the weights {spoilt} hold NaN or infinite values")
     spec = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,

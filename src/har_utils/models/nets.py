@@ -3,7 +3,7 @@
 * `FNN`     Dense(F, relu) -> Dense(F//2, relu) -> Dense(C); one frame in.
 * `LSTM1S`  LSTM(F units, tanh) -> last hidden state -> Dropout(p) -> Dense(C); a window in.
             Trained through a fused kernel for that LSTM, its dropout, head and loss
-            (`models.lstm_kernel`, `LSTM1S.loss_and_grads`).
+            (`models.lstm_kernel`, `LSTM1S.fused_loss`).
 * `LSTM3S`  one LSTM1S stream per feature group (hidden = the group's width), each
             stream's logits turned into class probabilities (the Keras streams end in
             Dense(C, softmax)), the stream probabilities ADDED, then Dense(C).
@@ -61,7 +61,38 @@ def _check_size(name: str, value: int) -> int:
     return int(value)
 
 
-class FNN(nn.Module):
+# (mean cross-entropy, number of argmaxes equal to y, [(parameter, its gradient)]), no autograd graph
+FusedLoss = tuple[torch.Tensor, torch.Tensor, list[tuple[nn.Parameter, torch.Tensor]]]
+
+
+class TrainableNet(nn.Module):
+    """A frame or window net as the trainer steps it. `fused_loss` is the one hook a net overrides
+    to give its training step's loss and gradients without autograd (LSTM1S and LSTM3S, through
+    `models.lstm_kernel`); the default, None, means forward(), cross-entropy and autograd. Any
+    other nn.Module a registered model builds trains as that default."""
+
+    def fused_loss(self, x: torch.Tensor, y: torch.Tensor) -> FusedLoss | None:
+        return None
+
+
+def loss_and_grads(net: nn.Module, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The trainer's training step for every frame and window net: (mean cross-entropy, detached;
+    number of argmaxes equal to y), with the loss's gradients added to .grad as loss.backward()
+    adds them. The net's `TrainableNet.fused_loss` where it gives one, else forward(), the
+    cross-entropy and autograd's backward."""
+    fused = net.fused_loss(x, y) if isinstance(net, TrainableNet) else None
+    if fused is not None:
+        loss, hits, grads = fused
+        add_grads(grads)
+        return loss, hits
+    logits = net(x)
+    loss = nn.functional.cross_entropy(logits, y)
+    if loss.requires_grad:
+        loss.backward()
+    return loss.detach(), (logits.argmax(dim=1) == y).sum()
+
+
+class FNN(TrainableNet):
     """Feed-forward net on single frames: (B, F) -> (B, C) logits."""
 
     def __init__(self, n_features: int, n_classes: int):
@@ -92,23 +123,7 @@ class MaskDropout(nn.Dropout):
         return x * ((torch.rand_like(x) >= self.p) * (1.0 / (1.0 - self.p)))
 
 
-def loss_and_grads(net: nn.Module, x: torch.Tensor, y: torch.Tensor, fused=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """A training step's (mean cross-entropy, detached; number of argmaxes equal to y) with the loss's
-    gradients added to .grad: a fused kernel's (loss, hits, gradients) when given, else (None: no kernel,
-    or it declined) forward(), the cross-entropy and autograd's backward. The trainer's loss for every
-    window/frame net; the LSTM nets' `loss_and_grads` methods pass their fused result."""
-    if fused is not None:
-        loss, hits, grads = fused
-        add_grads(grads)
-        return loss, hits
-    logits = net(x)
-    loss = nn.functional.cross_entropy(logits, y)
-    if loss.requires_grad:
-        loss.backward()
-    return loss.detach(), (logits.argmax(dim=1) == y).sum()
-
-
-class LSTM1S(nn.Module):
+class LSTM1S(TrainableNet):
     """Single-stream LSTM on windows: (B, w, F) -> (B, C) logits."""
 
     def __init__(self, n_features: int, n_classes: int, dropout: float = 0.0):
@@ -126,13 +141,11 @@ class LSTM1S(nn.Module):
         # the last step's hidden state (B, F); in training from the fused kernel (models.lstm_kernel)
         return self.head(self.dropout(last_hidden(self.lstm, x)))
 
-    def loss_and_grads(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """One training step's loss (the trainer's: mean cross-entropy of forward(x) against labels y,
-        detached) and how many windows' argmax is their label, with the loss's gradients added to the
-        parameters' .grad as loss.backward() adds them: in training from one fused kernel call
-        (`lstm_kernel.head_loss`: the same loss and gradients up to float rounding, no autograd
-        graph), else through forward() and autograd."""
-        return loss_and_grads(self, x, y, head_loss(self.lstm, self.dropout.p, self.head, x, y))
+    def fused_loss(self, x: torch.Tensor, y: torch.Tensor) -> FusedLoss | None:
+        """In training, the whole step (LSTM, dropout, head, cross-entropy and every gradient) from one
+        kernel call (`lstm_kernel.head_loss`: the same loss and gradients as forward() and autograd up
+        to float rounding); None where the kernel does not apply."""
+        return head_loss(self.lstm, self.dropout.p, self.head, x, y)
 
 
 def check_groups(groups: dict[str, slice], n_features: int | None = None) -> int:
@@ -152,7 +165,7 @@ def check_groups(groups: dict[str, slice], n_features: int | None = None) -> int
     return pos
 
 
-class LSTM3S(nn.Module):
+class LSTM3S(TrainableNet):
     """One LSTM1S stream per feature group; stream probabilities added, then Dense(C).
 
     (B, w, F) -> (B, C) logits. The thesis uses three groups (2D joints, depth,
@@ -178,11 +191,10 @@ class LSTM3S(nn.Module):
                      for stream, (a, b) in zip(self.streams, self.slices))
         return self.head(summed)
 
-    def loss_and_grads(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """As `LSTM1S.loss_and_grads`: in training the streams, the sum and the head in one fused
-        kernel call (`lstm_kernel.streams_loss`), else forward() and autograd."""
-        return loss_and_grads(self, x, y, streams_loss(self.streams, self.head,
-                                                       [x[..., a:b] for a, b in self.slices], y))
+    def fused_loss(self, x: torch.Tensor, y: torch.Tensor) -> FusedLoss | None:
+        """As `LSTM1S.fused_loss`: the streams, the sum and the head in one kernel call
+        (`lstm_kernel.streams_loss`)."""
+        return streams_loss(self.streams, self.head, [x[..., a:b] for a, b in self.slices], y)
 
 
 def ts_lstm_members(n_features: int, n_classes: int, dropout: float, windows: Sequence[int]) -> list[LSTM1S]:

@@ -38,6 +38,11 @@ logs its own curves to MLflow. `Classifier.member_histories` holds the same epoc
 unprefixed per member, {"w3": [...], "w7": [...]} ({"": history} for one-net models),
 the shape `figures.training_curves_figure` draws one colour per member from.
 
+Divergence: every step's loss and gradients are checked before the optimiser applies them; a
+non-finite one stops the fit with `TrainingDiverged`, naming the epoch and batch (no gradient is
+clipped: neither Keras by default nor the thesis clips). `model_file` refuses to write non-finite
+weights, so a diverged run never leaves a model behind.
+
 Determinism: every fit re-initialises the nets from `seed` and draws dropout masks
 and shuffling from seeds derived from (seed, member), so two fits with the same data,
 seed and thread count give identical weights and history. `fit` sets torch's global
@@ -57,8 +62,9 @@ from tqdm import (
     tqdm,  # plain text bar: works in terminals and notebooks without ipywidgets
 )
 
+from ..core.errors import HarError
 from ..core.windows import ALIGNS, LABEL_RULES, WindowIndex, lookahead
-from . import registry
+from . import lstm_kernel, registry
 from .hparams import HPARAM_RULES, training_defaults
 from .spec import count
 from .mstcn import SequenceBatches, SequencePredictor
@@ -369,8 +375,7 @@ class _WindowBatches:
     def batch(self, net: nn.Module, idx: np.ndarray) -> tuple[torch.Tensor, int, int]:
         idx = torch.from_numpy(idx)
         xb, yb = self.gather(idx), self.labels.index_select(0, idx)
-        # a net with its own (fused) loss_and_grads (nets.LSTM1S, LSTM3S), else forward + autograd
-        loss, hits = net.loss_and_grads(xb, yb) if hasattr(net, "loss_and_grads") else loss_and_grads(net, xb, yb)
+        loss, hits = loss_and_grads(net, xb, yb)      # the nets' one training step (fused or autograd)
         return loss, len(idx), int(hits)
 
     def evaluate(self, net: nn.Module, recs: list[Recording]) -> dict:
@@ -404,10 +409,11 @@ def _train_member(member: _Member, train: list[Recording], val: list[Recording],
         n = data.n_items
         order = torch.randperm(n, generator=shuffler).numpy() if hp["shuffle"] else np.arange(n)
         loss_sum, correct, total = 0.0, 0, 0
-        for start in range(0, n, data.batch_size):
-            for p in params:        # = opt.zero_grad(set_to_none=True), without its ~70 us of
-                p.grad = None       # profiler-hook overhead per step (measured in a 1S-LSTM epoch)
+        n_batches = -(-n // data.batch_size)
+        for b, start in enumerate(range(0, n, data.batch_size), 1):
+            opt.zero_grad(set_to_none=True)
             loss, frames, hits = data.batch(net, order[start:start + data.batch_size])   # forward + backward
+            _check_finite_step(desc, epoch, b, n_batches, loss, params, net)   # before the step spoils the weights
             opt.step()
             if schedule is not None:
                 schedule.step()
@@ -434,6 +440,29 @@ def _train_member(member: _Member, train: list[Recording], val: list[Recording],
         net.load_state_dict(best_state)
     net.eval()
     return history, best_epoch
+
+
+class TrainingDiverged(HarError, ArithmeticError):
+    """A training step's loss or gradient is not finite: the run stops before the weights are spoilt."""
+
+
+def _check_finite_step(desc: str, epoch: int, batch: int, n_batches: int, loss: torch.Tensor,
+                       params: list[nn.Parameter], net: nn.Module) -> None:
+    """Stop at the first non-finite loss or gradient, naming where and what to try. No gradient is
+    clipped (neither Keras nor the thesis clips): a non-finite step is an error, not a step to
+    shrink. One reduction over all gradients and one sync per step (~20 us on these nets)."""
+    grads = [p.grad for p in params if p.grad is not None]
+    norms = torch._foreach_norm(grads) if grads else []
+    if bool(torch.isfinite(loss)) and (not norms or bool(torch.isfinite(torch.stack(norms)).all())):
+        return
+    names = {id(p): name for name, p in net.named_parameters()}
+    bad = [names.get(id(p), "?") for p in params if p.grad is not None and not bool(torch.isfinite(p.grad).all())]
+    what = f"the loss is {float(loss)}" + (f", the gradient of {', '.join(bad)} is not finite" if bad else "")
+    raise TrainingDiverged(
+        f"{desc}: training diverged in epoch {epoch}, batch {batch} of {n_batches}: {what}. The run stops "
+        f"here and no model is written. Try a lower learning rate (--set lr=...), inputs with a smaller "
+        f"range (the features are standardised with the training frames' mean and std; a rare joint or "
+        f"an outlier can still give large values), or {lstm_kernel.ENV_SWITCH}=0 to compare with nn.LSTM")
 
 
 def _evaluate(net: nn.Module, window: int | None, recs: list[Recording], ahead: int = 0) -> dict:
