@@ -13,7 +13,8 @@ import torch
 import zmq
 
 from har_utils.core.features import POSE2D, group_of, group_slices
-from har_utils.live.runner import FeatureFrame, FeatureReplaySource, LiveSourceError, live_main, run_live
+from har_utils.cli import main as har
+from har_utils.live.runner import FeatureFrame, FeatureReplaySource, LiveSourceError, run_live
 from har_utils.core.paths import project_root
 from har_utils.live.publish import DEFAULT_TOPIC, PredictionPublisher, validate_message
 from har_utils.live.streaming import StreamingRecognizer
@@ -249,10 +250,10 @@ def test_real_openpose_recording_with_frames_without_anyone(shared_data, sim, tm
     np.testing.assert_allclose([sum(m["probabilities"].values()) for m in msgs], 1.0, atol=1e-5)
 
 
-def test_live_main_runs_a_logged_model_folder_on_a_replay(sim, lstm, tmp_path, capsys):
+def test_har_live_runs_a_logged_model_folder_on_a_replay(sim, lstm, tmp_path, capsys):
     folder = _model_folder(sim, lstm, tmp_path / "model")
     summary_file = tmp_path / "summary.json"
-    code = live_main(["--model", str(folder), "--source", f"replay:{sim.path}", "--recording", sim.recording_ids[1],
+    code = har(["live", "--model", str(folder), "--source", f"replay:{sim.path}", "--recording", sim.recording_ids[1],
                       "--as-fast-as-possible", "--no-publish", "--max-frames", "25", "--print",
                       "--summary", str(summary_file)])
     out = capsys.readouterr().out
@@ -261,9 +262,9 @@ def test_live_main_runs_a_logged_model_folder_on_a_replay(sim, lstm, tmp_path, c
     assert summary["frames"] == 25 and summary["messages"] == 25 and summary["endpoint"] is None
     assert out.count(" frame ") >= 25 and "latency" in out
 
-    assert live_main(["--model", str(tmp_path / "nope"), "--source", f"replay:{sim.path}", "--no-publish"]) == 2
+    assert har(["live", "--model", str(tmp_path / "nope"), "--source", f"replay:{sim.path}", "--no-publish"]) == 2
     assert "could not load the model" in capsys.readouterr().err
-    assert live_main(["--model", str(folder), "--source", f"replay:{sim.path}", "--recording", "x",
+    assert har(["live", "--model", str(folder), "--source", f"replay:{sim.path}", "--recording", "x",
                       "--no-publish"]) == 2
     assert "no recording 'x'" in capsys.readouterr().err
 
@@ -320,29 +321,29 @@ class _Tap:
         return x
 
 
-def test_live_main_says_what_is_missing_for_a_camera_source(sim, lstm, tmp_path, capsys):
+def test_har_live_says_what_is_missing_for_a_camera_source(sim, lstm, tmp_path, capsys):
     import importlib.util
     folder = _model_folder(sim, lstm, tmp_path / "model")
-    code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--no-publish", "--max-frames", "3"])
+    code = har(["live", "--model", str(folder), "--source", "synthetic:ech", "--no-publish", "--max-frames", "3"])
     err = capsys.readouterr().err
     assert code == 2 and "work-piece features" in err and "--objects" in err     # the lstm uses obj.*
     if importlib.util.find_spec("mediapipe") is None:
-        code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--objects", "markers",
+        code = har(["live", "--model", str(folder), "--source", "synthetic:ech", "--objects", "markers",
                           "--no-publish", "--max-frames", "3"])
         assert code == 2 and "mediapipe" in capsys.readouterr().err.lower()
-    code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--objects", "markers",
+    code = har(["live", "--model", str(folder), "--source", "synthetic:ech", "--objects", "markers",
                       "--pose", "openpose_json:/nope/keypoints", "--no-publish"])
     assert code == 2 and "/nope/keypoints" in capsys.readouterr().err
     # a bad --source is answered about sources (listing replay: too), before --objects is looked at
-    code = live_main(["--model", str(folder), "--source", "foo:bar", "--no-publish"])
+    code = har(["live", "--model", str(folder), "--source", "foo:bar", "--no-publish"])
     err = capsys.readouterr().err
     assert code == 2 and "unknown source 'foo:bar'" in err and "replay:DATASET" in err and "--objects" not in err
     # a camera that is not there is an error naming it, not a traceback (issue 11)
     if importlib.util.find_spec("mediapipe") is not None:     # the pose backend is made before the source
-        code = live_main(["--model", str(folder), "--source", "webcam:7", "--objects", "markers", "--no-publish"])
+        code = har(["live", "--model", str(folder), "--source", "webcam:7", "--objects", "markers", "--no-publish"])
         err = capsys.readouterr().err
         assert code == 2 and "no camera at index 7" in err, err
-    code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--objects", "yolo:m.onnx,obj.names",
+    code = har(["live", "--model", str(folder), "--source", "synthetic:ech", "--objects", "yolo:m.onnx,obj.names",
                       "--no-publish"])
     assert code == 2 and "write yolo:m.onnx?names=obj.names" in capsys.readouterr().err
 

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from har_utils.core.features import group_slices
-from har_utils.live.runner import live_main
+from har_utils.cli import main as har
 from har_utils.live.streaming import load_model
 from har_utils.models import model_file, registry
 from har_utils.models.model_file import (
@@ -230,10 +230,10 @@ def test_pickled_models_load_only_with_trust_pickle(tiny_ech, lstm_clf, tmp_path
 
     args = ["--model", str(old), "--source", f"replay:{tiny_ech.path}", "--as-fast-as-possible", "--no-publish",
             "--max-frames", "5"]
-    assert live_main(args) == 2
+    assert har(["live"] + args) == 2
     assert "--trust-pickle" in capsys.readouterr().err
     with pytest.warns(TrustedPickleWarning):
-        assert live_main(args + ["--trust-pickle"]) == 0
+        assert har(["live"] + args + ["--trust-pickle"]) == 0
 
     # re-log it once as a safe model folder
     info = {"model": "lstm1s", "groups": {g: list(c) for g, c in tiny_ech.feature_groups("3d").items()},
@@ -242,7 +242,7 @@ def test_pickled_models_load_only_with_trust_pickle(tiny_ech, lstm_clf, tmp_path
     with pytest.warns(TrustedPickleWarning):
         new = convert_pickled_model(str(old), tmp_path / "converted", model_info=info)
     assert np.array_equal(load_model_file(new).predict_proba(X), clf.predictor.predict_proba(X))
-    assert live_main(["--model", str(new)] + args[2:]) == 0
+    assert har(["live", "--model", str(new)] + args[2:]) == 0
 
 
 def test_the_frame_table_must_hold_the_model_columns_as_numbers(lstm_clf):

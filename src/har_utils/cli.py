@@ -28,6 +28,9 @@ import yaml
 from .capture.sources import SOURCES, SDKMissingError, SourceError
 from .core.features import FEATURE_SETS
 from .core.specs import SIZE
+from .live.options import DEFAULT_STALL_PERIODS, LSTM_MODES
+from .live.publish import DEFAULT_ENDPOINT
+from .live.sources import LIVE_SOURCES
 from .models import registry
 from .models.hparams import check_overrides, parse_overrides
 from .perception.objects import OBJECT_SOURCES
@@ -53,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, default=None, help="runs per operator (thesis: ECH 10, CCD 7)")
     p.add_argument("--scale", type=float, default=1.0, help="multiplies action durations (small = quick tests)")
     _add_common_out(p)
+    p.set_defaults(handler=_cmd_synth)
 
     p = sub.add_parser("import-tas", help="import features/ groundTruth/ mapping.txt [splits/]")
     p.add_argument("src", type=Path)
@@ -66,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "mapping's 'background', 'SIL' or 'bg')")
     p.add_argument("--no-background", action="store_true", help="declare no background class")
     _add_common_out(p)
+    p.set_defaults(handler=_cmd_import_tas)
 
     p = sub.add_parser("export-tas", help="write a dataset in the TAS layout (+ har_dataset.yaml, so import-tas "
                                           "restores task, operators and 'simulated')")
@@ -78,6 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "groups.yaml so import-tas restores the NaN; default 0 (OpenPose's missing joint, a depth "
                         "camera's invalid pixel); 'none' refuses data with NaN")
     _add_common_out(p)
+    p.set_defaults(handler=_cmd_export_tas)
 
     p = sub.add_parser("import-csv", help="import a COCO-18 CSV (x,y columns per joint, last column the class)")
     p.add_argument("csv", type=Path)
@@ -86,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=None,
                    help="the rate the rows were recorded at (required: the CSV does not record it)")
     _add_common_out(p)
+    p.set_defaults(handler=_cmd_import_csv)
 
     p = sub.add_parser("import-openpose", help="import a folder of OpenPose JSON files")
     p.add_argument("folder", type=Path)
@@ -97,6 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image-size", default=None, help="WxH, e.g. 1920x1080 (needed for normalised coordinates)")
     p.add_argument("--labels", type=Path, default=None, help="segments CSV: start,end,action")
     _add_common_out(p)
+    p.set_defaults(handler=_cmd_import_openpose)
 
     p = sub.add_parser("record", help="record RGB-D frames from a source into a crash-safe recording folder",
                        epilog=SOURCES.describe(), formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -109,10 +117,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--notes", default="")
     p.add_argument("--color-format", default="jpg", choices=["jpg", "png"])
     _add_common_out(p)
+    p.set_defaults(handler=_cmd_record)
 
     p = sub.add_parser("recording-info", help="summarise (and validate) a recording folder")
     p.add_argument("recording", type=Path)
     p.add_argument("--validate", action="store_true", help="decode every frame and check it")
+    p.set_defaults(handler=_cmd_recording_info)
 
     p = sub.add_parser("extract", help="recordings -> a labelled dataset (pose, depth per joint, objects)",
                        epilog=f"{POSE_BACKENDS.describe()}\n\n{OBJECT_SOURCES.describe()}",
@@ -127,12 +137,49 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-resume", action="store_true")
     p.add_argument("--qa-video", action="store_true", help="also write an AVI with skeletons and boxes drawn")
     _add_common_out(p)
+    p.set_defaults(handler=_cmd_extract)
 
-    sub.add_parser("live", help="live recognition from a camera, a recording or a replayed dataset, published "
-                                "over ZeroMQ (har live --help)", add_help=False)
+    p = sub.add_parser("live", help="live recognition from a camera, a recording or a replayed dataset, published "
+                                    "over ZeroMQ (har live --help)",
+                       description="Live action recognition: frames -> model -> JSON prediction messages on a "
+                                   "ZeroMQ PUB socket (docs/stream_schema.md).",
+                       epilog="\n\n".join(r.describe() for r in (LIVE_SOURCES, POSE_BACKENDS, OBJECT_SOURCES)),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", required=True, help="MLflow model URI: runs:/<run id>/model or models:/<name>/<version>, "
+                   "or a model folder")
+    p.add_argument("--trust-pickle", action="store_true",
+                   help="also load a pickled model logged by an earlier har_utils (a pickle can run arbitrary code: "
+                        "only for models you logged yourself)")
+    p.add_argument("--source", required=True, help=f"{LIVE_SOURCES.choices()} (options: below)")
+    p.add_argument("--recording", help="recording id for replay: (default: the dataset's first)")
+    p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (replay:)")
+    p.add_argument("--as-fast-as-possible", action="store_true", help="replay without pacing (every frame processed)")
+    p.add_argument("--pose", default="mediapipe", help=f"pose backend for image sources: {POSE_BACKENDS.choices()}")
+    p.add_argument("--objects", default="none",
+                   help=f"work-piece detector for image sources: {OBJECT_SOURCES.choices()}")
+    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
+                   help=f"ZeroMQ endpoint to bind (default {DEFAULT_ENDPOINT}: this machine only)")
+    p.add_argument("--no-publish", action="store_true", help="do not open a socket; print/summary only")
+    p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
+                   help="wait for N subscribers before the first frame (slow-joiner handshake)")
+    p.add_argument("--subscriber-timeout", type=float, default=10.0)
+    p.add_argument("--lstm-mode", choices=LSTM_MODES, default="staggered",
+                   help="staggered/window: exact; carried: cheaper, approximate (see har_utils.live.streaming)")
+    p.add_argument("--decode-lag", type=int, help="online task-order decoding with this many frames of delay")
+    p.add_argument("--stall-periods", type=float, default=DEFAULT_STALL_PERIODS,
+                   help="frame periods without a frame before gap messages start")
+    p.add_argument("--max-frames", type=int)
+    p.add_argument("--max-seconds", type=float)
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--sequential", action="store_true",
+                   help="run pose, features, model and publishing one after the other (no pose thread)")
+    p.add_argument("--print", dest="echo", action="store_true", help="print one line per message")
+    p.add_argument("--summary", help="write the run summary as JSON to this file")
+    p.set_defaults(handler=_cmd_live)
 
     p = sub.add_parser("info", help="summarise a dataset")
     p.add_argument("dataset", type=Path)
+    p.set_defaults(handler=_cmd_info)
 
     p = sub.add_parser("train", help="train and evaluate one model on one feature set; logs to MLflow")
     p.add_argument("dataset", type=Path)
@@ -152,6 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-name", default=None)
     p.add_argument("--no-model", action="store_true", help="do not log the model artifact")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=_cmd_train)
 
     p = sub.add_parser("demo", help="the thesis grid on both simulated tasks via papermill, then feature importance")
     p.add_argument("--profile", default="demo", help="params/profiles/<name>.yaml (demo | quick | thesis)")
@@ -159,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tasks", default="ech,ccd")
     p.add_argument("--workers", type=int, default=None, help="parallel cells (default: number of cores)")
     p.add_argument("--data", type=Path, default=None, help="where the simulated datasets go (default data/)")
+    p.set_defaults(handler=_cmd_demo)
 
     p = sub.add_parser("grid", help="run (or resume) an ablation grid on one dataset via papermill")
     p.add_argument("dataset", type=Path)
@@ -174,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", default=None,
                    help="Ray cluster: auto, HOST:6379 or ray://HOST:10001 (default: a private local Ray)")
     p.add_argument("--cpus-per-cell", type=int, default=1, help="Ray: CPUs (and torch threads) per cell")
+    p.set_defaults(handler=_cmd_grid)
 
     p = sub.add_parser("server", help="the team tracking server: PostgreSQL + mlflow server on 127.0.0.1")
     p.add_argument("action", choices=["start", "stop", "status", "env"],
@@ -183,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--auth", action="store_true", help="MLflow's basic-auth app (users in PostgreSQL)")
     p.add_argument("--artifacts", default=None,
                    help="artifact store for --artifacts-destination (default DIR/artifacts; e.g. s3://bucket/mlflow)")
+    p.set_defaults(handler=_cmd_server)
 
     p = sub.add_parser("importance", help="ELI5 permutation importance + heat map for a run")
     p.add_argument("--run-id", default=None, help="default: the latest grid's cell best on validation accuracy in --experiment")
@@ -195,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report-dir", type=Path, default=None,
                    help="parent folder of the report (default reports/); the report gets its own timestamped "
                         "folder importance_<task>_<run>_<time>/, so the demo's report is never overwritten")
+    p.set_defaults(handler=_cmd_importance)
+
     return ap
 
 
@@ -228,12 +281,9 @@ def _parse_size(text: str | None):
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["live"]:  # live recognition has its own, larger option set
-        from .live.runner import live_main
-        return live_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
-        return _dispatch(args)
+        return args.handler(args)
     except (ValueError, FileNotFoundError, FileExistsError, SourceError, SDKMissingError) as e:  # no camera / driver
         print(f"har {args.command}: error: {e}", file=sys.stderr)
         return 2
@@ -243,154 +293,255 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-def _dispatch(args) -> int:
-    if args.command == "synth":
-        from .sim.simulator import write_synthetic_dataset
-        ds = write_synthetic_dataset(args.task, args.out, seed=args.seed, n_operators=args.operators,
-                                     runs_per_operator=args.runs, scale=args.scale, overwrite=args.overwrite,
-                                     variant=args.variant)
-        print(f"wrote {ds} to {args.out} (SIMULATED data)")
-    elif args.command == "import-tas":
-        from .importers.tas import import_tas
-        ds = import_tas(args.src, args.out, groups_yaml=args.groups, task=args.task, fps=args.fps,
-                        operator_from=args.operator_regex, overwrite=args.overwrite,
-                        background=[] if args.no_background else args.background)
-        print(f"wrote {ds} to {args.out}; background classes: {ds.background or 'none'}")
-    elif args.command == "export-tas":
-        from .importers.tas import export_tas
-        fill = None if args.fill_missing.lower() == "none" else _parse_float(args.fill_missing, "--fill-missing")
-        export_tas(args.dataset, args.out, feature_set=args.features, overwrite=args.overwrite, fill_missing=fill)
-        print(f"wrote the TAS layout to {args.out}")
-    elif args.command == "import-csv":
-        from .importers.coco18_csv import import_coco18_csv
-        if args.fps is None:
-            raise ValueError(f"{args.csv}: a COCO-18 CSV does not record its frame rate; pass --fps "
-                             "(the rate it was recorded at, e.g. --fps 10)")
-        ds = import_coco18_csv(args.csv, args.out, block_frames=args.block_frames, fps=args.fps,
-                               overwrite=args.overwrite)
-        print(f"wrote {ds} to {args.out}")
-    elif args.command == "import-openpose":
-        from .importers.openpose import import_openpose
-        ds = import_openpose(args.folder, args.out, task=args.task, recording=args.recording,
-                             operator=args.operator, fps=args.fps, image_size=_parse_size(args.image_size),
-                             labels=args.labels, overwrite=args.overwrite)
-        print(f"wrote {ds} to {args.out}")
-    elif args.command == "record":
-        from .capture.record import record
-        meta = {k: v for k, v in {"task": args.task, "operator": args.operator, "notes": args.notes}.items() if v}
-        rec = record(args.source, args.out, duration_s=args.duration, frames=args.frames, meta=meta,
-                     color_format=args.color_format, overwrite=args.overwrite)
-        print(json.dumps(rec.summary(), indent=2, default=str))
-    elif args.command == "recording-info":
-        from .capture.recording import RecordingReader
-        rec = RecordingReader(args.recording)
-        print(json.dumps(rec.summary(), indent=2, default=str))
-        for issue in rec.issues:
-            print(f"note: {issue}")
-        if args.validate:
-            rec.validate()
-            print(f"validated {len(rec)} frames")
-    elif args.command == "extract":
-        from .core.tasks import load_task
-        from .perception.extract import extract_recordings
-        from .perception.objects import open_object_source
-        from .perception.pose_backends import open_pose_backend
-        task = load_task(args.task)
-        labels = None
-        for p in args.recordings:   # the recordings first: without them the labels do not matter
-            if not p.is_dir():
-                raise FileNotFoundError(f"{p}: recording folder not found")
-        if args.labels_dir:   # a missing or misspelt folder used to give an unlabelled dataset, exit 0
-            if not args.labels_dir.is_dir():
-                raise FileNotFoundError(f"--labels-dir {args.labels_dir}: no such folder")
-            missing = [str(args.labels_dir / f"{p.name}.csv") for p in args.recordings
-                       if not (args.labels_dir / f"{p.name}.csv").is_file()]
-            if missing:
-                raise FileNotFoundError(f"--labels-dir {args.labels_dir}: no segments file for {len(missing)} of the "
-                                        f"{len(args.recordings)} recordings: {', '.join(missing[:5])} (label every "
-                                        f"recording, or extract the unlabelled ones without --labels-dir)")
-            labels = {p.name: args.labels_dir / f"{p.name}.csv" for p in args.recordings}
-        ds = extract_recordings([str(p) for p in args.recordings], args.out, pose=open_pose_backend(args.pose),
-                                objects=open_object_source(args.objects, task["work_pieces"]), task=args.task,
-                                labels=labels, chunk_frames=args.chunk_frames, resume=not args.no_resume,
-                                qa_video=args.qa_video, overwrite=args.overwrite)
-        print(f"wrote {ds} to {args.out}")
-    elif args.command == "info":
-        from .core.dataset import read_dataset
-        ds = read_dataset(args.dataset, require_labels=False)
-        print(ds)
-        print(f"fingerprint {ds.fingerprint}; simulated={ds.manifest.simulated}; classes: {', '.join(ds.classes)}")
-        if ds.background:
-            print(f"background (not actions; excluded from Edit/F1): {', '.join(ds.background)}")
-        for r in ds.manifest.recordings:
-            print(f"  {r.id:<24} operator={r.operator or '-':<8} frames={r.frames}")
-    elif args.command == "train":
-        from .experiments.experiment import run_experiment
-        from .experiments.mlflow_io import ui_command
-        overrides = _params_file_overrides(args.params, args.model) if args.params else {}
-        sets = parse_overrides(args.sets)
-        check_overrides(args.model, sets)
-        overrides.update(sets)
-        if args.seeds is not None:
-            overrides["seeds"] = args.seeds
-        if args.repeats is not None:
-            overrides["repeats"] = args.repeats
-        if args.split_seed is not None:
-            overrides["split_seed"] = args.split_seed
-        result = run_experiment(args.dataset, args.model, features=args.features, split=args.split,
-                                profile=args.profile, overrides=overrides, experiment=args.experiment,
-                                run_name=args.run_name, log_model=not args.no_model, progress=not args.quiet)
-        n_folds = len({f.fold.name for f in result.folds})
-        n_seeds = len({f.seed for f in result.folds})
-        over = f"; mean ± std over {len(result.folds)} runs" if len(result.folds) > 1 else ""
-        print(f"run_id {result.run_id}  (experiment {result.experiment!r}; {n_folds} fold(s) x {n_seeds} seed(s){over})")
-        print(format_summary(result.summary))
-        print(f"look at it: {ui_command()}")
-    elif args.command == "demo":
-        from .experiments.demo import run_demo
-        run_demo(profile=args.profile, data_dir=args.data, tasks=tuple(args.tasks.split(",")), grid=args.grid,
-                 workers=args.workers)
-    elif args.command == "grid":
-        from .experiments.executors import ExecutorError
-        from .experiments.grid import run_grid
-        from .experiments.mlflow_io import ui_command
-        try:
-            res = run_grid(args.dataset, grid=args.grid, profile=args.profile, overrides=parse_overrides(args.sets),
-                           workers=args.workers, force=args.force, experiment=args.experiment,
-                           report_dir=args.report_dir, executor=args.executor, address=args.address,
-                           cpus_per_cell=args.cpus_per_cell)
-        except ExecutorError as e:
-            print(f"har grid: error: {e}", file=sys.stderr)
-            return 2
-        print(f"parent run {res.parent_run_id}; report {res.report.get('markdown')}")
-        print(f"look at it: {ui_command()}")
-        return 1 if res.failures else 0
-    elif args.command == "server":
-        from .experiments import server
-        try:
-            if args.action == "start":
-                server.start(args.dir, port=args.port, auth=args.auth, artifacts=args.artifacts)
-            elif args.action == "stop":
-                server.stop(args.dir)
-            elif args.action == "env":
-                import shlex
-                for k, v in server.client_env(args.dir).items():
-                    print(f"export {k}={shlex.quote(v)}")
-            else:
-                st = server.status(args.dir)
-                up = st["postgres"] and st["mlflow"]
-                print(f"{st['url'] or 'no server'} ({st['dir']}): PostgreSQL {'up' if st['postgres'] else 'down'}, "
-                      f"MLflow {'up' if st['mlflow'] else 'down'}{', basic auth' if st['auth'] else ''}")
-                return 0 if up else 3
-        except server.ServerError as e:
-            print(f"har server {args.action}: error: {e}", file=sys.stderr)
-            return 2
-    elif args.command == "importance":
-        from .experiments.importance_run import run_importance
-        imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed,
-                             trust_pickle=args.trust_pickle, report_dir=args.report_dir, new_folder=True)
-        print(imp.per_group.to_string(index=False, formatters={"importance": percent_points, "std": percent_points}))
-        print(f"run {imp.run_id} ({imp.report['selection']['why']}); heat map {imp.report['heatmap']}")
+# ----------------------------------------------------------------------------- one handler per sub-command
+# Each gets the parsed arguments and returns the exit code; main() turns a user's error into one line.
+
+def _cmd_synth(args) -> int:
+    from .sim.simulator import write_synthetic_dataset
+    ds = write_synthetic_dataset(args.task, args.out, seed=args.seed, n_operators=args.operators,
+                                 runs_per_operator=args.runs, scale=args.scale, overwrite=args.overwrite,
+                                 variant=args.variant)
+    print(f"wrote {ds} to {args.out} (SIMULATED data)")
+    return 0
+
+
+def _cmd_import_tas(args) -> int:
+    from .importers.tas import import_tas
+    ds = import_tas(args.src, args.out, groups_yaml=args.groups, task=args.task, fps=args.fps,
+                    operator_from=args.operator_regex, overwrite=args.overwrite,
+                    background=[] if args.no_background else args.background)
+    print(f"wrote {ds} to {args.out}; background classes: {ds.background or 'none'}")
+    return 0
+
+
+def _cmd_export_tas(args) -> int:
+    from .importers.tas import export_tas
+    fill = None if args.fill_missing.lower() == "none" else _parse_float(args.fill_missing, "--fill-missing")
+    export_tas(args.dataset, args.out, feature_set=args.features, overwrite=args.overwrite, fill_missing=fill)
+    print(f"wrote the TAS layout to {args.out}")
+    return 0
+
+
+def _cmd_import_csv(args) -> int:
+    from .importers.coco18_csv import import_coco18_csv
+    if args.fps is None:
+        raise ValueError(f"{args.csv}: a COCO-18 CSV does not record its frame rate; pass --fps "
+                         "(the rate it was recorded at, e.g. --fps 10)")
+    ds = import_coco18_csv(args.csv, args.out, block_frames=args.block_frames, fps=args.fps,
+                           overwrite=args.overwrite)
+    print(f"wrote {ds} to {args.out}")
+    return 0
+
+
+def _cmd_import_openpose(args) -> int:
+    from .importers.openpose import import_openpose
+    ds = import_openpose(args.folder, args.out, task=args.task, recording=args.recording,
+                         operator=args.operator, fps=args.fps, image_size=_parse_size(args.image_size),
+                         labels=args.labels, overwrite=args.overwrite)
+    print(f"wrote {ds} to {args.out}")
+    return 0
+
+
+def _cmd_record(args) -> int:
+    from .capture.record import record
+    meta = {k: v for k, v in {"task": args.task, "operator": args.operator, "notes": args.notes}.items() if v}
+    rec = record(args.source, args.out, duration_s=args.duration, frames=args.frames, meta=meta,
+                 color_format=args.color_format, overwrite=args.overwrite)
+    print(json.dumps(rec.summary(), indent=2, default=str))
+    return 0
+
+
+def _cmd_recording_info(args) -> int:
+    from .capture.recording import RecordingReader
+    rec = RecordingReader(args.recording)
+    print(json.dumps(rec.summary(), indent=2, default=str))
+    for issue in rec.issues:
+        print(f"note: {issue}")
+    if args.validate:
+        rec.validate()
+        print(f"validated {len(rec)} frames")
+    return 0
+
+
+def _cmd_extract(args) -> int:
+    from .core.tasks import load_task
+    from .perception.extract import extract_recordings
+    from .perception.objects import open_object_source
+    from .perception.pose_backends import open_pose_backend
+    task = load_task(args.task)
+    labels = None
+    for p in args.recordings:   # the recordings first: without them the labels do not matter
+        if not p.is_dir():
+            raise FileNotFoundError(f"{p}: recording folder not found")
+    if args.labels_dir:   # a missing or misspelt folder used to give an unlabelled dataset, exit 0
+        if not args.labels_dir.is_dir():
+            raise FileNotFoundError(f"--labels-dir {args.labels_dir}: no such folder")
+        missing = [str(args.labels_dir / f"{p.name}.csv") for p in args.recordings
+                   if not (args.labels_dir / f"{p.name}.csv").is_file()]
+        if missing:
+            raise FileNotFoundError(f"--labels-dir {args.labels_dir}: no segments file for {len(missing)} of the "
+                                    f"{len(args.recordings)} recordings: {', '.join(missing[:5])} (label every "
+                                    f"recording, or extract the unlabelled ones without --labels-dir)")
+        labels = {p.name: args.labels_dir / f"{p.name}.csv" for p in args.recordings}
+    ds = extract_recordings([str(p) for p in args.recordings], args.out, pose=open_pose_backend(args.pose),
+                            objects=open_object_source(args.objects, task["work_pieces"]), task=args.task,
+                            labels=labels, chunk_frames=args.chunk_frames, resume=not args.no_resume,
+                            qa_video=args.qa_video, overwrite=args.overwrite)
+    print(f"wrote {ds} to {args.out}")
+    return 0
+
+
+def _cmd_live(args) -> int:
+    """0 ok, 1 the source or a stage failed (the summary of what ran is still printed), 2 bad arguments."""
+    from .capture.sources import source_is_paced
+    from .core.atomic import write_text_atomic
+    from .live.runner import LiveSourceError, run_live
+    from .live.sources import open_live_source
+    from .live.streaming import load_model
+    try:
+        loaded = load_model(args.model, trust_pickle=args.trust_pickle)
+        source, featurizer = open_live_source(args.source, loaded, recording=args.recording,
+                                              realtime=not args.as_fast_as_possible, speed=args.speed,
+                                              pose=args.pose, objects=args.objects)
+    except ImportError as e:   # a pose backend's missing package (the rest main() answers)
+        print(f"har live: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        realtime = (not args.as_fast_as_possible) if featurizer is None else source_is_paced(args.source)
+        summary = run_live(source, loaded, features=featurizer, publish=not args.no_publish, endpoint=args.endpoint,
+                           realtime=realtime,
+                           lstm_mode=args.lstm_mode, decode_lag=args.decode_lag, stall_periods=args.stall_periods,
+                           max_frames=args.max_frames, max_seconds=args.max_seconds,
+                           wait_for_subscribers=args.wait_subscribers, subscriber_timeout=args.subscriber_timeout,
+                           on_message=_echoer(source) if args.echo else None, threads=args.threads,
+                           pipeline=not args.sequential)
+        code = 0
+    except LiveSourceError as e:
+        print(f"har live: error: {e}", file=sys.stderr)
+        summary, code = e.summary, 1
+    print(summary.table())
+    if args.summary:
+        write_text_atomic(args.summary, json.dumps(summary.to_dict(), indent=2))
+    return code
+
+
+def _echo(message: dict, truth: dict | None = None) -> None:
+    """`har live --print`: one line per message; with `truth` (frame -> true label, a replay) the true
+    label beside it."""
+    if message["gap"]:
+        print(f"#{message['seq']:<6} GAP {message['gap_seconds']:.2f} s since frame {message['frame']}", flush=True)
+        return
+    flags = " low" if message["low_confidence"] else ""
+    flags += " no-person" if message["no_person"] else ""
+    decoded = f"  decoded[{message['decoded']['frame']}]={message['decoded']['action']}" if message["decoded"] else ""
+    true = ""
+    if truth is not None:
+        label = truth.get(int(message["frame"]))
+        true = f"  true={label} {'ok' if label == message['action'] else 'WRONG'}" if label is not None else ""
+    print(f"#{message['seq']:<6} frame {message['frame']:<6} {message['action']:<22} {message['confidence']:.2f}"
+          f"{flags}  {message['latency_ms']:.1f} ms{true}{decoded}", flush=True)
+
+
+def _echoer(source):
+    """`--print`'s callback: a replay knows the true labels, so they are printed beside the prediction."""
+    from .live.replay import FeatureReplaySource
+    labels = getattr(source, "labels", None)
+    if isinstance(source, FeatureReplaySource) and labels is not None:
+        truth = {int(f): lab for f, lab in zip(source.frames, labels) if lab is not None}
+        return lambda message: _echo(message, truth)
+    return _echo
+
+
+def _cmd_info(args) -> int:
+    from .core.dataset import read_dataset
+    ds = read_dataset(args.dataset, require_labels=False)
+    print(ds)
+    print(f"fingerprint {ds.fingerprint}; simulated={ds.manifest.simulated}; classes: {', '.join(ds.classes)}")
+    if ds.background:
+        print(f"background (not actions; excluded from Edit/F1): {', '.join(ds.background)}")
+    for r in ds.manifest.recordings:
+        print(f"  {r.id:<24} operator={r.operator or '-':<8} frames={r.frames}")
+    return 0
+
+
+def _cmd_train(args) -> int:
+    from .experiments.experiment import run_experiment
+    from .experiments.mlflow_io import ui_command
+    overrides = _params_file_overrides(args.params, args.model) if args.params else {}
+    sets = parse_overrides(args.sets)
+    check_overrides(args.model, sets)
+    overrides.update(sets)
+    if args.seeds is not None:
+        overrides["seeds"] = args.seeds
+    if args.repeats is not None:
+        overrides["repeats"] = args.repeats
+    if args.split_seed is not None:
+        overrides["split_seed"] = args.split_seed
+    result = run_experiment(args.dataset, args.model, features=args.features, split=args.split,
+                            profile=args.profile, overrides=overrides, experiment=args.experiment,
+                            run_name=args.run_name, log_model=not args.no_model, progress=not args.quiet)
+    n_folds = len({f.fold.name for f in result.folds})
+    n_seeds = len({f.seed for f in result.folds})
+    over = f"; mean ± std over {len(result.folds)} runs" if len(result.folds) > 1 else ""
+    print(f"run_id {result.run_id}  (experiment {result.experiment!r}; {n_folds} fold(s) x {n_seeds} seed(s){over})")
+    print(format_summary(result.summary))
+    print(f"look at it: {ui_command()}")
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from .experiments.demo import run_demo
+    run_demo(profile=args.profile, data_dir=args.data, tasks=tuple(args.tasks.split(",")), grid=args.grid,
+             workers=args.workers)
+    return 0
+
+
+def _cmd_grid(args) -> int:
+    from .experiments.executors import ExecutorError
+    from .experiments.grid import run_grid
+    from .experiments.mlflow_io import ui_command
+    try:
+        res = run_grid(args.dataset, grid=args.grid, profile=args.profile, overrides=parse_overrides(args.sets),
+                       workers=args.workers, force=args.force, experiment=args.experiment,
+                       report_dir=args.report_dir, executor=args.executor, address=args.address,
+                       cpus_per_cell=args.cpus_per_cell)
+    except ExecutorError as e:
+        print(f"har grid: error: {e}", file=sys.stderr)
+        return 2
+    print(f"parent run {res.parent_run_id}; report {res.report.get('markdown')}")
+    print(f"look at it: {ui_command()}")
+    return 1 if res.failures else 0
+
+
+def _cmd_server(args) -> int:
+    from .experiments import server
+    try:
+        if args.action == "start":
+            server.start(args.dir, port=args.port, auth=args.auth, artifacts=args.artifacts)
+        elif args.action == "stop":
+            server.stop(args.dir)
+        elif args.action == "env":
+            import shlex
+            for k, v in server.client_env(args.dir).items():
+                print(f"export {k}={shlex.quote(v)}")
+        else:
+            st = server.status(args.dir)
+            up = st["postgres"] and st["mlflow"]
+            print(f"{st['url'] or 'no server'} ({st['dir']}): PostgreSQL {'up' if st['postgres'] else 'down'}, "
+                  f"MLflow {'up' if st['mlflow'] else 'down'}{', basic auth' if st['auth'] else ''}")
+            return 0 if up else 3
+    except server.ServerError as e:
+        print(f"har server {args.action}: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _cmd_importance(args) -> int:
+    from .experiments.importance_run import run_importance
+    imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed,
+                         trust_pickle=args.trust_pickle, report_dir=args.report_dir, new_folder=True)
+    print(imp.per_group.to_string(index=False, formatters={"importance": percent_points, "std": percent_points}))
+    print(f"run {imp.run_id} ({imp.report['selection']['why']}); heat map {imp.report['heatmap']}")
     return 0
 
 

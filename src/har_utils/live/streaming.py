@@ -60,8 +60,8 @@ from ..evaluation.decoding import OnlineDecoder, task_graph
 from ..experiments.model_io import load_logged_model, resolve_run_id, run_model_info
 from ..models.nets import LSTM1S, LSTM3S, FramewisePredictor
 from ..models.registry import spec_for_net
+from .options import LSTM_MODES
 
-LSTM_MODES = ("staggered", "window", "carried")
 EXACT_MODES = ("staggered", "window")
 
 
