@@ -53,7 +53,7 @@ import zmq
 
 from bench_models import table  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from har_utils.core.features import group_slices
-from har_utils.live.runner import FeatureReplaySource, run_live
+from har_utils.live.runner import FeatureReplaySource, LiveOptions, run_live
 from har_utils.models.nets import LSTM1S
 from har_utils.live.publish import DEFAULT_TOPIC, PredictionPublisher
 from har_utils.live.streaming import StreamingRecognizer, LSTMWindowState
@@ -228,8 +228,8 @@ def end_to_end(ds, groups, columns, recs, seconds: float) -> list[dict]:
         with PredictionPublisher("tcp://127.0.0.1:*", sndhwm=100000) as pub:
             drain = _Drain(pub.endpoint)
             drain.start()
-            s = run_live(source, predictor, publish=pub, wait_for_subscribers=1, subscriber_timeout=10,
-                         model_id="bench lstm3s")
+            s = run_live(source, predictor, LiveOptions(wait_for_subscribers=1, subscriber_timeout=10,
+                         model_id="bench lstm3s"), publish=pub)
             drain.stop.set()
             drain.join(10)
         st = s.stages_ms
@@ -376,9 +376,9 @@ def camera_run(folder: Path, frames: int, predictor, make_pose, pieces, pipeline
             sub = _SubscriberProcess(pub.endpoint)
             try:
                 cpu0 = time.process_time()
-                s = run_live(camera, predictor, features=featurizer, publish=pub, realtime=True,
-                             wait_for_subscribers=1, subscriber_timeout=10, model_id="bench camera path",
-                             pipeline=pipeline, buffer_frames=buffer_frames)
+                s = run_live(camera, predictor, LiveOptions(realtime=True, wait_for_subscribers=1,
+                             subscriber_timeout=10, model_id="bench camera path", pipeline=pipeline,
+                             buffer_frames=buffer_frames), features=featurizer, publish=pub)
                 cpu = time.process_time() - cpu0   # every thread of this process, MediaPipe's graph threads too
                 arrivals = sub.finish()
             finally:

@@ -14,7 +14,7 @@ import zmq
 
 from har_utils.core.features import POSE2D, group_of, group_slices
 from har_utils.cli import main as har
-from har_utils.live.runner import FeatureFrame, FeatureReplaySource, LiveSourceError, run_live
+from har_utils.live.runner import FeatureFrame, FeatureReplaySource, LiveOptions, LiveSourceError, run_live
 from har_utils.core.paths import project_root
 from har_utils.live.publish import DEFAULT_TOPIC, PredictionPublisher, validate_message
 from har_utils.live.streaming import StreamingRecognizer
@@ -96,8 +96,8 @@ def test_a_subscriber_receives_every_message_in_order_and_they_equal_offline(sim
         sub = Collector(pub.endpoint)
         sub.start()
         # stall_periods: a loaded machine may take longer than 3 frame periods for the first frame (tested below)
-        summary = run_live(source, lstm, publish=pub, wait_for_subscribers=1, subscriber_timeout=10,
-                           stall_periods=1000)
+        summary = run_live(source, lstm, LiveOptions(wait_for_subscribers=1, subscriber_timeout=10,
+                           stall_periods=1000), publish=pub)
         sub.stop.set()
         sub.join(20)
     msgs = sub.messages
@@ -136,7 +136,7 @@ def test_a_killed_subscriber_does_not_stop_the_recogniser(sim, lstm):
                 killed_at.append(message["seq"])
 
         try:
-            summary = run_live(source, lstm, publish=pub, wait_for_subscribers=1, subscriber_timeout=20,
+            summary = run_live(source, lstm, LiveOptions(wait_for_subscribers=1, subscriber_timeout=20), publish=pub,
                                on_message=kill_at_10)
         finally:
             if proc.poll() is None:
@@ -154,7 +154,7 @@ def test_a_stalled_source_gets_gap_messages_and_recovers(sim, lstm):
     fps = 50.0                                                        # 20 ms periods: a 0.6 s stall is 30 periods
     source = ScriptedSource(X, lstm.feature_names, fps, range(40), pause_after={19: 0.6})
     msgs = []
-    summary = run_live(source, lstm, publish=False, fps=fps, stall_periods=3, on_message=msgs.append)
+    summary = run_live(source, lstm, LiveOptions(fps=fps, stall_periods=3), publish=False, on_message=msgs.append)
     for m in msgs:
         validate_message(m)
     gaps = [m for m in msgs if m["gap"]]
@@ -186,7 +186,7 @@ def test_a_source_that_never_delivers_gets_gap_messages_until_the_time_limit(lst
             self.closed.set()
 
     msgs = []
-    summary = run_live(Silent(), lstm, publish=False, max_seconds=0.4, on_message=msgs.append)
+    summary = run_live(Silent(), lstm, LiveOptions(max_seconds=0.4), publish=False, on_message=msgs.append)
     assert summary.frames == 0 and summary.gap_messages == len(msgs) >= 3
     assert all(m["gap"] and m["frame"] is None for m in msgs)
     for m in msgs:
@@ -281,8 +281,8 @@ def test_the_camera_path_extracts_the_models_features_from_rgbd_frames(sim):
                                  pieces, threshold=0.85, image_size=(1920, 1080))
     pred = train_predictor(sim, "lstm3s", "all", window=3)
     msgs, features = [], []
-    summary = run_live(source, pred, features=_Tap(featurizer, features), publish=False, realtime=False,
-                       max_frames=n, on_message=msgs.append)
+    summary = run_live(source, pred, LiveOptions(realtime=False, max_frames=n), features=_Tap(featurizer, features),
+                       publish=False, on_message=msgs.append)
     assert summary.frames == n and summary.frames_skipped == 0
     assert {"queue", "pose", "operator", "depth", "objects", "model"} <= set(msgs[0]["stages_ms"])
     for m in msgs:
@@ -368,7 +368,7 @@ def test_run_live_restores_the_torch_thread_count(sim, lstm):
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
-        run_live(FeatureReplaySource(sim, realtime=False, stop=3), lstm, publish=False, threads=1)
+        run_live(FeatureReplaySource(sim, realtime=False, stop=3), lstm, LiveOptions(threads=1), publish=False)
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)

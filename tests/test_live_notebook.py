@@ -7,7 +7,7 @@ import pytest
 from matplotlib.figure import Figure
 
 from har_utils.live.notebook import live_figure, quick_model, replay_dataset, run_live_plotted
-from har_utils.live.runner import FeatureReplaySource
+from har_utils.live.runner import FeatureReplaySource, LiveOptions
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +52,7 @@ def test_run_live_plotted_collects_every_message_and_plots_the_end(small, fnn):
     rid = small.recording_ids[-1]
     source = FeatureReplaySource(small, rid, realtime=False, stop=40)
     plots = []
-    live = run_live_plotted(source, fnn, on_plot=plots.append, plot_every=0.05, publish=False, threads=1)
+    live = run_live_plotted(source, fnn, LiveOptions(threads=1), on_plot=plots.append, plot_every=0.05, publish=False)
     assert live.summary.frames == 40 and len(live.messages) == 40 and not live.summary.interrupted
     assert plots and isinstance(plots[-1], Figure)
     ax, truth = plots[-1].axes[:2]
@@ -79,7 +79,7 @@ def test_live_figure_needs_two_predictions_and_uses_argmax_without_labels(small,
 def test_run_live_plotted_reraises_the_run_error_and_stops_on_interrupt(small, fnn):
     source = FeatureReplaySource(small, small.recording_ids[-1], realtime=False)
     with pytest.raises(ValueError, match="unknown lstm_mode 'bogus'"):
-        run_live_plotted(source, fnn, publish=False, lstm_mode="bogus")
+        run_live_plotted(source, fnn, LiveOptions(lstm_mode="bogus"), publish=False)
     with pytest.raises(TypeError, match="on_message"):
         run_live_plotted(source, fnn, publish=False, on_message=print)
 

@@ -11,7 +11,7 @@ import pytest
 from har_utils.capture.sources import SyntheticRGBDSource
 from har_utils.core.interfaces import Detection, Frame
 from har_utils.live.publish import validate_message
-from har_utils.live.runner import LiveStageError, run_live
+from har_utils.live.runner import LiveOptions, LiveStageError, run_live
 from har_utils.perception.featurizer import FrameFeaturizer, feature_columns
 from har_utils.perception.objects import ColourMarkerDetector
 from har_utils.sim.simulator import write_synthetic_dataset
@@ -132,8 +132,8 @@ def _image_run(sim, model, pipeline: bool, n: int = 50):
     featurizer = Recording(TruthPoses(source, hide=range(20, 26)), ColourMarkerDetector("synthetic", PIECES),
                            PIECES, threshold=0.85, image_size=(1920, 1080))
     msgs = []
-    summary = run_live(source, model, features=featurizer, publish=False, realtime=False, max_frames=n,
-                       stall_periods=1000, on_message=msgs.append, pipeline=pipeline)
+    summary = run_live(source, model, LiveOptions(realtime=False, max_frames=n, stall_periods=1000,
+                       pipeline=pipeline), features=featurizer, publish=False, on_message=msgs.append)
     return summary, msgs, np.array(featurizer.rows)
 
 
@@ -164,7 +164,7 @@ def test_a_stage_too_slow_drops_frames_and_every_drop_is_in_the_stream(fnn2d, sl
     pose = FixedPose(delay=0.04 if slow_stage == "pose" else 0.0)       # frames come every 10 ms
     featurizer = Recording(pose, slow=0.04 if slow_stage == "recognition" else 0.0)
     msgs = []
-    summary = run_live(Camera(n), fnn2d, features=featurizer, publish=False, stall_periods=1000,
+    summary = run_live(Camera(n), fnn2d, LiveOptions(stall_periods=1000), features=featurizer, publish=False,
                        on_message=msgs.append)
     assert summary.pipelined and summary.frames < n
     assert summary.frames + summary.frames_skipped == n                  # none lost silently
@@ -190,8 +190,8 @@ def test_a_failing_pose_stage_ends_the_run_naming_the_frame(fnn2d, pipeline):
     source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(160, 120), scale=0.3)
     with pytest.raises(LiveStageError, match="the pose stage failed on frame 7 of synthetic:ech.*: RuntimeError: "
                                              "pose graph crashed") as err:
-        run_live(source, fnn2d, features=featurizer, publish=False, realtime=False, pipeline=pipeline,
-                 stall_periods=1000)
+        run_live(source, fnn2d, LiveOptions(realtime=False, pipeline=pipeline, stall_periods=1000),
+                 features=featurizer, publish=False)
     assert err.value.stage == "pose" and err.value.frame == 7
     assert err.value.summary.frames == 7                                 # the frames before it were predicted
     assert _live_threads() == []
@@ -203,8 +203,8 @@ def test_a_failing_features_stage_ends_the_run_naming_the_frame(fnn2d, pipeline)
     source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(160, 120), scale=0.3)
     with pytest.raises(LiveStageError, match="the recognition stage failed on frame 5 .*ValueError: depth image "
                                              "torn") as err:
-        run_live(source, fnn2d, features=featurizer, publish=False, realtime=False, pipeline=pipeline,
-                 stall_periods=1000)
+        run_live(source, fnn2d, LiveOptions(realtime=False, pipeline=pipeline, stall_periods=1000),
+                 features=featurizer, publish=False)
     assert err.value.stage == "recognition" and err.value.summary.frames == 5
     assert _live_threads() == []
 
@@ -220,13 +220,13 @@ def test_ctrl_c_and_the_time_limit_leave_no_thread_behind(fnn2d, pipeline):
 
     camera = Camera(0, fps=50, endless=True)
     # the pose call in flight when Ctrl-C comes (0.1 s) is waited for, not abandoned
-    summary = run_live(camera, fnn2d, features=FrameFeaturizer(FixedPose(delay=0.1)), publish=False,
-                       on_message=ctrl_c_at_the_4th_message, pipeline=pipeline)
+    summary = run_live(camera, fnn2d, LiveOptions(pipeline=pipeline), features=FrameFeaturizer(FixedPose(delay=0.1)),
+                       publish=False, on_message=ctrl_c_at_the_4th_message)
     assert summary.interrupted and summary.frames == 4 and camera.closed.is_set()
     assert _live_threads() == []
     camera = Camera(0, fps=50, endless=True)
-    summary = run_live(camera, fnn2d, features=FrameFeaturizer(FixedPose(delay=0.02)), publish=False,
-                       max_seconds=0.5, pipeline=pipeline)
+    summary = run_live(camera, fnn2d, LiveOptions(max_seconds=0.5, pipeline=pipeline),
+                       features=FrameFeaturizer(FixedPose(delay=0.02)), publish=False)
     assert not summary.interrupted and summary.frames > 0 and camera.closed.is_set()
     assert _live_threads() == []
 
@@ -234,14 +234,14 @@ def test_ctrl_c_and_the_time_limit_leave_no_thread_behind(fnn2d, pipeline):
 @pytest.mark.parametrize("buffer_frames", [1, 2])
 def test_every_drop_is_counted_whatever_the_buffer(fnn2d, buffer_frames):
     n = 40
-    summary = run_live(Camera(n), fnn2d, features=Recording(FixedPose(delay=0.04)), publish=False,
-                       stall_periods=1000, buffer_frames=buffer_frames)
+    summary = run_live(Camera(n), fnn2d, LiveOptions(stall_periods=1000, buffer_frames=buffer_frames),
+                       features=Recording(FixedPose(delay=0.04)), publish=False)
     assert 0 < summary.frames < n and summary.frames + summary.frames_skipped == n
 
 
 def test_a_buffer_of_no_frames_is_refused(fnn2d):
     with pytest.raises(ValueError, match="buffer_frames must be >= 1"):
-        run_live(Camera(3), fnn2d, features=Recording(FixedPose()), publish=False, buffer_frames=0)
+        run_live(Camera(3), fnn2d, LiveOptions(buffer_frames=0), features=Recording(FixedPose()), publish=False)
 
 
 @pytest.mark.parametrize("pipeline", [True, False])
@@ -252,8 +252,8 @@ def test_the_object_detector_runs_beside_the_frames_pose_when_pipelined(fnn2d, p
     pose, detector = TimedPose(delay=0.05), TimedDetector(delay=0.05)
     featurizer = Recording(pose, detector, ["roller"], threshold=0.5)
     msgs = []
-    summary = run_live(Camera(n, fps=5), fnn2d, features=featurizer, publish=False, realtime=False,
-                       stall_periods=1000, pipeline=pipeline, on_message=msgs.append)
+    summary = run_live(Camera(n, fps=5), fnn2d, LiveOptions(realtime=False, stall_periods=1000, pipeline=pipeline),
+                       features=featurizer, publish=False, on_message=msgs.append)
     assert summary.frames == n and len(pose.spans) == len(detector.spans) == n
     overlapping = [d0 < p1 and p0 < d1 for (p0, p1), (d0, d1) in zip(pose.spans, detector.spans)]
     if pipeline:
@@ -273,7 +273,7 @@ def test_a_failing_object_detector_ends_the_run_naming_the_frame(fnn2d, pipeline
     source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(160, 120), scale=0.3)
     with pytest.raises(LiveStageError, match="the recognition stage failed on frame 3 .*RuntimeError: detector "
                                              "weights unreadable") as err:
-        run_live(source, fnn2d, features=featurizer, publish=False, realtime=False, pipeline=pipeline,
-                 stall_periods=1000)
+        run_live(source, fnn2d, LiveOptions(realtime=False, pipeline=pipeline, stall_periods=1000),
+                 features=featurizer, publish=False)
     assert err.value.stage == "recognition" and err.value.frame == 3 and err.value.summary.frames == 3
     assert _live_threads() == []

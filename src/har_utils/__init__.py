@@ -23,7 +23,8 @@ _FACADE = {
     "build_classifier": "models.train", "save_model": "models.model_file", "load_model_file": "models.model_file",
     "run_experiment": "experiments.experiment", "run_grid": "experiments.grid",
     "run_importance": "experiments.importance_run", "setup_tracking": "experiments.mlflow_io",
-    "load_model": "live.streaming", "run_live": "live.runner", "FeatureReplaySource": "live.runner",
+    "load_model": "live.streaming", "run_live": "live.runner", "LiveOptions": "live.options",
+    "FeatureReplaySource": "live.replay",
     "replay_dataset": "live.notebook", "quick_model": "live.notebook", "run_live_plotted": "live.notebook",
 }
 # sub-modules used as namespaces (`figures.barcode_figure(...)`); kept apart from _FACADE because a

@@ -28,7 +28,7 @@ import yaml
 from .capture.sources import SOURCES, SDKMissingError, SourceError
 from .core.features import FEATURE_SETS
 from .core.specs import SIZE
-from .live.options import DEFAULT_STALL_PERIODS, LSTM_MODES
+from .live.options import DEFAULT_STALL_PERIODS, LSTM_MODES, LiveOptions
 from .live.publish import DEFAULT_ENDPOINT
 from .live.sources import LIVE_SOURCES
 from .models import registry
@@ -408,13 +408,13 @@ def _cmd_live(args) -> int:
         return 2
     try:
         realtime = (not args.as_fast_as_possible) if featurizer is None else source_is_paced(args.source)
-        summary = run_live(source, loaded, features=featurizer, publish=not args.no_publish, endpoint=args.endpoint,
-                           realtime=realtime,
-                           lstm_mode=args.lstm_mode, decode_lag=args.decode_lag, stall_periods=args.stall_periods,
-                           max_frames=args.max_frames, max_seconds=args.max_seconds,
-                           wait_for_subscribers=args.wait_subscribers, subscriber_timeout=args.subscriber_timeout,
-                           on_message=_echoer(source) if args.echo else None, threads=args.threads,
-                           pipeline=not args.sequential)
+        options = LiveOptions(endpoint=args.endpoint, realtime=realtime, lstm_mode=args.lstm_mode,
+                              decode_lag=args.decode_lag, stall_periods=args.stall_periods,
+                              max_frames=args.max_frames, max_seconds=args.max_seconds,
+                              wait_for_subscribers=args.wait_subscribers, subscriber_timeout=args.subscriber_timeout,
+                              threads=args.threads, pipeline=not args.sequential)
+        summary = run_live(source, loaded, options, features=featurizer, publish=not args.no_publish,
+                           on_message=_echoer(source) if args.echo else None)
         code = 0
     except LiveSourceError as e:
         print(f"har live: error: {e}", file=sys.stderr)

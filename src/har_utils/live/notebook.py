@@ -22,7 +22,10 @@ from ..evaluation import figures
 from ..models.nets import FramewisePredictor
 from ..models.train import build_classifier
 from ..sim.simulator import write_synthetic_dataset
-from .runner import FeatureReplaySource, LiveSummary, prediction_arrays, run_live
+from .options import LiveOptions
+from .replay import FeatureReplaySource, prediction_arrays
+from .runner import run_live
+from .summary import LiveSummary
 
 
 def replay_dataset(dataset: str | Path | None = None, *, seed: int = 0, runs_per_operator: int = 2,
@@ -93,16 +96,15 @@ class LiveRun:
                 f"{lat.get('p50', float('nan')):.2f} ms, p99 {lat.get('p99', float('nan')):.2f} ms")
 
 
-def run_live_plotted(source: FeatureReplaySource, model: Any, *, on_plot: Callable[[Figure], Any] | None = None,
-                     plot_every: float = 1.0, title: str | None = None, **options: Any) -> LiveRun:
-    """`run_live(source, model, **options)` in a worker thread, `on_plot(figure)` every `plot_every`
-    seconds here and once more at the end with every message.
+def run_live_plotted(source: FeatureReplaySource, model: Any, options: LiveOptions | None = None, *,
+                     publish: bool | Any = True, on_plot: Callable[[Figure], Any] | None = None,
+                     plot_every: float = 1.0, title: str | None = None) -> LiveRun:
+    """`run_live(source, model, options, publish=publish)` in a worker thread, `on_plot(figure)` every
+    `plot_every` seconds here and once more at the end with every message (it collects them itself).
 
     An error of the run is re-raised here. Interrupting this thread (Ctrl-C, a notebook's interrupt)
     closes the source, so the run ends at the next frame with `summary.interrupted` set.
     """
-    if "on_message" in options:
-        raise TypeError("run_live_plotted collects the messages itself; on_message cannot be given")
     if not plot_every > 0:
         raise ValueError(f"plot_every must be > 0 seconds, got {plot_every!r}")
     messages: list[dict] = []
@@ -110,7 +112,7 @@ def run_live_plotted(source: FeatureReplaySource, model: Any, *, on_plot: Callab
 
     def work() -> None:
         try:
-            outcome["summary"] = run_live(source, model, on_message=messages.append, **options)
+            outcome["summary"] = run_live(source, model, options, publish=publish, on_message=messages.append)
         except BaseException as e:  # re-raised below, in the caller's thread
             outcome["error"] = e
 

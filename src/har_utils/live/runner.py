@@ -76,9 +76,8 @@ from ..core.interfaces import Frame
 from ..evaluation.decoding import OnlineDecoder, task_graph
 from ..models.nets import FramewisePredictor
 from ..perception.featurizer import FrameFeaturizer
-from .options import DEFAULT_STALL_PERIODS, LSTM_MODES
+from .options import LSTM_MODES, LiveOptions
 from .publish import (
-    DEFAULT_ENDPOINT,
     PredictionPublisher,
     gap_message,
     prediction_message,
@@ -130,14 +129,9 @@ def _column_index(source_columns: Sequence[str], model_columns: Sequence[str], w
     return np.array([index[c] for c in model_columns], dtype=np.int64)
 
 
-def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray] | None = None,
-             publish: bool | PredictionPublisher = True, endpoint: str = DEFAULT_ENDPOINT, fps: float | None = None,
-             lstm_mode: str = "staggered", decode_lag: int | None = None, task: str | None = None,
-             low_confidence: float = 0.5, stall_periods: float = DEFAULT_STALL_PERIODS,
-             realtime: bool | None = None, max_frames: int | None = None, max_seconds: float | None = None,
-             wait_for_subscribers: int = 0, subscriber_timeout: float = 5.0,
-             on_message: Callable[[dict], None] | None = None, threads: int | None = 1,
-             model_id: str | None = None, pipeline: bool = True, buffer_frames: int = 2) -> LiveSummary:
+def run_live(source: Any, model: Any, options: LiveOptions | None = None, *,
+             features: Callable[[Frame], np.ndarray] | None = None, publish: bool | PredictionPublisher = True,
+             on_message: Callable[[dict], None] | None = None) -> LiveSummary:
     """Recognise frames from `source` live and publish one message per frame (module docstring).
 
     source: a FeatureReplaySource (or any iterable of FeatureFrame with `columns`), or a
@@ -146,38 +140,30 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
     model: an MLflow URI (runs:/<id>/model, models:/<name>/<version>), a streaming.LoadedModel, a
       FramewisePredictor (with feature/class names) or a ready StreamingRecognizer (used as is: its
       own lstm_mode, decoder and threshold).
-    publish: True binds a PredictionPublisher on `endpoint` (closed at the end), a publisher object
-      is used as is, False publishes nothing (messages still go to `on_message`).
-    fps: the expected frame rate (default: the source's `fps`/`nominal_fps`, else the model's run).
-    realtime: keep-latest queueing (default: the source's own `realtime` flag, True for cameras).
-    buffer_frames: how many newest frames a realtime source may have waiting before the oldest is
-      dropped. 2 rides out one slow pose call (MediaPipe's tracker re-detecting a lost person takes
-      more than a 30 fps period now and then) at the price of one period's latency for the frame
-      behind it; 1 keeps only the newest frame.
-    wait_for_subscribers: wait (up to subscriber_timeout s) for that many subscribers before the
-      first frame: the slow-joiner handshake of publish.PredictionPublisher.
+    options: how it runs (LiveOptions: frame rate, queueing, limits, threads, the pipeline, ...);
+      default LiveOptions().
+    publish: True binds a PredictionPublisher on `options.endpoint` (closed at the end), a publisher
+      object is used as is, False publishes nothing (messages still go to `on_message`).
     on_message: called with every message dict after it was sent (plots, logs, tests).
-    model_id: the messages' `model_id` (default: the URI / run it was loaded from).
-    pipeline: with a featurizer, run its pose half in its own thread (module docstring); False runs
-      every stage of a frame one after the other in this thread (the same messages, slower).
     Returns a LiveSummary; Ctrl-C ends the run cleanly with `interrupted` set. A source that raises
     ends it with LiveSourceError, a stage that raises (pose, features, model, publishing) with
     LiveStageError naming the stage and the frame; both carry the summary.
     """
-    if lstm_mode not in LSTM_MODES:
-        raise ValueError(f"unknown lstm_mode {lstm_mode!r}; choose one of {list(LSTM_MODES)}")
-    if not stall_periods > 0:
-        raise ValueError(f"stall_periods must be > 0, got {stall_periods!r}")
-    if int(buffer_frames) < 1:
-        raise ValueError(f"buffer_frames must be >= 1, got {buffer_frames!r}")
+    options = options if options is not None else LiveOptions()
+    if options.lstm_mode not in LSTM_MODES:
+        raise ValueError(f"unknown lstm_mode {options.lstm_mode!r}; choose one of {list(LSTM_MODES)}")
+    if not options.stall_periods > 0:
+        raise ValueError(f"stall_periods must be > 0, got {options.stall_periods!r}")
+    if int(options.buffer_frames) < 1:
+        raise ValueError(f"buffer_frames must be >= 1, got {options.buffer_frames!r}")
     import torch
     threads_before = torch.get_num_threads()
-    if threads:
-        torch.set_num_threads(int(threads))           # process-wide in torch: restored at the end
+    if options.threads:
+        torch.set_num_threads(int(options.threads))           # process-wide in torch: restored at the end
     loaded_fps = model.fps if isinstance(model, LoadedModel) else None
-    recognizer, default_id = _recognizer(model, lstm_mode=lstm_mode, decode_lag=decode_lag,
-                                         low_confidence=low_confidence, task=task)
-    model_id = model_id or default_id
+    recognizer, default_id = _recognizer(model, lstm_mode=options.lstm_mode, decode_lag=options.decode_lag,
+                                         low_confidence=options.low_confidence, task=options.task)
+    model_id = options.model_id or default_id
     if recognizer.feature_names is None or recognizer.class_names is None:
         raise ValueError("the model does not name its feature columns and classes; load it with "
                          "streaming.load_model (which reads the run's model_info.json)")
@@ -188,20 +174,21 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
                          "a featurizer with a `columns` list (FrameFeaturizer)")
     col_index = _column_index(source_columns, recognizer.feature_names,
                               "the featurizer" if featurizer is not None else "the source")
-    fps = float(fps or getattr(source, "fps", None) or getattr(source, "nominal_fps", None) or loaded_fps or 13.0)
+    fps = float(options.fps or getattr(source, "fps", None) or getattr(source, "nominal_fps", None)
+                or loaded_fps or 13.0)
     period = 1.0 / fps
-    keep_latest = bool(getattr(source, "realtime", True) if realtime is None else realtime)
+    keep_latest = bool(getattr(source, "realtime", True) if options.realtime is None else options.realtime)
     # pipelined: the object detector runs in its own thread beside the pose (one worker: frame order)
     objects_pool = (ThreadPoolExecutor(1, thread_name_prefix="har-live-objects")
-                    if pipeline and getattr(featurizer, "objects", None) is not None else None)
+                    if options.pipeline and getattr(featurizer, "objects", None) is not None else None)
     prepare, finish = feature_halves(featurizer, objects_pool)
 
-    publisher = PredictionPublisher(endpoint) if publish is True else (publish or None)
+    publisher = PredictionPublisher(options.endpoint) if publish is True else (publish or None)
     own_publisher = publish is True
     summary = LiveSummary(model_id=model_id, endpoint=publisher.endpoint if publisher else None,
-                          pipelined=bool(pipeline and prepare is not None))
-    if publisher is not None and wait_for_subscribers:
-        publisher.wait_for_subscribers(int(wait_for_subscribers), subscriber_timeout)
+                          pipelined=bool(options.pipeline and prepare is not None))
+    if publisher is not None and options.wait_for_subscribers:
+        publisher.wait_for_subscribers(int(options.wait_for_subscribers), options.subscriber_timeout)
 
     latencies: list[float] = []
     stage_values: dict[str, list[float]] = {}
@@ -223,9 +210,9 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
     doing = "pose" if prepare is not None else "recognition"
     pose_stage: PoseStage | None = None
     reader = Reader(source, keep_latest, lambda: pose_stage.busy if pose_stage is not None else doing,
-                     int(buffer_frames))
+                     int(options.buffer_frames))
     if summary.pipelined:
-        pose_stage = PoseStage(reader.q, prepare, slots=1 if keep_latest else 8, max_frames=max_frames)
+        pose_stage = PoseStage(reader.q, prepare, slots=1 if keep_latest else 8, max_frames=options.max_frames)
     inq = pose_stage.q if pose_stage is not None else reader.q
     start = time.monotonic()
     last_index: int | None = None
@@ -239,11 +226,11 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
     try:
         while True:
             now = time.monotonic()
-            if max_seconds is not None and now - start >= max_seconds:
+            if options.max_seconds is not None and now - start >= options.max_seconds:
                 break
             # silence is measured at the source, not here: a frame still in the pose stage is news
             silent_since = reader.last_arrival if reader.last_arrival is not None else start
-            first_gap = silent_since + stall_periods * period
+            first_gap = silent_since + options.stall_periods * period
             due = next_gap if next_gap is not None else first_gap
             try:
                 item = inq.get(timeout=max(0.0, min(period, due - now)) + 1e-4)
@@ -331,7 +318,7 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
             last_index, last_time = index, float(frame.time)
             if on_message is not None:
                 on_message(message)
-            if max_frames is not None and summary.frames >= max_frames:
+            if options.max_frames is not None and summary.frames >= options.max_frames:
                 break
     except KeyboardInterrupt:
         summary.interrupted = True
@@ -375,5 +362,5 @@ def run_live(source: Any, model: Any, *, features: Callable[[Frame], np.ndarray]
 
 
 # The names callers import from here (the replay source, the summary and its errors moved out of this module).
-__all__ = ["LIVE_SOURCES", "FeatureFrame", "FeatureReplaySource", "FrameFeaturizer", "LiveSourceError",
+__all__ = ["LIVE_SOURCES", "FeatureFrame", "FeatureReplaySource", "FrameFeaturizer", "LiveOptions", "LiveSourceError",
            "LiveStageError", "LiveSummary", "prediction_arrays", "run_live"]
