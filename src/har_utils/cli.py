@@ -28,8 +28,7 @@ import yaml
 from .capture.sources import SOURCES, SDKMissingError, SourceError
 from .core.features import FEATURE_SETS
 from .core.specs import SIZE
-from .live.options import DEFAULT_STALL_PERIODS, LSTM_MODES, LiveOptions
-from .live.publish import DEFAULT_ENDPOINT
+from .live.options import DEFAULT_ENDPOINT, DEFAULT_STALL_PERIODS, LSTM_MODES, LiveOptions
 from .live.sources import LIVE_SOURCES
 from .models import registry
 from .models.hparams import check_overrides, parse_overrides

@@ -1,11 +1,10 @@
-"""The settings of a live run (`LiveOptions`), importable without torch or MLflow: the CLI's parser
-reads their defaults."""
+"""The settings of a live run (`LiveOptions`) and their defaults, importable without torch, MLflow or
+ZeroMQ: the CLI's parser reads them, and publish.py and streaming.py take their defaults from here."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .publish import DEFAULT_ENDPOINT
-
+DEFAULT_ENDPOINT = "tcp://127.0.0.1:5556"   # loopback: this machine only, unless the user binds wider
 LSTM_MODES = ("staggered", "window", "carried")
 DEFAULT_STALL_PERIODS = 3.0
 

@@ -35,11 +35,12 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 import numpy as np
 import zmq
 
+from .options import DEFAULT_ENDPOINT  # defined with the other live defaults; publishers and LiveOptions share it
+
 if TYPE_CHECKING:
     from .streaming import StreamStep
 
 SCHEMA_VERSION = "har.prediction/1"
-DEFAULT_ENDPOINT = "tcp://127.0.0.1:5556"
 DEFAULT_TOPIC = "har.prediction"
 SCHEMA_FILE = "prediction_message.schema.json"
 
