@@ -12,7 +12,9 @@ from ..core.camera import Intrinsics
 from ..core.markers import load_marker_config
 from ..core.paths import params_dir
 from ..core.skeleton import JOINT_INDEX
-from . import simulator
+from .motion import Operator, simulate_motion
+from .numeric import _unit
+from .sensors import _Camera, _piece_instances
 
 # ----------------------------------------------------------------------------- synthetic scene
 
@@ -51,10 +53,10 @@ def piece_colors(pieces: Sequence[str]) -> dict[str, tuple[int, int, int]]:
 class _Run:
     """One simulated task execution at the source's fps: 3-D body joints, work-piece tracks, labels."""
 
-    def __init__(self, spec: dict, operator: simulator.Operator, run: int, rng: np.random.Generator, fps: float,
+    def __init__(self, spec: dict, operator: Operator, run: int, rng: np.random.Generator, fps: float,
                  scale: float):
         spec = dict(spec, fps=fps)      # the simulator times gait, screwing and walking by spec["fps"]
-        m = simulator.simulate_motion(spec, operator, run, rng, scale=scale)
+        m = simulate_motion(spec, operator, run, rng, scale=scale)
         self.n, self.body, self.labels = m.n, m.body, m.labels
         self.pieces = self._piece_tracks(spec, m.recorder, m.steps)
 
@@ -64,11 +66,11 @@ class _Run:
         stays where it was placed; before its handover it is off-scene (with the co-worker)."""
         J = self.body["joints"]
         wrist, elbow = J[:, JOINT_INDEX[f"{rec.dom}_wrist"]], J[:, JOINT_INDEX[f"{rec.dom}_elbow"]]
-        in_hand = wrist + simulator._unit(wrist - elbow) * 0.05
+        in_hand = wrist + _unit(wrist - elbow) * 0.05
         handover_steps = [s.index for s in steps if s.action == spec["handover_class"]]
         f = np.arange(self.n, dtype=float)
         tracks = []
-        for inst in simulator._piece_instances(spec, steps):
+        for inst in _piece_instances(spec, steps):
             received = rec.handed[inst["handover"]]
             first_after = handover_steps[inst["handover"]] + 1     # the step right after its handover
             laid_down = rec.content_start.get(first_after, np.inf)
@@ -91,7 +93,7 @@ class _Renderer:
         s = w / float(spec["image_size"][0])       # keep the task camera's horizontal field of view
         cam = dict(sim["camera"], fx=sim["camera"]["fx"] * s, fy=sim["camera"]["fy"] * s, cx=(w - 1) / 2.0,
                    cy=(h - 1) / 2.0)
-        self.cam = simulator._Camera(cam)
+        self.cam = _Camera(cam)
         self.intrinsics = Intrinsics(w, h, self.cam.fx, self.cam.fy, self.cam.cx, self.cam.cy)
         self.size = (int(w), int(h))
         self.range_mm = tuple(1000.0 * float(v) for v in sim["depth"]["range_m"])
@@ -164,10 +166,10 @@ class _Renderer:
     @staticmethod
     def _quads(sim: dict):
         """The work surface (bounding rectangle of the work locations, 0.15 m margin) and the occluders."""
-        normal = simulator._unit(np.asarray(sim["scene"]["surface_normal"], float))
+        normal = _unit(np.asarray(sim["scene"]["surface_normal"], float))
         locs = np.asarray(list(sim["locations"].values()), float)
         e1 = np.cross(normal, [0.0, 0.0, 1.0])
-        e1 = simulator._unit(e1 if np.linalg.norm(e1) > 1e-6 else np.array([1.0, 0.0, 0.0]))
+        e1 = _unit(e1 if np.linalg.norm(e1) > 1e-6 else np.array([1.0, 0.0, 0.0]))
         e2 = np.cross(normal, e1)
         centre = locs.mean(0)
         a, b = (locs - centre) @ e1, (locs - centre) @ e2
