@@ -68,7 +68,6 @@ import json
 import logging
 import math
 import os
-import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import (
@@ -84,8 +83,7 @@ import numpy as np
 import pandas as pd
 
 from ..capture.recording import RecordingReader
-from ..core.atomic import atomic_file, write_text_atomic
-from ..core.outputs import DATASET, EXTRACT_WORK, check_output, check_replaceable, remove_output, write_marker
+from ..core.outputs import DATASET, EXTRACT_WORK, check_output, remove_output
 from ..core.dataset import SAFE_NAME_RULE, Dataset, frame_table, is_safe_name, safe_name, write_dataset
 from ..core.features import (
     DEPTH,
@@ -97,30 +95,29 @@ from ..core.features import (
     pose2d_columns,
     pose2d_conf_columns,
 )
-from ..core.interfaces import Detection, Frame, ObjectBackend, PoseBackend
+from ..core.interfaces import Frame, ObjectBackend, PoseBackend
 from ..core.labels import labels_from_segments
-from ..core.skeleton import COCO18_JOINTS, COCO18_LIMBS, JOINT_INDEX
 from ..core.tasks import load_task
+from .extract_qa import (  # draw_overlay, qa_files, qa_strip, write_qa_video: callers import them from here
+    QA_STRIP_FRAMES,
+    QA_VIDEO_CODECS,
+    THUMB_WIDTH,
+    _length,
+    _Overlay,
+    _publish_qa,
+    _write_qa,
+    draw_overlay,
+    qa_files,
+    qa_strip,
+    write_qa_video,
+)
+from .extract_store import _C, _D, _J, _X, _Y, ExtractError, _atomic_imwrite, _chunk_table, _ChunkStore
 from .featurizer import DepthSettings, FrameFeaturizer, operator_features
 from .objects import FrameDetections
 from .operator import OperatorRule, choose_operator
 from .pose_backends import FramePoses, OpenPoseJsonPoses, PoseInputError, open_pose_backend
 
 log = logging.getLogger(__name__)
-STATE_FILE = "state.json"
-DONE_FILE = "done.json"
-THUMB_WIDTH = 320          # QA thumbnails are kept this wide
-QA_STRIP_FRAMES = 12
-QA_VIDEO_CODECS = {"avi": ("MJPG", ".avi"), "mp4": ("mp4v", ".mp4")}
-_J = len(COCO18_JOINTS)
-_X = [f"x.{j}" for j in COCO18_JOINTS]
-_Y = [f"y.{j}" for j in COCO18_JOINTS]
-_C = [f"c.{j}" for j in COCO18_JOINTS]
-_D = [f"d.{j}" for j in COCO18_JOINTS]
-
-
-class ExtractError(ValueError):
-    """A recording cannot be extracted; the message names the recording and frame."""
 
 
 @dataclass
@@ -367,96 +364,6 @@ def _jsonable(value):
     return json.loads(json.dumps(value, default=str))
 
 
-# ----------------------------------------------------------------------------- chunk store
-
-class _ChunkStore:
-    """The work folder of one recording: settings, complete chunks, thumbnails, done marker."""
-
-    def __init__(self, folder: Path, settings: dict, resume: bool):
-        self.folder = folder
-        state = folder / STATE_FILE
-        if folder.exists() and (not resume or not state.is_file()):
-            remove_output(folder, EXTRACT_WORK)     # refuses a folder extraction did not make
-        elif folder.exists():
-            check_replaceable(folder, EXTRACT_WORK)   # resuming writes into it: it must be ours
-        if state.is_file():
-            old = json.loads(state.read_text())
-            if old != settings:
-                differ = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-                raise ExtractError(f"{folder}: holds a partial extraction made with other settings (differs in "
-                                   f"{differ}); delete the folder or pass resume=False to start afresh")
-        folder.mkdir(parents=True, exist_ok=True)
-        write_marker(folder, EXTRACT_WORK)
-        (folder / "thumbs").mkdir(exist_ok=True)
-        write_text_atomic(state, json.dumps(settings, indent=1, sort_keys=True))
-
-    @property
-    def done(self) -> bool:
-        return (self.folder / DONE_FILE).is_file()
-
-    def chunk_files(self) -> list[tuple[int, int, Path]]:
-        """(first row, rows, path) of the complete chunks, in order; a gap between them is an error."""
-        found = []
-        for p in self.folder.glob("chunk_*.parquet"):
-            first, rows = p.stem[len("chunk_"):].split("+")
-            found.append((int(first), int(rows), p))
-        found.sort()
-        expected = 0
-        for first, rows, p in found:
-            if first != expected:
-                raise ExtractError(f"{p}: chunk starts at row {first} but the chunks before end at row {expected} "
-                                   f"(work folder damaged; pass resume=False)")
-            expected = first + rows
-        return found
-
-    def rows_done(self) -> int:
-        chunks = self.chunk_files()
-        return chunks[-1][0] + chunks[-1][1] if chunks else 0
-
-    def last_frame_index(self) -> int | None:
-        chunks = self.chunk_files()
-        if not chunks:
-            return None
-        return int(pd.read_parquet(chunks[-1][2], columns=["frame"])["frame"].iloc[-1])
-
-    def write_chunk(self, table: pd.DataFrame, first: int, rows: int) -> None:
-        path = self.folder / f"chunk_{first:08d}+{rows:05d}.parquet"
-        try:
-            with atomic_file(path) as tmp:
-                table.to_parquet(tmp, index=False)
-        except OSError as e:   # e.g. disk full: name the chunk; the chunks before it stay, for a resume
-            raise OSError(e.errno, f"could not be written ({e.strerror or e}); the extraction resumes from "
-                          f"the chunks before it when re-run", str(path)) from e
-
-    def restart(self) -> None:
-        """Discard the chunks and thumbnails (a pass that cannot be resumed starts again)."""
-        for _, _, p in self.chunk_files():
-            p.unlink()
-        for p in self.thumbs().values():
-            p.unlink()
-
-    def mark_done(self, rows: int) -> None:
-        write_text_atomic(self.folder / DONE_FILE, json.dumps({"rows": rows}))
-
-    def load(self) -> pd.DataFrame:
-        chunks = self.chunk_files()
-        if not chunks:
-            raise ExtractError(f"{self.folder}: the recording has no frames")
-        return pd.concat([pd.read_parquet(p) for _, _, p in chunks], ignore_index=True)
-
-    def thumb_path(self, row: int) -> Path:
-        return self.folder / "thumbs" / f"row_{row:08d}.png"
-
-    def thumbs(self) -> dict[int, Path]:
-        return {int(p.stem[4:]): p for p in (self.folder / "thumbs").glob("row_*.png")}
-
-
-def _atomic_imwrite(path: Path, image: np.ndarray) -> None:
-    with atomic_file(path) as tmp:      # the temporary keeps the suffix: cv2 picks the format from it
-        if not cv2.imwrite(str(tmp), image):
-            raise OSError(f"{path}: OpenCV could not write the image")
-
-
 # ----------------------------------------------------------------------------- processing frames
 
 def _frames_from(item: _Item, start: int, last_index: int | None) -> Iterator[tuple[int, Frame]]:
@@ -590,43 +497,6 @@ def _process(item: _Item, start: int, store: _ChunkStore, pose: PoseBackend | Fr
     finally:
         bar.close()
 
-
-def _chunk_table(buffer: list[dict], pieces: list[str]) -> pd.DataFrame:
-    """One row per person (person -1 for a frame without people); frame-level values repeat."""
-    counts = np.array([max(1, len(b["people"])) for b in buffer])
-    n = int(counts.sum())
-    kp = np.full((n, _J, 3), np.nan)
-    dp = np.full((n, _J), np.nan, dtype=np.float32)
-    person = np.full(n, -1, dtype=np.int16)
-    pos = 0
-    for b, c in zip(buffer, counts):
-        p = len(b["people"])
-        if p:
-            kp[pos:pos + p], dp[pos:pos + p], person[pos:pos + p] = b["people"], b["depth"], np.arange(p)
-        pos += c
-    frames = [b["frame"] for b in buffer]
-    rep = lambda values, dtype=None: np.repeat(np.asarray(values, dtype=dtype), counts)   # noqa: E731
-    data = {
-        "row": rep([b["row"] for b in buffer], np.int64),
-        "frame": rep([f.index for f in frames], np.int64),
-        "time": rep([f.time for f in frames], np.float64),
-        "depth_time": rep([np.nan if f.depth_time is None else f.depth_time for f in frames], np.float64),
-        "person": person,
-        "color_w": rep([f.color.shape[1] for f in frames], np.int32),
-        "color_h": rep([f.color.shape[0] for f in frames], np.int32),
-        "depth_w": rep([0 if f.depth is None else f.depth.shape[1] for f in frames], np.int32),
-        "depth_h": rep([0 if f.depth is None else f.depth.shape[0] for f in frames], np.int32),
-    }
-    for names, values in ((_X, kp[..., 0]), (_Y, kp[..., 1]), (_C, kp[..., 2]), (_D, dp)):
-        data.update(zip(names, values.astype(np.float32).T))
-    scores = np.stack([b["scores"] for b in buffer]) if pieces else np.zeros((len(buffer), 0))
-    for k, piece in enumerate(pieces if scores.shape[1] else []):
-        data[f"score.{piece}"] = rep(scores[:, k], np.float32)
-    data["detections"] = rep([json.dumps([[d.label, round(float(d.score), 6), *[round(float(v), 2) for v in d.box]]
-                                          for d in b["dets"]]) for b in buffer], object)
-    return pd.DataFrame(data)
-
-
 # ----------------------------------------------------------------------------- assembly
 
 def _assemble(rows: pd.DataFrame, item: _Item, fps: float, pieces: list[str] | None, threshold: float,
@@ -673,162 +543,6 @@ def _assemble(rows: pd.DataFrame, item: _Item, fps: float, pieces: list[str] | N
                        offsets=offsets, chosen=choice.person, detections=detections,
                        labels=frame_labels, image_size=tuple(table.attrs["image_size"]))
     return table, summary, overlay
-
-
-# ----------------------------------------------------------------------------- QA output
-
-@dataclass
-class _Overlay:
-    """What the QA drawings show per frame row."""
-    rows: np.ndarray
-    frames: np.ndarray
-    pose: np.ndarray                 # (T, 18, 3) the operator
-    people: np.ndarray               # (N, 18, 3) everyone
-    offsets: np.ndarray
-    chosen: np.ndarray
-    detections: list[list]
-    labels: np.ndarray | None
-    image_size: tuple[int, int]
-
-
-_PALETTE = [(60, 180, 255), (255, 120, 60), (80, 220, 80), (220, 80, 220), (60, 220, 220), (200, 200, 60),
-            (140, 90, 255), (255, 200, 140)]
-
-
-def draw_overlay(image: np.ndarray, operator: np.ndarray | None, detections: Sequence[Detection | Sequence],
-                 threshold: float = 0.0, scale: float = 1.0, others: Sequence[np.ndarray] = (),
-                 caption: str = "") -> np.ndarray:
-    """A copy of `image` with the operator's skeleton (green), other people (grey), detection boxes
-    (solid and labelled when the score passes `threshold`, thin otherwise) and a caption.
-    Coordinates are pixels of the original image; `scale` maps them onto `image`."""
-    out = image.copy()
-    thick = max(1, round(2 * min(out.shape[:2]) / 480))
-    for kp, colour, width in [(p, (160, 160, 160), 1) for p in others] + \
-                             ([(operator, (40, 220, 40), thick)] if operator is not None else []):
-        xy = kp[:, :2] * scale
-        for a, b in COCO18_LIMBS:
-            pa, pb = xy[JOINT_INDEX[a]], xy[JOINT_INDEX[b]]
-            if np.isfinite(pa).all() and np.isfinite(pb).all():
-                cv2.line(out, tuple(int(v) for v in pa), tuple(int(v) for v in pb), colour, width, cv2.LINE_AA)
-        for p in xy[np.isfinite(xy).all(axis=1)]:
-            cv2.circle(out, (int(p[0]), int(p[1])), width + 1, colour, -1, cv2.LINE_AA)
-    for d in detections:
-        label, score, box = (d.label, d.score, d.box) if isinstance(d, Detection) else (d[0], d[1], d[2:6])
-        x, y, w, h = (float(v) * scale for v in box)
-        colour = _PALETTE[sum(map(ord, label)) % len(_PALETTE)]
-        accepted = score >= threshold
-        cv2.rectangle(out, (int(x), int(y)), (int(x + w), int(y + h)), colour, thick if accepted else 1)
-        if accepted:
-            cv2.putText(out, f"{label} {score:.2f}", (int(x), max(10, int(y) - 3)), cv2.FONT_HERSHEY_SIMPLEX,
-                        0.35 * thick, colour, 1, cv2.LINE_AA)
-    if caption:
-        cv2.putText(out, caption, (4, 14 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick, (255, 255, 255), thick,
-                    cv2.LINE_AA)
-    return out
-
-
-def _caption(ov: _Overlay, t: int) -> str:
-    label = ov.labels[t] if ov.labels is not None and ov.labels[t] is not None else ""
-    return f"frame {ov.frames[t]} {label}".strip()
-
-
-def _others(ov: _Overlay, t: int) -> list[np.ndarray]:
-    a, b = ov.offsets[t], ov.offsets[t + 1]
-    return [ov.people[i] for i in range(a, b) if i != ov.chosen[t]]
-
-
-def qa_strip(thumbs: Mapping[int, Path], ov: _Overlay, threshold: float, columns: int = 4) -> np.ndarray | None:
-    """Up to QA_STRIP_FRAMES thumbnails, evenly spread, drawn and tiled into one image."""
-    position = {int(r): t for t, r in enumerate(ov.rows)}
-    rows = [r for r in sorted(thumbs) if r in position]
-    if not rows:
-        return None
-    pick = [rows[i] for i in np.unique(np.linspace(0, len(rows) - 1, min(QA_STRIP_FRAMES, len(rows))).round()
-                                       .astype(int))]
-    tiles = []
-    for r in pick:
-        img = cv2.imread(str(thumbs[r]))
-        if img is None:
-            continue
-        t = position[r]
-        scale = img.shape[1] / ov.image_size[0]
-        operator = ov.pose[t] if ov.chosen[t] >= 0 else None
-        tiles.append(draw_overlay(img, operator, ov.detections[t], threshold, scale, _others(ov, t), _caption(ov, t)))
-    if not tiles:
-        return None
-    h, w = tiles[0].shape[:2]
-    tiles = [cv2.resize(t, (w, h)) if t.shape[:2] != (h, w) else t for t in tiles]
-    tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % columns)
-    grid = [np.hstack(tiles[i:i + columns]) for i in range(0, len(tiles), columns)]
-    return np.vstack(grid)
-
-
-def write_qa_video(frames: Iterable[Frame], ov: _Overlay, path: Path, fps: float, threshold: float,
-                   kind: str = "avi", max_width: int = 960) -> Path:
-    """Every frame drawn (operator, boxes, caption) into a video; written under a temporary name."""
-    codec, suffix = QA_VIDEO_CODECS[kind]
-    path = path.with_suffix(suffix)
-    w0, h0 = ov.image_size
-    scale = min(1.0, max_width / w0)
-    size = (int(round(w0 * scale)), int(round(h0 * scale)))
-    position = {int(f): t for t, f in enumerate(ov.frames)}
-    with atomic_file(path) as tmp:
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*codec), float(fps), size)
-        if not writer.isOpened():
-            raise ExtractError(f"{path}: OpenCV cannot write {codec} video here (try qa_video='avi')")
-        try:
-            for frame in frames:
-                t = position.get(int(frame.index))
-                if t is None:
-                    continue
-                img = cv2.resize(frame.color, size, interpolation=cv2.INTER_AREA) if scale != 1.0 else frame.color
-                operator = ov.pose[t] if ov.chosen[t] >= 0 else None
-                writer.write(draw_overlay(img, operator, ov.detections[t], threshold, scale, _others(ov, t),
-                                          _caption(ov, t)))
-        finally:
-            writer.release()
-    return path
-
-
-def _write_qa(item: _Item, store: _ChunkStore, ov: _Overlay, threshold: float, fps: float,
-              video_kind: str | None) -> dict:
-    """QA files into the work folder (moved into the dataset by _publish_qa)."""
-    qa = {}
-    strip = qa_strip(store.thumbs(), ov, threshold)
-    if strip is not None:
-        path = store.folder / f"{safe_name(item.rec_id)}_strip.png"
-        _atomic_imwrite(path, strip)
-        qa["strip"] = path
-    if video_kind is not None and _rereadable(item.frames):
-        qa["video"] = write_qa_video(item.frames, ov, store.folder / f"{safe_name(item.rec_id)}_qa", fps,
-                                     threshold, video_kind)
-    return qa
-
-
-def _length(frames) -> int | None:
-    try:
-        return len(frames)
-    except TypeError:     # a generator, a camera, an endless synthetic source
-        return None
-
-
-def _rereadable(frames) -> bool:
-    return _length(frames) is not None and iter(frames) is not frames
-
-
-def _publish_qa(summaries: list[RecordingSummary], qa_dir: Path) -> None:
-    qa_dir.mkdir(parents=True, exist_ok=True)
-    for s in summaries:
-        for key, path in list(s.qa.items()):
-            with atomic_file(qa_dir / Path(path).name) as tmp:
-                shutil.copyfile(path, tmp)
-            s.qa[key] = qa_dir / Path(path).name
-
-
-def qa_files(dataset_path: str | os.PathLike) -> dict[str, list[Path]]:
-    """The QA files an extraction left in `<dataset>/qa/`: {'strip': [...], 'video': [...]}."""
-    qa = Path(dataset_path) / "qa"
-    return {"strip": sorted(qa.glob("*_strip.png")), "video": sorted(qa.glob("*_qa.*"))}
 
 
 __all__ = ["DepthSettings", "ExtractError", "FramePoses", "OpenPoseJsonPoses", "RecordingSummary", "draw_overlay",
