@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from har_utils.capture import recording
+from har_utils.capture import recording_format, recording_writer
 from har_utils.core.interfaces import Frame
 from har_utils.core.paths import project_root
 from har_utils.capture.recording import RecordingError, RecordingReader, RecordingWriter
@@ -105,13 +105,13 @@ def test_the_queue_is_bounded_by_memory_and_write_blocks_at_the_bound(tmp_path, 
     # 160x120 colour + depth = 96 kB a frame: 0.4 MB hold 4 frames (the minimum); by default (256 MB) 64.
     assert _write(tmp_path / "default", frames[:1]).completion["max_pending"] == 64
     gate = threading.Event()
-    real = recording._write_image
+    real = recording_writer._write_image
 
     def held(path, image, params):
         gate.wait(timeout=60)
         return real(path, image, params)
 
-    monkeypatch.setattr(recording, "_write_image", held)
+    monkeypatch.setattr(recording_writer, "_write_image", held)
     w = RecordingWriter(tmp_path / "q", workers=1, max_pending_mb=0.4)
     producer = threading.Thread(target=lambda: [w.write(f) for f in frames])
     producer.start()
@@ -130,8 +130,8 @@ def test_the_queue_is_bounded_by_memory_and_write_blocks_at_the_bound(tmp_path, 
 
 def test_a_deep_queue_turns_cheap_at_two_frames_per_worker_not_when_half_full(tmp_path, frames, monkeypatch):
     gate = threading.Event()
-    real = recording._write_image
-    monkeypatch.setattr(recording, "_write_image", lambda *a: gate.wait(timeout=60) and real(*a))
+    real = recording_writer._write_image
+    monkeypatch.setattr(recording_writer, "_write_image", lambda *a: gate.wait(timeout=60) and real(*a))
     w = RecordingWriter(tmp_path / "d", workers=1)          # default queue: 64 frames of this size
     for f in frames[:6]:
         w.write(f)            # nothing finishes while the gate is shut: frame k finds k frames waiting
@@ -210,14 +210,14 @@ def test_a_failing_frame_write_stops_the_recording_without_marking_it_complete(t
     if depth_hw is not None:     # depth of another size than colour, as a Kinect's raw depth
         frames = [Frame(f.index, f.time, f.color, cv2.resize(f.depth, depth_hw[::-1], interpolation=cv2.INTER_NEAREST),
                         f.depth_time) for f in frames]
-    real = recording._write_image
+    real = recording_writer._write_image
 
     def flaky(path, image, params):
         if path.name == "000003.png" and path.parent.name == "depth":
             raise OSError(28, "No space left on device")
         return real(path, image, params)
 
-    monkeypatch.setattr(recording, "_write_image", flaky)
+    monkeypatch.setattr(recording_writer, "_write_image", flaky)
     w = RecordingWriter(tmp_path / "f", workers=2)
     with pytest.raises(RecordingError, match="frame 3 failed.*No space left"):
         for f in frames:
@@ -348,7 +348,7 @@ def test_timestamps_must_increase(tmp_path, complete_rec):
 
 def test_unreadable_truncated_and_wrong_size_images_name_file_and_frame(tmp_path, complete_rec):
     path = _copy(complete_rec, tmp_path)
-    (path / "color" / "000002.png").write_bytes(b"garbage" + recording._PNG_END)
+    (path / "color" / "000002.png").write_bytes(b"garbage" + recording_format._PNG_END)
     good = (path / "depth" / "000004.png").read_bytes()
     (path / "depth" / "000004.png").write_bytes(good[: len(good) // 2])
     cv2.imwrite(str(path / "color" / "000006.png"), np.zeros((10, 10, 3), np.uint8))
