@@ -254,7 +254,7 @@ def _params_file_overrides(path: Path, model: str) -> dict:
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as e:   # also a !!python/... tag, which safe_load refuses
-        raise ValueError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+        raise ValueError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from e
     if not isinstance(data, dict):
         raise SystemExit(f"{path}: expected a mapping of hyper-parameters")
     if "models" in data or "common" in data:
@@ -265,8 +265,8 @@ def _params_file_overrides(path: Path, model: str) -> dict:
 def _parse_float(text: str, option: str) -> float:
     try:
         return float(text)
-    except ValueError:
-        raise SystemExit(f"{option} expects a number or 'none', got {text!r}") from None
+    except ValueError as e:
+        raise SystemExit(f"{option} expects a number or 'none', got {text!r}") from e
 
 
 def _parse_size(text: str | None):
@@ -274,8 +274,8 @@ def _parse_size(text: str | None):
         return None
     try:
         return list(SIZE.parse(text))
-    except ValueError:
-        raise SystemExit(f"--image-size expects WxH like 1920x1080, got {text!r}") from None
+    except ValueError as e:
+        raise SystemExit(f"--image-size expects WxH like 1920x1080, got {text!r}") from e
 
 
 def main(argv: list[str] | None = None) -> int:

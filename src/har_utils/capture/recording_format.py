@@ -13,6 +13,7 @@ import numpy as np
 
 from .. import __version__
 from ..core.atomic import write_text_atomic
+from ..core.errors import HarError
 
 FORMAT = "har-recording/1"
 META, CAMERA, FRAMES, COMPLETE = "meta.json", "camera.json", "frames.csv", "complete.json"
@@ -24,7 +25,7 @@ _JPEG_END = b"\xff\xd9"                          # JPEG end-of-image marker
 _TAIL_CHECK = 64                                 # trailing frames inspected for torn files on open
 
 
-class RecordingError(ValueError):
+class RecordingError(HarError, ValueError):
     """A recording folder is malformed or a frame cannot be read; the message names file and frame."""
 
 
@@ -98,11 +99,11 @@ class RecordingMeta:
 def _read_json(path: Path) -> dict:
     try:
         d = json.loads(path.read_text())
-    except FileNotFoundError:
+    except FileNotFoundError as e:
         raise RecordingError(f"{path}: missing (not a recording folder, or the recorder died before its "
-                             f"first write)") from None
+                             f"first write)") from e
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise RecordingError(f"{path}: not valid JSON ({e})") from None
+        raise RecordingError(f"{path}: not valid JSON ({e})") from e
     if not isinstance(d, dict):
         raise RecordingError(f"{path}: expected a JSON object, got {type(d).__name__}")
     return d

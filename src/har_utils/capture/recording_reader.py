@@ -80,7 +80,7 @@ class RecordingReader:
         try:
             return CameraModel.from_dict(_read_json(path))
         except CameraModelError as e:
-            raise RecordingError(f"{path}: {e}") from None
+            raise RecordingError(f"{path}: {e}") from e
 
     def _torn(self, message: str) -> None:
         """A problem that an interrupted recording explains: fatal if the recording claims completeness."""
@@ -92,8 +92,8 @@ class RecordingReader:
         path = self.path / FRAMES
         try:
             text = path.read_bytes().decode("ascii", errors="replace")
-        except FileNotFoundError:
-            raise RecordingError(f"{path}: missing") from None
+        except FileNotFoundError as e:
+            raise RecordingError(f"{path}: missing") from e
         lines = text.split("\n")
         if lines and lines[-1] == "":
             lines.pop()
@@ -126,8 +126,8 @@ class RecordingReader:
                 times[k], wall[k] = float(parts[2]), float(parts[4])
                 if parts[3]:
                     depth_times[k] = float(parts[3])
-            except ValueError:
-                raise RecordingError(f"{where}: not numbers ({line!r})") from None
+            except ValueError as e:
+                raise RecordingError(f"{where}: not numbers ({line!r})") from e
             if index[k] != k:
                 raise RecordingError(f"{where}: index is {index[k]}, expected {k} (lines out of order or missing)")
             if not math.isfinite(times[k]):
@@ -231,8 +231,8 @@ class RecordingReader:
         path = self.path / folder / frame_file(k, ext)
         try:
             data = path.read_bytes()
-        except FileNotFoundError:
-            raise RecordingError(f"{path} (frame {k}): missing") from None
+        except FileNotFoundError as e:
+            raise RecordingError(f"{path} (frame {k}): missing") from e
         problem = _truncation(path, k, ext, data[-len(_PNG_END):], len(data))
         if problem:
             raise RecordingError(problem)

@@ -7,9 +7,10 @@ import importlib
 import time
 
 from ..core.camera import CameraModel
+from ..core.errors import HarError
 
 
-class SourceError(RuntimeError):
+class SourceError(HarError, RuntimeError):
     """A source cannot deliver frames; the message names the source."""
 
 
@@ -17,7 +18,7 @@ class DeviceNotFoundError(SourceError):
     """The camera SDK is installed but no (matching) camera is connected."""
 
 
-class SDKMissingError(ImportError):
+class SDKMissingError(HarError, ImportError):
     """The Python package of a camera SDK is not installed; the message says how to install it."""
 
 
@@ -26,7 +27,7 @@ def _require_sdk(module: str, camera: str, install: str):
         return importlib.import_module(module)
     except ImportError as e:
         raise SDKMissingError(f"{camera} needs the Python package '{module}', which cannot be imported ({e}). "
-                              f"Install: {install}") from None
+                              f"Install: {install}") from e
 
 
 class Pacer:

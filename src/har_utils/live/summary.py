@@ -6,6 +6,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..core.errors import HarError
+
 
 def latency_stats(values: Sequence[float]) -> dict[str, float]:
     if len(values) == 0:
@@ -64,7 +66,7 @@ class LiveSummary:
         return "\n".join(lines)
 
 
-class LiveSourceError(RuntimeError):
+class LiveSourceError(HarError, RuntimeError):
     """The source raised; `summary` holds what the run did until then."""
 
     def __init__(self, message: str, summary: LiveSummary):

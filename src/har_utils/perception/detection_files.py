@@ -13,14 +13,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ..core.errors import HarError
 from ..core.interfaces import Detection
 
 
-class ObjectDetectorError(ValueError):
+class ObjectDetectorError(HarError, ValueError):
     """A detector model, names file or marker configuration cannot be used; the message names the file."""
 
 
-class DetectionFileError(ValueError):
+class DetectionFileError(HarError, ValueError):
     """A detection file is malformed; the message names the file and line."""
 
 
@@ -117,12 +118,12 @@ def read_darknet_json(path: str | os.PathLike, image_size: tuple[int, int],
     first = first_number if first_number is not None else (1 if frame_from == "frame_id" else 0)
     try:
         text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise DetectionFileError(f"{path}: detection file not found") from None
+    except FileNotFoundError as e:
+        raise DetectionFileError(f"{path}: detection file not found") from e
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as e:
-        raise DetectionFileError(f"{path} line {e.lineno}: not valid JSON ({e.msg})") from None
+        raise DetectionFileError(f"{path} line {e.lineno}: not valid JSON ({e.msg})") from e
     if not isinstance(doc, list):
         raise DetectionFileError(f"{path} line 1: expected a list of frames (Darknet -out result.json)")
     # Darknet writes each frame's keys and each object on a line of their own: the k-th "frame_id"
@@ -157,7 +158,7 @@ def read_darknet_json(path: str | os.PathLike, image_size: tuple[int, int],
             try:
                 box = _relative_box(rel["center_x"], rel["center_y"], rel["width"], rel["height"], image_size, owhere)
             except KeyError as e:
-                raise DetectionFileError(f"{owhere}: relative_coordinates lacks {e}") from None
+                raise DetectionFileError(f"{owhere}: relative_coordinates lacks {e}") from e
             dets.append(Detection(class_map.get(obj["name"], obj["name"]), _score(obj.get("confidence"), owhere), box))
         by_frame[frame], where_of[frame] = dets, where
     if min(by_frame, default=0) < 0:
@@ -198,8 +199,8 @@ def read_yolo_txt(folder: str | os.PathLike, names: str | os.PathLike | Sequence
             try:
                 cls = int(fields[0])
                 values = [float(v) for v in fields[1:]]
-            except ValueError:
-                raise DetectionFileError(f"{where}: {line.strip()!r} is not 'class cx cy w h [conf]' numbers") from None
+            except ValueError as e:
+                raise DetectionFileError(f"{where}: {line.strip()!r} is not 'class cx cy w h [conf]' numbers") from e
             if not 0 <= cls < len(names):
                 raise DetectionFileError(f"{where}: class {cls} is not one of the {len(names)} class names")
             score = _score(values[4], where) if len(values) == 5 else 1.0

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from ..core.atomic import atomic_file, write_text_atomic
+from ..core.errors import HarError
 from ..core.outputs import EXTRACT_WORK, check_replaceable, remove_output, write_marker
 from ..core.skeleton import COCO18_JOINTS
 
@@ -27,7 +28,7 @@ _C = [f"c.{j}" for j in COCO18_JOINTS]
 _D = [f"d.{j}" for j in COCO18_JOINTS]
 
 
-class ExtractError(ValueError):
+class ExtractError(HarError, ValueError):
     """A recording cannot be extracted; the message names the recording and frame."""
 
 

@@ -362,7 +362,7 @@ class YoloDnnDetector:
             net = load()
         except cv2.error as e:
             raise ObjectDetectorError(f"{self.model}: OpenCV cannot read it as {what} "
-                                      f"({str(e).strip().splitlines()[-1]})") from None
+                                      f"({str(e).strip().splitlines()[-1]})") from e
         if net.empty():
             raise ObjectDetectorError(f"{self.model}: OpenCV read an empty network from it ({what})")
         return net
@@ -375,7 +375,7 @@ class YoloDnnDetector:
             outs = self.net.forward(self.net.getUnconnectedOutLayersNames())
         except cv2.error as e:
             raise ObjectDetectorError(f"{self.model}: forward pass failed at input size {self.input_size} "
-                                      f"({str(e).strip().splitlines()[-1]})") from None
+                                      f"({str(e).strip().splitlines()[-1]})") from e
         return list(outs), transform
 
     def decode(self, outputs: list[np.ndarray]) -> Candidates:
