@@ -23,6 +23,7 @@ from ..models.nets import FramewisePredictor
 from ..models.train import build_classifier
 from ..sim.simulator import write_synthetic_dataset
 from .options import LiveOptions
+from .publish import PredictionPublisher
 from .replay import FeatureReplaySource, prediction_arrays
 from .runner import run_live
 from .summary import LiveSummary
@@ -97,7 +98,7 @@ class LiveRun:
 
 
 def run_live_plotted(source: FeatureReplaySource, model: Any, options: LiveOptions | None = None, *,
-                     publish: bool | Any = True, on_plot: Callable[[Figure], Any] | None = None,
+                     publish: bool | PredictionPublisher = True, on_plot: Callable[[Figure], Any] | None = None,
                      plot_every: float = 1.0, title: str | None = None) -> LiveRun:
     """`run_live(source, model, options, publish=publish)` in a worker thread, `on_plot(figure)` every
     `plot_every` seconds here and once more at the end with every message (it collects them itself).
