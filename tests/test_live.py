@@ -13,7 +13,8 @@ import torch
 import zmq
 
 from har_utils.core.features import POSE2D, group_of, group_slices
-from har_utils.live.runner import FeatureFrame, FeatureReplaySource, LiveSourceError, live_main, run_live
+from har_utils.cli import main as har
+from har_utils.live.runner import FeatureFrame, FeatureReplaySource, LiveOptions, LiveSourceError, run_live
 from har_utils.core.paths import project_root
 from har_utils.live.publish import DEFAULT_TOPIC, PredictionPublisher, validate_message
 from har_utils.live.streaming import StreamingRecognizer
@@ -95,8 +96,8 @@ def test_a_subscriber_receives_every_message_in_order_and_they_equal_offline(sim
         sub = Collector(pub.endpoint)
         sub.start()
         # stall_periods: a loaded machine may take longer than 3 frame periods for the first frame (tested below)
-        summary = run_live(source, lstm, publish=pub, wait_for_subscribers=1, subscriber_timeout=10,
-                           stall_periods=1000)
+        summary = run_live(source, lstm, LiveOptions(wait_for_subscribers=1, subscriber_timeout=10,
+                           stall_periods=1000), publish=pub)
         sub.stop.set()
         sub.join(20)
     msgs = sub.messages
@@ -135,7 +136,7 @@ def test_a_killed_subscriber_does_not_stop_the_recogniser(sim, lstm):
                 killed_at.append(message["seq"])
 
         try:
-            summary = run_live(source, lstm, publish=pub, wait_for_subscribers=1, subscriber_timeout=20,
+            summary = run_live(source, lstm, LiveOptions(wait_for_subscribers=1, subscriber_timeout=20), publish=pub,
                                on_message=kill_at_10)
         finally:
             if proc.poll() is None:
@@ -153,7 +154,7 @@ def test_a_stalled_source_gets_gap_messages_and_recovers(sim, lstm):
     fps = 50.0                                                        # 20 ms periods: a 0.6 s stall is 30 periods
     source = ScriptedSource(X, lstm.feature_names, fps, range(40), pause_after={19: 0.6})
     msgs = []
-    summary = run_live(source, lstm, publish=False, fps=fps, stall_periods=3, on_message=msgs.append)
+    summary = run_live(source, lstm, LiveOptions(fps=fps, stall_periods=3), publish=False, on_message=msgs.append)
     for m in msgs:
         validate_message(m)
     gaps = [m for m in msgs if m["gap"]]
@@ -185,7 +186,7 @@ def test_a_source_that_never_delivers_gets_gap_messages_until_the_time_limit(lst
             self.closed.set()
 
     msgs = []
-    summary = run_live(Silent(), lstm, publish=False, max_seconds=0.4, on_message=msgs.append)
+    summary = run_live(Silent(), lstm, LiveOptions(max_seconds=0.4), publish=False, on_message=msgs.append)
     assert summary.frames == 0 and summary.gap_messages == len(msgs) >= 3
     assert all(m["gap"] and m["frame"] is None for m in msgs)
     for m in msgs:
@@ -249,10 +250,10 @@ def test_real_openpose_recording_with_frames_without_anyone(shared_data, sim, tm
     np.testing.assert_allclose([sum(m["probabilities"].values()) for m in msgs], 1.0, atol=1e-5)
 
 
-def test_live_main_runs_a_logged_model_folder_on_a_replay(sim, lstm, tmp_path, capsys):
+def test_har_live_runs_a_logged_model_folder_on_a_replay(sim, lstm, tmp_path, capsys):
     folder = _model_folder(sim, lstm, tmp_path / "model")
     summary_file = tmp_path / "summary.json"
-    code = live_main(["--model", str(folder), "--source", f"replay:{sim.path}", "--recording", sim.recording_ids[1],
+    code = har(["live", "--model", str(folder), "--source", f"replay:{sim.path}", "--recording", sim.recording_ids[1],
                       "--as-fast-as-possible", "--no-publish", "--max-frames", "25", "--print",
                       "--summary", str(summary_file)])
     out = capsys.readouterr().out
@@ -261,9 +262,9 @@ def test_live_main_runs_a_logged_model_folder_on_a_replay(sim, lstm, tmp_path, c
     assert summary["frames"] == 25 and summary["messages"] == 25 and summary["endpoint"] is None
     assert out.count(" frame ") >= 25 and "latency" in out
 
-    assert live_main(["--model", str(tmp_path / "nope"), "--source", f"replay:{sim.path}", "--no-publish"]) == 2
+    assert har(["live", "--model", str(tmp_path / "nope"), "--source", f"replay:{sim.path}", "--no-publish"]) == 2
     assert "could not load the model" in capsys.readouterr().err
-    assert live_main(["--model", str(folder), "--source", f"replay:{sim.path}", "--recording", "x",
+    assert har(["live", "--model", str(folder), "--source", f"replay:{sim.path}", "--recording", "x",
                       "--no-publish"]) == 2
     assert "no recording 'x'" in capsys.readouterr().err
 
@@ -280,8 +281,8 @@ def test_the_camera_path_extracts_the_models_features_from_rgbd_frames(sim):
                                  pieces, threshold=0.85, image_size=(1920, 1080))
     pred = train_predictor(sim, "lstm3s", "all", window=3)
     msgs, features = [], []
-    summary = run_live(source, pred, features=_Tap(featurizer, features), publish=False, realtime=False,
-                       max_frames=n, on_message=msgs.append)
+    summary = run_live(source, pred, LiveOptions(realtime=False, max_frames=n), features=_Tap(featurizer, features),
+                       publish=False, on_message=msgs.append)
     assert summary.frames == n and summary.frames_skipped == 0
     assert {"queue", "pose", "operator", "depth", "objects", "model"} <= set(msgs[0]["stages_ms"])
     for m in msgs:
@@ -320,29 +321,29 @@ class _Tap:
         return x
 
 
-def test_live_main_says_what_is_missing_for_a_camera_source(sim, lstm, tmp_path, capsys):
+def test_har_live_says_what_is_missing_for_a_camera_source(sim, lstm, tmp_path, capsys):
     import importlib.util
     folder = _model_folder(sim, lstm, tmp_path / "model")
-    code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--no-publish", "--max-frames", "3"])
+    code = har(["live", "--model", str(folder), "--source", "synthetic:ech", "--no-publish", "--max-frames", "3"])
     err = capsys.readouterr().err
     assert code == 2 and "work-piece features" in err and "--objects" in err     # the lstm uses obj.*
     if importlib.util.find_spec("mediapipe") is None:
-        code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--objects", "markers",
+        code = har(["live", "--model", str(folder), "--source", "synthetic:ech", "--objects", "markers",
                           "--no-publish", "--max-frames", "3"])
         assert code == 2 and "mediapipe" in capsys.readouterr().err.lower()
-    code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--objects", "markers",
+    code = har(["live", "--model", str(folder), "--source", "synthetic:ech", "--objects", "markers",
                       "--pose", "openpose_json:/nope/keypoints", "--no-publish"])
     assert code == 2 and "/nope/keypoints" in capsys.readouterr().err
     # a bad --source is answered about sources (listing replay: too), before --objects is looked at
-    code = live_main(["--model", str(folder), "--source", "foo:bar", "--no-publish"])
+    code = har(["live", "--model", str(folder), "--source", "foo:bar", "--no-publish"])
     err = capsys.readouterr().err
     assert code == 2 and "unknown source 'foo:bar'" in err and "replay:DATASET" in err and "--objects" not in err
     # a camera that is not there is an error naming it, not a traceback (issue 11)
     if importlib.util.find_spec("mediapipe") is not None:     # the pose backend is made before the source
-        code = live_main(["--model", str(folder), "--source", "webcam:7", "--objects", "markers", "--no-publish"])
+        code = har(["live", "--model", str(folder), "--source", "webcam:7", "--objects", "markers", "--no-publish"])
         err = capsys.readouterr().err
         assert code == 2 and "no camera at index 7" in err, err
-    code = live_main(["--model", str(folder), "--source", "synthetic:ech", "--objects", "yolo:m.onnx,obj.names",
+    code = har(["live", "--model", str(folder), "--source", "synthetic:ech", "--objects", "yolo:m.onnx,obj.names",
                       "--no-publish"])
     assert code == 2 and "write yolo:m.onnx?names=obj.names" in capsys.readouterr().err
 
@@ -367,7 +368,7 @@ def test_run_live_restores_the_torch_thread_count(sim, lstm):
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
-        run_live(FeatureReplaySource(sim, realtime=False, stop=3), lstm, publish=False, threads=1)
+        run_live(FeatureReplaySource(sim, realtime=False, stop=3), lstm, LiveOptions(threads=1), publish=False)
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
