@@ -32,8 +32,7 @@ from .atomic import atomic_dir
 from .outputs import DATASET, check_output
 from .features import (
     NAN_ALLOWED_GROUPS,
-    OBJECTS,
-    POSE2D_CONF,
+    UNIT_INTERVAL_GROUPS,
     group_of,
     resolve_feature_set,
 )
@@ -388,7 +387,7 @@ def validate_table(table: pd.DataFrame, manifest: Manifest, info: RecordingInfo,
             i = int(np.argmax(big))
             raise DatasetError(f"{source}: column {c!r} = {v[i]:.6g} at frame {frames[i]} does not fit in float32 "
                                f"(|x| > {_FLOAT32_MAX:.4g}), which models compute in")
-        if group_of(c) in (OBJECTS, POSE2D_CONF):
+        if group_of(c) in UNIT_INTERVAL_GROUPS:
             out = ~nan & ((v < 0) | (v > 1))
             if out.any():
                 i = int(np.argmax(out))

@@ -2,27 +2,39 @@
 
 A feature table's columns are named `<group>.<item>[.<axis>]`:
 `pose2d.r_wrist.x`, `depth.r_wrist`, `obj.roller`, `pose2d_conf.r_wrist`.
-A feature set (`2d`, `3d`, `2d_obj`, `all`) is an ordered list of groups;
+`hands2d.r_index_tip.x`, `hands2d_conf.r_index_tip`.
+A feature set (`2d`, `3d`, `2d_obj`, `all`, `hands2d`, `2d_hands`) is an ordered list of groups;
 models receive the concatenated columns plus the slice of each group.
 """
 from __future__ import annotations
 
-from .skeleton import COCO18_JOINTS
+from .skeleton import COCO18_JOINTS, HAND_JOINTS
 
 POSE2D = "pose2d"          # x, y in image pixels; NaN where the pose estimator missed the joint
 POSE2D_CONF = "pose2d_conf"  # per-joint confidence in [0, 1]; never a model input by default
 DEPTH = "depth"            # millimetres at the joint; NaN where the depth pixel is invalid
 OBJECTS = "obj"            # per work piece presence probability in [0, 1], already thresholded
+HANDS2D = "hands2d"        # x, y in image pixels of both hands' 21 points (skeleton.HAND_JOINTS); NaN = missed
+HANDS2D_CONF = "hands2d_conf"  # their confidence in [0, 1], 0 where missed; like pose2d_conf not an input by default
+# body joints an importer found that COCO-18 lacks (e.g. BODY_25's MidHip): kept, named as in the source, so
+# nothing the pose estimator saw is lost, but in a group of their own: live sources give COCO-18 only
+POSE2D_EXTRA = "pose2d_extra"
+POSE2D_EXTRA_CONF = "pose2d_extra_conf"
 
 FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "2d": (POSE2D,),
     "3d": (POSE2D, DEPTH),          # "2D + depth" in the thesis
     "2d_obj": (POSE2D, OBJECTS),
     "all": (POSE2D, DEPTH, OBJECTS),
+    "hands2d": (HANDS2D,),
+    "2d_hands": (POSE2D, HANDS2D),
 }
 
 # Groups whose values may be missing (NaN) in a valid table.
-NAN_ALLOWED_GROUPS = frozenset({POSE2D, POSE2D_CONF, DEPTH})
+NAN_ALLOWED_GROUPS = frozenset({POSE2D, POSE2D_CONF, DEPTH, HANDS2D, HANDS2D_CONF, POSE2D_EXTRA,
+                                POSE2D_EXTRA_CONF})
+# Groups whose values are probabilities in [0, 1].
+UNIT_INTERVAL_GROUPS = frozenset({OBJECTS, POSE2D_CONF, HANDS2D_CONF, POSE2D_EXTRA_CONF})
 
 
 def pose2d_columns() -> list[str]:
@@ -31,6 +43,14 @@ def pose2d_columns() -> list[str]:
 
 def pose2d_conf_columns() -> list[str]:
     return [f"{POSE2D_CONF}.{j}" for j in COCO18_JOINTS]
+
+
+def hands2d_columns() -> list[str]:
+    return [f"{HANDS2D}.{j}.{axis}" for j in HAND_JOINTS for axis in ("x", "y")]
+
+
+def hands2d_conf_columns() -> list[str]:
+    return [f"{HANDS2D_CONF}.{j}" for j in HAND_JOINTS]
 
 
 def depth_columns() -> list[str]:

@@ -27,3 +27,17 @@ COCO18_LIMBS: tuple[tuple[str, str], ...] = (
     ("neck", "nose"), ("nose", "r_eye"), ("r_eye", "r_ear"),
     ("nose", "l_eye"), ("l_eye", "l_ear"),
 )
+
+# The 21 points of one hand in OpenPose's hand order, which MediaPipe Hands shares (WRIST, THUMB_CMC,
+# ... PINKY_TIP): 0 the wrist (OpenPose's "PalmBase"), then four points per finger from the palm out.
+# "hand_wrist", not "wrist", so a hand column never reads as the body's COCO-18 wrist (features.joint_of).
+HAND_FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
+HAND_FINGER_PARTS: dict[str, tuple[str, ...]] = {
+    "thumb": ("cmc", "mcp", "ip", "tip"),
+    **{f: ("mcp", "pip", "dip", "tip") for f in HAND_FINGERS[1:]},
+}
+HAND21_POINTS: tuple[str, ...] = ("hand_wrist",) + tuple(
+    f"{f}_{part}" for f in HAND_FINGERS for part in HAND_FINGER_PARTS[f])
+HAND_SIDES: tuple[str, ...] = ("r", "l")
+# both hands, right first as COCO-18 lists the right side first: r_hand_wrist, r_thumb_cmc, ..., l_pinky_tip
+HAND_JOINTS: tuple[str, ...] = tuple(f"{s}_{p}" for s in HAND_SIDES for p in HAND21_POINTS)
