@@ -5,6 +5,7 @@
     har export-tas DATASET OUT           ... and back
     har import-csv CSV OUT               the COCO-18 CSV layout (e.g. ../shared/data/coco18_csv)
     har import-openpose FOLDER OUT       a folder of OpenPose *_keypoints.json files
+    har import-pose-csv CSV|DIR... OUT   pose CSVs, one per recording (e.g. ../shared/data/reach_to_grasp)
     har record SOURCE OUT                record RGB-D (synthetic:ech, webcam:0, realsense, kinect, ...)
     har recording-info REC [--validate]  what a recording holds
     har extract REC... --out DATASET     pose + depth per joint + objects -> a dataset
@@ -85,6 +86,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--block-frames", type=int, default=100, help="rows per pseudo-recording")
     p.add_argument("--fps", type=float, default=None,
                    help="the rate the rows were recorded at (required: the CSV does not record it)")
+    _add_common_out(p)
+
+    p = sub.add_parser("import-pose-csv", help="import pose CSVs, one per recording (<joint>.x/.y/.prob, optional "
+                                               "time column; .csv.gz as is); folders are searched recursively")
+    p.add_argument("sources", nargs="+", type=Path, metavar="CSV|FOLDER")
+    p.add_argument("out", type=Path)
+    p.add_argument("--task", default="pose_csv")
+    p.add_argument("--fps", type=float, default=None,
+                   help="the recording rate (required without a time column; with one, default: measured from it)")
+    p.add_argument("--operator-regex", default=None, help=r"regex with one group on the file name, e.g. '^(P\d+)_'")
+    p.add_argument("--extra-joints", choices=["keep", "drop"], default="keep",
+                   help="body joints COCO-18 lacks (e.g. MidHip): keep them in group pose2d_extra, or drop them")
+    p.add_argument("--time-faults", choices=["error", "drop"], default="error",
+                   help="a time stamp that does not increase: an error, or drop the row (listed in the manifest)")
     _add_common_out(p)
 
     p = sub.add_parser("import-openpose", help="import a folder of OpenPose JSON files")
@@ -269,6 +284,8 @@ def _dispatch(args) -> int:
         ds = import_coco18_csv(args.csv, args.out, block_frames=args.block_frames, fps=args.fps,
                                overwrite=args.overwrite)
         print(f"wrote {ds} to {args.out}")
+    elif args.command == "import-pose-csv":
+        return _pose_csv_command(args)
     elif args.command == "import-openpose":
         from .importers.openpose import import_openpose
         ds = import_openpose(args.folder, args.out, task=args.task, recording=args.recording,
@@ -391,6 +408,18 @@ def _dispatch(args) -> int:
                              trust_pickle=args.trust_pickle, report_dir=args.report_dir, new_folder=True)
         print(imp.per_group.to_string(index=False, formatters={"importance": percent_points, "std": percent_points}))
         print(f"run {imp.run_id} ({imp.report['selection']['why']}); heat map {imp.report['heatmap']}")
+    return 0
+
+
+def _pose_csv_command(args) -> int:
+    """har import-pose-csv (importers/pose_csv.py)."""
+    if args.command == "import-pose-csv":
+        from .importers.pose_csv import import_pose_csv
+        ds = import_pose_csv(args.sources, args.out, task=args.task, fps=args.fps, operator_regex=args.operator_regex,
+                             extra_joints=args.extra_joints, time_faults=args.time_faults, overwrite=args.overwrite)
+        dropped = ds.manifest.extra["time"].get("n_dropped_rows", 0)
+        print(f"wrote {ds} to {args.out}; fps {ds.manifest.fps:.2f} ({ds.manifest.extra['time']['fps']})"
+              + (f"; {dropped} rows with a time stamp that did not increase dropped" if dropped else ""))
     return 0
 
 
