@@ -6,6 +6,7 @@
     har import-csv CSV OUT               the COCO-18 CSV layout (e.g. ../shared/data/coco18_csv)
     har import-openpose FOLDER OUT       a folder of OpenPose *_keypoints.json files
     har import-pose-csv CSV|DIR... OUT   pose CSVs, one per recording (e.g. ../shared/data/reach_to_grasp)
+    har label-reach-to-grasp DS ONSET OUT  ... labelled rest / reach / transport from its onset/end file
     har record SOURCE OUT                record RGB-D (synthetic:ech, webcam:0, realsense, kinect, ...)
     har recording-info REC [--validate]  what a recording holds
     har extract REC... --out DATASET     pose + depth per joint + objects -> a dataset
@@ -100,6 +101,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="body joints COCO-18 lacks (e.g. MidHip): keep them in group pose2d_extra, or drop them")
     p.add_argument("--time-faults", choices=["error", "drop"], default="error",
                    help="a time stamp that does not increase: an error, or drop the row (listed in the manifest)")
+    _add_common_out(p)
+
+    p = sub.add_parser("label-reach-to-grasp", help="label an imported Reach-to-Grasp dataset from its onset/end "
+                                                    "file: rest / reach / transport (--sized: reach_S/M/L)")
+    p.add_argument("dataset", type=Path)
+    p.add_argument("onset_end", type=Path, help="RtG_onset_end.csv (Movement, RtG onset, RtG end)")
+    p.add_argument("out", type=Path)
+    p.add_argument("--sized", action="store_true", help="name the reach after the cube: reach_S / reach_M / reach_L")
     _add_common_out(p)
 
     p = sub.add_parser("import-openpose", help="import a folder of OpenPose JSON files")
@@ -284,7 +293,7 @@ def _dispatch(args) -> int:
         ds = import_coco18_csv(args.csv, args.out, block_frames=args.block_frames, fps=args.fps,
                                overwrite=args.overwrite)
         print(f"wrote {ds} to {args.out}")
-    elif args.command == "import-pose-csv":
+    elif args.command in ("import-pose-csv", "label-reach-to-grasp"):
         return _pose_csv_command(args)
     elif args.command == "import-openpose":
         from .importers.openpose import import_openpose
@@ -412,7 +421,7 @@ def _dispatch(args) -> int:
 
 
 def _pose_csv_command(args) -> int:
-    """har import-pose-csv (importers/pose_csv.py)."""
+    """har import-pose-csv (importers/pose_csv.py) and har label-reach-to-grasp (importers/reach_to_grasp.py)."""
     if args.command == "import-pose-csv":
         from .importers.pose_csv import import_pose_csv
         ds = import_pose_csv(args.sources, args.out, task=args.task, fps=args.fps, operator_regex=args.operator_regex,
@@ -420,6 +429,10 @@ def _pose_csv_command(args) -> int:
         dropped = ds.manifest.extra["time"].get("n_dropped_rows", 0)
         print(f"wrote {ds} to {args.out}; fps {ds.manifest.fps:.2f} ({ds.manifest.extra['time']['fps']})"
               + (f"; {dropped} rows with a time stamp that did not increase dropped" if dropped else ""))
+    else:
+        from .importers.reach_to_grasp import label_reach_to_grasp
+        ds = label_reach_to_grasp(args.dataset, args.onset_end, args.out, sized=args.sized, overwrite=args.overwrite)
+        print(f"wrote {ds} to {args.out}; classes: {', '.join(ds.classes)}")
     return 0
 
 
