@@ -10,7 +10,7 @@ import pytest
 
 from har_utils.cli import main
 from har_utils.core.dataset import read_dataset
-from har_utils.core.features import hands2d_columns, hands2d_conf_columns, resolve_feature_set
+from har_utils.core.features import hands2d_columns, hands2d_conf_columns, joint_of, resolve_feature_set
 from har_utils.core.skeleton import HAND_JOINTS
 from har_utils.importers.pose_csv import PoseCsvError, import_pose_csv, parse_header, read_pose_csv
 
@@ -242,6 +242,10 @@ def test_hand_names_in_mediapipe_and_openpose_spellings():
     assert [(j.kind, j.name) for j in h.joints] == [
         ("hands2d", "r_thumb_cmc"), ("hands2d", "r_index_tip"), ("hands2d", "l_thumb_tip"),
         ("hands2d", "l_pinky_mcp"), ("hands2d", "l_hand_wrist"), ("pose2d", "nose"), ("pose2d_extra", "r_big_toe")]
+    # a hand column names its point, never the body's wrist (importance groups columns by it)
+    assert joint_of("hands2d.r_thumb_cmc.x") == "r_thumb_cmc"
+    assert joint_of("hands2d_conf.r_hand_wrist") == "r_hand_wrist"
+    assert joint_of("pose2d.r_wrist.y") == "r_wrist"
 
 
 # ----------------------------------------------------------------------------- the command line

@@ -139,3 +139,46 @@ def test_cli_labels_and_the_result_is_trainable_data(imported, onset_end, tmp_pa
     assert read_dataset(out).n_frames() == imported.n_frames()      # every frame labelled (require_labels)
     assert main(["label-reach-to-grasp", str(imported.path), str(onset_end), str(out)]) == 2
     assert "exists" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- the README's lines
+
+def _readme_rtg_lines() -> list[str]:
+    from test_readme_commands import README, readme_commands
+    return [c for c in readme_commands(README.read_text()) if "reach_to_grasp" in c]
+
+
+def test_readme_lines_for_this_data_set_are_valid_commands():
+    import shlex
+    lines = _readme_rtg_lines()
+    assert [shlex.split(c)[1] for c in lines] == ["import-pose-csv", "label-reach-to-grasp", "label-reach-to-grasp"]
+    for line in lines:
+        build_parser().parse_args(shlex.split(line)[1:])   # every option spelled as the parser knows it
+
+
+# the whole data set, as a reader runs it (about 1 min on an idle 2-core machine, several under load);
+# test_readme_commands.py runs the same lines in its README walk
+@pytest.mark.slow
+def test_readme_lines_import_and_label_the_whole_data_set(rtg, tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    project = tmp_path / "project"
+    project.mkdir()
+    (project / ".venv").symlink_to(Path(sys.prefix), target_is_directory=True)
+    (tmp_path / "shared").mkdir()
+    (tmp_path / "shared" / "data").symlink_to(rtg.parent, target_is_directory=True)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    for line in _readme_rtg_lines():
+        res = subprocess.run(["bash", "-c", line], cwd=project, env=env, capture_output=True, text=True, timeout=900)
+        assert res.returncode == 0, f"{line}\n{res.stdout}\n{res.stderr}"
+    imported = read_dataset(project / "data" / "rtg", require_labels=False)
+    assert len(imported.recording_ids) == 214 and imported.n_frames() == 75301 - 152
+    assert imported.manifest.extra["time"]["n_dropped_rows"] == 152
+    assert 60 < imported.manifest.fps < 61
+    sized = read_dataset(project / "data" / "rtg_sized")
+    assert sorted({sized.operator_of(r) for r in sized.recording_ids}) == [f"P{i}" for i in range(1, 7)]
+    assert len(make_folds(sized, "operator")) == 6
+    counts = pd.concat([r.table["label"] for r in sized.recordings.values()]).value_counts()
+    assert set(counts.index) == set(classes(sized=True)) and counts["reach_S"] > 1000

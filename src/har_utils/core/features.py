@@ -66,9 +66,9 @@ def group_of(column: str) -> str:
 
 
 def joint_of(column: str) -> str | None:
-    """The COCO-18 joint a pose/depth column belongs to, else None (objects)."""
+    """The COCO-18 joint or hand point a pose/depth/hands column belongs to, else None (objects)."""
     parts = column.split(".")
-    return parts[1] if len(parts) >= 2 and parts[1] in COCO18_JOINTS else None
+    return parts[1] if len(parts) >= 2 and (parts[1] in COCO18_JOINTS or parts[1] in HAND_JOINTS) else None
 
 
 def resolve_feature_set(feature_set: str | list[str] | tuple[str, ...],
