@@ -182,3 +182,14 @@ def test_readme_lines_import_and_label_the_whole_data_set(rtg, tmp_path):
     assert len(make_folds(sized, "operator")) == 6
     counts = pd.concat([r.table["label"] for r in sized.recordings.values()]).value_counts()
     assert set(counts.index) == set(classes(sized=True)) and counts["reach_S"] > 1000
+
+
+@pytest.mark.slow
+def test_har_train_on_the_hands_leaves_one_participant_out(phases, mlflow_store):
+    from har_utils.experiments.experiment import run_experiment
+    result = run_experiment(phases, "fnn", features="hands2d", split="operator",
+                            overrides={"epochs": 1, "n_val": 1}, log_model=False, progress=False, log_figures=False)
+    assert sorted(f.fold.name for f in result.folds) == ["operator-P1", "operator-P2", "operator-P3"]
+    for f in result.folds:
+        assert {phases.operator_of(r) for r in f.fold.test} == {f.fold.name.removeprefix("operator-")}
+    assert 0 <= result.summary["test_accuracy_mean"] <= 1
