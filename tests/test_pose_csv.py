@@ -176,6 +176,15 @@ def test_a_ragged_row_names_its_line(small):
         read_pose_csv(write(bad))
 
 
+def test_a_broken_gzip_file_is_named(rtg, tmp_path):
+    blob = (rtg / CLEAN).read_bytes()
+    for name, data in (("not_gzip.csv.gz", b"Time,Neck.x\n"), ("cut.csv.gz", blob[: len(blob) // 2]),
+                       ("garbled.csv.gz", blob[:20] + bytes(200) + blob[220:])):
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(PoseCsvError, match=rf"{name}: not a readable CSV"):
+            read_pose_csv(tmp_path / name)
+
+
 def test_all_zero_joints_missing_and_a_file_without_any_joint_refused(small):
     lines, write = small
     header = lines[0].split(",")

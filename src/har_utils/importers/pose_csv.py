@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import os
 import re
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -221,7 +222,7 @@ def read_pose_csv(path: str | os.PathLike, time_faults: str = "error") -> PoseCs
         raise PoseCsvError(f"{path}: empty file (no header)") from None
     except pd.errors.ParserError as e:   # pandas names the line: "Expected 151 fields in line 7, saw 152"
         raise PoseCsvError(f"{path}: {' '.join(str(e).split())}") from None
-    except (UnicodeDecodeError, OSError, EOFError) as e:   # a truncated or non-gzip .gz, binary data
+    except (UnicodeDecodeError, OSError, EOFError, zlib.error) as e:   # a truncated or non-gzip .gz, binary data
         raise PoseCsvError(f"{path}: not a readable CSV ({e})") from None
     header = parse_header(names, str(path))
     if len(table) == 0:
