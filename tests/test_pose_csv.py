@@ -96,6 +96,7 @@ def test_import_real_files_groups_operators_measured_fps_and_manifest_notes(impo
     extra = ds.manifest.extra
     assert "mid_hip" in extra["extra_joints"] and "kept" in extra["extra_joints"]
     assert "nose" in extra["absent_coco18_joints"] and "r_wrist" not in extra["absent_coco18_joints"]
+    assert extra["absent_hand_points"] == [] and 0.01 < extra["missing_joint_fraction"] < 0.3
     t = ds.recordings["P1_S_01"].table
     assert t["pose2d.nose.x"].isna().all() and (t["pose2d_conf.nose"] == 0).all()
     # the fps is measured from the time stamps (about 60 in this data) and the manifest says so

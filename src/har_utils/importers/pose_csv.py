@@ -59,7 +59,7 @@ from ..core.features import (
     pose2d_conf_columns,
 )
 from ..core.outputs import DATASET, check_output
-from ..core.skeleton import COCO18_JOINTS, HAND21_POINTS, HAND_FINGER_PARTS, HAND_FINGERS, HAND_SIDES
+from ..core.skeleton import COCO18_JOINTS, HAND21_POINTS, HAND_FINGER_PARTS, HAND_FINGERS, HAND_JOINTS, HAND_SIDES
 from .coco18_csv import _JOINT_KEYS as COCO18_KEYS
 from .coco18_csv import _key
 from .tas import _operator_pattern
@@ -332,7 +332,8 @@ def import_pose_csv(sources: list[str | os.PathLike] | str | os.PathLike, out: s
         raise ValueError(f"fps must be a positive number, got {fps!r}")
     check_output(out, overwrite, DATASET)
     pattern = _operator_pattern(operator_regex)
-    files = find_pose_csvs([sources] if isinstance(sources, (str, os.PathLike)) else list(sources))
+    sources = [sources] if isinstance(sources, (str, os.PathLike)) else list(sources)
+    files = find_pose_csvs(sources)
     ids: dict[str, Path] = {}
     for f in files:
         rid = recording_id(f)
@@ -384,19 +385,21 @@ def import_pose_csv(sources: list[str | os.PathLike] | str | os.PathLike, out: s
 
     found = {kind: first.header.names(kind) for kind in (POSE2D, HANDS2D)}
     absent_body = [j for j in COCO18_JOINTS if j not in found[POSE2D]]
+    absent_hand = [j for j in HAND_JOINTS if j not in found[HANDS2D]] if hands else []
     rate = measured if timed and fps is None else fps
     extra = {
         "importer": TASK,
-        "sources": [str(Path(s).resolve()) for s in ([sources] if isinstance(sources, (str, os.PathLike))
-                                                     else sources)],
+        "sources": [str(Path(s).resolve()) for s in sources],
         "files": len(files),
         "pose2d_units": "as in the files (pixels for OpenPose)",
         "missing_rule": "x == 0 and y == 0 -> NaN in x and y, confidence 0",
+        # of the (frame, joint) pairs of the joints the files hold: how often the estimator missed
         "missing_joint_fraction": round(missing_values / n_values, 6),
         "joints": {j.source: f"{j.kind}.{j.name}" if j.kind != POSE2D_EXTRA or extras else "dropped"
                    for j in first.header.joints},
         "absent_coco18_joints": absent_body,
-        "absent_coco18_rule": "NaN in x and y, confidence 0 in every frame" if absent_body else "",
+        "absent_hand_points": absent_hand,
+        "absent_rule": "a joint the files lack: NaN in x and y, confidence 0 in every frame",
         "extra_joints": (f"kept in {POSE2D_EXTRA}/{POSE2D_EXTRA_CONF} (not in COCO-18): {extras}" if extras else
                          f"dropped (not in COCO-18): {first.header.names(POSE2D_EXTRA)}"
                          if first.header.names(POSE2D_EXTRA) else "none"),
