@@ -77,6 +77,7 @@ import numpy as np
 from .. import __version__
 from ..core.atomic import atomic_file, write_text_atomic
 from ..core.camera import CameraModel, CameraModelError
+from ..core.errors import HarError
 from ..core.outputs import RECORDING, remove_output, write_marker
 from ..core.interfaces import Frame
 
@@ -90,7 +91,7 @@ _JPEG_END = b"\xff\xd9"                          # JPEG end-of-image marker
 _TAIL_CHECK = 64                                 # trailing frames inspected for torn files on open
 
 
-class RecordingError(ValueError):
+class RecordingError(HarError, ValueError):
     """A recording folder is malformed or a frame cannot be read; the message names file and frame."""
 
 

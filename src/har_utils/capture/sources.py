@@ -48,6 +48,7 @@ import cv2
 import numpy as np
 
 from ..core.camera import CameraModel, Intrinsics
+from ..core.errors import HarError
 from ..core.interfaces import Frame
 from ..core.specs import BOOL, FLOAT, INT, PATH, SIZE, Option, Registry, choice, or_none
 from ..core.tasks import load_task
@@ -56,7 +57,7 @@ from ..sim.scene import _Renderer, _Run, piece_colors
 from .recording import RecordingReader
 
 
-class SourceError(RuntimeError):
+class SourceError(HarError, RuntimeError):
     """A source cannot deliver frames; the message names the source."""
 
 
@@ -64,7 +65,7 @@ class DeviceNotFoundError(SourceError):
     """The camera SDK is installed but no (matching) camera is connected."""
 
 
-class SDKMissingError(ImportError):
+class SDKMissingError(HarError, ImportError):
     """The Python package of a camera SDK is not installed; the message says how to install it."""
 
 

@@ -28,10 +28,12 @@ from dataclasses import asdict, dataclass, field
 import cv2
 import numpy as np
 
+from .errors import HarError
+
 REGISTRATION_METHODS = ("aligned", "resize")
 
 
-class CameraModelError(ValueError):
+class CameraModelError(HarError, ValueError):
     """A camera description (camera.json) is malformed; the message names the key."""
 
 

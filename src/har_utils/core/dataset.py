@@ -29,6 +29,7 @@ import yaml
 from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from .atomic import atomic_dir
+from .errors import HarError
 from .outputs import DATASET, check_output
 from .features import (
     NAN_ALLOWED_GROUPS,
@@ -44,7 +45,7 @@ META_COLUMNS = ("recording", "operator", "frame", "time", "label")
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
-class DatasetError(ValueError):
+class DatasetError(HarError, ValueError):
     """A dataset on disk is malformed; the message names file, column and frame."""
 
 

@@ -35,12 +35,13 @@ import numpy as np
 import pandas as pd
 
 from .atomic import atomic_file
+from .errors import HarError
 
 SEGMENT_COLUMNS = ("start", "end", "action")
 _DELIMITERS = {".csv": ",", ".tsv": "\t"}
 
 
-class SegmentsError(ValueError):
+class SegmentsError(HarError, ValueError):
     """A segments file (or its use on a recording) is invalid; the message names file and line."""
 
 

@@ -9,10 +9,11 @@ from pathlib import Path
 
 import yaml
 
+from .errors import HarError
 from .paths import params_file
 
 
-class MarkerConfigError(ValueError):
+class MarkerConfigError(HarError, ValueError):
     """A marker configuration is malformed or missing; the message names the file and key."""
 
 

@@ -25,8 +25,10 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 from urllib.parse import unquote
 
+from .errors import HarError
 
-class SpecError(ValueError):
+
+class SpecError(HarError, ValueError):
     """A spec string is malformed or does not fit its registry; the message quotes the spec."""
 
 

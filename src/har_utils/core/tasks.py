@@ -12,11 +12,12 @@ from pathlib import Path
 
 import yaml
 
+from .errors import HarError
 from .paths import params_file
 
 # ----------------------------------------------------------------------------- task descriptions
 
-class TaskSpecError(ValueError):
+class TaskSpecError(HarError, ValueError):
     """A task YAML (params/tasks/<task>.yaml) is malformed; the message names the file and key."""
 
 

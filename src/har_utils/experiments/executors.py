@@ -18,6 +18,8 @@ import socket
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from typing import Callable, Iterable, Iterator
 
+from ..core.errors import HarError
+
 # What a worker needs to reach the tracking server and its artifact store; shipped with each task
 # because workers on other machines do not share the driver's environment.
 TRACKING_ENV = ("MLFLOW_TRACKING_URI", "MLFLOW_TRACKING_USERNAME", "MLFLOW_TRACKING_PASSWORD",
@@ -25,7 +27,7 @@ TRACKING_ENV = ("MLFLOW_TRACKING_URI", "MLFLOW_TRACKING_USERNAME", "MLFLOW_TRACK
                 "AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY", "AWS_DEFAULT_REGION", "HAR_ROOT", "HAR_PARAMS")
 
 
-class ExecutorError(RuntimeError):
+class ExecutorError(HarError, RuntimeError):
     """The executor cannot be used here (its engine is missing or its cluster unreachable)."""
 
 

@@ -37,6 +37,7 @@ import psutil
 from mlflow.entities import RunStatus
 from mlflow.tracking import MlflowClient
 
+from ..core.errors import HarError
 from ..core.paths import project_root
 
 MAX_PARAM_CHARS = 6000  # MLflow's limit for one param value
@@ -321,7 +322,7 @@ def log_figure(fig, artifact_file: str) -> None:
         plt.close(fig)
 
 
-class LockBusy(ValueError):
+class LockBusy(HarError, ValueError):
     """Another process holds the lock (a ValueError: the CLI reports it as a clear error)."""
 
 

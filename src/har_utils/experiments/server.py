@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..core.atomic import write_text_atomic
+from ..core.errors import HarError
 from ..core.paths import project_root
 
 HOST = "127.0.0.1"
@@ -43,7 +44,7 @@ AUTH_DB_NAME = "mlflow_auth"
 ADMIN_USER = "admin"
 
 
-class ServerError(RuntimeError):
+class ServerError(HarError, RuntimeError):
     """The server cannot be started/stopped; the message says why and what to do."""
 
 

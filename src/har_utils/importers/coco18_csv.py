@@ -35,6 +35,7 @@ import numpy as np
 import pandas as pd
 
 from ..core.dataset import Dataset, frame_table, to_safe_name, write_dataset
+from ..core.errors import HarError
 from ..core.outputs import DATASET, check_output
 from ..core.features import POSE2D, pose2d_columns
 from ..core.skeleton import COCO18_JOINTS
@@ -43,7 +44,7 @@ TASK = "coco18_csv"
 LABEL_HEADERS = ("class", "label", "action")
 
 
-class Coco18CsvError(ValueError):
+class Coco18CsvError(HarError, ValueError):
     """The CSV is malformed; the message names the file and the header or line."""
 
 

@@ -59,6 +59,7 @@ import numpy as np
 import yaml
 
 from ..core.atomic import atomic_dir
+from ..core.errors import HarError
 from ..core.outputs import DATASET, TAS_EXPORT, check_output
 from ..core.dataset import (
     META_COLUMNS,
@@ -83,7 +84,7 @@ _PART_ORDER = ("train", "val", "validation", "test")
 _ROWS_PER_JOINT = {POSE2D: 2, POSE2D_CONF: 1, DEPTH: 1}
 
 
-class TASError(ValueError):
+class TASError(HarError, ValueError):
     """A TAS folder (or a dataset being exported to one) is malformed; names file and line/frame."""
 
 

@@ -84,6 +84,7 @@ from ..capture.sources import (
 )
 from ..core.atomic import write_text_atomic
 from ..core.dataset import Dataset, read_dataset
+from ..core.errors import HarError
 from ..core.features import OBJECTS, group_of
 from ..core.interfaces import Frame
 from ..core.specs import PATH
@@ -266,7 +267,7 @@ class LiveSummary:
         return "\n".join(lines)
 
 
-class LiveSourceError(RuntimeError):
+class LiveSourceError(HarError, RuntimeError):
     """The source raised; `summary` holds what the run did until then."""
 
     def __init__(self, message: str, summary: LiveSummary):

@@ -38,6 +38,7 @@ import torch
 import yaml
 
 from ..core.atomic import atomic_dir
+from ..core.errors import HarError
 from ..core.outputs import MODEL
 from . import registry
 from .nets import FramewisePredictor, check_groups
@@ -52,7 +53,7 @@ PYFUNC_ARTIFACT = "har_model"      # the artifact name of the model folder insid
 PROB_PREFIX = "prob."             # output columns of `predict_frame_table`, as in predictions.parquet
 
 
-class ModelFileError(ValueError):
+class ModelFileError(HarError, ValueError):
     """A model folder that cannot be read; the message names the file and field."""
 
 

@@ -85,6 +85,7 @@ import pandas as pd
 
 from ..capture.recording import RecordingReader
 from ..core.atomic import atomic_file, write_text_atomic
+from ..core.errors import HarError
 from ..core.outputs import DATASET, EXTRACT_WORK, check_output, check_replaceable, remove_output, write_marker
 from ..core.dataset import SAFE_NAME_RULE, Dataset, frame_table, is_safe_name, safe_name, write_dataset
 from ..core.features import (
@@ -119,7 +120,7 @@ _C = [f"c.{j}" for j in COCO18_JOINTS]
 _D = [f"d.{j}" for j in COCO18_JOINTS]
 
 
-class ExtractError(ValueError):
+class ExtractError(HarError, ValueError):
     """A recording cannot be extracted; the message names the recording and frame."""
 
 

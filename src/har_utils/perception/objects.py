@@ -62,6 +62,7 @@ import cv2
 import numpy as np
 import yaml
 
+from ..core.errors import HarError
 from ..core.interfaces import Detection, ObjectBackend
 from ..core.markers import MarkerSpec, load_marker_config
 from ..core.specs import FLOAT, INT, PATH, SIZE, Option, Registry, Spec, SpecError, choice
@@ -69,11 +70,11 @@ from ..core.specs import FLOAT, INT, PATH, SIZE, Option, Registry, Spec, SpecErr
 LETTERBOX_FILL = 114   # Ultralytics' padding grey
 
 
-class ObjectDetectorError(ValueError):
+class ObjectDetectorError(HarError, ValueError):
     """A detector model, names file or marker configuration cannot be used; the message names the file."""
 
 
-class DetectionFileError(ValueError):
+class DetectionFileError(HarError, ValueError):
     """A detection file is malformed; the message names the file and line."""
 
 

@@ -63,6 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.errors import HarError
 from ..core.skeleton import BODY25_TO_COCO18, COCO18_JOINTS
 from .operator import OperatorRule, _pose_of, choose_operator
 
@@ -74,7 +75,7 @@ MAX_FRAME_NUMBER = 10**15  # 1000 years of 30 fps video; fits int64 with room
 _FRAME_NUMBER = re.compile(r"(\d+)\D*" + re.escape(SUFFIX) + r"$")
 
 
-class OpenPoseError(ValueError):
+class OpenPoseError(HarError, ValueError):
     """OpenPose output that cannot be imported; the message names the file (and person or field)."""
 
 

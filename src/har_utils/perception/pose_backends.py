@@ -21,6 +21,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from ..core.errors import HarError
 from ..core.interfaces import PoseBackend
 from ..core.specs import BOOL, FLOAT, INT, PATH, SIZE, Option, Registry, Spec, SpecError
 from .openpose_json import read_openpose_folder
@@ -28,7 +29,7 @@ from .pose_mediapipe import MediaPipePoseBackend
 from .pose_openpose_dnn import OpenPoseDnnBackend
 
 
-class PoseInputError(ValueError):
+class PoseInputError(HarError, ValueError):
     """A pose input cannot give a frame's poses; the message names the folder or backend and the frame."""
 
 

@@ -35,6 +35,7 @@ import warnings
 import cv2
 import numpy as np
 
+from ..core.errors import HarError
 from ..core.skeleton import COCO18_JOINTS, JOINT_INDEX
 
 N_LANDMARKS = 33
@@ -56,7 +57,7 @@ _NECK = JOINT_INDEX["neck"]
 _SHOULDERS = (JOINT_INDEX["r_shoulder"], JOINT_INDEX["l_shoulder"])
 
 
-class MediaPipeUnavailable(ImportError):
+class MediaPipeUnavailable(HarError, ImportError):
     """mediapipe is missing or not the usable 0.10.14 install; the message names the extra."""
 
 

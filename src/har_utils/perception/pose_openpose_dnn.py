@@ -61,6 +61,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..core.errors import HarError
 from ..core.skeleton import COCO18_JOINTS, JOINT_INDEX
 
 N_JOINTS = len(COCO18_JOINTS)
@@ -112,11 +113,11 @@ class PafParams:
     min_mean_score: float = 0.4       # and at least this total score per joint
 
 
-class OpenPoseDnnError(ValueError):
+class OpenPoseDnnError(HarError, ValueError):
     """The network files or maps cannot be used; the message names the file or array."""
 
 
-class OpenPoseModelMissing(FileNotFoundError):
+class OpenPoseModelMissing(HarError, FileNotFoundError):
     """A model file the user must supply is absent; the message names the path and where to get it."""
 
 

@@ -1,0 +1,73 @@
+"""One error hierarchy: every exception class har_utils defines derives from core.errors.HarError
+and keeps the built-in base it had, so callers' `except ValueError` (or RuntimeError, ImportError,
+FileNotFoundError) keep working while the CLI tells a user's mistake (HarError) from a bug."""
+from __future__ import annotations
+
+import ast
+import builtins
+import importlib
+import inspect
+import pkgutil
+from pathlib import Path
+
+import har_utils
+from har_utils.core.errors import HarError
+
+# Not errors, so deliberately outside HarError: a signal turned into an exception and a warning.
+NOT_ERRORS = {
+    "har_utils.experiments.mlflow_io.RunKilled",        # BaseException like KeyboardInterrupt: SIGTERM ends a run
+    "har_utils.experiments.model_io.TrustedPickleWarning",
+}
+BUILTIN_EXCEPTIONS = {n for n, v in vars(builtins).items() if inspect.isclass(v) and issubclass(v, BaseException)}
+PACKAGE = Path(har_utils.__file__).parent
+
+
+def _exception_classes() -> dict[str, type]:
+    found = {}
+    for info in pkgutil.walk_packages(har_utils.__path__, "har_utils."):
+        module = importlib.import_module(info.name)
+        for obj in vars(module).values():
+            if (inspect.isclass(obj) and issubclass(obj, BaseException) and obj.__module__ == module.__name__):
+                found[f"{obj.__module__}.{obj.__qualname__}"] = obj
+    return found
+
+
+def test_every_exception_class_of_har_utils_is_a_har_error_with_its_builtin_base():
+    found = _exception_classes()
+    assert set(NOT_ERRORS) <= set(found), "a NOT_ERRORS entry no longer exists; drop it from the list"
+    errors = {name: cls for name, cls in found.items() if name not in NOT_ERRORS and cls is not HarError}
+    # the issue counted 27 when the hierarchy was introduced; fewer means the walk missed modules
+    assert len(errors) >= 27, sorted(errors)
+    outside = sorted(name for name, cls in errors.items() if not issubclass(cls, HarError))
+    assert not outside, f"derive these from core.errors.HarError (keeping their built-in base): {outside}"
+    # the built-in base (ValueError, RuntimeError, ...) is what callers already catch
+    no_builtin = sorted(name for name, cls in errors.items()
+                        if not any(b.__module__ == "builtins" and b not in (Exception, BaseException, object)
+                                   for b in cls.__mro__))
+    assert not no_builtin, f"keep a built-in base next to HarError: {no_builtin}"
+
+
+def test_no_exception_class_is_defined_where_the_module_walk_cannot_see_it():
+    """A class statement inside a function or class body escapes the walk above; keep errors at module level."""
+    hidden = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        top = {id(node) for node in tree.body}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ClassDef) and id(node) not in top:
+                bases = {b.id if isinstance(b, ast.Name) else getattr(b, "attr", "") for b in node.bases}
+                if bases & BUILTIN_EXCEPTIONS or any(b.endswith(("Error", "Exception")) for b in bases):
+                    hidden.append(f"{path.relative_to(PACKAGE)}:{node.lineno} {node.name}")
+    assert not hidden, hidden
+
+
+def test_har_error_subclasses_are_still_caught_as_their_builtin_base():
+    from har_utils.core.specs import SpecError
+    from har_utils.importers.tas import TASError
+    from har_utils.perception.pose_openpose_dnn import OpenPoseModelMissing
+
+    for cls, base in [(TASError, ValueError), (SpecError, ValueError), (OpenPoseModelMissing, OSError)]:
+        try:
+            raise cls("x")
+        except base as e:
+            assert isinstance(e, HarError)
