@@ -71,3 +71,38 @@ def test_har_error_subclasses_are_still_caught_as_their_builtin_base():
             raise cls("x")
         except base as e:
             assert isinstance(e, HarError)
+
+
+def _har(capsys, *argv):
+    from har_utils.cli import main
+    code = main([str(a) for a in argv])
+    return code, capsys.readouterr().err
+
+
+def test_the_cli_shows_a_har_error_in_one_line_and_a_bug_with_its_traceback(tmp_path, monkeypatch, capsys):
+    from har_utils.core import dataset
+    from har_utils.core.dataset import DatasetError
+
+    def broken(path, **_):
+        raise DatasetError(f"{path}: manifest.json names no recordings")
+    monkeypatch.setattr(dataset, "read_dataset", broken)
+    code, err = _har(capsys, "info", tmp_path)
+    assert code == 2 and err == f"har info: error: {tmp_path}: manifest.json names no recordings\n"
+
+    def buggy(path, **_):
+        raise ValueError("an internal invariant broke")   # a ValueError that is no HarError is a bug now
+    monkeypatch.setattr(dataset, "read_dataset", buggy)
+    code, err = _har(capsys, "info", tmp_path)
+    assert code == 1 and "Traceback (most recent call last)" in err and "in buggy" in err
+    assert err.rstrip().splitlines()[-1] == ("har info: this is a bug in har_utils, please report it with the "
+                                             "traceback above (CONTRIBUTING.md, \"Errors\")")
+
+
+def test_the_cli_names_the_file_of_an_os_error(tmp_path, monkeypatch, capsys):
+    from har_utils.core import dataset
+
+    def full(path, **_):
+        raise OSError(28, "No space left on device", str(tmp_path / "features.parquet"))
+    monkeypatch.setattr(dataset, "read_dataset", full)
+    code, err = _har(capsys, "info", tmp_path)
+    assert code == 2 and err == f"har info: error: {tmp_path / 'features.parquet'}: No space left on device\n"

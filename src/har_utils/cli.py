@@ -21,15 +21,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import traceback
 from pathlib import Path
 
 import yaml
 
-from .capture.sources import SOURCES, SDKMissingError, SourceError
+from .capture.sources import SOURCES
+from .core.errors import REPORT_BUGS, HarError
 from .core.features import FEATURE_SETS
 from .core.specs import SIZE
 from .models import registry
-from .models.hparams import check_overrides, parse_overrides
+from .models.hparams import HparamsError, check_overrides, parse_overrides
 from .perception.objects import OBJECT_SOURCES
 from .perception.pose_backends import POSE_BACKENDS
 
@@ -202,7 +204,7 @@ def _params_file_overrides(path: Path, model: str) -> dict:
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as e:   # also a !!python/... tag, which safe_load refuses
-        raise ValueError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+        raise HparamsError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
     if not isinstance(data, dict):
         raise SystemExit(f"{path}: expected a mapping of hyper-parameters")
     if "models" in data or "common" in data:
@@ -234,13 +236,17 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return _dispatch(args)
-    except (ValueError, FileNotFoundError, FileExistsError, SourceError, SDKMissingError) as e:  # no camera / driver
+    except (HarError, FileNotFoundError, FileExistsError) as e:  # the user's input, files, device or setup
         print(f"har {args.command}: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:   # e.g. disk full: name the file; the writers leave nothing half-written behind
         where = f"{e.filename}: " if e.filename else ""
         print(f"har {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
+    except Exception:   # not the user's mistake: show where it happened
+        traceback.print_exc()
+        print(f"har {args.command}: this is a bug in har_utils, {REPORT_BUGS}", file=sys.stderr)
+        return 1
 
 
 def _dispatch(args) -> int:

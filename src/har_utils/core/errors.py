@@ -10,3 +10,7 @@ from __future__ import annotations
 
 class HarError(Exception):
     """A problem with the user's input, files, devices or configuration, said in one line."""
+
+
+# What the CLI adds below the traceback of an exception that is not a HarError (CONTRIBUTING.md, "Errors").
+REPORT_BUGS = "please report it with the traceback above (CONTRIBUTING.md, \"Errors\")"

@@ -7,6 +7,7 @@ models receive the concatenated columns plus the slice of each group.
 """
 from __future__ import annotations
 
+from .errors import HarError
 from .skeleton import COCO18_JOINTS
 
 POSE2D = "pose2d"          # x, y in image pixels; NaN where the pose estimator missed the joint
@@ -51,6 +52,10 @@ def joint_of(column: str) -> str | None:
     return parts[1] if len(parts) >= 2 and parts[1] in COCO18_JOINTS else None
 
 
+class FeatureSetError(HarError, ValueError):
+    """A feature set or group name that is unknown or needs groups the dataset lacks."""
+
+
 def resolve_feature_set(feature_set: str | list[str] | tuple[str, ...],
                         available: dict[str, list[str]]) -> dict[str, list[str]]:
     """Map a feature-set name (or an explicit list of group names) to {group: columns}.
@@ -60,14 +65,14 @@ def resolve_feature_set(feature_set: str | list[str] | tuple[str, ...],
     """
     if isinstance(feature_set, str):
         if feature_set not in FEATURE_SETS:
-            raise ValueError(f"unknown feature set {feature_set!r}; choose one of {sorted(FEATURE_SETS)}")
+            raise FeatureSetError(f"unknown feature set {feature_set!r}; choose one of {sorted(FEATURE_SETS)}")
         groups = FEATURE_SETS[feature_set]
     else:
         groups = tuple(feature_set)
     missing = [g for g in groups if g not in available or not available[g]]
     if missing:
-        raise ValueError(f"feature set {feature_set!r} needs groups {missing} that the dataset does not have "
-                         f"(it has {sorted(available)})")
+        raise FeatureSetError(f"feature set {feature_set!r} needs groups {missing} that the dataset does not have "
+                              f"(it has {sorted(available)})")
     return {g: list(available[g]) for g in groups}
 
 

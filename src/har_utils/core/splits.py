@@ -21,6 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .dataset import Dataset
+from .errors import HarError
+
+
+class SplitError(HarError, ValueError):
+    """A split (thesis, loro, operator, kfold:K, tas:N) that is malformed or does not fit the dataset."""
 
 
 @dataclass(frozen=True)
@@ -54,7 +59,7 @@ def make_folds(dataset: Dataset, split: str = "thesis", seed: int = 0, n_val: in
     elif kind == "operator":
         by_op = _by_operator(dataset)
         if len(by_op) < 2:
-            raise ValueError(f"split {split!r} needs at least 2 operators in the manifest, found {sorted(by_op)}")
+            raise SplitError(f"split {split!r} needs at least 2 operators in the manifest, found {sorted(by_op)}")
         folds = []
         for op, test in by_op.items():
             rest = [r for r in ids if r not in test]
@@ -80,18 +85,18 @@ def make_folds(dataset: Dataset, split: str = "thesis", seed: int = 0, n_val: in
         n = _int_arg(arg, split)
         key = f"tas:{n}"
         if key not in dataset.manifest.splits:
-            raise ValueError(f"split {split!r}: the dataset has no split {key!r} "
+            raise SplitError(f"split {split!r}: the dataset has no split {key!r} "
                              f"(it has {sorted(dataset.manifest.splits) or 'none'})")
         spec = dataset.manifest.splits[key]
         train_ids, test = list(spec.get("train", [])), list(spec.get("test", []))
         unknown = [r for r in train_ids + test if r not in ids]
         if unknown:
-            raise ValueError(f"split {key!r} names recordings the dataset lacks: {unknown[:5]}")
+            raise SplitError(f"split {key!r} names recordings the dataset lacks: {unknown[:5]}")
         _need(train_ids, 1 + n_val, f"{split} training part")
         val = [train_ids[i] for i in rng.choice(len(train_ids), size=n_val, replace=False)]
         folds = [Fold(key, tuple(r for r in train_ids if r not in val), tuple(val), tuple(test))]
     else:
-        raise ValueError(f"unknown split {split!r}; use thesis, loro, operator, kfold:K or tas:N")
+        raise SplitError(f"unknown split {split!r}; use thesis, loro, operator, kfold:K or tas:N")
     for f in folds:
         check_disjoint(f)
     return folds
@@ -103,9 +108,9 @@ def check_disjoint(fold: Fold) -> None:
     for a, b in (("train", "val"), ("train", "test"), ("val", "test")):
         both = parts[a] & parts[b]
         if both:
-            raise ValueError(f"fold {fold.name!r}: recordings {sorted(both)} are in both {a} and {b}")
+            raise SplitError(f"fold {fold.name!r}: recordings {sorted(both)} are in both {a} and {b}")
     if not fold.train or not fold.test:
-        raise ValueError(f"fold {fold.name!r} has an empty training or test set")
+        raise SplitError(f"fold {fold.name!r} has an empty training or test set")
 
 
 def _fold(name: str, ids: list[str], test: list[str], val: list[str]) -> Fold:
@@ -123,14 +128,14 @@ def _by_operator(dataset: Dataset) -> dict[str, list[str]]:
 
 def _need(ids: list[str], n: int, what: str) -> None:
     if len(ids) < n:
-        raise ValueError(f"split {what!r} needs at least {n} recordings, the dataset has {len(ids)}")
+        raise SplitError(f"split {what!r} needs at least {n} recordings, the dataset has {len(ids)}")
 
 
 def _int_arg(arg: str, split: str) -> int:
     try:
         k = int(arg)
     except ValueError:
-        raise ValueError(f"split {split!r}: expected a number after ':'") from None
+        raise SplitError(f"split {split!r}: expected a number after ':'") from None
     if k < 2 and not split.startswith("tas"):
-        raise ValueError(f"split {split!r}: need at least 2 folds")
+        raise SplitError(f"split {split!r}: need at least 2 folds")
     return k

@@ -40,6 +40,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 from ..core.dataset import Dataset, read_dataset
+from ..core.errors import HarError
 from ..core.features import FEATURE_SETS
 from ..core.paths import params_dir, project_root
 from ..models import registry
@@ -55,6 +56,10 @@ RUNNING = "RUNNING"
 # How long a retry waits before taking over a dead attempt's run: the dead worker's kernel notices
 # its parent is gone within ~1 s (ipykernel's parent poller) and exits without ending the run.
 GHOST_GRACE_S = 3.0
+
+
+class GridError(HarError, ValueError):
+    """A grid YAML (params/grids/) that is malformed, or a grid that cannot run where it was asked to."""
 
 
 def notebooks_dir() -> Path:
@@ -118,35 +123,35 @@ def load_grid(grid: str | os.PathLike) -> dict:
         what = getattr(e, "problem", None) or str(e).splitlines()[0]
         if isinstance(e, yaml.constructor.ConstructorError):
             what += " (tags such as !!python/... are refused: they would run code)"
-        raise ValueError(f"{path}: not a valid grid YAML{at}: {what}") from None
+        raise GridError(f"{path}: not a valid grid YAML{at}: {what}") from None
     if not isinstance(spec, dict):
-        raise ValueError(f"{path}: a grid YAML must be a mapping (models:, features:, ...), got "
-                         f"{type(spec).__name__}")
+        raise GridError(f"{path}: a grid YAML must be a mapping (models:, features:, ...), got "
+                        f"{type(spec).__name__}")
     for key in ("models", "features"):
         if not spec.get(key):
-            raise ValueError(f"{path}: grid needs a non-empty {key!r} list")
+            raise GridError(f"{path}: grid needs a non-empty {key!r} list")
     bad = [m for m in spec["models"] if m not in registry.names()]
     if bad:
-        raise ValueError(f"{path}: unknown models {bad} (known: {list(registry.names())})")
+        raise GridError(f"{path}: unknown models {bad} (known: {list(registry.names())})")
     bad = [f for f in spec["features"] if f not in FEATURE_SETS]
     if bad:
-        raise ValueError(f"{path}: unknown feature sets {bad} (known: {sorted(FEATURE_SETS)})")
+        raise GridError(f"{path}: unknown feature sets {bad} (known: {sorted(FEATURE_SETS)})")
     spec.setdefault("splits", ["thesis"])
     spec.setdefault("name", path.stem)
     # variants: {name: {key: value}} run every cell once per named set of overrides (an ablation
     # of hyper-parameters such as label_rule x align); cells and tables name the variant
     variants = spec.setdefault("variants", {})
     if not isinstance(variants, dict) or not all(isinstance(v, dict) and v for v in variants.values()):
-        raise ValueError(f"{path}: 'variants' must map names to non-empty mappings of hyper-parameters")
+        raise GridError(f"{path}: 'variants' must map names to non-empty mappings of hyper-parameters")
     # repeats: N / seeds: [..] train every cell's fold(s) once per weight seed on the same split
     if "repeats" in spec and "seeds" in spec:
-        raise ValueError(f"{path}: give 'repeats' or 'seeds', not both")
+        raise GridError(f"{path}: give 'repeats' or 'seeds', not both")
     if "repeats" in spec and (isinstance(spec["repeats"], bool) or not isinstance(spec["repeats"], int)
                               or spec["repeats"] < 1):
-        raise ValueError(f"{path}: 'repeats' must be an integer >= 1, got {spec['repeats']!r}")
+        raise GridError(f"{path}: 'repeats' must be an integer >= 1, got {spec['repeats']!r}")
     if "seeds" in spec and (not isinstance(spec["seeds"], list) or not spec["seeds"]
                             or not all(isinstance(x, int) and not isinstance(x, bool) for x in spec["seeds"])):
-        raise ValueError(f"{path}: 'seeds' must be a non-empty list of integers, got {spec['seeds']!r}")
+        raise GridError(f"{path}: 'seeds' must be a non-empty list of integers, got {spec['seeds']!r}")
     return spec
 
 
@@ -328,15 +333,15 @@ def refuse_local_store_for_remote_workers(client: MlflowClient, exp_id: str) -> 
            "MLFLOW_TRACKING_URI=http://HOST:PORT; it proxies artifacts (mlflow-artifacts:/) or points them "
            "at an object store (s3://, MinIO).")
     if not uri.startswith(("http://", "https://", "databricks")):
-        raise ValueError(f"remote workers cannot log to the local tracking store {uri}: each machine would "
-                         f"write its own copy of that path (and SQLite takes no writers from other machines), so "
-                         f"the grid's runs would be scattered or lost. {fix}")
+        raise GridError(f"remote workers cannot log to the local tracking store {uri}: each machine would "
+                        f"write its own copy of that path (and SQLite takes no writers from other machines), so "
+                        f"the grid's runs would be scattered or lost. {fix}")
     location = client.get_experiment(exp_id).artifact_location or ""
     if location.startswith(("file:", "/")) or "://" not in location and ":" not in location:
-        raise ValueError(f"remote workers cannot write artifacts to the local folder {location!r} (the "
-                         f"experiment's artifact location on {uri}): each worker would write to its own disk. "
-                         f"{fix} Create the experiment on a server started with --artifacts-destination, or "
-                         f"with an s3:// artifact location.")
+        raise GridError(f"remote workers cannot write artifacts to the local folder {location!r} (the "
+                        f"experiment's artifact location on {uri}): each worker would write to its own disk. "
+                        f"{fix} Create the experiment on a server started with --artifacts-destination, or "
+                        f"with an s3:// artifact location.")
 
 
 def _log_progress(client: MlflowClient, exp_id: str, parent_id: str, done: int, failed: int, step: int) -> None:

@@ -26,7 +26,7 @@ from ..evaluation.importance import (
 from .mlflow_io import setup_tracking
 from .model_io import load_logged_model
 from .progress import Progress
-from .selection import SELECTION_METRIC, best_by_validation
+from .selection import SELECTION_METRIC, RunSelectionError, best_by_validation
 
 # ----------------------------------------------------------------------------- MLflow glue
 # Which run to explain is chosen by VALIDATION accuracy, never by test accuracy: picking the
@@ -43,18 +43,18 @@ def best_cell_run(client, experiment: str | None = None, grid_parent_run_id: str
     if grid_parent_run_id is None:
         exp = client.get_experiment_by_name(experiment)
         if exp is None:
-            raise ValueError(f"no MLflow experiment {experiment!r}")
+            raise RunSelectionError(f"no MLflow experiment {experiment!r}")
         parents = client.search_runs([exp.experiment_id], "tags.grid_role = 'parent'",
                                      order_by=["attributes.start_time DESC"], max_results=1)
         if not parents:
-            raise ValueError(f"experiment {experiment!r} has no grid run; pass run_id")
+            raise RunSelectionError(f"experiment {experiment!r} has no grid run; pass run_id")
         grid_parent_run_id = parents[0].info.run_id
     exp_id = client.get_run(grid_parent_run_id).info.experiment_id
     kids = client.search_runs([exp_id], f"tags.`mlflow.parentRunId` = '{grid_parent_run_id}' and "
                               "attributes.status = 'FINISHED'", max_results=10000,
                               order_by=["attributes.start_time ASC"])
     if not kids:
-        raise ValueError(f"grid run {grid_parent_run_id} has no finished cells")
+        raise RunSelectionError(f"grid run {grid_parent_run_id} has no finished cells")
     return _best_by_validation(client, kids, f"grid run {grid_parent_run_id}").info.run_id
 
 
@@ -62,7 +62,7 @@ def _model_run(client, run_id: str) -> str:
     """A run with a logged model: the run itself, or (a parent of folds/seeds) its child best on validation."""
     run = client.get_run(run_id)
     if "model" not in run.data.params:
-        raise ValueError(f"run {run_id} is not a training run (no 'model' param)")
+        raise RunSelectionError(f"run {run_id} is not a training run (no 'model' param)")
     if run.data.tags.get("cv") != "parent":
         return run_id
     kids = client.search_runs([run.info.experiment_id], f"tags.`mlflow.parentRunId` = '{run_id}'", max_results=1000,
@@ -147,8 +147,8 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
     predictor, _ = load_logged_model(f"runs:/{run_id}/model", trust_pickle=trust_pickle)
     ds = read_dataset(run.data.params["dataset"])
     if ds.fingerprint != run.data.params.get("dataset_fingerprint"):
-        raise ValueError(f"dataset {ds.path} changed since run {run_id} (fingerprint {ds.fingerprint} != "
-                         f"{run.data.params.get('dataset_fingerprint')})")
+        raise RunSelectionError(f"dataset {ds.path} changed since run {run_id} (fingerprint {ds.fingerprint} != "
+                                f"{run.data.params.get('dataset_fingerprint')})")
     columns, classes = info["columns"], info["classes"]
     tests = run.data.params["test_recordings"].split(",")
     recs = []

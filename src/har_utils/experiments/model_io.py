@@ -79,14 +79,14 @@ def load_logged_model(uri: str, trust_pickle: bool = False) -> tuple[FramewisePr
     with tempfile.TemporaryDirectory() as tmp:
         if not local.exists():
             if ":/" not in uri:
-                raise ValueError(f"{uri}: could not load the model (no such folder); expected a model folder, "
-                                 "runs:/<run id>/model or models:/<name>/<version>")
+                raise model_file.ModelFileError(f"{uri}: could not load the model (no such folder); expected a model folder, "
+                                                "runs:/<run id>/model or models:/<name>/<version>")
             setup_tracking()                          # the project's store unless MLFLOW_TRACKING_URI says otherwise
             try:
                 local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
             except Exception as e:  # mlflow raises several types (MlflowException, OSError, ...)
-                raise ValueError(f"{uri}: could not load the model ({type(e).__name__}: {e}); expected "
-                                 "runs:/<run id>/model, models:/<name>/<version> or a model folder") from None
+                raise model_file.ModelFileError(f"{uri}: could not load the model ({type(e).__name__}: {e}); expected "
+                                                "runs:/<run id>/model, models:/<name>/<version> or a model folder") from None
         try:
             folder = model_file.model_dir(local)
         except model_file.PickledModelError as e:
@@ -110,16 +110,16 @@ def convert_pickled_model(uri: str, folder: str | os.PathLike, model_info: dict 
     if model_info is None:
         run_id = resolve_run_id(uri)
         if run_id is None:
-            raise ValueError(f"{uri}: no run to read model_info.json from (not a runs:/ or models:/ URI); "
-                             "pass model_info")
+            raise model_file.ModelFileError(f"{uri}: no run to read model_info.json from (not a runs:/ or models:/ URI); "
+                                            "pass model_info")
         model_info = run_model_info(run_id, uri)
     missing = [k for k in ("model", "groups", "hparams", "classes") if k not in model_info]
     if missing:
-        raise ValueError(f"{uri}: model_info lacks {missing}")
+        raise model_file.ModelFileError(f"{uri}: model_info lacks {missing}")
     groups = {g: list(cols) for g, cols in model_info["groups"].items()}
     columns = [c for cols in groups.values() for c in cols]
     if predictor.feature_names is not None and list(predictor.feature_names) != columns:
-        raise ValueError(f"{uri}: model_info's groups list other columns than the model was trained on")
+        raise model_file.ModelFileError(f"{uri}: model_info's groups list other columns than the model was trained on")
     predictor.feature_names, predictor.class_names = columns, list(model_info["classes"])
     hp = dict(model_info["hparams"])
     seed = int(hp.get("seed", 0))
@@ -148,7 +148,7 @@ def resolve_run_id(uri: str) -> str | None:
     elif m.group("version") == "latest":
         versions = client.search_model_versions(f"name = '{name}'")
         if not versions:
-            raise ValueError(f"{uri}: registered model {name!r} has no versions")
+            raise model_file.ModelFileError(f"{uri}: registered model {name!r} has no versions")
         mv = max(versions, key=lambda v: int(v.version))
     else:
         mv = client.get_model_version(name, m.group("version"))
@@ -161,11 +161,11 @@ def run_model_info(run_id: str, uri: str) -> dict:
         try:
             path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="model_info.json", dst_path=tmp)
         except Exception as e:  # artifact missing or store unreachable
-            raise ValueError(f"{uri}: run {run_id} has no readable model_info.json artifact ({e})") from None
+            raise model_file.ModelFileError(f"{uri}: run {run_id} has no readable model_info.json artifact ({e})") from None
         try:
             info = json.loads(Path(path).read_text())
         except json.JSONDecodeError as e:
-            raise ValueError(f"{uri}: model_info.json of run {run_id} is not valid JSON ({e})") from None
+            raise model_file.ModelFileError(f"{uri}: model_info.json of run {run_id} is not valid JSON ({e})") from None
     if not isinstance(info, dict):
-        raise ValueError(f"{uri}: model_info.json of run {run_id} is not a JSON object")
+        raise model_file.ModelFileError(f"{uri}: model_info.json of run {run_id} is not a JSON object")
     return info

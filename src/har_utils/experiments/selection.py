@@ -18,15 +18,21 @@ from __future__ import annotations
 
 import math
 
+from ..core.errors import HarError
+
 SELECTION_METRIC = "val_accuracy"
 MONITOR_MODE = {"val_loss": "min", "val_acc": "max", "loss": "min", "acc": "max"}
+
+
+class RunSelectionError(HarError, ValueError):
+    """No MLflow run fits what was asked for (experiment, grid, finished cells, a validation metric)."""
 
 
 def _kept_epoch_val_acc(client, run, prefix: str) -> float:
     monitor = run.data.params.get("monitor", "val_loss")
     mode = MONITOR_MODE.get(monitor)
     if mode is None:
-        raise ValueError(f"run {run.info.run_id}: param monitor = {monitor!r}, expected one of {sorted(MONITOR_MODE)}")
+        raise RunSelectionError(f"run {run.info.run_id}: param monitor = {monitor!r}, expected one of {sorted(MONITOR_MODE)}")
     acc = {m.step: m.value for m in client.get_metric_history(run.info.run_id, f"{prefix}val_acc")
            if math.isfinite(m.value)}
     watched = {m.step: m.value for m in client.get_metric_history(run.info.run_id, f"{prefix}{monitor}")
@@ -61,6 +67,6 @@ def best_by_validation(client, runs, what: str):
     scored = [(r, validation_accuracy(client, r)) for r in runs]
     scored = [(r, v) for r, v in scored if math.isfinite(v)]
     if not scored:
-        raise ValueError(f"{what}: none of {len(runs)} run(s) has a validation accuracy (trained without "
-                         f"validation recordings?); nothing can be chosen without looking at the test score")
+        raise RunSelectionError(f"{what}: none of {len(runs)} run(s) has a validation accuracy (trained without "
+                                f"validation recordings?); nothing can be chosen without looking at the test score")
     return max(scored, key=lambda rv: rv[1])

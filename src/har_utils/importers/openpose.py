@@ -12,7 +12,7 @@ import pandas as pd
 from ..core.dataset import Dataset, frame_table, to_safe_name, write_dataset
 from ..core.features import POSE2D, POSE2D_CONF, pose2d_columns, pose2d_conf_columns
 from ..core.labels import labels_from_segments
-from ..perception.openpose_json import read_openpose_folder
+from ..perception.openpose_json import OpenPoseError, read_openpose_folder
 from ..perception.operator import OperatorRule, _pose_of, choose_operator
 
 # ----------------------------------------------------------------------------- importing
@@ -31,7 +31,7 @@ def import_openpose(folder: str | os.PathLike, out: str | os.PathLike, *, task: 
     without labels (every frame's label is then None).
     """
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (np.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps must be a finite positive number, got {fps!r}")
+        raise OpenPoseError(f"fps must be a finite positive number, got {fps!r}")
     rule = rule or OperatorRule()
     seq = read_openpose_folder(folder, layout=layout, normalised=normalised, image_size=image_size)
     # an id given is checked as it is (write_dataset names it if unsafe); one taken from the folder name is made safe
@@ -80,7 +80,7 @@ def _frame_labels(labels, frames: np.ndarray, classes: list[str] | None, gaps: s
         return labels_from_segments(labels, frames, classes, gaps=gaps, background=background)
     arr = np.asarray(labels, dtype=object)
     if arr.shape != frames.shape:
-        raise ValueError(f"labels has shape {arr.shape} but the folder has {len(frames)} frames")
+        raise OpenPoseError(f"labels has shape {arr.shape} but the folder has {len(frames)} frames")
     null = pd.isna(arr)
     arr = np.where(null, None, arr.astype(str))
     names = list(dict.fromkeys(arr[~null]))
@@ -88,5 +88,5 @@ def _frame_labels(labels, frames: np.ndarray, classes: list[str] | None, gaps: s
     unknown = ~null & ~pd.Series(arr, dtype=object).isin(class_list).to_numpy()
     if unknown.any():
         i = int(np.argmax(unknown))
-        raise ValueError(f"label {arr[i]!r} at frame {frames[i]} is not one of the classes {class_list}")
+        raise OpenPoseError(f"label {arr[i]!r} at frame {frames[i]} is not one of the classes {class_list}")
     return arr, class_list

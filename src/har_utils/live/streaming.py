@@ -58,6 +58,7 @@ from torch import nn
 from ..core.features import POSE2D, group_of
 from ..evaluation.decoding import OnlineDecoder, task_graph
 from ..experiments.model_io import load_logged_model, resolve_run_id, run_model_info
+from ..models.model_file import ModelFileError
 from ..models.nets import LSTM1S, LSTM3S, FramewisePredictor
 from ..models.registry import spec_for_net
 
@@ -461,11 +462,11 @@ def load_model(uri: str, trust_pickle: bool = False) -> LoadedModel:
     columns = list(info.get("columns") or getattr(predictor, "feature_names", None) or [])
     classes = list(info.get("classes") or getattr(predictor, "class_names", None) or [])
     if not columns or not classes:
-        raise ValueError(f"{uri}: neither a model_info.json artifact nor the model itself names the feature "
-                         "columns and classes")
+        raise ModelFileError(f"{uri}: neither a model_info.json artifact nor the model itself names the feature "
+                             "columns and classes")
     n_features = int(getattr(predictor, "n_features", len(columns)))
     if len(columns) != n_features:
-        raise ValueError(f"{uri}: model_info.json lists {len(columns)} columns, the model takes {n_features}")
+        raise ModelFileError(f"{uri}: model_info.json lists {len(columns)} columns, the model takes {n_features}")
     return LoadedModel(uri=uri, predictor=predictor.eval(), run_id=run_id, columns=columns, classes=classes, info=info)
 
 
@@ -478,7 +479,7 @@ def recognizer_from_uri(uri: str, *, lstm_mode: str = "staggered", decode_lag: i
     decoder = None
     if decode_lag is not None:
         if not loaded.task:
-            raise ValueError(f"{uri}: the run names no task, so there is no action order to decode with")
+            raise ModelFileError(f"{uri}: the run names no task, so there is no action order to decode with")
         graph, eps = task_graph(loaded.task, loaded.classes)
         decoder = OnlineDecoder(graph, decode_lag, eps=eps)
     rec = StreamingRecognizer(loaded.predictor, lstm_mode=lstm_mode, class_names=loaded.classes,

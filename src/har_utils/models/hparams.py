@@ -18,12 +18,17 @@ from pathlib import Path
 
 import yaml
 
+from ..core.errors import HarError
 from ..core.paths import params_dir
 from . import registry
 
 # Run settings that may sit beside the hyper-parameters (task file, profile, --set) but belong
 # to the split and the repeats, not to the model: run_experiment takes them out before training.
 RUN_SETTINGS = ("split_seed", "n_val", "repeats", "seeds")
+
+
+class HparamsError(HarError, ValueError):
+    """A hyper-parameter file, profile or --set override that is malformed or names unknown keys."""
 
 
 def model_hparams(hp: dict) -> dict:
@@ -37,23 +42,23 @@ def _read_yaml(path: Path) -> dict:
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such parameter file") from None
     except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not valid YAML ({e})") from None
+        raise HparamsError(f"{path}: not valid YAML ({e})") from None
     if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a mapping at the top level")
+        raise HparamsError(f"{path}: expected a mapping at the top level")
     return data
 
 
 def _block(data: dict, key: str, path: Path) -> dict:
     value = data.get(key) or {}
     if not isinstance(value, dict):
-        raise ValueError(f"{path}: {key!r} must be a mapping of hyper-parameters, got {type(value).__name__}")
+        raise HparamsError(f"{path}: {key!r} must be a mapping of hyper-parameters, got {type(value).__name__}")
     return value
 
 
 def _check_keys(block: dict, allowed, path: Path, where: str) -> None:
     unknown = sorted(set(block) - set(allowed))
     if unknown:
-        raise ValueError(f"{path}: {where} has unknown hyper-parameters {unknown}; known: {sorted(allowed)}")
+        raise HparamsError(f"{path}: {where} has unknown hyper-parameters {unknown}; known: {sorted(allowed)}")
 
 
 def hparams_file(task: str) -> Path:
@@ -73,7 +78,7 @@ def model_defaults(model: str) -> tuple[dict, dict]:
     try:
         spec = registry.get(model)
     except ValueError as e:
-        raise ValueError(f"no hyper-parameters for model {model!r}: {e}") from None
+        raise HparamsError(f"no hyper-parameters for model {model!r}: {e}") from None
     cpath, mpath = params_dir() / "models" / "common.yaml", model_file(model)
     common = _read_yaml(cpath)
     if not mpath.is_file():
@@ -81,7 +86,7 @@ def model_defaults(model: str) -> tuple[dict, dict]:
                                 "model has its defaults there)")
     own = _read_yaml(mpath)
     if own.get("model", model) != model:
-        raise ValueError(f"{mpath}: says model {own['model']!r}, expected {model!r}")
+        raise HparamsError(f"{mpath}: says model {own['model']!r}, expected {model!r}")
     logged, unlogged = {}, {}
     for path, data, allowed in ((cpath, common, registry.all_keys() | set(RUN_SETTINGS)), (mpath, own, spec.all_keys)):
         for key, into in (("hparams", logged), ("unlogged", unlogged)):
@@ -95,7 +100,7 @@ def model_defaults(model: str) -> tuple[dict, dict]:
             logged.pop(key)
     missing = [k for k in spec.all_keys if k not in logged and k not in unlogged]
     if missing:
-        raise ValueError(f"{mpath}: no default for {missing} (model {model!r} reads them; give them under hparams)")
+        raise HparamsError(f"{mpath}: no default for {missing} (model {model!r} reads them; give them under hparams)")
     return logged, unlogged
 
 
@@ -119,7 +124,7 @@ def load_hparams(task: str, model: str, profile: str | None = None, overrides: d
         ppath = params_dir() / "profiles" / f"{profile}.yaml"
         if not ppath.is_file():
             known = sorted(p.stem for p in (params_dir() / "profiles").glob("*.yaml"))
-            raise ValueError(f"unknown profile {profile!r} (params/profiles has {known})")
+            raise HparamsError(f"unknown profile {profile!r} (params/profiles has {known})")
         layers.append((ppath, _read_yaml(ppath)))
     for lpath, data in layers:
         common = _block(data, "common", lpath)
@@ -145,7 +150,7 @@ def check_overrides(models, overrides: dict, source: str = "--set") -> None:
     for key in overrides:
         if key not in known:
             who = f"model {models[0]!r}" if len(models) == 1 else f"any of the models {models}"
-            raise ValueError(f"{source} {key}: not a hyper-parameter of {who}; known: {sorted(known)}")
+            raise HparamsError(f"{source} {key}: not a hyper-parameter of {who}; known: {sorted(known)}")
 
 
 def _is_int(v) -> bool:
@@ -193,7 +198,7 @@ def check_hparams(hp: dict) -> None:
     for key, value in hp.items():
         rule = HPARAM_RULES.get(key)
         if rule is not None and not rule[0](value):
-            raise ValueError(f"hyper-parameter {key!r} is {value!r}; it must be {rule[1]}")
+            raise HparamsError(f"hyper-parameter {key!r} is {value!r}; it must be {rule[1]}")
 
 
 def parse_overrides(pairs: list[str]) -> dict:
@@ -202,11 +207,11 @@ def parse_overrides(pairs: list[str]) -> dict:
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"--set expects key=value, got {pair!r}")
+            raise HparamsError(f"--set expects key=value, got {pair!r}")
         try:
             parsed = yaml.safe_load(value)
         except yaml.YAMLError as e:   # also a !!python/... tag, which safe_load refuses
-            raise ValueError(f"--set {key.strip()}: {value!r} is not a YAML value ({str(e).splitlines()[0]})") from None
+            raise HparamsError(f"--set {key.strip()}: {value!r} is not a YAML value ({str(e).splitlines()[0]})") from None
         if isinstance(parsed, str):
             try:  # YAML 1.1 reads "1e-4" as a string
                 parsed = float(parsed)
