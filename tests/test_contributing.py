@@ -32,7 +32,7 @@ class CentrePose:
 
 @pytest.fixture
 def centre_backend():
-    from har_utils.core.specs import FLOAT, Option
+    from har_utils.core.scheme_strings import FLOAT, Option
     POSE_BACKENDS.register("centre", lambda s, **kw: CentrePose(**{**s.options, **kw}),
                            "a person in the image centre (a test's throwaway backend)",
                            options={"spread": Option(FLOAT, "height of the person as a fraction", default=0.5)})

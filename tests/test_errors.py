@@ -62,7 +62,7 @@ def test_no_exception_class_is_defined_where_the_module_walk_cannot_see_it():
 
 
 def test_har_error_subclasses_are_still_caught_as_their_builtin_base():
-    from har_utils.core.specs import SpecError
+    from har_utils.core.scheme_strings import SpecError
     from har_utils.importers.tas import TASError
     from har_utils.perception.pose_openpose_dnn import OpenPoseModelMissing
 

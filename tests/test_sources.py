@@ -14,7 +14,7 @@ from har_utils.capture.recording import RecordingReader, RecordingWriter
 from har_utils.capture.record import record
 from har_utils.core.camera import CameraModel, CameraModelError, Intrinsics, depth_at_colour
 from har_utils.core.skeleton import JOINT_INDEX
-from har_utils.core.specs import SpecError
+from har_utils.core.scheme_strings import SpecError
 from har_utils.capture.sources import DeviceNotFoundError, KinectV2Source, PlaybackSource, RealSenseSource, SDKMissingError, SourceError, SyntheticRGBDSource, VideoCaptureSource, kinect_bigdepth_to_mm, kinect_color_to_bgr, kinect_depth_to_mm, kinect_intrinsics, open_source, realsense_extrinsics, realsense_frame_arrays, realsense_intrinsics, video_frame_to_bgr
 
 SMALL = (160, 120)

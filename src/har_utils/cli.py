@@ -29,7 +29,7 @@ import yaml
 from .capture.sources import SOURCES
 from .core.errors import REPORT_BUGS, HarError
 from .core.features import FEATURE_SETS
-from .core.specs import SIZE
+from .core.scheme_strings import SIZE
 from .models import registry
 from .models.hparams import HparamsError, check_overrides, parse_overrides
 from .perception.objects import OBJECT_SOURCES

@@ -4,7 +4,7 @@ Every source yields backends.Frame (BGR uint8 colour, uint16 millimetre depth or
 since the stream's first frame) and has ``device``, ``nominal_fps``, ``camera``
 (registration.CameraModel or None), ``spec`` and ``dropped``; ``open_source(spec)`` builds one
 from a string such as "synthetic:ech", "video:take.mp4", "webcam:0", "realsense", "kinect" or
-"playback:recordings/ech_op1_run01" (the registry `SOURCES`, in the grammar of core.specs;
+"playback:recordings/ech_op1_run01" (the registry `SOURCES`, in the grammar of core.scheme_strings;
 ``SOURCES.describe()`` lists every scheme and option). Documented choices:
 
 - Camera SDKs are imported lazily, when a camera source is opened, so the package works without
@@ -50,7 +50,7 @@ import numpy as np
 from ..core.camera import CameraModel, Intrinsics
 from ..core.errors import HarError
 from ..core.interfaces import Frame
-from ..core.specs import BOOL, FLOAT, INT, PATH, SIZE, Option, Registry, choice, or_none
+from ..core.scheme_strings import BOOL, FLOAT, INT, PATH, SIZE, Option, Registry, choice, or_none
 from ..core.tasks import load_task
 from ..sim import simulator
 from ..sim.scene import _Renderer, _Run, piece_colors

@@ -87,7 +87,7 @@ from ..core.dataset import Dataset, read_dataset
 from ..core.errors import HarError
 from ..core.features import OBJECTS, group_of
 from ..core.interfaces import Frame
-from ..core.specs import PATH
+from ..core.scheme_strings import PATH
 from ..core.tasks import load_task
 from ..evaluation.decoding import OnlineDecoder, task_graph
 from ..models.nets import FramewisePredictor

@@ -41,7 +41,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from ..core.specs import BOOL
+from ..core.scheme_strings import BOOL
 
 log = logging.getLogger(__name__)
 

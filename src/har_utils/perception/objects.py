@@ -39,7 +39,7 @@ backends.Detection (label = work-piece name, score in [0, 1], box x, y, w, h in 
    fractions of the image, so one file fits every resolution.
 
 `open_object_source(spec)` builds any of them from a string (notebooks, command line), through the
-registry `OBJECT_SOURCES` (grammar: core.specs; `OBJECT_SOURCES.describe()` lists the options):
+registry `OBJECT_SOURCES` (grammar: core.scheme_strings; `OBJECT_SOURCES.describe()` lists the options):
 "markers[:<name or yaml>]", "yolo:<model.onnx|model.weights>?names=<file>[&config=<cfg>&conf=0.25&nms=0.45
 &size=640x640&layout=auto]", "darknet-json:<result.json>[?frame_from=frame_id&first=1]",
 "yolo-txt:<folder>?names=<file>[&first=0]", "none".
@@ -65,7 +65,7 @@ import yaml
 from ..core.errors import HarError
 from ..core.interfaces import Detection, ObjectBackend
 from ..core.markers import MarkerSpec, load_marker_config
-from ..core.specs import FLOAT, INT, PATH, SIZE, Option, Registry, Spec, SpecError, choice
+from ..core.scheme_strings import FLOAT, INT, PATH, SIZE, Option, Registry, Spec, SpecError, choice
 
 LETTERBOX_FILL = 114   # Ultralytics' padding grey
 

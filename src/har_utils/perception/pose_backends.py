@@ -3,7 +3,7 @@
 A pose input is either a backends.PoseBackend run on each colour image (`mediapipe`,
 `openpose_dnn`) or poses computed beforehand and looked up by frame index (`FramePoses`, e.g.
 `openpose_json`: the OpenPose binary's --write_json output for the recording's colour video, as
-the thesis ran it). Specs follow core.specs (``POSE_BACKENDS.describe()`` lists them):
+the thesis ran it). Specs follow core.scheme_strings (``POSE_BACKENDS.describe()`` lists them):
 
     mediapipe[?static_image_mode=0|1&min_visibility=0.5&...]
     openpose_dnn[:FOLDER][?prototxt=PATH&caffemodel=PATH&input_height=368]
@@ -23,7 +23,7 @@ import numpy as np
 
 from ..core.errors import HarError
 from ..core.interfaces import PoseBackend
-from ..core.specs import BOOL, FLOAT, INT, PATH, SIZE, Option, Registry, Spec, SpecError
+from ..core.scheme_strings import BOOL, FLOAT, INT, PATH, SIZE, Option, Registry, Spec, SpecError
 from .openpose_json import read_openpose_folder
 from .pose_mediapipe import MediaPipePoseBackend
 from .pose_openpose_dnn import OpenPoseDnnBackend

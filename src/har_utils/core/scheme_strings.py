@@ -1,10 +1,13 @@
-"""One spec-string grammar for everything chosen by name: ``scheme[:arg][?key=value&...]``.
+"""One scheme-string grammar for everything chosen by name: ``scheme[:arg][?key=value&...]``.
 
 Sources ("synthetic:ech?seed=2", "playback:rec/run01?realtime=1", "rtsp://cam/stream"), pose
 backends ("openpose_dnn:models/pose/coco", "mediapipe?static_image_mode=1") and object backends
 ("yolo:best.onnx?names=data.yaml&conf=0.5", "markers", "none") are all parsed by `parse_spec`
 and opened through a `Registry`, so they share one syntax, one set of typed option kinds and one
 style of error message, and their help texts are generated from what is registered.
+In this module "spec" means such a string (a `Spec` once parsed, `SpecError` when wrong); a model's
+registered description is `models.spec.ModelSpec` and a saved model's JSON its manifest
+(`models.model_file.read_model_manifest`).
 
 Documented choices:
 

@@ -1,9 +1,11 @@
-"""The one spec grammar (core.specs): parsing, typed options, registry help and errors."""
+"""The one scheme-string grammar (core.scheme_strings): parsing, typed options, registry help and errors."""
 import pytest
 
 from har_utils.capture.sources import SOURCES, source_is_paced
 from har_utils.core.tasks import load_task
-from har_utils.core.specs import BOOL, FLOAT, INT, PATH, SIZE, Option, Registry, SpecError, choice, or_none, parse_spec
+from har_utils.core.scheme_strings import (
+    BOOL, FLOAT, INT, PATH, SIZE, Option, Registry, SpecError, choice, or_none, parse_spec,
+)
 from har_utils.evaluation.decoding import TaskGraph, task_graph
 from har_utils.perception.objects import OBJECT_SOURCES
 from har_utils.perception.pose_backends import POSE_BACKENDS, open_pose_backend
