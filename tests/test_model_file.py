@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 import torch
 
+import har_utils
 from har_utils.core.features import group_slices
 from har_utils.live.runner import live_main
 from har_utils.live.streaming import load_model
@@ -19,8 +20,8 @@ from har_utils.models import model_file, registry
 from har_utils.models.model_file import (
     ModelFileError,
     PickledModelError,
-    load_model_file,
-    read_model_spec,
+    read_model_manifest,
+    read_predictor,
     save_model,
 )
 from har_utils.models.train import build_classifier
@@ -71,22 +72,22 @@ def test_every_registered_model_round_trips_bit_identically(tiny_ech, tmp_path):
         clf, columns = _fit(tiny_ech, name, **SMALL[name])
         path = save_model(tmp_path / name, clf, {"task": "ech"})
         rng = torch.get_rng_state()
-        loaded = load_model_file(path)
+        loaded = read_predictor(path)
         assert torch.equal(torch.get_rng_state(), rng)              # rebuilding leaves torch's RNG alone
         assert type(loaded) is type(clf.predictor) and loaded.windows == clf.predictor.windows
         assert [type(n) for n in loaded.nets] == [type(n) for n in clf.predictor.nets]
         for rid in tiny_ech.recording_ids[:2]:
             X = tiny_ech.recordings[rid].matrix(columns)
             assert np.array_equal(loaded.predict_proba(X), clf.predictor.predict_proba(X)), name
-        spec = read_model_spec(path)
-        assert spec["model"] == name and spec["columns"] == columns and spec["classes"] == tiny_ech.classes
-        assert spec["hparams"] == json.loads(json.dumps(clf.hparams))       # resolved, as trained
+        manifest = read_model_manifest(path)
+        assert manifest["model"] == name and manifest["columns"] == columns and manifest["classes"] == tiny_ech.classes
+        assert manifest["hparams"] == json.loads(json.dumps(clf.hparams))       # resolved, as trained
         assert sorted(p.name for p in path.iterdir()) == [".har_output.json", "har_model.json", "weights.pt"]
 
 
-def test_a_spec_with_hparams_missing_or_wrong_is_refused_naming_the_field(folder):
-    spec_file = folder / "har_model.json"
-    good = json.loads(spec_file.read_text())
+def test_a_manifest_with_hparams_missing_or_wrong_is_refused_naming_the_field(folder):
+    manifest_file = folder / "har_model.json"
+    good = json.loads(manifest_file.read_text())
     cases = [
         ({"format_version": 2}, "format_version is 2: written by a newer har_utils"),
         ({"model": "resnet"}, "model 'resnet' is not a registered model"),
@@ -102,21 +103,21 @@ def test_a_spec_with_hparams_missing_or_wrong_is_refused_naming_the_field(folder
           "groups": {"pose2d": [0, 10], "depth": [10, good["n_features"] - 1]}}, "does not fit the net"),
     ]
     for change, message in cases:
-        spec_file.write_text(json.dumps({**good, **change}))
+        manifest_file.write_text(json.dumps({**good, **change}))
         with pytest.raises(ModelFileError, match=message) as e:
-            load_model_file(folder)
+            read_predictor(folder)
             pytest.fail(f"accepted {change}")
         assert "har_model.json" in str(e.value) or "weights.pt" in str(e.value)
-    spec_file.write_text("{not json")
+    manifest_file.write_text("{not json")
     with pytest.raises(ModelFileError, match="har_model.json: not valid JSON"):
-        load_model_file(folder)
-    spec_file.write_text(json.dumps(good).replace('"n_features": ', '"n_features": NaN, "x": '))
+        read_predictor(folder)
+    manifest_file.write_text(json.dumps(good).replace('"n_features": ', '"n_features": NaN, "x": '))
     with pytest.raises(ModelFileError, match="not valid JSON"):
-        load_model_file(folder)
-    spec_file.write_text(json.dumps(good))
+        read_predictor(folder)
+    manifest_file.write_text(json.dumps(good))
     (folder / "weights.pt").unlink()
     with pytest.raises(ModelFileError, match="weights.pt: no such file"):
-        load_model_file(folder)
+        read_predictor(folder)
 
 
 def test_changed_or_hostile_weights_are_refused_and_never_run(folder, tmp_path):
@@ -125,18 +126,18 @@ def test_changed_or_hostile_weights_are_refused_and_never_run(folder, tmp_path):
     data[-20] ^= 0xFF
     weights.write_bytes(bytes(data))
     with pytest.raises(ModelFileError, match="weights.pt: sha256 .* differs from weights_sha256"):
-        load_model_file(folder)
+        read_predictor(folder)
 
     # a hostile pickle whose sha256 was put into the JSON as well: weights_only refuses to unpickle it
     marker = tmp_path / "pwned"
     evil = _evil_pickle(marker)
     weights.write_bytes(evil)
-    spec = json.loads((folder / "har_model.json").read_text())
+    manifest = json.loads((folder / "har_model.json").read_text())
     import hashlib
-    spec["weights_sha256"] = hashlib.sha256(evil).hexdigest()
-    (folder / "har_model.json").write_text(json.dumps(spec))
+    manifest["weights_sha256"] = hashlib.sha256(evil).hexdigest()
+    (folder / "har_model.json").write_text(json.dumps(manifest))
     with pytest.raises(ModelFileError, match="weights.pt: holds more than tensors, refused"):
-        load_model_file(folder)
+        read_predictor(folder)
     assert not marker.exists()
     # the same pickle loaded the unsafe way really runs: the test would notice if it stopped doing so
     pickle.loads(evil)
@@ -167,7 +168,7 @@ def test_save_refuses_to_replace_a_folder_it_did_not_write(lstm_clf, tmp_path):
     with pytest.raises(FileExistsError):
         save_model(path, clf)
     save_model(path, clf, overwrite=True)
-    assert load_model_file(path).windows == (4,)
+    assert read_predictor(path).windows == (4,)
 
 
 def test_logged_model_is_a_pyfunc_with_signature_that_equals_hars_loader(tiny_ech, mlflow_store, tmp_path):
@@ -241,7 +242,7 @@ def test_pickled_models_load_only_with_trust_pickle(tiny_ech, lstm_clf, tmp_path
             "task": "ech", "fps": 13}
     with pytest.warns(TrustedPickleWarning):
         new = convert_pickled_model(str(old), tmp_path / "converted", model_info=info)
-    assert np.array_equal(load_model_file(new).predict_proba(X), clf.predictor.predict_proba(X))
+    assert np.array_equal(read_predictor(new).predict_proba(X), clf.predictor.predict_proba(X))
     assert live_main(["--model", str(new)] + args[2:]) == 0
 
 
@@ -264,3 +265,9 @@ def test_the_logged_code_file_is_plain_and_imports_only_har_utils_and_mlflow():
     roots = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     roots |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     assert roots == {"mlflow", "pandas", "har_utils"}
+
+
+def test_the_loader_name_that_models_logged_before_issue_23_import_still_exists():
+    """Their stored copy of mlflow_pyfunc.py runs `from har_utils.models.model_file import load_model_file`."""
+    assert model_file.load_model_file is model_file.read_predictor
+    assert "load_model_file" not in model_file.__all__ and "load_model_file" not in har_utils.__all__

@@ -20,7 +20,7 @@ _FACADE = {
     "extract_recording": "perception.extract", "extract_recordings": "perception.extract",
     "qa_files": "perception.extract",
     "POSE_BACKENDS": "perception.pose_backends", "OBJECT_SOURCES": "perception.objects",
-    "build_classifier": "models.train", "save_model": "models.model_file", "load_model_file": "models.model_file",
+    "build_classifier": "models.train", "save_model": "models.model_file",
     "run_experiment": "experiments.experiment", "run_grid": "experiments.grid",
     "run_importance": "experiments.importance_run", "setup_tracking": "experiments.mlflow_io",
     "load_model": "live.streaming", "run_live": "live.runner", "FeatureReplaySource": "live.runner",

@@ -24,7 +24,7 @@ from ..evaluation.importance import (
     representative_frame,
 )
 from .mlflow_io import setup_tracking
-from .model_io import load_logged_model
+from .model_io import fetch_predictor
 from .progress import Progress
 from .selection import SELECTION_METRIC, RunSelectionError, best_by_validation
 
@@ -130,7 +130,7 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
                    trust_pickle: bool = False, new_folder: bool = False, progress: bool = True) -> ImportanceResult:
     """Load a run's model and test recordings, compute importances, draw, export and log.
 
-    The model is read as weights + JSON (`model_io.load_logged_model`); a pickled model of an
+    The model is read as weights + JSON (`model_io.fetch_predictor`); a pickled model of an
     earlier version only with trust_pickle (a pickle can run arbitrary code). The report goes to
     `report_dir`/importance_<task>_<run>/ (the demo's place); `new_folder` adds a timestamp so a
     later `har importance` never overwrites the demo's report."""
@@ -144,7 +144,7 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
     selection = selection_note(client, chosen, run_id, explicit)
     run = client.get_run(run_id)
     info = json.loads(Path(client.download_artifacts(run_id, "model_info.json")).read_text())
-    predictor, _ = load_logged_model(f"runs:/{run_id}/model", trust_pickle=trust_pickle)
+    predictor, _ = fetch_predictor(f"runs:/{run_id}/model", trust_pickle=trust_pickle)
     ds = read_dataset(run.data.params["dataset"])
     if ds.fingerprint != run.data.params.get("dataset_fingerprint"):
         raise RunSelectionError(f"dataset {ds.path} changed since run {run_id} (fingerprint {ds.fingerprint} != "

@@ -4,7 +4,8 @@ A run's ``model`` is an MLflow pyfunc logged as "models from code": its code is 
 ``har_model`` artifact a `models.model_file` folder (JSON + weights-only state dict), with a
 signature and an input example, so ``mlflow.pyfunc.load_model(uri).predict(frame_table)`` and
 ``mlflow models serve -m runs:/<id>/model --env-manager local`` work. Two ways to load it:
-* har's loader (`load_logged_model`, used by ``har live``, ``har importance``, the notebooks)
+* har's loader (`har_utils.load_model`, over `fetch_predictor` here; used by ``har live``, ``har importance``,
+  the notebooks)
   downloads the folder, reads its MLmodel as YAML, the JSON and the weights with
   ``torch.load(weights_only=True)``: nothing from the model folder is executed.
 * ``mlflow.pyfunc.load_model`` RUNS the logged code file (the copy of mlflow_pyfunc.py in the
@@ -70,11 +71,15 @@ def log_har_model(clf: Classifier, info: dict, example: pd.DataFrame, name: str 
                                            pip_requirements=pip_requirements())
 
 
-def load_logged_model(uri: str, trust_pickle: bool = False) -> tuple[FramewisePredictor, dict | None]:
-    """(predictor, har_model.json spec) of a model URI (runs:/<id>/model, models:/<name>/<version>, any
-    MLflow artifact URI) or local folder (a model folder or an MLflow model folder), executing nothing
-    from it. A pickled mlflow.pytorch model raises model_file.PickledModelError unless trust_pickle;
-    then it is unpickled (spec None) with a TrustedPickleWarning."""
+def fetch_predictor(uri_or_path: str, trust_pickle: bool = False) -> tuple[FramewisePredictor, dict | None]:
+    """(predictor, har_model.json manifest) of a model URI (runs:/<id>/model, models:/<name>/<version>, any
+    MLflow artifact URI, downloaded first) or local folder (a model folder or an MLflow model folder),
+    executing nothing from it. A pickled mlflow.pytorch model raises model_file.PickledModelError unless
+    trust_pickle; then it is unpickled (manifest None) with a TrustedPickleWarning.
+
+    The step below `har_utils.load_model` (live.streaming), which adds the run's columns and classes;
+    this one is for the stages that cannot import live (importance, conversion)."""
+    uri = uri_or_path
     local = Path(uri)
     with tempfile.TemporaryDirectory() as tmp:
         if not local.exists():
@@ -97,16 +102,16 @@ def load_logged_model(uri: str, trust_pickle: bool = False) -> tuple[FramewisePr
                           TrustedPickleWarning, stacklevel=2)
             from mlflow import pytorch as mlflow_pytorch
             return mlflow_pytorch.load_model(str(local), map_location="cpu").eval(), None
-        return model_file.load_model_file(folder), model_file.read_model_spec(folder)
+        return model_file.read_predictor(folder), model_file.read_model_manifest(folder)
 
 
 def convert_pickled_model(uri: str, folder: str | os.PathLike, model_info: dict | None = None) -> Path:
     """Rewrite a pickled model that YOU logged (it is unpickled, so trust it) as a model folder, which
-    `load_logged_model` and `har live --model FOLDER` then open without trust_pickle.
+    `har_utils.load_model` and `har live --model FOLDER` then open without trust_pickle.
 
     model_info: the run's model_info.json (read from the run of a runs:/ or models:/ URI when not
     given): model name, feature groups (column lists), classes, hyper-parameters, task, fps."""
-    predictor, _ = load_logged_model(uri, trust_pickle=True)
+    predictor, _ = fetch_predictor(uri, trust_pickle=True)
     if model_info is None:
         run_id = resolve_run_id(uri)
         if run_id is None:

@@ -57,7 +57,7 @@ from torch import nn
 
 from ..core.features import POSE2D, group_of
 from ..evaluation.decoding import OnlineDecoder, task_graph
-from ..experiments.model_io import load_logged_model, resolve_run_id, run_model_info
+from ..experiments.model_io import fetch_predictor, resolve_run_id, run_model_info
 from ..models.model_file import ModelFileError
 from ..models.nets import LSTM1S, LSTM3S, FramewisePredictor
 from ..models.registry import spec_for_net
@@ -442,21 +442,23 @@ class LoadedModel:
         return float(v) if v is not None else None
 
 
-def load_model(uri: str, trust_pickle: bool = False) -> LoadedModel:
-    """Load a logged model (`runs:/<id>/model`, `models:/<name>/<version>`, a model folder or an MLflow
-    model folder) with `experiments.model_io.load_logged_model`: its har_model.json and weights only,
-    executing nothing from the model (see that module).
+def load_model(uri_or_path: str, trust_pickle: bool = False) -> LoadedModel:
+    """THE model loader (`har_utils.load_model`): a logged model (`runs:/<id>/model`,
+    `models:/<name>/<version>`) or a local model folder or MLflow model folder, read with
+    `experiments.model_io.fetch_predictor`: its har_model.json and weights only, executing nothing
+    from the model (see that module).
 
     A pickled model of an earlier version is refused unless trust_pickle (`har live --trust-pickle`);
     its columns and classes then come from its run's model_info.json, or from the predictor itself
     for a local folder; a model that names neither is refused, since the live features could not be
     put in its column order.
     """
-    predictor, spec = load_logged_model(uri, trust_pickle=trust_pickle)
+    uri = uri_or_path
+    predictor, manifest = fetch_predictor(uri, trust_pickle=trust_pickle)
     run_id = resolve_run_id(uri)
-    if spec is not None:
-        info = {**spec["info"], "model": spec["model"], "columns": spec["columns"], "classes": spec["classes"],
-                "groups": spec["groups"], "hparams": spec["hparams"]}
+    if manifest is not None:
+        info = {**manifest["info"], "model": manifest["model"], "columns": manifest["columns"],
+                "classes": manifest["classes"], "groups": manifest["groups"], "hparams": manifest["hparams"]}
     else:
         info = run_model_info(run_id, uri) if run_id is not None else {}
     columns = list(info.get("columns") or getattr(predictor, "feature_names", None) or [])

@@ -16,12 +16,12 @@ import mlflow
 import pandas as pd
 from mlflow.pyfunc import PythonModel
 
-from har_utils.models.model_file import PYFUNC_ARTIFACT, load_model_file, predict_frame_table
+from har_utils.models.model_file import PYFUNC_ARTIFACT, predict_frame_table, read_predictor
 
 
 class HarModel(PythonModel):
     def load_context(self, context):
-        self.predictor = load_model_file(context.artifacts[PYFUNC_ARTIFACT])
+        self.predictor = read_predictor(context.artifacts[PYFUNC_ARTIFACT])
 
     def predict(self, context, model_input: pd.DataFrame, params=None) -> pd.DataFrame:
         return predict_frame_table(self.predictor, model_input)

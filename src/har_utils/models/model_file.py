@@ -11,13 +11,13 @@ A model folder holds two files:
   with ``torch.load(weights_only=True)``, whose unpickler accepts tensors and plain containers
   and refuses anything that would construct an arbitrary object or call a function.
 
-`load_model_file(folder)` rebuilds the net through the model's registered builder
+`read_predictor(folder)` rebuilds the net through the model's registered builder
 (`models.train.rebuild_predictor`) and loads the weights into it; every problem is a
 `ModelFileError` naming the file and field. The same folder is the ``har_model`` artifact of the
-MLflow pyfunc that `experiments.mlflow_io.log_har_model` logs; `model_dir` finds it inside such
+MLflow pyfunc that `experiments.model_io.log_har_model` logs; `model_dir` finds it inside such
 an MLflow model folder, reading the MLmodel file as plain YAML. An MLflow model that is a pickle
 (the ``mlflow.pytorch`` flavour that earlier versions logged) raises `PickledModelError` here:
-unpickling it could run any code, so only `experiments.mlflow_io.load_logged_model(...,
+unpickling it could run any code, so only `experiments.model_io.fetch_predictor(...,
 trust_pickle=True)` opens it.
 """
 from __future__ import annotations
@@ -46,7 +46,7 @@ from .train import Classifier, rebuild_predictor
 
 FORMAT = "har-model"
 FORMAT_VERSION = 1
-SPEC_FILE = "har_model.json"
+MANIFEST_FILE = "har_model.json"
 WEIGHTS_FILE = "weights.pt"
 MLMODEL_FILE = "MLmodel"
 PYFUNC_ARTIFACT = "har_model"      # the artifact name of the model folder inside the MLflow pyfunc
@@ -82,13 +82,13 @@ def save_predictor(folder: str | os.PathLike, predictor: FramewisePredictor, *, 
                    overwrite: bool = False) -> Path:
     """`save_model` for a predictor and the model name, groups and resolved hparams that made it."""
     folder = Path(folder)
-    if folder.exists() and not (folder / SPEC_FILE).is_file():
-        raise FileExistsError(f"{folder} exists and is not a model folder (no {SPEC_FILE}); not replacing it")
+    if folder.exists() and not (folder / MANIFEST_FILE).is_file():
+        raise FileExistsError(f"{folder} exists and is not a model folder (no {MANIFEST_FILE}); not replacing it")
     if predictor.class_names is None or predictor.feature_names is None:
         raise ValueError("the predictor must name its classes and feature columns (build_classifier(..., "
                          "class_names=, feature_names=)): a model file without them cannot be fed")
     state = {k: v.detach().cpu().clone() for k, v in predictor.state_dict().items()}
-    spec = {
+    manifest = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "model": model,
@@ -109,21 +109,21 @@ def save_predictor(folder: str | os.PathLike, predictor: FramewisePredictor, *, 
     buf = io.BytesIO()
     torch.save(state, buf)
     weights = buf.getvalue()
-    spec["weights_sha256"] = hashlib.sha256(weights).hexdigest()
+    manifest["weights_sha256"] = hashlib.sha256(weights).hexdigest()
     # Check before writing: the folder must load back into exactly this predictor.
-    rebuilt = _rebuild(_check_spec(spec, f"{folder / SPEC_FILE} (being written)"), folder)
+    rebuilt = _rebuild(_check_manifest(manifest, f"{folder / MANIFEST_FILE} (being written)"), folder)
     _load_state(rebuilt, state, f"{folder / WEIGHTS_FILE} (being written)")
     with atomic_dir(folder, overwrite=overwrite, kind=MODEL) as tmp:
         (tmp / WEIGHTS_FILE).write_bytes(weights)
-        (tmp / SPEC_FILE).write_text(json.dumps(spec, indent=1, allow_nan=False) + "\n")
+        (tmp / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1, allow_nan=False) + "\n")
     return folder
 
 
 # ----------------------------------------------------------------------------- loading
 
-def read_model_spec(folder: str | os.PathLike) -> dict:
+def read_model_manifest(folder: str | os.PathLike) -> dict:
     """The checked contents of a model folder's har_model.json."""
-    path = Path(folder) / SPEC_FILE
+    path = Path(folder) / MANIFEST_FILE
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -131,27 +131,27 @@ def read_model_spec(folder: str | os.PathLike) -> dict:
     except (OSError, UnicodeDecodeError) as e:
         raise ModelFileError(f"{path}: cannot be read ({e})") from None
     try:
-        spec = json.loads(text, parse_constant=_refuse_constant)
+        manifest = json.loads(text, parse_constant=_refuse_constant)
     except (json.JSONDecodeError, ValueError) as e:
         raise ModelFileError(f"{path}: not valid JSON ({e})") from None
-    return _check_spec(spec, str(path))
+    return _check_manifest(manifest, str(path))
 
 
-def load_model_file(folder: str | os.PathLike) -> FramewisePredictor:
+def read_predictor(folder: str | os.PathLike) -> FramewisePredictor:
     """The predictor (eval mode) of a model folder, rebuilt from har_model.json through the model
     registry and given the weights of weights.pt (tensors only; nothing in the folder is executed)."""
     folder = Path(folder)
-    spec = read_model_spec(folder)
+    manifest = read_model_manifest(folder)
     path = folder / WEIGHTS_FILE
     try:
         data = path.read_bytes()
     except FileNotFoundError:
-        raise ModelFileError(f"{path}: no such file (the weights of {folder / SPEC_FILE})") from None
+        raise ModelFileError(f"{path}: no such file (the weights of {folder / MANIFEST_FILE})") from None
     except OSError as e:
         raise ModelFileError(f"{path}: cannot be read ({e})") from None
     digest = hashlib.sha256(data).hexdigest()
-    if digest != spec["weights_sha256"]:
-        raise ModelFileError(f"{path}: sha256 {digest} differs from weights_sha256 in {folder / SPEC_FILE}; "
+    if digest != manifest["weights_sha256"]:
+        raise ModelFileError(f"{path}: sha256 {digest} differs from weights_sha256 in {folder / MANIFEST_FILE}; "
                              "the weights were changed or replaced after the model was saved")
     try:
         state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
@@ -159,20 +159,25 @@ def load_model_file(folder: str | os.PathLike) -> FramewisePredictor:
         raise ModelFileError(f"{path}: holds more than tensors, refused without unpickling it ({e})") from None
     except Exception as e:  # truncated or not a torch file at all
         raise ModelFileError(f"{path}: not a torch state dict ({type(e).__name__}: {e})") from None
-    predictor = _rebuild(spec, folder)
+    predictor = _rebuild(manifest, folder)
     _load_state(predictor, state, str(path))
     return predictor.eval()
+
+
+# The name read_predictor had until issue 23: the copy of mlflow_pyfunc.py that MLflow stored in every model
+# logged before then imports it, and mlflow.pyfunc.load_model runs that copy, not the file in this package.
+load_model_file = read_predictor
 
 
 def model_dir(folder: str | os.PathLike) -> Path:
     """The har model folder in `folder`: `folder` itself, or inside an MLflow pyfunc model folder the
     artifact its MLmodel names. Raises PickledModelError for a pickled mlflow.pytorch model."""
     folder = Path(folder)
-    if (folder / SPEC_FILE).is_file():
+    if (folder / MANIFEST_FILE).is_file():
         return folder
     mlmodel = folder / MLMODEL_FILE
     if not mlmodel.is_file():
-        raise ModelFileError(f"{folder}: neither {SPEC_FILE} nor an MLflow {MLMODEL_FILE} file; not a model folder")
+        raise ModelFileError(f"{folder}: neither {MANIFEST_FILE} nor an MLflow {MLMODEL_FILE} file; not a model folder")
     try:
         conf = yaml.safe_load(mlmodel.read_text(encoding="utf-8"))
     except (yaml.YAMLError, OSError, UnicodeDecodeError) as e:
@@ -189,8 +194,8 @@ def model_dir(folder: str | os.PathLike) -> Path:
         if Path(rel).is_absolute() or not target.is_relative_to(folder.resolve()):
             raise ModelFileError(f"{mlmodel}: artifacts.{PYFUNC_ARTIFACT}.path {rel!r} points outside the model "
                                  "folder; refused")
-        if not (target / SPEC_FILE).is_file():
-            raise ModelFileError(f"{target / SPEC_FILE}: no such file (named by {mlmodel})")
+        if not (target / MANIFEST_FILE).is_file():
+            raise ModelFileError(f"{target / MANIFEST_FILE}: no such file (named by {mlmodel})")
         return target
     if "pytorch" in flavors:
         raise PickledModelError(
@@ -223,28 +228,28 @@ def predict_frame_table(predictor: FramewisePredictor, frame_table: pd.DataFrame
 
 # ----------------------------------------------------------------------------- checks
 
-def _check_spec(spec: Any, where: str) -> dict:
+def _check_manifest(manifest: Any, where: str) -> dict:
     def bad(field: str, what: str) -> ModelFileError:
         return ModelFileError(f"{where}: {field} {what}")
 
-    if not isinstance(spec, dict):
-        raise ModelFileError(f"{where}: expected a JSON object, got {type(spec).__name__}")
-    if spec.get("format") != FORMAT:
-        raise bad("format", f"is {spec.get('format')!r}, expected {FORMAT!r}")
-    v = spec.get("format_version")
+    if not isinstance(manifest, dict):
+        raise ModelFileError(f"{where}: expected a JSON object, got {type(manifest).__name__}")
+    if manifest.get("format") != FORMAT:
+        raise bad("format", f"is {manifest.get('format')!r}, expected {FORMAT!r}")
+    v = manifest.get("format_version")
     if not _is_int(v) or v < 1:
         raise bad("format_version", f"must be an integer >= 1, got {v!r}")
     if v > FORMAT_VERSION:
         raise bad("format_version", f"is {v}: written by a newer har_utils (this one reads up to {FORMAT_VERSION}); "
                   "upgrade har_utils")
-    model = spec.get("model")
+    model = manifest.get("model")
     if not isinstance(model, str) or model not in registry.names():
         raise bad("model", f"{model!r} is not a registered model ({list(registry.names())})")
     for key in ("n_features", "n_classes"):
-        if not _is_int(spec.get(key)) or spec[key] < 1:
-            raise bad(key, f"must be an integer >= 1, got {spec.get(key)!r}")
-    F, C = spec["n_features"], spec["n_classes"]
-    groups = spec.get("groups")
+        if not _is_int(manifest.get(key)) or manifest[key] < 1:
+            raise bad(key, f"must be an integer >= 1, got {manifest.get(key)!r}")
+    F, C = manifest["n_features"], manifest["n_classes"]
+    groups = manifest.get("groups")
     if not isinstance(groups, dict) or not groups:
         raise bad("groups", "must be a non-empty mapping group -> [start, stop]")
     for g, r in groups.items():
@@ -255,16 +260,16 @@ def _check_spec(spec: Any, where: str) -> dict:
     except ValueError as e:
         raise bad("groups", f"do not fit n_features={F}: {e}") from None
     for key, n in (("classes", C), ("columns", F)):
-        names = spec.get(key)
+        names = manifest.get(key)
         if not (isinstance(names, list) and all(isinstance(x, str) for x in names)) or len(names) != n:
             raise bad(key, f"must be a list of {n} names")
         if len(set(names)) != n:
             raise bad(key, "has duplicates")
-    if not isinstance(spec.get("hparams"), dict):
+    if not isinstance(manifest.get("hparams"), dict):
         raise bad("hparams", "must be a mapping")
-    if not isinstance(spec.get("windows"), list) or not all(w is None or _is_int(w) for w in spec["windows"]):
+    if not isinstance(manifest.get("windows"), list) or not all(w is None or _is_int(w) for w in manifest["windows"]):
         raise bad("windows", "must be a list of window sizes (null for a frame or sequence model)")
-    std = spec.get("standardisation")
+    std = manifest.get("standardisation")
     if not isinstance(std, dict):
         raise bad("standardisation", "must be a mapping with mean and std")
     for key in ("mean", "std"):
@@ -273,26 +278,26 @@ def _check_spec(spec: Any, where: str) -> dict:
             raise bad(f"standardisation.{key}", f"must be {F} finite numbers")
     if not all(x > 0 for x in std["std"]):
         raise bad("standardisation.std", "must be > 0")
-    if not isinstance(spec.get("info", {}), dict):
+    if not isinstance(manifest.get("info", {}), dict):
         raise bad("info", "must be a mapping")
-    sha = spec.get("weights_sha256")
+    sha = manifest.get("weights_sha256")
     if not (isinstance(sha, str) and len(sha) == 64 and all(c in "0123456789abcdef" for c in sha)):
         raise bad("weights_sha256", "must be the 64-digit hex sha256 of weights.pt")
-    return spec
+    return manifest
 
 
-def _rebuild(spec: dict, folder: Path) -> FramewisePredictor:
-    where = folder / SPEC_FILE
-    groups = {g: slice(a, b) for g, (a, b) in spec["groups"].items()}
+def _rebuild(manifest: dict, folder: Path) -> FramewisePredictor:
+    where = folder / MANIFEST_FILE
+    groups = {g: slice(a, b) for g, (a, b) in manifest["groups"].items()}
     try:
-        predictor = rebuild_predictor(spec["model"], spec["n_classes"], groups, spec["hparams"],
-                                      np.asarray(spec["standardisation"]["mean"], dtype=np.float32),
-                                      np.asarray(spec["standardisation"]["std"], dtype=np.float32),
-                                      class_names=spec["classes"], feature_names=spec["columns"])
+        predictor = rebuild_predictor(manifest["model"], manifest["n_classes"], groups, manifest["hparams"],
+                                      np.asarray(manifest["standardisation"]["mean"], dtype=np.float32),
+                                      np.asarray(manifest["standardisation"]["std"], dtype=np.float32),
+                                      class_names=manifest["classes"], feature_names=manifest["columns"])
     except (ValueError, TypeError, KeyError) as e:
-        raise ModelFileError(f"{where}: cannot rebuild model {spec['model']!r} ({e})") from None
-    if list(predictor.windows) != spec["windows"]:
-        raise ModelFileError(f"{where}: windows {spec['windows']} disagree with the hparams "
+        raise ModelFileError(f"{where}: cannot rebuild model {manifest['model']!r} ({e})") from None
+    if list(predictor.windows) != manifest["windows"]:
+        raise ModelFileError(f"{where}: windows {manifest['windows']} disagree with the hparams "
                              f"(which give {list(predictor.windows)})")
     return predictor
 
@@ -345,6 +350,6 @@ def _version(dist: str) -> str | None:
         return None
 
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "PickledModelError", "PYFUNC_ARTIFACT", "SPEC_FILE",
-           "WEIGHTS_FILE", "load_model_file", "model_dir", "predict_frame_table", "read_model_spec", "save_model",
+__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "PickledModelError", "PYFUNC_ARTIFACT", "MANIFEST_FILE",
+           "WEIGHTS_FILE", "model_dir", "predict_frame_table", "read_model_manifest", "read_predictor", "save_model",
            "save_predictor"]
