@@ -106,3 +106,20 @@ def test_the_cli_names_the_file_of_an_os_error(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(dataset, "read_dataset", full)
     code, err = _har(capsys, "info", tmp_path)
     assert code == 2 and err == f"har info: error: {tmp_path / 'features.parquet'}: No space left on device\n"
+
+
+def test_a_wrapped_error_keeps_its_cause_and_a_restated_one_drops_it(tmp_path):
+    import json
+
+    import pytest
+
+    from har_utils.core.labels import SegmentsError, read_segments
+    from har_utils.models.model_file import ModelFileError, read_model_manifest
+
+    (tmp_path / "har_model.json").write_text("{not json")
+    with pytest.raises(ModelFileError, match="not valid JSON") as e:
+        read_model_manifest(tmp_path)
+    assert isinstance(e.value.__cause__, json.JSONDecodeError)      # from e: where the parser gave up
+    with pytest.raises(SegmentsError, match="segments file not found") as e:
+        read_segments(tmp_path / "missing.csv")
+    assert e.value.__cause__ is None and e.value.__suppress_context__   # from None: the message says it all

@@ -74,7 +74,7 @@ def _require_sdk(module: str, camera: str, install: str):
         return importlib.import_module(module)
     except ImportError as e:
         raise SDKMissingError(f"{camera} needs the Python package '{module}', which cannot be imported ({e}). "
-                              f"Install: {install}") from None
+                              f"Install: {install}") from e
 
 
 class Pacer:
@@ -295,7 +295,7 @@ class RealSenseSource(_SourceBase):
         try:
             profile = self._pipe.start(cfg)
         except RuntimeError as e:
-            raise SourceError(f"RealSense cannot stream colour {size} and depth {depth_size} at {fps} fps: {e}") from None
+            raise SourceError(f"RealSense cannot stream colour {size} and depth {depth_size} at {fps} fps: {e}") from e
         dev = profile.get_device()
         self._depth_scale = float(dev.first_depth_sensor().get_depth_scale())
         cprof = profile.get_stream(rs.stream.color).as_video_stream_profile()
@@ -319,7 +319,7 @@ class RealSenseSource(_SourceBase):
             try:
                 frames = self._pipe.wait_for_frames(self._timeout_ms)
             except RuntimeError as e:
-                raise SourceError(f"{self.device}: no frame within {self._timeout_ms} ms ({e})") from None
+                raise SourceError(f"{self.device}: no frame within {self._timeout_ms} ms ({e})") from e
             if self._align is not None:
                 frames = self._align.process(frames)
             c, d = frames.get_color_frame(), frames.get_depth_frame()

@@ -186,7 +186,7 @@ def validate_manifest(d, source: str = "manifest.yaml") -> ManifestSchema:
             got = "" if err["type"] in ("missing", "value_error") else f" (got {err.get('input')!r:.80})"
             problems.append(f"field {where!r}: {msg}{got}")
         more = f" (and {e.error_count() - 3} more)" if e.error_count() > 3 else ""
-        raise DatasetError(f"{source}: " + "; ".join(problems) + more) from None
+        raise DatasetError(f"{source}: " + "; ".join(problems) + more) from e
 
 
 @dataclass
@@ -313,7 +313,7 @@ def read_dataset(path: str | os.PathLike, require_labels: bool = True) -> Datase
     try:
         raw = yaml.safe_load(mpath.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as e:
-        raise DatasetError(f"{mpath}: not valid YAML ({e})") from None
+        raise DatasetError(f"{mpath}: not valid YAML ({e})") from e
     manifest = Manifest.from_dict(raw, source=str(mpath))
     digest = hashlib.sha256(json.dumps(manifest.to_dict(), sort_keys=True, default=str).encode())
     recordings = {}
@@ -330,7 +330,7 @@ def read_dataset(path: str | os.PathLike, require_labels: bool = True) -> Datase
         try:
             table = pd.read_parquet(fpath)
         except Exception as e:  # pyarrow raises several types for corrupt files
-            raise DatasetError(f"{fpath}: not a readable Parquet file ({e})") from None
+            raise DatasetError(f"{fpath}: not a readable Parquet file ({e})") from e
         validate_table(table, manifest, info, source=str(fpath), require_labels=require_labels)
         recordings[info.id] = Recording(info.id, info.operator, table)
     return Dataset(root, manifest, recordings, fingerprint=digest.hexdigest()[:16])

@@ -63,7 +63,7 @@ def _load(source: str | os.PathLike | pd.DataFrame) -> tuple[pd.DataFrame, list[
     except FileNotFoundError:
         raise SegmentsError(f"{path}: segments file not found") from None
     except UnicodeDecodeError as e:
-        raise SegmentsError(f"{path}: not UTF-8 text ({e})") from None
+        raise SegmentsError(f"{path}: not UTF-8 text ({e})") from e
     reader = csv.reader(io.StringIO(text), delimiter=delimiter)
     header: list[str] | None = None
     rows: list[tuple[int, list[str]]] = []

@@ -37,7 +37,7 @@ def load_marker_config(name: str | os.PathLike = "synthetic") -> dict:
     try:
         doc = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as e:
-        raise MarkerConfigError(f"{path}: not valid YAML ({e})") from None
+        raise MarkerConfigError(f"{path}: not valid YAML ({e})") from e
     if not isinstance(doc, dict) or not isinstance(doc.get("pieces"), dict) or not doc["pieces"]:
         raise MarkerConfigError(f"{path}: expected a mapping with a non-empty 'pieces' mapping")
     for key in ("min_area", "full_area"):

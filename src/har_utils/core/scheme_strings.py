@@ -302,7 +302,7 @@ class Registry:
         if arg is not None:
             try:
                 arg = entry.arg_kind.parse(arg)
-            except ValueError:
+            except ValueError:   # a Kind raises ValueError(text): the message below says all of it
                 raise SpecError(f"{where}: {entry.arg} {spec.arg!r} is not {entry.arg_kind.expected}; "
                                 f"usage {entry.usage()}") from None
         typed = {}

@@ -41,7 +41,7 @@ def load_task(name: str | os.PathLike) -> dict:
     try:
         spec = yaml.safe_load(path.read_text())
     except yaml.YAMLError as e:
-        raise TaskSpecError(f"{path}: not valid YAML ({e})") from None
+        raise TaskSpecError(f"{path}: not valid YAML ({e})") from e
     validate_task(spec, str(path))
     spec["source"] = str(path)
     return spec

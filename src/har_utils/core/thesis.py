@@ -35,7 +35,7 @@ def thesis_results(task: str) -> ThesisResults | None:
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not valid YAML ({e})") from None
+        raise ValueError(f"{path}: not valid YAML ({e})") from e
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a mapping task -> results, got {type(data).__name__}")
     entry = data.get(task)

@@ -150,7 +150,7 @@ class TaskGraph:
         try:
             return cls(sequence, len(classes), **options)
         except ValueError as err:
-            raise ValueError(f"{source}: {err}") from None
+            raise ValueError(f"{source}: {err}") from err
 
     # ---- construction -------------------------------------------------------------------------
 
@@ -344,7 +344,7 @@ def decode_recordings(probas: Sequence[np.ndarray], graph: TaskGraph, eps: float
         try:
             out.append(viterbi_decode(proba, graph, eps))
         except ValueError as err:
-            raise ValueError(f"recording {names[i] if names is not None else i}: {err}") from None
+            raise ValueError(f"recording {names[i] if names is not None else i}: {err}") from err
     return out
 
 

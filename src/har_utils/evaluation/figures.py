@@ -313,9 +313,9 @@ def _numeric_table(table: Any, what: str) -> np.ndarray:
         raise ValueError(f"{what} must be a non-empty pandas DataFrame (models x feature sets)")
     try:
         return table.to_numpy(dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError) as e:
         bad = [c for c in table.columns if not pd.api.types.is_numeric_dtype(table[c])]
-        raise ValueError(f"{what} columns {bad} are not numeric") from None
+        raise ValueError(f"{what} columns {bad} are not numeric") from e
 
 
 def accuracy_heatmap_figure(table: pd.DataFrame, title: str = "Test accuracy [%]", fmt: str = ".2f",

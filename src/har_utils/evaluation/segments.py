@@ -212,7 +212,7 @@ def pooled_segment_metrics(pairs: Iterable[tuple[Iterable[Any], Iterable[Any]]],
         try:
             p, t = _check_pair(pred, true)
         except ValueError as err:
-            raise ValueError(f"recording {i}: {err}") from None
+            raise ValueError(f"recording {i}: {err}") from err
         edits.append(edit_score(p, t, background))
         counts += [segment_counts(p, t, k, background) for k in overlaps]
         n_pred += len(_runs(p, background)[0])

@@ -75,7 +75,7 @@ class RayExecutor:
     def __init__(self, address: str | None = None, max_retries: int = 3, num_cpus: int | None = None):
         try:
             import ray
-        except ImportError:
+        except ImportError:   # "No module named 'ray'" adds nothing to how to install it (from None below)
             raise ExecutorError("the ray executor needs Ray, an optional extra: `make cluster` (installs "
                                "environment-cluster.lock into .venv) or `pip install -r environment-cluster.lock`"
                                ) from None
@@ -90,7 +90,7 @@ class RayExecutor:
             except ConnectionError as e:
                 raise ExecutorError(f"cannot reach the Ray cluster at {address!r}: {e}. Start one with `ray start "
                                    f"--head` (then --address auto), or omit --address for a private local Ray"
-                                   ) from None
+                                   ) from e
             self._owns = True
         nodes = [n for n in ray.nodes() if n.get("Alive")]
         self.nodes = len(nodes)

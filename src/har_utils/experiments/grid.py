@@ -123,7 +123,7 @@ def load_grid(grid: str | os.PathLike) -> dict:
         what = getattr(e, "problem", None) or str(e).splitlines()[0]
         if isinstance(e, yaml.constructor.ConstructorError):
             what += " (tags such as !!python/... are refused: they would run code)"
-        raise GridError(f"{path}: not a valid grid YAML{at}: {what}") from None
+        raise GridError(f"{path}: not a valid grid YAML{at}: {what}") from e
     if not isinstance(spec, dict):
         raise GridError(f"{path}: a grid YAML must be a mapping (models:, features:, ...), got "
                         f"{type(spec).__name__}")

@@ -370,7 +370,7 @@ def exclusive(name: str, what: str) -> Iterator[None]:
         try:
             exp_id = client.create_experiment(exp_name, tags=mine)
             break
-        except mlflow.exceptions.MlflowException:
+        except mlflow.exceptions.MlflowException:   # "already exists" is how a taken lock shows: not a cause
             exp = client.get_experiment_by_name(exp_name)
             if exp is None:
                 continue   # released between our create and our look

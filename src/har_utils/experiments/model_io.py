@@ -30,6 +30,7 @@ from mlflow.tracking import MlflowClient
 
 from ..core.features import group_slices
 from ..models import model_file
+from ..models.model_file import ModelFileError
 from ..models.nets import FramewisePredictor
 from ..models.train import Classifier, resolve_hparams
 from .mlflow_io import setup_tracking, writing_artifact
@@ -84,18 +85,18 @@ def fetch_predictor(uri_or_path: str, trust_pickle: bool = False) -> tuple[Frame
     with tempfile.TemporaryDirectory() as tmp:
         if not local.exists():
             if ":/" not in uri:
-                raise model_file.ModelFileError(f"{uri}: could not load the model (no such folder); expected a model folder, "
-                                                "runs:/<run id>/model or models:/<name>/<version>")
+                raise ModelFileError(f"{uri}: could not load the model (no such folder); expected a model folder, "
+                                     "runs:/<run id>/model or models:/<name>/<version>")
             setup_tracking()                          # the project's store unless MLFLOW_TRACKING_URI says otherwise
             try:
                 local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
             except Exception as e:  # mlflow raises several types (MlflowException, OSError, ...)
-                raise model_file.ModelFileError(f"{uri}: could not load the model ({type(e).__name__}: {e}); expected "
-                                                "runs:/<run id>/model, models:/<name>/<version> or a model folder") from None
+                raise ModelFileError(f"{uri}: could not load the model ({type(e).__name__}: {e}); expected "
+                                     "runs:/<run id>/model, models:/<name>/<version> or a model folder") from e
         try:
             folder = model_file.model_dir(local)
         except model_file.PickledModelError as e:
-            if not trust_pickle:
+            if not trust_pickle:   # the same error naming the URI instead of a temporary folder: no cause to keep
                 raise model_file.PickledModelError(str(e).replace(str(local), uri), e.folder) from None
             warnings.warn(f"{uri}: unpickling a pickled mlflow.pytorch model because trust_pickle was given; a "
                           "pickle can run arbitrary code, so do this only for models you logged yourself",
@@ -115,16 +116,16 @@ def convert_pickled_model(uri: str, folder: str | os.PathLike, model_info: dict 
     if model_info is None:
         run_id = resolve_run_id(uri)
         if run_id is None:
-            raise model_file.ModelFileError(f"{uri}: no run to read model_info.json from (not a runs:/ or models:/ URI); "
-                                            "pass model_info")
+            raise ModelFileError(f"{uri}: no run to read model_info.json from (not a runs:/ or models:/ URI); "
+                                 "pass model_info")
         model_info = run_model_info(run_id, uri)
     missing = [k for k in ("model", "groups", "hparams", "classes") if k not in model_info]
     if missing:
-        raise model_file.ModelFileError(f"{uri}: model_info lacks {missing}")
+        raise ModelFileError(f"{uri}: model_info lacks {missing}")
     groups = {g: list(cols) for g, cols in model_info["groups"].items()}
     columns = [c for cols in groups.values() for c in cols]
     if predictor.feature_names is not None and list(predictor.feature_names) != columns:
-        raise model_file.ModelFileError(f"{uri}: model_info's groups list other columns than the model was trained on")
+        raise ModelFileError(f"{uri}: model_info's groups list other columns than the model was trained on")
     predictor.feature_names, predictor.class_names = columns, list(model_info["classes"])
     hp = dict(model_info["hparams"])
     seed = int(hp.get("seed", 0))
@@ -153,7 +154,7 @@ def resolve_run_id(uri: str) -> str | None:
     elif m.group("version") == "latest":
         versions = client.search_model_versions(f"name = '{name}'")
         if not versions:
-            raise model_file.ModelFileError(f"{uri}: registered model {name!r} has no versions")
+            raise ModelFileError(f"{uri}: registered model {name!r} has no versions")
         mv = max(versions, key=lambda v: int(v.version))
     else:
         mv = client.get_model_version(name, m.group("version"))
@@ -166,11 +167,11 @@ def run_model_info(run_id: str, uri: str) -> dict:
         try:
             path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="model_info.json", dst_path=tmp)
         except Exception as e:  # artifact missing or store unreachable
-            raise model_file.ModelFileError(f"{uri}: run {run_id} has no readable model_info.json artifact ({e})") from None
+            raise ModelFileError(f"{uri}: run {run_id} has no readable model_info.json artifact ({e})") from e
         try:
             info = json.loads(Path(path).read_text())
         except json.JSONDecodeError as e:
-            raise model_file.ModelFileError(f"{uri}: model_info.json of run {run_id} is not valid JSON ({e})") from None
+            raise ModelFileError(f"{uri}: model_info.json of run {run_id} is not valid JSON ({e})") from e
     if not isinstance(info, dict):
-        raise model_file.ModelFileError(f"{uri}: model_info.json of run {run_id} is not a JSON object")
+        raise ModelFileError(f"{uri}: model_info.json of run {run_id} is not a JSON object")
     return info

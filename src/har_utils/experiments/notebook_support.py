@@ -108,7 +108,7 @@ def parse_overrides(overrides: Any, **named: Any) -> dict:
         try:
             overrides = yaml.safe_load(overrides)
         except yaml.YAMLError as e:
-            raise ValueError(f"parameter 'overrides': {overrides!r} is not JSON/YAML ({e})") from None
+            raise ValueError(f"parameter 'overrides': {overrides!r} is not JSON/YAML ({e})") from e
         overrides = {} if overrides is None else overrides
     if not isinstance(overrides, dict):
         raise ValueError(f"parameter 'overrides' must be a mapping like '{{\"epochs\": 3}}', got {overrides!r}")

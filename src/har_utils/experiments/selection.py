@@ -32,7 +32,8 @@ def _kept_epoch_val_acc(client, run, prefix: str) -> float:
     monitor = run.data.params.get("monitor", "val_loss")
     mode = MONITOR_MODE.get(monitor)
     if mode is None:
-        raise RunSelectionError(f"run {run.info.run_id}: param monitor = {monitor!r}, expected one of {sorted(MONITOR_MODE)}")
+        raise RunSelectionError(f"run {run.info.run_id}: param monitor = {monitor!r}, "
+                                f"expected one of {sorted(MONITOR_MODE)}")
     acc = {m.step: m.value for m in client.get_metric_history(run.info.run_id, f"{prefix}val_acc")
            if math.isfinite(m.value)}
     watched = {m.step: m.value for m in client.get_metric_history(run.info.run_id, f"{prefix}{monitor}")

@@ -154,7 +154,7 @@ class ServerState:
             data = json.loads(path.read_text())
             return cls(dir=directory, **data)
         except (ValueError, TypeError) as e:
-            raise ServerError(f"{path}: unreadable server state ({e}); stop what runs and remove the folder") from None
+            raise ServerError(f"{path}: unreadable server state ({e}); stop what runs and remove the folder") from e
 
 
 def start(directory: str | os.PathLike | None = None, port: int | None = None, auth: bool = False,

@@ -95,7 +95,7 @@ def read_coco18_csv(path: str | os.PathLike, image_size: tuple[float, float] = (
     try:
         lines = path.read_text(encoding="utf-8-sig").splitlines()
     except UnicodeDecodeError as e:
-        raise Coco18CsvError(f"{path}: not UTF-8 text ({e})") from None
+        raise Coco18CsvError(f"{path}: not UTF-8 text ({e})") from e
     while lines and not lines[-1].strip():
         lines.pop()
     if len(lines) < 2:

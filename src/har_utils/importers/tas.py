@@ -271,7 +271,7 @@ def _lines(path: Path) -> list[str]:
     try:
         return path.read_text(encoding="utf-8").splitlines()
     except UnicodeDecodeError as e:
-        raise TASError(f"{path}: not UTF-8 text ({e})") from None
+        raise TASError(f"{path}: not UTF-8 text ({e})") from e
 
 
 def read_features(path: Path) -> np.ndarray:
@@ -279,7 +279,7 @@ def read_features(path: Path) -> np.ndarray:
     try:
         arr = np.load(path, allow_pickle=False)
     except Exception as e:  # numpy raises ValueError/OSError/EOFError for bad files
-        raise TASError(f"{path}: not a readable .npy array ({e})") from None
+        raise TASError(f"{path}: not a readable .npy array ({e})") from e
     if arr.ndim != 2:
         raise TASError(f"{path}: expected a 2-D array D x T (feature rows x frames), got shape {arr.shape}")
     if arr.dtype.kind not in "fiu":
@@ -371,7 +371,7 @@ def import_tas(src: str | os.PathLike, out: str | os.PathLike, groups_yaml: str 
         try:
             spec = yaml.safe_load(gpath.read_text(encoding="utf-8"))
         except yaml.YAMLError as e:
-            raise TASError(f"{gpath}: not valid YAML ({e})") from None
+            raise TASError(f"{gpath}: not valid YAML ({e})") from e
 
     tables, layout, n_rows = {}, None, None
     for v in videos:
@@ -437,7 +437,7 @@ def read_meta(path: Path) -> dict:
     try:
         meta = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as e:
-        raise TASError(f"{path}: not valid YAML ({e})") from None
+        raise TASError(f"{path}: not valid YAML ({e})") from e
     if not isinstance(meta, dict) or meta.get("format") != META_FORMAT:
         raise TASError(f"{path}: expected a mapping with format: {META_FORMAT}")
     checks = {"task": str, "fps": (int, float), "simulated": bool, "description": str, "operators": dict,
@@ -458,7 +458,7 @@ def _operator_pattern(operator_from: str | None) -> re.Pattern | None:
     try:
         pattern = re.compile(operator_from)
     except re.error as e:
-        raise ValueError(f"operator_from {operator_from!r} is not a valid regex ({e})") from None
+        raise ValueError(f"operator_from {operator_from!r} is not a valid regex ({e})") from e
     if pattern.groups == 0:
         raise ValueError(f"operator_from {operator_from!r} needs a group, e.g. r'^(P\\d+)_'")
     return pattern

@@ -49,7 +49,7 @@ def to_json(message: dict) -> bytes:
     try:
         return json.dumps(message, separators=(",", ":"), allow_nan=False, default=_plain).encode()
     except ValueError as e:
-        raise ValueError(f"message field(s) {_non_finite(message) or '?'} not representable in JSON ({e})") from None
+        raise ValueError(f"message field(s) {_non_finite(message) or '?'} not representable in JSON ({e})") from e
 
 
 def _non_finite(obj: Any, prefix: str = "") -> list[str]:
@@ -95,7 +95,7 @@ class PredictionPublisher:
             if self._own_context:
                 self._ctx.term()
             raise OSError(f"cannot bind the prediction stream to {endpoint!r} ({e}); is another publisher "
-                          "running there? choose another port with --endpoint tcp://127.0.0.1:<port>") from None
+                          "running there? choose another port with --endpoint tcp://127.0.0.1:<port>") from e
         # The port actually bound (tcp://127.0.0.1:* picks a free one).
         self.endpoint = self._sock.getsockopt_string(zmq.LAST_ENDPOINT)
         self.sent = 0

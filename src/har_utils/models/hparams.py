@@ -42,7 +42,7 @@ def _read_yaml(path: Path) -> dict:
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such parameter file") from None
     except yaml.YAMLError as e:
-        raise HparamsError(f"{path}: not valid YAML ({e})") from None
+        raise HparamsError(f"{path}: not valid YAML ({e})") from e
     if not isinstance(data, dict):
         raise HparamsError(f"{path}: expected a mapping at the top level")
     return data
@@ -78,7 +78,7 @@ def model_defaults(model: str) -> tuple[dict, dict]:
     try:
         spec = registry.get(model)
     except ValueError as e:
-        raise HparamsError(f"no hyper-parameters for model {model!r}: {e}") from None
+        raise HparamsError(f"no hyper-parameters for model {model!r}: {e}") from e
     cpath, mpath = params_dir() / "models" / "common.yaml", model_file(model)
     common = _read_yaml(cpath)
     if not mpath.is_file():
@@ -211,7 +211,7 @@ def parse_overrides(pairs: list[str]) -> dict:
         try:
             parsed = yaml.safe_load(value)
         except yaml.YAMLError as e:   # also a !!python/... tag, which safe_load refuses
-            raise HparamsError(f"--set {key.strip()}: {value!r} is not a YAML value ({str(e).splitlines()[0]})") from None
+            raise HparamsError(f"--set {key.strip()}: {value!r} is not a YAML value ({str(e).splitlines()[0]})") from e
         if isinstance(parsed, str):
             try:  # YAML 1.1 reads "1e-4" as a string
                 parsed = float(parsed)

@@ -129,11 +129,11 @@ def read_model_manifest(folder: str | os.PathLike) -> dict:
     except FileNotFoundError:
         raise ModelFileError(f"{path}: no such file (not a har model folder)") from None
     except (OSError, UnicodeDecodeError) as e:
-        raise ModelFileError(f"{path}: cannot be read ({e})") from None
+        raise ModelFileError(f"{path}: cannot be read ({e})") from e
     try:
         manifest = json.loads(text, parse_constant=_refuse_constant)
     except (json.JSONDecodeError, ValueError) as e:
-        raise ModelFileError(f"{path}: not valid JSON ({e})") from None
+        raise ModelFileError(f"{path}: not valid JSON ({e})") from e
     return _check_manifest(manifest, str(path))
 
 
@@ -148,7 +148,7 @@ def read_predictor(folder: str | os.PathLike) -> FramewisePredictor:
     except FileNotFoundError:
         raise ModelFileError(f"{path}: no such file (the weights of {folder / MANIFEST_FILE})") from None
     except OSError as e:
-        raise ModelFileError(f"{path}: cannot be read ({e})") from None
+        raise ModelFileError(f"{path}: cannot be read ({e})") from e
     digest = hashlib.sha256(data).hexdigest()
     if digest != manifest["weights_sha256"]:
         raise ModelFileError(f"{path}: sha256 {digest} differs from weights_sha256 in {folder / MANIFEST_FILE}; "
@@ -156,9 +156,9 @@ def read_predictor(folder: str | os.PathLike) -> FramewisePredictor:
     try:
         state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
-        raise ModelFileError(f"{path}: holds more than tensors, refused without unpickling it ({e})") from None
+        raise ModelFileError(f"{path}: holds more than tensors, refused without unpickling it ({e})") from e
     except Exception as e:  # truncated or not a torch file at all
-        raise ModelFileError(f"{path}: not a torch state dict ({type(e).__name__}: {e})") from None
+        raise ModelFileError(f"{path}: not a torch state dict ({type(e).__name__}: {e})") from e
     predictor = _rebuild(manifest, folder)
     _load_state(predictor, state, str(path))
     return predictor.eval()
@@ -181,7 +181,7 @@ def model_dir(folder: str | os.PathLike) -> Path:
     try:
         conf = yaml.safe_load(mlmodel.read_text(encoding="utf-8"))
     except (yaml.YAMLError, OSError, UnicodeDecodeError) as e:
-        raise ModelFileError(f"{mlmodel}: not readable YAML ({e})") from None
+        raise ModelFileError(f"{mlmodel}: not readable YAML ({e})") from e
     flavors = conf.get("flavors") if isinstance(conf, dict) else None
     if not isinstance(flavors, dict):
         raise ModelFileError(f"{mlmodel}: no 'flavors' mapping")
@@ -221,7 +221,7 @@ def predict_frame_table(predictor: FramewisePredictor, frame_table: pd.DataFrame
     try:
         X = frame_table[columns].to_numpy(dtype=np.float32)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"the feature columns must be numbers (NaN for missing): {e}") from None
+        raise ValueError(f"the feature columns must be numbers (NaN for missing): {e}") from e
     proba = predictor.predict_proba(X)
     return pd.DataFrame(proba, columns=[PROB_PREFIX + c for c in predictor.class_names], index=frame_table.index)
 
@@ -258,7 +258,7 @@ def _check_manifest(manifest: Any, where: str) -> dict:
     try:
         check_groups({g: slice(a, b) for g, (a, b) in groups.items()}, F)
     except ValueError as e:
-        raise bad("groups", f"do not fit n_features={F}: {e}") from None
+        raise bad("groups", f"do not fit n_features={F}: {e}") from e
     for key, n in (("classes", C), ("columns", F)):
         names = manifest.get(key)
         if not (isinstance(names, list) and all(isinstance(x, str) for x in names)) or len(names) != n:
@@ -295,7 +295,7 @@ def _rebuild(manifest: dict, folder: Path) -> FramewisePredictor:
                                       np.asarray(manifest["standardisation"]["std"], dtype=np.float32),
                                       class_names=manifest["classes"], feature_names=manifest["columns"])
     except (ValueError, TypeError, KeyError) as e:
-        raise ModelFileError(f"{where}: cannot rebuild model {manifest['model']!r} ({e})") from None
+        raise ModelFileError(f"{where}: cannot rebuild model {manifest['model']!r} ({e})") from e
     if list(predictor.windows) != manifest["windows"]:
         raise ModelFileError(f"{where}: windows {manifest['windows']} disagree with the hparams "
                              f"(which give {list(predictor.windows)})")
@@ -310,7 +310,7 @@ def _load_state(predictor: FramewisePredictor, state: Any, where: str) -> None:
     try:
         predictor.load_state_dict(state, strict=True)
     except RuntimeError as e:   # missing / unexpected keys, shape mismatches
-        raise ModelFileError(f"{where}: does not fit the net that har_model.json describes ({e})") from None
+        raise ModelFileError(f"{where}: does not fit the net that har_model.json describes ({e})") from e
     if not (torch.equal(predictor.mean, mean) and torch.equal(predictor.std, std)):
         raise ModelFileError(f"{where}: its standardisation mean/std differ from har_model.json's")
 

@@ -389,7 +389,7 @@ class YoloDnnDetector:
             net = load()
         except cv2.error as e:
             raise ObjectDetectorError(f"{self.model}: OpenCV cannot read it as {what} "
-                                      f"({str(e).strip().splitlines()[-1]})") from None
+                                      f"({str(e).strip().splitlines()[-1]})") from e
         if net.empty():
             raise ObjectDetectorError(f"{self.model}: OpenCV read an empty network from it ({what})")
         return net
@@ -402,7 +402,7 @@ class YoloDnnDetector:
             outs = self.net.forward(self.net.getUnconnectedOutLayersNames())
         except cv2.error as e:
             raise ObjectDetectorError(f"{self.model}: forward pass failed at input size {self.input_size} "
-                                      f"({str(e).strip().splitlines()[-1]})") from None
+                                      f"({str(e).strip().splitlines()[-1]})") from e
         return list(outs), transform
 
     def decode(self, outputs: list[np.ndarray]) -> Candidates:
@@ -502,7 +502,7 @@ def read_darknet_json(path: str | os.PathLike, image_size: tuple[int, int],
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as e:
-        raise DetectionFileError(f"{path} line {e.lineno}: not valid JSON ({e.msg})") from None
+        raise DetectionFileError(f"{path} line {e.lineno}: not valid JSON ({e.msg})") from e
     if not isinstance(doc, list):
         raise DetectionFileError(f"{path} line 1: expected a list of frames (Darknet -out result.json)")
     # Darknet writes each frame's keys and each object on a line of their own: the k-th "frame_id"

@@ -210,7 +210,7 @@ def _people(path: Path) -> list:
     try:
         doc = json.loads(path.read_bytes())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise OpenPoseError(f"{path}: not valid JSON ({e})") from None
+        raise OpenPoseError(f"{path}: not valid JSON ({e})") from e
     people = doc.get("people") if isinstance(doc, dict) else None
     if not isinstance(people, list):
         raise OpenPoseError(f"{path}: no list field 'people' (not an OpenPose keypoints file?)")
