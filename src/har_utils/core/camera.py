@@ -144,14 +144,14 @@ def depth_at_colour(depth: np.ndarray, colour_shape: tuple[int, ...], method: st
     h, w = (int(v) for v in colour_shape[:2])
     if method == "aligned":
         if depth.shape != (h, w):
-            raise ValueError(f"registration 'aligned' needs a depth frame of the colour size {w}x{h}, got "
-                             f"{depth.shape[1]}x{depth.shape[0]} (was the depth really aligned by the SDK?)")
+            raise CameraModelError(f"registration 'aligned' needs a depth frame of the colour size {w}x{h}, got "
+                                   f"{depth.shape[1]}x{depth.shape[0]} (was the depth really aligned by the SDK?)")
         return depth
     if method == "resize":
         if depth.shape == (h, w):
             return depth
         return cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST_EXACT)
-    raise ValueError(f"unknown registration method {method!r}; expected one of {REGISTRATION_METHODS}")
+    raise CameraModelError(f"unknown registration method {method!r}; expected one of {REGISTRATION_METHODS}")
 
 
 __all__ = ["REGISTRATION_METHODS", "CameraModel", "CameraModelError", "Intrinsics", "depth_at_colour"]
