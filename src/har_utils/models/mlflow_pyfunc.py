@@ -1,4 +1,4 @@
-"""The MLflow pyfunc of a har model, logged as "models from code" (`experiments.mlflow_io.log_har_model`).
+"""The MLflow pyfunc of a har model, logged as "models from code" (`experiments.model_io.log_har_model`).
 
 MLflow copies THIS FILE into the logged model folder and `mlflow.pyfunc.load_model(uri)` runs it
 (plain text, reviewable: it only imports har_utils and reads the model folder). What it serves

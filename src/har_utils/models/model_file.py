@@ -203,7 +203,7 @@ def model_dir(folder: str | os.PathLike) -> Path:
             "held only weights and JSON). Unpickling it can run arbitrary code, so it is not loaded by default. "
             "If you logged it yourself, load it with --trust-pickle (load_model(uri, trust_pickle=True)); "
             "otherwise re-train it with this version (har train ...), or convert it once with "
-            "har_utils.experiments.mlflow_io.convert_pickled_model(uri, folder).", folder)
+            "har_utils.experiments.model_io.convert_pickled_model(uri, folder).", folder)
     raise ModelFileError(f"{mlmodel}: no {PYFUNC_ARTIFACT!r} artifact in its python_function flavour "
                          f"(flavours: {sorted(flavors)}); not a har model")
 
