@@ -236,11 +236,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return _dispatch(args)
-    except (HarError, FileNotFoundError, FileExistsError) as e:  # the user's input, files, device or setup
+    except HarError as e:   # the user's input, files, device or configuration
         print(f"har {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except OSError as e:   # e.g. disk full: name the file; the writers leave nothing half-written behind
-        where = f"{e.filename}: " if e.filename else ""
+    except OSError as e:   # no such file, disk full, ...: name the file; the writers leave nothing half-written
+        where = f"{e.filename}: " if e.filename else ""   # our own FileNotFoundError(message) has no filename
         print(f"har {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except Exception:   # not the user's mistake: show where it happened

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Mapping
 
 from ..core.interfaces import Source
-from .recording import RecordingMeta, RecordingReader, RecordingWriter
+from .recording import RecordingError, RecordingMeta, RecordingReader, RecordingWriter
 from .sources import open_source
 
 # ----------------------------------------------------------------------------- recording a source
@@ -23,9 +23,9 @@ def record(source: Source | str, out: str | os.PathLike, duration_s: float | Non
     closed here; a Source passed in is left open. ``writer_options`` go to RecordingWriter.
     """
     if duration_s is not None and not duration_s > 0:
-        raise ValueError(f"duration_s must be > 0, got {duration_s}")
+        raise RecordingError(f"duration_s must be > 0, got {duration_s}")
     if frames is not None and frames < 1:
-        raise ValueError(f"frames must be >= 1, got {frames}")
+        raise RecordingError(f"frames must be >= 1, got {frames}")
     owned = isinstance(source, str)
     if owned:
         spec = source
