@@ -123,3 +123,18 @@ def test_a_wrapped_error_keeps_its_cause_and_a_restated_one_drops_it(tmp_path):
     with pytest.raises(SegmentsError, match="segments file not found") as e:
         read_segments(tmp_path / "missing.csv")
     assert e.value.__cause__ is None and e.value.__suppress_context__   # from None: the message says it all
+
+
+def test_user_mistakes_that_used_to_be_bare_value_errors_stay_one_line_errors(tiny_ech, mlflow_store, tmp_path, capsys):
+    cases = [
+        (["train", tiny_ech.path, "--model", "fnn", "--features", "2d", "--seeds", "a,b"], "seeds must be integers"),
+        (["train", tiny_ech.path, "--model", "lstm3s", "--features", "2d"], "needs two feature groups"),
+        (["train", tiny_ech.path, "--model", "fnn", "--features", "2d", "--split", "kfold:x"], "expected a number"),
+        (["importance", "--run-id", "0" * 32], f"no MLflow run '{'0' * 32}'"),
+        (["record", "synthetic:ech", tmp_path / "rec", "--duration", "-1"], "duration_s must be > 0"),
+        (["import-csv", tmp_path / "none.csv", tmp_path / "out", "--fps", "10"],
+         f"{tmp_path / 'none.csv'}: No such file or directory"),
+    ]
+    for argv, message in cases:
+        code, err = _har(capsys, *argv)
+        assert code == 2 and message in err and "Traceback" not in err and len(err.splitlines()) == 1, (argv, err)

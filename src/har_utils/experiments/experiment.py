@@ -21,14 +21,14 @@ import numpy as np
 import pandas as pd
 
 from ..core.dataset import Dataset, read_dataset
-from ..core.features import group_slices
+from ..core.features import FeatureSetError, group_slices
 from ..core.splits import Fold, make_folds
 from ..evaluation import figures
 from ..evaluation.decoding import TaskGraph, task_graph, viterbi_decode
 from ..evaluation.metrics import aggregate, flat_metrics, frame_metrics
 from ..evaluation.segments import pooled_segment_metrics, segment_metrics
 from ..models import registry
-from ..models.hparams import load_hparams
+from ..models.hparams import HparamsError, load_hparams
 from ..models.train import build_classifier
 from . import mlflow_io, model_io
 from .run_info import headline_metrics, log_dataset_input, run_description, source_tags
@@ -56,23 +56,23 @@ def resolve_seeds(hp: dict) -> list[int]:
     seed = int(hp.get("seed", 0))
     seeds, repeats = hp.pop("seeds", None), hp.pop("repeats", None)
     if seeds is not None and repeats is not None:
-        raise ValueError(f"give seeds ({seeds!r}) or repeats ({repeats!r}), not both")
+        raise HparamsError(f"give seeds ({seeds!r}) or repeats ({repeats!r}), not both")
     if seeds is not None:
         if isinstance(seeds, str):
             seeds = [s for s in seeds.replace(" ", "").split(",") if s]
         if not isinstance(seeds, (list, tuple)) or not seeds:
-            raise ValueError(f"seeds must be a non-empty list of integers, got {seeds!r}")
+            raise HparamsError(f"seeds must be a non-empty list of integers, got {seeds!r}")
         try:
             out = [int(s) for s in seeds]
         except (TypeError, ValueError):
-            raise ValueError(f"seeds must be integers, got {seeds!r}") from None
+            raise HparamsError(f"seeds must be integers, got {seeds!r}") from None
         if len(set(out)) != len(out):
-            raise ValueError(f"seeds has duplicates: {out}")
+            raise HparamsError(f"seeds has duplicates: {out}")
         return out
     if repeats is None:
         return [seed]
     if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
-        raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
+        raise HparamsError(f"repeats must be an integer >= 1, got {repeats!r}")
     return [seed + k for k in range(repeats)]
 
 
@@ -108,7 +108,7 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
     groups = ds.feature_groups(features)
     why = registry.get(model).needs_groups(len(groups), f"feature set {features!r} ({list(groups)})")
     if why:
-        raise ValueError(why)
+        raise FeatureSetError(why)
     n_val = int(hp.pop("n_val", 2))  # split settings, not model hyper-parameters
     split_seed = int(hp.pop("split_seed", 0))
     folds = make_folds(ds, split, seed=split_seed, n_val=n_val)

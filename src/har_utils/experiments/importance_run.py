@@ -38,6 +38,16 @@ def _best_by_validation(client, runs, what: str):
     return best_by_validation(client, runs, what)[0]
 
 
+def _get_run(client, run_id: str):
+    """The run `run_id`; an id the tracking store does not know is the user's to fix, said in one line."""
+    from mlflow.exceptions import MlflowException
+    try:
+        return client.get_run(run_id)
+    except MlflowException as e:
+        raise RunSelectionError(f"no MLflow run {run_id!r} in the tracking store {client.tracking_uri} "
+                                f"({e.message})") from e
+
+
 def best_cell_run(client, experiment: str | None = None, grid_parent_run_id: str | None = None) -> str:
     """The child with the highest validation accuracy of a grid parent (default: the latest grid of `experiment`)."""
     if grid_parent_run_id is None:
@@ -49,7 +59,7 @@ def best_cell_run(client, experiment: str | None = None, grid_parent_run_id: str
         if not parents:
             raise RunSelectionError(f"experiment {experiment!r} has no grid run; pass run_id")
         grid_parent_run_id = parents[0].info.run_id
-    exp_id = client.get_run(grid_parent_run_id).info.experiment_id
+    exp_id = _get_run(client, grid_parent_run_id).info.experiment_id
     kids = client.search_runs([exp_id], f"tags.`mlflow.parentRunId` = '{grid_parent_run_id}' and "
                               "attributes.status = 'FINISHED'", max_results=10000,
                               order_by=["attributes.start_time ASC"])
@@ -60,7 +70,7 @@ def best_cell_run(client, experiment: str | None = None, grid_parent_run_id: str
 
 def _model_run(client, run_id: str) -> str:
     """A run with a logged model: the run itself, or (a parent of folds/seeds) its child best on validation."""
-    run = client.get_run(run_id)
+    run = _get_run(client, run_id)
     if "model" not in run.data.params:
         raise RunSelectionError(f"run {run_id} is not a training run (no 'model' param)")
     if run.data.tags.get("cv") != "parent":
