@@ -443,7 +443,7 @@ class LoadedModel:
 
 
 def load_model(uri_or_path: str, trust_pickle: bool = False) -> LoadedModel:
-    """THE model loader (`har_utils.load_model`): a logged model (`runs:/<id>/model`,
+    """The one model loader (`har_utils.load_model`): a logged model (`runs:/<id>/model`,
     `models:/<name>/<version>`) or a local model folder or MLflow model folder, read with
     `experiments.model_io.fetch_predictor`: its har_model.json and weights only, executing nothing
     from the model (see that module).
