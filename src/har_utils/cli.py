@@ -23,18 +23,19 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import traceback
 from pathlib import Path
 
 import yaml
 
-from .capture.sources import SOURCES, SDKMissingError, SourceError
-from .core.errors import HarError
+from .capture.sources import SOURCES
+from .core.errors import REPORT_BUGS, HarError
 from .core.features import FEATURE_SETS
-from .core.specs import SIZE
+from .core.scheme_strings import SIZE
 from .live.options import DEFAULT_ENDPOINT, DEFAULT_STALL_PERIODS, LSTM_MODES, LiveOptions
 from .live.sources import LIVE_SOURCES
 from .models import registry
-from .models.hparams import check_overrides, parse_overrides
+from .models.hparams import HparamsError, check_overrides, parse_overrides
 from .perception.objects import OBJECT_SOURCES
 from .perception.pose_backends import POSE_BACKENDS
 
@@ -281,7 +282,7 @@ def _params_file_overrides(path: Path, model: str) -> dict:
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as e:   # also a !!python/... tag, which safe_load refuses
-        raise ValueError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from e
+        raise HparamsError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from e
     if not isinstance(data, dict):
         raise SystemExit(f"{path}: expected a mapping of hyper-parameters")
     if "models" in data or "common" in data:
@@ -310,13 +311,17 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except (HarError, ValueError, FileNotFoundError, FileExistsError, SourceError, SDKMissingError) as e:  # no camera / driver
+    except HarError as e:   # the user's input, files, device or configuration
         print(f"har {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except OSError as e:   # e.g. disk full: name the file; the writers leave nothing half-written behind
-        where = f"{e.filename}: " if e.filename else ""
+    except OSError as e:   # no such file, disk full, ...: name the file; the writers leave nothing half-written
+        where = f"{e.filename}: " if e.filename else ""   # our own FileNotFoundError(message) has no filename
         print(f"har {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
+    except Exception:   # not the user's mistake: show where it happened
+        traceback.print_exc()
+        print(f"har {args.command}: this is a bug in har_utils, {REPORT_BUGS}", file=sys.stderr)
+        return 1
 
 
 # ----------------------------------------------------------------------------- one handler per sub-command
@@ -349,9 +354,9 @@ def _cmd_export_tas(args) -> int:
 
 
 def _cmd_import_csv(args) -> int:
-    from .importers.coco18_csv import import_coco18_csv
+    from .importers.coco18_csv import Coco18CsvError, import_coco18_csv
     if args.fps is None:
-        raise ValueError(f"{args.csv}: a COCO-18 CSV does not record its frame rate; pass --fps "
+        raise Coco18CsvError(f"{args.csv}: a COCO-18 CSV does not record its frame rate; pass --fps "
                          "(the rate it was recorded at, e.g. --fps 10)")
     ds = import_coco18_csv(args.csv, args.out, block_frames=args.block_frames, fps=args.fps,
                            overwrite=args.overwrite)

@@ -35,12 +35,13 @@ import numpy as np
 import pandas as pd
 
 from .atomic import atomic_file
+from .errors import HarError
 
 SEGMENT_COLUMNS = ("start", "end", "action")
 _DELIMITERS = {".csv": ",", ".tsv": "\t"}
 
 
-class SegmentsError(ValueError):
+class SegmentsError(HarError, ValueError):
     """A segments file (or its use on a recording) is invalid; the message names file and line."""
 
 
@@ -62,7 +63,7 @@ def _load(source: str | os.PathLike | pd.DataFrame) -> tuple[pd.DataFrame, list[
     except FileNotFoundError:
         raise SegmentsError(f"{path}: segments file not found") from None
     except UnicodeDecodeError as e:
-        raise SegmentsError(f"{path}: not UTF-8 text ({e})") from None
+        raise SegmentsError(f"{path}: not UTF-8 text ({e})") from e
     reader = csv.reader(io.StringIO(text), delimiter=delimiter)
     header: list[str] | None = None
     rows: list[tuple[int, list[str]]] = []

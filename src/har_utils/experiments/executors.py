@@ -18,6 +18,8 @@ import socket
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from typing import Callable, Iterable, Iterator
 
+from ..core.errors import HarError
+
 # What a worker needs to reach the tracking server and its artifact store; shipped with each task
 # because workers on other machines do not share the driver's environment.
 TRACKING_ENV = ("MLFLOW_TRACKING_URI", "MLFLOW_TRACKING_USERNAME", "MLFLOW_TRACKING_PASSWORD",
@@ -25,7 +27,7 @@ TRACKING_ENV = ("MLFLOW_TRACKING_URI", "MLFLOW_TRACKING_USERNAME", "MLFLOW_TRACK
                 "AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY", "AWS_DEFAULT_REGION", "HAR_ROOT", "HAR_PARAMS")
 
 
-class ExecutorError(RuntimeError):
+class ExecutorError(HarError, RuntimeError):
     """The executor cannot be used here (its engine is missing or its cluster unreachable)."""
 
 
@@ -73,7 +75,7 @@ class RayExecutor:
     def __init__(self, address: str | None = None, max_retries: int = 3, num_cpus: int | None = None):
         try:
             import ray
-        except ImportError:
+        except ImportError:   # "No module named 'ray'" adds nothing to how to install it (from None below)
             raise ExecutorError("the ray executor needs Ray, an optional extra: `make cluster` (installs "
                                "environment-cluster.lock into .venv) or `pip install -r environment-cluster.lock`"
                                ) from None
@@ -88,7 +90,7 @@ class RayExecutor:
             except ConnectionError as e:
                 raise ExecutorError(f"cannot reach the Ray cluster at {address!r}: {e}. Start one with `ray start "
                                    f"--head` (then --address auto), or omit --address for a private local Ray"
-                                   ) from None
+                                   ) from e
             self._owns = True
         nodes = [n for n in ray.nodes() if n.get("Alive")]
         self.nodes = len(nodes)

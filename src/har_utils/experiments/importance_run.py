@@ -24,9 +24,9 @@ from ..evaluation.importance import (
     representative_frame,
 )
 from .mlflow_io import setup_tracking
-from .model_io import load_logged_model
+from .model_io import fetch_predictor
 from .progress import Progress
-from .selection import SELECTION_METRIC, best_by_validation
+from .selection import SELECTION_METRIC, RunSelectionError, best_by_validation
 
 # ----------------------------------------------------------------------------- MLflow glue
 # Which run to explain is chosen by VALIDATION accuracy, never by test accuracy: picking the
@@ -38,31 +38,41 @@ def _best_by_validation(client, runs, what: str):
     return best_by_validation(client, runs, what)[0]
 
 
+def _get_run(client, run_id: str):
+    """The run `run_id`; an id the tracking store does not know is the user's to fix, said in one line."""
+    from mlflow.exceptions import MlflowException
+    try:
+        return client.get_run(run_id)
+    except MlflowException as e:
+        raise RunSelectionError(f"no MLflow run {run_id!r} in the tracking store {client.tracking_uri} "
+                                f"({e.message})") from e
+
+
 def best_cell_run(client, experiment: str | None = None, grid_parent_run_id: str | None = None) -> str:
     """The child with the highest validation accuracy of a grid parent (default: the latest grid of `experiment`)."""
     if grid_parent_run_id is None:
         exp = client.get_experiment_by_name(experiment)
         if exp is None:
-            raise ValueError(f"no MLflow experiment {experiment!r}")
+            raise RunSelectionError(f"no MLflow experiment {experiment!r}")
         parents = client.search_runs([exp.experiment_id], "tags.grid_role = 'parent'",
                                      order_by=["attributes.start_time DESC"], max_results=1)
         if not parents:
-            raise ValueError(f"experiment {experiment!r} has no grid run; pass run_id")
+            raise RunSelectionError(f"experiment {experiment!r} has no grid run; pass run_id")
         grid_parent_run_id = parents[0].info.run_id
-    exp_id = client.get_run(grid_parent_run_id).info.experiment_id
+    exp_id = _get_run(client, grid_parent_run_id).info.experiment_id
     kids = client.search_runs([exp_id], f"tags.`mlflow.parentRunId` = '{grid_parent_run_id}' and "
                               "attributes.status = 'FINISHED'", max_results=10000,
                               order_by=["attributes.start_time ASC"])
     if not kids:
-        raise ValueError(f"grid run {grid_parent_run_id} has no finished cells")
+        raise RunSelectionError(f"grid run {grid_parent_run_id} has no finished cells")
     return _best_by_validation(client, kids, f"grid run {grid_parent_run_id}").info.run_id
 
 
 def _model_run(client, run_id: str) -> str:
     """A run with a logged model: the run itself, or (a parent of folds/seeds) its child best on validation."""
-    run = client.get_run(run_id)
+    run = _get_run(client, run_id)
     if "model" not in run.data.params:
-        raise ValueError(f"run {run_id} is not a training run (no 'model' param)")
+        raise RunSelectionError(f"run {run_id} is not a training run (no 'model' param)")
     if run.data.tags.get("cv") != "parent":
         return run_id
     kids = client.search_runs([run.info.experiment_id], f"tags.`mlflow.parentRunId` = '{run_id}'", max_results=1000,
@@ -130,7 +140,7 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
                    trust_pickle: bool = False, new_folder: bool = False, progress: bool = True) -> ImportanceResult:
     """Load a run's model and test recordings, compute importances, draw, export and log.
 
-    The model is read as weights + JSON (`model_io.load_logged_model`); a pickled model of an
+    The model is read as weights + JSON (`model_io.fetch_predictor`); a pickled model of an
     earlier version only with trust_pickle (a pickle can run arbitrary code). The report goes to
     `report_dir`/importance_<task>_<run>/ (the demo's place); `new_folder` adds a timestamp so a
     later `har importance` never overwrites the demo's report."""
@@ -144,11 +154,11 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
     selection = selection_note(client, chosen, run_id, explicit)
     run = client.get_run(run_id)
     info = json.loads(Path(client.download_artifacts(run_id, "model_info.json")).read_text())
-    predictor, _ = load_logged_model(f"runs:/{run_id}/model", trust_pickle=trust_pickle)
+    predictor, _ = fetch_predictor(f"runs:/{run_id}/model", trust_pickle=trust_pickle)
     ds = read_dataset(run.data.params["dataset"])
     if ds.fingerprint != run.data.params.get("dataset_fingerprint"):
-        raise ValueError(f"dataset {ds.path} changed since run {run_id} (fingerprint {ds.fingerprint} != "
-                         f"{run.data.params.get('dataset_fingerprint')})")
+        raise RunSelectionError(f"dataset {ds.path} changed since run {run_id} (fingerprint {ds.fingerprint} != "
+                                f"{run.data.params.get('dataset_fingerprint')})")
     columns, classes = info["columns"], info["classes"]
     tests = run.data.params["test_recordings"].split(",")
     recs = []

@@ -37,6 +37,7 @@ import psutil
 from mlflow.entities import RunStatus
 from mlflow.tracking import MlflowClient
 
+from ..core.errors import HarError
 from ..core.paths import project_root
 
 MAX_PARAM_CHARS = 6000  # MLflow's limit for one param value
@@ -325,7 +326,7 @@ def log_figure(fig, artifact_file: str) -> None:
         plt.close(fig)
 
 
-class LockBusy(ValueError):
+class LockBusy(HarError, ValueError):
     """Another process holds the lock (a ValueError: the CLI reports it as a clear error)."""
 
 
@@ -373,7 +374,7 @@ def exclusive(name: str, what: str) -> Iterator[None]:
         try:
             exp_id = client.create_experiment(exp_name, tags=mine)
             break
-        except mlflow.exceptions.MlflowException:
+        except mlflow.exceptions.MlflowException:   # "already exists" is how a taken lock shows: not a cause
             exp = client.get_experiment_by_name(exp_name)
             if exp is None:
                 continue   # released between our create and our look

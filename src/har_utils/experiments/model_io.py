@@ -4,7 +4,8 @@ A run's ``model`` is an MLflow pyfunc logged as "models from code": its code is 
 ``har_model`` artifact a `models.model_file` folder (JSON + weights-only state dict), with a
 signature and an input example, so ``mlflow.pyfunc.load_model(uri).predict(frame_table)`` and
 ``mlflow models serve -m runs:/<id>/model --env-manager local`` work. Two ways to load it:
-* har's loader (`load_logged_model`, used by ``har live``, ``har importance``, the notebooks)
+* har's loader (`har_utils.load_model`, over `fetch_predictor` here; used by ``har live``, ``har importance``,
+  the notebooks)
   downloads the folder, reads its MLmodel as YAML, the JSON and the weights with
   ``torch.load(weights_only=True)``: nothing from the model folder is executed.
 * ``mlflow.pyfunc.load_model`` RUNS the logged code file (the copy of mlflow_pyfunc.py in the
@@ -29,6 +30,7 @@ from mlflow.tracking import MlflowClient
 
 from ..core.features import group_slices
 from ..models import model_file
+from ..models.model_file import ModelFileError
 from ..models.nets import FramewisePredictor
 from ..models.train import Classifier, resolve_hparams
 from .mlflow_io import setup_tracking, writing_artifact
@@ -70,56 +72,60 @@ def log_har_model(clf: Classifier, info: dict, example: pd.DataFrame, name: str 
                                            pip_requirements=pip_requirements())
 
 
-def load_logged_model(uri: str, trust_pickle: bool = False) -> tuple[FramewisePredictor, dict | None]:
-    """(predictor, har_model.json spec) of a model URI (runs:/<id>/model, models:/<name>/<version>, any
-    MLflow artifact URI) or local folder (a model folder or an MLflow model folder), executing nothing
-    from it. A pickled mlflow.pytorch model raises model_file.PickledModelError unless trust_pickle;
-    then it is unpickled (spec None) with a TrustedPickleWarning."""
+def fetch_predictor(uri_or_path: str, trust_pickle: bool = False) -> tuple[FramewisePredictor, dict | None]:
+    """(predictor, har_model.json manifest) of a model URI (runs:/<id>/model, models:/<name>/<version>, any
+    MLflow artifact URI, downloaded first) or local folder (a model folder or an MLflow model folder),
+    executing nothing from it. A pickled mlflow.pytorch model raises model_file.PickledModelError unless
+    trust_pickle; then it is unpickled (manifest None) with a TrustedPickleWarning.
+
+    The step below `har_utils.load_model` (live.streaming), which adds the run's columns and classes;
+    this one is for the stages that cannot import live (importance, conversion)."""
+    uri = uri_or_path
     local = Path(uri)
     with tempfile.TemporaryDirectory() as tmp:
         if not local.exists():
             if ":/" not in uri:
-                raise ValueError(f"{uri}: could not load the model (no such folder); expected a model folder, "
-                                 "runs:/<run id>/model or models:/<name>/<version>")
+                raise ModelFileError(f"{uri}: could not load the model (no such folder); expected a model folder, "
+                                     "runs:/<run id>/model or models:/<name>/<version>")
             setup_tracking()                          # the project's store unless MLFLOW_TRACKING_URI says otherwise
             try:
                 local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
             except Exception as e:  # mlflow raises several types (MlflowException, OSError, ...)
-                raise ValueError(f"{uri}: could not load the model ({type(e).__name__}: {e}); expected "
-                                 "runs:/<run id>/model, models:/<name>/<version> or a model folder") from None
+                raise ModelFileError(f"{uri}: could not load the model ({type(e).__name__}: {e}); expected "
+                                     "runs:/<run id>/model, models:/<name>/<version> or a model folder") from e
         try:
             folder = model_file.model_dir(local)
         except model_file.PickledModelError as e:
-            if not trust_pickle:
+            if not trust_pickle:   # the same error naming the URI instead of a temporary folder: no cause to keep
                 raise model_file.PickledModelError(str(e).replace(str(local), uri), e.folder) from None
             warnings.warn(f"{uri}: unpickling a pickled mlflow.pytorch model because trust_pickle was given; a "
                           "pickle can run arbitrary code, so do this only for models you logged yourself",
                           TrustedPickleWarning, stacklevel=2)
             from mlflow import pytorch as mlflow_pytorch
             return mlflow_pytorch.load_model(str(local), map_location="cpu").eval(), None
-        return model_file.load_model_file(folder), model_file.read_model_spec(folder)
+        return model_file.read_predictor(folder), model_file.read_model_manifest(folder)
 
 
 def convert_pickled_model(uri: str, folder: str | os.PathLike, model_info: dict | None = None) -> Path:
     """Rewrite a pickled model that YOU logged (it is unpickled, so trust it) as a model folder, which
-    `load_logged_model` and `har live --model FOLDER` then open without trust_pickle.
+    `har_utils.load_model` and `har live --model FOLDER` then open without trust_pickle.
 
     model_info: the run's model_info.json (read from the run of a runs:/ or models:/ URI when not
     given): model name, feature groups (column lists), classes, hyper-parameters, task, fps."""
-    predictor, _ = load_logged_model(uri, trust_pickle=True)
+    predictor, _ = fetch_predictor(uri, trust_pickle=True)
     if model_info is None:
         run_id = resolve_run_id(uri)
         if run_id is None:
-            raise ValueError(f"{uri}: no run to read model_info.json from (not a runs:/ or models:/ URI); "
-                             "pass model_info")
+            raise ModelFileError(f"{uri}: no run to read model_info.json from (not a runs:/ or models:/ URI); "
+                                 "pass model_info")
         model_info = run_model_info(run_id, uri)
     missing = [k for k in ("model", "groups", "hparams", "classes") if k not in model_info]
     if missing:
-        raise ValueError(f"{uri}: model_info lacks {missing}")
+        raise ModelFileError(f"{uri}: model_info lacks {missing}")
     groups = {g: list(cols) for g, cols in model_info["groups"].items()}
     columns = [c for cols in groups.values() for c in cols]
     if predictor.feature_names is not None and list(predictor.feature_names) != columns:
-        raise ValueError(f"{uri}: model_info's groups list other columns than the model was trained on")
+        raise ModelFileError(f"{uri}: model_info's groups list other columns than the model was trained on")
     predictor.feature_names, predictor.class_names = columns, list(model_info["classes"])
     hp = dict(model_info["hparams"])
     seed = int(hp.get("seed", 0))
@@ -148,7 +154,7 @@ def resolve_run_id(uri: str) -> str | None:
     elif m.group("version") == "latest":
         versions = client.search_model_versions(f"name = '{name}'")
         if not versions:
-            raise ValueError(f"{uri}: registered model {name!r} has no versions")
+            raise ModelFileError(f"{uri}: registered model {name!r} has no versions")
         mv = max(versions, key=lambda v: int(v.version))
     else:
         mv = client.get_model_version(name, m.group("version"))
@@ -161,11 +167,11 @@ def run_model_info(run_id: str, uri: str) -> dict:
         try:
             path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="model_info.json", dst_path=tmp)
         except Exception as e:  # artifact missing or store unreachable
-            raise ValueError(f"{uri}: run {run_id} has no readable model_info.json artifact ({e})") from None
+            raise ModelFileError(f"{uri}: run {run_id} has no readable model_info.json artifact ({e})") from e
         try:
             info = json.loads(Path(path).read_text())
         except json.JSONDecodeError as e:
-            raise ValueError(f"{uri}: model_info.json of run {run_id} is not valid JSON ({e})") from None
+            raise ModelFileError(f"{uri}: model_info.json of run {run_id} is not valid JSON ({e})") from e
     if not isinstance(info, dict):
-        raise ValueError(f"{uri}: model_info.json of run {run_id} is not a JSON object")
+        raise ModelFileError(f"{uri}: model_info.json of run {run_id} is not a JSON object")
     return info

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..capture.sources import SOURCES
 from ..core.features import OBJECTS, group_of
-from ..core.specs import PATH
+from ..core.scheme_strings import PATH
 from ..core.tasks import load_task
 from ..perception.featurizer import FrameFeaturizer
 from ..perception.objects import OBJECT_SOURCES, open_object_source, parse_object_source

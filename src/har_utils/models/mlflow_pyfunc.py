@@ -1,4 +1,4 @@
-"""The MLflow pyfunc of a har model, logged as "models from code" (`experiments.mlflow_io.log_har_model`).
+"""The MLflow pyfunc of a har model, logged as "models from code" (`experiments.model_io.log_har_model`).
 
 MLflow copies THIS FILE into the logged model folder and `mlflow.pyfunc.load_model(uri)` runs it
 (plain text, reviewable: it only imports har_utils and reads the model folder). What it serves
@@ -16,12 +16,12 @@ import mlflow
 import pandas as pd
 from mlflow.pyfunc import PythonModel
 
-from har_utils.models.model_file import PYFUNC_ARTIFACT, load_model_file, predict_frame_table
+from har_utils.models.model_file import PYFUNC_ARTIFACT, predict_frame_table, read_predictor
 
 
 class HarModel(PythonModel):
     def load_context(self, context):
-        self.predictor = load_model_file(context.artifacts[PYFUNC_ARTIFACT])
+        self.predictor = read_predictor(context.artifacts[PYFUNC_ARTIFACT])
 
     def predict(self, context, model_input: pd.DataFrame, params=None) -> pd.DataFrame:
         return predict_frame_table(self.predictor, model_input)

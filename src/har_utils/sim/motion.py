@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.skeleton import COCO18_JOINTS, JOINT_INDEX
+from .errors import SimulatorError
 from .numeric import _ar1, _unit
 
 # Fractions of body height (Drillis & Contini; Winter, Biomechanics of Human Movement, Fig. 4.1).
@@ -55,9 +56,9 @@ class Operator:
         for name, (lo, hi) in limits.items():
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and lo <= v <= hi):
-                raise ValueError(f"Operator {self.id!r}: field {name!r} = {v!r} is outside [{lo}, {hi}]")
+                raise SimulatorError(f"Operator {self.id!r}: field {name!r} = {v!r} is outside [{lo}, {hi}]")
         if self.handedness not in ("right", "left"):
-            raise ValueError(f"Operator {self.id!r}: field 'handedness' must be 'right' or 'left', "
+            raise SimulatorError(f"Operator {self.id!r}: field 'handedness' must be 'right' or 'left', "
                              f"got {self.handedness!r}")
 
 
@@ -67,7 +68,7 @@ def default_operators(n: int, rng: np.random.Generator) -> list[Operator]:
     differ clearly in size and tempo (two operators: heights at least 0.10 m apart). Shoulder
     breadth grows with height (broader relative shoulders in taller people); style is drawn freely."""
     if n < 1:
-        raise ValueError(f"n_operators must be >= 1, got {n}")
+        raise SimulatorError(f"n_operators must be >= 1, got {n}")
     height_u = (np.arange(n) + 0.5 + 0.4 * (rng.random(n) - 0.5)) / n
     speed_u = (rng.permutation(n) + 0.5 + 0.4 * (rng.random(n) - 0.5)) / n
     ops = []

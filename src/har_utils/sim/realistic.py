@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 
 from ..core.features import OBJECTS
+from .errors import SimulatorError
 from .numeric import _bursts
 
 VARIANTS = ("plain", "realistic")
@@ -28,12 +29,12 @@ def realistic_settings(spec: dict) -> dict:
     given = (spec.get("simulator") or {}).get("realistic") or {}
     unknown = sorted(set(given) - set(REALISTIC))
     if unknown:
-        raise ValueError(f"{spec.get('source', spec.get('name'))}: unknown keys {unknown} in simulator.realistic "
+        raise SimulatorError(f"{spec.get('source', spec.get('name'))}: unknown keys {unknown} in simulator.realistic "
                          f"(known: {sorted(REALISTIC)})")
     out = {**REALISTIC, **given}
     for key in ("skip", "repeat", "rehandover", "truncate_start", "truncate_end"):
         if not 0.0 <= float(out[key]) <= 1.0:
-            raise ValueError(f"simulator.realistic.{key} must be a probability, got {out[key]!r}")
+            raise SimulatorError(f"simulator.realistic.{key} must be a probability, got {out[key]!r}")
     return out
 
 

@@ -80,6 +80,7 @@ from ..core.features import (
 )
 from ..core.skeleton import COCO18_JOINTS
 from ..core.tasks import load_task, validate_task
+from .errors import SimulatorError
 from .motion import Operator, SimulatedMotion, default_operators, simulate_motion
 from .realistic import REALISTIC, VARIANTS, realistic_edit, realistic_settings
 from .sensors import _Camera, _depth_sensor, _object_sensor, _pose_sensor
@@ -94,9 +95,9 @@ def simulate_recording(task_spec: dict, operator: Operator, run: int, rng: np.ra
     pose2d (pixels, NaN = missed), pose2d_conf, depth (mm, NaN = invalid), obj (thresholded scores).
     """
     if not (isinstance(scale, (int, float)) and scale > 0):
-        raise ValueError(f"scale must be > 0, got {scale!r}")
+        raise SimulatorError(f"scale must be > 0, got {scale!r}")
     if not (isinstance(run, (int, np.integer)) and run >= 0):
-        raise ValueError(f"run must be an integer >= 0, got {run!r}")
+        raise SimulatorError(f"run must be an integer >= 0, got {run!r}")
     if not isinstance(operator, Operator):
         raise TypeError(f"operator must be an Operator, got {type(operator).__name__}")
     if "source" not in task_spec:      # built by hand rather than by load_task: check it the same way
@@ -132,17 +133,17 @@ def write_synthetic_dataset(task: str, out: str | os.PathLike, seed: int = 0, n_
     edits every recording (module docstring) and defaults to 5 operators; plain defaults to 2.
     """
     if variant not in VARIANTS:
-        raise ValueError(f"unknown simulator variant {variant!r}; choose one of {list(VARIANTS)}")
+        raise SimulatorError(f"unknown simulator variant {variant!r}; choose one of {list(VARIANTS)}")
     spec = load_task(task)
     settings = realistic_settings(spec) if variant == "realistic" else None
     if n_operators is None:
         n_operators = int(settings["operators"]) if settings else 2
     if n_operators < 1:
-        raise ValueError(f"n_operators must be >= 1, got {n_operators}")
+        raise SimulatorError(f"n_operators must be >= 1, got {n_operators}")
     if runs_per_operator is None:
         runs_per_operator = int(spec.get("thesis", {}).get("runs_per_operator", 1))
     if runs_per_operator < 1:
-        raise ValueError(f"runs_per_operator must be >= 1, got {runs_per_operator}")
+        raise SimulatorError(f"runs_per_operator must be >= 1, got {runs_per_operator}")
     operators = default_operators(n_operators, np.random.default_rng([seed, 0]))
     tables, edits = {}, {}
     for i, op in enumerate(operators):
