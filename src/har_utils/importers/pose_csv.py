@@ -46,6 +46,7 @@ import numpy as np
 import pandas as pd
 
 from ..core.dataset import Dataset, frame_table, to_safe_name, write_dataset
+from ..core.errors import HarError
 from ..core.features import (
     HANDS2D,
     HANDS2D_CONF,
@@ -76,7 +77,7 @@ TIME_FAULTS = ("error", "drop")
 _COLUMN = re.compile(r"(?P<joint>.+)(?P<sep>[._])(?P<axis>x|y|" + "|".join(CONF_AXES) + r")", re.IGNORECASE)
 
 
-class PoseCsvError(ValueError):
+class PoseCsvError(HarError, ValueError):
     """A pose CSV is malformed; the message names the file and the line, column or joint."""
 
 

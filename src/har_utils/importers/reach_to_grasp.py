@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from ..core.dataset import Dataset, read_dataset, write_dataset
+from ..core.errors import HarError
 from ..core.outputs import DATASET, check_output
 
 TASK = "reach_to_grasp"
@@ -36,7 +37,7 @@ MOVEMENT = re.compile(r"(?P<participant>P\d+)_(?P<cube>[SML])_(?P<take>\d+)")
 COLUMNS = ("Movement", "RtG onset", "RtG end")
 
 
-class ReachToGraspError(ValueError):
+class ReachToGraspError(HarError, ValueError):
     """The onset/end file or the dataset does not fit; the message names the file, line or recording."""
 
 
