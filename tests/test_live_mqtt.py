@@ -1,0 +1,184 @@
+"""The stream over MQTT with a real mosquitto: every frame as offline, retained segment and status, the
+last will, refused logins, and a broker killed and restarted mid-stream."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from har_utils.live import broker
+from har_utils.live.credentials import credentials
+from har_utils.live.mqtt import MqttPublisher, topics
+from har_utils.live.outlet import Outlets
+from har_utils.live.runner import FeatureReplaySource, run_live
+from har_utils.live.stream_messages import SegmentTracker, validate_stream_message
+from har_utils.live.targets import PUBLISH_TARGETS, open_outlets
+from har_utils.sim.simulator import write_synthetic_dataset
+from live_models import train_predictor
+from mqtt_parts import Subscriber, running_broker
+
+FRAMES = 120
+
+
+@pytest.fixture
+def mqtt_broker(tmp_path):
+    with running_broker(tmp_path / "broker") as state:
+        yield state
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    return write_synthetic_dataset("ech", tmp_path_factory.mktemp("mqtt") / "ds", seed=5, runs_per_operator=1,
+                                   scale=0.3)
+
+
+@pytest.fixture(scope="module")
+def lstm(sim):
+    return train_predictor(sim, "lstm1s", "all", window=6)
+
+
+def _publisher(state, **kw) -> MqttPublisher:
+    return MqttPublisher("127.0.0.1", state.port, station="cell1",
+                         credentials=credentials("MQTT", "mqtt://x", user=state.user, environ={
+                             "HAR_MQTT_PASSWORD": state.password}), **kw)
+
+
+def _subscriber(state) -> Subscriber:
+    sub = Subscriber(state.port, state.user, state.password)
+    assert sub.subscribed.wait(10), sub.refused
+    return sub
+
+
+def test_every_frame_reaches_a_subscriber_as_offline_with_segments_and_status(sim, lstm, mqtt_broker):
+    sub = _subscriber(mqtt_broker)
+    rid = sim.recording_ids[1]
+    source = FeatureReplaySource(sim, rid, realtime=False, stop=FRAMES)
+    pub = _publisher(mqtt_broker, model_id="lstm-test", config={"lstm_mode": "staggered"})
+    assert pub.wait_connected(10), pub.last_error
+    seen: list[dict] = []
+    summary = run_live(source, lstm, publish=Outlets([pub]), stall_periods=1000, on_message=seen.append,
+                       model_id="lstm-test")
+    pub.close()
+    assert sub.wait(lambda _: len(sub.on("prediction")) >= FRAMES and any(
+        m["state"] == "offline" for m in sub.on("status")))
+    preds = sub.on("prediction")
+    assert summary.frames == FRAMES and pub.sent == FRAMES and pub.undelivered == 0
+    assert [m["seq"] for m in preds] == list(range(FRAMES))                # no gaps, in order
+    assert [m["frame"] for m in preds] == source.frames.tolist()
+    proba = np.array([[m["probabilities"][c] for c in sim.classes] for m in preds])
+    X = sim.recordings[rid].matrix(lstm.feature_names)[:FRAMES]
+    np.testing.assert_allclose(proba, lstm.predict_proba(X), atol=1e-5, rtol=0)
+    for m in preds + sub.on("segment") + sub.on("status"):
+        validate_stream_message(m)
+    tracker = SegmentTracker("cell1")
+    expected = [s for s in (tracker.update(m) for m in seen) if s is not None]
+    assert len(expected) >= 1
+    got = sub.on("segment")
+    assert [(s["segment"], s["action"], s["start_frame"]) for s in got] == [
+        (s["segment"], s["action"], s["start_frame"]) for s in expected]
+    online = [m for m in sub.on("status") if m["state"] == "online"]
+    assert online and online[0]["model_id"] == "lstm-test" and online[0]["config"] == {"lstm_mode": "staggered"}
+    assert sub.on("status")[-1]["state"] == "offline" and sub.on("status")[-1]["delivery"]["sent"] == FRAMES
+    sub.close()
+
+    late = _subscriber(mqtt_broker)             # a subscriber that comes later gets the retained topics
+    assert late.wait(lambda _: late.on("segment") and late.on("status"))
+    assert all(retained for t, _, retained in late.messages)
+    assert late.on("segment")[-1]["start_frame"] == expected[-1]["start_frame"]
+    assert late.on("status")[-1]["state"] == "offline"
+    assert not late.on("prediction")            # predictions are not retained
+    late.close()
+
+
+_CRASHER = """
+import os, sys, time
+from har_utils.live.mqtt import MqttPublisher
+from har_utils.live.credentials import credentials
+pub = MqttPublisher("127.0.0.1", int(sys.argv[1]), station="crash", keepalive=1,
+                    credentials=credentials("MQTT", "mqtt://x"), model_id="crasher")
+assert pub.wait_connected(10), pub.last_error
+time.sleep(0.5)
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_late_subscriber_sees_the_last_will_of_a_recogniser_that_died(mqtt_broker):
+    env = {**os.environ, "HAR_MQTT_USER": mqtt_broker.user, "HAR_MQTT_PASSWORD": mqtt_broker.password}
+    proc = subprocess.Popen([sys.executable, "-c", _CRASHER, str(mqtt_broker.port)], stdout=subprocess.PIPE,
+                            text=True, env=env)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        proc.kill()                                   # no goodbye: only the broker can tell
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    sub = Subscriber(mqtt_broker.port, mqtt_broker.user, mqtt_broker.password, topic="har/crash/status")
+    assert sub.subscribed.wait(10)
+    assert sub.wait(lambda _: sub.on("status") and sub.on("status")[-1]["state"] == "offline")
+    last = validate_stream_message(sub.on("status")[-1])
+    assert last["model_id"] == "crasher" and last["station"] == "crash"
+    sub.close()
+
+
+@pytest.mark.parametrize("user,password", [(None, None), ("har", "wrong"), ("nobody", "x")])
+def test_the_broker_refuses_anonymous_and_wrong_passwords(mqtt_broker, user, password):
+    creds = credentials("MQTT", "mqtt://x", user=user, environ={"HAR_MQTT_PASSWORD": password} if password else {})
+    pub = MqttPublisher("127.0.0.1", mqtt_broker.port, credentials=creds, reconnect_min=1, reconnect_max=1)
+    try:
+        assert not pub.wait_connected(2)
+        deadline = time.monotonic() + 10
+        while pub.last_error is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert "refused" in (pub.last_error or "")
+        pub.send_bytes(b'{"gap": true}')
+    finally:
+        pub.close()
+    assert pub.sent == 0 and pub.undelivered == 1            # counted, not lost silently
+
+
+def test_a_password_in_the_target_url_is_refused_and_options_are_checked():
+    with pytest.raises(ValueError, match="password in the URL is refused"):
+        open_outlets(["mqtt://har:secret@127.0.0.1:1883"])
+    with pytest.raises(ValueError, match="unknown option 'statoin'"):
+        open_outlets(["mqtt://127.0.0.1?statoin=x"])
+    assert {"zmq", "tcp", "mqtt", "mqtts", "opcua"} <= set(PUBLISH_TARGETS.names)
+    assert topics("factory/hall2", "cell7")["segment"] == "factory/hall2/cell7/segment"
+
+
+def test_recognition_goes_on_while_the_broker_is_killed_and_restarted(sim, lstm, mqtt_broker, tmp_path):
+    """Broker down mid-stream: no frame lost by recognition, losses counted, reconnection and retained
+    status again once it is back."""
+    sub = _subscriber(mqtt_broker)
+    n = 160
+    source = FeatureReplaySource(sim, sim.recording_ids[0], realtime=True, speed=2.0, stop=n)   # 26 fps
+    pub = _publisher(mqtt_broker, reconnect_min=1, reconnect_max=2)
+    assert pub.wait_connected(10)
+    result: dict = {}
+    runner = threading.Thread(target=lambda: result.update(summary=run_live(
+        source, lstm, publish=Outlets([pub]), stall_periods=1000)))
+    runner.start()
+    assert sub.wait(lambda _: len(sub.on("prediction")) >= 20)
+    broker.stop(mqtt_broker.dir)                       # SIGTERM, then the same port again
+    down_at = len(sub.on("prediction"))
+    time.sleep(1.0)
+    broker.start(mqtt_broker.dir, port=mqtt_broker.port, user=mqtt_broker.user, password=mqtt_broker.password)
+    runner.join(60)
+    assert not runner.is_alive()
+    pub.close()
+    summary = result["summary"]
+    assert summary.frames + summary.frames_skipped == n
+    assert summary.skipped_by.get("recognition", 0) == 0          # publishing never held recognition up
+    assert pub.connects >= 2 and pub.undelivered > 0
+    assert sub.wait(lambda _: any(m["state"] == "online" for m in sub.on("status")[1:]))   # re-announced
+    assert pub.sent + pub.undelivered == summary.messages
+    assert sub.wait(lambda _: len(sub.on("prediction")) > down_at)    # the subscriber got messages again
+    seqs = [m["seq"] for m in sub.on("prediction")]
+    assert seqs == sorted(seqs) and max(seqs) > down_at and len(seqs) < summary.messages   # a gap: the loss
+    sub.close()
