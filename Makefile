@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MP_STAMP := $(VENV)/.installed-mediapipe
 
-.PHONY: demo test test-all test-slow browser bench lock ui lab clean-venv mediapipe cluster postgresql test-cluster server server-stop
+.PHONY: demo test test-all test-slow browser bench lock ui lab clean-venv mediapipe cluster postgresql test-cluster server server-stop mosquitto
 
 $(STAMP): environment.lock pyproject.toml etc/jupyter/jupyter_server_config.py
 	@test -x $(PY) || { echo "==> creating $(VENV) with $(PYTHON)"; $(PYTHON) -m venv $(VENV); }
@@ -60,11 +60,18 @@ test-cluster: cluster
 demo: $(STAMP)
 	$(VENV)/bin/har demo
 
+# The MQTT broker the live-stream tests start on loopback (tests/test_live_mqtt.py; `har broker start`): the
+# Debian package; as root, installed when missing; otherwise install it yourself.
+mosquitto:
+	@command -v mosquitto >/dev/null || test -x /usr/sbin/mosquitto || \
+	  { test "$$(id -u)" = 0 && apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends mosquitto; } || \
+	  { echo "mosquitto is missing: apt-get install -y mosquitto (as root)"; exit 1; }
+
 # The tests cover the MediaPipe backend on real photos, so they install the extra too.
-test: $(MP_STAMP)
+test: $(MP_STAMP) mosquitto
 	$(PY) -m pytest
 
-test-all: $(MP_STAMP)
+test-all: $(MP_STAMP) mosquitto
 	$(PY) -m pytest -m ""
 
 # Headless Chromium for the MLflow UI test (tests/test_mlflow_ui.py, docs/mlflow_screenshots.py): the

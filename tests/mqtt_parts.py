@@ -4,7 +4,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import shutil
 import threading
 import time
 
@@ -17,7 +16,7 @@ def mosquitto_or_skip() -> None:
     try:
         broker.mosquitto_binary()
     except broker.BrokerError as e:
-        if shutil.which("mosquitto") is None and os.environ.get("HAR_REQUIRE_MOSQUITTO"):
+        if os.environ.get("HAR_REQUIRE_MOSQUITTO"):      # CI (.ci/run): the tests must run, not skip
             raise
         pytest.skip(str(e))
 

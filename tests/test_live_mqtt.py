@@ -182,3 +182,69 @@ def test_recognition_goes_on_while_the_broker_is_killed_and_restarted(sim, lstm,
     seqs = [m["seq"] for m in sub.on("prediction")]
     assert seqs == sorted(seqs) and max(seqs) > down_at and len(seqs) < summary.messages   # a gap: the loss
     sub.close()
+
+
+def test_har_live_publishes_to_mqtt_and_zeromq_at_once(sim, lstm, mqtt_broker, tmp_path, capsys):
+    import json
+
+    import zmq
+
+    from har_utils.core.features import group_slices
+    from har_utils.live.publish import DEFAULT_TOPIC
+    from har_utils.live.runner import live_main
+    from har_utils.models.model_file import save_predictor
+    from har_utils.models.train import resolve_hparams
+    folder = save_predictor(tmp_path / "model", lstm, model="lstm1s", groups=group_slices(sim.feature_groups("all")),
+                            hparams=resolve_hparams("lstm1s", {"epochs": 1, "threads": 1, "window": 6}, 0),
+                            info={"task": sim.task, "fps": sim.manifest.fps})
+    sub = _subscriber(mqtt_broker)
+    port = broker.free_port()
+    ctx = zmq.Context()
+    zsub = ctx.socket(zmq.SUB)
+    zsub.setsockopt(zmq.SUBSCRIBE, DEFAULT_TOPIC.encode())
+    zsub.connect(f"tcp://127.0.0.1:{port}")
+    summary_file = tmp_path / "summary.json"
+    target = (f"mqtt://127.0.0.1:{mqtt_broker.port}/har?station=cli&user={mqtt_broker.user}"
+              f"&password_file={mqtt_broker.dir}/password")
+    code = live_main(["--model", str(folder), "--source", f"replay:{sim.path}", "--recording", sim.recording_ids[1],
+                      "--as-fast-as-possible", "--max-frames", "40", "--publish", target,
+                      "--publish", f"tcp://127.0.0.1:{port}", "--wait-subscribers", "1", "--summary",
+                      str(summary_file)])
+    out = capsys.readouterr().out
+    assert code == 0
+    summary = json.loads(summary_file.read_text())
+    mqtt_row, zmq_row = summary["outlets"]
+    assert mqtt_row["endpoint"].startswith("mqtt://") and mqtt_row["sent"] == 40 and mqtt_row["undelivered"] == 0
+    assert zmq_row["sent"] == 40 and "undelivered" in out
+    assert sub.wait(lambda _: len([m for t, m, _ in sub.messages if t == "har/cli/prediction"]) == 40)
+    got = []
+    while zsub.poll(2000):
+        got.append(json.loads(zsub.recv_multipart()[1]))
+        if len(got) == 40:
+            break
+    assert [m["seq"] for m in got] == list(range(40))
+    zsub.close(0)
+    ctx.term()
+    sub.close()
+    assert live_main(["--model", str(folder), "--source", f"replay:{sim.path}", "--publish", "mqtt"]) == 2
+    assert "give the" in capsys.readouterr().err
+
+
+def test_har_broker_start_status_stop(tmp_path, capsys):
+    from har_utils.cli import main
+    from mqtt_parts import mosquitto_or_skip
+    mosquitto_or_skip()
+    folder = tmp_path / "b"
+    port = str(broker.free_port())
+    try:
+        assert main(["broker", "start", "--dir", str(folder), "--port", port]) == 0
+        assert f"mqtt://127.0.0.1:{port}" in capsys.readouterr().out
+        assert main(["broker", "status", "--dir", str(folder)]) == 0
+        assert "password" not in (folder / "mosquitto.conf").read_text().split("password_file")[0]
+        assert oct((folder / "password").stat().st_mode)[-3:] == "600"
+        sub = Subscriber(int(port), None, None)                   # anonymous: refused
+        assert not sub.subscribed.wait(2) and sub.refused
+        sub.close()
+    finally:
+        assert main(["broker", "stop", "--dir", str(folder)]) == 0
+    assert main(["broker", "status", "--dir", str(folder)]) == 3

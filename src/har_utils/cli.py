@@ -13,6 +13,7 @@
     har train DATASET --model M --features F [--split S] [--profile P] [--params FILE] [--set k=v ...]
     har grid DATASET [--grid thesis]     the ablation grid through papermill (resumable; --executor ray)
     har server start|stop|status|env     the team tracking server (PostgreSQL + mlflow server, loopback)
+    har broker start|stop|status         a local MQTT broker (mosquitto, loopback, password) for har live --publish
     har importance [--run-id R]          ELI5 permutation importance + heat map
     har demo                             the README's demo
 """
@@ -183,6 +184,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--auth", action="store_true", help="MLflow's basic-auth app (users in PostgreSQL)")
     p.add_argument("--artifacts", default=None,
                    help="artifact store for --artifacts-destination (default DIR/artifacts; e.g. s3://bucket/mlflow)")
+
+    p = sub.add_parser("broker", help="a local MQTT broker for har live --publish mqtt://: mosquitto on 127.0.0.1, "
+                                      "password file, no anonymous access")
+    p.add_argument("action", choices=["start", "stop", "status"])
+    p.add_argument("--dir", type=Path, default=None, help="broker folder (default .broker/, or HAR_BROKER_DIR)")
+    p.add_argument("--port", type=int, default=None, help="port on 127.0.0.1 (default 1883)")
 
     p = sub.add_parser("importance", help="ELI5 permutation importance + heat map for a run")
     p.add_argument("--run-id", default=None, help="default: the latest grid's cell best on validation accuracy in --experiment")
@@ -385,6 +392,9 @@ def _dispatch(args) -> int:
         except server.ServerError as e:
             print(f"har server {args.action}: error: {e}", file=sys.stderr)
             return 2
+    elif args.command == "broker":
+        from .live.broker import command as broker_command
+        return broker_command(args.action, args.dir, args.port)
     elif args.command == "importance":
         from .experiments.importance_run import run_importance
         imp = run_importance(run_id=args.run_id, experiment=args.experiment, n_iter=args.n_iter, seed=args.seed,

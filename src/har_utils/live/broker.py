@@ -2,7 +2,8 @@
 
 ``har broker start|stop|status`` keeps everything in one folder (``.broker/`` of the project;
 ``HAR_BROKER_DIR`` or ``--dir`` moves it): ``mosquitto.conf``, ``passwd`` (the broker's password
-file), ``state.json`` (port, user, password, pid; mode 0600) and ``mosquitto.log``.
+file), ``password`` (the user's password alone, for ``--publish mqtt://...?password_file=``), ``state.json``
+(port, user, password, pid; both mode 0600) and ``mosquitto.log``.
 
 Documented choices:
 
@@ -124,6 +125,9 @@ def start(directory: str | os.PathLike | None = None, *, port: int | None = None
     state = BrokerState(dir=str(folder), port=int(port), user=user,
                         password=password or (state.password if state and state.user == user else None)
                         or secrets.token_urlsafe(18))
+    secret = folder / "password"
+    write_text_atomic(secret, state.password + "\n")
+    os.chmod(secret, 0o600)
     passwd = folder / "passwd"
     write_text_atomic(passwd, password_line(state.user, state.password))
     os.chmod(passwd, 0o600)
@@ -182,5 +186,26 @@ def status(directory: str | os.PathLike | None = None) -> dict:
             "password_file": str(folder / "state.json") if state else None}
 
 
-__all__ = ["BrokerError", "BrokerState", "DEFAULT_PORT", "broker_dir", "free_port", "password_line", "start",
+def command(action: str, directory: str | os.PathLike | None = None, port: int | None = None) -> int:
+    """`har broker start|stop|status`: prints what it did; the exit code (0 ok/up, 2 error, 3 down)."""
+    import sys
+    try:
+        if action == "start":
+            state = start(directory, port=port)
+            secret = Path(state.dir) / "password"
+            print(f"MQTT broker {state.url} (mosquitto, pid {state.pid}); user {state.user!r}, password in {secret}")
+            print(f"  har live ... --publish '{state.url}/har?user={state.user}&password_file={secret}'")
+        elif action == "stop":
+            print("stopped" if stop(directory) else "no broker was running")
+        else:
+            st = status(directory)
+            print(f"{st['url'] or 'no broker'} ({st['dir']}): {'up' if st['up'] else 'down'}")
+            return 0 if st["up"] else 3
+    except BrokerError as e:
+        print(f"har broker {action}: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+__all__ = ["BrokerError", "BrokerState", "DEFAULT_PORT", "broker_dir", "command", "free_port", "password_line", "start",
            "status", "stop"]

@@ -176,6 +176,7 @@ class Outlets:
         self.outlets = list(outlets)
         self.endpoint = ", ".join(o.endpoint for o in self.outlets)
         self.sent = 0                   # messages handed to all outlets (each outlet counts its own deliveries)
+        self._final: list[dict[str, Any]] | None = None
 
     def send_bytes(self, payload: bytes) -> bool:
         ok = True
@@ -199,18 +200,23 @@ class Outlets:
                    if hasattr(o, "wait_for_subscribers"))
 
     def close(self) -> None:
+        if self._final is not None:
+            return
         for outlet in self.outlets:
             outlet.close()
+        self._final = self.report(live=True)      # a closed ZeroMQ socket cannot be asked any more
 
-    def report(self) -> list[dict[str, Any]]:
-        """One entry per outlet: where, sent, and what could not be delivered."""
+    def report(self, live: bool = False) -> list[dict[str, Any]]:
+        """One entry per outlet: where, sent, and what could not be delivered (as at close, once closed)."""
+        if self._final is not None and not live:
+            return self._final
         rows = []
         for o in self.outlets:
             if hasattr(o, "report"):
                 rows.append(o.report())
             else:                         # publish.PredictionPublisher (ZeroMQ)
                 rows.append({"endpoint": o.endpoint, "sent": o.sent, "undelivered": getattr(o, "dropped", 0),
-                             "subscribers": o.subscribers})
+                             "subscribers": o._subscriptions})
         return rows
 
     def table(self) -> str:

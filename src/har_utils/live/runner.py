@@ -106,6 +106,7 @@ from .streaming import (
     StreamingRecognizer,
     load_model,
 )
+from .targets import PUBLISH_TARGETS, open_outlets
 
 DEFAULT_STALL_PERIODS = 3.0
 _END = object()
@@ -742,7 +743,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="har live", description="Live action recognition: frames -> model -> "
                                 "JSON prediction messages on a ZeroMQ PUB socket (docs/stream_schema.md).",
                                 epilog="\n\n".join(r.describe() for r in (LIVE_SOURCES, POSE_BACKENDS,
-                                                                              OBJECT_SOURCES)),
+                                                                              OBJECT_SOURCES, PUBLISH_TARGETS)),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", required=True, help="MLflow model URI: runs:/<run id>/model or models:/<name>/<version>, "
                    "or a model folder")
@@ -759,6 +760,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"ZeroMQ endpoint to bind (default {DEFAULT_ENDPOINT}: this machine only)")
     p.add_argument("--no-publish", action="store_true", help="do not open a socket; print/summary only")
+    p.add_argument("--publish", action="append", metavar="TARGET",
+                   help=f"publish here instead (repeatable; default: ZeroMQ on --endpoint): {PUBLISH_TARGETS.choices()}")
     p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
                    help="wait for N subscribers before the first frame (slow-joiner handshake)")
     p.add_argument("--subscriber-timeout", type=float, default=10.0)
@@ -854,12 +857,16 @@ def live_main(argv: Sequence[str] | None = None) -> int:
     try:
         loaded = load_model(args.model, trust_pickle=args.trust_pickle)
         source, featurizer = _open(args, loaded)
+        outlets = open_outlets(args.publish, model_id=loaded.model_id, endpoint=args.endpoint, config={
+            "source": args.source, "lstm_mode": args.lstm_mode, "decode_lag": args.decode_lag,
+            "classes": loaded.classes}) if args.publish and not args.no_publish else None
     except (ValueError, OSError, ImportError, SourceError) as e:   # bad spec, missing file/SDK/package/camera
         print(f"har live: {e}", file=sys.stderr)
         return 2
     try:
         realtime = (not args.as_fast_as_possible) if featurizer is None else source_is_paced(args.source)
-        summary = run_live(source, loaded, features=featurizer, publish=not args.no_publish, endpoint=args.endpoint,
+        summary = run_live(source, loaded, features=featurizer, publish=outlets or not args.no_publish,
+                           endpoint=args.endpoint,
                            realtime=realtime,
                            lstm_mode=args.lstm_mode, decode_lag=args.decode_lag, stall_periods=args.stall_periods,
                            max_frames=args.max_frames, max_seconds=args.max_seconds,
@@ -873,9 +880,15 @@ def live_main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as e:
         print(f"har live: {e}", file=sys.stderr)
         return 2
+    finally:
+        if outlets is not None:
+            outlets.close()
     print(summary.table())
+    if outlets is not None:
+        print(outlets.table())
     if args.summary:
-        write_text_atomic(args.summary, json.dumps(summary.to_dict(), indent=2))
+        write_text_atomic(args.summary, json.dumps({**summary.to_dict(), **(
+            {"outlets": outlets.report()} if outlets is not None else {})}, indent=2))
     return code
 
 

@@ -79,13 +79,14 @@ _MQTT_OPTIONS = {
 for _scheme, _help in (("mqtt", "an MQTT broker: PREFIX/STATION/prediction (QoS 0), .../segment and .../status "
                                 "(retained, QoS 1; last will offline)"),
                        ("mqtts", "the same over TLS")):
-    PUBLISH_TARGETS.register(_scheme, _mqtt, _help, arg="//HOST[:PORT][/PREFIX]",
+    PUBLISH_TARGETS.register(_scheme, _mqtt, _help, arg="//HOST[:PORT][/PREFIX]", arg_required=True,
                              arg_help="the broker and the topic prefix (default har)", options=_MQTT_OPTIONS)
 
 PUBLISH_TARGETS.register(
     "opcua", _opcua, "an OPC UA server (opc.tcp) with one object per station and an ActionChanged event; "
     "Basic256Sha256 Sign & Encrypt and a user name and password by default",
-    arg="//HOST[:PORT][/PATH]", arg_help="where the server listens (default 127.0.0.1:4840)", options={
+    arg="//HOST[:PORT][/PATH]", arg_required=True, arg_help="where the server listens (default 127.0.0.1:4840)",
+    options={
         "station": Option(STR, "the station's name, the object's browse name", default="station1"),
         "user": Option(STR, "the user clients log in as (or HAR_OPCUA_USER)"),
         "password_file": Option(PATH, "file whose first line is that user's password (or HAR_OPCUA_PASSWORD[_FILE])",
