@@ -164,6 +164,10 @@ class OpcUaServer(QueuedOutlet):
             return
         self._ready.set()
         self._loop.run_forever()
+        pending = asyncio.all_tasks(self._loop)       # clients' sessions and subscriptions still running
+        for task in pending:
+            task.cancel()
+        self._loop.run_until_complete(asyncio.gather(*pending, return_exceptions=True))
         self._loop.close()
 
     async def _start(self) -> None:
