@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHMARKS = ["bench_models.py", "bench_openpose.py", "bench_mediapipe.py", "bench_recording.py", "bench_tcn.py", "bench_extract.py", "bench_live.py"]
+BENCHMARKS = ["bench_models.py", "bench_openpose.py", "bench_mediapipe.py", "bench_recording.py", "bench_tcn.py", "bench_extract.py", "bench_live.py", "bench_cell.py"]
 
 
 def main() -> int:
