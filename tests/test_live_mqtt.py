@@ -3,6 +3,8 @@ last will, refused logins, and a broker killed and restarted mid-stream."""
 from __future__ import annotations
 
 import os
+import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -165,7 +167,8 @@ def test_recognition_goes_on_while_the_broker_is_killed_and_restarted(sim, lstm,
         source, lstm, publish=Outlets([pub]), stall_periods=1000)))
     runner.start()
     assert sub.wait(lambda _: len(sub.on("prediction")) >= 20)
-    broker.stop(mqtt_broker.dir)                       # SIGTERM, then the same port again
+    os.kill(mqtt_broker.pid, signal.SIGKILL)           # killed, no goodbye; then the same port again
+    os.waitpid(mqtt_broker.pid, 0)
     down_at = len(sub.on("prediction"))
     time.sleep(1.0)
     broker.start(mqtt_broker.dir, port=mqtt_broker.port, user=mqtt_broker.user, password=mqtt_broker.password)
@@ -248,3 +251,75 @@ def test_har_broker_start_status_stop(tmp_path, capsys):
     finally:
         assert main(["broker", "stop", "--dir", str(folder)]) == 0
     assert main(["broker", "status", "--dir", str(folder)]) == 3
+
+
+class BlackHole(threading.Thread):
+    """A TCP relay to the broker that can go silent: while `paused`, bytes in both directions are
+    swallowed and the connections stay open, as when a switch or a cable between cell and broker fails."""
+
+    def __init__(self, upstream_port: int):
+        super().__init__(daemon=True)
+        self.upstream_port = upstream_port
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        self.paused = threading.Event()
+        self.start()
+
+    def run(self):
+        while True:
+            try:
+                down, _ = self.listener.accept()
+            except OSError:
+                return
+            up = socket.create_connection(("127.0.0.1", self.upstream_port))
+            for a, b in ((down, up), (up, down)):
+                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+
+    def _pump(self, src, dst):
+        try:
+            while data := src.recv(65536):
+                if not self.paused.is_set():
+                    dst.sendall(data)
+        except OSError:
+            pass
+        finally:
+            for s in (src, dst):
+                try:
+                    s.close()
+                except OSError:
+                    pass
+
+    def close(self):
+        self.listener.close()
+
+
+def test_a_silent_network_drop_ends_in_the_last_will_and_a_reconnection(sim, lstm, mqtt_broker):
+    """The network to the broker goes silent mid-stream: recognition goes on, the broker tells the
+    subscribers offline (the last will, after 1.5 x keepalive), and the publisher comes back by itself."""
+    sub = _subscriber(mqtt_broker)
+    relay = BlackHole(mqtt_broker.port)
+    pub = MqttPublisher("127.0.0.1", relay.port, station="cell1", keepalive=1, reconnect_min=1, reconnect_max=1,
+                        credentials=credentials("MQTT", "mqtt://x", user=mqtt_broker.user,
+                                                environ={"HAR_MQTT_PASSWORD": mqtt_broker.password}))
+    assert pub.wait_connected(10)
+    n = 200
+    source = FeatureReplaySource(sim, sim.recording_ids[0], realtime=True, speed=2.0, stop=n)
+    result: dict = {}
+    runner = threading.Thread(target=lambda: result.update(summary=run_live(
+        source, lstm, publish=Outlets([pub]), stall_periods=1000)))
+    runner.start()
+    assert sub.wait(lambda _: len(sub.on("prediction")) >= 20)
+    relay.paused.set()
+    assert sub.wait(lambda _: any(m["state"] == "offline" for m in sub.on("status")))      # the will
+    relay.paused.clear()
+    runner.join(60)
+    assert not runner.is_alive()
+    assert sub.wait(lambda _: sub.on("status")[-1]["state"] == "online")                   # back again
+    pub.close()
+    relay.close()
+    summary = result["summary"]
+    assert summary.frames + summary.frames_skipped == n and summary.skipped_by.get("recognition", 0) == 0
+    assert pub.connects >= 2
+    seqs = [m["seq"] for m in sub.on("prediction")]
+    assert seqs == sorted(seqs) and len(seqs) < summary.messages and max(seqs) > 20
+    sub.close()
