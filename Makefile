@@ -83,7 +83,7 @@ browser:
 
 # The slow tests alone (kill -9 resumes, real-data training, full notebooks, the MLflow UI in Chromium);
 # CI runs them after `make test`.
-test-slow: $(MP_STAMP) browser
+test-slow: $(MP_STAMP) browser mosquitto
 	$(PY) -m pytest -m "slow and not cluster"
 
 BENCH_STAMP := $(VENV)/.installed-bench

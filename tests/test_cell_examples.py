@@ -51,6 +51,7 @@ class Reader(threading.Thread):
         return False
 
 
+@pytest.mark.slow      # two client processes, a broker, a server and a training: most of a minute
 def test_the_pages_two_client_examples_are_short_and_receive_the_stream(tmp_path, monkeypatch):
     mqtt_example, opcua_example = _blocks()
     for code in (mqtt_example, opcua_example):

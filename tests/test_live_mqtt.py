@@ -323,3 +323,61 @@ def test_a_silent_network_drop_ends_in_the_last_will_and_a_reconnection(sim, lst
     seqs = [m["seq"] for m in sub.on("prediction")]
     assert seqs == sorted(seqs) and len(seqs) < summary.messages and max(seqs) > 20
     sub.close()
+
+
+def _tls_files(folder):
+    """A CA and a server certificate for 127.0.0.1 signed by it (PEM files), made for the test."""
+    import datetime
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+    now = datetime.datetime.now(datetime.UTC)
+
+    def cert(subject, issuer, key, sign_key, ca: bool, san=None):
+        b = (x509.CertificateBuilder().subject_name(subject).issuer_name(issuer).public_key(key.public_key())
+             .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(minutes=5))
+             .not_valid_after(now + datetime.timedelta(days=1))
+             .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
+        if san:
+            b = b.add_extension(x509.SubjectAlternativeName(san), critical=False)
+        return b.sign(sign_key, hashes.SHA256())
+
+    ca_key, key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "har test CA")])
+    ca = cert(ca_name, ca_name, ca_key, ca_key, True)
+    server = cert(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "127.0.0.1")]), ca_name, key, ca_key, False,
+                  [x509.IPAddress(ipaddress.ip_address("127.0.0.1"))])
+    files = folder / "ca.pem", folder / "server.pem", folder / "server.key"
+    files[0].write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    files[1].write_bytes(server.public_bytes(serialization.Encoding.PEM))
+    files[2].write_bytes(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                           serialization.NoEncryption()))
+    return [str(f) for f in files]
+
+
+def test_mqtts_checks_the_brokers_certificate(tmp_path, monkeypatch):
+    from mqtt_parts import mosquitto_or_skip
+    mosquitto_or_skip()
+    folder = tmp_path / "tls-broker"
+    folder.mkdir()
+    ca, cert, key = _tls_files(folder)
+    state = broker.start(folder, port=broker.free_port(), tls=(ca, cert, key))
+    monkeypatch.setenv("HAR_MQTT_PASSWORD", state.password)
+    try:
+        trusted = open_outlets([f"mqtts://127.0.0.1:{state.port}/har?user={state.user}&ca={ca}"])
+        untrusted = open_outlets([f"mqtts://127.0.0.1:{state.port}/har?user={state.user}"])   # the system's CAs
+        try:
+            assert trusted.outlets[0].wait_connected(10), trusted.outlets[0].last_error
+            assert not untrusted.outlets[0].wait_connected(2)
+            deadline = time.monotonic() + 10
+            while untrusted.outlets[0].last_error is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert "TLS" in (untrusted.outlets[0].last_error or "")
+        finally:
+            trusted.close()
+            untrusted.close()
+    finally:
+        broker.stop(folder)

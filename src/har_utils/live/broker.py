@@ -110,9 +110,10 @@ class BrokerState:
 
 
 def start(directory: str | os.PathLike | None = None, *, port: int | None = None, user: str = DEFAULT_USER,
-          password: str | None = None, timeout: float = 10.0) -> BrokerState:
+          password: str | None = None, tls: tuple[str, str, str] | None = None, timeout: float = 10.0) -> BrokerState:
     """Start mosquitto on 127.0.0.1:`port` (default 1883, or the port it had) and return its state;
-    a broker already running from this folder is returned as it is."""
+    a broker already running from this folder is returned as it is. `tls` = (CA file, server
+    certificate, server key) makes the listener TLS only (for testing mqtts:// clients)."""
     folder = broker_dir(directory)
     folder.mkdir(parents=True, exist_ok=True)
     os.chmod(folder, 0o700)
@@ -134,6 +135,7 @@ def start(directory: str | os.PathLike | None = None, *, port: int | None = None
     conf = folder / "mosquitto.conf"
     write_text_atomic(conf, "\n".join([
         f"listener {state.port} {HOST}",
+        *([f"cafile {tls[0]}", f"certfile {tls[1]}", f"keyfile {tls[2]}"] if tls else []),
         "allow_anonymous false",
         f"password_file {passwd}",
         "persistence false",

@@ -95,6 +95,7 @@ class MqttPublisher(QueuedOutlet):
         self.client.max_queued_messages_set(64)              # QoS 1 segment/status kept while offline, bounded
         self.client.on_connect = self._on_connect
         self.client.on_disconnect = self._on_disconnect
+        self.client.on_connect_fail = self._on_connect_fail
         self.client.connect_async(host, int(port), keepalive=int(keepalive))
         self.client.loop_start()                             # paho's thread: connect, retries, keep-alive
         self.start_worker()
@@ -117,6 +118,13 @@ class MqttPublisher(QueuedOutlet):
             segment = self._segment_payload
         if segment is not None:
             client.publish(self.topics["segment"], segment, qos=1, retain=True)
+
+    def _on_connect_fail(self, client, userdata) -> None:
+        """No connection at all (broker down, network, TLS handshake refused): paho retries with back-off."""
+        error = "cannot connect to the broker (down, unreachable, or the TLS handshake failed)"
+        if error != self.last_error:
+            log.error("MQTT %s: %s; retrying with back-off", self.endpoint, error)
+        self.last_error = error
 
     def _on_disconnect(self, client, userdata, flags, reason_code, properties=None) -> None:
         if self.connected.is_set() and not self._closed:
