@@ -180,6 +180,8 @@ def test_recognition_goes_on_while_the_broker_is_killed_and_restarted(sim, lstm,
     assert summary.skipped_by.get("recognition", 0) == 0          # publishing never held recognition up
     assert pub.connects >= 2 and pub.undelivered > 0
     assert sub.wait(lambda _: any(m["state"] == "online" for m in sub.on("status")[1:]))   # re-announced
+    again = [m for m in sub.on("status")[1:] if m["state"] == "online"][0]
+    assert again["delivery"]["undelivered"] > 0 and again["delivery"]["reconnects"] >= 1    # losses told
     assert pub.sent + pub.undelivered == summary.messages
     assert sub.wait(lambda _: len(sub.on("prediction")) > down_at)    # the subscriber got messages again
     seqs = [m["seq"] for m in sub.on("prediction")]
