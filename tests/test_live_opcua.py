@@ -11,6 +11,7 @@ import pytest
 
 from har_utils.live.broker import free_port
 from har_utils.live.credentials import Credentials
+from har_utils.live.mqtt import MqttPublisher
 from har_utils.live.opcua import APPLICATION_URI, EVENT_TYPE, NAMESPACE, OpcUaServer
 from har_utils.live.outlet import Outlets
 from har_utils.live.runner import FeatureReplaySource, run_live
@@ -18,6 +19,7 @@ from har_utils.live.stream_messages import SegmentTracker
 from har_utils.live.targets import open_outlets
 from har_utils.sim.simulator import write_synthetic_dataset
 from live_models import train_predictor
+from mqtt_parts import Subscriber, running_broker
 
 asyncua = pytest.importorskip("asyncua")
 from asyncua import Client, ua  # noqa: E402
@@ -86,10 +88,22 @@ class Handler:
         self.events.append({k: v.Value for k, v in event.get_event_props_as_fields_dict().items()})
 
 
-def test_a_client_sees_every_frame_and_each_segment_change_as_offline(sim, lstm, client_cert, pki):
+@pytest.fixture
+def mqtt_broker(tmp_path):
+    with running_broker(tmp_path / "broker") as state:
+        yield state
+
+
+def test_one_replay_to_opcua_and_mqtt_reaches_both_clients_as_offline(sim, lstm, client_cert, pki, mqtt_broker):
+    """One run_live published to both: an asyncua client (data changes and ActionChanged events) and a
+    paho subscriber through a real mosquitto see every frame, each equal to the offline prediction."""
     port = free_port()
     server = OpcUaServer("127.0.0.1", port, station="cell1", credentials=USER, pki=pki,
                          model_id="lstm-test", queue_size=1000)
+    state = mqtt_broker
+    mqtt = MqttPublisher("127.0.0.1", state.port, station="cell1", credentials=Credentials(state.user, state.password))
+    paho_sub = Subscriber(state.port, state.user, state.password)
+    assert paho_sub.subscribed.wait(10) and mqtt.wait_connected(10)
     rid = sim.recording_ids[1]
     source = FeatureReplaySource(sim, rid, realtime=False, stop=FRAMES)
     seen: list[dict] = []
@@ -110,7 +124,7 @@ def test_a_client_sees_every_frame_and_each_segment_change_as_offline(sim, lstm,
             await sub.subscribe_events(station, etype, queuesize=1000)
             await asyncio.sleep(0.3)     # the first publish of the subscription: initial values
             summary = await asyncio.get_running_loop().run_in_executor(None, lambda: run_live(
-                source, lstm, publish=Outlets([server]), stall_periods=1000, on_message=seen.append,
+                source, lstm, publish=Outlets([server, mqtt]), stall_periods=1000, on_message=seen.append,
                 model_id="lstm-test"))
             for _ in range(200):          # until the last frame's notification arrived (a bound, not a timing)
                 if handler.changes.get("Frame", [None])[-1] == int(source.frames[-1]):
@@ -123,8 +137,12 @@ def test_a_client_sees_every_frame_and_each_segment_change_as_offline(sim, lstm,
 
     try:
         summary, handler, model_id = asyncio.run(scenario())
+        assert paho_sub.wait(lambda _: len(paho_sub.on("prediction")) >= FRAMES)
     finally:
         server.close()
+        mqtt.close()
+        paho_sub.close()
+    assert paho_sub.on("prediction") == seen                         # MQTT: the very messages, all of them
     assert summary.frames == FRAMES and server.sent == FRAMES and server.undelivered == 0
     frames = [f for f in handler.changes["Frame"] if f >= 0]
     assert frames == source.frames.tolist()                             # every frame, in order
