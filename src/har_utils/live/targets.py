@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 from urllib.parse import urlsplit
 
-from ..core.specs import BOOL, FLOAT, INT, PATH, STR, Option, Registry, SpecError
+from ..core.specs import BOOL, FLOAT, INT, PATH, STR, Option, Registry, SpecError, choice
 from .credentials import credentials
 from .outlet import Outlets
 
@@ -91,8 +91,8 @@ PUBLISH_TARGETS.register(
         "user": Option(STR, "the user clients log in as (or HAR_OPCUA_USER)"),
         "password_file": Option(PATH, "file whose first line is that user's password (or HAR_OPCUA_PASSWORD[_FILE])",
                                 metavar="FILE"),
-        "security": Option(STR, "basic256sha256 (Sign & Encrypt, the default) or none (a lab bench only: logged "
-                                "as a warning)", default="basic256sha256"),
+        "security": Option(choice("basic256sha256", "none"), "basic256sha256 (Sign & Encrypt, the default) or "
+                           "none (a lab bench only: logged as a warning)", default="basic256sha256"),
         "pki": Option(PATH, "folder of the server's certificate and key, made on first start "
                             "(default ~/.local/share/har_utils/opcua, or HAR_OPCUA_PKI)", metavar="DIR"),
         "queue_size": Option(INT, "messages waiting for the server loop before the oldest is dropped",
