@@ -61,11 +61,12 @@ demo: $(STAMP)
 	$(VENV)/bin/har demo
 
 # The MQTT broker the live-stream tests start on loopback (tests/test_live_mqtt.py; `har broker start`): the
-# Debian package; as root, installed when missing; otherwise install it yourself.
+# Debian package; as root, installed when missing; otherwise install it yourself (until then the MQTT tests
+# skip, except in CI: .ci/run sets HAR_REQUIRE_MOSQUITTO=1, so there they fail instead).
 mosquitto:
 	@command -v mosquitto >/dev/null || test -x /usr/sbin/mosquitto || \
 	  { test "$$(id -u)" = 0 && apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends mosquitto; } || \
-	  { echo "mosquitto is missing: apt-get install -y mosquitto (as root)"; exit 1; }
+	  echo "mosquitto is missing (apt-get install -y mosquitto, as root): the MQTT tests will be skipped"
 
 # The tests cover the MediaPipe backend on real photos, so they install the extra too.
 test: $(MP_STAMP) mosquitto
