@@ -15,6 +15,7 @@
     har train DATASET --model M --features F [--split S] [--profile P] [--params FILE] [--set k=v ...]
     har grid DATASET [--grid thesis]     the ablation grid through papermill (resumable; --executor ray)
     har server start|stop|status|env     the team tracking server (PostgreSQL + mlflow server, loopback)
+    har broker start|stop|status         a local MQTT broker (mosquitto, loopback, password) for har live --publish
     har importance [--run-id R]          ELI5 permutation importance + heat map
     har demo                             the README's demo
 """
@@ -34,6 +35,7 @@ from .core.features import FEATURE_SETS
 from .core.scheme_strings import SIZE
 from .live.options import DEFAULT_ENDPOINT, DEFAULT_STALL_PERIODS, LSTM_MODES, LiveOptions
 from .live.sources import LIVE_SOURCES
+from .live.targets import PUBLISH_TARGETS
 from .models import registry
 from .models.hparams import HparamsError, check_overrides, parse_overrides
 from .perception.objects import OBJECT_SOURCES
@@ -170,7 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "over ZeroMQ (har live --help)",
                        description="Live action recognition: frames -> model -> JSON prediction messages on a "
                                    "ZeroMQ PUB socket (docs/stream_schema.md).",
-                       epilog="\n\n".join(r.describe() for r in (LIVE_SOURCES, POSE_BACKENDS, OBJECT_SOURCES)),
+                       epilog="\n\n".join(r.describe() for r in (LIVE_SOURCES, POSE_BACKENDS, OBJECT_SOURCES,
+                                                                      PUBLISH_TARGETS)),
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", required=True, help="MLflow model URI: runs:/<run id>/model or models:/<name>/<version>, "
                    "or a model folder")
@@ -186,6 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"work-piece detector for image sources: {OBJECT_SOURCES.choices()}")
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"ZeroMQ endpoint to bind (default {DEFAULT_ENDPOINT}: this machine only)")
+    p.add_argument("--publish", action="append", metavar="TARGET",
+                   help=f"publish here instead (repeatable; default: ZeroMQ on --endpoint): {PUBLISH_TARGETS.choices()}")
     p.add_argument("--no-publish", action="store_true", help="do not open a socket; print/summary only")
     p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
                    help="wait for N subscribers before the first frame (slow-joiner handshake)")
@@ -261,6 +266,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--artifacts", default=None,
                    help="artifact store for --artifacts-destination (default DIR/artifacts; e.g. s3://bucket/mlflow)")
     p.set_defaults(handler=_cmd_server)
+
+    p = sub.add_parser("broker", help="a local MQTT broker for har live --publish mqtt://: mosquitto on 127.0.0.1, "
+                                      "password file, no anonymous access")
+    p.add_argument("action", choices=["start", "stop", "status"])
+    p.add_argument("--dir", type=Path, default=None, help="broker folder (default .broker/, or HAR_BROKER_DIR)")
+    p.add_argument("--port", type=int, default=None, help="port on 127.0.0.1 (default 1883)")
+    p.set_defaults(handler=_cmd_broker)
 
     p = sub.add_parser("importance", help="ELI5 permutation importance + heat map for a run")
     p.add_argument("--run-id", default=None, help="default: the latest grid's cell best on validation accuracy in --experiment")
@@ -429,6 +441,7 @@ def _cmd_live(args) -> int:
     from .live.runner import LiveSourceError, run_live
     from .live.sources import open_live_source
     from .live.streaming import load_model
+    from .live.targets import open_outlets
     try:
         loaded = load_model(args.model, trust_pickle=args.trust_pickle)
         source, featurizer = open_live_source(args.source, loaded, recording=args.recording,
@@ -437,6 +450,9 @@ def _cmd_live(args) -> int:
     except ImportError as e:   # a pose backend's missing package (the rest main() answers)
         print(f"har live: error: {e}", file=sys.stderr)
         return 2
+    outlets = open_outlets(args.publish, model_id=loaded.model_id, endpoint=args.endpoint, config={
+        "source": args.source, "lstm_mode": args.lstm_mode, "decode_lag": args.decode_lag,
+        "classes": loaded.classes}) if args.publish and not args.no_publish else None
     try:
         realtime = (not args.as_fast_as_possible) if featurizer is None else source_is_paced(args.source)
         options = LiveOptions(endpoint=args.endpoint, realtime=realtime, lstm_mode=args.lstm_mode,
@@ -444,15 +460,21 @@ def _cmd_live(args) -> int:
                               max_frames=args.max_frames, max_seconds=args.max_seconds,
                               wait_for_subscribers=args.wait_subscribers, subscriber_timeout=args.subscriber_timeout,
                               threads=args.threads, pipeline=not args.sequential)
-        summary = run_live(source, loaded, options, features=featurizer, publish=not args.no_publish,
+        summary = run_live(source, loaded, options, features=featurizer, publish=outlets or not args.no_publish,
                            on_message=_echoer(source) if args.echo else None)
         code = 0
     except LiveSourceError as e:
         print(f"har live: error: {e}", file=sys.stderr)
         summary, code = e.summary, 1
+    finally:
+        if outlets is not None:
+            outlets.close()
     print(summary.table())
+    if outlets is not None:
+        print(outlets.table())
     if args.summary:
-        write_text_atomic(args.summary, json.dumps(summary.to_dict(), indent=2))
+        write_text_atomic(args.summary, json.dumps({**summary.to_dict(), **(
+            {"outlets": outlets.report()} if outlets is not None else {})}, indent=2))
     return code
 
 
@@ -542,6 +564,11 @@ def _cmd_grid(args) -> int:
     print(f"parent run {res.parent_run_id}; report {res.report.get('markdown')}")
     print(f"look at it: {ui_command()}")
     return 1 if res.failures else 0
+
+
+def _cmd_broker(args) -> int:
+    from .live.broker import command as broker_command
+    return broker_command(args.action, args.dir, args.port)
 
 
 def _cmd_server(args) -> int:
