@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MP_STAMP := $(VENV)/.installed-mediapipe
 
-.PHONY: demo test test-all test-slow browser bench lock ui lab clean-venv mediapipe cluster postgresql test-cluster server server-stop
+.PHONY: demo test lint test-all test-slow browser bench lock ui lab clean-venv mediapipe cluster postgresql test-cluster server server-stop
 
 $(STAMP): environment.lock pyproject.toml etc/jupyter/jupyter_server_config.py
 	@test -x $(PY) || { echo "==> creating $(VENV) with $(PYTHON)"; $(PYTHON) -m venv $(VENV); }
@@ -60,6 +60,14 @@ test-cluster: cluster
 demo: $(STAMP)
 	$(VENV)/bin/har demo
 
+# ruff (lint, then the formatter as a check), mypy (configured in pyproject.toml), and committed notebooks
+# without outputs (nbstripout --verify changes nothing, only says; --keep-id: the cell ids are committed).
+lint: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
+	$(PY) -m mypy
+	$(VENV)/bin/nbstripout --keep-id --verify $$(git ls-files '*.ipynb')
+
 # The tests cover the MediaPipe backend on real photos, so they install the extra too.
 test: $(MP_STAMP)
 	$(PY) -m pytest
@@ -98,7 +106,7 @@ ui: $(STAMP)
 lock:
 	rm -rf /tmp/har-lock-venv && $(PYTHON) -m venv /tmp/har-lock-venv
 	# protobuf<5 (and the last opentelemetry-proto that accepts it): MediaPipe 0.10.14 needs it
-	/tmp/har-lock-venv/bin/pip install --quiet -e '.[test]' 'protobuf<5' 'opentelemetry-proto<1.28'
+	/tmp/har-lock-venv/bin/pip install --quiet -e '.[test,lint]' 'protobuf<5' 'opentelemetry-proto<1.28'
 	{ echo "# Every package the README commands install, pinned. Regenerate with 'make lock'."; \
 	  echo "# torch 2.13.0 is the CPU build that lies on the machines' disk (any other version downloads CUDA)."; \
 	  /tmp/har-lock-venv/bin/pip freeze --exclude-editable | grep -v '^har-utils' | sed 's/^torch==2.13.0+cpu/torch==2.13.0/' | sort -f; } > environment.lock
