@@ -1,6 +1,7 @@
 """Accuracy after a fixed number of epochs, over seeds: did a training change move it beyond noise?
 
-    python benchmarks/bench_accuracy.py [--epochs 10] [--seeds 0,1,2] [--models fnn,lstm1s,...] [--threads N] [--json out.json]
+    python benchmarks/bench_accuracy.py [--epochs 10] [--seeds 0,1,2] [--models fnn,lstm1s,...] [--threads N]
+                                        [--json out.json]
 
 Same data and split as bench_models.py (the ECH-sized simulated set: 1 test, 2 val, 17 train
 recordings), the thesis ECH hyper-parameters with `epochs` fixed and no early stopping. Printed per

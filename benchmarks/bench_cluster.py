@@ -113,7 +113,7 @@ def seconds_per_epoch(models) -> dict:
     from har_utils.models.hparams import load_hparams
     torch.set_num_threads(1)
     recs, groups, n_classes, source = simulated_ech(19900, 0)
-    test, val, train = recs[:1], recs[1:3], recs[3:]
+    val, train = recs[1:3], recs[3:]  # recs[0], the test recording, is not needed to time epochs
     print(f"  data: {source}; {sum(len(y) for _, y in recs)} frames, 1 torch thread, 1 timed epoch per model",
           flush=True)
     out = {}

@@ -516,7 +516,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n4. Camera path, end to end: a recorded synthetic 640x480 RGB-D scene delivered at {args.fps:g} fps "
               f"({args.camera_seconds:g} s) -> decode -> pose -> operator -> depth -> colour markers -> 3S-LSTM -> "
               f"JSON -> ZeroMQ -> subscriber process; sequential (one stage after the other) vs pipelined (pose in "
-              f"its own thread, objects beside it), one after the other in this process. Target: 0 frames skipped and camera-to-"
+              f"its own thread, objects beside it), one after the other in this process. "
+              f"Target: 0 frames skipped and camera-to-"
               f"message p99 <= {TARGET_CAMERA_P99_MS:g} ms (ms; CPU: the recogniser process's CPU time per predicted "
               f"frame, all threads, the subscriber's not counted; load = 1-min load average at the run's start)")
         for note in notes:

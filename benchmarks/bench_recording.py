@@ -90,11 +90,11 @@ def stage_costs(geometries: list[str], task: str, color_noise: float, n: int = 2
         clean = SyntheticRGBDSource(task, seed=0, geometry=g)
         noisy = SyntheticRGBDSource(task, seed=0, geometry=g, color_noise=color_noise)
         ks = range(0, 15 * n, 15)
-        render = [_timed(lambda k=k: clean.frame(k), 1)[0][0] for k in ks]
+        render = [_timed(lambda k=k, src=clean: src.frame(k), 1)[0][0] for k in ks]
         frames = []
         render_noisy = []
         for k in ks:
-            ms, f = _timed(lambda k=k: noisy.frame(k), 1)
+            ms, f = _timed(lambda k=k, src=noisy: src.frame(k), 1)
             render_noisy.append(ms[0])
             frames.append(f)
         cells = [f"render {statistics.median(render):.1f}/{_p(render, 99):.1f}",

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from har_utils.evaluation.decoding import OnlineDecoder, TaskGraph, decode_recordings, viterbi_decode, viterbi_path
+from shared_data import COCO18_CSV as REAL_CSV
 
 ECH_CLASSES = ["start_pose", "handover", "rollers", "labyrinth_hanger", "shunt_bracket", "bumper_bracket",
                "anti_opening_device", "final_pose"]
@@ -17,7 +18,6 @@ ECH_SEQUENCE = ["start_pose", "handover", "rollers", "handover", "labyrinth_hang
                 "handover", "bumper_bracket", "anti_opening_device", "final_pose"]
 ECH_TASK = {"classes": ECH_CLASSES, "sequence": ECH_SEQUENCE}
 H = ECH_CLASSES.index("handover")
-from shared_data import COCO18_CSV as REAL_CSV
 
 
 def ech_graph(**options) -> TaskGraph:
@@ -258,7 +258,7 @@ def test_decoder_is_the_best_sequence_the_documented_graph_allows(spec):
     accepted = np.array([full.fullmatch(t) is not None for t in texts])
     accepted_prefix = np.array([prefix.fullmatch(t) is not None for t in texts])
     rng = np.random.default_rng(len(texts))
-    for trial in range(3):
+    for _trial in range(3):
         proba = rng.dirichlet(np.ones(spec["n_classes"]), size=T)
         all_scores = np.log(proba[np.arange(T), candidates]).sum(axis=1)
         for require_end, allowed in ((True, accepted), (False, accepted_prefix)):

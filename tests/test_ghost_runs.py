@@ -1,4 +1,5 @@
-"""Grids and trainings leave no ghost or duplicate runs (issue 11, serious #5), and their stores and inputs fail clearly.
+"""Grids and trainings leave no ghost or duplicate runs (issue 11, serious #5), and their stores and inputs
+fail clearly.
 
 kill -9 tests run real `har` subprocesses against a private store (HAR_MLRUNS) and kill them mid-cell.
 """

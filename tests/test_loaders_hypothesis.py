@@ -25,7 +25,8 @@ import pytest
 import yaml
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
 
 from har_utils.capture.recording import RecordingError, RecordingReader, RecordingWriter  # noqa: E402
 from har_utils.core.dataset import DatasetError, frame_table, read_dataset, write_dataset  # noqa: E402

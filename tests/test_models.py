@@ -120,7 +120,7 @@ def test_ts_lstm_averages_member_probabilities():
     p = predictor("tslstm", (3, 7))
     X = torch.from_numpy(raw(25))
     with torch.no_grad():
-        members = [torch.softmax(l, -1) for l in p.member_logits(X)]
+        members = [torch.softmax(logits, -1) for logits in p.member_logits(X)]
         torch.testing.assert_close(p(X), (members[0] + members[1]) / 2)
     assert p.receptive_field == 7
 

@@ -360,7 +360,7 @@ DARKNET_JSON = """[
  ] 
 }
 ]
-"""
+"""  # noqa: E501 (the layout of darknet -out result.json verbatim, long lines and trailing blanks included)
 
 
 def test_darknet_json_gives_pixel_boxes_per_recording_frame(tmp_path):

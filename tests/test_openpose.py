@@ -92,7 +92,7 @@ def test_joint_mapping_body25_to_coco18(assembly, assembly_dataset):
     table = assembly_dataset.recordings[ASSEMBLY].table
     # A one-person frame (after the first few) where r_wrist (BODY_25 4), MidHip (8), l_hip (12)
     # and l_ear (18) were all detected.
-    for t, file in enumerate(assembly.files[30:], start=30):
+    for t, file in enumerate(assembly.files[30:], start=30):  # noqa: B007 (t is read after the break)
         people = raw_people(folder / file)
         if len(people) == 1 and (people[0][[4, 8, 12, 18], 2] > 0).all():
             raw = people[0]

@@ -136,13 +136,13 @@ def test_finds_a_plausible_person_on_real_photos(shared_data, photo_backend, ste
     nose = pose[J["nose"], :2] + [x0, y0]
     assert min(np.hypot(*(nose - np.array(hd))) for hd in heads) < HEAD_TOLERANCE
     # Left and right as seen from the camera.
-    r, l = pose[J["r_shoulder"], 0], pose[J["l_shoulder"], 0]
+    right, left = pose[J["r_shoulder"], 0], pose[J["l_shoulder"], 0]
     if facing == "front":
-        assert r < l
+        assert right < left
         if present[J["r_eye"]] and present[J["l_eye"]]:
             assert pose[J["r_eye"], 0] < pose[J["l_eye"], 0]
     elif facing == "back":
-        assert r > l
+        assert right > left
 
 
 @needs_mediapipe

@@ -60,7 +60,8 @@ SERVICES = {
 CI_RUNS = ("make demo", "make test")
 # The team-server section needs PostgreSQL run as its own user and Ray: tests/test_cluster.py::
 # test_readme_team_server_commands_run_as_written runs exactly these lines (`make test-cluster`, in CI).
-CLUSTER_RUNS = r"har server |har server env|--executor ray|^\.venv/bin/har train data/sim_ech --model fnn --features 2d --set epochs=2$"
+CLUSTER_RUNS = (r"har server |har server env|--executor ray"
+                r"|^\.venv/bin/har train data/sim_ech --model fnn --features 2d --set epochs=2$")
 LINE_TIMEOUT_S = 420
 
 

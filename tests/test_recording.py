@@ -199,7 +199,7 @@ def test_an_exception_inside_the_block_leaves_an_incomplete_readable_recording(t
         with RecordingWriter(tmp_path / "e") as w:
             for f in frames[:4]:
                 w.write(f)
-            1 / 0
+            raise ZeroDivisionError
     r = RecordingReader(tmp_path / "e")
     assert not r.complete and len(r) == 4 and r.issues == []
     r.validate()
@@ -392,8 +392,7 @@ class _Interrupted:
                                   Intrinsics(160, 120, 100.0, 100.0, 79.5, 59.5), source="test")
 
     def __iter__(self):
-        for f in self.frames[: self.n]:
-            yield f
+        yield from self.frames[: self.n]
         raise KeyboardInterrupt
 
     def close(self):

@@ -403,7 +403,7 @@ class _Freenect:
                 fake.released += 1
 
         params = types.SimpleNamespace(fx=1060.0, fy=1060.0, cx=960.0, cy=540.0, k1=0.1, k2=0.0, k3=0.0, p1=0.0, p2=0.0)
-        device = types.SimpleNamespace(setColorFrameListener=lambda l: None, setIrAndDepthFrameListener=lambda l: None,
+        device = types.SimpleNamespace(setColorFrameListener=lambda listener: None, setIrAndDepthFrameListener=lambda listener: None,
                                        start=lambda: None, stop=lambda: None, close=lambda: None,
                                        getColorCameraParams=lambda: params, getIrCameraParams=lambda: params)
         self.Freenect2 = lambda: types.SimpleNamespace(enumerateDevices=lambda: count,

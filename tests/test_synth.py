@@ -294,7 +294,10 @@ def test_ech_labyrinth_and_shunt_bracket_are_worked_on_side_by_side(full):
         cols = [f"pose2d.{d}_wrist.x", f"pose2d.{d}_wrist.y", f"depth.{d}_wrist"]
         wrists.append(rec.table.groupby("label")[cols].median().set_axis(["x", "y", "depth"], axis=1))
     w = pd.concat(wrists).groupby(level=0).median()
-    image_gap = lambda a, b: float(np.linalg.norm(w.loc[a, ["x", "y"]] - w.loc[b, ["x", "y"]]))
+
+    def image_gap(a, b):
+        return float(np.linalg.norm(w.loc[a, ["x", "y"]] - w.loc[b, ["x", "y"]]))
+
     assert image_gap("labyrinth_hanger", "shunt_bracket") < 0.5 * image_gap("labyrinth_hanger", "bumper_bracket")
     assert image_gap("labyrinth_hanger", "shunt_bracket") < 80
     assert w.loc["bumper_bracket", "depth"] - w.loc["labyrinth_hanger", "depth"] > 150

@@ -305,7 +305,7 @@ def test_hyper_parameters_are_checked_and_shared_keys_reported():
     assert clf.ignored_hparams == ["batch_size", "window"]
     assert build_classifier("fnn", 2, GROUPS, {"stages": 3}, seed=0).ignored_hparams == ["stages"]
     with pytest.raises(RuntimeError, match="fit"):
-        clf.predictor
+        _ = clf.predictor
 
 
 @pytest.mark.parametrize("task", ["ech", "ccd", "some_new_task"])

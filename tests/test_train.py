@@ -7,11 +7,11 @@ import torch
 
 from har_utils.models.registry import THESIS_MODELS
 from har_utils.models.train import build_classifier
+from shared_data import COCO18_CSV as CSV
 
 GROUPS = {"pose2d": slice(0, 4), "depth": slice(4, 6), "obj": slice(6, 8)}
 PATTERNS = np.array([[1, 1, -1, -1, 1, -1, 1, 0], [-1, 1, 1, -1, -1, 1, 0, 1], [1, -1, 1, 1, 1, 1, 1, 1]],
                     np.float32)
-from shared_data import COCO18_CSV as CSV
 
 
 def toy(T: int, seed: int, permute=None):
@@ -185,7 +185,7 @@ def test_bad_recordings_name_the_problem():
     with pytest.raises(ValueError, match="column 2 is infinite at frame 5"):
         clf.fit([(inf, y)], VAL, progress=False)
     with pytest.raises(RuntimeError, match="fit"):
-        build_classifier("fnn", 3, GROUPS, {}, seed=0).predictor
+        _ = build_classifier("fnn", 3, GROUPS, {}, seed=0).predictor
 
 
 def test_learns_real_openpose_actions():

@@ -74,4 +74,4 @@ def record(source: Source | str, out: str | os.PathLike, duration_s: float | Non
     return RecordingReader(out)
 
 
-__all__ = ["FORMAT", "RecordingError", "RecordingMeta", "RecordingReader", "RecordingWriter", "frame_file", "record"]
+__all__ = ["RecordingMeta", "RecordingReader", "RecordingWriter", "record"]

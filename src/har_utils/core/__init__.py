@@ -1,1 +1,2 @@
-"""The base every stage stands on: skeleton, feature groups, the dataset format, labels, splits, windows, interfaces, tasks."""
+"""The base every stage stands on: skeleton, feature groups, the dataset format, labels, splits, windows,
+interfaces, tasks."""

@@ -255,7 +255,7 @@ def decode_predictions(predictions: pd.DataFrame, classes: list[str], graph: Tas
         try:
             out[idx] = names[viterbi_decode(proba, graph, eps=eps)]
         except ValueError as e:  # shorter than the shortest complete task
-            warnings.warn(f"recording {rid!r}: not decoded ({e})")
+            warnings.warn(f"recording {rid!r}: not decoded ({e})", stacklevel=2)
     return out
 
 

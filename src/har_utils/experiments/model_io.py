@@ -1,7 +1,8 @@
 """Models in MLflow: log a trained model safely, and load one without executing anything from it.
 
-A run's ``model`` is an MLflow pyfunc logged as "models from code": its code is the plain-text file `har_utils/models/mlflow_pyfunc.py`, its
-``har_model`` artifact a `models.model_file` folder (JSON + weights-only state dict), with a
+A run's ``model`` is an MLflow pyfunc logged as "models from code": its code is the plain-text file
+`har_utils/models/mlflow_pyfunc.py`, its ``har_model`` artifact a `models.model_file` folder
+(JSON + weights-only state dict), with a
 signature and an input example, so ``mlflow.pyfunc.load_model(uri).predict(frame_table)`` and
 ``mlflow models serve -m runs:/<id>/model --env-manager local`` work. Two ways to load it:
 * har's loader (`load_logged_model`, used by ``har live``, ``har importance``, the notebooks)

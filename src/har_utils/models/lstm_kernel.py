@@ -113,7 +113,7 @@ def load() -> str | None:
         return f"the kernel is built for Linux only (this is {platform.system()})"
     try:
         _build_and_load(f"har_lstm_{_cpu_digest()}")
-        torch.ops.har_lstm.forward               # registered by the library's TORCH_LIBRARY block
+        torch.ops.har_lstm.forward  # noqa: B018 (a look-up that raises unless the TORCH_LIBRARY block registered it)
     except Exception as exc:                      # no compiler, no ninja, a failed build: nn.LSTM
         lines = str(exc).strip().splitlines() or [""]
         errors = ([line.strip() for line in lines if "error:" in line]    # the compiler's own message first

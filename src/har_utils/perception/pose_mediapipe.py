@@ -78,9 +78,9 @@ def coco18_from_landmarks(landmarks: np.ndarray, image_size: tuple[int, int],
     src = _SOURCE[kept[_SOURCE]]
     dst = _DIRECT[kept[_SOURCE]]
     out[dst] = np.column_stack([x[src], y[src], np.clip(visibility[src], 0.0, 1.0)])
-    r, l = _SHOULDERS
-    if out[r, 2] > 0 and out[l, 2] > 0:
-        out[_NECK] = [(out[r, 0] + out[l, 0]) / 2, (out[r, 1] + out[l, 1]) / 2, min(out[r, 2], out[l, 2])]
+    rs, ls = _SHOULDERS
+    if out[rs, 2] > 0 and out[ls, 2] > 0:
+        out[_NECK] = [(out[rs, 0] + out[ls, 0]) / 2, (out[rs, 1] + out[ls, 1]) / 2, min(out[rs, 2], out[ls, 2])]
     return out
 
 

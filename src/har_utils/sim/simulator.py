@@ -429,7 +429,7 @@ def _walk(rec: _Recorder, keys: _Keyframes, way: list, t0: float, t1: float, goa
     bounds = t0 + (t1 - t0) * np.concatenate([[0.0], np.cumsum(rel)]) / rel.sum()
     lean = rec.op.lean_bias_deg
     carrying = {h: keys.get(f"{h}_c") for h in "rl"}
-    for (dt, p, yaw), tb in zip(way, bounds[1:]):
+    for (_dt, p, yaw), tb in zip(way, bounds[1:]):
         keys.to(tb, root=p, yaw=yaw, knee=0.0, lean=lean, focus=rec.focus_ahead(goal), screw=0.0, press=0.0,
                 r_w=0.0, l_w=0.0, r_c=carrying["r"], l_c=carrying["l"])
 
