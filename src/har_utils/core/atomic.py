@@ -22,14 +22,14 @@ def _umask() -> int:
     return mask
 
 
-def _as_if_created_normally(path: str | os.PathLike, directory: bool = False) -> None:
+def _as_if_created_normally(path: str | os.PathLike[str], directory: bool = False) -> None:
     # mkstemp/mkdtemp create private (0600/0700) entries; give the final file or folder the
     # permissions an ordinary open()/mkdir() would, so reports and datasets stay readable to others
     os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
 
 
 @contextlib.contextmanager
-def atomic_file(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_file(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside `path`; it replaces `path` only if the block succeeds."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -45,14 +45,14 @@ def atomic_file(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
-def write_text_atomic(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> Path:
+def write_text_atomic(path: str | os.PathLike[str], text: str, encoding: str = "utf-8") -> Path:
     with atomic_file(path) as tmp:
         tmp.write_text(text, encoding=encoding)
     return Path(path)
 
 
 @contextlib.contextmanager
-def atomic_dir(target: str | os.PathLike, overwrite: bool = False, *, kind: str) -> Iterator[Path]:
+def atomic_dir(target: str | os.PathLike[str], overwrite: bool = False, *, kind: str) -> Iterator[Path]:
     """Yield a temporary sibling folder of `target`; it becomes `target` only if the block succeeds.
 
     An existing `target` is replaced only when `overwrite` is true and outputs.check_replaceable

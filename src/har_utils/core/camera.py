@@ -24,6 +24,7 @@ gives them, the registration method, and the depth-to-colour extrinsics when kno
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -47,7 +48,7 @@ class Intrinsics:
     model: str = "none"                         # distortion model as the SDK names it ("none" = ideal pinhole)
     distortion: tuple[float, ...] = ()          # its coefficients, in the SDK's order
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not (int(self.width) > 0 and int(self.height) > 0):
             raise CameraModelError(f"intrinsics: width and height must be positive, got {self.width}x{self.height}")
         if not (self.fx > 0 and self.fy > 0):
@@ -67,16 +68,16 @@ class Intrinsics:
         return Intrinsics(int(width), int(height), self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
                           (self.cy + 0.5) * sy - 0.5, self.model, tuple(self.distortion))
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["distortion"] = [float(v) for v in self.distortion]
         return d
 
     @classmethod
-    def from_dict(cls, d: dict, where: str = "intrinsics") -> "Intrinsics":
+    def from_dict(cls, d: dict[str, Any], where: str = "intrinsics") -> "Intrinsics":
         if not isinstance(d, dict):
             raise CameraModelError(f"{where}: expected a mapping, got {type(d).__name__}")
-        values = {}
+        values: dict[str, Any] = {}
         for key, kind in (("width", int), ("height", int), ("fx", float), ("fy", float), ("cx", float), ("cy", float)):
             v = d.get(key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or (kind is int and int(v) != v):
@@ -94,22 +95,22 @@ class CameraModel:
     registration: str = "resize"                 # one of REGISTRATION_METHODS
     color: Intrinsics | None = None
     depth: Intrinsics | None = None              # for "aligned": the colour camera's (the SDK reprojected the depth)
-    depth_to_color: dict | None = None           # {"rotation": 3x3 rows, "translation_m": [x, y, z]} when known
+    depth_to_color: dict[str, Any] | None = None           # {"rotation": 3x3 rows, "translation_m": [x, y, z]} when known
     source: str = "unknown"                      # where the numbers come from: "realsense-sdk", "libfreenect2", ...
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.registration not in REGISTRATION_METHODS:
             raise CameraModelError(f"registration: {self.registration!r} is not one of {REGISTRATION_METHODS}")
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"registration": self.registration, "source": self.source,
                 "color": self.color.to_dict() if self.color else None,
                 "depth": self.depth.to_dict() if self.depth else None,
                 "depth_to_color": self.depth_to_color, "extra": dict(self.extra)}
 
     @classmethod
-    def from_dict(cls, d: dict, where: str = "camera") -> "CameraModel":
+    def from_dict(cls, d: dict[str, Any], where: str = "camera") -> "CameraModel":
         if not isinstance(d, dict):
             raise CameraModelError(f"{where}: expected a mapping, got {type(d).__name__}")
         method = d.get("registration", "resize")
@@ -117,6 +118,8 @@ class CameraModel:
             raise CameraModelError(f"{where}.registration: {method!r} is not one of {REGISTRATION_METHODS}")
         ext = d.get("depth_to_color")
         if ext is not None:
+            rot: Any
+            trans: Any
             rot, trans = (ext.get("rotation"), ext.get("translation_m")) if isinstance(ext, dict) else (None, None)
             if np.shape(rot) != (3, 3) or np.shape(trans) != (3,):
                 raise CameraModelError(f"{where}.depth_to_color: expected rotation (3x3) and translation_m (3), "

@@ -21,7 +21,8 @@ import os
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePosixPath
-from typing import Annotated, Literal
+from collections.abc import Iterator
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -60,7 +61,7 @@ SAFE_NAME_RULE = "1-128 letters, digits or _ . + -, not starting with . + or -"
 MAX_IMAGE_SIDE = 100_000
 
 
-def is_safe_name(name) -> bool:
+def is_safe_name(name: object) -> bool:
     """A task or recording id that is safe as one path component (report folders, MLflow artifacts)."""
     return isinstance(name, str) and SAFE_NAME.fullmatch(name) is not None
 
@@ -80,14 +81,14 @@ def _inside_dataset(v: str) -> str:
     return v
 
 
-def _whole_number(v):
+def _whole_number(v: Any) -> Any:
     # [1920.0, 1080.0] is accepted as [1920, 1080] (older COCO-18 CSV imports wrote floats); 0.5 is not
     if isinstance(v, float) and not isinstance(v, bool) and math.isfinite(v) and v == int(v):
         return int(v)
     return v
 
 
-def _no_duplicates(values: list, what: str) -> list:
+def _no_duplicates(values: list[Any], what: str) -> list[Any]:
     seen = set()
     for v in values:
         if v in seen:
@@ -126,7 +127,7 @@ class ManifestSchema(_Strict):
     description: str = ""
     splits: dict[Annotated[str, Field(min_length=1, max_length=64)],
                  dict[SafeName, list[SafeName]]] = Field(default_factory=dict)
-    extra: dict = Field(default_factory=dict)
+    extra: dict[str, Any] = Field(default_factory=dict)
     background: list[ClassName] = Field(default_factory=list)   # classes that are not actions
 
     @model_validator(mode="after")
@@ -156,7 +157,7 @@ class ManifestSchema(_Strict):
         return self
 
 
-def _location(loc: tuple) -> str:
+def _location(loc: tuple[int | str, ...]) -> str:
     out = ""
     for part in loc:
         if isinstance(part, int):
@@ -166,7 +167,7 @@ def _location(loc: tuple) -> str:
     return out or "(top level)"
 
 
-def validate_manifest(d, source: str = "manifest.yaml") -> ManifestSchema:
+def validate_manifest(d: object, source: str = "manifest.yaml") -> ManifestSchema:
     """Check a manifest mapping against ManifestSchema; DatasetError naming `source` and the field."""
     if not isinstance(d, dict):
         raise DatasetError(f"{source}: expected a mapping, got {type(d).__name__}")
@@ -210,10 +211,10 @@ class Manifest:
     # classes that are not actions (MS-TCN's bg_class: "background", "SIL", a gap class): segment
     # metrics drop them, frame accuracy keeps them
     background: list[str] = field(default_factory=list)
-    extra: dict = field(default_factory=dict)  # provenance: generator seed, source folder, thresholds, ...
+    extra: dict[str, Any] = field(default_factory=dict)  # provenance: generator seed, source folder, thresholds, ...
     format: str = FORMAT
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["recordings"] = [asdict(r) for r in self.recordings]
         if not d["background"]:  # datasets without background classes keep their manifest and fingerprint
@@ -221,7 +222,7 @@ class Manifest:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict, source: str = MANIFEST) -> "Manifest":
+    def from_dict(cls, d: dict[str, Any], source: str = MANIFEST) -> "Manifest":
         """A Manifest from a mapping validated against ManifestSchema (DatasetError naming source and field)."""
         m = validate_manifest(d, source)
         kw = {k: getattr(m, k) for k in cls.__dataclass_fields__ if k != "recordings"}
@@ -289,7 +290,7 @@ class Dataset:
     def operator_of(self, rec_id: str) -> str:
         return self.recordings[rec_id].operator
 
-    def feature_groups(self, feature_set) -> dict[str, list[str]]:
+    def feature_groups(self, feature_set: str | list[str] | tuple[str, ...]) -> dict[str, list[str]]:
         """{group: columns} for a feature-set name such as '3d' (see features.FEATURE_SETS)."""
         return resolve_feature_set(feature_set, self.manifest.groups)
 
@@ -303,7 +304,7 @@ class Dataset:
 
 # ----------------------------------------------------------------------------- reading
 
-def read_dataset(path: str | os.PathLike, require_labels: bool = True) -> Dataset:
+def read_dataset(path: str | os.PathLike[str], require_labels: bool = True) -> Dataset:
     """Load and validate a dataset folder. Raises DatasetError naming file, column and frame."""
     root = Path(path)
     mpath = root / MANIFEST
@@ -411,10 +412,10 @@ def validate_table(table: pd.DataFrame, manifest: Manifest, info: RecordingInfo,
 
 # ----------------------------------------------------------------------------- writing
 
-def write_dataset(path: str | os.PathLike, *, task: str, classes: list[str], fps: float,
+def write_dataset(path: str | os.PathLike[str], *, task: str, classes: list[str], fps: float,
                   groups: dict[str, list[str]], tables: dict[str, pd.DataFrame],
                   image_size: list[int] | None = None, simulated: bool = False, description: str = "",
-                  splits: dict | None = None, extra: dict | None = None, overwrite: bool = False,
+                  splits: dict[str, Any] | None = None, extra: dict[str, Any] | None = None, overwrite: bool = False,
                   background: list[str] | None = None) -> Dataset:
     """Write a dataset folder atomically and return it re-read (so it is validated).
 
@@ -458,7 +459,7 @@ def write_dataset(path: str | os.PathLike, *, task: str, classes: list[str], fps
 
 
 @contextlib.contextmanager
-def _naming_failed_write(final: Path):
+def _naming_failed_write(final: Path) -> Iterator[None]:
     """An OSError while writing (e.g. disk full) names the file it was for (pyarrow's often names none)."""
     try:
         yield

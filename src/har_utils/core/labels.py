@@ -46,12 +46,12 @@ class SegmentsError(ValueError):
 
 # ----------------------------------------------------------------------------- reading
 
-def read_segments(source: str | os.PathLike | pd.DataFrame) -> pd.DataFrame:
+def read_segments(source: str | os.PathLike[str] | pd.DataFrame) -> pd.DataFrame:
     """The segments of a `.csv`/`.tsv` file (or a DataFrame) as start, end (int64), action (str), in file order."""
     return _load(source)[0]
 
 
-def _load(source: str | os.PathLike | pd.DataFrame) -> tuple[pd.DataFrame, list[str], str]:
+def _load(source: str | os.PathLike[str] | pd.DataFrame) -> tuple[pd.DataFrame, list[str], str]:
     """Segments; per segment where it came from ('<file> line 3' / 'segments row 2'); the source's name."""
     if isinstance(source, pd.DataFrame):
         return (*_from_frame(source), "segments DataFrame")
@@ -100,7 +100,7 @@ def _from_frame(df: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
     return _checked(starts, ends, actions, where), where
 
 
-def _frame_number(value, field: str, where: str) -> int:
+def _frame_number(value: object, field: str, where: str) -> int:
     if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
         return int(value)
     if isinstance(value, (float, np.floating)) and np.isfinite(value) and float(value).is_integer():
@@ -131,7 +131,7 @@ def _delimiter(path: Path) -> str:
 
 # ----------------------------------------------------------------------------- segments -> labels
 
-def labels_from_segments(source: str | os.PathLike | pd.DataFrame, frames: np.ndarray,
+def labels_from_segments(source: str | os.PathLike[str] | pd.DataFrame, frames: np.ndarray,
                          classes: Sequence[str] | None, gaps: str = "error", background: str = "transition",
                          overlaps: str = "error") -> tuple[np.ndarray, list[str]]:
     """One label per frame from segments; returns (labels as an object array, the class list).
@@ -184,7 +184,7 @@ def labels_from_segments(source: str | os.PathLike | pd.DataFrame, frames: np.nd
     last = np.searchsorted(frames, ends, side="right")
     for i in order:  # one slice per segment (a few dozen), later starts painted over earlier ones
         labels[first[i]:last[i]] = actions[i]
-    unlabelled = np.equal(labels, None)
+    unlabelled = np.equal(labels, None)  # type: ignore[call-overload]  # object array vs None: not in numpy's stubs
     if unlabelled.any():
         if gaps == "error":
             f = int(frames[int(np.argmax(unlabelled))])
@@ -228,7 +228,7 @@ def segments_from_labels(frames: np.ndarray, labels: Sequence[str | None] | np.n
                                              dtype=object)})
 
 
-def write_segments(df: pd.DataFrame, path: str | os.PathLike) -> Path:
+def write_segments(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
     """Write segments to `.csv`/`.tsv` atomically (temporary file in the same folder, then rename)."""
     path = Path(path)
     delimiter = _delimiter(path)

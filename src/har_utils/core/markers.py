@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -23,12 +24,12 @@ class MarkerSpec:
     bgr: tuple[int, int, int] | None = None     # the colour a renderer paints (the synthetic source)
 
 
-def marker_file(name: str | os.PathLike) -> Path:
+def marker_file(name: str | os.PathLike[str]) -> Path:
     """params/markers/<name>.yaml for a bare name; a path (a folder part or a .yaml suffix) as is."""
     return params_file("markers", name)
 
 
-def load_marker_config(name: str | os.PathLike = "synthetic") -> dict:
+def load_marker_config(name: str | os.PathLike[str] = "synthetic") -> dict[str, Any]:
     """Read and validate a colour-marker configuration; errors name the file and key."""
     path = marker_file(name)
     if not path.is_file():

@@ -30,7 +30,9 @@ import re
 import shutil
 import socket
 from datetime import datetime, timezone
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -62,7 +64,7 @@ def _host() -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname()) or "host"
 
 
-def write_marker(folder: str | os.PathLike, kind: str) -> Path:
+def write_marker(folder: str | os.PathLike[str], kind: str) -> Path:
     """Write MARKER into `folder` (temporary name, then rename: never a torn marker)."""
     if kind not in LAYOUTS:
         raise ValueError(f"unknown output kind {kind!r} (known: {sorted(LAYOUTS)})")
@@ -75,7 +77,7 @@ def write_marker(folder: str | os.PathLike, kind: str) -> Path:
     return path
 
 
-def read_marker(folder: str | os.PathLike) -> dict | None:
+def read_marker(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
     """The marker's content, None without a marker; an unreadable marker counts as foreign ({})."""
     path = Path(folder) / MARKER
     if not path.is_file() or path.is_symlink():
@@ -87,7 +89,7 @@ def read_marker(folder: str | os.PathLike) -> dict | None:
     return d if isinstance(d, dict) else {}
 
 
-def _torn_temp(name: str, allowed: dict) -> bool:
+def _torn_temp(name: str, allowed: Mapping[str, object]) -> bool:
     # atomic_file's temporaries: ".<final name>.tmp-XXXX<suffix>"
     return name.startswith(".") and ".tmp-" in name and any(
         fnmatch.fnmatchcase(name[1:name.index(".tmp-")], pattern) for pattern in allowed)
@@ -113,7 +115,7 @@ def _foreign_entries(folder: Path, kind: str, limit: int = 5) -> list[str]:
         elif not entry.is_dir():
             found.append(f"{name} (a file where the layout has a folder)")
         else:
-            inner = layout[pattern]
+            inner = layout[pattern] or ()  # a tuple here: None (a file) was the branch above
             for sub in os.scandir(entry.path):
                 ok = (sub.is_file() and not sub.is_symlink()
                       and (any(fnmatch.fnmatchcase(sub.name, p) for p in inner)
@@ -146,7 +148,7 @@ def _legacy_format(folder: Path, kind: str) -> str | None:
     return None
 
 
-def check_replaceable(target: str | os.PathLike, kind: str) -> None:
+def check_replaceable(target: str | os.PathLike[str], kind: str) -> None:
     """Raise FileExistsError naming what was found unless `target` may be replaced by an output of `kind`
     (module docstring); a missing `target` is fine."""
     target = Path(target)
@@ -176,7 +178,7 @@ def check_replaceable(target: str | os.PathLike, kind: str) -> None:
                               f"har_utils does not; move them away or choose another output folder")
 
 
-def check_output(target: str | os.PathLike, overwrite: bool, kind: str) -> None:
+def check_output(target: str | os.PathLike[str], overwrite: bool, kind: str) -> None:
     """The check every writer makes before it starts: `target` must not exist unless `overwrite`, and
     then it must be replaceable (check_replaceable)."""
     target = Path(target)
@@ -186,7 +188,7 @@ def check_output(target: str | os.PathLike, overwrite: bool, kind: str) -> None:
         check_replaceable(target, kind)
 
 
-def remove_output(target: str | os.PathLike, kind: str) -> None:
+def remove_output(target: str | os.PathLike[str], kind: str) -> None:
     """Delete `target` after check_replaceable allowed it (only the folder itself, links not followed)."""
     target = Path(target)
     check_replaceable(target, kind)
@@ -209,7 +211,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def clean_stale_temps(target: str | os.PathLike, kind: str) -> list[Path]:
+def clean_stale_temps(target: str | os.PathLike[str], kind: str) -> list[Path]:
     """Remove the hidden temporaries of `target` left by killed writers: marked with `kind`, made on
     this host by a process that no longer runs. Returns what was removed."""
     target = Path(target)

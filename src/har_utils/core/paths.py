@@ -39,7 +39,7 @@ def params_dir() -> Path:
     return path
 
 
-def params_file(kind: str, name: str | os.PathLike) -> Path:
+def params_file(kind: str, name: str | os.PathLike[str]) -> Path:
     """``params/<kind>/<name>.yaml`` for a bare name; a path (a folder part or a .yaml suffix) as is."""
     path = Path(name)
     if path.parent != Path(".") or path.suffix.lower() in (".yaml", ".yml"):

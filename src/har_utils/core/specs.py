@@ -97,7 +97,7 @@ def or_none(kind: Kind, *words: str) -> Kind:
     """`kind`, or None for any of `words` (e.g. runs=endless)."""
     words = tuple(w.lower() for w in words) or ("none",)
 
-    def parse(text: str):
+    def parse(text: str) -> Any:
         return None if text.strip().lower() in words else kind.parse(text)
     return Kind(f"{kind.name}|{words[0]}", parse, f"{kind.expected} or {' / '.join(words)}")
 
@@ -169,7 +169,7 @@ class Entry:
     arg_kind: Kind = STR
     arg_required: bool = False
     url: bool = False                 # scheme://... : the whole spec is the argument
-    tags: frozenset = frozenset()     # free-form facts callers ask about (e.g. "camera")
+    tags: frozenset[str] = frozenset()     # free-form facts callers ask about (e.g. "camera")
 
     def _head(self) -> str:
         """scheme[:ARG] (or scheme://... for a URL scheme): what usage() and short() both start with."""
@@ -184,7 +184,7 @@ class Entry:
         required = [k for k, o in self.options.items() if o.required]
         optional = [k for k, o in self.options.items() if not o.required]
 
-        def kv(k):
+        def kv(k: str) -> str:
             o = self.options[k]
             return f"{k}={o.default if o.default is not None else o.shown}"
         if required:
@@ -216,7 +216,7 @@ class Registry:
         self._entries: dict[str, Entry] = {e.name: e for e in entries}
 
     def register(self, name: str, factory: Callable[..., Any], help: str, *,
-                 options: Mapping[str, Option] | None = None, **fields) -> Entry:
+                 options: Mapping[str, Option] | None = None, **fields: Any) -> Entry:
         name = name.lower()
         if name in self._entries:
             raise ValueError(f"{self.what} {name!r} is registered twice")
@@ -317,7 +317,7 @@ class Registry:
             raise SpecError(f"{where}: give ?{need}" + (f" ({helps})" if helps else "") + f"; usage {entry.usage()}")
         return entry, Spec(spec.text, spec.scheme, arg, typed)
 
-    def open(self, text: str, **context) -> Any:
+    def open(self, text: str, **context: Any) -> Any:
         """Build the object a spec names: ``entry.factory(typed_spec, **context)``."""
         entry, spec = self.parse(text)
         return entry.factory(spec, **context)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from collections.abc import Callable
+from typing import Any, cast
 
 import yaml
 
@@ -20,12 +22,12 @@ class TaskSpecError(ValueError):
     """A task YAML (params/tasks/<task>.yaml) is malformed; the message names the file and key."""
 
 
-def task_file(name: str | os.PathLike) -> Path:
+def task_file(name: str | os.PathLike[str]) -> Path:
     """``params/tasks/<name>.yaml`` for a task name; a path to a YAML file is returned as is."""
     return params_file("tasks", name)
 
 
-def load_task(name: str | os.PathLike) -> dict:
+def load_task(name: str | os.PathLike[str]) -> dict[str, Any]:
     """Load and validate a task description (classes, sequence, work pieces, simulator geometry).
 
     ``name`` is a task name (``"ech"``, ``"ccd"``) looked up in ``params_dir()/tasks`` or a path to
@@ -43,20 +45,20 @@ def load_task(name: str | os.PathLike) -> dict:
         raise TaskSpecError(f"{path}: not valid YAML ({e})") from None
     validate_task(spec, str(path))
     spec["source"] = str(path)
-    return spec
+    return cast("dict[str, Any]", spec)  # validate_task checked it is a mapping
 
 
 _SCALAR = (int, float)
 
 
-def _get(spec: dict, key: str, kind: str, src: str):
+def _get(spec: dict[str, Any], key: str, kind: str, src: str) -> Any:
     """The value at dotted ``key``, checked against ``kind``; raises TaskSpecError naming the key."""
     node = spec
     for part in key.split("."):
         if not isinstance(node, dict) or part not in node:
             raise TaskSpecError(f"{src}: missing key {key!r}")
         node = node[part]
-    ok = {
+    ok: Callable[[Any], bool] = {
         "str": lambda v: isinstance(v, str) and v != "",
         "num": lambda v: isinstance(v, _SCALAR) and not isinstance(v, bool),
         "int": lambda v: isinstance(v, int) and not isinstance(v, bool),
@@ -103,7 +105,7 @@ _ACTION_KEYS = {
 }
 
 
-def validate_task(spec: dict, src: str = "task") -> None:
+def validate_task(spec: object, src: str = "task") -> None:
     """Check a task mapping as load_task does; ``src`` names it in error messages."""
     if not isinstance(spec, dict):
         raise TaskSpecError(f"{src}: expected a mapping at the top level, got {type(spec).__name__}")
@@ -167,7 +169,8 @@ def validate_task(spec: dict, src: str = "task") -> None:
     _validate_simulator(spec, classes, pieces, installs, src)
 
 
-def _validate_simulator(spec: dict, classes: list[str], pieces: list[str], installs: dict, src: str) -> None:
+def _validate_simulator(spec: dict[str, Any], classes: list[str], pieces: list[str], installs: dict[str, Any],
+                        src: str) -> None:
     _get(spec, "simulator", "dict", src)
     for section, keys in _SIM_KEYS.items():
         for key, kind in keys.items():

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import pandas as pd
 import yaml
@@ -23,7 +24,7 @@ class ThesisResults:
     accuracy: pd.DataFrame   # percent; rows model keys (fnn, lstm1s, ...), columns feature-set keys; NaN = not run
 
 
-def results_file():
+def results_file() -> Path:
     return params_dir() / "thesis" / "results.yaml"
 
 

@@ -126,8 +126,8 @@ def window_labels(y: np.ndarray, w: int, n_classes: int, rule: str = "last", ali
     seen = np.where(onehot.astype(bool), np.arange(len(yp))[:, None], -1)
     latest = np.maximum.accumulate(seen, axis=0)[w - 1:]     # (T, C), row t = padded row t+w-1
     # Lexicographic argmax: count first, recency breaks ties (latest < len(yp) always).
-    key = counts.astype(np.int64) * (len(yp) + 1) + latest
-    return np.argmax(key, axis=1).astype(np.int64)
+    key: np.ndarray = counts.astype(np.int64) * (len(yp) + 1) + latest
+    return np.asarray(np.argmax(key, axis=1), dtype=np.int64)
 
 
 def _check_labels(y: np.ndarray, n_classes: int, name: str = "labels") -> np.ndarray:
@@ -168,8 +168,8 @@ class WindowIndex:
         lengths = np.array([len(X) for X in mats], dtype=np.int64)
         padded_lengths = lengths + self.w - 1 + L
         offsets = np.concatenate([[0], np.cumsum(padded_lengths)[:-1]])
-        self.data = np.concatenate([pad_end(pad_start(X, self.w), L) for X in mats], axis=0)
-        self.view = sliding_window_view(self.data, self.w, axis=0).transpose(0, 2, 1)
+        self.data: np.ndarray = np.concatenate([pad_end(pad_start(X, self.w), L) for X in mats], axis=0)
+        self.view: np.ndarray = sliding_window_view(self.data, self.w, axis=0).transpose(0, 2, 1)
         # Window starting at offset_i + t ends on padded row offset_i + t + w - 1 = real frame t;
         # centred, the window scored on frame t is the one ending on frame t + L.
         self.recording = np.repeat(np.arange(len(mats)), lengths)
@@ -182,11 +182,11 @@ class WindowIndex:
 
     @property
     def n_features(self) -> int:
-        return self.data.shape[1]
+        return int(self.data.shape[1])
 
-    def __getitem__(self, idx) -> np.ndarray:
+    def __getitem__(self, idx: int | slice | np.ndarray) -> np.ndarray:
         """Windows of the given frame positions (0 .. len-1): (B, w, F) copy, or (w, F) view for an int."""
-        return self.view[self.rows[idx]]
+        return np.asarray(self.view[self.rows[idx]])  # asarray: no copy, only the type numpy's stubs lose
 
     def labels(self, ys: Sequence[np.ndarray], n_classes: int, rule: str = "last") -> np.ndarray:
         """Window labels of all frames in index order (`window_labels` per recording)."""

@@ -157,9 +157,9 @@ class TaskGraph:
     def _build(self) -> None:
         seq, K, slack = self.sequence, len(self.sequence), self.slack
         nodes: list[Node] = []
-        node_id: dict[tuple, int] = {}
+        node_id: dict[tuple[Any, ...], int] = {}
 
-        def add(key: tuple, node: Node) -> None:
+        def add(key: tuple[Any, ...], node: Node) -> None:
             node_id[key] = len(nodes)
             nodes.append(node)
 
@@ -278,7 +278,7 @@ class _Recursion:
 
 def _initial(graph: TaskGraph, emission: np.ndarray) -> np.ndarray:
     delta = np.where(graph.start_mask, emission, -np.inf)
-    return delta - delta.max()
+    return np.asarray(delta - delta.max())
 
 
 def _log_proba(proba: Any, n_classes: int, eps: float, first_frame: int = 0) -> np.ndarray:
@@ -331,7 +331,7 @@ def viterbi_path(proba: np.ndarray, graph: TaskGraph, eps: float = 1e-8) -> np.n
 
 def viterbi_decode(proba: np.ndarray, graph: TaskGraph, eps: float = 1e-8) -> np.ndarray:
     """Most likely class label per frame (T,) int under the task graph, for probabilities (T, C)."""
-    return graph.state_class[viterbi_path(proba, graph, eps)]
+    return np.asarray(graph.state_class[viterbi_path(proba, graph, eps)])
 
 
 def decode_recordings(probas: Sequence[np.ndarray], graph: TaskGraph, eps: float = 1e-8,
@@ -401,10 +401,12 @@ class OnlineDecoder:
             self._delta = _initial(self.graph, emission)
             self._bp.append(np.zeros(self.graph.n_states, dtype=self._rec.bp_dtype))
         else:
+            assert self._delta is not None  # set from the first frame on
             self._delta, bp = self._rec.step(self._delta, emission)
             self._bp.append(bp)
         if self._t <= self.lag:
             return None
+        assert self._delta is not None
         path = self._best_path(self._delta, n_frames=self.lag + 1)
         label = int(self.graph.state_class[path[0]])
         self._advance_anchor(label)
@@ -420,6 +422,7 @@ class OnlineDecoder:
             return []
         if self._anchor is not None:
             self._rerun_from_anchor(n_frames=pending)
+        assert self._delta is not None  # pending > 0: a frame came
         final = np.where(self.graph.end_mask, self._delta, -np.inf)
         if not np.isfinite(final).any():
             self._warn_unfinished()
@@ -449,6 +452,7 @@ class OnlineDecoder:
         first = len(self._emission) - n_frames
         self._bp.clear()
         delta = self._anchor
+        assert delta is not None  # called only once a frame was emitted
         for i in range(first, len(self._emission)):
             delta, bp = self._rec.step(delta, self._emission[i])
             self._bp.append(bp)

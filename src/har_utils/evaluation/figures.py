@@ -28,6 +28,7 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 from matplotlib import pyplot as plt
+from matplotlib.artist import Artist
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Colormap, Normalize, to_rgba
@@ -58,7 +59,7 @@ def class_colors(classes: Sequence[str]) -> dict[str, RGBA]:
         palette = [matplotlib.colormaps["tab20"](i) for i in range(n)]
     else:
         palette = [to_rgba(c) for c in sns.color_palette("husl", n)]
-    return {name: tuple(float(v) for v in color) for name, color in zip(names, palette)}
+    return {name: (float(r), float(g), float(b), float(a)) for name, (r, g, b, a) in zip(names, palette)}
 
 
 def _new_figure(width: float, height: float) -> Figure:
@@ -199,7 +200,7 @@ def probabilities_figure(proba: Any, y_true: Any, classes: Sequence[str], title:
     truth.set_ylim(-0.5, len(names) - 0.5)
     truth.set_yticks(np.arange(len(names)), [_wrap(c) for c in names], fontsize="small")
     truth.set_ylabel("true label")
-    handles = [Patch(color=colors[c], label=c) for c in names]
+    handles: list[Artist] = [Patch(color=colors[c], label=c) for c in names]
     handles.append(Line2D([], [], color="black", lw=1.8, label="true label"))
     fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5), fontsize="small")
     return fig
@@ -342,10 +343,9 @@ def accuracy_heatmap_figure(table: pd.DataFrame, title: str = "Test accuracy [%]
                              f"scale {vmin:g}..{vmax:g} (percent expected; pass vmin=vmax=None to scale to the data)")
         norm = Normalize(vmin, vmax)
     else:
-        norm = Normalize(*(finite.min(), finite.max()) if finite.size else (0.0, 1.0))
-        if norm.vmin == norm.vmax:
-            norm = Normalize(norm.vmin - 0.5, norm.vmax + 0.5)
-    panels = [(table, values, std, title)]
+        lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+        norm = Normalize(lo - 0.5, hi + 0.5) if lo == hi else Normalize(lo, hi)
+    panels: list[tuple[pd.DataFrame, np.ndarray, np.ndarray | None, str]] = [(table, values, None, title)]
     if reference is not None:
         aligned = reference.reindex(index=table.index, columns=table.columns)
         ref_values = _numeric_table(aligned, "reference")

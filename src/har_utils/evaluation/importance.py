@@ -16,7 +16,9 @@ when it first became visible. `importance_bars_figure` gives the same numbers wi
 from __future__ import annotations
 
 import textwrap
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -24,10 +26,14 @@ from eli5.permutation_importance import iter_shuffled
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Patch, Rectangle
-from matplotlib.text import Text
+from matplotlib.axes import Axes
+from matplotlib.text import Annotation, Text
+from matplotlib.transforms import Bbox
 
 from ..core.features import OBJECTS, group_of, joint_of
 from ..core.skeleton import COCO18_JOINTS, COCO18_LIMBS
+
+PredictProba = Callable[[np.ndarray], np.ndarray]  # one recording's (T, F) features -> (T, C) probabilities
 
 
 @dataclass
@@ -37,12 +43,13 @@ class ImportanceResult:
     per_feature: pd.DataFrame
     per_joint: pd.DataFrame
     per_group: pd.DataFrame
-    report: dict = field(default_factory=dict)
+    report: dict[str, Any] = field(default_factory=dict)
 
 
-def permutation_importance(predict_proba, recordings: list[tuple[np.ndarray, np.ndarray]],
+def permutation_importance(predict_proba: PredictProba, recordings: list[tuple[np.ndarray, np.ndarray]],
                            columns_to_shuffle: list[list[int]], n_iter: int = 5,
-                           seed: int = 0, on_step=None) -> tuple[float, np.ndarray, np.ndarray]:
+                           seed: int = 0, on_step: Callable[[], object] | None = None
+                           ) -> tuple[float, np.ndarray, np.ndarray]:
     """(base accuracy, mean drop, std drop) for each entry of `columns_to_shuffle`.
 
     `predict_proba(X)` maps one recording's (T, F) features to (T, C) probabilities;
@@ -53,7 +60,7 @@ def permutation_importance(predict_proba, recordings: list[tuple[np.ndarray, np.
     y = np.concatenate([t for _, t in recordings])
     bounds = np.cumsum([0] + [len(t) for _, t in recordings])
 
-    def score(Xs, ys):
+    def score(Xs: np.ndarray, ys: np.ndarray) -> float:
         pred = np.concatenate([predict_proba(Xs[a:b]).argmax(1) for a, b in zip(bounds[:-1], bounds[1:])])
         return float((pred == ys).mean())
 
@@ -62,7 +69,7 @@ def permutation_importance(predict_proba, recordings: list[tuple[np.ndarray, np.
     # copy instead, which works for single columns and groups alike (a group keeps its rows together).
     rng = np.random.RandomState(seed)
     base = score(X, y)
-    def drop(Xs):
+    def drop(Xs: np.ndarray) -> float:
         value = base - score(Xs, y)
         if on_step is not None:
             on_step()
@@ -92,14 +99,15 @@ def importance_steps(columns: list[str], n_iter: int = 5) -> int:
     return n_iter * (len(feats) + len(jcols) + len(gcols))
 
 
-def compute_importance(predict_proba, recordings, columns: list[str], n_iter: int = 5, seed: int = 0,
-                       on_step=None):
+def compute_importance(predict_proba: PredictProba, recordings: list[tuple[np.ndarray, np.ndarray]],
+                       columns: list[str], n_iter: int = 5, seed: int = 0, on_step: Callable[[], object] | None = None
+                       ) -> tuple[float, pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     names, feats, jnames, jcols, gnames, gcols = column_units(columns)
     base, fm, fs = permutation_importance(predict_proba, recordings, feats, n_iter, seed, on_step)
     _, jm, js = permutation_importance(predict_proba, recordings, jcols, n_iter, seed, on_step)
     _, gm, gs = permutation_importance(predict_proba, recordings, gcols, n_iter, seed, on_step)
 
-    def frame(keys, m, s, key):
+    def frame(keys: list[str], m: np.ndarray, s: np.ndarray, key: str) -> pd.DataFrame:
         return (pd.DataFrame({key: keys, "importance": m, "std": s})
                 .sort_values("importance", ascending=False, ignore_index=True))
     per_feature = frame(names, fm, fs, "feature")
@@ -176,21 +184,22 @@ def _nice_floor(value: float) -> float:
     return float(10 ** exp)
 
 
-def _overlaps_any(box, boxes) -> bool:
+def _overlaps_any(box: Bbox, boxes: list[Bbox]) -> bool:
     return any(box.overlaps(b) for b in boxes)
 
 
-def _text_box(ann, renderer):
+def _text_box(ann: Annotation, renderer: Any) -> Bbox:
     """The display box of an annotation's text (not its leader line), with a little margin."""
     ann.update_positions(renderer)          # an annotation's text position is only set when drawn
     return Text.get_window_extent(ann, renderer).padded(3)
 
 
-def _place_label(ax, renderer, anchor, text: str, clearance_pt: float, placed: list, **kw):
+def _place_label(ax: Axes, renderer: Any, anchor: tuple[float, float], text: str, clearance_pt: float,
+                 placed: list[Bbox], **kw: Any) -> Annotation:
     """An annotation of `anchor` at the first of 16 directions x 3 distances (beyond `clearance_pt`)
     where its box overlaps no box in `placed` and stays inside the axes; a thin leader line joins them."""
     frame = ax.get_window_extent(renderer)
-    best = None
+    best: tuple[float, float, str, str] | None = None
     for distance in (clearance_pt + 6, clearance_pt + 22, clearance_pt + 40, clearance_pt + 64):
         for angle in np.deg2rad(np.arange(0, 360, 22.5) + 30):
             dx, dy = distance * np.cos(angle), distance * np.sin(angle)
@@ -205,9 +214,10 @@ def _place_label(ax, renderer, anchor, text: str, clearance_pt: float, placed: l
                 placed.append(box)
                 return ann
             if best is None:
-                best = (dx, dy, ann.get_ha(), ann.get_va())
+                best = (dx, dy, ann.get_horizontalalignment(), ann.get_verticalalignment())
             ann.remove()
     # nowhere free: the first candidate (still readable, the caller's test would show it)
+    assert best is not None
     ann = ax.annotate(text, anchor, xytext=best[:2], textcoords="offset points", ha=best[2], va=best[3],
                       arrowprops={"arrowstyle": "-", "color": "dimgray", "lw": 0.6}, zorder=6, **kw)
     placed.append(_text_box(ann, renderer))
@@ -218,7 +228,8 @@ LABELLED_JOINTS = 5  # the most important joints get a value label; all work pie
 KEY_GID = "size key"  # the circles of the circle-size key (not importances)
 
 
-def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size, title: str, background=None,
+def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size: Sequence[int] | None, title: str,
+                   background: np.ndarray | None = None,
                    row: int | None = None, n_iter: int | None = None) -> Figure:
     """The thesis's importance heat map for one recording's frame (`row`, default the representative one).
 
@@ -280,9 +291,9 @@ def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size, tit
             ax.plot([xa, xb], [ya, yb], color="#1f4e79", lw=2, zorder=2)
 
     def radius(value: float) -> float:
-        return r_max * np.sqrt(value / scale)
+        return float(r_max * np.sqrt(value / scale))
 
-    def ring(x, y, value, dashed=False):
+    def ring(x: float, y: float, value: float, dashed: bool = False) -> None:
         if value > 0:
             ax.add_patch(Circle((x, y), radius(value), fill=False, edgecolor="red", lw=2,
                                 ls="--" if dashed else "-", zorder=4))
@@ -299,14 +310,14 @@ def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size, tit
     ax.set_xticks([])
     ax.set_yticks([])
     ax.apply_aspect()
-    renderer = fig.canvas.get_renderer()
+    renderer = cast(Any, fig.canvas).get_renderer()  # an Agg canvas (set above); its method is untyped
     points_per_unit = ax.get_window_extent(renderer).width / span[0] * 72.0 / fig.dpi
 
     def value_text(key: str) -> str:
         sd = spread.get(key, np.nan)
         return f"{100 * raw[key]:.1f}" + ("" if np.isnan(sd) else f" ± {100 * sd:.1f}")
 
-    placed: list = []
+    placed: list[Bbox] = []
     font = {"fontsize": 7, "bbox": {"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8}}
     for p, (x, y) in pieces.items():
         key = f"obj:{p}"
