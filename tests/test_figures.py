@@ -204,7 +204,8 @@ def test_save_figure_png_size_follows_dpi(tmp_path, scored):
 
     fig = barcode_figure(scored[0], scored[2]["y_pred"], CLASSES)
     (path,) = save_figure(fig, tmp_path / "barcode", dpi=50)
-    width, height = Image.open(path).size
+    with Image.open(path) as image:  # closed here, not whenever the GC gets to it (ResourceWarning)
+        width, height = image.size
     assert (width, height) == (round(fig.get_figwidth() * 50), round(fig.get_figheight() * 50))
 
 

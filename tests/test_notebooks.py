@@ -144,7 +144,8 @@ def test_grid_parent_children_resume_and_report(tiny_ech, mlflow_store, tmp_path
     for key in figures_:
         png = Path(res.report[key])
         assert png.with_suffix(".svg").is_file()
-        assert round(Image.open(png).info["dpi"][0]) == 300
+        with Image.open(png) as image:
+            assert round(image.info["dpi"][0]) == 300
     readme = Path(res.report["markdown"]).read_text()
     assert "Best cell on validation" in readme and "(SIMULATED data)" in readme
     assert res.report["best_thesis_run_id"] in readme
