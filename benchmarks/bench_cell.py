@@ -18,6 +18,7 @@
 
 On a shared machine p99 is set by the other processes: the load average is printed with the results.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -103,6 +104,7 @@ class ZmqSubscriber(threading.Thread):
 class MqttSubscriber:
     def __init__(self, port: int, user: str, password: str, topic: str = "har/+/prediction"):
         import paho.mqtt.client as paho
+
         self.latency, self.seqs, self.received_at = [], [], []
         self.subscribed = threading.Event()
         self.client = paho.Client(paho.CallbackAPIVersion.VERSION2)
@@ -144,18 +146,24 @@ class OpcUaSubscriber(threading.Thread):
     async def _main(self):
         from asyncua import Client, ua
         from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
+
         client = Client(self.url, timeout=20)
         client.application_uri = "urn:har-utils:bench-client"
         client.set_user(OPCUA_USER.user)
         client.set_password(OPCUA_USER.password)
-        await client.set_security(SecurityPolicyBasic256Sha256, str(self.cert_key[0]), str(self.cert_key[1]),
-                                  mode=ua.MessageSecurityMode.SignAndEncrypt)
+        await client.set_security(
+            SecurityPolicyBasic256Sha256,
+            str(self.cert_key[0]),
+            str(self.cert_key[1]),
+            mode=ua.MessageSecurityMode.SignAndEncrypt,
+        )
         async with client:
             idx = await client.get_namespace_index(NAMESPACE)
             station = await client.nodes.objects.get_child(f"{idx}:station1")
             sub = await client.create_subscription(self.interval_ms, self)
-            await sub.subscribe_data_change(await station.get_child(f"{idx}:CaptureTime"), queuesize=1000,
-                                            sampling_interval=0)
+            await sub.subscribe_data_change(
+                await station.get_child(f"{idx}:CaptureTime"), queuesize=1000, sampling_interval=0
+            )
             self.ready.set()
             while not self.stop.is_set():
                 await asyncio.sleep(0.1)
@@ -168,8 +176,12 @@ def _stats(values) -> dict:
     v = np.asarray(values, dtype=float)
     if not len(v):
         return {"n": 0}
-    return {"n": int(len(v)), "p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)),
-            "max": float(v.max())}
+    return {
+        "n": int(len(v)),
+        "p50": float(np.percentile(v, 50)),
+        "p99": float(np.percentile(v, 99)),
+        "max": float(v.max()),
+    }
 
 
 def _model(tmp: Path):
@@ -177,8 +189,15 @@ def _model(tmp: Path):
     groups = ds.feature_groups("all")
     columns = [c for cols in groups.values() for c in cols]
     rec = ds.recordings[ds.recording_ids[0]]
-    clf = build_classifier("lstm1s", len(ds.classes), group_slices(groups), {"epochs": 1, "threads": 1, "window": 3},
-                           seed=0, class_names=ds.classes, feature_names=columns)
+    clf = build_classifier(
+        "lstm1s",
+        len(ds.classes),
+        group_slices(groups),
+        {"epochs": 1, "threads": 1, "window": 3},
+        seed=0,
+        class_names=ds.classes,
+        feature_names=columns,
+    )
     clf.fit([(rec.matrix(columns), rec.label_ids(ds.classes))], [], progress=False)
     return clf.predictor, rec.matrix(columns), columns
 
@@ -186,9 +205,18 @@ def _model(tmp: Path):
 def _client_cert(folder: Path):
     from asyncua.crypto.cert_gen import setup_self_signed_certificate
     from cryptography.x509.oid import ExtendedKeyUsageOID
+
     key, cert = folder / "client_key.pem", folder / "client_cert.der"
-    asyncio.run(setup_self_signed_certificate(key, cert, "urn:har-utils:bench-client", "localhost",
-                                              [ExtendedKeyUsageOID.CLIENT_AUTH], {"commonName": "bench"}))
+    asyncio.run(
+        setup_self_signed_certificate(
+            key,
+            cert,
+            "urn:har-utils:bench-client",
+            "localhost",
+            [ExtendedKeyUsageOID.CLIENT_AUTH],
+            {"commonName": "bench"},
+        )
+    )
     return cert, key
 
 
@@ -203,30 +231,45 @@ def latency(tmp: Path, predictor, X, columns, state, seconds: float, fps: float,
     assert zmq_pub.wait_for_subscribers(1, 20) and msub.subscribed.wait(20) and osub.ready.wait(60)
     assert mqtt_pub.wait_connected(20)
     outlets = Outlets([zmq_pub, mqtt_pub, opcua])
-    summary = run_live(CameraRate(X, columns, fps, seconds), predictor, LiveOptions(stall_periods=1000), publish=outlets)
-    time.sleep(1.0)                    # the last messages on their way
+    summary = run_live(
+        CameraRate(X, columns, fps, seconds), predictor, LiveOptions(stall_periods=1000), publish=outlets
+    )
+    time.sleep(1.0)  # the last messages on their way
     osub.stop.set()
-    osub.join(10)                      # the OPC UA client leaves before its server closes
+    osub.join(10)  # the OPC UA client leaves before its server closes
     outlets.close()
     zsub.stop.set()
     msub.close()
     zsub.join(5)
-    return {"frames": summary.frames, "frames_skipped": summary.frames_skipped, "skipped_by": summary.skipped_by,
-            "fps": summary.fps, "recognition_latency_ms": summary.latency_ms,
-            "zeromq": _stats(zsub.latency), "mqtt": _stats(msub.latency), "opcua": _stats(osub.latency),
-            "outlets": outlets.report(), "samples": {"zeromq": zsub.latency, "mqtt": msub.latency,
-                                                     "opcua": osub.latency}}
+    return {
+        "frames": summary.frames,
+        "frames_skipped": summary.frames_skipped,
+        "skipped_by": summary.skipped_by,
+        "fps": summary.fps,
+        "recognition_latency_ms": summary.latency_ms,
+        "zeromq": _stats(zsub.latency),
+        "mqtt": _stats(msub.latency),
+        "opcua": _stats(osub.latency),
+        "outlets": outlets.report(),
+        "samples": {"zeromq": zsub.latency, "mqtt": msub.latency, "opcua": osub.latency},
+    }
 
 
 def broker_restart(predictor, X, columns, state, fps: float, down: float) -> dict:
-    pub = MqttPublisher("127.0.0.1", state.port, credentials=Credentials(state.user, state.password),
-                        reconnect_min=1, reconnect_max=2)
+    pub = MqttPublisher(
+        "127.0.0.1", state.port, credentials=Credentials(state.user, state.password), reconnect_min=1, reconnect_max=2
+    )
     sub = MqttSubscriber(state.port, state.user, state.password)
     assert pub.wait_connected(20) and sub.subscribed.wait(20)
     seconds = 6.0 + down + 6.0
     result = {}
-    runner = threading.Thread(target=lambda: result.update(summary=run_live(
-        CameraRate(X, columns, fps, seconds), predictor, LiveOptions(stall_periods=1000), publish=Outlets([pub]))))
+    runner = threading.Thread(
+        target=lambda: result.update(
+            summary=run_live(
+                CameraRate(X, columns, fps, seconds), predictor, LiveOptions(stall_periods=1000), publish=Outlets([pub])
+            )
+        )
+    )
     runner.start()
     time.sleep(6.0)
     os.kill(state.pid, signal.SIGKILL)
@@ -242,27 +285,43 @@ def broker_restart(predictor, X, columns, state, fps: float, down: float) -> dic
     after = [t for t in sub.received_at if t > back_at]
     received = set(sub.seqs)
     published = summary.messages
-    return {"down_s": round(back_at - killed_at, 2), "published": published, "received": len(received),
-            "lost": published - len(received), "undelivered_counted": pub.undelivered,
-            "recover_s": (after[0] - back_at) if after else None, "reconnects": max(0, pub.connects - 1),
-            "frames_skipped_by_recognition": summary.skipped_by.get("recognition", 0), "pid": restarted.pid}
+    return {
+        "down_s": round(back_at - killed_at, 2),
+        "published": published,
+        "received": len(received),
+        "lost": published - len(received),
+        "undelivered_counted": pub.undelivered,
+        "recover_s": (after[0] - back_at) if after else None,
+        "reconnects": max(0, pub.connects - 1),
+        "frames_skipped_by_recognition": summary.skipped_by.get("recognition", 0),
+        "pid": restarted.pid,
+    }
 
 
 def figure(samples: dict, path: Path, fps: float, seconds: float, interval_ms: float) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(7, 3.2))
     top = max(np.percentile(v, 99.5) for v in samples.values() if len(v))
     bins = np.linspace(0, top, 80)
     for name, v in samples.items():
         if len(v):
-            ax.hist(v, bins=bins, histtype="step", linewidth=1.5,
-                    label=f"{name}: p50 {np.percentile(v, 50):.1f} ms, p99 {np.percentile(v, 99):.1f} ms")
+            ax.hist(
+                v,
+                bins=bins,
+                histtype="step",
+                linewidth=1.5,
+                label=f"{name}: p50 {np.percentile(v, 50):.1f} ms, p99 {np.percentile(v, 99):.1f} ms",
+            )
     ax.set_xlabel("camera -> subscriber latency (ms)")
     ax.set_ylabel("messages")
-    ax.set_title(f"{fps:.0f} fps for {seconds:.0f} s, all three at once (OPC UA publishing interval "
-                 f"{interval_ms:.0f} ms)", fontsize=9)
+    ax.set_title(
+        f"{fps:.0f} fps for {seconds:.0f} s, all three at once (OPC UA publishing interval {interval_ms:.0f} ms)",
+        fontsize=9,
+    )
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=150)
@@ -278,6 +337,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     import torch
+
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
@@ -286,18 +346,24 @@ def main(argv=None) -> int:
         try:
             print(f"load average before: {load_average()}", flush=True)
             lat = latency(tmp, predictor, X, columns, state, args.seconds, args.fps, args.opcua_interval)
-            print(f"1. camera -> subscriber at {args.fps:.0f} fps for {args.seconds:.0f} s, one run_live to all three "
-                  f"(OPC UA publishing interval {args.opcua_interval:.0f} ms); load average {load_average()}")
-            print(f"   frames {lat['frames']}, skipped {lat['frames_skipped']} {lat['skipped_by'] or ''}, "
-                  f"{lat['fps']:.1f} fps; recognition (source -> message built) p50 "
-                  f"{lat['recognition_latency_ms']['p50']:.2f} ms p99 {lat['recognition_latency_ms']['p99']:.2f} ms")
+            print(
+                f"1. camera -> subscriber at {args.fps:.0f} fps for {args.seconds:.0f} s, one run_live to all three "
+                f"(OPC UA publishing interval {args.opcua_interval:.0f} ms); load average {load_average()}"
+            )
+            print(
+                f"   frames {lat['frames']}, skipped {lat['frames_skipped']} {lat['skipped_by'] or ''}, "
+                f"{lat['fps']:.1f} fps; recognition (source -> message built) p50 "
+                f"{lat['recognition_latency_ms']['p50']:.2f} ms p99 {lat['recognition_latency_ms']['p99']:.2f} ms"
+            )
             print(f"   {'transport':<10} {'received':>9} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}  target p99")
             for name, target in (("zeromq", None), ("mqtt", 70.0), ("opcua", 100.0)):
                 s = lat[name]
                 met = "ok" if s.get("p99", 1e9) <= (target or 0) else "MISSED"
                 ok = "" if target is None else f"<= {target:.0f} {met}"
-                print(f"   {name:<10} {s['n']:>9} {s.get('p50', float('nan')):8.2f} {s.get('p99', float('nan')):8.2f} "
-                      f"{s.get('max', float('nan')):8.2f}  {ok}")
+                print(
+                    f"   {name:<10} {s['n']:>9} {s.get('p50', float('nan')):8.2f} {s.get('p99', float('nan')):8.2f} "
+                    f"{s.get('max', float('nan')):8.2f}  {ok}"
+                )
             for row in lat["outlets"]:
                 print(f"   outlet {row}")
             if args.figure:
@@ -305,11 +371,14 @@ def main(argv=None) -> int:
                 print(f"   figure: {args.figure}")
             rs = broker_restart(predictor, X, columns, state, args.fps, args.down)
             state = broker.BrokerState.load(tmp / "broker")
-            print(f"2. broker killed (SIGKILL) mid-stream, down {rs['down_s']} s: {rs['lost']} of {rs['published']} "
-                  f"messages lost at the subscriber ({rs['undelivered_counted']} counted undelivered by the outlet), "
-                  f"first prediction {rs['recover_s']:.2f} s after the broker listened again, frames skipped by "
-                  f"recognition {rs['frames_skipped_by_recognition']}; load average {load_average()}"
-                  if rs["recover_s"] is not None else f"2. no message after the restart: {rs}")
+            print(
+                f"2. broker killed (SIGKILL) mid-stream, down {rs['down_s']} s: {rs['lost']} of {rs['published']} "
+                f"messages lost at the subscriber ({rs['undelivered_counted']} counted undelivered by the outlet), "
+                f"first prediction {rs['recover_s']:.2f} s after the broker listened again, frames skipped by "
+                f"recognition {rs['frames_skipped_by_recognition']}; load average {load_average()}"
+                if rs["recover_s"] is not None
+                else f"2. no message after the restart: {rs}"
+            )
         finally:
             broker.stop(tmp / "broker")
     if args.json:

@@ -15,6 +15,7 @@ The target is a live 30 fps camera: every stage but the pose network must be far
 
     .venv/bin/python benchmarks/bench_extract.py [--frames 120] [--repeat 5]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,11 +28,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from har_utils.capture.sources import SyntheticRGBDSource
+from har_utils.core.tasks import load_task
 from har_utils.perception.depth import depth_at_joints
 from har_utils.perception.extract import extract_recording, open_pose_backend
 from har_utils.perception.objects import ColourMarkerDetector, decode_yolov8, input_transform, select_detections
-from har_utils.core.tasks import load_task
-from har_utils.capture.sources import SyntheticRGBDSource
 
 TARGET_FPS = 30.0
 
@@ -49,6 +50,7 @@ def _rate(fn, items, repeat: int) -> tuple[float, float]:
 
 class _TruePoses:
     """The synthetic scene's true joints as a FramePoses input (no pose network)."""
+
     name = "synthetic-truth"
 
     def __init__(self, joints):
@@ -65,15 +67,24 @@ def run(n_frames: int = 120, repeat: int = 5) -> list[tuple[str, float, float]]:
     joints = [src.truth(k)["joints_px"] for k in range(n)]
     rows = []
     pairs = [(f.depth, j) for f, j in zip(frames, joints)]
-    rows.append(("depth per joint, 640x480 registered", *_rate(lambda p: depth_at_joints(p[0], p[1], (640, 480)),
-                                                              pairs, repeat)))
+    rows.append(
+        (
+            "depth per joint, 640x480 registered",
+            *_rate(lambda p: depth_at_joints(p[0], p[1], (640, 480)), pairs, repeat),
+        )
+    )
     kinect = [(cv2.resize(f.depth, (512, 424), interpolation=cv2.INTER_NEAREST), j) for f, j in zip(frames, joints)]
-    rows.append(("depth per joint, 512x424 scaled", *_rate(lambda p: depth_at_joints(p[0], p[1], (640, 480)),
-                                                          kinect, repeat)))
+    rows.append(
+        ("depth per joint, 512x424 scaled", *_rate(lambda p: depth_at_joints(p[0], p[1], (640, 480)), kinect, repeat))
+    )
     big = cv2.resize(frames[0].depth, (1920, 1080), interpolation=cv2.INTER_NEAREST)
     big_pairs = [(big, j * 3) for j in joints]
-    rows.append(("depth per joint, 1920x1080 registered", *_rate(lambda p: depth_at_joints(p[0], p[1], (1920, 1080)),
-                                                                big_pairs, repeat)))
+    rows.append(
+        (
+            "depth per joint, 1920x1080 registered",
+            *_rate(lambda p: depth_at_joints(p[0], p[1], (1920, 1080)), big_pairs, repeat),
+        )
+    )
     markers = ColourMarkerDetector(pieces=load_task("ech")["work_pieces"])
     rows.append(("colour markers (5 pieces)", *_rate(lambda f: markers.detect(f.color), frames, repeat)))
 
@@ -83,8 +94,12 @@ def run(n_frames: int = 120, repeat: int = 5) -> list[tuple[str, float, float]]:
     for label, noise in (("20 boxes above 0.25", 0.1), ("~5000 above 0.25, capped", 0.3)):
         out = np.concatenate([rng.uniform(0, 640, (1, 4, 8400)), rng.uniform(0, noise, (1, 5, 8400))], axis=1)
         out[0, 4:, :20] = 0.9
-        rows.append((f"YOLOv8 decode + NMS (1, 9, 8400), {label}", *_rate(
-            lambda o: select_detections(decode_yolov8(o), t, (640, 480), names, 0.25), [out] * 50, repeat)))
+        rows.append(
+            (
+                f"YOLOv8 decode + NMS (1, 9, 8400), {label}",
+                *_rate(lambda o: select_detections(decode_yolov8(o), t, (640, 480), names, 0.25), [out] * 50, repeat),
+            )
+        )
 
     try:
         pose = open_pose_backend("mediapipe")
@@ -97,8 +112,16 @@ def run(n_frames: int = 120, repeat: int = 5) -> list[tuple[str, float, float]]:
     with tempfile.TemporaryDirectory(prefix="bench_extract-") as tmp:
         for i in range(repeat):
             t0 = time.perf_counter()
-            extract_recording(frames, {"id": "bench", "fps": 30}, Path(tmp) / f"ds{i}", _TruePoses(joints), markers,
-                              task="ech", chunk_frames=64, progress=False)
+            extract_recording(
+                frames,
+                {"id": "bench", "fps": 30},
+                Path(tmp) / f"ds{i}",
+                _TruePoses(joints),
+                markers,
+                task="ech",
+                chunk_frames=64,
+                progress=False,
+            )
             rates.append(n / (time.perf_counter() - t0))
     rows.append(("whole extraction without a pose network", max(rates), statistics.median(rates)))
     return rows
@@ -120,8 +143,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<58} {best:>10.1f} {median:>11.1f}")
         if best < TARGET_FPS and not name.startswith("pose backend"):
             missed.append(name)
-    print(f"target: every stage but the pose network >= {TARGET_FPS:.0f} frames/s: "
-          + ("met" if not missed else f"MISSED by {missed}"))
+    print(
+        f"target: every stage but the pose network >= {TARGET_FPS:.0f} frames/s: "
+        + ("met" if not missed else f"MISSED by {missed}")
+    )
     return 1 if missed else 0
 
 

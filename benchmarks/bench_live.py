@@ -32,6 +32,7 @@ Wall-clock latency is what a robot sees; the thread's CPU time is what the model
 machine it also counts time the hypervisor gave to other guests). On a shared machine p99 is set by
 the other processes, not by the model: the load average is printed with the results.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -53,24 +54,27 @@ import zmq
 
 from bench_models import table  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from har_utils.core.features import group_slices
-from har_utils.live.runner import FeatureReplaySource, LiveOptions, run_live
-from har_utils.models.nets import LSTM1S
 from har_utils.live.publish import DEFAULT_TOPIC, PredictionPublisher
-from har_utils.live.streaming import StreamingRecognizer, LSTMWindowState
-from har_utils.sim.simulator import write_synthetic_dataset
+from har_utils.live.runner import FeatureReplaySource, LiveOptions, run_live
+from har_utils.live.streaming import LSTMWindowState, StreamingRecognizer
+from har_utils.models.nets import LSTM1S
 from har_utils.models.train import build_classifier
+from har_utils.sim.simulator import write_synthetic_dataset
 
 # (model, hyper-parameters) with the thesis's windows: ECH (Tables 6.2-6.5) and CCD (Tables 6.7-6.10).
 CONFIGS = [
     ("fnn", "-", {}),
-    ("lstm1s", "ECH", {"window": 3}), ("lstm1s", "CCD", {"window": 12}),
-    ("lstm3s", "ECH", {"window": 3}), ("lstm3s", "CCD", {"window": 12}),
-    ("tslstm", "ECH", {"windows": [3, 7, 12, 15]}), ("tslstm", "CCD", {"windows": [7, 12, 20, 25]}),
+    ("lstm1s", "ECH", {"window": 3}),
+    ("lstm1s", "CCD", {"window": 12}),
+    ("lstm3s", "ECH", {"window": 3}),
+    ("lstm3s", "CCD", {"window": 12}),
+    ("tslstm", "ECH", {"windows": [3, 7, 12, 15]}),
+    ("tslstm", "CCD", {"windows": [7, 12, 20, 25]}),
     ("mstcn", "causal 4x10x64", {"causal": True}),
 ]
 TARGET_P99_MS = 2.0
-BLOCK = 100                # frames per model and turn in the latency measurement
-TARGET_CAMERA_P99_MS = 60.0     # camera-to-message p99 at 30 fps (issue 13), with 0 frames skipped
+BLOCK = 100  # frames per model and turn in the latency measurement
+TARGET_CAMERA_P99_MS = 60.0  # camera-to-message p99 at 30 fps (issue 13), with 0 frames skipped
 
 
 def load_average() -> str:
@@ -81,8 +85,12 @@ def load_average() -> str:
 
 
 def _percentiles(wall_ms: np.ndarray, cpu_ms: np.ndarray) -> dict:
-    return {"p50_ms": float(np.percentile(wall_ms, 50)), "p99_ms": float(np.percentile(wall_ms, 99)),
-            "cpu_p50_ms": float(np.percentile(cpu_ms, 50)), "cpu_p99_ms": float(np.percentile(cpu_ms, 99))}
+    return {
+        "p50_ms": float(np.percentile(wall_ms, 50)),
+        "p99_ms": float(np.percentile(wall_ms, 99)),
+        "cpu_p50_ms": float(np.percentile(cpu_ms, 50)),
+        "cpu_p99_ms": float(np.percentile(cpu_ms, 99)),
+    }
 
 
 def per_frame(fn, frames, warmup: int = 50) -> tuple[np.ndarray, np.ndarray]:
@@ -108,14 +116,22 @@ def simulated(tmp: Path, seed: int):
 
 # ----------------------------------------------------------------------------- 1. classifier latency
 
+
 def classifier_latency(ds, groups, columns, recs, frames: int) -> list[dict]:
     """Every recogniser steps through the same frames in turns of BLOCK frames, so a burst of load from
     other processes hits all of them alike and their figures stay comparable."""
     X = np.concatenate([X for X, _ in recs])[:frames]
     rows, recognizers = [], []
     for name, task, hp in CONFIGS:
-        clf = build_classifier(name, len(ds.classes), group_slices(groups), {"epochs": 1, "threads": 1, **hp},
-                               seed=0, class_names=ds.classes, feature_names=columns)
+        clf = build_classifier(
+            name,
+            len(ds.classes),
+            group_slices(groups),
+            {"epochs": 1, "threads": 1, **hp},
+            seed=0,
+            class_names=ds.classes,
+            feature_names=columns,
+        )
         predictor = _quick_fit(clf, recs)
         modes = ["staggered", "window", "carried"] if name in ("lstm1s", "lstm3s", "tslstm") else ["staggered"]
         for mode in modes:
@@ -125,7 +141,7 @@ def classifier_latency(ds, groups, columns, recs, frames: int) -> list[dict]:
             recognizers.append(rec)
     wall = np.zeros((len(X), len(recognizers)))
     cpu = np.zeros_like(wall)
-    for start in range(0, len(X), BLOCK):              # blocks: caches stay warm as with one live model
+    for start in range(0, len(X), BLOCK):  # blocks: caches stay warm as with one live model
         for k, rec in enumerate(recognizers):
             for i in range(start, min(start + BLOCK, len(X))):
                 t0, c0 = time.perf_counter(), time.thread_time()
@@ -148,6 +164,7 @@ def _quick_fit(clf, recs):
 
 # ----------------------------------------------------------------------------- 2. state vs re-run
 
+
 def recurrent_cost(frames: int, F: int = 59) -> list[dict]:
     rows = []
     rng = np.random.default_rng(0)
@@ -156,7 +173,7 @@ def recurrent_cost(frames: int, F: int = 59) -> list[dict]:
         net = LSTM1S(F, 8).eval()
         buf = Z[:w].clone()
         with torch.inference_mode():
-            _, rerun = per_frame(lambda z: net.lstm(buf.unsqueeze(0)), Z)     # CPU time: the cost itself
+            _, rerun = per_frame(lambda z: net.lstm(buf.unsqueeze(0)), Z)  # CPU time: the cost itself
             staggered = LSTMWindowState(net.lstm, w, "staggered")
             staggered.start(Z[0])
             _, exact = per_frame(staggered.advance, Z)
@@ -164,14 +181,23 @@ def recurrent_cost(frames: int, F: int = 59) -> list[dict]:
             carried.start(Z[0])
             _, approx = per_frame(carried.advance, Z)
         H = F
-        macs = {"rerun": w * (F * 4 * H + H * 4 * H), "staggered": F * 4 * H + w * H * 4 * H,
-                "carried": F * 4 * H + H * 4 * H}
-        rows.append({"window": w, "rerun_us": 1000 * np.median(rerun), "staggered_us": 1000 * np.median(exact),
-                     "carried_us": 1000 * np.median(approx),
-                     "rerun_over_staggered": np.median(rerun) / np.median(exact),
-                     "rerun_over_carried": np.median(rerun) / np.median(approx),
-                     "macs_rerun_over_carried": macs["rerun"] / macs["carried"],
-                     "macs_rerun_over_staggered": macs["rerun"] / macs["staggered"]})
+        macs = {
+            "rerun": w * (F * 4 * H + H * 4 * H),
+            "staggered": F * 4 * H + w * H * 4 * H,
+            "carried": F * 4 * H + H * 4 * H,
+        }
+        rows.append(
+            {
+                "window": w,
+                "rerun_us": 1000 * np.median(rerun),
+                "staggered_us": 1000 * np.median(exact),
+                "carried_us": 1000 * np.median(approx),
+                "rerun_over_staggered": np.median(rerun) / np.median(exact),
+                "rerun_over_carried": np.median(rerun) / np.median(approx),
+                "macs_rerun_over_carried": macs["rerun"] / macs["carried"],
+                "macs_rerun_over_staggered": macs["rerun"] / macs["staggered"],
+            }
+        )
     return rows
 
 
@@ -179,22 +205,35 @@ def carried_disagreement(ds, groups, columns, recs, epochs: int) -> list[dict]:
     rows = []
     train, test = recs[1:], recs[0]
     for w in (3, 12):
-        clf = build_classifier("lstm1s", len(ds.classes), group_slices(groups),
-                               {"epochs": epochs, "window": w, "threads": 1}, seed=0,
-                               class_names=ds.classes, feature_names=columns)
+        clf = build_classifier(
+            "lstm1s",
+            len(ds.classes),
+            group_slices(groups),
+            {"epochs": epochs, "window": w, "threads": 1},
+            seed=0,
+            class_names=ds.classes,
+            feature_names=columns,
+        )
         clf.fit(train, [], progress=False)
         X, y = test
         exact = StreamingRecognizer(clf.predictor).predict_stream(X)
         carried = StreamingRecognizer(clf.predictor, lstm_mode="carried").predict_stream(X)
-        rows.append({"window": w, "epochs": epochs, "frames": len(X),
-                     "max_abs_dp": float(np.abs(exact - carried).max()),
-                     "argmax_agree": float((exact.argmax(1) == carried.argmax(1)).mean()),
-                     "acc_exact": float((exact.argmax(1) == y).mean()),
-                     "acc_carried": float((carried.argmax(1) == y).mean())})
+        rows.append(
+            {
+                "window": w,
+                "epochs": epochs,
+                "frames": len(X),
+                "max_abs_dp": float(np.abs(exact - carried).max()),
+                "argmax_agree": float((exact.argmax(1) == carried.argmax(1)).mean()),
+                "acc_exact": float((exact.argmax(1) == y).mean()),
+                "acc_carried": float((carried.argmax(1) == y).mean()),
+            }
+        )
     return rows
 
 
 # ----------------------------------------------------------------------------- 3. end to end
+
 
 class _Drain(threading.Thread):
     def __init__(self, endpoint: str):
@@ -216,9 +255,15 @@ class _Drain(threading.Thread):
 
 
 def end_to_end(ds, groups, columns, recs, seconds: float) -> list[dict]:
-    clf = build_classifier("lstm3s", len(ds.classes), group_slices(groups),
-                           {"epochs": 1, "window": 3, "threads": 1}, seed=0, class_names=ds.classes,
-                           feature_names=columns)
+    clf = build_classifier(
+        "lstm3s",
+        len(ds.classes),
+        group_slices(groups),
+        {"epochs": 1, "window": 3, "threads": 1},
+        seed=0,
+        class_names=ds.classes,
+        feature_names=columns,
+    )
     predictor = _quick_fit(clf, recs)
     rows = []
     rid = max(ds.recording_ids, key=lambda r: len(ds.recordings[r]))
@@ -228,24 +273,41 @@ def end_to_end(ds, groups, columns, recs, seconds: float) -> list[dict]:
         with PredictionPublisher("tcp://127.0.0.1:*", sndhwm=100000) as pub:
             drain = _Drain(pub.endpoint)
             drain.start()
-            s = run_live(source, predictor, LiveOptions(wait_for_subscribers=1, subscriber_timeout=10,
-                         model_id="bench lstm3s"), publish=pub)
+            s = run_live(
+                source,
+                predictor,
+                LiveOptions(wait_for_subscribers=1, subscriber_timeout=10, model_id="bench lstm3s"),
+                publish=pub,
+            )
             drain.stop.set()
             drain.join(10)
         st = s.stages_ms
-        rows.append({"run": label, "frames": s.frames, "fps": s.fps, "received": drain.received,
-                     "latency_p50": s.latency_ms["p50"], "latency_p99": s.latency_ms["p99"],
-                     "queue_p50": st["queue"]["p50"], "features_p50": st["features"]["p50"],
-                     "model_p50": st["model"]["p50"], "model_p99": st["model"]["p99"],
-                     "publish_p50": s.publish_ms["p50"], "publish_p99": s.publish_ms["p99"],
-                     "skipped": s.frames_skipped})
+        rows.append(
+            {
+                "run": label,
+                "frames": s.frames,
+                "fps": s.fps,
+                "received": drain.received,
+                "latency_p50": s.latency_ms["p50"],
+                "latency_p99": s.latency_ms["p99"],
+                "queue_p50": st["queue"]["p50"],
+                "features_p50": st["features"]["p50"],
+                "model_p50": st["model"]["p50"],
+                "model_p99": st["model"]["p99"],
+                "publish_p50": s.publish_ms["p50"],
+                "publish_p99": s.publish_ms["p99"],
+                "skipped": s.frames_skipped,
+            }
+        )
     return rows
 
 
 # ----------------------------------------------------------------------------- 4. camera path
 
+
 class _TruthPoses:
     """Poses by frame index (extract.FramePoses) from the synthetic scene's truth: NOT a pose estimator."""
+
     name = "synthetic ground truth (no estimator)"
 
     def __init__(self, scene):
@@ -262,10 +324,12 @@ class _PacedCamera:
     was asked for is dropped), then read and decoded from its PNGs. `captured[k]` is the capture
     moment (the frame's due time on the monotonic clock, not when a late reader got to it) and
     `decode_ms[k]` the read + decode, so the subscriber can measure camera-to-message latency."""
+
     realtime = True
 
     def __init__(self, folder: Path, frames: int | None = None):
         from har_utils.capture.recording import RecordingReader
+
         self.reader = RecordingReader(folder)
         self.times = np.asarray(self.reader.times, dtype=float)[:frames]
         self.nominal_fps = float(self.reader.meta.fps)
@@ -281,6 +345,7 @@ class _PacedCamera:
 
     def __iter__(self):
         from har_utils.capture.sources import Pacer
+
         self._pacer = Pacer(float(np.median(np.diff(self.times))))
         origin = None
         for k in range(len(self.times)):
@@ -327,11 +392,12 @@ class _SubscriberProcess:
     """A subscriber process (above); `finish()` returns its [(arrival, frame, gap)]."""
 
     def __init__(self, endpoint: str):
-        self.proc = subprocess.Popen([sys.executable, "-c", _SUBSCRIBER, endpoint, DEFAULT_TOPIC],
-                                     stdout=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _SUBSCRIBER, endpoint, DEFAULT_TOPIC], stdout=subprocess.PIPE, text=True
+        )
 
     def finish(self) -> list[tuple[float, int, bool]]:
-        time.sleep(0.3)                         # the last messages are on their way
+        time.sleep(0.3)  # the last messages are on their way
         self.proc.send_signal(signal.SIGTERM)
         out, _ = self.proc.communicate(timeout=30)
         if self.proc.returncode != 0:
@@ -349,43 +415,69 @@ def _p(values) -> dict:
     return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99))} if len(v) else {}
 
 
-CAMERA_STAGES = ["decode", "queue", "pose", "handoff", "operator", "depth", "objects", "objects wait", "model", "publish",
-                 "runner latency", "camera to message"]
+CAMERA_STAGES = [
+    "decode",
+    "queue",
+    "pose",
+    "handoff",
+    "operator",
+    "depth",
+    "objects",
+    "objects wait",
+    "model",
+    "publish",
+    "runner latency",
+    "camera to message",
+]
 
 
-def camera_run(folder: Path, frames: int, predictor, make_pose, pieces, pipeline: bool,
-               warm: bool, buffer_frames: int = 1) -> tuple[dict, dict]:
+def camera_run(
+    folder: Path, frames: int, predictor, make_pose, pieces, pipeline: bool, warm: bool, buffer_frames: int = 1
+) -> tuple[dict, dict]:
     """One paced run of the whole camera path through ZeroMQ to a subscriber: (row, per-stage p50/p99)."""
+    from bench_models import PeakRSS
     from har_utils.perception.featurizer import FrameFeaturizer
     from har_utils.perception.objects import ColourMarkerDetector
-    from bench_models import PeakRSS
+
     camera = _PacedCamera(folder, frames)
     pose = make_pose()
     warm_ms = None
-    if warm:                    # a live app starts its pose backend before the camera: a fresh graph's
-        first = camera.reader[0].color          # first images cost 100-200 ms each (printed, not hidden)
+    if warm:  # a live app starts its pose backend before the camera: a fresh graph's
+        first = camera.reader[0].color  # first images cost 100-200 ms each (printed, not hidden)
         t0 = time.perf_counter()
         for _ in range(3):
             pose.estimate(first)
         warm_ms = 1000 * (time.perf_counter() - t0)
-    featurizer = FrameFeaturizer(pose, ColourMarkerDetector("synthetic", pieces), pieces, threshold=0.85,
-                                 image_size=(1920, 1080))
+    featurizer = FrameFeaturizer(
+        pose, ColourMarkerDetector("synthetic", pieces), pieces, threshold=0.85, image_size=(1920, 1080)
+    )
     load = os.getloadavg()[0]
     try:
         with PredictionPublisher("tcp://127.0.0.1:*", sndhwm=100000) as pub, PeakRSS() as mem:
             sub = _SubscriberProcess(pub.endpoint)
             try:
                 cpu0 = time.process_time()
-                s = run_live(camera, predictor, LiveOptions(realtime=True, wait_for_subscribers=1,
-                             subscriber_timeout=10, model_id="bench camera path", pipeline=pipeline,
-                             buffer_frames=buffer_frames), features=featurizer, publish=pub)
-                cpu = time.process_time() - cpu0   # every thread of this process, MediaPipe's graph threads too
+                s = run_live(
+                    camera,
+                    predictor,
+                    LiveOptions(
+                        realtime=True,
+                        wait_for_subscribers=1,
+                        subscriber_timeout=10,
+                        model_id="bench camera path",
+                        pipeline=pipeline,
+                        buffer_frames=buffer_frames,
+                    ),
+                    features=featurizer,
+                    publish=pub,
+                )
+                cpu = time.process_time() - cpu0  # every thread of this process, MediaPipe's graph threads too
                 arrivals = sub.finish()
             finally:
                 sub.kill()
     finally:
         if hasattr(pose, "close"):
-            pose.close()                # a MediaPipe graph holds ~100 MB until closed
+            pose.close()  # a MediaPipe graph holds ~100 MB until closed
     c2m = []
     for arrived, frame, gap in arrivals:
         if not gap:
@@ -396,15 +488,24 @@ def camera_run(folder: Path, frames: int, predictor, make_pose, pieces, pipeline
     st["runner latency"] = {"p50": s.latency_ms["p50"], "p99": s.latency_ms["p99"]}
     st["camera to message"] = _p(c2m)
     frames = len(camera.times)
-    row = {"mode": ("pipelined" if s.pipelined else "sequential") + f" b{buffer_frames}", "pipelined": s.pipelined,
-           "buffer_frames": buffer_frames, "frames": s.frames, "of": frames,
-           "fps": s.frames / (frames / camera.nominal_fps), "received": len(c2m),
-           "skipped": frames - s.frames,
-           "where": ", ".join(f"{k} {v}" for k, v in s.skipped_by.items()) or "-",
-           "c2m_p50": st["camera to message"].get("p50", float("nan")),
-           "c2m_p99": st["camera to message"].get("p99", float("nan")),
-           "cpu_per_frame": 1000 * cpu / max(s.frames, 1), "cores": cpu / s.seconds,
-           "rss_mb": mem.peak / 2**20, "rss_start_mb": mem.baseline / 2**20, "load": load}
+    row = {
+        "mode": ("pipelined" if s.pipelined else "sequential") + f" b{buffer_frames}",
+        "pipelined": s.pipelined,
+        "buffer_frames": buffer_frames,
+        "frames": s.frames,
+        "of": frames,
+        "fps": s.frames / (frames / camera.nominal_fps),
+        "received": len(c2m),
+        "skipped": frames - s.frames,
+        "where": ", ".join(f"{k} {v}" for k, v in s.skipped_by.items()) or "-",
+        "c2m_p50": st["camera to message"].get("p50", float("nan")),
+        "c2m_p99": st["camera to message"].get("p99", float("nan")),
+        "cpu_per_frame": 1000 * cpu / max(s.frames, 1),
+        "cores": cpu / s.seconds,
+        "rss_mb": mem.peak / 2**20,
+        "rss_start_mb": mem.baseline / 2**20,
+        "load": load,
+    }
     if warm_ms is not None:
         row["warm_ms"] = warm_ms
     row["target"] = "met" if row["skipped"] == 0 and row["c2m_p99"] <= TARGET_CAMERA_P99_MS else "MISSED"
@@ -415,14 +516,17 @@ def camera_path(seconds: float, fps: float) -> tuple[list[dict], dict, list[str]
     """A recorded 640x480 RGB-D scene delivered at `fps` for `seconds` -> decode -> pose -> operator ->
     depth -> colour markers -> 3S-LSTM -> JSON -> ZeroMQ -> subscriber, run sequentially (the old loop)
     and pipelined, one after the other in this process, so the ratio is of the same machine state."""
-    from har_utils.perception.extract import open_pose_backend
     from har_utils.capture.record import record
     from har_utils.capture.sources import SyntheticRGBDSource
+    from har_utils.perception.extract import open_pose_backend
+
     notes, poses = [], []
     scene = SyntheticRGBDSource("ech", seed=0, fps=fps, size=(640, 480))
     if importlib.util.find_spec("mediapipe") is None:
-        notes.append("MediaPipe: not importable (the optional extra is not installed here), so no pose estimator "
-                     "was measured; the rows below replace ONLY the pose stage by the scene's true joints")
+        notes.append(
+            "MediaPipe: not importable (the optional extra is not installed here), so no pose estimator "
+            "was measured; the rows below replace ONLY the pose stage by the scene's true joints"
+        )
     else:
         poses.append(("mediapipe", lambda: open_pose_backend("mediapipe"), True, seconds))
     # every stage but the pose estimator, for a third of the time
@@ -431,11 +535,18 @@ def camera_path(seconds: float, fps: float) -> tuple[list[dict], dict, list[str]
     groups = ds.feature_groups("all")
     columns = [c for cols in groups.values() for c in cols]
     pieces = [c.split(".", 1)[1] for c in groups["obj"]]
-    clf = build_classifier("lstm3s", len(ds.classes), group_slices(groups),
-                           {"epochs": 1, "window": 3, "threads": 1}, seed=0, class_names=ds.classes,
-                           feature_names=columns)
-    predictor = _quick_fit(clf, [(ds.recordings[r].matrix(columns), ds.recordings[r].label_ids(ds.classes))
-                                 for r in ds.recording_ids])
+    clf = build_classifier(
+        "lstm3s",
+        len(ds.classes),
+        group_slices(groups),
+        {"epochs": 1, "window": 3, "threads": 1},
+        seed=0,
+        class_names=ds.classes,
+        feature_names=columns,
+    )
+    predictor = _quick_fit(
+        clf, [(ds.recordings[r].matrix(columns), ds.recordings[r].label_ids(ds.classes)) for r in ds.recording_ids]
+    )
     rows, stages = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         longest = max(secs for *_, secs in poses)
@@ -444,14 +555,23 @@ def camera_path(seconds: float, fps: float) -> tuple[list[dict], dict, list[str]
             # b1 / b2: frames a realtime source may have waiting (run_live's buffer_frames); sequential b1 is
             # the loop before the pipeline
             for pipeline, buffer_frames in ((False, 1), (True, 1), (True, 2)):
-                row, st = camera_run(Path(tmp) / "rec", int(round(secs * fps)), predictor, make_pose, pieces,
-                                     pipeline, warm, buffer_frames)
+                row, st = camera_run(
+                    Path(tmp) / "rec",
+                    int(round(secs * fps)),
+                    predictor,
+                    make_pose,
+                    pieces,
+                    pipeline,
+                    warm,
+                    buffer_frames,
+                )
                 rows.append({"pose": label, **row})
                 stages[f"{label[:9]} {row['mode'][:4]} {row['mode'][-2:]}"] = st
     if any("warm_ms" in r for r in rows):
-        notes.append("the pose backend is warmed on the first image (3 calls) before the camera starts, as a live "
-                     "app does at start-up: " + ", ".join(f"{r['mode']} {r['warm_ms']:.0f} ms" for r in rows
-                                                          if "warm_ms" in r))
+        notes.append(
+            "the pose backend is warmed on the first image (3 calls) before the camera starts, as a live "
+            "app does at start-up: " + ", ".join(f"{r['mode']} {r['warm_ms']:.0f} ms" for r in rows if "warm_ms" in r)
+        )
     return rows, stages, notes
 
 
@@ -461,8 +581,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=10, help="training epochs of the carried-state accuracy check")
     ap.add_argument("--seconds", type=float, default=20.0, help="length of the paced end-to-end runs")
     ap.add_argument("--fps", type=float, default=30.0, help="camera frame rate of the camera path (section 4)")
-    ap.add_argument("--camera-seconds", type=float, default=60.0,
-                    help="length of each MediaPipe run of the camera path (the pose-free runs take a third)")
+    ap.add_argument(
+        "--camera-seconds",
+        type=float,
+        default=60.0,
+        help="length of each MediaPipe run of the camera path (the pose-free runs take a third)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--sections", default="1,2,3,4", help="which of the four parts to run, e.g. 1,2")
     ap.add_argument("--json", type=Path, help="also write the results as JSON (atomically) to this file")
@@ -475,71 +599,161 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         ds, groups, columns, recs = simulated(Path(tmp), args.seed)
-        print(f"data: har_utils.sim.simulator ECH, {len(recs)} recordings, {sum(len(y) for _, y in recs)} frames, "
-              f"{len(columns)} features; torch {torch.__version__}, {torch.get_num_threads()} thread; "
-              f"load average {load_average()}\n")
+        print(
+            f"data: har_utils.sim.simulator ECH, {len(recs)} recordings, {sum(len(y) for _, y in recs)} frames, "
+            f"{len(columns)} features; torch {torch.__version__}, {torch.get_num_threads()} thread; "
+            f"load average {load_average()}\n"
+        )
         if 1 in sections:
             lat = classifier_latency(ds, groups, columns, recs, args.frames)
-            print(f"1. Classifier latency per frame, StreamingRecognizer.step, 1 thread, models taking turns "
-                  f"every {BLOCK} frames (target p99 <= {TARGET_P99_MS} ms)")
-            print(table(lat, [("model", "model", "s"), ("windows", "windows", "s"), ("mode", "mode", "s"),
-                              ("exact", "exact", "s"), ("p50_ms", "wall p50 ms", ".3f"),
-                              ("p99_ms", "wall p99 ms", ".3f"), ("cpu_p50_ms", "CPU p50 ms", ".3f"),
-                              ("cpu_p99_ms", "CPU p99 ms", ".3f"), ("target", "wall p99 target", "s")]))
+            print(
+                f"1. Classifier latency per frame, StreamingRecognizer.step, 1 thread, models taking turns "
+                f"every {BLOCK} frames (target p99 <= {TARGET_P99_MS} ms)"
+            )
+            print(
+                table(
+                    lat,
+                    [
+                        ("model", "model", "s"),
+                        ("windows", "windows", "s"),
+                        ("mode", "mode", "s"),
+                        ("exact", "exact", "s"),
+                        ("p50_ms", "wall p50 ms", ".3f"),
+                        ("p99_ms", "wall p99 ms", ".3f"),
+                        ("cpu_p50_ms", "CPU p50 ms", ".3f"),
+                        ("cpu_p99_ms", "CPU p99 ms", ".3f"),
+                        ("target", "wall p99 target", "s"),
+                    ],
+                )
+            )
         if 2 in sections:
             cost = recurrent_cost(args.frames)
-            print("\n2a. LSTM per frame (F = H = 59): re-run the window vs exact staggered states vs carried state "
-                  "(median CPU us; MACs = multiply-adds)")
-            print(table(cost, [("window", "w", "d"), ("rerun_us", "re-run us", ".1f"),
-                               ("staggered_us", "staggered us", ".1f"), ("carried_us", "carried us", ".1f"),
-                               ("rerun_over_staggered", "re-run/staggered", ".2f"),
-                               ("rerun_over_carried", "re-run/carried", ".2f"),
-                               ("macs_rerun_over_staggered", "MACs re-run/stag.", ".2f"),
-                               ("macs_rerun_over_carried", "MACs re-run/carried", ".1f")]))
+            print(
+                "\n2a. LSTM per frame (F = H = 59): re-run the window vs exact staggered states vs carried state "
+                "(median CPU us; MACs = multiply-adds)"
+            )
+            print(
+                table(
+                    cost,
+                    [
+                        ("window", "w", "d"),
+                        ("rerun_us", "re-run us", ".1f"),
+                        ("staggered_us", "staggered us", ".1f"),
+                        ("carried_us", "carried us", ".1f"),
+                        ("rerun_over_staggered", "re-run/staggered", ".2f"),
+                        ("rerun_over_carried", "re-run/carried", ".2f"),
+                        ("macs_rerun_over_staggered", "MACs re-run/stag.", ".2f"),
+                        ("macs_rerun_over_carried", "MACs re-run/carried", ".1f"),
+                    ],
+                )
+            )
             dis = carried_disagreement(ds, groups, columns, recs, args.epochs)
-            print(f"\n2b. Carried state vs the trained model (1S-LSTM, {args.epochs} epochs on simulated ECH, "
-                  "one simulated test recording)")
-            print(table(dis, [("window", "w", "d"), ("frames", "frames", "d"), ("max_abs_dp", "max |dp|", ".3f"),
-                              ("argmax_agree", "argmax agree", ".3f"), ("acc_exact", "acc exact", ".3f"),
-                              ("acc_carried", "acc carried", ".3f")]))
+            print(
+                f"\n2b. Carried state vs the trained model (1S-LSTM, {args.epochs} epochs on simulated ECH, "
+                "one simulated test recording)"
+            )
+            print(
+                table(
+                    dis,
+                    [
+                        ("window", "w", "d"),
+                        ("frames", "frames", "d"),
+                        ("max_abs_dp", "max |dp|", ".3f"),
+                        ("argmax_agree", "argmax agree", ".3f"),
+                        ("acc_exact", "acc exact", ".3f"),
+                        ("acc_carried", "acc carried", ".3f"),
+                    ],
+                )
+            )
         if 3 in sections:
             e2e = end_to_end(ds, groups, columns, recs, args.seconds)
             print("\n3. End to end: feature replay -> 3S-LSTM (w 3) -> JSON -> ZeroMQ PUB -> subscriber thread (ms)")
-            print(table(e2e, [("run", "run", "s"), ("frames", "frames", "d"), ("fps", "fps", ",.0f"),
-                              ("received", "received", "d"), ("latency_p50", "latency p50", ".3f"),
-                              ("latency_p99", "latency p99", ".3f"), ("queue_p50", "queue p50", ".3f"),
-                              ("features_p50", "features p50", ".4f"), ("model_p50", "model p50", ".3f"),
-                              ("model_p99", "model p99", ".3f"), ("publish_p50", "publish p50", ".3f"),
-                              ("publish_p99", "publish p99", ".3f"), ("skipped", "skipped", "d")]))
+            print(
+                table(
+                    e2e,
+                    [
+                        ("run", "run", "s"),
+                        ("frames", "frames", "d"),
+                        ("fps", "fps", ",.0f"),
+                        ("received", "received", "d"),
+                        ("latency_p50", "latency p50", ".3f"),
+                        ("latency_p99", "latency p99", ".3f"),
+                        ("queue_p50", "queue p50", ".3f"),
+                        ("features_p50", "features p50", ".4f"),
+                        ("model_p50", "model p50", ".3f"),
+                        ("model_p99", "model p99", ".3f"),
+                        ("publish_p50", "publish p50", ".3f"),
+                        ("publish_p99", "publish p99", ".3f"),
+                        ("skipped", "skipped", "d"),
+                    ],
+                )
+            )
     if 4 in sections:
         cam, cam_stages, notes = camera_path(args.camera_seconds, args.fps)
-        print(f"\n4. Camera path, end to end: a recorded synthetic 640x480 RGB-D scene delivered at {args.fps:g} fps "
-              f"({args.camera_seconds:g} s) -> decode -> pose -> operator -> depth -> colour markers -> 3S-LSTM -> "
-              f"JSON -> ZeroMQ -> subscriber process; sequential (one stage after the other) vs pipelined (pose in "
-              f"its own thread, objects beside it), one after the other in this process. "
-              f"Target: 0 frames skipped and camera-to-"
-              f"message p99 <= {TARGET_CAMERA_P99_MS:g} ms (ms; CPU: the recogniser process's CPU time per predicted "
-              f"frame, all threads, the subscriber's not counted; load = 1-min load average at the run's start)")
+        print(
+            f"\n4. Camera path, end to end: a recorded synthetic 640x480 RGB-D scene delivered at {args.fps:g} fps "
+            f"({args.camera_seconds:g} s) -> decode -> pose -> operator -> depth -> colour markers -> 3S-LSTM -> "
+            f"JSON -> ZeroMQ -> subscriber process; sequential (one stage after the other) vs pipelined (pose in "
+            f"its own thread, objects beside it), one after the other in this process. "
+            f"Target: 0 frames skipped and camera-to-"
+            f"message p99 <= {TARGET_CAMERA_P99_MS:g} ms (ms; CPU: the recogniser process's CPU time per predicted "
+            f"frame, all threads, the subscriber's not counted; load = 1-min load average at the run's start)"
+        )
         for note in notes:
             print(f"   {note}")
-        print(table(cam, [("pose", "pose", "s"), ("mode", "mode", "s"), ("frames", "frames", "d"), ("of", "of", "d"),
-                          ("fps", "fps", ".1f"), ("skipped", "skipped", "d"), ("where", "skipped where", "s"),
-                          ("received", "received", "d"), ("c2m_p50", "cam->msg p50", ".1f"),
-                          ("c2m_p99", "cam->msg p99", ".1f"), ("cpu_per_frame", "CPU ms/frame", ".1f"),
-                          ("cores", "cores busy", ".2f"), ("rss_start_mb", "RSS at start MB", ".0f"),
-                          ("rss_mb", "peak RSS MB", ".0f"),
-                          ("load", "load", ".1f"), ("target", "target", "s")]))
+        print(
+            table(
+                cam,
+                [
+                    ("pose", "pose", "s"),
+                    ("mode", "mode", "s"),
+                    ("frames", "frames", "d"),
+                    ("of", "of", "d"),
+                    ("fps", "fps", ".1f"),
+                    ("skipped", "skipped", "d"),
+                    ("where", "skipped where", "s"),
+                    ("received", "received", "d"),
+                    ("c2m_p50", "cam->msg p50", ".1f"),
+                    ("c2m_p99", "cam->msg p99", ".1f"),
+                    ("cpu_per_frame", "CPU ms/frame", ".1f"),
+                    ("cores", "cores busy", ".2f"),
+                    ("rss_start_mb", "RSS at start MB", ".0f"),
+                    ("rss_mb", "peak RSS MB", ".0f"),
+                    ("load", "load", ".1f"),
+                    ("target", "target", "s"),
+                ],
+            )
+        )
         runs = list(cam_stages)
-        stage_rows = [{"stage": k, **{f"{r} {q}": cam_stages[r][k][q] for r in runs if cam_stages[r].get(k)
-                                      for q in ("p50", "p99")}} for k in CAMERA_STAGES]
-        print("\n4b. Per stage of the rows above (ms, p50 / p99; queue: waiting for the pose stage, handoff: pose "
-              "done -> features; runner latency: source -> message built; camera to message: capture -> subscriber)")
-        print(table(stage_rows, [("stage", "stage", "s")] + [(f"{r} {q}", f"{r} {q}", ".2f") for r in runs
-                                                             for q in ("p50", "p99")]))
+        stage_rows = [
+            {
+                "stage": k,
+                **{f"{r} {q}": cam_stages[r][k][q] for r in runs if cam_stages[r].get(k) for q in ("p50", "p99")},
+            }
+            for k in CAMERA_STAGES
+        ]
+        print(
+            "\n4b. Per stage of the rows above (ms, p50 / p99; queue: waiting for the pose stage, handoff: pose "
+            "done -> features; runner latency: source -> message built; camera to message: capture -> subscriber)"
+        )
+        print(
+            table(
+                stage_rows,
+                [("stage", "stage", "s")] + [(f"{r} {q}", f"{r} {q}", ".2f") for r in runs for q in ("p50", "p99")],
+            )
+        )
     print(f"\nload average at the end: {load_average()}")
     if args.json:
-        payload = {"latency": lat, "recurrent_cost": cost, "carried_disagreement": dis, "end_to_end": e2e,
-                   "camera": cam, "camera_stages": cam_stages, "camera_notes": notes, "load_average": load_average()}
+        payload = {
+            "latency": lat,
+            "recurrent_cost": cost,
+            "carried_disagreement": dis,
+            "end_to_end": e2e,
+            "camera": cam,
+            "camera_stages": cam_stages,
+            "camera_notes": notes,
+            "load_average": load_average(),
+        }
         tmp = args.json.with_name(f".{args.json.name}.tmp-{os.getpid()}")
         tmp.write_text(json.dumps(payload, indent=2, default=float))
         tmp.replace(args.json)
@@ -547,8 +761,13 @@ def main(argv: list[str] | None = None) -> int:
     # estimator; the other rows are for comparison
     default_buffer = inspect.signature(run_live).parameters["buffer_frames"].default
     missed = [r for r in lat if r["target"] != "ok"] + [
-        r for r in cam if r["target"] == "MISSED" and r["pose"] == "mediapipe" and r["pipelined"]
-        and r["buffer_frames"] == default_buffer]
+        r
+        for r in cam
+        if r["target"] == "MISSED"
+        and r["pose"] == "mediapipe"
+        and r["pipelined"]
+        and r["buffer_frames"] == default_buffer
+    ]
     return 1 if missed else 0
 
 

@@ -13,6 +13,7 @@ Usage (needs the optional extra 'mediapipe'):
 
     .venv/bin/python benchmarks/bench_mediapipe.py [--frames 30] [--repeat 3]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,10 +43,11 @@ def load_frames(folder: Path) -> list[tuple[str, np.ndarray]]:
 def run_mode(frames: list[tuple[str, np.ndarray]], static: bool, n: int) -> dict[str, tuple[float, int]]:
     """Per photo: (seconds for n frames, frames with a person) in one mode."""
     from har_utils.perception.pose_mediapipe import MediaPipePoseBackend
+
     result = {}
     for name, image in frames:
         with MediaPipePoseBackend(static_image_mode=static) as backend:
-            backend.estimate(image)                       # warm-up: graph start, first detection
+            backend.estimate(image)  # warm-up: graph start, first detection
             found = 0
             t0 = time.perf_counter()
             for _ in range(n):
@@ -62,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         from har_utils.perception.pose_mediapipe import _import_mediapipe
+
         mp = _import_mediapipe()
     except ImportError as err:
         print(f"skipped: {err}")
@@ -70,20 +73,26 @@ def main(argv: list[str] | None = None) -> int:
     if not frames:
         print(f"skipped: no photos in {args.images}")
         return 0
-    print(f"MediaPipe Pose {mp.__version__} (pose_landmark_full) at {SIZE[0]}x{SIZE[1]}, {len(frames)} photos x "
-          f"{args.frames} frames, {args.repeat} runs, {os.cpu_count()} cores")
+    print(
+        f"MediaPipe Pose {mp.__version__} (pose_landmark_full) at {SIZE[0]}x{SIZE[1]}, {len(frames)} photos x "
+        f"{args.frames} frames, {args.repeat} runs, {os.cpu_count()} cores"
+    )
     best_video = 0.0
     for static, label in ((False, "video mode (tracking)"), (True, "image mode (detect every frame)")):
         runs = [run_mode(frames, static, args.frames) for _ in range(args.repeat)]
         # A photo counts as "with a person" when the person was found in every timed frame of every run.
         with_person = [name for name, _ in frames if all(r[name][1] == args.frames for r in runs)]
-        for subset, what in ((with_person, f"{len(with_person)} photos with a person"),
-                             ([name for name, _ in frames], f"all {len(frames)} photos")):
+        for subset, what in (
+            (with_person, f"{len(with_person)} photos with a person"),
+            ([name for name, _ in frames], f"all {len(frames)} photos"),
+        ):
             if not subset:
                 continue
             rates = [len(subset) * args.frames / sum(r[name][0] for name in subset) for r in runs]
-            print(f"  {label:<32} {what:<24} best {max(rates):6.1f} frames/s   median "
-                  f"{statistics.median(rates):6.1f} frames/s   ({1e3 / max(rates):.1f} ms/frame)")
+            print(
+                f"  {label:<32} {what:<24} best {max(rates):6.1f} frames/s   median "
+                f"{statistics.median(rates):6.1f} frames/s   ({1e3 / max(rates):.1f} ms/frame)"
+            )
             if not static and subset is with_person:
                 best_video = max(rates)
         missed = [name for name, _ in frames if name not in with_person]

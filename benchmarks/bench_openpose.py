@@ -7,6 +7,7 @@ the machine). Stdlib `json` only. Usage:
 
     .venv/bin/python benchmarks/bench_openpose.py [--folder DIR] [--repeat 5]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -17,9 +18,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from har_utils.perception.operator import choose_operator
 from har_utils.importers.openpose import import_openpose
 from har_utils.perception.openpose_json import read_openpose_folder
+from har_utils.perception.operator import choose_operator
 
 # The real data folder beside the checkout; HAR_SHARED_DATA moves it (as for the tests).
 SHARED_DATA = Path(os.environ.get("HAR_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
@@ -58,11 +59,16 @@ def main(argv: list[str] | None = None) -> int:
     result = run(args.folder, args.repeat)
     n = result["frames"]
     print(f"OpenPose import of {args.folder.name}: {n} frames, {args.repeat} runs")
-    for stage, label in (("read", "read JSON"), ("choose", "choose operator"),
-                         ("import", "read + choose + write dataset")):
+    for stage, label in (
+        ("read", "read JSON"),
+        ("choose", "choose operator"),
+        ("import", "read + choose + write dataset"),
+    ):
         secs = result[stage]
-        print(f"  {label:<30} best {n / min(secs):9.0f} frames/s   median {n / statistics.median(secs):9.0f} "
-              f"frames/s   ({min(secs) * 1e3:.0f} ms best)")
+        print(
+            f"  {label:<30} best {n / min(secs):9.0f} frames/s   median {n / statistics.median(secs):9.0f} "
+            f"frames/s   ({min(secs) * 1e3:.0f} ms best)"
+        )
     best = n / min(result["import"])
     ok = best >= TARGET_FPS
     print(f"  target >= {TARGET_FPS:.0f} frames/s for the whole import: {'met' if ok else 'NOT met'} ({best:.0f})")

@@ -19,6 +19,7 @@ Printed per variant (non-causal, causal) and torch thread count:
   over every frame of the test recording, and its largest probability difference to offline;
 * peak RSS / RSS rise during fit (psutil, 5 ms sampling, as bench_models).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,40 +36,54 @@ from bench_models import _timed, generated_ech, simulated_ech, table, timed_fit 
 from har_utils.core.atomic import write_text_atomic
 from har_utils.models.hparams import training_defaults
 
-FPS = 13.0                                                     # Kinect v2 recording rate in the thesis
+FPS = 13.0  # Kinect v2 recording rate in the thesis
 
 
-def time_variant(causal: bool, threads: int, train, val, test, groups, n_classes: int, epochs: int, seed: int,
-                 rerun_samples: int) -> dict:
+def time_variant(
+    causal: bool, threads: int, train, val, test, groups, n_classes: int, epochs: int, seed: int, rerun_samples: int
+) -> dict:
     hp = {**training_defaults("mstcn"), "epochs": epochs, "patience": None, "causal": causal, "threads": threads}
     clf, fit_s, _cpu_s, mem, _ = timed_fit("mstcn", n_classes, groups, hp, seed, train, val)
     X = test[0][0]
     predictor = clf.predictor
-    offline_proba = predictor.predict_proba(X)                 # also the warm-up
+    offline_proba = predictor.predict_proba(X)  # also the warm-up
     offline = min(_timed(lambda: predictor.predict_proba(X)) for _ in range(3))
     val_acc = float(np.mean(np.concatenate([clf.predict_proba(Xv).argmax(1) == yv for Xv, yv in val])))
-    row = {"variant": "causal" if causal else "non-causal", "threads": torch.get_num_threads(),
-           "params": clf.n_parameters(), "rf": predictor.receptive_field, "rf_s": predictor.receptive_field / FPS,
-           "future": predictor.net.future_context, "s_per_epoch": fit_s / epochs,
-           "offline_ms_per_frame": 1000 * offline / len(X), "peak_rss_mb": mem.peak / 2**20,
-           "rss_rise_mb": (mem.peak - mem.baseline) / 2**20, "val_acc": val_acc}
+    row = {
+        "variant": "causal" if causal else "non-causal",
+        "threads": torch.get_num_threads(),
+        "params": clf.n_parameters(),
+        "rf": predictor.receptive_field,
+        "rf_s": predictor.receptive_field / FPS,
+        "future": predictor.net.future_context,
+        "s_per_epoch": fit_s / epochs,
+        "offline_ms_per_frame": 1000 * offline / len(X),
+        "peak_rss_mb": mem.peak / 2**20,
+        "rss_rise_mb": (mem.peak - mem.baseline) / 2**20,
+        "val_acc": val_acc,
+    }
     if causal:
         rf = predictor.receptive_field
         xt = torch.tensor(X)
         frames = np.unique(np.linspace(0, len(X) - 1, rerun_samples).round().astype(int))
         rerun = []
         with torch.no_grad():
-            for t in frames:                                   # best of 3: load spikes are not the model's cost
-                rerun.append(min(_timed(lambda: predictor(xt[max(0, t - rf + 1):t + 1])[-1]) for _ in range(3)))
+            for t in frames:  # best of 3: load spikes are not the model's cost
+                rerun.append(min(_timed(lambda: predictor(xt[max(0, t - rf + 1) : t + 1])[-1]) for _ in range(3)))
         stream = predictor.stream()
         steps, online = [], []
         for x in X:
             t0 = time.perf_counter()
             online.append(stream.step(x))
             steps.append(time.perf_counter() - t0)
-        row.update({"rerun_mean_ms": 1000 * float(np.mean(rerun)), "rerun_last_ms": 1000 * rerun[-1],
-                    "stream_ms": 1000 * float(np.median(steps)),
-                    "stream_max_diff": float(np.abs(np.stack(online) - offline_proba).max())})
+        row.update(
+            {
+                "rerun_mean_ms": 1000 * float(np.mean(rerun)),
+                "rerun_last_ms": 1000 * rerun[-1],
+                "stream_ms": 1000 * float(np.median(steps)),
+                "stream_max_diff": float(np.abs(np.stack(online) - offline_proba).max()),
+            }
+        )
     return row
 
 
@@ -88,28 +103,50 @@ def main(argv: list[str] | None = None) -> int:
     data = simulated_ech(args.frames, args.seed) or generated_ech(args.frames, 20, args.seed)
     recs, groups, n_classes, source = data
     test, val, train = recs[:1], recs[1:3], recs[3:]
-    print(f"data: {source}; {len(recs)} recordings, {sum(len(y) for _, y in recs)} frames, "
-          f"{sum(len(c) for c in groups.values())} features, {n_classes} classes; train {sum(len(y) for _, y in train)}"
-          f" / val {sum(len(y) for _, y in val)} / test {len(test[0][1])} frames")
+    print(
+        f"data: {source}; {len(recs)} recordings, {sum(len(y) for _, y in recs)} frames, "
+        f"{sum(len(c) for c in groups.values())} features, {n_classes} classes; train {sum(len(y) for _, y in train)}"
+        f" / val {sum(len(y) for _, y in val)} / test {len(test[0][1])} frames"
+    )
     hp = training_defaults("mstcn")
-    print(f"torch {torch.__version__}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; MS-TCN "
-          f"{hp['stages']} stages x {hp['layers']} layers x {hp['channels']} channels, {args.epochs} epochs\n")
+    print(
+        f"torch {torch.__version__}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; MS-TCN "
+        f"{hp['stages']} stages x {hp['layers']} layers x {hp['channels']} channels, {args.epochs} epochs\n"
+    )
 
     rows = []
     for n_threads in threads:
         for causal in (False, True):
             t0 = time.perf_counter()
-            rows.append(time_variant(causal, n_threads, train, val, test, groups, n_classes, args.epochs, args.seed,
-                                     args.rerun_samples))
+            rows.append(
+                time_variant(
+                    causal, n_threads, train, val, test, groups, n_classes, args.epochs, args.seed, args.rerun_samples
+                )
+            )
             print(f"  {rows[-1]['variant']} x{n_threads}: done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     print("MS-TCN (paper hyper-parameters; memory = process RSS via psutil, sampled every 5 ms)")
-    print(table(rows, [("variant", "variant", "s"), ("threads", "threads", "d"), ("params", "params", ",d"),
-                       ("rf", "past RF frames", ",d"), ("rf_s", "past RF s", ".0f"), ("future", "future frames", ",d"),
-                       ("s_per_epoch", "s/epoch", ".2f"), ("offline_ms_per_frame", "offline ms/frame", ".4f"),
-                       ("rerun_mean_ms", "re-run ms/frame", ".2f"), ("rerun_last_ms", "re-run last ms", ".2f"),
-                       ("stream_ms", "stream ms/frame", ".3f"), ("stream_max_diff", "stream max |dp|", ".1e"),
-                       ("peak_rss_mb", "peak RSS MB", ".0f"), ("rss_rise_mb", "RSS rise MB", ".1f"),
-                       ("val_acc", "val acc", ".3f")]))
+    print(
+        table(
+            rows,
+            [
+                ("variant", "variant", "s"),
+                ("threads", "threads", "d"),
+                ("params", "params", ",d"),
+                ("rf", "past RF frames", ",d"),
+                ("rf_s", "past RF s", ".0f"),
+                ("future", "future frames", ",d"),
+                ("s_per_epoch", "s/epoch", ".2f"),
+                ("offline_ms_per_frame", "offline ms/frame", ".4f"),
+                ("rerun_mean_ms", "re-run ms/frame", ".2f"),
+                ("rerun_last_ms", "re-run last ms", ".2f"),
+                ("stream_ms", "stream ms/frame", ".3f"),
+                ("stream_max_diff", "stream max |dp|", ".1e"),
+                ("peak_rss_mb", "peak RSS MB", ".0f"),
+                ("rss_rise_mb", "RSS rise MB", ".1f"),
+                ("val_acc", "val acc", ".3f"),
+            ],
+        )
+    )
     print(f"\nlive budget at {FPS:.0f} fps: {1000 / FPS:.0f} ms per frame")
 
     if args.json:

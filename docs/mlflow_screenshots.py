@@ -7,6 +7,7 @@ starts `mlflow ui` on that store (127.0.0.1, a free port) and drives Chromium th
 DevTools protocol over a websocket (websocket-client, already in environment.lock; no chromedriver or
 selenium). tests/test_mlflow_ui.py runs the same functions and checks what the rendered pages show.
 """
+
 from __future__ import annotations
 
 import base64
@@ -20,18 +21,28 @@ import sys
 import tempfile
 import time
 import urllib.request
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import websocket
 
 DOCS = Path(__file__).resolve().parent
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 # Headless and quiet: no GPU, no network of its own (updates, sync, QUIC), a fresh profile per run.
-CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                  "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic",
-                  "--disable-dev-shm-usage", "--hide-scrollbars", "--remote-debugging-port=0")
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+    "--disable-dev-shm-usage",
+    "--hide-scrollbars",
+    "--remote-debugging-port=0",
+)
 HEADLINE_COLUMNS = ("01_accuracy_pct", "02_macro_f1_pct", "03_edit")
 
 
@@ -46,8 +57,9 @@ def _wait_http(url: str, timeout: float, proc: subprocess.Popen, what: str, log:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise RuntimeError(f"{what} exited with code {proc.returncode}; its log {log}:\n"
-                               + log.read_text(errors="replace")[-2000:])
+            raise RuntimeError(
+                f"{what} exited with code {proc.returncode}; its log {log}:\n" + log.read_text(errors="replace")[-2000:]
+            )
         try:
             with urllib.request.urlopen(url, timeout=2) as r:
                 if r.status == 200:
@@ -55,23 +67,38 @@ def _wait_http(url: str, timeout: float, proc: subprocess.Popen, what: str, log:
         except OSError:
             pass
         time.sleep(0.3)
-    raise TimeoutError(f"{what} did not answer {url} within {timeout:.0f} s; its log {log}:\n"
-                       + log.read_text(errors="replace")[-2000:])
+    raise TimeoutError(
+        f"{what} did not answer {url} within {timeout:.0f} s; its log {log}:\n"
+        + log.read_text(errors="replace")[-2000:]
+    )
 
 
 @contextlib.contextmanager
 def mlflow_ui(mlruns: Path, timeout: float = 90.0) -> Iterator[str]:
     """`mlflow ui` of this venv on `mlruns`/mlflow.db (artifacts in `mlruns`/artifacts) at 127.0.0.1:<free
     port>; yields its URL and stops it afterwards."""
-    from har_utils.experiments.server import free_port   # the team server's helper: a free loopback port
+    from har_utils.experiments.server import free_port  # the team server's helper: a free loopback port
+
     db = Path(mlruns) / "mlflow.db"
     if not db.is_file():
         raise FileNotFoundError(f"{db}: no MLflow store there (run a grid into it first)")
     mlflow_bin = Path(sys.executable).with_name("mlflow")
     port = free_port()
     log = Path(mlruns) / "mlflow-ui.log"
-    cmd = [str(mlflow_bin), "ui", "--backend-store-uri", f"sqlite:///{db}", "--default-artifact-root",
-           (Path(mlruns) / "artifacts").as_uri(), "--host", "127.0.0.1", "--port", str(port), "--workers", "1"]
+    cmd = [
+        str(mlflow_bin),
+        "ui",
+        "--backend-store-uri",
+        f"sqlite:///{db}",
+        "--default-artifact-root",
+        (Path(mlruns) / "artifacts").as_uri(),
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--workers",
+        "1",
+    ]
     with open(log, "wb") as out:
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     url = f"http://127.0.0.1:{port}"
@@ -105,9 +132,18 @@ class Browser:
         self.profile = Path(tempfile.mkdtemp(prefix="har-chromium-"))
         self.log = self.profile / "chromium.log"
         with open(self.log, "wb") as out:
-            self.proc = subprocess.Popen([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={self.profile}",
-                                          f"--window-size={width},{height}", "about:blank"],
-                                         stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+            self.proc = subprocess.Popen(
+                [
+                    chromium,
+                    *CHROMIUM_FLAGS,
+                    f"--user-data-dir={self.profile}",
+                    f"--window-size={width},{height}",
+                    "about:blank",
+                ],
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
         try:
             port = self._devtools_port(timeout)
             with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as r:
@@ -115,19 +151,21 @@ class Browser:
             # no Origin header: Chromium refuses DevTools websockets from origins it was not told to allow
             self.ws = websocket.create_connection(page["webSocketDebuggerUrl"], timeout=timeout, suppress_origin=True)
             self.call("Page.enable")
-            self.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1,
-                      mobile=False)
+            self.call(
+                "Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1, mobile=False
+            )
         except BaseException:
             self.close()
             raise
 
     def _devtools_port(self, timeout: float) -> int:
-        marker = self.profile / "DevToolsActivePort"   # Chromium writes its chosen port here
+        marker = self.profile / "DevToolsActivePort"  # Chromium writes its chosen port here
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
-                raise RuntimeError(f"chromium exited with code {self.proc.returncode}: "
-                                   + self.log.read_text(errors="replace")[-2000:])
+                raise RuntimeError(
+                    f"chromium exited with code {self.proc.returncode}: " + self.log.read_text(errors="replace")[-2000:]
+                )
             if marker.is_file() and marker.read_text().strip():
                 return int(marker.read_text().split()[0])
             time.sleep(0.1)
@@ -147,8 +185,9 @@ class Browser:
     def evaluate(self, expression: str):
         res = self.call("Runtime.evaluate", expression=expression, returnByValue=True, awaitPromise=True)
         if "exceptionDetails" in res:
-            raise RuntimeError(f"page script failed: {res['exceptionDetails'].get('exception', {}).get('description')}"
-                               f"\n{expression}")
+            raise RuntimeError(
+                f"page script failed: {res['exceptionDetails'].get('exception', {}).get('description')}\n{expression}"
+            )
         return res["result"].get("value")
 
     def goto(self, url: str) -> None:
@@ -167,8 +206,9 @@ class Browser:
             if not missing:
                 return text
             if time.monotonic() > deadline:
-                raise TimeoutError(f"{what or 'page'}: {missing} not shown within {timeout:.0f} s; "
-                                   f"the page says:\n{text[:3000]}")
+                raise TimeoutError(
+                    f"{what or 'page'}: {missing} not shown within {timeout:.0f} s; the page says:\n{text[:3000]}"
+                )
             time.sleep(0.5)
 
     def screenshot(self, path: Path) -> Path:
@@ -184,7 +224,7 @@ class Browser:
         _stop(self.proc)
         shutil.rmtree(self.profile, ignore_errors=True)
 
-    def __enter__(self) -> "Browser":
+    def __enter__(self) -> Browser:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -194,6 +234,7 @@ class Browser:
 @dataclass
 class Pages:
     """What the two rendered pages showed (visible text) and where their screenshots went."""
+
     runs_text: str
     run_text: str
     runs_png: Path
@@ -205,8 +246,17 @@ def _metric_col(name: str) -> str:
     return f"metrics.`{name}`"
 
 
-def capture(ui_url: str, experiment_id: str, parent_run_id: str, cell_names: list[str], report_text: str,
-            runs_png: Path, run_png: Path, chromium: str, timeout: float = 120.0) -> Pages:
+def capture(
+    ui_url: str,
+    experiment_id: str,
+    parent_run_id: str,
+    cell_names: list[str],
+    report_text: str,
+    runs_png: Path,
+    run_png: Path,
+    chromium: str,
+    timeout: float = 120.0,
+) -> Pages:
     """Open the experiment's run table (grid parent expanded, headline metric columns shown, as a person
     would pick them under Columns, where their names sort first) and the parent's run page; wait until
     the cell runs, the headline columns and `report_text` (from the parent's description) are rendered;
@@ -219,16 +269,19 @@ def capture(ui_url: str, experiment_id: str, parent_run_id: str, cell_names: lis
         # (cells are its child runs, folded by default) and keep the assistant panel closed.
         key = f'MLflowLocalStorage-1.1-ExperimentPage-["{experiment_id}"]-ReactComponentState'
         state = json.loads(b.evaluate(f"localStorage.getItem({json.dumps(key)})") or "{}")
-        state["selectedColumns"] = (["attributes.`Dataset`", "attributes.`Source`"]
-                                    + [_metric_col(c) for c in HEADLINE_COLUMNS])
+        state["selectedColumns"] = ["attributes.`Dataset`", "attributes.`Source`"] + [
+            _metric_col(c) for c in HEADLINE_COLUMNS
+        ]
         state["runsExpanded"] = {parent_run_id: True}
-        b.evaluate(f"localStorage.setItem({json.dumps(key)}, {json.dumps(json.dumps(state))});"
-                   f"localStorage.setItem('MLflowLocalStorage-1.1-ExperimentView-{experiment_id}-expandRows', 'true');"
-                   "localStorage.setItem('mlflow.assistant.panelOpen_v1', 'false');"
-                   "localStorage.setItem('mlflow.assistant.fab.autoOpenedOnFirstLoad_v1', 'true');")
+        b.evaluate(
+            f"localStorage.setItem({json.dumps(key)}, {json.dumps(json.dumps(state))});"
+            f"localStorage.setItem('MLflowLocalStorage-1.1-ExperimentView-{experiment_id}-expandRows', 'true');"
+            "localStorage.setItem('mlflow.assistant.panelOpen_v1', 'false');"
+            "localStorage.setItem('mlflow.assistant.fab.autoOpenedOnFirstLoad_v1', 'true');"
+        )
         b.call("Page.reload")
         runs_text = b.wait_for_text([*cell_names, *HEADLINE_COLUMNS], timeout, "run table with the grid's cells")
-        time.sleep(1)   # let the last cells paint (text is in the DOM a frame before the pixels)
+        time.sleep(1)  # let the last cells paint (text is in the DOM a frame before the pixels)
         headers = b.evaluate("[...document.querySelectorAll('.ag-header-cell')].map(e => e.getAttribute('col-id'))")
         b.screenshot(runs_png)
         b.goto(f"{ui_url}/#/experiments/{experiment_id}/runs/{parent_run_id}?workflowType=machine_learning")
@@ -244,20 +297,37 @@ def run_tiny_grid(work: Path, grid: str = "smoke"):
     depend on them and it keeps the run short."""
     from har_utils.experiments.grid import run_grid
     from har_utils.sim.simulator import write_synthetic_dataset
-    ds = write_synthetic_dataset("ech", Path(work) / "tiny_ech", seed=1, runs_per_operator=3, scale=0.3,
-                                 overwrite=True)
-    return run_grid(ds.path, grid=grid, profile="quick", overrides={"epochs": 1}, experiment="har-ech-ui",
-                    report_dir=Path(work) / "reports", log_model=False, echo=lambda *a: None)
+
+    ds = write_synthetic_dataset("ech", Path(work) / "tiny_ech", seed=1, runs_per_operator=3, scale=0.3, overwrite=True)
+    return run_grid(
+        ds.path,
+        grid=grid,
+        profile="quick",
+        overrides={"epochs": 1},
+        experiment="har-ech-ui",
+        report_dir=Path(work) / "reports",
+        log_model=False,
+        echo=lambda *a: None,
+    )
 
 
 def screenshots(result, mlruns: Path, runs_png: Path, run_png: Path, chromium: str) -> Pages:
     """Start `mlflow ui` on `mlruns` and capture the grid `result`'s run table and parent page."""
     from mlflow.tracking import MlflowClient
+
     exp = MlflowClient().get_experiment_by_name(result.experiment)
     cells = [o.cell.name for o in result.outcomes]
     with mlflow_ui(mlruns) as url:
-        return capture(url, exp.experiment_id, result.parent_run_id, cells, f"markdown: {result.report['markdown']}",
-                       runs_png, run_png, chromium)
+        return capture(
+            url,
+            exp.experiment_id,
+            result.parent_run_id,
+            cells,
+            f"markdown: {result.report['markdown']}",
+            runs_png,
+            run_png,
+            chromium,
+        )
 
 
 def main() -> int:
@@ -265,7 +335,7 @@ def main() -> int:
     if chromium is None:
         print("no chromium on PATH: apt-get install -y chromium (or `make browser` as root)", file=sys.stderr)
         return 1
-    os.environ.pop("MLFLOW_TRACKING_URI", None)   # always a private store, never the team server
+    os.environ.pop("MLFLOW_TRACKING_URI", None)  # always a private store, never the team server
     with tempfile.TemporaryDirectory(prefix="har-ui-") as tmp:
         os.environ["HAR_MLRUNS"] = str(Path(tmp) / "mlruns")
         result = run_tiny_grid(Path(tmp))

@@ -8,6 +8,7 @@ standard library (no har_utils), so it runs on the controller's machine as is. M
 docs/stream_schema.md. Messages sent before this subscriber connected are not delivered (ZeroMQ
 PUB/SUB); the publisher can wait for it (`har live --wait-subscribers 1`).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,8 +51,10 @@ def main(argv: list[str] | None = None) -> int:
             topic, payload = sock.recv_multipart()
             msg = json.loads(payload)
             if msg.get("schema") != SCHEMA:
-                print(f"skipping a message of schema {msg.get('schema')!r} (this subscriber reads {SCHEMA})",
-                      file=sys.stderr)
+                print(
+                    f"skipping a message of schema {msg.get('schema')!r} (this subscriber reads {SCHEMA})",
+                    file=sys.stderr,
+                )
                 continue
             if expected_seq is not None and msg["seq"] != expected_seq:
                 print(f"lost {msg['seq'] - expected_seq} message(s) before #{msg['seq']}", file=sys.stderr)

@@ -1,4 +1,5 @@
 """Shared fixtures: the real data folder beside the checkout, and an isolated MLflow store."""
+
 from __future__ import annotations
 
 import os
@@ -23,6 +24,7 @@ def _empty_mlflow_db(tmp_path_factory):
     """An MLflow SQLite store with its tables created once (the migrations take seconds)."""
     import mlflow
     from mlflow.tracking import MlflowClient
+
     db = tmp_path_factory.mktemp("mlflow-template") / "mlflow.db"
     previous = os.environ.get("MLFLOW_TRACKING_URI")
     mlflow.set_tracking_uri(f"sqlite:///{db}")
@@ -39,12 +41,15 @@ def mlflow_store(tmp_path, monkeypatch, _empty_mlflow_db):
     """A private SQLite store per test (a copy of the empty template), so tests never touch the
     project's mlruns/."""
     import shutil
+
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     monkeypatch.setenv("HAR_MLRUNS", str(tmp_path / "mlruns"))
     (tmp_path / "mlruns").mkdir()
     shutil.copy(_empty_mlflow_db, tmp_path / "mlruns" / "mlflow.db")
     import mlflow
+
     from har_utils.experiments.mlflow_io import setup_tracking
+
     uri = setup_tracking()
     yield uri
     while mlflow.active_run() is not None:
@@ -55,5 +60,7 @@ def mlflow_store(tmp_path, monkeypatch, _empty_mlflow_db):
 def tiny_ech(tmp_path_factory):
     """A small simulated ECH dataset (6 recordings, short actions) shared by the end-to-end tests."""
     from har_utils.sim.simulator import write_synthetic_dataset
-    return write_synthetic_dataset("ech", tmp_path_factory.mktemp("sim") / "tiny_ech", seed=1, runs_per_operator=3,
-                                   scale=0.3)
+
+    return write_synthetic_dataset(
+        "ech", tmp_path_factory.mktemp("sim") / "tiny_ech", seed=1, runs_per_operator=3, scale=0.3
+    )

@@ -1,4 +1,5 @@
 """Shared parts of the MQTT tests: a real mosquitto on a free loopback port, and a paho subscriber."""
+
 from __future__ import annotations
 
 import contextlib
@@ -16,7 +17,7 @@ def mosquitto_or_skip() -> None:
     try:
         broker.mosquitto_binary()
     except broker.BrokerError as e:
-        if os.environ.get("HAR_REQUIRE_MOSQUITTO"):      # CI (.ci/run): the tests must run, not skip
+        if os.environ.get("HAR_REQUIRE_MOSQUITTO"):  # CI (.ci/run): the tests must run, not skip
             raise
         pytest.skip(str(e))
 
@@ -26,6 +27,7 @@ class Subscriber:
 
     def __init__(self, port: int, user: str | None, password: str | None, topic: str = "har/#"):
         import paho.mqtt.client as paho
+
         self.messages: list[tuple[str, dict, bool]] = []
         self.subscribed = threading.Event()
         self.refused: str | None = None

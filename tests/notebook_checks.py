@@ -7,6 +7,7 @@ anywhere may show a figure only as its text repr (`<Figure size 1200x450 with 2 
 what a `matplotlib.figure.Figure` looks like when no display formatter is registered. Nor may an
 executed notebook carry tqdm's `TqdmWarning: IProgress not found` block (no ipywidgets here).
 """
+
 from __future__ import annotations
 
 import re
@@ -27,8 +28,11 @@ def tags(cell) -> list[str]:
 def untagged_figure_cells(path: str | Path) -> list[int]:
     """Indices of code cells of a committed notebook that make a figure but are not tagged `figure`."""
     nb = nbformat.read(str(path), as_version=4)
-    return [i for i, c in enumerate(nb.cells)
-            if c.cell_type == "code" and FIGURE_CALL.search(c.source) and FIGURE_TAG not in tags(c)]
+    return [
+        i
+        for i, c in enumerate(nb.cells)
+        if c.cell_type == "code" and FIGURE_CALL.search(c.source) and FIGURE_TAG not in tags(c)
+    ]
 
 
 def figure_problems(executed: str | Path) -> list[str]:

@@ -3,6 +3,7 @@
 Tests import SHARED_DATA from here (or use the `shared_data` fixture) so CI's layout — a fresh
 clone with a copy of shared/ beside it — and a developer's checkout find the same files.
 """
+
 import os
 from pathlib import Path
 

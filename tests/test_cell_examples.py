@@ -1,5 +1,6 @@
 """The integrator's page (docs/cell_integration.md): its MQTT and OPC UA client examples, run as written
 against a live stream published to a real mosquitto and our OPC UA server."""
+
 from __future__ import annotations
 
 import asyncio
@@ -21,7 +22,7 @@ from live_models import train_predictor
 from mqtt_parts import running_broker
 
 PAGE = project_root() / "docs" / "cell_integration.md"
-CLIENT_URI = "urn:example.org:FreeOpcUa:opcua-asyncio"      # asyncua's default application URI
+CLIENT_URI = "urn:example.org:FreeOpcUa:opcua-asyncio"  # asyncua's default application URI
 
 
 def _blocks() -> list[str]:
@@ -51,7 +52,7 @@ class Reader(threading.Thread):
         return False
 
 
-@pytest.mark.slow      # two client processes, a broker, a server and a training: most of a minute
+@pytest.mark.slow  # two client processes, a broker, a server and a training: most of a minute
 def test_the_pages_two_client_examples_are_short_and_receive_the_stream(tmp_path, monkeypatch):
     mqtt_example, opcua_example = _blocks()
     for code in (mqtt_example, opcua_example):
@@ -60,26 +61,44 @@ def test_the_pages_two_client_examples_are_short_and_receive_the_stream(tmp_path
     pytest.importorskip("asyncua")
     from asyncua.crypto.cert_gen import setup_self_signed_certificate
     from cryptography.x509.oid import ExtendedKeyUsageOID
+
     key, cert = tmp_path / "client_key.pem", tmp_path / "client_cert.der"
-    asyncio.run(setup_self_signed_certificate(key, cert, CLIENT_URI, "localhost", [ExtendedKeyUsageOID.CLIENT_AUTH],
-                                              {"commonName": "integrator"}))
+    asyncio.run(
+        setup_self_signed_certificate(
+            key, cert, CLIENT_URI, "localhost", [ExtendedKeyUsageOID.CLIENT_AUTH], {"commonName": "integrator"}
+        )
+    )
     ds = write_synthetic_dataset("ech", tmp_path / "ds", seed=5, runs_per_operator=1, scale=0.3)
     lstm = train_predictor(ds, "lstm1s", "all", window=6)
     opcua_port = free_port()
     with running_broker(tmp_path / "broker") as state:
-        for name, value in {"HAR_MQTT_USER": state.user, "HAR_MQTT_PASSWORD": state.password,
-                            "HAR_MQTT_PORT": str(state.port), "HAR_OPCUA_USER": "cell",
-                            "HAR_OPCUA_PASSWORD": "pw-of-the-cell", "CERT": str(cert), "KEY": str(key),
-                            "HAR_OPCUA_URL": f"opc.tcp://127.0.0.1:{opcua_port}/har"}.items():
-            monkeypatch.setenv(name, value)     # the recogniser's and the clients' credentials alike
-        outlets = open_outlets([f"mqtt://127.0.0.1:{state.port}/har", f"opcua://127.0.0.1:{opcua_port}/har?pki="
-                                f"{tmp_path / 'pki'}"],
-                               model_id="doc-model")
+        for name, value in {
+            "HAR_MQTT_USER": state.user,
+            "HAR_MQTT_PASSWORD": state.password,
+            "HAR_MQTT_PORT": str(state.port),
+            "HAR_OPCUA_USER": "cell",
+            "HAR_OPCUA_PASSWORD": "pw-of-the-cell",
+            "CERT": str(cert),
+            "KEY": str(key),
+            "HAR_OPCUA_URL": f"opc.tcp://127.0.0.1:{opcua_port}/har",
+        }.items():
+            monkeypatch.setenv(name, value)  # the recogniser's and the clients' credentials alike
+        outlets = open_outlets(
+            [f"mqtt://127.0.0.1:{state.port}/har", f"opcua://127.0.0.1:{opcua_port}/har?pki={tmp_path / 'pki'}"],
+            model_id="doc-model",
+        )
         procs = []
         try:
             for code in (mqtt_example, opcua_example):
-                procs.append(subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
-                                              stderr=subprocess.STDOUT, text=True, env=dict(os.environ)))
+                procs.append(
+                    subprocess.Popen(
+                        [sys.executable, "-c", code],
+                        stdout=subprocess.PIPE,
+                        stderr=subprocess.STDOUT,
+                        text=True,
+                        env=dict(os.environ),
+                    )
+                )
             mqtt_out, opcua_out = Reader(procs[0]), Reader(procs[1])
             # both subscribed: the retained status reached the MQTT client, the initial value the OPC UA one
             assert mqtt_out.wait_for(r"^har/station1/status "), mqtt_out.lines

@@ -5,6 +5,7 @@ Marked `cluster` (left out of `make test`): `make test-cluster` installs the ext
 and so does .ci/run. There HAR_REQUIRE_CLUSTER=1 turns a missing part into a failure, not a skip.
 The README test stops the session's server, so it stays the last test of this file.
 """
+
 from __future__ import annotations
 
 import base64
@@ -44,6 +45,7 @@ def _require(ok: bool, what: str) -> None:
 
 def _have(module: str) -> bool:
     import importlib.util
+
     return importlib.util.find_spec(module) is not None
 
 
@@ -82,6 +84,7 @@ def on_server(team_server, monkeypatch):
         monkeypatch.setenv(k, v)
     yield MlflowClient(team_server.url)
     import mlflow
+
     while mlflow.active_run() is not None:
         mlflow.end_run()
 
@@ -90,6 +93,7 @@ def on_server(team_server, monkeypatch):
 def ray_local(team_server):
     """A real local Ray with 2 CPUs in this process; its workers inherit this environment."""
     import ray
+
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray.get_runtime_context().gcs_address
     ray.shutdown()
@@ -126,7 +130,7 @@ def test_basic_auth_refuses_anonymous_and_wrong_password(team_server):
     assert get() == 401
     assert get("admin", "not-the-password") == 401
     assert get("admin", team_server.admin_password) == 200
-    assert team_server.backend_uri.startswith("postgresql+psycopg2://")   # runs live in PostgreSQL
+    assert team_server.backend_uri.startswith("postgresql+psycopg2://")  # runs live in PostgreSQL
     assert server.status(team_server.dir)["postgres"] and server.status(team_server.dir)["auth"]
 
 
@@ -134,10 +138,25 @@ def test_ray_grid_logs_to_server_and_matches_local_executor(tiny_ech, on_server,
     client = on_server
     grid = _grid(tmp_path, "eq", ["fnn", "lstm1s"], ["2d"])
     kw = dict(profile="quick", overrides={"epochs": 1}, log_model=False, echo=_quiet)
-    res_ray = run_grid(tiny_ech.path, grid=grid, executor="ray", experiment="cluster-ray",
-                       report_dir=tmp_path / "r1", output_dir=tmp_path / "nb1", **kw)
-    res_local = run_grid(tiny_ech.path, grid=grid, executor="local", workers=2, experiment="cluster-local",
-                         report_dir=tmp_path / "r2", output_dir=tmp_path / "nb2", **kw)
+    res_ray = run_grid(
+        tiny_ech.path,
+        grid=grid,
+        executor="ray",
+        experiment="cluster-ray",
+        report_dir=tmp_path / "r1",
+        output_dir=tmp_path / "nb1",
+        **kw,
+    )
+    res_local = run_grid(
+        tiny_ech.path,
+        grid=grid,
+        executor="local",
+        workers=2,
+        experiment="cluster-local",
+        report_dir=tmp_path / "r2",
+        output_dir=tmp_path / "nb2",
+        **kw,
+    )
     for res in (res_ray, res_local):
         kids = _cells(client, res.parent_run_id)
         assert len(kids) == 2 and {k.info.status for k in kids} == {"FINISHED"}
@@ -155,8 +174,15 @@ def test_ray_grid_logs_to_server_and_matches_local_executor(tiny_ech, on_server,
     for cell, m in ray_metrics.items():
         assert m and m == local_metrics[cell], cell
     # resuming through Ray re-runs nothing
-    again = run_grid(tiny_ech.path, grid=grid, executor="ray", experiment="cluster-ray",
-                     report_dir=tmp_path / "r1", output_dir=tmp_path / "nb3", **kw)
+    again = run_grid(
+        tiny_ech.path,
+        grid=grid,
+        executor="ray",
+        experiment="cluster-ray",
+        report_dir=tmp_path / "r1",
+        output_dir=tmp_path / "nb3",
+        **kw,
+    )
     assert again.parent_run_id == res_ray.parent_run_id and {o.status for o in again.outcomes} == {"SKIPPED"}
 
 
@@ -167,9 +193,18 @@ def test_a_worker_killed_mid_cell_leaves_one_finished_run_per_cell(tiny_ech, on_
 
     def drive():
         try:
-            out["res"] = run_grid(tiny_ech.path, grid=grid, executor="ray", experiment="cluster-kill",
-                                  profile="quick", overrides={"epochs": 4, "patience": 100}, log_model=False,
-                                  report_dir=tmp_path / "r", output_dir=tmp_path / "nb", echo=_quiet)
+            out["res"] = run_grid(
+                tiny_ech.path,
+                grid=grid,
+                executor="ray",
+                experiment="cluster-kill",
+                profile="quick",
+                overrides={"epochs": 4, "patience": 100},
+                log_model=False,
+                report_dir=tmp_path / "r",
+                output_dir=tmp_path / "nb",
+                echo=_quiet,
+            )
         except BaseException as e:  # surfaced in the main thread below
             out["error"] = e
 
@@ -180,8 +215,9 @@ def test_a_worker_killed_mid_cell_leaves_one_finished_run_per_cell(tiny_ech, on_
     while victim is None and time.monotonic() < deadline and driver.is_alive():
         exp = client.get_experiment_by_name("cluster-kill")
         if exp is not None:
-            running = client.search_runs([exp.experiment_id], "tags.grid_role = 'cell' and attributes.status = "
-                                         "'RUNNING'", max_results=10)
+            running = client.search_runs(
+                [exp.experiment_id], "tags.grid_role = 'cell' and attributes.status = 'RUNNING'", max_results=10
+            )
             for run in running:
                 pid = int(run.data.tags["cell_pid"])
                 if psutil.pid_exists(pid) and psutil.Process(pid).cmdline()[0].startswith("ray::"):
@@ -189,7 +225,7 @@ def test_a_worker_killed_mid_cell_leaves_one_finished_run_per_cell(tiny_ech, on_
                     break
         time.sleep(0.3)
     assert victim is not None, "no cell was seen running on a Ray worker"
-    os.kill(victim[0], 9)   # the Ray worker executing the cell, mid-training
+    os.kill(victim[0], 9)  # the Ray worker executing the cell, mid-training
     driver.join(timeout=400)
     assert not driver.is_alive(), "the grid did not finish after its worker was killed"
     if "error" in out:
@@ -199,23 +235,28 @@ def test_a_worker_killed_mid_cell_leaves_one_finished_run_per_cell(tiny_ech, on_
     kids = _cells(client, res.parent_run_id)
     finished = [k for k in kids if k.info.status == "FINISHED"]
     fps = [k.data.tags["cell_fingerprint"] for k in finished]
-    assert len(fps) == 2 and len(set(fps)) == 2                     # every cell FINISHED exactly once
+    assert len(fps) == 2 and len(set(fps)) == 2  # every cell FINISHED exactly once
     exp_id = client.get_run(res.parent_run_id).info.experiment_id
-    assert not client.search_runs([exp_id], "attributes.status = 'RUNNING'")   # no ghost (the parent ended too)
+    assert not client.search_runs([exp_id], "attributes.status = 'RUNNING'")  # no ghost (the parent ended too)
     killed = client.get_run(victim[1])
     assert killed.info.status == "KILLED" and "superseded" in killed.data.tags["error"]
     assert {o.run_id for o in res.outcomes} == {k.info.run_id for k in finished}
 
 
-def test_remote_workers_refuse_local_sqlite_and_local_artifact_folder(tiny_ech, ray_local, mlflow_store, tmp_path,
-                                                                       team_server, monkeypatch):
+def test_remote_workers_refuse_local_sqlite_and_local_artifact_folder(
+    tiny_ech, ray_local, mlflow_store, tmp_path, team_server, monkeypatch
+):
     from har_utils.experiments.executors import RayExecutor
+
     grid = _grid(tmp_path, "refuse", ["fnn"], ["2d"])
-    assert RayExecutor().remote_workers is False            # a private Ray on this machine may use SQLite
+    assert RayExecutor().remote_workers is False  # a private Ray on this machine may use SQLite
     assert RayExecutor(address=ray_local).remote_workers is True
     # ray_local's address: a cluster joined by address may have other machines
-    with pytest.raises(ValueError, match=r"remote workers cannot log to the local tracking store sqlite:.*"
-                                         r"har server start.*MLFLOW_TRACKING_URI") as e:
+    with pytest.raises(
+        ValueError,
+        match=r"remote workers cannot log to the local tracking store sqlite:.*"
+        r"har server start.*MLFLOW_TRACKING_URI",
+    ) as e:
         run_grid(tiny_ech.path, grid=grid, executor="ray", address=ray_local, experiment="refuse", echo=_quiet)
     assert "SQLite takes no writers from other machines" in str(e.value)
     assert not MlflowClient().search_runs([MlflowClient().get_experiment_by_name("refuse").experiment_id])
@@ -225,8 +266,7 @@ def test_remote_workers_refuse_local_sqlite_and_local_artifact_folder(tiny_ech, 
     client = MlflowClient(team_server.url)
     client.create_experiment("local-artifacts", artifact_location=(tmp_path / "art").as_uri())
     with pytest.raises(ValueError, match="cannot write artifacts to the local folder 'file:"):
-        run_grid(tiny_ech.path, grid=grid, executor="ray", address=ray_local, experiment="local-artifacts",
-                 echo=_quiet)
+        run_grid(tiny_ech.path, grid=grid, executor="ray", address=ray_local, experiment="local-artifacts", echo=_quiet)
 
 
 def _readme_block() -> str:
@@ -251,7 +291,7 @@ def test_readme_team_server_commands_run_as_written(tiny_ech, team_server, ray_l
         (work / sub).symlink_to(ROOT / sub)
     env = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")])
-    env["HAR_ROOT"] = str(work)   # reports/ and the like land in the stand-in project, not the checkout
+    env["HAR_ROOT"] = str(work)  # reports/ and the like land in the stand-in project, not the checkout
     script = "set -euo pipefail\nset -x\n" + block
     r = subprocess.run(["bash", "-c", script], cwd=work, env=env, capture_output=True, text=True, timeout=600)
     log = r.stdout + r.stderr
@@ -261,6 +301,6 @@ def test_readme_team_server_commands_run_as_written(tiny_ech, team_server, ray_l
     assert "Ray (a private local Ray" in log
     assert "PostgreSQL up, MLflow up, basic auth" in log
     assert (work / "reports" / "smoke_ech" / "README.md").is_file()
-    assert not server.status(team_server.dir)["mlflow"]              # `har server stop` ran
+    assert not server.status(team_server.dir)["mlflow"]  # `har server stop` ran
     client_env = server.client_env(team_server.dir)
     assert client_env["MLFLOW_TRACKING_USERNAME"] == "admin"

@@ -1,19 +1,22 @@
 """COCO-18 CSV reader and importer, on the real stand/walk/squat/wave file and on small edited copies."""
+
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from har_utils.importers.coco18_csv import Coco18CsvError, block_ids, import_coco18_csv, read_coco18_csv
 from har_utils.core.dataset import read_dataset
 from har_utils.core.features import pose2d_columns
+from har_utils.importers.coco18_csv import Coco18CsvError, block_ids, import_coco18_csv, read_coco18_csv
 
 # The real file's header, spelling inconsistencies included (Rwrist_x next to RWrist_y).
-HEADER = ("nose_x,nose_y,neck_x,neck_y,Rshoulder_x,Rshoulder_y,Relbow_x,Relbow_y,Rwrist_x,RWrist_y,"
-          "LShoulder_x,LShoulder_y,LElbow_x,LElbow_y,LWrist_x,LWrist_y,RHip_x,RHip_y,RKnee_x,RKnee_y,"
-          "RAnkle_x,RAnkle_y,LHip_x,LHip_y,LKnee_x,LKnee_y,LAnkle_x,LAnkle_y,REye_x,REye_y,LEye_x,LEye_y,"
-          "REar_x,REar_y,LEar_x,LEar_y,class")
+HEADER = (
+    "nose_x,nose_y,neck_x,neck_y,Rshoulder_x,Rshoulder_y,Relbow_x,Relbow_y,Rwrist_x,RWrist_y,"
+    "LShoulder_x,LShoulder_y,LElbow_x,LElbow_y,LWrist_x,LWrist_y,RHip_x,RHip_y,RKnee_x,RKnee_y,"
+    "RAnkle_x,RAnkle_y,LHip_x,LHip_y,LKnee_x,LKnee_y,LAnkle_x,LAnkle_y,REye_x,REye_y,LEye_x,LEye_y,"
+    "REar_x,REar_y,LEar_x,LEar_y,class"
+)
 
 
 @pytest.fixture(scope="module")
@@ -93,11 +96,15 @@ def test_block_ids_cut_runs_and_merge_short_tails():
 
 
 def _write(path, header=HEADER, rows=None):
-    rows = rows if rows is not None else [
-        ",".join(["0.5"] * 36 + ["stand"]),
-        ",".join(["0.25"] * 36 + ["stand"]),
-        ",".join(["0.75"] * 36 + ["wave"]),
-    ]
+    rows = (
+        rows
+        if rows is not None
+        else [
+            ",".join(["0.5"] * 36 + ["stand"]),
+            ",".join(["0.25"] * 36 + ["stand"]),
+            ",".join(["0.75"] * 36 + ["wave"]),
+        ]
+    )
     path.write_text(header + "\n" + "\n".join(rows) + "\n")
     return path
 
@@ -116,20 +123,26 @@ def test_header_mapped_by_name_in_any_order_and_spelling(tmp_path):
 
 def test_single_zero_is_a_coordinate_both_zero_is_missing(tmp_path):
     row = ["0.5"] * 36
-    row[0] = "0"               # nose x on the left border: kept
-    row[2:4] = ["0", "0.00"]   # neck 0,0: missing
+    row[0] = "0"  # nose x on the left border: kept
+    row[2:4] = ["0", "0.00"]  # neck 0,0: missing
     df = read_coco18_csv(_write(tmp_path / "z.csv", rows=[",".join(row + ["stand"])]), image_size=(10, 20))
     assert df["pose2d.nose.x"].iloc[0] == 0 and df["pose2d.nose.y"].iloc[0] == 10
     assert np.isnan(df["pose2d.neck.x"].iloc[0]) and np.isnan(df["pose2d.neck.y"].iloc[0])
 
 
-@pytest.mark.parametrize("header, message", [
-    (HEADER.replace("LEar_y", "tail_y"), r"header 'tail_y' \(column 36\) is not a COCO-18 joint"),
-    (HEADER.replace("REar_x", "RShoulder_x"), r"headers 'Rshoulder_x' and 'RShoulder_x' both mean "
-                                              r"pose2d.r_shoulder.x"),
-    (HEADER.replace(",class", ""), r"no label column"),
-    (HEADER.replace("LEar_y,", "").replace("LEar_x,", ""), r"no column for \['pose2d.l_ear.x'"),
-])
+@pytest.mark.parametrize(
+    "header, message",
+    [
+        (HEADER.replace("LEar_y", "tail_y"), r"header 'tail_y' \(column 36\) is not a COCO-18 joint"),
+        (
+            HEADER.replace("REar_x", "RShoulder_x"),
+            r"headers 'Rshoulder_x' and 'RShoulder_x' both mean "
+            r"pose2d.r_shoulder.x",
+        ),
+        (HEADER.replace(",class", ""), r"no label column"),
+        (HEADER.replace("LEar_y,", "").replace("LEar_x,", ""), r"no column for \['pose2d.l_ear.x'"),
+    ],
+)
 def test_bad_header_names_file_and_header(tmp_path, header, message):
     path = tmp_path / "bad_header.csv"
     n = len(header.split(","))
@@ -138,19 +151,21 @@ def test_bad_header_names_file_and_header(tmp_path, header, message):
         read_coco18_csv(path)
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda r: r[:-6] + ",0.5,stand", r"line 3 has 38 fields, the header has 37"),
-    (lambda r: r.split(",", 1)[1], r"line 3 has 36 fields"),
-    (lambda r: "abc" + r[4:], r"line 3: column 'nose_x' value 'abc' is not a number"),
-    (lambda r: r.replace("0.25,0.25", "0.25,nan", 1), r"line 3: column 'nose_y' value 'nan' is not a number"),
-    (lambda r: r.replace("0.25", "", 1), r"line 3: column 'nose_x' value '' is not a number"),
-    (lambda r: "1.5" + r[4:], r"line 3: column 'nose_x' value '1.5' is outside \[0, 1\]"),
-    (lambda r: r[:-len("stand")], r"line 3: empty label"),
-    (lambda r: "", r"line 3 has 1 fields"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda r: r[:-6] + ",0.5,stand", r"line 3 has 38 fields, the header has 37"),
+        (lambda r: r.split(",", 1)[1], r"line 3 has 36 fields"),
+        (lambda r: "abc" + r[4:], r"line 3: column 'nose_x' value 'abc' is not a number"),
+        (lambda r: r.replace("0.25,0.25", "0.25,nan", 1), r"line 3: column 'nose_y' value 'nan' is not a number"),
+        (lambda r: r.replace("0.25", "", 1), r"line 3: column 'nose_x' value '' is not a number"),
+        (lambda r: "1.5" + r[4:], r"line 3: column 'nose_x' value '1.5' is outside \[0, 1\]"),
+        (lambda r: r[: -len("stand")], r"line 3: empty label"),
+        (lambda r: "", r"line 3 has 1 fields"),
+    ],
+)
 def test_bad_rows_name_file_and_line(tmp_path, edit, message):
-    rows = [",".join(["0.5"] * 36 + ["stand"]), ",".join(["0.25"] * 36 + ["stand"]),
-            ",".join(["0.75"] * 36 + ["wave"])]
+    rows = [",".join(["0.5"] * 36 + ["stand"]), ",".join(["0.25"] * 36 + ["stand"]), ",".join(["0.75"] * 36 + ["wave"])]
     rows[1] = edit(rows[1])
     with pytest.raises(Coco18CsvError, match="bad_rows.csv: " + message):
         read_coco18_csv(_write(tmp_path / "bad_rows.csv", rows=rows))
@@ -173,10 +188,12 @@ def test_import_arguments_are_checked(tmp_path):
 
 def test_cli_import_csv_asks_for_the_frame_rate_then_imports(real_csv, tmp_path, capsys):
     from har_utils.cli import main
+
     assert main(["import-csv", str(real_csv), str(tmp_path / "no_fps")]) == 2
     err = capsys.readouterr().err
     assert "does not record its frame rate; pass --fps" in err and str(real_csv) in err
     assert not (tmp_path / "no_fps").exists()
     assert main(["import-csv", str(real_csv), str(tmp_path / "ds"), "--fps", "10"]) == 0
     from har_utils.core.dataset import read_dataset
+
     assert read_dataset(tmp_path / "ds").manifest.fps == 10

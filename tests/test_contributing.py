@@ -1,6 +1,7 @@
 """CONTRIBUTING.md's recipes, proven: a throwaway pose backend added with one register() line is a
 choice of `har extract`, its help lists it, and extraction runs with it. (The model recipe is proven
 in tests/test_registry.py.)"""
+
 from __future__ import annotations
 
 import re
@@ -19,6 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 class CentrePose:
     """One person standing in the middle of every image: 18 joints on a vertical line."""
+
     name = "centre"
 
     def __init__(self, spread: float = 0.5):
@@ -33,9 +35,13 @@ class CentrePose:
 @pytest.fixture
 def centre_backend():
     from har_utils.core.scheme_strings import FLOAT, Option
-    POSE_BACKENDS.register("centre", lambda s, **kw: CentrePose(**{**s.options, **kw}),
-                           "a person in the image centre (a test's throwaway backend)",
-                           options={"spread": Option(FLOAT, "height of the person as a fraction", default=0.5)})
+
+    POSE_BACKENDS.register(
+        "centre",
+        lambda s, **kw: CentrePose(**{**s.options, **kw}),
+        "a person in the image centre (a test's throwaway backend)",
+        options={"spread": Option(FLOAT, "height of the person as a fraction", default=0.5)},
+    )
     yield
     POSE_BACKENDS._entries.pop("centre")
 

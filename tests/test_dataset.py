@@ -57,16 +57,22 @@ def _corrupt(tmp_path, edit):
     return f
 
 
-@pytest.mark.parametrize("edit, pattern", [
-    (lambda t: t.drop(columns=["depth.nose"]), r"r2\.parquet: missing feature columns \['depth.nose'\]"),
-    (lambda t: t.assign(extra=1.0), r"unknown columns \['extra'\]"),
-    (lambda t: t.assign(label=["x"] * 7 + ["bogus"] + ["y"] * 12), r"label 'bogus' at frame 7"),
-    (lambda t: t.assign(frame=[0, 1, 2, 3, 5, 4] + list(range(6, 20))), r"not increasing at row 5 \(frame 5 then 4\)"),
-    (lambda t: t.assign(**{"obj.a": [np.nan] + [0.5] * 19}), r"'obj.a' is NaN at frame 0"),
-    (lambda t: t.assign(**{"obj.b": [0.5] * 9 + [1.5] + [0.5] * 10}), r"'obj.b' = 1.5 at frame 9 is outside"),
-    (lambda t: t.iloc[:15], r"has 15 rows but the manifest says recording 'r2' has 20 frames"),
-    (lambda t: t.assign(label=[None] * 2 + ["x"] * 18), r"'label' is empty at frame 0"),
-])
+@pytest.mark.parametrize(
+    "edit, pattern",
+    [
+        (lambda t: t.drop(columns=["depth.nose"]), r"r2\.parquet: missing feature columns \['depth.nose'\]"),
+        (lambda t: t.assign(extra=1.0), r"unknown columns \['extra'\]"),
+        (lambda t: t.assign(label=["x"] * 7 + ["bogus"] + ["y"] * 12), r"label 'bogus' at frame 7"),
+        (
+            lambda t: t.assign(frame=[0, 1, 2, 3, 5, 4] + list(range(6, 20))),
+            r"not increasing at row 5 \(frame 5 then 4\)",
+        ),
+        (lambda t: t.assign(**{"obj.a": [np.nan] + [0.5] * 19}), r"'obj.a' is NaN at frame 0"),
+        (lambda t: t.assign(**{"obj.b": [0.5] * 9 + [1.5] + [0.5] * 10}), r"'obj.b' = 1.5 at frame 9 is outside"),
+        (lambda t: t.iloc[:15], r"has 15 rows but the manifest says recording 'r2' has 20 frames"),
+        (lambda t: t.assign(label=[None] * 2 + ["x"] * 18), r"'label' is empty at frame 0"),
+    ],
+)
 def test_validation_names_file_column_and_frame(tmp_path, edit, pattern):
     f = _corrupt(tmp_path, edit)
     with pytest.raises(DatasetError, match=pattern) as err:
@@ -102,7 +108,9 @@ def test_unknown_feature_set_is_a_clear_error(tmp_path):
 def test_written_files_get_ordinary_permissions(tmp_path):
     import os
     import stat
+
     from har_utils.core.atomic import write_text_atomic
+
     mask = os.umask(0o022)
     try:
         write_text_atomic(tmp_path / "a.txt", "x")
@@ -115,10 +123,12 @@ def test_written_files_get_ordinary_permissions(tmp_path):
 
 def test_background_classes_in_the_manifest(tmp_path):
     plain = _write(tmp_path)
-    assert plain.background == [] and "background" not in yaml.safe_load((tmp_path / "ds" / "manifest.yaml").read_text())
+    assert plain.background == [] and "background" not in yaml.safe_load(
+        (tmp_path / "ds" / "manifest.yaml").read_text()
+    )
     ds = _write(tmp_path, background=["x"], overwrite=True)
     assert read_dataset(tmp_path / "ds").background == ["x"]
-    assert ds.fingerprint != plain.fingerprint                 # declaring background changes what is scored
+    assert ds.fingerprint != plain.fingerprint  # declaring background changes what is scored
     with pytest.raises(DatasetError, match=r"field 'background': 'z' is not one of the classes"):
         _write(tmp_path, background=["z"], overwrite=True)
     m = tmp_path / "ds" / "manifest.yaml"

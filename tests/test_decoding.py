@@ -1,4 +1,5 @@
 """Task-order decoding: hand-worked cases, a brute-force check against the documented graph, online decoding."""
+
 from __future__ import annotations
 
 import itertools
@@ -12,10 +13,29 @@ import pytest
 from har_utils.evaluation.decoding import OnlineDecoder, TaskGraph, decode_recordings, viterbi_decode, viterbi_path
 from shared_data import COCO18_CSV as REAL_CSV
 
-ECH_CLASSES = ["start_pose", "handover", "rollers", "labyrinth_hanger", "shunt_bracket", "bumper_bracket",
-               "anti_opening_device", "final_pose"]
-ECH_SEQUENCE = ["start_pose", "handover", "rollers", "handover", "labyrinth_hanger", "handover", "shunt_bracket",
-                "handover", "bumper_bracket", "anti_opening_device", "final_pose"]
+ECH_CLASSES = [
+    "start_pose",
+    "handover",
+    "rollers",
+    "labyrinth_hanger",
+    "shunt_bracket",
+    "bumper_bracket",
+    "anti_opening_device",
+    "final_pose",
+]
+ECH_SEQUENCE = [
+    "start_pose",
+    "handover",
+    "rollers",
+    "handover",
+    "labyrinth_hanger",
+    "handover",
+    "shunt_bracket",
+    "handover",
+    "bumper_bracket",
+    "anti_opening_device",
+    "final_pose",
+]
 ECH_TASK = {"classes": ECH_CLASSES, "sequence": ECH_SEQUENCE}
 H = ECH_CLASSES.index("handover")
 
@@ -40,6 +60,7 @@ def check_state_path(graph: TaskGraph, path: np.ndarray) -> None:
 
 
 # ---- an independent reference: the documented graph written as a regular expression over labels ----
+
 
 class Lang:
     """A regex for the complete label strings (`full`) and one for their prefixes (`pre`)."""
@@ -82,9 +103,14 @@ def reference_language(seq: list[int], dmin: list[int], repeatable: set[int], sl
         return alt(options)
 
     def step(k: int, u: int) -> Lang | None:
-        detours = [cat(run(c, dmin[c]), alt([cat(run(seq[k], dmin[seq[k]]), onward(k, u)),
-                                             onward(k, u, exclude=c, may_end=False)]))
-                   for c in sorted(repeatable) if c != seq[k]]
+        detours = [
+            cat(
+                run(c, dmin[c]),
+                alt([cat(run(seq[k], dmin[seq[k]]), onward(k, u)), onward(k, u, exclude=c, may_end=False)]),
+            )
+            for c in sorted(repeatable)
+            if c != seq[k]
+        ]
         return cat(run(seq[k], dmin[seq[k]]), alt([onward(k, u)] + detours))
 
     return alt([step(j, j) for j in range(slack + 1)])
@@ -104,16 +130,33 @@ SMALL_GRAPHS = [
 
 def small_graph(spec: dict, **overrides) -> TaskGraph:
     spec = {**spec, **overrides}
-    return TaskGraph(spec["sequence"], spec["n_classes"], min_duration=spec["min_duration"],
-                     repeatable=spec["repeatable"], slack=spec["slack"],
-                     require_end=spec.get("require_end", True))
+    return TaskGraph(
+        spec["sequence"],
+        spec["n_classes"],
+        min_duration=spec["min_duration"],
+        repeatable=spec["repeatable"],
+        slack=spec["slack"],
+        require_end=spec.get("require_end", True),
+    )
 
 
 # ---- hand-worked cases ----
 
+
 def test_flickering_argmax_becomes_one_segment_per_action():
-    proba = np.array([[.8, .1, .1], [.7, .2, .1], [.4, .5, .1], [.6, .3, .1], [.2, .7, .1],
-                      [.1, .8, .1], [.1, .3, .6], [.1, .5, .4], [.1, .2, .7]])
+    proba = np.array(
+        [
+            [0.8, 0.1, 0.1],
+            [0.7, 0.2, 0.1],
+            [0.4, 0.5, 0.1],
+            [0.6, 0.3, 0.1],
+            [0.2, 0.7, 0.1],
+            [0.1, 0.8, 0.1],
+            [0.1, 0.3, 0.6],
+            [0.1, 0.5, 0.4],
+            [0.1, 0.2, 0.7],
+        ]
+    )
     assert proba.argmax(1).tolist() == [0, 0, 1, 0, 1, 1, 2, 1, 2]
     # 0->1 boundary: frames 2,3 as class 0 cost log(.4)+log(.6) = -1.43 against -1.90 / -2.12 for the
     # other splits; the 1->2 boundary is the mirror image, so class 2 starts at frame 6.
@@ -135,7 +178,7 @@ def test_min_duration_removes_a_one_frame_detour_blip():
 
 
 def test_min_duration_with_slack_drops_a_too_short_action():
-    proba = np.array([[.9, .05, .05]] * 5 + [[.15, .8, .05]] + [[.05, .05, .9]] * 5)
+    proba = np.array([[0.9, 0.05, 0.05]] * 5 + [[0.15, 0.8, 0.05]] + [[0.05, 0.05, 0.9]] * 5)
     kept = viterbi_decode(proba, TaskGraph([0, 1, 2], 3, slack=1))
     assert kept.tolist() == [0] * 5 + [1] + [2] * 5
     # Keeping action 1 for 3 frames costs log(.8)+2log(.05)-2log(.9) = -6.0, skipping it log(.15) = -1.9.
@@ -144,19 +187,19 @@ def test_min_duration_with_slack_drops_a_too_short_action():
 
 
 def test_slack_zero_forbids_skipping_and_slack_one_allows_one_skip():
-    proba = np.array([[.9, .05, .05]] * 5 + [[.5, .1, .4]] + [[.05, .05, .9]] * 5)
+    proba = np.array([[0.9, 0.05, 0.05]] * 5 + [[0.5, 0.1, 0.4]] + [[0.05, 0.05, 0.9]] * 5)
     assert viterbi_decode(proba, TaskGraph([0, 1, 2], 3)).tolist() == [0] * 5 + [1] + [2] * 5
     assert viterbi_decode(proba, TaskGraph([0, 1, 2], 3, slack=1)).tolist() == [0] * 6 + [2] * 5
 
     # Only actions 0 and 3 are visible: slack 1 must still show one of 1 or 2, slack 2 shows neither.
-    two_missing = np.array([[.91, .03, .03, .03]] * 6 + [[.03, .03, .03, .91]] * 6)
+    two_missing = np.array([[0.91, 0.03, 0.03, 0.03]] * 6 + [[0.03, 0.03, 0.03, 0.91]] * 6)
     one_skip = set(viterbi_decode(two_missing, TaskGraph([0, 1, 2, 3], 4, slack=1)).tolist())
     assert one_skip in ({0, 1, 3}, {0, 2, 3})
     assert viterbi_decode(two_missing, TaskGraph([0, 1, 2, 3], 4, slack=2)).tolist() == [0] * 6 + [3] * 6
 
 
 def test_slack_may_skip_the_first_action_and_require_start_false_starts_anywhere():
-    proba = np.array([[.05, .9, .05]] * 4 + [[.05, .05, .9]] * 4)
+    proba = np.array([[0.05, 0.9, 0.05]] * 4 + [[0.05, 0.05, 0.9]] * 4)
     forced = viterbi_decode(proba, TaskGraph([0, 1, 2], 3))
     assert forced[0] == 0 and forced.tolist().count(0) == 1  # the start must be action 0, for one frame
     assert viterbi_decode(proba, TaskGraph([0, 1, 2], 3, slack=1)).tolist() == [1] * 4 + [2] * 4
@@ -167,10 +210,23 @@ def test_slack_may_skip_the_first_action_and_require_start_false_starts_anywhere
 
 def test_repeatable_handover_allows_a_dropped_piece_and_an_extra_handover():
     c = {name: i for i, name in enumerate(ECH_CLASSES)}
-    task = {"classes": ECH_CLASSES, "sequence": ["start_pose", "handover", "rollers", "handover",
-                                                 "labyrinth_hanger", "bumper_bracket"]}
-    truth = segments_to_labels([(c["start_pose"], 3), (H, 3), (c["rollers"], 4), (H, 3), (c["rollers"], 4),
-                                (H, 3), (c["labyrinth_hanger"], 4), (H, 3), (c["bumper_bracket"], 4)])
+    task = {
+        "classes": ECH_CLASSES,
+        "sequence": ["start_pose", "handover", "rollers", "handover", "labyrinth_hanger", "bumper_bracket"],
+    }
+    truth = segments_to_labels(
+        [
+            (c["start_pose"], 3),
+            (H, 3),
+            (c["rollers"], 4),
+            (H, 3),
+            (c["rollers"], 4),
+            (H, 3),
+            (c["labyrinth_hanger"], 4),
+            (H, 3),
+            (c["bumper_bracket"], 4),
+        ]
+    )
     proba = np.full((len(truth), len(ECH_CLASSES)), 0.01)
     proba[np.arange(len(truth)), truth] = 0.93
     strict = viterbi_decode(proba, TaskGraph.from_task(task, min_duration=2))
@@ -182,8 +238,9 @@ def test_repeatable_handover_allows_a_dropped_piece_and_an_extra_handover():
 
 def test_from_task_maps_names_and_reorders_to_the_model_classes():
     model_classes = list(reversed(ECH_CLASSES))
-    g = TaskGraph.from_task(ECH_TASK, model_classes, min_duration={"handover": 3, "rollers": 7},
-                            repeatable=["handover"])
+    g = TaskGraph.from_task(
+        ECH_TASK, model_classes, min_duration={"handover": 3, "rollers": 7}, repeatable=["handover"]
+    )
     assert [model_classes[i] for i in g.sequence] == ECH_SEQUENCE
     assert g.n_classes == len(ECH_CLASSES)
     assert g.min_duration[model_classes.index("rollers")] == 7
@@ -192,29 +249,35 @@ def test_from_task_maps_names_and_reorders_to_the_model_classes():
     assert g.repeatable == {model_classes.index("handover")}
 
 
-@pytest.mark.parametrize("task, classes, options, match", [
-    ({"sequence": ["a"]}, None, {}, "missing key 'classes'"),
-    ({"classes": ["a", "b"], "sequence": ["a", "c"]}, None, {}, r"sequence\[1\] 'c'"),
-    ({"classes": ["a", "b"], "sequence": ["a", "b"]}, ["a"], {}, r"task classes \['b'\]"),
-    ({"classes": ["a", "b"], "sequence": ["a", "b"]}, None, {"repeatable": ["x"]}, "repeatable 'x'"),
-    ({"classes": ["a", "b"], "sequence": ["a", "b"]}, None, {"min_duration": {"b": 0}}, r"min_duration\[1\]"),
-    ({"classes": ["a", "b"], "sequence": ["a", "b"]}, None, {"slack": 2}, "slack"),
-])
+@pytest.mark.parametrize(
+    "task, classes, options, match",
+    [
+        ({"sequence": ["a"]}, None, {}, "missing key 'classes'"),
+        ({"classes": ["a", "b"], "sequence": ["a", "c"]}, None, {}, r"sequence\[1\] 'c'"),
+        ({"classes": ["a", "b"], "sequence": ["a", "b"]}, ["a"], {}, r"task classes \['b'\]"),
+        ({"classes": ["a", "b"], "sequence": ["a", "b"]}, None, {"repeatable": ["x"]}, "repeatable 'x'"),
+        ({"classes": ["a", "b"], "sequence": ["a", "b"]}, None, {"min_duration": {"b": 0}}, r"min_duration\[1\]"),
+        ({"classes": ["a", "b"], "sequence": ["a", "b"]}, None, {"slack": 2}, "slack"),
+    ],
+)
 def test_from_task_errors_name_the_source_and_field(task, classes, options, match):
     with pytest.raises(ValueError, match=match) as err:
         TaskGraph.from_task(task, classes, source="params/tasks/x.yaml", **options)
     assert str(err.value).startswith("params/tasks/x.yaml")
 
 
-@pytest.mark.parametrize("args, kwargs, match", [
-    (([], 3), {}, "sequence is empty"),
-    (([0, 3], 3), {}, r"sequence\[1\]: 3"),
-    (([0, 1], 0), {}, "n_classes"),
-    (([0, 1], 2), {"min_duration": [1, 2, 3]}, "min_duration must be"),
-    (([0, 1], 2), {"min_duration": 0}, "min_duration"),
-    (([0, 1], 2), {"slack": -1}, "slack"),
-    (([0, 1], 2), {"repeatable": [5]}, "repeatable"),
-])
+@pytest.mark.parametrize(
+    "args, kwargs, match",
+    [
+        (([], 3), {}, "sequence is empty"),
+        (([0, 3], 3), {}, r"sequence\[1\]: 3"),
+        (([0, 1], 0), {}, "n_classes"),
+        (([0, 1], 2), {"min_duration": [1, 2, 3]}, "min_duration must be"),
+        (([0, 1], 2), {"min_duration": 0}, "min_duration"),
+        (([0, 1], 2), {"slack": -1}, "slack"),
+        (([0, 1], 2), {"repeatable": [5]}, "repeatable"),
+    ],
+)
 def test_bad_graph_arguments_raise(args, kwargs, match):
     with pytest.raises(ValueError, match=match):
         TaskGraph(*args, **kwargs)
@@ -226,22 +289,35 @@ def test_graph_size_and_start_end_states():
     assert len(g.nodes) == 2 * (11 + 2 * 7)
     assert g.n_states == 5 * len(g.nodes)
     assert g.shortest_frames() == 5 * 10  # one action skipped
-    starts = {(g.nodes[g.state_node[s]].position, g.nodes[g.state_node[s]].skipped)
-              for s in np.flatnonzero(g.start_mask)}
+    starts = {
+        (g.nodes[g.state_node[s]].position, g.nodes[g.state_node[s]].skipped) for s in np.flatnonzero(g.start_mask)
+    }
     assert starts == {(0, 0), (1, 1)}
-    ends = {(g.nodes[g.state_node[s]].kind, g.nodes[g.state_node[s]].position, g.nodes[g.state_node[s]].skipped)
-            for s in np.flatnonzero(g.end_mask)}
-    assert ends == {("step", 10, 0), ("step", 10, 1), ("step", 9, 0), ("resume", 10, 0), ("resume", 10, 1),
-                    ("resume", 9, 0)}
+    ends = {
+        (g.nodes[g.state_node[s]].kind, g.nodes[g.state_node[s]].position, g.nodes[g.state_node[s]].skipped)
+        for s in np.flatnonzero(g.end_mask)
+    }
+    assert ends == {
+        ("step", 10, 0),
+        ("step", 10, 1),
+        ("step", 9, 0),
+        ("resume", 10, 0),
+        ("resume", 10, 1),
+        ("resume", 9, 0),
+    }
 
 
 # ---- never a forbidden transition; optimal over everything the documented graph allows ----
 
+
 @pytest.mark.parametrize("seed", range(4))
 def test_random_probabilities_give_a_path_of_the_graph(seed):
     rng = np.random.default_rng(seed)
-    for graph in [ech_graph(min_duration=5, repeatable=["handover"], slack=1), ech_graph(min_duration=3),
-                  *(small_graph(spec) for spec in SMALL_GRAPHS)]:
+    for graph in [
+        ech_graph(min_duration=5, repeatable=["handover"], slack=1),
+        ech_graph(min_duration=3),
+        *(small_graph(spec) for spec in SMALL_GRAPHS),
+    ]:
         proba = rng.dirichlet(np.full(graph.n_classes, 0.3), size=300)
         path = viterbi_path(proba, graph)
         check_state_path(graph, path)
@@ -307,14 +383,15 @@ def test_short_blips_inside_segments_are_removed_by_min_duration():
     for a, b in zip(starts[:-1], starts[1:]):
         for t in rng.choice(np.arange(a + 6, b - 8), size=2, replace=False):
             wrong = rng.choice([c for c in range(len(ECH_CLASSES)) if c != truth[t]])
-            proba[t:t + 2] = 0.3 / (len(ECH_CLASSES) - 2)
-            proba[t:t + 2, truth[t]], proba[t:t + 2, wrong] = 0.3, 0.5
+            proba[t : t + 2] = 0.3 / (len(ECH_CLASSES) - 2)
+            proba[t : t + 2, truth[t]], proba[t : t + 2, wrong] = 0.3, 0.5
     assert (proba.argmax(1) != truth).sum() >= 2 * len(segments)
     graph = ech_graph(min_duration=5, repeatable=["handover"])
     assert viterbi_decode(proba, graph).tolist() == truth.tolist()
 
 
 # ---- input checking ----
+
 
 def test_bad_probabilities_name_the_frame_and_class():
     g = TaskGraph([0, 1], 2)
@@ -364,6 +441,7 @@ def test_two_thousand_frames_decode_well_under_a_second():
 
 # ---- online ----
 
+
 def online(graph: TaskGraph, proba: np.ndarray, lag: int) -> list[int]:
     dec = OnlineDecoder(graph, lag)
     out = []
@@ -385,8 +463,10 @@ def smooth_random_proba(rng: np.random.Generator, T: int, C: int) -> np.ndarray:
 @pytest.mark.parametrize("seed", range(3))
 def test_online_with_lag_beyond_the_stream_equals_offline(seed):
     rng = np.random.default_rng(seed)
-    for graph in [ech_graph(min_duration=5, repeatable=["handover"], slack=1),
-                  *(small_graph(spec) for spec in SMALL_GRAPHS)]:
+    for graph in [
+        ech_graph(min_duration=5, repeatable=["handover"], slack=1),
+        *(small_graph(spec) for spec in SMALL_GRAPHS),
+    ]:
         proba = smooth_random_proba(rng, 150, graph.n_classes)
         offline = viterbi_decode(proba, graph).tolist()
         assert online(graph, proba, lag=150) == offline
@@ -442,7 +522,7 @@ def test_online_recovers_clean_evidence_with_a_short_lag_and_can_be_reused():
 
 def test_online_warns_when_the_stream_stops_mid_task():
     graph = TaskGraph([0, 1, 2], 3, min_duration=3)
-    proba = np.array([[.9, .05, .05]] * 6 + [[.05, .9, .05]] * 4)
+    proba = np.array([[0.9, 0.05, 0.05]] * 6 + [[0.05, 0.9, 0.05]] * 4)
     dec = OnlineDecoder(graph, lag=1)
     out = [x for x in map(dec.push, proba) if x is not None]
     with pytest.warns(RuntimeWarning, match="cannot be completed"):
@@ -465,6 +545,7 @@ def test_online_rejects_bad_frames_and_lags():
 
 # ---- real recorded poses ----
 
+
 def test_real_pose_sequence_decodes_better_than_argmax():
     if not REAL_CSV.exists():
         pytest.skip(f"real data not found at {REAL_CSV}")
@@ -478,7 +559,7 @@ def test_real_pose_sequence_decodes_better_than_argmax():
     X = table.iloc[:, [2, 3, 8, 9, 18, 19]].to_numpy(float)  # neck, right wrist, right knee: a weak classifier
     blocks = [np.flatnonzero(y == c) for c in range(len(classes))]
     train = np.concatenate([b[: len(b) // 2] for b in blocks])
-    test = np.concatenate([b[len(b) // 2:] for b in blocks])  # held-out second halves, still in task order
+    test = np.concatenate([b[len(b) // 2 :] for b in blocks])  # held-out second halves, still in task order
     proba = LogisticRegression(max_iter=2000).fit(X[train], y[train]).predict_proba(X[test])
     graph = TaskGraph.from_task({"classes": classes, "sequence": classes}, min_duration=10)
     argmax_acc = (proba.argmax(1) == y[test]).mean()
@@ -502,7 +583,7 @@ def test_eps_bounds_what_an_over_confident_model_can_veto_on_real_poses():
     X = table.iloc[:, [2, 3, 8, 9, 18, 19]].to_numpy(float)
     blocks = [np.flatnonzero(y == c) for c in range(len(classes))]
     train = np.concatenate([b[: len(b) // 2] for b in blocks])
-    test = np.concatenate([b[len(b) // 2:] for b in blocks])
+    test = np.concatenate([b[len(b) // 2 :] for b in blocks])
     proba = GaussianNB().fit(X[train], y[train]).predict_proba(X[test])
     assert proba.min() < 1e-20  # naive Bayes is wildly over-confident here
     graph = TaskGraph(list(range(len(classes))), len(classes), min_duration=10)
@@ -525,8 +606,11 @@ def test_online_decision_is_the_best_path_agreeing_with_what_was_emitted(spec, l
     emitted: list[int] = []
 
     def best_agreeing(n_frames: int, pattern: re.Pattern) -> list[int]:
-        cands = [c for c in itertools.product(range(3), repeat=n_frames)
-                 if list(c[:len(emitted)]) == emitted and pattern.fullmatch(as_text(c))]
+        cands = [
+            c
+            for c in itertools.product(range(3), repeat=n_frames)
+            if list(c[: len(emitted)]) == emitted and pattern.fullmatch(as_text(c))
+        ]
         return list(max(cands, key=lambda c: score(proba, np.array(c))))
 
     for t in range(T):
@@ -537,7 +621,8 @@ def test_online_decision_is_the_best_path_agreeing_with_what_was_emitted(spec, l
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         tail = dec.flush()
-    completable = any(full.fullmatch(as_text(c)) for c in itertools.product(range(3), repeat=T)
-                      if list(c[:len(emitted)]) == emitted)
+    completable = any(
+        full.fullmatch(as_text(c)) for c in itertools.product(range(3), repeat=T) if list(c[: len(emitted)]) == emitted
+    )
     assert bool(caught) == (not completable)  # warned exactly when the emitted labels cannot finish the task
     assert emitted + tail == best_agreeing(T, full if completable else prefix)

@@ -1,6 +1,7 @@
 """One error hierarchy: every exception class har_utils defines derives from core.errors.HarError
 and keeps the built-in base it had, so callers' `except ValueError` (or RuntimeError, ImportError,
 FileNotFoundError) keep working while the CLI tells a user's mistake (HarError) from a bug."""
+
 from __future__ import annotations
 
 import ast
@@ -15,7 +16,7 @@ from har_utils.core.errors import HarError
 
 # Not errors, so deliberately outside HarError: a signal turned into an exception and a warning.
 NOT_ERRORS = {
-    "har_utils.experiments.mlflow_io.RunKilled",        # BaseException like KeyboardInterrupt: SIGTERM ends a run
+    "har_utils.experiments.mlflow_io.RunKilled",  # BaseException like KeyboardInterrupt: SIGTERM ends a run
     "har_utils.experiments.model_io.TrustedPickleWarning",
 }
 BUILTIN_EXCEPTIONS = {n for n, v in vars(builtins).items() if inspect.isclass(v) and issubclass(v, BaseException)}
@@ -27,7 +28,7 @@ def _exception_classes() -> dict[str, type]:
     for info in pkgutil.walk_packages(har_utils.__path__, "har_utils."):
         module = importlib.import_module(info.name)
         for obj in vars(module).values():
-            if (inspect.isclass(obj) and issubclass(obj, BaseException) and obj.__module__ == module.__name__):
+            if inspect.isclass(obj) and issubclass(obj, BaseException) and obj.__module__ == module.__name__:
                 found[f"{obj.__module__}.{obj.__qualname__}"] = obj
     return found
 
@@ -41,9 +42,11 @@ def test_every_exception_class_of_har_utils_is_a_har_error_with_its_builtin_base
     outside = sorted(name for name, cls in errors.items() if not issubclass(cls, HarError))
     assert not outside, f"derive these from core.errors.HarError (keeping their built-in base): {outside}"
     # the built-in base (ValueError, RuntimeError, ...) is what callers already catch
-    no_builtin = sorted(name for name, cls in errors.items()
-                        if not any(b.__module__ == "builtins" and b not in (Exception, BaseException, object)
-                                   for b in cls.__mro__))
+    no_builtin = sorted(
+        name
+        for name, cls in errors.items()
+        if not any(b.__module__ == "builtins" and b not in (Exception, BaseException, object) for b in cls.__mro__)
+    )
     assert not no_builtin, f"keep a built-in base next to HarError: {no_builtin}"
 
 
@@ -75,6 +78,7 @@ def test_har_error_subclasses_are_still_caught_as_their_builtin_base():
 
 def _har(capsys, *argv):
     from har_utils.cli import main
+
     code = main([str(a) for a in argv])
     return code, capsys.readouterr().err
 
@@ -85,17 +89,20 @@ def test_the_cli_shows_a_har_error_in_one_line_and_a_bug_with_its_traceback(tmp_
 
     def broken(path, **_):
         raise DatasetError(f"{path}: manifest.json names no recordings")
+
     monkeypatch.setattr(dataset, "read_dataset", broken)
     code, err = _har(capsys, "info", tmp_path)
     assert code == 2 and err == f"har info: error: {tmp_path}: manifest.json names no recordings\n"
 
     def buggy(path, **_):
-        raise ValueError("an internal invariant broke")   # a ValueError that is no HarError is a bug now
+        raise ValueError("an internal invariant broke")  # a ValueError that is no HarError is a bug now
+
     monkeypatch.setattr(dataset, "read_dataset", buggy)
     code, err = _har(capsys, "info", tmp_path)
     assert code == 1 and "Traceback (most recent call last)" in err and "in buggy" in err
-    assert err.rstrip().splitlines()[-1] == ("har info: this is a bug in har_utils, please report it with the "
-                                             "traceback above (CONTRIBUTING.md, \"Errors\")")
+    assert err.rstrip().splitlines()[-1] == (
+        'har info: this is a bug in har_utils, please report it with the traceback above (CONTRIBUTING.md, "Errors")'
+    )
 
 
 def test_the_cli_names_the_file_of_an_os_error(tmp_path, monkeypatch, capsys):
@@ -103,6 +110,7 @@ def test_the_cli_names_the_file_of_an_os_error(tmp_path, monkeypatch, capsys):
 
     def full(path, **_):
         raise OSError(28, "No space left on device", str(tmp_path / "features.parquet"))
+
     monkeypatch.setattr(dataset, "read_dataset", full)
     code, err = _har(capsys, "info", tmp_path)
     assert code == 2 and err == f"har info: error: {tmp_path / 'features.parquet'}: No space left on device\n"
@@ -119,10 +127,10 @@ def test_a_wrapped_error_keeps_its_cause_and_a_restated_one_drops_it(tmp_path):
     (tmp_path / "har_model.json").write_text("{not json")
     with pytest.raises(ModelFileError, match="not valid JSON") as e:
         read_model_manifest(tmp_path)
-    assert isinstance(e.value.__cause__, json.JSONDecodeError)      # from e: where the parser gave up
+    assert isinstance(e.value.__cause__, json.JSONDecodeError)  # from e: where the parser gave up
     with pytest.raises(SegmentsError, match="segments file not found") as e:
         read_segments(tmp_path / "missing.csv")
-    assert e.value.__cause__ is None and e.value.__suppress_context__   # from None: the message says it all
+    assert e.value.__cause__ is None and e.value.__suppress_context__  # from None: the message says it all
 
 
 def test_user_mistakes_that_used_to_be_bare_value_errors_stay_one_line_errors(tiny_ech, mlflow_store, tmp_path, capsys):
@@ -132,8 +140,10 @@ def test_user_mistakes_that_used_to_be_bare_value_errors_stay_one_line_errors(ti
         (["train", tiny_ech.path, "--model", "fnn", "--features", "2d", "--split", "kfold:x"], "expected a number"),
         (["importance", "--run-id", "0" * 32], f"no MLflow run '{'0' * 32}'"),
         (["record", "synthetic:ech", tmp_path / "rec", "--duration", "-1"], "duration_s must be > 0"),
-        (["import-csv", tmp_path / "none.csv", tmp_path / "out", "--fps", "10"],
-         f"{tmp_path / 'none.csv'}: No such file or directory"),
+        (
+            ["import-csv", tmp_path / "none.csv", tmp_path / "out", "--fps", "10"],
+            f"{tmp_path / 'none.csv'}: No such file or directory",
+        ),
     ]
     for argv, message in cases:
         code, err = _har(capsys, *argv)

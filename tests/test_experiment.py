@@ -1,4 +1,5 @@
 """End to end: a small simulated dataset through run_experiment into MLflow and back."""
+
 import json
 from pathlib import Path
 
@@ -35,8 +36,14 @@ def test_run_logs_everything_and_model_round_trips(tiny_ech, mlflow_store):
     assert len(client.get_metric_history(res.run_id, "val_loss")) == 2
     assert run.data.tags["task"] == "ech" and run.data.tags["simulated"] == "true" and "git_commit" in run.data.tags
     arts = set(_artifacts(client, res.run_id))
-    for name in ("predictions.parquet", "metrics.json", "model_info.json", "figures/confusion_matrix.png",
-                 "figures/roc.png", "figures/training_curves.png"):
+    for name in (
+        "predictions.parquet",
+        "metrics.json",
+        "model_info.json",
+        "figures/confusion_matrix.png",
+        "figures/roc.png",
+        "figures/training_curves.png",
+    ):
         assert name in arts, f"{name} missing from {sorted(arts)}"
     assert any(a.startswith("figures/probabilities_") for a in arts)
     assert any(a.startswith("figures/barcode_") for a in arts)
@@ -62,8 +69,9 @@ def test_every_model_predicts_every_test_frame(tiny_ech, mlflow_store, model):
 
 
 def test_cross_validation_gives_parent_with_children_and_mean_std(tiny_ech, mlflow_store):
-    res = run_experiment(tiny_ech, "fnn", features="2d", split="operator", overrides={"epochs": 1},
-                         progress=False, log_model=False)
+    res = run_experiment(
+        tiny_ech, "fnn", features="2d", split="operator", overrides={"epochs": 1}, progress=False, log_model=False
+    )
     client = MlflowClient()
     parent = client.get_run(res.run_id)
     assert parent.data.tags["cv"] == "parent"
@@ -84,7 +92,8 @@ def test_failing_run_ends_failed(tiny_ech, mlflow_store):
         run_experiment(tiny_ech, "fnn", overrides={"batch_size": 0}, progress=False, log_model=False)
     client = MlflowClient()
     assert client.get_experiment_by_name("har-ech") is None or not client.search_runs(
-        [client.get_experiment_by_name("har-ech").experiment_id])
+        [client.get_experiment_by_name("har-ech").experiment_id]
+    )
     # ... and a run that fails once started (an unknown key, refused by the model) ends FAILED
     with pytest.raises(ValueError):
         run_experiment(tiny_ech, "fnn", overrides={"bacth_size": 32}, progress=False, log_model=False)
@@ -101,13 +110,14 @@ def test_three_stream_needs_two_groups(tiny_ech, mlflow_store):
 def test_deterministic_under_seed(tiny_ech, mlflow_store):
     a = run_experiment(tiny_ech, "fnn", overrides={"epochs": 2}, progress=False, log_model=False)
     b = run_experiment(tiny_ech, "fnn", overrides={"epochs": 2}, progress=False, log_model=False)
-    np.testing.assert_array_equal(a.predictions.filter(like="prob.").to_numpy(),
-                                  b.predictions.filter(like="prob.").to_numpy())
+    np.testing.assert_array_equal(
+        a.predictions.filter(like="prob.").to_numpy(), b.predictions.filter(like="prob.").to_numpy()
+    )
 
 
 def test_task_order_decoding_is_reported_beside_raw_predictions(tiny_ech, mlflow_store):
-    from har_utils.evaluation.decoding import TaskGraph
-    from har_utils.evaluation.decoding import task_graph
+    from har_utils.evaluation.decoding import TaskGraph, task_graph
+
     res = run_experiment(tiny_ech, "fnn", overrides={"epochs": 2}, progress=False, log_model=False)
     m = res.summary
     for key in ("test_decoded_accuracy", "test_decoded_edit", "test_decoded_f1_50"):
@@ -127,15 +137,27 @@ def test_task_order_decoding_is_reported_beside_raw_predictions(tiny_ech, mlflow
     # the same probabilities decoded without requiring the task's end (a stream, a truncated recording)
     assert m["test_decoded_open_end_accuracy"] == pytest.approx((pred["pred_decoded_open_end"] == pred["label"]).mean())
     from har_utils.experiments.experiment import open_end
+
     assert open_end(graph).require_end is False and open_end(graph).sequence == graph.sequence
 
 
 def test_report_shows_mean_std_over_seeds_and_labels_plain_decoding_an_upper_bound(tiny_ech, tmp_path):
     from har_utils.experiments.grid import Cell, CellOutcome, GridResult
     from har_utils.experiments.report import write_grid_report
-    cells = [CellOutcome(Cell("fnn", "all", "thesis"), "FINISHED", "r1",
-                         {"test_accuracy_mean": 0.8123, "test_accuracy_std": 0.0211, "test_decoded_accuracy_mean": 0.9,
-                          "test_decoded_accuracy_std": 0.01})]
+
+    cells = [
+        CellOutcome(
+            Cell("fnn", "all", "thesis"),
+            "FINISHED",
+            "r1",
+            {
+                "test_accuracy_mean": 0.8123,
+                "test_accuracy_std": 0.0211,
+                "test_decoded_accuracy_mean": 0.9,
+                "test_decoded_accuracy_std": 0.01,
+            },
+        )
+    ]
     paths = write_grid_report(GridResult("p", "har-ech", cells, []), tiny_ech, tmp_path, title="demo grid")
     text = Path(paths["markdown"]).read_text()
     assert "81.23 ± 2.11" in text and "90.00 ± 1.00" in text
@@ -143,24 +165,38 @@ def test_report_shows_mean_std_over_seeds_and_labels_plain_decoding_an_upper_bou
 
 
 def test_repeats_train_the_same_split_with_several_weight_seeds(tiny_ech, mlflow_store):
-    res = run_experiment(tiny_ech, "fnn", features="2d", overrides={"epochs": 2, "repeats": 3}, progress=False,
-                         log_model=False, log_figures=False)
+    res = run_experiment(
+        tiny_ech,
+        "fnn",
+        features="2d",
+        overrides={"epochs": 2, "repeats": 3},
+        progress=False,
+        log_model=False,
+        log_figures=False,
+    )
     assert [f.seed for f in res.folds] == [0, 1, 2]
-    assert len({f.fold for f in res.folds}) == 1                       # one split, three initialisations
+    assert len({f.fold for f in res.folds}) == 1  # one split, three initialisations
     client = MlflowClient()
     parent = client.get_run(res.run_id)
     kids = client.search_runs([parent.info.experiment_id], f"tags.`mlflow.parentRunId` = '{res.run_id}'")
     assert sorted(k.data.params["seed"] for k in kids) == ["0", "1", "2"]
     assert len({k.data.params["test_recordings"] for k in kids}) == 1
     accs = [f.metrics["test_accuracy"] for f in res.folds]
-    assert len(set(accs)) > 1                                          # the seeds really differ
+    assert len(set(accs)) > 1  # the seeds really differ
     assert res.summary["test_accuracy_mean"] == pytest.approx(np.mean(accs))
     assert res.summary["test_accuracy_std"] == pytest.approx(np.std(accs, ddof=1))
     assert res.summary["n_seeds"] == 3 and res.summary["n_folds"] == 1
     assert np.isfinite(res.summary["val_accuracy_mean"])
     # --seeds gives the seeds explicitly; seed 1 of it is the same training as seed 1 above
-    again = run_experiment(tiny_ech, "fnn", features="2d", overrides={"epochs": 2, "seeds": "1,5"}, progress=False,
-                           log_model=False, log_figures=False)
+    again = run_experiment(
+        tiny_ech,
+        "fnn",
+        features="2d",
+        overrides={"epochs": 2, "seeds": "1,5"},
+        progress=False,
+        log_model=False,
+        log_figures=False,
+    )
     assert [f.seed for f in again.folds] == [1, 5]
     assert again.folds[0].metrics["test_accuracy"] == res.folds[1].metrics["test_accuracy"]
     with pytest.raises(ValueError, match="not both"):
@@ -171,18 +207,44 @@ def test_repeats_train_the_same_split_with_several_weight_seeds(tiny_ech, mlflow
 
 def test_split_seed_draws_the_split_and_seed_does_not(tiny_ech, mlflow_store):
     def test_recording(**hp):
-        res = run_experiment(tiny_ech, "fnn", features="2d", overrides={"epochs": 1, **hp}, progress=False,
-                             log_model=False, log_figures=False)
+        res = run_experiment(
+            tiny_ech,
+            "fnn",
+            features="2d",
+            overrides={"epochs": 1, **hp},
+            progress=False,
+            log_model=False,
+            log_figures=False,
+        )
         return res.folds[0].fold.test, res.folds[0].fold.val
+
     base = test_recording()
-    assert test_recording(seed=7) == base                              # weights only
+    assert test_recording(seed=7) == base  # weights only
     assert any(test_recording(split_seed=s) != base for s in (1, 2, 3))
 
 
 def test_cli_seeds_print_mean_and_std(tiny_ech, mlflow_store, capsys):
     from har_utils.cli import main
-    assert main(["train", str(tiny_ech.path), "--model", "fnn", "--features", "2d", "--seeds", "0,1",
-                 "--set", "epochs=1", "--no-model", "--quiet"]) == 0
+
+    assert (
+        main(
+            [
+                "train",
+                str(tiny_ech.path),
+                "--model",
+                "fnn",
+                "--features",
+                "2d",
+                "--seeds",
+                "0,1",
+                "--set",
+                "epochs=1",
+                "--no-model",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "1 fold(s) x 2 seed(s); mean ± std over 2 runs" in out and "accuracy " in out and " %" in out and "±" in out
 
@@ -192,6 +254,7 @@ def test_grid_variants_and_repeats_expand_into_named_cells(tiny_ech):
 
     from har_utils.experiments.grid import cell_overrides, expand_cells, load_grid, seed_overrides
     from har_utils.experiments.report import ablation_tables, format_table
+
     spec = load_grid("label_rule")
     cells, skipped = expand_cells(spec, tiny_ech)
     assert not skipped and len(cells) == 3 * 4
@@ -202,9 +265,19 @@ def test_grid_variants_and_repeats_expand_into_named_cells(tiny_ech):
     assert seed_overrides(spec) == {"repeats": 3}
     windows = load_grid("label_rule_windows")
     assert len(expand_cells(windows, tiny_ech)[0]) == 8
-    rows = pd.DataFrame([{"model": "lstm1s", "features": "all", "split": "thesis", "variant": v,
-                          "test_accuracy_mean": a, "test_accuracy_std": 0.01}
-                         for v, a in (("end-last", 0.9), ("end-majority", 0.8))])
+    rows = pd.DataFrame(
+        [
+            {
+                "model": "lstm1s",
+                "features": "all",
+                "split": "thesis",
+                "variant": v,
+                "test_accuracy_mean": a,
+                "test_accuracy_std": 0.01,
+            }
+            for v, a in (("end-last", 0.9), ("end-majority", 0.8))
+        ]
+    )
     table = format_table(*ablation_tables(rows, "test_accuracy", "thesis"))
     assert list(table.index) == ["1S-LSTM [end-last]", "1S-LSTM [end-majority]"]
     assert table.iloc[1, 0] == "80.00 ± 1.00"
@@ -212,24 +285,43 @@ def test_grid_variants_and_repeats_expand_into_named_cells(tiny_ech):
 
 def test_grid_spec_errors_name_the_file(tmp_path):
     from har_utils.experiments.grid import load_grid
-    for body, message in (("repeats: 0", "'repeats' must be an integer >= 1"),
-                          ("repeats: 2\nseeds: [0, 1]", "not both"),
-                          ("seeds: [a]", "'seeds' must be a non-empty list of integers"),
-                          ("variants: {a: 3}", "'variants' must map names")):
+
+    for body, message in (
+        ("repeats: 0", "'repeats' must be an integer >= 1"),
+        ("repeats: 2\nseeds: [0, 1]", "not both"),
+        ("seeds: [a]", "'seeds' must be a non-empty list of integers"),
+        ("variants: {a: 3}", "'variants' must map names"),
+    ):
         path = tmp_path / "g.yaml"
         path.write_text(f"models: [fnn]\nfeatures: [all]\n{body}\n")
         with pytest.raises(ValueError, match=message):
             load_grid(path)
 
 
-def test_a_diverging_training_stops_with_a_clear_error_and_a_failed_run_without_a_model(tiny_ech, mlflow_store,
-                                                                                         capsys):
+def test_a_diverging_training_stops_with_a_clear_error_and_a_failed_run_without_a_model(tiny_ech, mlflow_store, capsys):
     """Issue 25: a non-finite loss or gradient ends `har train` at once, naming the epoch and batch; the
     MLflow run is FAILED with that message and holds no model (an lr of 1e35 makes the first Adam step
     give infinite weights, so the second batch's loss is not finite)."""
     from har_utils.cli import main
-    assert main(["train", str(tiny_ech.path), "--model", "fnn", "--features", "2d", "--set", "epochs=2",
-                 "--set", "lr=1e35", "--quiet"]) == 2
+
+    assert (
+        main(
+            [
+                "train",
+                str(tiny_ech.path),
+                "--model",
+                "fnn",
+                "--features",
+                "2d",
+                "--set",
+                "epochs=2",
+                "--set",
+                "lr=1e35",
+                "--quiet",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "training diverged in epoch 1, batch 2 of" in err and "lower learning rate" in err, err
     client = MlflowClient()

@@ -1,5 +1,6 @@
 """A resumed extraction equals an uninterrupted one, also with a pose backend that keeps state
 (MediaPipe's video mode): killed with SIGKILL in the middle of a recording, then re-run."""
+
 import os
 import signal
 import subprocess
@@ -13,7 +14,6 @@ import pytest
 
 from har_utils.core.dataset import read_dataset
 from har_utils.perception.extract import extract_recordings
-
 from test_extract import make_frame, plan
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -22,6 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 class TrackingPose:
     """A stateful backend: each joint is smoothed with the previous frames (like a tracker), so a
     frame's output depends on every frame since the last reset. `die_at` raises there once."""
+
     name = "tracking"
     stateful = True
 
@@ -52,7 +53,7 @@ def _recordings():
 
 def test_a_stateful_backend_restarts_the_interrupted_recording_and_equals_the_uninterrupted_run(tmp_path):
     full = extract_recordings(_recordings(), tmp_path / "full", TrackingPose(), None, chunk_frames=4, progress=False)
-    pose = TrackingPose(die_at=14)     # dies in recording a at frame 14, after its chunks of rows 0-11
+    pose = TrackingPose(die_at=14)  # dies in recording a at frame 14, after its chunks of rows 0-11
     with pytest.raises(Exception, match="killed"):
         extract_recordings(_recordings(), tmp_path / "resumed", pose, None, chunk_frames=4, progress=False)
     assert len(list((tmp_path / ".resumed.extract" / "a").glob("chunk_*"))) == 3
@@ -71,15 +72,21 @@ def test_without_the_restart_the_stateful_backend_would_differ(tmp_path):
     whole = [pose.estimate(f.color) for f in frames]
     pose.reset()
     cut = [pose.estimate(f.color) for f in frames[:12]]
-    pose.reset()                                    # what a new process after a kill starts with
+    pose.reset()  # what a new process after a kill starts with
     cut += [pose.estimate(f.color) for f in frames[12:]]
     assert any(not np.allclose(a, b, equal_nan=True) for a, b in zip(whole, cut))
 
 
 def _har(*args, **kw):
     env = {**os.environ, "PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
-    return subprocess.Popen([sys.executable, "-m", "har_utils.cli", *map(str, args)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "har_utils.cli", *map(str, args)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
 
 
 @pytest.mark.slow
@@ -95,7 +102,7 @@ def test_mediapipe_extraction_killed_with_sigkill_resumes_exactly(tmp_path):
     out, work = tmp_path / "resumed", tmp_path / ".resumed.extract" / "rec"
     p = _har("extract", rec, "--out", out, *common)
     deadline = time.monotonic() + 300
-    while len(list(work.glob("chunk_*.parquet"))) < 2:     # in the middle of the recording's pose pass
+    while len(list(work.glob("chunk_*.parquet"))) < 2:  # in the middle of the recording's pose pass
         assert p.poll() is None, f"finished before it could be killed: {p.stderr.read()}"
         assert time.monotonic() < deadline
         time.sleep(0.05)
@@ -110,6 +117,6 @@ def test_mediapipe_extraction_killed_with_sigkill_resumes_exactly(tmp_path):
     a, b = read_dataset(tmp_path / "full", require_labels=False), read_dataset(out, require_labels=False)
     pd.testing.assert_frame_equal(a.recordings["rec"].table, b.recordings["rec"].table)
     assert "pose pass starts again from the first frame" in err
-    assert a.recordings["rec"].table["pose2d_conf.neck"].gt(0).mean() > 0.5       # MediaPipe found the person
+    assert a.recordings["rec"].table["pose2d_conf.neck"].gt(0).mean() > 0.5  # MediaPipe found the person
     assert b.manifest.extra["recordings"]["rec"]["pose_pass_restarted"]
     assert not work.parent.exists()

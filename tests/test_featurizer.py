@@ -1,4 +1,5 @@
 """One frame featurizer: extraction and live compute the same feature row for the same frame."""
+
 import numpy as np
 import pytest
 
@@ -15,6 +16,7 @@ N = 40
 class TruthPoses:
     """The synthetic scene's true joints by frame index (a FramePoses), plus a still bystander at the
     left edge from frame 10 and nobody in frames 20-22, so operator choice has something to do."""
+
     name = "synthetic-truth"
 
     def __init__(self, source):
@@ -25,7 +27,7 @@ class TruthPoses:
             return np.zeros((0, 18, 3))
         xy = self.source.truth(frame)["joints_px"]
         op = np.concatenate([xy, np.full((18, 1), 0.8)], axis=1)
-        op[17] = [np.nan, np.nan, 0.0] if frame % 3 == 0 else op[17]       # a joint the backend missed
+        op[17] = [np.nan, np.nan, 0.0] if frame % 3 == 0 else op[17]  # a joint the backend missed
         if frame < 10:
             return op[None]
         bystander = np.stack([np.full(18, 3.0), 5.0 + np.arange(18), np.full(18, 0.3)], axis=1)
@@ -41,15 +43,23 @@ def scene():
 def test_extraction_and_live_give_the_same_row_for_every_frame(scene, tmp_path):
     source, frames = scene
     pieces = ECH["work_pieces"]
-    ds = extract_recording(frames, {"id": "take"}, tmp_path / "ds", TruthPoses(source),
-                           ColourMarkerDetector("synthetic", pieces), task="ech", progress=False)
+    ds = extract_recording(
+        frames,
+        {"id": "take"},
+        tmp_path / "ds",
+        TruthPoses(source),
+        ColourMarkerDetector("synthetic", pieces),
+        task="ech",
+        progress=False,
+    )
     table = ds.recordings["take"].table
-    live = FrameFeaturizer(TruthPoses(source), ColourMarkerDetector("synthetic", pieces), pieces,
-                           threshold=ECH["object_threshold"])
+    live = FrameFeaturizer(
+        TruthPoses(source), ColourMarkerDetector("synthetic", pieces), pieces, threshold=ECH["object_threshold"]
+    )
     assert live.columns == feature_columns(pieces) == list(ds.manifest.feature_columns)
     rows = np.stack([live(f) for f in frames])
     offline = table[live.columns].to_numpy(np.float32)
-    np.testing.assert_array_equal(rows, offline)                 # bit for bit, NaN where NaN
+    np.testing.assert_array_equal(rows, offline)  # bit for bit, NaN where NaN
     # the comparison is not vacuous: people, depth, a missed joint, no-one frames and pieces all occur
     depth = rows[:, live.columns.index("depth.neck")]
     assert np.isfinite(depth[:20]).all() and np.isnan(depth[20:23]).all()
@@ -69,9 +79,10 @@ def test_live_scales_joints_to_the_models_image_size(scene):
 def test_operator_features_thresholds_scores_and_zeroes_missing_confidence():
     pose = np.full((2, 18, 3), np.nan)
     pose[0] = np.c_[np.arange(18), np.arange(18), np.full(18, 0.7)]
-    pose[0, 3, :2] = np.nan                                       # a missing joint keeps no confidence
-    out = operator_features(pose, np.full((2, 18), 900.0), np.array([[0.9, 0.5], [0.2, 0.99]]),
-                            ["a", "b"], threshold=0.8)
+    pose[0, 3, :2] = np.nan  # a missing joint keeps no confidence
+    out = operator_features(
+        pose, np.full((2, 18), 900.0), np.array([[0.9, 0.5], [0.2, 0.99]]), ["a", "b"], threshold=0.8
+    )
     assert out["pose2d_conf.nose"].tolist() == pytest.approx([0.7, 0.0])
     assert out["pose2d_conf.r_elbow"][0] == 0.0
     assert out["obj.a"].tolist() == pytest.approx([0.9, 0.0]) and out["obj.b"].tolist() == pytest.approx([0.0, 0.99])
@@ -87,5 +98,6 @@ def test_a_featurizer_refuses_pieces_without_a_detector_and_extraction_names_pos
 
         def poses_at(self, frame):
             return np.zeros((18, 3))
+
     with pytest.raises(ExtractError, match=r"recording 'take' frame 0: pose backend 'flat' returned shape"):
         extract_recording(frames[:3], {"id": "take"}, tmp_path / "ds", Flat(source), None, progress=False)

@@ -1,4 +1,5 @@
 """Figures build from small arrays with the expected artists; save_figure is atomic."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,11 +12,21 @@ from matplotlib import pyplot as plt
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 
-from har_utils.evaluation.figures import MISSING_TEXT, accuracy_heatmap_figure, barcode_figure, class_colors, confusion_matrix_figure, probabilities_figure, roc_figure, save_figure, training_curves_figure
+from har_utils.evaluation.figures import (
+    MISSING_TEXT,
+    accuracy_heatmap_figure,
+    barcode_figure,
+    class_colors,
+    confusion_matrix_figure,
+    probabilities_figure,
+    roc_figure,
+    save_figure,
+    training_curves_figure,
+)
 from har_utils.evaluation.metrics import frame_metrics
 from har_utils.evaluation.segments import to_segments
-
 from shared_data import COCO18_CSV as CSV
+
 CLASSES = ["start pose", "handover", "screw on both rollers", "hanger labyrinth", "final pose"]
 
 
@@ -41,8 +52,8 @@ def n_rectangles(ax) -> int:
 def test_class_colors_fixed_by_position():
     colors = class_colors(CLASSES)
     assert list(colors) == CLASSES
-    assert colors["start pose"] == matplotlib.colormaps["tab10"](0)          # thesis: action 1 blue
-    assert colors["handover"] == matplotlib.colormaps["tab10"](1)            # action 2 orange
+    assert colors["start pose"] == matplotlib.colormaps["tab10"](0)  # thesis: action 1 blue
+    assert colors["handover"] == matplotlib.colormaps["tab10"](1)  # action 2 orange
     assert class_colors(CLASSES) == colors
     many = class_colors([f"c{i}" for i in range(25)])
     assert len(set(many.values())) == 25
@@ -61,7 +72,7 @@ def test_confusion_matrix_figure(scored):
     heat, colorbar = fig.axes
     cells = texts_of(heat)
     assert len(cells) == len(CLASSES) ** 2
-    assert cells[-len(CLASSES):] == [MISSING_TEXT] * len(CLASSES)          # final pose absent: a row of "–"
+    assert cells[-len(CLASSES) :] == [MISSING_TEXT] * len(CLASSES)  # final pose absent: a row of "–"
     assert cells[0] == f"{100 * cm[0, 0]:.1f}"
     assert [t.get_text() for t in heat.get_yticklabels()][2] == "screw on both\nrollers"
     assert heat.get_title() == "1S-LSTM, ECH"
@@ -74,7 +85,7 @@ def test_roc_figure(scored):
     fig = roc_figure(roc, CLASSES)
     (ax,) = fig.axes
     present = len(CLASSES) - 1
-    assert len(ax.lines) == present + 2 + 1                                  # classes, micro, macro, chance
+    assert len(ax.lines) == present + 2 + 1  # classes, micro, macro, chance
     labels = [line.get_label() for line in ax.lines]
     assert labels[0] == f"start pose (AUC {roc['per_class']['start pose']['auc']:.2f})"
     assert any(label.startswith("micro-average") for label in labels)
@@ -112,22 +123,23 @@ def test_probabilities_figure_rejects_bad_input(scored):
 
 
 def test_training_curves_one_model_and_missing_val_keys():
-    history = [{"epoch": e, "loss": 1 / e, "val_loss": 1.1 / e, "acc": 1 - 1 / e, "val_acc": 0.9 - 1 / e}
-               for e in range(1, 11)]
+    history = [
+        {"epoch": e, "loss": 1 / e, "val_loss": 1.1 / e, "acc": 1 - 1 / e, "val_acc": 0.9 - 1 / e} for e in range(1, 11)
+    ]
     fig = training_curves_figure(history)
     loss_ax, acc_ax = fig.axes
     assert [line.get_label() for line in loss_ax.lines] == ["loss", "val_loss"]
     assert loss_ax.lines[1].get_linestyle() == "--"
     np.testing.assert_allclose(acc_ax.lines[0].get_ydata(), [1 - 1 / e for e in range(1, 11)])
 
-    no_val = [{"loss": 2 / e, "acc": e / 10} for e in range(1, 6)]          # no epoch, no val: tolerated
+    no_val = [{"loss": 2 / e, "acc": e / 10} for e in range(1, 6)]  # no epoch, no val: tolerated
     fig = training_curves_figure(no_val)
     assert [len(ax.lines) for ax in fig.axes] == [1, 1]
     np.testing.assert_array_equal(fig.axes[0].lines[0].get_xdata(), [1, 2, 3, 4, 5])
 
     gaps = [{"epoch": 1, "loss": 1.0, "val_loss": 1.2}, {"epoch": 2, "loss": 0.8}]
     fig = training_curves_figure(gaps)
-    assert len(fig.axes) == 1                                                  # no accuracy at all
+    assert len(fig.axes) == 1  # no accuracy at all
     assert np.isnan(fig.axes[0].lines[1].get_ydata()[1])
 
 
@@ -173,8 +185,10 @@ def test_barcode_figure_one_rectangle_per_segment(scored):
 
 
 def test_accuracy_heatmap_figure_shows_missing_cells_as_dash():
-    table = pd.DataFrame({"2d": [47.51, 53.31, np.nan], "3d": [55.60, 56.27, 64.23], "all": [65.70, 71.26, 75.68]},
-                         index=pd.Index(["FNN", "1S-LSTM", "3S-LSTM"], name="model"))
+    table = pd.DataFrame(
+        {"2d": [47.51, 53.31, np.nan], "3d": [55.60, 56.27, 64.23], "all": [65.70, 71.26, 75.68]},
+        index=pd.Index(["FNN", "1S-LSTM", "3S-LSTM"], name="model"),
+    )
     fig = accuracy_heatmap_figure(table, title="ECH", fmt=".1f")
     heat = fig.axes[0]
     cells = texts_of(heat)
@@ -188,7 +202,7 @@ def test_accuracy_heatmap_figure_shows_missing_cells_as_dash():
 
 
 def test_save_figure_writes_atomically_and_closes(tmp_path):
-    fig = plt.figure()                                   # a pyplot figure, to see that it gets closed
+    fig = plt.figure()  # a pyplot figure, to see that it gets closed
     fig.add_subplot().plot([0, 1], [1, 0])
     number = fig.number
     written = save_figure(fig, tmp_path / "figs" / "roc.v2", formats=("png", "svg", "pdf"))
@@ -247,13 +261,15 @@ def test_figures_from_real_labels(tmp_path):
 
 # ----------------------------------------------------------------------------- recording and extraction QA
 
+
 def _frames(n, depth=True):
     """n small frames; colour value = frame number, depth 1000 + 100 * frame mm with an invalid corner."""
     from har_utils.core.interfaces import Frame
+
     out = []
     for i in range(n):
         color = np.zeros((12, 16, 3), np.uint8)
-        color[..., 0] = i                                    # blue channel (BGR)
+        color[..., 0] = i  # blue channel (BGR)
         d = np.full((6, 8), 1000 + 100 * i, np.uint16) if depth else None
         if d is not None:
             d[0, 0] = 0
@@ -263,25 +279,31 @@ def _frames(n, depth=True):
 
 def test_recording_preview_figure_colour_and_depth_on_one_scale():
     from har_utils.evaluation.figures import recording_preview_figure
+
     frames = _frames(10)
     fig = recording_preview_figure(frames, n=4, title="take")
     shown = [ax for ax in fig.axes if ax.images]
-    assert len(shown) == 8                                                   # 4 colour + 4 depth
-    assert [ax.get_title() for ax in shown[:4]] == ["frame 0 · 0.00 s", "frame 3 · 0.10 s",
-                                                    "frame 6 · 0.20 s", "frame 9 · 0.30 s"]
+    assert len(shown) == 8  # 4 colour + 4 depth
+    assert [ax.get_title() for ax in shown[:4]] == [
+        "frame 0 · 0.00 s",
+        "frame 3 · 0.10 s",
+        "frame 6 · 0.20 s",
+        "frame 9 · 0.30 s",
+    ]
     colour = shown[3].images[0].get_array()
-    assert colour[0, 0].tolist() == [0, 0, 9]                               # BGR shown as RGB
+    assert colour[0, 0].tolist() == [0, 0, 9]  # BGR shown as RGB
     depth = [ax.images[0] for ax in shown[4:]]
-    assert len({(im.norm.vmin, im.norm.vmax) for im in depth}) == 1          # one scale for all frames
-    assert depth[0].get_array().mask[0, 0] and not depth[0].get_array().mask[1, 1]   # 0 mm = invalid
-    assert any(ax.get_ylabel() == "depth [mm]" for ax in fig.axes)          # the colour bar
+    assert len({(im.norm.vmin, im.norm.vmax) for im in depth}) == 1  # one scale for all frames
+    assert depth[0].get_array().mask[0, 0] and not depth[0].get_array().mask[1, 1]  # 0 mm = invalid
+    assert any(ax.get_ylabel() == "depth [mm]" for ax in fig.axes)  # the colour bar
     assert fig.get_suptitle() == "take"
 
 
 def test_recording_preview_figure_colour_only_short_and_empty():
     from har_utils.evaluation.figures import recording_preview_figure
+
     fig = recording_preview_figure(_frames(3, depth=False), n=10)
-    assert len(fig.axes) == 3 and all(ax.images for ax in fig.axes)          # 3 frames, no depth row or bar
+    assert len(fig.axes) == 3 and all(ax.images for ax in fig.axes)  # 3 frames, no depth row or bar
     with pytest.raises(ValueError, match="no frames"):
         recording_preview_figure([], n=4)
     with pytest.raises(ValueError, match="n must be >= 1"):
@@ -290,15 +312,16 @@ def test_recording_preview_figure_colour_only_short_and_empty():
 
 def test_frame_intervals_figure():
     from har_utils.evaluation.figures import frame_intervals_figure
-    t = np.array([0.0, 0.1, 0.2, 0.4, 0.5])                                   # one dropped frame at 0.3 s
+
+    t = np.array([0.0, 0.1, 0.2, 0.4, 0.5])  # one dropped frame at 0.3 s
     (ax,) = frame_intervals_figure(t, fps=10).axes
     lines = {line.get_label(): line for line in ax.lines}
     np.testing.assert_allclose(lines["measured"].get_xdata(), t[1:])
     np.testing.assert_allclose(lines["measured"].get_ydata(), [100, 100, 200, 100])
     np.testing.assert_allclose(lines["1/fps (10 fps)"].get_ydata(), [100, 100])
-    assert ax.get_ylim()[0] == 0 and ax.get_ylim()[1] > 200                  # the spike is inside the plot
+    assert ax.get_ylim()[0] == 0 and ax.get_ylim()[1] > 200  # the spike is inside the plot
     (steady,) = frame_intervals_figure(np.arange(5) / 30, fps=30).axes
-    assert steady.get_ylim()[1] > 1.5 * 1000 / 30                           # a steady line is not on the frame
+    assert steady.get_ylim()[1] > 1.5 * 1000 / 30  # a steady line is not on the frame
     assert [line.get_label() for line in frame_intervals_figure(t).axes[0].lines] == ["measured"]
     with pytest.raises(ValueError, match="at least 2 frames"):
         frame_intervals_figure([0.0])
@@ -307,11 +330,12 @@ def test_frame_intervals_figure():
 def test_extraction_coverage_figure():
     from har_utils.core.features import depth_columns, pose2d_columns
     from har_utils.evaluation.figures import extraction_coverage_figure
+
     columns = pose2d_columns() + depth_columns()
     table = pd.DataFrame(np.ones((4, len(columns))), columns=columns)
     table.insert(0, "frame", [10, 11, 12, 13])
-    table.loc[1, pose2d_columns()[:18]] = np.nan                            # 9 joints missing (x and y)
-    table.loc[2, depth_columns()] = np.nan                                   # no valid depth at all
+    table.loc[1, pose2d_columns()[:18]] = np.nan  # 9 joints missing (x and y)
+    table.loc[2, depth_columns()] = np.nan  # no valid depth at all
     table["obj.roller"] = [0.0, 1.0, 1.0, 0.0]
     top, pieces = extraction_coverage_figure(table).axes
     lines = {line.get_label(): line for line in top.lines}
@@ -320,7 +344,7 @@ def test_extraction_coverage_figure():
     np.testing.assert_allclose(lines["joints with depth"].get_ydata(), [1, 1, 0, 1])
     assert [line.get_label() for line in pieces.lines] == ["roller"]
     np.testing.assert_allclose(pieces.lines[0].get_ydata(), [0, 1, 1, 0])
-    (only,) = extraction_coverage_figure(table[["frame", *pose2d_columns()]]).axes   # 2D only: one panel
+    (only,) = extraction_coverage_figure(table[["frame", *pose2d_columns()]]).axes  # 2D only: one panel
     assert [line.get_label() for line in only.lines] == ["joints found"]
     with pytest.raises(ValueError, match="lacks columns"):
         extraction_coverage_figure(table.drop(columns="frame"))
@@ -328,13 +352,15 @@ def test_extraction_coverage_figure():
 
 # ----------------------------------------------------------------------------- report-figure fixes (issue 12)
 
+
 def test_labels_wrap_between_words_never_inside_one():
     from har_utils.evaluation.figures import _wrap
-    assert _wrap("anti_opening_device") == "anti_opening_\ndevice"       # was "anti_opening_devic\ne"
+
+    assert _wrap("anti_opening_device") == "anti_opening_\ndevice"  # was "anti_opening_devic\ne"
     assert _wrap("screw on both rollers") == "screw on both\nrollers"
     assert _wrap("labyrinth_hanger") == "labyrinth_hanger"
     long_word = "x" * 30
-    assert _wrap(long_word) == long_word                                   # too long, but never cut
+    assert _wrap(long_word) == long_word  # too long, but never cut
 
 
 def _colorbar(fig):
@@ -346,7 +372,7 @@ def test_accuracy_heatmap_fixed_scale_std_and_labels():
     std = pd.DataFrame({"2D": [1.25, np.nan], "all": [0.5, 2.0]}, index=["FNN", "1S-LSTM"])
     fig = accuracy_heatmap_figure(table, "t", ".1f", std=std, xlabel="class", ylabel="model / feature set")
     heat, bar = fig.axes[0], _colorbar(fig)
-    assert bar.get_ylim() == (0.0, 100.0)                                  # fixed, not the data's 40..70
+    assert bar.get_ylim() == (0.0, 100.0)  # fixed, not the data's 40..70
     assert "fixed scale 0–100" in bar.get_ylabel()
     assert texts_of(heat) == ["40.0\n± 1.2", "55.0\n± 0.5", "60.0", "70.0\n± 2.0"]
     assert heat.get_xlabel() == "class" and heat.get_ylabel() == "model / feature set"
@@ -362,10 +388,10 @@ def test_accuracy_heatmap_draws_a_reference_panel_aligned_to_ours():
     fig = accuracy_heatmap_figure(ours, "ours", ".2f", reference=thesis, reference_title="THESIS's numbers")
     ours_ax, ref_ax, bar = fig.axes
     assert ref_ax.get_title() == "THESIS's numbers"
-    assert texts_of(ref_ax) == ["47.51", "65.70", MISSING_TEXT, "75.68"]   # aligned to our columns
+    assert texts_of(ref_ax) == ["47.51", "65.70", MISSING_TEXT, "75.68"]  # aligned to our columns
     assert bar.get_ylim() == (0.0, 100.0)
     without = accuracy_heatmap_figure(ours)
-    assert len(without.axes) == 2                                          # heat map + colour bar only
+    assert len(without.axes) == 2  # heat map + colour bar only
     with pytest.raises(ValueError, match="shares no row and column"):
         accuracy_heatmap_figure(ours, reference=pd.DataFrame({"3d": [1.0]}, index=["TS-LSTM"]))
 

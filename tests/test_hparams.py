@@ -16,7 +16,7 @@ def test_thesis_values_tables_win_over_prose():
 def test_profile_and_overrides_layering():
     hp = load_hparams("ech", "lstm1s", profile="quick", overrides={"epochs": 3})
     assert hp["epochs"] == 3 and hp["patience"] == 8 and hp["window"] == 3
-    assert load_hparams("unknown_task", "fnn")["epochs"] == 100   # default.yaml
+    assert load_hparams("unknown_task", "fnn")["epochs"] == 100  # default.yaml
     with pytest.raises(ValueError, match="unknown profile"):
         load_hparams("ech", "fnn", profile="nope")
     with pytest.raises(ValueError, match="no hyper-parameters for model"):
@@ -24,7 +24,11 @@ def test_profile_and_overrides_layering():
 
 
 def test_parse_overrides_yaml_values():
-    assert parse_overrides(["epochs=3", "windows=[3, 7]", "lr=1e-4", "patience=null"]) == \
-        {"epochs": 3, "windows": [3, 7], "lr": 1e-4, "patience": None}
+    assert parse_overrides(["epochs=3", "windows=[3, 7]", "lr=1e-4", "patience=null"]) == {
+        "epochs": 3,
+        "windows": [3, 7],
+        "lr": 1e-4,
+        "patience": None,
+    }
     with pytest.raises(ValueError, match="key=value"):
         parse_overrides(["epochs"])

@@ -2,8 +2,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from har_utils.evaluation.importance import KEY_GID, column_units, compute_importance, heatmap_figure, permutation_importance
 from har_utils.core.skeleton import COCO18_JOINTS
+from har_utils.evaluation.importance import (
+    KEY_GID,
+    column_units,
+    compute_importance,
+    heatmap_figure,
+    permutation_importance,
+)
 
 COLUMNS = ["pose2d.nose.x", "pose2d.nose.y", "depth.nose", "pose2d.neck.x", "obj.roller"]
 
@@ -23,11 +29,12 @@ def _recordings(n=400, seed=0):
 
 
 def test_only_the_informative_feature_and_its_joint_matter():
-    base, per_feature, per_joint, per_group = compute_importance(_only_first_feature_matters, _recordings(),
-                                                                 COLUMNS, n_iter=4, seed=0)
+    base, per_feature, per_joint, per_group = compute_importance(
+        _only_first_feature_matters, _recordings(), COLUMNS, n_iter=4, seed=0
+    )
     assert base == 1.0
     imp = dict(zip(per_feature["feature"], per_feature["importance"]))
-    assert imp["pose2d.nose.x"] == pytest.approx(0.5, abs=0.08)   # shuffling halves a perfect score
+    assert imp["pose2d.nose.x"] == pytest.approx(0.5, abs=0.08)  # shuffling halves a perfect score
     assert all(imp[c] == 0 for c in COLUMNS[1:])
     joints = dict(zip(per_joint["joint"], per_joint["importance"]))
     assert joints["nose"] == pytest.approx(0.5, abs=0.08) and joints["neck"] == 0 and joints["obj:roller"] == 0
@@ -52,15 +59,22 @@ def test_units_pool_x_y_and_depth_of_a_joint():
 
 def test_heatmap_draws_a_circle_per_important_joint():
     n = 50
-    table = pd.DataFrame({f"pose2d.{j}.{a}": np.full(n, 100.0 + 10 * i + (a == "y") * 50)
-                          for i, j in enumerate(COCO18_JOINTS) for a in ("x", "y")})
+    table = pd.DataFrame(
+        {
+            f"pose2d.{j}.{a}": np.full(n, 100.0 + 10 * i + (a == "y") * 50)
+            for i, j in enumerate(COCO18_JOINTS)
+            for a in ("x", "y")
+        }
+    )
     table["obj.roller"] = np.r_[np.zeros(20), np.full(30, 0.9)]
-    per_joint = pd.DataFrame({"joint": ["r_wrist", "nose", "obj:roller", "l_ear"],
-                              "importance": [0.3, 0.1, 0.2, -0.01], "std": [0, 0, 0, 0]})
+    per_joint = pd.DataFrame(
+        {"joint": ["r_wrist", "nose", "obj:roller", "l_ear"], "importance": [0.3, 0.1, 0.2, -0.01], "std": [0, 0, 0, 0]}
+    )
     fig = heatmap_figure(table, per_joint, (1920, 1080), "t")
     from matplotlib.patches import Circle
+
     rings = [p for p in fig.axes[0].patches if isinstance(p, Circle) and p.get_gid() != KEY_GID]
-    assert len(rings) == 3   # r_wrist, nose and the roller; a negative importance draws nothing
+    assert len(rings) == 3  # r_wrist, nose and the roller; a negative importance draws nothing
     radius = {round(p.center[0]): p.radius for p in rings}
     wrist_x, nose_x = 100 + 10 * COCO18_JOINTS.index("r_wrist"), 100
     assert radius[wrist_x] / radius[nose_x] == pytest.approx(np.sqrt(3))  # area proportional to importance
@@ -69,6 +83,7 @@ def test_heatmap_draws_a_circle_per_important_joint():
 class _FakeRun:
     def __init__(self, run_id, metrics, params=None, tags=None):
         from types import SimpleNamespace
+
         self.info = SimpleNamespace(run_id=run_id, experiment_id="1")
         self.data = SimpleNamespace(metrics=metrics, params=params or {"model": "fnn"}, tags=tags or {})
 
@@ -90,11 +105,15 @@ class _FakeClient:
 def test_the_explained_run_is_chosen_by_validation_never_by_test_score():
     from har_utils.experiments.importance_run import _model_run, best_cell_run, selection_note
 
-    cells = [_FakeRun("lucky", {"test_accuracy": 0.99, "val_accuracy": 0.70}),
-             _FakeRun("sound", {"test_accuracy": 0.80, "val_accuracy": 0.90}),
-             _FakeRun("cv", {"test_accuracy_mean": 0.95, "val_accuracy_mean": 0.85}, tags={"cv": "parent"})]
-    folds = [_FakeRun("f1", {"test_accuracy": 0.99, "val_accuracy": 0.5}), _FakeRun("f2", {"test_accuracy": 0.6,
-                                                                                         "val_accuracy": 0.8})]
+    cells = [
+        _FakeRun("lucky", {"test_accuracy": 0.99, "val_accuracy": 0.70}),
+        _FakeRun("sound", {"test_accuracy": 0.80, "val_accuracy": 0.90}),
+        _FakeRun("cv", {"test_accuracy_mean": 0.95, "val_accuracy_mean": 0.85}, tags={"cv": "parent"}),
+    ]
+    folds = [
+        _FakeRun("f1", {"test_accuracy": 0.99, "val_accuracy": 0.5}),
+        _FakeRun("f2", {"test_accuracy": 0.6, "val_accuracy": 0.8}),
+    ]
     client = _FakeClient(cells + folds + [_FakeRun("grid", {})], {"grid": ["lucky", "sound", "cv"], "cv": ["f1", "f2"]})
     assert best_cell_run(client, grid_parent_run_id="grid") == "sound"
     assert _model_run(client, "cv") == "f2"
@@ -107,9 +126,15 @@ def test_the_explained_run_is_chosen_by_validation_never_by_test_score():
 
 # ----------------------------------------------------------------------------- report figures (issue 12)
 
+
 def _standing_table(n=50):
-    table = pd.DataFrame({f"pose2d.{j}.{a}": np.full(n, 100.0 + 10 * i + (a == "y") * 50)
-                          for i, j in enumerate(COCO18_JOINTS) for a in ("x", "y")})
+    table = pd.DataFrame(
+        {
+            f"pose2d.{j}.{a}": np.full(n, 100.0 + 10 * i + (a == "y") * 50)
+            for i, j in enumerate(COCO18_JOINTS)
+            for a in ("x", "y")
+        }
+    )
     table.insert(0, "frame", np.arange(n))
     # two pieces that first appear at the same moment: both placed at the same wrists, labels must not collide
     for piece in ("shunt_bracket", "labyrinth_hanger", "lock", "white_ring"):
@@ -117,19 +142,32 @@ def _standing_table(n=50):
     return table
 
 
-PER_JOINT = pd.DataFrame({"joint": ["r_wrist", "nose", "obj:shunt_bracket", "obj:labyrinth_hanger", "obj:lock",
-                                    "obj:white_ring", "l_ear"],
-                          "importance": [0.3, 0.1, 0.2, 0.15, 0.05, 0.04, -0.01],
-                          "std": [0.02, 0.01, 0.03, 0.0, 0.01, 0.02, 0.01]})
+PER_JOINT = pd.DataFrame(
+    {
+        "joint": [
+            "r_wrist",
+            "nose",
+            "obj:shunt_bracket",
+            "obj:labyrinth_hanger",
+            "obj:lock",
+            "obj:white_ring",
+            "l_ear",
+        ],
+        "importance": [0.3, 0.1, 0.2, 0.15, 0.05, 0.04, -0.01],
+        "std": [0.02, 0.01, 0.03, 0.0, 0.01, 0.02, 0.01],
+    }
+)
 
 
 def _label_texts(fig):
     from matplotlib.text import Annotation
+
     return [t for t in fig.axes[0].texts if isinstance(t, Annotation)]
 
 
 def test_heatmap_labels_do_not_overlap_and_carry_mean_and_std():
     from matplotlib.text import Text
+
     fig = heatmap_figure(_standing_table(), PER_JOINT, (1920, 1080), "t", n_iter=3)
     renderer = fig.canvas.get_renderer()
     labels = _label_texts(fig)
@@ -149,14 +187,15 @@ def test_heatmap_labels_do_not_overlap_and_carry_mean_and_std():
 
 def test_heatmap_has_a_circle_size_key():
     from matplotlib.patches import Circle
+
     fig = heatmap_figure(_standing_table(), PER_JOINT, (1920, 1080), "t")
     ax = fig.axes[0]
     keys = [t.get_text() for t in ax.texts if t.get_text().endswith(" pts")]
-    assert keys == ["20 pts", "10 pts", "5 pts"]                            # the largest drop is 30 points
+    assert keys == ["20 pts", "10 pts", "5 pts"]  # the largest drop is 30 points
     rings = [p.radius for p in ax.patches if isinstance(p, Circle) and p.get_gid() != KEY_GID]
     key = sorted((p.radius for p in ax.patches if p.get_gid() == KEY_GID), reverse=True)
-    wrist = max(rings)                                                     # r_wrist, 30 points: the largest
-    np.testing.assert_allclose(key, wrist * np.sqrt(np.array([20, 10, 5]) / 30))   # same area scale
+    wrist = max(rings)  # r_wrist, 30 points: the largest
+    np.testing.assert_allclose(key, wrist * np.sqrt(np.array([20, 10, 5]) / 30))  # same area scale
 
 
 def test_heatmap_on_a_background_frame():
@@ -172,14 +211,15 @@ def test_heatmap_on_a_background_frame():
 
 def test_importance_bars_with_std():
     from har_utils.evaluation.importance import importance_bars_figure
+
     fig = importance_bars_figure(PER_JOINT, "a long title " * 10, n_iter=5)
     (ax,) = fig.axes
     labels = [t.get_text() for t in ax.get_yticklabels()]
-    assert labels[-1] == "r_wrist" and labels[-2] == "work piece: shunt bracket"   # largest on top
+    assert labels[-1] == "r_wrist" and labels[-2] == "work piece: shunt bracket"  # largest on top
     assert "30.00 ± 2.00" in [t.get_text() for t in ax.texts]
     assert "percentage points" in ax.get_xlabel() and "5 shuffles" in ax.get_xlabel()
     assert ax.get_ylabel() == "joint / work piece"
-    fig.canvas.draw()                                                       # the title fits the figure
+    fig.canvas.draw()  # the title fits the figure
     title = ax.title.get_window_extent(fig.canvas.get_renderer())
     assert title.x0 >= 0 and title.x1 <= fig.bbox.width
     with pytest.raises(ValueError, match="missing \\['std'\\]"):

@@ -1,4 +1,5 @@
 """Segments files <-> per-frame labels: round trips, the documented choices, and every error naming its line."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,9 +8,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from har_utils.core.labels import SegmentsError, labels_from_segments, read_segments, segments_from_labels, write_segments
-
+from har_utils.core.labels import (
+    SegmentsError,
+    labels_from_segments,
+    read_segments,
+    segments_from_labels,
+    write_segments,
+)
 from shared_data import COCO18_CSV
+
 CLASSES = ["start_pose", "handover", "screw", "final_pose"]
 
 
@@ -19,6 +26,7 @@ def _write(path: Path, text: str) -> Path:
 
 
 # ----------------------------------------------------------------------------- round trips
+
 
 def test_round_trip_on_real_label_sequence(tmp_path):
     if not COCO18_CSV.is_file():
@@ -42,7 +50,7 @@ def test_round_trip_with_frame_gaps_and_repeated_actions(tmp_path):
     frames = np.sort(rng.choice(np.arange(5, 3000), size=900, replace=False)).astype(np.int64)
     runs = rng.integers(1, 60, size=40)
     actions = rng.choice(CLASSES, size=len(runs))
-    labels = np.repeat(actions, runs)[:len(frames)].astype(object)
+    labels = np.repeat(actions, runs)[: len(frames)].astype(object)
     labels = np.concatenate([labels, np.full(len(frames) - len(labels), "final_pose", dtype=object)])
     segs = segments_from_labels(frames, labels)
     assert (segs["action"].to_numpy()[1:] != segs["action"].to_numpy()[:-1]).all()  # maximal runs
@@ -64,6 +72,7 @@ def test_segments_from_labels_exact_and_unlabelled_frames():
 
 
 # ----------------------------------------------------------------------------- documented choices
+
 
 def test_end_is_inclusive_and_frames_are_numbers_not_rows(tmp_path):
     path = _write(tmp_path / "s.csv", "start,end,action\n100,104,handover\n105,109,screw\n")
@@ -107,6 +116,7 @@ def test_overlaps_last_lets_the_later_start_win(tmp_path):
 
 # ----------------------------------------------------------------------------- errors
 
+
 def test_gap_error_names_first_unlabelled_frame(tmp_path):
     path = _write(tmp_path / "s.csv", "start,end,action\n0,3,handover\n7,9,screw\n")
     with pytest.raises(SegmentsError, match=r"s\.csv: frame 4 is in no segment \(3 frames"):
@@ -115,8 +125,11 @@ def test_gap_error_names_first_unlabelled_frame(tmp_path):
 
 def test_overlap_error_names_both_segments(tmp_path):
     path = _write(tmp_path / "s.csv", "start,end,action\n0,5,handover\n20,30,screw\n6,20,final_pose\n")
-    with pytest.raises(SegmentsError, match=r"s\.csv line 4 \(6\.\.20 'final_pose'\) and .*s\.csv line 3 "
-                                            r"\(20\.\.30 'screw'\)"):
+    with pytest.raises(
+        SegmentsError,
+        match=r"s\.csv line 4 \(6\.\.20 'final_pose'\) and .*s\.csv line 3 "
+        r"\(20\.\.30 'screw'\)",
+    ):
         labels_from_segments(path, np.arange(40), CLASSES)
 
 
@@ -133,14 +146,17 @@ def test_segment_outside_frame_range(tmp_path, row):
         labels_from_segments(path, np.arange(10), CLASSES)
 
 
-@pytest.mark.parametrize("text, message", [
-    ("start,end,action\n5,4,screw\n", r"line 2: end 4 is before start 5"),
-    ("start,end,action\n0,4.5,screw\n", r"line 2: field 'end' is '4.5'"),
-    ("start,end,action\n0,4,\n", r"line 2: field 'action' is empty"),
-    ("start,end,action\n0,4\n", r"line 2: 2 fields, the header has 3"),
-    ("begin,end,action\n0,4,screw\n", r"line 1: header .* lacks columns \['start'\]"),
-    ("", r"empty segments file"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("start,end,action\n5,4,screw\n", r"line 2: end 4 is before start 5"),
+        ("start,end,action\n0,4.5,screw\n", r"line 2: field 'end' is '4.5'"),
+        ("start,end,action\n0,4,\n", r"line 2: field 'action' is empty"),
+        ("start,end,action\n0,4\n", r"line 2: 2 fields, the header has 3"),
+        ("begin,end,action\n0,4,screw\n", r"line 1: header .* lacks columns \['start'\]"),
+        ("", r"empty segments file"),
+    ],
+)
 def test_malformed_files_name_the_line(tmp_path, text, message):
     path = _write(tmp_path / "s.csv", text)
     with pytest.raises(SegmentsError, match=message):
@@ -153,11 +169,13 @@ def test_suffix_missing_file_and_bad_frames(tmp_path):
     with pytest.raises(SegmentsError, match="not found"):
         read_segments(tmp_path / "missing.csv")
     with pytest.raises(ValueError, match="strictly increasing: frame 3 is followed by 3"):
-        labels_from_segments(pd.DataFrame({"start": [0], "end": [3], "action": ["screw"]}),
-                             np.array([1, 2, 3, 3]), CLASSES)
+        labels_from_segments(
+            pd.DataFrame({"start": [0], "end": [3], "action": ["screw"]}), np.array([1, 2, 3, 3]), CLASSES
+        )
     with pytest.raises(SegmentsError, match=r"segments row 1: end 0 is before start 4"):
-        labels_from_segments(pd.DataFrame({"start": [0, 4], "end": [3, 0], "action": ["screw"] * 2}),
-                             np.arange(5), CLASSES)
+        labels_from_segments(
+            pd.DataFrame({"start": [0, 4], "end": [3, 0], "action": ["screw"] * 2}), np.arange(5), CLASSES
+        )
     with pytest.raises(ValueError, match="gaps must be"):
         labels_from_segments(tmp_path / "x.csv", np.arange(5), CLASSES, gaps="fill")
 

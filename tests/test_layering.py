@@ -3,6 +3,7 @@
 Every `import` of a har_utils module counts, at module level or inside a function, so an import
 hidden in a function to dodge a cycle fails here too.
 """
+
 from __future__ import annotations
 
 import ast
@@ -40,13 +41,13 @@ def imported_modules(path: Path) -> set[str]:
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package.split(".")
-                base = base[:len(base) - node.level + 1]
+                base = base[: len(base) - node.level + 1]
                 target = ".".join(base + ([node.module] if node.module else []))
             else:
                 target = node.module or ""
             if target.split(".")[0] != "har_utils":
                 continue
-            for alias in node.names:   # `from pkg import module` imports the module
+            for alias in node.names:  # `from pkg import module` imports the module
                 sub = f"{target}.{alias.name}"
                 out.add(sub if _is_module(sub) else target)
     return {m for m in out if m != me}
@@ -62,9 +63,12 @@ def graph() -> dict[str, set[str]]:
 
 
 def test_every_stage_imports_only_the_stages_below_it():
-    upward = [f"{m} (stage {STAGES[stage_of(m)] if stage_of(m) < TOP else 'top'}) imports {d}"
-              for m, deps in graph().items() for d in sorted(deps)
-              if stage_of(d) > stage_of(m) and d != "har_utils"]
+    upward = [
+        f"{m} (stage {STAGES[stage_of(m)] if stage_of(m) < TOP else 'top'}) imports {d}"
+        for m, deps in graph().items()
+        for d in sorted(deps)
+        if stage_of(d) > stage_of(m) and d != "har_utils"
+    ]
     assert not upward, "upward imports:\n" + "\n".join(upward)
 
 
@@ -79,7 +83,7 @@ def test_no_import_cycles():
             if d not in g or d == "har_utils" or m == "har_utils":
                 continue
             if state.get(d) == 1:
-                cycles.append(" -> ".join(path[path.index(d):] + [d]))
+                cycles.append(" -> ".join(path[path.index(d) :] + [d]))
             elif d not in state:
                 visit(d, path + [d])
         state[m] = 2
@@ -96,6 +100,7 @@ def test_the_rule_sees_a_violation(tmp_path, monkeypatch):
     assert stage_of("har_utils.core.a") < stage_of("har_utils.models.b")
     monkeypatch.setattr(__import__(__name__), "graph", lambda: fake)
     import pytest
+
     with pytest.raises(AssertionError, match="upward imports"):
         test_every_stage_imports_only_the_stages_below_it()
     with pytest.raises(AssertionError, match="import cycles"):

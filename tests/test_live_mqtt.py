@@ -1,5 +1,6 @@
 """The stream over MQTT with a real mosquitto: every frame as offline, retained segment and status, the
 last will, refused logins, and a broker killed and restarted mid-stream."""
+
 from __future__ import annotations
 
 import os
@@ -35,8 +36,9 @@ def mqtt_broker(tmp_path):
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
-    return write_synthetic_dataset("ech", tmp_path_factory.mktemp("mqtt") / "ds", seed=5, runs_per_operator=1,
-                                   scale=0.3)
+    return write_synthetic_dataset(
+        "ech", tmp_path_factory.mktemp("mqtt") / "ds", seed=5, runs_per_operator=1, scale=0.3
+    )
 
 
 @pytest.fixture(scope="module")
@@ -45,9 +47,13 @@ def lstm(sim):
 
 
 def _publisher(state, **kw) -> MqttPublisher:
-    return MqttPublisher("127.0.0.1", state.port, station="cell1",
-                         credentials=credentials("MQTT", "mqtt://x", user=state.user, environ={
-                             "HAR_MQTT_PASSWORD": state.password}), **kw)
+    return MqttPublisher(
+        "127.0.0.1",
+        state.port,
+        station="cell1",
+        credentials=credentials("MQTT", "mqtt://x", user=state.user, environ={"HAR_MQTT_PASSWORD": state.password}),
+        **kw,
+    )
 
 
 def _subscriber(state) -> Subscriber:
@@ -63,14 +69,20 @@ def test_every_frame_reaches_a_subscriber_as_offline_with_segments_and_status(si
     pub = _publisher(mqtt_broker, model_id="lstm-test", config={"lstm_mode": "staggered"})
     assert pub.wait_connected(10), pub.last_error
     seen: list[dict] = []
-    summary = run_live(source, lstm, LiveOptions(stall_periods=1000, model_id="lstm-test"), publish=Outlets([pub]),
-                       on_message=seen.append)
+    summary = run_live(
+        source,
+        lstm,
+        LiveOptions(stall_periods=1000, model_id="lstm-test"),
+        publish=Outlets([pub]),
+        on_message=seen.append,
+    )
     pub.close()
-    assert sub.wait(lambda _: len(sub.on("prediction")) >= FRAMES and any(
-        m["state"] == "offline" for m in sub.on("status")))
+    assert sub.wait(
+        lambda _: len(sub.on("prediction")) >= FRAMES and any(m["state"] == "offline" for m in sub.on("status"))
+    )
     preds = sub.on("prediction")
     assert summary.frames == FRAMES and pub.sent == FRAMES and pub.undelivered == 0
-    assert [m["seq"] for m in preds] == list(range(FRAMES))                # no gaps, in order
+    assert [m["seq"] for m in preds] == list(range(FRAMES))  # no gaps, in order
     assert [m["frame"] for m in preds] == source.frames.tolist()
     proba = np.array([[m["probabilities"][c] for c in sim.classes] for m in preds])
     X = sim.recordings[rid].matrix(lstm.feature_names)[:FRAMES]
@@ -82,18 +94,19 @@ def test_every_frame_reaches_a_subscriber_as_offline_with_segments_and_status(si
     assert len(expected) >= 1
     got = sub.on("segment")
     assert [(s["segment"], s["action"], s["start_frame"]) for s in got] == [
-        (s["segment"], s["action"], s["start_frame"]) for s in expected]
+        (s["segment"], s["action"], s["start_frame"]) for s in expected
+    ]
     online = [m for m in sub.on("status") if m["state"] == "online"]
     assert online and online[0]["model_id"] == "lstm-test" and online[0]["config"] == {"lstm_mode": "staggered"}
     assert sub.on("status")[-1]["state"] == "offline" and sub.on("status")[-1]["delivery"]["sent"] == FRAMES
     sub.close()
 
-    late = _subscriber(mqtt_broker)             # a subscriber that comes later gets the retained topics
+    late = _subscriber(mqtt_broker)  # a subscriber that comes later gets the retained topics
     assert late.wait(lambda _: late.on("segment") and late.on("status"))
     assert all(retained for t, _, retained in late.messages)
     assert late.on("segment")[-1]["start_frame"] == expected[-1]["start_frame"]
     assert late.on("status")[-1]["state"] == "offline"
-    assert not late.on("prediction")            # predictions are not retained
+    assert not late.on("prediction")  # predictions are not retained
     late.close()
 
 
@@ -112,11 +125,12 @@ time.sleep(60)
 
 def test_a_late_subscriber_sees_the_last_will_of_a_recogniser_that_died(mqtt_broker):
     env = {**os.environ, "HAR_MQTT_USER": mqtt_broker.user, "HAR_MQTT_PASSWORD": mqtt_broker.password}
-    proc = subprocess.Popen([sys.executable, "-c", _CRASHER, str(mqtt_broker.port)], stdout=subprocess.PIPE,
-                            text=True, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _CRASHER, str(mqtt_broker.port)], stdout=subprocess.PIPE, text=True, env=env
+    )
     try:
         assert proc.stdout.readline().strip() == "ready"
-        proc.kill()                                   # no goodbye: only the broker can tell
+        proc.kill()  # no goodbye: only the broker can tell
         proc.wait(10)
     finally:
         if proc.poll() is None:
@@ -142,7 +156,7 @@ def test_the_broker_refuses_anonymous_and_wrong_passwords(mqtt_broker, user, pas
         pub.send_bytes(b'{"gap": true}')
     finally:
         pub.close()
-    assert pub.sent == 0 and pub.undelivered == 1            # counted, not lost silently
+    assert pub.sent == 0 and pub.undelivered == 1  # counted, not lost silently
 
 
 def test_a_password_in_the_target_url_is_refused_and_options_are_checked():
@@ -159,15 +173,18 @@ def test_recognition_goes_on_while_the_broker_is_killed_and_restarted(sim, lstm,
     status again once it is back."""
     sub = _subscriber(mqtt_broker)
     n = 160
-    source = FeatureReplaySource(sim, sim.recording_ids[0], realtime=True, speed=2.0, stop=n)   # 26 fps
+    source = FeatureReplaySource(sim, sim.recording_ids[0], realtime=True, speed=2.0, stop=n)  # 26 fps
     pub = _publisher(mqtt_broker, reconnect_min=1, reconnect_max=2)
     assert pub.wait_connected(10)
     result: dict = {}
-    runner = threading.Thread(target=lambda: result.update(summary=run_live(
-        source, lstm, LiveOptions(stall_periods=1000), publish=Outlets([pub]))))
+    runner = threading.Thread(
+        target=lambda: result.update(
+            summary=run_live(source, lstm, LiveOptions(stall_periods=1000), publish=Outlets([pub]))
+        )
+    )
     runner.start()
     assert sub.wait(lambda _: len(sub.on("prediction")) >= 20)
-    os.kill(mqtt_broker.pid, signal.SIGKILL)           # killed, no goodbye; then the same port again
+    os.kill(mqtt_broker.pid, signal.SIGKILL)  # killed, no goodbye; then the same port again
     os.waitpid(mqtt_broker.pid, 0)
     down_at = len(sub.on("prediction"))
     time.sleep(1.0)
@@ -177,15 +194,15 @@ def test_recognition_goes_on_while_the_broker_is_killed_and_restarted(sim, lstm,
     pub.close()
     summary = result["summary"]
     assert summary.frames + summary.frames_skipped == n
-    assert summary.skipped_by.get("recognition", 0) == 0          # publishing never held recognition up
+    assert summary.skipped_by.get("recognition", 0) == 0  # publishing never held recognition up
     assert pub.connects >= 2 and pub.undelivered > 0
-    assert sub.wait(lambda _: any(m["state"] == "online" for m in sub.on("status")[1:]))   # re-announced
+    assert sub.wait(lambda _: any(m["state"] == "online" for m in sub.on("status")[1:]))  # re-announced
     again = [m for m in sub.on("status")[1:] if m["state"] == "online"][0]
-    assert again["delivery"]["undelivered"] > 0 and again["delivery"]["reconnects"] >= 1    # losses told
+    assert again["delivery"]["undelivered"] > 0 and again["delivery"]["reconnects"] >= 1  # losses told
     assert pub.sent + pub.undelivered == summary.messages
-    assert sub.wait(lambda _: len(sub.on("prediction")) > down_at)    # the subscriber got messages again
+    assert sub.wait(lambda _: len(sub.on("prediction")) > down_at)  # the subscriber got messages again
     seqs = [m["seq"] for m in sub.on("prediction")]
-    assert seqs == sorted(seqs) and max(seqs) > down_at and len(seqs) < summary.messages   # a gap: the loss
+    assert seqs == sorted(seqs) and max(seqs) > down_at and len(seqs) < summary.messages  # a gap: the loss
     sub.close()
 
 
@@ -194,14 +211,20 @@ def test_har_live_publishes_to_mqtt_and_zeromq_at_once(sim, lstm, mqtt_broker, t
 
     import zmq
 
+    from har_utils.cli import main
     from har_utils.core.features import group_slices
     from har_utils.live.publish import DEFAULT_TOPIC
-    from har_utils.cli import main
     from har_utils.models.model_file import save_predictor
     from har_utils.models.train import resolve_hparams
-    folder = save_predictor(tmp_path / "model", lstm, model="lstm1s", groups=group_slices(sim.feature_groups("all")),
-                            hparams=resolve_hparams("lstm1s", {"epochs": 1, "threads": 1, "window": 6}, 0),
-                            info={"task": sim.task, "fps": sim.manifest.fps})
+
+    folder = save_predictor(
+        tmp_path / "model",
+        lstm,
+        model="lstm1s",
+        groups=group_slices(sim.feature_groups("all")),
+        hparams=resolve_hparams("lstm1s", {"epochs": 1, "threads": 1, "window": 6}, 0),
+        info={"task": sim.task, "fps": sim.manifest.fps},
+    )
     sub = _subscriber(mqtt_broker)
     port = broker.free_port()
     ctx = zmq.Context()
@@ -209,12 +232,32 @@ def test_har_live_publishes_to_mqtt_and_zeromq_at_once(sim, lstm, mqtt_broker, t
     zsub.setsockopt(zmq.SUBSCRIBE, DEFAULT_TOPIC.encode())
     zsub.connect(f"tcp://127.0.0.1:{port}")
     summary_file = tmp_path / "summary.json"
-    target = (f"mqtt://127.0.0.1:{mqtt_broker.port}/har?station=cli&user={mqtt_broker.user}"
-              f"&password_file={mqtt_broker.dir}/password")
-    code = main(["live", "--model", str(folder), "--source", f"replay:{sim.path}", "--recording", sim.recording_ids[1],
-                      "--as-fast-as-possible", "--max-frames", "40", "--publish", target,
-                      "--publish", f"tcp://127.0.0.1:{port}", "--wait-subscribers", "1", "--summary",
-                      str(summary_file)])
+    target = (
+        f"mqtt://127.0.0.1:{mqtt_broker.port}/har?station=cli&user={mqtt_broker.user}"
+        f"&password_file={mqtt_broker.dir}/password"
+    )
+    code = main(
+        [
+            "live",
+            "--model",
+            str(folder),
+            "--source",
+            f"replay:{sim.path}",
+            "--recording",
+            sim.recording_ids[1],
+            "--as-fast-as-possible",
+            "--max-frames",
+            "40",
+            "--publish",
+            target,
+            "--publish",
+            f"tcp://127.0.0.1:{port}",
+            "--wait-subscribers",
+            "1",
+            "--summary",
+            str(summary_file),
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 0
     summary = json.loads(summary_file.read_text())
@@ -238,6 +281,7 @@ def test_har_live_publishes_to_mqtt_and_zeromq_at_once(sim, lstm, mqtt_broker, t
 def test_har_broker_start_status_stop(tmp_path, capsys):
     from har_utils.cli import main
     from mqtt_parts import mosquitto_or_skip
+
     mosquitto_or_skip()
     folder = tmp_path / "b"
     port = str(broker.free_port())
@@ -247,7 +291,7 @@ def test_har_broker_start_status_stop(tmp_path, capsys):
         assert main(["broker", "status", "--dir", str(folder)]) == 0
         assert "password" not in (folder / "mosquitto.conf").read_text().split("password_file")[0]
         assert oct((folder / "password").stat().st_mode)[-3:] == "600"
-        sub = Subscriber(int(port), None, None)                   # anonymous: refused
+        sub = Subscriber(int(port), None, None)  # anonymous: refused
         assert not sub.subscribed.wait(2) and sub.refused
         sub.close()
     finally:
@@ -300,23 +344,34 @@ def test_a_silent_network_drop_ends_in_the_last_will_and_a_reconnection(sim, lst
     subscribers offline (the last will, after 1.5 x keepalive), and the publisher comes back by itself."""
     sub = _subscriber(mqtt_broker)
     relay = BlackHole(mqtt_broker.port)
-    pub = MqttPublisher("127.0.0.1", relay.port, station="cell1", keepalive=1, reconnect_min=1, reconnect_max=1,
-                        credentials=credentials("MQTT", "mqtt://x", user=mqtt_broker.user,
-                                                environ={"HAR_MQTT_PASSWORD": mqtt_broker.password}))
+    pub = MqttPublisher(
+        "127.0.0.1",
+        relay.port,
+        station="cell1",
+        keepalive=1,
+        reconnect_min=1,
+        reconnect_max=1,
+        credentials=credentials(
+            "MQTT", "mqtt://x", user=mqtt_broker.user, environ={"HAR_MQTT_PASSWORD": mqtt_broker.password}
+        ),
+    )
     assert pub.wait_connected(10)
     n = 200
     source = FeatureReplaySource(sim, sim.recording_ids[0], realtime=True, speed=2.0, stop=n)
     result: dict = {}
-    runner = threading.Thread(target=lambda: result.update(summary=run_live(
-        source, lstm, LiveOptions(stall_periods=1000), publish=Outlets([pub]))))
+    runner = threading.Thread(
+        target=lambda: result.update(
+            summary=run_live(source, lstm, LiveOptions(stall_periods=1000), publish=Outlets([pub]))
+        )
+    )
     runner.start()
     assert sub.wait(lambda _: len(sub.on("prediction")) >= 20)
     relay.paused.set()
-    assert sub.wait(lambda _: any(m["state"] == "offline" for m in sub.on("status")))      # the will
+    assert sub.wait(lambda _: any(m["state"] == "offline" for m in sub.on("status")))  # the will
     relay.paused.clear()
     runner.join(60)
     assert not runner.is_alive()
-    assert sub.wait(lambda _: sub.on("status")[-1]["state"] == "online")                   # back again
+    assert sub.wait(lambda _: sub.on("status")[-1]["state"] == "online")  # back again
     pub.close()
     relay.close()
     summary = result["summary"]
@@ -336,13 +391,20 @@ def _tls_files(folder):
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import NameOID
+
     now = datetime.datetime.now(datetime.UTC)
 
     def cert(subject, issuer, key, sign_key, ca: bool, san=None):
-        b = (x509.CertificateBuilder().subject_name(subject).issuer_name(issuer).public_key(key.public_key())
-             .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(minutes=5))
-             .not_valid_after(now + datetime.timedelta(days=1))
-             .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
+        b = (
+            x509.CertificateBuilder()
+            .subject_name(subject)
+            .issuer_name(issuer)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - datetime.timedelta(minutes=5))
+            .not_valid_after(now + datetime.timedelta(days=1))
+            .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True)
+        )
         if san:
             b = b.add_extension(x509.SubjectAlternativeName(san), critical=False)
         return b.sign(sign_key, hashes.SHA256())
@@ -350,18 +412,26 @@ def _tls_files(folder):
     ca_key, key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "har test CA")])
     ca = cert(ca_name, ca_name, ca_key, ca_key, True)
-    server = cert(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "127.0.0.1")]), ca_name, key, ca_key, False,
-                  [x509.IPAddress(ipaddress.ip_address("127.0.0.1"))])
+    server = cert(
+        x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "127.0.0.1")]),
+        ca_name,
+        key,
+        ca_key,
+        False,
+        [x509.IPAddress(ipaddress.ip_address("127.0.0.1"))],
+    )
     files = folder / "ca.pem", folder / "server.pem", folder / "server.key"
     files[0].write_bytes(ca.public_bytes(serialization.Encoding.PEM))
     files[1].write_bytes(server.public_bytes(serialization.Encoding.PEM))
-    files[2].write_bytes(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                           serialization.NoEncryption()))
+    files[2].write_bytes(
+        key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
+    )
     return [str(f) for f in files]
 
 
 def test_mqtts_checks_the_brokers_certificate(tmp_path, monkeypatch):
     from mqtt_parts import mosquitto_or_skip
+
     mosquitto_or_skip()
     folder = tmp_path / "tls-broker"
     folder.mkdir()
@@ -370,7 +440,7 @@ def test_mqtts_checks_the_brokers_certificate(tmp_path, monkeypatch):
     monkeypatch.setenv("HAR_MQTT_PASSWORD", state.password)
     try:
         trusted = open_outlets([f"mqtts://127.0.0.1:{state.port}/har?user={state.user}&ca={ca}"])
-        untrusted = open_outlets([f"mqtts://127.0.0.1:{state.port}/har?user={state.user}"])   # the system's CAs
+        untrusted = open_outlets([f"mqtts://127.0.0.1:{state.port}/har?user={state.user}"])  # the system's CAs
         try:
             assert trusted.outlets[0].wait_connected(10), trusted.outlets[0].last_error
             assert not untrusted.outlets[0].wait_connected(2)

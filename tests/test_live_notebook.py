@@ -1,5 +1,6 @@
 """The live notebook's steps (har_utils.live.notebook): the dataset to replay, a quick model, and a
 live run plotted while it runs."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -43,7 +44,7 @@ def test_quick_model_trains_on_the_other_recordings(small, fnn):
 def test_quick_model_refuses_unlabelled_recordings(small):
     unlabelled = replay_dataset(small.path)
     first = unlabelled.recording_ids[0]
-    unlabelled.recordings[first].table["label"] = None           # as an unlabelled import reads
+    unlabelled.recordings[first].table["label"] = None  # as an unlabelled import reads
     with pytest.raises(ValueError, match=f"{first}.*unlabelled frames.*model_uri"):
         quick_model(unlabelled, "fnn", "2d", epochs=1, exclude=[unlabelled.recording_ids[-1]])
 
@@ -69,7 +70,7 @@ def test_live_figure_needs_two_predictions_and_uses_argmax_without_labels(small,
     source = FeatureReplaySource(small, small.recording_ids[-1], realtime=False, stop=5)
     messages = run_live_plotted(source, fnn, publish=False).messages
     assert live_figure(messages[:1], source) is None
-    source.labels = np.array([None] * len(source), dtype=object)   # an unlabelled recording
+    source.labels = np.array([None] * len(source), dtype=object)  # an unlabelled recording
     fig = live_figure(messages, source, "no labels")
     assert fig.axes[0].get_title() == "no labels — black: argmax (no labels)"
     argmax = [int(np.argmax([m["probabilities"][c] for c in small.classes])) for m in messages]
@@ -83,14 +84,14 @@ def test_run_live_plotted_reraises_the_run_error_and_stops_on_interrupt(small, f
     with pytest.raises(TypeError, match="on_message"):
         run_live_plotted(source, fnn, publish=False, on_message=print)
 
-    realtime = FeatureReplaySource(small, small.recording_ids[-1], realtime=True)   # 13 fps: seconds long
+    realtime = FeatureReplaySource(small, small.recording_ids[-1], realtime=True)  # 13 fps: seconds long
     calls = []
 
-    def interrupt_once(fig):                  # what Ctrl-C / the kernel's interrupt does in a notebook
+    def interrupt_once(fig):  # what Ctrl-C / the kernel's interrupt does in a notebook
         calls.append(fig)
         if len(calls) == 1:
             raise KeyboardInterrupt
 
     live = run_live_plotted(realtime, fnn, on_plot=interrupt_once, plot_every=0.3, publish=False)
     assert live.summary.interrupted and 2 <= live.summary.frames < len(realtime)
-    assert len(calls) == 2                    # the interrupted redraw, then the final plot
+    assert len(calls) == 2  # the interrupted redraw, then the final plot

@@ -1,6 +1,7 @@
 """The stream as an OPC UA server, with a real asyncua client: variables and ActionChanged events equal to
 the offline predictions, Basic256Sha256 Sign & Encrypt with a user and password by default, anonymous,
 wrong passwords and the unencrypted endpoint refused."""
+
 from __future__ import annotations
 
 import asyncio
@@ -31,8 +32,9 @@ FRAMES = 100
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
-    return write_synthetic_dataset("ech", tmp_path_factory.mktemp("opcua") / "ds", seed=5, runs_per_operator=1,
-                                   scale=0.3)
+    return write_synthetic_dataset(
+        "ech", tmp_path_factory.mktemp("opcua") / "ds", seed=5, runs_per_operator=1, scale=0.3
+    )
 
 
 @pytest.fixture(scope="module")
@@ -51,10 +53,19 @@ def client_cert(tmp_path_factory):
     """A client application certificate (the Basic256Sha256 channel needs one on both sides)."""
     from asyncua.crypto.cert_gen import setup_self_signed_certificate
     from cryptography.x509.oid import ExtendedKeyUsageOID
+
     folder = tmp_path_factory.mktemp("client-pki")
     key, cert = folder / "key.pem", folder / "cert.der"
-    asyncio.run(setup_self_signed_certificate(key, cert, "urn:har-utils:test-client", "localhost",
-                                              [ExtendedKeyUsageOID.CLIENT_AUTH], {"commonName": "test client"}))
+    asyncio.run(
+        setup_self_signed_certificate(
+            key,
+            cert,
+            "urn:har-utils:test-client",
+            "localhost",
+            [ExtendedKeyUsageOID.CLIENT_AUTH],
+            {"commonName": "test client"},
+        )
+    )
     return cert, key
 
 
@@ -64,15 +75,16 @@ def _client(url: str, cert_key, user: Credentials | None = USER, secure: bool = 
     if user is not None:
         client.set_user(user.user)
         client.set_password(user.password)
-    client._har_secure = (cert_key if secure else None)
+    client._har_secure = cert_key if secure else None
     return client
 
 
 async def _connect(client: Client) -> None:
     if client._har_secure is not None:
         cert, key = client._har_secure
-        await client.set_security(SecurityPolicyBasic256Sha256, str(cert), str(key),
-                                  mode=ua.MessageSecurityMode.SignAndEncrypt)
+        await client.set_security(
+            SecurityPolicyBasic256Sha256, str(cert), str(key), mode=ua.MessageSecurityMode.SignAndEncrypt
+        )
     await client.connect()
 
 
@@ -98,8 +110,9 @@ def test_one_replay_to_opcua_and_mqtt_reaches_both_clients_as_offline(sim, lstm,
     """One run_live published to both: an asyncua client (data changes and ActionChanged events) and a
     paho subscriber through a real mosquitto see every frame, each equal to the offline prediction."""
     port = free_port()
-    server = OpcUaServer("127.0.0.1", port, station="cell1", credentials=USER, pki=pki,
-                         model_id="lstm-test", queue_size=1000)
+    server = OpcUaServer(
+        "127.0.0.1", port, station="cell1", credentials=USER, pki=pki, model_id="lstm-test", queue_size=1000
+    )
     state = mqtt_broker
     mqtt = MqttPublisher("127.0.0.1", state.port, station="cell1", credentials=Credentials(state.user, state.password))
     paho_sub = Subscriber(state.port, state.user, state.password)
@@ -122,11 +135,18 @@ def test_one_replay_to_opcua_and_mqtt_reaches_both_clients_as_offline(sim, lstm,
             await sub.subscribe_data_change(nodes, queuesize=1000)
             etype = await client.nodes.base_event_type.get_child(f"{idx}:{EVENT_TYPE}")
             await sub.subscribe_events(station, etype, queuesize=1000)
-            await asyncio.sleep(0.3)     # the first publish of the subscription: initial values
-            summary = await asyncio.get_running_loop().run_in_executor(None, lambda: run_live(
-                source, lstm, LiveOptions(stall_periods=1000, model_id="lstm-test"), publish=Outlets([server, mqtt]),
-                on_message=seen.append))
-            for _ in range(200):          # until the last frame's notification arrived (a bound, not a timing)
+            await asyncio.sleep(0.3)  # the first publish of the subscription: initial values
+            summary = await asyncio.get_running_loop().run_in_executor(
+                None,
+                lambda: run_live(
+                    source,
+                    lstm,
+                    LiveOptions(stall_periods=1000, model_id="lstm-test"),
+                    publish=Outlets([server, mqtt]),
+                    on_message=seen.append,
+                ),
+            )
+            for _ in range(200):  # until the last frame's notification arrived (a bound, not a timing)
                 if handler.changes.get("Frame", [None])[-1] == int(source.frames[-1]):
                     break
                 await asyncio.sleep(0.05)
@@ -142,10 +162,10 @@ def test_one_replay_to_opcua_and_mqtt_reaches_both_clients_as_offline(sim, lstm,
         server.close()
         mqtt.close()
         paho_sub.close()
-    assert paho_sub.on("prediction") == seen                         # MQTT: the very messages, all of them
+    assert paho_sub.on("prediction") == seen  # MQTT: the very messages, all of them
     assert summary.frames == FRAMES and server.sent == FRAMES and server.undelivered == 0
     frames = [f for f in handler.changes["Frame"] if f >= 0]
-    assert frames == source.frames.tolist()                             # every frame, in order
+    assert frames == source.frames.tolist()  # every frame, in order
     X = sim.recordings[rid].matrix(lstm.feature_names)[:FRAMES]
     offline = lstm.predict_proba(X)
     confidences = handler.changes["Confidence"][-FRAMES:]
@@ -155,7 +175,8 @@ def test_one_replay_to_opcua_and_mqtt_reaches_both_clients_as_offline(sim, lstm,
     tracker = SegmentTracker("cell1")
     expected = [s for s in (tracker.update(m) for m in seen) if s is not None]
     assert [(e["Action"], e["StartFrame"], e["ResultId"]) for e in handler.events] == [
-        (s["action"], s["start_frame"], f"cell1/{s['segment']}") for s in expected]
+        (s["action"], s["start_frame"], f"cell1/{s['segment']}") for s in expected
+    ]
     assert server.events == len(expected)
 
 
@@ -167,17 +188,22 @@ def test_the_server_makes_its_certificate_once_outside_the_repo_and_reuses_it(tm
     OpcUaServer("127.0.0.1", free_port(), credentials=USER, pki=pki).close()
     assert (pki / "server_cert.der").read_bytes() == first
     from cryptography import x509
+
     cert = x509.load_der_x509_certificate(first)
     uris = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value.get_values_for_type(
-        x509.UniformResourceIdentifier)
+        x509.UniformResourceIdentifier
+    )
     assert APPLICATION_URI in uris
 
 
 @pytest.mark.parametrize("login", ["anonymous", "wrong password", "wrong user", "no security"])
 def test_anonymous_wrong_passwords_and_the_unencrypted_endpoint_are_refused(client_cert, pki, login, monkeypatch):
     server = OpcUaServer("127.0.0.1", free_port(), credentials=USER, pki=pki)
-    user = {"anonymous": None, "wrong password": Credentials("cell", "nope"),
-            "wrong user": Credentials("root", USER.password)}.get(login, USER)
+    user = {
+        "anonymous": None,
+        "wrong password": Credentials("cell", "nope"),
+        "wrong user": Credentials("root", USER.password),
+    }.get(login, USER)
 
     async def attempt():
         client = _client(server.endpoint, client_cert, user=user, secure=login != "no security")
@@ -201,12 +227,13 @@ def test_anonymous_wrong_passwords_and_the_unencrypted_endpoint_are_refused(clie
 
     try:
         error = asyncio.run(attempt())
-        asyncio.run(good())                       # the server is still fine for the right login
+        asyncio.run(good())  # the server is still fine for the right login
     finally:
         server.close()
     assert error is not None, f"{login}: the server let the client in"
     expected = {"anonymous": "BadIdentityTokenRejected", "no security": "BadSecurityPolicyRejected"}.get(
-        login, "BadUserAccessDenied")
+        login, "BadUserAccessDenied"
+    )
     assert expected in repr(error)
 
 
@@ -220,10 +247,11 @@ def test_security_none_is_a_lab_bench_option_named_loudly_in_the_log(client_cert
             client = _client(server.endpoint, client_cert, secure=False)
             await _connect(client)
             await client.disconnect()
+
         asyncio.run(plain())
     finally:
         server.close()
-    assert not (tmp_path / "pki").exists()           # no certificate made for an unencrypted server
+    assert not (tmp_path / "pki").exists()  # no certificate made for an unencrypted server
     with pytest.raises(ValueError, match="anonymous logins are refused"):
         OpcUaServer("127.0.0.1", free_port(), credentials=Credentials(None, None))
 
@@ -232,6 +260,7 @@ def test_a_stuck_client_does_not_hold_up_recognition(sim, lstm, pki, monkeypatch
     """A client that connects and never reads: every frame is still predicted and handed on. The server
     is opened as `har live --publish opcua://...` opens it, the password from the environment."""
     import socket
+
     monkeypatch.setenv("HAR_OPCUA_PASSWORD", USER.password)
     outlets = open_outlets([f"opcua://127.0.0.1:{free_port()}/har?user={USER.user}&pki={pki}&station=cell9"])
     server = outlets.outlets[0]

@@ -1,5 +1,6 @@
 """The live runner as a pipeline (source thread -> pose thread -> features + model + publish): the same
 messages as one stage after the other, drops counted where they happen, errors and Ctrl-C end it cleanly."""
+
 from __future__ import annotations
 
 import threading
@@ -22,9 +23,9 @@ PIECES = ["roller", "labyrinth_hanger", "shunt_bracket", "bumper_bracket", "anti
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
-    return write_synthetic_dataset("ech", tmp_path_factory.mktemp("pipe") / "ds", seed=5, runs_per_operator=1,
-                                   scale=0.3)
-
+    return write_synthetic_dataset(
+        "ech", tmp_path_factory.mktemp("pipe") / "ds", seed=5, runs_per_operator=1, scale=0.3
+    )
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +40,6 @@ def fnn2d(sim):
 
 def _live_threads() -> list[str]:
     return [t.name for t in threading.enumerate() if t.name.startswith("har-live") and t.is_alive()]
-
 
 
 class Recording(FrameFeaturizer):
@@ -60,6 +60,7 @@ class Recording(FrameFeaturizer):
 
 class FixedPose:
     """A pose backend (estimate on the image) that sleeps `delay` s per image and may raise on its n-th call."""
+
     name = "fixed"
 
     def __init__(self, delay: float = 0.0, fail_on_call: int | None = None):
@@ -92,6 +93,7 @@ class TimedPose(FixedPose):
 class TimedDetector:
     """An object backend that takes `delay` s per image, records when and in which thread it ran,
     and raises on its n-th call."""
+
     name = "timed"
 
     def __init__(self, delay: float, fail_on_call: int | None = None):
@@ -129,11 +131,22 @@ class Camera:
 
 def _image_run(sim, model, pipeline: bool, n: int = 50):
     source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(320, 240), scale=0.3)
-    featurizer = Recording(TruthPoses(source, hide=range(20, 26)), ColourMarkerDetector("synthetic", PIECES),
-                           PIECES, threshold=0.85, image_size=(1920, 1080))
+    featurizer = Recording(
+        TruthPoses(source, hide=range(20, 26)),
+        ColourMarkerDetector("synthetic", PIECES),
+        PIECES,
+        threshold=0.85,
+        image_size=(1920, 1080),
+    )
     msgs = []
-    summary = run_live(source, model, LiveOptions(realtime=False, max_frames=n, stall_periods=1000,
-                       pipeline=pipeline), features=featurizer, publish=False, on_message=msgs.append)
+    summary = run_live(
+        source,
+        model,
+        LiveOptions(realtime=False, max_frames=n, stall_periods=1000, pipeline=pipeline),
+        features=featurizer,
+        publish=False,
+        on_message=msgs.append,
+    )
     return summary, msgs, np.array(featurizer.rows)
 
 
@@ -144,7 +157,7 @@ def test_pipelined_gives_the_sequential_messages_which_equal_offline(sim, lstm3s
     assert seq_summary.frames == pipe_summary.frames == 50 and pipe_summary.frames_skipped == 0
     assert [m["frame"] for m in pipe] == [m["frame"] for m in seq] == list(range(50))
     for key in ("probabilities", "action", "confidence", "no_person", "frames_skipped", "frames_skipped_by"):
-        assert [m[key] for m in pipe] == [m[key] for m in seq], key       # bit for bit, not approximately
+        assert [m[key] for m in pipe] == [m[key] for m in seq], key  # bit for bit, not approximately
     np.testing.assert_array_equal(pipe_rows, seq_rows)
     assert "handoff" in pipe[0]["stages_ms"] and "handoff" not in seq[0]["stages_ms"]
     assert {"queue", "pose", "operator", "depth", "objects", "model"} <= set(pipe[0]["stages_ms"])
@@ -161,13 +174,14 @@ def test_pipelined_gives_the_sequential_messages_which_equal_offline(sim, lstm3s
 @pytest.mark.parametrize("slow_stage", ["pose", "recognition"])
 def test_a_stage_too_slow_drops_frames_and_every_drop_is_in_the_stream(fnn2d, slow_stage):
     n = 40
-    pose = FixedPose(delay=0.04 if slow_stage == "pose" else 0.0)       # frames come every 10 ms
+    pose = FixedPose(delay=0.04 if slow_stage == "pose" else 0.0)  # frames come every 10 ms
     featurizer = Recording(pose, slow=0.04 if slow_stage == "recognition" else 0.0)
     msgs = []
-    summary = run_live(Camera(n), fnn2d, LiveOptions(stall_periods=1000), features=featurizer, publish=False,
-                       on_message=msgs.append)
+    summary = run_live(
+        Camera(n), fnn2d, LiveOptions(stall_periods=1000), features=featurizer, publish=False, on_message=msgs.append
+    )
     assert summary.pipelined and summary.frames < n
-    assert summary.frames + summary.frames_skipped == n                  # none lost silently
+    assert summary.frames + summary.frames_skipped == n  # none lost silently
     assert summary.frames_dropped == summary.frames_skipped and summary.source_dropped == 0
     assert sum(m["frames_skipped"] for m in msgs) == summary.frames_skipped
     for m in msgs:
@@ -188,12 +202,18 @@ def test_a_stage_too_slow_drops_frames_and_every_drop_is_in_the_stream(fnn2d, sl
 def test_a_failing_pose_stage_ends_the_run_naming_the_frame(fnn2d, pipeline):
     featurizer = FrameFeaturizer(FixedPose(fail_on_call=8))
     source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(160, 120), scale=0.3)
-    with pytest.raises(LiveStageError, match="the pose stage failed on frame 7 of synthetic:ech.*: RuntimeError: "
-                                             "pose graph crashed") as err:
-        run_live(source, fnn2d, LiveOptions(realtime=False, pipeline=pipeline, stall_periods=1000),
-                 features=featurizer, publish=False)
+    with pytest.raises(
+        LiveStageError, match="the pose stage failed on frame 7 of synthetic:ech.*: RuntimeError: pose graph crashed"
+    ) as err:
+        run_live(
+            source,
+            fnn2d,
+            LiveOptions(realtime=False, pipeline=pipeline, stall_periods=1000),
+            features=featurizer,
+            publish=False,
+        )
     assert err.value.stage == "pose" and err.value.frame == 7
-    assert err.value.summary.frames == 7                                 # the frames before it were predicted
+    assert err.value.summary.frames == 7  # the frames before it were predicted
     assert _live_threads() == []
 
 
@@ -201,10 +221,16 @@ def test_a_failing_pose_stage_ends_the_run_naming_the_frame(fnn2d, pipeline):
 def test_a_failing_features_stage_ends_the_run_naming_the_frame(fnn2d, pipeline):
     featurizer = Recording(FixedPose(), fail_at=5)
     source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(160, 120), scale=0.3)
-    with pytest.raises(LiveStageError, match="the recognition stage failed on frame 5 .*ValueError: depth image "
-                                             "torn") as err:
-        run_live(source, fnn2d, LiveOptions(realtime=False, pipeline=pipeline, stall_periods=1000),
-                 features=featurizer, publish=False)
+    with pytest.raises(
+        LiveStageError, match="the recognition stage failed on frame 5 .*ValueError: depth image torn"
+    ) as err:
+        run_live(
+            source,
+            fnn2d,
+            LiveOptions(realtime=False, pipeline=pipeline, stall_periods=1000),
+            features=featurizer,
+            publish=False,
+        )
     assert err.value.stage == "recognition" and err.value.summary.frames == 5
     assert _live_threads() == []
 
@@ -213,20 +239,31 @@ def test_a_failing_features_stage_ends_the_run_naming_the_frame(fnn2d, pipeline)
 def test_ctrl_c_and_the_time_limit_leave_no_thread_behind(fnn2d, pipeline):
     seen = []
 
-    def ctrl_c_at_the_4th_message(message):      # not "at frame 3": that frame may well be dropped
+    def ctrl_c_at_the_4th_message(message):  # not "at frame 3": that frame may well be dropped
         seen.append(message)
         if len(seen) == 4:
             raise KeyboardInterrupt
 
     camera = Camera(0, fps=50, endless=True)
     # the pose call in flight when Ctrl-C comes (0.1 s) is waited for, not abandoned
-    summary = run_live(camera, fnn2d, LiveOptions(pipeline=pipeline), features=FrameFeaturizer(FixedPose(delay=0.1)),
-                       publish=False, on_message=ctrl_c_at_the_4th_message)
+    summary = run_live(
+        camera,
+        fnn2d,
+        LiveOptions(pipeline=pipeline),
+        features=FrameFeaturizer(FixedPose(delay=0.1)),
+        publish=False,
+        on_message=ctrl_c_at_the_4th_message,
+    )
     assert summary.interrupted and summary.frames == 4 and camera.closed.is_set()
     assert _live_threads() == []
     camera = Camera(0, fps=50, endless=True)
-    summary = run_live(camera, fnn2d, LiveOptions(max_seconds=0.5, pipeline=pipeline),
-                       features=FrameFeaturizer(FixedPose(delay=0.02)), publish=False)
+    summary = run_live(
+        camera,
+        fnn2d,
+        LiveOptions(max_seconds=0.5, pipeline=pipeline),
+        features=FrameFeaturizer(FixedPose(delay=0.02)),
+        publish=False,
+    )
     assert not summary.interrupted and summary.frames > 0 and camera.closed.is_set()
     assert _live_threads() == []
 
@@ -234,8 +271,13 @@ def test_ctrl_c_and_the_time_limit_leave_no_thread_behind(fnn2d, pipeline):
 @pytest.mark.parametrize("buffer_frames", [1, 2])
 def test_every_drop_is_counted_whatever_the_buffer(fnn2d, buffer_frames):
     n = 40
-    summary = run_live(Camera(n), fnn2d, LiveOptions(stall_periods=1000, buffer_frames=buffer_frames),
-                       features=Recording(FixedPose(delay=0.04)), publish=False)
+    summary = run_live(
+        Camera(n),
+        fnn2d,
+        LiveOptions(stall_periods=1000, buffer_frames=buffer_frames),
+        features=Recording(FixedPose(delay=0.04)),
+        publish=False,
+    )
     assert 0 < summary.frames < n and summary.frames + summary.frames_skipped == n
 
 
@@ -252,8 +294,14 @@ def test_the_object_detector_runs_beside_the_frames_pose_when_pipelined(fnn2d, p
     pose, detector = TimedPose(delay=0.05), TimedDetector(delay=0.05)
     featurizer = Recording(pose, detector, ["roller"], threshold=0.5)
     msgs = []
-    summary = run_live(Camera(n, fps=5), fnn2d, LiveOptions(realtime=False, stall_periods=1000, pipeline=pipeline),
-                       features=featurizer, publish=False, on_message=msgs.append)
+    summary = run_live(
+        Camera(n, fps=5),
+        fnn2d,
+        LiveOptions(realtime=False, stall_periods=1000, pipeline=pipeline),
+        features=featurizer,
+        publish=False,
+        on_message=msgs.append,
+    )
     assert summary.frames == n and len(pose.spans) == len(detector.spans) == n
     overlapping = [d0 < p1 and p0 < d1 for (p0, p1), (d0, d1) in zip(pose.spans, detector.spans)]
     if pipeline:
@@ -271,9 +319,15 @@ def test_the_object_detector_runs_beside_the_frames_pose_when_pipelined(fnn2d, p
 def test_a_failing_object_detector_ends_the_run_naming_the_frame(fnn2d, pipeline):
     featurizer = FrameFeaturizer(FixedPose(), TimedDetector(0.0, fail_on_call=4), ["roller"], threshold=0.5)
     source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(160, 120), scale=0.3)
-    with pytest.raises(LiveStageError, match="the recognition stage failed on frame 3 .*RuntimeError: detector "
-                                             "weights unreadable") as err:
-        run_live(source, fnn2d, LiveOptions(realtime=False, pipeline=pipeline, stall_periods=1000),
-                 features=featurizer, publish=False)
+    with pytest.raises(
+        LiveStageError, match="the recognition stage failed on frame 3 .*RuntimeError: detector weights unreadable"
+    ) as err:
+        run_live(
+            source,
+            fnn2d,
+            LiveOptions(realtime=False, pipeline=pipeline, stall_periods=1000),
+            features=featurizer,
+            publish=False,
+        )
     assert err.value.stage == "recognition" and err.value.frame == 3 and err.value.summary.frames == 3
     assert _live_threads() == []

@@ -12,6 +12,7 @@ tests found five tracebacks: a non-UTF-8 manifest.yaml or marker YAML (UnicodeDe
 'time' column (ValueError naming no file), meta.json color_size null with frames (TypeError), and a
 marker config's max_per_piece of '' / null (ValueError / TypeError).
 """
+
 import collections
 import json
 import math
@@ -37,17 +38,26 @@ from har_utils.importers.coco18_csv import Coco18CsvError, read_coco18_csv  # no
 from har_utils.importers.tas import TASError, import_tas  # noqa: E402
 from har_utils.perception.openpose_json import OpenPoseError, read_openpose_folder  # noqa: E402
 
-SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
-                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+SETTINGS = settings(
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 TALLY: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
 F32_MAX = float(np.finfo(np.float32).max)
 
 # values of the wrong type or out of range for any field
 WEIRD = st.one_of(
-    st.none(), st.booleans(), st.integers(min_value=-10**30, max_value=10**30),
-    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12),
+    st.none(),
+    st.booleans(),
+    st.integers(min_value=-(10**30), max_value=10**30),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=12),
     st.sampled_from(["../../x", "/etc/passwd", "a b", "", "fast", "no", "1e400", "-0", "\x00"]),
-    st.lists(st.integers(-5, 5), max_size=3), st.dictionaries(st.text(max_size=3), st.integers(), max_size=2))
+    st.lists(st.integers(-5, 5), max_size=3),
+    st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -91,7 +101,7 @@ def _fresh(base: Path) -> Path:
 
 
 def _damage(data: bytes, cut: int, flips: list[tuple[int, int]]) -> bytes:
-    b = bytearray(data[:max(0, min(cut, len(data)))])
+    b = bytearray(data[: max(0, min(cut, len(data)))])
     for pos, val in flips:
         if b:
             b[pos % len(b)] = val
@@ -103,32 +113,61 @@ DAMAGE = st.tuples(st.integers(0, 5000), st.lists(st.tuples(st.integers(0, 10**6
 
 # ----------------------------------------------------------------------------- dataset: manifest + parquet
 
+
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     n = 16
     cols = pose2d_columns() + depth_columns() + object_columns(["a"])
     rng = np.random.default_rng(0)
-    tables = {rid: frame_table(rid, "op1", np.arange(n), 10, {c: rng.random(n) for c in cols},
-                               labels=["x"] * 8 + ["y"] * 8) for rid in ("r1", "r2")}
-    return write_dataset(tmp_path_factory.mktemp("ds") / "ds", task="t", classes=["x", "y"], fps=10,
-                         groups={"pose2d": pose2d_columns(), "depth": depth_columns(), "obj": object_columns(["a"])},
-                         tables=tables, image_size=[640, 480]).path
+    tables = {
+        rid: frame_table(rid, "op1", np.arange(n), 10, {c: rng.random(n) for c in cols}, labels=["x"] * 8 + ["y"] * 8)
+        for rid in ("r1", "r2")
+    }
+    return write_dataset(
+        tmp_path_factory.mktemp("ds") / "ds",
+        task="t",
+        classes=["x", "y"],
+        fps=10,
+        groups={"pose2d": pose2d_columns(), "depth": depth_columns(), "obj": object_columns(["a"])},
+        tables=tables,
+        image_size=[640, 480],
+    ).path
 
 
 def _valid_dataset(ds):
     m = ds.manifest
     assert math.isfinite(m.fps) and m.fps > 0 and isinstance(m.simulated, bool)
     assert m.image_size is None or (len(m.image_size) == 2 and all(type(v) is int and v > 0 for v in m.image_size))
-    assert ds.n_frames() == sum(r.frames for r in m.recordings)              # no row lost
+    assert ds.n_frames() == sum(r.frames for r in m.recordings)  # no row lost
     for r in ds.recordings.values():
         x = r.matrix(m.feature_columns)
-        assert not np.isinf(x).any()                                          # float32 did not overflow
+        assert not np.isinf(x).any()  # float32 did not overflow
 
 
-MANIFEST_KEYS = st.sampled_from(["task", "classes", "fps", "groups", "recordings", "image_size", "simulated",
-                                 "description", "splits", "extra", "format", "background", "surprise",
-                                 "recordings.0.id", "recordings.0.file", "recordings.0.frames",
-                                 "recordings.1.operator", "groups.pose2d", "classes.0", "image_size.1"])
+MANIFEST_KEYS = st.sampled_from(
+    [
+        "task",
+        "classes",
+        "fps",
+        "groups",
+        "recordings",
+        "image_size",
+        "simulated",
+        "description",
+        "splits",
+        "extra",
+        "format",
+        "background",
+        "surprise",
+        "recordings.0.id",
+        "recordings.0.file",
+        "recordings.0.frames",
+        "recordings.1.operator",
+        "groups.pose2d",
+        "classes.0",
+        "image_size.1",
+    ]
+)
 
 
 @SETTINGS
@@ -156,12 +195,15 @@ def test_truncated_or_corrupted_dataset_file(dataset, which, damage):
 
 
 @SETTINGS
-@given(column=st.sampled_from(["frame", "time", "label", "recording", pose2d_columns()[0], depth_columns()[1],
-                               "obj.a"]),
-       values=st.one_of(st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=16, max_size=16),
-                        st.lists(st.integers(-2**63, 2**63 - 1), min_size=16, max_size=16),
-                        st.lists(st.text(max_size=4), min_size=16, max_size=16),
-                        st.lists(st.floats(min_value=-1e300, max_value=1e300), min_size=16, max_size=16)))
+@given(
+    column=st.sampled_from(["frame", "time", "label", "recording", pose2d_columns()[0], depth_columns()[1], "obj.a"]),
+    values=st.one_of(
+        st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=16, max_size=16),
+        st.lists(st.integers(-(2**63), 2**63 - 1), min_size=16, max_size=16),
+        st.lists(st.text(max_size=4), min_size=16, max_size=16),
+        st.lists(st.floats(min_value=-1e300, max_value=1e300), min_size=16, max_size=16),
+    ),
+)
 def test_parquet_column_of_any_values(dataset, column, values):
     path = _fresh(dataset)
     f = path / "recordings" / "r2.parquet"
@@ -172,6 +214,7 @@ def test_parquet_column_of_any_values(dataset, column, values):
 
 
 # ----------------------------------------------------------------------------- OpenPose JSON folder
+
 
 def _op_file(folder, frame, people):
     (folder / f"clip_{frame:012d}_keypoints.json").write_text(json.dumps({"version": 1.3, "people": people}))
@@ -208,10 +251,17 @@ def test_openpose_value_of_any_type(openpose, file, joint, value):
 
 
 @SETTINGS
-@given(file=st.integers(0, 3), damage=DAMAGE,
-       name=st.one_of(st.none(), st.sampled_from(["99999999999999999999999_keypoints.json", "x_keypoints.json",
-                                                  "0_keypoints.json", "-3_keypoints.json"])),
-       people=st.one_of(st.none(), WEIRD, st.lists(WEIRD, max_size=2)))
+@given(
+    file=st.integers(0, 3),
+    damage=DAMAGE,
+    name=st.one_of(
+        st.none(),
+        st.sampled_from(
+            ["99999999999999999999999_keypoints.json", "x_keypoints.json", "0_keypoints.json", "-3_keypoints.json"]
+        ),
+    ),
+    people=st.one_of(st.none(), WEIRD, st.lists(WEIRD, max_size=2)),
+)
 def test_openpose_truncated_renamed_or_malformed_file(openpose, file, damage, name, people):
     folder = _fresh(openpose)
     f = sorted(folder.iterdir())[file]
@@ -226,8 +276,16 @@ def test_openpose_truncated_renamed_or_malformed_file(openpose, file, damage, na
 
 # ----------------------------------------------------------------------------- COCO-18 CSV
 
-HEADER = ",".join(f"{j}_x,{j}_y" for j in ("nose neck Rshoulder Relbow Rwrist Lshoulder Lelbow Lwrist Rhip Rknee "
-                                         "Rankle Lhip Lknee Lankle Reye Leye Rear Lear").split()) + ",class"
+HEADER = (
+    ",".join(
+        f"{j}_x,{j}_y"
+        for j in (
+            "nose neck Rshoulder Relbow Rwrist Lshoulder Lelbow Lwrist Rhip Rknee "
+            "Rankle Lhip Lknee Lankle Reye Leye Rear Lear"
+        ).split()
+    )
+    + ",class"
+)
 
 
 @pytest.fixture(scope="module")
@@ -245,8 +303,12 @@ def _valid_coco(table):
 
 
 @SETTINGS
-@given(row=st.integers(0, 10), col=st.integers(0, 37), cell=st.one_of(st.text(max_size=8), WEIRD.map(str)),
-       damage=st.one_of(st.none(), DAMAGE))
+@given(
+    row=st.integers(0, 10),
+    col=st.integers(0, 37),
+    cell=st.one_of(st.text(max_size=8), WEIRD.map(str)),
+    damage=st.one_of(st.none(), DAMAGE),
+)
 def test_coco18_csv_cell_or_bytes_of_anything(coco_csv, row, col, cell, damage):
     path = Path(tempfile.mkdtemp(dir=coco_csv.parent)) / "data.csv"
     lines = coco_csv.read_text().splitlines()
@@ -259,6 +321,7 @@ def test_coco18_csv_cell_or_bytes_of_anything(coco_csv, row, col, cell, damage):
 
 
 # ----------------------------------------------------------------------------- TAS folder import
+
 
 @pytest.fixture(scope="module")
 def tas(tmp_path_factory):
@@ -281,12 +344,25 @@ def _valid_tas(ds):
 
 
 @SETTINGS
-@given(which=st.sampled_from(["features/v1.npy", "groundTruth/v2.txt", "mapping.txt", "splits/test.split1.bundle"]),
-       damage=DAMAGE,
-       array=st.one_of(st.none(), st.sampled_from([np.full((4, 10), 1e39), np.full((4, 10), np.inf),
-                                                  np.zeros((4, 9)), np.zeros((3, 10)), np.zeros((10, 4)),
-                                                  np.array(["a"] * 40).reshape(4, 10), np.zeros(40),
-                                                  np.full((4, 10), 3e38, np.float32)])))
+@given(
+    which=st.sampled_from(["features/v1.npy", "groundTruth/v2.txt", "mapping.txt", "splits/test.split1.bundle"]),
+    damage=DAMAGE,
+    array=st.one_of(
+        st.none(),
+        st.sampled_from(
+            [
+                np.full((4, 10), 1e39),
+                np.full((4, 10), np.inf),
+                np.zeros((4, 9)),
+                np.zeros((3, 10)),
+                np.zeros((10, 4)),
+                np.array(["a"] * 40).reshape(4, 10),
+                np.zeros(40),
+                np.full((4, 10), 3e38, np.float32),
+            ]
+        ),
+    ),
+)
 def test_tas_import_of_truncated_corrupted_or_wrong_files(tas, which, damage, array):
     root = _fresh(tas)
     f = root / which
@@ -297,18 +373,26 @@ def test_tas_import_of_truncated_corrupted_or_wrong_files(tas, which, damage, ar
     out = root.parent / "out"
     check("tas import", lambda: import_tas(root, out), (TASError, DatasetError), [f.name, "v1", "v2"], _valid_tas)
     if not out.exists():
-        assert [p.name for p in root.parent.iterdir()] == ["tas"]     # nothing half-written
+        assert [p.name for p in root.parent.iterdir()] == ["tas"]  # nothing half-written
 
 
 # ----------------------------------------------------------------------------- recording folder reader
+
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     path = tmp_path_factory.mktemp("rec") / "rec"
     with RecordingWriter(path, {"task": "ech", "fps": 10}, workers=0) as w:
         for k in range(6):
-            w.write(Frame(index=k, time=k / 10, color=np.full((24, 32, 3), 20 * k, np.uint8),
-                          depth=np.full((24, 32), 1000 + k, np.uint16), depth_time=k / 10))
+            w.write(
+                Frame(
+                    index=k,
+                    time=k / 10,
+                    color=np.full((24, 32, 3), 20 * k, np.uint8),
+                    depth=np.full((24, 32), 1000 + k, np.uint16),
+                    depth_time=k / 10,
+                )
+            )
     return path
 
 
@@ -316,21 +400,30 @@ def _valid_recording(r):
     r.validate()
     assert len(r) <= 6 and (np.diff(r.times) > 0).all()
     if r.complete:
-        assert len(r) == 6                                  # a complete recording loses no frame
+        assert len(r) == 6  # a complete recording loses no frame
 
 
 @SETTINGS
-@given(which=st.sampled_from(["frames.csv", "meta.json", "camera.json", "complete.json", "color/000005.jpg",
-                              "depth/000002.png"]),
-       damage=DAMAGE, drop_complete=st.booleans())
+@given(
+    which=st.sampled_from(
+        ["frames.csv", "meta.json", "camera.json", "complete.json", "color/000005.jpg", "depth/000002.png"]
+    ),
+    damage=DAMAGE,
+    drop_complete=st.booleans(),
+)
 def test_recording_with_a_truncated_or_corrupted_file(recording, which, damage, drop_complete):
     path = _fresh(recording)
     f = path / which
     f.write_bytes(_damage(f.read_bytes(), *damage))
     if drop_complete and which != "complete.json":
-        (path / "complete.json").unlink()             # an interrupted recording
-    check("recording reader", lambda: _open_and_validate(path), RecordingError, [which.split("/")[-1], "rec"],
-          lambda r: None)
+        (path / "complete.json").unlink()  # an interrupted recording
+    check(
+        "recording reader",
+        lambda: _open_and_validate(path),
+        RecordingError,
+        [which.split("/")[-1], "rec"],
+        lambda r: None,
+    )
 
 
 def _open_and_validate(path):
@@ -340,8 +433,10 @@ def _open_and_validate(path):
 
 
 @SETTINGS
-@given(key=st.sampled_from(["fps", "color_size", "depth_size", "color_format", "format", "device", "extra",
-                            "task"]), value=WEIRD)
+@given(
+    key=st.sampled_from(["fps", "color_size", "depth_size", "color_format", "format", "device", "extra", "task"]),
+    value=WEIRD,
+)
 def test_recording_meta_of_any_value(recording, key, value):
     path = _fresh(recording)
     meta = json.loads((path / "meta.json").read_text())
@@ -352,12 +447,26 @@ def test_recording_meta_of_any_value(recording, key, value):
 
 # ----------------------------------------------------------------------------- colour-marker configuration
 
+
 @SETTINGS
-@given(key=st.sampled_from(["min_area", "full_area", "max_per_piece", "pieces", "pieces.roller",
-                            "pieces.roller.bgr", "pieces.roller.hsv", "pieces.roller.hsv.0"]),
-       value=WEIRD, damage=st.one_of(st.none(), DAMAGE))
+@given(
+    key=st.sampled_from(
+        [
+            "min_area",
+            "full_area",
+            "max_per_piece",
+            "pieces",
+            "pieces.roller",
+            "pieces.roller.bgr",
+            "pieces.roller.hsv",
+            "pieces.roller.hsv.0",
+        ]
+    ),
+    value=WEIRD,
+    damage=st.one_of(st.none(), DAMAGE),
+)
 def test_marker_config_of_any_value(tmp_path_factory, key, value, damage):
-    cfg = yaml.safe_load(Path(load_marker_config()["source"]).read_text())     # the shipped synthetic.yaml
+    cfg = yaml.safe_load(Path(load_marker_config()["source"]).read_text())  # the shipped synthetic.yaml
     *parents, last = key.split(".")
     node = cfg
     for p in parents:
@@ -369,4 +478,5 @@ def test_marker_config_of_any_value(tmp_path_factory, key, value, damage):
 
     def valid(c):
         assert 0 < c["min_area"] <= c["full_area"] < 1 and c["markers"]
+
     check("marker config", lambda: load_marker_config(path), MarkerConfigError, ["mine.yaml"], valid)

@@ -1,5 +1,6 @@
 """The fused LSTM training kernel (models/lstm_kernel.py) against nn.LSTM, its reference: the last
 hidden state and every gradient, for the window sizes and widths the thesis models use."""
+
 from __future__ import annotations
 
 import logging
@@ -71,7 +72,7 @@ def test_last_hidden_and_gradients_equal_nn_lstm(kernel, threads, n_threads, win
     threads(n_threads)
     torch.manual_seed(window * 1000 + batch)
     lstm = nn.LSTM(features, hidden, batch_first=True)
-    x = torch.randn(batch, window, features) * 2           # gates well into saturation for some units
+    x = torch.randn(batch, window, features) * 2  # gates well into saturation for some units
     grad_out = torch.randn(batch, hidden)
     h_ref, g_ref = _reference(lstm, x, grad_out)
     h, g = _fused(lstm, x, grad_out)
@@ -159,11 +160,11 @@ def _modules_loss(net: LSTM1S, x: torch.Tensor, y: torch.Tensor):
 
 
 @pytest.mark.parametrize("n_threads", [1, 2])
-@pytest.mark.parametrize("window,batch,features,classes", [(1, 1, 5, 2), (3, 7, 23, 3), (3, 512, 59, 8),
-                                                           (15, 300, 59, 8)])
+@pytest.mark.parametrize(
+    "window,batch,features,classes", [(1, 1, 5, 2), (3, 7, 23, 3), (3, 512, 59, 8), (15, 300, 59, 8)]
+)
 @pytest.mark.parametrize("dropout", [0.0, 0.15])
-def test_the_fused_head_loss_equals_the_modules(kernel, threads, n_threads, window, batch, features, classes,
-                                                dropout):
+def test_the_fused_head_loss_equals_the_modules(kernel, threads, n_threads, window, batch, features, classes, dropout):
     """lstm_kernel.head_loss: loss, hits and all six parameter gradients as the modules and autograd give
     them, with the same dropout masks for the same seed (one rand_like after the LSTM, as MaskDropout)."""
     threads(n_threads)
@@ -204,7 +205,7 @@ def test_outside_training_the_loss_comes_from_the_modules(fresh_load):
     torch.manual_seed(2)
     net = LSTM1S(6, 3, dropout=0.2)
     x, y = torch.randn(9, 4, 6), torch.randint(0, 3, (9,))
-    assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y.int()) is None           # labels not int64
+    assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y.int()) is None  # labels not int64
     net.eval()
     assert lstm_kernel.head_loss(net.lstm, 0.2, net.head, x, y) is None
     loss, hits = nets.loss_and_grads(net, x, y)
@@ -261,8 +262,8 @@ def test_a_build_killed_halfway_does_not_hang_later_ones(fresh_load, tmp_path):
 
     fresh_load.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
     build_dir = Path(cpp_extension._get_build_directory("har_lstm_test", verbose=False))
-    build_dir.mkdir(parents=True, exist_ok=True)      # torch makes it already
-    (build_dir / "lock").write_text("")                # what a build killed by Ctrl-C leaves
+    build_dir.mkdir(parents=True, exist_ok=True)  # torch makes it already
+    (build_dir / "lock").write_text("")  # what a build killed by Ctrl-C leaves
     (build_dir / "notes.txt").write_text("not ours")
     seen = {}
 
@@ -278,10 +279,12 @@ def test_a_build_killed_halfway_does_not_hang_later_ones(fresh_load, tmp_path):
 def test_a_failed_compile_is_reported_by_the_compilers_own_error_line(fresh_load):
     from torch.utils import cpp_extension
 
-    def broken(*args, **kwargs):   # what torch raises when ninja's compile step fails
-        raise RuntimeError("Error building extension 'har_lstm_x': [1/2] c++ -MMD -c lstm_kernel.cpp\n"
-                           "FAILED: lstm_kernel.o\nlstm_kernel.cpp:140:27: error: cannot bind non-const lvalue\n"
-                           "ninja: build stopped: subcommand failed.")
+    def broken(*args, **kwargs):  # what torch raises when ninja's compile step fails
+        raise RuntimeError(
+            "Error building extension 'har_lstm_x': [1/2] c++ -MMD -c lstm_kernel.cpp\n"
+            "FAILED: lstm_kernel.o\nlstm_kernel.cpp:140:27: error: cannot bind non-const lvalue\n"
+            "ninja: build stopped: subcommand failed."
+        )
 
     fresh_load.delenv(lstm_kernel.ENV_SWITCH, raising=False)
     fresh_load.setattr(cpp_extension, "load", broken)
@@ -305,14 +308,17 @@ def _stream_groups(widths):
 
 
 @pytest.mark.parametrize("n_threads", [1, 2])
-@pytest.mark.parametrize("widths,window,batch,classes", [((36, 18, 5), 3, 512, 8), ((4, 3), 1, 7, 3),
-                                                         ((36, 18, 5), 15, 300, 8)])
+@pytest.mark.parametrize(
+    "widths,window,batch,classes", [((36, 18, 5), 3, 512, 8), ((4, 3), 1, 7, 3), ((36, 18, 5), 15, 300, 8)]
+)
 @pytest.mark.parametrize("dropout", [0.0, 0.15])
-def test_the_fused_streams_loss_equals_the_3s_lstms_modules(kernel, threads, n_threads, widths, window, batch,
-                                                            classes, dropout):
+def test_the_fused_streams_loss_equals_the_3s_lstms_modules(
+    kernel, threads, n_threads, widths, window, batch, classes, dropout
+):
     """lstm_kernel.streams_loss (LSTM3S.fused_loss): loss, hits and every parameter's gradient as the
     LSTM3S modules (through nn.LSTM) and autograd give them, with the same dropout masks for a seed."""
     from har_utils.models.nets import LSTM3S
+
     threads(n_threads)
     groups, F = _stream_groups(widths)
     torch.manual_seed(batch + window)
@@ -348,11 +354,12 @@ def test_the_fused_streams_loss_equals_the_3s_lstms_modules(kernel, threads, n_t
 
 def test_the_3s_lstm_outside_training_and_with_mixed_dropout_uses_the_modules(kernel):
     from har_utils.models.nets import LSTM3S
+
     groups, F = _stream_groups((4, 3))
     net = LSTM3S(groups, 3, dropout=0.2).train()
     x, y = torch.randn(6, 3, F), torch.randint(0, 3, (6,))
     xs = [x[..., a:b] for a, b in net.slices]
-    net.streams[1].dropout.p = 0.3                      # one p per call: the modules' path
+    net.streams[1].dropout.p = 0.3  # one p per call: the modules' path
     assert lstm_kernel.streams_loss(net.streams, net.head, xs, y) is None
     net.streams[1].dropout.p = 0.2
     assert lstm_kernel.streams_loss(net.streams, net.head, xs, y) is not None
@@ -366,6 +373,7 @@ def test_the_3s_lstm_outside_training_and_with_mixed_dropout_uses_the_modules(ke
 
 # ----------------------------------------------------------------------------- saturated gates (issue 25)
 
+
 def _real_windows(window: int = 12, batch: int = 96) -> torch.Tensor:
     """Standardised windows (B, w, 100) of one real Reach-to-Grasp recording: x, y of its 50 OpenPose
     joints in pixels, 0 where a joint was not found, standardised with the recording's own mean and std
@@ -373,9 +381,10 @@ def _real_windows(window: int = 12, batch: int = 96) -> torch.Tensor:
     import gzip
 
     import numpy as np
-    from shared_data import REACH_TO_GRASP
 
     from har_utils.models.nets import fit_standardisation, standardise
+    from shared_data import REACH_TO_GRASP
+
     path = REACH_TO_GRASP / "P1" / "P1_L_01.csv.gz"
     if not path.is_file():
         pytest.skip(f"real data not available at {path}")
@@ -386,7 +395,7 @@ def _real_windows(window: int = 12, batch: int = 96) -> torch.Tensor:
     frames = rows[:, xy]
     z = standardise(frames, *fit_standardisation(frames))
     starts = np.linspace(0, len(z) - window, batch).astype(int)
-    return torch.from_numpy(np.stack([z[s:s + window] for s in starts]))
+    return torch.from_numpy(np.stack([z[s : s + window] for s in starts]))
 
 
 def _saturating_lstm1s(n_features: int, n_classes: int, gain: float) -> LSTM1S:
@@ -408,7 +417,7 @@ def test_saturated_gates_on_real_skeletons_give_nn_lstms_values_not_nan(kernel):
     x = _real_windows()
     net = _saturating_lstm1s(x.shape[2], 5, gain=60.0)
     pre = x.reshape(-1, x.shape[2]) @ net.lstm.weight_ih_l0.detach().t()
-    assert float(pre.min()) < -100 and float(pre.max()) > 100     # the test reaches the overflow
+    assert float(pre.min()) < -100 and float(pre.max()) > 100  # the test reaches the overflow
     grad_out = torch.randn(x.shape[0], x.shape[2], generator=torch.Generator().manual_seed(1))
     h_ref, g_ref = _reference(net.lstm, x, grad_out)
     h, g = _fused(net.lstm, x, grad_out)

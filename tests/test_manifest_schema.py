@@ -1,5 +1,6 @@
 """The manifest's one schema (core.dataset.ManifestSchema): every field checked on read and before a
 write, errors naming the file and the field; a received dataset cannot point outside its folder."""
+
 import numpy as np
 import pytest
 import yaml
@@ -10,10 +11,21 @@ from har_utils.core.features import pose2d_columns
 
 def _dataset(tmp_path, n=10):
     cols = pose2d_columns()
-    tables = {rid: frame_table(rid, "op1", np.arange(n), 10, {c: np.full(n, 3.0) for c in cols},
-                               labels=["a"] * 5 + ["b"] * (n - 5)) for rid in ("r1", "r2")}
-    write_dataset(tmp_path / "ds", task="t", classes=["a", "b"], fps=10, groups={"pose2d": cols}, tables=tables,
-                  image_size=[640, 480])
+    tables = {
+        rid: frame_table(
+            rid, "op1", np.arange(n), 10, {c: np.full(n, 3.0) for c in cols}, labels=["a"] * 5 + ["b"] * (n - 5)
+        )
+        for rid in ("r1", "r2")
+    }
+    write_dataset(
+        tmp_path / "ds",
+        task="t",
+        classes=["a", "b"],
+        fps=10,
+        groups={"pose2d": cols},
+        tables=tables,
+        image_size=[640, 480],
+    )
     return tmp_path / "ds"
 
 
@@ -36,6 +48,7 @@ _DROP = object()
 def _rec(field, value):
     def edit(m):
         m["recordings"][0][field] = value
+
     return edit
 
 
@@ -124,13 +137,17 @@ def test_writing_refuses_an_unsafe_id_before_anything_is_written(tmp_path):
 def test_float64_values_beyond_float32_are_refused_naming_file_and_column(tmp_path):
     path = _dataset(tmp_path)
     import pandas as pd
+
     f = path / "recordings" / "r2.parquet"
     t = pd.read_parquet(f)
     t[pose2d_columns()[3]] = t[pose2d_columns()[3]].astype("float64")
     t.loc[6, pose2d_columns()[3]] = 1e39
     t.to_parquet(f, index=False)
-    with pytest.raises(DatasetError, match=rf"r2.parquet: column '{pose2d_columns()[3]}' = 1e\+39 at frame 6 does "
-                                           r"not fit in float32"):
+    with pytest.raises(
+        DatasetError,
+        match=rf"r2.parquet: column '{pose2d_columns()[3]}' = 1e\+39 at frame 6 does "
+        r"not fit in float32",
+    ):
         read_dataset(path)
 
 

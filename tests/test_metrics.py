@@ -1,4 +1,5 @@
 """Frame metrics: hand-worked values, scikit-learn as the oracle, undefined stays NaN, real labels."""
+
 from __future__ import annotations
 
 import warnings
@@ -10,7 +11,6 @@ from sklearn.metrics import f1_score, roc_auc_score
 from sklearn.preprocessing import label_binarize
 
 from har_utils.evaluation.metrics import aggregate, encode_labels, flat_metrics, frame_metrics, metric_key
-
 from shared_data import COCO18_CSV as CSV
 
 
@@ -68,8 +68,8 @@ def test_agrees_with_sklearn_on_random_predictions():
 
 def test_absent_class_gives_nan_not_warnings():
     classes = ["start", "handover", "screw", "final"]
-    y_true = np.array([1, 1, 2, 2, 2, 1])           # start and final never occur
-    y_pred = [1, 0, 2, 2, 1, 1]                      # start is predicted once, final never
+    y_true = np.array([1, 1, 2, 2, 2, 1])  # start and final never occur
+    y_pred = [1, 0, 2, 2, 1, 1]  # start is predicted once, final never
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         result = frame_metrics(y_true, one_hot_proba(y_pred, 4), classes)
@@ -78,8 +78,8 @@ def test_absent_class_gives_nan_not_warnings():
     assert not np.isnan(result["confusion_normalised"][[1, 2]]).any()
     assert np.isnan(result["roc"]["per_class"]["final"]["auc"]) and len(result["roc"]["per_class"]["final"]["fpr"]) == 0
     assert np.isnan(result["per_class"]["start"]["recall"]) and result["per_class"]["start"]["precision"] == 0.0
-    assert result["per_class"]["start"]["f1"] == 0.0            # predicted but never true: a real error
-    assert np.isnan(result["per_class"]["final"]["f1"])          # neither true nor predicted: undefined
+    assert result["per_class"]["start"]["f1"] == 0.0  # predicted but never true: a real error
+    assert np.isnan(result["per_class"]["final"]["f1"])  # neither true nor predicted: undefined
     present_aucs = [result["roc"]["per_class"][c]["auc"] for c in ("handover", "screw")]
     assert result["auc_macro"] == pytest.approx(np.mean(present_aucs))
     assert result["macro_f1"] == pytest.approx(f1_score(y_true, y_pred, average="macro"))
@@ -100,17 +100,20 @@ def test_class_names_as_labels_match_indices():
     np.testing.assert_array_equal(encode_labels(["squat", "stand"], classes), [2, 0])
 
 
-@pytest.mark.parametrize(("y_true", "proba", "message"), [
-    ([0, 1], np.full((2, 2), 0.5), r"proba has shape \(2, 2\).*expected \(2, 3\)"),
-    ([0, 1, 2], np.full((2, 3), 1 / 3), r"y_true has 3 frames"),
-    ([0, 1], np.array([[0.5, 0.3, 0.2], [0.9, 0.3, 0.1]]), r"proba row 1 sums to 1.3"),
-    ([0, 1], np.array([[0.5, 0.3, 0.2], [1.2, -0.3, 0.1]]), r"proba\[1, 0\] = 1.2"),
-    ([0, np.nan], np.full((2, 3), 1 / 3), r"y_true\[1\] = nan is not an integer"),
-    ([0, 3], np.full((2, 3), 1 / 3), r"y_true\[1\] = 3 is outside the class indices 0..2"),
-    (["a", "z"], np.full((2, 3), 1 / 3), r"y_true\[1\] = 'z' is not a class name"),
-    ([], np.zeros((0, 3)), r"y_true is empty"),
-    (np.zeros((2, 1), int), np.full((2, 3), 1 / 3), r"y_true must be 1-D"),
-])
+@pytest.mark.parametrize(
+    ("y_true", "proba", "message"),
+    [
+        ([0, 1], np.full((2, 2), 0.5), r"proba has shape \(2, 2\).*expected \(2, 3\)"),
+        ([0, 1, 2], np.full((2, 3), 1 / 3), r"y_true has 3 frames"),
+        ([0, 1], np.array([[0.5, 0.3, 0.2], [0.9, 0.3, 0.1]]), r"proba row 1 sums to 1.3"),
+        ([0, 1], np.array([[0.5, 0.3, 0.2], [1.2, -0.3, 0.1]]), r"proba\[1, 0\] = 1.2"),
+        ([0, np.nan], np.full((2, 3), 1 / 3), r"y_true\[1\] = nan is not an integer"),
+        ([0, 3], np.full((2, 3), 1 / 3), r"y_true\[1\] = 3 is outside the class indices 0..2"),
+        (["a", "z"], np.full((2, 3), 1 / 3), r"y_true\[1\] = 'z' is not a class name"),
+        ([], np.zeros((0, 3)), r"y_true is empty"),
+        (np.zeros((2, 1), int), np.full((2, 3), 1 / 3), r"y_true must be 1-D"),
+    ],
+)
 def test_bad_input_is_named(y_true, proba, message):
     with pytest.raises(ValueError, match=message):
         frame_metrics(y_true, proba, ["a", "b", "c"])
@@ -142,8 +145,11 @@ def test_flat_metrics_refuses_colliding_keys():
 
 
 def test_aggregate_mean_and_sample_std_skip_nan_and_missing():
-    folds = [{"accuracy": 0.6, "recall.final": 0.0}, {"accuracy": 0.7, "recall.final": np.nan},
-             {"accuracy": 0.9, "recall.final": 1.0, "recall.start": 0.5}]
+    folds = [
+        {"accuracy": 0.6, "recall.final": 0.0},
+        {"accuracy": 0.7, "recall.final": np.nan},
+        {"accuracy": 0.9, "recall.final": 1.0, "recall.start": 0.5},
+    ]
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         out = aggregate(folds)
@@ -151,7 +157,7 @@ def test_aggregate_mean_and_sample_std_skip_nan_and_missing():
     assert out["accuracy_std"] == pytest.approx(np.std([0.6, 0.7, 0.9], ddof=1))
     assert out["recall.final_mean"] == pytest.approx(0.5)
     assert out["recall.final_std"] == pytest.approx(np.std([0.0, 1.0], ddof=1))
-    assert out["recall.start_mean"] == 0.5 and np.isnan(out["recall.start_std"])   # one fold: no spread
+    assert out["recall.start_mean"] == 0.5 and np.isnan(out["recall.start_std"])  # one fold: no spread
     assert set(out) == {f"{k}_{s}" for k in ("accuracy", "recall.final", "recall.start") for s in ("mean", "std")}
     with pytest.raises(ValueError, match="at least one fold"):
         aggregate([])

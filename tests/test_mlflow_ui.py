@@ -1,6 +1,7 @@
 """The MLflow UI in a real headless Chromium: a tiny grid's cell runs with their headline metrics in the
 run table, and the grid parent's description linking the report (docs/mlflow_screenshots.py does the
 driving; the same code makes docs/mlflow_runs.png and docs/mlflow_run.png)."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -12,7 +13,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("mlflow_screenshots", ROOT / "docs" / "mlflow_screenshots.py")
 shots = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = shots   # its dataclasses look their module up there
+sys.modules[_spec.name] = shots  # its dataclasses look their module up there
 _spec.loader.exec_module(shots)
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -25,8 +26,9 @@ def test_ui_shows_cells_headline_metrics_and_parent_report(mlflow_store, tmp_pat
         pytest.skip("no Chromium on PATH (apt-get install -y chromium, or `make browser` as root)")
     result = shots.run_tiny_grid(tmp_path)
     assert not result.failures, [(o.cell.name, o.error[-500:]) for o in result.failures]
-    pages = shots.screenshots(result, Path(mlflow_store[len("sqlite:///"):]).parent, tmp_path / "runs.png",
-                              tmp_path / "run.png", chromium)
+    pages = shots.screenshots(
+        result, Path(mlflow_store[len("sqlite:///") :]).parent, tmp_path / "runs.png", tmp_path / "run.png", chromium
+    )
 
     # the run table: every cell (a child of the expanded parent) and the headline metric columns,
     # rendered as grid columns (ag-grid renders only what fits on screen, so "sort first" matters)
@@ -37,7 +39,7 @@ def test_ui_shows_cells_headline_metrics_and_parent_report(mlflow_store, tmp_pat
     # the cells' accuracy in percent, as the table prints it (it truncates long floats: compare a prefix)
     for o in result.outcomes:
         assert str(100 * o.metrics["test_accuracy"])[:4] in pages.runs_text
-    assert "SIMULATED" in pages.runs_text   # the dataset input column
+    assert "SIMULATED" in pages.runs_text  # the dataset input column
 
     # the parent's run page: its description names the grid and links the report files
     assert "Grid smoke" in pages.run_text and str(result.report["markdown"]) in pages.run_text

@@ -1,10 +1,22 @@
 """The four nets and the per-frame predictor: shapes, probabilities, alignment, NaN handling."""
+
 import numpy as np
 import pytest
 import torch
 
-from har_utils.models.nets import FNN, LSTM1S, LSTM3S, FramewisePredictor, MaskDropout, check_groups, fit_standardisation, standardise, ts_lstm_members, windowed_logits
 from har_utils.core.windows import end_aligned_windows
+from har_utils.models.nets import (
+    FNN,
+    LSTM1S,
+    LSTM3S,
+    FramewisePredictor,
+    MaskDropout,
+    check_groups,
+    fit_standardisation,
+    standardise,
+    ts_lstm_members,
+    windowed_logits,
+)
 
 F, C = 9, 4
 GROUPS = {"pose2d": slice(0, 5), "depth": slice(5, 8), "obj": slice(8, 9)}
@@ -13,7 +25,7 @@ GROUPS = {"pose2d": slice(0, 5), "depth": slice(5, 8), "obj": slice(8, 9)}
 def raw(T: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     X = (rng.normal(size=(T, F)) * 50 + 300).astype(np.float32)
-    X[rng.random((T, F)) < 0.1] = np.nan                  # missed joints / invalid depth
+    X[rng.random((T, F)) < 0.1] = np.nan  # missed joints / invalid depth
     return X
 
 
@@ -49,9 +61,9 @@ def test_architectures_follow_the_thesis():
     assert lstm.dropout.p == 0.15
     # Keras initialisation: forget-gate bias 1, other biases 0, orthogonal recurrent kernel.
     H = 59
-    np.testing.assert_array_equal(lstm.lstm.bias_ih_l0[H:2 * H].detach(), np.ones(H))
+    np.testing.assert_array_equal(lstm.lstm.bias_ih_l0[H : 2 * H].detach(), np.ones(H))
     assert float(lstm.lstm.bias_ih_l0[:H].detach().abs().sum() + lstm.lstm.bias_hh_l0.detach().abs().sum()) == 0
-    W = lstm.lstm.weight_hh_l0.detach()                 # (4H, H): orthonormal columns
+    W = lstm.lstm.weight_hh_l0.detach()  # (4H, H): orthonormal columns
     np.testing.assert_allclose(W.T @ W, np.eye(H), atol=1e-5)
     three = LSTM3S({"pose2d": slice(0, 36), "depth": slice(36, 54), "obj": slice(54, 59)}, 8, 0.15)
     assert [s.lstm.hidden_size for s in three.streams] == [36, 18, 5]
@@ -80,12 +92,20 @@ def test_groups_must_tile_the_feature_axis():
         check_groups(GROUPS, 10)
 
 
-@pytest.mark.parametrize("kind,windows", [("fnn", (None,)), ("lstm1s", (3,)), ("lstm1s", (12,)),
-                                          ("lstm3s", (7,)), ("tslstm", (3, 7, 12, 15)),
-                                          ("tslstm", (7, 12, 20, 25))])
+@pytest.mark.parametrize(
+    "kind,windows",
+    [
+        ("fnn", (None,)),
+        ("lstm1s", (3,)),
+        ("lstm1s", (12,)),
+        ("lstm3s", (7,)),
+        ("tslstm", (3, 7, 12, 15)),
+        ("tslstm", (7, 12, 20, 25)),
+    ],
+)
 def test_one_probability_row_per_frame_even_for_windows_longer_than_the_recording(kind, windows):
     p = predictor(kind, windows)
-    X = raw(5)                                            # shorter than most windows
+    X = raw(5)  # shorter than most windows
     out = p(torch.from_numpy(X))
     assert out.shape == (5, C)
     assert torch.isfinite(out).all()
@@ -108,10 +128,10 @@ def test_prediction_is_causal_and_limited_to_its_window():
     X = raw(30)
     base = p.predict_proba(X)
     future = X.copy()
-    future[20:] += 500                                    # frames after t=19 must not matter for t <= 19
+    future[20:] += 500  # frames after t=19 must not matter for t <= 19
     np.testing.assert_array_equal(p.predict_proba(future)[:20], base[:20])
     past = X.copy()
-    past[:10] -= 500                                      # window of frame t >= 14 starts at t-4 >= 10
+    past[:10] -= 500  # window of frame t >= 14 starts at t-4 >= 10
     np.testing.assert_array_equal(p.predict_proba(past)[14:], base[14:])
     assert not np.allclose(p.predict_proba(past)[13], base[13])
 
@@ -143,7 +163,7 @@ def test_standardisation_is_nan_aware():
     X = np.array([[1.0, np.nan, 5.0, np.nan], [3.0, 2.0, 5.0, np.nan], [np.nan, 4.0, 5.0, np.nan]])
     mean, std = fit_standardisation(X)
     np.testing.assert_allclose(mean, [2.0, 3.0, 5.0, 0.0])
-    np.testing.assert_allclose(std, [1.0, 1.0, 1.0, 1.0])   # constant and all-NaN columns -> std 1
+    np.testing.assert_allclose(std, [1.0, 1.0, 1.0, 1.0])  # constant and all-NaN columns -> std 1
     Z = standardise(X, mean, std)
     assert not np.isnan(Z).any() and Z[0, 1] == 0.0
 
@@ -157,7 +177,7 @@ def test_predictor_rejects_wrong_input():
 
 
 def test_windowed_logits_unfold_is_end_aligned():
-    net = torch.nn.Flatten()                              # identity-like: exposes the window itself
+    net = torch.nn.Flatten()  # identity-like: exposes the window itself
     z = torch.arange(4.0)[:, None]
     out = windowed_logits(net, z, 3)
     torch.testing.assert_close(out, torch.tensor([[0.0, 0, 0], [0, 0, 1], [0, 1, 2], [1, 2, 3]]))
@@ -191,7 +211,7 @@ def test_mask_dropout_is_inverted_dropout_drawn_from_the_seed():
     assert abs(kept.float().mean().item() - 0.75) < 0.01
     torch.testing.assert_close(a[kept], torch.full_like(a[kept], 1 / 0.75))
     a.sum().backward()
-    torch.testing.assert_close(x.grad, a.detach())             # the gradient goes through the kept units only
+    torch.testing.assert_close(x.grad, a.detach())  # the gradient goes through the kept units only
     assert d.eval()(x) is x and MaskDropout(0.0)(x) is x
 
 
@@ -204,7 +224,7 @@ def test_predictor_survives_save_and_load(tmp_path):
     assert loaded.windows == (3, 7)
 
 
-@pytest.mark.filterwarnings("ignore:The tensor attributes")   # torch's own LSTM internals during export
+@pytest.mark.filterwarnings("ignore:The tensor attributes")  # torch's own LSTM internals during export
 def test_predictor_exports_with_a_dynamic_number_of_frames():
     # MLflow's default "pt2" format logs the model through torch.export; one export must serve any length.
     p = predictor("tslstm", (3, 7))
@@ -212,13 +232,14 @@ def test_predictor_exports_with_a_dynamic_number_of_frames():
     exported = torch.export.export(p, (torch.from_numpy(raw(20)),), dynamic_shapes=({0: frames},)).module()
     for T in (1, 5, 60):
         X = raw(T, seed=T)
-        np.testing.assert_allclose(exported(torch.from_numpy(X)).detach().numpy(), p.predict_proba(X),
-                                   rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            exported(torch.from_numpy(X)).detach().numpy(), p.predict_proba(X), rtol=1e-5, atol=1e-6
+        )
 
 
 def test_predict_proba_accepts_read_only_arrays(recwarn):
     p = predictor("lstm1s", (3,))
     X = raw(12)
-    X.setflags(write=False)                               # like a pandas-backed feature matrix
+    X.setflags(write=False)  # like a pandas-backed feature matrix
     assert p.predict_proba(X).shape == (12, C)
     assert not [w for w in recwarn if "not writable" in str(w.message)]

@@ -1,4 +1,5 @@
 """The notebooks run under papermill with tiny parameters, and the grid behaves as users rely on."""
+
 import json
 from pathlib import Path
 
@@ -10,9 +11,8 @@ import pytest
 import yaml
 from mlflow.tracking import MlflowClient
 
-from har_utils.experiments.grid import run_grid
 from har_utils.core.paths import project_root
-
+from har_utils.experiments.grid import run_grid
 from notebook_checks import FIGURE_TAG, assert_figures_render, untagged_figure_cells
 
 NB = project_root() / "notebooks"
@@ -41,7 +41,9 @@ def test_notebooks_are_committed_without_outputs_and_have_a_parameters_cell():
 def test_notebooks_import_har_utils_only_through_the_facade():
     import ast
     import types
+
     import har_utils
+
     for path in sorted(NB.glob("*.ipynb")):
         for cell in nbformat.read(path, as_version=4).cells:
             if cell.cell_type != "code":
@@ -51,20 +53,22 @@ def test_notebooks_import_har_utils_only_through_the_facade():
                     assert node.module == "har_utils", f"{path.name}: from {node.module} import ... (use the facade)"
                     names = [a.name for a in node.names]
                     assert set(names) <= set(har_utils.__all__), f"{path.name}: {names} not all in the facade"
-    for name in har_utils.__all__:       # every facade name resolves; only the namespaces are modules
+    for name in har_utils.__all__:  # every facade name resolves; only the namespaces are modules
         value = getattr(har_utils, name)
         assert isinstance(value, types.ModuleType) == (name in ("figures", "notebook_support")), name
 
 
 def test_setup_makes_figures_display_as_png_in_an_ipython_shell():
     from IPython.core.interactiveshell import InteractiveShell
+
     from har_utils.evaluation.figures import frame_intervals_figure
     from har_utils.experiments import notebook_support as nbs
+
     shell = InteractiveShell.instance()
     try:
         fig = frame_intervals_figure([0.0, 0.1, 0.2])
         data, _ = shell.display_formatter.format(fig)
-        assert "image/png" not in data and data["text/plain"].startswith("<Figure size")   # the old text-only cell
+        assert "image/png" not in data and data["text/plain"].startswith("<Figure size")  # the old text-only cell
         nbs.setup()
         data, _ = shell.display_formatter.format(fig)
         assert data["image/png"].startswith(b"\x89PNG\r\n\x1a\n")
@@ -76,12 +80,24 @@ def test_setup_makes_figures_display_as_png_in_an_ipython_shell():
 def test_train_notebook_applies_injected_parameters(tiny_ech, mlflow_store, tmp_path):
     out = tmp_path / "train.ipynb"
     result = tmp_path / "result.json"
-    pm.execute_notebook(str(NB / "03_train.ipynb"), str(out), kernel_name="python3", progress_bar=False,
-                        parameters={"dataset": str(tiny_ech.path), "model": "fnn", "features": "2d_obj",
-                                    # a string, as `papermill -p overrides '{...}'` passes it; epochs wins
-                                    "overrides": '{"epochs": 5, "lr": 0.002}', "epochs": 2,
-                                    "experiment": "nb-test", "log_model": False,
-                                    "result_file": str(result), "PAPERMILL_OUTPUT_PATH": str(out)})
+    pm.execute_notebook(
+        str(NB / "03_train.ipynb"),
+        str(out),
+        kernel_name="python3",
+        progress_bar=False,
+        parameters={
+            "dataset": str(tiny_ech.path),
+            "model": "fnn",
+            "features": "2d_obj",
+            # a string, as `papermill -p overrides '{...}'` passes it; epochs wins
+            "overrides": '{"epochs": 5, "lr": 0.002}',
+            "epochs": 2,
+            "experiment": "nb-test",
+            "log_model": False,
+            "result_file": str(result),
+            "PAPERMILL_OUTPUT_PATH": str(out),
+        },
+    )
     run_id = json.loads(result.read_text())["run_id"]
     run = MlflowClient().get_run(run_id)
     assert run.data.params["model"] == "fnn" and run.data.params["features"] == "2d_obj"
@@ -94,6 +110,7 @@ def test_train_notebook_applies_injected_parameters(tiny_ech, mlflow_store, tmp_
 
 def test_notebook_overrides_accept_a_mapping_or_a_json_yaml_string():
     from har_utils.experiments.notebook_support import parse_overrides
+
     assert parse_overrides({"epochs": 3}) == {"epochs": 3}
     assert parse_overrides('{"epochs": 3}') == parse_overrides("epochs: 3") == {"epochs": 3}
     assert parse_overrides("", epochs=None) == {} and parse_overrides(None) == {}
@@ -107,21 +124,34 @@ def test_notebook_overrides_accept_a_mapping_or_a_json_yaml_string():
 @pytest.fixture
 def tiny_grid(tmp_path):
     path = tmp_path / "tiny.yaml"
-    path.write_text(yaml.safe_dump({"name": "tiny", "models": ["fnn", "lstm3s"], "features": ["2d", "3d"],
-                                    "splits": ["thesis"]}))
+    path.write_text(
+        yaml.safe_dump({"name": "tiny", "models": ["fnn", "lstm3s"], "features": ["2d", "3d"], "splits": ["thesis"]})
+    )
     return path
 
 
 def test_grid_parent_children_resume_and_report(tiny_ech, mlflow_store, tmp_path, tiny_grid):
-    res = run_grid(tiny_ech.path, grid=tiny_grid, profile="quick", overrides={"epochs": 1}, workers=2,
-                   experiment="grid-test", report_dir=tmp_path / "reports", output_dir=tmp_path / "nb",
-                   log_model=True, echo=lambda *_: None)
+    res = run_grid(
+        tiny_ech.path,
+        grid=tiny_grid,
+        profile="quick",
+        overrides={"epochs": 1},
+        workers=2,
+        experiment="grid-test",
+        report_dir=tmp_path / "reports",
+        output_dir=tmp_path / "nb",
+        log_model=True,
+        echo=lambda *_: None,
+    )
     client = MlflowClient()
     kids = _children(client, res.parent_run_id)
     # lstm3s on 2d is skipped by design: 3 cells
     assert len(kids) == 3 and {k.info.status for k in kids} == {"FINISHED"}
-    assert {(k.data.params["model"], k.data.params["features"]) for k in kids} == \
-        {("fnn", "2d"), ("fnn", "3d"), ("lstm3s", "3d")}
+    assert {(k.data.params["model"], k.data.params["features"]) for k in kids} == {
+        ("fnn", "2d"),
+        ("fnn", "3d"),
+        ("lstm3s", "3d"),
+    }
     assert [c.name for c, _ in res.skipped] == ["lstm3s-2d-thesis"]
     for k in kids:
         assert any(a.path == "notebook" for a in client.list_artifacts(k.info.run_id))
@@ -134,7 +164,9 @@ def test_grid_parent_children_resume_and_report(tiny_ech, mlflow_store, tmp_path
     assert "report" in [a.path for a in client.list_artifacts(res.parent_run_id)]
     # the best cell (by VALIDATION accuracy) has its figures in the report, 300 dpi PNG + SVG
     from PIL import Image
+
     from har_utils.experiments.selection import validation_accuracy
+
     val = {k.info.run_id: validation_accuracy(client, k) for k in kids}
     assert res.report["best_thesis_run_id"] == max(val, key=val.get)
     figures_ = [k for k in res.report if k.startswith("best_thesis_") and k != "best_thesis_run_id"]
@@ -150,9 +182,17 @@ def test_grid_parent_children_resume_and_report(tiny_ech, mlflow_store, tmp_path
     assert "Best cell on validation" in readme and "(SIMULATED data)" in readme
     assert res.report["best_thesis_run_id"] in readme
 
-    again = run_grid(tiny_ech.path, grid=tiny_grid, profile="quick", overrides={"epochs": 1}, workers=2,
-                     experiment="grid-test", report_dir=tmp_path / "reports", output_dir=tmp_path / "nb2",
-                     echo=lambda *_: None)
+    again = run_grid(
+        tiny_ech.path,
+        grid=tiny_grid,
+        profile="quick",
+        overrides={"epochs": 1},
+        workers=2,
+        experiment="grid-test",
+        report_dir=tmp_path / "reports",
+        output_dir=tmp_path / "nb2",
+        echo=lambda *_: None,
+    )
     assert again.parent_run_id == res.parent_run_id
     assert {o.status for o in again.outcomes} == {"SKIPPED"}
     assert len(_children(client, res.parent_run_id)) == 3
@@ -162,9 +202,18 @@ def test_grid_survives_a_failing_cell(tiny_ech, mlflow_store, tmp_path):
     grid = tmp_path / "fail.yaml"
     grid.write_text(yaml.safe_dump({"name": "fail", "models": ["fnn", "lstm1s"], "features": ["2d"]}))
     # an unknown label rule fails the LSTM's training (the FNN reads no label rule): exactly one cell fails
-    res = run_grid(tiny_ech.path, grid=grid, profile="quick", overrides={"epochs": 1, "label_rule": "bogus"}, workers=2,
-                   experiment="grid-fail", report_dir=tmp_path / "r", output_dir=tmp_path / "nb", log_model=False,
-                   echo=lambda *_: None)
+    res = run_grid(
+        tiny_ech.path,
+        grid=grid,
+        profile="quick",
+        overrides={"epochs": 1, "label_rule": "bogus"},
+        workers=2,
+        experiment="grid-fail",
+        report_dir=tmp_path / "r",
+        output_dir=tmp_path / "nb",
+        log_model=False,
+        echo=lambda *_: None,
+    )
     assert [o.cell.model for o in res.failures] == ["lstm1s"]
     client = MlflowClient()
     failed = client.get_run(res.failures[0].run_id)
@@ -178,23 +227,44 @@ def test_grid_survives_a_failing_cell(tiny_ech, mlflow_store, tmp_path):
 def test_ablation_and_importance_notebooks(tiny_ech, mlflow_store, tmp_path, tiny_grid):
     from har_utils.evaluation.importance import compute_importance
     from har_utils.live.streaming import load_model
+
     out = tmp_path / "ablation.ipynb"
     result = tmp_path / "ablation.json"
-    pm.execute_notebook(str(NB / "04_ablation.ipynb"), str(out), kernel_name="python3", progress_bar=False,
-                        parameters={"dataset": str(tiny_ech.path), "grid": str(tiny_grid), "overrides": {"epochs": 1},
-                                    "workers": 2, "experiment": "nb-grid", "report_dir": str(tmp_path / "rep"),
-                                    "result_file": str(result)})
+    pm.execute_notebook(
+        str(NB / "04_ablation.ipynb"),
+        str(out),
+        kernel_name="python3",
+        progress_bar=False,
+        parameters={
+            "dataset": str(tiny_ech.path),
+            "grid": str(tiny_grid),
+            "overrides": {"epochs": 1},
+            "workers": 2,
+            "experiment": "nb-grid",
+            "report_dir": str(tmp_path / "rep"),
+            "result_file": str(result),
+        },
+    )
     grid = json.loads(result.read_text())
     assert grid["failures"] == [] and Path(grid["report"]["markdown"]).is_file()
     assert_figures_render(out)
 
     out5 = tmp_path / "importance.ipynb"
     result5 = tmp_path / "importance.json"
-    pm.execute_notebook(str(NB / "05_feature_importance.ipynb"), str(out5), kernel_name="python3",
-                        progress_bar=False,
-                        parameters={"experiment": "nb-grid", "grid_parent_run_id": grid["parent_run_id"],
-                                    "n_iter": 2, "seed": 3, "report_dir": str(tmp_path / "rep"),
-                                    "result_file": str(result5)})
+    pm.execute_notebook(
+        str(NB / "05_feature_importance.ipynb"),
+        str(out5),
+        kernel_name="python3",
+        progress_bar=False,
+        parameters={
+            "experiment": "nb-grid",
+            "grid_parent_run_id": grid["parent_run_id"],
+            "n_iter": 2,
+            "seed": 3,
+            "report_dir": str(tmp_path / "rep"),
+            "result_file": str(result5),
+        },
+    )
     imp = json.loads(result5.read_text())
     assert Path(imp["report"]["heatmap"]).stat().st_size > 0
     assert_figures_render(out5)
@@ -203,8 +273,10 @@ def test_ablation_and_importance_notebooks(tiny_ech, mlflow_store, tmp_path, tin
     run = client.get_run(imp["run_id"])
     info = json.loads(Path(client.download_artifacts(imp["run_id"], "model_info.json")).read_text())
     model = load_model(f"runs:/{imp['run_id']}/model").predictor
-    recs = [(tiny_ech.recordings[r].matrix(info["columns"]), tiny_ech.recordings[r].label_ids(info["classes"]))
-            for r in run.data.params["test_recordings"].split(",")]
+    recs = [
+        (tiny_ech.recordings[r].matrix(info["columns"]), tiny_ech.recordings[r].label_ids(info["classes"]))
+        for r in run.data.params["test_recordings"].split(",")
+    ]
     _, per_feature, per_joint, _ = compute_importance(model.predict_proba, recs, info["columns"], n_iter=2, seed=3)
     logged = pd.read_csv(imp["report"]["per_joint"])
     pd.testing.assert_frame_equal(logged, per_joint, check_dtype=False, atol=1e-9)

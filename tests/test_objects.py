@@ -1,4 +1,5 @@
 """Object backends: YOLO decoding and the OpenCV DNN path, detection files, colour markers, presence."""
+
 import struct
 
 import cv2
@@ -7,9 +8,32 @@ import pytest
 import yaml
 
 from har_utils.core.interfaces import Detection, ObjectBackend
-from har_utils.perception.objects import ColourMarkerDetector, DetectionFileError, FrameDetections, InputTransform, ObjectDetectorError, YoloDnnDetector, apply_threshold, darknet_weights_bytes, decode_darknet, decode_yolov5, decode_yolov8, input_transform, make_blob, max_scores, onnx_layout, open_object_source, presence, read_class_names, read_darknet_cfg, read_darknet_json, read_yolo_txt, select_detections
 from har_utils.core.markers import MarkerConfigError, load_marker_config
 from har_utils.core.tasks import load_task
+from har_utils.perception.objects import (
+    ColourMarkerDetector,
+    DetectionFileError,
+    FrameDetections,
+    InputTransform,
+    ObjectDetectorError,
+    YoloDnnDetector,
+    apply_threshold,
+    darknet_weights_bytes,
+    decode_darknet,
+    decode_yolov5,
+    decode_yolov8,
+    input_transform,
+    make_blob,
+    max_scores,
+    onnx_layout,
+    open_object_source,
+    presence,
+    read_class_names,
+    read_darknet_cfg,
+    read_darknet_json,
+    read_yolo_txt,
+    select_detections,
+)
 
 ECH = load_task("ech")
 CCD = load_task("ccd")
@@ -17,9 +41,14 @@ CCD = load_task("ccd")
 
 # ----------------------------------------------------------------------------- presence
 
+
 def test_presence_keeps_the_best_score_per_piece_and_zeroes_below_the_task_threshold():
-    dets = [Detection("roller", 0.90, (0, 0, 5, 5)), Detection("roller", 0.97, (10, 0, 5, 5)),
-            Detection("shunt_bracket", 0.60, (0, 0, 5, 5)), Detection("person", 0.99, (0, 0, 50, 50))]
+    dets = [
+        Detection("roller", 0.90, (0, 0, 5, 5)),
+        Detection("roller", 0.97, (10, 0, 5, 5)),
+        Detection("shunt_bracket", 0.60, (0, 0, 5, 5)),
+        Detection("person", 0.99, (0, 0, 50, 50)),
+    ]
     pieces = ECH["work_pieces"]
     assert ECH["object_threshold"] == 0.85 and CCD["object_threshold"] == 0.95
     p = presence(dets, pieces, ECH["object_threshold"])
@@ -27,7 +56,7 @@ def test_presence_keeps_the_best_score_per_piece_and_zeroes_below_the_task_thres
     assert p["roller"] == pytest.approx(0.97) and p["shunt_bracket"] == 0.0 and p["labyrinth_hanger"] == 0.0
     np.testing.assert_allclose(max_scores(dets, pieces), [0.97, 0, 0.6, 0, 0], atol=1e-6)
     ring = [Detection("white_ring", 0.9, (0, 0, 1, 1))]
-    assert presence(ring, CCD["work_pieces"], CCD["object_threshold"])["white_ring"] == 0.0   # 0.9 < 0.95
+    assert presence(ring, CCD["work_pieces"], CCD["object_threshold"])["white_ring"] == 0.0  # 0.9 < 0.95
     assert presence(ring, CCD["work_pieces"], 0.85)["white_ring"] == pytest.approx(0.9)
     np.testing.assert_allclose(apply_threshold(np.array([[0.5, 0.95, 0.96]]), 0.95), [[0, 0.95, 0.96]], atol=1e-7)
     with pytest.raises(ValueError, match="threshold"):
@@ -38,16 +67,25 @@ def test_presence_keeps_the_best_score_per_piece_and_zeroes_below_the_task_thres
 
 NAMES = ["roller", "labyrinth_hanger", "shunt_bracket"]
 # Known boxes in a 1280x720 image: (x, y, w, h, class, score)
-KNOWN = [(100.0, 200.0, 80.0, 60.0, 0, 0.92), (700.0, 300.0, 40.0, 120.0, 2, 0.88),
-         (1000.0, 500.0, 100.0, 100.0, 1, 0.75)]
+KNOWN = [
+    (100.0, 200.0, 80.0, 60.0, 0, 0.92),
+    (700.0, 300.0, 40.0, 120.0, 2, 0.88),
+    (1000.0, 500.0, 100.0, 100.0, 1, 0.75),
+]
 
 
 def _input_boxes(transform: InputTransform, boxes):
     """Image x, y, w, h -> network-input cx, cy, w, h (the inverse of InputTransform.to_image)."""
     out = []
     for x, y, w, h, *_ in boxes:
-        out.append([(x + w / 2) * transform.scale_x + transform.pad_x,
-                    (y + h / 2) * transform.scale_y + transform.pad_y, w * transform.scale_x, h * transform.scale_y])
+        out.append(
+            [
+                (x + w / 2) * transform.scale_x + transform.pad_x,
+                (y + h / 2) * transform.scale_y + transform.pad_y,
+                w * transform.scale_x,
+                h * transform.scale_y,
+            ]
+        )
     return np.array(out)
 
 
@@ -60,8 +98,9 @@ def _v8_tensor(transform, n_noise=200, seed=0):
     dup = boxes[0] + [3, 2, 0, 0]
     rows = [np.r_[b, np.eye(C)[c] * s] for b, (*_, c, s) in zip(boxes, KNOWN)]
     rows += [np.r_[dup, np.eye(C)[0] * 0.80], np.r_[dup, np.eye(C)[1] * 0.70]]
-    noise = np.c_[rng.uniform(0, 640, (n_noise, 2)), rng.uniform(5, 50, (n_noise, 2)),
-                  rng.uniform(0, 0.2, (n_noise, C))]
+    noise = np.c_[
+        rng.uniform(0, 640, (n_noise, 2)), rng.uniform(5, 50, (n_noise, 2)), rng.uniform(0, 0.2, (n_noise, C))
+    ]
     table = np.vstack([*rows, noise])
     return table.T[None].astype(np.float32)
 
@@ -85,8 +124,12 @@ def test_yolov8_output_decodes_to_the_known_boxes_with_classwise_nms():
     assert onnx_layout(out.shape, len(NAMES)) == "yolov8"
     dets = select_detections(decode_yolov8(out), t, (1280, 720), NAMES, conf_threshold=0.5, nms_threshold=0.45)
     got = {(d.label, round(d.score, 2)): d.box for d in dets}
-    assert set(got) == {("roller", 0.92), ("shunt_bracket", 0.88), ("labyrinth_hanger", 0.75),
-                        ("labyrinth_hanger", 0.7)}
+    assert set(got) == {
+        ("roller", 0.92),
+        ("shunt_bracket", 0.88),
+        ("labyrinth_hanger", 0.75),
+        ("labyrinth_hanger", 0.7),
+    }
     for x, y, w, h, c, s in KNOWN:
         np.testing.assert_allclose(got[(NAMES[c], s)], (x, y, w, h), atol=1e-3)
     assert [d.score for d in dets] == sorted((d.score for d in dets), reverse=True)
@@ -99,15 +142,16 @@ def test_yolov5_output_multiplies_objectness_and_class_probability():
     boxes = _input_boxes(t, KNOWN)
     C = len(NAMES)
     rows = [np.r_[b, 0.5 if c == 2 else 1.0, np.eye(C)[c] * s] for b, (*_, c, s) in zip(boxes, KNOWN)]
-    out = np.vstack(rows)[None].astype(np.float32)                     # (1, N, 5 + C)
+    out = np.vstack(rows)[None].astype(np.float32)  # (1, N, 5 + C)
     assert onnx_layout(out.shape, C) == "yolov5"
     dets = select_detections(decode_yolov5(out), t, (1280, 720), NAMES, conf_threshold=0.5)
-    assert {d.label: round(d.score, 3) for d in dets} == {"roller": 0.92, "labyrinth_hanger": 0.75}   # 0.5 x 0.88 < 0.5
+    assert {d.label: round(d.score, 3) for d in dets} == {"roller": 0.92, "labyrinth_hanger": 0.75}  # 0.5 x 0.88 < 0.5
 
 
 def test_darknet_rows_are_relative_to_the_input_and_boxes_are_clipped_to_the_image():
-    rows = np.array([[0.5, 0.5, 0.2, 0.4, 0.9, 0.0, 0.85, 0.0],
-                     [0.02, 0.5, 0.1, 0.1, 0.9, 0.0, 0.0, 0.7]], np.float32)   # second box crosses the left edge
+    rows = np.array(
+        [[0.5, 0.5, 0.2, 0.4, 0.9, 0.0, 0.85, 0.0], [0.02, 0.5, 0.1, 0.1, 0.9, 0.0, 0.0, 0.7]], np.float32
+    )  # second box crosses the left edge
     t = input_transform((640, 480), (416, 416), letterbox=False)
     dets = select_detections(decode_darknet([rows], (416, 416)), t, (640, 480), NAMES, 0.5)
     assert [d.label for d in dets] == ["labyrinth_hanger", "shunt_bracket"]
@@ -123,6 +167,7 @@ def test_layout_errors_name_the_shapes():
 
 
 # ----------------------------------------------------------------------------- the OpenCV DNN path
+
 
 def _varint(n):
     out = bytearray()
@@ -152,8 +197,13 @@ def _value_info(name, shape):
 
 
 def _node(op, inputs, outputs, attrs=b""):
-    return b"".join(_field(1, i) for i in inputs) + b"".join(_field(2, o) for o in outputs) + \
-        _field(3, f"{op}_{outputs[0]}") + _field(4, op) + attrs
+    return (
+        b"".join(_field(1, i) for i in inputs)
+        + b"".join(_field(2, o) for o in outputs)
+        + _field(3, f"{op}_{outputs[0]}")
+        + _field(4, op)
+        + attrs
+    )
 
 
 def write_fixed_output_onnx(path, output: np.ndarray, size: int):
@@ -161,13 +211,17 @@ def write_fixed_output_onnx(path, output: np.ndarray, size: int):
     output is `output` for any image: GlobalAveragePool -> 1x1 Conv (zero weights, bias = output) -> Reshape."""
     k = int(output.size)
     kernel = _field(5, _field(1, "kernel_shape") + _field(8, 1) + _field(8, 1) + _field(20, 7))
-    graph = (_field(1, _node("GlobalAveragePool", ["images"], ["pooled"]))
-             + _field(1, _node("Conv", ["pooled", "W", "B"], ["flat"], kernel))
-             + _field(1, _node("Reshape", ["flat", "shape"], ["output0"]))
-             + _field(2, "fixed") + _field(5, _tensor("W", np.zeros((k, 3, 1, 1), np.float32)))
-             + _field(5, _tensor("B", output.astype(np.float32).ravel()))
-             + _field(5, _tensor("shape", np.array(output.shape, np.int64)))
-             + _field(11, _value_info("images", [1, 3, size, size])) + _field(12, _value_info("output0", output.shape)))
+    graph = (
+        _field(1, _node("GlobalAveragePool", ["images"], ["pooled"]))
+        + _field(1, _node("Conv", ["pooled", "W", "B"], ["flat"], kernel))
+        + _field(1, _node("Reshape", ["flat", "shape"], ["output0"]))
+        + _field(2, "fixed")
+        + _field(5, _tensor("W", np.zeros((k, 3, 1, 1), np.float32)))
+        + _field(5, _tensor("B", output.astype(np.float32).ravel()))
+        + _field(5, _tensor("shape", np.array(output.shape, np.int64)))
+        + _field(11, _value_info("images", [1, 3, size, size]))
+        + _field(12, _value_info("output0", output.shape))
+    )
     opset = _field(8, _field(1, "") + _field(2, 13))
     path.write_bytes(_field(1, 7) + _field(2, "har_utils-test") + _field(7, graph) + opset)
     return path
@@ -193,7 +247,7 @@ def test_onnx_model_runs_through_opencv_and_boxes_come_back_in_image_pixels(tmp_
 
 
 def _darknet_files(tmp_path, cfg_text, params, header=(0, 2, 0)):
-    cfg = tmp_path / "model.cfg"          # not beside-named: the detector must be told (or find net.cfg)
+    cfg = tmp_path / "model.cfg"  # not beside-named: the detector must be told (or find net.cfg)
     cfg.write_text(cfg_text)
     weights = tmp_path / "net.weights"
     weights.write_bytes(struct.pack("<iiiQ", *header, 0) + np.asarray(params, np.float32).tobytes())
@@ -286,8 +340,17 @@ classes=3
 num=1
 """
     # conv1: 4 bias + 3*4 bn + 4*3*3*3 weights; conv2: 4 + 4*4; route gives 8 channels; conv3: 8 + 8*8
-    params = ([0.0] * 4 + [1.0] * 4 + [0.0] * 4 + [1.0] * 4 + [0.0] * 108 + [0.0] * 4 + [0.0] * 16
-              + [0.0, 0.0, 0.0, 0.0, 3.0, 2.0, -3.0, -3.0] + [0.0] * 64)
+    params = (
+        [0.0] * 4
+        + [1.0] * 4
+        + [0.0] * 4
+        + [1.0] * 4
+        + [0.0] * 108
+        + [0.0] * 4
+        + [0.0] * 16
+        + [0.0, 0.0, 0.0, 0.0, 3.0, 2.0, -3.0, -3.0]
+        + [0.0] * 64
+    )
     cfg, weights = _darknet_files(tmp_path, cfg_text, params)
     assert darknet_weights_bytes(read_darknet_cfg(cfg)) == 20 + 4 * len(params)
     dets = YoloDnnDetector(weights, NAMES, config=cfg, conf_threshold=0.5).detect(np.zeros((64, 64, 3), np.uint8))
@@ -303,7 +366,7 @@ def test_model_file_problems_name_the_file(tmp_path):
     with pytest.raises(ObjectDetectorError, match=r"need their \.cfg file \(config=\.\.\., or a net\.cfg beside"):
         YoloDnnDetector(weights, NAMES)
     weights.with_name("net.cfg").write_text(TINY_CFG)
-    assert YoloDnnDetector(weights, NAMES).input_size == (64, 64)      # the .cfg beside the weights
+    assert YoloDnnDetector(weights, NAMES).input_size == (64, 64)  # the .cfg beside the weights
     truncated = tmp_path / "cut.weights"
     truncated.write_bytes(weights.read_bytes()[:60])
     with pytest.raises(ObjectDetectorError, match=r"cut\.weights: 60 bytes, but model\.cfg needs 148"):
@@ -379,13 +442,16 @@ def test_darknet_json_gives_pixel_boxes_per_recording_frame(tmp_path):
     assert by_name.frames == [0, 1, 2] and by_name.detections_at(2)[0].label == "labyrinth_hanger"
 
 
-@pytest.mark.parametrize("old, new, line, message", [
-    ('"confidence":0.880000', '"confidence":88.0', 20, "confidence 88.0"),
-    ('"width":0.100000, "height":0.100000}', '"width":-0.1, "height":0.1}', 20, "not a normalised"),
-    ('"frame_id":2,', '"frame_id":"two",', 11, "'frame_id' is 'two'"),
-    ('"frame_id":3,', '"frame_id":1,', 17, "frame 0 already came from .* line 3"),
-    ('"center_y":0.200000, ', '', 20, "lacks 'center_y'"),
-])
+@pytest.mark.parametrize(
+    "old, new, line, message",
+    [
+        ('"confidence":0.880000', '"confidence":88.0', 20, "confidence 88.0"),
+        ('"width":0.100000, "height":0.100000}', '"width":-0.1, "height":0.1}', 20, "not a normalised"),
+        ('"frame_id":2,', '"frame_id":"two",', 11, "'frame_id' is 'two'"),
+        ('"frame_id":3,', '"frame_id":1,', 17, "frame 0 already came from .* line 3"),
+        ('"center_y":0.200000, ', "", 20, "lacks 'center_y'"),
+    ],
+)
 def test_darknet_json_errors_name_file_and_line(tmp_path, old, new, line, message):
     path = tmp_path / "result.json"
     assert old in DARKNET_JSON
@@ -405,21 +471,24 @@ def test_yolo_txt_folder(tmp_path):
     folder = tmp_path / "labels"
     folder.mkdir()
     (folder / "take3_1.txt").write_text("0 0.5 0.5 0.25 0.5 0.91\n2 0.1 0.1 0.1 0.1 0.3\n")
-    (folder / "take3_3.txt").write_text("1 0.5 0.5 0.5 0.5\n")         # a hand label: no confidence
+    (folder / "take3_3.txt").write_text("1 0.5 0.5 0.5 0.5\n")  # a hand label: no confidence
     det = read_yolo_txt(folder, NAMES, (640, 480), first_number=1)
     assert det.frames == [0, 2]
     assert [(d.label, d.score) for d in det.detections_at(0)] == [("roller", 0.91), ("shunt_bracket", 0.3)]
     np.testing.assert_allclose(det.detections_at(0)[0].box, (240, 120, 160, 240))
-    assert det.detections_at(1) == []                                   # Ultralytics writes no file then
+    assert det.detections_at(1) == []  # Ultralytics writes no file then
     assert det.detections_at(2)[0].score == 1.0
 
 
-@pytest.mark.parametrize("text, message", [
-    ("0 0.5 0.5 0.25\n", "4 fields"),
-    ("0 0.5 0.5 0.25 0.5 0.9\n7 0.5 0.5 0.1 0.1 0.9\n", "line 2: class 7"),
-    ("x 0.5 0.5 0.25 0.5\n", "line 1: 'x 0.5"),
-    ("0 0.5 0.5 0.25 0.5 1.7\n", "confidence 1.7"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("0 0.5 0.5 0.25\n", "4 fields"),
+        ("0 0.5 0.5 0.25 0.5 0.9\n7 0.5 0.5 0.1 0.1 0.9\n", "line 2: class 7"),
+        ("x 0.5 0.5 0.25 0.5\n", "line 1: 'x 0.5"),
+        ("0 0.5 0.5 0.25 0.5 1.7\n", "confidence 1.7"),
+    ],
+)
 def test_yolo_txt_errors_name_file_and_line(tmp_path, text, message):
     (tmp_path / "f_0.txt").write_text(text)
     with pytest.raises(DetectionFileError, match=rf"f_0\.txt .*{message}"):
@@ -427,6 +496,7 @@ def test_yolo_txt_errors_name_file_and_line(tmp_path, text, message):
 
 
 # ----------------------------------------------------------------------------- colour markers
+
 
 def test_marker_colours_match_their_own_ranges_only_and_cover_both_tasks():
     cfg = load_marker_config("synthetic")
@@ -443,9 +513,9 @@ def test_marker_colours_match_their_own_ranges_only_and_cover_both_tasks():
 
 
 def _scene(rng):
-    img = rng.integers(60, 120, size=(480, 640, 3)).astype(np.uint8)          # grey textured background
-    cv2.rectangle(img, (300, 50), (360, 200), (120, 160, 210), -1)            # skin-like tone
-    cv2.rectangle(img, (0, 400), (640, 480), (200, 200, 200), -1)             # a white table edge
+    img = rng.integers(60, 120, size=(480, 640, 3)).astype(np.uint8)  # grey textured background
+    cv2.rectangle(img, (300, 50), (360, 200), (120, 160, 210), -1)  # skin-like tone
+    cv2.rectangle(img, (0, 400), (640, 480), (200, 200, 200), -1)  # a white table edge
     return img
 
 
@@ -454,14 +524,14 @@ def test_colour_markers_find_each_piece_with_a_box_and_a_confident_score():
     img = _scene(rng)
     cfg = load_marker_config("synthetic")
     colour = {m.piece: tuple(int(v) for v in m.bgr) for m in cfg["markers"]}
-    cv2.rectangle(img, (50, 60), (89, 89), colour["roller"], -1)                       # 40x30 box
-    cv2.rectangle(img, (560, 60), (589, 89), colour["roller"], -1)                     # the second roller
-    quad = np.array([[200, 300], [250, 280], [270, 330], [215, 350]])                 # a box seen at an angle
+    cv2.rectangle(img, (50, 60), (89, 89), colour["roller"], -1)  # 40x30 box
+    cv2.rectangle(img, (560, 60), (589, 89), colour["roller"], -1)  # the second roller
+    quad = np.array([[200, 300], [250, 280], [270, 330], [215, 350]])  # a box seen at an angle
     cv2.fillConvexPoly(img, quad, colour["labyrinth_hanger"])
     cv2.rectangle(img, (400, 250), (439, 289), tuple(int(v * 0.6) for v in colour["bumper_bracket"]), -1)  # in shade
     covered = (480, 120, 40, 40)
     cv2.rectangle(img, (480, 120), (519, 159), colour["shunt_bracket"], -1)
-    cv2.rectangle(img, (480, 130), (505, 145), (120, 160, 210), -1)                  # a hand over it
+    cv2.rectangle(img, (480, 130), (505, 145), (120, 160, 210), -1)  # a hand over it
     speckle = rng.integers(0, 480, size=(40, 2))
     img[speckle[:, 0] // 2 + 200, speckle[:, 1] + 100] = colour["anti_opening_device"]  # scattered pixels
     det = ColourMarkerDetector(cfg, pieces=ECH["work_pieces"])
@@ -476,7 +546,7 @@ def test_colour_markers_find_each_piece_with_a_box_and_a_confident_score():
     assert by["labyrinth_hanger"][0].score > 0.9
     np.testing.assert_allclose(by["labyrinth_hanger"][0].box, (200, 280, 71, 71), atol=1)
     assert by["bumper_bracket"][0].score > 0.9
-    assert by["shunt_bracket"][0].score < 0.85 < by["roller"][0].score               # partly covered: not accepted
+    assert by["shunt_bracket"][0].score < 0.85 < by["roller"][0].score  # partly covered: not accepted
     np.testing.assert_allclose(by["shunt_bracket"][0].box, covered, atol=1)
     p = presence(dets, ECH["work_pieces"], ECH["object_threshold"])
     assert p["anti_opening_device"] == 0 and p["shunt_bracket"] == 0 and p["roller"] > 0.95
@@ -484,13 +554,13 @@ def test_colour_markers_find_each_piece_with_a_box_and_a_confident_score():
 
 def test_blobs_near_the_noise_floor_score_lower_than_clear_ones():
     img = np.zeros((480, 640, 3), np.uint8)
-    cv2.rectangle(img, (10, 10), (13, 13), (0, 0, 255), -1)     # 4x4 = 16 px: above min_area (9 px), below full_area
-    cv2.rectangle(img, (30, 10), (34, 14), (0, 0, 255), -1)     # 5x5 = 25 px
+    cv2.rectangle(img, (10, 10), (13, 13), (0, 0, 255), -1)  # 4x4 = 16 px: above min_area (9 px), below full_area
+    cv2.rectangle(img, (30, 10), (34, 14), (0, 0, 255), -1)  # 5x5 = 25 px
     cv2.rectangle(img, (100, 10), (139, 49), (0, 0, 255), -1)
-    cv2.rectangle(img, (200, 10), (201, 11), (0, 0, 255), -1)   # 2x2: noise, dropped
+    cv2.rectangle(img, (200, 10), (201, 11), (0, 0, 255), -1)  # 2x2: noise, dropped
     d = sorted(ColourMarkerDetector(pieces=["roller"]).detect(img), key=lambda d: d.box[0])
     assert [b.box[2] for b in d] == [4, 5, 40]
-    lo, hi = 0.00003 * 640 * 480, 0.0001 * 640 * 480            # min_area, full_area in pixels
+    lo, hi = 0.00003 * 640 * 480, 0.0001 * 640 * 480  # min_area, full_area in pixels
     np.testing.assert_allclose([b.score for b in d], [(16 - lo) / (hi - lo), (25 - lo) / (hi - lo), 1], atol=1e-6)
 
 

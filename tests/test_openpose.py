@@ -3,6 +3,7 @@
 Expected values are computed here independently from the raw JSON with the index
 list SOURCES.md gives, never by calling the code under test twice.
 """
+
 from __future__ import annotations
 
 import json
@@ -14,11 +15,10 @@ import pytest
 
 from har_utils.core.dataset import DatasetError, read_dataset
 from har_utils.core.labels import SegmentsError
+from har_utils.core.skeleton import JOINT_INDEX
+from har_utils.importers.openpose import import_openpose
 from har_utils.perception.openpose_json import OpenPoseError, read_openpose_folder
 from har_utils.perception.operator import OperatorRule, choose_operator
-from har_utils.importers.openpose import import_openpose
-from har_utils.core.skeleton import JOINT_INDEX
-
 from shared_data import SHARED_DATA
 
 # The real data folder beside the checkout (as in conftest.py); HAR_SHARED_DATA moves it.
@@ -60,6 +60,7 @@ def assembly_dataset(tmp_path_factory):
 
 
 # ----------------------------------------------------------------------------- reading real output
+
 
 def test_frame_order_is_numeric_for_unpadded_names(assembly):
     assert len(assembly) == 2280
@@ -112,7 +113,7 @@ def test_missing_joints_and_empty_frames_are_nan(assembly, assembly_dataset):
     position_cols = [c for c in table.columns if c.startswith("pose2d.")]
     conf_cols = [c for c in table.columns if c.startswith("pose2d_conf.")]
     assert table.iloc[empty][position_cols].isna().all().all()
-    assert (table.iloc[empty][conf_cols] == 0).all().all()   # not found = confidence 0 in the dataset
+    assert (table.iloc[empty][conf_cols] == 0).all().all()  # not found = confidence 0 in the dataset
     # Frame 2's only person lacks l_wrist (BODY_25 7 is 0,0,0): NaN position and confidence, not 0.
     assert assembly.people_count[2] == 1
     assert np.isnan(assembly.people(2)[0, 7]).all()
@@ -155,6 +156,7 @@ def test_normalised_and_image_size_mistakes_are_errors():
 
 # ----------------------------------------------------------------------------- the operator on real clips
 
+
 def neck_jumps(pose: np.ndarray) -> np.ndarray:
     """Neck moves between consecutive frames where the operator (and its neck) was seen in both."""
     neck = pose[:, NECK, :2]
@@ -190,7 +192,7 @@ def test_operator_on_two_person_clip():
     assert len(two) == 180
     for t in two:  # the near (larger) person all the way, although OpenPose lists them in either order
         a = seq.offsets[t]
-        assert choice.person[t] == a + int(np.argmax(area[a:a + 2]))
+        assert choice.person[t] == a + int(np.argmax(area[a : a + 2]))
 
 
 def test_operator_ignores_fragments_on_noisy_clip():
@@ -200,7 +202,7 @@ def test_operator_ignores_fragments_on_noisy_clip():
     n_present = (~np.isnan(kp[..., 0])).sum(axis=1)
     checked = 0
     for t in np.flatnonzero(seq.people_count > 1):
-        n = n_present[seq.offsets[t]:seq.offsets[t + 1]]
+        n = n_present[seq.offsets[t] : seq.offsets[t + 1]]
         if n.max() >= 8 and np.sort(n)[-2] <= 4:  # one whole body among arm/leg fragments
             checked += 1
             assert n_present[choice.person[t]] == n.max(), f"frame {seq.frames[t]} follows a fragment"
@@ -221,6 +223,7 @@ def test_operator_on_mostly_empty_clip():
 
 
 # ----------------------------------------------------------------------------- the operator, constructed cases
+
 
 def write_clip(folder: Path, frames: list[list[np.ndarray]]) -> Path:
     """OpenPose-style files, one per frame, for people given as (25, 3) arrays with NaN = missing."""
@@ -280,9 +283,9 @@ def test_fallback_to_largest_after_max_missing_frames(tmp_path):
     seq = read_openpose_folder(write_clip(tmp_path / "leaves", frames))
     rule = OperatorRule(max_missing=5)
     choice = choose_operator(seq.coco18(), seq.offsets, rule)
-    assert (choice.person[:20] == seq.offsets[:20]).all()       # the operator (listed first), not the larger one
-    assert (choice.person[20:25] == -1).all()                    # missing for max_missing frames ...
-    assert (choice.person[25:] == seq.offsets[25:40]).all()      # ... then the stranger is the operator
+    assert (choice.person[:20] == seq.offsets[:20]).all()  # the operator (listed first), not the larger one
+    assert (choice.person[20:25] == -1).all()  # missing for max_missing frames ...
+    assert (choice.person[25:] == seq.offsets[25:40]).all()  # ... then the stranger is the operator
     assert np.flatnonzero(choice.acquired).tolist() == [0, 25]
 
 
@@ -294,6 +297,7 @@ def test_operator_rule_and_input_validation():
 
 
 # ----------------------------------------------------------------------------- bad input (copies in tmp_path)
+
 
 def bad_copy(tmp_path: Path, n: int = 6) -> Path:
     folder = tmp_path / "copy"
@@ -308,8 +312,11 @@ def test_wrong_keypoint_count_names_file_and_count(tmp_path):
     doc = json.loads((folder / "3_keypoints.json").read_text())
     doc["people"][0]["pose_keypoints_2d"] = doc["people"][0]["pose_keypoints_2d"][:72]
     (folder / "3_keypoints.json").write_text(json.dumps(doc))
-    with pytest.raises(OpenPoseError, match=r"copy/3_keypoints\.json: person 0 has 72 values .* expected 75 "
-                                            r"\(BODY_25\) or 54 \(COCO\)"):
+    with pytest.raises(
+        OpenPoseError,
+        match=r"copy/3_keypoints\.json: person 0 has 72 values .* expected 75 "
+        r"\(BODY_25\) or 54 \(COCO\)",
+    ):
         read_openpose_folder(folder)
 
 
@@ -326,24 +333,37 @@ def test_coco_layout_reads_as_is_and_layouts_cannot_mix(tmp_path):
     seq = read_openpose_folder(coco)
     assert seq.layout == "COCO" and seq.keypoints.shape[1] == 18
     np.testing.assert_array_equal(seq.coco18(), body25.coco18())
-    with pytest.raises(OpenPoseError, match=r"coco/\d_keypoints\.json: person 0 has 54 values \(COCO\) but "
-                                            r"layout='BODY_25' was asked for"):
+    with pytest.raises(
+        OpenPoseError,
+        match=r"coco/\d_keypoints\.json: person 0 has 54 values \(COCO\) but "
+        r"layout='BODY_25' was asked for",
+    ):
         read_openpose_folder(coco, layout="BODY_25")
     shutil.copy(clip(ASSEMBLY) / "1_keypoints.json", coco / "1_keypoints.json")
-    with pytest.raises(OpenPoseError, match=r"coco/1_keypoints\.json: person 0 has 75 values \(BODY_25\) but "
-                                            r"earlier files are COCO"):
+    with pytest.raises(
+        OpenPoseError,
+        match=r"coco/1_keypoints\.json: person 0 has 75 values \(BODY_25\) but "
+        r"earlier files are COCO",
+    ):
         read_openpose_folder(coco)
 
 
-@pytest.mark.parametrize("content, message", [
-    ('{"version":1.3,"people":[{"pose_keypoints_2d":[1908.5,250.7', r"not valid JSON"),
-    ('{"version":1.3}', r"no list field 'people'"),
-    ('{"version":1.3,"people":[{"face_keypoints_2d":[]}]}', r"person 0 has no list 'pose_keypoints_2d'"),
-    ('{"version":1.3,"people":[{"pose_keypoints_2d":' + json.dumps([1.0] * 74 + [None]) + '}]}',
-     r"'pose_keypoints_2d' holds None, expected numbers"),
-    ('{"version":1.3,"people":[{"pose_keypoints_2d":' + json.dumps([1.0] * 74 + [7.0]) + '}]}',
-     r"person 0 joint 24 is \[1.0, 1.0, 7.0\]; expected .* confidence in \[0, 1\]"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ('{"version":1.3,"people":[{"pose_keypoints_2d":[1908.5,250.7', r"not valid JSON"),
+        ('{"version":1.3}', r"no list field 'people'"),
+        ('{"version":1.3,"people":[{"face_keypoints_2d":[]}]}', r"person 0 has no list 'pose_keypoints_2d'"),
+        (
+            '{"version":1.3,"people":[{"pose_keypoints_2d":' + json.dumps([1.0] * 74 + [None]) + "}]}",
+            r"'pose_keypoints_2d' holds None, expected numbers",
+        ),
+        (
+            '{"version":1.3,"people":[{"pose_keypoints_2d":' + json.dumps([1.0] * 74 + [7.0]) + "}]}",
+            r"person 0 joint 24 is \[1.0, 1.0, 7.0\]; expected .* confidence in \[0, 1\]",
+        ),
+    ],
+)
 def test_corrupt_files_name_the_file(tmp_path, content, message):
     folder = bad_copy(tmp_path)
     (folder / "4_keypoints.json").write_text(content)
@@ -354,8 +374,11 @@ def test_corrupt_files_name_the_file(tmp_path, content, message):
 def test_file_name_problems(tmp_path):
     folder = bad_copy(tmp_path)
     shutil.copy(folder / "2_keypoints.json", folder / "cam_02_keypoints.json")
-    with pytest.raises(OpenPoseError, match=r"files '(2|cam_02)_keypoints\.json' and '(2|cam_02)_keypoints\.json' "
-                                            r"both have frame number 2"):
+    with pytest.raises(
+        OpenPoseError,
+        match=r"files '(2|cam_02)_keypoints\.json' and '(2|cam_02)_keypoints\.json' "
+        r"both have frame number 2",
+    ):
         read_openpose_folder(folder)
     (folder / "cam_02_keypoints.json").rename(folder / "cam_keypoints.json")
     with pytest.raises(OpenPoseError, match=r"cam_keypoints\.json: no frame number"):
@@ -370,6 +393,7 @@ def test_file_name_problems(tmp_path):
 
 
 # ----------------------------------------------------------------------------- import_openpose
+
 
 def test_import_of_a_folder_where_nobody_was_seen(tmp_path):
     folder = write_clip(tmp_path / "nobody", [[], [], []])
@@ -396,8 +420,11 @@ def test_import_without_labels(assembly_dataset):
     again = read_dataset(ds.path, require_labels=False)  # classes [] with label None is a valid dataset
     assert again.fingerprint == ds.fingerprint
     # an unlabelled import says so and how to add labels (the segments format included)
-    with pytest.raises(DatasetError, match=r"has no labels .*--labels segments.csv.*'start,end,action', frame "
-                                           r"numbers, end inclusive"):
+    with pytest.raises(
+        DatasetError,
+        match=r"has no labels .*--labels segments.csv.*'start,end,action', frame "
+        r"numbers, end inclusive",
+    ):
         read_dataset(ds.path)
     with pytest.raises(FileExistsError):
         import_openpose(clip(ASSEMBLY), ds.path, task="assembly")
@@ -409,7 +436,7 @@ def test_import_with_segments_file_and_label_array(tmp_path):
     segs.write_text("start,end,action\n0,99,walk\n110,239,stand\n")
     ds = import_openpose(folder, tmp_path / "seg", task="t", labels=segs, gaps="background")
     assert ds.classes == ["walk", "stand", "transition"]
-    assert ds.background == ["transition"]           # the gap class is not an action to segment
+    assert ds.background == ["transition"]  # the gap class is not an action to segment
     labels = ds.recordings["multi_person_standing_2"].table["label"].tolist()
     assert labels == ["walk"] * 100 + ["transition"] * 10 + ["stand"] * 130
     read_dataset(ds.path)  # fully labelled: passes the strict check

@@ -1,5 +1,6 @@
 """The outlet interface every transport shares: the frame path only queues, a full queue drops its
 oldest message and counts it, a stuck peer never holds up close()."""
+
 from __future__ import annotations
 
 import threading
@@ -26,13 +27,13 @@ class Stuck(QueuedOutlet):
 def test_a_stuck_peer_costs_the_oldest_messages_counted_never_a_wait():
     outlet = Stuck(queue_size=3)
     assert outlet.send_bytes(b"0")
-    assert outlet.entered.wait(10)              # the worker holds message 0
+    assert outlet.entered.wait(10)  # the worker holds message 0
     results = [outlet.send_bytes(str(i).encode()) for i in range(1, 11)]
-    assert results == [True] * 3 + [False] * 7   # from the 4th on, each one pushed an older one out
+    assert results == [True] * 3 + [False] * 7  # from the 4th on, each one pushed an older one out
     assert outlet.queue_dropped == 7 and outlet.undelivered == 7
     outlet.release.set()
     outlet.close()
-    assert outlet.got == [b"0", b"8", b"9", b"10"]        # the newest kept, in order
+    assert outlet.got == [b"0", b"8", b"9", b"10"]  # the newest kept, in order
     assert outlet.sent == 4 and outlet.report()["undelivered"] == 7
 
 
@@ -44,7 +45,7 @@ def test_close_gives_up_on_a_peer_that_never_returns():
         outlet.send_bytes(b"y")
     closer = threading.Thread(target=outlet.close)
     closer.start()
-    closer.join(30)                               # bounded by close_timeout (0.5 s), so Ctrl-C is never held up
+    closer.join(30)  # bounded by close_timeout (0.5 s), so Ctrl-C is never held up
     assert not closer.is_alive()
     outlet.release.set()
 

@@ -1,4 +1,5 @@
 """The pose-CSV importer on real Reach-to-Grasp files (a few of them) and on hostile copies made in tmp_path."""
+
 from __future__ import annotations
 
 import gzip
@@ -14,9 +15,9 @@ from har_utils.core.features import hands2d_columns, hands2d_conf_columns, joint
 from har_utils.core.skeleton import HAND_JOINTS
 from har_utils.importers.pose_csv import PoseCsvError, import_pose_csv, parse_header, read_pose_csv
 
-CLEAN = "P1/P1_S_01.csv.gz"          # time stamps increase throughout
+CLEAN = "P1/P1_S_01.csv.gz"  # time stamps increase throughout
 REPEATED_LAST = "P1/P1_L_01.csv.gz"  # the last row repeats the time stamp before it (152 of the 214 files do)
-CLOCK_JUMP = "P4/P4_S_07.csv.gz"     # the last row's time is -1.6e9 (another clock)
+CLOCK_JUMP = "P4/P4_S_07.csv.gz"  # the last row's time is -1.6e9 (another clock)
 
 
 @pytest.fixture(scope="module")
@@ -41,10 +42,12 @@ def small(raw, tmp_path):
         path = tmp_path / name
         path.write_text("\n".join(lines_) + "\n")
         return path
+
     return lines, write
 
 
 # ----------------------------------------------------------------------------- the real files
+
 
 def test_real_file_joints_by_name_missing_as_nan_and_time_kept(rtg, raw):
     r = read_pose_csv(rtg / CLEAN)
@@ -60,7 +63,7 @@ def test_real_file_joints_by_name_missing_as_nan_and_time_kept(rtg, raw):
     src = raw.iloc[:, 1:].to_numpy().reshape(len(raw), -1, 3)
     zero = (src == 0).all(axis=2)
     assert 0 < zero.sum() < zero.size
-    np.testing.assert_array_equal(np.isnan(r.xy).all(axis=2), zero)     # 0,0,0 -> NaN, nothing else
+    np.testing.assert_array_equal(np.isnan(r.xy).all(axis=2), zero)  # 0,0,0 -> NaN, nothing else
     np.testing.assert_array_equal(np.isnan(r.xy).any(axis=2), zero)
     np.testing.assert_array_equal(r.xy[~zero], src[..., :2][~zero])
     assert (r.conf[zero] == 0).all()
@@ -68,11 +71,17 @@ def test_real_file_joints_by_name_missing_as_nan_and_time_kept(rtg, raw):
 
 
 def test_a_time_stamp_that_does_not_increase_is_an_error_or_dropped_and_listed(rtg):
-    with pytest.raises(PoseCsvError, match=r"P1_L_01\.csv\.gz: line 309: column 'Time': time 5\.37338 repeats "
-                                           r"5\.37338 \(line 308\)"):
+    with pytest.raises(
+        PoseCsvError,
+        match=r"P1_L_01\.csv\.gz: line 309: column 'Time': time 5\.37338 repeats "
+        r"5\.37338 \(line 308\)",
+    ):
         read_pose_csv(rtg / REPEATED_LAST)
-    with pytest.raises(PoseCsvError, match=r"P4_S_07\.csv\.gz: line 332: column 'Time': time -1605515900\.0 goes "
-                                           r"back from 5\.472471 \(line 331\)"):
+    with pytest.raises(
+        PoseCsvError,
+        match=r"P4_S_07\.csv\.gz: line 332: column 'Time': time -1605515900\.0 goes "
+        r"back from 5\.472471 \(line 331\)",
+    ):
         read_pose_csv(rtg / CLOCK_JUMP)
     r = read_pose_csv(rtg / CLOCK_JUMP, time_faults="drop")
     assert len(r.frames) == 330 and r.frames[-1] == 329 and r.dropped[0]["line"] == 332
@@ -103,8 +112,9 @@ def test_import_real_files_groups_operators_measured_fps_and_manifest_notes(impo
     intervals = np.concatenate([np.diff(r.table["time"].to_numpy()) for r in ds.recordings.values()])
     assert ds.manifest.fps == pytest.approx(1 / np.median(intervals)) and 55 < ds.manifest.fps < 65
     assert extra["time"]["fps"].startswith("measured")
-    assert extra["time"]["dropped_rows"] == {"P1_L_01": [{"line": 309, "time": 5.37338,
-                                                          "why": "repeats the time stamp before it"}]}
+    assert extra["time"]["dropped_rows"] == {
+        "P1_L_01": [{"line": 309, "time": 5.37338, "why": "repeats the time stamp before it"}]
+    }
     assert len(ds.recordings["P1_L_01"]) == 307
     assert resolve_feature_set("2d_hands", ds.manifest.groups).keys() == {"pose2d", "hands2d"}
     assert len(resolve_feature_set("hands2d", ds.manifest.groups)["hands2d"]) == 84
@@ -124,22 +134,41 @@ def test_gzipped_and_plain_files_give_the_same_dataset_and_extra_joints_can_be_d
 
 # ----------------------------------------------------------------------------- hostile files
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda h, rows: (h.replace(",Neck.y", ""), [r.split(",", 2)[0] + "," + r.split(",", 2)[1] + "," +
-                                                 r.split(",", 3)[3] for r in rows]),
-     r"bad\.csv: joint 'Neck' has 'Neck\.x', 'Neck\.prob' but no y column"),
-    (lambda h, rows: (h.replace("RShoulder.x", "RShoulder_x"), rows),
-     r"bad\.csv: column 5 'RShoulder_x' spells its axis with '_' but column 'Neck\.x' with '\.'"),
-    (lambda h, rows: (h.replace("LElbow.x", "Left Shoulder.x").replace("LElbow.y", "Left Shoulder.y")
-                       .replace("LElbow.prob", "Left Shoulder.prob"), rows),
-     r"joints 'LShoulder' and 'Left Shoulder' both mean pose2d\.l_shoulder"),
-    (lambda h, rows: (h.replace("RWrist.prob", "RWrist.prob,RWrist.prob"), [r + ",0.5" for r in rows]),
-     r"columns 'RWrist\.prob' and 'RWrist\.prob' \(columns 13 and 14\) are both the conf of joint 'RWrist'"),
-    (lambda h, rows: (h + ",label", [r + ",reach" for r in rows]),
-     r"column 152 'label' is neither a time column"),
-    (lambda h, rows: (h.replace("RElbow.prob", "RElbow.visibility"), rows),
-     r"column 10 'RElbow\.visibility' is neither"),
-])
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (
+            lambda h, rows: (
+                h.replace(",Neck.y", ""),
+                [r.split(",", 2)[0] + "," + r.split(",", 2)[1] + "," + r.split(",", 3)[3] for r in rows],
+            ),
+            r"bad\.csv: joint 'Neck' has 'Neck\.x', 'Neck\.prob' but no y column",
+        ),
+        (
+            lambda h, rows: (h.replace("RShoulder.x", "RShoulder_x"), rows),
+            r"bad\.csv: column 5 'RShoulder_x' spells its axis with '_' but column 'Neck\.x' with '\.'",
+        ),
+        (
+            lambda h, rows: (
+                h.replace("LElbow.x", "Left Shoulder.x")
+                .replace("LElbow.y", "Left Shoulder.y")
+                .replace("LElbow.prob", "Left Shoulder.prob"),
+                rows,
+            ),
+            r"joints 'LShoulder' and 'Left Shoulder' both mean pose2d\.l_shoulder",
+        ),
+        (
+            lambda h, rows: (h.replace("RWrist.prob", "RWrist.prob,RWrist.prob"), [r + ",0.5" for r in rows]),
+            r"columns 'RWrist\.prob' and 'RWrist\.prob' \(columns 13 and 14\) are both the conf of joint 'RWrist'",
+        ),
+        (lambda h, rows: (h + ",label", [r + ",reach" for r in rows]), r"column 152 'label' is neither a time column"),
+        (
+            lambda h, rows: (h.replace("RElbow.prob", "RElbow.visibility"), rows),
+            r"column 10 'RElbow\.visibility' is neither",
+        ),
+    ],
+)
 def test_hostile_headers_are_refused_naming_file_and_column(small, edit, message):
     lines, write = small
     header, rows = edit(lines[0], lines[1:])
@@ -155,14 +184,17 @@ def _cell(lines, row, col, value):
     return out
 
 
-@pytest.mark.parametrize("row, col, value, message", [
-    (5, 4, "abc", r"bad\.csv: line 6: column 'RShoulder\.x' \(column 5\) is 'abc', not a finite number"),
-    (7, 2, "", r"bad\.csv: line 8: column 'Neck\.y' \(column 3\) is empty"),
-    (3, 1, "nan", r"line 4: column 'Neck\.x' \(column 2\) is 'nan', not a finite number"),
-    (3, 1, "inf", r"line 4: column 'Neck\.x' \(column 2\) is 'inf', not a finite number"),
-    (9, 3, "87", r"line 10: column 'Neck\.prob' = 87 is not a confidence in \[0, 1\] \(in percent\?\)"),
-    (4, 0, "0.0001", r"line 5: column 'Time': time 0\.0001 goes back from 0\.31575155 \(line 4\)"),
-])
+@pytest.mark.parametrize(
+    "row, col, value, message",
+    [
+        (5, 4, "abc", r"bad\.csv: line 6: column 'RShoulder\.x' \(column 5\) is 'abc', not a finite number"),
+        (7, 2, "", r"bad\.csv: line 8: column 'Neck\.y' \(column 3\) is empty"),
+        (3, 1, "nan", r"line 4: column 'Neck\.x' \(column 2\) is 'nan', not a finite number"),
+        (3, 1, "inf", r"line 4: column 'Neck\.x' \(column 2\) is 'inf', not a finite number"),
+        (9, 3, "87", r"line 10: column 'Neck\.prob' = 87 is not a confidence in \[0, 1\] \(in percent\?\)"),
+        (4, 0, "0.0001", r"line 5: column 'Time': time 0\.0001 goes back from 0\.31575155 \(line 4\)"),
+    ],
+)
 def test_hostile_cells_are_refused_naming_file_line_and_column(small, row, col, value, message):
     lines, write = small
     with pytest.raises(PoseCsvError, match=message):
@@ -179,8 +211,11 @@ def test_a_ragged_row_names_its_line(small):
 
 def test_a_broken_gzip_file_is_named(rtg, tmp_path):
     blob = (rtg / CLEAN).read_bytes()
-    for name, data in (("not_gzip.csv.gz", b"Time,Neck.x\n"), ("cut.csv.gz", blob[: len(blob) // 2]),
-                       ("garbled.csv.gz", blob[:20] + bytes(200) + blob[220:])):
+    for name, data in (
+        ("not_gzip.csv.gz", b"Time,Neck.x\n"),
+        ("cut.csv.gz", blob[: len(blob) // 2]),
+        ("garbled.csv.gz", blob[:20] + bytes(200) + blob[220:]),
+    ):
         (tmp_path / name).write_bytes(data)
         with pytest.raises(PoseCsvError, match=rf"{name}: not a readable CSV"):
             read_pose_csv(tmp_path / name)
@@ -223,8 +258,11 @@ def test_files_that_disagree_are_refused_and_nothing_is_written(small, rtg, tmp_
     header = lines[0].split(",")
     drop = {i for i, h in enumerate(header) if h.startswith("MidHip")}
     fewer = write([",".join(c for i, c in enumerate(r.split(",")) if i not in drop) for r in lines], "P9_S_01.csv")
-    with pytest.raises(PoseCsvError, match=r"P9_S_01\.csv: its joints differ from .*P1_S_01\.csv\.gz's: lacks "
-                                           r"\['pose2d_extra\.mid_hip'\]"):
+    with pytest.raises(
+        PoseCsvError,
+        match=r"P9_S_01\.csv: its joints differ from .*P1_S_01\.csv\.gz's: lacks "
+        r"\['pose2d_extra\.mid_hip'\]",
+    ):
         import_pose_csv([rtg / CLEAN, fewer], tmp_path / "out")
     assert not (tmp_path / "out").exists() and list(tmp_path.glob("*out*")) == []
     bad = write(_cell(lines, 3, 5, "x"), "P9_S_02.csv")
@@ -244,14 +282,34 @@ def test_operator_regex_that_does_not_match_names_the_file(rtg, tmp_path):
 
 
 def test_hand_names_in_mediapipe_and_openpose_spellings():
-    header = ["t", "right_thumb_cmc_x", "right_thumb_cmc_y", "RIGHT_INDEX_FINGER_TIP_x", "RIGHT_INDEX_FINGER_TIP_y",
-              "LThumbTip_x", "LThumbTip_y", "left_pinky_1_x", "left_pinky_1_y", "LWrist0_x", "LWrist0_y",
-              "Nose_x", "Nose_y", "RBigToe_x", "RBigToe_y"]
+    header = [
+        "t",
+        "right_thumb_cmc_x",
+        "right_thumb_cmc_y",
+        "RIGHT_INDEX_FINGER_TIP_x",
+        "RIGHT_INDEX_FINGER_TIP_y",
+        "LThumbTip_x",
+        "LThumbTip_y",
+        "left_pinky_1_x",
+        "left_pinky_1_y",
+        "LWrist0_x",
+        "LWrist0_y",
+        "Nose_x",
+        "Nose_y",
+        "RBigToe_x",
+        "RBigToe_y",
+    ]
     h = parse_header(header)
     assert h.time == 0 and h.spelling == "_"
     assert [(j.kind, j.name) for j in h.joints] == [
-        ("hands2d", "r_thumb_cmc"), ("hands2d", "r_index_tip"), ("hands2d", "l_thumb_tip"),
-        ("hands2d", "l_pinky_mcp"), ("hands2d", "l_hand_wrist"), ("pose2d", "nose"), ("pose2d_extra", "r_big_toe")]
+        ("hands2d", "r_thumb_cmc"),
+        ("hands2d", "r_index_tip"),
+        ("hands2d", "l_thumb_tip"),
+        ("hands2d", "l_pinky_mcp"),
+        ("hands2d", "l_hand_wrist"),
+        ("pose2d", "nose"),
+        ("pose2d_extra", "r_big_toe"),
+    ]
     # a hand column names its point, never the body's wrist (importance groups columns by it)
     assert joint_of("hands2d.r_thumb_cmc.x") == "r_thumb_cmc"
     assert joint_of("hands2d_conf.r_hand_wrist") == "r_hand_wrist"
@@ -260,10 +318,24 @@ def test_hand_names_in_mediapipe_and_openpose_spellings():
 
 # ----------------------------------------------------------------------------- the command line
 
+
 def test_cli_imports_and_reports_a_bad_file_in_one_line(rtg, small, tmp_path, capsys):
     out = tmp_path / "ds"
-    assert main(["import-pose-csv", str(rtg / CLEAN), str(rtg / CLOCK_JUMP), str(out), "--operator-regex",
-                 r"^(P\d+)_", "--time-faults", "drop"]) == 0
+    assert (
+        main(
+            [
+                "import-pose-csv",
+                str(rtg / CLEAN),
+                str(rtg / CLOCK_JUMP),
+                str(out),
+                "--operator-regex",
+                r"^(P\d+)_",
+                "--time-faults",
+                "drop",
+            ]
+        )
+        == 0
+    )
     assert "2 recordings" in capsys.readouterr().out.replace("recordings=2", "2 recordings")
     assert read_dataset(out, require_labels=False).manifest.extra["time"]["n_dropped_rows"] == 1
     assert main(["import-pose-csv", str(rtg / CLOCK_JUMP), str(tmp_path / "strict")]) == 2

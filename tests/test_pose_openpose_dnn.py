@@ -5,6 +5,7 @@ its heat map, the unit vector A->B on every pixel within a few pixels of a limb 
 PAF channels (averaged where limbs of different people overlap). The real weights are not here;
 the Caffe nets built below only exercise reading, forward and shape handling, they are no model.
 """
+
 from __future__ import annotations
 
 import struct
@@ -13,27 +14,62 @@ import cv2
 import numpy as np
 import pytest
 
-from har_utils.perception.pose_openpose_dnn import CAFFEMODEL, N_MAPS, PAF_LIMBS, PROTOTXT, OpenPoseDnnBackend, OpenPoseDnnError, OpenPoseModelMissing, PafParams, find_peaks, match_limb, parse_openpose_output, score_limb
 from har_utils.core.skeleton import COCO18_JOINTS, JOINT_INDEX
+from har_utils.perception.pose_openpose_dnn import (
+    CAFFEMODEL,
+    N_MAPS,
+    PAF_LIMBS,
+    PROTOTXT,
+    OpenPoseDnnBackend,
+    OpenPoseDnnError,
+    OpenPoseModelMissing,
+    PafParams,
+    find_peaks,
+    match_limb,
+    parse_openpose_output,
+    score_limb,
+)
 
 # Two people in a 640 x 480 image (x, y pixels). A faces the camera with the left arm stretched
 # towards B; B faces away (no face joints) and reaches back so that B's left wrist lies NEARER to
 # A's left elbow than A's own left wrist does: grouping by distance would join them, PAFs must not.
 PERSON_A = {
-    "nose": (160.3, 80.6), "neck": (160.8, 120.2), "r_shoulder": (130.4, 124.1), "r_elbow": (120.7, 180.5),
-    "r_wrist": (116.2, 236.8), "l_shoulder": (190.6, 124.3), "l_elbow": (230.2, 150.4), "l_wrist": (280.5, 160.2),
-    "r_hip": (140.1, 250.7), "r_knee": (140.5, 330.2), "r_ankle": (140.9, 410.6), "l_hip": (180.3, 250.4),
-    "l_knee": (180.6, 330.9), "l_ankle": (180.2, 410.3), "r_eye": (152.4, 72.2), "l_eye": (168.5, 72.7),
-    "r_ear": (142.6, 76.1), "l_ear": (178.2, 76.4),
+    "nose": (160.3, 80.6),
+    "neck": (160.8, 120.2),
+    "r_shoulder": (130.4, 124.1),
+    "r_elbow": (120.7, 180.5),
+    "r_wrist": (116.2, 236.8),
+    "l_shoulder": (190.6, 124.3),
+    "l_elbow": (230.2, 150.4),
+    "l_wrist": (280.5, 160.2),
+    "r_hip": (140.1, 250.7),
+    "r_knee": (140.5, 330.2),
+    "r_ankle": (140.9, 410.6),
+    "l_hip": (180.3, 250.4),
+    "l_knee": (180.6, 330.9),
+    "l_ankle": (180.2, 410.3),
+    "r_eye": (152.4, 72.2),
+    "l_eye": (168.5, 72.7),
+    "r_ear": (142.6, 76.1),
+    "l_ear": (178.2, 76.4),
 }
 PERSON_B = {
-    "neck": (450.2, 130.6), "l_shoulder": (422.5, 134.2), "l_elbow": (350.3, 160.8), "l_wrist": (256.4, 184.1),
-    "r_shoulder": (478.6, 134.5), "r_elbow": (490.2, 190.3), "r_wrist": (494.8, 246.5),
-    "l_hip": (432.7, 256.2), "l_knee": (432.2, 336.5), "l_ankle": (432.9, 416.1),
-    "r_hip": (468.4, 256.8), "r_knee": (468.1, 336.2), "r_ankle": (468.6, 416.7),
+    "neck": (450.2, 130.6),
+    "l_shoulder": (422.5, 134.2),
+    "l_elbow": (350.3, 160.8),
+    "l_wrist": (256.4, 184.1),
+    "r_shoulder": (478.6, 134.5),
+    "r_elbow": (490.2, 190.3),
+    "r_wrist": (494.8, 246.5),
+    "l_hip": (432.7, 256.2),
+    "l_knee": (432.2, 336.5),
+    "l_ankle": (432.9, 416.1),
+    "r_hip": (468.4, 256.8),
+    "r_knee": (468.1, 336.2),
+    "r_ankle": (468.6, 416.7),
 }
 IMAGE = (640, 480)
-MAP_SCALE = 2          # maps at half the image resolution, like the network's upsampled output
+MAP_SCALE = 2  # maps at half the image resolution, like the network's upsampled output
 
 
 def to_map(xy, scale=MAP_SCALE):
@@ -50,7 +86,7 @@ def render_maps(people, shape, peak_sigma=2.0, limb_width=2.5, amplitude=None):
         amp = 1.0 if amplitude is None else amplitude[k]
         for name, (x, y) in person.items():
             j = JOINT_INDEX[name]
-            maps[j] = np.maximum(maps[j], amp * np.exp(-((xs - x) ** 2 + (ys - y) ** 2) / (2 * peak_sigma ** 2)))
+            maps[j] = np.maximum(maps[j], amp * np.exp(-((xs - x) ** 2 + (ys - y) ** 2) / (2 * peak_sigma**2)))
     maps[18] = 1.0 - maps[:18].max(axis=0)
     for limb in PAF_LIMBS:
         a_name, b_name = COCO18_JOINTS[limb.a], COCO18_JOINTS[limb.b]
@@ -89,8 +125,11 @@ def two_people():
 
 def test_trap_is_real():
     # The set-up only proves something if B's wrist is the nearer candidate for A's elbow.
-    a_elbow, a_wrist, b_wrist = (np.array(PERSON_A["l_elbow"]), np.array(PERSON_A["l_wrist"]),
-                                 np.array(PERSON_B["l_wrist"]))
+    a_elbow, a_wrist, b_wrist = (
+        np.array(PERSON_A["l_elbow"]),
+        np.array(PERSON_A["l_wrist"]),
+        np.array(PERSON_B["l_wrist"]),
+    )
     assert np.linalg.norm(b_wrist - a_elbow) < np.linalg.norm(a_wrist - a_elbow)
 
 
@@ -161,10 +200,10 @@ def test_peaks_subpixel_and_flat_tops():
     ys, xs = np.mgrid[0:h, 0:w].astype(float)
     heat = np.zeros((18, h, w))
     heat[0] = np.exp(-((xs - 10.3) ** 2 + (ys - 20.6) ** 2) / 8) + 0.7 * np.exp(-((xs - 35) ** 2 + (ys - 8) ** 2) / 8)
-    heat[1, 5:7, 5:7] = 0.5                      # a flat 2x2 top: one peak, not four
+    heat[1, 5:7, 5:7] = 0.5  # a flat 2x2 top: one peak, not four
     peaks = find_peaks(heat, PafParams(peak_sigma=0))
     assert peaks[0].shape == (2, 3)
-    assert peaks[0][0, :2] == pytest.approx((10.3, 20.6), abs=0.01)      # strongest first, refined
+    assert peaks[0][0, :2] == pytest.approx((10.3, 20.6), abs=0.01)  # strongest first, refined
     assert peaks[0][1, :2] == pytest.approx((35, 8), abs=1e-9)
     assert peaks[1].shape == (1, 3)
     assert all(len(p) == 0 for p in peaks[2:])
@@ -172,13 +211,13 @@ def test_peaks_subpixel_and_flat_tops():
 
 def test_limb_score_uses_paf_direction_and_distance_prior():
     h, w = 40, 100
-    paf_x, paf_y = np.ones((h, w)), np.zeros((h, w))           # a field pointing +x everywhere
+    paf_x, paf_y = np.ones((h, w)), np.zeros((h, w))  # a field pointing +x everywhere
     a = np.array([[10.0, 20.0, 1.0]])
     b = np.array([[20.0, 20.0, 1.0], [10.0, 30.0, 1.0], [70.0, 20.0, 1.0], [0.0, 20.0, 1.0]])
     s = score_limb(a, b, paf_x, paf_y)[0]
-    assert s[0] == pytest.approx(1.0)                           # along the field, shorter than h/2
-    assert s[1] == -np.inf and s[3] == -np.inf                  # across / against the field
-    assert s[2] == pytest.approx(1.0 + 0.5 * h / 60.0 - 1.0)    # 60 px > h/2: prior 0.5 h / 60 - 1
+    assert s[0] == pytest.approx(1.0)  # along the field, shorter than h/2
+    assert s[1] == -np.inf and s[3] == -np.inf  # across / against the field
+    assert s[2] == pytest.approx(1.0 + 0.5 * h / 60.0 - 1.0)  # 60 px > h/2: prior 0.5 h / 60 - 1
 
 
 def test_matching_is_greedy_by_score():
@@ -189,6 +228,7 @@ def test_matching_is_greedy_by_score():
 
 
 # ----------------------------------------------------------------------------- network path
+
 
 def test_missing_model_files_name_path_and_source(tmp_path):
     with pytest.raises(OpenPoseModelMissing) as err:
@@ -228,7 +268,8 @@ def write_tiny_caffe(folder, weights: np.ndarray, bias: np.ndarray):
         'name: "tiny_shape_test"\n'
         'layer { name: "image" type: "Input" top: "image" input_param { shape { dim: 1 dim: 3 dim: 368 dim: 368 } } }\n'
         'layer { name: "maps" type: "Convolution" bottom: "image" top: "maps"\n'
-        f'  convolution_param {{ num_output: {n_out} kernel_size: 8 stride: 8 }} }}\n')
+        f"  convolution_param {{ num_output: {n_out} kernel_size: 8 stride: 8 }} }}\n"
+    )
     layer = _field(1, b"maps") + _field(2, b"Convolution") + _field(7, _blob(weights)) + _field(7, _blob(bias))
     (folder / CAFFEMODEL).write_bytes(_field(100, layer))
     return folder
@@ -240,7 +281,7 @@ def test_network_maps_keep_channel_order_and_input_size(tmp_path):
     backend = OpenPoseDnnBackend.from_folder(write_tiny_caffe(tmp_path, np.zeros((N_MAPS, 3, 8, 8)), bias))
     image = np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8)
     maps = backend.net_maps(image)
-    assert backend.input_size((640, 480)) == (488, 368)        # 368 high, width a multiple of 8
+    assert backend.input_size((640, 480)) == (488, 368)  # 368 high, width a multiple of 8
     assert maps.shape == (N_MAPS, 368, 488) and maps.dtype == np.float32
     # Per-channel extremes (assert_allclose on 10 M values takes seconds).
     np.testing.assert_allclose(maps.min(axis=(1, 2)), bias, atol=1e-5)
@@ -251,7 +292,8 @@ def test_network_estimate_end_to_end_with_random_weights(tmp_path):
     rng = np.random.default_rng(1)
     backend = OpenPoseDnnBackend.from_folder(
         write_tiny_caffe(tmp_path, rng.normal(0, 0.05, (N_MAPS, 3, 8, 8)), rng.normal(0, 0.1, N_MAPS)),
-        params=PafParams(min_parts=2, min_mean_score=0.0, min_above_fraction=0.0))
+        params=PafParams(min_parts=2, min_mean_score=0.0, min_above_fraction=0.0),
+    )
     image = rng.integers(0, 256, (300, 500, 3), dtype=np.uint8)
     people = backend.estimate(image)
     assert people.ndim == 3 and people.shape[1:] == (18, 3)

@@ -1,4 +1,5 @@
 """A quiet console with real progress: overall counts with ETA, fold labels, percent, quiet kernels."""
+
 from __future__ import annotations
 
 import io
@@ -51,6 +52,7 @@ def test_progress_is_a_tqdm_bar_on_a_terminal():
     class Tty(io.StringIO):
         def isatty(self):
             return True
+
     out = Tty()
     with Progress(3, "cells", "g", stream=out) as bar:
         bar.step("first result")
@@ -71,8 +73,13 @@ def test_project_kernels_start_without_the_tcp_encryption_warning(tmp_path, capf
     nb.cells = [nbformat.v4.new_code_cell("print(6 * 7)")]
     nbformat.write(nb, tmp_path / "in.ipynb")
     for name, kwargs in (("plain", {}), ("project", papermill_kwargs())):
-        out = pm.execute_notebook(str(tmp_path / "in.ipynb"), str(tmp_path / f"{name}.ipynb"), kernel_name="python3",
-                                  progress_bar=False, **kwargs)
+        out = pm.execute_notebook(
+            str(tmp_path / "in.ipynb"),
+            str(tmp_path / f"{name}.ipynb"),
+            kernel_name="python3",
+            progress_bar=False,
+            **kwargs,
+        )
         assert out.cells[0].outputs[0]["text"] == "42\n"
         err = capfd.readouterr().err
         # the kernel inherits our stderr: without the keys it warns (so this check can fail), with them not
@@ -81,7 +88,18 @@ def test_project_kernels_start_without_the_tcp_encryption_warning(tmp_path, capf
 
 def test_cross_validation_bars_say_which_fold(tiny_ech, mlflow_store, capsys):
     from har_utils.experiments.experiment import run_experiment
-    run_experiment(tiny_ech, "fnn", features="2d", split="kfold:2", profile="quick", overrides={"epochs": 1},
-                   experiment="folds", log_model=False, log_figures=False, progress=True)
+
+    run_experiment(
+        tiny_ech,
+        "fnn",
+        features="2d",
+        split="kfold:2",
+        profile="quick",
+        overrides={"epochs": 1},
+        experiment="folds",
+        log_model=False,
+        log_figures=False,
+        progress=True,
+    )
     err = capsys.readouterr().err
     assert "fnn 2d fold 1/2 (" in err and "fnn 2d fold 2/2 (" in err

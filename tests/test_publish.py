@@ -1,4 +1,5 @@
 """The prediction stream: ZeroMQ publishing that never blocks, the readiness handshake, the message schema."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -13,7 +14,17 @@ import pytest
 import zmq
 
 from har_utils.core.paths import project_root
-from har_utils.live.publish import DEFAULT_ENDPOINT, DEFAULT_TOPIC, SCHEMA_VERSION, PredictionPublisher, gap_message, load_schema, prediction_message, to_json, validate_message
+from har_utils.live.publish import (
+    DEFAULT_ENDPOINT,
+    DEFAULT_TOPIC,
+    SCHEMA_VERSION,
+    PredictionPublisher,
+    gap_message,
+    load_schema,
+    prediction_message,
+    to_json,
+    validate_message,
+)
 from har_utils.live.streaming import StreamStep
 
 ANY_PORT = "tcp://127.0.0.1:*"
@@ -24,14 +35,31 @@ SUBSCRIBER = project_root() / "examples" / "subscriber.py"
 def _step(frame: int = 0, proba=(0.1, 0.7, 0.2), **kw) -> StreamStep:
     p = np.asarray(proba, dtype=np.float32)
     k = int(p.argmax())
-    base = dict(frame=frame, proba=p, action=CLASSES[k], action_index=k, confidence=float(p[k]),
-                missing_fraction=0.0, no_person=False, low_confidence=False)
+    base = dict(
+        frame=frame,
+        proba=p,
+        action=CLASSES[k],
+        action_index=k,
+        confidence=float(p[k]),
+        missing_fraction=0.0,
+        no_person=False,
+        low_confidence=False,
+    )
     return StreamStep(**{**base, **kw})
 
 
 def _prediction(seq: int = 0, **kw) -> dict:
-    return prediction_message(seq=seq, frame=seq, stream_time=seq / 13, step=_step(seq), classes=CLASSES,
-                              model_id="runs:/abc/model", latency_ms=1.5, stages_ms={"model": 0.4}, **kw)
+    return prediction_message(
+        seq=seq,
+        frame=seq,
+        stream_time=seq / 13,
+        step=_step(seq),
+        classes=CLASSES,
+        model_id="runs:/abc/model",
+        latency_ms=1.5,
+        stages_ms={"model": 0.4},
+        **kw,
+    )
 
 
 @pytest.fixture
@@ -66,7 +94,7 @@ def test_handshake_then_every_message_arrives_in_order(sub_socket):
     # 300 messages in one burst: the queue must hold them all (the default 100 drops a burst's excess,
     # which a 13 fps stream never is)
     with PredictionPublisher(ANY_PORT, sndhwm=1000) as pub:
-        assert pub.wait_for_subscribers(1, timeout=0.2) is False        # nobody yet: times out, says so
+        assert pub.wait_for_subscribers(1, timeout=0.2) is False  # nobody yet: times out, says so
         sub = sub_socket(pub.endpoint)
         assert pub.wait_for_subscribers(1, timeout=10)
         assert pub.subscribers == 1
@@ -85,15 +113,15 @@ def test_a_subscriber_that_never_reads_does_not_block_the_publisher(sub_socket):
     with PredictionPublisher(ANY_PORT, sndhwm=5) as pub:
         sub = sub_socket(pub.endpoint, rcvhwm=5)
         assert pub.wait_for_subscribers(1, timeout=10)
-        big = "x" * 20000                                   # 20 kB each: far more than the socket buffers hold
+        big = "x" * 20000  # 20 kB each: far more than the socket buffers hold
         for i in range(3000):
             pub.publish({**_prediction(i), "padding": big})
-        assert pub.sent == 3000                             # every send returned at once
+        assert pub.sent == 3000  # every send returned at once
         received = 0
         while sub.poll(500):
             sub.recv_multipart()
             received += 1
-        assert 0 < received < 3000                          # the excess was dropped for this subscriber only
+        assert 0 < received < 3000  # the excess was dropped for this subscriber only
 
 
 def test_unsubscribing_and_a_closed_subscriber_are_noticed(sub_socket):
@@ -105,10 +133,10 @@ def test_unsubscribing_and_a_closed_subscriber_are_noticed(sub_socket):
         b.close(0)
         deadline = 50
         while pub.subscribers and deadline:
-            pub.wait_for_subscribers(99, timeout=0.1)      # just polls the notices for a while
+            pub.wait_for_subscribers(99, timeout=0.1)  # just polls the notices for a while
             deadline -= 1
         assert pub.subscribers == 0
-        assert pub.publish(_prediction(0))                 # nobody listens: still fine
+        assert pub.publish(_prediction(0))  # nobody listens: still fine
 
 
 def test_a_busy_endpoint_is_a_clear_error():
@@ -119,9 +147,12 @@ def test_a_busy_endpoint_is_a_clear_error():
 
 def test_the_example_subscriber_prints_the_stream():
     with PredictionPublisher(ANY_PORT) as pub:
-        proc = subprocess.Popen([sys.executable, str(SUBSCRIBER), "--endpoint", pub.endpoint, "--count", "4",
-                                 "--timeout", "20", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
+        proc = subprocess.Popen(
+            [sys.executable, str(SUBSCRIBER), "--endpoint", pub.endpoint, "--count", "4", "--timeout", "20", "--json"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             assert pub.wait_for_subscribers(1, timeout=20), proc.stderr.read() if proc.poll() is not None else ""
             for i in range(3):
@@ -145,6 +176,7 @@ def test_the_example_subscriber_prints_the_stream():
 
 # ----------------------------------------------------------------------------- schema
 
+
 def test_messages_follow_the_schema():
     schema = load_schema()
     assert schema["properties"]["schema"]["const"] == SCHEMA_VERSION
@@ -152,23 +184,35 @@ def test_messages_follow_the_schema():
     assert msg["probabilities"] == pytest.approx({"start_pose": 0.1, "handover": 0.7, "rollers": 0.2})
     assert msg["action"] == "handover" and msg["frames_skipped"] == 2 and msg["decoded"] is None
     decoded = _prediction(8, decoded_frame=2)
-    assert decoded["decoded"] is None                         # the step carries no decoded label
+    assert decoded["decoded"] is None  # the step carries no decoded label
     step = _step(8, decoded_frame=2, decoded_action="start_pose", decoded_index=0)
-    msg = prediction_message(seq=8, frame=120, stream_time=9.2, step=step, classes=CLASSES, model_id="m",
-                             latency_ms=2.0, stages_ms={}, decoded_frame=114)
+    msg = prediction_message(
+        seq=8,
+        frame=120,
+        stream_time=9.2,
+        step=step,
+        classes=CLASSES,
+        model_id="m",
+        latency_ms=2.0,
+        stages_ms={},
+        decoded_frame=114,
+    )
     assert validate_message(msg)["decoded"] == {"frame": 114, "action": "start_pose"}
     gap = validate_message(gap_message(seq=9, last_frame=None, stream_time=1.0, gap_seconds=1.0, model_id="m"))
     assert gap["gap"] and gap["frame"] is None and gap["low_confidence"]
 
 
-@pytest.mark.parametrize("change, field", [
-    ({"confidence": 1.5}, "confidence"),
-    ({"seq": -1}, "seq"),
-    ({"schema": "har.prediction/0"}, "schema"),
-    ({"probabilities": {"rollers": "high"}}, "probabilities/rollers"),
-    ({"gap": True}, "action"),                                # a gap message carries no action
-    ({"decoded": {"frame": 3}}, "decoded"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"confidence": 1.5}, "confidence"),
+        ({"seq": -1}, "seq"),
+        ({"schema": "har.prediction/0"}, "schema"),
+        ({"probabilities": {"rollers": "high"}}, "probabilities/rollers"),
+        ({"gap": True}, "action"),  # a gap message carries no action
+        ({"decoded": {"frame": 3}}, "decoded"),
+    ],
+)
 def test_schema_violations_name_the_field(change, field):
     with pytest.raises(ValueError, match=f"field {field}"):
         validate_message({**_prediction(1), **change})

@@ -1,4 +1,5 @@
 """Reach-to-Grasp labels from the source's onset/end file, on a few real movements, and --split operator on them."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -37,8 +38,9 @@ def onset_end(rtg):
 @pytest.fixture(scope="module")
 def imported(rtg, tmp_path_factory):
     out = tmp_path_factory.mktemp("rtg") / "imported"
-    return import_pose_csv([rtg / f"{m}.csv.gz" for m in MOVEMENTS], out, operator_regex=r"^(P\d+)_",
-                           time_faults="drop")
+    return import_pose_csv(
+        [rtg / f"{m}.csv.gz" for m in MOVEMENTS], out, operator_regex=r"^(P\d+)_", time_faults="drop"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -74,13 +76,13 @@ def test_phase_labels_of_real_movements_follow_the_time_column(phases, rtg, onse
         raw = raw.iloc[t["frame"].to_numpy()]
         expected = np.where(raw["Time"] < onset, "rest", np.where(raw["Time"] <= end, "reach", "transport"))
         np.testing.assert_array_equal(t["label"].to_numpy(), expected)
-        assert list(pd.unique(t["label"])) == ["rest", "reach", "transport"]   # in this order, each once
+        assert list(pd.unique(t["label"])) == ["rest", "reach", "transport"]  # in this order, each once
         meta = ds.manifest.extra["recordings"][rid]
         assert meta["cube"] == rid.split("_")[1] and meta["participant"] == rid.split("_")[0] == t["operator"].iloc[0]
         assert meta["reach_frames"] == int((t["label"] == "reach").sum()) > 5
     assert ds.manifest.extra["recordings"]["P3_L_05"]["cube_size_cm"] == 7.5
     assert ds.manifest.extra["onset_end_rows_unused"] == 214 - len(MOVEMENTS)
-    assert ds.manifest.extra["import"]["importer"] == "pose_csv"       # the import's notes are kept
+    assert ds.manifest.extra["import"]["importer"] == "pose_csv"  # the import's notes are kept
 
 
 def test_sized_variant_names_the_reach_after_the_cube(imported, onset_end, phases, tmp_path):
@@ -103,8 +105,9 @@ def test_split_operator_is_leave_one_participant_out(phases):
 
 
 def test_the_hands_are_a_feature_set_har_train_accepts(phases):
-    args = build_parser().parse_args(["train", str(phases.path), "--model", "fnn", "--features", "2d_hands",
-                                      "--split", "operator"])
+    args = build_parser().parse_args(
+        ["train", str(phases.path), "--model", "fnn", "--features", "2d_hands", "--split", "operator"]
+    )
     groups = phases.feature_groups(args.features)
     assert list(groups) == ["pose2d", "hands2d"] and len(groups["hands2d"]) == 84
     assert phases.feature_groups("hands2d")["hands2d"][:2] == ["hands2d.r_hand_wrist.x", "hands2d.r_hand_wrist.y"]
@@ -126,8 +129,11 @@ def test_a_recording_without_onset_row_and_bad_rows_are_refused(imported, onset_
         label_reach_to_grasp(imported, words, tmp_path / "out")
     outside = tmp_path / "outside.csv"
     outside.write_text(text[0] + "\n" + "\n".join(f"{m.split('/')[1]}.csv,100,101" for m in MOVEMENTS) + "\n")
-    with pytest.raises(ReachToGraspError, match=r"outside\.csv: line 2: the reach of 'P1_S_01' \(100\.0 to 101\.0 s\) "
-                                                r"holds no frame"):
+    with pytest.raises(
+        ReachToGraspError,
+        match=r"outside\.csv: line 2: the reach of 'P1_S_01' \(100\.0 to 101\.0 s\) "
+        r"holds no frame",
+    ):
         label_reach_to_grasp(imported, outside, tmp_path / "out")
     assert not (tmp_path / "out").exists()
 
@@ -136,24 +142,27 @@ def test_cli_labels_and_the_result_is_trainable_data(imported, onset_end, tmp_pa
     out = tmp_path / "sized"
     assert main(["label-reach-to-grasp", str(imported.path), str(onset_end), str(out), "--sized"]) == 0
     assert "classes: rest, reach_S, reach_M, reach_L, transport" in capsys.readouterr().out
-    assert read_dataset(out).n_frames() == imported.n_frames()      # every frame labelled (require_labels)
+    assert read_dataset(out).n_frames() == imported.n_frames()  # every frame labelled (require_labels)
     assert main(["label-reach-to-grasp", str(imported.path), str(onset_end), str(out)]) == 2
     assert "exists" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------- the README's lines
 
+
 def _readme_rtg_lines() -> list[str]:
     from test_readme_commands import README, readme_commands
+
     return [c for c in readme_commands(README.read_text()) if "reach_to_grasp" in c]
 
 
 def test_readme_lines_for_this_data_set_are_valid_commands():
     import shlex
+
     lines = _readme_rtg_lines()
     assert [shlex.split(c)[1] for c in lines] == ["import-pose-csv", "label-reach-to-grasp", "label-reach-to-grasp"]
     for line in lines:
-        build_parser().parse_args(shlex.split(line)[1:])   # every option spelled as the parser knows it
+        build_parser().parse_args(shlex.split(line)[1:])  # every option spelled as the parser knows it
 
 
 # the whole data set, as a reader runs it (about 1 min on an idle 2-core machine, several under load);
@@ -164,6 +173,7 @@ def test_readme_lines_import_and_label_the_whole_data_set(rtg, tmp_path):
     import subprocess
     import sys
     from pathlib import Path
+
     project = tmp_path / "project"
     project.mkdir()
     (project / ".venv").symlink_to(Path(sys.prefix), target_is_directory=True)
@@ -187,8 +197,17 @@ def test_readme_lines_import_and_label_the_whole_data_set(rtg, tmp_path):
 @pytest.mark.slow
 def test_har_train_on_the_hands_leaves_one_participant_out(phases, mlflow_store):
     from har_utils.experiments.experiment import run_experiment
-    result = run_experiment(phases, "fnn", features="hands2d", split="operator",
-                            overrides={"epochs": 1, "n_val": 1}, log_model=False, progress=False, log_figures=False)
+
+    result = run_experiment(
+        phases,
+        "fnn",
+        features="hands2d",
+        split="operator",
+        overrides={"epochs": 1, "n_val": 1},
+        log_model=False,
+        progress=False,
+        log_figures=False,
+    )
     assert sorted(f.fold.name for f in result.folds) == ["operator-P1", "operator-P2", "operator-P3"]
     for f in result.folds:
         assert {phases.operator_of(r) for r in f.fold.test} == {f.fold.name.removeprefix("operator-")}

@@ -22,6 +22,7 @@ Not run here, on purpose, each with its test:
 - SERVICES (JupyterLab, the MLflow UI, live recognition): started as written, checked to come up
   (an HTTP answer on 127.0.0.1 / printed predictions), then stopped.
 """
+
 from __future__ import annotations
 
 import json
@@ -55,13 +56,18 @@ NEEDS_HARDWARE = {
 SERVICES = {
     r"jupyter lab": ("http", 8888),
     r"mlflow ui": ("http", 5000),
-    r"har live .*--source replay:": ("output", r"(?s)replaying \S+ \(a test recording.*frame \d+ .* true=\w+ (ok|WRONG)"),
+    r"har live .*--source replay:": (
+        "output",
+        r"(?s)replaying \S+ \(a test recording.*frame \d+ .* true=\w+ (ok|WRONG)",
+    ),
 }
 CI_RUNS = ("make demo", "make test")
 # The team-server section needs PostgreSQL run as its own user and Ray: tests/test_cluster.py::
 # test_readme_team_server_commands_run_as_written runs exactly these lines (`make test-cluster`, in CI).
-CLUSTER_RUNS = (r"har server |har server env|--executor ray"
-                r"|^\.venv/bin/har train data/sim_ech --model fnn --features 2d --set epochs=2$")
+CLUSTER_RUNS = (
+    r"har server |har server env|--executor ray"
+    r"|^\.venv/bin/har train data/sim_ech --model fnn --features 2d --set epochs=2$"
+)
 LINE_TIMEOUT_S = 420
 
 
@@ -101,6 +107,7 @@ def _matches(table: dict, line: str):
 
 # ----------------------------------------------------------------------------- the temp project
 
+
 def _clone_like(tmp: Path) -> Path:
     project = tmp / "project"
     skip = {".git", ".venv", "mlruns", "data", "reports", "out", "__pycache__", ".pytest_cache"}
@@ -133,13 +140,17 @@ def _own_data(project: Path) -> None:
     for v in ("P03_cam01_P03_milk", "P04_cam01_P04_milk"):
         np.save(tas / "features" / f"{v}.npy", rng.normal(size=(6, 40)).astype(np.float32))
         (tas / "groundTruth" / f"{v}.txt").write_text("\n".join(["SIL"] * 10 + ["take_cup"] * 15 + ["pour_milk"] * 15))
-    (project / "groups.yaml").write_text("pose2d: {rows: '0:4', names: [nose.x, nose.y, neck.x, neck.y]}\n"
-                                         "flow: '4:6'\n")
+    (project / "groups.yaml").write_text(
+        "pose2d: {rows: '0:4', names: [nose.x, nose.y, neck.x, neck.y]}\nflow: '4:6'\n"
+    )
 
 
 def _env(project: Path) -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "HAR_MLRUNS", "HAR_ROOT",
-                                                           "HAR_SHARED_DATA")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("MLFLOW_TRACKING_URI", "HAR_MLRUNS", "HAR_ROOT", "HAR_SHARED_DATA")
+    }
     env["PYTHONPATH"] = str(project / "src")
     env["PYTHONUNBUFFERED"] = "1"
     env["JUPYTER_CONFIG_DIR"] = str(project / ".jupyter-user")  # no user-level config of the machine
@@ -150,9 +161,11 @@ def _env(project: Path) -> dict:
 
 # ----------------------------------------------------------------------------- running
 
+
 def _run(line: str, project: Path, env: dict) -> subprocess.CompletedProcess:
-    return subprocess.run(["bash", "-c", line], cwd=project, env=env, capture_output=True, text=True,
-                          timeout=LINE_TIMEOUT_S)
+    return subprocess.run(
+        ["bash", "-c", line], cwd=project, env=env, capture_output=True, text=True, timeout=LINE_TIMEOUT_S
+    )
 
 
 def _service(line: str, project: Path, env: dict, ready) -> str:
@@ -160,8 +173,15 @@ def _service(line: str, project: Path, env: dict, ready) -> str:
     kind, what = ready
     log = project / f".service-{abs(hash(line))}.log"
     with open(log, "w") as out:
-        proc = subprocess.Popen(["bash", "-c", f"exec {line}"], cwd=project, env=env, stdout=out,
-                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        proc = subprocess.Popen(
+            ["bash", "-c", f"exec {line}"],
+            cwd=project,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
@@ -191,6 +211,7 @@ def _service(line: str, project: Path, env: dict, ready) -> str:
 def _server_block() -> str:
     """The README's team-server section (the lines tests/test_cluster.py runs)."""
     from test_cluster import _readme_block
+
     return _readme_block()
 
 
@@ -238,8 +259,10 @@ def test_every_readme_command_runs_as_written(tmp_path):
             res = _run(line, project, env)
             why, expect = hardware
             if res.returncode == 0 or expect not in res.stderr or "Traceback" in res.stderr:
-                failures.append(f"{line}: needs {why}, so it must fail with {expect!r} (no traceback); got "
-                                f"exit {res.returncode}:\n{res.stderr[-1500:]}")
+                failures.append(
+                    f"{line}: needs {why}, so it must fail with {expect!r} (no traceback); got "
+                    f"exit {res.returncode}:\n{res.stderr[-1500:]}"
+                )
             log.append(f"NO HW   {line}  -> {res.stderr.strip().splitlines()[-1][:120]}")
         elif service:
             problem = _service(line, project, env, service)

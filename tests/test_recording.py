@@ -1,4 +1,5 @@
 """The crash-safe recording format: round trips, crashes, validation, Ctrl-C, record() and the 01 notebook."""
+
 import json
 import os
 import shutil
@@ -13,12 +14,12 @@ import numpy as np
 import pytest
 
 from har_utils.capture import recording_format, recording_writer
+from har_utils.capture.record import record
+from har_utils.capture.recording import RecordingError, RecordingReader, RecordingWriter
+from har_utils.capture.sources import SyntheticRGBDSource
+from har_utils.core.camera import CameraModel, Intrinsics
 from har_utils.core.interfaces import Frame
 from har_utils.core.paths import project_root
-from har_utils.capture.recording import RecordingError, RecordingReader, RecordingWriter
-from har_utils.capture.record import record
-from har_utils.core.camera import CameraModel, Intrinsics
-from har_utils.capture.sources import SyntheticRGBDSource
 
 SIZE = (160, 120)
 
@@ -34,8 +35,7 @@ def frames(source):
 
 
 def _write(path, frames, **options):
-    with RecordingWriter(path, {"task": "ech", "operator": "op1", "device": "test rig", "fps": 30.0},
-                         **options) as w:
+    with RecordingWriter(path, {"task": "ech", "operator": "op1", "device": "test rig", "fps": 30.0}, **options) as w:
         for f in frames:
             w.write(f)
     return RecordingReader(path)
@@ -53,6 +53,7 @@ def _copy(rec_path, tmp_path, name="copy"):
 
 
 # ----------------------------------------------------------------------------- round trips
+
 
 def test_lossless_round_trip(complete_rec, frames):
     r = RecordingReader(complete_rec)
@@ -96,7 +97,7 @@ def test_a_writer_that_falls_behind_stores_depth_uncompressed_and_still_lossless
     stored = r.completion["depth_stored_uncompressed"]
     assert 0 < stored <= len(frames)
     sizes = [(r.path / "depth" / f"{k:06d}.png").stat().st_size for k in range(len(frames))]
-    assert max(sizes) >= 160 * 120 * 2 > min(sizes)          # some stored raw, some compressed
+    assert max(sizes) >= 160 * 120 * 2 > min(sizes)  # some stored raw, some compressed
     for f, g in zip(frames, r):
         assert np.array_equal(f.depth, g.depth)
 
@@ -132,10 +133,10 @@ def test_a_deep_queue_turns_cheap_at_two_frames_per_worker_not_when_half_full(tm
     gate = threading.Event()
     real = recording_writer._write_image
     monkeypatch.setattr(recording_writer, "_write_image", lambda *a: gate.wait(timeout=60) and real(*a))
-    w = RecordingWriter(tmp_path / "d", workers=1)          # default queue: 64 frames of this size
+    w = RecordingWriter(tmp_path / "d", workers=1)  # default queue: 64 frames of this size
     for f in frames[:6]:
-        w.write(f)            # nothing finishes while the gate is shut: frame k finds k frames waiting
-    assert w.max_pending == 64 and w.stored_frames == 4     # frames 2..5
+        w.write(f)  # nothing finishes while the gate is shut: frame k finds k frames waiting
+    assert w.max_pending == 64 and w.stored_frames == 4  # frames 2..5
     gate.set()
     w.close()
     r = RecordingReader(tmp_path / "d")
@@ -147,7 +148,7 @@ def test_a_deep_queue_turns_cheap_at_two_frames_per_worker_not_when_half_full(tm
 def test_colour_only_frames_and_dropped_frame_gaps(tmp_path):
     img = np.full((30, 40, 3), 90, np.uint8)
     with RecordingWriter(tmp_path / "c", {"device": "webcam 0"}, workers=0) as w:
-        for i in (0, 1, 4, 5):                              # the source skipped frames 2 and 3
+        for i in (0, 1, 4, 5):  # the source skipped frames 2 and 3
             w.write(Frame(index=i, time=i / 10, color=img))
     r = RecordingReader(tmp_path / "c")
     assert r.meta.depth_size is None and not (r.path / "depth").exists()
@@ -169,7 +170,7 @@ def test_writer_rejects_bad_frames_naming_them(tmp_path, frames):
             w.write(Frame(index=1, time=1.0, color=frames[1].color[:60], depth=frames[1].depth[:60]))
         with pytest.raises(ValueError, match="frame 1: source frame number 0"):
             w.write(Frame(index=0, time=1.0, color=frames[1].color, depth=frames[1].depth))
-    assert len(RecordingReader(tmp_path / "w")) == 1       # nothing bad was written
+    assert len(RecordingReader(tmp_path / "w")) == 1  # nothing bad was written
     with pytest.raises(FileExistsError, match="not empty"):
         RecordingWriter(tmp_path / "w")
     other = tmp_path / "notes"
@@ -183,6 +184,7 @@ def test_writer_rejects_bad_frames_naming_them(tmp_path, frames):
 
 
 # ----------------------------------------------------------------------------- ending: Ctrl-C and crashes
+
 
 def test_ctrl_c_inside_the_writer_block_is_a_complete_recording_stopped_early(tmp_path, frames):
     with pytest.raises(KeyboardInterrupt):
@@ -207,9 +209,17 @@ def test_an_exception_inside_the_block_leaves_an_incomplete_readable_recording(t
 
 @pytest.mark.parametrize("depth_hw", [None, (53, 64)])
 def test_a_failing_frame_write_stops_the_recording_without_marking_it_complete(tmp_path, frames, monkeypatch, depth_hw):
-    if depth_hw is not None:     # depth of another size than colour, as a Kinect's raw depth
-        frames = [Frame(f.index, f.time, f.color, cv2.resize(f.depth, depth_hw[::-1], interpolation=cv2.INTER_NEAREST),
-                        f.depth_time) for f in frames]
+    if depth_hw is not None:  # depth of another size than colour, as a Kinect's raw depth
+        frames = [
+            Frame(
+                f.index,
+                f.time,
+                f.color,
+                cv2.resize(f.depth, depth_hw[::-1], interpolation=cv2.INTER_NEAREST),
+                f.depth_time,
+            )
+            for f in frames
+        ]
     real = recording_writer._write_image
 
     def flaky(path, image, params):
@@ -227,7 +237,7 @@ def test_a_failing_frame_write_stops_the_recording_without_marking_it_complete(t
     w.abort()
     r = RecordingReader(tmp_path / "f")
     assert not r.complete and len(r) == 3
-    assert (tmp_path / "f" / "color" / "000003.jpg").is_file()   # frame 3's colour made it, its depth did not
+    assert (tmp_path / "f" / "color" / "000003.jpg").is_file()  # frame 3's colour made it, its depth did not
     r.validate()
 
 
@@ -263,8 +273,9 @@ def _run_crash(tmp_path, n, workers, mode, depth_size="160x120"):
     script = tmp_path / "crash.py"
     script.write_text(_CRASH_SCRIPT)
     env = dict(os.environ, PYTHONPATH=str(project_root() / "src"))
-    return subprocess.Popen([sys.executable, str(script), str(tmp_path / "rec"), str(n), str(workers), mode, depth_size],
-                            env=env)
+    return subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path / "rec"), str(n), str(workers), mode, depth_size], env=env
+    )
 
 
 # Depth the colour's size (aligned) and of another size (the Kinect's raw depth, scaled down).
@@ -274,7 +285,7 @@ def test_process_exit_without_close_keeps_every_committed_frame(tmp_path, depth_
     r = RecordingReader(tmp_path / "rec")
     assert not r.complete and len(r) == 8 and r.issues == []
     assert r.meta.depth_size == [int(v) for v in depth_size.split("x")]
-    rng = np.random.default_rng(7)       # frame 7 as the script made it
+    rng = np.random.default_rng(7)  # frame 7 as the script made it
     rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
     want = rng.integers(500, 4500, tuple(int(v) for v in depth_size.split("x"))[::-1], dtype=np.uint16)
     assert np.array_equal(r[7].depth, want)
@@ -291,7 +302,7 @@ def test_a_killed_recorder_leaves_a_readable_recording(tmp_path, depth_size):
     proc.wait(timeout=30)
     r = RecordingReader(tmp_path / "rec")
     assert not r.complete and len(r) >= 40 and r.meta.depth_size == [int(v) for v in depth_size.split("x")]
-    r.validate()                                         # every frame it reports decodes
+    r.validate()  # every frame it reports decodes
     assert r.frames_table()["index"].tolist() == list(range(len(r)))
 
 
@@ -300,9 +311,9 @@ def test_torn_tail_files_are_ignored_and_reported(tmp_path, frames):
     w = RecordingWriter(path, workers=0)
     for f in frames[:6]:
         w.write(f)
-    w.abort()                                            # a crash: no complete.json
+    w.abort()  # a crash: no complete.json
     last = path / "color" / "000005.jpg"
-    last.write_bytes(last.read_bytes()[:500])            # cut short, as by a dying process
+    last.write_bytes(last.read_bytes()[:500])  # cut short, as by a dying process
     r = RecordingReader(path)
     assert len(r) == 5 and not r.complete
     assert any("000005.jpg (frame 5): truncated" in m for m in r.issues)
@@ -323,7 +334,7 @@ def test_a_missing_depth_file_in_the_middle_is_an_error_naming_it(tmp_path, comp
     (path / "depth" / "000003.png").unlink()
     with pytest.raises(RecordingError, match=r"depth: holds 11 of the 12 frames.*depth/000003.png \(frame 3\)"):
         RecordingReader(path)
-    (path / "complete.json").unlink()                    # even an interrupted recording may not lose frame 3
+    (path / "complete.json").unlink()  # even an interrupted recording may not lose frame 3
     with pytest.raises(RecordingError, match="000003.png"):
         RecordingReader(path)
 
@@ -331,15 +342,17 @@ def test_a_missing_depth_file_in_the_middle_is_an_error_naming_it(tmp_path, comp
 def test_colour_depth_count_mismatch_in_a_complete_recording(tmp_path, complete_rec):
     path = _copy(complete_rec, tmp_path)
     shutil.copy(path / "color" / "000000.png", path / "color" / "000012.png")
-    with pytest.raises(RecordingError, match=r"color: holds 13 frame files but frames.csv lists 12.*000012.png \(frame 12\)"):
+    with pytest.raises(
+        RecordingError, match=r"color: holds 13 frame files but frames.csv lists 12.*000012.png \(frame 12\)"
+    ):
         RecordingReader(path)
 
 
 def test_timestamps_must_increase(tmp_path, complete_rec):
     path = _copy(complete_rec, tmp_path)
     lines = (path / "frames.csv").read_text().splitlines(keepends=True)
-    parts = lines[5].split(",")                          # frame 4
-    parts[2] = "0.050000"                                # before frame 3's 0.1 s
+    parts = lines[5].split(",")  # frame 4
+    parts[2] = "0.050000"  # before frame 3's 0.1 s
     lines[5] = ",".join(parts)
     (path / "frames.csv").write_text("".join(lines))
     with pytest.raises(RecordingError, match=r"frames.csv: line 6 \(frame 4\): time 0.050000 s is not after"):
@@ -352,12 +365,14 @@ def test_unreadable_truncated_and_wrong_size_images_name_file_and_frame(tmp_path
     good = (path / "depth" / "000004.png").read_bytes()
     (path / "depth" / "000004.png").write_bytes(good[: len(good) // 2])
     cv2.imwrite(str(path / "color" / "000006.png"), np.zeros((10, 10, 3), np.uint8))
-    r = RecordingReader(path)                            # structure is fine: found when the frames are read
+    r = RecordingReader(path)  # structure is fine: found when the frames are read
     with pytest.raises(RecordingError, match=r"color/000002.png \(frame 2\): unreadable"):
         r[2]
     with pytest.raises(RecordingError, match=r"depth/000004.png \(frame 4\): truncated"):
         r[4]
-    with pytest.raises(RecordingError, match=r"000006.png \(frame 6\): uint8 image of 10x10, expected uint8 colour of 160x120"):
+    with pytest.raises(
+        RecordingError, match=r"000006.png \(frame 6\): uint8 image of 10x10, expected uint8 colour of 160x120"
+    ):
         r[6]
     with pytest.raises(RecordingError, match="frame 2"):
         r.validate()
@@ -383,13 +398,18 @@ def test_bad_metadata_and_completion_marker(tmp_path, complete_rec):
 
 # ----------------------------------------------------------------------------- record()
 
+
 class _Interrupted:
     """A source whose user presses Ctrl-C after ``n`` frames."""
 
     def __init__(self, frames, n):
         self.frames, self.n, self.closed = frames, n, False
-        self.camera = CameraModel("aligned", Intrinsics(160, 120, 100.0, 100.0, 79.5, 59.5),
-                                  Intrinsics(160, 120, 100.0, 100.0, 79.5, 59.5), source="test")
+        self.camera = CameraModel(
+            "aligned",
+            Intrinsics(160, 120, 100.0, 100.0, 79.5, 59.5),
+            Intrinsics(160, 120, 100.0, 100.0, 79.5, 59.5),
+            source="test",
+        )
 
     def __iter__(self):
         yield from self.frames[: self.n]
@@ -404,13 +424,15 @@ def test_record_stops_cleanly_on_ctrl_c(tmp_path, frames):
     r = record(src, tmp_path / "r", progress=False, meta={"task": "ech", "operator": "op2", "station": 3})
     assert r.complete and r.stopped_early and len(r) == 7 and r.camera == src.camera
     assert r.meta.extra == {"station": 3} and r.meta.operator == "op2"
-    assert not src.closed                        # a source passed in belongs to the caller
+    assert not src.closed  # a source passed in belongs to the caller
 
 
 def test_record_limits_and_source_specs(tmp_path):
     r = record("synthetic:ccd?size=96x72&scale=0.1&seed=1", tmp_path / "a", frames=9, progress=False)
     assert len(r) == 9 and r.complete and not r.stopped_early
-    assert r.meta.device.startswith("synthetic ccd") and r.meta.fps == 30.0 and r.meta.source.startswith("synthetic:ccd")
+    assert (
+        r.meta.device.startswith("synthetic ccd") and r.meta.fps == 30.0 and r.meta.source.startswith("synthetic:ccd")
+    )
     r = record(SyntheticRGBDSource("ccd", size=(96, 72), scale=0.1), tmp_path / "b", duration_s=0.5, progress=False)
     assert len(r) == 15 and r.times[-1] < 0.5
     with pytest.raises(ValueError, match="duration_s"):
@@ -437,20 +459,34 @@ def test_record_leaves_a_failing_source_incomplete_and_readable(tmp_path, frames
 
 # ----------------------------------------------------------------------------- the 01 notebook
 
+
 def test_record_notebook_runs_on_the_synthetic_source(tmp_path):
     import nbformat
     import papermill as pm
+
     from notebook_checks import assert_figures_render
+
     nb_path = project_root() / "notebooks" / "01_record.ipynb"
     nb = nbformat.read(nb_path, as_version=4)
     assert not any(c.get("outputs") for c in nb.cells if c.cell_type == "code")
     out = tmp_path / "rec"
-    pm.execute_notebook(str(nb_path), str(tmp_path / "01.ipynb"), kernel_name="python3", progress_bar=False,
-                        parameters={"source": "synthetic:ech?size=160x120", "duration_s": 1.0, "out": str(out),
-                                    "task": "ech", "operator": "op7", "preview": 2})
+    pm.execute_notebook(
+        str(nb_path),
+        str(tmp_path / "01.ipynb"),
+        kernel_name="python3",
+        progress_bar=False,
+        parameters={
+            "source": "synthetic:ech?size=160x120",
+            "duration_s": 1.0,
+            "out": str(out),
+            "task": "ech",
+            "operator": "op7",
+            "preview": 2,
+        },
+    )
     r = RecordingReader(out)
     assert r.complete and len(r) == 30 and r.meta.operator == "op7" and r.meta.task == "ech"
     executed = nbformat.read(tmp_path / "01.ipynb", as_version=4)
     images = [o for c in executed.cells for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
-    assert len(images) == 2                      # the preview and the frame intervals
+    assert len(images) == 2  # the preview and the frame intervals
     assert_figures_render(tmp_path / "01.ipynb")

@@ -4,6 +4,7 @@ The throwaway model here is a tiny net defined in this file, registered through 
 with its defaults in a copy of params/ (HAR_PARAMS), trained end to end by run_experiment, and
 then found by the report, the CLI and the streaming recogniser without any other file changing.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -42,9 +43,16 @@ class TinyNet(nn.Module):
         return self.body(x.mean(dim=1))
 
 
-TINY = ModelSpec("tiny", "Tiny-Net", "window", lambda F, C, groups, hp: TinyNet(F, C, hp["hidden"]),
-                 keys=("batch_size", "label_rule", "window", "hidden"), nets=(TinyNet,), streaming="ring",
-                 checks={"hidden": (lambda v: isinstance(v, int) and v >= 1, "an integer >= 1")})
+TINY = ModelSpec(
+    "tiny",
+    "Tiny-Net",
+    "window",
+    lambda F, C, groups, hp: TinyNet(F, C, hp["hidden"]),
+    keys=("batch_size", "label_rule", "window", "hidden"),
+    nets=(TinyNet,),
+    streaming="ring",
+    checks={"hidden": (lambda v: isinstance(v, int) and v >= 1, "an integer >= 1")},
+)
 
 
 @pytest.fixture
@@ -58,34 +66,49 @@ def params(tmp_path, monkeypatch):
 
 @pytest.fixture
 def tiny(params):
-    (params / "models" / "tiny.yaml").write_text(yaml.safe_dump({
-        "model": "tiny", "hparams": {"epochs": 2, "batch_size": 64, "decay_steps": None, "decay_rate": None,
-                                     "window": 4, "hidden": 8}}))
+    (params / "models" / "tiny.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "model": "tiny",
+                "hparams": {
+                    "epochs": 2,
+                    "batch_size": 64,
+                    "decay_steps": None,
+                    "decay_rate": None,
+                    "window": 4,
+                    "hidden": 8,
+                },
+            }
+        )
+    )
     registry.register(TINY)
     yield TINY
     registry.unregister("tiny")
 
 
 def test_a_throwaway_model_trains_reports_is_a_cli_choice_and_streams(tiny, tiny_ech, mlflow_store):
-    res = run_experiment(tiny_ech, "tiny", features="3d", progress=False, log_model=False, log_figures=False,
-                         threads=1)
+    res = run_experiment(tiny_ech, "tiny", features="3d", progress=False, log_model=False, log_figures=False, threads=1)
     test_id = res.folds[0].fold.test[0]
     assert len(res.predictions) == len(tiny_ech.recordings[test_id])
     assert 0.0 <= res.summary["test_accuracy"] <= 1.0
     clf = res.folds[0].classifier
-    assert clf.windows == [4] and clf.hparams["hidden"] == 8 and len(clf.history) == 2   # from tiny.yaml
-    assert load_hparams(tiny_ech.task, "tiny", profile="quick")["patience"] == 8        # profiles apply to it
+    assert clf.windows == [4] and clf.hparams["hidden"] == 8 and len(clf.history) == 2  # from tiny.yaml
+    assert load_hparams(tiny_ech.task, "tiny", profile="quick")["patience"] == 8  # profiles apply to it
 
     # the report names it by its display name, after the registered models
-    cells = pd.DataFrame([{"model": "tiny", "features": "3d", "split": "thesis", "test_accuracy": 0.5},
-                          {"model": "fnn", "features": "3d", "split": "thesis", "test_accuracy": 0.25}])
+    cells = pd.DataFrame(
+        [
+            {"model": "tiny", "features": "3d", "split": "thesis", "test_accuracy": 0.5},
+            {"model": "fnn", "features": "3d", "split": "thesis", "test_accuracy": 0.25},
+        ]
+    )
     table = format_table(*ablation_tables(cells))
     assert list(table.index) == ["FNN", "Tiny-Net"] and table.loc["Tiny-Net", "2D+depth"] == "50.00"
 
     # the CLI offers it and checks --set against its keys before training anything
     assert build_parser().parse_args(["train", "x", "--model", "tiny"]).model == "tiny"
     registry.unregister("tiny")
-    with pytest.raises(SystemExit):                                  # argparse: invalid choice
+    with pytest.raises(SystemExit):  # argparse: invalid choice
         build_parser().parse_args(["train", "x", "--model", "tiny"])
     registry.register(TINY)
     check_overrides("tiny", {"hidden": 3, "window": 2, "epochs": 1})
@@ -107,10 +130,12 @@ def test_set_is_checked_against_the_model_keys(tiny, tiny_ech, capsys):
     assert code == 2 and "--set stages: not a hyper-parameter of model 'tiny'" in err and "'hidden'" in err
     with pytest.raises(ValueError, match=r"--set window: not a hyper-parameter of model 'fnn'"):
         check_overrides("fnn", {"window": 3})
-    check_overrides("fnn", {"n_val": 1, "epochs": 3})               # split setting and common keys are fine
+    check_overrides("fnn", {"n_val": 1, "epochs": 3})  # split setting and common keys are fine
     # a grid's overrides go to every cell: a key is fine when one of its models reads it
     check_overrides(["fnn", "lstm1s"], {"window": 3})
-    with pytest.raises(ValueError, match=r"--set stages: not a hyper-parameter of any of the models \['fnn', 'lstm1s'\]"):
+    with pytest.raises(
+        ValueError, match=r"--set stages: not a hyper-parameter of any of the models \['fnn', 'lstm1s'\]"
+    ):
         check_overrides(["fnn", "lstm1s"], {"stages": 3})
     with pytest.raises(ValueError, match="hidden=0 must be an integer >= 1"):
         build_classifier("tiny", 3, {"a": slice(0, 4)}, {"hidden": 0}, seed=0)
@@ -122,8 +147,17 @@ def test_lookup_and_register_refuse_with_the_reason(tiny):
     with pytest.raises(ValueError, match="already registered"):
         registry.register(TINY)
     with pytest.raises(ValueError, match="net class LSTM1S is already streamed as 'lstm' by model 'lstm1s'"):
-        registry.register(ModelSpec("other", "Other", "window", TINY.builder, keys=("window",),
-                                    nets=(registry.get("lstm1s").nets[0],), streaming="ring"))
+        registry.register(
+            ModelSpec(
+                "other",
+                "Other",
+                "window",
+                TINY.builder,
+                keys=("window",),
+                nets=(registry.get("lstm1s").nets[0],),
+                streaming="ring",
+            )
+        )
     with pytest.raises(ValueError, match="kind 'graph' is not one of"):
         ModelSpec("x", "X", "graph", TINY.builder)
     with pytest.raises(ValueError, match="cannot stream must say why"):
@@ -135,10 +169,14 @@ def test_lookup_and_register_refuse_with_the_reason(tiny):
 def test_model_yaml_is_checked_naming_file_and_key(tiny, params):
     path = params / "models" / "tiny.yaml"
     path.write_text(yaml.safe_dump({"hparams": {"window": 4, "hidden": 8, "stages": 2}}))
-    with pytest.raises(ValueError, match=r"tiny.yaml: hparams of model 'tiny' has unknown hyper-parameters \['stages'\]"):
+    with pytest.raises(
+        ValueError, match=r"tiny.yaml: hparams of model 'tiny' has unknown hyper-parameters \['stages'\]"
+    ):
         load_hparams("ech", "tiny")
     path.write_text(yaml.safe_dump({"hparams": {"window": 4}}))
-    with pytest.raises(ValueError, match=r"tiny.yaml: no default for \['epochs', 'decay_steps', 'decay_rate', 'batch_size', 'hidden'\]"):
+    with pytest.raises(
+        ValueError, match=r"tiny.yaml: no default for \['epochs', 'decay_steps', 'decay_rate', 'batch_size', 'hidden'\]"
+    ):
         training_defaults("tiny")
     path.unlink()
     with pytest.raises(FileNotFoundError, match="no hyper-parameters for model 'tiny'.*tiny.yaml is missing"):

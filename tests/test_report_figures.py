@@ -1,4 +1,5 @@
 """Report figures of issue 12: the thesis's numbers, the best cell chosen by validation, the heat map's frame."""
+
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -20,7 +21,7 @@ from har_utils.experiments.selection import best_by_validation, validation_accur
 def test_thesis_tables_transcribed():
     ech, ccd = thesis_results("ech"), thesis_results("ccd")
     assert ech.accuracy.loc["lstm3s", "all"] == 75.68 and np.isnan(ech.accuracy.loc["lstm3s", "2d"])
-    assert ccd.accuracy.loc["fnn", "all"] == 72.09          # the table, not the prose's 1462/1849 = 79.07 %
+    assert ccd.accuracy.loc["fnn", "all"] == 72.09  # the table, not the prose's 1462/1849 = 79.07 %
     assert ech.test_frames == 1347 and ccd.test_frames == 1849 and "Table 6.12" in ccd.source
     assert thesis_results("breakfast") is None
 
@@ -42,7 +43,7 @@ def test_thesis_reference_only_for_a_thesis_task():
     table, title = _thesis_reference("ech", ours)
     assert table.loc["fnn", "all"] == 65.70 and "THESIS" in title and "Table 6.11" in title
     assert _thesis_reference("mytask", ours) is None
-    assert _thesis_reference("ech", pd.DataFrame({"all": [50.0]}, index=["mstcn"])) is None   # nothing in common
+    assert _thesis_reference("ech", pd.DataFrame({"all": [50.0]}, index=["mstcn"])) is None  # nothing in common
 
 
 def _run(name, val_loss, val_acc, monitor="val_loss", **extra):
@@ -76,13 +77,20 @@ def test_heatmap_frame_from_the_source_recording(tmp_path):
     with RecordingWriter(tmp_path / "rec", {"device": "test"}, workers=0, color_format="png") as w:
         for i in range(3):
             frame = img.copy()
-            frame[..., 0] = 10 * i                          # BGR blue channel marks the frame
+            frame[..., 0] = 10 * i  # BGR blue channel marks the frame
             w.write(Frame(index=i, time=i / 10, color=frame))
-    manifest = SimpleNamespace(image_size=[32, 24], extra={"source": {"kind": "rgbd_extraction", "recordings": [
-        {"dataset_recording": "op1_run01", "path": str(tmp_path / "rec")}]}})
+    manifest = SimpleNamespace(
+        image_size=[32, 24],
+        extra={
+            "source": {
+                "kind": "rgbd_extraction",
+                "recordings": [{"dataset_recording": "op1_run01", "path": str(tmp_path / "rec")}],
+            }
+        },
+    )
     ds = SimpleNamespace(manifest=manifest, path=tmp_path / "dataset")
     image, note = recording_frame(ds, "op1_run01", 2)
-    assert image.shape == (24, 32, 3) and image[0, 0, 2] == 20 and image[0, 0, 0] == 0   # RGB now
+    assert image.shape == (24, 32, 3) and image[0, 0, 2] == 20 and image[0, 0, 0] == 0  # RGB now
     assert "frame 2 of" in note
     assert recording_frame(ds, "op1_run01", 7)[0] is None
     assert recording_frame(ds, "other", 0) == (None, "schematic: the manifest lists no source recording for 'other'")
@@ -97,6 +105,7 @@ def test_an_extracted_dataset_knows_its_recording_frames(tmp_path):
     from har_utils.capture.recording import RecordingReader
     from har_utils.perception.extract import extract_recording
     from test_extract import ScriptedPose, make_frame
+
     with RecordingWriter(tmp_path / "rec", {"device": "test", "fps": 13}, workers=0, color_format="png") as w:
         for k in range(12):
             w.write(make_frame(k, depth=False))
@@ -130,6 +139,6 @@ def test_the_thesis_tables_in_docs_equal_the_yaml_the_figures_draw():
                 v = v.strip()
                 expected = ours.loc[model, f]
                 if v == "–":
-                    assert expected != expected, (task, model, f)   # NaN: not run
+                    assert expected != expected, (task, model, f)  # NaN: not run
                 else:
                     assert float(v) == pytest.approx(expected), (task, model, f)

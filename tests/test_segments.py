@@ -1,15 +1,22 @@
 """Segment metrics: hand-worked sequences, edge cases, and agreement with a literal
 transcription of the MS-TCN reference evaluation (plain loops) on random sequences."""
-from __future__ import annotations
 
+from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from har_utils.evaluation.segments import edit_score, f1_at, levenshtein, over_segmentation, pooled_segment_metrics, segment_counts, segment_metrics, to_segments
-
+from har_utils.evaluation.segments import (
+    edit_score,
+    f1_at,
+    levenshtein,
+    over_segmentation,
+    pooled_segment_metrics,
+    segment_counts,
+    segment_metrics,
+    to_segments,
+)
 from shared_data import COCO18_CSV as CSV
-
 
 # --- the reference algorithm, transcribed loop by loop from MS-TCN's eval.py ---------------
 # Source: GitHub yabufarha/ms-tcn, path eval.py (read at commit 4e70d318a84e5a517e72b2594c5e7c4690b96969):
@@ -17,6 +24,7 @@ from shared_data import COCO18_CSV as CSV
 # ref_edit, f_score -> ref_f_score, and main()'s loop (Edit summed then divided by the number of
 # videos; tp/fp/fn summed over videos, then F1 = nan_to_num(2PR / (P + R)) * 100) -> ref_main_loop.
 # The reference's default bg_class is ["background"]; ours is () unless a dataset declares one.
+
 
 def ref_segments(frame_wise_labels, bg_class):
     labels, starts, ends = [], [], []
@@ -69,7 +77,7 @@ def ref_f_score(recognized, ground_truth, overlap, bg_class):
             intersection = min(p_end[j], y_end[x]) - max(p_start[j], y_start[x])
             union = max(p_end[j], y_end[x]) - min(p_start[j], y_start[x])
             iou.append((intersection / union) * (p_label[j] == y_label[x]))
-        idx = max(range(len(iou)), key=lambda k: (iou[k], -k))   # argmax, first on ties
+        idx = max(range(len(iou)), key=lambda k: (iou[k], -k))  # argmax, first on ties
         if iou[idx] >= overlap and not hits[idx]:
             tp += 1
             hits[idx] = 1
@@ -82,7 +90,7 @@ def ref_f1(tp, fp, fn):
     precision = tp / (tp + fp) if tp + fp else float("nan")
     recall = tp / (tp + fn) if tp + fn else float("nan")
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else float("nan")
-    return 0.0 if f1 != f1 else 100 * f1                         # np.nan_to_num(f1) * 100
+    return 0.0 if f1 != f1 else 100 * f1  # np.nan_to_num(f1) * 100
 
 
 def ref_main_loop(videos, bg_class=("background",), overlaps=(0.1, 0.25, 0.5)):
@@ -121,19 +129,20 @@ def random_sequence(rng, length, alphabet, mean_run):
 
 # --- hand-worked -------------------------------------------------------------------------
 
+
 def test_to_segments_runs_and_background():
     assert to_segments(list("aaabbc")) == [("a", 0, 3), ("b", 3, 5), ("c", 5, 6)]
-    assert to_segments([1, 1, 0, 0, 1], background=[0]) == [(1, 0, 2), (1, 4, 5)]   # bg still splits
+    assert to_segments([1, 1, 0, 0, 1], background=[0]) == [(1, 0, 2), (1, 4, 5)]  # bg still splits
     assert to_segments(np.array([2, 2, 2])) == [(2, 0, 3)]
     assert to_segments([]) == []
-    assert to_segments(["bg", "bg"], background="bg") == []                         # a string is one label
+    assert to_segments(["bg", "bg"], background="bg") == []  # a string is one label
     assert all(type(label) is int for label, _, _ in to_segments(np.array([3, 3, 4])))
 
 
 def test_hand_worked_sequence():
-    true = list("aaabbbccc")              # a[0,3) b[3,6) c[6,9)
-    pred = list("aabbbbcdc")              # a[0,2) b[2,6) c[6,7) d[7,8) c[8,9)
-    assert edit_score(pred, true) == pytest.approx(60.0)          # abc -> abcdc: 2 insertions of 5
+    true = list("aaabbbccc")  # a[0,3) b[3,6) c[6,9)
+    pred = list("aabbbbcdc")  # a[0,2) b[2,6) c[6,7) d[7,8) c[8,9)
+    assert edit_score(pred, true) == pytest.approx(60.0)  # abc -> abcdc: 2 insertions of 5
     # IoUs: a 2/3, b 3/4, c[6,7) 1/3; d no match; c[8,9) best match c already taken
     assert segment_counts(pred, true, 0.10) == (3, 2, 0)
     assert segment_counts(pred, true, 0.50) == (2, 3, 1)
@@ -146,8 +155,8 @@ def test_hand_worked_sequence():
 
 
 def test_best_match_taken_is_a_false_positive_as_in_the_reference():
-    true = list("AAAAAAAAAA" "BB" "AAAAAAAAAA")     # A[0,10) B[10,12) A[12,22)
-    pred = list("AAA" "X" "AAAAAAAAAAAA" "CCCCCC")   # A[0,3) X[3,4) A[4,16) C[16,22)
+    true = list("AAAAAAAAAABBAAAAAAAAAA")  # A[0,10) B[10,12) A[12,22)
+    pred = list("AAAXAAAAAAAAAAAACCCCCC")  # A[0,3) X[3,4) A[4,16) C[16,22)
     # A[4,16) overlaps A[0,10) best (6/16) though A[12,22) (4/18) is free and above 0.1: still FP.
     assert segment_counts(pred, true, 0.10) == (1, 3, 2)
     assert segment_counts(pred, true, 0.10) == ref_f_score(pred, true, 0.10, [])
@@ -156,9 +165,15 @@ def test_best_match_taken_is_a_false_positive_as_in_the_reference():
 
 def test_one_long_segment():
     true = ["screw"] * 500
-    assert segment_metrics(true, true) == {"edit": 100.0, "f1@10": 100.0, "f1@25": 100.0, "f1@50": 100.0,
-                                           "n_pred_segments": 1.0, "n_true_segments": 1.0,
-                                           "over_segmentation": 1.0}
+    assert segment_metrics(true, true) == {
+        "edit": 100.0,
+        "f1@10": 100.0,
+        "f1@25": 100.0,
+        "f1@50": 100.0,
+        "n_pred_segments": 1.0,
+        "n_true_segments": 1.0,
+        "over_segmentation": 1.0,
+    }
     half = ["screw"] * 250 + ["lock"] * 250
     metrics = segment_metrics(half, true)
     assert metrics["edit"] == pytest.approx(50.0)
@@ -172,7 +187,7 @@ def test_background_is_ignored_in_both_sequences():
     assert segment_metrics(pred, true, background=("bg",))["edit"] == 100.0
     # a: IoU 2/3; b: pred [5,7) vs true [4,6) IoU 1/3
     assert f1_at(pred, true, background=["bg"]) == {"f1@10": 100.0, "f1@25": 100.0, "f1@50": 50.0}
-    assert segment_metrics(pred, true)["edit"] < 100.0            # without it the bg runs count
+    assert segment_metrics(pred, true)["edit"] < 100.0  # without it the bg runs count
 
 
 def test_all_background_and_empty_sequences():
@@ -195,13 +210,16 @@ def test_levenshtein():
     assert levenshtein(["a", "b", "c"], ["a", "b", "c"]) == 0
 
 
-@pytest.mark.parametrize(("pred", "true", "message"), [
-    ([1, 2], [1, 2, 3], "pred has 2 frames but true has 3"),
-    ([1, 2], ["a", "b"], "pred holds numbers but true holds strings"),
-    (["a", None], ["a", "b"], r"pred\[1\] is missing \(None\)"),
-    ([1.0, np.nan], [1.0, 2.0], r"pred\[1\] is missing \(nan\)"),
-    (np.zeros((2, 2)), np.zeros(2), "pred must be a 1-D"),
-])
+@pytest.mark.parametrize(
+    ("pred", "true", "message"),
+    [
+        ([1, 2], [1, 2, 3], "pred has 2 frames but true has 3"),
+        ([1, 2], ["a", "b"], "pred holds numbers but true holds strings"),
+        (["a", None], ["a", "b"], r"pred\[1\] is missing \(None\)"),
+        ([1.0, np.nan], [1.0, 2.0], r"pred\[1\] is missing \(nan\)"),
+        (np.zeros((2, 2)), np.zeros(2), "pred must be a 1-D"),
+    ],
+)
 def test_bad_input_is_named(pred, true, message):
     with pytest.raises(ValueError, match=message):
         segment_metrics(pred, true)
@@ -216,6 +234,7 @@ def test_bad_background_and_overlap_are_named():
 
 # --- against the reference on random sequences -------------------------------------------
 
+
 def test_matches_reference_on_random_sequences():
     rng = np.random.default_rng(2024)
     compared = 0
@@ -226,15 +245,16 @@ def test_matches_reference_on_random_sequences():
         true = random_sequence(rng, length, alphabet, mean_run=int(rng.integers(2, 15)))
         pred = random_sequence(rng, length, alphabet, mean_run=int(rng.integers(1, 15)))
         y_label, _, _ = ref_segments(true, background)
-        if not y_label:   # the reference divides by zero / argmaxes an empty list; covered by hand above
+        if not y_label:  # the reference divides by zero / argmaxes an empty list; covered by hand above
             continue
         compared += 1
         assert edit_score(pred, true, background) == pytest.approx(ref_edit(pred, true, background)), (pred, true)
         for overlap in (0.1, 0.25, 0.5):
             counts = ref_f_score(pred, true, overlap, background)
             assert segment_counts(pred, true, overlap, background) == counts, (overlap, pred, true)
-            assert f1_at(pred, true, (overlap,), background)[f"f1@{round(overlap * 100)}"] == \
-                pytest.approx(ref_f1(*counts))
+            assert f1_at(pred, true, (overlap,), background)[f"f1@{round(overlap * 100)}"] == pytest.approx(
+                ref_f1(*counts)
+            )
         p_label, _, _ = ref_segments(pred, background)
         assert over_segmentation(pred, true, background) == pytest.approx(len(p_label) / len(y_label))
         assert [s[0] for s in to_segments(true, background)] == y_label
@@ -251,8 +271,9 @@ def test_integer_labels_match_string_labels():
 
 def test_pooled_matches_the_reference_main_loop():
     rng = np.random.default_rng(11)
-    recordings = [(random_sequence(rng, n, list("abcd"), 6), random_sequence(rng, n, list("abcd"), 12))
-                  for n in (40, 75, 120, 33)]
+    recordings = [
+        (random_sequence(rng, n, list("abcd"), 6), random_sequence(rng, n, list("abcd"), 12)) for n in (40, 75, 120, 33)
+    ]
     pooled = pooled_segment_metrics(recordings)
     edits = [ref_edit(p, t, []) for p, t in recordings]
     assert pooled["edit"] == pytest.approx(np.mean(edits))
@@ -271,7 +292,7 @@ def test_real_label_sequence():
         pytest.skip(f"real data not available at {CSV}")
     import pandas as pd
 
-    labels = pd.read_csv(CSV)["class"].to_numpy()             # object dtype, as read from disk
+    labels = pd.read_csv(CSV)["class"].to_numpy()  # object dtype, as read from disk
     segments = to_segments(labels)
     assert [s[0] for s in segments] == ["stand", "walk", "squat", "wave"]
     assert segments[-1][2] == len(labels)
@@ -281,7 +302,7 @@ def test_real_label_sequence():
     assert metrics["edit"] == 100.0 and metrics["f1@50"] == 100.0
     assert metrics == pytest.approx({**metrics, "edit": ref_edit(list(lagged), list(labels), [])})
     flicker = lagged.copy()
-    flicker[100] = "wave"                                     # one wrong frame: two extra segments
+    flicker[100] = "wave"  # one wrong frame: two extra segments
     assert segment_metrics(flicker, labels)["n_pred_segments"] == 6
     assert segment_counts(flicker, labels, 0.5) == ref_f_score(list(flicker), list(labels), 0.5, [])
 
@@ -293,7 +314,7 @@ def _background_videos(seed):
     videos = []
     for n in (60, 95, 140, 41, 77):
         true = random_sequence(rng, n, alphabet, 10)
-        true[:3] = ["background"] * 3                                  # reference datasets start in bg
+        true[:3] = ["background"] * 3  # reference datasets start in bg
         pred = random_sequence(rng, n, alphabet, int(rng.integers(2, 9)))
         videos.append((pred, true))
     return videos
@@ -324,19 +345,26 @@ def test_evaluate_predictions_pools_over_the_folds_recordings_like_the_reference
     videos = _background_videos(7)
     for k, (pred, true) in enumerate(videos):
         proba = rng.uniform(0.0, 0.2, size=(len(pred), len(classes)))
-        proba[np.arange(len(pred)), [classes.index(p) for p in pred]] = 1.0   # argmax = pred
+        proba[np.arange(len(pred)), [classes.index(p) for p in pred]] = 1.0  # argmax = pred
         proba /= proba.sum(axis=1, keepdims=True)
-        frame = pd.DataFrame({"recording": f"v{k}", "frame": np.arange(len(pred)), "time": np.arange(len(pred)) / 15,
-                              "label": true, "pred": pred})
+        frame = pd.DataFrame(
+            {
+                "recording": f"v{k}",
+                "frame": np.arange(len(pred)),
+                "time": np.arange(len(pred)) / 15,
+                "label": true,
+                "pred": pred,
+            }
+        )
         for i, c in enumerate(classes):
             frame[f"prob.{c}"] = proba[:, i]
         frames.append(frame)
     metrics, details = evaluate_predictions(pd.concat(frames, ignore_index=True), classes, ["background"])
     ref = ref_main_loop(videos)
-    assert metrics["test_accuracy"] == pytest.approx(ref["acc"] / 100, abs=1e-9)    # frame accuracy keeps bg
+    assert metrics["test_accuracy"] == pytest.approx(ref["acc"] / 100, abs=1e-9)  # frame accuracy keeps bg
     assert metrics["test_edit"] == pytest.approx(ref["edit"], abs=1e-6)
     for k in ("10", "25", "50"):
         assert metrics[f"test_f1_{k}"] == pytest.approx(ref[f"f1@{k}"], abs=1e-6)
-    assert set(details["segments"]) == {f"v{k}" for k in range(len(videos))}       # per recording kept
+    assert set(details["segments"]) == {f"v{k}" for k in range(len(videos))}  # per recording kept
     with pytest.raises(ValueError, match="background classes \\['SIL'\\]"):
         evaluate_predictions(pd.concat(frames, ignore_index=True), classes, ["SIL"])

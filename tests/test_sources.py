@@ -1,5 +1,6 @@
 """Sources: the synthetic scene, playback, video files, open_source, the SDK paths at their boundary,
 and colour/depth registration."""
+
 import sys
 import types
 
@@ -8,14 +9,32 @@ import numpy as np
 import pytest
 
 from har_utils.capture import sources
-from har_utils.core.interfaces import Frame, Source
-from har_utils.core.tasks import load_task
-from har_utils.capture.recording import RecordingReader, RecordingWriter
 from har_utils.capture.record import record
+from har_utils.capture.recording import RecordingReader, RecordingWriter
+from har_utils.capture.sources import (
+    DeviceNotFoundError,
+    KinectV2Source,
+    PlaybackSource,
+    RealSenseSource,
+    SDKMissingError,
+    SourceError,
+    SyntheticRGBDSource,
+    VideoCaptureSource,
+    kinect_bigdepth_to_mm,
+    kinect_color_to_bgr,
+    kinect_depth_to_mm,
+    kinect_intrinsics,
+    open_source,
+    realsense_extrinsics,
+    realsense_frame_arrays,
+    realsense_intrinsics,
+    video_frame_to_bgr,
+)
 from har_utils.core.camera import CameraModel, CameraModelError, Intrinsics, depth_at_colour
-from har_utils.core.skeleton import JOINT_INDEX
+from har_utils.core.interfaces import Frame, Source
 from har_utils.core.scheme_strings import SpecError
-from har_utils.capture.sources import DeviceNotFoundError, KinectV2Source, PlaybackSource, RealSenseSource, SDKMissingError, SourceError, SyntheticRGBDSource, VideoCaptureSource, kinect_bigdepth_to_mm, kinect_color_to_bgr, kinect_depth_to_mm, kinect_intrinsics, open_source, realsense_extrinsics, realsense_frame_arrays, realsense_intrinsics, video_frame_to_bgr
+from har_utils.core.skeleton import JOINT_INDEX
+from har_utils.core.tasks import load_task
 
 SMALL = (160, 120)
 
@@ -26,6 +45,7 @@ def ech():
 
 
 # ----------------------------------------------------------------------------- synthetic scene
+
 
 def test_synthetic_source_is_a_source_and_deterministic_from_the_seed(ech):
     again = SyntheticRGBDSource("ech", seed=3, size=SMALL, scale=0.2)
@@ -60,7 +80,7 @@ def test_synthetic_depth_and_colour_show_the_same_scene(ech):
     hues = []
     for bgr in colors.values():
         h, s, v = cv2.cvtColor(np.uint8([[bgr]]), cv2.COLOR_BGR2HSV)[0, 0]
-        assert s >= 200 and v >= 150, bgr          # saturated: a colour-marker detector can find them
+        assert s >= 200 and v >= 150, bgr  # saturated: a colour-marker detector can find them
         hues.append(int(h))
     assert len(set(hues)) == len(hues)
     seen_piece, neck_errors = 0, []
@@ -97,7 +117,7 @@ def test_synthetic_depth_camera_at_another_resolution_is_registered_by_resize():
     # Pixel centres map to pixel centres: where a depth pixel's centre falls on a colour pixel, the
     # registered depth is exactly what the full-resolution depth camera measures there.
     assert np.array_equal(up[1::2, 1::2], a.depth[1::2, 1::2])
-    assert np.mean((up > 0) == (a.depth > 0)) > 0.97      # elsewhere it differs only along edges
+    assert np.mean((up > 0) == (a.depth > 0)) > 0.97  # elsewhere it differs only along edges
     # CCD: the wall lies beyond the depth camera's 4.5 m range and reads 0 (no measurement).
     assert (a.depth[0] == 0).all()
 
@@ -112,10 +132,11 @@ def test_synthetic_source_options_are_checked():
         len(endless)
     once = SyntheticRGBDSource("ech", seed=0, size=SMALL, scale=0.1)
     frames = [f for _, f in zip(range(len(once) + 5), endless)]
-    assert len(frames) == len(once) + 5     # goes on into the next run
+    assert len(frames) == len(once) + 5  # goes on into the next run
 
 
 # ----------------------------------------------------------------------------- real-time pacing
+
 
 class FakeClock:
     def __init__(self):
@@ -137,7 +158,7 @@ def test_realtime_pacing_waits_for_each_frame_and_drops_those_whose_deadline_pas
     for f in src:
         got.append((f.index, round(clock.now - 100.0, 6)))
         if f.index == 3:
-            clock.now += 0.35      # the consumer stalls for 3.5 frame periods
+            clock.now += 0.35  # the consumer stalls for 3.5 frame periods
         if len(got) == 6:
             break
     # Frames 0-3 on time; after the stall (until 0.65 s) frames 4 and 5 are past their deadline (due + one
@@ -149,11 +170,18 @@ def test_realtime_pacing_waits_for_each_frame_and_drops_those_whose_deadline_pas
 
 # ----------------------------------------------------------------------------- playback
 
+
 @pytest.fixture(scope="module")
 def lossless_recording(tmp_path_factory):
     src = SyntheticRGBDSource("ccd", seed=2, size=SMALL, scale=0.2)
-    return record(src, tmp_path_factory.mktemp("play") / "rec", frames=25, progress=False, color_format="png",
-                  meta={"task": "ccd", "operator": "op2"})
+    return record(
+        src,
+        tmp_path_factory.mktemp("play") / "rec",
+        frames=25,
+        progress=False,
+        color_format="png",
+        meta={"task": "ccd", "operator": "op2"},
+    )
 
 
 def test_playback_equals_the_recording_and_the_source(lossless_recording):
@@ -191,11 +219,12 @@ def test_realtime_playback_keeps_the_recorded_timing(lossless_recording, monkeyp
     twice = PlaybackSource(lossless_recording.path, realtime=True, speed=2.0)
     fast = [f.index for f in twice]
     assert fast == list(range(25)) and clock2.now - 100.0 == pytest.approx(24 / 60.0, abs=1e-5)
-    clock2.now += 10.0                      # a second pass starts its own clock: nothing is "late"
+    clock2.now += 10.0  # a second pass starts its own clock: nothing is "late"
     assert [f.index for f in twice] == fast and twice.dropped == 0
 
 
 # ----------------------------------------------------------------------------- video files
+
 
 @pytest.fixture(scope="module")
 def video_file(tmp_path_factory):
@@ -216,7 +245,7 @@ def test_video_file_source_reads_every_frame_with_timestamps(video_file):
     assert len(frames) == 12 and [f.index for f in frames] == list(range(12))
     assert np.allclose([f.time for f in frames], np.arange(12) / 10.0, atol=1e-3)
     assert all(f.depth is None and f.color.shape == (64, 96, 3) for f in frames)
-    assert np.abs(frames[5].color.astype(int) - np.array([100, 100, 150])).mean() < 6   # MJPG is lossy
+    assert np.abs(frames[5].color.astype(int) - np.array([100, 100, 150])).mean() < 6  # MJPG is lossy
 
 
 def test_video_source_errors_name_the_target(tmp_path):
@@ -237,21 +266,28 @@ def test_video_frames_become_bgr():
 
 # ----------------------------------------------------------------------------- open_source
 
+
 def test_open_source_parses_specs(lossless_recording):
     s = open_source("synthetic:ccd?seed=3&fps=15&size=64x48&depth_size=32x24&scale=0.1&operator=1")
     assert isinstance(s, SyntheticRGBDSource)
     assert (s.task_spec["name"], s.seed, s.fps, s.size, s.depth_size) == ("ccd", 3, 15.0, (64, 48), (32, 24))
     assert s.operator.id == "op2"
-    again = open_source(s.spec)                   # the spec a recording stores reopens the same source
+    again = open_source(s.spec)  # the spec a recording stores reopens the same source
     assert again.spec == s.spec and np.array_equal(again.frame(7).depth, s.frame(7).depth)
     d = open_source("synthetic")
     assert d.task_spec["name"] == "ech" and d.size == (640, 480) and d.fps == 30.0
     p = open_source(f"playback:{lossless_recording.path}?realtime=1&speed=2")
     assert isinstance(p, PlaybackSource) and p._pacing[1] == 2.0
-    for bad, match in (("synthetic:ech?sede=3", "unknown option 'sede'"), ("synthetic:ech?size=64", "size"),
-                       ("synthetic:ech?realtime=maybe", "realtime"), ("webcam:front", "INDEX 'front' is not a whole number"),
-                       ("tape:xyz", "unknown source"), ("", "spec"), ("video:", "give the file"),
-                       ("synthetic:nosuchtask", "nosuchtask")):
+    for bad, match in (
+        ("synthetic:ech?sede=3", "unknown option 'sede'"),
+        ("synthetic:ech?size=64", "size"),
+        ("synthetic:ech?realtime=maybe", "realtime"),
+        ("webcam:front", "INDEX 'front' is not a whole number"),
+        ("tape:xyz", "unknown source"),
+        ("", "spec"),
+        ("video:", "give the file"),
+        ("synthetic:nosuchtask", "nosuchtask"),
+    ):
         with pytest.raises(Exception, match=match):
             open_source(bad)
 
@@ -266,14 +302,15 @@ def test_open_source_sends_urls_and_webcams_to_opencv(monkeypatch):
 
 # ----------------------------------------------------------------------------- camera SDKs
 
+
 def test_missing_sdks_say_what_to_install(monkeypatch):
-    monkeypatch.setitem(sys.modules, "pyrealsense2", None)      # import fails as if not installed
+    monkeypatch.setitem(sys.modules, "pyrealsense2", None)  # import fails as if not installed
     monkeypatch.setitem(sys.modules, "pylibfreenect2", None)
     with pytest.raises(SDKMissingError, match="pyrealsense2.*pip install pyrealsense2"):
         open_source("realsense")
     with pytest.raises(SDKMissingError, match="pylibfreenect2.*libfreenect2"):
         open_source("kinect")
-    with pytest.raises(ImportError):      # SDKMissingError is an ImportError for callers that catch those
+    with pytest.raises(ImportError):  # SDKMissingError is an ImportError for callers that catch those
         RealSenseSource()
 
 
@@ -292,12 +329,25 @@ class _RS:
                 self.stopped = False
 
             def start(self, cfg):
-                intr = types.SimpleNamespace(width=8, height=6, fx=5.0, fy=5.0, ppx=3.5, ppy=2.5,
-                                             model="distortion.inverse_brown_conrady", coeffs=[0, 0, 0, 0, 0])
-                prof = types.SimpleNamespace(as_video_stream_profile=lambda: types.SimpleNamespace(
-                    get_intrinsics=lambda: intr, get_extrinsics_to=lambda other: None))
-                dev = types.SimpleNamespace(get_info=lambda key: {"serial": "123", "name": "Intel RealSense D435"}[key],
-                                            first_depth_sensor=lambda: types.SimpleNamespace(get_depth_scale=lambda: 0.00025))
+                intr = types.SimpleNamespace(
+                    width=8,
+                    height=6,
+                    fx=5.0,
+                    fy=5.0,
+                    ppx=3.5,
+                    ppy=2.5,
+                    model="distortion.inverse_brown_conrady",
+                    coeffs=[0, 0, 0, 0, 0],
+                )
+                prof = types.SimpleNamespace(
+                    as_video_stream_profile=lambda: types.SimpleNamespace(
+                        get_intrinsics=lambda: intr, get_extrinsics_to=lambda other: None
+                    )
+                )
+                dev = types.SimpleNamespace(
+                    get_info=lambda key: {"serial": "123", "name": "Intel RealSense D435"}[key],
+                    first_depth_sensor=lambda: types.SimpleNamespace(get_depth_scale=lambda: 0.00025),
+                )
                 return types.SimpleNamespace(get_device=lambda: dev, get_stream=lambda s: prof)
 
             def wait_for_frames(self, timeout):
@@ -315,8 +365,9 @@ class _RS:
 
 
 def _rs_frameset(number, ms, raw_depth):
-    color = types.SimpleNamespace(get_data=lambda: np.full((6, 8, 3), number, np.uint8),
-                                  get_frame_number=lambda: number, get_timestamp=lambda: ms)
+    color = types.SimpleNamespace(
+        get_data=lambda: np.full((6, 8, 3), number, np.uint8), get_frame_number=lambda: number, get_timestamp=lambda: ms
+    )
     depth = types.SimpleNamespace(get_data=lambda: raw_depth, get_timestamp=lambda: ms + 1.0)
     return types.SimpleNamespace(get_color_frame=lambda: color, get_depth_frame=lambda: depth)
 
@@ -327,7 +378,9 @@ def test_realsense_without_a_camera_and_its_frame_loop(monkeypatch):
         RealSenseSource()
     device = types.SimpleNamespace(get_info=lambda key: "123")
     raw = np.full((6, 8), 4000, np.uint16)
-    fake = _RS(devices=[device], frames=[_rs_frameset(n, ms, raw) for n, ms in ((50, 1000.0), (51, 1033.3), (53, 1100.0))])
+    fake = _RS(
+        devices=[device], frames=[_rs_frameset(n, ms, raw) for n, ms in ((50, 1000.0), (51, 1033.3), (53, 1100.0))]
+    )
     monkeypatch.setitem(sys.modules, "pyrealsense2", fake)
     with pytest.raises(DeviceNotFoundError, match="serial 999.*123"):
         RealSenseSource("999")
@@ -336,10 +389,10 @@ def test_realsense_without_a_camera_and_its_frame_loop(monkeypatch):
     assert src.camera.color.model == "inverse_brown_conrady" and "D435" in src.device
     it = iter(src)
     frames = [next(it) for _ in range(3)]
-    assert [f.index for f in frames] == [0, 1, 3]                  # frame numbers: 52 was dropped
+    assert [f.index for f in frames] == [0, 1, 3]  # frame numbers: 52 was dropped
     assert [round(f.time, 4) for f in frames] == [0.0, 0.0333, 0.1]
     assert frames[0].depth_time == pytest.approx(0.001)
-    assert (frames[0].depth == 1000).all()                         # 4000 units of 0.25 mm
+    assert (frames[0].depth == 1000).all()  # 4000 units of 0.25 mm
     with pytest.raises(SourceError, match="no frame within"):
         next(it)
     src.close()
@@ -353,15 +406,30 @@ def test_realsense_buffers_convert_to_frame_arrays():
     assert (bgr[..., 2] == 200).all() and (bgr[..., 0] == 0).all()
     assert np.array_equal(mm, raw) and mm is not raw
     _, quarter = realsense_frame_arrays(rgb, np.array([[0, 3, 4002]], np.uint16), 0.00025)
-    assert quarter.tolist() == [[0, 1, 1000]]                        # rounded; 0 stays "no measurement"
+    assert quarter.tolist() == [[0, 1, 1000]]  # rounded; 0 stays "no measurement"
     _, clipped = realsense_frame_arrays(rgb, np.array([[40000]], np.uint16), 0.01)
     assert clipped.tolist() == [[65535]]
     with pytest.raises(SourceError, match="uint16"):
         realsense_frame_arrays(rgb, raw.astype(np.float32), 0.001)
-    intr = realsense_intrinsics(types.SimpleNamespace(width=640, height=480, fx=610.0, fy=611.0, ppx=321.5, ppy=239.0,
-                                                      model="distortion.brown_conrady", coeffs=[0.1, 0, 0, 0, 0]))
-    assert (intr.size, intr.fx, intr.cy, intr.model, intr.distortion[0]) == ((640, 480), 610.0, 239.0,
-                                                                             "brown_conrady", 0.1)
+    intr = realsense_intrinsics(
+        types.SimpleNamespace(
+            width=640,
+            height=480,
+            fx=610.0,
+            fy=611.0,
+            ppx=321.5,
+            ppy=239.0,
+            model="distortion.brown_conrady",
+            coeffs=[0.1, 0, 0, 0, 0],
+        )
+    )
+    assert (intr.size, intr.fx, intr.cy, intr.model, intr.distortion[0]) == (
+        (640, 480),
+        610.0,
+        239.0,
+        "brown_conrady",
+        0.1,
+    )
     rot = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0]])
     ext = realsense_extrinsics(types.SimpleNamespace(rotation=rot.T.ravel().tolist(), translation=[0.015, 0, 0]))
     assert np.array_equal(ext["rotation"], rot) and ext["translation_m"] == [0.015, 0.0, 0.0]
@@ -389,8 +457,8 @@ class _Freenect:
 
             def apply(self, color, depth, undistorted, registered, bigdepth=None):
                 bigdepth.array[:] = 1234.4
-                bigdepth.array[0] = np.inf                      # padding rows
-                bigdepth.array[1, :5] = np.inf                  # no depth there
+                bigdepth.array[0] = np.inf  # padding rows
+                bigdepth.array[1, :5] = np.inf  # no depth there
 
         class Listener:
             def __init__(self, types_):
@@ -403,12 +471,20 @@ class _Freenect:
                 fake.released += 1
 
         params = types.SimpleNamespace(fx=1060.0, fy=1060.0, cx=960.0, cy=540.0, k1=0.1, k2=0.0, k3=0.0, p1=0.0, p2=0.0)
-        device = types.SimpleNamespace(setColorFrameListener=lambda listener: None, setIrAndDepthFrameListener=lambda listener: None,
-                                       start=lambda: None, stop=lambda: None, close=lambda: None,
-                                       getColorCameraParams=lambda: params, getIrCameraParams=lambda: params)
-        self.Freenect2 = lambda: types.SimpleNamespace(enumerateDevices=lambda: count,
-                                                       getDeviceSerialNumber=lambda i: b"007",
-                                                       openDevice=lambda serial, pipeline=None: device)
+        device = types.SimpleNamespace(
+            setColorFrameListener=lambda listener: None,
+            setIrAndDepthFrameListener=lambda listener: None,
+            start=lambda: None,
+            stop=lambda: None,
+            close=lambda: None,
+            getColorCameraParams=lambda: params,
+            getIrCameraParams=lambda: params,
+        )
+        self.Freenect2 = lambda: types.SimpleNamespace(
+            enumerateDevices=lambda: count,
+            getDeviceSerialNumber=lambda i: b"007",
+            openDevice=lambda serial, pipeline=None: device,
+        )
         self.Frame, self.Registration, self.SyncMultiFrameListener = Frame, Registration, Listener
         self.CpuPacketPipeline = lambda: "cpu"
 
@@ -434,7 +510,7 @@ def test_kinect_without_a_camera_and_its_frame_loop(monkeypatch):
     assert a.depth[0, 0] == 0 and a.depth[0, 10] == 1234 and a.depth[5, 0] == 1234
     with pytest.raises(SourceError, match="no frame within"):
         next(it)
-    assert fake.released == 2                               # every frame map handed back to libfreenect2
+    assert fake.released == 2  # every frame map handed back to libfreenect2
     raw = KinectV2Source(registered=False, pipeline="cpu")
     assert raw.camera.registration == "resize" and raw.camera.depth.size == (512, 424)
     assert raw.camera.depth.distortion[0] == 0.1
@@ -445,7 +521,7 @@ def test_kinect_buffers_convert_to_frame_arrays():
     bgr = kinect_color_to_bgr(bgrx)
     assert bgr.shape == (4, 5, 3) and bgr.flags["C_CONTIGUOUS"] and np.array_equal(bgr, bgrx[..., :3])
     bgrx[0, 0, 0] ^= 255
-    assert bgr[0, 0, 0] != bgrx[0, 0, 0]                    # a copy: the SDK reuses its buffer
+    assert bgr[0, 0, 0] != bgrx[0, 0, 0]  # a copy: the SDK reuses its buffer
     depth = np.array([[np.inf, np.nan, -3.0, 0.0, 812.6, 70000.0]], np.float32)
     assert kinect_depth_to_mm(depth).tolist() == [[0, 0, 0, 0, 813, 65535]]
     big = np.repeat(np.arange(1082, dtype=np.float32)[:, None], 1920, axis=1)
@@ -460,6 +536,7 @@ def test_kinect_buffers_convert_to_frame_arrays():
 
 # ----------------------------------------------------------------------------- registration
 
+
 def test_depth_at_colour_resize_maps_pixel_centres_and_keeps_zero():
     depth = np.arange(12, dtype=np.uint16).reshape(3, 4) * 100
     depth[1, 2] = 0
@@ -468,7 +545,7 @@ def test_depth_at_colour_resize_maps_pixel_centres_and_keeps_zero():
     ys, xs = np.mgrid[0:6, 0:8]
     expected = depth[((ys + 0.5) * 3 / 6).astype(int), ((xs + 0.5) * 4 / 8).astype(int)]
     assert np.array_equal(out, expected)
-    assert set(np.unique(out)) <= set(np.unique(depth))      # never a value between two measurements
+    assert set(np.unique(out)) <= set(np.unique(depth))  # never a value between two measurements
     assert depth_at_colour(depth, (3, 4), "aligned") is depth
     with pytest.raises(ValueError, match="aligned.*colour size 8x6"):
         depth_at_colour(depth, (6, 8), "aligned")
@@ -480,8 +557,9 @@ def test_depth_at_colour_resize_maps_pixel_centres_and_keeps_zero():
 
 def test_camera_model_round_trip_and_errors():
     color = Intrinsics(1920, 1080, 1060.0, 1060.0, 959.5, 539.5)
-    cam = CameraModel("resize", color, color.scaled(512, 424), {"rotation": np.eye(3).tolist(),
-                                                              "translation_m": [0.05, 0, 0]}, "test")
+    cam = CameraModel(
+        "resize", color, color.scaled(512, 424), {"rotation": np.eye(3).tolist(), "translation_m": [0.05, 0, 0]}, "test"
+    )
     assert CameraModel.from_dict(cam.to_dict()) == cam
     assert color.scaled(960, 540).cx == pytest.approx(479.5) and color.scaled(960, 540).fx == 530.0
     bad = cam.to_dict()
@@ -508,22 +586,30 @@ def test_frames_from_a_source_record_with_its_camera(tmp_path):
 
 # ----------------------------------------------------------------------------- the cameras' geometries
 
+
 @pytest.fixture(scope="module")
-def kinect_raw():       # one 1080p renderer for the tests below (~2 s to build)
+def kinect_raw():  # one 1080p renderer for the tests below (~2 s to build)
     return open_source("synthetic:ech?seed=1&geometry=kinect-raw&scale=0.1&noise=0&color_noise=2")
 
 
-@pytest.mark.parametrize("geometry, color_hw, depth_hw, registration", [
-    ("vga", (480, 640), (480, 640), "aligned"), ("realsense", (720, 1280), (720, 1280), "aligned"),
-    ("kinect-raw", (1080, 1920), (424, 512), "resize")])
+@pytest.mark.parametrize(
+    "geometry, color_hw, depth_hw, registration",
+    [
+        ("vga", (480, 640), (480, 640), "aligned"),
+        ("realsense", (720, 1280), (720, 1280), "aligned"),
+        ("kinect-raw", (1080, 1920), (424, 512), "resize"),
+    ],
+)
 def test_geometry_presets_deliver_the_cameras_image_sizes(geometry, color_hw, depth_hw, registration, kinect_raw):
-    src = kinect_raw if geometry == "kinect-raw" else open_source(f"synthetic:ech?geometry={geometry}&scale=0.1&noise=0")
+    src = (
+        kinect_raw if geometry == "kinect-raw" else open_source(f"synthetic:ech?geometry={geometry}&scale=0.1&noise=0")
+    )
     f = src.frame(3)
     assert f.color.shape == color_hw + (3,) and f.color.dtype == np.uint8 and f.color.flags.c_contiguous
     assert f.depth.shape == depth_hw and f.depth.dtype == np.uint16 and f.depth.max() > 0
     assert src.camera.registration == registration
     assert src.camera.color.size == color_hw[::-1] and src.camera.depth.size == depth_hw[::-1]
-    assert f"size={color_hw[1]}x{color_hw[0]}" in src.spec     # the spec it records names the same geometry
+    assert f"size={color_hw[1]}x{color_hw[0]}" in src.spec  # the spec it records names the same geometry
     assert ("depth_size=512x424" in src.spec) == (geometry == "kinect-raw")
 
 
@@ -534,14 +620,14 @@ def test_kinect_registered_geometry_mirrors_the_kinect_source_default():
 
 def test_a_kinect_raw_recording_reads_back_with_its_two_sizes(tmp_path, kinect_raw):
     src = kinect_raw
-    rec = record(src, tmp_path / "k", frames=3, progress=False)      # the default writer: threads, JPEG, PNG-16
+    rec = record(src, tmp_path / "k", frames=3, progress=False)  # the default writer: threads, JPEG, PNG-16
     assert rec.complete and len(rec) == 3 and rec.issues == []
     assert rec.meta.color_size == [1920, 1080] and rec.meta.depth_size == [512, 424]
     assert rec.camera == src.camera and rec.camera.registration == "resize"
     for k, g in enumerate(rec):
         f = src.frame(k)
         assert g.color.shape == (1080, 1920, 3) and np.array_equal(g.depth, f.depth)
-        assert np.abs(g.color.astype(int) - f.color).mean() < 3         # JPEG q95
+        assert np.abs(g.color.astype(int) - f.color).mean() < 3  # JPEG q95
     streams = rec.completion["streams"]
     assert streams["color"]["frames"] == streams["depth"]["frames"] == 3
     assert streams["color"]["bytes"] + streams["depth"]["bytes"] == rec.completion["bytes"]
@@ -553,10 +639,11 @@ def test_colour_noise_is_camera_like_and_deterministic():
     a, b = clean.frame(5), noisy.frame(5)
     diff = b.color.astype(int) - a.color
     assert 2.5 < diff.std() < 3.5 and abs(diff.mean()) < 0.3
-    assert np.array_equal(a.depth, b.depth)                             # depth is untouched
-    assert np.array_equal(b.color, SyntheticRGBDSource("ech", seed=2, size=SMALL, scale=0.1,
-                                                       color_noise=3).frame(5).color)
-    assert not np.array_equal(noisy.frame(6).color.astype(int) - clean.frame(6).color, diff)   # cycles fields
+    assert np.array_equal(a.depth, b.depth)  # depth is untouched
+    assert np.array_equal(
+        b.color, SyntheticRGBDSource("ech", seed=2, size=SMALL, scale=0.1, color_noise=3).frame(5).color
+    )
+    assert not np.array_equal(noisy.frame(6).color.astype(int) - clean.frame(6).color, diff)  # cycles fields
     jpeg = [cv2.imencode(".jpg", c, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].size for c in (a.color, b.color)]
     assert jpeg[1] > 1.3 * jpeg[0]
     assert "color_noise=3" in noisy.spec and "color_noise" not in clean.spec

@@ -14,8 +14,9 @@ def ds(tmp_path_factory):
         for run in range(3):
             rid = f"{op}_r{run}"
             tables[rid] = frame_table(rid, op, np.arange(5), 13, {c: np.zeros(5) for c in cols}, labels=["a"] * 5)
-    return write_dataset(tmp_path_factory.mktemp("s") / "ds", task="t", classes=["a"], fps=13,
-                         groups={"pose2d": cols}, tables=tables)
+    return write_dataset(
+        tmp_path_factory.mktemp("s") / "ds", task="t", classes=["a"], fps=13, groups={"pose2d": cols}, tables=tables
+    )
 
 
 def _parts(f):
@@ -27,7 +28,7 @@ def test_thesis_split_one_test_two_val(ds):
     tr, va, te = _parts(f)
     assert len(te) == 1 and len(va) == 2 and len(tr) == 6
     assert tr | va | te == set(ds.recording_ids)
-    assert make_folds(ds, "thesis", seed=3) == [f]          # deterministic under the seed
+    assert make_folds(ds, "thesis", seed=3) == [f]  # deterministic under the seed
     assert any(make_folds(ds, "thesis", seed=s)[0].test != f.test for s in range(10))
 
 

@@ -1,4 +1,5 @@
 """Streaming recognition equals the offline predictor frame by frame, for every model type."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -8,8 +9,8 @@ import torch
 from har_utils.core.features import POSE2D, group_of, group_slices
 from har_utils.evaluation.decoding import OnlineDecoder, task_graph
 from har_utils.live.streaming import StreamingRecognizer, load_model, recognizer_from_uri
-from har_utils.sim.simulator import write_synthetic_dataset
 from har_utils.models.train import build_classifier
+from har_utils.sim.simulator import write_synthetic_dataset
 
 # Windows chosen to exercise the start padding (12 > the short recording below) and a TS-LSTM
 # with members of different windows; the MS-TCN is small and causal (the streamable variant).
@@ -25,15 +26,16 @@ MODELS = {
 @pytest.fixture(scope="module", autouse=True)
 def one_thread():
     before = torch.get_num_threads()
-    torch.set_num_threads(1)          # tiny nets: threads only add contention on a loaded 2-core machine
+    torch.set_num_threads(1)  # tiny nets: threads only add contention on a loaded 2-core machine
     yield
     torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
-    ds = write_synthetic_dataset("ech", tmp_path_factory.mktemp("stream") / "ds", seed=3, runs_per_operator=1,
-                                 scale=0.3)
+    ds = write_synthetic_dataset(
+        "ech", tmp_path_factory.mktemp("stream") / "ds", seed=3, runs_per_operator=1, scale=0.3
+    )
     groups = ds.feature_groups("all")
     columns = [c for cols in groups.values() for c in cols]
     recs = [(ds.recordings[r].matrix(columns), ds.recordings[r].label_ids(ds.classes)) for r in ds.recording_ids]
@@ -45,8 +47,15 @@ def predictors(sim):
     ds, groups, columns, recs = sim
     out = {}
     for name, hp in MODELS.items():
-        clf = build_classifier(name, len(ds.classes), group_slices(groups), {"epochs": 1, "threads": 1, **hp}, seed=0,
-                               class_names=ds.classes, feature_names=columns)
+        clf = build_classifier(
+            name,
+            len(ds.classes),
+            group_slices(groups),
+            {"epochs": 1, "threads": 1, **hp},
+            seed=0,
+            class_names=ds.classes,
+            feature_names=columns,
+        )
         clf.fit(recs[:1], [], progress=False)
         out[name] = clf.predictor
     return out
@@ -76,7 +85,7 @@ def test_streaming_equals_offline_frame_by_frame(sim, predictors, name, mode):
 
 @pytest.mark.parametrize("name", ["lstm1s", "tslstm"])
 def test_a_stream_shorter_than_the_window_is_start_padded_like_offline(sim, predictors, name):
-    X = _test_frames(sim)[:4]                       # 4 frames < window 12
+    X = _test_frames(sim)[:4]  # 4 frames < window 12
     rec = StreamingRecognizer(predictors[name])
     np.testing.assert_allclose(rec.predict_stream(X), predictors[name].predict_proba(X), atol=1e-5, rtol=0)
 
@@ -87,10 +96,10 @@ def test_carried_state_is_flagged_approximate_and_is_a_different_model(sim, pred
     rec = StreamingRecognizer(predictors["lstm1s"], lstm_mode="carried")
     online = rec.predict_stream(X)
     assert not rec.exact
-    np.testing.assert_allclose(online[0], offline[0], atol=1e-5, rtol=0)   # warmed up on frame 0 like the padding
-    assert np.abs(online - offline).max() > 1e-3                           # remembers more than its 12 frames
+    np.testing.assert_allclose(online[0], offline[0], atol=1e-5, rtol=0)  # warmed up on frame 0 like the padding
+    assert np.abs(online - offline).max() > 1e-3  # remembers more than its 12 frames
     np.testing.assert_allclose(online.sum(axis=1), 1.0, atol=1e-5)
-    assert StreamingRecognizer(predictors["fnn"], lstm_mode="carried").exact   # no recurrent state: still exact
+    assert StreamingRecognizer(predictors["fnn"], lstm_mode="carried").exact  # no recurrent state: still exact
 
 
 def test_reset_starts_a_new_stream(sim, predictors):
@@ -114,9 +123,9 @@ def test_step_reports_action_confidence_and_missing_person(sim, predictors):
         assert s.action == ds.classes[s.action_index] and s.confidence == pytest.approx(float(s.proba.max()))
         assert s.proba.sum() == pytest.approx(1.0, abs=1e-5) and s.model_ms > 0
     assert [s.no_person for s in steps] == [40 <= t < 55 for t in range(60)]
-    assert all(s.low_confidence == s.no_person for s in steps)          # threshold 0: only the missing person
+    assert all(s.low_confidence == s.no_person for s in steps)  # threshold 0: only the missing person
     assert steps[45].missing_fraction == pytest.approx(np.isnan(X[45]).mean()) and steps[45].missing_fraction >= 36 / 59
-    assert steps[45].proba.sum() == pytest.approx(1.0, abs=1e-5)         # still predicts
+    assert steps[45].proba.sum() == pytest.approx(1.0, abs=1e-5)  # still predicts
 
 
 def test_bad_frames_are_refused_with_the_frame_and_feature_named(sim, predictors):
@@ -137,15 +146,20 @@ def test_bad_frames_are_refused_with_the_frame_and_feature_named(sim, predictors
 
 def test_a_non_causal_mstcn_is_refused_with_the_reason(sim):
     ds, groups, columns, recs = sim
-    clf = build_classifier("mstcn", len(ds.classes), group_slices(groups),
-                           {"epochs": 1, "stages": 1, "layers": 2, "channels": 4, "causal": False}, seed=0)
+    clf = build_classifier(
+        "mstcn",
+        len(ds.classes),
+        group_slices(groups),
+        {"epochs": 1, "stages": 1, "layers": 2, "channels": 4, "causal": False},
+        seed=0,
+    )
     clf.fit(recs[:1], [], progress=False)
     with pytest.raises(ValueError, match="causal"):
         StreamingRecognizer(clf.predictor)
 
 
 def _ech_decoder(classes, lag: int) -> OnlineDecoder:
-    graph, eps = task_graph("ech", classes)          # the one task-graph builder (evaluation.decoding)
+    graph, eps = task_graph("ech", classes)  # the one task-graph builder (evaluation.decoding)
     return OnlineDecoder(graph, lag, eps=eps)
 
 
@@ -166,9 +180,19 @@ def test_online_task_decoding_matches_the_decoder_on_offline_probabilities(sim, 
 
 def test_load_model_from_a_logged_run_and_a_registered_version(tiny_ech, mlflow_store):
     import mlflow
+
     from har_utils.experiments.experiment import run_experiment
-    res = run_experiment(tiny_ech, "lstm1s", features="3d", overrides={"epochs": 1, "window": 4},
-                         experiment="stream-load", log_figures=False, progress=False, threads=1)
+
+    res = run_experiment(
+        tiny_ech,
+        "lstm1s",
+        features="3d",
+        overrides={"epochs": 1, "window": 4},
+        experiment="stream-load",
+        log_figures=False,
+        progress=False,
+        threads=1,
+    )
     uri = f"runs:/{res.run_id}/model"
     loaded = load_model(uri)
     assert loaded.run_id == res.run_id and loaded.task == "ech" and loaded.fps == 13

@@ -1,4 +1,5 @@
 """The ECH/CCD simulator and the task YAMLs it reads (params/tasks/)."""
+
 from __future__ import annotations
 
 import json
@@ -11,8 +12,8 @@ import yaml
 
 from har_utils.core.dataset import read_dataset
 from har_utils.core.features import depth_columns, object_columns, pose2d_columns, pose2d_conf_columns
-from har_utils.core.tasks import TaskSpecError, load_task
 from har_utils.core.skeleton import BODY25_TO_COCO18
+from har_utils.core.tasks import TaskSpecError, load_task
 from har_utils.sim.simulator import Operator, default_operators, simulate_recording, write_synthetic_dataset
 
 SMALL = dict(seed=3, n_operators=2, runs_per_operator=3, scale=0.25)
@@ -47,10 +48,14 @@ def _all(ds) -> pd.DataFrame:
 
 # ----------------------------------------------------------------------------- task files
 
-@pytest.mark.parametrize("task, n_classes, pieces, threshold", [
-    ("ech", 8, ["roller", "labyrinth_hanger", "shunt_bracket", "bumper_bracket", "anti_opening_device"], 0.85),
-    ("ccd", 7, ["white_ring", "pin_hinge", "bottom_hinge", "lock"], 0.95),
-])
+
+@pytest.mark.parametrize(
+    "task, n_classes, pieces, threshold",
+    [
+        ("ech", 8, ["roller", "labyrinth_hanger", "shunt_bracket", "bumper_bracket", "anti_opening_device"], 0.85),
+        ("ccd", 7, ["white_ring", "pin_hinge", "bottom_hinge", "lock"], 0.95),
+    ],
+)
 def test_task_files_hold_the_thesis_facts(task, n_classes, pieces, threshold):
     spec = load_task(task)
     assert len(spec["classes"]) == n_classes and spec["classes"][0] == "start_pose"
@@ -76,18 +81,29 @@ def _write_variant(tmp_path: Path, edit) -> Path:
     return path
 
 
-@pytest.mark.parametrize("edit, key", [
-    (lambda s: s["simulator"]["camera"].pop("fx"), "simulator.camera.fx"),
-    (lambda s: s.pop("sequence"), "sequence"),
-    (lambda s: s["simulator"]["actions"]["rollers"].pop("targets"), "simulator.actions.rollers.targets"),
-    (lambda s: s["sequence"].__setitem__(2, "rolers"), "sequence[2]"),
-    (lambda s: s["handovers"].pop(), "handovers"),
-    (lambda s: s["simulator"]["actions"]["rollers"].__setitem__("targets", ["nowhere"]),
-     "simulator.actions.rollers.targets"),
-    (lambda s: s.__setitem__("object_threshold", 1.5), "object_threshold"),
-    (lambda s: s["simulator"]["locations"].__setitem__("roller_left", [0.1, 0.2]), "simulator.locations.roller_left"),
-    (lambda s: s["simulator"]["actions"]["final_pose"].__setitem__("face", "plate"), "simulator.actions.final_pose.face"),
-])
+@pytest.mark.parametrize(
+    "edit, key",
+    [
+        (lambda s: s["simulator"]["camera"].pop("fx"), "simulator.camera.fx"),
+        (lambda s: s.pop("sequence"), "sequence"),
+        (lambda s: s["simulator"]["actions"]["rollers"].pop("targets"), "simulator.actions.rollers.targets"),
+        (lambda s: s["sequence"].__setitem__(2, "rolers"), "sequence[2]"),
+        (lambda s: s["handovers"].pop(), "handovers"),
+        (
+            lambda s: s["simulator"]["actions"]["rollers"].__setitem__("targets", ["nowhere"]),
+            "simulator.actions.rollers.targets",
+        ),
+        (lambda s: s.__setitem__("object_threshold", 1.5), "object_threshold"),
+        (
+            lambda s: s["simulator"]["locations"].__setitem__("roller_left", [0.1, 0.2]),
+            "simulator.locations.roller_left",
+        ),
+        (
+            lambda s: s["simulator"]["actions"]["final_pose"].__setitem__("face", "plate"),
+            "simulator.actions.final_pose.face",
+        ),
+    ],
+)
 def test_load_task_names_file_and_key_of_the_problem(tmp_path, edit, key):
     path = _write_variant(tmp_path, edit)
     with pytest.raises(TaskSpecError) as e:
@@ -98,7 +114,8 @@ def test_load_task_names_file_and_key_of_the_problem(tmp_path, edit, key):
 def test_load_task_rejects_installing_before_the_handover(tmp_path):
     def swap(s):
         seq = s["sequence"]
-        seq[1], seq[2] = seq[2], seq[1]       # rollers before the first handover
+        seq[1], seq[2] = seq[2], seq[1]  # rollers before the first handover
+
     with pytest.raises(TaskSpecError, match="before handover 1"):
         load_task(_write_variant(tmp_path, swap))
 
@@ -118,6 +135,7 @@ def test_har_params_env_points_at_another_params_folder(tmp_path, monkeypatch):
 
 # ----------------------------------------------------------------------------- dataset shape
 
+
 @pytest.mark.parametrize("task, n_pieces", [("ech", 5), ("ccd", 4)])
 def test_dataset_shape_and_manifest(small, task, n_pieces):
     ds = small[task]
@@ -125,8 +143,12 @@ def test_dataset_shape_and_manifest(small, task, n_pieces):
     m = ds.manifest
     assert m.simulated is True and "SIMULATED" in m.description
     assert m.classes == spec["classes"] and m.fps == 13 and m.image_size == [1920, 1080]
-    assert m.groups == {"pose2d": pose2d_columns(), "pose2d_conf": pose2d_conf_columns(),
-                        "depth": depth_columns(), "obj": object_columns(spec["work_pieces"])}
+    assert m.groups == {
+        "pose2d": pose2d_columns(),
+        "pose2d_conf": pose2d_conf_columns(),
+        "depth": depth_columns(),
+        "obj": object_columns(spec["work_pieces"]),
+    }
     assert len(m.groups["obj"]) == n_pieces
     assert len(ds.recordings) == 6
     assert sorted({r.operator for r in ds.recordings.values()}) == ["op1", "op2"]
@@ -169,7 +191,7 @@ def test_write_is_deterministic_and_refuses_to_overwrite(tmp_path):
     c = write_synthetic_dataset("ccd", tmp_path / "a", **{**kw, "seed": 6}, overwrite=True)
     assert c.manifest.extra["seed"] == 6 and read_dataset(tmp_path / "a").manifest.extra["seed"] == 6
     assert c.fingerprint != b.fingerprint and a.fingerprint == b.fingerprint
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]    # no temporary folders left behind
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]  # no temporary folders left behind
 
 
 def test_read_dataset_round_trip_equals_the_simulated_tables(small, tmp_path):
@@ -178,12 +200,14 @@ def test_read_dataset_round_trip_equals_the_simulated_tables(small, tmp_path):
     assert again.fingerprint == ds.fingerprint and again.recording_ids == ds.recording_ids
     # The on-disk table is exactly what simulate_recording returns for the same (seed, operator, run).
     ops = default_operators(2, np.random.default_rng([SMALL["seed"], 0]))
-    direct = simulate_recording(load_task("ech"), ops[1], 2, np.random.default_rng([SMALL["seed"], 2, 2]),
-                                scale=SMALL["scale"])
+    direct = simulate_recording(
+        load_task("ech"), ops[1], 2, np.random.default_rng([SMALL["seed"], 2, 2]), scale=SMALL["scale"]
+    )
     pd.testing.assert_frame_equal(again.recordings["ech_op2_run03"].table, direct, check_dtype=False)
 
 
 # ----------------------------------------------------------------------------- task structure
+
 
 @pytest.mark.parametrize("task", ["ech", "ccd"])
 def test_actions_follow_the_task_sequence(small, task):
@@ -203,18 +227,19 @@ def test_objects_absent_before_their_handover_present_after(small, task):
         for k, group in enumerate(spec["handovers"]):
             for p in group:
                 v = rec.table[f"obj.{p}"].to_numpy()
-                assert (v[:handovers[k][1]] == 0).all(), f"{rec.id}: {p} seen before its handover"
-                after[p].append(v[handovers[k][2]:] > 0)
+                assert (v[: handovers[k][1]] == 0).all(), f"{rec.id}: {p} seen before its handover"
+                after[p].append(v[handovers[k][2] :] > 0)
         v = rec.table[object_columns(spec["work_pieces"])].to_numpy()
         # Thresholded as in the thesis: a score is 0 or at least the threshold.
         assert ((v == 0) | ((v >= spec["object_threshold"]) & (v <= 1))).all()
     share = {p: np.concatenate(a).mean() for p, a in after.items()}
     assert np.mean(list(share.values())) > 0.6, share
-    assert min(share.values()) > 0.4, share       # small parts are missed more, but still seen
-    assert max(share.values()) < 0.995, share      # occlusion and misses exist
+    assert min(share.values()) > 0.4, share  # small parts are missed more, but still seen
+    assert max(share.values()) < 0.995, share  # occlusion and misses exist
 
 
 # ----------------------------------------------------------------------------- sensor models
+
 
 @pytest.mark.parametrize("task", ["ech", "ccd"])
 def test_pose_and_depth_missing_rates_and_ranges(small, task):
@@ -224,8 +249,8 @@ def test_pose_and_depth_missing_rates_and_ranges(small, task):
     depth = df[depth_columns()].to_numpy()
     missing = np.isnan(x)
     assert np.array_equal(missing, np.isnan(y))
-    assert 0.04 < missing.mean() < 0.25                    # OpenPose misses ~10% of joints here
-    assert 0.001 < missing.all(axis=1).mean() < 0.05       # whole-person misses, in bursts
+    assert 0.04 < missing.mean() < 0.25  # OpenPose misses ~10% of joints here
+    assert 0.001 < missing.all(axis=1).mean() < 0.05  # whole-person misses, in bursts
     assert (conf[missing] == 0).all() and (conf[~missing] >= 0.1).all() and (conf <= 1).all()
     # Inside the image wherever detected.
     assert (x[~missing] >= 0).all() and (x[~missing] < 1920).all()
@@ -235,8 +260,8 @@ def test_pose_and_depth_missing_rates_and_ranges(small, task):
     assert d_nan[missing].all()
     assert 0.01 < d_nan[~missing].mean() < 0.2
     valid = depth[~d_nan]
-    assert valid.min() >= 500 and valid.max() <= 4500      # Kinect v2 range, millimetres
-    assert 1500 < np.median(valid) < 3500                   # the operator stands 2-3 m away
+    assert valid.min() >= 500 and valid.max() <= 4500  # Kinect v2 range, millimetres
+    assert 1500 < np.median(valid) < 3500  # the operator stands 2-3 m away
 
 
 def test_missing_joint_rate_resembles_real_openpose_at_an_assembly_place(small, shared_data):
@@ -290,7 +315,7 @@ def test_ech_labyrinth_and_shunt_bracket_are_worked_on_side_by_side(full):
     hand = {o["id"]: o["handedness"][0] for o in ds.manifest.extra["operators"]}
     wrists = []
     for rec in ds.recordings.values():
-        d = hand[rec.operator]        # the working (dominant) hand's wrist
+        d = hand[rec.operator]  # the working (dominant) hand's wrist
         cols = [f"pose2d.{d}_wrist.x", f"pose2d.{d}_wrist.y", f"depth.{d}_wrist"]
         wrists.append(rec.table.groupby("label")[cols].median().set_axis(["x", "y", "depth"], axis=1))
     w = pd.concat(wrists).groupby(level=0).median()
@@ -304,6 +329,7 @@ def test_ech_labyrinth_and_shunt_bracket_are_worked_on_side_by_side(full):
 
 
 # ----------------------------------------------------------------------------- operators
+
 
 def test_default_operators_differ_in_size_and_tempo():
     for seed in range(20):
@@ -322,11 +348,15 @@ def test_body_size_and_speed_show_in_the_recording():
     b = simulate_recording(spec, tall_op, 0, np.random.default_rng(1), scale=0.5)
 
     def shoulder_px(t):
-        return np.nanmedian(np.hypot(t["pose2d.r_shoulder.x"] - t["pose2d.l_shoulder.x"],
-                                     t["pose2d.r_shoulder.y"] - t["pose2d.l_shoulder.y"]))
+        return np.nanmedian(
+            np.hypot(
+                t["pose2d.r_shoulder.x"] - t["pose2d.l_shoulder.x"], t["pose2d.r_shoulder.y"] - t["pose2d.l_shoulder.y"]
+            )
+        )
+
     ratio = shoulder_px(b) / shoulder_px(a)
-    assert 1.1 < ratio < 1.3                      # 1.9 / 1.6 = 1.19
-    assert len(b) > 1.15 * len(a)                 # the slower operator needs more frames
+    assert 1.1 < ratio < 1.3  # 1.9 / 1.6 = 1.19
+    assert len(b) > 1.15 * len(a)  # the slower operator needs more frames
 
 
 def test_hand_built_task_spec_is_validated_too():
@@ -351,25 +381,27 @@ def test_bad_arguments_are_named():
 @pytest.mark.parametrize("task", ["ech", "ccd"])
 def test_realistic_variant_breaks_the_task_order_the_plain_one_keeps(tmp_path, task):
     plain = write_synthetic_dataset(task, tmp_path / "plain", seed=4, runs_per_operator=2, scale=0.3)
-    real = write_synthetic_dataset(task, tmp_path / "real", seed=4, runs_per_operator=2, scale=0.3,
-                                   variant="realistic")
+    real = write_synthetic_dataset(task, tmp_path / "real", seed=4, runs_per_operator=2, scale=0.3, variant="realistic")
     spec = load_task(task)
     assert len({r.operator for r in real.manifest.recordings}) >= 5
     assert real.manifest.extra["variant"] == "realistic" and real.manifest.simulated
     edits = real.manifest.extra["realistic"]["edits"]
     assert set(edits) == set(real.recording_ids)
-    for rid, rec in plain.recordings.items():                           # plain: exactly the task order
+    for rid, rec in plain.recordings.items():  # plain: exactly the task order
         segs = [s for i, s in enumerate(rec.table["label"]) if i == 0 or s != rec.table["label"].iloc[i - 1]]
         assert [s for s in segs] == list(spec["sequence"]), rid
-    broken = [rid for rid, rec in real.recordings.items()
-              if [s for i, s in enumerate(rec.table["label"]) if i == 0 or s != rec.table["label"].iloc[i - 1]]
-              != list(spec["sequence"])]
-    assert len(broken) >= len(real.recording_ids) // 2                  # most recordings leave the order
+    broken = [
+        rid
+        for rid, rec in real.recordings.items()
+        if [s for i, s in enumerate(rec.table["label"]) if i == 0 or s != rec.table["label"].iloc[i - 1]]
+        != list(spec["sequence"])
+    ]
+    assert len(broken) >= len(real.recording_ids) // 2  # most recordings leave the order
     assert any(e["skipped"] for e in edits.values()) and any(e["repeated"] for e in edits.values())
     assert any(e["rehandovers"] for e in edits.values())
     assert any(e["start_cut"] for e in edits.values()) and any(e["end_cut"] for e in edits.values())
     assert sum(e["crosstalk_frames"] for e in edits.values()) > 0
-    for rid, rec in real.recordings.items():                            # still a valid dataset, frames renumbered
+    for rid, rec in real.recordings.items():  # still a valid dataset, frames renumbered
         assert list(rec.table["frame"]) == list(range(len(rec)))
         e = edits[rid]
         first = rec.table["label"].iloc[0]

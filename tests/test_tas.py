@@ -1,4 +1,5 @@
 """TAS layout import/export on small generated folders (no real TAS data is available here)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -66,8 +67,10 @@ def test_import_without_groups_yaml_uses_one_feat_group(tmp_path):
         np.testing.assert_allclose(rec.table["time"], np.arange(VIDEOS[v]) / 15.0)
         assert rec.operator == ""
     names = sorted(VIDEOS)
-    assert ds.manifest.splits == {"tas:1": {"train": names[:2], "test": names[2:]},
-                                  "tas:2": {"train": names[1:], "test": names[:1]}}
+    assert ds.manifest.splits == {
+        "tas:1": {"train": names[:2], "test": names[2:]},
+        "tas:2": {"train": names[1:], "test": names[:1]},
+    }
     # the thesis feature sets need named groups; the error says which ones are missing
     with pytest.raises(ValueError, match=r"needs groups \['pose2d'\]"):
         ds.feature_groups("2d")
@@ -81,8 +84,14 @@ def test_groups_yaml_maps_rows_to_named_columns(tmp_path):
     ds = import_tas(tmp_path / "tas", tmp_path / "ds", task="ech", fps=13, operator_from=r"^(P\d+)_")
     assert ds.task == "ech" and ds.manifest.fps == 13.0
     groups = ds.feature_groups("all")
-    assert groups["pose2d"] == ["pose2d.nose.x", "pose2d.nose.y", "pose2d.neck.x", "pose2d.neck.y",
-                                "pose2d.r_wrist.x", "pose2d.r_wrist.y"]
+    assert groups["pose2d"] == [
+        "pose2d.nose.x",
+        "pose2d.nose.y",
+        "pose2d.neck.x",
+        "pose2d.neck.y",
+        "pose2d.r_wrist.x",
+        "pose2d.r_wrist.y",
+    ]
     assert groups["depth"] == ["depth.nose", "depth.neck", "depth.r_wrist"] and groups["obj"] == ["obj.roller"]
     x, _ = data["P04_webcam01_P04_tea"]
     rec = ds.recordings["P04_webcam01_P04_tea"]
@@ -90,7 +99,10 @@ def test_groups_yaml_maps_rows_to_named_columns(tmp_path):
     np.testing.assert_array_equal(rec.table["depth.r_wrist"], x[8])
     np.testing.assert_array_equal(rec.table["obj.roller"], x[9])
     assert {r.id: r.operator for r in ds.manifest.recordings} == {
-        "P03_cam01_P03_cereals": "P03", "P03_cam02_P03_coffee": "P03", "P04_webcam01_P04_tea": "P04"}
+        "P03_cam01_P03_cereals": "P03",
+        "P03_cam02_P03_coffee": "P03",
+        "P04_webcam01_P04_tea": "P04",
+    }
 
 
 def test_3d_skeleton_becomes_2d_plus_depth(tmp_path):
@@ -152,12 +164,22 @@ def test_round_trip_restores_missing_joints(tmp_path):
 
 def test_export_refuses_fill_value_that_occurs_as_real_value(tmp_path):
     n = 6
-    t = frame_table("rec_a", "", np.arange(n), 15, {"pose2d.nose.x": np.array([1, np.nan, -1, 2, 3, 4.0]),
-                                                    "pose2d.nose.y": np.arange(1, n + 1, dtype=float)},
-                    labels=["a"] * n)
-    write_dataset(tmp_path / "ds", task="t", classes=["a"], fps=15, groups={"pose2d": ["pose2d.nose.x",
-                                                                                  "pose2d.nose.y"]},
-                  tables={"rec_a": t})
+    t = frame_table(
+        "rec_a",
+        "",
+        np.arange(n),
+        15,
+        {"pose2d.nose.x": np.array([1, np.nan, -1, 2, 3, 4.0]), "pose2d.nose.y": np.arange(1, n + 1, dtype=float)},
+        labels=["a"] * n,
+    )
+    write_dataset(
+        tmp_path / "ds",
+        task="t",
+        classes=["a"],
+        fps=15,
+        groups={"pose2d": ["pose2d.nose.x", "pose2d.nose.y"]},
+        tables={"rec_a": t},
+    )
     with pytest.raises(TASError, match=r"'pose2d.nose.x' is -1.0 at frame 2"):
         export_tas(tmp_path / "ds", tmp_path / "out", feature_set="2d", fill_missing=-1.0)
     export_tas(tmp_path / "ds", tmp_path / "out", feature_set="2d", fill_missing=0.0)
@@ -172,7 +194,8 @@ def test_export_feature_set_selection_and_overwrite(tmp_path):
     assert np.load(out / "features" / "P03_cam01_P03_cereals.npy").shape == (7, 50)
     assert yaml.safe_load((out / "groups.yaml").read_text()) == {
         "pose2d": {"rows": "0:6", "names": ["nose.x", "nose.y", "neck.x", "neck.y", "r_wrist.x", "r_wrist.y"]},
-        "obj": {"rows": "6:7", "names": ["roller"]}}
+        "obj": {"rows": "6:7", "names": ["roller"]},
+    }
     with pytest.raises(FileExistsError):
         export_tas(tmp_path / "ds", out)
     export_tas(tmp_path / "ds", out, feature_set=None, overwrite=True)
@@ -187,11 +210,11 @@ def test_feat_dataset_rejects_nan_through_dataset_validation(tmp_path):
     n = 4
     t = frame_table("r", "", np.arange(n), 15, {"feat.f0": np.array([0, 1, np.nan, 3.0])}, labels=["a"] * n)
     with pytest.raises(DatasetError, match=r"'feat.f0' is NaN at frame 2"):
-        write_dataset(tmp_path / "ds", task="t", classes=["a"], fps=15, groups={"feat": ["feat.f0"]},
-                      tables={"r": t})
+        write_dataset(tmp_path / "ds", task="t", classes=["a"], fps=15, groups={"feat": ["feat.f0"]}, tables={"r": t})
 
 
 # ----------------------------------------------------------------------------- malformed folders
+
 
 def _break(root, what):
     v = "P03_cam02_P03_coffee"
@@ -235,26 +258,29 @@ def _break(root, what):
         (root / "mapping.txt").write_text(what)
 
 
-@pytest.mark.parametrize("what, message", [
-    ("length", r"P03_cam02_P03_coffee.npy: has T=120 frames but .*P03_cam02_P03_coffee.txt has 119 lines"),
-    ("label", r"P03_cam02_P03_coffee.txt: line 7 label 'take_rollr' is not in mapping.txt"),
-    ("blank_line", r"P03_cam02_P03_coffee.txt: line 4 is empty"),
-    ("no_gt", r"P03_cam02_P03_coffee.npy: has no ground truth"),
-    ("no_features", r"P03_cam02_P03_coffee.txt: has no features"),
-    ("rank", r"P03_cam02_P03_coffee.npy: expected a 2-D array D x T .* got shape \(120,\)"),
-    ("transposed", r"P03_cam02_P03_coffee.npy: has 120 feature rows, but .* has 10"),
-    ("nan", r"P03_cam02_P03_coffee.npy: row 4 is nan at frame 17"),
-    ("not_npy", r"P03_cam02_P03_coffee.npy: not a readable .npy"),
-    ("bundle", r"test.split2.bundle: line 2: video 'P05_cam01_P05_juice' has no features"),
-    ("bundle_dup", r"train.split1.bundle: line 4: video 'P03_cam01_P03_cereals' is already listed on line 1"),
-    ("bundle_overlap", r"split 1: video 'P03_cam01_P03_cereals' is in both train and test"),
-    ("bundle_name", r"train_split3.bundle: bundle names must look like"),
-    ("0 background\n1\n", r"mapping.txt: line 2: expected '<index> <name>'"),
-    ("0 background\nx take_roller\n", r"mapping.txt: line 2: index 'x' is not an integer"),
-    ("0 background\n0 take_roller\n", r"mapping.txt: line 2: index 0 is already used by 'background'"),
-    ("0 background\n1 screw\n2 screw\n", r"mapping.txt: line 3: class 'screw' already has line 2"),
-    ("0 background\n2 take_roller\n3 screw\n4 place_hanger\n", r"mapping.txt: indices must be 0..3; index 1"),
-])
+@pytest.mark.parametrize(
+    "what, message",
+    [
+        ("length", r"P03_cam02_P03_coffee.npy: has T=120 frames but .*P03_cam02_P03_coffee.txt has 119 lines"),
+        ("label", r"P03_cam02_P03_coffee.txt: line 7 label 'take_rollr' is not in mapping.txt"),
+        ("blank_line", r"P03_cam02_P03_coffee.txt: line 4 is empty"),
+        ("no_gt", r"P03_cam02_P03_coffee.npy: has no ground truth"),
+        ("no_features", r"P03_cam02_P03_coffee.txt: has no features"),
+        ("rank", r"P03_cam02_P03_coffee.npy: expected a 2-D array D x T .* got shape \(120,\)"),
+        ("transposed", r"P03_cam02_P03_coffee.npy: has 120 feature rows, but .* has 10"),
+        ("nan", r"P03_cam02_P03_coffee.npy: row 4 is nan at frame 17"),
+        ("not_npy", r"P03_cam02_P03_coffee.npy: not a readable .npy"),
+        ("bundle", r"test.split2.bundle: line 2: video 'P05_cam01_P05_juice' has no features"),
+        ("bundle_dup", r"train.split1.bundle: line 4: video 'P03_cam01_P03_cereals' is already listed on line 1"),
+        ("bundle_overlap", r"split 1: video 'P03_cam01_P03_cereals' is in both train and test"),
+        ("bundle_name", r"train_split3.bundle: bundle names must look like"),
+        ("0 background\n1\n", r"mapping.txt: line 2: expected '<index> <name>'"),
+        ("0 background\nx take_roller\n", r"mapping.txt: line 2: index 'x' is not an integer"),
+        ("0 background\n0 take_roller\n", r"mapping.txt: line 2: index 0 is already used by 'background'"),
+        ("0 background\n1 screw\n2 screw\n", r"mapping.txt: line 3: class 'screw' already has line 2"),
+        ("0 background\n2 take_roller\n3 screw\n4 place_hanger\n", r"mapping.txt: indices must be 0..3; index 1"),
+    ],
+)
 def test_malformed_tas_folder_raises_naming_file_and_line(tmp_path, what, message):
     make_tas(tmp_path / "tas")
     _break(tmp_path / "tas", what)
@@ -279,20 +305,23 @@ def test_trailing_blank_lines_and_crlf_are_accepted(tmp_path):
     assert list(ds.recordings[v].table["label"]) == list(labels) and ds.manifest.splits == {}
 
 
-@pytest.mark.parametrize("spec, message", [
-    ({"pose2d": "0:6", "depth": "5:10"}, r"group 'depth': row 5 is already assigned to group 'pose2d'"),
-    ({"pose2d": "0:6", "obj": [9]}, r"feature rows 6-8 belong to no group"),
-    ({"pose2d": "0:12"}, r"group 'pose2d': rows '0:12' stop at 12, but the features have 10 rows"),
-    ({"feat": [0, 1, 2, 3, 4, 5, 6, 7, 8, 10]}, r"row 10 is outside 0..9"),
-    ({"pose2d": {"rows": "0:6", "joints": ["nose", "neck"]}, "feat": "6:"}, r"2 joints need 4 rows"),
-    ({"obj": {"rows": "0:10", "joints": "coco18"}}, r"'joints' is for"),
-    ({"obj": {"rows": "0:10", "names": ["a"] * 10}}, r"'names' lists 'a' twice"),
-    ({"obj": {"rows": "0:10", "missing": 0}}, r"'missing' is only allowed for"),
-    ({"pose2d": {"rows": "0:10", "colums": []}}, r"unknown keys \['colums'\]"),
-    ({"label": "0:10"}, r"a group name must be an identifier"),
-    ({"pose.2d": "0:10"}, r"a group name must be an identifier"),
-    ([0, 10], r"expected a non-empty mapping"),
-])
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ({"pose2d": "0:6", "depth": "5:10"}, r"group 'depth': row 5 is already assigned to group 'pose2d'"),
+        ({"pose2d": "0:6", "obj": [9]}, r"feature rows 6-8 belong to no group"),
+        ({"pose2d": "0:12"}, r"group 'pose2d': rows '0:12' stop at 12, but the features have 10 rows"),
+        ({"feat": [0, 1, 2, 3, 4, 5, 6, 7, 8, 10]}, r"row 10 is outside 0..9"),
+        ({"pose2d": {"rows": "0:6", "joints": ["nose", "neck"]}, "feat": "6:"}, r"2 joints need 4 rows"),
+        ({"obj": {"rows": "0:10", "joints": "coco18"}}, r"'joints' is for"),
+        ({"obj": {"rows": "0:10", "names": ["a"] * 10}}, r"'names' lists 'a' twice"),
+        ({"obj": {"rows": "0:10", "missing": 0}}, r"'missing' is only allowed for"),
+        ({"pose2d": {"rows": "0:10", "colums": []}}, r"unknown keys \['colums'\]"),
+        ({"label": "0:10"}, r"a group name must be an identifier"),
+        ({"pose.2d": "0:10"}, r"a group name must be an identifier"),
+        ([0, 10], r"expected a non-empty mapping"),
+    ],
+)
 def test_bad_groups_spec(spec, message):
     with pytest.raises(TASError, match=message):
         parse_groups(spec, 10, "g.yaml")
@@ -330,6 +359,7 @@ def test_export_rejects_unlabelled_frames(tmp_path):
 def test_real_coco18_recordings_survive_export_and_import(shared_data, tmp_path):
     """Real OpenPose joints with missing (NaN) entries: dataset -> TAS -> dataset is lossless."""
     from har_utils.importers.coco18_csv import import_coco18_csv
+
     csv = shared_data / "coco18_csv" / "stand_walk_squat_wave.csv"
     if not csv.is_file():
         pytest.skip(f"{csv} is absent")
@@ -360,14 +390,14 @@ def test_har_train_on_tas_with_background_matches_the_reference_loop(tmp_path, m
     """End to end: import-tas (background auto-declared), har train, then MS-TCN's eval.py loop on the
     logged predictions gives the logged Edit and F1@k, pooled over the fold's test recordings."""
     from mlflow.tracking import MlflowClient
-    from test_segments import random_sequence, ref_main_loop
 
     from har_utils.cli import main
+    from test_segments import random_sequence, ref_main_loop
 
     videos = {f"P{k:02d}_take{k}": n for k, n in enumerate((90, 120, 70, 110, 100, 85, 95))}
     make_tas(tmp_path / "tas", videos=videos, bundles=False)
     rng = np.random.default_rng(3)
-    for v, n in videos.items():   # background at the start, between actions and often at the end
+    for v, n in videos.items():  # background at the start, between actions and often at the end
         labels = random_sequence(rng, n, CLASSES, 12)
         (tmp_path / "tas" / "groundTruth" / f"{v}.txt").write_text("\n".join(labels) + "\n")
     names = list(videos)
@@ -377,8 +407,25 @@ def test_har_train_on_tas_with_background_matches_the_reference_loop(tmp_path, m
     write_groups(tmp_path / "tas" / "groups.yaml", GROUPS_3)
     assert main(["import-tas", str(tmp_path / "tas"), str(tmp_path / "ds")]) == 0
     assert "background classes: ['background']" in capsys.readouterr().out
-    assert main(["train", str(tmp_path / "ds"), "--model", "fnn", "--split", "tas:1", "--set", "epochs=3",
-                 "--set", "n_val=1", "--no-model", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                str(tmp_path / "ds"),
+                "--model",
+                "fnn",
+                "--split",
+                "tas:1",
+                "--set",
+                "epochs=3",
+                "--set",
+                "n_val=1",
+                "--no-model",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     run_id = capsys.readouterr().out.split("run_id ")[1].split()[0]
     client = MlflowClient()
     run = client.get_run(run_id)

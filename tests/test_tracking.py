@@ -56,12 +56,17 @@ def test_artifacts_go_under_mlruns_artifacts(mlflow_store, tmp_path):
 
 
 def test_flatten_renders_values():
-    assert flatten({"a": {"b": [1, 2]}, "c": None, "d": True, "e": 0.5}) == \
-        {"a.b": "[1, 2]", "c": "null", "d": "true", "e": "0.5"}
+    assert flatten({"a": {"b": [1, 2]}, "c": None, "d": True, "e": 0.5}) == {
+        "a.b": "[1, 2]",
+        "c": "null",
+        "d": "true",
+        "e": "0.5",
+    }
 
 
 def test_ui_command_opens_the_store_in_use(monkeypatch, tmp_path):
     from har_utils.experiments.mlflow_io import ui_command
+
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path}/other.db")
     cmd = ui_command()
     assert cmd.startswith(f"mlflow ui --backend-store-uri sqlite:///{tmp_path}/other.db"), cmd

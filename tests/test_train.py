@@ -1,4 +1,5 @@
 """Training loop: learning, determinism, best-epoch restore, early stopping, schedule, input checks."""
+
 import math
 
 import numpy as np
@@ -10,8 +11,7 @@ from har_utils.models.train import build_classifier
 from shared_data import COCO18_CSV as CSV
 
 GROUPS = {"pose2d": slice(0, 4), "depth": slice(4, 6), "obj": slice(6, 8)}
-PATTERNS = np.array([[1, 1, -1, -1, 1, -1, 1, 0], [-1, 1, 1, -1, -1, 1, 0, 1], [1, -1, 1, 1, 1, 1, 1, 1]],
-                    np.float32)
+PATTERNS = np.array([[1, 1, -1, -1, 1, -1, 1, 0], [-1, 1, 1, -1, -1, 1, 0, 1], [1, -1, 1, 1, 1, 1, 1, 1]], np.float32)
 
 
 def toy(T: int, seed: int, permute=None):
@@ -19,7 +19,7 @@ def toy(T: int, seed: int, permute=None):
     rng = np.random.default_rng(seed)
     y = np.repeat(rng.integers(0, 3, size=T // 15 + 1), 15)[:T]
     X = PATTERNS[y] * rng.uniform(0.3, 2.0, size=(T, 8)).astype(np.float32) + rng.normal(0, 0.1, (T, 8))
-    X = (X * 100 + 250).astype(np.float32)                 # raw scale: standardisation must cope
+    X = (X * 100 + 250).astype(np.float32)  # raw scale: standardisation must cope
     X[rng.random(X.shape) < 0.05] = np.nan
     if permute is not None:
         y = np.asarray(permute)[y]
@@ -28,7 +28,7 @@ def toy(T: int, seed: int, permute=None):
 
 TRAIN = [toy(240, s) for s in range(3)]
 VAL = [toy(200, 10)]
-ANTI_VAL = [toy(200, 11, permute=[1, 2, 0])]               # labels contradict training: val loss rises
+ANTI_VAL = [toy(200, 11, permute=[1, 2, 0])]  # labels contradict training: val loss rises
 FAST = {"epochs": 4, "batch_size": 32, "lr": 1e-2, "window": 4, "windows": [2, 5], "dropout": 0.1}
 
 
@@ -89,11 +89,12 @@ def test_best_epoch_weights_are_restored():
     probe = ANTI_VAL[0][0]
     snapshots = []
     clf = build_classifier("fnn", 3, GROUPS, {**FAST, "epochs": 6}, seed=0)
-    history = clf.fit(TRAIN, ANTI_VAL, progress=False,
-                      on_epoch=lambda e, row: snapshots.append(clf.predictor.predict_proba(probe)))
+    history = clf.fit(
+        TRAIN, ANTI_VAL, progress=False, on_epoch=lambda e, row: snapshots.append(clf.predictor.predict_proba(probe))
+    )
     losses = [h["val_loss"] for h in history]
     best = clf.best_epochs[0]
-    assert best == int(np.argmin(losses)) + 1 and best < len(history)   # not simply the last epoch
+    assert best == int(np.argmin(losses)) + 1 and best < len(history)  # not simply the last epoch
     np.testing.assert_array_equal(clf.predict_proba(probe), snapshots[best - 1])
     assert not np.array_equal(clf.predict_proba(probe), snapshots[-1])
 
@@ -115,8 +116,9 @@ def test_without_validation_all_epochs_run_and_last_weights_stay():
     probe = TRAIN[0][0]
     snapshots = []
     clf = build_classifier("lstm1s", 3, GROUPS, {**FAST, "epochs": 3, "patience": 1}, seed=0)
-    history = clf.fit(TRAIN, [], progress=False,
-                      on_epoch=lambda e, row: snapshots.append(clf.predictor.predict_proba(probe)))
+    history = clf.fit(
+        TRAIN, [], progress=False, on_epoch=lambda e, row: snapshots.append(clf.predictor.predict_proba(probe))
+    )
     assert len(history) == 3 and all(math.isnan(h["val_loss"]) and math.isnan(h["val_acc"]) for h in history)
     assert clf.best_epochs == [None]
     np.testing.assert_array_equal(clf.predict_proba(probe), snapshots[-1])
@@ -163,8 +165,10 @@ def test_bad_names_and_hyper_parameters():
     with pytest.raises(ValueError, match=r"at least two feature groups.*\['pose2d'\]"):
         build_classifier("lstm3s", 3, {"pose2d": slice(0, 8)}, {}, seed=0)
     # keys another model uses are accepted and reported, so one shared block feeds all models
-    assert build_classifier("fnn", 3, GROUPS, {"window": 3, "dropout": 0.1}, seed=0).ignored_hparams == \
-        ["dropout", "window"]
+    assert build_classifier("fnn", 3, GROUPS, {"window": 3, "dropout": 0.1}, seed=0).ignored_hparams == [
+        "dropout",
+        "window",
+    ]
 
 
 def test_bad_recordings_name_the_problem():
@@ -193,10 +197,11 @@ def test_learns_real_openpose_actions():
     if not CSV.is_file():
         pytest.skip(f"real data not available at {CSV}")
     import pandas as pd
+
     table = pd.read_csv(CSV)
     classes = list(dict.fromkeys(table["class"]))
     X = table.drop(columns="class").to_numpy(np.float32)
-    X[X == 0] = np.nan                                     # OpenPose writes missing joints as 0
+    X[X == 0] = np.nan  # OpenPose writes missing joints as 0
     y = table["class"].map({c: i for i, c in enumerate(classes)}).to_numpy(np.int64)
     # The rows are grouped by class in time order: train on the first 3/4 of each block, validate on the rest.
     train, val = [], []
@@ -205,24 +210,25 @@ def test_learns_real_openpose_actions():
         k = int(len(idx) * 0.75)
         train.append((X[idx[:k]], y[idx[:k]]))
         val.append((X[idx[k:]], y[idx[k:]]))
-    clf = build_classifier("lstm1s", 4, {"pose2d": slice(0, 36)},
-                           {"epochs": 6, "batch_size": 64, "window": 5, "dropout": 0.1}, seed=0)
+    clf = build_classifier(
+        "lstm1s", 4, {"pose2d": slice(0, 36)}, {"epochs": 6, "batch_size": 64, "window": 5, "dropout": 0.1}, seed=0
+    )
     clf.fit(train, val, progress=False)
     assert val_acc(clf, val) > 0.95
 
 
 def test_window_models_train_on_the_scored_frames_label_by_default():
-    from har_utils.models.train import _WindowBatches
     from har_utils.core.windows import window_labels
+    from har_utils.models.train import _WindowBatches
 
     clf = build_classifier("lstm1s", 3, GROUPS, FAST, seed=0)
     assert clf.hparams["label_rule"] == "last" and clf.hparams["align"] == "end"
     y = TRAIN[0][1]
     data = _WindowBatches(7, [TRAIN[0]], clf.hparams, 3)
-    np.testing.assert_array_equal(data.labels.numpy(), y)                          # the end frame's label
+    np.testing.assert_array_equal(data.labels.numpy(), y)  # the end frame's label
     thesis = _WindowBatches(7, [TRAIN[0]], {**clf.hparams, "label_rule": "majority"}, 3)
     np.testing.assert_array_equal(thesis.labels.numpy(), window_labels(y, 7, 3, "majority"))
-    assert (thesis.labels.numpy() != y).any()                                      # it trails the boundaries
+    assert (thesis.labels.numpy() != y).any()  # it trails the boundaries
 
 
 def test_centre_aligned_model_scores_each_frame_on_the_window_centred_on_it():
@@ -238,7 +244,7 @@ def test_centre_aligned_model_scores_each_frame_on_the_window_centred_on_it():
     with torch.no_grad():
         expect = torch.softmax(p.nets[0](windows), dim=-1).numpy()
     np.testing.assert_allclose(p.predict_proba(X), expect, atol=1e-6)
-    np.testing.assert_allclose(p.predict_proba(X, chunk=37), expect, atol=1e-6)    # chunks see future context
+    np.testing.assert_allclose(p.predict_proba(X, chunk=37), expect, atol=1e-6)  # chunks see future context
     with pytest.raises(ValueError, match="centre-aligned window .* cannot run live"):
         StreamingRecognizer(p)
     with pytest.raises(ValueError, match="label_rule=last trains it on its end frame"):
@@ -252,8 +258,11 @@ def test_batches_gathered_from_the_frame_tensor_are_the_window_index_batches(win
     from har_utils.core.windows import WindowIndex
     from har_utils.models.train import _WindowBatches
 
-    hp = {**build_classifier("lstm1s", 3, GROUPS, FAST, seed=0).hparams, "align": align,
-          "label_rule": "middle" if align == "center" else "last"}
+    hp = {
+        **build_classifier("lstm1s", 3, GROUPS, FAST, seed=0).hparams,
+        "align": align,
+        "label_rule": "middle" if align == "center" else "last",
+    }
     data = _WindowBatches(window, TRAIN, hp, 3)
     idx = np.random.default_rng(0).permutation(data.n_items)[:50]
     xb = data.gather(torch.from_numpy(idx))
@@ -261,8 +270,8 @@ def test_batches_gathered_from_the_frame_tensor_are_the_window_index_batches(win
         expect = np.concatenate([X for X, _ in TRAIN])[idx]
     else:
         expect = WindowIndex([X for X, _ in TRAIN], window, align)[idx]
-        assert xb.transpose(0, 1).is_contiguous()              # time-major in memory, as the LSTM reads it
-    np.testing.assert_array_equal(xb.numpy(), expect)          # NaN where the recordings have NaN
+        assert xb.transpose(0, 1).is_contiguous()  # time-major in memory, as the LSTM reads it
+    np.testing.assert_array_equal(xb.numpy(), expect)  # NaN where the recordings have NaN
 
 
 def test_a_non_finite_step_stops_the_fit_before_the_weights_are_spoilt():
@@ -270,6 +279,7 @@ def test_a_non_finite_step_stops_the_fit_before_the_weights_are_spoilt():
     as a HarError (the CLI's one-line error); the weights are those of before that step."""
     from har_utils.core.errors import HarError
     from har_utils.models.train import TrainingDiverged
+
     clf = build_classifier("fnn", 3, GROUPS, {**FAST, "lr": 1e35}, seed=0)
     with pytest.raises(TrainingDiverged, match=r"fnn: training diverged in epoch 1, batch 2 of \d+: the loss is"):
         clf.fit(TRAIN, VAL, progress=False)
@@ -278,8 +288,16 @@ def test_a_non_finite_step_stops_the_fit_before_the_weights_are_spoilt():
 
 def test_a_model_with_non_finite_weights_is_never_written(tmp_path):
     from har_utils.models.model_file import ModelFileError, save_model
-    clf = build_classifier("fnn", 3, GROUPS, {**FAST, "epochs": 1}, seed=0, class_names=["a", "b", "c"],
-                           feature_names=[f"f{i}" for i in range(8)])
+
+    clf = build_classifier(
+        "fnn",
+        3,
+        GROUPS,
+        {**FAST, "epochs": 1},
+        seed=0,
+        class_names=["a", "b", "c"],
+        feature_names=[f"f{i}" for i in range(8)],
+    )
     clf.fit(TRAIN, VAL, progress=False)
     with torch.no_grad():
         next(clf._members[0].net.parameters())[0, 0] = float("nan")

@@ -1,4 +1,5 @@
 """End-aligned sliding windows, window labels and the multi-recording WindowIndex."""
+
 from collections import Counter
 
 import numpy as np
@@ -40,16 +41,16 @@ def test_window_t_ends_on_frame_t_and_start_is_padded(T, w):
     for t in range(T):
         expected = [X[max(0, t - w + 1 + k)] for k in range(w)]
         np.testing.assert_array_equal(V[t], expected)
-    np.testing.assert_array_equal(V[:, -1], X)          # window t ends on frame t
+    np.testing.assert_array_equal(V[:, -1], X)  # window t ends on frame t
 
 
 def test_windows_are_a_view_not_a_copy():
     X = frames(1000, 59)
     V = end_aligned_windows(X, 15)
-    assert np.shares_memory(V[0], V[1])                   # overlapping windows share their frames
+    assert np.shares_memory(V[0], V[1])  # overlapping windows share their frames
     assert not V.flags.writeable
     assert V.base is not None
-    assert V.strides[0] == X.strides[0]                  # one frame further per window, no copy
+    assert V.strides[0] == X.strides[0]  # one frame further per window, no copy
     copy = np.array(V)
     assert not np.shares_memory(copy[0], copy[1])
 
@@ -125,7 +126,7 @@ def test_window_index_never_crosses_recordings():
 def test_window_index_gathers_only_the_batch():
     recs = [frames(400, 59), frames(300, 59, offset=1000)]
     index = WindowIndex(recs, 12)
-    assert index.data.nbytes == (700 + 2 * 11) * 59 * 4     # padded frames only, not frames x window
+    assert index.data.nbytes == (700 + 2 * 11) * 59 * 4  # padded frames only, not frames x window
     assert np.shares_memory(index.view, index.data)
     batch = index[np.array([0, 399, 400, 699])]
     assert batch.shape == (4, 12, 59)
@@ -147,7 +148,7 @@ def test_window_index_labels_and_errors():
 
 def test_default_rule_is_the_scored_frames_label():
     y = np.repeat([0, 1, 2], [6, 2, 5])
-    np.testing.assert_array_equal(window_labels(y, 7, 3), y)           # end-aligned: the end frame's label
+    np.testing.assert_array_equal(window_labels(y, 7, 3), y)  # end-aligned: the end frame's label
     # the thesis's majority target trails the scored frame: here it never says 1 on frames 6..7
     assert (window_labels(y, 7, 3, rule="majority")[6:8] == 0).all()
 
@@ -156,8 +157,8 @@ def test_middle_rule_is_the_windows_middle_frame():
     rng = np.random.default_rng(3)
     y = rng.integers(0, 4, size=60)
     for w in (1, 2, 3, 4, 12):
-        padded = np.concatenate([np.repeat(y[:1], w - 1), y])          # start padding as the windows have it
-        expect = [padded[t:t + w][w // 2] for t in range(len(y))]      # window ending on t, its middle entry
+        padded = np.concatenate([np.repeat(y[:1], w - 1), y])  # start padding as the windows have it
+        expect = [padded[t : t + w][w // 2] for t in range(len(y))]  # window ending on t, its middle entry
         np.testing.assert_array_equal(window_labels(y, w, 4, rule="middle"), expect)
 
 
@@ -169,8 +170,8 @@ def test_centre_aligned_windows_are_centred_on_the_scored_frame(w):
     assert V.shape == (9, w, 2) and not V.flags.writeable
     padded = np.concatenate([np.repeat(X[:1], w - 1 - L, axis=0), X, np.repeat(X[-1:], L, axis=0)])
     for t in range(9):
-        np.testing.assert_array_equal(V[t], padded[t:t + w])
-        np.testing.assert_array_equal(V[t][w // 2], X[t])              # its middle entry is frame t
+        np.testing.assert_array_equal(V[t], padded[t : t + w])
+        np.testing.assert_array_equal(V[t][w // 2], X[t])  # its middle entry is frame t
     y = np.array([0, 0, 1, 1, 1, 2, 2, 2, 2])
     np.testing.assert_array_equal(window_labels(y, w, 3, rule="middle", align="center"), y)
     ys = [y, y[:5]]
@@ -178,7 +179,8 @@ def test_centre_aligned_windows_are_centred_on_the_scored_frame(w):
     for k in range(len(index)):
         r, t = index.recording[k], index.frame[k]
         np.testing.assert_array_equal(index[k], end_aligned_windows([X, X[:5]][r], w, align="center")[t])
-    np.testing.assert_array_equal(index.labels(ys, 3, "majority"),
-                                  np.concatenate([window_labels(v, w, 3, "majority", "center") for v in ys]))
+    np.testing.assert_array_equal(
+        index.labels(ys, 3, "majority"), np.concatenate([window_labels(v, w, 3, "majority", "center") for v in ys])
+    )
     with pytest.raises(ValueError, match="unknown alignment 'middle'"):
         end_aligned_windows(X, w, align="middle")

@@ -5,6 +5,7 @@ core, sim, capture, perception, importers, evaluation, models, experiments, live
 The calls a notebook needs are importable from here directly (``from har_utils import run_grid``);
 they load their stage on first use, so ``import har_utils`` stays cheap.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -13,19 +14,33 @@ __version__ = "0.1.0"
 
 # name -> module that defines it
 _FACADE = {
-    "read_dataset": "core.dataset", "Dataset": "core.dataset", "load_task": "core.tasks",
+    "read_dataset": "core.dataset",
+    "Dataset": "core.dataset",
+    "load_task": "core.tasks",
     "write_synthetic_dataset": "sim.simulator",
-    "open_source": "capture.sources", "record": "capture.record", "RecordingReader": "capture.recording",
-    "open_pose_backend": "perception.pose_backends", "open_object_source": "perception.objects",
-    "extract_recording": "perception.extract", "extract_recordings": "perception.extract",
+    "open_source": "capture.sources",
+    "record": "capture.record",
+    "RecordingReader": "capture.recording",
+    "open_pose_backend": "perception.pose_backends",
+    "open_object_source": "perception.objects",
+    "extract_recording": "perception.extract",
+    "extract_recordings": "perception.extract",
     "qa_files": "perception.extract",
-    "POSE_BACKENDS": "perception.pose_backends", "OBJECT_SOURCES": "perception.objects",
-    "build_classifier": "models.train", "save_model": "models.model_file",
-    "run_experiment": "experiments.experiment", "run_grid": "experiments.grid",
-    "run_importance": "experiments.importance_run", "setup_tracking": "experiments.mlflow_io",
-    "load_model": "live.streaming", "run_live": "live.runner", "LiveOptions": "live.options",
+    "POSE_BACKENDS": "perception.pose_backends",
+    "OBJECT_SOURCES": "perception.objects",
+    "build_classifier": "models.train",
+    "save_model": "models.model_file",
+    "run_experiment": "experiments.experiment",
+    "run_grid": "experiments.grid",
+    "run_importance": "experiments.importance_run",
+    "setup_tracking": "experiments.mlflow_io",
+    "load_model": "live.streaming",
+    "run_live": "live.runner",
+    "LiveOptions": "live.options",
     "FeatureReplaySource": "live.replay",
-    "replay_dataset": "live.notebook", "quick_model": "live.notebook", "run_live_plotted": "live.notebook",
+    "replay_dataset": "live.notebook",
+    "quick_model": "live.notebook",
+    "run_live_plotted": "live.notebook",
 }
 # sub-modules used as namespaces (`figures.barcode_figure(...)`); kept apart from _FACADE because a
 # module may be named like the function it defines (capture.record.record)

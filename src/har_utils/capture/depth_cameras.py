@@ -3,6 +3,7 @@
 registration, units, frame numbers). The SDK buffers become Frame arrays in pure functions
 (`realsense_frame_arrays`, `kinect_color_to_bgr`, `kinect_bigdepth_to_mm`, ...), tested on
 generated arrays since no camera is attached here."""
+
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
@@ -16,12 +17,15 @@ from .source_base import DeviceNotFoundError, SourceError, _require_sdk, _Source
 
 # ----------------------------------------------------------------------------- Intel RealSense
 
-_REALSENSE_INSTALL = ("pip install pyrealsense2 (wheels for Linux x86_64, Windows and macOS; on ARM build librealsense "
-                      "with -DBUILD_PYTHON_BINDINGS=ON), then check the camera with `rs-enumerate-devices`")
+_REALSENSE_INSTALL = (
+    "pip install pyrealsense2 (wheels for Linux x86_64, Windows and macOS; on ARM build librealsense "
+    "with -DBUILD_PYTHON_BINDINGS=ON), then check the camera with `rs-enumerate-devices`"
+)
 
 
-def realsense_frame_arrays(color: np.ndarray, depth_raw: np.ndarray, depth_scale_m: float,
-                           color_format: str = "bgr8") -> tuple[np.ndarray, np.ndarray]:
+def realsense_frame_arrays(
+    color: np.ndarray, depth_raw: np.ndarray, depth_scale_m: float, color_format: str = "bgr8"
+) -> tuple[np.ndarray, np.ndarray]:
     """SDK frame buffers -> (BGR uint8 colour, uint16 mm depth). ``depth_raw`` is z16 in units of
     ``depth_scale_m`` metres (0.001 on the D400 series, 0.00025 on the L515); 0 stays 0."""
     color = np.asarray(color)
@@ -48,30 +52,47 @@ def realsense_frame_arrays(color: np.ndarray, depth_raw: np.ndarray, depth_scale
 def realsense_intrinsics(intr) -> Intrinsics:
     """``rs.intrinsics`` (width, height, ppx, ppy, fx, fy, model, coeffs) -> Intrinsics."""
     model = str(getattr(intr, "model", "none")).rsplit(".", 1)[-1]
-    return Intrinsics(int(intr.width), int(intr.height), float(intr.fx), float(intr.fy), float(intr.ppx),
-                      float(intr.ppy), model, tuple(float(c) for c in getattr(intr, "coeffs", ())))
+    return Intrinsics(
+        int(intr.width),
+        int(intr.height),
+        float(intr.fx),
+        float(intr.fy),
+        float(intr.ppx),
+        float(intr.ppy),
+        model,
+        tuple(float(c) for c in getattr(intr, "coeffs", ())),
+    )
 
 
 def realsense_extrinsics(ext) -> dict:
     """``rs.extrinsics`` (rotation: 9 floats, column-major; translation: metres) -> camera.json form."""
-    rot = np.asarray(ext.rotation, dtype=float).reshape(3, 3).T      # column-major -> rows
+    rot = np.asarray(ext.rotation, dtype=float).reshape(3, 3).T  # column-major -> rows
     return {"rotation": rot.tolist(), "translation_m": [float(v) for v in ext.translation]}
 
 
 class RealSenseSource(_SourceBase):
     """An Intel RealSense camera through pyrealsense2 (module docstring: alignment, units, numbering)."""
 
-    def __init__(self, serial: str | None = None, *, size: tuple[int, int] = (640, 480),
-                 depth_size: tuple[int, int] | None = None, fps: int = 30, align: bool = True,
-                 timeout_ms: int = 5000):
+    def __init__(
+        self,
+        serial: str | None = None,
+        *,
+        size: tuple[int, int] = (640, 480),
+        depth_size: tuple[int, int] | None = None,
+        fps: int = 30,
+        align: bool = True,
+        timeout_ms: int = 5000,
+    ):
         rs = _require_sdk("pyrealsense2", "RealSenseSource", _REALSENSE_INSTALL)
         self._rs = rs
         ctx = rs.context()
         devices = list(ctx.query_devices())
         serials = [d.get_info(rs.camera_info.serial_number) for d in devices]
         if not devices:
-            raise DeviceNotFoundError("no Intel RealSense camera found (connected to a USB 3 port? listed by "
-                                      "`rs-enumerate-devices`? udev rules installed?)")
+            raise DeviceNotFoundError(
+                "no Intel RealSense camera found (connected to a USB 3 port? listed by "
+                "`rs-enumerate-devices`? udev rules installed?)"
+            )
         if serial is not None and serial not in serials:
             raise DeviceNotFoundError(f"no RealSense camera with serial {serial}; connected: {serials}")
         depth_size = tuple(depth_size or size)
@@ -84,8 +105,7 @@ class RealSenseSource(_SourceBase):
         try:
             profile = self._pipe.start(cfg)
         except RuntimeError as e:
-            raise SourceError(f"RealSense cannot stream colour {size} and depth {depth_size} at {fps} fps: "
-                              f"{e}") from e
+            raise SourceError(f"RealSense cannot stream colour {size} and depth {depth_size} at {fps} fps: {e}") from e
         dev = profile.get_device()
         self._depth_scale = float(dev.first_depth_sensor().get_depth_scale())
         cprof = profile.get_stream(rs.stream.color).as_video_stream_profile()
@@ -93,10 +113,13 @@ class RealSenseSource(_SourceBase):
         color_intr = realsense_intrinsics(cprof.get_intrinsics())
         self._align = rs.align(rs.stream.color) if align else None
         self.camera = CameraModel(
-            registration="aligned" if align else "resize", color=color_intr,
+            registration="aligned" if align else "resize",
+            color=color_intr,
             depth=color_intr if align else realsense_intrinsics(dprof.get_intrinsics()),
             depth_to_color=None if align else realsense_extrinsics(dprof.get_extrinsics_to(cprof)),
-            source="realsense-sdk", extra={"depth_scale_m": self._depth_scale})
+            source="realsense-sdk",
+            extra={"depth_scale_m": self._depth_scale},
+        )
         self.device = f"{dev.get_info(rs.camera_info.name)} (serial {dev.get_info(rs.camera_info.serial_number)})"
         self.nominal_fps = float(fps)
         self.spec = "realsense" + (f":{serial}" if serial else "")
@@ -115,13 +138,19 @@ class RealSenseSource(_SourceBase):
             c, d = frames.get_color_frame(), frames.get_depth_frame()
             if not c or not d:
                 continue
-            color, depth = realsense_frame_arrays(np.asanyarray(c.get_data()), np.asanyarray(d.get_data()),
-                                                  self._depth_scale)
+            color, depth = realsense_frame_arrays(
+                np.asanyarray(c.get_data()), np.asanyarray(d.get_data()), self._depth_scale
+            )
             number, ms = int(c.get_frame_number()), float(c.get_timestamp())
             if first_number is None:
                 first_number, first_ms = number, ms
-            yield Frame(index=number - first_number, time=(ms - first_ms) / 1000.0, color=color, depth=depth,
-                        depth_time=(float(d.get_timestamp()) - first_ms) / 1000.0)
+            yield Frame(
+                index=number - first_number,
+                time=(ms - first_ms) / 1000.0,
+                color=color,
+                depth=depth,
+                depth_time=(float(d.get_timestamp()) - first_ms) / 1000.0,
+            )
 
     def close(self) -> None:
         if getattr(self, "_open", False):
@@ -131,11 +160,13 @@ class RealSenseSource(_SourceBase):
 
 # ----------------------------------------------------------------------------- Kinect v2
 
-_KINECT_INSTALL = ("build libfreenect2 (https://github.com/OpenKinect/libfreenect2, cmake "
-                   "-DCMAKE_INSTALL_PREFIX=$HOME/freenect2), then `LIBFREENECT2_INSTALL_PREFIX=$HOME/freenect2 pip "
-                   "install pylibfreenect2` and check the camera with libfreenect2's Protonect")
+_KINECT_INSTALL = (
+    "build libfreenect2 (https://github.com/OpenKinect/libfreenect2, cmake "
+    "-DCMAKE_INSTALL_PREFIX=$HOME/freenect2), then `LIBFREENECT2_INSTALL_PREFIX=$HOME/freenect2 pip "
+    "install pylibfreenect2` and check the camera with libfreenect2's Protonect"
+)
 KINECT_COLOR_SIZE, KINECT_DEPTH_SIZE = (1920, 1080), (512, 424)
-KINECT_TIMESTAMP_S = 1e-4      # libfreenect2 frame timestamps count ~0.1 ms ticks
+KINECT_TIMESTAMP_S = 1e-4  # libfreenect2 frame timestamps count ~0.1 ms ticks
 
 
 def kinect_color_to_bgr(bgrx: np.ndarray) -> np.ndarray:
@@ -166,22 +197,33 @@ def kinect_bigdepth_to_mm(bigdepth: np.ndarray) -> np.ndarray:
 def kinect_intrinsics(params, size: tuple[int, int], distortion: Sequence[str] = ()) -> Intrinsics:
     """libfreenect2 Color/IrCameraParams (fx, fy, cx, cy, and k1..p2 for the IR camera) -> Intrinsics."""
     coeffs = tuple(float(getattr(params, k)) for k in distortion)
-    return Intrinsics(int(size[0]), int(size[1]), float(params.fx), float(params.fy), float(params.cx),
-                      float(params.cy), "brown_conrady" if coeffs else "none", coeffs)
+    return Intrinsics(
+        int(size[0]),
+        int(size[1]),
+        float(params.fx),
+        float(params.fy),
+        float(params.cx),
+        float(params.cy),
+        "brown_conrady" if coeffs else "none",
+        coeffs,
+    )
 
 
 class KinectV2Source(_SourceBase):
     """A Kinect v2 through pylibfreenect2 (module docstring: registration, units)."""
 
-    def __init__(self, serial: str | None = None, *, registered: bool = True, pipeline: str = "auto",
-                 timeout_ms: int = 5000):
+    def __init__(
+        self, serial: str | None = None, *, registered: bool = True, pipeline: str = "auto", timeout_ms: int = 5000
+    ):
         fn2 = _require_sdk("pylibfreenect2", "KinectV2Source", _KINECT_INSTALL)
         self._fn2 = fn2
         self._freenect = fn2.Freenect2()
         count = self._freenect.enumerateDevices()
         if count == 0:
-            raise DeviceNotFoundError("no Kinect v2 found (connected to a USB 3 port with its power supply? does "
-                                      "libfreenect2's Protonect see it?)")
+            raise DeviceNotFoundError(
+                "no Kinect v2 found (connected to a USB 3 port with its power supply? does "
+                "libfreenect2's Protonect see it?)"
+            )
         serials = [_text(self._freenect.getDeviceSerialNumber(i)) for i in range(count)]
         if serial is not None and serial not in serials:
             raise DeviceNotFoundError(f"no Kinect v2 with serial {serial}; connected: {serials}")
@@ -202,10 +244,13 @@ class KinectV2Source(_SourceBase):
         self._use_registration = bool(registered)
         color_intr = kinect_intrinsics(color_params, KINECT_COLOR_SIZE)
         self.camera = CameraModel(
-            registration="aligned" if registered else "resize", color=color_intr,
-            depth=color_intr if registered else kinect_intrinsics(ir_params, KINECT_DEPTH_SIZE,
-                                                                  ("k1", "k2", "p1", "p2", "k3")),
-            source="libfreenect2")
+            registration="aligned" if registered else "resize",
+            color=color_intr,
+            depth=color_intr
+            if registered
+            else kinect_intrinsics(ir_params, KINECT_DEPTH_SIZE, ("k1", "k2", "p1", "p2", "k3")),
+            source="libfreenect2",
+        )
         self.device = f"Kinect v2 (serial {serial})"
         self.nominal_fps = 30.0
         self.spec = "kinect" + (f":{serial}" if serial else "")
@@ -221,8 +266,9 @@ class KinectV2Source(_SourceBase):
                 color, depth = frames["color"], frames["depth"]
                 bgr = kinect_color_to_bgr(color.asarray())
                 if self._use_registration:
-                    self._registration.apply(color, depth, self._undistorted, self._registered_color,
-                                             bigdepth=self._bigdepth)
+                    self._registration.apply(
+                        color, depth, self._undistorted, self._registered_color, bigdepth=self._bigdepth
+                    )
                     mm = kinect_bigdepth_to_mm(self._bigdepth.asarray(np.float32))
                 else:
                     mm = kinect_depth_to_mm(depth.asarray(np.float32))
@@ -231,8 +277,13 @@ class KinectV2Source(_SourceBase):
                 self._listener.release(frames)
             if first_seq is None:
                 first_seq, first_ts = seq, ts
-            yield Frame(index=seq - first_seq, time=(ts - first_ts) * KINECT_TIMESTAMP_S, color=bgr, depth=mm,
-                        depth_time=(depth_ts - first_ts) * KINECT_TIMESTAMP_S)
+            yield Frame(
+                index=seq - first_seq,
+                time=(ts - first_ts) * KINECT_TIMESTAMP_S,
+                color=bgr,
+                depth=mm,
+                depth_time=(depth_ts - first_ts) * KINECT_TIMESTAMP_S,
+            )
 
     def close(self) -> None:
         if getattr(self, "_open", False):
@@ -247,8 +298,12 @@ def _text(v) -> str:
 
 def _kinect_pipeline(fn2, name: str):
     """The packet pipeline: "opengl", "opencl", "cuda", "cpu", or "auto" (the first that this build has)."""
-    classes = {"cuda": "CudaPacketPipeline", "opengl": "OpenGLPacketPipeline", "opencl": "OpenCLPacketPipeline",
-               "cpu": "CpuPacketPipeline"}
+    classes = {
+        "cuda": "CudaPacketPipeline",
+        "opengl": "OpenGLPacketPipeline",
+        "opencl": "OpenCLPacketPipeline",
+        "cpu": "CpuPacketPipeline",
+    }
     order = ["opengl", "opencl", "cpu"] if name == "auto" else [name]
     for key in order:
         if key not in classes:

@@ -1,11 +1,11 @@
-"""Record a source (a Source or an open_source spec) into a new recording folder.
-"""
+"""Record a source (a Source or an open_source spec) into a new recording folder."""
+
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
-from typing import Mapping
 
 from ..core.interfaces import Source
 from .recording import RecordingError, RecordingMeta, RecordingReader, RecordingWriter
@@ -13,8 +13,16 @@ from .sources import open_source
 
 # ----------------------------------------------------------------------------- recording a source
 
-def record(source: Source | str, out: str | os.PathLike, duration_s: float | None = None, frames: int | None = None,
-           meta: RecordingMeta | Mapping | None = None, progress: bool = True, **writer_options) -> RecordingReader:
+
+def record(
+    source: Source | str,
+    out: str | os.PathLike,
+    duration_s: float | None = None,
+    frames: int | None = None,
+    meta: RecordingMeta | Mapping | None = None,
+    progress: bool = True,
+    **writer_options,
+) -> RecordingReader:
     """Record ``source`` (a Source or an ``open_source`` spec) into the new folder ``out``.
 
     Stops after ``frames`` frames, after ``duration_s`` seconds of source time, at the end of the
@@ -34,17 +42,24 @@ def record(source: Source | str, out: str | os.PathLike, duration_s: float | Non
         spec = getattr(source, "spec", None)
     try:
         m = RecordingMeta.coerce(meta)
-        m = replace(m, device=m.device if m.device != "unknown" else str(getattr(source, "device", "unknown")),
-                    fps=m.fps if m.fps is not None else getattr(source, "nominal_fps", None),
-                    source=m.source or spec)
+        m = replace(
+            m,
+            device=m.device if m.device != "unknown" else str(getattr(source, "device", "unknown")),
+            fps=m.fps if m.fps is not None else getattr(source, "nominal_fps", None),
+            source=m.source or spec,
+        )
         writer = RecordingWriter(out, m, camera=getattr(source, "camera", None), **writer_options)
         bar = None
         if progress:
             from tqdm import (
                 tqdm,  # plain text bar: works in terminals and notebooks without ipywidgets
             )
-            total = frames if frames is not None else (
-                int(round(duration_s * m.fps)) if duration_s is not None and m.fps else None)
+
+            total = (
+                frames
+                if frames is not None
+                else (int(round(duration_s * m.fps)) if duration_s is not None and m.fps else None)
+            )
             bar = tqdm(total=total, unit="frame", desc=f"recording {Path(out).name}")
         stopped_early = False
         try:

@@ -58,6 +58,7 @@ Documented choices:
 
 The parts: recording_format.py (names, metadata, errors), recording_writer.py, recording_reader.py.
 """
+
 from __future__ import annotations
 
 # The names callers import from here.
@@ -78,5 +79,19 @@ from .recording_format import (
 from .recording_reader import RecordingReader
 from .recording_writer import RecordingWriter
 
-__all__ = ["CAMERA", "COLOR_DIR", "COLOR_FORMATS", "COMPLETE", "CSV_COLUMNS", "DEPTH_DIR", "FORMAT", "FRAMES", "META",
-           "RecordingError", "RecordingMeta", "RecordingReader", "RecordingWriter", "frame_file"]
+__all__ = [
+    "CAMERA",
+    "COLOR_DIR",
+    "COLOR_FORMATS",
+    "COMPLETE",
+    "CSV_COLUMNS",
+    "DEPTH_DIR",
+    "FORMAT",
+    "FRAMES",
+    "META",
+    "RecordingError",
+    "RecordingMeta",
+    "RecordingReader",
+    "RecordingWriter",
+    "frame_file",
+]

@@ -1,6 +1,7 @@
 """The recording format's names and metadata, shared by its writer and reader (recording.py's module
 docstring describes the format): file names, `RecordingMeta`, `RecordingError`, JSON files written
 atomically. The underscore names are the recording modules' internals."""
+
 from __future__ import annotations
 
 import json
@@ -20,9 +21,9 @@ META, CAMERA, FRAMES, COMPLETE = "meta.json", "camera.json", "frames.csv", "comp
 COLOR_DIR, DEPTH_DIR = "color", "depth"
 CSV_COLUMNS = ("index", "source_index", "time", "depth_time", "wall_time")
 COLOR_FORMATS = ("jpg", "png")
-_PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"    # the IEND chunk every complete PNG ends with
-_JPEG_END = b"\xff\xd9"                          # JPEG end-of-image marker
-_TAIL_CHECK = 64                                 # trailing frames inspected for torn files on open
+_PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"  # the IEND chunk every complete PNG ends with
+_JPEG_END = b"\xff\xd9"  # JPEG end-of-image marker
+_TAIL_CHECK = 64  # trailing frames inspected for torn files on open
 
 
 class RecordingError(HarError, ValueError):
@@ -36,16 +37,18 @@ def frame_file(index: int, ext: str) -> str:
 
 # ----------------------------------------------------------------------------- metadata
 
+
 @dataclass
 class RecordingMeta:
     """What meta.json holds. Pass the first five when recording; the writer fills in the rest."""
+
     device: str = "unknown"
     task: str | None = None
     operator: str | None = None
-    fps: float | None = None             # the source's nominal frame rate
+    fps: float | None = None  # the source's nominal frame rate
     notes: str = ""
-    source: str | None = None            # how the source was opened (an open_source spec)
-    start_time: str | None = None        # ISO 8601 UTC when the writer opened the folder
+    source: str | None = None  # how the source was opened (an open_source spec)
+    start_time: str | None = None  # ISO 8601 UTC when the writer opened the folder
     color_size: list[int] | None = None  # [width, height], known from the first frame
     depth_size: list[int] | None = None  # None for a colour-only recording
     color_format: str = "jpg"
@@ -76,19 +79,22 @@ class RecordingMeta:
     def from_file(cls, path: Path) -> RecordingMeta:
         d = _read_json(path)
         if d.get("format") != FORMAT:
-            raise RecordingError(f"{path}: key 'format' is {d.get('format')!r}, expected {FORMAT!r} "
-                                 f"(not a har_utils recording?)")
+            raise RecordingError(
+                f"{path}: key 'format' is {d.get('format')!r}, expected {FORMAT!r} (not a har_utils recording?)"
+            )
         checks = {"device": str, "notes": str, "color_format": str, "depth_format": str, "extra": dict}
         for key, kind in checks.items():
             if key in d and not isinstance(d[key], kind):
                 raise RecordingError(f"{path}: key {key!r} must be a {kind.__name__}, got {d[key]!r}")
         if d.get("color_format", "jpg") not in COLOR_FORMATS:
-            raise RecordingError(f"{path}: key 'color_format' is {d.get('color_format')!r}, expected one of "
-                                 f"{COLOR_FORMATS}")
+            raise RecordingError(
+                f"{path}: key 'color_format' is {d.get('color_format')!r}, expected one of {COLOR_FORMATS}"
+            )
         for key in ("color_size", "depth_size"):
             v = d.get(key)
-            if v is not None and not (isinstance(v, list) and len(v) == 2
-                                      and all(isinstance(x, int) and x > 0 for x in v)):
+            if v is not None and not (
+                isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and x > 0 for x in v)
+            ):
                 raise RecordingError(f"{path}: key {key!r} must be [width, height] in pixels or null, got {v!r}")
         fps = d.get("fps")
         if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not fps > 0):
@@ -100,8 +106,9 @@ def _read_json(path: Path) -> dict:
     try:
         d = json.loads(path.read_text())
     except FileNotFoundError as e:
-        raise RecordingError(f"{path}: missing (not a recording folder, or the recorder died before its "
-                             f"first write)") from e
+        raise RecordingError(
+            f"{path}: missing (not a recording folder, or the recorder died before its first write)"
+        ) from e
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise RecordingError(f"{path}: not valid JSON ({e})") from e
     if not isinstance(d, dict):
@@ -124,7 +131,7 @@ def _json_default(v):
 def _fsync_dir(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
-    except OSError:          # e.g. Windows cannot open a directory; rename durability is then the OS's
+    except OSError:  # e.g. Windows cannot open a directory; rename durability is then the OS's
         return
     try:
         os.fsync(fd)

@@ -1,6 +1,7 @@
 """Reading a recording: `RecordingReader`, which validates the structure on opening, reports a torn
 tail of an incomplete recording and decodes and checks each frame when it is read (recording.py's
 module docstring: "Reading an incomplete recording")."""
+
 from __future__ import annotations
 
 import math
@@ -42,6 +43,7 @@ def _truncation(path: Path, k: int, ext: str, tail: bytes, size: int) -> str | N
 
 # ----------------------------------------------------------------------------- reading
 
+
 class RecordingReader:
     """A recording folder opened for reading: ``len(r)``, ``r[i] -> Frame``, ``for frame in r``.
 
@@ -64,19 +66,22 @@ class RecordingReader:
         self._has_depth = self.meta.depth_size is not None
         table = self._read_frames_csv()
         if len(table["index"]) and self.meta.color_size is None:
-            raise RecordingError(f"{self.path / META}: key 'color_size' is null but {FRAMES} lists "
-                                 f"{len(table['index'])} frames (the writer sets it at the first frame)")
+            raise RecordingError(
+                f"{self.path / META}: key 'color_size' is null but {FRAMES} lists "
+                f"{len(table['index'])} frames (the writer sets it at the first frame)"
+            )
         n = self._check_files(len(table["index"]))
         self._table = {k: v[:n] for k, v in table.items()}
         if self.complete and self.completion.get("frames") != n:
-            raise RecordingError(f"{self.path / COMPLETE}: says {self.completion.get('frames')} frames but "
-                                 f"{FRAMES} lists {n}")
+            raise RecordingError(
+                f"{self.path / COMPLETE}: says {self.completion.get('frames')} frames but {FRAMES} lists {n}"
+            )
 
     # -- structure ---------------------------------------------------------------------------
     def _read_camera(self) -> CameraModel | None:
         path = self.path / CAMERA
         if not path.is_file():
-            return None               # the recorder died before its first frame
+            return None  # the recorder died before its first frame
         try:
             return CameraModel.from_dict(_read_json(path))
         except CameraModelError as e:
@@ -98,13 +103,14 @@ class RecordingReader:
         if lines and lines[-1] == "":
             lines.pop()
         elif lines:
-            lines.pop()                 # a last line without its newline: the write was cut off
+            lines.pop()  # a last line without its newline: the write was cut off
             if len(lines) == 0:
                 raise RecordingError(f"{path}: line 1 (the header) is incomplete")
             self._torn(f"{path}: line {len(lines) + 1} (frame {len(lines) - 1}) is cut off (torn write); ignored")
         if not lines or lines[0].strip() != ",".join(CSV_COLUMNS):
-            raise RecordingError(f"{path}: line 1 must be the header {','.join(CSV_COLUMNS)!r}, got "
-                                 f"{(lines[0] if lines else '')!r}")
+            raise RecordingError(
+                f"{path}: line 1 must be the header {','.join(CSV_COLUMNS)!r}, got {(lines[0] if lines else '')!r}"
+            )
         rows = lines[1:]
         n = len(rows)
         index = np.empty(n, np.int64)
@@ -132,8 +138,13 @@ class RecordingReader:
                 raise RecordingError(f"{where}: index is {index[k]}, expected {k} (lines out of order or missing)")
             if not math.isfinite(times[k]):
                 raise RecordingError(f"{where}: time {parts[2]!r} is not a finite number")
-        table = {"index": index[:n], "source_index": source[:n], "time": times[:n], "depth_time": depth_times[:n],
-                 "wall_time": wall[:n]}
+        table = {
+            "index": index[:n],
+            "source_index": source[:n],
+            "time": times[:n],
+            "depth_time": depth_times[:n],
+            "wall_time": wall[:n],
+        }
         self._check_timestamps(path, table)
         return table
 
@@ -143,14 +154,17 @@ class RecordingReader:
         bad = np.flatnonzero(np.diff(t) <= 0)
         if bad.size:
             k = int(bad[0]) + 1
-            raise RecordingError(f"{path}: line {k + 2} (frame {k}): time {t[k]:.6f} s is not after the previous "
-                                 f"frame's {t[k - 1]:.6f} s (timestamps must increase)")
+            raise RecordingError(
+                f"{path}: line {k + 2} (frame {k}): time {t[k]:.6f} s is not after the previous "
+                f"frame's {t[k - 1]:.6f} s (timestamps must increase)"
+            )
         valid = np.flatnonzero(~np.isnan(d))
         back = np.flatnonzero(np.diff(d[valid]) < 0)
         if back.size:
             k = int(valid[back[0] + 1])
-            raise RecordingError(f"{path}: line {k + 2} (frame {k}): depth time {d[k]:.6f} s goes back from "
-                                 f"{d[valid[back[0]]]:.6f} s")
+            raise RecordingError(
+                f"{path}: line {k + 2} (frame {k}): depth time {d[k]:.6f} s goes back from {d[valid[back[0]]]:.6f} s"
+            )
         bad = np.flatnonzero(np.diff(s) <= 0)
         if bad.size:
             k = int(bad[0]) + 1
@@ -168,8 +182,9 @@ class RecordingReader:
                 for entry in os.scandir(d):
                     stem, dot, suffix = entry.name.partition(".")
                     if entry.name.startswith("."):
-                        self.issues.append(f"{d / entry.name}: left-over temporary file of an interrupted write; "
-                                           f"ignored")
+                        self.issues.append(
+                            f"{d / entry.name}: left-over temporary file of an interrupted write; ignored"
+                        )
                     elif suffix == ext and stem.isdigit():
                         present.add(int(stem))
                     else:
@@ -178,20 +193,28 @@ class RecordingReader:
                 raise RecordingError(f"{d}: missing, but {FRAMES} lists {n} frames")
             extra = sorted(k for k in present if k >= n)
             if extra and self.complete:
-                raise RecordingError(f"{d}: holds {len(present)} frame files but {FRAMES} lists {n} frames; "
-                                     f"{d / frame_file(extra[0], ext)} (frame {extra[0]}) has no line there")
+                raise RecordingError(
+                    f"{d}: holds {len(present)} frame files but {FRAMES} lists {n} frames; "
+                    f"{d / frame_file(extra[0], ext)} (frame {extra[0]}) has no line there"
+                )
             if extra:
-                self.issues.append(f"{d}: {len(extra)} frame file(s) from {frame_file(extra[0], ext)} on have no "
-                                   f"line in {FRAMES} (frames in flight when the recorder stopped); ignored")
+                self.issues.append(
+                    f"{d}: {len(extra)} frame file(s) from {frame_file(extra[0], ext)} on have no "
+                    f"line in {FRAMES} (frames in flight when the recorder stopped); ignored"
+                )
             missing = [k for k in range(n) if k not in present]
             if missing:
                 first = missing[0]
                 torn_tail = missing == list(range(first, n)) and first >= n - _TAIL_CHECK
                 if self.complete or not torn_tail:
-                    raise RecordingError(f"{d}: holds {n - len(missing)} of the {n} frames {FRAMES} lists; first "
-                                         f"missing: {d / frame_file(first, ext)} (frame {first})")
-                self._torn(f"{d / frame_file(first, ext)} (frame {first}): missing at the end of an interrupted "
-                           f"recording; frames {first}..{n - 1} ignored")
+                    raise RecordingError(
+                        f"{d}: holds {n - len(missing)} of the {n} frames {FRAMES} lists; first "
+                        f"missing: {d / frame_file(first, ext)} (frame {first})"
+                    )
+                self._torn(
+                    f"{d / frame_file(first, ext)} (frame {first}): missing at the end of an interrupted "
+                    f"recording; frames {first}..{n - 1} ignored"
+                )
                 n = first
         # Trailing frames whose files were cut short (only an interrupted recording may have them).
         if not self.complete:
@@ -233,7 +256,7 @@ class RecordingReader:
             data = path.read_bytes()
         except FileNotFoundError as e:
             raise RecordingError(f"{path} (frame {k}): missing") from e
-        problem = _truncation(path, k, ext, data[-len(_PNG_END):], len(data))
+        problem = _truncation(path, k, ext, data[-len(_PNG_END) :], len(data))
         if problem:
             raise RecordingError(problem)
         is_depth = folder == DEPTH_DIR
@@ -242,9 +265,11 @@ class RecordingReader:
             raise RecordingError(f"{path} (frame {k}): unreadable, not a decodable {ext.upper()} image")
         want = self.meta.depth_size if is_depth else self.meta.color_size
         if [img.shape[1], img.shape[0]] != want or (is_depth and (img.dtype != np.uint16 or img.ndim != 2)):
-            raise RecordingError(f"{path} (frame {k}): {img.dtype} image of {img.shape[1]}x{img.shape[0]}, expected "
-                                 f"{'uint16 depth' if is_depth else 'uint8 colour'} of {want[0]}x{want[1]} "
-                                 f"(meta.json)")
+            raise RecordingError(
+                f"{path} (frame {k}): {img.dtype} image of {img.shape[1]}x{img.shape[0]}, expected "
+                f"{'uint16 depth' if is_depth else 'uint8 colour'} of {want[0]}x{want[1]} "
+                f"(meta.json)"
+            )
         return img
 
     def color(self, i: int) -> np.ndarray:
@@ -258,8 +283,13 @@ class RecordingReader:
     def __getitem__(self, i: int) -> Frame:
         k = self._index(i)
         d = self._table["depth_time"][k]
-        return Frame(index=k, time=float(self._table["time"][k]), color=self.color(k), depth=self.depth(k),
-                     depth_time=None if np.isnan(d) else float(d))
+        return Frame(
+            index=k,
+            time=float(self._table["time"][k]),
+            color=self.color(k),
+            depth=self.depth(k),
+            depth_time=None if np.isnan(d) else float(d),
+        )
 
     def __iter__(self) -> Iterator[Frame]:
         return self.iter_frames()
@@ -288,6 +318,7 @@ class RecordingReader:
     def frames_table(self):
         """frames.csv as read (only the usable frames), as a pandas DataFrame."""
         import pandas as pd  # only here: keeps the recorder process light
+
         return pd.DataFrame(self._table)
 
     def validate(self) -> None:
@@ -301,17 +332,29 @@ class RecordingReader:
         n, t, s = len(self), self._table["time"], self._table["source_index"]
         duration = float(t[-1] - t[0]) if n > 1 else 0.0
         dt = np.diff(t)
-        size = sum(e.stat().st_size for f, _ in self._streams() if (self.path / f).is_dir()
-                   for e in os.scandir(self.path / f))
-        return {"path": str(self.path), "frames": n, "duration_s": round(duration, 3),
-                "fps_nominal": self.meta.fps, "fps_achieved": round((n - 1) / duration, 2) if duration > 0 else None,
-                "dropped_frames": int(np.sum(np.maximum(np.diff(s) - 1, 0))) if n > 1 else 0,
-                "max_gap_s": round(float(dt.max()), 4) if n > 1 else None,
-                "color_size": self.meta.color_size, "depth_size": self.meta.depth_size,
-                "registration": self.camera.registration if self.camera else None,
-                "device": self.meta.device, "task": self.meta.task, "operator": self.meta.operator,
-                "start_time": self.meta.start_time, "megabytes": round(size / 1e6, 2),
-                "complete": self.complete, "stopped_early": self.stopped_early, "issues": len(self.issues)}
+        size = sum(
+            e.stat().st_size for f, _ in self._streams() if (self.path / f).is_dir() for e in os.scandir(self.path / f)
+        )
+        return {
+            "path": str(self.path),
+            "frames": n,
+            "duration_s": round(duration, 3),
+            "fps_nominal": self.meta.fps,
+            "fps_achieved": round((n - 1) / duration, 2) if duration > 0 else None,
+            "dropped_frames": int(np.sum(np.maximum(np.diff(s) - 1, 0))) if n > 1 else 0,
+            "max_gap_s": round(float(dt.max()), 4) if n > 1 else None,
+            "color_size": self.meta.color_size,
+            "depth_size": self.meta.depth_size,
+            "registration": self.camera.registration if self.camera else None,
+            "device": self.meta.device,
+            "task": self.meta.task,
+            "operator": self.meta.operator,
+            "start_time": self.meta.start_time,
+            "megabytes": round(size / 1e6, 2),
+            "complete": self.complete,
+            "stopped_early": self.stopped_early,
+            "issues": len(self.issues),
+        }
 
     def __repr__(self) -> str:
         state = "complete" if self.complete else "INCOMPLETE"

@@ -1,6 +1,7 @@
 """What every frame source shares: its errors, the pacing rule of replayed streams (`Pacer`) and the
 base class (description, camera model, dropped frames, use as a context manager); sources.py's
 module docstring describes the sources themselves."""
+
 from __future__ import annotations
 
 import importlib
@@ -26,8 +27,9 @@ def _require_sdk(module: str, camera: str, install: str):
     try:
         return importlib.import_module(module)
     except ImportError as e:
-        raise SDKMissingError(f"{camera} needs the Python package '{module}', which cannot be imported ({e}). "
-                              f"Install: {install}") from e
+        raise SDKMissingError(
+            f"{camera} needs the Python package '{module}', which cannot be imported ({e}). Install: {install}"
+        ) from e
 
 
 class Pacer:
@@ -57,15 +59,14 @@ class Pacer:
         return True
 
 
-
-
 class _SourceBase:
     """What every source here shares: a description, a camera model, and use as a context manager."""
+
     device: str = "unknown"
     nominal_fps: float | None = None
     camera: CameraModel | None = None
     spec: str | None = None
-    _pacing: tuple[float, float, bool] | None = None     # (period s, speed, drop_late) when realtime
+    _pacing: tuple[float, float, bool] | None = None  # (period s, speed, drop_late) when realtime
     _pacer: Pacer | None = None
 
     def _start_pacing(self) -> Pacer | None:

@@ -39,12 +39,13 @@ from a string such as "synthetic:ech", "video:take.mp4", "webcam:0", "realsense"
 The parts: source_base.py (the errors, `Pacer`, the base class), depth_cameras.py (RealSense,
 Kinect v2); here OpenCV video, playback, the synthetic scene and the registry `SOURCES`.
 """
+
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import cv2
 import numpy as np
@@ -71,8 +72,8 @@ from .depth_cameras import (
 from .recording import RecordingReader
 from .source_base import DeviceNotFoundError, Pacer, SDKMissingError, SourceError, _SourceBase
 
-
 # ----------------------------------------------------------------------------- OpenCV video
+
 
 def video_frame_to_bgr(image: np.ndarray) -> np.ndarray:
     """An OpenCV frame (grey, BGR or BGRA) as (H, W, 3) uint8 BGR."""
@@ -92,8 +93,15 @@ class VideoCaptureSource(_SourceBase):
     timestamps are the arrival time. ``realtime`` paces a file at its frame rate.
     """
 
-    def __init__(self, target: int | str, *, size: tuple[int, int] | None = None, fps: float | None = None,
-                 realtime: bool = False, retries: int = 10):
+    def __init__(
+        self,
+        target: int | str,
+        *,
+        size: tuple[int, int] | None = None,
+        fps: float | None = None,
+        realtime: bool = False,
+        retries: int = 10,
+    ):
         self.target = target
         self._live = isinstance(target, int) or "://" in str(target)
         if not self._live and not Path(target).is_file():
@@ -101,8 +109,9 @@ class VideoCaptureSource(_SourceBase):
         self._cap = cv2.VideoCapture(target)
         if not self._cap.isOpened():
             if isinstance(target, int):
-                raise DeviceNotFoundError(f"no camera at index {target} (connected? /dev/video{target} readable? "
-                                          f"in use by another program?)")
+                raise DeviceNotFoundError(
+                    f"no camera at index {target} (connected? /dev/video{target} readable? in use by another program?)"
+                )
             raise SourceError(f"cannot open {target} with OpenCV (unsupported codec/container or unreachable URL)")
         if size is not None:
             self._cap.set(cv2.CAP_PROP_FRAME_WIDTH, int(size[0]))
@@ -117,7 +126,9 @@ class VideoCaptureSource(_SourceBase):
         self._retries = int(retries)
         if realtime and not self._live:
             if not self.nominal_fps:
-                raise SourceError(f"{target}: realtime playback needs the file's frame rate, which OpenCV does not report")
+                raise SourceError(
+                    f"{target}: realtime playback needs the file's frame rate, which OpenCV does not report"
+                )
             self._pacing = (1.0 / self.nominal_fps, 1.0, True)
 
     def _file_time(self, k: int, last: float | None) -> float:
@@ -133,7 +144,7 @@ class VideoCaptureSource(_SourceBase):
         pacer = self._start_pacing()
         while True:
             if pacer is not None and not pacer.admit(k / self.nominal_fps):
-                if not self._cap.grab():     # skip without decoding
+                if not self._cap.grab():  # skip without decoding
                     return
                 k += 1
                 continue
@@ -163,11 +174,20 @@ class VideoCaptureSource(_SourceBase):
 
 # ----------------------------------------------------------------------------- recordings
 
+
 class PlaybackSource(_SourceBase):
     """Replays a recording folder; with ``realtime`` at its recorded speed (x ``speed``), dropping late frames."""
 
-    def __init__(self, recording: str | RecordingReader, realtime: bool = False, *, speed: float = 1.0,
-                 start: int = 0, stop: int | None = None, drop_late: bool = True):
+    def __init__(
+        self,
+        recording: str | RecordingReader,
+        realtime: bool = False,
+        *,
+        speed: float = 1.0,
+        start: int = 0,
+        stop: int | None = None,
+        drop_late: bool = True,
+    ):
         self.reader = recording if isinstance(recording, RecordingReader) else RecordingReader(recording)
         meta = self.reader.meta
         self.device = f"playback of {meta.device}"
@@ -176,7 +196,7 @@ class PlaybackSource(_SourceBase):
         self.spec = f"playback:{self.reader.path}"
         self.start, self.stop = int(start), (len(self.reader) if stop is None else min(int(stop), len(self.reader)))
         if realtime and self.stop - self.start > 1:
-            period = float(np.median(np.diff(self.reader.times[self.start:self.stop])))
+            period = float(np.median(np.diff(self.reader.times[self.start : self.stop])))
             self._pacing = (period, float(speed), bool(drop_late))
 
     def __iter__(self) -> Iterator[Frame]:
@@ -213,10 +233,23 @@ class SyntheticRGBDSource(_SourceBase):
     render is far cheaper to JPEG-encode, and smaller, than a camera image.
     """
 
-    def __init__(self, task: str = "ech", seed: int = 0, fps: float = 30.0, size: tuple[int, int] | None = None, *,
-                 depth_size: tuple[int, int] | None = None, geometry: str | None = None, operator: int = 0,
-                 run: int = 0, runs: int | None = 1, scale: float = 1.0, realtime: bool = False, noise: bool = True,
-                 color_noise: float = 0.0):
+    def __init__(
+        self,
+        task: str = "ech",
+        seed: int = 0,
+        fps: float = 30.0,
+        size: tuple[int, int] | None = None,
+        *,
+        depth_size: tuple[int, int] | None = None,
+        geometry: str | None = None,
+        operator: int = 0,
+        run: int = 0,
+        runs: int | None = 1,
+        scale: float = 1.0,
+        realtime: bool = False,
+        noise: bool = True,
+        color_noise: float = 0.0,
+    ):
         if not fps > 0 or not scale > 0:
             raise ValueError(f"fps and scale must be positive, got {fps}, {scale}")
         if runs is not None and runs < 1:
@@ -225,8 +258,9 @@ class SyntheticRGBDSource(_SourceBase):
             if geometry not in GEOMETRIES:
                 raise ValueError(f"geometry must be one of {', '.join(GEOMETRIES)}, got {geometry!r}")
             if size is not None or depth_size is not None:
-                raise ValueError(f"geometry={geometry} sets size and depth_size; give either geometry or "
-                                 f"size/depth_size, not both")
+                raise ValueError(
+                    f"geometry={geometry} sets size and depth_size; give either geometry or size/depth_size, not both"
+                )
             size, depth_size, _ = GEOMETRIES[geometry]
         size = (640, 480) if size is None else size
         for name, value in (("size", size), ("depth_size", depth_size)):
@@ -245,24 +279,36 @@ class SyntheticRGBDSource(_SourceBase):
         self._operator_slot = int(operator)
         self.first_run, self.runs = int(run), runs
         self._renderer = _Renderer(self.task_spec, self.size, self.seed, noise, float(color_noise))
-        self._runs: dict[int, _Run] = {}            # the run being rendered (one at a time: memory)
-        self._lengths: dict[int, int] = {}          # frames per run, once simulated
+        self._runs: dict[int, _Run] = {}  # the run being rendered (one at a time: memory)
+        self._lengths: dict[int, int] = {}  # frames per run, once simulated
         self.colors = self._renderer.colors
         color = self._renderer.intrinsics
         aligned = self.depth_size == self.size
-        self.camera = CameraModel(registration="aligned" if aligned else "resize", color=color,
-                                  depth=color if aligned else color.scaled(*self.depth_size), source="synthetic",
-                                  extra={"task": self.task_spec["name"], "seed": self.seed})
+        self.camera = CameraModel(
+            registration="aligned" if aligned else "resize",
+            color=color,
+            depth=color if aligned else color.scaled(*self.depth_size),
+            source="synthetic",
+            extra={"task": self.task_spec["name"], "seed": self.seed},
+        )
         self.device = f"synthetic {self.task_spec['name']} scene (har_utils.capture.sources, seed {self.seed})"
         self.nominal_fps = self.fps
-        options = {"seed": self.seed, "fps": f"{self.fps:g}", "size": f"{self.size[0]}x{self.size[1]}",
-                   "depth_size": None if aligned else f"{self.depth_size[0]}x{self.depth_size[1]}",
-                   "operator": operator or None, "run": run or None, "runs": None if runs == 1 else runs,
-                   "scale": None if scale == 1.0 else f"{scale:g}", "noise": None if noise else 0,
-                   "color_noise": f"{color_noise:g}" if color_noise else None}
+        options = {
+            "seed": self.seed,
+            "fps": f"{self.fps:g}",
+            "size": f"{self.size[0]}x{self.size[1]}",
+            "depth_size": None if aligned else f"{self.depth_size[0]}x{self.depth_size[1]}",
+            "operator": operator or None,
+            "run": run or None,
+            "runs": None if runs == 1 else runs,
+            "scale": None if scale == 1.0 else f"{scale:g}",
+            "noise": None if noise else 0,
+            "color_noise": f"{color_noise:g}" if color_noise else None,
+        }
         # The spec that reopens this very source (written into a recording's meta.json as its source).
         self.spec = f"synthetic:{self.task_spec['name']}?" + "&".join(
-            f"{k}={v}" for k, v in options.items() if v is not None or (k == "runs" and runs is None))
+            f"{k}={v}" for k, v in options.items() if v is not None or (k == "runs" and runs is None)
+        )
         self._pacing = (1.0 / self.fps, 1.0, True) if realtime else None
 
     def _run(self, r: int) -> _Run:
@@ -270,8 +316,9 @@ class SyntheticRGBDSource(_SourceBase):
             run_index = self.first_run + r
             rng = np.random.default_rng([self.seed, 1 + self._operator_slot, run_index])
             task_fps = float(self.task_spec["fps"])
-            self._runs = {r: _Run(self.task_spec, self.operator, run_index, rng, self.fps,
-                                  self.scale * self.fps / task_fps)}
+            self._runs = {
+                r: _Run(self.task_spec, self.operator, run_index, rng, self.fps, self.scale * self.fps / task_fps)
+            }
         return self._runs[r]
 
     def _locate(self, k: int) -> tuple[_Run, int]:
@@ -318,8 +365,12 @@ class SyntheticRGBDSource(_SourceBase):
                 pu, pv, pz = cam.project(pos[j])
                 rp = max(1, int(round(self._renderer.sizes[piece] / 2 * cam.fx / pz)))
                 boxes.setdefault(piece, []).append((int(round(pu)) - rp, int(round(pv)) - rp, 2 * rp + 1, 2 * rp + 1))
-        return {"label": str(run.labels[j]), "joints_px": np.stack([u, v], 1), "joints_z_mm": 1000.0 * z,
-                "pieces": boxes}
+        return {
+            "label": str(run.labels[j]),
+            "joints_px": np.stack([u, v], 1),
+            "joints_z_mm": 1000.0 * z,
+            "pieces": boxes,
+        }
 
     def __iter__(self) -> Iterator[Frame]:
         k = 0
@@ -335,49 +386,98 @@ class SyntheticRGBDSource(_SourceBase):
 SOURCES = Registry("source")
 _REALTIME = Option(BOOL, "1: deliver at the recorded frame rate, dropping frames whose deadline passed")
 SOURCES.register(
-    "synthetic", lambda s: SyntheticRGBDSource(s.arg or "ech", **s.options),
+    "synthetic",
+    lambda s: SyntheticRGBDSource(s.arg or "ech", **s.options),
     "the simulated thesis task rendered as RGB-D frames (deterministic from the seed)",
-    arg="TASK", arg_help="task name or task YAML (default ech)", options={
-        "seed": Option(INT, "random seed", default=0), "fps": Option(FLOAT, "frame rate", default=30),
+    arg="TASK",
+    arg_help="task name or task YAML (default ech)",
+    options={
+        "seed": Option(INT, "random seed", default=0),
+        "fps": Option(FLOAT, "frame rate", default=30),
         "size": Option(SIZE, "colour size", default="640x480"),
         "depth_size": Option(SIZE, "depth size (default: the colour size, aligned)"),
-        "geometry": Option(choice(*GEOMETRIES), "size and depth_size of a real camera: " + "; ".join(
-            f"{k} = {c[0]}x{c[1]} + {(d or c)[0]}x{(d or c)[1]} depth, as {spec}"
-            for k, (c, d, spec) in GEOMETRIES.items()) + " (not with size/depth_size)"),
+        "geometry": Option(
+            choice(*GEOMETRIES),
+            "size and depth_size of a real camera: "
+            + "; ".join(
+                f"{k} = {c[0]}x{c[1]} + {(d or c)[0]}x{(d or c)[1]} depth, as {spec}"
+                for k, (c, d, spec) in GEOMETRIES.items()
+            )
+            + " (not with size/depth_size)",
+        ),
         "color_noise": Option(FLOAT, "sd of Gaussian colour noise in grey levels, camera-like JPEG cost", default=0),
         "operator": Option(INT, "simulated operator 0 or 1", default=0),
         "run": Option(INT, "first run index", default=0),
         "runs": Option(or_none(INT, "none", "inf", "endless"), "runs in a row (none: endless)", default=1),
         "scale": Option(FLOAT, "multiplies action durations", default=1),
-        "realtime": _REALTIME, "noise": Option(BOOL, "0: depth without ToF noise", default=1)})
-SOURCES.register("video", lambda s: VideoCaptureSource(s.arg, **s.options), "a video file through OpenCV (colour only)",
-                 arg="PATH", arg_help="file", arg_kind=PATH, arg_required=True, options={"realtime": _REALTIME})
-SOURCES.register("webcam", lambda s: VideoCaptureSource(0 if s.arg is None else s.arg, **s.options),
-                 "a camera through OpenCV (colour only)", arg="INDEX", arg_help="camera index (default 0)",
-                 arg_kind=INT, options={"size": Option(SIZE, "requested size"),
-                                        "fps": Option(FLOAT, "requested frame rate")},
-                 tags=frozenset({"camera"}))
+        "realtime": _REALTIME,
+        "noise": Option(BOOL, "0: depth without ToF noise", default=1),
+    },
+)
+SOURCES.register(
+    "video",
+    lambda s: VideoCaptureSource(s.arg, **s.options),
+    "a video file through OpenCV (colour only)",
+    arg="PATH",
+    arg_help="file",
+    arg_kind=PATH,
+    arg_required=True,
+    options={"realtime": _REALTIME},
+)
+SOURCES.register(
+    "webcam",
+    lambda s: VideoCaptureSource(0 if s.arg is None else s.arg, **s.options),
+    "a camera through OpenCV (colour only)",
+    arg="INDEX",
+    arg_help="camera index (default 0)",
+    arg_kind=INT,
+    options={"size": Option(SIZE, "requested size"), "fps": Option(FLOAT, "requested frame rate")},
+    tags=frozenset({"camera"}),
+)
 for _scheme in ("rtsp", "rtsps", "http", "https", "rtmp"):
-    SOURCES.register(_scheme, lambda s: VideoCaptureSource(s.arg), "a network stream through OpenCV (colour only)",
-                     url=True, tags=frozenset({"camera"}))
-SOURCES.register("realsense", lambda s: RealSenseSource(s.arg, **s.options),
-                 "an Intel RealSense camera (pyrealsense2), depth aligned to colour", arg="SERIAL",
-                 arg_help="camera serial number (default: the first camera)", options={
-                     "size": Option(SIZE, "colour size", default="640x480"),
-                     "depth_size": Option(SIZE, "depth size (default: the colour size)"),
-                     "fps": Option(INT, "frame rate", default=30),
-                     "align": Option(BOOL, "0: keep depth unaligned (registration by resize)", default=1)},
-                 tags=frozenset({"camera"}))
-SOURCES.register("kinect", lambda s: KinectV2Source(s.arg, **s.options),
-                 "a Kinect v2 (pylibfreenect2), depth registered to the 1920x1080 colour image", arg="SERIAL",
-                 arg_help="camera serial number (default: the first camera)", options={
-                     "registered": Option(BOOL, "0: the raw 512x424 depth (registration by resize)", default=1),
-                     "pipeline": Option(choice("auto", "opengl", "opencl", "cuda", "cpu"), "packet pipeline",
-                                        default="auto")},
-                 tags=frozenset({"camera"}))
-SOURCES.register("playback", lambda s: PlaybackSource(s.arg, **s.options), "a recording folder replayed",
-                 arg="PATH", arg_help="recording folder", arg_kind=PATH, arg_required=True,
-                 options={"realtime": _REALTIME, "speed": Option(FLOAT, "replay speed factor (realtime)", default=1)})
+    SOURCES.register(
+        _scheme,
+        lambda s: VideoCaptureSource(s.arg),
+        "a network stream through OpenCV (colour only)",
+        url=True,
+        tags=frozenset({"camera"}),
+    )
+SOURCES.register(
+    "realsense",
+    lambda s: RealSenseSource(s.arg, **s.options),
+    "an Intel RealSense camera (pyrealsense2), depth aligned to colour",
+    arg="SERIAL",
+    arg_help="camera serial number (default: the first camera)",
+    options={
+        "size": Option(SIZE, "colour size", default="640x480"),
+        "depth_size": Option(SIZE, "depth size (default: the colour size)"),
+        "fps": Option(INT, "frame rate", default=30),
+        "align": Option(BOOL, "0: keep depth unaligned (registration by resize)", default=1),
+    },
+    tags=frozenset({"camera"}),
+)
+SOURCES.register(
+    "kinect",
+    lambda s: KinectV2Source(s.arg, **s.options),
+    "a Kinect v2 (pylibfreenect2), depth registered to the 1920x1080 colour image",
+    arg="SERIAL",
+    arg_help="camera serial number (default: the first camera)",
+    options={
+        "registered": Option(BOOL, "0: the raw 512x424 depth (registration by resize)", default=1),
+        "pipeline": Option(choice("auto", "opengl", "opencl", "cuda", "cpu"), "packet pipeline", default="auto"),
+    },
+    tags=frozenset({"camera"}),
+)
+SOURCES.register(
+    "playback",
+    lambda s: PlaybackSource(s.arg, **s.options),
+    "a recording folder replayed",
+    arg="PATH",
+    arg_help="recording folder",
+    arg_kind=PATH,
+    arg_required=True,
+    options={"realtime": _REALTIME, "speed": Option(FLOAT, "replay speed factor (realtime)", default=1)},
+)
 
 
 def open_source(spec: str) -> _SourceBase:
@@ -392,7 +492,27 @@ def source_is_paced(spec: str) -> bool:
     return "camera" in entry.tags or bool(parsed.options.get("realtime", False))
 
 
-__all__ = ["DeviceNotFoundError", "GEOMETRIES", "KinectV2Source", "Pacer", "PlaybackSource", "RealSenseSource", "SDKMissingError",
-           "SOURCES", "SourceError", "SyntheticRGBDSource", "VideoCaptureSource", "kinect_bigdepth_to_mm", "kinect_color_to_bgr",
-           "kinect_depth_to_mm", "kinect_intrinsics", "open_source", "piece_colors", "realsense_extrinsics",
-           "realsense_frame_arrays", "realsense_intrinsics", "source_is_paced", "video_frame_to_bgr"]
+__all__ = [
+    "DeviceNotFoundError",
+    "GEOMETRIES",
+    "KinectV2Source",
+    "Pacer",
+    "PlaybackSource",
+    "RealSenseSource",
+    "SDKMissingError",
+    "SOURCES",
+    "SourceError",
+    "SyntheticRGBDSource",
+    "VideoCaptureSource",
+    "kinect_bigdepth_to_mm",
+    "kinect_color_to_bgr",
+    "kinect_depth_to_mm",
+    "kinect_intrinsics",
+    "open_source",
+    "piece_colors",
+    "realsense_extrinsics",
+    "realsense_frame_arrays",
+    "realsense_intrinsics",
+    "source_is_paced",
+    "video_frame_to_bgr",
+]

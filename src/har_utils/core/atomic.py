@@ -4,14 +4,15 @@ Everything is built under a temporary sibling name and renamed into place at the
 (rename is atomic within one file system); on any error the temporary is removed and
 what was there before is untouched.
 """
+
 from __future__ import annotations
 
 import contextlib
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 from .outputs import check_output, clean_stale_temps, temp_prefix, write_marker
 

@@ -21,6 +21,7 @@ be given a depth. Documented choices:
 `CameraModel` is what a recording's camera.json holds: colour and depth intrinsics where the SDK
 gives them, the registration method, and the depth-to-colour extrinsics when known.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
@@ -41,14 +42,15 @@ class CameraModelError(HarError, ValueError):
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole intrinsics of one sensor for images of ``width`` x ``height`` pixels."""
+
     width: int
     height: int
     fx: float
     fy: float
     cx: float
     cy: float
-    model: str = "none"                         # distortion model as the SDK names it ("none" = ideal pinhole)
-    distortion: tuple[float, ...] = ()          # its coefficients, in the SDK's order
+    model: str = "none"  # distortion model as the SDK names it ("none" = ideal pinhole)
+    distortion: tuple[float, ...] = ()  # its coefficients, in the SDK's order
 
     def __post_init__(self) -> None:
         if not (int(self.width) > 0 and int(self.height) > 0):
@@ -64,11 +66,19 @@ class Intrinsics:
         """The 3x3 camera matrix K."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    def scaled(self, width: int, height: int) -> "Intrinsics":
+    def scaled(self, width: int, height: int) -> Intrinsics:
         """The same camera for an image resized to ``width`` x ``height`` (pixel centres kept)."""
         sx, sy = width / self.width, height / self.height
-        return Intrinsics(int(width), int(height), self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
-                          (self.cy + 0.5) * sy - 0.5, self.model, tuple(self.distortion))
+        return Intrinsics(
+            int(width),
+            int(height),
+            self.fx * sx,
+            self.fy * sy,
+            (self.cx + 0.5) * sx - 0.5,
+            (self.cy + 0.5) * sy - 0.5,
+            self.model,
+            tuple(self.distortion),
+        )
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -76,14 +86,16 @@ class Intrinsics:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any], where: str = "intrinsics") -> "Intrinsics":
+    def from_dict(cls, d: dict[str, Any], where: str = "intrinsics") -> Intrinsics:
         if not isinstance(d, dict):
             raise CameraModelError(f"{where}: expected a mapping, got {type(d).__name__}")
         values: dict[str, Any] = {}
         for key, kind in (("width", int), ("height", int), ("fx", float), ("fy", float), ("cx", float), ("cy", float)):
             v = d.get(key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or (kind is int and int(v) != v):
-                raise CameraModelError(f"{where}.{key}: expected {'an integer' if kind is int else 'a number'}, got {v!r}")
+                raise CameraModelError(
+                    f"{where}.{key}: expected {'an integer' if kind is int else 'a number'}, got {v!r}"
+                )
             values[key] = kind(v)
         dist = d.get("distortion", [])
         if not (isinstance(dist, list) and all(isinstance(v, (int, float)) for v in dist)):
@@ -94,11 +106,12 @@ class Intrinsics:
 @dataclass(frozen=True)
 class CameraModel:
     """How a recording's colour and depth images relate (camera.json)."""
-    registration: str = "resize"                 # one of REGISTRATION_METHODS
+
+    registration: str = "resize"  # one of REGISTRATION_METHODS
     color: Intrinsics | None = None
-    depth: Intrinsics | None = None              # for "aligned": the colour camera's (the SDK reprojected the depth)
-    depth_to_color: dict[str, Any] | None = None           # {"rotation": 3x3 rows, "translation_m": [x, y, z]} when known
-    source: str = "unknown"                      # where the numbers come from: "realsense-sdk", "libfreenect2", ...
+    depth: Intrinsics | None = None  # for "aligned": the colour camera's (the SDK reprojected the depth)
+    depth_to_color: dict[str, Any] | None = None  # {"rotation": 3x3 rows, "translation_m": [x, y, z]} when known
+    source: str = "unknown"  # where the numbers come from: "realsense-sdk", "libfreenect2", ...
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -106,13 +119,17 @@ class CameraModel:
             raise CameraModelError(f"registration: {self.registration!r} is not one of {REGISTRATION_METHODS}")
 
     def to_dict(self) -> dict[str, Any]:
-        return {"registration": self.registration, "source": self.source,
-                "color": self.color.to_dict() if self.color else None,
-                "depth": self.depth.to_dict() if self.depth else None,
-                "depth_to_color": self.depth_to_color, "extra": dict(self.extra)}
+        return {
+            "registration": self.registration,
+            "source": self.source,
+            "color": self.color.to_dict() if self.color else None,
+            "depth": self.depth.to_dict() if self.depth else None,
+            "depth_to_color": self.depth_to_color,
+            "extra": dict(self.extra),
+        }
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any], where: str = "camera") -> "CameraModel":
+    def from_dict(cls, d: dict[str, Any], where: str = "camera") -> CameraModel:
         if not isinstance(d, dict):
             raise CameraModelError(f"{where}: expected a mapping, got {type(d).__name__}")
         method = d.get("registration", "resize")
@@ -124,12 +141,17 @@ class CameraModel:
             trans: Any
             rot, trans = (ext.get("rotation"), ext.get("translation_m")) if isinstance(ext, dict) else (None, None)
             if np.shape(rot) != (3, 3) or np.shape(trans) != (3,):
-                raise CameraModelError(f"{where}.depth_to_color: expected rotation (3x3) and translation_m (3), "
-                                       f"got {ext!r}")
-        return cls(registration=method,
-                   color=Intrinsics.from_dict(d["color"], f"{where}.color") if d.get("color") else None,
-                   depth=Intrinsics.from_dict(d["depth"], f"{where}.depth") if d.get("depth") else None,
-                   depth_to_color=ext, source=str(d.get("source", "unknown")), extra=dict(d.get("extra") or {}))
+                raise CameraModelError(
+                    f"{where}.depth_to_color: expected rotation (3x3) and translation_m (3), got {ext!r}"
+                )
+        return cls(
+            registration=method,
+            color=Intrinsics.from_dict(d["color"], f"{where}.color") if d.get("color") else None,
+            depth=Intrinsics.from_dict(d["depth"], f"{where}.depth") if d.get("depth") else None,
+            depth_to_color=ext,
+            source=str(d.get("source", "unknown")),
+            extra=dict(d.get("extra") or {}),
+        )
 
 
 def depth_at_colour(depth: np.ndarray, colour_shape: tuple[int, ...], method: str = "resize") -> np.ndarray:
@@ -147,8 +169,10 @@ def depth_at_colour(depth: np.ndarray, colour_shape: tuple[int, ...], method: st
     h, w = (int(v) for v in colour_shape[:2])
     if method == "aligned":
         if depth.shape != (h, w):
-            raise CameraModelError(f"registration 'aligned' needs a depth frame of the colour size {w}x{h}, got "
-                                   f"{depth.shape[1]}x{depth.shape[0]} (was the depth really aligned by the SDK?)")
+            raise CameraModelError(
+                f"registration 'aligned' needs a depth frame of the colour size {w}x{h}, got "
+                f"{depth.shape[1]}x{depth.shape[0]} (was the depth really aligned by the SDK?)"
+            )
         return depth
     if method == "resize":
         if depth.shape == (h, w):

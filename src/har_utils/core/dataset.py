@@ -11,6 +11,7 @@ the folder under a temporary name and renames it into place, so a crash never
 leaves a half-written dataset that looks complete. `read_dataset` validates
 everything and names the file, column and frame of the first problem it finds.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -19,9 +20,9 @@ import json
 import math
 import os
 import re
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePosixPath
-from collections.abc import Iterator
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -31,13 +32,13 @@ from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Fie
 
 from .atomic import atomic_dir
 from .errors import HarError
-from .outputs import DATASET, check_output
 from .features import (
     NAN_ALLOWED_GROUPS,
     UNIT_INTERVAL_GROUPS,
     group_of,
     resolve_feature_set,
 )
+from .outputs import DATASET, check_output
 
 FORMAT = "har-dataset/1"
 MANIFEST = "manifest.yaml"
@@ -116,6 +117,7 @@ class RecordingSchema(_Strict):
 
 class ManifestSchema(_Strict):
     """The manifest as a schema (see Manifest for the meaning of each field)."""
+
     format: Literal["har-dataset/1"]
     task: SafeName
     classes: Annotated[list[ClassName], AfterValidator(lambda v: _no_duplicates(v, "class"))]
@@ -125,13 +127,14 @@ class ManifestSchema(_Strict):
     image_size: Annotated[list[Side], Field(min_length=2, max_length=2)] | None = None
     simulated: bool = False
     description: str = ""
-    splits: dict[Annotated[str, Field(min_length=1, max_length=64)],
-                 dict[SafeName, list[SafeName]]] = Field(default_factory=dict)
+    splits: dict[Annotated[str, Field(min_length=1, max_length=64)], dict[SafeName, list[SafeName]]] = Field(
+        default_factory=dict
+    )
     extra: dict[str, Any] = Field(default_factory=dict)
-    background: list[ClassName] = Field(default_factory=list)   # classes that are not actions
+    background: list[ClassName] = Field(default_factory=list)  # classes that are not actions
 
     @model_validator(mode="after")
-    def _cross_references(self) -> "ManifestSchema":
+    def _cross_references(self) -> ManifestSchema:
         _no_duplicates([r.id for r in self.recordings], "recording id")
         _no_duplicates([r.file for r in self.recordings], "recording file")
         columns = [c for cols in self.groups.values() for c in cols]
@@ -182,7 +185,7 @@ def validate_manifest(d: object, source: str = "manifest.yaml") -> ManifestSchem
             msg = err["msg"].removeprefix("Value error, ")
             field_, sep, rest = msg.partition(": ")
             if where == "(top level)" and sep and re.fullmatch(r"[\w.\[\]]+", field_):
-                where, msg = field_, rest     # a cross-field check names its field first ("background: ...")
+                where, msg = field_, rest  # a cross-field check names its field first ("background: ...")
             got = "" if err["type"] in ("missing", "value_error") else f" (got {err.get('input')!r:.80})"
             problems.append(f"field {where!r}: {msg}{got}")
         more = f" (and {e.error_count() - 3} more)" if e.error_count() > 3 else ""
@@ -204,10 +207,12 @@ class Manifest:
     fps: float
     groups: dict[str, list[str]]
     recordings: list[RecordingInfo]
-    image_size: list[int] | None = None      # [width, height] of the colour image the joints refer to
+    image_size: list[int] | None = None  # [width, height] of the colour image the joints refer to
     simulated: bool = False
     description: str = ""
-    splits: dict[str, dict[str, list[str]]] = field(default_factory=dict)  # e.g. {"tas:1": {"train": [...], "test": [...]}}
+    splits: dict[str, dict[str, list[str]]] = field(
+        default_factory=dict
+    )  # e.g. {"tas:1": {"train": [...], "test": [...]}}
     # classes that are not actions (MS-TCN's bg_class: "background", "SIL", a gap class): segment
     # metrics drop them, frame accuracy keeps them
     background: list[str] = field(default_factory=list)
@@ -222,7 +227,7 @@ class Manifest:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any], source: str = MANIFEST) -> "Manifest":
+    def from_dict(cls, d: dict[str, Any], source: str = MANIFEST) -> Manifest:
         """A Manifest from a mapping validated against ManifestSchema (DatasetError naming source and field)."""
         m = validate_manifest(d, source)
         kw = {k: getattr(m, k) for k in cls.__dataclass_fields__ if k != "recordings"}
@@ -236,6 +241,7 @@ class Manifest:
 @dataclass
 class Recording:
     """One recording's feature table (a DataFrame with the columns named above)."""
+
     id: str
     operator: str
     table: pd.DataFrame
@@ -257,14 +263,15 @@ class Recording:
         ids = self.table["label"].map(index)
         if ids.isna().any():
             i = int(np.argmax(ids.isna().to_numpy()))
-            raise DatasetError(f"recording {self.id!r}: label {self.table['label'].iloc[i]!r} at frame "
-                               f"{self.table['frame'].iloc[i]} is not one of {classes}")
+            raise DatasetError(
+                f"recording {self.id!r}: label {self.table['label'].iloc[i]!r} at frame "
+                f"{self.table['frame'].iloc[i]} is not one of {classes}"
+            )
         return ids.to_numpy(dtype=np.int64)
 
 
 class Dataset:
-    def __init__(self, path: Path | None, manifest: Manifest, recordings: dict[str, Recording],
-                 fingerprint: str = ""):
+    def __init__(self, path: Path | None, manifest: Manifest, recordings: dict[str, Recording], fingerprint: str = ""):
         self.path = Path(path) if path is not None else None
         self.manifest = manifest
         self.recordings = recordings
@@ -298,11 +305,14 @@ class Dataset:
         return sum(len(r) for r in self.recordings.values())
 
     def __repr__(self) -> str:
-        return (f"Dataset(task={self.task!r}, classes={len(self.classes)}, recordings={len(self.recordings)}, "
-                f"frames={self.n_frames()}, groups={ {g: len(c) for g, c in self.manifest.groups.items()} })")
+        return (
+            f"Dataset(task={self.task!r}, classes={len(self.classes)}, recordings={len(self.recordings)}, "
+            f"frames={self.n_frames()}, groups={ {g: len(c) for g, c in self.manifest.groups.items()} })"
+        )
 
 
 # ----------------------------------------------------------------------------- reading
+
 
 def read_dataset(path: str | os.PathLike[str], require_labels: bool = True) -> Dataset:
     """Load and validate a dataset folder. Raises DatasetError naming file, column and frame."""
@@ -320,9 +330,11 @@ def read_dataset(path: str | os.PathLike[str], require_labels: bool = True) -> D
     inside = root.resolve()
     for info in manifest.recordings:
         fpath = root / info.file
-        if not fpath.resolve().is_relative_to(inside):   # a symbolic link out of the folder
-            raise DatasetError(f"{mpath}: field 'recordings' entry {info.id!r}: file {info.file!r} resolves to "
-                               f"{fpath.resolve()}, outside the dataset folder")
+        if not fpath.resolve().is_relative_to(inside):  # a symbolic link out of the folder
+            raise DatasetError(
+                f"{mpath}: field 'recordings' entry {info.id!r}: file {info.file!r} resolves to "
+                f"{fpath.resolve()}, outside the dataset folder"
+            )
         if not fpath.is_file():
             raise DatasetError(f"{fpath}: recording {info.id!r} listed in {mpath} is missing")
         blob = fpath.read_bytes()
@@ -336,8 +348,9 @@ def read_dataset(path: str | os.PathLike[str], require_labels: bool = True) -> D
     return Dataset(root, manifest, recordings, fingerprint=digest.hexdigest()[:16])
 
 
-def validate_table(table: pd.DataFrame, manifest: Manifest, info: RecordingInfo, source: str,
-                   require_labels: bool = True) -> None:
+def validate_table(
+    table: pd.DataFrame, manifest: Manifest, info: RecordingInfo, source: str, require_labels: bool = True
+) -> None:
     cols = list(table.columns)
     for c in META_COLUMNS:
         if c not in cols:
@@ -350,23 +363,27 @@ def validate_table(table: pd.DataFrame, manifest: Manifest, info: RecordingInfo,
     if unknown:
         raise DatasetError(f"{source}: unknown columns {unknown[:5]} (not in any group of the manifest)")
     if len(table) != info.frames:
-        raise DatasetError(f"{source}: has {len(table)} rows but the manifest says recording {info.id!r} "
-                           f"has {info.frames} frames")
+        raise DatasetError(
+            f"{source}: has {len(table)} rows but the manifest says recording {info.id!r} has {info.frames} frames"
+        )
     if len(table) == 0:
         raise DatasetError(f"{source}: recording {info.id!r} has no frames")
     bad_rec = table["recording"].astype(str) != info.id
     if bad_rec.any():
         i = int(np.argmax(bad_rec.to_numpy()))
-        raise DatasetError(f"{source}: column 'recording' is {table['recording'].iloc[i]!r} at frame "
-                           f"{table['frame'].iloc[i]}, expected {info.id!r}")
+        raise DatasetError(
+            f"{source}: column 'recording' is {table['recording'].iloc[i]!r} at frame "
+            f"{table['frame'].iloc[i]}, expected {info.id!r}"
+        )
     frames = table["frame"].to_numpy()
     if not np.issubdtype(frames.dtype, np.integer):
         raise DatasetError(f"{source}: column 'frame' must be integer, got {frames.dtype}")
     steps = np.diff(frames)
     if (steps <= 0).any():
         i = int(np.argmax(steps <= 0)) + 1
-        raise DatasetError(f"{source}: column 'frame' is not increasing at row {i} (frame {frames[i - 1]} "
-                           f"then {frames[i]})")
+        raise DatasetError(
+            f"{source}: column 'frame' is not increasing at row {i} (frame {frames[i - 1]} then {frames[i]})"
+        )
     if not pd.api.types.is_numeric_dtype(table["time"]) or pd.api.types.is_bool_dtype(table["time"]):
         raise DatasetError(f"{source}: column 'time' must be numeric seconds, got {table['time'].dtype}")
     time = table["time"].to_numpy(dtype=float)
@@ -380,15 +397,19 @@ def validate_table(table: pd.DataFrame, manifest: Manifest, info: RecordingInfo,
         v = s.to_numpy(dtype=float, na_value=np.nan)
         nan = np.isnan(v)
         if nan.any() and group_of(c) not in NAN_ALLOWED_GROUPS:
-            raise DatasetError(f"{source}: column {c!r} is NaN at frame {frames[int(np.argmax(nan))]} "
-                               f"(group {group_of(c)!r} does not allow missing values)")
+            raise DatasetError(
+                f"{source}: column {c!r} is NaN at frame {frames[int(np.argmax(nan))]} "
+                f"(group {group_of(c)!r} does not allow missing values)"
+            )
         if np.isinf(v).any():
             raise DatasetError(f"{source}: column {c!r} is infinite at frame {frames[int(np.argmax(np.isinf(v)))]}")
         big = np.abs(np.nan_to_num(v)) > _FLOAT32_MAX
-        if big.any():   # features become float32 for training: such a value would silently become inf
+        if big.any():  # features become float32 for training: such a value would silently become inf
             i = int(np.argmax(big))
-            raise DatasetError(f"{source}: column {c!r} = {v[i]:.6g} at frame {frames[i]} does not fit in float32 "
-                               f"(|x| > {_FLOAT32_MAX:.4g}), which models compute in")
+            raise DatasetError(
+                f"{source}: column {c!r} = {v[i]:.6g} at frame {frames[i]} does not fit in float32 "
+                f"(|x| > {_FLOAT32_MAX:.4g}), which models compute in"
+            )
         if group_of(c) in UNIT_INTERVAL_GROUPS:
             out = ~nan & ((v < 0) | (v > 1))
             if out.any():
@@ -397,26 +418,42 @@ def validate_table(table: pd.DataFrame, manifest: Manifest, info: RecordingInfo,
     labels = table["label"]
     null = labels.isna().to_numpy()
     if require_labels and null.all():
-        raise DatasetError(f"{source}: recording {info.id!r} has no labels (imported without them?). Training "
-                           f"needs one action per frame: import again with a segments file (`--labels "
-                           f"segments.csv` for import-openpose, `--labels-dir` for extract; lines 'start,end,"
-                           f"action', frame numbers, end inclusive; README 'Bring your own data')")
+        raise DatasetError(
+            f"{source}: recording {info.id!r} has no labels (imported without them?). Training "
+            f"needs one action per frame: import again with a segments file (`--labels "
+            f"segments.csv` for import-openpose, `--labels-dir` for extract; lines 'start,end,"
+            f"action', frame numbers, end inclusive; README 'Bring your own data')"
+        )
     if require_labels and null.any():
         raise DatasetError(f"{source}: column 'label' is empty at frame {frames[int(np.argmax(null))]}")
     known = labels[~null].astype(str).isin(manifest.classes).to_numpy()
     if not known.all():
         idx = np.flatnonzero(~null)[int(np.argmax(~known))]
-        raise DatasetError(f"{source}: label {labels.iloc[idx]!r} at frame {frames[idx]} is not one of the "
-                           f"manifest's classes {manifest.classes}")
+        raise DatasetError(
+            f"{source}: label {labels.iloc[idx]!r} at frame {frames[idx]} is not one of the "
+            f"manifest's classes {manifest.classes}"
+        )
 
 
 # ----------------------------------------------------------------------------- writing
 
-def write_dataset(path: str | os.PathLike[str], *, task: str, classes: list[str], fps: float,
-                  groups: dict[str, list[str]], tables: dict[str, pd.DataFrame],
-                  image_size: list[int] | None = None, simulated: bool = False, description: str = "",
-                  splits: dict[str, Any] | None = None, extra: dict[str, Any] | None = None, overwrite: bool = False,
-                  background: list[str] | None = None) -> Dataset:
+
+def write_dataset(
+    path: str | os.PathLike[str],
+    *,
+    task: str,
+    classes: list[str],
+    fps: float,
+    groups: dict[str, list[str]],
+    tables: dict[str, pd.DataFrame],
+    image_size: list[int] | None = None,
+    simulated: bool = False,
+    description: str = "",
+    splits: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+    overwrite: bool = False,
+    background: list[str] | None = None,
+) -> Dataset:
     """Write a dataset folder atomically and return it re-read (so it is validated).
 
     `tables` maps recording id to a DataFrame holding META_COLUMNS and every column
@@ -430,15 +467,24 @@ def write_dataset(path: str | os.PathLike[str], *, task: str, classes: list[str]
     for rid, t in tables.items():
         op = str(t["operator"].iloc[0]) if "operator" in t and len(t) else ""
         infos.append(RecordingInfo(id=rid, operator=op, file=f"recordings/{safe_name(rid)}.parquet", frames=len(t)))
-    manifest = Manifest(task=task, classes=list(classes), fps=float(fps),
-                        groups={g: list(c) for g, c in groups.items()}, recordings=infos,
-                        image_size=list(image_size) if image_size is not None else None,
-                        simulated=simulated, description=description, splits=splits or {}, extra=extra or {},
-                        background=list(background or []))
+    manifest = Manifest(
+        task=task,
+        classes=list(classes),
+        fps=float(fps),
+        groups={g: list(c) for g, c in groups.items()},
+        recordings=infos,
+        image_size=list(image_size) if image_size is not None else None,
+        simulated=simulated,
+        description=description,
+        splits=splits or {},
+        extra=extra or {},
+        background=list(background or []),
+    )
     # the schema a reader applies, before anything is written (e.g. an importer's unsafe recording id,
     # a background class that is not a class)
-    validate_manifest(yaml.safe_load(yaml.safe_dump(manifest.to_dict(), sort_keys=False)),
-                      source=f"{root / MANIFEST} (being written)")
+    validate_manifest(
+        yaml.safe_load(yaml.safe_dump(manifest.to_dict(), sort_keys=False)), source=f"{root / MANIFEST} (being written)"
+    )
     with atomic_dir(root, overwrite=overwrite, kind=DATASET) as tmp:
         (tmp / "recordings").mkdir()
         order = list(META_COLUMNS) + manifest.feature_columns
@@ -464,8 +510,7 @@ def _naming_failed_write(final: Path) -> Iterator[None]:
     try:
         yield
     except OSError as e:
-        raise OSError(e.errno, f"could not be written ({e.strerror or e}); nothing of it was kept",
-                      str(final)) from e
+        raise OSError(e.errno, f"could not be written ({e.strerror or e}); nothing of it was kept", str(final)) from e
 
 
 def to_safe_name(text: str) -> str:
@@ -479,9 +524,15 @@ def safe_name(rec_id: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in rec_id)
 
 
-def frame_table(recording: str, operator: str, frames: np.ndarray, fps: float,
-                features: dict[str, np.ndarray], labels: list[str] | np.ndarray | None = None,
-                time: np.ndarray | None = None) -> pd.DataFrame:
+def frame_table(
+    recording: str,
+    operator: str,
+    frames: np.ndarray,
+    fps: float,
+    features: dict[str, np.ndarray],
+    labels: list[str] | np.ndarray | None = None,
+    time: np.ndarray | None = None,
+) -> pd.DataFrame:
     """Assemble one recording's table from arrays: the helper importers and the simulator share."""
     frames = np.asarray(frames, dtype=np.int64)
     n = len(frames)

@@ -5,6 +5,7 @@ Every error that says a user's input, file, device or configuration is wrong der
 working). The CLI and `har live` print a HarError or an OSError as one line and exit 2; anything
 else is a bug in har_utils and is shown with its traceback.
 """
+
 from __future__ import annotations
 
 
@@ -13,4 +14,4 @@ class HarError(Exception):
 
 
 # What the CLI adds below the traceback of an exception that is not a HarError (CONTRIBUTING.md, "Errors").
-REPORT_BUGS = "please report it with the traceback above (CONTRIBUTING.md, \"Errors\")"
+REPORT_BUGS = 'please report it with the traceback above (CONTRIBUTING.md, "Errors")'

@@ -6,16 +6,17 @@ A feature table's columns are named `<group>.<item>[.<axis>]`:
 A feature set (`2d`, `3d`, `2d_obj`, `all`, `hands2d`, `2d_hands`) is an ordered list of groups;
 models receive the concatenated columns plus the slice of each group.
 """
+
 from __future__ import annotations
 
 from .errors import HarError
 from .skeleton import COCO18_JOINTS, HAND_JOINTS
 
-POSE2D = "pose2d"          # x, y in image pixels; NaN where the pose estimator missed the joint
+POSE2D = "pose2d"  # x, y in image pixels; NaN where the pose estimator missed the joint
 POSE2D_CONF = "pose2d_conf"  # per-joint confidence in [0, 1]; never a model input by default
-DEPTH = "depth"            # millimetres at the joint; NaN where the depth pixel is invalid
-OBJECTS = "obj"            # per work piece presence probability in [0, 1], already thresholded
-HANDS2D = "hands2d"        # x, y in image pixels of both hands' 21 points (skeleton.HAND_JOINTS); NaN = missed
+DEPTH = "depth"  # millimetres at the joint; NaN where the depth pixel is invalid
+OBJECTS = "obj"  # per work piece presence probability in [0, 1], already thresholded
+HANDS2D = "hands2d"  # x, y in image pixels of both hands' 21 points (skeleton.HAND_JOINTS); NaN = missed
 HANDS2D_CONF = "hands2d_conf"  # their confidence in [0, 1], 0 where missed; like pose2d_conf not an input by default
 # body joints an importer found that COCO-18 lacks (e.g. BODY_25's MidHip): kept, named as in the source, so
 # nothing the pose estimator saw is lost, but in a group of their own: live sources give COCO-18 only
@@ -24,7 +25,7 @@ POSE2D_EXTRA_CONF = "pose2d_extra_conf"
 
 FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "2d": (POSE2D,),
-    "3d": (POSE2D, DEPTH),          # "2D + depth" in the thesis
+    "3d": (POSE2D, DEPTH),  # "2D + depth" in the thesis
     "2d_obj": (POSE2D, OBJECTS),
     "all": (POSE2D, DEPTH, OBJECTS),
     "hands2d": (HANDS2D,),
@@ -32,8 +33,7 @@ FEATURE_SETS: dict[str, tuple[str, ...]] = {
 }
 
 # Groups whose values may be missing (NaN) in a valid table.
-NAN_ALLOWED_GROUPS = frozenset({POSE2D, POSE2D_CONF, DEPTH, HANDS2D, HANDS2D_CONF, POSE2D_EXTRA,
-                                POSE2D_EXTRA_CONF})
+NAN_ALLOWED_GROUPS = frozenset({POSE2D, POSE2D_CONF, DEPTH, HANDS2D, HANDS2D_CONF, POSE2D_EXTRA, POSE2D_EXTRA_CONF})
 # Groups whose values are probabilities in [0, 1].
 UNIT_INTERVAL_GROUPS = frozenset({OBJECTS, POSE2D_CONF, HANDS2D_CONF, POSE2D_EXTRA_CONF})
 
@@ -76,8 +76,9 @@ class FeatureSetError(HarError, ValueError):
     """A feature set or group name that is unknown or needs groups the dataset lacks."""
 
 
-def resolve_feature_set(feature_set: str | list[str] | tuple[str, ...],
-                        available: dict[str, list[str]]) -> dict[str, list[str]]:
+def resolve_feature_set(
+    feature_set: str | list[str] | tuple[str, ...], available: dict[str, list[str]]
+) -> dict[str, list[str]]:
     """Map a feature-set name (or an explicit list of group names) to {group: columns}.
 
     `available` is the dataset's {group: columns}. Unknown names and groups the
@@ -91,8 +92,10 @@ def resolve_feature_set(feature_set: str | list[str] | tuple[str, ...],
         groups = tuple(feature_set)
     missing = [g for g in groups if g not in available or not available[g]]
     if missing:
-        raise FeatureSetError(f"feature set {feature_set!r} needs groups {missing} that the dataset does not have "
-                              f"(it has {sorted(available)})")
+        raise FeatureSetError(
+            f"feature set {feature_set!r} needs groups {missing} that the dataset does not have "
+            f"(it has {sorted(available)})"
+        )
     return {g: list(available[g]) for g in groups}
 
 

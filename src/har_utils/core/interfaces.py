@@ -4,10 +4,12 @@ Each concrete backend lives in its own module (recording sources in sources.py,
 pose estimators in pose_*.py, object detectors in objects.py); this module only fixes
 what they exchange, so any step can be replaced without touching the others.
 """
+
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -15,9 +17,10 @@ import numpy as np
 @dataclass
 class Frame:
     """One RGB-D frame as a source delivers it."""
-    index: int                      # 0-based position in the stream/recording
-    time: float                     # seconds since the start of the stream (colour timestamp)
-    color: np.ndarray               # (H, W, 3) uint8, BGR (OpenCV order)
+
+    index: int  # 0-based position in the stream/recording
+    time: float  # seconds since the start of the stream (colour timestamp)
+    color: np.ndarray  # (H, W, 3) uint8, BGR (OpenCV order)
     depth: np.ndarray | None = None  # (h, w) uint16 millimetres, 0 = invalid; None for colour-only sources
     depth_time: float | None = None  # depth timestamp when the sensor gives one
 
@@ -25,14 +28,15 @@ class Frame:
 @runtime_checkable
 class Source(Protocol):
     """A camera, a file or a recording folder; iterate it for frames, close it when done."""
+
     def __iter__(self) -> Iterator[Frame]: ...
     def close(self) -> None: ...
 
 
 @dataclass
 class Detection:
-    label: str                        # work-piece name as in the task's work_pieces
-    score: float                      # detector confidence in [0, 1]
+    label: str  # work-piece name as in the task's work_pieces
+    score: float  # detector confidence in [0, 1]
     box: tuple[float, float, float, float]  # x, y, w, h in colour-image pixels
 
 
@@ -44,6 +48,7 @@ class PoseBackend(Protocol):
     says so with ``stateful = True`` and has ``reset()``, which forgets them (a new recording).
     Backends without the attribute are taken as stateless: each image alone gives its result.
     """
+
     name: str
 
     def estimate(self, image_bgr: np.ndarray) -> np.ndarray:
@@ -55,6 +60,7 @@ class PoseBackend(Protocol):
 @runtime_checkable
 class ObjectBackend(Protocol):
     """Finds work pieces in a colour image."""
+
     name: str
 
     def detect(self, image_bgr: np.ndarray) -> list[Detection]: ...

@@ -23,6 +23,7 @@ Documented choices:
   later line), which is how a short action marked inside a longer one reads.
 - Every error names the file and line (or the DataFrame row) it comes from.
 """
+
 from __future__ import annotations
 
 import csv
@@ -46,6 +47,7 @@ class SegmentsError(HarError, ValueError):
 
 
 # ----------------------------------------------------------------------------- reading
+
 
 def read_segments(source: str | os.PathLike[str] | pd.DataFrame) -> pd.DataFrame:
     """The segments of a `.csv`/`.tsv` file (or a DataFrame) as start, end (int64), action (str), in file order."""
@@ -74,8 +76,10 @@ def _load(source: str | os.PathLike[str] | pd.DataFrame) -> tuple[pd.DataFrame, 
             header = [f.strip() for f in fields]
             missing = [c for c in SEGMENT_COLUMNS if c not in header]
             if missing:
-                raise SegmentsError(f"{path} line {reader.line_num}: header {header} lacks columns {missing} "
-                                    f"(expected {','.join(SEGMENT_COLUMNS)})")
+                raise SegmentsError(
+                    f"{path} line {reader.line_num}: header {header} lacks columns {missing} "
+                    f"(expected {','.join(SEGMENT_COLUMNS)})"
+                )
             continue
         if len(fields) != len(header):
             raise SegmentsError(f"{path} line {reader.line_num}: {len(fields)} fields, the header has {len(header)}")
@@ -119,8 +123,13 @@ def _checked(starts: list[int], ends: list[int], actions: list[str], where: list
             raise SegmentsError(f"{w}: end {e} is before start {s} (end is inclusive)")
         if not a:
             raise SegmentsError(f"{w}: field 'action' is empty")
-    return pd.DataFrame({"start": np.asarray(starts, dtype=np.int64), "end": np.asarray(ends, dtype=np.int64),
-                         "action": pd.Series(actions, dtype=object)})
+    return pd.DataFrame(
+        {
+            "start": np.asarray(starts, dtype=np.int64),
+            "end": np.asarray(ends, dtype=np.int64),
+            "action": pd.Series(actions, dtype=object),
+        }
+    )
 
 
 def _delimiter(path: Path) -> str:
@@ -132,9 +141,15 @@ def _delimiter(path: Path) -> str:
 
 # ----------------------------------------------------------------------------- segments -> labels
 
-def labels_from_segments(source: str | os.PathLike[str] | pd.DataFrame, frames: np.ndarray,
-                         classes: Sequence[str] | None, gaps: str = "error", background: str = "transition",
-                         overlaps: str = "error") -> tuple[np.ndarray, list[str]]:
+
+def labels_from_segments(
+    source: str | os.PathLike[str] | pd.DataFrame,
+    frames: np.ndarray,
+    classes: Sequence[str] | None,
+    gaps: str = "error",
+    background: str = "transition",
+    overlaps: str = "error",
+) -> tuple[np.ndarray, list[str]]:
     """One label per frame from segments; returns (labels as an object array, the class list).
 
     `frames` are the recording's frame numbers (strictly increasing). `classes` is the
@@ -166,8 +181,10 @@ def labels_from_segments(source: str | os.PathLike[str] | pd.DataFrame, frames: 
     outside = (starts < lo) | (ends > hi)
     if outside.any():
         i = int(np.argmax(outside))
-        raise SegmentsError(f"{where[i]}: segment {starts[i]}..{ends[i]} ({actions[i]!r}) lies outside the "
-                            f"recording's frames {lo}..{hi}")
+        raise SegmentsError(
+            f"{where[i]}: segment {starts[i]}..{ends[i]} ({actions[i]!r}) lies outside the "
+            f"recording's frames {lo}..{hi}"
+        )
 
     order = np.lexsort((np.arange(len(segs)), starts))  # by start, then file order
     # Latest end among the segments before each one (in start order): overlap if it reaches this start.
@@ -177,20 +194,24 @@ def labels_from_segments(source: str | os.PathLike[str] | pd.DataFrame, frames: 
         k = int(np.argmax(clash)) + 1
         cur = order[k]
         prev = order[:k][int(np.argmax(ends[order[:k]]))]
-        raise SegmentsError(f"segments overlap: {where[prev]} ({starts[prev]}..{ends[prev]} {actions[prev]!r}) "
-                            f"and {where[cur]} ({starts[cur]}..{ends[cur]} {actions[cur]!r})")
+        raise SegmentsError(
+            f"segments overlap: {where[prev]} ({starts[prev]}..{ends[prev]} {actions[prev]!r}) "
+            f"and {where[cur]} ({starts[cur]}..{ends[cur]} {actions[cur]!r})"
+        )
 
     labels = np.full(len(frames), None, dtype=object)
     first = np.searchsorted(frames, starts, side="left")
     last = np.searchsorted(frames, ends, side="right")
     for i in order:  # one slice per segment (a few dozen), later starts painted over earlier ones
-        labels[first[i]:last[i]] = actions[i]
+        labels[first[i] : last[i]] = actions[i]
     unlabelled = np.equal(labels, None)  # type: ignore[call-overload]  # object array vs None: not in numpy's stubs
     if unlabelled.any():
         if gaps == "error":
             f = int(frames[int(np.argmax(unlabelled))])
-            raise SegmentsError(f"{name}: frame {f} is in no segment ({int(unlabelled.sum())} frames unlabelled; "
-                                f"pass gaps='background' to label them {background!r})")
+            raise SegmentsError(
+                f"{name}: frame {f} is in no segment ({int(unlabelled.sum())} frames unlabelled; "
+                f"pass gaps='background' to label them {background!r})"
+            )
         labels[unlabelled] = background
     return labels, out_classes
 
@@ -210,6 +231,7 @@ def _checked_frames(frames: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- labels -> segments
 
+
 def segments_from_labels(frames: np.ndarray, labels: Sequence[str | None] | np.ndarray) -> pd.DataFrame:
     """Runs of equal labels as start, end (inclusive frame numbers), action; unlabelled frames (None/NaN) start none.
 
@@ -224,9 +246,13 @@ def segments_from_labels(frames: np.ndarray, labels: Sequence[str | None] | np.n
     run_end = np.r_[run_start[1:], len(codes)] - 1
     keep = codes[run_start] >= 0
     run_start, run_end = run_start[keep], run_end[keep]
-    return pd.DataFrame({"start": frames[run_start], "end": frames[run_end],
-                         "action": pd.Series(np.asarray(names, dtype=object)[codes[run_start]].astype(str),
-                                             dtype=object)})
+    return pd.DataFrame(
+        {
+            "start": frames[run_start],
+            "end": frames[run_end],
+            "action": pd.Series(np.asarray(names, dtype=object)[codes[run_start]].astype(str), dtype=object),
+        }
+    )
 
 
 def write_segments(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:

@@ -1,6 +1,7 @@
 """Colour-marker configurations (params/markers/<name>.yaml): which HSV ranges mark which work piece,
 and the colour a renderer paints it. Read by the colour-marker detector and the synthetic scene.
 """
+
 from __future__ import annotations
 
 import os
@@ -21,8 +22,8 @@ class MarkerConfigError(HarError, ValueError):
 @dataclass(frozen=True)
 class MarkerSpec:
     piece: str
-    hsv_ranges: tuple[tuple[tuple[int, int, int], tuple[int, int, int]], ...]   # (low, high) pairs, OpenCV HSV
-    bgr: tuple[int, int, int] | None = None     # the colour a renderer paints (the synthetic source)
+    hsv_ranges: tuple[tuple[tuple[int, int, int], tuple[int, int, int]], ...]  # (low, high) pairs, OpenCV HSV
+    bgr: tuple[int, int, int] | None = None  # the colour a renderer paints (the synthetic source)
 
 
 def marker_file(name: str | os.PathLike[str]) -> Path:
@@ -58,16 +59,28 @@ def load_marker_config(name: str | os.PathLike[str] = "synthetic") -> dict[str, 
             raise MarkerConfigError(f"{path}: key '{key}.hsv' must be a list of [[h, s, v], [h, s, v]] ranges")
         pairs = []
         for r in ranges:
-            ok = (isinstance(r, list) and len(r) == 2 and all(isinstance(b, list) and len(b) == 3 for b in r)
-                  and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255 for b in r for v in b))
+            ok = (
+                isinstance(r, list)
+                and len(r) == 2
+                and all(isinstance(b, list) and len(b) == 3 for b in r)
+                and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255 for b in r for v in b)
+            )
             if not ok or not all(lo <= hi for lo, hi in zip(*r)) or r[1][0] > 179:
-                raise MarkerConfigError(f"{path}: key '{key}.hsv' range {r!r} must be [[h, s, v] low, [h, s, v] "
-                                          f"high] with low <= high, H in 0..179, S and V in 0..255")
+                raise MarkerConfigError(
+                    f"{path}: key '{key}.hsv' range {r!r} must be [[h, s, v] low, [h, s, v] "
+                    f"high] with low <= high, H in 0..179, S and V in 0..255"
+                )
             pairs.append((tuple(r[0]), tuple(r[1])))
         bgr = entry.get("bgr")
-        if bgr is not None and not (isinstance(bgr, list) and len(bgr) == 3 and
-                                    all(isinstance(v, int) and 0 <= v <= 255 for v in bgr)):
+        if bgr is not None and not (
+            isinstance(bgr, list) and len(bgr) == 3 and all(isinstance(v, int) and 0 <= v <= 255 for v in bgr)
+        ):
             raise MarkerConfigError(f"{path}: key '{key}.bgr' must be [b, g, r] in 0..255")
         specs.append(MarkerSpec(str(piece), tuple(pairs), tuple(bgr) if bgr else None))
-    return {"source": str(path), "min_area": float(doc["min_area"]), "full_area": float(doc["full_area"]),
-            "max_per_piece": most, "markers": specs}
+    return {
+        "source": str(path),
+        "min_area": float(doc["min_area"]),
+        "full_area": float(doc["full_area"]),
+        "max_per_piece": most,
+        "markers": specs,
+    }

@@ -21,6 +21,7 @@ removes the output folder itself (never its parent or a link's target), and the 
 temporaries of a killed writer (`.<name>.tmp-<host>-<pid>-*`) are removed by the next run only
 when they hold this marker, were made on this host, and their process is gone.
 """
+
 from __future__ import annotations
 
 import fnmatch
@@ -29,8 +30,8 @@ import os
 import re
 import shutil
 import socket
-from datetime import datetime, timezone
 from collections.abc import Mapping
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -47,17 +48,39 @@ MODEL = "har-model"
 # Names starting with "." followed by a listed name and ".tmp-" are torn atomic writes and allowed too.
 LAYOUTS: dict[str, dict[str, tuple[str, ...] | None]] = {
     DATASET: {"manifest.yaml": None, "recordings": ("*.parquet",), "qa": ("*_strip.png", "*_qa.avi", "*_qa.mp4")},
-    RECORDING: {"meta.json": None, "camera.json": None, "frames.csv": None, "complete.json": None,
-                "color": ("[0-9]*.jpg", "[0-9]*.png"), "depth": ("[0-9]*.png",)},
-    TAS_EXPORT: {"mapping.txt": None, "groups.yaml": None, "har_dataset.yaml": None, "features": ("*.npy",),
-                 "groundTruth": ("*.txt",), "splits": ("*.bundle",)},
-    EXTRACT_WORK: {"state.json": None, "done.json": None, "chunk_*.parquet": None, "*_strip.png": None,
-                   "*_qa.avi": None, "*_qa.mp4": None, "thumbs": ("row_*.png",)},
-    MODEL: {"har_model.json": None, "weights.pt": None},   # models.model_file
+    RECORDING: {
+        "meta.json": None,
+        "camera.json": None,
+        "frames.csv": None,
+        "complete.json": None,
+        "color": ("[0-9]*.jpg", "[0-9]*.png"),
+        "depth": ("[0-9]*.png",),
+    },
+    TAS_EXPORT: {
+        "mapping.txt": None,
+        "groups.yaml": None,
+        "har_dataset.yaml": None,
+        "features": ("*.npy",),
+        "groundTruth": ("*.txt",),
+        "splits": ("*.bundle",),
+    },
+    EXTRACT_WORK: {
+        "state.json": None,
+        "done.json": None,
+        "chunk_*.parquet": None,
+        "*_strip.png": None,
+        "*_qa.avi": None,
+        "*_qa.mp4": None,
+        "thumbs": ("row_*.png",),
+    },
+    MODEL: {"har_model.json": None, "weights.pt": None},  # models.model_file
 }
 # What a folder of the previous version (no marker) must hold to be accepted: file -> its 'format'.
-_LEGACY = {DATASET: ("manifest.yaml", "har-dataset/1"), RECORDING: ("meta.json", "har-recording/1"),
-           EXTRACT_WORK: ("state.json", None)}
+_LEGACY = {
+    DATASET: ("manifest.yaml", "har-dataset/1"),
+    RECORDING: ("meta.json", "har-recording/1"),
+    EXTRACT_WORK: ("state.json", None),
+}
 
 
 def _host() -> str:
@@ -70,9 +93,18 @@ def write_marker(folder: str | os.PathLike[str], kind: str) -> Path:
         raise ValueError(f"unknown output kind {kind!r} (known: {sorted(LAYOUTS)})")
     path = Path(folder) / MARKER
     tmp = path.with_name(f"{MARKER}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps({"kind": kind, "writer": f"har_utils {__version__}", "host": _host(),
-                               "pid": os.getpid(),
-                               "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}) + "\n")
+    tmp.write_text(
+        json.dumps(
+            {
+                "kind": kind,
+                "writer": f"har_utils {__version__}",
+                "host": _host(),
+                "pid": os.getpid(),
+                "created": datetime.now(UTC).isoformat(timespec="seconds"),
+            }
+        )
+        + "\n"
+    )
     os.replace(tmp, path)
     return path
 
@@ -91,8 +123,11 @@ def read_marker(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
 
 def _torn_temp(name: str, allowed: Mapping[str, object]) -> bool:
     # atomic_file's temporaries: ".<final name>.tmp-XXXX<suffix>"
-    return name.startswith(".") and ".tmp-" in name and any(
-        fnmatch.fnmatchcase(name[1:name.index(".tmp-")], pattern) for pattern in allowed)
+    return (
+        name.startswith(".")
+        and ".tmp-" in name
+        and any(fnmatch.fnmatchcase(name[1 : name.index(".tmp-")], pattern) for pattern in allowed)
+    )
 
 
 def _foreign_entries(folder: Path, kind: str, limit: int = 5) -> list[str]:
@@ -117,9 +152,14 @@ def _foreign_entries(folder: Path, kind: str, limit: int = 5) -> list[str]:
         else:
             inner = layout[pattern] or ()  # a tuple here: None (a file) was the branch above
             for sub in os.scandir(entry.path):
-                ok = (sub.is_file() and not sub.is_symlink()
-                      and (any(fnmatch.fnmatchcase(sub.name, p) for p in inner)
-                           or _torn_temp(sub.name, {p: None for p in inner})))
+                ok = (
+                    sub.is_file()
+                    and not sub.is_symlink()
+                    and (
+                        any(fnmatch.fnmatchcase(sub.name, p) for p in inner)
+                        or _torn_temp(sub.name, {p: None for p in inner})
+                    )
+                )
                 if not ok:
                     found.append(f"{name}/{sub.name}" + ("/" if sub.is_dir() else ""))
                     break
@@ -165,17 +205,23 @@ def check_replaceable(target: str | os.PathLike[str], kind: str) -> None:
         return
     marker = read_marker(target)
     if marker is not None and marker.get("kind") != kind:
-        raise FileExistsError(f"{refuse}: its {MARKER} says {marker.get('kind')!r}, not {kind!r} "
-                              f"(a different kind of har_utils output, or a damaged marker)")
+        raise FileExistsError(
+            f"{refuse}: its {MARKER} says {marker.get('kind')!r}, not {kind!r} "
+            f"(a different kind of har_utils output, or a damaged marker)"
+        )
     if marker is None:
         why = _legacy_format(target, kind)
         if why is not None:
-            raise FileExistsError(f"{refuse}: it does not look like a {kind} folder written by har_utils ({why}); "
-                                  f"delete it yourself or choose another output folder")
+            raise FileExistsError(
+                f"{refuse}: it does not look like a {kind} folder written by har_utils ({why}); "
+                f"delete it yourself or choose another output folder"
+            )
     foreign = _foreign_entries(target, kind)
     if foreign:
-        raise FileExistsError(f"{refuse}: it holds {', '.join(foreign)}, which a {kind} folder written by "
-                              f"har_utils does not; move them away or choose another output folder")
+        raise FileExistsError(
+            f"{refuse}: it holds {', '.join(foreign)}, which a {kind} folder written by "
+            f"har_utils does not; move them away or choose another output folder"
+        )
 
 
 def check_output(target: str | os.PathLike[str], overwrite: bool, kind: str) -> None:
@@ -206,7 +252,7 @@ def _alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:      # another user's live process
+    except PermissionError:  # another user's live process
         return True
     return True
 
@@ -233,5 +279,19 @@ def clean_stale_temps(target: str | os.PathLike[str], kind: str) -> list[Path]:
     return removed
 
 
-__all__ = ["DATASET", "EXTRACT_WORK", "LAYOUTS", "MARKER", "MODEL", "RECORDING", "TAS_EXPORT", "check_output",
-           "check_replaceable", "clean_stale_temps", "read_marker", "remove_output", "temp_prefix", "write_marker"]
+__all__ = [
+    "DATASET",
+    "EXTRACT_WORK",
+    "LAYOUTS",
+    "MARKER",
+    "MODEL",
+    "RECORDING",
+    "TAS_EXPORT",
+    "check_output",
+    "check_replaceable",
+    "clean_stale_temps",
+    "read_marker",
+    "remove_output",
+    "temp_prefix",
+    "write_marker",
+]

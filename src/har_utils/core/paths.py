@@ -8,12 +8,13 @@ installs it, the detector threshold) and of the simulator's geometry. `load_task
 validates it completely up front, so a typo fails with the file and dotted key instead of a
 KeyError deep inside the simulator or the task-order decoder.
 """
+
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-_PACKAGE = Path(__file__).resolve().parent   # src/har_utils/core
+_PACKAGE = Path(__file__).resolve().parent  # src/har_utils/core
 
 
 def project_root() -> Path:
@@ -24,7 +25,7 @@ def project_root() -> Path:
     env = os.environ.get("HAR_ROOT")
     if env:
         return Path(env).resolve()
-    candidate = _PACKAGE.parents[2]   # src/har_utils/core -> the checkout
+    candidate = _PACKAGE.parents[2]  # src/har_utils/core -> the checkout
     if (candidate / "pyproject.toml").is_file() and (candidate / "params").is_dir():
         return candidate
     return Path.cwd().resolve()

@@ -21,11 +21,13 @@ Documented choices:
 - Errors (`SpecError`, a ValueError) quote the whole spec and name the bad key or value and what
   is allowed, e.g. ``source 'synthetic:ech?sede=3': unknown option 'sede'; allowed: fps, ...``.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any
 from urllib.parse import unquote
 
 from .errors import HarError
@@ -37,10 +39,12 @@ class SpecError(HarError, ValueError):
 
 # ----------------------------------------------------------------------------- option kinds
 
+
 @dataclass(frozen=True)
 class Kind:
     """A typed option value: `name` is shown in help (INT, WxH, ...), `parse` turns text into a value
     or raises ValueError; `expected` completes "is not ..." in errors."""
+
     name: str
     parse: Callable[[str], Any]
     expected: str
@@ -95,6 +99,7 @@ def choice(*values: str) -> Kind:
         if t not in allowed:
             raise ValueError(text)
         return t
+
     return Kind("|".join(allowed), parse, f"one of {', '.join(allowed)}")
 
 
@@ -104,17 +109,19 @@ def or_none(kind: Kind, *words: str) -> Kind:
 
     def parse(text: str) -> Any:
         return None if text.strip().lower() in words else kind.parse(text)
+
     return Kind(f"{kind.name}|{words[0]}", parse, f"{kind.expected} or {' / '.join(words)}")
 
 
 @dataclass(frozen=True)
 class Option:
     """One ``key=value`` a scheme accepts."""
+
     kind: Kind
     help: str = ""
     required: bool = False
-    default: Any = None          # shown in help only; the factory's own default applies when absent
-    metavar: str | None = None   # shown in help instead of the kind's name (e.g. FILE)
+    default: Any = None  # shown in help only; the factory's own default applies when absent
+    metavar: str | None = None  # shown in help instead of the kind's name (e.g. FILE)
 
     @property
     def shown(self) -> str:
@@ -123,10 +130,12 @@ class Option:
 
 # ----------------------------------------------------------------------------- parsing
 
+
 @dataclass(frozen=True)
 class Spec:
     """A parsed spec: `text` as given, lower-case `scheme`, `arg` (None when empty) and `options`
     (str values from `parse_spec`, typed values once a Registry has checked them)."""
+
     text: str
     scheme: str
     arg: Any = None
@@ -162,19 +171,21 @@ def parse_spec(text: str, what: str = "", url_schemes: Iterable[str] = ()) -> Sp
 
 # ----------------------------------------------------------------------------- registry
 
+
 @dataclass(frozen=True)
 class Entry:
     """One registered scheme: `factory(spec, **context)` builds the object from the typed Spec."""
+
     name: str
     factory: Callable[..., Any]
     help: str
     options: Mapping[str, Option] = field(default_factory=dict)
-    arg: str | None = None            # metavar of the argument (None: the scheme takes none)
-    arg_help: str = ""                # what the argument means, for help and "give the ..." errors
+    arg: str | None = None  # metavar of the argument (None: the scheme takes none)
+    arg_help: str = ""  # what the argument means, for help and "give the ..." errors
     arg_kind: Kind = STR
     arg_required: bool = False
-    url: bool = False                 # scheme://... : the whole spec is the argument
-    tags: frozenset[str] = frozenset()     # free-form facts callers ask about (e.g. "camera")
+    url: bool = False  # scheme://... : the whole spec is the argument
+    tags: frozenset[str] = frozenset()  # free-form facts callers ask about (e.g. "camera")
 
     def _head(self) -> str:
         """scheme[:ARG] (or scheme://... for a URL scheme): what usage() and short() both start with."""
@@ -192,6 +203,7 @@ class Entry:
         def kv(k: str) -> str:
             o = self.options[k]
             return f"{k}={o.default if o.default is not None else o.shown}"
+
         if required:
             out += "?" + "&".join(kv(k) for k in required)
         if optional:
@@ -220,8 +232,15 @@ class Registry:
         self.what = what
         self._entries: dict[str, Entry] = {e.name: e for e in entries}
 
-    def register(self, name: str, factory: Callable[..., Any], help: str, *,
-                 options: Mapping[str, Option] | None = None, **fields: Any) -> Entry:
+    def register(
+        self,
+        name: str,
+        factory: Callable[..., Any],
+        help: str,
+        *,
+        options: Mapping[str, Option] | None = None,
+        **fields: Any,
+    ) -> Entry:
         name = name.lower()
         if name in self._entries:
             raise ValueError(f"{self.what} {name!r} is registered twice")
@@ -229,7 +248,7 @@ class Registry:
         self._entries[name] = entry
         return entry
 
-    def extended(self, what: str | None = None) -> "Registry":
+    def extended(self, what: str | None = None) -> Registry:
         """A copy to add entries to (e.g. the live command's sources = these + replay:)."""
         return Registry(what or self.what, self._entries.values())
 
@@ -302,9 +321,10 @@ class Registry:
         if arg is not None:
             try:
                 arg = entry.arg_kind.parse(arg)
-            except ValueError:   # a Kind raises ValueError(text): the message below says all of it
-                raise SpecError(f"{where}: {entry.arg} {spec.arg!r} is not {entry.arg_kind.expected}; "
-                                f"usage {entry.usage()}") from None
+            except ValueError:  # a Kind raises ValueError(text): the message below says all of it
+                raise SpecError(
+                    f"{where}: {entry.arg} {spec.arg!r} is not {entry.arg_kind.expected}; usage {entry.usage()}"
+                ) from None
         typed = {}
         for key, value in spec.options.items():
             option = entry.options.get(key)
@@ -328,5 +348,20 @@ class Registry:
         return entry.factory(spec, **context)
 
 
-__all__ = ["BOOL", "FLOAT", "INT", "PATH", "SIZE", "STR", "Entry", "Kind", "Option", "Registry", "Spec",
-           "SpecError", "choice", "or_none", "parse_spec"]
+__all__ = [
+    "BOOL",
+    "FLOAT",
+    "INT",
+    "PATH",
+    "SIZE",
+    "STR",
+    "Entry",
+    "Kind",
+    "Option",
+    "Registry",
+    "Spec",
+    "SpecError",
+    "choice",
+    "or_none",
+    "parse_spec",
+]

@@ -14,6 +14,7 @@ A split spec is a short string:
 
 Validation recordings are always disjoint from test and training recordings.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -36,8 +37,12 @@ class Fold:
     test: tuple[str, ...]
 
     def as_params(self) -> dict[str, str]:
-        return {"fold": self.name, "train_recordings": ",".join(self.train),
-                "val_recordings": ",".join(self.val), "test_recordings": ",".join(self.test)}
+        return {
+            "fold": self.name,
+            "train_recordings": ",".join(self.train),
+            "val_recordings": ",".join(self.val),
+            "test_recordings": ",".join(self.test),
+        }
 
 
 def make_folds(dataset: Dataset, split: str = "thesis", seed: int = 0, n_val: int = 2) -> list[Fold]:
@@ -47,7 +52,7 @@ def make_folds(dataset: Dataset, split: str = "thesis", seed: int = 0, n_val: in
     if kind == "thesis":
         _need(ids, 2 + n_val, split)
         order = [ids[i] for i in rng.permutation(len(ids))]
-        test, val = order[:1], order[1:1 + n_val]
+        test, val = order[:1], order[1 : 1 + n_val]
         folds = [_fold("thesis", ids, test, val)]
     elif kind == "loro":
         _need(ids, 2 + n_val, split)
@@ -85,8 +90,10 @@ def make_folds(dataset: Dataset, split: str = "thesis", seed: int = 0, n_val: in
         n = _int_arg(arg, split)
         key = f"tas:{n}"
         if key not in dataset.manifest.splits:
-            raise SplitError(f"split {split!r}: the dataset has no split {key!r} "
-                             f"(it has {sorted(dataset.manifest.splits) or 'none'})")
+            raise SplitError(
+                f"split {split!r}: the dataset has no split {key!r} "
+                f"(it has {sorted(dataset.manifest.splits) or 'none'})"
+            )
         spec = dataset.manifest.splits[key]
         train_ids, test = list(spec.get("train", [])), list(spec.get("test", []))
         unknown = [r for r in train_ids + test if r not in ids]

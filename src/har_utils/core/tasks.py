@@ -5,11 +5,12 @@ installs it, the detector threshold, and the simulator's geometry. `load_task` r
 completely up front, so a typo fails with the file and dotted key instead of a KeyError deep inside the
 simulator or the task-order decoder.
 """
+
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, cast
 
 import yaml
@@ -18,6 +19,7 @@ from .errors import HarError
 from .paths import params_file
 
 # ----------------------------------------------------------------------------- task descriptions
+
 
 class TaskSpecError(HarError, ValueError):
     """A task YAML (params/tasks/<task>.yaml) is malformed; the message names the file and key."""
@@ -74,35 +76,84 @@ def _get(spec: dict[str, Any], key: str, kind: str, src: str) -> Any:
     return node
 
 
-_KIND_TEXT = {"str": "a non-empty string", "num": "a number", "int": "an integer", "vec3": "a list of 3 numbers",
-              "pair": "a list of 2 numbers", "strlist": "a non-empty list of strings", "list": "a list",
-              "dict": "a mapping"}
+_KIND_TEXT = {
+    "str": "a non-empty string",
+    "num": "a number",
+    "int": "an integer",
+    "vec3": "a list of 3 numbers",
+    "pair": "a list of 2 numbers",
+    "strlist": "a non-empty list of strings",
+    "list": "a list",
+    "dict": "a mapping",
+}
 
 _SIM_KEYS = {
     "camera": {"position": "vec3", "look_at": "vec3", "fx": "num", "fy": "num", "cx": "num", "cy": "num"},
-    "scene": {"surface_normal": "vec3", "hand_standoff_m": "num", "tray": "vec3", "aside": "vec3",
-              "background_m": "num", "occluders": "list"},
+    "scene": {
+        "surface_normal": "vec3",
+        "hand_standoff_m": "num",
+        "tray": "vec3",
+        "aside": "vec3",
+        "background_m": "num",
+        "occluders": "list",
+    },
     "learning": {"first_run_factor": "num", "tau_runs": "num"},
     "motion": {"walk_mps": "num", "turn_dps": "num", "settle_s": "num", "follow": "num", "fetch_probability": "num"},
-    "detector": {"logit_visible": "num", "logit_hidden": "num", "noise_sd": "num", "noise_corr": "num",
-                 "carried_visibility": "num", "aside_visibility": "num", "miss.rate": "num", "miss.frames": "num"},
-    "pose": {"base_confidence": "dict", "confidence_noise": "num", "detect_threshold": "num",
-             "occluded_factor": "num", "jitter_px": "num", "low_confidence_jitter_px": "num",
-             "blur_px_per_frame": "num", "person_miss.rate": "num", "person_miss.frames": "num",
-             "person_miss.facing_away_factor": "num", "joint_miss.rate": "num", "joint_miss.frames": "num",
-             "left_right_swap.rate": "num", "left_right_swap.frames": "num"},
-    "depth": {"noise_mm": "pair", "wander_mm": "num", "surface_offset_m.torso": "num",
-              "surface_offset_m.head": "num", "surface_offset_m.limb": "num", "edge_pixel_probability": "dict",
-              "invalid.rate": "num", "invalid.frames": "num", "invalid.hair_factor": "num", "fov_deg": "pair",
-              "range_m": "pair"},
+    "detector": {
+        "logit_visible": "num",
+        "logit_hidden": "num",
+        "noise_sd": "num",
+        "noise_corr": "num",
+        "carried_visibility": "num",
+        "aside_visibility": "num",
+        "miss.rate": "num",
+        "miss.frames": "num",
+    },
+    "pose": {
+        "base_confidence": "dict",
+        "confidence_noise": "num",
+        "detect_threshold": "num",
+        "occluded_factor": "num",
+        "jitter_px": "num",
+        "low_confidence_jitter_px": "num",
+        "blur_px_per_frame": "num",
+        "person_miss.rate": "num",
+        "person_miss.frames": "num",
+        "person_miss.facing_away_factor": "num",
+        "joint_miss.rate": "num",
+        "joint_miss.frames": "num",
+        "left_right_swap.rate": "num",
+        "left_right_swap.frames": "num",
+    },
+    "depth": {
+        "noise_mm": "pair",
+        "wander_mm": "num",
+        "surface_offset_m.torso": "num",
+        "surface_offset_m.head": "num",
+        "surface_offset_m.limb": "num",
+        "edge_pixel_probability": "dict",
+        "invalid.rate": "num",
+        "invalid.frames": "num",
+        "invalid.hair_factor": "num",
+        "fov_deg": "pair",
+        "range_m": "pair",
+    },
 }
 _JOINT_GROUPS = ("nose", "neck", "shoulder", "elbow", "wrist", "hip", "knee", "ankle", "eye", "ear")
 _ACTION_KEYS = {
-    "rest": {}, "handover": {"reach": "vec3"},
-    "screw": {"targets": "strlist", "screws": "int"}, "plug": {"targets": "strlist", "presses": "int"},
+    "rest": {},
+    "handover": {"reach": "vec3"},
+    "screw": {"targets": "strlist", "screws": "int"},
+    "plug": {"targets": "strlist", "presses": "int"},
     "place": {"targets": "strlist"},
-    "pull": {"grips": "list", "pull": "vec3", "adjust_points": "pair", "adjust_region.x": "pair",
-             "adjust_region.y": "pair", "adjust_region.z": "num"},
+    "pull": {
+        "grips": "list",
+        "pull": "vec3",
+        "adjust_points": "pair",
+        "adjust_region.x": "pair",
+        "adjust_region.y": "pair",
+        "adjust_region.z": "num",
+    },
 }
 
 
@@ -137,8 +188,10 @@ def validate_task(spec: object, src: str = "task") -> None:
     if unused:
         raise TaskSpecError(f"{src}: key 'sequence' never contains the classes {unused}")
     if sequence.count(handover) != len(handovers):
-        raise TaskSpecError(f"{src}: key 'handovers' lists {len(handovers)} handovers but 'sequence' has "
-                            f"{sequence.count(handover)} {handover!r} steps")
+        raise TaskSpecError(
+            f"{src}: key 'handovers' lists {len(handovers)} handovers but 'sequence' has "
+            f"{sequence.count(handover)} {handover!r} steps"
+        )
     handed: dict[str, int] = {}
     for k, group in enumerate(handovers):
         if not (isinstance(group, list) and group and all(isinstance(p, str) for p in group)):
@@ -165,13 +218,15 @@ def validate_task(spec: object, src: str = "task") -> None:
     for action, piece in installs.items():
         first = sequence.index(action)
         if first < handover_pos[handed[piece]]:
-            raise TaskSpecError(f"{src}: key 'sequence' installs {piece!r} ({action!r}) before handover "
-                                f"{handed[piece] + 1} brings it")
+            raise TaskSpecError(
+                f"{src}: key 'sequence' installs {piece!r} ({action!r}) before handover {handed[piece] + 1} brings it"
+            )
     _validate_simulator(spec, classes, pieces, installs, src)
 
 
-def _validate_simulator(spec: dict[str, Any], classes: list[str], pieces: list[str], installs: dict[str, Any],
-                        src: str) -> None:
+def _validate_simulator(
+    spec: dict[str, Any], classes: list[str], pieces: list[str], installs: dict[str, Any], src: str
+) -> None:
     _get(spec, "simulator", "dict", src)
     for section, keys in _SIM_KEYS.items():
         for key, kind in keys.items():
@@ -215,8 +270,10 @@ def _validate_simulator(spec: dict[str, Any], classes: list[str], pieces: list[s
             if t not in locations:
                 raise TaskSpecError(f"{src}: key '{base}.targets' names {t!r}, not one of the locations")
         if c in installs and "targets" not in sim["actions"][c]:
-            raise TaskSpecError(f"{src}: key '{base}' installs {installs[c]!r} but has no 'targets' "
-                                f"(kind {kind!r} cannot install a work piece)")
+            raise TaskSpecError(
+                f"{src}: key '{base}' installs {installs[c]!r} but has no 'targets' "
+                f"(kind {kind!r} cannot install a work piece)"
+            )
         if kind == "pull":
             grips = sim["actions"][c]["grips"]
             if len(grips) != 2 or not all(isinstance(g, list) and len(g) == 3 for g in grips):

@@ -3,6 +3,7 @@
 Figures show them BESIDE this project's numbers for a thesis task, labelled as the thesis's, on
 its data: they are a reference point, never a target the code is tuned to.
 """
+
 from __future__ import annotations
 
 import math
@@ -19,9 +20,9 @@ from .paths import params_dir
 @dataclass(frozen=True)
 class ThesisResults:
     task: str
-    source: str              # table and section, as cited in the YAML
+    source: str  # table and section, as cited in the YAML
     test_frames: int
-    accuracy: pd.DataFrame   # percent; rows model keys (fnn, lstm1s, ...), columns feature-set keys; NaN = not run
+    accuracy: pd.DataFrame  # percent; rows model keys (fnn, lstm1s, ...), columns feature-set keys; NaN = not run
 
 
 def results_file() -> Path:
@@ -54,12 +55,18 @@ def thesis_results(task: str) -> ThesisResults | None:
             raise ValueError(f"{where}.accuracy.{model} must be a mapping feature set -> percent")
         for features, value in cells.items():
             if features not in FEATURE_SETS:
-                raise ValueError(f"{where}.accuracy.{model}.{features}: unknown feature set "
-                                 f"(known: {sorted(FEATURE_SETS)})")
-            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
-                                      or not 0 <= value <= 100 or math.isnan(value)):
-                raise ValueError(f"{where}.accuracy.{model}.{features} = {value!r}: expected a percentage "
-                                 f"0..100 or null")
+                raise ValueError(
+                    f"{where}.accuracy.{model}.{features}: unknown feature set (known: {sorted(FEATURE_SETS)})"
+                )
+            if value is not None and (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not 0 <= value <= 100
+                or math.isnan(value)
+            ):
+                raise ValueError(
+                    f"{where}.accuracy.{model}.{features} = {value!r}: expected a percentage 0..100 or null"
+                )
         rows[str(model)] = {f: (float("nan") if v is None else float(v)) for f, v in cells.items()}
     table = pd.DataFrame.from_dict(rows, orient="index")
     return ThesisResults(task, str(entry["source"]), int(entry["test_frames"]), table)

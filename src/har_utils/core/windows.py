@@ -35,9 +35,10 @@ prediction of their own. Here:
 baseline for the benchmark and for a test that both give the same windows; it makes
 end-aligned, start-padded windows like the rest of this module, not T - w - 1 of them.
 """
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -117,14 +118,14 @@ def window_labels(y: np.ndarray, w: int, n_classes: int, rule: str = "last", ali
     if rule == "middle":
         # end frame t, middle frame t - (w-1) + w//2, frame 0 standing in for the start padding
         return y[np.maximum(np.arange(T) - (w - 1) + w // 2, 0)].copy()
-    yp = pad_start(y, w)                                     # (T + w - 1,)
+    yp = pad_start(y, w)  # (T + w - 1,)
     onehot = np.zeros((len(yp), n_classes), dtype=np.int32)
     onehot[np.arange(len(yp)), yp] = 1
     cum = np.concatenate([np.zeros((1, n_classes), np.int32), np.cumsum(onehot, axis=0, dtype=np.int32)])
-    counts = cum[w:w + T] - cum[:T]                          # window t = padded rows t .. t+w-1
+    counts = cum[w : w + T] - cum[:T]  # window t = padded rows t .. t+w-1
     # Position of each class's latest occurrence up to the window's end (-1 = never).
     seen = np.where(onehot.astype(bool), np.arange(len(yp))[:, None], -1)
-    latest = np.maximum.accumulate(seen, axis=0)[w - 1:]     # (T, C), row t = padded row t+w-1
+    latest = np.maximum.accumulate(seen, axis=0)[w - 1 :]  # (T, C), row t = padded row t+w-1
     # Lexicographic argmax: count first, recency breaks ties (latest < len(yp) always).
     key: np.ndarray = counts.astype(np.int64) * (len(yp) + 1) + latest
     return np.asarray(np.argmax(key, axis=1), dtype=np.int64)

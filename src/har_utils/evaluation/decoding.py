@@ -64,6 +64,7 @@ O((lag + 1) x edges): about 0.4 ms at lag 26 (2 s at 13 fps) on the 250-state EC
 graph with slack 1. Before anything is emitted the recursion is the offline one,
 which makes the output for ``lag >= T`` identical to `viterbi_decode`.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -83,10 +84,11 @@ STEP, EXTRA, RESUME = "step", "extra", "resume"
 
 class Node(NamedTuple):
     """One node of the task graph before duration expansion."""
-    kind: str        # STEP, EXTRA or RESUME
-    position: int    # index into the sequence
-    cls: int         # class id the node emits
-    skipped: int     # sequence positions skipped before reaching this node
+
+    kind: str  # STEP, EXTRA or RESUME
+    position: int  # index into the sequence
+    cls: int  # class id the node emits
+    skipped: int  # sequence positions skipped before reaching this node
 
 
 class TaskGraph:
@@ -98,10 +100,17 @@ class TaskGraph:
     {class: frames} dict (others default to 1) or a length-`n_classes` array.
     """
 
-    def __init__(self, sequence: Sequence[int], n_classes: int, *,
-                 min_duration: int | Mapping[int, int] | Sequence[int] | np.ndarray = 1,
-                 repeatable: Sequence[int] | set[int] | frozenset[int] = (),
-                 slack: int = 0, require_start: bool = True, require_end: bool = True) -> None:
+    def __init__(
+        self,
+        sequence: Sequence[int],
+        n_classes: int,
+        *,
+        min_duration: int | Mapping[int, int] | Sequence[int] | np.ndarray = 1,
+        repeatable: Sequence[int] | set[int] | frozenset[int] = (),
+        slack: int = 0,
+        require_start: bool = True,
+        require_end: bool = True,
+    ) -> None:
         self.n_classes = _positive_int(n_classes, "n_classes")
         self.sequence = tuple(_class_index(c, self.n_classes, f"sequence[{i}]") for i, c in enumerate(sequence))
         if not self.sequence:
@@ -109,16 +118,18 @@ class TaskGraph:
         self.min_duration = _min_durations(min_duration, self.n_classes)
         self.repeatable = frozenset(_class_index(c, self.n_classes, "repeatable") for c in repeatable)
         if isinstance(slack, bool) or not isinstance(slack, (int, np.integer)) or not 0 <= slack < len(self.sequence):
-            raise ValueError(f"slack must be an int in [0, {len(self.sequence) - 1}] (positions that may be skipped), "
-                             f"got {slack!r}")
+            raise ValueError(
+                f"slack must be an int in [0, {len(self.sequence) - 1}] (positions that may be skipped), got {slack!r}"
+            )
         self.slack = int(slack)
         self.require_start = bool(require_start)
         self.require_end = bool(require_end)
         self._build()
 
     @classmethod
-    def from_task(cls, task: Mapping[str, Any], classes: Sequence[str] | None = None, *,
-                  source: str = "task", **options: Any) -> "TaskGraph":
+    def from_task(
+        cls, task: Mapping[str, Any], classes: Sequence[str] | None = None, *, source: str = "task", **options: Any
+    ) -> TaskGraph:
         """Build from a task description {classes: [names], sequence: [names or indices]}.
 
         `classes` is the class order of the probability columns (default: the task's
@@ -213,7 +224,7 @@ class TaskGraph:
         width = max(len(p) for p in preds)
         table = np.full((S, width), S, dtype=np.int64)  # S points at the -inf sentinel
         for s, p in enumerate(preds):
-            table[s, :len(p)] = sorted(p)
+            table[s, : len(p)] = sorted(p)
         self.predecessors = table
 
         kinds = np.array([n.kind for n in nodes])[self.state_node]
@@ -224,8 +235,9 @@ class TaskGraph:
         else:
             self.start_mask = skipped == 0
         if self.require_end:
-            self.end_mask = ((kinds != EXTRA) & (skipped + (K - 1 - position) <= slack)
-                             & (np.arange(S) == last[self.state_node]))
+            self.end_mask = (
+                (kinds != EXTRA) & (skipped + (K - 1 - position) <= slack) & (np.arange(S) == last[self.state_node])
+            )
         else:
             self.end_mask = np.ones(S, dtype=bool)
 
@@ -236,7 +248,7 @@ class TaskGraph:
         adj = np.zeros((self.n_states + 1, self.n_states), dtype=bool)  # extra row catches the padding
         cols = np.repeat(np.arange(self.n_states), self.predecessors.shape[1])
         adj[self.predecessors.ravel(), cols] = True
-        return adj[:self.n_states]
+        return adj[: self.n_states]
 
     def shortest_frames(self) -> int:
         """Fewest frames any path from a start to an end state needs (breadth-first over sub-states)."""
@@ -251,12 +263,15 @@ class TaskGraph:
         raise AssertionError("task graph has no path from a start to an end state")  # cannot happen by construction
 
     def __repr__(self) -> str:
-        return (f"TaskGraph(sequence={list(self.sequence)}, n_classes={self.n_classes}, "
-                f"repeatable={sorted(self.repeatable)}, slack={self.slack}, nodes={len(self.nodes)}, "
-                f"states={self.n_states})")
+        return (
+            f"TaskGraph(sequence={list(self.sequence)}, n_classes={self.n_classes}, "
+            f"repeatable={sorted(self.repeatable)}, slack={self.slack}, nodes={len(self.nodes)}, "
+            f"states={self.n_states})"
+        )
 
 
 # ---- the recursion shared by offline and online decoding ------------------------------------------
+
 
 class _Recursion:
     """One Viterbi step over all states at once; offline and online use the very same arithmetic."""
@@ -293,16 +308,21 @@ def _log_proba(proba: Any, n_classes: int, eps: float, first_frame: int = 0) -> 
     bad = ~np.isfinite(p) | (p < 0) | (p > 1 + _PROBA_TOLERANCE)
     if bad.any():
         t, c = np.argwhere(bad)[0]
-        raise ValueError(f"proba frame {first_frame + t}, class {c} is {float(p[t, c])!r}: expected a probability in [0, 1]")
+        raise ValueError(
+            f"proba frame {first_frame + t}, class {c} is {float(p[t, c])!r}: expected a probability in [0, 1]"
+        )
     return np.log(np.maximum(p, eps))
 
 
 def _no_end_message(graph: TaskGraph, n_frames: int) -> str:
-    return (f"{n_frames} frames are too few to complete the task: the shortest complete path needs "
-            f"{graph.shortest_frames()} frames (use require_end=False for truncated recordings)")
+    return (
+        f"{n_frames} frames are too few to complete the task: the shortest complete path needs "
+        f"{graph.shortest_frames()} frames (use require_end=False for truncated recordings)"
+    )
 
 
 # ---- offline ------------------------------------------------------------------------------------
+
 
 def viterbi_path(proba: np.ndarray, graph: TaskGraph, eps: float = 1e-8) -> np.ndarray:
     """Most likely state path (T,) of sub-state indices into `graph` for probabilities (T, C)."""
@@ -334,8 +354,9 @@ def viterbi_decode(proba: np.ndarray, graph: TaskGraph, eps: float = 1e-8) -> np
     return np.asarray(graph.state_class[viterbi_path(proba, graph, eps)])
 
 
-def decode_recordings(probas: Sequence[np.ndarray], graph: TaskGraph, eps: float = 1e-8,
-                      names: Sequence[str] | None = None) -> list[np.ndarray]:
+def decode_recordings(
+    probas: Sequence[np.ndarray], graph: TaskGraph, eps: float = 1e-8, names: Sequence[str] | None = None
+) -> list[np.ndarray]:
     """`viterbi_decode` of each recording's (T, C) probabilities; errors name the recording."""
     if names is not None and len(names) != len(probas):
         raise ValueError(f"{len(names)} names for {len(probas)} recordings")
@@ -349,6 +370,7 @@ def decode_recordings(probas: Sequence[np.ndarray], graph: TaskGraph, eps: float
 
 
 # ---- online -------------------------------------------------------------------------------------
+
 
 class OnlineDecoder:
     """Causal fixed-lag decoding: `push` one frame's probabilities, get the label of frame t - lag.
@@ -374,9 +396,9 @@ class OnlineDecoder:
 
     def reset(self) -> None:
         """Forget the stream; the next push is frame 0 of a new recording."""
-        self._t = 0                                   # frames pushed
-        self._delta: np.ndarray | None = None         # scores at the newest frame
-        self._bp: deque[np.ndarray] = deque(maxlen=self.lag + 1)        # back-pointers of the newest frames
+        self._t = 0  # frames pushed
+        self._delta: np.ndarray | None = None  # scores at the newest frame
+        self._bp: deque[np.ndarray] = deque(maxlen=self.lag + 1)  # back-pointers of the newest frames
         self._emission: deque[np.ndarray] = deque(maxlen=self.lag + 1)  # their per-state log-probabilities
         # Scores at the last emitted frame over paths that agree with all emitted labels (None: nothing emitted).
         self._anchor: np.ndarray | None = None
@@ -389,8 +411,9 @@ class OnlineDecoder:
         """Add frame t's probabilities (C,); return the label of frame t - lag, or None while t < lag."""
         row = np.asarray(p, dtype=np.float64)
         if row.shape != (self.graph.n_classes,):
-            raise ValueError(f"frame {self._t}: expected {self.graph.n_classes} class probabilities, "
-                             f"got shape {row.shape}")
+            raise ValueError(
+                f"frame {self._t}: expected {self.graph.n_classes} class probabilities, got shape {row.shape}"
+            )
         emission = _log_proba(row[None], self.graph.n_classes, self.eps, first_frame=self._t)[0]
         emission = emission[self.graph.state_class]
         self._emission.append(emission)
@@ -432,9 +455,12 @@ class OnlineDecoder:
         return [int(c) for c in self.graph.state_class[path]]
 
     def _warn_unfinished(self) -> None:
-        warnings.warn(f"stream of {self._t} frames ended where the task cannot be completed from the labels "
-                      "already emitted; the tail follows the best reachable state instead of an end state",
-                      RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"stream of {self._t} frames ended where the task cannot be completed from the labels "
+            "already emitted; the tail follows the best reachable state instead of an end state",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
     def _best_path(self, scores: np.ndarray, n_frames: int) -> list[int]:
         """States of the newest `n_frames` frames on the path ending in the best of `scores`."""
@@ -471,6 +497,7 @@ class OnlineDecoder:
 
 # ---- helpers ------------------------------------------------------------------------------------
 
+
 def _positive_int(value: Any, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name} must be a positive int, got {value!r}")
@@ -493,8 +520,9 @@ def _min_durations(spec: Any, n_classes: int) -> np.ndarray:
         return np.full(n_classes, _positive_int(spec, "min_duration"), dtype=np.int64)
     arr = np.asarray(spec)
     if arr.shape != (n_classes,):
-        raise ValueError(f"min_duration must be an int, a {{class: frames}} dict or {n_classes} values, "
-                         f"got shape {arr.shape}")
+        raise ValueError(
+            f"min_duration must be an int, a {{class: frames}} dict or {n_classes} values, got shape {arr.shape}"
+        )
     return np.array([_positive_int(d, f"min_duration[{c}]") for c, d in enumerate(arr.tolist())], dtype=np.int64)
 
 

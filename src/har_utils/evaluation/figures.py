@@ -15,6 +15,7 @@ position, onto tab10 (<= 10 classes, the thesis's colours: action 1 blue, 2 oran
 Undefined numbers (a class absent from the test recording, an ablation cell that
 does not exist such as 3S-LSTM on 2D only) are drawn as "–" on grey, never as 0.
 """
+
 from __future__ import annotations
 
 import os
@@ -72,7 +73,7 @@ def _wrap(name: str, width: int = LABEL_WIDTH) -> str:
     """Wrap a label at spaces, underscores and hyphens only, never inside a word: a class
     such as `anti_opening_device` breaks as `anti_opening_` / `device`, and a single word longer
     than `width` stays on one line."""
-    tokens = re.findall(r"[^ _-]+[_-]*| +", str(name))   # a word with the separators it ends in, or spaces
+    tokens = re.findall(r"[^ _-]+[_-]*| +", str(name))  # a word with the separators it ends in, or spaces
     lines, line = [], ""
     for token in tokens:
         if token.isspace():
@@ -89,8 +90,9 @@ def _wrap(name: str, width: int = LABEL_WIDTH) -> str:
     return "\n".join(lines) or str(name)
 
 
-def _annotate_cells(ax: Any, values: np.ndarray, texts: np.ndarray, cmap: Colormap, norm: Normalize,
-                    fontsize: float) -> None:
+def _annotate_cells(
+    ax: Any, values: np.ndarray, texts: np.ndarray, cmap: Colormap, norm: Normalize, fontsize: float
+) -> None:
     """Write each cell's text in black or white by the cell's brightness; NaN cells get "–"."""
     for (r, c), value in np.ndenumerate(values):
         if np.isnan(value):
@@ -101,8 +103,7 @@ def _annotate_cells(ax: Any, values: np.ndarray, texts: np.ndarray, cmap: Colorm
         ax.text(c + 0.5, r + 0.5, texts[r, c], ha="center", va="center", color=ink, fontsize=fontsize)
 
 
-def confusion_matrix_figure(cm_normalised: Any, classes: Sequence[str],
-                            title: str = "Confusion matrix") -> Figure:
+def confusion_matrix_figure(cm_normalised: Any, classes: Sequence[str], title: str = "Confusion matrix") -> Figure:
     """Row-normalised confusion matrix (rows = true class) as a percentage heatmap."""
     cm = np.asarray(cm_normalised, dtype=np.float64)
     n = len(classes)
@@ -113,8 +114,19 @@ def confusion_matrix_figure(cm_normalised: Any, classes: Sequence[str],
     ax = fig.add_subplot()
     cmap, norm = matplotlib.colormaps["Blues"], Normalize(0.0, 1.0)
     labels = [_wrap(c) for c in classes]
-    sns.heatmap(cm, ax=ax, cmap=cmap, vmin=0.0, vmax=1.0, square=True, linewidths=0.5, linecolor="white",
-                xticklabels=labels, yticklabels=labels, cbar_kws={"format": PercentFormatter(1.0), "shrink": 0.8})
+    sns.heatmap(
+        cm,
+        ax=ax,
+        cmap=cmap,
+        vmin=0.0,
+        vmax=1.0,
+        square=True,
+        linewidths=0.5,
+        linecolor="white",
+        xticklabels=labels,
+        yticklabels=labels,
+        cbar_kws={"format": PercentFormatter(1.0), "shrink": 0.8},
+    )
     ax.set_facecolor(MISSING_COLOR)  # NaN cells are masked by seaborn and show the background
     texts = np.vectorize(lambda v: f"{100 * v:.1f}")(np.nan_to_num(cm))
     _annotate_cells(ax, cm, texts, cmap, norm, fontsize=max(6.0, 11.0 - 0.4 * n))
@@ -137,8 +149,10 @@ def roc_figure(roc: Mapping[str, Any], classes: Sequence[str], title: str = "ROC
     per_class = roc.get("per_class", {})
     missing = [c for c in classes if c not in per_class]
     if missing or "micro" not in roc or "macro" not in roc:
-        raise ValueError(f"roc must be frame_metrics(...)['roc'] with per_class entries for every class "
-                         f"and micro/macro; missing classes {missing}")
+        raise ValueError(
+            f"roc must be frame_metrics(...)['roc'] with per_class entries for every class "
+            f"and micro/macro; missing classes {missing}"
+        )
     colors = class_colors(classes)
     fig = _new_figure(7.5, 6.0)
     ax = fig.add_subplot()
@@ -152,19 +166,36 @@ def roc_figure(roc: Mapping[str, Any], classes: Sequence[str], title: str = "ROC
     for key, style, color in (("micro", ":", "black"), ("macro", "--", "dimgray")):
         curve = roc[key]
         if len(curve["fpr"]):
-            ax.plot(curve["fpr"], curve["tpr"], ls=style, color=color, lw=2.2,
-                    label=f"{key}-average (AUC {curve['auc']:.2f})")
+            ax.plot(
+                curve["fpr"],
+                curve["tpr"],
+                ls=style,
+                color=color,
+                lw=2.2,
+                label=f"{key}-average (AUC {curve['auc']:.2f})",
+            )
     ax.plot([0, 1], [0, 1], color="lightgray", ls="--", lw=1, label="chance")
     ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="false positive rate", ylabel="true positive rate", title=title)
     ax.set_aspect("equal")
     legend_title = f"no curve (absent): {', '.join(absent)}" if absent else None
-    fig.legend(*ax.get_legend_handles_labels(), loc="outside right center", fontsize="small",
-               title=legend_title, title_fontsize="small")
+    fig.legend(
+        *ax.get_legend_handles_labels(),
+        loc="outside right center",
+        fontsize="small",
+        title=legend_title,
+        title_fontsize="small",
+    )
     return fig
 
 
-def probabilities_figure(proba: Any, y_true: Any, classes: Sequence[str], title: str = "Class probabilities",
-                         time: Any = None, kind: str = "stacked") -> Figure:
+def probabilities_figure(
+    proba: Any,
+    y_true: Any,
+    classes: Sequence[str],
+    title: str = "Class probabilities",
+    time: Any = None,
+    kind: str = "stacked",
+) -> Figure:
     """Per-frame class probabilities (stacked areas or lines) with the true label as a black step line.
 
     The true label is drawn against the right-hand axis, whose ticks are the class
@@ -175,8 +206,7 @@ def probabilities_figure(proba: Any, y_true: Any, classes: Sequence[str], title:
     y = encode_labels(y_true, names)
     p = np.asarray(proba, dtype=np.float64)
     if p.shape != (len(y), len(names)):
-        raise ValueError(f"proba has shape {p.shape}, expected ({len(y)}, {len(names)}) "
-                         f"(frames of y_true, classes)")
+        raise ValueError(f"proba has shape {p.shape}, expected ({len(y)}, {len(names)}) (frames of y_true, classes)")
     if kind not in ("stacked", "lines"):
         raise ValueError(f"kind must be 'stacked' or 'lines', got {kind!r}")
     if time is None:
@@ -193,8 +223,9 @@ def probabilities_figure(proba: Any, y_true: Any, classes: Sequence[str], title:
     else:
         for c, name in enumerate(names):
             ax.plot(x, p[:, c], color=colors[name], lw=1.2, drawstyle="steps-post")
-    ax.set(ylim=(0, 1), xlim=(x[0], x[-1]) if len(x) > 1 else None, xlabel=xlabel,
-           ylabel="class probability", title=title)
+    ax.set(
+        ylim=(0, 1), xlim=(x[0], x[-1]) if len(x) > 1 else None, xlabel=xlabel, ylabel="class probability", title=title
+    )
     truth = ax.twinx()
     truth.step(x, y, where="post", color="black", lw=1.8)
     truth.set_ylim(-0.5, len(names) - 0.5)
@@ -230,8 +261,9 @@ def _series(records: Sequence[Mapping[str, Any]], key: str, member: str) -> np.n
         try:
             out[i] = float(value)
         except (TypeError, ValueError):
-            raise ValueError(f"history{f' of {member!r}' if member else ''}, epoch entry {i}: "
-                             f"{key} = {value!r} is not a number") from None
+            raise ValueError(
+                f"history{f' of {member!r}' if member else ''}, epoch entry {i}: {key} = {value!r} is not a number"
+            ) from None
     return out
 
 
@@ -268,14 +300,15 @@ def training_curves_figure(history: Any, title: str = "Training curves") -> Figu
     for ax, (train_key, _) in zip(axes, panels):
         panel = PANEL_NAMES[train_key]
         ax.set(xlabel="epoch", ylabel=panel, title=f"{title}: {panel}" if title else panel)
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))   # epochs are whole numbers
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # epochs are whole numbers
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small")
     return fig
 
 
-def barcode_figure(y_true: Any, y_pred: Any, classes: Sequence[str],
-                   title: str = "Ground truth vs prediction") -> Figure:
+def barcode_figure(
+    y_true: Any, y_pred: Any, classes: Sequence[str], title: str = "Ground truth vs prediction"
+) -> Figure:
     """Segmentation barcode: ground truth on top, prediction(s) below, one colour per action.
 
     `y_pred` is one label sequence or a dict name -> sequence (one row per model).
@@ -304,8 +337,12 @@ def barcode_figure(y_true: Any, y_pred: Any, classes: Sequence[str],
             ax.spines[side].set_visible(False)
     axes[0].set_title(title)
     axes[-1].set_xlabel("frame")
-    fig.legend(handles=[Patch(color=colors[c], label=c) for c in names], loc="outside lower center",
-               ncol=min(len(names), 5), fontsize="small")
+    fig.legend(
+        handles=[Patch(color=colors[c], label=c) for c in names],
+        loc="outside lower center",
+        ncol=min(len(names), 5),
+        fontsize="small",
+    )
     return fig
 
 
@@ -319,12 +356,21 @@ def _numeric_table(table: Any, what: str) -> np.ndarray:
         raise ValueError(f"{what} columns {bad} are not numeric") from e
 
 
-def accuracy_heatmap_figure(table: pd.DataFrame, title: str = "Test accuracy [%]", fmt: str = ".2f",
-                            cmap: str = "viridis", *, std: pd.DataFrame | None = None,
-                            vmin: float | None = 0.0, vmax: float | None = 100.0,
-                            scale_label: str = "accuracy [%]", reference: pd.DataFrame | None = None,
-                            reference_title: str = "reference", xlabel: str | None = None,
-                            ylabel: str | None = None) -> Figure:
+def accuracy_heatmap_figure(
+    table: pd.DataFrame,
+    title: str = "Test accuracy [%]",
+    fmt: str = ".2f",
+    cmap: str = "viridis",
+    *,
+    std: pd.DataFrame | None = None,
+    vmin: float | None = 0.0,
+    vmax: float | None = 100.0,
+    scale_label: str = "accuracy [%]",
+    reference: pd.DataFrame | None = None,
+    reference_title: str = "reference",
+    xlabel: str | None = None,
+    ylabel: str | None = None,
+) -> Figure:
     """Ablation table (models as rows, feature sets as columns) as an annotated heatmap; NaN -> "–".
 
     The colour scale is FIXED (default 0-100 %, stated on the colour bar), so two heat maps
@@ -339,8 +385,10 @@ def accuracy_heatmap_figure(table: pd.DataFrame, title: str = "Test accuracy [%]
     if fixed:
         outside = finite[(finite < vmin) | (finite > vmax)]
         if outside.size:
-            raise ValueError(f"table has values {sorted(set(outside.round(3).tolist()))[:3]} outside the fixed colour "
-                             f"scale {vmin:g}..{vmax:g} (percent expected; pass vmin=vmax=None to scale to the data)")
+            raise ValueError(
+                f"table has values {sorted(set(outside.round(3).tolist()))[:3]} outside the fixed colour "
+                f"scale {vmin:g}..{vmax:g} (percent expected; pass vmin=vmax=None to scale to the data)"
+            )
         norm = Normalize(vmin, vmax)
     else:
         lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
@@ -350,9 +398,11 @@ def accuracy_heatmap_figure(table: pd.DataFrame, title: str = "Test accuracy [%]
         aligned = reference.reindex(index=table.index, columns=table.columns)
         ref_values = _numeric_table(aligned, "reference")
         if not np.isfinite(ref_values).any():
-            raise ValueError(f"reference shares no row and column with table (reference rows {list(reference.index)}, "
-                             f"columns {list(reference.columns)}; table rows {list(table.index)}, "
-                             f"columns {list(table.columns)})")
+            raise ValueError(
+                f"reference shares no row and column with table (reference rows {list(reference.index)}, "
+                f"columns {list(reference.columns)}; table rows {list(table.index)}, "
+                f"columns {list(table.columns)})"
+            )
         panels.append((aligned, ref_values, None, reference_title))
     if std is not None:
         std_values = _numeric_table(std.reindex(index=table.index, columns=table.columns), "std")
@@ -362,27 +412,36 @@ def accuracy_heatmap_figure(table: pd.DataFrame, title: str = "Test accuracy [%]
     fig = _new_figure(len(panels) * (1.6 * n_cols + 1.8) + 2.2, 0.8 * n_rows + 2.2)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for k, (ax, (frame, vals, spread, panel_title)) in enumerate(zip(axes, panels)):
-        sns.heatmap(vals, ax=ax, cmap=colormap, norm=norm, cbar=False, linewidths=0.5, linecolor="white",
-                    xticklabels=[_wrap(c) for c in frame.columns], yticklabels=[_wrap(r) for r in frame.index])
+        sns.heatmap(
+            vals,
+            ax=ax,
+            cmap=colormap,
+            norm=norm,
+            cbar=False,
+            linewidths=0.5,
+            linecolor="white",
+            xticklabels=[_wrap(c) for c in frame.columns],
+            yticklabels=[_wrap(r) for r in frame.index],
+        )
         if k:
-            ax.tick_params(axis="y", labelleft=False)   # same rows as the first panel
+            ax.tick_params(axis="y", labelleft=False)  # same rows as the first panel
         ax.set_facecolor(MISSING_COLOR)
         texts = np.vectorize(lambda v: format(v, fmt))(np.nan_to_num(vals))
         if spread is not None:
             spreads = np.vectorize(lambda v: format(v, fmt))(np.nan_to_num(spread))
             texts = np.where(np.isfinite(spread), np.char.add(np.char.add(texts, "\n± "), spreads), texts)
         _annotate_cells(ax, vals, texts, colormap, norm, fontsize=10 if spread is None else 9)
-        ax.set_title(_wrap(panel_title, int(9 * (1.6 * n_cols + 1.8))), fontsize=10)   # ~9 characters per inch
+        ax.set_title(_wrap(panel_title, int(9 * (1.6 * n_cols + 1.8))), fontsize=10)  # ~9 characters per inch
         ax.set_xlabel(xlabel or str(table.columns.name or "feature set"))
         ax.tick_params(axis="y", labelrotation=0)
     axes[0].set_ylabel(ylabel or str(table.index.name or "model"))
     scale = f"fixed scale {norm.vmin:g}–{norm.vmax:g}" if fixed else "scale: data range"
-    fig.colorbar(ScalarMappable(norm=norm, cmap=colormap), ax=list(axes), shrink=0.9,
-                 label=f"{scale_label} ({scale})")
+    fig.colorbar(ScalarMappable(norm=norm, cmap=colormap), ax=list(axes), shrink=0.9, label=f"{scale_label} ({scale})")
     return fig
 
 
 # ----------------------------------------------------------------------------- recording and extraction QA
+
 
 def recording_preview_figure(recording: Sequence[Any], n: int = 4, title: str | None = None) -> Figure:
     """`n` evenly spaced frames of a recording: colour on top, depth below (when it has depth).
@@ -403,7 +462,7 @@ def recording_preview_figure(recording: Sequence[Any], n: int = 4, title: str | 
     fig = _new_figure(3.2 * len(frames) + (1.0 if has_depth else 0.0), 5.0 if has_depth else 2.8)
     axes = fig.subplots(2 if has_depth else 1, len(frames), squeeze=False)
     for col, frame in enumerate(frames):
-        axes[0, col].imshow(frame.color[..., ::-1])         # BGR (OpenCV) -> RGB
+        axes[0, col].imshow(frame.color[..., ::-1])  # BGR (OpenCV) -> RGB
         axes[0, col].set_title(f"frame {frame.index} · {frame.time:.2f} s", fontsize=9)
     if has_depth:
         valid = np.concatenate([d[d > 0] for d in depths]).astype(np.float64)
@@ -420,8 +479,7 @@ def recording_preview_figure(recording: Sequence[Any], n: int = 4, title: str | 
     return fig
 
 
-def frame_intervals_figure(times: Any, fps: float | None = None,
-                           title: str = "Frame intervals") -> Figure:
+def frame_intervals_figure(times: Any, fps: float | None = None, title: str = "Frame intervals") -> Figure:
     """Time between consecutive frames over the take; a dashed line at the nominal 1/fps.
 
     Steady at 1/fps is a clean take; spikes are stalls; multiples of 1/fps are dropped frames.
@@ -450,8 +508,10 @@ def extraction_coverage_figure(table: pd.DataFrame, title: str = "What was found
     x_columns = pose2d_columns()[::2]
     missing = [c for c in ["frame", *x_columns] if c not in table.columns]
     if missing:
-        raise ValueError(f"table lacks columns {missing[:3]}{' ...' if len(missing) > 3 else ''}; "
-                         f"expected a dataset recording's table (frame, pose2d.<joint>.x|y, ...)")
+        raise ValueError(
+            f"table lacks columns {missing[:3]}{' ...' if len(missing) > 3 else ''}; "
+            f"expected a dataset recording's table (frame, pose2d.<joint>.x|y, ...)"
+        )
     frames = table["frame"].to_numpy()
     pieces = [c for c in table.columns if str(c).startswith(f"{OBJECTS}.")]
     has_depth = all(c in table.columns for c in depth_columns())
@@ -473,8 +533,9 @@ def extraction_coverage_figure(table: pd.DataFrame, title: str = "What was found
     return fig
 
 
-def save_figure(fig: Figure, path_without_suffix: str | os.PathLike[str], formats: Sequence[str] = ("png",),
-                dpi: int = 150) -> list[Path]:
+def save_figure(
+    fig: Figure, path_without_suffix: str | os.PathLike[str], formats: Sequence[str] = ("png",), dpi: int = 150
+) -> list[Path]:
     """Write `fig` as <path>.<format> for each format, each atomically, then close it.
 
     Each file is written to a hidden temporary name in the target folder and renamed,
@@ -489,8 +550,9 @@ def save_figure(fig: Figure, path_without_suffix: str | os.PathLike[str], format
         if unknown or not formats:
             raise ValueError(f"unsupported figure formats {unknown or list(formats)}; choose from {sorted(supported)}")
         if base.suffix.lstrip(".").lower() in supported:
-            raise ValueError(f"{base} already ends in a format suffix; pass the path without it "
-                             f"and choose formats={tuple(formats)}")
+            raise ValueError(
+                f"{base} already ends in a format suffix; pass the path without it and choose formats={tuple(formats)}"
+            )
         base.parent.mkdir(parents=True, exist_ok=True)
         written = []
         for fmt in formats:

@@ -13,6 +13,7 @@ colour frame when the dataset was extracted from a recording that is still there
 thesis did), schematically otherwise; a work piece is placed where the operator's wrists were
 when it first became visible. `importance_bars_figure` gives the same numbers with their std.
 """
+
 from __future__ import annotations
 
 import textwrap
@@ -23,10 +24,10 @@ from typing import Any, cast
 import numpy as np
 import pandas as pd
 from eli5.permutation_importance import iter_shuffled
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Patch, Rectangle
-from matplotlib.axes import Axes
 from matplotlib.text import Annotation, Text
 from matplotlib.transforms import Bbox
 
@@ -46,10 +47,14 @@ class ImportanceResult:
     report: dict[str, Any] = field(default_factory=dict)
 
 
-def permutation_importance(predict_proba: PredictProba, recordings: list[tuple[np.ndarray, np.ndarray]],
-                           columns_to_shuffle: list[list[int]], n_iter: int = 5,
-                           seed: int = 0, on_step: Callable[[], object] | None = None
-                           ) -> tuple[float, np.ndarray, np.ndarray]:
+def permutation_importance(
+    predict_proba: PredictProba,
+    recordings: list[tuple[np.ndarray, np.ndarray]],
+    columns_to_shuffle: list[list[int]],
+    n_iter: int = 5,
+    seed: int = 0,
+    on_step: Callable[[], object] | None = None,
+) -> tuple[float, np.ndarray, np.ndarray]:
     """(base accuracy, mean drop, std drop) for each entry of `columns_to_shuffle`.
 
     `predict_proba(X)` maps one recording's (T, F) features to (T, C) probabilities;
@@ -69,19 +74,25 @@ def permutation_importance(predict_proba: PredictProba, recordings: list[tuple[n
     # copy instead, which works for single columns and groups alike (a group keeps its rows together).
     rng = np.random.RandomState(seed)
     base = score(X, y)
+
     def drop(Xs: np.ndarray) -> float:
         value = base - score(Xs, y)
         if on_step is not None:
             on_step()
         return value
 
-    d = np.array([[drop(Xs) for Xs in iter_shuffled(X, columns_to_shuffle, pre_shuffle=True, random_state=rng)]
-                  for _ in range(n_iter)])  # (n_iter, n_units)
+    d = np.array(
+        [
+            [drop(Xs) for Xs in iter_shuffled(X, columns_to_shuffle, pre_shuffle=True, random_state=rng)]
+            for _ in range(n_iter)
+        ]
+    )  # (n_iter, n_units)
     return base, d.mean(axis=0), d.std(axis=0, ddof=1) if n_iter > 1 else np.zeros(d.shape[1])
 
 
-def column_units(columns: list[str]) -> tuple[list[str], list[list[int]], list[str], list[list[int]], list[str],
-                                               list[list[int]]]:
+def column_units(
+    columns: list[str],
+) -> tuple[list[str], list[list[int]], list[str], list[list[int]], list[str], list[list[int]]]:
     """The three ways of grouping columns: per column, per joint/work piece, per feature group."""
     feats = [[i] for i in range(len(columns))]
     joints: dict[str, list[int]] = {}
@@ -99,17 +110,24 @@ def importance_steps(columns: list[str], n_iter: int = 5) -> int:
     return n_iter * (len(feats) + len(jcols) + len(gcols))
 
 
-def compute_importance(predict_proba: PredictProba, recordings: list[tuple[np.ndarray, np.ndarray]],
-                       columns: list[str], n_iter: int = 5, seed: int = 0, on_step: Callable[[], object] | None = None
-                       ) -> tuple[float, pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+def compute_importance(
+    predict_proba: PredictProba,
+    recordings: list[tuple[np.ndarray, np.ndarray]],
+    columns: list[str],
+    n_iter: int = 5,
+    seed: int = 0,
+    on_step: Callable[[], object] | None = None,
+) -> tuple[float, pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     names, feats, jnames, jcols, gnames, gcols = column_units(columns)
     base, fm, fs = permutation_importance(predict_proba, recordings, feats, n_iter, seed, on_step)
     _, jm, js = permutation_importance(predict_proba, recordings, jcols, n_iter, seed, on_step)
     _, gm, gs = permutation_importance(predict_proba, recordings, gcols, n_iter, seed, on_step)
 
     def frame(keys: list[str], m: np.ndarray, s: np.ndarray, key: str) -> pd.DataFrame:
-        return (pd.DataFrame({key: keys, "importance": m, "std": s})
-                .sort_values("importance", ascending=False, ignore_index=True))
+        return pd.DataFrame({key: keys, "importance": m, "std": s}).sort_values(
+            "importance", ascending=False, ignore_index=True
+        )
+
     per_feature = frame(names, fm, fs, "feature")
     per_feature.insert(1, "group", per_feature["feature"].map(group_of))
     return base, per_feature, frame(jnames, jm, js, "joint"), frame(gnames, gm, gs, "group")
@@ -132,7 +150,7 @@ def piece_locations(table: pd.DataFrame, pieces: list[str], window: int = 40) ->
         seen = np.flatnonzero(table[f"{OBJECTS}.{p}"].to_numpy() > 0)
         if len(seen) == 0:
             continue
-        pts = wrists[:, seen[0]:seen[0] + window].reshape(-1, 2)
+        pts = wrists[:, seen[0] : seen[0] + window].reshape(-1, 2)
         pts = pts[~np.isnan(pts).any(axis=1)]
         if len(pts):
             out[p] = (float(pts[:, 0].mean()), float(pts[:, 1].mean()))
@@ -149,28 +167,48 @@ def importance_bars_figure(per_joint: pd.DataFrame, title: str, n_iter: int | No
     `per_joint` is `compute_importance`'s per-joint table (joint, importance, std as fractions)."""
     missing = [c for c in ("joint", "importance", "std") if c not in per_joint.columns]
     if missing or per_joint.empty:
-        raise ValueError(f"per_joint must be compute_importance's per-joint table with columns joint, importance, "
-                         f"std and at least one row; missing {missing}")
-    table = per_joint.sort_values("importance", ascending=True, ignore_index=True)   # largest on top
+        raise ValueError(
+            f"per_joint must be compute_importance's per-joint table with columns joint, importance, "
+            f"std and at least one row; missing {missing}"
+        )
+    table = per_joint.sort_values("importance", ascending=True, ignore_index=True)  # largest on top
     mean, std = 100 * table["importance"].to_numpy(float), 100 * table["std"].to_numpy(float)
     pieces = table["joint"].str.startswith("obj:").to_numpy()
     fig = Figure(figsize=(8.0, 0.32 * len(table) + 1.8), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     y = np.arange(len(table))
-    ax.barh(y, mean, xerr=std, color=np.where(pieces, "#d62728", "#1f4e79"), alpha=0.85,
-            error_kw={"ecolor": "black", "capsize": 2, "lw": 1})
+    ax.barh(
+        y,
+        mean,
+        xerr=std,
+        color=np.where(pieces, "#d62728", "#1f4e79"),
+        alpha=0.85,
+        error_kw={"ecolor": "black", "capsize": 2, "lw": 1},
+    )
     for yi, m, sd in zip(y, mean, std):
-        ax.annotate(f"{m:.2f} ± {sd:.2f}", (max(m + sd, 0.0), yi), xytext=(4, 0), textcoords="offset points",
-                    va="center", fontsize=7)
+        ax.annotate(
+            f"{m:.2f} ± {sd:.2f}",
+            (max(m + sd, 0.0), yi),
+            xytext=(4, 0),
+            textcoords="offset points",
+            va="center",
+            fontsize=7,
+        )
     ax.set_yticks(y, [_display_name(j) for j in table["joint"]], fontsize=8)
     ax.axvline(0, color="gray", lw=0.8)
     ax.set_xlim(min(0.0, float(np.nanmin(mean - std))) * 1.1, max(float(np.nanmax(mean + std)), 1e-3) * 1.25)
     shuffles = f"mean ± std over {n_iter} shuffles" if n_iter else "mean ± std over shuffles"
     ax.set(xlabel=f"accuracy drop when shuffled [percentage points] ({shuffles})", ylabel="joint / work piece")
     ax.set_title(textwrap.fill(title, 70), fontsize=10)
-    ax.legend(handles=[Patch(color="#1f4e79", label="joint (x, y and depth shuffled together)"),
-                       Patch(color="#d62728", label="work piece")], fontsize=7, loc="lower right")
+    ax.legend(
+        handles=[
+            Patch(color="#1f4e79", label="joint (x, y and depth shuffled together)"),
+            Patch(color="#d62728", label="work piece"),
+        ],
+        fontsize=7,
+        loc="lower right",
+    )
     ax.grid(axis="x", alpha=0.3)
     return fig
 
@@ -179,9 +217,9 @@ def _nice_floor(value: float) -> float:
     """The largest 1, 2 or 5 x 10^k not above `value` (> 0): round numbers for the circle-size key."""
     exp = np.floor(np.log10(value))
     for mant in (5.0, 2.0, 1.0):
-        if mant * 10 ** exp <= value:
-            return float(mant * 10 ** exp)
-    return float(10 ** exp)
+        if mant * 10**exp <= value:
+            return float(mant * 10**exp)
+    return float(10**exp)
 
 
 def _overlaps_any(box: Bbox, boxes: list[Bbox]) -> bool:
@@ -190,12 +228,13 @@ def _overlaps_any(box: Bbox, boxes: list[Bbox]) -> bool:
 
 def _text_box(ann: Annotation, renderer: Any) -> Bbox:
     """The display box of an annotation's text (not its leader line), with a little margin."""
-    ann.update_positions(renderer)          # an annotation's text position is only set when drawn
+    ann.update_positions(renderer)  # an annotation's text position is only set when drawn
     return Text.get_window_extent(ann, renderer).padded(3)
 
 
-def _place_label(ax: Axes, renderer: Any, anchor: tuple[float, float], text: str, clearance_pt: float,
-                 placed: list[Bbox], **kw: Any) -> Annotation:
+def _place_label(
+    ax: Axes, renderer: Any, anchor: tuple[float, float], text: str, clearance_pt: float, placed: list[Bbox], **kw: Any
+) -> Annotation:
     """An annotation of `anchor` at the first of 16 directions x 3 distances (beyond `clearance_pt`)
     where its box overlaps no box in `placed` and stays inside the axes; a thin leader line joins them."""
     frame = ax.get_window_extent(renderer)
@@ -203,11 +242,17 @@ def _place_label(ax: Axes, renderer: Any, anchor: tuple[float, float], text: str
     for distance in (clearance_pt + 6, clearance_pt + 22, clearance_pt + 40, clearance_pt + 64):
         for angle in np.deg2rad(np.arange(0, 360, 22.5) + 30):
             dx, dy = distance * np.cos(angle), distance * np.sin(angle)
-            ann = ax.annotate(text, anchor, xytext=(dx, dy), textcoords="offset points",
-                              ha="left" if dx > 1 else "right" if dx < -1 else "center",
-                              va="bottom" if dy > 1 else "top" if dy < -1 else "center",
-                              arrowprops={"arrowstyle": "-", "color": "dimgray", "lw": 0.6, "shrinkA": 0,
-                                          "shrinkB": 2}, zorder=6, **kw)
+            ann = ax.annotate(
+                text,
+                anchor,
+                xytext=(dx, dy),
+                textcoords="offset points",
+                ha="left" if dx > 1 else "right" if dx < -1 else "center",
+                va="bottom" if dy > 1 else "top" if dy < -1 else "center",
+                arrowprops={"arrowstyle": "-", "color": "dimgray", "lw": 0.6, "shrinkA": 0, "shrinkB": 2},
+                zorder=6,
+                **kw,
+            )
             box = _text_box(ann, renderer)
             inside = frame.contains(box.x0, box.y0) and frame.contains(box.x1, box.y1)
             if inside and not _overlaps_any(box, placed):
@@ -218,8 +263,17 @@ def _place_label(ax: Axes, renderer: Any, anchor: tuple[float, float], text: str
             ann.remove()
     # nowhere free: the first candidate (still readable, the caller's test would show it)
     assert best is not None
-    ann = ax.annotate(text, anchor, xytext=best[:2], textcoords="offset points", ha=best[2], va=best[3],
-                      arrowprops={"arrowstyle": "-", "color": "dimgray", "lw": 0.6}, zorder=6, **kw)
+    ann = ax.annotate(
+        text,
+        anchor,
+        xytext=best[:2],
+        textcoords="offset points",
+        ha=best[2],
+        va=best[3],
+        arrowprops={"arrowstyle": "-", "color": "dimgray", "lw": 0.6},
+        zorder=6,
+        **kw,
+    )
     placed.append(_text_box(ann, renderer))
     return ann
 
@@ -228,9 +282,15 @@ LABELLED_JOINTS = 5  # the most important joints get a value label; all work pie
 KEY_GID = "size key"  # the circles of the circle-size key (not importances)
 
 
-def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size: Sequence[int] | None, title: str,
-                   background: np.ndarray | None = None,
-                   row: int | None = None, n_iter: int | None = None) -> Figure:
+def heatmap_figure(
+    table: pd.DataFrame,
+    per_joint: pd.DataFrame,
+    image_size: Sequence[int] | None,
+    title: str,
+    background: np.ndarray | None = None,
+    row: int | None = None,
+    n_iter: int | None = None,
+) -> Figure:
     """The thesis's importance heat map for one recording's frame (`row`, default the representative one).
 
     Circles are drawn in image coordinates with their AREA proportional to the mean accuracy drop;
@@ -251,8 +311,7 @@ def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size: Seq
     if background is not None:
         background = np.asarray(background)
         if background.ndim != 3 or background.shape[:2] != (h, w):
-            raise ValueError(f"background has shape {background.shape}, expected ({h}, {w}, 3) for image_size "
-                             f"{w}x{h}")
+            raise ValueError(f"background has shape {background.shape}, expected ({h}, {w}, 3) for image_size {w}x{h}")
     imp = dict(zip(per_joint["joint"], per_joint["importance"].clip(lower=0)))
     spread = dict(zip(per_joint["joint"], per_joint["std"])) if "std" in per_joint else {}
     raw = dict(zip(per_joint["joint"], per_joint["importance"]))
@@ -270,21 +329,21 @@ def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size: Seq
         lo, hi = np.array([0.0, 0.0]), np.array([w, h], dtype=float)
     key_top = hi[1]
     hi = hi.copy()
-    hi[1] += 2.9 * r_max                       # a band below the picture for the circle-size key
+    hi[1] += 2.9 * r_max  # a band below the picture for the circle-size key
     span = hi - lo
     aspect = span[1] / max(span[0], 1.0)
     fig_h = min(max(9.0 * aspect + 0.8, 4.0), 14.0)
     fig = Figure(figsize=(9.0, fig_h))
     FigureCanvasAgg(fig)
-    ax = fig.add_axes((0.02, 0.02, 0.96, 0.96 - 0.6 / fig_h))   # 0.6 in on top for the two-line title
-    ax.set_anchor("N")                       # the picture right under the title, spare room below
+    ax = fig.add_axes((0.02, 0.02, 0.96, 0.96 - 0.6 / fig_h))  # 0.6 in on top for the two-line title
+    ax.set_anchor("N")  # the picture right under the title, spare room below
     if background is not None:
         ax.imshow(background, extent=(0, w, h, 0), zorder=0)
-    ax.add_patch(Rectangle((lo[0], key_top), span[0], hi[1] - key_top, facecolor="white", edgecolor="none",
-                           zorder=1))
+    ax.add_patch(Rectangle((lo[0], key_top), span[0], hi[1] - key_top, facecolor="white", edgecolor="none", zorder=1))
     if background is None:
-        ax.add_patch(Rectangle((lo[0], lo[1]), span[0], key_top - lo[1], facecolor="#f2f2f2", edgecolor="none",
-                               zorder=0))
+        ax.add_patch(
+            Rectangle((lo[0], lo[1]), span[0], key_top - lo[1], facecolor="#f2f2f2", edgecolor="none", zorder=0)
+        )
     for a, b in COCO18_LIMBS:
         (xa, ya), (xb, yb) = pos[a], pos[b]
         if not np.isnan([xa, ya, xb, yb]).any():
@@ -295,8 +354,10 @@ def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size: Seq
 
     def ring(x: float, y: float, value: float, dashed: bool = False) -> None:
         if value > 0:
-            ax.add_patch(Circle((x, y), radius(value), fill=False, edgecolor="red", lw=2,
-                                ls="--" if dashed else "-", zorder=4))
+            ax.add_patch(
+                Circle((x, y), radius(value), fill=False, edgecolor="red", lw=2, ls="--" if dashed else "-", zorder=4)
+            )
+
     for j, (x, y) in pos.items():
         if not np.isnan([x, y]).any():
             ax.plot([x], [y], "o", ms=4, color="#1f4e79", zorder=3)
@@ -321,13 +382,20 @@ def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size: Seq
     font = {"fontsize": 7, "bbox": {"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8}}
     for p, (x, y) in pieces.items():
         key = f"obj:{p}"
-        _place_label(ax, renderer, (x, y), f"{p.replace('_', ' ')}\n{value_text(key)}",
-                     radius(imp.get(key, 0)) * points_per_unit, placed, **font)
-    top = [j for j in sorted((j for j in pos if imp.get(j, 0) > 0), key=lambda j: -imp[j])
-           if not np.isnan(pos[j]).any()][:LABELLED_JOINTS]
+        _place_label(
+            ax,
+            renderer,
+            (x, y),
+            f"{p.replace('_', ' ')}\n{value_text(key)}",
+            radius(imp.get(key, 0)) * points_per_unit,
+            placed,
+            **font,
+        )
+    top = [
+        j for j in sorted((j for j in pos if imp.get(j, 0) > 0), key=lambda j: -imp[j]) if not np.isnan(pos[j]).any()
+    ][:LABELLED_JOINTS]
     for j in top:
-        _place_label(ax, renderer, pos[j], f"{j}\n{value_text(j)}", radius(imp[j]) * points_per_unit, placed,
-                     **font)
+        _place_label(ax, renderer, pos[j], f"{j}\n{value_text(j)}", radius(imp[j]) * points_per_unit, placed, **font)
     # circle-size key in the band below the picture: three round drops up to the largest
     largest = 100 * scale
     steps = [_nice_floor(largest) * f for f in (1.0, 0.5, 0.25)] if largest > 0 else []
@@ -335,11 +403,15 @@ def heatmap_figure(table: pd.DataFrame, per_joint: pd.DataFrame, image_size: Seq
     ax.text(lo[0] + 0.03 * span[0], y_key, "circle area ∝\naccuracy drop", va="center", fontsize=8, zorder=5)
     for k, value in enumerate(steps):
         x_key = lo[0] + span[0] * (0.45 + 0.2 * k)
-        ax.add_patch(Circle((x_key, y_key), radius(value / 100), fill=False, edgecolor="red", lw=2, zorder=4,
-                            gid=KEY_GID))
+        ax.add_patch(
+            Circle((x_key, y_key), radius(value / 100), fill=False, edgecolor="red", lw=2, zorder=4, gid=KEY_GID)
+        )
         ax.text(x_key, y_key + 1.05 * r_max, f"{value:g} pts", ha="center", va="top", fontsize=8, zorder=5)
     shuffles = f" over {n_iter} shuffles" if n_iter else ""
     where = "on the recording's colour frame" if background is not None else "schematic (no video)"
-    fig.suptitle(textwrap.fill(title, 90) + f"\nframe {int(frame_row['frame']) if 'frame' in frame_row else index}, "
-                 f"{where}; dashed = work piece; labels: drop in points, mean ± std{shuffles}", fontsize=9)
+    fig.suptitle(
+        textwrap.fill(title, 90) + f"\nframe {int(frame_row['frame']) if 'frame' in frame_row else index}, "
+        f"{where}; dashed = work piece; labels: drop in points, mean ± std{shuffles}",
+        fontsize=9,
+    )
     return fig

@@ -20,6 +20,7 @@ recording, so "undefined" must stay visibly undefined rather than turn into 0 or
 - `flat_metrics` turns a result into MLflow-loggable scalars; class names are made
   into valid MLflow keys by replacing characters MLflow rejects with "_".
 """
+
 from __future__ import annotations
 
 import re
@@ -71,8 +72,10 @@ def encode_labels(y: Iterable[Any], classes: Sequence[str], name: str = "y_true"
         if not known.all():
             bad = int(np.flatnonzero(~known)[0])
             unknown = sorted(set(as_str[~known].tolist()))
-            raise ValueError(f"{name}[{bad}] = {str(as_str[bad])!r} is not a class name; unknown labels {unknown}, "
-                             f"classes are {names}")
+            raise ValueError(
+                f"{name}[{bad}] = {str(as_str[bad])!r} is not a class name; unknown labels {unknown}, "
+                f"classes are {names}"
+            )
         order = np.argsort(names)
         return order[np.searchsorted(np.asarray(names)[order], as_str)].astype(np.int64)
     if arr.dtype.kind == "f":
@@ -95,8 +98,10 @@ def _check_proba(proba: Any, n_frames: int, n_classes: int) -> np.ndarray:
     if p.ndim != 2:
         raise ValueError(f"proba must be 2-D (frames, classes), got shape {p.shape}")
     if p.shape != (n_frames, n_classes):
-        raise ValueError(f"proba has shape {p.shape} but y_true has {n_frames} frames and there are "
-                         f"{n_classes} classes; expected ({n_frames}, {n_classes})")
+        raise ValueError(
+            f"proba has shape {p.shape} but y_true has {n_frames} frames and there are "
+            f"{n_classes} classes; expected ({n_frames}, {n_classes})"
+        )
     bad_value = ~np.isfinite(p) | (p < 0) | (p > 1)
     if bad_value.any():
         t, c = (int(v) for v in np.argwhere(bad_value)[0])
@@ -104,8 +109,10 @@ def _check_proba(proba: Any, n_frames: int, n_classes: int) -> np.ndarray:
     off = np.abs(p.sum(axis=1) - 1.0) > ROW_SUM_TOLERANCE
     if off.any():
         t = int(np.flatnonzero(off)[0])
-        raise ValueError(f"proba row {t} sums to {p[t].sum():.6f}, not 1 (tolerance {ROW_SUM_TOLERANCE}); "
-                         f"pass softmax probabilities, not logits")
+        raise ValueError(
+            f"proba row {t} sums to {p[t].sum():.6f}, not 1 (tolerance {ROW_SUM_TOLERANCE}); "
+            f"pass softmax probabilities, not logits"
+        )
     return p
 
 
@@ -166,8 +173,7 @@ def frame_metrics(y_true: Iterable[Any], proba: Any, classes: Sequence[str]) -> 
     y_pred = p.argmax(axis=1)
     labels = np.arange(len(names))
 
-    precision, recall, f1, support = precision_recall_fscore_support(
-        y, y_pred, labels=labels, zero_division=np.nan)
+    precision, recall, f1, support = precision_recall_fscore_support(y, y_pred, labels=labels, zero_division=np.nan)
     occurring = np.isin(labels, y) | np.isin(labels, y_pred)
     counts = confusion_matrix(y, y_pred, labels=labels)
     roc = _roc(y, p, names)
@@ -180,8 +186,12 @@ def frame_metrics(y_true: Iterable[Any], proba: Any, classes: Sequence[str]) -> 
         "accuracy": float(accuracy_score(y, y_pred)),
         "macro_f1": float(np.mean(f1[occurring])),
         "per_class": {
-            name: {"precision": float(precision[c]), "recall": float(recall[c]),
-                   "f1": float(f1[c]) if occurring[c] else float("nan"), "support": int(support[c])}
+            name: {
+                "precision": float(precision[c]),
+                "recall": float(recall[c]),
+                "f1": float(f1[c]) if occurring[c] else float("nan"),
+                "support": int(support[c]),
+            }
             for c, name in enumerate(names)
         },
         "confusion": counts,
@@ -213,8 +223,9 @@ def flat_metrics(result: Mapping[str, Any]) -> dict[str, float]:
     for key, value in values.items():
         safe = metric_key(key)
         if safe in origin:
-            raise ValueError(f"metric names {origin[safe]!r} and {key!r} both become MLflow key {safe!r}; "
-                             f"rename one of the classes")
+            raise ValueError(
+                f"metric names {origin[safe]!r} and {key!r} both become MLflow key {safe!r}; rename one of the classes"
+            )
         origin[safe] = key
         if np.isfinite(value):
             flat[safe] = value

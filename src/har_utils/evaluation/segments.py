@@ -28,6 +28,7 @@ literature:
   and every run's test metrics come from it (`experiments.experiment.evaluate_predictions`,
   pooled over the fold's test recordings, with the dataset's background classes).
 """
+
 from __future__ import annotations
 
 from collections.abc import Collection, Iterable, Sequence
@@ -57,15 +58,19 @@ def _as_labels(labels: Iterable[Any], name: str) -> np.ndarray:
         missing = (arr != arr) | (arr == None)  # noqa: E711 -- elementwise test for None
         if missing.any():
             bad = int(np.flatnonzero(missing)[0])
-            raise ValueError(f"{name}[{bad}] is missing ({arr[bad:bad + 1].tolist()[0]!r}); every frame needs a label")
+            raise ValueError(
+                f"{name}[{bad}] is missing ({arr[bad : bad + 1].tolist()[0]!r}); every frame needs a label"
+            )
     return arr
 
 
 def _as_background(background: Collection[Any], reference: np.ndarray) -> np.ndarray:
     items = np.asarray([background] if isinstance(background, str) else list(background))
     if len(items) and len(reference) and _kind(items) != _kind(reference):
-        raise ValueError(f"background labels {items.tolist()} are {_kind(items)} but the frame labels are "
-                         f"{_kind(reference)}; they would never match")
+        raise ValueError(
+            f"background labels {items.tolist()} are {_kind(items)} but the frame labels are "
+            f"{_kind(reference)}; they would never match"
+        )
     return items
 
 
@@ -85,8 +90,9 @@ def to_segments(labels: Iterable[Any], background: Collection[Any] = ()) -> list
     """Maximal runs of equal labels as (label, start, end_exclusive), background runs dropped."""
     arr = _as_labels(labels, "labels")
     starts, ends, first = _runs(arr, background)
-    return [(arr[i].item() if hasattr(arr[i], "item") else arr[i], int(s), int(e))
-            for i, s, e in zip(first, starts, ends)]
+    return [
+        (arr[i].item() if hasattr(arr[i], "item") else arr[i], int(s), int(e)) for i, s, e in zip(first, starts, ends)
+    ]
 
 
 def _check_pair(pred: Iterable[Any], true: Iterable[Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -95,8 +101,9 @@ def _check_pair(pred: Iterable[Any], true: Iterable[Any]) -> tuple[np.ndarray, n
     if len(p) != len(t):
         raise ValueError(f"pred has {len(p)} frames but true has {len(t)}; they must label the same frames")
     if len(p) and _kind(p) != _kind(t):
-        raise ValueError(f"pred holds {_kind(p)} but true holds {_kind(t)}; encode both the same way "
-                         f"(class indices or class names)")
+        raise ValueError(
+            f"pred holds {_kind(p)} but true holds {_kind(t)}; encode both the same way (class indices or class names)"
+        )
     return p, t
 
 
@@ -127,8 +134,9 @@ def edit_score(pred: Iterable[Any], true: Iterable[Any], background: Collection[
     return 100.0 * (1.0 - levenshtein(p_labels, t_labels) / longest)
 
 
-def segment_counts(pred: Iterable[Any], true: Iterable[Any], overlap: float,
-                   background: Collection[Any] = ()) -> tuple[int, int, int]:
+def segment_counts(
+    pred: Iterable[Any], true: Iterable[Any], overlap: float, background: Collection[Any] = ()
+) -> tuple[int, int, int]:
     """(TP, FP, FN) of predicted segments at one IoU threshold, matched as in MS-TCN."""
     # 0 is excluded: the reference would then accept a best "match" of another label (IoU 0).
     if not 0.0 < overlap <= 1.0:
@@ -170,8 +178,12 @@ def _f1_key(overlap: float) -> str:
     return f"f1@{round(overlap * 100):d}"
 
 
-def f1_at(pred: Iterable[Any], true: Iterable[Any], overlaps: Sequence[float] = DEFAULT_OVERLAPS,
-          background: Collection[Any] = ()) -> dict[str, float]:
+def f1_at(
+    pred: Iterable[Any],
+    true: Iterable[Any],
+    overlaps: Sequence[float] = DEFAULT_OVERLAPS,
+    background: Collection[Any] = (),
+) -> dict[str, float]:
     """Segmental F1 (0..100) at each IoU threshold, keyed "f1@10", "f1@25", "f1@50"."""
     return {_f1_key(k): _f1_from_counts(*segment_counts(pred, true, k, background)) for k in overlaps}
 
@@ -183,8 +195,12 @@ def over_segmentation(pred: Iterable[Any], true: Iterable[Any], background: Coll
     return len(_runs(p, background)[0]) / n_true if n_true else float("nan")
 
 
-def segment_metrics(pred: Iterable[Any], true: Iterable[Any], background: Collection[Any] = (),
-                    overlaps: Sequence[float] = DEFAULT_OVERLAPS) -> dict[str, float]:
+def segment_metrics(
+    pred: Iterable[Any],
+    true: Iterable[Any],
+    background: Collection[Any] = (),
+    overlaps: Sequence[float] = DEFAULT_OVERLAPS,
+) -> dict[str, float]:
     """edit, f1@10/25/50, n_pred_segments, n_true_segments, over_segmentation of one recording."""
     p, t = _check_pair(pred, true)
     n_pred, n_true = len(_runs(p, background)[0]), len(_runs(t, background)[0])
@@ -197,9 +213,11 @@ def segment_metrics(pred: Iterable[Any], true: Iterable[Any], background: Collec
     }
 
 
-def pooled_segment_metrics(pairs: Iterable[tuple[Iterable[Any], Iterable[Any]]],
-                           background: Collection[Any] = (),
-                           overlaps: Sequence[float] = DEFAULT_OVERLAPS) -> dict[str, float]:
+def pooled_segment_metrics(
+    pairs: Iterable[tuple[Iterable[Any], Iterable[Any]]],
+    background: Collection[Any] = (),
+    overlaps: Sequence[float] = DEFAULT_OVERLAPS,
+) -> dict[str, float]:
     """Dataset-level numbers over (pred, true) recordings, pooled as the MS-TCN script does.
 
     Edit is the mean per-recording Edit; F1 pools TP/FP/FN over recordings;

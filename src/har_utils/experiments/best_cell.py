@@ -5,6 +5,7 @@ figures are rebuilt from the per-frame predictions the run logged (`predictions.
 folds' predictions pooled for a cross-validated cell), so they are exactly the run's numbers, and
 are written at 300 dpi as PNG and SVG, marked SIMULATED when the data are.
 """
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -24,8 +25,12 @@ MAX_RECORDING_FIGURES = 2  # probabilities + barcode for this many test recordin
 def _predictions(client: MlflowClient, run) -> pd.DataFrame:
     runs = [run]
     if run.data.tags.get("cv") == "parent":
-        runs = client.search_runs([run.info.experiment_id], f"tags.`mlflow.parentRunId` = '{run.info.run_id}'",
-                                  max_results=1000, order_by=["attributes.start_time ASC"])
+        runs = client.search_runs(
+            [run.info.experiment_id],
+            f"tags.`mlflow.parentRunId` = '{run.info.run_id}'",
+            max_results=1000,
+            order_by=["attributes.start_time ASC"],
+        )
     parts = []
     for r in runs:
         try:
@@ -35,10 +40,16 @@ def _predictions(client: MlflowClient, run) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
-def write_best_cell_figures(cells: pd.DataFrame, classes: list[str], out: Path, split: str, simulated: bool,
-                            feature_names: Mapping[str, str] | None = None,
-                            client: MlflowClient | None = None, background: list[str] | tuple = ()
-                            ) -> tuple[dict[str, str], list[str]]:
+def write_best_cell_figures(
+    cells: pd.DataFrame,
+    classes: list[str],
+    out: Path,
+    split: str,
+    simulated: bool,
+    feature_names: Mapping[str, str] | None = None,
+    client: MlflowClient | None = None,
+    background: list[str] | tuple = (),
+) -> tuple[dict[str, str], list[str]]:
     """Figures of the cell best on validation among `cells` (rows of one split with a run_id) into `out`;
     `feature_names` maps feature-set keys to the names the report shows.
 
@@ -61,14 +72,20 @@ def write_best_cell_figures(cells: pd.DataFrame, classes: list[str], out: Path, 
         figures.save_figure(fig, out / f"{stem}_{name}", formats=("png", "svg"), dpi=300)
         paths[name] = str(out / f"{stem}_{name}.png")
 
-    save(figures.confusion_matrix_figure(frame["confusion_normalised"], classes, f"Confusion — {label}{sim}"),
-         "confusion_matrix")
+    save(
+        figures.confusion_matrix_figure(frame["confusion_normalised"], classes, f"Confusion — {label}{sim}"),
+        "confusion_matrix",
+    )
     save(figures.roc_figure(frame["roc"], classes, f"ROC — {label}{sim}"), "roc")
     for name, fig in recording_figures(predictions, classes, f"{label}{sim}", MAX_RECORDING_FIGURES):
         save(fig, name)
-    md = [f"### Best cell on validation, split `{split}`{sim}", "",
-          f"{label}: run `{run.info.run_id}`, chosen by {SELECTION_METRIC} {100 * score:.2f} % on the "
-          f"validation recordings (test scores were not looked at). Its test figures:", ""]
+    md = [
+        f"### Best cell on validation, split `{split}`{sim}",
+        "",
+        f"{label}: run `{run.info.run_id}`, chosen by {SELECTION_METRIC} {100 * score:.2f} % on the "
+        f"validation recordings (test scores were not looked at). Its test figures:",
+        "",
+    ]
     md += [f"- `{Path(p).name}` (+ `.svg`)" for p in paths.values()] + [""]
     paths["run_id"] = run.info.run_id
     return paths, md

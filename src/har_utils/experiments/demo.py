@@ -12,6 +12,7 @@ tables and figures land in reports/; every run is in MLflow.
 The data come from the simulator (har_utils.sim.simulator), so every number printed here is
 SIMULATED: it shows the pipeline working, not what the thesis measured.
 """
+
 from __future__ import annotations
 
 import json
@@ -39,9 +40,17 @@ def ensure_simulated(task: str, data_dir: Path, seed: int = 0):
     return write_synthetic_dataset(task, path, seed=seed, overwrite=True)
 
 
-def run_demo(profile: str = "demo", data_dir: Path | None = None, tasks=("ech", "ccd"), grid: str = "thesis",
-             workers: int | None = None, report_dir: Path | None = None, seed: int = 0) -> dict:
+def run_demo(
+    profile: str = "demo",
+    data_dir: Path | None = None,
+    tasks=("ech", "ccd"),
+    grid: str = "thesis",
+    workers: int | None = None,
+    report_dir: Path | None = None,
+    seed: int = 0,
+) -> dict:
     import papermill as pm
+
     root = project_root()
     data_dir = Path(data_dir) if data_dir else root / "data"
     report_dir = Path(report_dir) if report_dir else root / "reports"
@@ -56,21 +65,44 @@ def run_demo(profile: str = "demo", data_dir: Path | None = None, tasks=("ech", 
         ds = ensure_simulated(task, data_dir, seed)
         print(f"\n[{task}] {ds} — SIMULATED data", flush=True)
         result = executed / f"04_ablation_{task}.json"
-        pm.execute_notebook(str(root / "notebooks" / "04_ablation.ipynb"), str(executed / f"04_ablation_{task}.ipynb"),
-                            parameters={"dataset": str(ds.path), "grid": grid, "profile": profile, "workers": workers,
-                                        "experiment": f"har-{task}", "report_dir": str(report_dir),
-                                        "result_file": str(result)},
-                            kernel_name="python3", progress_bar=False, log_output=True, stdout_file=sys.stdout,
-                            cwd=str(root), **papermill_kwargs())
+        pm.execute_notebook(
+            str(root / "notebooks" / "04_ablation.ipynb"),
+            str(executed / f"04_ablation_{task}.ipynb"),
+            parameters={
+                "dataset": str(ds.path),
+                "grid": grid,
+                "profile": profile,
+                "workers": workers,
+                "experiment": f"har-{task}",
+                "report_dir": str(report_dir),
+                "result_file": str(result),
+            },
+            kernel_name="python3",
+            progress_bar=False,
+            log_output=True,
+            stdout_file=sys.stdout,
+            cwd=str(root),
+            **papermill_kwargs(),
+        )
         g = json.loads(result.read_text())
         overall.step(f"[{task}] grid done; next: feature importance on its best run (ELI5, a few minutes)")
         imp_result = executed / f"05_feature_importance_{task}.json"
-        pm.execute_notebook(str(root / "notebooks" / "05_feature_importance.ipynb"),
-                            str(executed / f"05_feature_importance_{task}.ipynb"),
-                            parameters={"experiment": f"har-{task}", "grid_parent_run_id": g["parent_run_id"],
-                                        "report_dir": str(report_dir), "result_file": str(imp_result)},
-                            kernel_name="python3", progress_bar=False, log_output=True, stdout_file=sys.stdout,
-                            cwd=str(root), **papermill_kwargs())
+        pm.execute_notebook(
+            str(root / "notebooks" / "05_feature_importance.ipynb"),
+            str(executed / f"05_feature_importance_{task}.ipynb"),
+            parameters={
+                "experiment": f"har-{task}",
+                "grid_parent_run_id": g["parent_run_id"],
+                "report_dir": str(report_dir),
+                "result_file": str(imp_result),
+            },
+            kernel_name="python3",
+            progress_bar=False,
+            log_output=True,
+            stdout_file=sys.stdout,
+            cwd=str(root),
+            **papermill_kwargs(),
+        )
         imp = json.loads(imp_result.read_text())
         overall.step(f"[{task}] importance done")
         out[task] = {"grid": g, "importance": imp}
@@ -82,8 +114,10 @@ def run_demo(profile: str = "demo", data_dir: Path | None = None, tasks=("ech", 
         if r["grid"]["failures"]:
             print(f"FAILED cells: {r['grid']['failures']}")
         sel = r["importance"]["report"].get("selection", {})
-        print(f"importance heat map of run {r['importance']['run_id']} ({sel.get('why', 'best on validation')}): "
-              f"{r['importance']['report']['heatmap']}")
+        print(
+            f"importance heat map of run {r['importance']['run_id']} ({sel.get('why', 'best on validation')}): "
+            f"{r['importance']['report']['heatmap']}"
+        )
     print(f"\nreports: {report_dir}   executed notebooks: {executed}")
     print(f"MLflow:  {ui_command()}")
     return out

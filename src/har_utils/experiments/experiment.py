@@ -10,6 +10,7 @@ of every metric (each child's segment metrics pooled over its test recordings), 
 `n_folds`/`n_seeds`. Every run also logs `val_accuracy` (its kept weights on its
 validation recordings), the score model selection may use; test metrics are only reported.
 """
+
 from __future__ import annotations
 
 import time
@@ -92,11 +93,23 @@ def default_experiment(dataset: Dataset) -> str:
     return f"har-{dataset.task}"
 
 
-def run_experiment(dataset: Dataset | str, model: str, features: str = "all", split: str = "thesis",
-                   profile: str | None = None, overrides: dict | None = None, experiment: str | None = None,
-                   run_name: str | None = None, parent_run_id: str | None = None, tags: dict | None = None,
-                   log_model: bool = True, progress: bool = True, max_recording_figures: int = 2,
-                   log_figures: bool = True, threads: int | None = None) -> RunResult:
+def run_experiment(
+    dataset: Dataset | str,
+    model: str,
+    features: str = "all",
+    split: str = "thesis",
+    profile: str | None = None,
+    overrides: dict | None = None,
+    experiment: str | None = None,
+    run_name: str | None = None,
+    parent_run_id: str | None = None,
+    tags: dict | None = None,
+    log_model: bool = True,
+    progress: bool = True,
+    max_recording_figures: int = 2,
+    log_figures: bool = True,
+    threads: int | None = None,
+) -> RunResult:
     """Train and evaluate one cell and log it to MLflow; returns run id(s), metrics and predictions.
 
     `threads` caps torch's threads (the grid gives each parallel cell cores // workers)."""
@@ -115,17 +128,43 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
     experiment = experiment or default_experiment(ds)
     run_name = run_name or f"{model}-{features}-{split}"
     base = {
-        "model": model, "features": features, "feature_groups": list(groups),
-        "n_features": sum(len(c) for c in groups.values()), "split": split, "profile": profile or "",
-        "task": ds.task, "dataset": str(ds.path) if ds.path else "", "dataset_fingerprint": ds.fingerprint,
-        "classes": ds.classes, "n_classes": len(ds.classes), "background": ds.background, "simulated": ds.manifest.simulated, "n_val": n_val,
-        "split_seed": split_seed, "seeds": seeds, **hp,
+        "model": model,
+        "features": features,
+        "feature_groups": list(groups),
+        "n_features": sum(len(c) for c in groups.values()),
+        "split": split,
+        "profile": profile or "",
+        "task": ds.task,
+        "dataset": str(ds.path) if ds.path else "",
+        "dataset_fingerprint": ds.fingerprint,
+        "classes": ds.classes,
+        "n_classes": len(ds.classes),
+        "background": ds.background,
+        "simulated": ds.manifest.simulated,
+        "n_val": n_val,
+        "split_seed": split_seed,
+        "seeds": seeds,
+        **hp,
     }
-    tags = {"task": ds.task, "model": model, "features": features, "split": split,
-            "dataset_fingerprint": ds.fingerprint, "simulated": str(ds.manifest.simulated).lower(),
-            **(tags or {})}
-    cell = dict(ds=ds, model=model, groups=groups, base=base, log_model=log_model,
-                progress=progress, max_recording_figures=max_recording_figures, log_figures=log_figures)
+    tags = {
+        "task": ds.task,
+        "model": model,
+        "features": features,
+        "split": split,
+        "dataset_fingerprint": ds.fingerprint,
+        "simulated": str(ds.manifest.simulated).lower(),
+        **(tags or {}),
+    }
+    cell = dict(
+        ds=ds,
+        model=model,
+        groups=groups,
+        base=base,
+        log_model=log_model,
+        progress=progress,
+        max_recording_figures=max_recording_figures,
+        log_figures=log_figures,
+    )
     described = {"mlflow.note.content": run_description(ds, model, features, split, len(folds)), **source_tags()}
     if len(folds) == 1 and len(seeds) == 1:
         with mlflow_io.tracked_run(experiment, run_name, parent_run_id, {**described, **tags}) as run:
@@ -141,16 +180,20 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
             for seed in seeds:
                 name = f"{run_name}/{fold.name}" + (f"/seed{seed}" if len(seeds) > 1 else "")
                 label = f"{model} {features} fold {k}/{len(folds)} ({fold.name})" + (
-                    f" seed {seed}" if len(seeds) > 1 else "")
-                with mlflow_io.tracked_run(experiment, name, parent.info.run_id,
-                                          {**tags, "cv": "fold", "seed": str(seed)}) as child:
-                    results.append(_run_fold(fold, child.info.run_id, hp={**hp, "seed": seed}, seed=seed, **cell,
-                                             bar_label=label))
+                    f" seed {seed}" if len(seeds) > 1 else ""
+                )
+                with mlflow_io.tracked_run(
+                    experiment, name, parent.info.run_id, {**tags, "cv": "fold", "seed": str(seed)}
+                ) as child:
+                    results.append(
+                        _run_fold(fold, child.info.run_id, hp={**hp, "seed": seed}, seed=seed, **cell, bar_label=label)
+                    )
         summary = aggregate([r.metrics for r in results])
         summary.update({"n_folds": float(len(folds)), "n_seeds": float(len(seeds))})
         mlflow.log_metrics({**summary, **headline_metrics(summary)})
-        per_fold = pd.DataFrame([{"fold": r.fold.name, "seed": r.seed, "run_id": r.run_id, **r.metrics}
-                                 for r in results])
+        per_fold = pd.DataFrame(
+            [{"fold": r.fold.name, "seed": r.seed, "run_id": r.run_id, **r.metrics} for r in results]
+        )
         mlflow_io.log_dataframe(per_fold, "folds.csv")
         pooled = pd.concat([r.predictions for r in results], ignore_index=True)
         if log_figures:
@@ -158,32 +201,56 @@ def run_experiment(dataset: Dataset | str, model: str, features: str = "all", sp
     return RunResult(parent.info.run_id, results, summary, experiment)
 
 
-def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict, hp: dict, seed: int, base: dict,
-              log_model: bool, progress: bool, max_recording_figures: int, log_figures: bool,
-              bar_label: str | None = None) -> FoldResult:
+def _run_fold(
+    fold: Fold,
+    run_id: str,
+    *,
+    ds: Dataset,
+    model: str,
+    groups: dict,
+    hp: dict,
+    seed: int,
+    base: dict,
+    log_model: bool,
+    progress: bool,
+    max_recording_figures: int,
+    log_figures: bool,
+    bar_label: str | None = None,
+) -> FoldResult:
     columns = [c for cols in groups.values() for c in cols]
     classes = ds.classes
 
     def arrays(ids):
         return [(ds.recordings[r].matrix(columns), ds.recordings[r].label_ids(classes)) for r in ids]
 
-    mlflow_io.log_params({**base, **fold.as_params(), "seed": seed,
-                         "n_train_frames": sum(len(ds.recordings[r]) for r in fold.train),
-                         "n_val_frames": sum(len(ds.recordings[r]) for r in fold.val),
-                         "n_test_frames": sum(len(ds.recordings[r]) for r in fold.test)})
-    clf = build_classifier(model, len(classes), group_slices(groups), hp, seed, class_names=classes,
-                           feature_names=columns)
+    mlflow_io.log_params(
+        {
+            **base,
+            **fold.as_params(),
+            "seed": seed,
+            "n_train_frames": sum(len(ds.recordings[r]) for r in fold.train),
+            "n_val_frames": sum(len(ds.recordings[r]) for r in fold.val),
+            "n_test_frames": sum(len(ds.recordings[r]) for r in fold.test),
+        }
+    )
+    clf = build_classifier(
+        model, len(classes), group_slices(groups), hp, seed, class_names=classes, feature_names=columns
+    )
 
     def on_epoch(epoch: int, record: dict) -> None:
-        values = {k: float(v) for k, v in record.items()
-                  if k != "epoch" and isinstance(v, (int, float, np.floating)) and np.isfinite(v)}
+        values = {
+            k: float(v)
+            for k, v in record.items()
+            if k != "epoch" and isinstance(v, (int, float, np.floating)) and np.isfinite(v)
+        }
         if values:
             mlflow.log_metrics(values, step=int(epoch))
 
     t0 = time.perf_counter()
     val = arrays(fold.val)
-    clf.fit(arrays(fold.train), val, progress=progress, on_epoch=on_epoch,
-            desc=bar_label or f"{model} {base['features']}")
+    clf.fit(
+        arrays(fold.train), val, progress=progress, on_epoch=on_epoch, desc=bar_label or f"{model} {base['features']}"
+    )
     train_seconds = time.perf_counter() - t0
     # the kept weights on the validation recordings: what choosing a run after the fact may look at
     val_hits = [clf.predict_proba(X).argmax(axis=1) == y for X, y in val]
@@ -195,8 +262,10 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
         rec = ds.recordings[rid]
         proba = clf.predict_proba(rec.matrix(columns))
         if proba.shape != (len(rec), len(classes)):
-            raise RuntimeError(f"{model} returned {proba.shape} for recording {rid!r} with {len(rec)} frames; "
-                               f"every model must give one prediction per frame")
+            raise RuntimeError(
+                f"{model} returned {proba.shape} for recording {rid!r} with {len(rec)} frames; "
+                f"every model must give one prediction per frame"
+            )
         frames.append(prediction_table(rid, rec.table, proba, classes))
     infer_seconds = time.perf_counter() - t0
     predictions = pd.concat(frames, ignore_index=True)
@@ -207,33 +276,57 @@ def _run_fold(fold: Fold, run_id: str, *, ds: Dataset, model: str, groups: dict,
         predictions["pred_decoded_open_end"] = decode_predictions(predictions, classes, open_end(graph), eps)
     metrics, details = evaluate_predictions(predictions, classes, ds.background)
     n_test = len(predictions)
-    metrics.update({"train_seconds": train_seconds, "inference_ms_per_frame": 1000 * infer_seconds / max(n_test, 1),
-                    "val_accuracy": val_accuracy})
+    metrics.update(
+        {
+            "train_seconds": train_seconds,
+            "inference_ms_per_frame": 1000 * infer_seconds / max(n_test, 1),
+            "val_accuracy": val_accuracy,
+        }
+    )
     mlflow.log_metrics({**metrics, **headline_metrics(metrics)})
 
     mlflow_io.log_dataframe(predictions, "predictions.parquet")
     mlflow_io.log_json(_jsonable(details), "metrics.json")
-    mlflow_io.log_json({"columns": columns, "groups": {g: list(c) for g, c in groups.items()}, "classes": classes,
-                       "model": model, "task": ds.task, "fps": ds.manifest.fps, "image_size": ds.manifest.image_size,
-                       "hparams": hp}, "model_info.json")
+    mlflow_io.log_json(
+        {
+            "columns": columns,
+            "groups": {g: list(c) for g, c in groups.items()},
+            "classes": classes,
+            "model": model,
+            "task": ds.task,
+            "fps": ds.manifest.fps,
+            "image_size": ds.manifest.image_size,
+            "hparams": hp,
+        },
+        "model_info.json",
+    )
     title = f"{model} / {base['features']} / {fold.name}"
     if log_figures:
         _log_figures(predictions, details["frame"], clf.member_histories, classes, title, max_recording_figures)
     if log_model:
         # weights + JSON (loading executes nothing) as a pyfunc from code, with a signature and an
         # input example: the first frames of the first test recording
-        example = pd.DataFrame(ds.recordings[fold.test[0]].matrix(columns)[:model_io.INPUT_EXAMPLE_FRAMES],
-                               columns=columns)
-        model_io.log_har_model(clf, {"task": ds.task, "fps": ds.manifest.fps, "image_size": ds.manifest.image_size},
-                               example)
+        example = pd.DataFrame(
+            ds.recordings[fold.test[0]].matrix(columns)[: model_io.INPUT_EXAMPLE_FRAMES], columns=columns
+        )
+        model_io.log_har_model(
+            clf, {"task": ds.task, "fps": ds.manifest.fps, "image_size": ds.manifest.image_size}, example
+        )
     return FoldResult(fold, run_id, metrics, predictions, clf.member_histories, clf, seed)
 
 
 def prediction_table(rec_id: str, table: pd.DataFrame, proba: np.ndarray, classes: list[str]) -> pd.DataFrame:
     """Per-frame predictions with probabilities: the artifact every figure can be rebuilt from."""
     pred = proba.argmax(axis=1)
-    out = pd.DataFrame({"recording": rec_id, "frame": table["frame"].to_numpy(), "time": table["time"].to_numpy(),
-                        "label": table["label"].to_numpy(), "pred": np.asarray(classes, dtype=object)[pred]})
+    out = pd.DataFrame(
+        {
+            "recording": rec_id,
+            "frame": table["frame"].to_numpy(),
+            "time": table["time"].to_numpy(),
+            "label": table["label"].to_numpy(),
+            "pred": np.asarray(classes, dtype=object)[pred],
+        }
+    )
     for i, c in enumerate(classes):
         out[f"prob.{c}"] = proba[:, i].astype(np.float32)
     return out
@@ -241,8 +334,15 @@ def prediction_table(rec_id: str, table: pd.DataFrame, proba: np.ndarray, classe
 
 def open_end(graph: TaskGraph) -> TaskGraph:
     """The same task graph with require_end=False (a stream or recording that stops mid-task)."""
-    return TaskGraph(graph.sequence, graph.n_classes, repeatable=graph.repeatable, min_duration=graph.min_duration,
-                     slack=graph.slack, require_start=graph.require_start, require_end=False)
+    return TaskGraph(
+        graph.sequence,
+        graph.n_classes,
+        repeatable=graph.repeatable,
+        min_duration=graph.min_duration,
+        slack=graph.slack,
+        require_start=graph.require_start,
+        require_end=False,
+    )
 
 
 def decode_predictions(predictions: pd.DataFrame, classes: list[str], graph: TaskGraph, eps: float) -> np.ndarray:
@@ -259,8 +359,9 @@ def decode_predictions(predictions: pd.DataFrame, classes: list[str], graph: Tas
     return out
 
 
-def evaluate_predictions(predictions: pd.DataFrame, classes: list[str],
-                         background: list[str] | tuple = ()) -> tuple[dict[str, float], dict]:
+def evaluate_predictions(
+    predictions: pd.DataFrame, classes: list[str], background: list[str] | tuple = ()
+) -> tuple[dict[str, float], dict]:
     """Test metrics of one fold's per-frame predictions, as the literature computes them.
 
     Frame metrics (accuracy, macro-F1, ...) over all test frames, background classes
@@ -294,8 +395,9 @@ def evaluate_predictions(predictions: pd.DataFrame, classes: list[str],
         decoded = predictions[column].map(index).to_numpy()
         onehot = np.eye(len(classes))[decoded]
         dframe = frame_metrics(y, onehot, classes)
-        metrics.update({prefix + k: v for k, v in flat_metrics(dframe).items()
-                        if not k.startswith("auc")})  # AUC of one-hot decisions says nothing
+        metrics.update(
+            {prefix + k: v for k, v in flat_metrics(dframe).items() if not k.startswith("auc")}
+        )  # AUC of one-hot decisions says nothing
         dpooled, dseg = segments(column)
         metrics.update({prefix + _metric_name(k): v for k, v in dpooled.items()})
         details[column.replace("pred_", "") + "_segments"] = dseg
@@ -308,8 +410,10 @@ def _metric_name(key: str) -> str:
 
 
 def _log_figures(predictions, frame, history, classes, title, max_recording_figures) -> None:
-    mlflow_io.log_figure(figures.confusion_matrix_figure(frame["confusion_normalised"], classes, f"Confusion — {title}"),
-                        "figures/confusion_matrix.png")
+    mlflow_io.log_figure(
+        figures.confusion_matrix_figure(frame["confusion_normalised"], classes, f"Confusion — {title}"),
+        "figures/confusion_matrix.png",
+    )
     mlflow_io.log_figure(figures.roc_figure(frame["roc"], classes, f"ROC — {title}"), "figures/roc.png")
     mlflow_io.log_figure(figures.training_curves_figure(history, f"Training — {title}"), "figures/training_curves.png")
     for name, fig in recording_figures(predictions, classes, title, max_recording_figures):
@@ -325,8 +429,10 @@ def recording_figures(predictions: pd.DataFrame, classes: list[str], title: str,
             break
         proba = part[[f"prob.{c}" for c in classes]].to_numpy()
         y = part["label"].map(index).to_numpy()
-        yield f"probabilities_{rid}", figures.probabilities_figure(proba, y, classes, f"{rid} — {title}",
-                                                                   time=part["time"].to_numpy())
+        yield (
+            f"probabilities_{rid}",
+            figures.probabilities_figure(proba, y, classes, f"{rid} — {title}", time=part["time"].to_numpy()),
+        )
         rows = {"prediction": proba.argmax(1)}
         if "pred_decoded" in part:
             rows["decoded (task order)"] = part["pred_decoded"].map(index).to_numpy()
@@ -335,8 +441,10 @@ def recording_figures(predictions: pd.DataFrame, classes: list[str], title: str,
 
 def _log_pooled_figures(pooled: pd.DataFrame, classes, title, background=()) -> None:
     _, details = evaluate_predictions(pooled, classes, background)
-    mlflow_io.log_figure(figures.confusion_matrix_figure(details["frame"]["confusion_normalised"], classes, f"Confusion — {title}"),
-                        "figures/confusion_matrix.png")
+    mlflow_io.log_figure(
+        figures.confusion_matrix_figure(details["frame"]["confusion_normalised"], classes, f"Confusion — {title}"),
+        "figures/confusion_matrix.png",
+    )
     mlflow_io.log_figure(figures.roc_figure(details["frame"]["roc"], classes, f"ROC — {title}"), "figures/roc.png")
 
 

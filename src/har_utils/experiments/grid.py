@@ -23,6 +23,7 @@ that cannot exist are skipped with a reason (a model's `min_groups`: the 3S-LSTM
   the caller's folder before the kernels, which run from the project root, see them.
 - The parent run shows progress as metrics: ``cells_done``, ``cells_running``, ``cells_failed``.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -71,7 +72,7 @@ class Cell:
     model: str
     features: str
     split: str
-    variant: str = ""           # a named set of hyper-parameter overrides (grid `variants:`)
+    variant: str = ""  # a named set of hyper-parameter overrides (grid `variants:`)
 
     @property
     def name(self) -> str:
@@ -81,7 +82,7 @@ class Cell:
 @dataclass
 class CellOutcome:
     cell: Cell
-    status: str                 # FINISHED | FAILED | SKIPPED (already finished earlier)
+    status: str  # FINISHED | FAILED | SKIPPED (already finished earlier)
     run_id: str | None
     metrics: dict = field(default_factory=dict)
     seconds: float = 0.0
@@ -103,8 +104,18 @@ class GridResult:
     def table(self) -> pd.DataFrame:
         rows = []
         for o in self.outcomes:
-            rows.append({"model": o.cell.model, "features": o.cell.features, "split": o.cell.split,
-                         "variant": o.cell.variant, "status": o.status, "run_id": o.run_id, "seconds": round(o.seconds, 1), **o.metrics})
+            rows.append(
+                {
+                    "model": o.cell.model,
+                    "features": o.cell.features,
+                    "split": o.cell.split,
+                    "variant": o.cell.variant,
+                    "status": o.status,
+                    "run_id": o.run_id,
+                    "seconds": round(o.seconds, 1),
+                    **o.metrics,
+                }
+            )
         return pd.DataFrame(rows)
 
 
@@ -115,7 +126,7 @@ def load_grid(grid: str | os.PathLike) -> dict:
     if not path.is_file():
         known = sorted(p.stem for p in (params_dir() / "grids").glob("*.yaml"))
         raise FileNotFoundError(f"grid {grid!r} not found ({path}); known grids: {known}")
-    try:   # safe_load: a `!!python/...` tag is refused, never run
+    try:  # safe_load: a `!!python/...` tag is refused, never run
         spec = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as e:
         where = getattr(e, "problem_mark", None)
@@ -125,8 +136,7 @@ def load_grid(grid: str | os.PathLike) -> dict:
             what += " (tags such as !!python/... are refused: they would run code)"
         raise GridError(f"{path}: not a valid grid YAML{at}: {what}") from e
     if not isinstance(spec, dict):
-        raise GridError(f"{path}: a grid YAML must be a mapping (models:, features:, ...), got "
-                        f"{type(spec).__name__}")
+        raise GridError(f"{path}: a grid YAML must be a mapping (models:, features:, ...), got {type(spec).__name__}")
     for key in ("models", "features"):
         if not spec.get(key):
             raise GridError(f"{path}: grid needs a non-empty {key!r} list")
@@ -146,11 +156,15 @@ def load_grid(grid: str | os.PathLike) -> dict:
     # repeats: N / seeds: [..] train every cell's fold(s) once per weight seed on the same split
     if "repeats" in spec and "seeds" in spec:
         raise GridError(f"{path}: give 'repeats' or 'seeds', not both")
-    if "repeats" in spec and (isinstance(spec["repeats"], bool) or not isinstance(spec["repeats"], int)
-                              or spec["repeats"] < 1):
+    if "repeats" in spec and (
+        isinstance(spec["repeats"], bool) or not isinstance(spec["repeats"], int) or spec["repeats"] < 1
+    ):
         raise GridError(f"{path}: 'repeats' must be an integer >= 1, got {spec['repeats']!r}")
-    if "seeds" in spec and (not isinstance(spec["seeds"], list) or not spec["seeds"]
-                            or not all(isinstance(x, int) and not isinstance(x, bool) for x in spec["seeds"])):
+    if "seeds" in spec and (
+        not isinstance(spec["seeds"], list)
+        or not spec["seeds"]
+        or not all(isinstance(x, int) and not isinstance(x, bool) for x in spec["seeds"])
+    ):
         raise GridError(f"{path}: 'seeds' must be a non-empty list of integers, got {spec['seeds']!r}")
     return spec
 
@@ -183,17 +197,29 @@ def cell_overrides(spec: dict, cell: Cell, overrides: dict) -> dict:
 
 def cell_fingerprint(dataset: Dataset, cell: Cell, profile: str | None, overrides: dict) -> str:
     hp = load_hparams(dataset.task, cell.model, profile, overrides)
-    blob = json.dumps({"dataset": dataset.fingerprint, "cell": cell.__dict__, "hparams": hp}, sort_keys=True,
-                      default=str)
+    blob = json.dumps(
+        {"dataset": dataset.fingerprint, "cell": cell.__dict__, "hparams": hp}, sort_keys=True, default=str
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | None = "quick",
-             overrides: dict | None = None, workers: int | None = None, force: bool = False,
-             experiment: str | None = None, report_dir: str | os.PathLike | None = None,
-             output_dir: str | os.PathLike | None = None, log_model: bool = True,
-             notebook: str | os.PathLike | None = None, executor: str = "local", address: str | None = None,
-             cpus_per_cell: int = 1, echo=print) -> GridResult:
+def run_grid(
+    dataset: str | os.PathLike,
+    grid: str = "thesis",
+    profile: str | None = "quick",
+    overrides: dict | None = None,
+    workers: int | None = None,
+    force: bool = False,
+    experiment: str | None = None,
+    report_dir: str | os.PathLike | None = None,
+    output_dir: str | os.PathLike | None = None,
+    log_model: bool = True,
+    notebook: str | os.PathLike | None = None,
+    executor: str = "local",
+    address: str | None = None,
+    cpus_per_cell: int = 1,
+    echo=print,
+) -> GridResult:
     """Run (or resume) a grid on one dataset; returns outcomes and the report's file paths.
 
     ``executor="ray"`` runs each cell as a Ray task asking ``cpus_per_cell`` CPUs (and as many
@@ -209,10 +235,14 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
     mlflow_io.setup_tracking()
     exp_id = mlflow_io.get_experiment_id(experiment)
     client = MlflowClient()
-    grid_key = hashlib.sha256(json.dumps([spec["name"], ds.fingerprint, profile, overrides, spec["models"],
-                                          spec["features"], spec["splits"]] + ([spec["variants"]] if spec["variants"]
-                                                                              else []), sort_keys=True,
-                                         default=str).encode()).hexdigest()[:16]
+    grid_key = hashlib.sha256(
+        json.dumps(
+            [spec["name"], ds.fingerprint, profile, overrides, spec["models"], spec["features"], spec["splits"]]
+            + ([spec["variants"]] if spec["variants"] else []),
+            sort_keys=True,
+            default=str,
+        ).encode()
+    ).hexdigest()[:16]
     # the kernels run from the project root: every path the caller gave is made absolute here, against
     # the caller's folder (a relative dataset/report/output/notebook path was the caller's cwd)
     report_dir = Path(report_dir).resolve() if report_dir else None
@@ -220,12 +250,52 @@ def run_grid(dataset: str | os.PathLike, grid: str = "thesis", profile: str | No
     notebook = Path(notebook).resolve() if notebook else None
     # one driver per grid and dataset at a time: a second one would re-run every cell beside the first
     with mlflow_io.exclusive(f"grid-{grid_key}", f"grid {spec['name']!r} on dataset {ds.fingerprint} ({ds.path})"):
-        return _run_pool(executor, workers, address, client, exp_id, experiment, ds, spec, cells, skipped, grid_key,
-                         profile, overrides, cpus_per_cell, notebook, output_dir, force, report_dir, log_model, echo)
+        return _run_pool(
+            executor,
+            workers,
+            address,
+            client,
+            exp_id,
+            experiment,
+            ds,
+            spec,
+            cells,
+            skipped,
+            grid_key,
+            profile,
+            overrides,
+            cpus_per_cell,
+            notebook,
+            output_dir,
+            force,
+            report_dir,
+            log_model,
+            echo,
+        )
 
 
-def _run_pool(executor, workers, address, client, exp_id, experiment, ds, spec, cells, skipped, grid_key, profile,
-              overrides, cpus_per_cell, notebook, output_dir, force, report_dir, log_model, echo) -> GridResult:
+def _run_pool(
+    executor,
+    workers,
+    address,
+    client,
+    exp_id,
+    experiment,
+    ds,
+    spec,
+    cells,
+    skipped,
+    grid_key,
+    profile,
+    overrides,
+    cpus_per_cell,
+    notebook,
+    output_dir,
+    force,
+    report_dir,
+    log_model,
+    echo,
+) -> GridResult:
     pool = make_executor(executor, workers=workers, address=address)
     try:
         if pool.remote_workers:
@@ -235,33 +305,90 @@ def _run_pool(executor, workers, address, client, exp_id, experiment, ds, spec, 
             threads = max(1, (os.cpu_count() or 1) // min(workers, max(len(cells), 1)))
         else:
             workers, threads = pool.slots, max(1, int(cpus_per_cell))
-        return _run_cells(pool, client, exp_id, experiment, ds, spec, cells, skipped, grid_key, profile, overrides,
-                          workers, threads, notebook, output_dir, force, report_dir, log_model, echo)
+        return _run_cells(
+            pool,
+            client,
+            exp_id,
+            experiment,
+            ds,
+            spec,
+            cells,
+            skipped,
+            grid_key,
+            profile,
+            overrides,
+            workers,
+            threads,
+            notebook,
+            output_dir,
+            force,
+            report_dir,
+            log_model,
+            echo,
+        )
     finally:
         pool.close()
 
 
-def _run_cells(pool, client, exp_id, experiment, ds, spec, cells, skipped, grid_key, profile, overrides, workers,
-               threads, notebook, output_dir, force, report_dir, log_model, echo) -> GridResult:
+def _run_cells(
+    pool,
+    client,
+    exp_id,
+    experiment,
+    ds,
+    spec,
+    cells,
+    skipped,
+    grid_key,
+    profile,
+    overrides,
+    workers,
+    threads,
+    notebook,
+    output_dir,
+    force,
+    report_dir,
+    log_model,
+    echo,
+) -> GridResult:
     notebook = Path(notebook) if notebook else notebooks_dir() / "03_train.ipynb"
     output_dir = Path(output_dir) if output_dir else Path(tempfile.mkdtemp(prefix=f"grid-{spec['name']}-"))
     output_dir.mkdir(parents=True, exist_ok=True)
 
     parent_id = _find_parent(client, exp_id, grid_key)
     resumed = parent_id is not None
-    tags = {"grid": spec["name"], "grid_key": grid_key, "grid_role": "parent", "task": ds.task,
-            "dataset_fingerprint": ds.fingerprint, "simulated": str(ds.manifest.simulated).lower()}
+    tags = {
+        "grid": spec["name"],
+        "grid_key": grid_key,
+        "grid_role": "parent",
+        "task": ds.task,
+        "dataset_fingerprint": ds.fingerprint,
+        "simulated": str(ds.manifest.simulated).lower(),
+    }
     with mlflow_io.tracked_run(experiment, f"grid-{spec['name']}-{ds.task}", tags=tags, run_id=parent_id) as parent:
         parent_id = parent.info.run_id
         if not resumed:
-            mlflow_io.log_params({"grid": spec["name"], "dataset": str(ds.path), "dataset_fingerprint": ds.fingerprint,
-                                 "profile": profile or "", "overrides": overrides, "models": spec["models"],
-                                 "features": spec["features"], "splits": spec["splits"], "workers": workers,
-                                 "threads_per_cell": threads, "executor": pool.name})
+            mlflow_io.log_params(
+                {
+                    "grid": spec["name"],
+                    "dataset": str(ds.path),
+                    "dataset_fingerprint": ds.fingerprint,
+                    "profile": profile or "",
+                    "overrides": overrides,
+                    "models": spec["models"],
+                    "features": spec["features"],
+                    "splits": spec["splits"],
+                    "workers": workers,
+                    "threads_per_cell": threads,
+                    "executor": pool.name,
+                }
+            )
         done = {} if force else _finished_children(client, exp_id, parent_id)
-        echo(f"grid {spec['name']!r} on {ds.task} ({'SIMULATED ' if ds.manifest.simulated else ''}dataset "
-             f"{ds.fingerprint}): {len(cells)} cells, {len(skipped)} skipped by design, {pool.describe()}, "
-             f"{threads} thread(s) per cell; parent run {parent_id}{' (resumed)' if resumed else ''}")
+        echo(
+            f"grid {spec['name']!r} on {ds.task} ({'SIMULATED ' if ds.manifest.simulated else ''}dataset "
+            f"{ds.fingerprint}): {len(cells)} cells, {len(skipped)} skipped by design, {pool.describe()}, "
+            f"{threads} thread(s) per cell; parent run {parent_id}{' (resumed)' if resumed else ''}"
+        )
         for cell, why in skipped:
             echo(f"  skip {cell.name}: {why}")
         outcomes: list[CellOutcome] = []
@@ -276,19 +403,33 @@ def _run_cells(pool, client, exp_id, experiment, ds, spec, cells, skipped, grid_
         if outcomes:
             echo(f"  {len(outcomes)} cells already FINISHED with the same fingerprint: not re-run (force=True re-runs)")
         t_grid = time.perf_counter()
-        submission = uuid.uuid4().hex   # one per driver call: a Ray retry of a cell shares it
+        submission = uuid.uuid4().hex  # one per driver call: a Ray retry of a cell shares it
         # absolute: the kernels run from the project root, a relative path was the caller's cwd
-        jobs = [CellJob(cell, fp, f"{submission}-{i}", exp_id, experiment, parent_id, str(Path(ds.path).resolve()),
-                        profile,
-                        cell_overrides(spec, cell, overrides), threads, str(notebook), str(output_dir), log_model, mlflow_io.tracking_uri())
-                for i, (cell, fp) in enumerate(todo)]
+        jobs = [
+            CellJob(
+                cell,
+                fp,
+                f"{submission}-{i}",
+                exp_id,
+                experiment,
+                parent_id,
+                str(Path(ds.path).resolve()),
+                profile,
+                cell_overrides(spec, cell, overrides),
+                threads,
+                str(notebook),
+                str(output_dir),
+                log_model,
+                mlflow_io.tracking_uri(),
+            )
+            for i, (cell, fp) in enumerate(todo)
+        ]
         failed = 0
-        bar = Progress(len(todo), "cells", f"{spec['name']} {ds.task}", echo=echo,
-                       bar=None if echo is print else False)
+        bar = Progress(len(todo), "cells", f"{spec['name']} {ds.task}", echo=echo, bar=None if echo is print else False)
         _log_progress(client, exp_id, parent_id, len(outcomes), failed, 0)
         with bar:
             for n, (job, o) in enumerate(pool.map(execute_cell, jobs, cpus=threads), 1):
-                if isinstance(o, BaseException):   # the task itself was lost (e.g. its worker died too often)
+                if isinstance(o, BaseException):  # the task itself was lost (e.g. its worker died too often)
                     o = _lost_cell(client, job, f"{type(o).__name__}: {o}")
                 outcomes.append(o)
                 failed += o.status == "FAILED"
@@ -302,8 +443,14 @@ def _run_cells(pool, client, exp_id, experiment, ds, spec, cells, skipped, grid_
         result.report = write_grid_report(result, ds, report_dir, title=f"{spec['name']} grid — {ds.task}")
         describe_grid_parent(result.table(), ds, spec["name"], result.report)
         import mlflow
-        mlflow.log_metrics({"cells_finished": sum(o.status != "FAILED" for o in outcomes),
-                            "cells_failed": len(result.failures), "grid_seconds": time.perf_counter() - t_grid})
+
+        mlflow.log_metrics(
+            {
+                "cells_finished": sum(o.status != "FAILED" for o in outcomes),
+                "cells_failed": len(result.failures),
+                "grid_seconds": time.perf_counter() - t_grid,
+            }
+        )
         if result.failures:
             mlflow.set_tag("failed_cells", ",".join(o.cell.name for o in result.failures))
             echo(f"  {len(result.failures)} cell(s) FAILED: " + ", ".join(o.cell.name for o in result.failures))
@@ -311,14 +458,19 @@ def _run_cells(pool, client, exp_id, experiment, ds, spec, cells, skipped, grid_
 
 
 def _find_parent(client: MlflowClient, exp_id: str, grid_key: str) -> str | None:
-    runs = client.search_runs([exp_id], f"tags.grid_key = '{grid_key}' and tags.grid_role = 'parent'",
-                              order_by=["attributes.start_time DESC"], max_results=1)
+    runs = client.search_runs(
+        [exp_id],
+        f"tags.grid_key = '{grid_key}' and tags.grid_role = 'parent'",
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
     return runs[0].info.run_id if runs else None
 
 
 def _finished_children(client: MlflowClient, exp_id: str, parent_id: str) -> dict:
-    runs = client.search_runs([exp_id], f"tags.`mlflow.parentRunId` = '{parent_id}' and "
-                              f"attributes.status = 'FINISHED'", max_results=10000)
+    runs = client.search_runs(
+        [exp_id], f"tags.`mlflow.parentRunId` = '{parent_id}' and attributes.status = 'FINISHED'", max_results=10000
+    )
     return {r.data.tags["cell_fingerprint"]: r for r in runs if "cell_fingerprint" in r.data.tags}
 
 
@@ -329,37 +481,52 @@ def _cell_metrics(metrics: dict) -> dict:
 def refuse_local_store_for_remote_workers(client: MlflowClient, exp_id: str) -> None:
     """Remote workers cannot share this machine's SQLite file or artifact folder: refuse up front."""
     uri = mlflow_io.tracking_uri()
-    fix = ("Start the team server (`har server start`, README 'Team server and cluster') and set "
-           "MLFLOW_TRACKING_URI=http://HOST:PORT; it proxies artifacts (mlflow-artifacts:/) or points them "
-           "at an object store (s3://, MinIO).")
+    fix = (
+        "Start the team server (`har server start`, README 'Team server and cluster') and set "
+        "MLFLOW_TRACKING_URI=http://HOST:PORT; it proxies artifacts (mlflow-artifacts:/) or points them "
+        "at an object store (s3://, MinIO)."
+    )
     if not uri.startswith(("http://", "https://", "databricks")):
-        raise GridError(f"remote workers cannot log to the local tracking store {uri}: each machine would "
-                        f"write its own copy of that path (and SQLite takes no writers from other machines), so "
-                        f"the grid's runs would be scattered or lost. {fix}")
+        raise GridError(
+            f"remote workers cannot log to the local tracking store {uri}: each machine would "
+            f"write its own copy of that path (and SQLite takes no writers from other machines), so "
+            f"the grid's runs would be scattered or lost. {fix}"
+        )
     location = client.get_experiment(exp_id).artifact_location or ""
     if location.startswith(("file:", "/")) or "://" not in location and ":" not in location:
-        raise GridError(f"remote workers cannot write artifacts to the local folder {location!r} (the "
-                        f"experiment's artifact location on {uri}): each worker would write to its own disk. "
-                        f"{fix} Create the experiment on a server started with --artifacts-destination, or "
-                        f"with an s3:// artifact location.")
+        raise GridError(
+            f"remote workers cannot write artifacts to the local folder {location!r} (the "
+            f"experiment's artifact location on {uri}): each worker would write to its own disk. "
+            f"{fix} Create the experiment on a server started with --artifacts-destination, or "
+            f"with an s3:// artifact location."
+        )
 
 
 def _log_progress(client: MlflowClient, exp_id: str, parent_id: str, done: int, failed: int, step: int) -> None:
     """The parent's progress metrics; `running` is what MLflow itself shows RUNNING under the parent."""
-    running = client.search_runs([exp_id], f"tags.`mlflow.parentRunId` = '{parent_id}' and "
-                                 f"attributes.status = 'RUNNING'", max_results=10000)
+    running = client.search_runs(
+        [exp_id], f"tags.`mlflow.parentRunId` = '{parent_id}' and attributes.status = 'RUNNING'", max_results=10000
+    )
     now = int(time.time() * 1000)
     from mlflow.entities import Metric
-    client.log_batch(parent_id, metrics=[Metric("cells_done", done, now, step), Metric("cells_failed", failed, now, step),
-                                         Metric("cells_running", len(running), now, step)])
+
+    client.log_batch(
+        parent_id,
+        metrics=[
+            Metric("cells_done", done, now, step),
+            Metric("cells_failed", failed, now, step),
+            Metric("cells_running", len(running), now, step),
+        ],
+    )
 
 
 @dataclass(frozen=True)
 class CellJob:
     """Everything a worker (maybe on another machine) needs to run one cell; picklable."""
+
     cell: Cell
     fp: str
-    job: str                 # the same for every attempt of this cell in one grid call
+    job: str  # the same for every attempt of this cell in one grid call
     exp_id: str
     experiment: str
     parent_id: str
@@ -402,7 +569,8 @@ def execute_cell(job: CellJob) -> CellOutcome:
     KILLED before the cell runs again. So each cell ends with exactly one FINISHED run."""
     import mlflow
     import papermill as pm
-    if job.tracking_uri != mlflow_io.tracking_uri():   # a worker that does not share the driver's environment
+
+    if job.tracking_uri != mlflow_io.tracking_uri():  # a worker that does not share the driver's environment
         os.environ["MLFLOW_TRACKING_URI"] = job.tracking_uri
     mlflow.set_tracking_uri(job.tracking_uri)
     client = MlflowClient(job.tracking_uri)
@@ -411,55 +579,82 @@ def execute_cell(job: CellJob) -> CellOutcome:
     earlier = _job_runs(client, job, "FINISHED", cell_runs_only=True)
     if earlier:
         run = earlier[0]
-        return CellOutcome(cell, "FINISHED", run.info.run_id, _cell_metrics(run.data.metrics),
-                           time.perf_counter() - t0)
+        return CellOutcome(cell, "FINISHED", run.info.run_id, _cell_metrics(run.data.metrics), time.perf_counter() - t0)
     ghosts = _job_runs(client, job, RUNNING)
     if ghosts:
         time.sleep(GHOST_GRACE_S)
         for g in ghosts:
             now = client.get_run(g.info.run_id)
             if now.info.status == "FINISHED":
-                if now.data.tags.get("mlflow.parentRunId") == job.parent_id:   # it ended just as its worker died
+                if now.data.tags.get("mlflow.parentRunId") == job.parent_id:  # it ended just as its worker died
                     return CellOutcome(cell, "FINISHED", now.info.run_id, _cell_metrics(now.data.metrics), 0.0)
-                continue   # a fold that finished; its cell run is among the ghosts
+                continue  # a fold that finished; its cell run is among the ghosts
             client.set_tag(g.info.run_id, "error", "superseded: this attempt's worker died; the cell was retried")
             client.set_terminated(g.info.run_id, "KILLED")
     output_dir = Path(job.output_dir)
-    output_dir.mkdir(parents=True, exist_ok=True)   # a temp folder of the driver's: made anew on another node
+    output_dir.mkdir(parents=True, exist_ok=True)  # a temp folder of the driver's: made anew on another node
     notebook = Path(job.notebook)
-    if not notebook.is_file():   # another node's checkout may live elsewhere
+    if not notebook.is_file():  # another node's checkout may live elsewhere
         notebook = notebooks_dir() / notebook.name
     token = uuid.uuid4().hex
     out_nb = output_dir / f"{cell.name}.ipynb"
     result_file = output_dir / f"{cell.name}.result.json"
     result_file.unlink(missing_ok=True)
-    params = {"dataset": job.dataset, "model": cell.model, "features": cell.features, "split": cell.split,
-              "profile": job.profile, "overrides": job.overrides, "experiment": job.experiment,
-              "parent_run_id": job.parent_id,
-              "tags": {"cell_fingerprint": job.fp, "cell_token": token, "cell_job": job.job, "grid_role": "cell",
-                       # the driver waiting for this cell: if it dies, the run is an orphan too
-                       "cell_host": socket.gethostname(), "cell_pid": str(os.getpid()),
-                       "cell_pid_started": mlflow_io.owner_tags()["run_pid_started"]},
-              "threads": job.threads, "log_model": job.log_model, "result_file": str(result_file),
-              "PAPERMILL_OUTPUT_PATH": str(out_nb)}
+    params = {
+        "dataset": job.dataset,
+        "model": cell.model,
+        "features": cell.features,
+        "split": cell.split,
+        "profile": job.profile,
+        "overrides": job.overrides,
+        "experiment": job.experiment,
+        "parent_run_id": job.parent_id,
+        "tags": {
+            "cell_fingerprint": job.fp,
+            "cell_token": token,
+            "cell_job": job.job,
+            "grid_role": "cell",
+            # the driver waiting for this cell: if it dies, the run is an orphan too
+            "cell_host": socket.gethostname(),
+            "cell_pid": str(os.getpid()),
+            "cell_pid_started": mlflow_io.owner_tags()["run_pid_started"],
+        },
+        "threads": job.threads,
+        "log_model": job.log_model,
+        "result_file": str(result_file),
+        "PAPERMILL_OUTPUT_PATH": str(out_nb),
+    }
     error = ""
     if not Path(job.dataset).is_dir():
-        error = (f"dataset {job.dataset} not found on worker {socket.gethostname()}: every node must see the "
-                 f"dataset at the same path (a shared or copied folder)")
+        error = (
+            f"dataset {job.dataset} not found on worker {socket.gethostname()}: every node must see the "
+            f"dataset at the same path (a shared or copied folder)"
+        )
     elif not notebook.is_file():
         error = f"notebook {job.notebook} not found on worker {socket.gethostname()} (nor {notebook})"
     else:
         for attempt in range(1, KERNEL_START_ATTEMPTS + 1):
             try:
-                pm.execute_notebook(str(notebook), str(out_nb), parameters=params, kernel_name=KERNEL,
-                                    progress_bar=False, log_output=False, cwd=str(project_root()),
-                                    **papermill_kwargs())
+                pm.execute_notebook(
+                    str(notebook),
+                    str(out_nb),
+                    parameters=params,
+                    kernel_name=KERNEL,
+                    progress_bar=False,
+                    log_output=False,
+                    cwd=str(project_root()),
+                    **papermill_kwargs(),
+                )
                 error = ""
                 break
             except Exception as e:  # PapermillExecutionError carries the failing cell's traceback
                 error = f"{type(e).__name__}: {e}"
-                if (attempt == KERNEL_START_ATTEMPTS or not kernel_never_started(e) or result_file.is_file()
-                        or _token_run(client, job, token) is not None):   # the notebook began: not retried
+                if (
+                    attempt == KERNEL_START_ATTEMPTS
+                    or not kernel_never_started(e)
+                    or result_file.is_file()
+                    or _token_run(client, job, token) is not None
+                ):  # the notebook began: not retried
                     break
     seconds = time.perf_counter() - t0
     run_id = None
@@ -488,9 +683,20 @@ def _token_run(client: MlflowClient, job: CellJob, token: str) -> str | None:
 
 def _failed_run(client: MlflowClient, job: CellJob, token: str) -> str:
     cell = job.cell
-    run = client.create_run(job.exp_id, run_name=cell.name, tags={
-        "mlflow.parentRunId": job.parent_id, "cell_fingerprint": job.fp, "cell_token": token, "cell_job": job.job,
-        "grid_role": "cell", "model": cell.model, "features": cell.features, "split": cell.split})
+    run = client.create_run(
+        job.exp_id,
+        run_name=cell.name,
+        tags={
+            "mlflow.parentRunId": job.parent_id,
+            "cell_fingerprint": job.fp,
+            "cell_token": token,
+            "cell_job": job.job,
+            "grid_role": "cell",
+            "model": cell.model,
+            "features": cell.features,
+            "split": cell.split,
+        },
+    )
     client.set_terminated(run.info.run_id, "FAILED")
     return run.info.run_id
 

@@ -1,6 +1,7 @@
 """Feature importance of a logged run: find the run in MLflow, load its model and data, compute and
 draw (evaluation.importance), and write the report.
 """
+
 from __future__ import annotations
 
 import json
@@ -41,11 +42,13 @@ def _best_by_validation(client, runs, what: str):
 def _get_run(client, run_id: str):
     """The run `run_id`; an id the tracking store does not know is the user's to fix, said in one line."""
     from mlflow.exceptions import MlflowException
+
     try:
         return client.get_run(run_id)
     except MlflowException as e:
-        raise RunSelectionError(f"no MLflow run {run_id!r} in the tracking store {client.tracking_uri} "
-                                f"({e.message})") from e
+        raise RunSelectionError(
+            f"no MLflow run {run_id!r} in the tracking store {client.tracking_uri} ({e.message})"
+        ) from e
 
 
 def best_cell_run(client, experiment: str | None = None, grid_parent_run_id: str | None = None) -> str:
@@ -54,15 +57,19 @@ def best_cell_run(client, experiment: str | None = None, grid_parent_run_id: str
         exp = client.get_experiment_by_name(experiment)
         if exp is None:
             raise RunSelectionError(f"no MLflow experiment {experiment!r}")
-        parents = client.search_runs([exp.experiment_id], "tags.grid_role = 'parent'",
-                                     order_by=["attributes.start_time DESC"], max_results=1)
+        parents = client.search_runs(
+            [exp.experiment_id], "tags.grid_role = 'parent'", order_by=["attributes.start_time DESC"], max_results=1
+        )
         if not parents:
             raise RunSelectionError(f"experiment {experiment!r} has no grid run; pass run_id")
         grid_parent_run_id = parents[0].info.run_id
     exp_id = _get_run(client, grid_parent_run_id).info.experiment_id
-    kids = client.search_runs([exp_id], f"tags.`mlflow.parentRunId` = '{grid_parent_run_id}' and "
-                              "attributes.status = 'FINISHED'", max_results=10000,
-                              order_by=["attributes.start_time ASC"])
+    kids = client.search_runs(
+        [exp_id],
+        f"tags.`mlflow.parentRunId` = '{grid_parent_run_id}' and attributes.status = 'FINISHED'",
+        max_results=10000,
+        order_by=["attributes.start_time ASC"],
+    )
     if not kids:
         raise RunSelectionError(f"grid run {grid_parent_run_id} has no finished cells")
     return _best_by_validation(client, kids, f"grid run {grid_parent_run_id}").info.run_id
@@ -75,8 +82,12 @@ def _model_run(client, run_id: str) -> str:
         raise RunSelectionError(f"run {run_id} is not a training run (no 'model' param)")
     if run.data.tags.get("cv") != "parent":
         return run_id
-    kids = client.search_runs([run.info.experiment_id], f"tags.`mlflow.parentRunId` = '{run_id}'", max_results=1000,
-                              order_by=["attributes.start_time ASC"])
+    kids = client.search_runs(
+        [run.info.experiment_id],
+        f"tags.`mlflow.parentRunId` = '{run_id}'",
+        max_results=1000,
+        order_by=["attributes.start_time ASC"],
+    )
     return _best_by_validation(client, kids, f"run {run_id}").info.run_id
 
 
@@ -88,12 +99,21 @@ def selection_note(client, chosen: str, model_run: str, explicit: bool) -> dict:
     elif explicit:
         why = f"run {chosen} given explicitly; of its folds/seeds the one best on {SELECTION_METRIC}"
     else:
-        why = (f"the grid cell best on {SELECTION_METRIC} (validation recordings), then its fold/seed best on "
-               f"{SELECTION_METRIC}; test scores were not looked at")
-    return {"run_id": model_run, "chosen_from": chosen, "selected_by": SELECTION_METRIC,
-            "val_accuracy": run.data.metrics.get(SELECTION_METRIC), "why": why,
-            "model": run.data.params.get("model"), "features": run.data.params.get("features"),
-            "fold": run.data.params.get("fold"), "seed": run.data.params.get("seed")}
+        why = (
+            f"the grid cell best on {SELECTION_METRIC} (validation recordings), then its fold/seed best on "
+            f"{SELECTION_METRIC}; test scores were not looked at"
+        )
+    return {
+        "run_id": model_run,
+        "chosen_from": chosen,
+        "selected_by": SELECTION_METRIC,
+        "val_accuracy": run.data.metrics.get(SELECTION_METRIC),
+        "why": why,
+        "model": run.data.params.get("model"),
+        "features": run.data.params.get("features"),
+        "fold": run.data.params.get("fold"),
+        "seed": run.data.params.get("seed"),
+    }
 
 
 def recording_frame(ds, rec_id: str, frame: int) -> tuple[np.ndarray | None, str]:
@@ -124,7 +144,7 @@ def recording_frame(ds, rec_id: str, frame: int) -> tuple[np.ndarray | None, str
             reader = RecordingReader(folder)
             if not 0 <= frame < len(reader):
                 return None, f"schematic: {folder} has {len(reader)} frames, no frame {frame}"
-            image = reader.color(frame)[..., ::-1]            # BGR (OpenCV) -> RGB
+            image = reader.color(frame)[..., ::-1]  # BGR (OpenCV) -> RGB
         except RecordingError as e:
             return None, f"schematic: {e}"
         w, h = ds.manifest.image_size or (image.shape[1], image.shape[0])
@@ -134,10 +154,18 @@ def recording_frame(ds, rec_id: str, frame: int) -> tuple[np.ndarray | None, str
     return None, f"schematic: the manifest lists no source recording for {rec_id!r}"
 
 
-def run_importance(run_id: str | None = None, experiment: str | None = "har-ech",
-                   grid_parent_run_id: str | None = None, n_iter: int = 5, seed: int = 0,
-                   max_frames: int | None = None, report_dir: str | os.PathLike | None = None,
-                   trust_pickle: bool = False, new_folder: bool = False, progress: bool = True) -> ImportanceResult:
+def run_importance(
+    run_id: str | None = None,
+    experiment: str | None = "har-ech",
+    grid_parent_run_id: str | None = None,
+    n_iter: int = 5,
+    seed: int = 0,
+    max_frames: int | None = None,
+    report_dir: str | os.PathLike | None = None,
+    trust_pickle: bool = False,
+    new_folder: bool = False,
+    progress: bool = True,
+) -> ImportanceResult:
     """Load a run's model and test recordings, compute importances, draw, export and log.
 
     The model is read as weights + JSON (`model_io.fetch_predictor`); a pickled model of an
@@ -157,8 +185,10 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
     predictor, _ = fetch_predictor(f"runs:/{run_id}/model", trust_pickle=trust_pickle)
     ds = read_dataset(run.data.params["dataset"])
     if ds.fingerprint != run.data.params.get("dataset_fingerprint"):
-        raise RunSelectionError(f"dataset {ds.path} changed since run {run_id} (fingerprint {ds.fingerprint} != "
-                                f"{run.data.params.get('dataset_fingerprint')})")
+        raise RunSelectionError(
+            f"dataset {ds.path} changed since run {run_id} (fingerprint {ds.fingerprint} != "
+            f"{run.data.params.get('dataset_fingerprint')})"
+        )
     columns, classes = info["columns"], info["classes"]
     tests = run.data.params["test_recordings"].split(",")
     recs = []
@@ -174,11 +204,16 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
         if budget is not None and budget <= 0:
             break
     frames = sum(len(y) for _, y in recs)
-    with Progress(importance_steps(columns, n_iter), "shuffles",
-                  f"importance of {run.data.params['model']}/{run.data.params['features']} ({frames} test frames)",
-                  bar=None if progress else False, min_interval_s=15) as bar:
+    with Progress(
+        importance_steps(columns, n_iter),
+        "shuffles",
+        f"importance of {run.data.params['model']}/{run.data.params['features']} ({frames} test frames)",
+        bar=None if progress else False,
+        min_interval_s=15,
+    ) as bar:
         base, per_feature, per_joint, per_group = compute_importance(
-            predictor.predict_proba, recs, columns, n_iter, seed, on_step=bar.step if progress else None)
+            predictor.predict_proba, recs, columns, n_iter, seed, on_step=bar.step if progress else None
+        )
 
     out = Path(report_dir) if report_dir else project_root() / "reports"
     out = out / (f"importance_{ds.task}_{run_id[:8]}" + (time.strftime("_%Y%m%d-%H%M%S") if new_folder else ""))
@@ -190,18 +225,23 @@ def run_importance(run_id: str | None = None, experiment: str | None = "har-ech"
     write_text_atomic(out / "selection.json", json.dumps(selection, indent=2))
     report["selection"] = selection
     sim = " (SIMULATED data)" if ds.manifest.simulated else ""
-    title = (f"Permutation importance — {run.data.params['model']} / {run.data.params['features']} on "
-             f"{ds.task}{sim}; base accuracy {100 * base:.1f}%")
+    title = (
+        f"Permutation importance — {run.data.params['model']} / {run.data.params['features']} on "
+        f"{ds.task}{sim}; base accuracy {100 * base:.1f}%"
+    )
     table = ds.recordings[tests[0]].table
     row = representative_frame(table)
     background, report["heatmap_background"] = recording_frame(ds, tests[0], int(table["frame"].iloc[row]))
-    fig = heatmap_figure(table, per_joint, ds.manifest.image_size, title, background=background, row=row,
-                         n_iter=n_iter)
+    fig = heatmap_figure(table, per_joint, ds.manifest.image_size, title, background=background, row=row, n_iter=n_iter)
     figures.save_figure(fig, out / "heatmap", formats=("png", "svg"), dpi=300)
     report["heatmap"] = str(out / "heatmap.png")
-    bar = importance_bars_figure(per_joint, f"Accuracy drop when shuffled, per joint / work piece — "
-                                            f"{run.data.params['model']} / {run.data.params['features']} on "
-                                            f"{ds.task}{sim}", n_iter=n_iter)
+    bar = importance_bars_figure(
+        per_joint,
+        f"Accuracy drop when shuffled, per joint / work piece — "
+        f"{run.data.params['model']} / {run.data.params['features']} on "
+        f"{ds.task}{sim}",
+        n_iter=n_iter,
+    )
     figures.save_figure(bar, out / "per_joint", formats=("png", "svg"), dpi=300)
     report["per_joint_figure"] = str(out / "per_joint.png")
     client.log_artifacts(run_id, str(out), "importance")

@@ -14,6 +14,7 @@ orphans - RUNNING, owned by this host, owner process dead or its pid reused - FA
 ``orphaned`` note (`reap_orphans`). Runs owned by other hosts are left alone: their processes
 cannot be checked from here.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -28,8 +29,8 @@ import subprocess
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 from urllib.parse import urlparse
 
 import mlflow
@@ -96,11 +97,11 @@ def setup_tracking() -> str:
         logging.getLogger(name).setLevel(logging.WARNING)
     uri = tracking_uri()
     if uri.startswith("sqlite:///"):
-        db = Path(uri[len("sqlite:///"):])
+        db = Path(uri[len("sqlite:///") :])
         db.parent.mkdir(parents=True, exist_ok=True)
         if uri not in _READY_STORES:
             with file_lock(db.with_name(db.name + ".lock")):
-                MlflowClient(uri).search_experiments(max_results=1)   # builds (and caches) the store: migrations
+                MlflowClient(uri).search_experiments(max_results=1)  # builds (and caches) the store: migrations
             _READY_STORES.add(uri)
     mlflow.set_tracking_uri(uri)
     return uri
@@ -113,8 +114,10 @@ def ui_command() -> str:
     if uri.startswith(("http://", "https://", "databricks")):
         return f"open {uri} in a browser (tracking server)"
     if is_local_store():
-        return (f"mlflow ui --backend-store-uri {uri} --default-artifact-root {(mlruns_dir() / 'artifacts').as_uri()} "
-                f"--host 127.0.0.1 --port 5000   (or: make ui)")
+        return (
+            f"mlflow ui --backend-store-uri {uri} --default-artifact-root {(mlruns_dir() / 'artifacts').as_uri()} "
+            f"--host 127.0.0.1 --port 5000   (or: make ui)"
+        )
     return f"mlflow ui --backend-store-uri {uri} --host 127.0.0.1 --port 5000"
 
 
@@ -165,8 +168,11 @@ def _sigterm_as_exception() -> Iterator[None]:
 def owner_tags() -> dict[str, str]:
     """Who runs this run: host, pid and the pid's start time (a pid alone may be reused later)."""
     pid = os.getpid()
-    return {"run_host": socket.gethostname(), "run_pid": str(pid),
-            "run_pid_started": f"{psutil.Process(pid).create_time():.3f}"}
+    return {
+        "run_host": socket.gethostname(),
+        "run_pid": str(pid),
+        "run_pid_started": f"{psutil.Process(pid).create_time():.3f}",
+    }
 
 
 def _process_alive(pid: str, started: str | None) -> bool:
@@ -177,7 +183,7 @@ def _process_alive(pid: str, started: str | None) -> bool:
         now = proc.create_time()
     except (psutil.NoSuchProcess, ValueError):
         return False
-    except psutil.AccessDenied:   # cannot look: do not end what may be alive
+    except psutil.AccessDenied:  # cannot look: do not end what may be alive
         return True
     # create_time comes from boot time and clock ticks: one process gives the same value to well under 1 s
     return started is None or abs(now - float(started)) < 1.0
@@ -188,8 +194,11 @@ def owner_alive(tags: dict) -> bool | None:
     the grid driver that waits for it (``cell_*``). False when one of them on this host is gone (or
     its pid is now another process); None when none is on this host (nothing can be said here)."""
     host = socket.gethostname()
-    owners = [(tags.get(f"{k}_pid"), tags.get(f"{k}_pid_started")) for k in ("run", "cell")
-              if tags.get(f"{k}_host") == host and tags.get(f"{k}_pid")]
+    owners = [
+        (tags.get(f"{k}_pid"), tags.get(f"{k}_pid_started"))
+        for k in ("run", "cell")
+        if tags.get(f"{k}_host") == host and tags.get(f"{k}_pid")
+    ]
     if not owners:
         return None
     return all(_process_alive(pid, started) for pid, started in owners)
@@ -199,14 +208,17 @@ def reap_orphans(client: MlflowClient, exp_id: str) -> list[str]:
     """End the experiment's orphaned runs FAILED with a note: RUNNING, owned by this host, owner dead
     (or its pid now another process). Other hosts' runs are left alone. Returns the run ids ended."""
     host = socket.gethostname()
-    runs = client.search_runs([exp_id], f"attributes.status = 'RUNNING' and tags.run_host = '{host}'",
-                              max_results=10000)
+    runs = client.search_runs(
+        [exp_id], f"attributes.status = 'RUNNING' and tags.run_host = '{host}'", max_results=10000
+    )
     ended = []
     for run in runs:
         if owner_alive(run.data.tags) is not False:
             continue
-        note = (f"orphaned: found RUNNING but its process {run.data.tags.get('run_pid')} on {host} is gone "
-                f"(killed, e.g. kill -9, or the machine restarted); ended FAILED by process {os.getpid()}")
+        note = (
+            f"orphaned: found RUNNING but its process {run.data.tags.get('run_pid')} on {host} is gone "
+            f"(killed, e.g. kill -9, or the machine restarted); ended FAILED by process {os.getpid()}"
+        )
         client.set_tag(run.info.run_id, "orphaned", note)
         client.set_terminated(run.info.run_id, "FAILED")
         ended.append(run.info.run_id)
@@ -214,25 +226,31 @@ def reap_orphans(client: MlflowClient, exp_id: str) -> list[str]:
 
 
 @contextlib.contextmanager
-def tracked_run(experiment: str, run_name: str | None = None, parent_run_id: str | None = None,
-                tags: dict | None = None, run_id: str | None = None) -> Iterator[mlflow.ActiveRun]:
+def tracked_run(
+    experiment: str,
+    run_name: str | None = None,
+    parent_run_id: str | None = None,
+    tags: dict | None = None,
+    run_id: str | None = None,
+) -> Iterator[mlflow.ActiveRun]:
     """Start a run (nested under `parent_run_id` when given; `run_id` resumes one) that always
     ends with a final status."""
     exp_id = get_experiment_id(experiment)
     nested = parent_run_id is not None or mlflow.active_run() is not None
-    if not nested:   # a top-level start (har train / har grid): end this host's ghosts of earlier kills first
+    if not nested:  # a top-level start (har train / har grid): end this host's ghosts of earlier kills first
         reap_orphans(MlflowClient(), exp_id)
     tags = {**git_tags(), **(tags or {}), **owner_tags()}
     if run_id is not None:
         run = mlflow.start_run(run_id=run_id, nested=nested)
         note = run.data.tags.get("orphaned") if run.data else None
-        if note:   # resumed (a grid's parent): keep why it was ended, but it is no longer an orphan
+        if note:  # resumed (a grid's parent): keep why it was ended, but it is no longer an orphan
             MlflowClient().delete_tag(run_id, "orphaned")
             tags["resumed_after"] = note
         mlflow.set_tags(tags)
     else:
-        run = mlflow.start_run(experiment_id=exp_id, run_name=run_name, parent_run_id=parent_run_id,
-                               nested=nested, tags=tags)
+        run = mlflow.start_run(
+            experiment_id=exp_id, run_name=run_name, parent_run_id=parent_run_id, nested=nested, tags=tags
+        )
     status = RunStatus.to_string(RunStatus.FINISHED)
     try:
         with _sigterm_as_exception():
@@ -242,7 +260,7 @@ def tracked_run(experiment: str, run_name: str | None = None, parent_run_id: str
         raise
     except BaseException as e:
         status = RunStatus.to_string(RunStatus.FAILED)
-        try:   # why, on the run itself (MLflow's FAILED says only that it failed)
+        try:  # why, on the run itself (MLflow's FAILED says only that it failed)
             mlflow.set_tag("failure", f"{type(e).__name__}: {e}"[:5000])
         except Exception:  # noqa: BLE001 - the store may be what failed; the original error matters
             pass
@@ -254,10 +272,16 @@ def tracked_run(experiment: str, run_name: str | None = None, parent_run_id: str
 def git_tags() -> dict[str, str]:
     root = project_root()
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                                timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=5).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return {}
     if not commit:
@@ -274,7 +298,7 @@ def flatten(d: dict, prefix: str = "") -> dict[str, str]:
             out.update(flatten(v, key + "."))
         else:
             text = json.dumps(v) if isinstance(v, (list, tuple, bool)) or v is None else str(v)
-            out[key] = text if len(text) <= MAX_PARAM_CHARS else text[:MAX_PARAM_CHARS - 3] + "..."
+            out[key] = text if len(text) <= MAX_PARAM_CHARS else text[: MAX_PARAM_CHARS - 3] + "..."
     return out
 
 
@@ -282,7 +306,7 @@ def log_params(params: dict) -> None:
     flat = flatten(params)
     items = list(flat.items())
     for i in range(0, len(items), 100):  # MLflow batches at most 100 params per call
-        mlflow.log_params(dict(items[i:i + 100]))
+        mlflow.log_params(dict(items[i : i + 100]))
 
 
 @contextlib.contextmanager
@@ -296,8 +320,11 @@ def writing_artifact(artifact_file: str) -> Iterator[None]:
     except OSError as e:
         uri = mlflow.get_artifact_uri(artifact_file) if mlflow.active_run() else ""
         where = urlparse(uri).path if uri.startswith("file:") else uri or artifact_file
-        raise OSError(e.errno, f"could not write the run's artifact {artifact_file} ({e.strerror or e}); "
-                               f"nothing of it was kept", where) from e
+        raise OSError(
+            e.errno,
+            f"could not write the run's artifact {artifact_file} ({e.strerror or e}); nothing of it was kept",
+            where,
+        ) from e
 
 
 def log_json(obj, artifact_file: str) -> None:
@@ -319,6 +346,7 @@ def log_dataframe(df, artifact_file: str) -> None:
 
 def log_figure(fig, artifact_file: str) -> None:
     import matplotlib.pyplot as plt
+
     try:
         with writing_artifact(artifact_file):
             mlflow.log_figure(fig, artifact_file, save_kwargs={"dpi": 120, "bbox_inches": "tight"})
@@ -336,7 +364,7 @@ LOCK_EXPERIMENT_PREFIX = "har-lock/"
 def _store_folder(uri: str) -> Path | None:
     """The folder of a store on this machine's disk (sqlite:/// or file:), else None (a server)."""
     if uri.startswith("sqlite:///"):
-        return Path(uri[len("sqlite:///"):]).parent
+        return Path(uri[len("sqlite:///") :]).parent
     if uri.startswith("file:"):
         return Path(urlparse(uri).path)
     if ":" not in uri:
@@ -362,8 +390,10 @@ def exclusive(name: str, what: str) -> Iterator[None]:
             if not got:
                 holder = path.with_suffix(".owner")
                 who = holder.read_text().strip() if holder.is_file() else "another process"
-                raise LockBusy(f"{what} is already running ({who}; lock {path}): wait for it to end, then "
-                               f"run again (it resumes: finished cells are not re-run)")
+                raise LockBusy(
+                    f"{what} is already running ({who}; lock {path}): wait for it to end, then "
+                    f"run again (it resumes: finished cells are not re-run)"
+                )
             path.with_suffix(".owner").write_text(f"pid {os.getpid()} on {socket.gethostname()}\n")
             yield
         return
@@ -374,18 +404,20 @@ def exclusive(name: str, what: str) -> Iterator[None]:
         try:
             exp_id = client.create_experiment(exp_name, tags=mine)
             break
-        except mlflow.exceptions.MlflowException:   # "already exists" is how a taken lock shows: not a cause
+        except mlflow.exceptions.MlflowException:  # "already exists" is how a taken lock shows: not a cause
             exp = client.get_experiment_by_name(exp_name)
             if exp is None:
-                continue   # released between our create and our look
-            if owner_alive(exp.tags) is False:   # its holder on this host died: take it over
+                continue  # released between our create and our look
+            if owner_alive(exp.tags) is False:  # its holder on this host died: take it over
                 _release_marker(client, exp.experiment_id)
                 continue
-            raise LockBusy(f"{what} is already running (process {exp.tags.get('run_pid')} on "
-                           f"{exp.tags.get('run_host')}; lock: experiment {exp_name!r}, id {exp.experiment_id}, "
-                           f"on {uri}). Wait for it to end. If that process is gone, run again on "
-                           f"{exp.tags.get('run_host')} (a dead holder there is taken over) or rename and "
-                           f"delete that experiment in the MLflow UI") from None
+            raise LockBusy(
+                f"{what} is already running (process {exp.tags.get('run_pid')} on "
+                f"{exp.tags.get('run_host')}; lock: experiment {exp_name!r}, id {exp.experiment_id}, "
+                f"on {uri}). Wait for it to end. If that process is gone, run again on "
+                f"{exp.tags.get('run_host')} (a dead holder there is taken over) or rename and "
+                f"delete that experiment in the MLflow UI"
+            ) from None
     else:
         raise LockBusy(f"{what}: could not take the lock experiment {exp_name!r} on {uri} (contended)")
     try:

@@ -14,6 +14,7 @@ signature and an input example, so ``mlflow.pyfunc.load_model(uri).predict(frame
 Models logged by earlier versions are mlflow.pytorch pickles; they load only with
 ``trust_pickle=True`` (``--trust-pickle``), since unpickling can run arbitrary code.
 """
+
 from __future__ import annotations
 
 import json
@@ -36,8 +37,8 @@ from ..models.nets import FramewisePredictor
 from ..models.train import Classifier, resolve_hparams
 from .mlflow_io import setup_tracking, writing_artifact
 
-PYFUNC_CODE = Path(model_file.__file__).with_name("mlflow_pyfunc.py")   # logged as the model's code, never imported here
-INPUT_EXAMPLE_FRAMES = 20                 # frames of a recording logged as the input example
+PYFUNC_CODE = Path(model_file.__file__).with_name("mlflow_pyfunc.py")  # logged as the model's code, never imported here
+INPUT_EXAMPLE_FRAMES = 20  # frames of a recording logged as the input example
 
 
 class TrustedPickleWarning(UserWarning):
@@ -56,21 +57,28 @@ def log_har_model(clf: Classifier, info: dict, example: pd.DataFrame, name: str 
     inferred from. Returns MLflow's ModelInfo."""
     from mlflow.models import ModelSignature, infer_signature
     from mlflow.types import ColSpec, DataType, Schema
+
     predictor = clf.predictor
-    example = example[predictor.feature_names].astype(np.float64)   # JSON clients send doubles; float32 is exact in them
+    example = example[predictor.feature_names].astype(np.float64)  # JSON clients send doubles; float32 is exact in them
     output = model_file.predict_frame_table(predictor, example)
     # every feature column is required (NaN = missing value); inferring would make columns with NaN optional
-    signature = ModelSignature(inputs=Schema([ColSpec(DataType.double, c) for c in predictor.feature_names]),
-                               outputs=infer_signature(example, output).outputs)
+    signature = ModelSignature(
+        inputs=Schema([ColSpec(DataType.double, c) for c in predictor.feature_names]),
+        outputs=infer_signature(example, output).outputs,
+    )
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
         # MLflow's own `df.columns == range(...)` check warns under pandas 3 for every DataFrame example
         warnings.filterwarnings("ignore", message="Operation with range is deprecated", module="mlflow")
-        with writing_artifact(name):   # disk full: an error naming the model, not a bare traceback
+        with writing_artifact(name):  # disk full: an error naming the model, not a bare traceback
             folder = model_file.save_model(Path(tmp) / model_file.PYFUNC_ARTIFACT, clf, info)
-            return mlflow.pyfunc.log_model(name=name, python_model=str(PYFUNC_CODE),
-                                           artifacts={model_file.PYFUNC_ARTIFACT: str(folder)},
-                                           signature=signature, input_example=example,
-                                           pip_requirements=pip_requirements())
+            return mlflow.pyfunc.log_model(
+                name=name,
+                python_model=str(PYFUNC_CODE),
+                artifacts={model_file.PYFUNC_ARTIFACT: str(folder)},
+                signature=signature,
+                input_example=example,
+                pip_requirements=pip_requirements(),
+            )
 
 
 def fetch_predictor(uri_or_path: str, trust_pickle: bool = False) -> tuple[FramewisePredictor, dict | None]:
@@ -86,23 +94,31 @@ def fetch_predictor(uri_or_path: str, trust_pickle: bool = False) -> tuple[Frame
     with tempfile.TemporaryDirectory() as tmp:
         if not local.exists():
             if ":/" not in uri:
-                raise ModelFileError(f"{uri}: could not load the model (no such folder); expected a model folder, "
-                                     "runs:/<run id>/model or models:/<name>/<version>")
-            setup_tracking()                          # the project's store unless MLFLOW_TRACKING_URI says otherwise
+                raise ModelFileError(
+                    f"{uri}: could not load the model (no such folder); expected a model folder, "
+                    "runs:/<run id>/model or models:/<name>/<version>"
+                )
+            setup_tracking()  # the project's store unless MLFLOW_TRACKING_URI says otherwise
             try:
                 local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
             except Exception as e:  # mlflow raises several types (MlflowException, OSError, ...)
-                raise ModelFileError(f"{uri}: could not load the model ({type(e).__name__}: {e}); expected "
-                                     "runs:/<run id>/model, models:/<name>/<version> or a model folder") from e
+                raise ModelFileError(
+                    f"{uri}: could not load the model ({type(e).__name__}: {e}); expected "
+                    "runs:/<run id>/model, models:/<name>/<version> or a model folder"
+                ) from e
         try:
             folder = model_file.model_dir(local)
         except model_file.PickledModelError as e:
-            if not trust_pickle:   # the same error naming the URI instead of a temporary folder: no cause to keep
+            if not trust_pickle:  # the same error naming the URI instead of a temporary folder: no cause to keep
                 raise model_file.PickledModelError(str(e).replace(str(local), uri), e.folder) from None
-            warnings.warn(f"{uri}: unpickling a pickled mlflow.pytorch model because trust_pickle was given; a "
-                          "pickle can run arbitrary code, so do this only for models you logged yourself",
-                          TrustedPickleWarning, stacklevel=2)
+            warnings.warn(
+                f"{uri}: unpickling a pickled mlflow.pytorch model because trust_pickle was given; a "
+                "pickle can run arbitrary code, so do this only for models you logged yourself",
+                TrustedPickleWarning,
+                stacklevel=2,
+            )
             from mlflow import pytorch as mlflow_pytorch
+
             return mlflow_pytorch.load_model(str(local), map_location="cpu").eval(), None
         return model_file.read_predictor(folder), model_file.read_model_manifest(folder)
 
@@ -117,8 +133,9 @@ def convert_pickled_model(uri: str, folder: str | os.PathLike, model_info: dict 
     if model_info is None:
         run_id = resolve_run_id(uri)
         if run_id is None:
-            raise ModelFileError(f"{uri}: no run to read model_info.json from (not a runs:/ or models:/ URI); "
-                                 "pass model_info")
+            raise ModelFileError(
+                f"{uri}: no run to read model_info.json from (not a runs:/ or models:/ URI); pass model_info"
+            )
         model_info = run_model_info(run_id, uri)
     missing = [k for k in ("model", "groups", "hparams", "classes") if k not in model_info]
     if missing:
@@ -132,8 +149,9 @@ def convert_pickled_model(uri: str, folder: str | os.PathLike, model_info: dict 
     seed = int(hp.get("seed", 0))
     hparams = resolve_hparams(model_info["model"], hp, seed)
     info = {k: model_info[k] for k in ("task", "fps", "image_size") if k in model_info}
-    return model_file.save_predictor(folder, predictor, model=model_info["model"], groups=group_slices(groups),
-                                     hparams=hparams, seed=seed, info=info)
+    return model_file.save_predictor(
+        folder, predictor, model=model_info["model"], groups=group_slices(groups), hparams=hparams, seed=seed, info=info
+    )
 
 
 _RUNS_URI = re.compile(r"^runs:/(?P<run>[0-9a-zA-Z]+)/(?P<path>.+)$")

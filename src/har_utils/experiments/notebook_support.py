@@ -1,5 +1,6 @@
 """What the thin notebooks share: threads, figures that display, paths relative to the project,
 results for the grid, and logging the executed notebook itself to its MLflow run."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -19,11 +20,13 @@ def setup(threads: int | None = None) -> None:
     """Set torch's thread count (the grid passes cores // workers) and headless plotting; in a
     Jupyter kernel, also make figures display and progress bars plain text (`_kernel_display`)."""
     import matplotlib
+
     if "ipykernel" not in matplotlib.get_backend().lower() and not os.environ.get("MPLBACKEND"):
         matplotlib.use("Agg")
     _kernel_display()
     if threads:
         import torch
+
         torch.set_num_threads(int(threads))
 
 
@@ -36,7 +39,7 @@ def figure_png(fig: Any) -> bytes:
 
 def _kernel_shell() -> Any:
     """The running IPython shell (a Jupyter kernel, papermill's too), or None outside IPython."""
-    if "IPython" not in sys.modules:     # not in IPython: do not pay for importing it
+    if "IPython" not in sys.modules:  # not in IPython: do not pay for importing it
         return None
     return sys.modules["IPython"].get_ipython()
 
@@ -53,6 +56,7 @@ def _kernel_display() -> None:
     if shell is None:
         return
     from matplotlib.figure import Figure
+
     shell.display_formatter.formatters["image/png"].for_type(Figure, figure_png)
     _quiet_tqdm()
 
@@ -66,6 +70,7 @@ def _quiet_tqdm() -> None:
     if _kernel_shell() is None or "tqdm.auto" in sys.modules or importlib.util.find_spec("ipywidgets"):
         return
     from tqdm import TqdmWarning
+
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="IProgress not found", category=TqdmWarning)
         import tqdm.auto  # noqa: F401
@@ -80,6 +85,7 @@ class LiveDisplay:
 
     def __call__(self, fig: Any) -> None:
         from IPython.display import display
+
         if self._handle is None:
             self._handle = display(fig, display_id=True)
         else:
@@ -105,6 +111,7 @@ def parse_overrides(overrides: Any, **named: Any) -> dict:
         overrides = {}
     if isinstance(overrides, str):
         import yaml
+
         try:
             overrides = yaml.safe_load(overrides)
         except yaml.YAMLError as e:
@@ -129,6 +136,7 @@ def executed_notebook_path(explicit: str | None = None) -> Path | None:
         return Path(explicit)
     try:
         import psutil
+
         for proc in psutil.Process(os.getpid()).parents()[:3]:
             args = proc.cmdline()
             if any(Path(a).name == "papermill" or a.endswith("papermill/__main__.py") for a in args[:3]):
@@ -147,6 +155,7 @@ def log_executed_notebook(run_id: str, explicit: str | None = None) -> str | Non
         print("executed notebook not found (run through papermill, or pass PAPERMILL_OUTPUT_PATH); not logged")
         return None
     from mlflow.tracking import MlflowClient
+
     MlflowClient().log_artifact(run_id, str(path), "notebook")
     return str(path)
 

@@ -10,6 +10,7 @@
   over TCP without encryption" at every start otherwise: 80 warnings in the demo. Encrypting
   is the fix the warning itself names; silencing the kernel's log would hide real warnings.
 """
+
 from __future__ import annotations
 
 import sys
@@ -27,6 +28,7 @@ def papermill_kwargs() -> dict[str, Any]:
     """Extra keyword arguments for `papermill.execute_notebook` (passed on to nbclient)."""
     import zmq
     from traitlets.config import Config
+
     if not zmq.has("curve"):  # a pyzmq without libsodium: keep TCP (and its warning) rather than fail
         return {}
     return {"config": Config({"KernelManager": {"transport_encryption": KERNEL_TRANSPORT_ENCRYPTION}})}
@@ -52,8 +54,17 @@ def percent(value: float | None, digits: int = 1) -> str:
 class Progress:
     """`total` steps of `what` (e.g. "cells"); call `step(line)` once per finished step."""
 
-    def __init__(self, total: int, what: str = "steps", label: str = "", stream: TextIO | None = None,
-                 bar: bool | None = None, echo=None, min_interval_s: float = 0.0, clock=time.monotonic) -> None:
+    def __init__(
+        self,
+        total: int,
+        what: str = "steps",
+        label: str = "",
+        stream: TextIO | None = None,
+        bar: bool | None = None,
+        echo=None,
+        min_interval_s: float = 0.0,
+        clock=time.monotonic,
+    ) -> None:
         self.total, self.what, self.label = int(total), what, label
         self.min_interval_s = float(min_interval_s)  # line mode: steps without a result line at most this often
         self.stream = stream if stream is not None else sys.stderr
@@ -63,8 +74,18 @@ class Progress:
         self._last_print = self._t0
         self._echo = echo
         use_bar = bar if bar is not None else _is_terminal(self.stream)
-        self._bar = (tqdm(total=self.total, desc=label or what, unit=what.rstrip("s") or "step",
-                          file=self.stream, dynamic_ncols=True, leave=True) if use_bar and self.total else None)
+        self._bar = (
+            tqdm(
+                total=self.total,
+                desc=label or what,
+                unit=what.rstrip("s") or "step",
+                file=self.stream,
+                dynamic_ncols=True,
+                leave=True,
+            )
+            if use_bar and self.total
+            else None
+        )
 
     def step(self, line: str = "", n: int = 1) -> str:
         """Count `n` steps done and show `line` (a result) with the overall state; returns the status."""
@@ -100,7 +121,7 @@ class Progress:
             self._bar.close()
             self._bar = None
 
-    def __enter__(self) -> "Progress":
+    def __enter__(self) -> Progress:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -5,6 +5,7 @@ seeds) shows mean ± std over them. Task-order decoded numbers on the plain simu
 labelled an upper bound (`decoded_note`). Figures are written as PNG (300 dpi) and SVG and logged to the grid's
 parent run under ``report/``.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -46,9 +47,11 @@ def ablation_tables(cells: pd.DataFrame, metric: str = "test_accuracy", split: s
         # a grid with variants: one row per model and variant ("lstm1s [majority-end]")
         part = part.assign(model=[f"{m} [{v}]" if v else m for m, v in zip(part["model"], part["variant"].fillna(""))])
     present = list(dict.fromkeys(part["model"]))
-    known = list(registry.names())            # registry order, then models no longer registered (old runs)
-    models = sorted(present, key=lambda m: (known.index(m.split(" [")[0]) if m.split(" [")[0] in known
-                                            else len(known), present.index(m)))
+    known = list(registry.names())  # registry order, then models no longer registered (old runs)
+    models = sorted(
+        present,
+        key=lambda m: (known.index(m.split(" [")[0]) if m.split(" [")[0] in known else len(known), present.index(m)),
+    )
     feats = list(dict.fromkeys(part["features"]))
     mean = pd.DataFrame(np.nan, index=models, columns=feats)
     std = mean.copy()
@@ -64,10 +67,12 @@ def format_table(mean: pd.DataFrame, std: pd.DataFrame) -> pd.DataFrame:
         if np.isnan(m):
             return "–"
         return f"{m:.2f}" if np.isnan(s) else f"{m:.2f} ± {s:.2f}"
-    out = pd.DataFrame([[cell(mean.iloc[i, j], std.iloc[i, j]) for j in range(mean.shape[1])]
-                        for i in range(mean.shape[0])],
-                       index=[_model_label(m) for m in mean.index],
-                       columns=[FEATURE_NAMES.get(f, f) for f in mean.columns])
+
+    out = pd.DataFrame(
+        [[cell(mean.iloc[i, j], std.iloc[i, j]) for j in range(mean.shape[1])] for i in range(mean.shape[0])],
+        index=[_model_label(m) for m in mean.index],
+        columns=[FEATURE_NAMES.get(f, f) for f in mean.columns],
+    )
     out.index.name = "model"
     return out
 
@@ -88,7 +93,12 @@ def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> 
     sim = " (SIMULATED data)" if dataset.manifest.simulated else ""
     write_text_atomic(out / "cells.csv", cells.to_csv(index=False))
     paths["cells"] = str(out / "cells.csv")
-    md = [f"# {title}{sim}", "", f"Dataset fingerprint `{dataset.fingerprint}`; parent run `{result.parent_run_id}`.", ""]
+    md = [
+        f"# {title}{sim}",
+        "",
+        f"Dataset fingerprint `{dataset.fingerprint}`; parent run `{result.parent_run_id}`.",
+        "",
+    ]
     for split in dict.fromkeys(ok["split"]) if len(ok) else []:
         mean, std = ablation_tables(ok, "test_accuracy", split)
         table = format_table(mean, std)
@@ -98,32 +108,62 @@ def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> 
         heat = _display(mean)
         thesis = _thesis_reference(dataset.task, mean)
         fig = figures.accuracy_heatmap_figure(
-            heat, f"Test accuracy (%) — {title}, {split}{sim}", ".1f", std=_display(std),
-            scale_label="test frame accuracy [%]", reference=None if thesis is None else _display(thesis[0]),
-            reference_title=thesis[1] if thesis else "")
+            heat,
+            f"Test accuracy (%) — {title}, {split}{sim}",
+            ".1f",
+            std=_display(std),
+            scale_label="test frame accuracy [%]",
+            reference=None if thesis is None else _display(thesis[0]),
+            reference_title=thesis[1] if thesis else "",
+        )
         figures.save_figure(fig, out / f"{stem}_heatmap", formats=("png", "svg"), dpi=300)
         paths[f"table_{split}"] = str(out / f"{stem}.csv")
         paths[f"heatmap_{split}"] = str(out / f"{stem}_heatmap.png")
-        for extra in ("test_macro_f1", "test_edit", "test_f1_50", "test_over_segmentation",
-                      "test_decoded_accuracy", "test_decoded_edit", "test_decoded_f1_50",
-                      "test_decoded_open_end_accuracy", "test_decoded_open_end_f1_50"):
+        for extra in (
+            "test_macro_f1",
+            "test_edit",
+            "test_f1_50",
+            "test_over_segmentation",
+            "test_decoded_accuracy",
+            "test_decoded_edit",
+            "test_decoded_f1_50",
+            "test_decoded_open_end_accuracy",
+            "test_decoded_open_end_f1_50",
+        ):
             if any(k == extra or k == f"{extra}_mean" for k in ok.columns):
                 em, es = ablation_tables(ok, extra, split)
                 unit = "" if extra == "test_over_segmentation" else " (%)"
                 note = decoded_note(dataset) if extra.startswith("test_decoded") else ""
-                md += [f"### {extra[5:]}{unit}, split `{split}`{note}", "",
-                       format_table(em, es).to_markdown(disable_numparse=True), ""]
+                md += [
+                    f"### {extra[5:]}{unit}, split `{split}`{note}",
+                    "",
+                    format_table(em, es).to_markdown(disable_numparse=True),
+                    "",
+                ]
         recall = _recall_table(ok[ok["split"] == split], dataset.classes)
         if not recall.empty:
-            fig = figures.accuracy_heatmap_figure(recall, f"Per-class recall (%) — {title}, {split}{sim}", ".0f",
-                                                  scale_label="test recall [%]", xlabel="class",
-                                                  ylabel="model / feature set")
-            figures.save_figure(fig, out / f"per_class_recall_{split.replace(':', '')}", formats=("png", "svg"), dpi=300)
+            fig = figures.accuracy_heatmap_figure(
+                recall,
+                f"Per-class recall (%) — {title}, {split}{sim}",
+                ".0f",
+                scale_label="test recall [%]",
+                xlabel="class",
+                ylabel="model / feature set",
+            )
+            figures.save_figure(
+                fig, out / f"per_class_recall_{split.replace(':', '')}", formats=("png", "svg"), dpi=300
+            )
             paths[f"recall_{split}"] = str(out / f"per_class_recall_{split.replace(':', '')}.png")
         try:
-            best, best_md = write_best_cell_figures(ok[ok["split"] == split], dataset.classes, out, split,
-                                                    dataset.manifest.simulated, FEATURE_NAMES,
-                                                    background=dataset.background)
+            best, best_md = write_best_cell_figures(
+                ok[ok["split"] == split],
+                dataset.classes,
+                out,
+                split,
+                dataset.manifest.simulated,
+                FEATURE_NAMES,
+                background=dataset.background,
+            )
         except (ValueError, FileNotFoundError, MlflowException) as e:
             # the tables stand without the figures: say why they are missing rather than lose the report
             best, best_md = {}, [f"Figures of the best cell (split `{split}`) not drawn: {e}", ""]
@@ -131,8 +171,11 @@ def write_grid_report(result, dataset, report_dir=None, title: str = "grid") -> 
         md += best_md
     failed = cells[cells["status"] == "FAILED"] if len(cells) else cells
     if len(failed):
-        md += ["## Failed cells", ""] + [f"- {r.model} / {r.features} / {r.split}: run `{r.run_id}`"
-                                         for r in failed.itertuples()] + [""]
+        md += (
+            ["## Failed cells", ""]
+            + [f"- {r.model} / {r.features} / {r.split}: run `{r.run_id}`" for r in failed.itertuples()]
+            + [""]
+        )
     if result.skipped:
         md += ["## Skipped by design", ""] + [f"- {c.name}: {why}" for c, why in result.skipped] + [""]
     write_text_atomic(out / "README.md", "\n".join(md))
@@ -154,8 +197,14 @@ def is_upper_bound(dataset) -> bool:
 
 
 def decoded_note(dataset) -> str:
-    return (" — UPPER BOUND: the plain simulator performs exactly the task order the decoder enforces "
-            "(see the `realistic` variant)") if is_upper_bound(dataset) else ""
+    return (
+        (
+            " — UPPER BOUND: the plain simulator performs exactly the task order the decoder enforces "
+            "(see the `realistic` variant)"
+        )
+        if is_upper_bound(dataset)
+        else ""
+    )
 
 
 def _display(table: pd.DataFrame) -> pd.DataFrame:
@@ -175,8 +224,10 @@ def _thesis_reference(task: str, ours: pd.DataFrame) -> tuple[pd.DataFrame, str]
     aligned = results.accuracy.reindex(index=ours.index, columns=ours.columns)
     if not np.isfinite(aligned.to_numpy(dtype=np.float64)).any():
         return None
-    return aligned, (f"THESIS's numbers, on its own Kinect recordings ({results.source}; "
-                     f"{results.test_frames} test frames) — not this dataset")
+    return aligned, (
+        f"THESIS's numbers, on its own Kinect recordings ({results.source}; "
+        f"{results.test_frames} test frames) — not this dataset"
+    )
 
 
 def _recall_table(cells: pd.DataFrame, classes: list[str]) -> pd.DataFrame:

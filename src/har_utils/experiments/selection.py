@@ -14,6 +14,7 @@ run is, in this order:
 
 A run trained without validation recordings has no validation score (NaN) and is never chosen.
 """
+
 from __future__ import annotations
 
 import math
@@ -32,12 +33,19 @@ def _kept_epoch_val_acc(client, run, prefix: str) -> float:
     monitor = run.data.params.get("monitor", "val_loss")
     mode = MONITOR_MODE.get(monitor)
     if mode is None:
-        raise RunSelectionError(f"run {run.info.run_id}: param monitor = {monitor!r}, "
-                                f"expected one of {sorted(MONITOR_MODE)}")
-    acc = {m.step: m.value for m in client.get_metric_history(run.info.run_id, f"{prefix}val_acc")
-           if math.isfinite(m.value)}
-    watched = {m.step: m.value for m in client.get_metric_history(run.info.run_id, f"{prefix}{monitor}")
-               if math.isfinite(m.value)}
+        raise RunSelectionError(
+            f"run {run.info.run_id}: param monitor = {monitor!r}, expected one of {sorted(MONITOR_MODE)}"
+        )
+    acc = {
+        m.step: m.value
+        for m in client.get_metric_history(run.info.run_id, f"{prefix}val_acc")
+        if math.isfinite(m.value)
+    }
+    watched = {
+        m.step: m.value
+        for m in client.get_metric_history(run.info.run_id, f"{prefix}{monitor}")
+        if math.isfinite(m.value)
+    }
     if not acc or not watched:
         return math.nan
     # the first best epoch, as training keeps it (a later equal value does not replace it)
@@ -53,11 +61,12 @@ def validation_accuracy(client, run) -> float:
         if key in metrics and math.isfinite(metrics[key]):
             return float(metrics[key])
     if run.data.tags.get("cv") == "parent":
-        kids = client.search_runs([run.info.experiment_id], f"tags.`mlflow.parentRunId` = '{run.info.run_id}'",
-                                  max_results=1000)
+        kids = client.search_runs(
+            [run.info.experiment_id], f"tags.`mlflow.parentRunId` = '{run.info.run_id}'", max_results=1000
+        )
         scores = [v for v in (validation_accuracy(client, k) for k in kids) if math.isfinite(v)]
         return float(sum(scores) / len(scores)) if scores else math.nan
-    prefixes = sorted({k[:-len("val_acc")] for k in metrics if k.endswith("val_acc")})
+    prefixes = sorted({k[: -len("val_acc")] for k in metrics if k.endswith("val_acc")})
     scores = [v for v in (_kept_epoch_val_acc(client, run, p) for p in prefixes) if math.isfinite(v)]
     return float(sum(scores) / len(scores)) if scores else math.nan
 
@@ -68,6 +77,8 @@ def best_by_validation(client, runs, what: str):
     scored = [(r, validation_accuracy(client, r)) for r in runs]
     scored = [(r, v) for r, v in scored if math.isfinite(v)]
     if not scored:
-        raise RunSelectionError(f"{what}: none of {len(runs)} run(s) has a validation accuracy (trained without "
-                                f"validation recordings?); nothing can be chosen without looking at the test score")
+        raise RunSelectionError(
+            f"{what}: none of {len(runs)} run(s) has a validation accuracy (trained without "
+            f"validation recordings?); nothing can be chosen without looking at the test score"
+        )
     return max(scored, key=lambda rv: rv[1])

@@ -16,6 +16,7 @@ live in a second PostgreSQL database, the admin user is created on first start w
 password kept in ``state.json`` (mode 0600), and every request must carry HTTP basic credentials
 (``MLFLOW_TRACKING_USERNAME`` / ``MLFLOW_TRACKING_PASSWORD`` on the client side).
 """
+
 from __future__ import annotations
 
 import json
@@ -37,7 +38,7 @@ from ..core.errors import HarError
 from ..core.paths import project_root
 
 HOST = "127.0.0.1"
-DEFAULT_PORT = 5001          # `make ui` (the local SQLite store) keeps 5000
+DEFAULT_PORT = 5001  # `make ui` (the local SQLite store) keeps 5000
 DB_USER = "mlflow"
 DB_NAME = "mlflow"
 AUTH_DB_NAME = "mlflow_auth"
@@ -75,15 +76,18 @@ def port_in_use(port: int, host: str = HOST) -> bool:
 
 def pg_bindir() -> Path:
     """The newest PostgreSQL server binaries (Debian keeps them off PATH, in /usr/lib/postgresql/<ver>/bin)."""
-    found = sorted(Path("/usr/lib/postgresql").glob("*/bin/initdb"), key=lambda p: int(p.parts[-3])
-                   if p.parts[-3].isdigit() else 0)
+    found = sorted(
+        Path("/usr/lib/postgresql").glob("*/bin/initdb"), key=lambda p: int(p.parts[-3]) if p.parts[-3].isdigit() else 0
+    )
     if found:
         return found[-1].parent
     on_path = shutil.which("initdb")
     if on_path:
         return Path(on_path).parent
-    raise ServerError("PostgreSQL server binaries (initdb, pg_ctl) not found: install the Debian package "
-                      "with `apt-get install -y postgresql` (it puts them in /usr/lib/postgresql/<version>/bin)")
+    raise ServerError(
+        "PostgreSQL server binaries (initdb, pg_ctl) not found: install the Debian package "
+        "with `apt-get install -y postgresql` (it puts them in /usr/lib/postgresql/<version>/bin)"
+    )
 
 
 def _service_user() -> str | None:
@@ -92,11 +96,14 @@ def _service_user() -> str | None:
         return None
     user = os.environ.get("HAR_SERVER_USER", "postgres")
     import pwd
+
     try:
         pwd.getpwnam(user)
     except KeyError:
-        raise ServerError(f"PostgreSQL refuses to run as root and user {user!r} does not exist: install the "
-                          f"Debian package (it creates 'postgres') or set HAR_SERVER_USER") from None
+        raise ServerError(
+            f"PostgreSQL refuses to run as root and user {user!r} does not exist: install the "
+            f"Debian package (it creates 'postgres') or set HAR_SERVER_USER"
+        ) from None
     return user
 
 
@@ -108,6 +115,7 @@ def _as_service_user(cmd: list, user: str | None, **kw) -> subprocess.CompletedP
 
 def _group_of(user: str) -> int:
     import pwd
+
     return pwd.getpwnam(user).pw_gid
 
 
@@ -143,10 +151,10 @@ class ServerState:
         data = {k: v for k, v in self.__dict__.items() if k != "dir"}
         path = self.dir / "state.json"
         write_text_atomic(path, json.dumps(data, indent=2))
-        os.chmod(path, 0o600)   # it holds the database and admin passwords
+        os.chmod(path, 0o600)  # it holds the database and admin passwords
 
     @classmethod
-    def load(cls, directory: Path) -> "ServerState | None":
+    def load(cls, directory: Path) -> ServerState | None:
         path = directory / "state.json"
         if not path.is_file():
             return None
@@ -157,15 +165,27 @@ class ServerState:
             raise ServerError(f"{path}: unreadable server state ({e}); stop what runs and remove the folder") from e
 
 
-def start(directory: str | os.PathLike | None = None, port: int | None = None, auth: bool = False,
-          artifacts: str | None = None, timeout: float = 120.0, echo=print) -> ServerState:
+def start(
+    directory: str | os.PathLike | None = None,
+    port: int | None = None,
+    auth: bool = False,
+    artifacts: str | None = None,
+    timeout: float = 120.0,
+    echo=print,
+) -> ServerState:
     """Start PostgreSQL and the MLflow server (initialising the cluster on first use); idempotent."""
     d = server_dir(directory)
     d.mkdir(parents=True, exist_ok=True)
     state = ServerState.load(d)
     if state is None:
-        state = ServerState(dir=d, pg_port=free_port(), port=port or default_port(),
-                            password=secrets.token_urlsafe(18), auth=auth, artifacts=artifacts)
+        state = ServerState(
+            dir=d,
+            pg_port=free_port(),
+            port=port or default_port(),
+            password=secrets.token_urlsafe(18),
+            auth=auth,
+            artifacts=artifacts,
+        )
     else:
         state.port = port or (default_port() if os.environ.get("HAR_SERVER_PORT") else state.port)
         state.artifacts = artifacts or state.artifacts
@@ -181,15 +201,20 @@ def start(directory: str | os.PathLike | None = None, port: int | None = None, a
         echo(f"MLflow server already running (pid {state.pid}) at {state.url}")
         return state
     if port_in_use(state.port):
-        raise ServerError(f"port {state.port} on {HOST} is taken by another program: choose another with "
-                          f"--port or HAR_SERVER_PORT")
+        raise ServerError(
+            f"port {state.port} on {HOST} is taken by another program: choose another with --port or HAR_SERVER_PORT"
+        )
     _start_mlflow(state, timeout)
-    echo(f"MLflow server (PostgreSQL backend, artifacts {state.artifacts or (d / 'artifacts')}) at {state.url}"
-         f"{' with basic auth' if state.auth else ''}; pid {state.pid}, log {d / 'mlflow.log'}")
+    echo(
+        f"MLflow server (PostgreSQL backend, artifacts {state.artifacts or (d / 'artifacts')}) at {state.url}"
+        f"{' with basic auth' if state.auth else ''}; pid {state.pid}, log {d / 'mlflow.log'}"
+    )
     echo(f"  export MLFLOW_TRACKING_URI={state.url}")
     if state.auth:
-        echo(f"  export MLFLOW_TRACKING_USERNAME={ADMIN_USER} MLFLOW_TRACKING_PASSWORD=<admin_password in "
-             f"{d / 'state.json'}>")
+        echo(
+            f"  export MLFLOW_TRACKING_USERNAME={ADMIN_USER} MLFLOW_TRACKING_PASSWORD=<admin_password in "
+            f"{d / 'state.json'}>"
+        )
     return state
 
 
@@ -205,45 +230,81 @@ def _start_postgres(state: ServerState, user: str | None, echo) -> None:
             shutil.chown(pg, user, _group_of(user))
             probe = _as_service_user(["test", "-w", pg], user)
             if probe.returncode != 0:
-                raise ServerError(f"user {user!r} cannot write {pg}: a parent folder is not traversable for it "
-                                  f"(e.g. /root is 0700). Put the server elsewhere: --dir or HAR_SERVER_DIR, e.g. "
-                                  f"/srv/har-server")
-        pwfile = state.dir / ".pg-password"   # initdb wants an empty data folder
+                raise ServerError(
+                    f"user {user!r} cannot write {pg}: a parent folder is not traversable for it "
+                    f"(e.g. /root is 0700). Put the server elsewhere: --dir or HAR_SERVER_DIR, e.g. "
+                    f"/srv/har-server"
+                )
+        pwfile = state.dir / ".pg-password"  # initdb wants an empty data folder
         pwfile.touch(mode=0o600)
         pwfile.write_text(state.password + "\n")
         if user is not None:
             shutil.chown(pwfile, user, _group_of(user))
         try:
-            r = _as_service_user([bindir / "initdb", "-D", pg, "-U", DB_USER, f"--pwfile={pwfile}",
-                                  "--auth=scram-sha-256", "--encoding=UTF8", "--locale=C"], user)
+            r = _as_service_user(
+                [
+                    bindir / "initdb",
+                    "-D",
+                    pg,
+                    "-U",
+                    DB_USER,
+                    f"--pwfile={pwfile}",
+                    "--auth=scram-sha-256",
+                    "--encoding=UTF8",
+                    "--locale=C",
+                ],
+                user,
+            )
         finally:
             pwfile.unlink(missing_ok=True)
         if r.returncode != 0:
             raise ServerError(f"initdb {pg} failed:\n{r.stdout}{r.stderr}")
         # loopback only, on our own port, no Unix socket (its default folder needs root to create)
         with open(pg / "postgresql.conf", "a") as f:
-            f.write(f"\n# har server\nlisten_addresses = '{HOST}'\nport = {state.pg_port}\n"
-                    f"unix_socket_directories = ''\n")
+            f.write(
+                f"\n# har server\nlisten_addresses = '{HOST}'\nport = {state.pg_port}\nunix_socket_directories = ''\n"
+            )
         echo(f"PostgreSQL cluster created in {pg} (user {user or 'current'}, port {state.pg_port})")
     if _pg_ready(bindir, state):
         return
     if port_in_use(state.pg_port):
-        raise ServerError(f"PostgreSQL's port {state.pg_port} (in {pg}/postgresql.conf) is taken by another "
-                          f"program: edit `port` there, and `pg_port` in {state.dir / 'state.json'}")
+        raise ServerError(
+            f"PostgreSQL's port {state.pg_port} (in {pg}/postgresql.conf) is taken by another "
+            f"program: edit `port` there, and `pg_port` in {state.dir / 'state.json'}"
+        )
     r = _as_service_user([bindir / "pg_ctl", "-D", pg, "-l", pg / "postgresql.log", "-w", "-t", "60", "start"], user)
     if r.returncode != 0:
         log = (pg / "postgresql.log").read_text()[-2000:] if (pg / "postgresql.log").is_file() else ""
         raise ServerError(f"PostgreSQL did not start ({pg}):\n{r.stdout}{r.stderr}{log}")
     env = {**os.environ, "PGPASSWORD": state.password}
     for db in (DB_NAME, AUTH_DB_NAME):
-        exists = subprocess.run([str(bindir / "psql"), "-h", HOST, "-p", str(state.pg_port), "-U", DB_USER, "-d",
-                                 "postgres", "-tAc", f"SELECT 1 FROM pg_database WHERE datname = '{db}'"],
-                                capture_output=True, text=True, env=env)
+        exists = subprocess.run(
+            [
+                str(bindir / "psql"),
+                "-h",
+                HOST,
+                "-p",
+                str(state.pg_port),
+                "-U",
+                DB_USER,
+                "-d",
+                "postgres",
+                "-tAc",
+                f"SELECT 1 FROM pg_database WHERE datname = '{db}'",
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+        )
         if exists.returncode != 0:
             raise ServerError(f"cannot query PostgreSQL on port {state.pg_port}: {exists.stderr.strip()}")
         if exists.stdout.strip() != "1":
-            r = subprocess.run([str(bindir / "createdb"), "-h", HOST, "-p", str(state.pg_port), "-U", DB_USER, db],
-                               capture_output=True, text=True, env=env)
+            r = subprocess.run(
+                [str(bindir / "createdb"), "-h", HOST, "-p", str(state.pg_port), "-U", DB_USER, db],
+                capture_output=True,
+                text=True,
+                env=env,
+            )
             if r.returncode != 0:
                 raise ServerError(f"createdb {db} failed: {r.stderr.strip()}")
 
@@ -255,47 +316,72 @@ def _pg_ready(bindir: Path, state: ServerState) -> bool:
 
 def _auth_config(state: ServerState) -> Path:
     path = state.dir / "basic_auth.ini"
-    write_text_atomic(path, "[mlflow]\ndefault_permission = READ\n"
-                      f"database_uri = {state.auth_db_uri}\nadmin_username = {ADMIN_USER}\n"
-                      "authorization_function = mlflow.server.auth:authenticate_request_basic_auth\n"
-                      # each request's PBKDF2 check costs ~1 s on a busy 2-core machine; a verified password
-                      # is cached for 60 s per server worker (a changed password can work that much longer)
-                      "auth_cache_ttl_seconds = 60\n")
+    write_text_atomic(
+        path,
+        "[mlflow]\ndefault_permission = READ\n"
+        f"database_uri = {state.auth_db_uri}\nadmin_username = {ADMIN_USER}\n"
+        "authorization_function = mlflow.server.auth:authenticate_request_basic_auth\n"
+        # each request's PBKDF2 check costs ~1 s on a busy 2-core machine; a verified password
+        # is cached for 60 s per server worker (a changed password can work that much longer)
+        "auth_cache_ttl_seconds = 60\n",
+    )
     os.chmod(path, 0o600)
     return path
 
 
 def _start_mlflow(state: ServerState, timeout: float) -> None:
     artifacts = state.artifacts or str(state.dir / "artifacts")
-    cmd = [sys.executable, "-m", "mlflow", "server", "--artifacts-destination", artifacts, "--host", HOST,
-           "--port", str(state.port), "--workers", "2"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mlflow",
+        "server",
+        "--artifacts-destination",
+        artifacts,
+        "--host",
+        HOST,
+        "--port",
+        str(state.port),
+        "--workers",
+        "2",
+    ]
     env = dict(os.environ)
-    env["MLFLOW_BACKEND_STORE_URI"] = state.backend_uri   # = --backend-store-uri, without the password in `ps`
+    env["MLFLOW_BACKEND_STORE_URI"] = state.backend_uri  # = --backend-store-uri, without the password in `ps`
     for k in ("MLFLOW_TRACKING_URI", "MLFLOW_TRACKING_USERNAME", "MLFLOW_TRACKING_PASSWORD"):
         env.pop(k, None)
     if state.auth:
         cmd += ["--app-name", "basic-auth"]
         env["MLFLOW_AUTH_CONFIG_PATH"] = str(_auth_config(state))
-        env["MLFLOW_AUTH_ADMIN_PASSWORD"] = state.admin_password   # used only when the admin does not exist yet
+        env["MLFLOW_AUTH_ADMIN_PASSWORD"] = state.admin_password  # used only when the admin does not exist yet
         env.setdefault("MLFLOW_FLASK_SERVER_SECRET_KEY", state.password)
     log = open(state.dir / "mlflow.log", "ab")
     # its own session: `har server stop` ends the server and its workers as one process group
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                            cwd=state.dir, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        env=env,
+        cwd=state.dir,
+        start_new_session=True,
+    )
     log.close()
     state.pid = proc.pid
     state.save()
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise ServerError(f"mlflow server exited with {proc.returncode}; its log {state.dir / 'mlflow.log'}:\n"
-                              + _tail(state.dir / "mlflow.log"))
+            raise ServerError(
+                f"mlflow server exited with {proc.returncode}; its log {state.dir / 'mlflow.log'}:\n"
+                + _tail(state.dir / "mlflow.log")
+            )
         if _health(state):
             return
         time.sleep(0.5)
     _kill_group(proc.pid)
-    raise ServerError(f"mlflow server did not answer on {state.url} within {timeout:.0f} s; log:\n"
-                      + _tail(state.dir / "mlflow.log"))
+    raise ServerError(
+        f"mlflow server did not answer on {state.url} within {timeout:.0f} s; log:\n" + _tail(state.dir / "mlflow.log")
+    )
 
 
 def _tail(path: Path, n: int = 3000) -> str:
@@ -357,8 +443,7 @@ def stop(directory: str | os.PathLike | None = None, echo=print) -> None:
     state.pid = None
     state.save()
     if (state.pg_dir / "postmaster.pid").is_file():
-        r = _as_service_user([pg_bindir() / "pg_ctl", "-D", state.pg_dir, "-m", "fast", "-w", "stop"],
-                             _service_user())
+        r = _as_service_user([pg_bindir() / "pg_ctl", "-D", state.pg_dir, "-m", "fast", "-w", "stop"], _service_user())
         if r.returncode != 0:
             raise ServerError(f"pg_ctl stop failed ({state.pg_dir}):\n{r.stdout}{r.stderr}")
         echo(f"PostgreSQL ({state.pg_dir}) stopped")
@@ -386,5 +471,11 @@ def status(directory: str | os.PathLike | None = None) -> dict:
         pg = _pg_ready(pg_bindir(), state)
     except ServerError:
         pg = False
-    return {"dir": str(d), "url": state.url, "postgres": pg, "mlflow": _mlflow_alive(state), "auth": state.auth,
-            "pg_port": state.pg_port}
+    return {
+        "dir": str(d),
+        "url": state.url,
+        "postgres": pg,
+        "mlflow": _mlflow_alive(state),
+        "auth": state.auth,
+        "pg_port": state.pg_port,
+    }

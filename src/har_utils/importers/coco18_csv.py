@@ -25,6 +25,7 @@ Documented choices
 - The source records neither frame rate nor operator: ``fps`` must be given, and the
   operator is "" (unknown).
 """
+
 from __future__ import annotations
 
 import os
@@ -36,8 +37,8 @@ import pandas as pd
 
 from ..core.dataset import Dataset, frame_table, to_safe_name, write_dataset
 from ..core.errors import HarError
-from ..core.outputs import DATASET, check_output
 from ..core.features import POSE2D, pose2d_columns
+from ..core.outputs import DATASET, check_output
 from ..core.skeleton import COCO18_JOINTS
 
 TASK = "coco18_csv"
@@ -71,8 +72,10 @@ def map_header(header: list[str], source: str = "CSV") -> tuple[dict[str, int], 
         m = re.fullmatch(r"(.+?)[\s_.\-]+([xXyY])", name)
         joint = _JOINT_KEYS.get(_key(m[1])) if m else None
         if joint is None:
-            raise Coco18CsvError(f"{source}: header {raw!r} (column {i + 1}) is not a COCO-18 joint coordinate "
-                                 f"'<joint>_x'/'<joint>_y' nor a label column {list(LABEL_HEADERS)}")
+            raise Coco18CsvError(
+                f"{source}: header {raw!r} (column {i + 1}) is not a COCO-18 joint coordinate "
+                f"'<joint>_x'/'<joint>_y' nor a label column {list(LABEL_HEADERS)}"
+            )
         col = f"{POSE2D}.{joint}.{m[2].lower()}"
         if col in coords:
             raise Coco18CsvError(f"{source}: headers {header[coords[col]]!r} and {raw!r} both mean {col}")
@@ -115,12 +118,15 @@ def read_coco18_csv(path: str | os.PathLike, image_size: tuple[float, float] = (
         text = cells[coords[col]].str.strip()
         values = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float)
         # 'nan' and 'inf' parse as numbers but are not coordinates; missing joints are written as 0
-        for bad, what in ((~np.isfinite(values), "not a number"),
-                          ((values < 0) | (values > 1), "outside [0, 1] (coordinates must be normalised)")):
+        for bad, what in (
+            (~np.isfinite(values), "not a number"),
+            ((values < 0) | (values > 1), "outside [0, 1] (coordinates must be normalised)"),
+        ):
             if bad.any():
                 i = int(np.argmax(bad))
-                raise Coco18CsvError(f"{path}: line {rows.index[i]}: column {header[coords[col]]!r} value "
-                                     f"{text.iloc[i]!r} is {what}")
+                raise Coco18CsvError(
+                    f"{path}: line {rows.index[i]}: column {header[coords[col]]!r} value {text.iloc[i]!r} is {what}"
+                )
         out[col] = values
     labels = cells[label_at].str.strip()
     empty = (labels == "").to_numpy()
@@ -135,8 +141,15 @@ def read_coco18_csv(path: str | os.PathLike, image_size: tuple[float, float] = (
     return out
 
 
-def import_coco18_csv(path: str | os.PathLike, out: str | os.PathLike, block_frames: int = 100, *,
-                      fps: float, image_size: tuple[float, float] = (1, 1), overwrite: bool = False) -> Dataset:
+def import_coco18_csv(
+    path: str | os.PathLike,
+    out: str | os.PathLike,
+    block_frames: int = 100,
+    *,
+    fps: float,
+    image_size: tuple[float, float] = (1, 1),
+    overwrite: bool = False,
+) -> Dataset:
     """Import the CSV as a dataset (group pose2d only, task 'coco18_csv'), one recording per block."""
     if isinstance(block_frames, bool) or not isinstance(block_frames, (int, np.integer)) or block_frames < 1:
         raise ValueError(f"block_frames must be a positive integer, got {block_frames!r}")
@@ -155,18 +168,31 @@ def import_coco18_csv(path: str | os.PathLike, out: str | os.PathLike, block_fra
     for s, e in zip(starts, ends):
         label = labels[s]
         k = per_class[label] = per_class.get(label, -1) + 1
-        rid = to_safe_name(f"{label}_{k:03d}")   # a label such as "wave hand" makes no safe id as it is
+        rid = to_safe_name(f"{label}_{k:03d}")  # a label such as "wave hand" makes no safe id as it is
         tables[rid] = frame_table(rid, "", frames[s:e], fps, dict(zip(cols, values[s:e].T)), labels[s:e])
     width, height = _check_size(image_size)
     normalised = (width, height) == (1, 1)
     return write_dataset(
-        out, task=TASK, classes=list(pd.unique(labels)), fps=fps, groups={POSE2D: cols}, tables=tables,
+        out,
+        task=TASK,
+        classes=list(pd.unique(labels)),
+        fps=fps,
+        groups={POSE2D: cols},
+        tables=tables,
         image_size=[width, height],
-        description=(f"OpenPose COCO-18 joints from {Path(path).name}, cut into blocks of {block_frames} rows per "
-                     f"class run" + ("; coordinates normalised to [0, 1]" if normalised else "")),
-        extra={"importer": TASK, "source": str(Path(path).resolve()), "block_frames": int(block_frames),
-               "frame_to_line": "line = frame + 2", "missing_rule": "x == 0 and y == 0 -> NaN"},
-        overwrite=overwrite)
+        description=(
+            f"OpenPose COCO-18 joints from {Path(path).name}, cut into blocks of {block_frames} rows per "
+            f"class run" + ("; coordinates normalised to [0, 1]" if normalised else "")
+        ),
+        extra={
+            "importer": TASK,
+            "source": str(Path(path).resolve()),
+            "block_frames": int(block_frames),
+            "frame_to_line": "line = frame + 2",
+            "missing_rule": "x == 0 and y == 0 -> NaN",
+        },
+        overwrite=overwrite,
+    )
 
 
 def block_ids(labels: np.ndarray, block_frames: int) -> np.ndarray:

@@ -1,6 +1,7 @@
 """Import a folder of OpenPose JSON output (`--write_json DIR`) as a har_utils dataset: one operator's
 COCO-18 skeleton per frame (the reader and operator choice are perception.openpose_json / .operator).
 """
+
 from __future__ import annotations
 
 import os
@@ -17,12 +18,25 @@ from ..perception.operator import OperatorRule, _pose_of, choose_operator
 
 # ----------------------------------------------------------------------------- importing
 
-def import_openpose(folder: str | os.PathLike, out: str | os.PathLike, *, task: str, recording: str | None = None,
-                    operator: str = "", fps: float = 13.0, image_size: tuple[int, int] | list[int] | None = None,
-                    labels: str | os.PathLike | pd.DataFrame | np.ndarray | list | None = None,
-                    classes: list[str] | None = None, gaps: str = "error", background: str = "transition",
-                    layout: str = "auto", normalised: str | bool = "auto", rule: OperatorRule | None = None,
-                    overwrite: bool = False) -> Dataset:
+
+def import_openpose(
+    folder: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    task: str,
+    recording: str | None = None,
+    operator: str = "",
+    fps: float = 13.0,
+    image_size: tuple[int, int] | list[int] | None = None,
+    labels: str | os.PathLike | pd.DataFrame | np.ndarray | list | None = None,
+    classes: list[str] | None = None,
+    gaps: str = "error",
+    background: str = "transition",
+    layout: str = "auto",
+    normalised: str | bool = "auto",
+    rule: OperatorRule | None = None,
+    overwrite: bool = False,
+) -> Dataset:
     """Import one OpenPose JSON folder as a one-recording dataset with groups pose2d and pose2d_conf.
 
     `labels` is a per-frame label array (None entries = unlabelled) or a segments
@@ -51,29 +65,47 @@ def import_openpose(folder: str | os.PathLike, out: str | os.PathLike, *, task: 
     counts = seq.people_count
     source = seq.layout or "no people"
     units = seq.units
-    description = (f"OpenPose JSON import of {seq.folder.name} ({source}" +
-                   (" -> COCO-18" if seq.layout == "BODY_25" else "") + f"); pose2d in {units}" +
-                   (" [0, 1] image coordinates, no image_size was given" if units == "normalised" else ""))
+    description = (
+        f"OpenPose JSON import of {seq.folder.name} ({source}"
+        + (" -> COCO-18" if seq.layout == "BODY_25" else "")
+        + f"); pose2d in {units}"
+        + (" [0, 1] image coordinates, no image_size was given" if units == "normalised" else "")
+    )
     extra = {
-        "source": {"kind": "openpose_json", "folder": str(seq.folder.resolve()), "files": n,
-                   "layout": seq.layout, "normalised_in_files": seq.normalised},
+        "source": {
+            "kind": "openpose_json",
+            "folder": str(seq.folder.resolve()),
+            "files": n,
+            "layout": seq.layout,
+            "normalised_in_files": seq.normalised,
+        },
         "pose2d_units": units,
         "operator_rule": asdict(rule),
-        "operator_choice": {"frames_with_people": int((counts > 0).sum()),
-                            "frames_with_several_people": int((counts > 1).sum()),
-                            "frames_with_operator": int(has.sum()),
-                            "acquisitions": int(choice.acquired.sum())},
+        "operator_choice": {
+            "frames_with_people": int((counts > 0).sum()),
+            "frames_with_several_people": int((counts > 1).sum()),
+            "frames_with_operator": int(has.sum()),
+            "acquisitions": int(choice.acquired.sum()),
+        },
     }
-    return write_dataset(out, task=task, classes=class_list, fps=fps,
-                         groups={POSE2D: pose2d_columns(), POSE2D_CONF: pose2d_conf_columns()},
-                         tables={rec_id: table}, image_size=list(seq.image_size) if seq.image_size else None,
-                         description=description, extra=extra, overwrite=overwrite,
-                         background=[background] if labels is not None and gaps == "background"
-                         and background in class_list else [])
+    return write_dataset(
+        out,
+        task=task,
+        classes=class_list,
+        fps=fps,
+        groups={POSE2D: pose2d_columns(), POSE2D_CONF: pose2d_conf_columns()},
+        tables={rec_id: table},
+        image_size=list(seq.image_size) if seq.image_size else None,
+        description=description,
+        extra=extra,
+        overwrite=overwrite,
+        background=[background] if labels is not None and gaps == "background" and background in class_list else [],
+    )
 
 
-def _frame_labels(labels, frames: np.ndarray, classes: list[str] | None, gaps: str,
-                  background: str) -> tuple[np.ndarray | None, list[str]]:
+def _frame_labels(
+    labels, frames: np.ndarray, classes: list[str] | None, gaps: str, background: str
+) -> tuple[np.ndarray | None, list[str]]:
     if labels is None:
         return None, [str(c) for c in classes] if classes is not None else []
     if isinstance(labels, (str, os.PathLike, pd.DataFrame)):

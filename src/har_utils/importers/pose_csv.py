@@ -34,6 +34,7 @@ Documented choices (the manifest repeats the ones that shape the data)
   group) searched in that id, e.g. ``^(P\\d+)_`` for participant P3 of ``P3_S_07``.
 - The recordings are unlabelled (a label step, such as reach_to_grasp.py's, writes a labelled copy).
 """
+
 from __future__ import annotations
 
 import os
@@ -83,10 +84,16 @@ class PoseCsvError(HarError, ValueError):
 
 # ----------------------------------------------------------------------------- joint names
 
+
 def _hand_aliases() -> dict[str, str]:
     """Every spelling key (see coco18_csv._key) of a hand point -> its name in skeleton.HAND_JOINTS."""
-    finger_names = {"thumb": ("thumb",), "index": ("index", "indexfinger"), "middle": ("middle", "middlefinger"),
-                    "ring": ("ring", "ringfinger"), "pinky": ("pinky", "pinkyfinger", "little", "littlefinger")}
+    finger_names = {
+        "thumb": ("thumb",),
+        "index": ("index", "indexfinger"),
+        "middle": ("middle", "middlefinger"),
+        "ring": ("ring", "ringfinger"),
+        "pinky": ("pinky", "pinkyfinger", "little", "littlefinger"),
+    }
     part_names = {"mcp": ("mcp", "knuckles", "knuckle"), "tip": ("tip", "fingertip")}
     out = {}
     for side in HAND_SIDES:
@@ -115,9 +122,10 @@ def snake_case(name: str) -> str:
 @dataclass(frozen=True)
 class JointColumns:
     """Where one joint's values are in a file: its kind (pose2d, hands2d or extra), name and column indices."""
+
     kind: str
     name: str
-    source: str          # the joint's name as the header spells it
+    source: str  # the joint's name as the header spells it
     x: int
     y: int
     conf: int | None
@@ -127,7 +135,7 @@ class JointColumns:
 class PoseHeader:
     joints: list[JointColumns]
     time: int | None
-    spelling: str        # "." or "_"
+    spelling: str  # "." or "_"
 
     def names(self, kind: str) -> list[str]:
         return [j.name for j in self.joints if j.kind == kind]
@@ -136,32 +144,40 @@ class PoseHeader:
 def parse_header(header: list[str], source: str = "CSV") -> PoseHeader:
     """Map a header to joints; PoseCsvError naming `source` and the column for anything it cannot place."""
     time_at = None
-    found: dict[str, dict[str, tuple[int, str]]] = {}      # joint as spelled -> {axis: (column, header)}
+    found: dict[str, dict[str, tuple[int, str]]] = {}  # joint as spelled -> {axis: (column, header)}
     first_sep: tuple[str, str] | None = None
     for i, raw in enumerate(header):
         name = raw.strip()
         if name.lower() in TIME_HEADERS:
             if time_at is not None:
-                raise PoseCsvError(f"{source}: two time columns, {header[time_at]!r} (column {time_at + 1}) and "
-                                   f"{raw!r} (column {i + 1})")
+                raise PoseCsvError(
+                    f"{source}: two time columns, {header[time_at]!r} (column {time_at + 1}) and "
+                    f"{raw!r} (column {i + 1})"
+                )
             time_at = i
             continue
         m = _COLUMN.fullmatch(name)
         if m is None:
-            raise PoseCsvError(f"{source}: column {i + 1} {raw!r} is neither a time column {list(TIME_HEADERS)} nor "
-                               f"a joint coordinate '<joint>.x', '<joint>.y', '<joint>.prob' (or '_x', '_y', '_prob'); "
-                               f"is this a pose CSV? (pass the pose files, or folders holding only them)")
+            raise PoseCsvError(
+                f"{source}: column {i + 1} {raw!r} is neither a time column {list(TIME_HEADERS)} nor "
+                f"a joint coordinate '<joint>.x', '<joint>.y', '<joint>.prob' (or '_x', '_y', '_prob'); "
+                f"is this a pose CSV? (pass the pose files, or folders holding only them)"
+            )
         if first_sep is None:
             first_sep = (m["sep"], name)
         elif m["sep"] != first_sep[0]:
-            raise PoseCsvError(f"{source}: column {i + 1} {raw!r} spells its axis with {m['sep']!r} but column "
-                               f"{first_sep[1]!r} with {first_sep[0]!r}; one file uses one spelling ('.x' or '_x')")
+            raise PoseCsvError(
+                f"{source}: column {i + 1} {raw!r} spells its axis with {m['sep']!r} but column "
+                f"{first_sep[1]!r} with {first_sep[0]!r}; one file uses one spelling ('.x' or '_x')"
+            )
         axis = m["axis"].lower()
         axis = "conf" if axis in CONF_AXES else axis
         cols = found.setdefault(m["joint"], {})
         if axis in cols:
-            raise PoseCsvError(f"{source}: columns {cols[axis][1]!r} and {raw!r} (columns {cols[axis][0] + 1} and "
-                               f"{i + 1}) are both the {axis} of joint {m['joint']!r}")
+            raise PoseCsvError(
+                f"{source}: columns {cols[axis][1]!r} and {raw!r} (columns {cols[axis][0] + 1} and "
+                f"{i + 1}) are both the {axis} of joint {m['joint']!r}"
+            )
         cols[axis] = (i, raw)
     if not found:
         raise PoseCsvError(f"{source}: no joint columns ('<joint>.x', '<joint>.y', '<joint>.prob') in the header")
@@ -173,8 +189,10 @@ def parse_header(header: list[str], source: str = "CSV") -> PoseHeader:
                 have = ", ".join(repr(h) for _, h in cols.values())
                 raise PoseCsvError(f"{source}: joint {joint!r} has {have} but no {axis} column")
         if with_conf and "conf" not in cols:
-            raise PoseCsvError(f"{source}: joint {joint!r} has no confidence column ('{joint}{first_sep[0]}prob') "
-                               f"but {with_conf[0]!r} has one; give every joint one or none")
+            raise PoseCsvError(
+                f"{source}: joint {joint!r} has no confidence column ('{joint}{first_sep[0]}prob') "
+                f"but {with_conf[0]!r} has one; give every joint one or none"
+            )
         key = _key(joint)
         if key in COCO18_KEYS:
             kind, name = POSE2D, COCO18_KEYS[key]
@@ -183,29 +201,33 @@ def parse_header(header: list[str], source: str = "CSV") -> PoseHeader:
         else:
             kind, name = POSE2D_EXTRA, snake_case(joint)
             if not name:
-                raise PoseCsvError(f"{source}: joint name {joint!r} (column {cols['x'][0] + 1}) has no letters or "
-                                   f"digits")
+                raise PoseCsvError(
+                    f"{source}: joint name {joint!r} (column {cols['x'][0] + 1}) has no letters or digits"
+                )
         if (kind, name) in seen:
             raise PoseCsvError(f"{source}: joints {seen[kind, name]!r} and {joint!r} both mean {kind}.{name}")
         seen[kind, name] = joint
-        joints.append(JointColumns(kind, name, joint, cols["x"][0], cols["y"][0],
-                                   cols["conf"][0] if "conf" in cols else None))
+        joints.append(
+            JointColumns(kind, name, joint, cols["x"][0], cols["y"][0], cols["conf"][0] if "conf" in cols else None)
+        )
     return PoseHeader(joints, time_at, first_sep[0])
 
 
 # ----------------------------------------------------------------------------- one file
 
+
 @dataclass
 class PoseCsv:
     """One file's frames. xy (T, J, 2) NaN where missing, conf (T, J) 0 where missing, J in header order."""
+
     path: Path
     header: PoseHeader
     frames: np.ndarray
     time: np.ndarray | None
     xy: np.ndarray
     conf: np.ndarray
-    dropped: list[dict] = field(default_factory=list)   # rows time_faults="drop" removed: line, time, why
-    conf_clipped: int = 0                                 # confidences a little outside [0, 1], clipped
+    dropped: list[dict] = field(default_factory=list)  # rows time_faults="drop" removed: line, time, why
+    conf_clipped: int = 0  # confidences a little outside [0, 1], clipped
 
 
 def read_pose_csv(path: str | os.PathLike, time_faults: str = "error") -> PoseCsv:
@@ -221,9 +243,9 @@ def read_pose_csv(path: str | os.PathLike, time_faults: str = "error") -> PoseCs
         table = pd.read_csv(path, **options)
     except pd.errors.EmptyDataError:
         raise PoseCsvError(f"{path}: empty file (no header)") from None
-    except pd.errors.ParserError as e:   # pandas names the line: "Expected 151 fields in line 7, saw 152"
+    except pd.errors.ParserError as e:  # pandas names the line: "Expected 151 fields in line 7, saw 152"
         raise PoseCsvError(f"{path}: {' '.join(str(e).split())}") from None
-    except (UnicodeDecodeError, OSError, EOFError, zlib.error) as e:   # a truncated or non-gzip .gz, binary data
+    except (UnicodeDecodeError, OSError, EOFError, zlib.error) as e:  # a truncated or non-gzip .gz, binary data
         raise PoseCsvError(f"{path}: not a readable CSV ({e})") from None
     header = parse_header(names, str(path))
     if len(table) == 0:
@@ -239,20 +261,23 @@ def read_pose_csv(path: str | os.PathLike, time_faults: str = "error") -> PoseCs
         keep, dropped = _check_time(time, lines, path, names[header.time], time_faults)
     v = values[keep]
     xy = np.stack([v[:, [j.x for j in header.joints]], v[:, [j.y for j in header.joints]]], axis=2)
-    conf = (v[:, [j.conf for j in header.joints]] if header.joints[0].conf is not None
-            else np.ones(xy.shape[:2]))
+    conf = v[:, [j.conf for j in header.joints]] if header.joints[0].conf is not None else np.ones(xy.shape[:2])
     bad = (conf < -CONF_OVERSHOOT) | (conf > 1 + CONF_OVERSHOOT)
     if bad.any():
         r, j = np.argwhere(bad)[0]
         col = header.joints[j].conf
-        raise PoseCsvError(f"{path}: line {lines[keep][r]}: column {names[col]!r} = {conf[r, j]:g} is not a "
-                           f"confidence in [0, 1] (in percent?)")
+        raise PoseCsvError(
+            f"{path}: line {lines[keep][r]}: column {names[col]!r} = {conf[r, j]:g} is not a "
+            f"confidence in [0, 1] (in percent?)"
+        )
     overshoot = int(((conf < 0) | (conf > 1)).sum())
     conf = np.clip(conf, 0.0, 1.0)
     missing = (xy == 0).all(axis=2)
     if missing.all():
-        raise PoseCsvError(f"{path}: no joint is found in any of its {len(xy)} frames (every x, y is 0): "
-                           f"no person in view, or not the file meant")
+        raise PoseCsvError(
+            f"{path}: no joint is found in any of its {len(xy)} frames (every x, y is 0): "
+            f"no person in view, or not the file meant"
+        )
     xy[missing] = np.nan
     conf = np.where(missing, 0.0, conf)
     return PoseCsv(path, header, lines[keep] - 2, None if time is None else time[keep], xy, conf, dropped, overshoot)
@@ -265,7 +290,7 @@ def _numbers(table: pd.DataFrame, path: Path) -> np.ndarray:
         cells = table.iloc[:, i]
         numeric = pd.api.types.is_numeric_dtype(cells) and not pd.api.types.is_bool_dtype(cells)
         v = (cells if numeric else pd.to_numeric(cells, errors="coerce")).to_numpy(dtype=float)
-        bad = ~np.isfinite(v)      # 'nan' and 'inf' parse but are no coordinates; a missing joint is 0, 0, 0
+        bad = ~np.isfinite(v)  # 'nan' and 'inf' parse but are no coordinates; a missing joint is 0, 0, 0
         if bad.any():
             r = int(np.argmax(bad))
             cell = str(cells.iloc[r])
@@ -275,8 +300,9 @@ def _numbers(table: pd.DataFrame, path: Path) -> np.ndarray:
     return out
 
 
-def _check_time(time: np.ndarray, lines: np.ndarray, path: Path, column: str,
-                time_faults: str) -> tuple[np.ndarray, list[dict]]:
+def _check_time(
+    time: np.ndarray, lines: np.ndarray, path: Path, column: str, time_faults: str
+) -> tuple[np.ndarray, list[dict]]:
     """Rows to keep: each time stamp must be later than every kept one before it."""
     latest = np.maximum.accumulate(time)
     keep = np.r_[True, time[1:] > latest[:-1]]
@@ -286,17 +312,26 @@ def _check_time(time: np.ndarray, lines: np.ndarray, path: Path, column: str,
     if time_faults == "error":
         now, before = float(time[r]), float(latest[r - 1])
         how = "repeats" if now == before else "goes back from"
-        raise PoseCsvError(f"{path}: line {lines[r]}: column {column!r}: time {now!r} {how} {before!r} "
-                           f"(line {lines[r] - 1}); time stamps must increase (time_faults='drop' / --time-faults "
-                           f"drop drops such rows and lists them in the manifest)")
-    dropped = [{"line": int(lines[i]), "time": float(time[i]),
-                "why": "repeats the time stamp before it" if time[i] == latest[i - 1] else
-                       f"earlier than the latest time stamp before it ({float(latest[i - 1])})"}
-               for i in np.flatnonzero(~keep)]
+        raise PoseCsvError(
+            f"{path}: line {lines[r]}: column {column!r}: time {now!r} {how} {before!r} "
+            f"(line {lines[r] - 1}); time stamps must increase (time_faults='drop' / --time-faults "
+            f"drop drops such rows and lists them in the manifest)"
+        )
+    dropped = [
+        {
+            "line": int(lines[i]),
+            "time": float(time[i]),
+            "why": "repeats the time stamp before it"
+            if time[i] == latest[i - 1]
+            else f"earlier than the latest time stamp before it ({float(latest[i - 1])})",
+        }
+        for i in np.flatnonzero(~keep)
+    ]
     return keep, dropped
 
 
 # ----------------------------------------------------------------------------- a folder of files
+
 
 def find_pose_csvs(sources: list[str | os.PathLike]) -> list[Path]:
     """The CSV files of `sources` (files, or folders searched recursively), in name order."""
@@ -323,9 +358,17 @@ def recording_id(path: Path) -> str:
     return to_safe_name(path.stem)
 
 
-def import_pose_csv(sources: list[str | os.PathLike] | str | os.PathLike, out: str | os.PathLike, *,
-                    task: str = TASK, fps: float | None = None, operator_regex: str | None = None,
-                    extra_joints: str = "keep", time_faults: str = "error", overwrite: bool = False) -> Dataset:
+def import_pose_csv(
+    sources: list[str | os.PathLike] | str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    task: str = TASK,
+    fps: float | None = None,
+    operator_regex: str | None = None,
+    extra_joints: str = "keep",
+    time_faults: str = "error",
+    overwrite: bool = False,
+) -> Dataset:
     """Import pose CSVs (one per recording) as an unlabelled dataset; see the module docstring."""
     if extra_joints not in EXTRA_JOINTS:
         raise ValueError(f"extra_joints must be one of {list(EXTRA_JOINTS)}, got {extra_joints!r}")
@@ -349,17 +392,28 @@ def import_pose_csv(sources: list[str | os.PathLike] | str | os.PathLike, out: s
         other = {(j.kind, j.name) for j in r.header.joints}
         if other != layout:
             lacks, more = sorted(layout - other), sorted(other - layout)
-            raise PoseCsvError(f"{r.path}: its joints differ from {first.path}'s: "
-                               + "; ".join(s for s in (f"lacks {[f'{k}.{n}' for k, n in lacks][:5]}" if lacks else "",
-                                                       f"has {[f'{k}.{n}' for k, n in more][:5]} more" if more else "")
-                                           if s))
+            raise PoseCsvError(
+                f"{r.path}: its joints differ from {first.path}'s: "
+                + "; ".join(
+                    s
+                    for s in (
+                        f"lacks {[f'{k}.{n}' for k, n in lacks][:5]}" if lacks else "",
+                        f"has {[f'{k}.{n}' for k, n in more][:5]} more" if more else "",
+                    )
+                    if s
+                )
+            )
         if (r.time is None) != (first.time is None):
-            raise PoseCsvError(f"{r.path}: {'has no' if r.time is None else 'has a'} time column, "
-                               f"{first.path} {'has one' if r.time is None else 'has none'}")
+            raise PoseCsvError(
+                f"{r.path}: {'has no' if r.time is None else 'has a'} time column, "
+                f"{first.path} {'has one' if r.time is None else 'has none'}"
+            )
     timed = first.time is not None
     if not timed and fps is None:
-        raise ValueError(f"{first.path}: the files have no time column, so their frame rate is unknown; pass fps "
-                         f"(--fps, the rate they were recorded at)")
+        raise ValueError(
+            f"{first.path}: the files have no time column, so their frame rate is unknown; pass fps "
+            f"(--fps, the rate they were recorded at)"
+        )
     intervals = np.concatenate([np.diff(r.time) for r in reads]) if timed else np.array([])
     if timed and len(intervals) == 0:
         raise PoseCsvError(f"{first.path}: one frame per file: no interval to measure the frame rate from")
@@ -371,8 +425,12 @@ def import_pose_csv(sources: list[str | os.PathLike] | str | os.PathLike, out: s
     if hands:
         groups.update({HANDS2D: hands2d_columns(), HANDS2D_CONF: hands2d_conf_columns()})
     if extras:
-        groups.update({POSE2D_EXTRA: [f"{POSE2D_EXTRA}.{n}.{a}" for n in extras for a in ("x", "y")],
-                       POSE2D_EXTRA_CONF: [f"{POSE2D_EXTRA_CONF}.{n}" for n in extras]})
+        groups.update(
+            {
+                POSE2D_EXTRA: [f"{POSE2D_EXTRA}.{n}.{a}" for n in extras for a in ("x", "y")],
+                POSE2D_EXTRA_CONF: [f"{POSE2D_EXTRA_CONF}.{n}" for n in extras],
+            }
+        )
 
     tables, dropped, missing_values, n_values = {}, {}, 0, 0
     for rid, r in zip(ids, reads, strict=True):
@@ -396,29 +454,43 @@ def import_pose_csv(sources: list[str | os.PathLike] | str | os.PathLike, out: s
         "missing_rule": "x == 0 and y == 0 -> NaN in x and y, confidence 0",
         # of the (frame, joint) pairs of the joints the files hold: how often the estimator missed
         "missing_joint_fraction": round(missing_values / n_values, 6),
-        "joints": {j.source: f"{j.kind}.{j.name}" if j.kind != POSE2D_EXTRA or extras else "dropped"
-                   for j in first.header.joints},
+        "joints": {
+            j.source: f"{j.kind}.{j.name}" if j.kind != POSE2D_EXTRA or extras else "dropped"
+            for j in first.header.joints
+        },
         "absent_coco18_joints": absent_body,
         "absent_hand_points": absent_hand,
         "absent_rule": "a joint the files lack: NaN in x and y, confidence 0 in every frame",
-        "extra_joints": (f"kept in {POSE2D_EXTRA}/{POSE2D_EXTRA_CONF} (not in COCO-18): {extras}" if extras else
-                         f"dropped (not in COCO-18): {first.header.names(POSE2D_EXTRA)}"
-                         if first.header.names(POSE2D_EXTRA) else "none"),
-        "confidence": (f"the files' confidence columns; {sum(r.conf_clipped for r in reads)} values within "
-                       f"{CONF_OVERSHOOT} outside [0, 1] clipped into it (OpenPose's heat-map values overshoot)"
-                       if first.header.joints[0].conf is not None
-                       else "no confidence columns in the files: 1 where a joint is found, 0 where missing"),
+        "extra_joints": (
+            f"kept in {POSE2D_EXTRA}/{POSE2D_EXTRA_CONF} (not in COCO-18): {extras}"
+            if extras
+            else f"dropped (not in COCO-18): {first.header.names(POSE2D_EXTRA)}"
+            if first.header.names(POSE2D_EXTRA)
+            else "none"
+        ),
+        "confidence": (
+            f"the files' confidence columns; {sum(r.conf_clipped for r in reads)} values within "
+            f"{CONF_OVERSHOOT} outside [0, 1] clipped into it (OpenPose's heat-map values overshoot)"
+            if first.header.joints[0].conf is not None
+            else "no confidence columns in the files: 1 where a joint is found, 0 where missing"
+        ),
         "frame_to_line": "line = frame + 2 (the row's position in its file)",
         "operator_regex": operator_regex or "",
     }
     if timed:
         extra["time"] = {
             "column": "the files' time column, seconds, kept as each frame's time stamp",
-            "fps": ("measured: 1 / median frame interval over all files" if fps is None
-                    else "given (the files' time column is kept as each frame's time)"),
+            "fps": (
+                "measured: 1 / median frame interval over all files"
+                if fps is None
+                else "given (the files' time column is kept as each frame's time)"
+            ),
             "fps_measured": round(measured, 4),
-            "interval_s": {"min": float(intervals.min()), "median": float(np.median(intervals)),
-                           "max": float(intervals.max())},
+            "interval_s": {
+                "min": float(intervals.min()),
+                "median": float(np.median(intervals)),
+                "max": float(intervals.max()),
+            },
             "time_faults": time_faults,
             "dropped_rows": dropped,
             "n_dropped_rows": sum(len(d) for d in dropped.values()),
@@ -426,10 +498,20 @@ def import_pose_csv(sources: list[str | os.PathLike] | str | os.PathLike, out: s
     else:
         extra["time"] = {"column": "none: time = frame / fps", "fps": "given"}
     names = ", ".join(k for k in (POSE2D, HANDS2D if hands else "", POSE2D_EXTRA if extras else "") if k)
-    description = (f"pose CSVs ({len(files)} files) -> {names}; " +
-                   (f"fps {rate:.2f} measured from the time stamps" if timed and fps is None else f"fps {rate} given"))
-    return write_dataset(out, task=task, classes=[], fps=rate, groups=groups, tables=tables,
-                         description=description, extra=extra, overwrite=overwrite)
+    description = f"pose CSVs ({len(files)} files) -> {names}; " + (
+        f"fps {rate:.2f} measured from the time stamps" if timed and fps is None else f"fps {rate} given"
+    )
+    return write_dataset(
+        out,
+        task=task,
+        classes=[],
+        fps=rate,
+        groups=groups,
+        tables=tables,
+        description=description,
+        extra=extra,
+        overwrite=overwrite,
+    )
 
 
 def _features(r: PoseCsv, groups: dict[str, list[str]]) -> dict[str, np.ndarray]:
@@ -456,6 +538,7 @@ def _operator_of(rid: str, pattern: re.Pattern | None, source: str | None, path:
     m = pattern.search(rid)
     op = (m.group("operator") if "operator" in pattern.groupindex else m.group(1)) if m else None
     if not op:
-        raise PoseCsvError(f"{path}: recording id {rid!r} does not match operator_regex {source!r} "
-                           f"(or matches an empty operator)")
+        raise PoseCsvError(
+            f"{path}: recording id {rid!r} does not match operator_regex {source!r} (or matches an empty operator)"
+        )
     return op

@@ -17,6 +17,7 @@ Documented choices
 - Every recording needs its row in the onset/end file (else an error naming it); rows for movements
   the dataset does not hold (a slice of the data) are counted in the manifest, not an error.
 """
+
 from __future__ import annotations
 
 import os
@@ -73,8 +74,10 @@ def read_onset_end(path: str | os.PathLike) -> pd.DataFrame:
     wrong = out["end"] < out["onset"]
     if wrong.any():
         i = int(np.argmax(wrong.to_numpy()))
-        raise ReachToGraspError(f"{path}: line {i + 2}: movement {out.index[i]!r} ends ({out['end'].iloc[i]}) before "
-                                f"its onset ({out['onset'].iloc[i]})")
+        raise ReachToGraspError(
+            f"{path}: line {i + 2}: movement {out.index[i]!r} ends ({out['end'].iloc[i]}) before "
+            f"its onset ({out['onset'].iloc[i]})"
+        )
     return out
 
 
@@ -84,8 +87,14 @@ def phase_labels(time: np.ndarray, onset: float, end: float, reach: str = "reach
     return np.where(time < onset, PHASES[0], np.where(time <= end, reach, PHASES[2])).astype(object)
 
 
-def label_reach_to_grasp(dataset: Dataset | str | os.PathLike, onset_end: str | os.PathLike,
-                         out: str | os.PathLike, *, sized: bool = False, overwrite: bool = False) -> Dataset:
+def label_reach_to_grasp(
+    dataset: Dataset | str | os.PathLike,
+    onset_end: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    sized: bool = False,
+    overwrite: bool = False,
+) -> Dataset:
     """A labelled copy of an imported Reach-to-Grasp dataset (see the module docstring)."""
     check_output(out, overwrite, DATASET)
     ds = dataset if isinstance(dataset, Dataset) else read_dataset(dataset, require_labels=False)
@@ -94,39 +103,63 @@ def label_reach_to_grasp(dataset: Dataset | str | os.PathLike, onset_end: str | 
     for rid in ds.recording_ids:
         m = MOVEMENT.fullmatch(rid)
         if m is None:
-            raise ReachToGraspError(f"recording {rid!r} of {ds.path}: not a Reach-to-Grasp movement name "
-                                    f"'P<participant>_<S|M|L>_<take>' (the file name gives the cube)")
+            raise ReachToGraspError(
+                f"recording {rid!r} of {ds.path}: not a Reach-to-Grasp movement name "
+                f"'P<participant>_<S|M|L>_<take>' (the file name gives the cube)"
+            )
         if rid not in table.index:
             raise ReachToGraspError(f"{onset_end}: no row for recording {rid!r} (Movement '{rid}.csv')")
         rec = ds.recordings[rid]
         participant = m["participant"]
         if rec.operator and rec.operator != participant:
-            raise ReachToGraspError(f"recording {rid!r}: operator {rec.operator!r} is not its participant "
-                                    f"{participant!r}")
+            raise ReachToGraspError(
+                f"recording {rid!r}: operator {rec.operator!r} is not its participant {participant!r}"
+            )
         onset, end = (float(table.at[rid, k]) for k in ("onset", "end"))
         t = rec.table["time"].to_numpy(dtype=float)
         labels = phase_labels(t, onset, end, f"reach_{m['cube']}" if sized else "reach")
         n_reach = int(((t >= onset) & (t <= end)).sum())
         if n_reach == 0:
-            raise ReachToGraspError(f"{onset_end}: line {table.at[rid, 'line']}: the reach of {rid!r} ({onset} to "
-                                    f"{end} s) holds no frame of the recording ({t[0]} to {t[-1]} s)")
+            raise ReachToGraspError(
+                f"{onset_end}: line {table.at[rid, 'line']}: the reach of {rid!r} ({onset} to "
+                f"{end} s) holds no frame of the recording ({t[0]} to {t[-1]} s)"
+            )
         tables[rid] = rec.table.assign(label=labels, operator=participant)
-        meta[rid] = {"participant": participant, "cube": m["cube"], "cube_size_cm": CUBE_SIZE_CM[m["cube"]],
-                     "take": int(m["take"]), "rtg_onset_s": onset, "rtg_end_s": end, "reach_frames": n_reach}
+        meta[rid] = {
+            "participant": participant,
+            "cube": m["cube"],
+            "cube_size_cm": CUBE_SIZE_CM[m["cube"]],
+            "take": int(m["take"]),
+            "rtg_onset_s": onset,
+            "rtg_end_s": end,
+            "reach_frames": n_reach,
+        }
     used = set(ds.recording_ids)
     extra = {
-        "labeller": TASK, "onset_end": str(Path(onset_end).resolve()),
-        "label_rule": ("rest: time < onset; reach: onset <= time <= end (the source's rule); transport: time > end"
-                       + ("; the reach named after the cube: reach_S / reach_M / reach_L" if sized else "")),
+        "labeller": TASK,
+        "onset_end": str(Path(onset_end).resolve()),
+        "label_rule": (
+            "rest: time < onset; reach: onset <= time <= end (the source's rule); transport: time > end"
+            + ("; the reach named after the cube: reach_S / reach_M / reach_L" if sized else "")
+        ),
         "background": "none: rest and transport are phases of the movement, scored like the reach",
         "operator": "participant (P1 ...), from the file name: --split operator is leave-one-participant-out",
         "onset_end_rows_unused": int(sum(1 for mv in table.index if mv not in used)),
         "recordings": meta,
         "import": ds.manifest.extra,
     }
-    return write_dataset(out, task=f"{TASK}_sized" if sized else TASK, classes=classes(sized), fps=ds.manifest.fps,
-                         groups=ds.manifest.groups, tables=tables, image_size=ds.manifest.image_size,
-                         description=(f"Reach-to-Grasp ({len(tables)} movements), labelled "
-                                      f"{' / '.join(classes(sized))} from {Path(onset_end).name}; "
-                                      + ds.manifest.description),
-                         extra=extra, overwrite=overwrite)
+    return write_dataset(
+        out,
+        task=f"{TASK}_sized" if sized else TASK,
+        classes=classes(sized),
+        fps=ds.manifest.fps,
+        groups=ds.manifest.groups,
+        tables=tables,
+        image_size=ds.manifest.image_size,
+        description=(
+            f"Reach-to-Grasp ({len(tables)} movements), labelled "
+            f"{' / '.join(classes(sized))} from {Path(onset_end).name}; " + ds.manifest.description
+        ),
+        extra=extra,
+        overwrite=overwrite,
+    )

@@ -48,6 +48,7 @@ Documented choices
   manifest's provenance. Explicit import arguments (task, fps, operator_from) win over it,
   so export -> import gives back the dataset, not "real data of an unknown operator".
 """
+
 from __future__ import annotations
 
 import os
@@ -59,8 +60,6 @@ import numpy as np
 import yaml
 
 from ..core.atomic import atomic_dir
-from ..core.errors import HarError
-from ..core.outputs import DATASET, TAS_EXPORT, check_output
 from ..core.dataset import (
     META_COLUMNS,
     Dataset,
@@ -68,7 +67,9 @@ from ..core.dataset import (
     read_dataset,
     write_dataset,
 )
+from ..core.errors import HarError
 from ..core.features import DEPTH, NAN_ALLOWED_GROUPS, POSE2D, POSE2D_CONF, group_of
+from ..core.outputs import DATASET, TAS_EXPORT, check_output
 from ..core.skeleton import COCO18_JOINTS
 
 DEFAULT_FPS = 15.0
@@ -91,6 +92,7 @@ class TASError(HarError, ValueError):
 @dataclass(frozen=True)
 class GroupRows:
     """One group's feature rows in a TAS features array and the columns they become."""
+
     group: str
     rows: tuple[int, ...]
     columns: tuple[str, ...]
@@ -98,6 +100,7 @@ class GroupRows:
 
 
 # ----------------------------------------------------------------------------- groups YAML
+
 
 def parse_groups(spec: object, n_rows: int, source: str = GROUPS_FILE) -> list[GroupRows]:
     """Validate a groups mapping (see the module docstring) against D = `n_rows` feature rows."""
@@ -107,10 +110,10 @@ def parse_groups(spec: object, n_rows: int, source: str = GROUPS_FILE) -> list[G
     owner: dict[int, str] = {}
     for group, body in spec.items():
         where = f"{source}: group {group!r}"
-        if not isinstance(group, str) or not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", group) \
-                or group in META_COLUMNS:
-            raise TASError(f"{where}: a group name must be an identifier without dots and not one of "
-                           f"{list(META_COLUMNS)}")
+        if not isinstance(group, str) or not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", group) or group in META_COLUMNS:
+            raise TASError(
+                f"{where}: a group name must be an identifier without dots and not one of {list(META_COLUMNS)}"
+            )
         if not isinstance(body, dict):
             body = {"rows": body}
         unknown = sorted(set(body) - {"rows", "joints", "names", "missing"})
@@ -127,16 +130,20 @@ def parse_groups(spec: object, n_rows: int, source: str = GROUPS_FILE) -> list[G
         missing = body.get("missing")
         if missing is not None:
             if group not in NAN_ALLOWED_GROUPS:
-                raise TASError(f"{where}: 'missing' is only allowed for {sorted(NAN_ALLOWED_GROUPS)}, whose "
-                               f"values may be NaN in a dataset")
+                raise TASError(
+                    f"{where}: 'missing' is only allowed for {sorted(NAN_ALLOWED_GROUPS)}, whose "
+                    f"values may be NaN in a dataset"
+                )
             if isinstance(missing, bool) or not isinstance(missing, (int, float)) or not np.isfinite(missing):
                 raise TASError(f"{where}: 'missing' must be a finite number, got {missing!r}")
             missing = float(missing)
         out.append(GroupRows(group, tuple(rows), tuple(f"{group}.{i}" for i in items), missing))
     left = sorted(set(range(n_rows)) - set(owner))
     if left:
-        raise TASError(f"{source}: feature rows {_compact(left)} belong to no group (the features have "
-                       f"{n_rows} rows; assign every row so nothing is silently dropped)")
+        raise TASError(
+            f"{source}: feature rows {_compact(left)} belong to no group (the features have "
+            f"{n_rows} rows; assign every row so nothing is silently dropped)"
+        )
     return out
 
 
@@ -186,8 +193,9 @@ def _column_items(group: str, body: dict, n: int, where: str) -> list[str]:
         _check_names(joints, where, "joints")
         per = _ROWS_PER_JOINT[group]
         if per * len(joints) != n:
-            raise TASError(f"{where}: {len(joints)} joints need {per * len(joints)} rows ({per} per joint), "
-                           f"but {n} rows are given")
+            raise TASError(
+                f"{where}: {len(joints)} joints need {per * len(joints)} rows ({per} per joint), but {n} rows are given"
+            )
         return [f"{j}.{ax}" for j in joints for ax in ("x", "y")] if per == 2 else list(joints)
     if "names" in body:
         names = body["names"]
@@ -199,8 +207,7 @@ def _column_items(group: str, body: dict, n: int, where: str) -> list[str]:
 
 
 def _check_names(names: object, where: str, key: str) -> None:
-    if not isinstance(names, list) or not all(isinstance(s, str) and s and not re.search(r"\s", s)
-                                              for s in names):
+    if not isinstance(names, list) or not all(isinstance(s, str) and s and not re.search(r"\s", s) for s in names):
         raise TASError(f"{where}: '{key}' must be a list of non-empty names without spaces, got {names!r}")
     if len(set(names)) != len(names):
         dup = next(s for s in names if names.count(s) > 1)
@@ -218,6 +225,7 @@ def _compact(rows: list[int]) -> str:
 
 
 # ----------------------------------------------------------------------------- import
+
 
 def read_mapping(path: Path) -> list[str]:
     """Class names of a mapping.txt ordered by their index (indices must be exactly 0..C-1)."""
@@ -246,8 +254,9 @@ def read_mapping(path: Path) -> list[str]:
         raise TASError(f"{path}: no classes")
     absent = sorted(set(range(len(by_index))) - set(by_index))
     if absent:
-        raise TASError(f"{path}: indices must be 0..{len(by_index) - 1}; index {absent[0]} is missing "
-                       f"(found {sorted(by_index)})")
+        raise TASError(
+            f"{path}: indices must be 0..{len(by_index) - 1}; index {absent[0]} is missing (found {sorted(by_index)})"
+        )
     return [by_index[i] for i in range(len(by_index))]
 
 
@@ -318,7 +327,7 @@ def read_bundles(splits_dir: Path, videos: list[str]) -> dict[str, dict[str, lis
         parts = found[n]
         names = sorted(parts, key=lambda p: (_PART_ORDER.index(p) if p in _PART_ORDER else len(_PART_ORDER), p))
         for i, a in enumerate(names):
-            for b in names[i + 1:]:
+            for b in names[i + 1 :]:
                 both = sorted(set(parts[a]) & set(parts[b]))
                 if both:
                     raise TASError(f"{splits_dir}: split {n}: video {both[0]!r} is in both {a} and {b}")
@@ -326,10 +335,17 @@ def read_bundles(splits_dir: Path, videos: list[str]) -> dict[str, dict[str, lis
     return splits
 
 
-def import_tas(src: str | os.PathLike, out: str | os.PathLike, groups_yaml: str | os.PathLike | None = None,
-               task: str | None = None, fps: float | None = None, operator_from: str | None = None,
-               overwrite: bool = False, image_size: tuple[int, int] | None = None,
-               background: list[str] | None = None) -> Dataset:
+def import_tas(
+    src: str | os.PathLike,
+    out: str | os.PathLike,
+    groups_yaml: str | os.PathLike | None = None,
+    task: str | None = None,
+    fps: float | None = None,
+    operator_from: str | None = None,
+    overwrite: bool = False,
+    image_size: tuple[int, int] | None = None,
+    background: list[str] | None = None,
+) -> Dataset:
     """Convert a TAS folder into a dataset at `out` (written atomically) and return it.
 
     `groups_yaml` defaults to ``<src>/groups.yaml`` when present, else one group ``feat``.
@@ -379,16 +395,25 @@ def import_tas(src: str | os.PathLike, out: str | os.PathLike, groups_yaml: str 
         labels = read_ground_truth(gt_files[v], classes)
         if n_rows is None:
             n_rows = arr.shape[0]
-            layout = (parse_groups(spec, n_rows, str(gpath)) if spec is not None
-                      else [GroupRows(DEFAULT_GROUP, tuple(range(n_rows)),
-                                      tuple(f"{DEFAULT_GROUP}.f{i}" for i in range(n_rows)))])
+            layout = (
+                parse_groups(spec, n_rows, str(gpath))
+                if spec is not None
+                else [
+                    GroupRows(
+                        DEFAULT_GROUP, tuple(range(n_rows)), tuple(f"{DEFAULT_GROUP}.f{i}" for i in range(n_rows))
+                    )
+                ]
+            )
         elif arr.shape[0] != n_rows:
-            raise TASError(f"{feat_files[v]}: has {arr.shape[0]} feature rows, but "
-                           f"{feat_files[videos[0]].name} has {n_rows} (all videos need the same D)")
+            raise TASError(
+                f"{feat_files[v]}: has {arr.shape[0]} feature rows, but "
+                f"{feat_files[videos[0]].name} has {n_rows} (all videos need the same D)"
+            )
         if arr.shape[1] != len(labels):
             hint = " (the array looks transposed: it must be D x T)" if arr.shape[0] == len(labels) else ""
-            raise TASError(f"{feat_files[v]}: has T={arr.shape[1]} frames but {gt_files[v]} has "
-                           f"{len(labels)} lines{hint}")
+            raise TASError(
+                f"{feat_files[v]}: has T={arr.shape[1]} frames but {gt_files[v]} has {len(labels)} lines{hint}"
+            )
         features = {}
         for g in layout:
             raw = arr[list(g.rows)]
@@ -398,25 +423,41 @@ def import_tas(src: str | os.PathLike, out: str | os.PathLike, groups_yaml: str 
                 marker = raw.dtype.type(g.missing) if raw.dtype.kind == "f" else g.missing
                 values[raw == marker] = np.nan
             features.update(zip(g.columns, values))
-        operator = (_operator_of(v, op_pattern, operator_from) if op_pattern is not None
-                    else str(meta.get("operators", {}).get(v, "")))
+        operator = (
+            _operator_of(v, op_pattern, operator_from)
+            if op_pattern is not None
+            else str(meta.get("operators", {}).get(v, ""))
+        )
         tables[v] = frame_table(v, operator, np.arange(arr.shape[1]), fps, features, labels)
 
     splits = read_bundles(root / "splits", videos) if (root / "splits").is_dir() else {}
     image_size = image_size if image_size is not None else meta.get("image_size")
-    extra = {"importer": "tas", "source": str(root.resolve()),
-             "groups_yaml": str(gpath.resolve()) if spec is not None else None, "feature_rows": n_rows}
+    extra = {
+        "importer": "tas",
+        "source": str(root.resolve()),
+        "groups_yaml": str(gpath.resolve()) if spec is not None else None,
+        "feature_rows": n_rows,
+    }
     if meta.get("extra"):
         extra["exported_extra"] = meta["extra"]
     description = f"imported from the TAS folder {root}"
     if meta.get("description"):
         description += f" (exported: {meta['description']})"
     return write_dataset(
-        out, task=task or meta.get("task") or root.resolve().name, classes=classes, fps=fps,
-        groups={g.group: list(g.columns) for g in layout}, tables=tables,
+        out,
+        task=task or meta.get("task") or root.resolve().name,
+        classes=classes,
+        fps=fps,
+        groups={g.group: list(g.columns) for g in layout},
+        tables=tables,
         image_size=list(image_size) if image_size is not None else None,
-        simulated=bool(meta.get("simulated", False)), description=description, splits=splits,
-        extra=extra, overwrite=overwrite, background=background)
+        simulated=bool(meta.get("simulated", False)),
+        description=description,
+        splits=splits,
+        extra=extra,
+        overwrite=overwrite,
+        background=background,
+    )
 
 
 def background_classes(classes: list[str], background: list[str] | None, mapping: Path | str) -> list[str]:
@@ -440,8 +481,15 @@ def read_meta(path: Path) -> dict:
         raise TASError(f"{path}: not valid YAML ({e})") from e
     if not isinstance(meta, dict) or meta.get("format") != META_FORMAT:
         raise TASError(f"{path}: expected a mapping with format: {META_FORMAT}")
-    checks = {"task": str, "fps": (int, float), "simulated": bool, "description": str, "operators": dict,
-              "extra": dict, "image_size": list}
+    checks = {
+        "task": str,
+        "fps": (int, float),
+        "simulated": bool,
+        "description": str,
+        "operators": dict,
+        "extra": dict,
+        "image_size": list,
+    }
     for key, value in meta.items():
         if key == "format":
             continue
@@ -478,9 +526,14 @@ def _operator_of(video: str, pattern: re.Pattern | None, source: str | None) -> 
 
 # ----------------------------------------------------------------------------- export
 
-def export_tas(dataset_path: str | os.PathLike, out: str | os.PathLike,
-               feature_set: str | list[str] | None = "all", overwrite: bool = False,
-               fill_missing: float | None = None) -> Path:
+
+def export_tas(
+    dataset_path: str | os.PathLike,
+    out: str | os.PathLike,
+    feature_set: str | list[str] | None = "all",
+    overwrite: bool = False,
+    fill_missing: float | None = None,
+) -> Path:
     """Write a dataset as a TAS folder (built under a temporary name, then renamed) and return its path.
 
     `feature_set` is a feature-set name or a list of groups (None: every group of the
@@ -503,9 +556,11 @@ def export_tas(dataset_path: str | os.PathLike, out: str | os.PathLike,
         nan = np.isnan(x)
         if nan.any() and fill_missing is None:
             t, c = (int(i) for i in np.argwhere(nan)[0])
-            raise TASError(f"recording {rid!r}: column {columns[c]!r} is missing (NaN) at frame "
-                           f"{ds.recordings[rid].frames[t]}; TAS features cannot hold NaN, pass fill_missing "
-                           f"(e.g. 0.0, OpenPose's missing-joint value)")
+            raise TASError(
+                f"recording {rid!r}: column {columns[c]!r} is missing (NaN) at frame "
+                f"{ds.recordings[rid].frames[t]}; TAS features cannot hold NaN, pass fill_missing "
+                f"(e.g. 0.0, OpenPose's missing-joint value)"
+            )
         has_nan |= nan.any(axis=0)
     filled_groups = sorted(set(col_group[has_nan]))
     if filled_groups:
@@ -514,13 +569,15 @@ def export_tas(dataset_path: str | os.PathLike, out: str | os.PathLike,
             clash = in_filled & (x == np.float32(fill_missing))
             if clash.any():
                 t, c = (int(i) for i in np.argwhere(clash)[0])
-                raise TASError(f"recording {rid!r}: column {columns[c]!r} is {fill_missing} at frame "
-                               f"{ds.recordings[rid].frames[t]}, the fill_missing value; it would read back as "
-                               f"missing. Choose another fill_missing")
+                raise TASError(
+                    f"recording {rid!r}: column {columns[c]!r} is {fill_missing} at frame "
+                    f"{ds.recordings[rid].frames[t]}, the fill_missing value; it would read back as "
+                    f"missing. Choose another fill_missing"
+                )
 
     rows_yaml, start = {}, 0
     for g, cols in groups.items():
-        entry: dict = {"rows": f"{start}:{start + len(cols)}", "names": [c[len(g) + 1:] for c in cols]}
+        entry: dict = {"rows": f"{start}:{start + len(cols)}", "names": [c[len(g) + 1 :] for c in cols]}
         if g in filled_groups:
             entry["missing"] = float(fill_missing)
         rows_yaml[g] = entry
@@ -537,14 +594,27 @@ def export_tas(dataset_path: str | os.PathLike, out: str | os.PathLike,
         (tmp / MAPPING_FILE).write_text("".join(f"{i} {c}\n" for i, c in enumerate(ds.classes)), encoding="utf-8")
         (tmp / GROUPS_FILE).write_text(
             f"# feature rows of features/*.npy per har_utils group (exported from {ds.path})\n"
-            + yaml.safe_dump(rows_yaml, sort_keys=False), encoding="utf-8")
+            + yaml.safe_dump(rows_yaml, sort_keys=False),
+            encoding="utf-8",
+        )
         m = ds.manifest
         (tmp / META_FILE).write_text(
-            "# what the TAS layout cannot hold; read back by har_utils' import_tas\n" + yaml.safe_dump(
-                {"format": META_FORMAT, "task": m.task, "fps": float(m.fps), "simulated": bool(m.simulated),
-                 "image_size": m.image_size, "description": m.description,
-                 "operators": {r.id: r.operator for r in m.recordings}, "extra": m.extra or None},
-                sort_keys=False), encoding="utf-8")
+            "# what the TAS layout cannot hold; read back by har_utils' import_tas\n"
+            + yaml.safe_dump(
+                {
+                    "format": META_FORMAT,
+                    "task": m.task,
+                    "fps": float(m.fps),
+                    "simulated": bool(m.simulated),
+                    "image_size": m.image_size,
+                    "description": m.description,
+                    "operators": {r.id: r.operator for r in m.recordings},
+                    "extra": m.extra or None,
+                },
+                sort_keys=False,
+            ),
+            encoding="utf-8",
+        )
         bundles = _bundles(ds)
         if bundles:
             (tmp / "splits").mkdir()
@@ -556,12 +626,16 @@ def export_tas(dataset_path: str | os.PathLike, out: str | os.PathLike,
 def _check_exportable(ds: Dataset) -> None:
     for c in ds.classes:
         if not c or re.search(r"\s", c):
-            raise TASError(f"{ds.path}: class {c!r} is empty or contains whitespace, which mapping.txt "
-                           f"('<index> <name>', split on whitespace) cannot hold")
+            raise TASError(
+                f"{ds.path}: class {c!r} is empty or contains whitespace, which mapping.txt "
+                f"('<index> <name>', split on whitespace) cannot hold"
+            )
     for rid in ds.recording_ids:
         if not re.fullmatch(r"[^./\\\s][^/\\\s]*", rid):
-            raise TASError(f"{ds.path}: recording id {rid!r} cannot be a TAS file name (no path separators, "
-                           f"whitespace or leading dot)")
+            raise TASError(
+                f"{ds.path}: recording id {rid!r} cannot be a TAS file name (no path separators, "
+                f"whitespace or leading dot)"
+            )
 
 
 def _bundles(ds: Dataset) -> dict[str, list[str]]:
@@ -571,8 +645,10 @@ def _bundles(ds: Dataset) -> dict[str, list[str]]:
     for key, parts in ds.manifest.splits.items():
         m = re.fullmatch(r"tas:(\d+)", key)
         if not m or not isinstance(parts, dict):
-            raise TASError(f"{ds.path}: manifest split {key!r} is not 'tas:<N>' with parts {{part: [ids]}}; "
-                           f"TAS bundles are numbered splits")
+            raise TASError(
+                f"{ds.path}: manifest split {key!r} is not 'tas:<N>' with parts {{part: [ids]}}; "
+                f"TAS bundles are numbered splits"
+            )
         for part, ids in parts.items():
             if not re.fullmatch(r"[A-Za-z0-9_-]+", str(part)):
                 raise TASError(f"{ds.path}: split {key!r} part {part!r} cannot be a bundle file name")

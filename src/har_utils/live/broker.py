@@ -15,6 +15,7 @@ Documented choices:
 * mosquitto runs as the current user (``user`` in the config): as root it would otherwise switch
   to the ``mosquitto`` user, which cannot read a root-owned folder.
 """
+
 from __future__ import annotations
 
 import base64
@@ -37,7 +38,7 @@ from ..core.paths import project_root
 HOST = "127.0.0.1"
 DEFAULT_PORT = 1883
 DEFAULT_USER = "har"
-_PBKDF2_ITERATIONS = 101          # mosquitto_passwd's own default for $7$ hashes
+_PBKDF2_ITERATIONS = 101  # mosquitto_passwd's own default for $7$ hashes
 
 
 class BrokerError(RuntimeError):
@@ -101,7 +102,7 @@ class BrokerState:
     def save(self) -> None:
         path = Path(self.dir) / "state.json"
         write_text_atomic(path, json.dumps(asdict(self), indent=2))
-        os.chmod(path, 0o600)   # it holds the password
+        os.chmod(path, 0o600)  # it holds the password
 
     @classmethod
     def load(cls, directory: Path) -> BrokerState | None:
@@ -109,8 +110,15 @@ class BrokerState:
         return cls(**json.loads(path.read_text())) if path.is_file() else None
 
 
-def start(directory: str | os.PathLike | None = None, *, port: int | None = None, user: str = DEFAULT_USER,
-          password: str | None = None, tls: tuple[str, str, str] | None = None, timeout: float = 10.0) -> BrokerState:
+def start(
+    directory: str | os.PathLike | None = None,
+    *,
+    port: int | None = None,
+    user: str = DEFAULT_USER,
+    password: str | None = None,
+    tls: tuple[str, str, str] | None = None,
+    timeout: float = 10.0,
+) -> BrokerState:
     """Start mosquitto on 127.0.0.1:`port` (default 1883, or the port it had) and return its state;
     a broker already running from this folder is returned as it is. `tls` = (CA file, server
     certificate, server key) makes the listener TLS only (for testing mqtts:// clients)."""
@@ -123,9 +131,12 @@ def start(directory: str | os.PathLike | None = None, *, port: int | None = None
     port = port or (state.port if state else DEFAULT_PORT)
     if _accepting(port):
         raise BrokerError(f"port {port} on {HOST} is taken by another process: choose one with --port")
-    state = BrokerState(dir=str(folder), port=int(port), user=user,
-                        password=password or (state.password if state and state.user == user else None)
-                        or secrets.token_urlsafe(18))
+    state = BrokerState(
+        dir=str(folder),
+        port=int(port),
+        user=user,
+        password=password or (state.password if state and state.user == user else None) or secrets.token_urlsafe(18),
+    )
     secret = folder / "password"
     write_text_atomic(secret, state.password + "\n")
     os.chmod(secret, 0o600)
@@ -133,19 +144,33 @@ def start(directory: str | os.PathLike | None = None, *, port: int | None = None
     write_text_atomic(passwd, password_line(state.user, state.password))
     os.chmod(passwd, 0o600)
     conf = folder / "mosquitto.conf"
-    write_text_atomic(conf, "\n".join([
-        f"listener {state.port} {HOST}",
-        *([f"cafile {tls[0]}", f"certfile {tls[1]}", f"keyfile {tls[2]}"] if tls else []),
-        "allow_anonymous false",
-        f"password_file {passwd}",
-        "persistence false",
-        f"pid_file {folder / 'mosquitto.pid'}",
-        f"log_dest file {folder / 'mosquitto.log'}",
-        "log_type error", "log_type warning", "log_type notice",
-        f"user {getpass.getuser()}", ""]))
+    write_text_atomic(
+        conf,
+        "\n".join(
+            [
+                f"listener {state.port} {HOST}",
+                *([f"cafile {tls[0]}", f"certfile {tls[1]}", f"keyfile {tls[2]}"] if tls else []),
+                "allow_anonymous false",
+                f"password_file {passwd}",
+                "persistence false",
+                f"pid_file {folder / 'mosquitto.pid'}",
+                f"log_dest file {folder / 'mosquitto.log'}",
+                "log_type error",
+                "log_type warning",
+                "log_type notice",
+                f"user {getpass.getuser()}",
+                "",
+            ]
+        ),
+    )
     log = open(folder / "mosquitto.out", "ab")
-    proc = subprocess.Popen([mosquitto_binary(), "-c", str(conf)], stdout=log, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, start_new_session=True)   # Ctrl-C of the caller spares it
+    proc = subprocess.Popen(
+        [mosquitto_binary(), "-c", str(conf)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+    )  # Ctrl-C of the caller spares it
     log.close()
     deadline = time.monotonic() + timeout
     while not _accepting(state.port):
@@ -168,7 +193,7 @@ def stop(directory: str | os.PathLike | None = None, timeout: float = 10.0) -> b
     os.kill(state.pid, signal.SIGTERM)
     deadline = time.monotonic() + timeout
     while _alive(state.pid) and time.monotonic() < deadline:
-        try:                      # our own child (the tests): reap it, or it stays a zombie
+        try:  # our own child (the tests): reap it, or it stays a zombie
             os.waitpid(state.pid, os.WNOHANG)
         except ChildProcessError:
             pass
@@ -184,13 +209,19 @@ def status(directory: str | os.PathLike | None = None) -> dict:
     folder = broker_dir(directory)
     state = BrokerState.load(folder)
     up = bool(state and _alive(state.pid) and _accepting(state.port))
-    return {"dir": str(folder), "up": up, "url": state.url if state else None, "user": state.user if state else None,
-            "password_file": str(folder / "state.json") if state else None}
+    return {
+        "dir": str(folder),
+        "up": up,
+        "url": state.url if state else None,
+        "user": state.user if state else None,
+        "password_file": str(folder / "state.json") if state else None,
+    }
 
 
 def command(action: str, directory: str | os.PathLike | None = None, port: int | None = None) -> int:
     """`har broker start|stop|status`: prints what it did; the exit code (0 ok/up, 2 error, 3 down)."""
     import sys
+
     try:
         if action == "start":
             state = start(directory, port=port)
@@ -209,5 +240,15 @@ def command(action: str, directory: str | os.PathLike | None = None, port: int |
     return 0
 
 
-__all__ = ["BrokerError", "BrokerState", "DEFAULT_PORT", "broker_dir", "command", "free_port", "password_line", "start",
-           "status", "stop"]
+__all__ = [
+    "BrokerError",
+    "BrokerState",
+    "DEFAULT_PORT",
+    "broker_dir",
+    "command",
+    "free_port",
+    "password_line",
+    "start",
+    "status",
+    "stop",
+]

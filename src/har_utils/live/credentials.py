@@ -6,6 +6,7 @@ line), then ``HAR_<KIND>_PASSWORD``, then ``HAR_<KIND>_PASSWORD_FILE``. A passwo
 target URL itself (``mqtt://user:secret@host``) is refused: it would show in ``ps`` and in the shell's
 history.
 """
+
 from __future__ import annotations
 
 import os
@@ -19,7 +20,7 @@ class Credentials:
     user: str | None
     password: str | None
 
-    def __repr__(self) -> str:                # never print a password
+    def __repr__(self) -> str:  # never print a password
         return f"Credentials(user={self.user!r}, password={'***' if self.password else None})"
 
 
@@ -33,15 +34,23 @@ def _first_line(path: str, what: str) -> str:
     return lines[0]
 
 
-def credentials(kind: str, url: str, *, user: str | None = None, password_file: str | None = None,
-                environ: os._Environ | dict | None = None) -> Credentials:
+def credentials(
+    kind: str,
+    url: str,
+    *,
+    user: str | None = None,
+    password_file: str | None = None,
+    environ: os._Environ | dict | None = None,
+) -> Credentials:
     """The credentials for a `kind` target (MQTT, OPCUA) at `url` (module docstring)."""
     env = os.environ if environ is None else environ
     what = f"{kind.lower()} target {url.split('?', 1)[0]}"
     parts = urlsplit(url if "://" in url else f"x://{url}")
     if parts.password:
-        raise ValueError(f"{what}: a password in the URL is refused (visible in ps and the shell history); "
-                         f"use ?password_file=FILE or HAR_{kind}_PASSWORD")
+        raise ValueError(
+            f"{what}: a password in the URL is refused (visible in ps and the shell history); "
+            f"use ?password_file=FILE or HAR_{kind}_PASSWORD"
+        )
     user = user or (unquote(parts.username) if parts.username else None) or env.get(f"HAR_{kind}_USER") or None
     password = None
     if password_file:

@@ -28,6 +28,7 @@ Documented choices:
 * A refused login (wrong user or password) is logged once as an error and kept in `last_error`;
   paho keeps retrying, so fixing the broker's password file needs no restart of the recogniser.
 """
+
 from __future__ import annotations
 
 import json
@@ -60,13 +61,29 @@ def topics(prefix: str, station: str) -> dict[str, str]:
 class MqttPublisher(QueuedOutlet):
     """Publishes the stream to an MQTT broker at host:port (module docstring)."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *, prefix: str = DEFAULT_PREFIX,
-                 station: str = DEFAULT_STATION, credentials: Credentials | None = None, tls: bool = False,
-                 ca: str | None = None, cert: str | None = None, key: str | None = None,
-                 client_id: str | None = None, keepalive: int = 5, queue_size: int = 256,
-                 model_id: str | None = None, config: Mapping[str, Any] | None = None, status_every: float = 10.0,
-                 reconnect_min: float = 1.0, reconnect_max: float = 30.0):
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        *,
+        prefix: str = DEFAULT_PREFIX,
+        station: str = DEFAULT_STATION,
+        credentials: Credentials | None = None,
+        tls: bool = False,
+        ca: str | None = None,
+        cert: str | None = None,
+        key: str | None = None,
+        client_id: str | None = None,
+        keepalive: int = 5,
+        queue_size: int = 256,
+        model_id: str | None = None,
+        config: Mapping[str, Any] | None = None,
+        status_every: float = 10.0,
+        reconnect_min: float = 1.0,
+        reconnect_max: float = 30.0,
+    ):
         import paho.mqtt.client as paho
+
         scheme = "mqtts" if tls else "mqtt"
         super().__init__(f"{scheme}://{host}:{port}/{prefix}?station={station}", queue_size=queue_size)
         self._paho = paho
@@ -80,24 +97,30 @@ class MqttPublisher(QueuedOutlet):
         self.started = time.time()
         self._last_status = 0.0
         self._segment_payload: bytes | None = None
-        self._lock = threading.Lock()                     # segment payload: worker thread vs paho's thread
-        client_id = client_id or f"har-live-{station}-{socket.gethostname()}-{id(self) & 0xffff:x}"
-        self.client = paho.Client(paho.CallbackAPIVersion.VERSION2, client_id=client_id,
-                                  protocol=paho.MQTTv311, clean_session=True)
+        self._lock = threading.Lock()  # segment payload: worker thread vs paho's thread
+        client_id = client_id or f"har-live-{station}-{socket.gethostname()}-{id(self) & 0xFFFF:x}"
+        self.client = paho.Client(
+            paho.CallbackAPIVersion.VERSION2, client_id=client_id, protocol=paho.MQTTv311, clean_session=True
+        )
         if credentials is not None and credentials.user:
             self.client.username_pw_set(credentials.user, credentials.password)
         if tls or ca or cert:
-            self.client.tls_set(ca_certs=ca, certfile=cert, keyfile=key, cert_reqs=ssl.CERT_REQUIRED,
-                                tls_version=ssl.PROTOCOL_TLS_CLIENT)
+            self.client.tls_set(
+                ca_certs=ca,
+                certfile=cert,
+                keyfile=key,
+                cert_reqs=ssl.CERT_REQUIRED,
+                tls_version=ssl.PROTOCOL_TLS_CLIENT,
+            )
         # The last will: what the broker publishes for us when we vanish without saying goodbye.
         self.client.will_set(self.topics["status"], self._status_payload("offline"), qos=1, retain=True)
         self.client.reconnect_delay_set(min_delay=max(1, int(reconnect_min)), max_delay=max(1, int(reconnect_max)))
-        self.client.max_queued_messages_set(64)              # QoS 1 segment/status kept while offline, bounded
+        self.client.max_queued_messages_set(64)  # QoS 1 segment/status kept while offline, bounded
         self.client.on_connect = self._on_connect
         self.client.on_disconnect = self._on_disconnect
         self.client.on_connect_fail = self._on_connect_fail
         self.client.connect_async(host, int(port), keepalive=int(keepalive))
-        self.client.loop_start()                             # paho's thread: connect, retries, keep-alive
+        self.client.loop_start()  # paho's thread: connect, retries, keep-alive
         self.start_worker()
 
     # ------------------------------------------------------------------ paho's thread
@@ -133,12 +156,25 @@ class MqttPublisher(QueuedOutlet):
 
     # ------------------------------------------------------------------ the worker
     def _status_payload(self, state: str) -> bytes:
-        return to_json(status_message(state, station=self.station, model_id=self.model_id, config=self.config,
-                                      counters=self.counters(), started=self.started))
+        return to_json(
+            status_message(
+                state,
+                station=self.station,
+                model_id=self.model_id,
+                config=self.config,
+                counters=self.counters(),
+                started=self.started,
+            )
+        )
 
     def counters(self) -> dict[str, Any]:
-        return {"sent": self.sent, "undelivered": self.undelivered, "queue_dropped": self.queue_dropped,
-                "reconnects": max(0, self.connects - 1), "connected": self.connected.is_set()}
+        return {
+            "sent": self.sent,
+            "undelivered": self.undelivered,
+            "queue_dropped": self.queue_dropped,
+            "reconnects": max(0, self.connects - 1),
+            "connected": self.connected.is_set(),
+        }
 
     def deliver(self, payload: bytes) -> bool:
         info = self.client.publish(self.topics["prediction"], payload, qos=0)
@@ -147,7 +183,7 @@ class MqttPublisher(QueuedOutlet):
             seg_payload = to_json(segment)
             with self._lock:
                 self._segment_payload = seg_payload
-            if self.connected.is_set():               # else _on_connect sends it
+            if self.connected.is_set():  # else _on_connect sends it
                 self.client.publish(self.topics["segment"], seg_payload, qos=1, retain=True)
         return info.rc == self._paho.MQTT_ERR_SUCCESS
 
@@ -157,7 +193,7 @@ class MqttPublisher(QueuedOutlet):
             self.client.publish(self.topics["status"], self._status_payload("online"), qos=1, retain=True)
 
     def shutdown(self) -> None:
-        if self.connected.is_set():                      # say goodbye: a clean disconnect fires no will
+        if self.connected.is_set():  # say goodbye: a clean disconnect fires no will
             info = self.client.publish(self.topics["status"], self._status_payload("offline"), qos=1, retain=True)
             try:
                 info.wait_for_publish(timeout=1.0)

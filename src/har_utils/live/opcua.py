@@ -31,6 +31,7 @@ Documented choices:
   outlet's worker hands each message to it and waits for the write there, never the runner. A slow
   or stuck client costs the server memory for its notifications, never a frame.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -59,13 +60,33 @@ EVENT_TYPE = "ActionChangedEventType"
 SECURITY = ("basic256sha256", "none")
 
 # (name, OPC UA type name) of every variable of a station object, in the order documented above.
-VARIABLES = (("ActionName", "String"), ("ActionId", "Int32"), ("Confidence", "Double"), ("LowConfidence", "Boolean"),
-             ("Frame", "Int64"), ("CaptureTime", "DateTime"), ("StreamTime", "Double"), ("Seq", "Int64"),
-             ("SegmentStartFrame", "Int64"), ("SegmentStartTime", "DateTime"), ("ModelId", "String"),
-             ("RecognizerState", "String"), ("Undelivered", "Int64"))
-EVENT_FIELDS = (("ResultId", "String"), ("CreationTime", "DateTime"), ("IsPartial", "Boolean"), ("Action", "String"),
-                ("ActionId", "Int32"), ("Confidence", "Double"), ("StartFrame", "Int64"), ("StartTime", "DateTime"),
-                ("ModelId", "String"), ("Station", "String"))
+VARIABLES = (
+    ("ActionName", "String"),
+    ("ActionId", "Int32"),
+    ("Confidence", "Double"),
+    ("LowConfidence", "Boolean"),
+    ("Frame", "Int64"),
+    ("CaptureTime", "DateTime"),
+    ("StreamTime", "Double"),
+    ("Seq", "Int64"),
+    ("SegmentStartFrame", "Int64"),
+    ("SegmentStartTime", "DateTime"),
+    ("ModelId", "String"),
+    ("RecognizerState", "String"),
+    ("Undelivered", "Int64"),
+)
+EVENT_FIELDS = (
+    ("ResultId", "String"),
+    ("CreationTime", "DateTime"),
+    ("IsPartial", "Boolean"),
+    ("Action", "String"),
+    ("ActionId", "Int32"),
+    ("Confidence", "Double"),
+    ("StartFrame", "Int64"),
+    ("StartTime", "DateTime"),
+    ("ModelId", "String"),
+    ("Station", "String"),
+)
 
 
 def default_pki() -> Path:
@@ -76,7 +97,7 @@ def _utc(seconds: float | None) -> datetime | None:
     return None if seconds is None else datetime.fromtimestamp(float(seconds), UTC).replace(tzinfo=None)
 
 
-_DISCOVERY_ONLY = "har_refuse_unsecured_sessions"     # the flag on asyncua's InternalServer
+_DISCOVERY_ONLY = "har_refuse_unsecured_sessions"  # the flag on asyncua's InternalServer
 
 
 def _refuse_unsecured_sessions() -> None:
@@ -86,19 +107,24 @@ def _refuse_unsecured_sessions() -> None:
     from asyncua.crypto.security_policies import SecurityPolicyNone
     from asyncua.server import binary_server_asyncio
     from asyncua.server.uaprocessor import UaProcessor
+
     if getattr(binary_server_asyncio.UaProcessor, "_har_secure_only", False):
         return
-    discovery = {ua.NodeId(ua.ObjectIds.GetEndpointsRequest_Encoding_DefaultBinary),
-                 ua.NodeId(ua.ObjectIds.FindServersRequest_Encoding_DefaultBinary)}
+    discovery = {
+        ua.NodeId(ua.ObjectIds.GetEndpointsRequest_Encoding_DefaultBinary),
+        ua.NodeId(ua.ObjectIds.FindServersRequest_Encoding_DefaultBinary),
+    }
 
     class SecureOnlyProcessor(UaProcessor):
         _har_secure_only = True
 
         async def _process_message(self, typeid, requesthdr, seqhdr, body):
-            if (getattr(self.iserver, _DISCOVERY_ONLY, False) and typeid not in discovery
-                    and self._connection.security_policy.URI == SecurityPolicyNone.URI):
-                log.warning("OPC UA: refused %s on an unsecured channel (this server is Sign & Encrypt only)",
-                            typeid)
+            if (
+                getattr(self.iserver, _DISCOVERY_ONLY, False)
+                and typeid not in discovery
+                and self._connection.security_policy.URI == SecurityPolicyNone.URI
+            ):
+                log.warning("OPC UA: refused %s on an unsecured channel (this server is Sign & Encrypt only)", typeid)
                 raise ua.uaerrors.BadSecurityPolicyRejected
             return await super()._process_message(typeid, requesthdr, seqhdr, body)
 
@@ -116,25 +142,39 @@ def _one_user(credentials: Credentials):
             if username is None or password is None:
                 return None
             ok = hmac.compare_digest(username.encode(), credentials.user.encode()) & hmac.compare_digest(
-                password.encode(), credentials.password.encode())
+                password.encode(), credentials.password.encode()
+            )
             return User(role=UserRole.User) if ok else None
+
     return OneUser()
 
 
 class OpcUaServer(QueuedOutlet):
     """An OPC UA server at opc.tcp://host:port/path publishing the stream of one station (module docstring)."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *, path: str = "",
-                 station: str = DEFAULT_STATION, credentials: Credentials | None = None,
-                 security: str = "basic256sha256", pki: str | os.PathLike | None = None,
-                 model_id: str | None = None, config: Mapping[str, Any] | None = None, queue_size: int = 256,
-                 start_timeout: float = 30.0):
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        *,
+        path: str = "",
+        station: str = DEFAULT_STATION,
+        credentials: Credentials | None = None,
+        security: str = "basic256sha256",
+        pki: str | os.PathLike | None = None,
+        model_id: str | None = None,
+        config: Mapping[str, Any] | None = None,
+        queue_size: int = 256,
+        start_timeout: float = 30.0,
+    ):
         security = security.lower()
         if security not in SECURITY:
             raise ValueError(f"opcua security {security!r}: choose one of {', '.join(SECURITY)}")
         if credentials is None or not credentials.user or not credentials.password:
-            raise ValueError("the OPC UA server needs a user name and a password (anonymous logins are refused): "
-                             "?user=NAME&password_file=FILE, or HAR_OPCUA_USER and HAR_OPCUA_PASSWORD[_FILE]")
+            raise ValueError(
+                "the OPC UA server needs a user name and a password (anonymous logins are refused): "
+                "?user=NAME&password_file=FILE, or HAR_OPCUA_USER and HAR_OPCUA_PASSWORD[_FILE]"
+            )
         super().__init__(f"opc.tcp://{host}:{port}/{path.strip('/')}", queue_size=queue_size, close_timeout=8.0)
         self.host, self.port, self.station, self.security = host, int(port), station, security
         self.pki = Path(pki).expanduser() if pki else default_pki()
@@ -158,13 +198,13 @@ class OpcUaServer(QueuedOutlet):
         asyncio.set_event_loop(self._loop)
         try:
             self._loop.run_until_complete(self._start())
-        except BaseException as e:     # handed to the constructor, which raises it
+        except BaseException as e:  # handed to the constructor, which raises it
             self._error = e
             self._ready.set()
             return
         self._ready.set()
         self._loop.run_forever()
-        pending = asyncio.all_tasks(self._loop)       # clients' sessions and subscriptions still running
+        pending = asyncio.all_tasks(self._loop)  # clients' sessions and subscriptions still running
         for task in pending:
             task.cancel()
         self._loop.run_until_complete(asyncio.gather(*pending, return_exceptions=True))
@@ -181,34 +221,51 @@ class OpcUaServer(QueuedOutlet):
         server.set_server_name(f"har_utils live recogniser ({self.station})")
         await server.set_application_uri(APPLICATION_URI)
         if self.security == "none":
-            log.warning("OPC UA server %s: SECURITY NONE (security=none): no signing, no encryption, the password "
-                        "travels in plain text. A lab bench only, never a production cell.", self.endpoint)
+            log.warning(
+                "OPC UA server %s: SECURITY NONE (security=none): no signing, no encryption, the password "
+                "travels in plain text. A lab bench only, never a production cell.",
+                self.endpoint,
+            )
             server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
         else:
             self.pki.mkdir(parents=True, exist_ok=True)
             os.chmod(self.pki, 0o700)
             key, cert = self.pki / "server_key.pem", self.pki / "server_cert.der"
-            await setup_self_signed_certificate(key, cert, APPLICATION_URI, socket.gethostname(),
-                                                [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH],
-                                                {"organizationName": "har_utils", "commonName": "har live"})
+            await setup_self_signed_certificate(
+                key,
+                cert,
+                APPLICATION_URI,
+                socket.gethostname(),
+                [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH],
+                {"organizationName": "har_utils", "commonName": "har live"},
+            )
             os.chmod(key, 0o600)
             await server.load_certificate(str(cert))
             await server.load_private_key(str(key))
             server.set_security_policy([ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt])
             _refuse_unsecured_sessions()
             setattr(server.iserver, _DISCOVERY_ONLY, True)
-        server.set_identity_tokens([ua.UserNameIdentityToken])     # no anonymous, no certificate-only login
+        server.set_identity_tokens([ua.UserNameIdentityToken])  # no anonymous, no certificate-only login
         idx = await server.register_namespace(NAMESPACE)
         vt = ua.VariantType
-        etype = await server.create_custom_event_type(idx, EVENT_TYPE, ua.ObjectIds.BaseEventType,
-                                                      [(name, getattr(vt, kind)) for name, kind in EVENT_FIELDS])
+        etype = await server.create_custom_event_type(
+            idx, EVENT_TYPE, ua.ObjectIds.BaseEventType, [(name, getattr(vt, kind)) for name, kind in EVENT_FIELDS]
+        )
         obj = await server.nodes.objects.add_object(idx, self.station)
-        initial = {"String": "", "Int32": -1, "Double": 0.0, "Boolean": True, "Int64": -1,
-                   "DateTime": datetime(1970, 1, 1)}
+        initial = {
+            "String": "",
+            "Int32": -1,
+            "Double": 0.0,
+            "Boolean": True,
+            "Int64": -1,
+            "DateTime": datetime(1970, 1, 1),
+        }
         self._vars = {}
         for name, kind in VARIABLES:
-            self._vars[name] = (await obj.add_variable(idx, name, ua.Variant(initial[kind], getattr(vt, kind))),
-                                getattr(vt, kind))
+            self._vars[name] = (
+                await obj.add_variable(idx, name, ua.Variant(initial[kind], getattr(vt, kind))),
+                getattr(vt, kind),
+            )
         self._generator = await server.get_event_generator(etype, obj)
         self._ua, self._server, self._object = ua, server, obj
         await server.start()
@@ -221,20 +278,31 @@ class OpcUaServer(QueuedOutlet):
 
     async def _on_message(self, message: dict) -> None:
         if message.get("gap"):
-            await self._write({"RecognizerState": "stalled", "Seq": int(message["seq"]),
-                               "Undelivered": self.undelivered})
+            await self._write(
+                {"RecognizerState": "stalled", "Seq": int(message["seq"]), "Undelivered": self.undelivered}
+            )
             return
         classes = list(message.get("probabilities") or {})
-        await self._write({
-            "ActionName": message["action"], "ActionId": classes.index(message["action"]),
-            "Confidence": float(message["confidence"]), "LowConfidence": bool(message["low_confidence"]),
-            "Frame": int(message["frame"]), "StreamTime": float(message["stream_time"]), "Seq": int(message["seq"]),
-            "CaptureTime": _utc(message["time"] - (message.get("latency_ms") or 0.0) / 1000.0),
-            "ModelId": message["model_id"], "RecognizerState": "running", "Undelivered": self.undelivered})
+        await self._write(
+            {
+                "ActionName": message["action"],
+                "ActionId": classes.index(message["action"]),
+                "Confidence": float(message["confidence"]),
+                "LowConfidence": bool(message["low_confidence"]),
+                "Frame": int(message["frame"]),
+                "StreamTime": float(message["stream_time"]),
+                "Seq": int(message["seq"]),
+                "CaptureTime": _utc(message["time"] - (message.get("latency_ms") or 0.0) / 1000.0),
+                "ModelId": message["model_id"],
+                "RecognizerState": "running",
+                "Undelivered": self.undelivered,
+            }
+        )
         segment = self.tracker.update(message)
         if segment is not None:
-            await self._write({"SegmentStartFrame": segment["start_frame"],
-                               "SegmentStartTime": _utc(segment["start_time"])})
+            await self._write(
+                {"SegmentStartFrame": segment["start_frame"], "SegmentStartTime": _utc(segment["start_time"])}
+            )
             event = self._generator.event
             event.ResultId = f"{self.station}/{segment['segment']}"
             event.CreationTime = _utc(segment["start_time"])
@@ -243,8 +311,9 @@ class OpcUaServer(QueuedOutlet):
             event.Confidence, event.StartFrame = segment["confidence"], segment["start_frame"]
             event.StartTime, event.ModelId = _utc(segment["start_time"]), segment["model_id"]
             event.Station = self.station
-            event.Message = self._ua.LocalizedText(f"{self.station}: {segment['action']} from frame "
-                                                   f"{segment['start_frame']}")
+            event.Message = self._ua.LocalizedText(
+                f"{self.station}: {segment['action']} from frame {segment['start_frame']}"
+            )
             event.Severity = 100
             await self._generator.trigger()
             self.events += 1
@@ -272,5 +341,13 @@ class OpcUaServer(QueuedOutlet):
         return {**super().report(), "events": self.events, "security": self.security}
 
 
-__all__ = ["APPLICATION_URI", "DEFAULT_PORT", "EVENT_FIELDS", "EVENT_TYPE", "NAMESPACE", "OpcUaServer", "VARIABLES",
-           "default_pki"]
+__all__ = [
+    "APPLICATION_URI",
+    "DEFAULT_PORT",
+    "EVENT_FIELDS",
+    "EVENT_TYPE",
+    "NAMESPACE",
+    "OpcUaServer",
+    "VARIABLES",
+    "default_pki",
+]

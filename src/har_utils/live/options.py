@@ -1,10 +1,11 @@
 """The settings of a live run (`LiveOptions`) and their defaults, importable without torch, MLflow or
 ZeroMQ: the CLI's parser reads them, and publish.py and streaming.py take their defaults from here."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-DEFAULT_ENDPOINT = "tcp://127.0.0.1:5556"   # loopback: this machine only, unless the user binds wider
+DEFAULT_ENDPOINT = "tcp://127.0.0.1:5556"  # loopback: this machine only, unless the user binds wider
 LSTM_MODES = ("staggered", "window", "carried")
 DEFAULT_STALL_PERIODS = 3.0
 
@@ -32,6 +33,7 @@ class LiveOptions:
       more than a 30 fps period now and then) at the price of one period's latency for the frame
       behind it; 1 keeps only the newest frame.
     """
+
     endpoint: str = DEFAULT_ENDPOINT
     fps: float | None = None
     lstm_mode: str = "staggered"

@@ -17,6 +17,7 @@ Documented choices (the robot cell must never slow the recogniser):
 * `close()` waits for the worker at most `close_timeout` seconds, so Ctrl-C is never held up by a
   dead peer.
 """
+
 from __future__ import annotations
 
 import queue
@@ -53,13 +54,12 @@ class QueuedOutlet:
             raise ValueError(f"queue_size must be a positive int, got {queue_size!r}")
         self.endpoint = endpoint
         self.close_timeout = float(close_timeout)
-        self.sent = 0                 # messages handed to the peer (counted by the worker)
-        self.failed = 0               # messages the worker could not hand to the peer (not connected, error)
-        self.queue_dropped = 0        # messages pushed out of the full queue (counted by the frame path)
+        self.sent = 0  # messages handed to the peer (counted by the worker)
+        self.failed = 0  # messages the worker could not hand to the peer (not connected, error)
+        self.queue_dropped = 0  # messages pushed out of the full queue (counted by the frame path)
         self._q: queue.Queue = queue.Queue(maxsize=queue_size)
         self._closed = False
-        self._worker = threading.Thread(target=self._run, name=f"har-outlet-{endpoint.split(':', 1)[0]}",
-                                        daemon=True)
+        self._worker = threading.Thread(target=self._run, name=f"har-outlet-{endpoint.split(':', 1)[0]}", daemon=True)
 
     def start_worker(self) -> None:
         self._worker.start()
@@ -84,6 +84,7 @@ class QueuedOutlet:
 
     def publish(self, message: dict) -> bool:
         from .publish import to_json
+
         return self.send_bytes(to_json(message))
 
     @property
@@ -120,7 +121,7 @@ class QueuedOutlet:
             if item is not None:
                 try:
                     ok = self.deliver(item)
-                except Exception:       # a peer's error must not end the outlet: count it, go on
+                except Exception:  # a peer's error must not end the outlet: count it, go on
                     ok = False
                 if ok:
                     self.sent += 1
@@ -146,7 +147,7 @@ class QueuedOutlet:
             try:
                 self._q.put(_STOP, timeout=0.05)
                 break
-            except queue.Full:           # the worker is stuck: make room for the stop mark
+            except queue.Full:  # the worker is stuck: make room for the stop mark
                 try:
                     self._q.get_nowait()
                     self.queue_dropped += 1
@@ -157,8 +158,12 @@ class QueuedOutlet:
         self._worker.join(max(0.0, deadline - time.monotonic()))
 
     def report(self) -> dict[str, Any]:
-        return {"endpoint": self.endpoint, "sent": self.sent, "undelivered": self.undelivered,
-                "queue_dropped": self.queue_dropped}
+        return {
+            "endpoint": self.endpoint,
+            "sent": self.sent,
+            "undelivered": self.undelivered,
+            "queue_dropped": self.queue_dropped,
+        }
 
     def __enter__(self):
         return self
@@ -175,7 +180,7 @@ class Outlets:
             raise ValueError("Outlets needs at least one outlet")
         self.outlets = list(outlets)
         self.endpoint = ", ".join(o.endpoint for o in self.outlets)
-        self.sent = 0                   # messages handed to all outlets (each outlet counts its own deliveries)
+        self.sent = 0  # messages handed to all outlets (each outlet counts its own deliveries)
         self._final: list[dict[str, Any]] | None = None
 
     def send_bytes(self, payload: bytes) -> bool:
@@ -187,6 +192,7 @@ class Outlets:
 
     def publish(self, message: dict) -> bool:
         from .publish import to_json
+
         return self.send_bytes(to_json(message))
 
     @property
@@ -196,15 +202,18 @@ class Outlets:
     def wait_for_subscribers(self, n: int = 1, timeout: float = 5.0) -> bool:
         """The ZeroMQ handshake where there is a ZeroMQ outlet (MQTT and OPC UA peers have none)."""
         deadline = time.monotonic() + timeout
-        return all(o.wait_for_subscribers(n, max(0.0, deadline - time.monotonic())) for o in self.outlets
-                   if hasattr(o, "wait_for_subscribers"))
+        return all(
+            o.wait_for_subscribers(n, max(0.0, deadline - time.monotonic()))
+            for o in self.outlets
+            if hasattr(o, "wait_for_subscribers")
+        )
 
     def close(self) -> None:
         if self._final is not None:
             return
         for outlet in self.outlets:
             outlet.close()
-        self._final = self.report(live=True)      # a closed ZeroMQ socket cannot be asked any more
+        self._final = self.report(live=True)  # a closed ZeroMQ socket cannot be asked any more
 
     def report(self, live: bool = False) -> list[dict[str, Any]]:
         """One entry per outlet: where, sent, and what could not be delivered (as at close, once closed)."""
@@ -214,9 +223,15 @@ class Outlets:
         for o in self.outlets:
             if hasattr(o, "report"):
                 rows.append(o.report())
-            else:                         # publish.PredictionPublisher (ZeroMQ)
-                rows.append({"endpoint": o.endpoint, "sent": o.sent, "undelivered": getattr(o, "dropped", 0),
-                             "subscribers": o._subscriptions})
+            else:  # publish.PredictionPublisher (ZeroMQ)
+                rows.append(
+                    {
+                        "endpoint": o.endpoint,
+                        "sent": o.sent,
+                        "undelivered": getattr(o, "dropped", 0),
+                        "subscribers": o._subscriptions,
+                    }
+                )
         return rows
 
     def table(self) -> str:

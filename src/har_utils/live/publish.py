@@ -24,13 +24,15 @@ Documented choices:
   are reported, also when its process dies and the connection closes) are read without blocking
   at every publish.
 """
+
 from __future__ import annotations
 
 import json
 import math
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import zmq
@@ -77,8 +79,14 @@ class PredictionPublisher:
     stream so far. `topic` is the first frame of every message.
     """
 
-    def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, topic: str = DEFAULT_TOPIC, sndhwm: int = 100,
-                 context: zmq.Context | None = None):
+    def __init__(
+        self,
+        endpoint: str = DEFAULT_ENDPOINT,
+        *,
+        topic: str = DEFAULT_TOPIC,
+        sndhwm: int = 100,
+        context: zmq.Context | None = None,
+    ):
         if not isinstance(sndhwm, int) or sndhwm < 1:
             raise ValueError(f"sndhwm must be a positive int (messages queued per subscriber), got {sndhwm!r}")
         self.endpoint = endpoint
@@ -87,16 +95,18 @@ class PredictionPublisher:
         self._ctx = context or zmq.Context()
         self._sock = self._ctx.socket(zmq.XPUB)
         self._sock.setsockopt(zmq.SNDHWM, sndhwm)
-        self._sock.setsockopt(zmq.LINGER, 200)          # close() waits at most 0.2 s to flush the last messages
-        self._sock.setsockopt(zmq.XPUB_VERBOSER, 1)     # report every (un)subscription, duplicates included
+        self._sock.setsockopt(zmq.LINGER, 200)  # close() waits at most 0.2 s to flush the last messages
+        self._sock.setsockopt(zmq.XPUB_VERBOSER, 1)  # report every (un)subscription, duplicates included
         try:
             self._sock.bind(endpoint)
         except zmq.ZMQError as e:
             self._sock.close(0)
             if self._own_context:
                 self._ctx.term()
-            raise OSError(f"cannot bind the prediction stream to {endpoint!r} ({e}); is another publisher "
-                          "running there? choose another port with --endpoint tcp://127.0.0.1:<port>") from e
+            raise OSError(
+                f"cannot bind the prediction stream to {endpoint!r} ({e}); is another publisher "
+                "running there? choose another port with --endpoint tcp://127.0.0.1:<port>"
+            ) from e
         # The port actually bound (tcp://127.0.0.1:* picks a free one).
         self.endpoint = self._sock.getsockopt_string(zmq.LAST_ENDPOINT)
         self.sent = 0
@@ -113,7 +123,7 @@ class PredictionPublisher:
             if not note:
                 continue
             kind, prefix = note[0], note[1:]
-            if self.topic.startswith(prefix):            # a prefix subscription (b"" = everything) receives us
+            if self.topic.startswith(prefix):  # a prefix subscription (b"" = everything) receives us
                 self._subscriptions += 1 if kind == 1 else -1 if kind == 0 else 0
         self._subscriptions = max(self._subscriptions, 0)
 
@@ -148,7 +158,7 @@ class PredictionPublisher:
         self._poll_subscriptions()
         try:
             self._sock.send_multipart([self.topic, payload], flags=zmq.NOBLOCK)
-        except zmq.Again:                                  # cannot happen on XPUB without XPUB_NODROP; kept safe
+        except zmq.Again:  # cannot happen on XPUB without XPUB_NODROP; kept safe
             self.dropped += 1
             return False
         self.sent += 1
@@ -158,11 +168,11 @@ class PredictionPublisher:
         if self._closed:
             return
         self._closed = True
-        self._sock.close()                               # lingers <= 0.2 s for messages still queued
+        self._sock.close()  # lingers <= 0.2 s for messages still queued
         if self._own_context:
             self._ctx.term()
 
-    def __enter__(self) -> "PredictionPublisher":
+    def __enter__(self) -> PredictionPublisher:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -171,24 +181,50 @@ class PredictionPublisher:
 
 # ----------------------------------------------------------------------------- messages
 
-def prediction_message(*, seq: int, frame: int, stream_time: float, step: "StreamStep", classes: Sequence[str],
-                       model_id: str, latency_ms: float, stages_ms: Mapping[str, float], frames_skipped: int = 0,
-                       decoded_frame: int | None = None, skipped_by: Mapping[str, int] | None = None) -> dict:
+
+def prediction_message(
+    *,
+    seq: int,
+    frame: int,
+    stream_time: float,
+    step: StreamStep,
+    classes: Sequence[str],
+    model_id: str,
+    latency_ms: float,
+    stages_ms: Mapping[str, float],
+    frames_skipped: int = 0,
+    decoded_frame: int | None = None,
+    skipped_by: Mapping[str, int] | None = None,
+) -> dict:
     """The message for one predicted frame (field meanings: docs/stream_schema.md).
 
     `decoded_frame` is the source frame index the decoder's label belongs to (the runner knows it;
     the recogniser counts frames since its own start). `skipped_by` splits `frames_skipped` by
     where the frames were lost (source, pose, recognition); stages that lost none are left out."""
-    decoded = (None if step.decoded_action is None or decoded_frame is None else
-               {"frame": int(decoded_frame), "action": step.decoded_action})
+    decoded = (
+        None
+        if step.decoded_action is None or decoded_frame is None
+        else {"frame": int(decoded_frame), "action": step.decoded_action}
+    )
     return {
-        "schema": SCHEMA_VERSION, "seq": int(seq), "time": time.time(), "stream_time": float(stream_time),
-        "frame": int(frame), "gap": False, "gap_seconds": 0.0, "frames_skipped": int(frames_skipped),
+        "schema": SCHEMA_VERSION,
+        "seq": int(seq),
+        "time": time.time(),
+        "stream_time": float(stream_time),
+        "frame": int(frame),
+        "gap": False,
+        "gap_seconds": 0.0,
+        "frames_skipped": int(frames_skipped),
         "frames_skipped_by": {k: int(v) for k, v in (skipped_by or {}).items() if v},
-        "action": step.action, "confidence": float(step.confidence), "low_confidence": bool(step.low_confidence),
-        "no_person": bool(step.no_person), "missing_fraction": float(step.missing_fraction),
+        "action": step.action,
+        "confidence": float(step.confidence),
+        "low_confidence": bool(step.low_confidence),
+        "no_person": bool(step.no_person),
+        "missing_fraction": float(step.missing_fraction),
         "probabilities": {c: float(p) for c, p in zip(classes, step.proba)},
-        "decoded": decoded, "model_id": model_id, "latency_ms": float(latency_ms),
+        "decoded": decoded,
+        "model_id": model_id,
+        "latency_ms": float(latency_ms),
         "stages_ms": {k: float(v) for k, v in stages_ms.items()},
     }
 
@@ -196,15 +232,30 @@ def prediction_message(*, seq: int, frame: int, stream_time: float, step: "Strea
 def gap_message(*, seq: int, last_frame: int | None, stream_time: float, gap_seconds: float, model_id: str) -> dict:
     """The message sent at the frame rate while the source delivers nothing: no new observation."""
     return {
-        "schema": SCHEMA_VERSION, "seq": int(seq), "time": time.time(), "stream_time": float(stream_time),
-        "frame": None if last_frame is None else int(last_frame), "gap": True, "gap_seconds": float(gap_seconds),
-        "frames_skipped": 0, "frames_skipped_by": {}, "action": None, "confidence": None, "low_confidence": True,
-        "no_person": False, "missing_fraction": 1.0, "probabilities": None, "decoded": None, "model_id": model_id,
-        "latency_ms": None, "stages_ms": {},
+        "schema": SCHEMA_VERSION,
+        "seq": int(seq),
+        "time": time.time(),
+        "stream_time": float(stream_time),
+        "frame": None if last_frame is None else int(last_frame),
+        "gap": True,
+        "gap_seconds": float(gap_seconds),
+        "frames_skipped": 0,
+        "frames_skipped_by": {},
+        "action": None,
+        "confidence": None,
+        "low_confidence": True,
+        "no_person": False,
+        "missing_fraction": 1.0,
+        "probabilities": None,
+        "decoded": None,
+        "model_id": model_id,
+        "latency_ms": None,
+        "stages_ms": {},
     }
 
 
 # ----------------------------------------------------------------------------- schema
+
 
 def schema_path() -> Path:
     """The JSON Schema shipped inside the package (har_utils/schemas/), so robots' clients and a
@@ -229,6 +280,7 @@ def validate_message(message: dict | bytes | str) -> dict:
     """
     global _VALIDATOR
     import jsonschema
+
     if _VALIDATOR is None:
         schema = load_schema()
         cls = jsonschema.validators.validator_for(schema)
@@ -243,5 +295,15 @@ def validate_message(message: dict | bytes | str) -> dict:
     return msg
 
 
-__all__ = ["DEFAULT_ENDPOINT", "DEFAULT_TOPIC", "PredictionPublisher", "SCHEMA_VERSION", "gap_message",
-           "load_schema", "prediction_message", "schema_path", "to_json", "validate_message"]
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "DEFAULT_TOPIC",
+    "PredictionPublisher",
+    "SCHEMA_VERSION",
+    "gap_message",
+    "load_schema",
+    "prediction_message",
+    "schema_path",
+    "to_json",
+    "validate_message",
+]

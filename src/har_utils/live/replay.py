@@ -1,5 +1,6 @@
 """Replaying a dataset recording's feature rows as if a camera delivered them: `FeatureReplaySource`
 makes the whole live path runnable and testable without a camera."""
+
 from __future__ import annotations
 
 import threading
@@ -16,9 +17,10 @@ from ..core.dataset import Dataset, read_dataset
 @dataclass
 class FeatureFrame:
     """One frame's raw features as a FeatureReplaySource delivers them."""
-    index: int                 # the recording's frame number
-    time: float                # seconds since the replay's first frame
-    features: np.ndarray       # (F,) float32 in the source's `columns` order, NaN = missing
+
+    index: int  # the recording's frame number
+    time: float  # seconds since the replay's first frame
+    features: np.ndarray  # (F,) float32 in the source's `columns` order, NaN = missing
 
 
 class FeatureReplaySource:
@@ -31,8 +33,16 @@ class FeatureReplaySource:
     replayed frames (for plots); `fps`, `task`, `recording_id` come from the dataset.
     """
 
-    def __init__(self, dataset: str | Path | Dataset, recording: str | None = None, *, realtime: bool = True,
-                 speed: float = 1.0, start: int = 0, stop: int | None = None):
+    def __init__(
+        self,
+        dataset: str | Path | Dataset,
+        recording: str | None = None,
+        *,
+        realtime: bool = True,
+        speed: float = 1.0,
+        start: int = 0,
+        stop: int | None = None,
+    ):
         ds = dataset if isinstance(dataset, Dataset) else read_dataset(dataset, require_labels=False)
         where = ds.path or "dataset"
         rid = recording if recording is not None else ds.recording_ids[0]
@@ -93,8 +103,11 @@ def prediction_arrays(messages: Sequence[dict], classes: Sequence[str]) -> dict[
     """The prediction messages of a run (gap messages left out) as arrays: frame, stream_time,
     proba (n, C) in `classes` order, latency_ms — for plots and checks."""
     preds = [m for m in messages if not m["gap"]]
-    return {"frame": np.array([m["frame"] for m in preds], dtype=np.int64),
-            "stream_time": np.array([m["stream_time"] for m in preds], dtype=float),
-            "proba": np.array([[m["probabilities"][c] for c in classes] for m in preds],
-                              dtype=float).reshape(-1, len(classes)),
-            "latency_ms": np.array([m["latency_ms"] for m in preds], dtype=float)}
+    return {
+        "frame": np.array([m["frame"] for m in preds], dtype=np.int64),
+        "stream_time": np.array([m["stream_time"] for m in preds], dtype=float),
+        "proba": np.array([[m["probabilities"][c] for c in classes] for m in preds], dtype=float).reshape(
+            -1, len(classes)
+        ),
+        "latency_ms": np.array([m["latency_ms"] for m in preds], dtype=float),
+    }

@@ -60,6 +60,7 @@ Documented choices (robustness):
 
 The command line `har live` is in cli.py; its sources (`LIVE_SOURCES`) in sources.py.
 """
+
 from __future__ import annotations
 
 import queue
@@ -77,6 +78,7 @@ from ..evaluation.decoding import OnlineDecoder, task_graph
 from ..models.nets import FramewisePredictor
 from ..perception.featurizer import FrameFeaturizer
 from .options import LSTM_MODES, LiveOptions
+from .outlet import Outlets
 from .publish import (
     PredictionPublisher,
     gap_message,
@@ -90,8 +92,9 @@ from .streaming import LoadedModel, StreamingRecognizer, load_model
 from .summary import LiveSourceError, LiveStageError, LiveSummary, latency_stats
 
 
-def _recognizer(model: Any, *, lstm_mode: str, decode_lag: int | None, low_confidence: float,
-                task: str | None) -> tuple[StreamingRecognizer, str]:
+def _recognizer(
+    model: Any, *, lstm_mode: str, decode_lag: int | None, low_confidence: float, task: str | None
+) -> tuple[StreamingRecognizer, str]:
     """A StreamingRecognizer and a model id from a URI, a LoadedModel, a predictor or a recogniser."""
     if isinstance(model, StreamingRecognizer):
         if decode_lag is not None:
@@ -106,16 +109,24 @@ def _recognizer(model: Any, *, lstm_mode: str, decode_lag: int | None, low_confi
         predictor, classes, columns = model, model.class_names, model.feature_names
         model_id = type(model).__name__
     else:
-        raise TypeError(f"model must be an MLflow model URI, a LoadedModel, a FramewisePredictor or a "
-                        f"StreamingRecognizer, got {type(model).__name__}")
+        raise TypeError(
+            f"model must be an MLflow model URI, a LoadedModel, a FramewisePredictor or a "
+            f"StreamingRecognizer, got {type(model).__name__}"
+        )
     decoder = None
     if decode_lag is not None:
         if not task or not classes:
             raise ValueError("online task decoding needs the task and the model's class names")
         graph, eps = task_graph(task, classes)
         decoder = OnlineDecoder(graph, decode_lag, eps=eps)
-    rec = StreamingRecognizer(predictor, lstm_mode=lstm_mode, class_names=classes, feature_names=columns,
-                              decoder=decoder, low_confidence=low_confidence)
+    rec = StreamingRecognizer(
+        predictor,
+        lstm_mode=lstm_mode,
+        class_names=classes,
+        feature_names=columns,
+        decoder=decoder,
+        low_confidence=low_confidence,
+    )
     return rec, model_id
 
 
@@ -123,15 +134,23 @@ def _column_index(source_columns: Sequence[str], model_columns: Sequence[str], w
     index = {c: i for i, c in enumerate(source_columns)}
     missing = [c for c in model_columns if c not in index]
     if missing:
-        raise ValueError(f"the model needs feature columns {missing[:6]}{' ...' if len(missing) > 6 else ''} "
-                         f"that {what} does not provide (it has {len(source_columns)} columns: "
-                         f"{list(source_columns)[:4]} ...)")
+        raise ValueError(
+            f"the model needs feature columns {missing[:6]}{' ...' if len(missing) > 6 else ''} "
+            f"that {what} does not provide (it has {len(source_columns)} columns: "
+            f"{list(source_columns)[:4]} ...)"
+        )
     return np.array([index[c] for c in model_columns], dtype=np.int64)
 
 
-def run_live(source: Any, model: Any, options: LiveOptions | None = None, *,
-             features: Callable[[Frame], np.ndarray] | None = None, publish: bool | PredictionPublisher = True,
-             on_message: Callable[[dict], None] | None = None) -> LiveSummary:
+def run_live(
+    source: Any,
+    model: Any,
+    options: LiveOptions | None = None,
+    *,
+    features: Callable[[Frame], np.ndarray] | None = None,
+    publish: bool | PredictionPublisher | Outlets = True,
+    on_message: Callable[[dict], None] | None = None,
+) -> LiveSummary:
     """Recognise frames from `source` live and publish one message per frame (module docstring).
 
     source: a FeatureReplaySource (or any iterable of FeatureFrame with `columns`), or a
@@ -157,36 +176,54 @@ def run_live(source: Any, model: Any, options: LiveOptions | None = None, *,
     if int(options.buffer_frames) < 1:
         raise ValueError(f"buffer_frames must be >= 1, got {options.buffer_frames!r}")
     import torch
+
     threads_before = torch.get_num_threads()
     if options.threads:
-        torch.set_num_threads(int(options.threads))           # process-wide in torch: restored at the end
+        torch.set_num_threads(int(options.threads))  # process-wide in torch: restored at the end
     loaded_fps = model.fps if isinstance(model, LoadedModel) else None
-    recognizer, default_id = _recognizer(model, lstm_mode=options.lstm_mode, decode_lag=options.decode_lag,
-                                         low_confidence=options.low_confidence, task=options.task)
+    recognizer, default_id = _recognizer(
+        model,
+        lstm_mode=options.lstm_mode,
+        decode_lag=options.decode_lag,
+        low_confidence=options.low_confidence,
+        task=options.task,
+    )
     model_id = options.model_id or default_id
     if recognizer.feature_names is None or recognizer.class_names is None:
-        raise ValueError("the model does not name its feature columns and classes; load it with "
-                         "streaming.load_model (which reads the run's model_info.json)")
+        raise ValueError(
+            "the model does not name its feature columns and classes; load it with "
+            "streaming.load_model (which reads the run's model_info.json)"
+        )
     featurizer = features
     source_columns = getattr(featurizer if featurizer is not None else source, "columns", None)
     if source_columns is None:
-        raise ValueError("cannot tell which feature columns the source delivers: give a FeatureReplaySource or "
-                         "a featurizer with a `columns` list (FrameFeaturizer)")
-    col_index = _column_index(source_columns, recognizer.feature_names,
-                              "the featurizer" if featurizer is not None else "the source")
-    fps = float(options.fps or getattr(source, "fps", None) or getattr(source, "nominal_fps", None)
-                or loaded_fps or 13.0)
+        raise ValueError(
+            "cannot tell which feature columns the source delivers: give a FeatureReplaySource or "
+            "a featurizer with a `columns` list (FrameFeaturizer)"
+        )
+    col_index = _column_index(
+        source_columns, recognizer.feature_names, "the featurizer" if featurizer is not None else "the source"
+    )
+    fps = float(
+        options.fps or getattr(source, "fps", None) or getattr(source, "nominal_fps", None) or loaded_fps or 13.0
+    )
     period = 1.0 / fps
     keep_latest = bool(getattr(source, "realtime", True) if options.realtime is None else options.realtime)
     # pipelined: the object detector runs in its own thread beside the pose (one worker: frame order)
-    objects_pool = (ThreadPoolExecutor(1, thread_name_prefix="har-live-objects")
-                    if options.pipeline and getattr(featurizer, "objects", None) is not None else None)
+    objects_pool = (
+        ThreadPoolExecutor(1, thread_name_prefix="har-live-objects")
+        if options.pipeline and getattr(featurizer, "objects", None) is not None
+        else None
+    )
     prepare, finish = feature_halves(featurizer, objects_pool)
 
     publisher = PredictionPublisher(options.endpoint) if publish is True else (publish or None)
     own_publisher = publish is True
-    summary = LiveSummary(model_id=model_id, endpoint=publisher.endpoint if publisher else None,
-                          pipelined=bool(options.pipeline and prepare is not None))
+    summary = LiveSummary(
+        model_id=model_id,
+        endpoint=publisher.endpoint if publisher else None,
+        pipelined=bool(options.pipeline and prepare is not None),
+    )
     if publisher is not None and options.wait_for_subscribers:
         publisher.wait_for_subscribers(int(options.wait_for_subscribers), options.subscriber_timeout)
 
@@ -209,15 +246,16 @@ def run_live(source: Any, model: Any, options: LiveOptions | None = None, *,
     # (the pipeline's pose stage keeps its own `busy`).
     doing = "pose" if prepare is not None else "recognition"
     pose_stage: PoseStage | None = None
-    reader = Reader(source, keep_latest, lambda: pose_stage.busy if pose_stage is not None else doing,
-                     int(options.buffer_frames))
+    reader = Reader(
+        source, keep_latest, lambda: pose_stage.busy if pose_stage is not None else doing, int(options.buffer_frames)
+    )
     if summary.pipelined:
         pose_stage = PoseStage(reader.q, prepare, slots=1 if keep_latest else 8, max_frames=options.max_frames)
     inq = pose_stage.q if pose_stage is not None else reader.q
     start = time.monotonic()
     last_index: int | None = None
     last_time = 0.0
-    next_gap: float | None = None      # when the next gap message is due while stalled
+    next_gap: float | None = None  # when the next gap message is due while stalled
     stalled = False
     failure: Failure | None = None
     reader.start()
@@ -241,14 +279,15 @@ def run_live(source: Any, model: Any, options: LiveOptions | None = None, *,
                         stalled = True
                         summary.stalls += 1
                     gap = now - silent_since
-                    message = gap_message(seq=seq, last_frame=last_index, stream_time=last_time + gap,
-                                          gap_seconds=gap, model_id=model_id)
+                    message = gap_message(
+                        seq=seq, last_frame=last_index, stream_time=last_time + gap, gap_seconds=gap, model_id=model_id
+                    )
                     send(message)
                     summary.gap_messages += 1
                     if on_message is not None:
                         on_message(message)
                     next_gap = (next_gap if next_gap is not None else first_gap) + period
-                    if next_gap < now:                 # fell behind (a long pause): restart the grid from now
+                    if next_gap < now:  # fell behind (a long pause): restart the grid from now
                         next_gap = now + period
                 continue
             if item is END:
@@ -276,7 +315,7 @@ def run_live(source: Any, model: Any, options: LiveOptions | None = None, *,
                         failure = Failure("pose", index, e)
                         break
                     doing = "recognition"
-            if stalled:                                # frames are back: new windows, same task progress
+            if stalled:  # frames are back: new windows, same task progress
                 recognizer.reset(decoder=False)
                 stalled = False
             next_gap = None
@@ -298,10 +337,19 @@ def run_live(source: Any, model: Any, options: LiveOptions | None = None, *,
                     if step.decoded_action is not None:
                         decoded_frame = decoded_frames[0]
                 latency = 1000.0 * (time.monotonic() - arrival)
-                message = prediction_message(seq=seq, frame=index, stream_time=float(frame.time), step=step,
-                                             classes=recognizer.class_names, model_id=model_id,
-                                             latency_ms=latency, stages_ms=stages, frames_skipped=skipped,
-                                             decoded_frame=decoded_frame, skipped_by=skipped_by)
+                message = prediction_message(
+                    seq=seq,
+                    frame=index,
+                    stream_time=float(frame.time),
+                    step=step,
+                    classes=recognizer.class_names,
+                    model_id=model_id,
+                    latency_ms=latency,
+                    stages_ms=stages,
+                    frames_skipped=skipped,
+                    decoded_frame=decoded_frame,
+                    skipped_by=skipped_by,
+                )
                 send(message)
             except Exception as e:
                 failure = Failure("recognition", index, e)
@@ -332,10 +380,10 @@ def run_live(source: Any, model: Any, options: LiveOptions | None = None, *,
             pass
         reader.join(timeout=2.0)
         if pose_stage is not None:
-            pose_stage.join(timeout=2.0)           # a pose call in flight finishes first
+            pose_stage.join(timeout=2.0)  # a pose call in flight finishes first
             summary.late_frames += pose_stage.late
         if objects_pool is not None:
-            objects_pool.shutdown(wait=True, cancel_futures=True)    # a detection in flight finishes first
+            objects_pool.shutdown(wait=True, cancel_futures=True)  # a detection in flight finishes first
         summary.seconds = time.monotonic() - start
         summary.frames_dropped = reader.dropped
         summary.source_dropped = int(getattr(source, "dropped", 0) or 0)
@@ -354,13 +402,26 @@ def run_live(source: Any, model: Any, options: LiveOptions | None = None, *,
         error = failure.error
         if failure.stage == "source":
             where = f"after frame {last_index}" if last_index is not None else "before its first frame"
-            raise LiveSourceError(f"source {name} failed {where}: {type(error).__name__}: {error}",
-                                  summary) from error
-        raise LiveStageError(f"the {failure.stage} stage failed on frame {failure.frame} of {name}: "
-                             f"{type(error).__name__}: {error}", summary, failure.stage, failure.frame) from error
+            raise LiveSourceError(f"source {name} failed {where}: {type(error).__name__}: {error}", summary) from error
+        raise LiveStageError(
+            f"the {failure.stage} stage failed on frame {failure.frame} of {name}: {type(error).__name__}: {error}",
+            summary,
+            failure.stage,
+            failure.frame,
+        ) from error
     return summary
 
 
 # The names callers import from here (the replay source, the summary and its errors moved out of this module).
-__all__ = ["LIVE_SOURCES", "FeatureFrame", "FeatureReplaySource", "FrameFeaturizer", "LiveOptions", "LiveSourceError",
-           "LiveStageError", "LiveSummary", "prediction_arrays", "run_live"]
+__all__ = [
+    "LIVE_SOURCES",
+    "FeatureFrame",
+    "FeatureReplaySource",
+    "FrameFeaturizer",
+    "LiveOptions",
+    "LiveSourceError",
+    "LiveStageError",
+    "LiveSummary",
+    "prediction_arrays",
+    "run_live",
+]

@@ -1,5 +1,6 @@
 """`har live`'s sources: every capture source plus the replay of a dataset's feature rows
 (`LIVE_SOURCES`), and opening one, with the featurizer an image source needs, for a loaded model."""
+
 from __future__ import annotations
 
 import sys
@@ -14,14 +15,21 @@ from ..perception.objects import OBJECT_SOURCES, open_object_source, parse_objec
 from ..perception.pose_backends import POSE_BACKENDS, open_pose_backend
 from .replay import FeatureReplaySource
 
-if TYPE_CHECKING:   # streaming imports torch and MLflow; the CLI's parser reads LIVE_SOURCES without them
+if TYPE_CHECKING:  # streaming imports torch and MLflow; the CLI's parser reads LIVE_SOURCES without them
     from .streaming import LoadedModel
 
 LIVE_SOURCES = SOURCES.extended()
-LIVE_SOURCES.register("replay", lambda s, recording=None, realtime=True, speed=1.0: FeatureReplaySource(
-                          s.arg, recording, realtime=realtime, speed=speed),
-                      "a dataset recording's feature rows at its fps (no camera; see --recording, --speed)",
-                      arg="DATASET", arg_help="dataset folder", arg_kind=PATH, arg_required=True)
+LIVE_SOURCES.register(
+    "replay",
+    lambda s, recording=None, realtime=True, speed=1.0: FeatureReplaySource(
+        s.arg, recording, realtime=realtime, speed=speed
+    ),
+    "a dataset recording's feature rows at its fps (no camera; see --recording, --speed)",
+    arg="DATASET",
+    arg_help="dataset folder",
+    arg_kind=PATH,
+    arg_required=True,
+)
 
 
 def _test_recording(loaded: LoadedModel) -> str | None:
@@ -29,6 +37,7 @@ def _test_recording(loaded: LoadedModel) -> str | None:
     if loaded.run_id is None:
         return None
     from mlflow.tracking import MlflowClient
+
     try:
         params = MlflowClient().get_run(loaded.run_id).data.params
     except Exception:  # a models:/ URI on a server without the run: fall back to the dataset's first
@@ -37,8 +46,16 @@ def _test_recording(loaded: LoadedModel) -> str | None:
     return tests[0] if tests else None
 
 
-def open_live_source(source: str, loaded: LoadedModel, *, recording: str | None = None, realtime: bool = True,
-                     speed: float = 1.0, pose: str = "mediapipe", objects: str = "none") -> tuple[Any, Any]:
+def open_live_source(
+    source: str,
+    loaded: LoadedModel,
+    *,
+    recording: str | None = None,
+    realtime: bool = True,
+    speed: float = 1.0,
+    pose: str = "mediapipe",
+    objects: str = "none",
+) -> tuple[Any, Any]:
     """(source, featurizer or None) from `har live`'s specs for `loaded`. Every spec is checked before
     anything is opened, the source's first, so a bad --source is answered about the source. `recording`,
     `realtime` and `speed` are for a replay; `pose` and `objects` for an image source."""
@@ -47,24 +64,31 @@ def open_live_source(source: str, loaded: LoadedModel, *, recording: str | None 
         # by default a recording the model never trained on: the first test recording of its run
         chosen = recording or _test_recording(loaded)
         replay = LIVE_SOURCES.open(source, recording=chosen, realtime=realtime, speed=speed)
-        why = "given by --recording" if recording else (
-            "a test recording of the model's run" if chosen else "the dataset's first; the run logs no test split")
+        why = (
+            "given by --recording"
+            if recording
+            else (
+                "a test recording of the model's run" if chosen else "the dataset's first; the run logs no test split"
+            )
+        )
         print(f"har live: replaying {replay.recording_id} ({why})", file=sys.stderr)
         return replay, None
     POSE_BACKENDS.parse(pose)
     _, objects_spec = parse_object_source(objects)
     pieces = [c.split(".", 1)[1] for c in loaded.columns if group_of(c) == OBJECTS]
     if pieces and objects_spec.scheme == "none":
-        raise ValueError(f"the model uses work-piece features {pieces}: give --objects "
-                         f"({OBJECT_SOURCES.choices()})")
+        raise ValueError(f"the model uses work-piece features {pieces}: give --objects ({OBJECT_SOURCES.choices()})")
     threshold = 0.0
     if pieces and loaded.task:
         threshold = float(load_task(loaded.task)["object_threshold"])
     image_size = loaded.info.get("image_size")
     if image_size is None and loaded.task:
         image_size = load_task(loaded.task)["image_size"]
-        print(f"har live: the run does not say which image size its pose coordinates refer to; assuming the "
-              f"task's {image_size[0]}x{image_size[1]}", file=sys.stderr)
+        print(
+            f"har live: the run does not say which image size its pose coordinates refer to; assuming the "
+            f"task's {image_size[0]}x{image_size[1]}",
+            file=sys.stderr,
+        )
     # A model without obj features needs no detector, whatever --objects says.
     detector = open_object_source(objects, pieces) if pieces else None
     featurizer = FrameFeaturizer(open_pose_backend(pose), detector, pieces, threshold, image_size=image_size)

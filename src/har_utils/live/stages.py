@@ -3,6 +3,7 @@ featurizer split into the halves they run (runner's module docstring describes t
 
 Stage 3, the recogniser and publishing, is `runner.run_live`'s own loop.
 """
+
 from __future__ import annotations
 
 import queue
@@ -15,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-END = object()    # the end of the frames, handed down the pipeline
+END = object()  # the end of the frames, handed down the pipeline
 
 
 def ms_since(t0: float) -> float:
@@ -65,7 +66,7 @@ class Reader(threading.Thread):
                     return
                 except queue.Full:
                     try:
-                        stale = self.q.get_nowait()    # the waiting frame is stale now: drop it
+                        stale = self.q.get_nowait()  # the waiting frame is stale now: drop it
                     except queue.Empty:
                         continue
                     self.dropped += 1
@@ -97,8 +98,9 @@ class PoseStage(threading.Thread):
     last one) are discarded here, as the sequential loop does before the pose backend sees them:
     a stateful tracker gets exactly the same frames in both modes."""
 
-    def __init__(self, inq: queue.Queue, prepare: Callable[[Any, dict], Any], slots: int,
-                 max_frames: int | None = None):
+    def __init__(
+        self, inq: queue.Queue, prepare: Callable[[Any, dict], Any], slots: int, max_frames: int | None = None
+    ):
         super().__init__(name="har-live-pose", daemon=True)
         self.inq, self.prepare, self.max_frames = inq, prepare, max_frames
         self.q: queue.Queue = queue.Queue(maxsize=slots)
@@ -114,7 +116,7 @@ class PoseStage(threading.Thread):
         done = 0
         while not self.stop.is_set():
             if self.max_frames is not None and done >= self.max_frames:
-                self._put(END)              # every frame posed is predicted: no pose work past the run's end
+                self._put(END)  # every frame posed is predicted: no pose work past the run's end
                 return
             try:
                 item = self.inq.get(timeout=0.1)
@@ -141,8 +143,9 @@ class PoseStage(threading.Thread):
             done += 1
 
 
-def feature_halves(featurizer: Any, objects_pool: ThreadPoolExecutor | None = None
-            ) -> tuple[Callable[[Any, dict], Any] | None, Callable[[Any, Any, dict], np.ndarray]]:
+def feature_halves(
+    featurizer: Any, objects_pool: ThreadPoolExecutor | None = None
+) -> tuple[Callable[[Any, dict], Any] | None, Callable[[Any, Any, dict], np.ndarray]]:
     """(prepare, finish): a frame's features as two calls, prepare(frame, stages) -> payload for the
     pose stage and finish(frame, payload, stages) -> raw row for the last stage; both add their
     milliseconds to `stages`. A FrameFeaturizer splits at the pose (pose_of / features_from); with
@@ -151,17 +154,22 @@ def feature_halves(featurizer: Any, objects_pool: ThreadPoolExecutor | None = No
     collects it. Any other featurizer runs whole in `prepare`; without one (feature frames) there
     is no prepare."""
     if featurizer is None:
+
         def finish_features(frame, payload, stages):
             t = time.perf_counter()
             raw = np.asarray(frame.features, dtype=np.float32)
             stages["features"] = ms_since(t)
             return raw
+
         return None, finish_features
     if callable(getattr(featurizer, "pose_of", None)) and callable(getattr(featurizer, "features_from", None)):
         if objects_pool is None or not callable(getattr(featurizer, "objects_of", None)):
-            return (lambda frame, stages: featurizer.pose_of(frame, stages=stages),
-                    lambda frame, people, stages: np.asarray(featurizer.features_from(frame, people, stages),
-                                                             dtype=np.float32))
+            return (
+                lambda frame, stages: featurizer.pose_of(frame, stages=stages),
+                lambda frame, people, stages: np.asarray(
+                    featurizer.features_from(frame, people, stages), dtype=np.float32
+                ),
+            )
 
         def prepare_overlapped(frame, stages):
             object_stages: dict = {}
@@ -171,10 +179,11 @@ def feature_halves(featurizer: Any, objects_pool: ThreadPoolExecutor | None = No
         def finish_overlapped(frame, payload, stages):
             people, found, object_stages = payload
             t = time.perf_counter()
-            objects = found.result()          # raises the detector's error here, on this frame
+            objects = found.result()  # raises the detector's error here, on this frame
             stages.update(object_stages)
             stages["objects wait"] = ms_since(t)
             return np.asarray(featurizer.features_from(frame, people, stages, objects=objects), dtype=np.float32)
+
         return prepare_overlapped, finish_overlapped
 
     def prepare_whole(frame, stages):
@@ -182,4 +191,5 @@ def feature_halves(featurizer: Any, objects_pool: ThreadPoolExecutor | None = No
         raw = np.asarray(featurizer(frame), dtype=np.float32)
         stages.update(getattr(featurizer, "last_stages_ms", {}) or {"features": ms_since(t)})
         return raw
+
     return prepare_whole, lambda frame, raw, stages: raw

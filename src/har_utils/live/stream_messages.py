@@ -14,6 +14,7 @@ prediction stream itself, so they are the same wherever they are read (docs/stre
 Each kind has its JSON Schema beside the prediction's (``schemas/``); `validate_stream_message`
 checks any of the three by its ``schema`` field.
 """
+
 from __future__ import annotations
 
 import json
@@ -47,29 +48,50 @@ class SegmentTracker:
         classes = list(message.get("probabilities") or {})
         action = message["action"]
         self.current = {
-            "schema": SEGMENT_SCHEMA, "station": self.station, "segment": self._count,
-            "action": action, "action_id": classes.index(action) if action in classes else None,
-            "start_frame": int(message["frame"]), "start_stream_time": float(message["stream_time"]),
-            "start_time": float(message["time"]), "confidence": float(message["confidence"]),
-            "seq": int(message["seq"]), "model_id": message["model_id"],
+            "schema": SEGMENT_SCHEMA,
+            "station": self.station,
+            "segment": self._count,
+            "action": action,
+            "action_id": classes.index(action) if action in classes else None,
+            "start_frame": int(message["frame"]),
+            "start_stream_time": float(message["stream_time"]),
+            "start_time": float(message["time"]),
+            "confidence": float(message["confidence"]),
+            "seq": int(message["seq"]),
+            "model_id": message["model_id"],
         }
         self._count += 1
         return self.current
 
 
-def status_message(state: str, *, station: str, model_id: str | None, config: Mapping[str, Any] | None = None,
-                   counters: Mapping[str, Any] | None = None, started: float | None = None) -> dict:
+def status_message(
+    state: str,
+    *,
+    station: str,
+    model_id: str | None,
+    config: Mapping[str, Any] | None = None,
+    counters: Mapping[str, Any] | None = None,
+    started: float | None = None,
+) -> dict:
     """`online` (running), `offline` (stopped or gone: also the last will)."""
     if state not in ("online", "offline"):
         raise ValueError(f"status state must be online or offline, got {state!r}")
-    return {"schema": STATUS_SCHEMA, "state": state, "station": station, "time": time.time(),
-            "started": started, "model_id": model_id, "config": dict(config or {}),
-            "delivery": dict(counters or {})}
+    return {
+        "schema": STATUS_SCHEMA,
+        "state": state,
+        "station": station,
+        "time": time.time(),
+        "started": started,
+        "model_id": model_id,
+        "config": dict(config or {}),
+        "delivery": dict(counters or {}),
+    }
 
 
 @cache
 def _validator(schema_name: str):
     import jsonschema
+
     path = Path(__file__).resolve().parent / "schemas" / _SCHEMA_FILES[schema_name]
     schema = json.loads(path.read_text())
     cls = jsonschema.validators.validator_for(schema)
@@ -85,8 +107,7 @@ def validate_stream_message(message: dict | bytes | str) -> dict:
     if kind == SCHEMA_VERSION:
         return validate_message(msg)
     if kind not in _SCHEMA_FILES:
-        raise ValueError(f"unknown stream message schema {kind!r}; expected one of "
-                         f"{[SCHEMA_VERSION, *_SCHEMA_FILES]}")
+        raise ValueError(f"unknown stream message schema {kind!r}; expected one of {[SCHEMA_VERSION, *_SCHEMA_FILES]}")
     errors = sorted(_validator(kind).iter_errors(msg), key=lambda e: list(e.path))
     if errors:
         e = errors[0]

@@ -45,11 +45,13 @@ frames in training) and `low_confidence` is set, so a robot controller can ignor
 Task-order decoding: pass an `OnlineDecoder` (over `decoding.task_graph(task, classes)`); each step
 then also carries the decoded label of frame t - lag (None while t < lag).
 """
+
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -67,6 +69,7 @@ EXACT_MODES = ("staggered", "window")
 
 
 # ----------------------------------------------------------------------------- one recurrent layer, stepped
+
 
 class LSTMStepper:
     """nn.LSTM (one layer, batch_first) advanced one frame at a time for a batch of states.
@@ -93,8 +96,8 @@ class LSTMStepper:
         gates = torch.addmm(xin, h, self.w_hh_t)
         H = self.H
         sig = torch.sigmoid(gates)
-        c = sig[:, H:2 * H] * c + sig[:, :H] * torch.tanh(gates[:, 2 * H:3 * H])
-        h = sig[:, 3 * H:] * torch.tanh(c)
+        c = sig[:, H : 2 * H] * c + sig[:, :H] * torch.tanh(gates[:, 2 * H : 3 * H])
+        h = sig[:, 3 * H :] * torch.tanh(c)
         return h, c
 
 
@@ -120,10 +123,10 @@ class LSTMWindowState:
         xin = self.cell.input_term(z0)
         h = torch.zeros(1, self.cell.H)
         c = torch.zeros(1, self.cell.H)
-        for k in range(1, self.w + 1):                 # prefix state after k copies of frame 0
+        for k in range(1, self.w + 1):  # prefix state after k copies of frame 0
             h, c = self.cell.step(xin, h, c)
             if self.mode == "staggered":
-                row = (1 - k) % self.w                 # the state started at frame 1 - k
+                row = (1 - k) % self.w  # the state started at frame 1 - k
                 self.h[row], self.c[row] = h[0], c[0]
         if self.mode == "carried":
             self.h, self.c = h, c
@@ -138,18 +141,20 @@ class LSTMWindowState:
             self.t += 1
             return self.h[0]
         t = self.t
-        reset = t % self.w                             # this row was output last frame: restart it at t
+        reset = t % self.w  # this row was output last frame: restart it at t
         self.h[reset] = 0.0
         self.c[reset] = 0.0
         self.h, self.c = self.cell.step(xin, self.h, self.c)
         self.t += 1
-        return self.h[(t + 1) % self.w]                # the state started at t - w + 1: w frames seen
+        return self.h[(t + 1) % self.w]  # the state started at t - w + 1: w frames seen
 
 
 # ----------------------------------------------------------------------------- members: one per net
 
+
 class _Member:
     """Per-frame logits (C,) of one net of a FramewisePredictor from standardised frames z (F,)."""
+
     exact = True
 
     def push(self, z: torch.Tensor) -> torch.Tensor:  # pragma: no cover - interface
@@ -185,7 +190,7 @@ class _RingMember(_Member):
             self.pos = (self.pos + 1) % w
             self.buf[self.pos] = z
             self.buf[self.pos + w] = z
-        window = self.buf[self.pos + 1:self.pos + 1 + w]  # oldest .. newest
+        window = self.buf[self.pos + 1 : self.pos + 1 + w]  # oldest .. newest
         return self.net(window.unsqueeze(0))[0]
 
 
@@ -229,14 +234,19 @@ def _member(net: nn.Module, window: int | None, mode: str) -> _Member:
     how = spec.streaming if spec is not None else ("ring" if window is not None else None)
     if how is None:
         if spec is not None:
-            raise ValueError(f"model {spec.name!r} ({spec.display}) cannot be streamed frame by frame: "
-                             f"{spec.stream_note}")
-        raise ValueError(f"{type(net).__name__} has no window and no stream(), and no registered model builds it: "
-                         "only frame models (e.g. the FNN) stream frame by frame without one")
+            raise ValueError(
+                f"model {spec.name!r} ({spec.display}) cannot be streamed frame by frame: {spec.stream_note}"
+            )
+        raise ValueError(
+            f"{type(net).__name__} has no window and no stream(), and no registered model builds it: "
+            "only frame models (e.g. the FNN) stream frame by frame without one"
+        )
     if window is None:
         if how != "frame":
-            raise ValueError(f"{type(net).__name__} (model {spec.name!r}) has no window and no stream(): it sees whole "
-                             "recordings, and only frame models stream frame by frame without one")
+            raise ValueError(
+                f"{type(net).__name__} (model {spec.name!r}) has no window and no stream(): it sees whole "
+                "recordings, and only frame models stream frame by frame without one"
+            )
         return _FrameMember(net)
     if mode == "window" or how == "ring":
         return _RingMember(net, window)
@@ -251,7 +261,7 @@ class _OwnStream(_Member):
     """A model that streams itself (MS-TCN CausalStream): raw frame in, probabilities out."""
 
     def __init__(self, predictor: nn.Module):
-        self.stream = predictor.stream()               # raises for a non-causal MS-TCN, naming why
+        self.stream = predictor.stream()  # raises for a non-causal MS-TCN, naming why
 
     def push(self, x: torch.Tensor) -> torch.Tensor:
         return torch.from_numpy(np.asarray(self.stream.step(x.numpy())))
@@ -259,22 +269,24 @@ class _OwnStream(_Member):
 
 # ----------------------------------------------------------------------------- the recogniser
 
+
 @dataclass
 class StreamStep:
     """What the recogniser says about one frame."""
-    frame: int                       # 0-based count of frames fed since the last reset
-    proba: np.ndarray                # (C,) float32 class probabilities
-    action: str                      # argmax class name
+
+    frame: int  # 0-based count of frames fed since the last reset
+    proba: np.ndarray  # (C,) float32 class probabilities
+    action: str  # argmax class name
     action_index: int
-    confidence: float                # probability of `action`
-    missing_fraction: float          # share of this frame's model inputs that were NaN
-    no_person: bool                  # every pose2d input is NaN (the pose backend found nobody)
-    low_confidence: bool             # confidence < threshold or no_person
+    confidence: float  # probability of `action`
+    missing_fraction: float  # share of this frame's model inputs that were NaN
+    no_person: bool  # every pose2d input is NaN (the pose backend found nobody)
+    low_confidence: bool  # confidence < threshold or no_person
     decoded_frame: int | None = None  # the decoded label's frame, counted in frames the decoder has seen
     decoded_action: str | None = None
     decoded_index: int | None = None
-    model_ms: float = 0.0            # time spent in the model (standardise .. probabilities)
-    decode_ms: float = 0.0           # time spent in the online decoder
+    model_ms: float = 0.0  # time spent in the model (standardise .. probabilities)
+    decode_ms: float = 0.0  # time spent in the online decoder
 
 
 class StreamingRecognizer:
@@ -290,20 +302,31 @@ class StreamingRecognizer:
     changing the predictor's weights.
     """
 
-    def __init__(self, predictor: nn.Module, *, lstm_mode: str = "staggered",
-                 class_names: Sequence[str] | None = None, feature_names: Sequence[str] | None = None,
-                 decoder: OnlineDecoder | None = None, low_confidence: float = 0.5):
+    def __init__(
+        self,
+        predictor: nn.Module,
+        *,
+        lstm_mode: str = "staggered",
+        class_names: Sequence[str] | None = None,
+        feature_names: Sequence[str] | None = None,
+        decoder: OnlineDecoder | None = None,
+        low_confidence: float = 0.5,
+    ):
         if lstm_mode not in LSTM_MODES:
             raise ValueError(f"unknown lstm_mode {lstm_mode!r}; choose one of {list(LSTM_MODES)}")
         if not 0.0 <= float(low_confidence) <= 1.0:
             raise ValueError(f"low_confidence must be in [0, 1], got {low_confidence!r}")
         if not isinstance(predictor, FramewisePredictor):
-            raise TypeError(f"expected a har_utils FramewisePredictor (a trained model's .predictor or a logged "
-                            f"model), got {type(predictor).__name__}")
+            raise TypeError(
+                f"expected a har_utils FramewisePredictor (a trained model's .predictor or a logged "
+                f"model), got {type(predictor).__name__}"
+            )
         if not getattr(predictor, "streamable", True):
-            raise ValueError(f"this model scores each frame with a centre-aligned window (align=center, "
-                             f"{max(predictor.lookaheads())} frames of look-ahead): it needs frames that have not "
-                             f"happened yet, so it cannot run live; train it with align=end (the default)")
+            raise ValueError(
+                f"this model scores each frame with a centre-aligned window (align=center, "
+                f"{max(predictor.lookaheads())} frames of look-ahead): it needs frames that have not "
+                f"happened yet, so it cannot run live; train it with align=end (the default)"
+            )
         self.predictor = predictor.eval()
         self.lstm_mode = lstm_mode
         self.low_confidence_threshold = float(low_confidence)
@@ -354,7 +377,7 @@ class StreamingRecognizer:
 
     # ------------------------------------------------------------------ stepping
     def _check(self, x: Any) -> np.ndarray:
-        row = np.array(x, dtype=np.float32)             # a copy: torch refuses read-only (pandas) buffers
+        row = np.array(x, dtype=np.float32)  # a copy: torch refuses read-only (pandas) buffers
         if row.shape != (self.n_features,):
             raise ValueError(f"frame {self._t}: expected {self.n_features} raw features, got shape {row.shape}")
         if np.isinf(row).any():
@@ -390,10 +413,17 @@ class StreamingRecognizer:
         conf = float(p[k])
         nan = np.isnan(row)
         no_person = bool(len(self._pose_idx) and nan[self._pose_idx].all())
-        out = StreamStep(frame=frame, proba=p, action=self._name(k), action_index=k, confidence=conf,
-                         missing_fraction=float(nan.mean()), no_person=no_person,
-                         low_confidence=no_person or conf < self.low_confidence_threshold,
-                         model_ms=1000 * (t1 - t0))
+        out = StreamStep(
+            frame=frame,
+            proba=p,
+            action=self._name(k),
+            action_index=k,
+            confidence=conf,
+            missing_fraction=float(nan.mean()),
+            no_person=no_person,
+            low_confidence=no_person or conf < self.low_confidence_threshold,
+            model_ms=1000 * (t1 - t0),
+        )
         if self.decoder is not None:
             label = self.decoder.push(p)
             if label is not None:
@@ -417,13 +447,15 @@ class StreamingRecognizer:
 
 # ----------------------------------------------------------------------------- loading from MLflow
 
+
 @dataclass
 class LoadedModel:
     """A logged model and what it says about its inputs and outputs."""
+
     uri: str
     predictor: nn.Module
     run_id: str | None
-    columns: list[str]               # raw feature columns in the model's input order
+    columns: list[str]  # raw feature columns in the model's input order
     classes: list[str]
     info: dict = field(default_factory=dict)  # model, task, fps, image_size, groups, hparams
 
@@ -457,24 +489,36 @@ def load_model(uri_or_path: str, trust_pickle: bool = False) -> LoadedModel:
     predictor, manifest = fetch_predictor(uri, trust_pickle=trust_pickle)
     run_id = resolve_run_id(uri)
     if manifest is not None:
-        info = {**manifest["info"], "model": manifest["model"], "columns": manifest["columns"],
-                "classes": manifest["classes"], "groups": manifest["groups"], "hparams": manifest["hparams"]}
+        info = {
+            **manifest["info"],
+            "model": manifest["model"],
+            "columns": manifest["columns"],
+            "classes": manifest["classes"],
+            "groups": manifest["groups"],
+            "hparams": manifest["hparams"],
+        }
     else:
         info = run_model_info(run_id, uri) if run_id is not None else {}
     columns = list(info.get("columns") or getattr(predictor, "feature_names", None) or [])
     classes = list(info.get("classes") or getattr(predictor, "class_names", None) or [])
     if not columns or not classes:
-        raise ModelFileError(f"{uri}: neither a model_info.json artifact nor the model itself names the feature "
-                             "columns and classes")
+        raise ModelFileError(
+            f"{uri}: neither a model_info.json artifact nor the model itself names the feature columns and classes"
+        )
     n_features = int(getattr(predictor, "n_features", len(columns)))
     if len(columns) != n_features:
         raise ModelFileError(f"{uri}: model_info.json lists {len(columns)} columns, the model takes {n_features}")
     return LoadedModel(uri=uri, predictor=predictor.eval(), run_id=run_id, columns=columns, classes=classes, info=info)
 
 
-def recognizer_from_uri(uri: str, *, lstm_mode: str = "staggered", decode_lag: int | None = None,
-                        low_confidence: float = 0.5, trust_pickle: bool = False
-                        ) -> tuple[StreamingRecognizer, LoadedModel]:
+def recognizer_from_uri(
+    uri: str,
+    *,
+    lstm_mode: str = "staggered",
+    decode_lag: int | None = None,
+    low_confidence: float = 0.5,
+    trust_pickle: bool = False,
+) -> tuple[StreamingRecognizer, LoadedModel]:
     """`load_model(uri)` and a StreamingRecognizer over it; with decode_lag, online task-order
     decoding of the run's task (refused when the run names no task with a sequence)."""
     loaded = load_model(uri, trust_pickle=trust_pickle)
@@ -484,10 +528,23 @@ def recognizer_from_uri(uri: str, *, lstm_mode: str = "staggered", decode_lag: i
             raise ModelFileError(f"{uri}: the run names no task, so there is no action order to decode with")
         graph, eps = task_graph(loaded.task, loaded.classes)
         decoder = OnlineDecoder(graph, decode_lag, eps=eps)
-    rec = StreamingRecognizer(loaded.predictor, lstm_mode=lstm_mode, class_names=loaded.classes,
-                              feature_names=loaded.columns, decoder=decoder, low_confidence=low_confidence)
+    rec = StreamingRecognizer(
+        loaded.predictor,
+        lstm_mode=lstm_mode,
+        class_names=loaded.classes,
+        feature_names=loaded.columns,
+        decoder=decoder,
+        low_confidence=low_confidence,
+    )
     return rec, loaded
 
 
-__all__ = ["LSTM_MODES", "LoadedModel", "StreamStep", "StreamingRecognizer", "load_model",
-           "recognizer_from_uri", "resolve_run_id"]
+__all__ = [
+    "LSTM_MODES",
+    "LoadedModel",
+    "StreamStep",
+    "StreamingRecognizer",
+    "load_model",
+    "recognizer_from_uri",
+    "resolve_run_id",
+]

@@ -1,4 +1,5 @@
 """What a live run did (`LiveSummary`), and the errors that end a run carrying it."""
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -13,31 +14,37 @@ def latency_stats(values: Sequence[float]) -> dict[str, float]:
     if len(values) == 0:
         return {"n": 0}
     v = np.asarray(values, dtype=float)
-    return {"n": int(len(v)), "p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)),
-            "max": float(v.max()), "mean": float(v.mean())}
+    return {
+        "n": int(len(v)),
+        "p50": float(np.percentile(v, 50)),
+        "p99": float(np.percentile(v, 99)),
+        "max": float(v.max()),
+        "mean": float(v.mean()),
+    }
 
 
 @dataclass
 class LiveSummary:
     """What a live run did; `to_dict()` is JSON-ready, `table()` prints it."""
+
     model_id: str
     endpoint: str | None
-    frames: int = 0                 # frames predicted (one message each)
-    messages: int = 0               # messages built: predictions + gaps
+    frames: int = 0  # frames predicted (one message each)
+    messages: int = 0  # messages built: predictions + gaps
     gap_messages: int = 0
-    stalls: int = 0                 # times the source went silent for more than stall_periods
-    frames_skipped: int = 0         # frame numbers missing between processed frames (source or queue drops)
-    frames_dropped: int = 0         # of those, dropped by the runner's one-frame queue (a newer frame waited)
-    source_dropped: int = 0         # dropped by the source's own pacing (a deadline passed)
-    skipped_by: dict = field(default_factory=dict)   # frames_skipped by where: source, pose, recognition
-    late_frames: int = 0            # frames not newer than the last processed one, discarded
+    stalls: int = 0  # times the source went silent for more than stall_periods
+    frames_skipped: int = 0  # frame numbers missing between processed frames (source or queue drops)
+    frames_dropped: int = 0  # of those, dropped by the runner's one-frame queue (a newer frame waited)
+    source_dropped: int = 0  # dropped by the source's own pacing (a deadline passed)
+    skipped_by: dict = field(default_factory=dict)  # frames_skipped by where: source, pose, recognition
+    late_frames: int = 0  # frames not newer than the last processed one, discarded
     low_confidence: int = 0
     no_person: int = 0
-    sent: int = 0                   # messages handed to ZeroMQ
-    subscribers: int = 0            # subscriptions known at the end
+    sent: int = 0  # messages handed to ZeroMQ
+    subscribers: int = 0  # subscriptions known at the end
     seconds: float = 0.0
     interrupted: bool = False
-    pipelined: bool = False         # the pose stage ran in its own thread (run_live's `pipeline`)
+    pipelined: bool = False  # the pose stage ran in its own thread (run_live's `pipeline`)
     latency_ms: dict = field(default_factory=dict)
     stages_ms: dict = field(default_factory=dict)
     publish_ms: dict = field(default_factory=dict)
@@ -50,14 +57,16 @@ class LiveSummary:
         return {**asdict(self), "fps": self.fps}
 
     def table(self) -> str:
-        lines = [f"model {self.model_id}  ->  {self.endpoint or 'not published'}",
-                 f"{self.frames} frames in {self.seconds:.1f} s ({self.fps:.1f} fps), {self.messages} messages "
-                 f"({self.gap_messages} gap, {self.stalls} stalls), {self.sent} sent, {self.subscribers} subscribers",
-                 f"frames skipped {self.frames_skipped} (runner queue {self.frames_dropped}, source "
-                 f"{self.source_dropped}; by stage: "
-                 f"{', '.join(f'{k} {v}' for k, v in self.skipped_by.items()) or 'none'}), late {self.late_frames}, "
-                 f"low confidence {self.low_confidence}, no person {self.no_person}",
-                 "pipelined: pose in its own thread" if self.pipelined else "sequential: one stage after the other"]
+        lines = [
+            f"model {self.model_id}  ->  {self.endpoint or 'not published'}",
+            f"{self.frames} frames in {self.seconds:.1f} s ({self.fps:.1f} fps), {self.messages} messages "
+            f"({self.gap_messages} gap, {self.stalls} stalls), {self.sent} sent, {self.subscribers} subscribers",
+            f"frames skipped {self.frames_skipped} (runner queue {self.frames_dropped}, source "
+            f"{self.source_dropped}; by stage: "
+            f"{', '.join(f'{k} {v}' for k, v in self.skipped_by.items()) or 'none'}), late {self.late_frames}, "
+            f"low confidence {self.low_confidence}, no person {self.no_person}",
+            "pipelined: pose in its own thread" if self.pipelined else "sequential: one stage after the other",
+        ]
         rows = [("latency", self.latency_ms), *self.stages_ms.items(), ("publish", self.publish_ms)]
         lines.append(f"{'stage':<10} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}")
         for name, s in rows:

@@ -11,6 +11,7 @@ run logs and a grid cell's fingerprint hashes. Their ``unlogged`` blocks (thread
 MS-TCN's constant learning rate) are defaults that training fills in (`training_defaults`)
 without logging them, as before these files existed.
 """
+
 from __future__ import annotations
 
 import math
@@ -82,8 +83,10 @@ def model_defaults(model: str) -> tuple[dict, dict]:
     cpath, mpath = params_dir() / "models" / "common.yaml", model_file(model)
     common = _read_yaml(cpath)
     if not mpath.is_file():
-        raise FileNotFoundError(f"no hyper-parameters for model {model!r}: {mpath} is missing (each registered "
-                                "model has its defaults there)")
+        raise FileNotFoundError(
+            f"no hyper-parameters for model {model!r}: {mpath} is missing (each registered "
+            "model has its defaults there)"
+        )
     own = _read_yaml(mpath)
     if own.get("model", model) != model:
         raise HparamsError(f"{mpath}: says model {own['model']!r}, expected {model!r}")
@@ -93,7 +96,7 @@ def model_defaults(model: str) -> tuple[dict, dict]:
             block = _block(data, key, path)
             _check_keys(block, allowed, path, key if path == cpath else f"{key} of model {model!r}")
             into.update(block)
-    for key in set(logged) & set(unlogged):   # a model's logged value beats common's unlogged one and back
+    for key in set(logged) & set(unlogged):  # a model's logged value beats common's unlogged one and back
         if key in _block(own, "hparams", mpath):
             unlogged.pop(key)
         else:
@@ -167,8 +170,10 @@ HPARAM_RULES = {
     "epochs": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
     "batch_size": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
     "window": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
-    "windows": (lambda v: isinstance(v, list) and len(v) > 0 and all(_is_int(w) and w >= 1 for w in v),
-                "a non-empty list of integers >= 1"),
+    "windows": (
+        lambda v: isinstance(v, list) and len(v) > 0 and all(_is_int(w) and w >= 1 for w in v),
+        "a non-empty list of integers >= 1",
+    ),
     "stages": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
     "layers": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
     "channels": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
@@ -210,7 +215,7 @@ def parse_overrides(pairs: list[str]) -> dict:
             raise HparamsError(f"--set expects key=value, got {pair!r}")
         try:
             parsed = yaml.safe_load(value)
-        except yaml.YAMLError as e:   # also a !!python/... tag, which safe_load refuses
+        except yaml.YAMLError as e:  # also a !!python/... tag, which safe_load refuses
             raise HparamsError(f"--set {key.strip()}: {value!r} is not a YAML value ({str(e).splitlines()[0]})") from e
         if isinstance(parsed, str):
             try:  # YAML 1.1 reads "1e-4" as a string

@@ -29,6 +29,7 @@ slower. Set HAR_LSTM_KERNEL=0 to use nn.LSTM always (the benchmark's before/afte
 
 Tested against nn.LSTM's own forward and autograd gradients (tests/test_lstm_kernel.py).
 """
+
 from __future__ import annotations
 
 import functools
@@ -37,8 +38,8 @@ import logging
 import os
 import platform
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import torch
 from torch import nn
@@ -91,9 +92,10 @@ def _build_and_load(name: str) -> None:
     torch's own lock is a file that only a finished build removes: a build killed halfway (Ctrl-C
     in the first training) would leave every later process waiting on it forever. Every build of
     ours goes through the flock below, so a torch lock found while holding it is such a leftover."""
-    import fcntl   # here, not at import: the package must import where fcntl does not exist (not Linux)
+    import fcntl  # here, not at import: the package must import where fcntl does not exist (not Linux)
 
     from torch.utils import cpp_extension
+
     _ninja_on_path()
     build_dir = Path(cpp_extension._get_build_directory(name, verbose=False))
     build_dir.mkdir(parents=True, exist_ok=True)
@@ -104,12 +106,21 @@ def _build_and_load(name: str) -> None:
             log.warning("har_utils: removing %s, left by an LSTM kernel build that did not finish", leftover)
             leftover.unlink()
         building = not (build_dir / f"{name}.so").is_file()
-        if building:   # ~20 s of silence otherwise: say it at the default log level, and how long it took
-            log.warning("har_utils: building the fused LSTM training kernel in %s (once per machine and "
-                        "kernel version, about 20 s)", build_dir)
+        if building:  # ~20 s of silence otherwise: say it at the default log level, and how long it took
+            log.warning(
+                "har_utils: building the fused LSTM training kernel in %s (once per machine and "
+                "kernel version, about 20 s)",
+                build_dir,
+            )
         t0 = time.perf_counter()
-        cpp_extension.load(name=name, sources=[str(SOURCE)], extra_cflags=CFLAGS, build_directory=str(build_dir),
-                           is_python_module=False, verbose=False)
+        cpp_extension.load(
+            name=name,
+            sources=[str(SOURCE)],
+            extra_cflags=CFLAGS,
+            build_directory=str(build_dir),
+            is_python_module=False,
+            verbose=False,
+        )
         if building:
             log.warning("har_utils: built the fused LSTM training kernel in %.0f s", time.perf_counter() - t0)
 
@@ -130,13 +141,18 @@ def load() -> str | None:
     try:
         _build_and_load(f"har_lstm_{_cpu_digest()}_{_source_digest()}")
         torch.ops.har_lstm.forward  # noqa: B018 (a look-up that raises unless the TORCH_LIBRARY block registered it)
-    except Exception as exc:                      # no compiler, no ninja, a failed build: nn.LSTM
+    except Exception as exc:  # no compiler, no ninja, a failed build: nn.LSTM
         lines = str(exc).strip().splitlines() or [""]
-        errors = ([line.strip() for line in lines if "error:" in line]    # the compiler's own message first
-                  or [line.strip() for line in lines if "error" in line.lower() and "subcommand failed" not in line])
+        errors = (
+            [line.strip() for line in lines if "error:" in line]  # the compiler's own message first
+            or [line.strip() for line in lines if "error" in line.lower() and "subcommand failed" not in line]
+        )
         reason = f"{type(exc).__name__}: {errors[0] if errors else lines[-1]}"
-        log.warning("har_utils: the fused LSTM training kernel is unavailable (%s); training uses "
-                    "nn.LSTM instead (same results up to float rounding, slower)", reason)
+        log.warning(
+            "har_utils: the fused LSTM training kernel is unavailable (%s); training uses "
+            "nn.LSTM instead (same results up to float rounding, slower)",
+            reason,
+        )
         return reason
     return None
 
@@ -162,14 +178,26 @@ class _LastHidden(torch.autograd.Function):
 
 
 def _fusable(lstm: nn.LSTM, x: torch.Tensor) -> bool:
-    return (torch.is_grad_enabled() and lstm.training and x.dtype == torch.float32 and x.device.type == "cpu"
-            and x.dim() == 3 and lstm.batch_first and lstm.num_layers == 1 and lstm.bias
-            and not lstm.bidirectional and lstm.proj_size == 0 and lstm.weight_ih_l0.dtype == torch.float32
-            and (x.requires_grad or lstm.weight_ih_l0.requires_grad) and available())
+    return (
+        torch.is_grad_enabled()
+        and lstm.training
+        and x.dtype == torch.float32
+        and x.device.type == "cpu"
+        and x.dim() == 3
+        and lstm.batch_first
+        and lstm.num_layers == 1
+        and lstm.bias
+        and not lstm.bidirectional
+        and lstm.proj_size == 0
+        and lstm.weight_ih_l0.dtype == torch.float32
+        and (x.requires_grad or lstm.weight_ih_l0.requires_grad)
+        and available()
+    )
 
 
-def head_loss(lstm: nn.LSTM, dropout: float, head: nn.Linear, x: torch.Tensor, y: torch.Tensor
-              ) -> tuple[torch.Tensor, torch.Tensor, list[tuple[nn.Parameter, torch.Tensor]]] | None:
+def head_loss(
+    lstm: nn.LSTM, dropout: float, head: nn.Linear, x: torch.Tensor, y: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, list[tuple[nn.Parameter, torch.Tensor]]] | None:
     """(mean cross-entropy, number of windows whose argmax is y, [(parameter, its gradient)]) of
     head(dropout(last_hidden(lstm, x))) against labels y, as `nn.CrossEntropyLoss`, `nets.MaskDropout`
     (the same dropout masks for the same seed) and autograd compute them, in one kernel call; None
@@ -180,27 +208,44 @@ def head_loss(lstm: nn.LSTM, dropout: float, head: nn.Linear, x: torch.Tensor, y
         return None
     with torch.no_grad():
         loss, hits, *grads = torch.ops.har_lstm.head_loss(
-            x.transpose(0, 1).contiguous(), y.contiguous(), lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0,
-            lstm.bias_hh_l0, head.weight, head.bias, float(dropout))
+            x.transpose(0, 1).contiguous(),
+            y.contiguous(),
+            lstm.weight_ih_l0,
+            lstm.weight_hh_l0,
+            lstm.bias_ih_l0,
+            lstm.bias_hh_l0,
+            head.weight,
+            head.bias,
+            float(dropout),
+        )
     return loss, hits, _stream_grads(lstm, head, *grads)
 
 
-def streams_loss(streams: Sequence[nn.Module], head: nn.Linear, xs: Sequence[torch.Tensor], y: torch.Tensor
-                 ) -> tuple[torch.Tensor, torch.Tensor, list[tuple[nn.Parameter, torch.Tensor]]] | None:
+def streams_loss(
+    streams: Sequence[nn.Module], head: nn.Linear, xs: Sequence[torch.Tensor], y: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, list[tuple[nn.Parameter, torch.Tensor]]] | None:
     """`head_loss` for the 3S-LSTM: each stream (an `nets.LSTM1S`: .lstm, .dropout, .head) on its input
     xs[k] gives softmax(stream(xs[k])); their sum goes through `head` to the mean cross-entropy
     against y. (loss, hits, [(parameter, gradient)] in the modules' parameter order: the streams',
     then the head's), or None where the kernel does not apply."""
     ps = {float(s.dropout.p) for s in streams}
-    if not (len(ps) == 1 and len(xs) == len(streams) and _head_fusable(head) and _labels_fusable(y)
-            and all(_head_fusable(s.head) and _fusable(s.lstm, x) for s, x in zip(streams, xs))):
+    if not (
+        len(ps) == 1
+        and len(xs) == len(streams)
+        and _head_fusable(head)
+        and _labels_fusable(y)
+        and all(_head_fusable(s.head) and _fusable(s.lstm, x) for s, x in zip(streams, xs))
+    ):
         return None
-    lstm = [p for s in streams for p in (s.lstm.weight_ih_l0, s.lstm.weight_hh_l0, s.lstm.bias_ih_l0, s.lstm.bias_hh_l0)]
+    lstm = [
+        p for s in streams for p in (s.lstm.weight_ih_l0, s.lstm.weight_hh_l0, s.lstm.bias_ih_l0, s.lstm.bias_hh_l0)
+    ]
     heads = [p for s in streams for p in (s.head.weight, s.head.bias)]
     with torch.no_grad():
-        loss, hits, *grads = torch.ops.har_lstm.streams_loss([x.transpose(0, 1).contiguous() for x in xs],
-                                                           y.contiguous(), lstm, heads, head.weight, head.bias, ps.pop())
-    pairs = [pair for k, s in enumerate(streams) for pair in _stream_grads(s.lstm, s.head, *grads[5 * k:5 * k + 5])]
+        loss, hits, *grads = torch.ops.har_lstm.streams_loss(
+            [x.transpose(0, 1).contiguous() for x in xs], y.contiguous(), lstm, heads, head.weight, head.bias, ps.pop()
+        )
+    pairs = [pair for k, s in enumerate(streams) for pair in _stream_grads(s.lstm, s.head, *grads[5 * k : 5 * k + 5])]
     return loss, hits, pairs + [(head.weight, grads[-2]), (head.bias, grads[-1])]
 
 
@@ -212,12 +257,19 @@ def _labels_fusable(y: torch.Tensor) -> bool:
     return y.dtype == torch.int64 and y.dim() == 1
 
 
-def _stream_grads(lstm: nn.LSTM, head: nn.Linear, d_ih, d_hh, d_b, d_w, d_bias
-                  ) -> list[tuple[nn.Parameter, torch.Tensor]]:
+def _stream_grads(
+    lstm: nn.LSTM, head: nn.Linear, d_ih, d_hh, d_b, d_w, d_bias
+) -> list[tuple[nn.Parameter, torch.Tensor]]:
     """One stream's kernel gradients paired with its parameters (in their module order); the LSTM's
     two biases share one gradient, each gets its own tensor."""
-    return [(lstm.weight_ih_l0, d_ih), (lstm.weight_hh_l0, d_hh), (lstm.bias_ih_l0, d_b),
-            (lstm.bias_hh_l0, d_b.clone()), (head.weight, d_w), (head.bias, d_bias)]
+    return [
+        (lstm.weight_ih_l0, d_ih),
+        (lstm.weight_hh_l0, d_hh),
+        (lstm.bias_ih_l0, d_b),
+        (lstm.bias_hh_l0, d_b.clone()),
+        (head.weight, d_w),
+        (head.bias, d_bias),
+    ]
 
 
 def add_grads(grads: Sequence[tuple[nn.Parameter, torch.Tensor]]) -> None:
@@ -232,7 +284,8 @@ def last_hidden(lstm: nn.LSTM, x: torch.Tensor) -> torch.Tensor:
     The fused kernel in training, nn.LSTM otherwise (see the module docstring); the same value
     either way, up to float rounding. Dropout between LSTM layers does not arise (one layer)."""
     if _fusable(lstm, x):
-        return _LastHidden.apply(x.transpose(0, 1).contiguous(), lstm.weight_ih_l0, lstm.weight_hh_l0,
-                                 lstm.bias_ih_l0, lstm.bias_hh_l0)
+        return _LastHidden.apply(
+            x.transpose(0, 1).contiguous(), lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0
+        )
     _, (h, _) = lstm(x)
     return h[-1]

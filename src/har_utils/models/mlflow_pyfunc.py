@@ -12,6 +12,7 @@ weights-only state dict). No PythonModel object is pickled.
 har's own loader (`har live --model`, `har importance`, `har_utils.load_model`) never runs this
 file: it reads the artifact's JSON and weights directly.
 """
+
 import mlflow
 import pandas as pd
 from mlflow.pyfunc import PythonModel

@@ -20,6 +20,7 @@ an MLflow model folder, reading the MLmodel file as plain YAML. An MLflow model 
 unpickling it could run any code, so only `experiments.model_io.fetch_predictor(...,
 trust_pickle=True)` opens it.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -49,8 +50,8 @@ FORMAT_VERSION = 1
 MANIFEST_FILE = "har_model.json"
 WEIGHTS_FILE = "weights.pt"
 MLMODEL_FILE = "MLmodel"
-PYFUNC_ARTIFACT = "har_model"      # the artifact name of the model folder inside the MLflow pyfunc
-PROB_PREFIX = "prob."             # output columns of `predict_frame_table`, as in predictions.parquet
+PYFUNC_ARTIFACT = "har_model"  # the artifact name of the model folder inside the MLflow pyfunc
+PROB_PREFIX = "prob."  # output columns of `predict_frame_table`, as in predictions.parquet
 
 
 class ModelFileError(HarError, ValueError):
@@ -67,29 +68,47 @@ class PickledModelError(ModelFileError):
 
 # ----------------------------------------------------------------------------- saving
 
-def save_model(folder: str | os.PathLike, clf: Classifier, info: dict | None = None,
-               overwrite: bool = False) -> Path:
+
+def save_model(folder: str | os.PathLike, clf: Classifier, info: dict | None = None, overwrite: bool = False) -> Path:
     """Write a fitted Classifier as a model folder (module docstring). `info`: what the data was
     (task, fps, image_size), kept in the file so a model folder alone can run live. An existing
     folder is replaced only with overwrite and only when it is a model folder itself."""
-    predictor = clf.predictor                         # refuses an unfitted classifier
-    return save_predictor(folder, predictor, model=clf.name, groups=clf.groups, hparams=clf.hparams,
-                          seed=clf.seed, info=info, overwrite=overwrite)
+    predictor = clf.predictor  # refuses an unfitted classifier
+    return save_predictor(
+        folder,
+        predictor,
+        model=clf.name,
+        groups=clf.groups,
+        hparams=clf.hparams,
+        seed=clf.seed,
+        info=info,
+        overwrite=overwrite,
+    )
 
 
-def save_predictor(folder: str | os.PathLike, predictor: FramewisePredictor, *, model: str,
-                   groups: dict[str, slice], hparams: dict, seed: int | None = None, info: dict | None = None,
-                   overwrite: bool = False) -> Path:
+def save_predictor(
+    folder: str | os.PathLike,
+    predictor: FramewisePredictor,
+    *,
+    model: str,
+    groups: dict[str, slice],
+    hparams: dict,
+    seed: int | None = None,
+    info: dict | None = None,
+    overwrite: bool = False,
+) -> Path:
     """`save_model` for a predictor and the model name, groups and resolved hparams that made it."""
     folder = Path(folder)
     if folder.exists() and not (folder / MANIFEST_FILE).is_file():
         raise FileExistsError(f"{folder} exists and is not a model folder (no {MANIFEST_FILE}); not replacing it")
     if predictor.class_names is None or predictor.feature_names is None:
-        raise ValueError("the predictor must name its classes and feature columns (build_classifier(..., "
-                         "class_names=, feature_names=)): a model file without them cannot be fed")
+        raise ValueError(
+            "the predictor must name its classes and feature columns (build_classifier(..., "
+            "class_names=, feature_names=)): a model file without them cannot be fed"
+        )
     state = {k: v.detach().cpu().clone() for k, v in predictor.state_dict().items()}
     spoilt = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
-    if spoilt:   # a diverged training (models.train stops one; this guards every other way in)
+    if spoilt:  # a diverged training (models.train stops one; this guards every other way in)
         raise ModelFileError(f"{folder}: not written: the weights {spoilt} hold NaN or infinite values")
     manifest = {
         "format": FORMAT,
@@ -104,8 +123,10 @@ def save_predictor(folder: str | os.PathLike, predictor: FramewisePredictor, *, 
         "windows": list(predictor.windows),
         "classes": list(predictor.class_names),
         "columns": list(predictor.feature_names),
-        "standardisation": {"mean": [float(v) for v in predictor.mean.tolist()],
-                            "std": [float(v) for v in predictor.std.tolist()]},
+        "standardisation": {
+            "mean": [float(v) for v in predictor.mean.tolist()],
+            "std": [float(v) for v in predictor.std.tolist()],
+        },
         "info": _jsonable(dict(info or {}), "info"),
         "created_by": {"har_utils": _version("har-utils"), "torch": torch.__version__},
     }
@@ -123,6 +144,7 @@ def save_predictor(folder: str | os.PathLike, predictor: FramewisePredictor, *, 
 
 
 # ----------------------------------------------------------------------------- loading
+
 
 def read_model_manifest(folder: str | os.PathLike) -> dict:
     """The checked contents of a model folder's har_model.json."""
@@ -154,8 +176,10 @@ def read_predictor(folder: str | os.PathLike) -> FramewisePredictor:
         raise ModelFileError(f"{path}: cannot be read ({e})") from e
     digest = hashlib.sha256(data).hexdigest()
     if digest != manifest["weights_sha256"]:
-        raise ModelFileError(f"{path}: sha256 {digest} differs from weights_sha256 in {folder / MANIFEST_FILE}; "
-                             "the weights were changed or replaced after the model was saved")
+        raise ModelFileError(
+            f"{path}: sha256 {digest} differs from weights_sha256 in {folder / MANIFEST_FILE}; "
+            "the weights were changed or replaced after the model was saved"
+        )
     try:
         state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
@@ -195,8 +219,9 @@ def model_dir(folder: str | os.PathLike) -> Path:
         rel = entry["path"]
         target = (folder / rel).resolve()
         if Path(rel).is_absolute() or not target.is_relative_to(folder.resolve()):
-            raise ModelFileError(f"{mlmodel}: artifacts.{PYFUNC_ARTIFACT}.path {rel!r} points outside the model "
-                                 "folder; refused")
+            raise ModelFileError(
+                f"{mlmodel}: artifacts.{PYFUNC_ARTIFACT}.path {rel!r} points outside the model folder; refused"
+            )
         if not (target / MANIFEST_FILE).is_file():
             raise ModelFileError(f"{target / MANIFEST_FILE}: no such file (named by {mlmodel})")
         return target
@@ -206,9 +231,13 @@ def model_dir(folder: str | os.PathLike) -> Path:
             "held only weights and JSON). Unpickling it can run arbitrary code, so it is not loaded by default. "
             "If you logged it yourself, load it with --trust-pickle (load_model(uri, trust_pickle=True)); "
             "otherwise re-train it with this version (har train ...), or convert it once with "
-            "har_utils.experiments.model_io.convert_pickled_model(uri, folder).", folder)
-    raise ModelFileError(f"{mlmodel}: no {PYFUNC_ARTIFACT!r} artifact in its python_function flavour "
-                         f"(flavours: {sorted(flavors)}); not a har model")
+            "har_utils.experiments.model_io.convert_pickled_model(uri, folder).",
+            folder,
+        )
+    raise ModelFileError(
+        f"{mlmodel}: no {PYFUNC_ARTIFACT!r} artifact in its python_function flavour "
+        f"(flavours: {sorted(flavors)}); not a har model"
+    )
 
 
 def predict_frame_table(predictor: FramewisePredictor, frame_table: pd.DataFrame) -> pd.DataFrame:
@@ -219,8 +248,9 @@ def predict_frame_table(predictor: FramewisePredictor, frame_table: pd.DataFrame
     columns = predictor.feature_names
     missing = [c for c in columns if c not in frame_table.columns]
     if missing:
-        raise ValueError(f"the frame table lacks {len(missing)} of the model's {len(columns)} feature columns, "
-                         f"e.g. {missing[:5]}")
+        raise ValueError(
+            f"the frame table lacks {len(missing)} of the model's {len(columns)} feature columns, e.g. {missing[:5]}"
+        )
     try:
         X = frame_table[columns].to_numpy(dtype=np.float32)
     except (TypeError, ValueError) as e:
@@ -230,6 +260,7 @@ def predict_frame_table(predictor: FramewisePredictor, frame_table: pd.DataFrame
 
 
 # ----------------------------------------------------------------------------- checks
+
 
 def _check_manifest(manifest: Any, where: str) -> dict:
     def bad(field: str, what: str) -> ModelFileError:
@@ -243,8 +274,10 @@ def _check_manifest(manifest: Any, where: str) -> dict:
     if not _is_int(v) or v < 1:
         raise bad("format_version", f"must be an integer >= 1, got {v!r}")
     if v > FORMAT_VERSION:
-        raise bad("format_version", f"is {v}: written by a newer har_utils (this one reads up to {FORMAT_VERSION}); "
-                  "upgrade har_utils")
+        raise bad(
+            "format_version",
+            f"is {v}: written by a newer har_utils (this one reads up to {FORMAT_VERSION}); upgrade har_utils",
+        )
     model = manifest.get("model")
     if not isinstance(model, str) or model not in registry.names():
         raise bad("model", f"{model!r} is not a registered model ({list(registry.names())})")
@@ -293,26 +326,34 @@ def _rebuild(manifest: dict, folder: Path) -> FramewisePredictor:
     where = folder / MANIFEST_FILE
     groups = {g: slice(a, b) for g, (a, b) in manifest["groups"].items()}
     try:
-        predictor = rebuild_predictor(manifest["model"], manifest["n_classes"], groups, manifest["hparams"],
-                                      np.asarray(manifest["standardisation"]["mean"], dtype=np.float32),
-                                      np.asarray(manifest["standardisation"]["std"], dtype=np.float32),
-                                      class_names=manifest["classes"], feature_names=manifest["columns"])
+        predictor = rebuild_predictor(
+            manifest["model"],
+            manifest["n_classes"],
+            groups,
+            manifest["hparams"],
+            np.asarray(manifest["standardisation"]["mean"], dtype=np.float32),
+            np.asarray(manifest["standardisation"]["std"], dtype=np.float32),
+            class_names=manifest["classes"],
+            feature_names=manifest["columns"],
+        )
     except (ValueError, TypeError, KeyError) as e:
         raise ModelFileError(f"{where}: cannot rebuild model {manifest['model']!r} ({e})") from e
     if list(predictor.windows) != manifest["windows"]:
-        raise ModelFileError(f"{where}: windows {manifest['windows']} disagree with the hparams "
-                             f"(which give {list(predictor.windows)})")
+        raise ModelFileError(
+            f"{where}: windows {manifest['windows']} disagree with the hparams (which give {list(predictor.windows)})"
+        )
     return predictor
 
 
 def _load_state(predictor: FramewisePredictor, state: Any, where: str) -> None:
-    if not isinstance(state, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor)
-                                              for k, v in state.items()):
+    if not isinstance(state, dict) or not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()
+    ):
         raise ModelFileError(f"{where}: expected a state dict of named tensors")
     mean, std = predictor.mean.clone(), predictor.std.clone()
     try:
         predictor.load_state_dict(state, strict=True)
-    except RuntimeError as e:   # missing / unexpected keys, shape mismatches
+    except RuntimeError as e:  # missing / unexpected keys, shape mismatches
         raise ModelFileError(f"{where}: does not fit the net that har_model.json describes ({e})") from e
     if not (torch.equal(predictor.mean, mean) and torch.equal(predictor.std, std)):
         raise ModelFileError(f"{where}: its standardisation mean/std differ from har_model.json's")
@@ -353,6 +394,18 @@ def _version(dist: str) -> str | None:
         return None
 
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "PickledModelError", "PYFUNC_ARTIFACT", "MANIFEST_FILE",
-           "WEIGHTS_FILE", "model_dir", "predict_frame_table", "read_model_manifest", "read_predictor", "save_model",
-           "save_predictor"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "ModelFileError",
+    "PickledModelError",
+    "PYFUNC_ARTIFACT",
+    "MANIFEST_FILE",
+    "WEIGHTS_FILE",
+    "model_dir",
+    "predict_frame_table",
+    "read_model_manifest",
+    "read_predictor",
+    "save_model",
+    "save_predictor",
+]

@@ -42,9 +42,10 @@ Documented choices
   cross-entropy, the same quantity as for the other models; the training `loss` is the
   objective above, i.e. roughly `stages` times a cross-entropy.
 """
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -55,10 +56,11 @@ from .nets import FramewisePredictor, _check_size, standardise
 from .scoring import frame_scores
 from .spec import ModelSpec
 
-IGNORE = -100                                         # label of padded frames (cross-entropy's ignore_index)
+IGNORE = -100  # label of padded frames (cross-entropy's ignore_index)
 
 
 # ----------------------------------------------------------------------------- the net
+
 
 class DilatedResidualLayer(nn.Module):
     """x + Dropout(Conv1x1(ReLU(DilatedConv(x)))) on (B, channels, T), masked."""
@@ -77,7 +79,7 @@ class DilatedResidualLayer(nn.Module):
             # Every tap but the current frame's falls in the zero padding: the same result
             # from the one live tap, without convolving up to 2*d padding columns.
             k = 2 if self.causal else 1
-            pre = F_.conv1d(h, conv.weight[:, :, k:k + 1], conv.bias)
+            pre = F_.conv1d(h, conv.weight[:, :, k : k + 1], conv.bias)
         else:
             pre = conv(F_.pad(h, (2 * self.dilation, 0)) if self.causal else h)
         out = self.dropout(self.conv_1x1(torch.relu(pre)))
@@ -90,7 +92,7 @@ class SingleStageTCN(nn.Module):
     def __init__(self, in_dim: int, channels: int, n_classes: int, layers: int, dropout: float, causal: bool):
         super().__init__()
         self.conv_in = nn.Conv1d(in_dim, channels, 1)
-        self.layers = nn.ModuleList(DilatedResidualLayer(channels, 2 ** i, dropout, causal) for i in range(layers))
+        self.layers = nn.ModuleList(DilatedResidualLayer(channels, 2**i, dropout, causal) for i in range(layers))
         self.conv_out = nn.Conv1d(channels, n_classes, 1)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -107,8 +109,16 @@ def _masked(h: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
 class MSTCN(nn.Module):
     """Multi-stage TCN: features (B, T, F) [+ mask (B, T)] -> list of per-stage logits (B, T, C)."""
 
-    def __init__(self, n_features: int, n_classes: int, stages: int = 4, layers: int = 10, channels: int = 64,
-                 dropout: float = 0.5, causal: bool = False):
+    def __init__(
+        self,
+        n_features: int,
+        n_classes: int,
+        stages: int = 4,
+        layers: int = 10,
+        channels: int = 64,
+        dropout: float = 0.5,
+        causal: bool = False,
+    ):
         super().__init__()
         F, C = _check_size("n_features", n_features), _check_size("n_classes", n_classes)
         self.n_stages, self.n_layers = _check_size("stages", stages), _check_size("layers", layers)
@@ -120,18 +130,19 @@ class MSTCN(nn.Module):
         self.n_features, self.n_classes, self.causal = F, C, causal
         self.stages = nn.ModuleList(
             SingleStageTCN(F if s == 0 else C, channels, C, self.n_layers, float(dropout), causal)
-            for s in range(self.n_stages))
+            for s in range(self.n_stages)
+        )
 
     @property
     def past_context(self) -> int:
         """Frames before t that can influence the prediction at t."""
-        per_stage = (2 ** self.n_layers - 1) * (2 if self.causal else 1)
+        per_stage = (2**self.n_layers - 1) * (2 if self.causal else 1)
         return self.n_stages * per_stage
 
     @property
     def future_context(self) -> int:
         """Frames after t that can influence the prediction at t (0 when causal)."""
-        return 0 if self.causal else self.n_stages * (2 ** self.n_layers - 1)
+        return 0 if self.causal else self.n_stages * (2**self.n_layers - 1)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> list[torch.Tensor]:
         if x.ndim != 3 or x.shape[2] != self.n_features or x.shape[1] == 0:
@@ -140,7 +151,7 @@ class MSTCN(nn.Module):
         if mask is not None:
             if mask.shape != x.shape[:2]:
                 raise ValueError(f"mask has shape {tuple(mask.shape)}, expected {tuple(x.shape[:2])}")
-            m = mask.to(x.dtype)[:, None, :]             # (B, 1, T): broadcast over channels
+            m = mask.to(x.dtype)[:, None, :]  # (B, 1, T): broadcast over channels
         out = self.stages[0](x.transpose(1, 2), m)
         outputs = [out]
         for stage in self.stages[1:]:
@@ -150,6 +161,7 @@ class MSTCN(nn.Module):
 
 
 # ----------------------------------------------------------------------------- the loss
+
 
 def smoothing_loss(logits: torch.Tensor, mask: torch.Tensor | None = None, tau: float = 4.0) -> torch.Tensor:
     """Truncated MSE between neighbouring frames' log-probabilities, logits (B, T, C) -> scalar.
@@ -161,15 +173,20 @@ def smoothing_loss(logits: torch.Tensor, mask: torch.Tensor | None = None, tau: 
         raise ValueError(f"smoothing tau must be > 0, got {tau!r}")
     logp = torch.log_softmax(logits, dim=-1)
     delta2 = (logp[:, 1:] - logp[:, :-1].detach()).pow(2).clamp(max=float(tau) ** 2)
-    per_pair = delta2.sum(dim=-1)                                          # (B, T-1)
+    per_pair = delta2.sum(dim=-1)  # (B, T-1)
     if mask is None:
         return per_pair.sum() / max(per_pair.numel() * logits.shape[-1], 1)
     pairs = (mask[:, 1:] * mask[:, :-1]).to(logits.dtype)
     return (per_pair * pairs).sum() / (pairs.sum() * logits.shape[-1]).clamp(min=1)
 
 
-def mstcn_loss(stage_logits: Sequence[torch.Tensor], y: torch.Tensor, mask: torch.Tensor | None = None,
-               smooth_weight: float = 0.15, tau: float = 4.0) -> torch.Tensor:
+def mstcn_loss(
+    stage_logits: Sequence[torch.Tensor],
+    y: torch.Tensor,
+    mask: torch.Tensor | None = None,
+    smooth_weight: float = 0.15,
+    tau: float = 4.0,
+) -> torch.Tensor:
     """Sum over stages of cross-entropy (mean over valid frames) + smooth_weight * `smoothing_loss`.
 
     y (B, T) class indices; padded frames hold IGNORE (-100) or are excluded by mask (B, T).
@@ -185,13 +202,15 @@ def mstcn_loss(stage_logits: Sequence[torch.Tensor], y: torch.Tensor, mask: torc
 
 # ----------------------------------------------------------------------------- training data
 
+
 def sequence_logits(net: MSTCN, z: torch.Tensor) -> torch.Tensor:
     """Last-stage (T, C) logits of ONE standardised recording z (T, F): what inference uses."""
     return net(z[None])[-1][0]
 
 
-def pad_batch(recordings: Sequence[tuple[torch.Tensor, torch.Tensor]]
-              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+def pad_batch(
+    recordings: Sequence[tuple[torch.Tensor, torch.Tensor]],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Zero-padded features (B, Tmax, F), labels (B, Tmax) with IGNORE, mask (B, Tmax) or None if no padding."""
     lengths = [len(y) for _, y in recordings]
     if len(set(lengths)) == 1:
@@ -201,7 +220,7 @@ def pad_batch(recordings: Sequence[tuple[torch.Tensor, torch.Tensor]]
     y = torch.full((len(recordings), T), IGNORE, dtype=torch.int64)
     mask = torch.zeros((len(recordings), T), dtype=torch.bool)
     for i, (z, labels) in enumerate(recordings):
-        x[i, :len(z)], y[i, :len(z)], mask[i, :len(z)] = z, labels, True
+        x[i, : len(z)], y[i, : len(z)], mask[i, : len(z)] = z, labels, True
     return x, y, mask
 
 
@@ -235,6 +254,7 @@ class SequenceBatches:
 
 # ----------------------------------------------------------------------------- the logged model
 
+
 class SequencePredictor(FramewisePredictor):
     """A `FramewisePredictor` whose net sees the whole recording: raw (T, F) -> last-stage (T, C) probabilities.
 
@@ -244,8 +264,14 @@ class SequencePredictor(FramewisePredictor):
     `net.future_context` frames ahead.
     """
 
-    def __init__(self, net: MSTCN, mean: np.ndarray, std: np.ndarray, class_names: Sequence[str] | None = None,
-                 feature_names: Sequence[str] | None = None):
+    def __init__(
+        self,
+        net: MSTCN,
+        mean: np.ndarray,
+        std: np.ndarray,
+        class_names: Sequence[str] | None = None,
+        feature_names: Sequence[str] | None = None,
+    ):
         if not isinstance(net, MSTCN):
             raise TypeError(f"SequencePredictor needs an MSTCN, got {type(net).__name__}")
         super().__init__([net], [None], mean, std, class_names, feature_names)
@@ -274,7 +300,7 @@ class SequencePredictor(FramewisePredictor):
         The whole recording in one pass: activations are (T, channels) per layer and
         nothing is kept for backprop, so even long recordings need little memory.
         """
-        x = torch.tensor(np.asarray(X, dtype=np.float32))   # a copy: inputs may be read-only (pandas views)
+        x = torch.tensor(np.asarray(X, dtype=np.float32))  # a copy: inputs may be read-only (pandas views)
         was_training = self.training
         self.eval()
         try:
@@ -283,12 +309,13 @@ class SequencePredictor(FramewisePredictor):
         finally:
             self.train(was_training)
 
-    def stream(self) -> "CausalStream":
+    def stream(self) -> CausalStream:
         """A frame-by-frame runner of this (causal) model for live use."""
         return CausalStream(self)
 
 
 # ----------------------------------------------------------------------------- live use
+
 
 class CausalStream:
     """Frame-by-frame inference of a causal `SequencePredictor`, equal to offline prediction.
@@ -305,8 +332,10 @@ class CausalStream:
         if not isinstance(predictor, SequencePredictor):
             raise TypeError(f"CausalStream needs a SequencePredictor, got {type(predictor).__name__}")
         if not predictor.causal:
-            raise ValueError("CausalStream needs a causal MS-TCN (hyper-parameter causal: true); this one looks "
-                             f"{predictor.net.future_context} frames ahead and cannot run live frame by frame")
+            raise ValueError(
+                "CausalStream needs a causal MS-TCN (hyper-parameter causal: true); this one looks "
+                f"{predictor.net.future_context} frames ahead and cannot run live frame by frame"
+            )
         self.n_features, self.n_classes = predictor.n_features, predictor.net.n_classes
         self._mean, self._std = (b.detach().numpy().copy() for b in (predictor.mean, predictor.std))
         self._stages = [self._stage_weights(stage) for stage in predictor.net.stages]
@@ -319,16 +348,24 @@ class CausalStream:
 
         layers = []
         for layer in stage.layers:
-            w = layer.conv_dilated.weight.detach().numpy()            # (out, in, 3): taps t-2d, t-d, t
-            layers.append({"d": layer.dilation, "w": np.concatenate([w[:, :, 0], w[:, :, 1], w[:, :, 2]], axis=1),
-                           "b": layer.conv_dilated.bias.detach().numpy().copy(), "out": dense(layer.conv_1x1)})
+            w = layer.conv_dilated.weight.detach().numpy()  # (out, in, 3): taps t-2d, t-d, t
+            layers.append(
+                {
+                    "d": layer.dilation,
+                    "w": np.concatenate([w[:, :, 0], w[:, :, 1], w[:, :, 2]], axis=1),
+                    "b": layer.conv_dilated.bias.detach().numpy().copy(),
+                    "out": dense(layer.conv_1x1),
+                }
+            )
         return {"in": dense(stage.conv_in), "layers": layers, "out": dense(stage.conv_out)}
 
     def reset(self) -> None:
         """Forget the past: the next frame is frame 0 of a new recording."""
         self.t = 0
-        self._buffers = [[np.zeros((2 * layer["d"], layer["w"].shape[0]), np.float32) for layer in st["layers"]]
-                         for st in self._stages]
+        self._buffers = [
+            [np.zeros((2 * layer["d"], layer["w"].shape[0]), np.float32) for layer in st["layers"]]
+            for st in self._stages
+        ]
 
     def step(self, frame: np.ndarray) -> np.ndarray:
         """(C,) float32 class probabilities of the newest frame from its raw features (F,), NaN allowed."""
@@ -343,9 +380,9 @@ class CausalStream:
             h = w @ u + b
             for layer, buf in zip(stage["layers"], self._buffers[s]):
                 d, pos = layer["d"], self.t % (2 * layer["d"])
-                taps = np.concatenate([buf[pos], buf[(pos + d) % (2 * d)], h])   # h[t-2d], h[t-d], h[t]
+                taps = np.concatenate([buf[pos], buf[(pos + d) % (2 * d)], h])  # h[t-2d], h[t-d], h[t]
                 a = np.maximum(layer["w"] @ taps + layer["b"], 0.0)
-                buf[pos] = h                                                    # overwrite the oldest, h[t-2d]
+                buf[pos] = h  # overwrite the oldest, h[t-2d]
                 w1, b1 = layer["out"]
                 h = h + (w1 @ a + b1)
             w, b = stage["out"]
@@ -368,6 +405,7 @@ def _softmax(u: np.ndarray) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- registry entry
 
+
 def _is_int(v) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
 
@@ -377,15 +415,21 @@ def _is_number(v) -> bool:
 
 
 MSTCN_SPEC = ModelSpec(
-    "mstcn", "MS-TCN", "sequence",
+    "mstcn",
+    "MS-TCN",
+    "sequence",
     lambda F, C, groups, hp: MSTCN(F, C, hp["stages"], hp["layers"], hp["channels"], hp["dropout"], hp["causal"]),
     keys=("stages", "layers", "channels", "dropout", "smooth_weight", "smooth_tau", "causal", "batch_recordings"),
-    checks={"stages": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
-            "layers": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
-            "channels": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
-            "batch_recordings": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
-            "smooth_weight": (lambda v: _is_number(v) and v >= 0, ">= 0"),
-            "smooth_tau": (lambda v: _is_number(v) and v > 0, "a number > 0"),
-            "causal": (lambda v: isinstance(v, bool), "true or false")},
-    nets=(MSTCN,), streaming="self",
-    stream_note="only a causal MS-TCN (causal: true) streams; a non-causal one looks ahead")
+    checks={
+        "stages": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+        "layers": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+        "channels": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+        "batch_recordings": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+        "smooth_weight": (lambda v: _is_number(v) and v >= 0, ">= 0"),
+        "smooth_tau": (lambda v: _is_number(v) and v > 0, "a number > 0"),
+        "causal": (lambda v: isinstance(v, bool), "true or false"),
+    },
+    nets=(MSTCN,),
+    streaming="self",
+    stream_note="only a causal MS-TCN (causal: true) streams; a non-causal one looks ahead",
+)

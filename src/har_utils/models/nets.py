@@ -27,9 +27,10 @@ w-1 frames repeat frame 0 (as `har_utils.core.windows`). Missing values: after
 standardisation NaN becomes 0, i.e. the training mean of that feature, so a missed
 joint or an invalid depth pixel reads as "average", not as a position at the origin.
 """
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -47,12 +48,12 @@ def _keras_dense_init(layer: nn.Linear) -> None:
 
 def _keras_lstm_init(lstm: nn.LSTM) -> None:
     H = lstm.hidden_size
-    nn.init.xavier_uniform_(lstm.weight_ih_l0)        # Keras kernel (F, 4H): same fans
-    nn.init.orthogonal_(lstm.weight_hh_l0)            # Keras recurrent kernel (H, 4H)
+    nn.init.xavier_uniform_(lstm.weight_ih_l0)  # Keras kernel (F, 4H): same fans
+    nn.init.orthogonal_(lstm.weight_hh_l0)  # Keras recurrent kernel (H, 4H)
     nn.init.zeros_(lstm.bias_ih_l0)
     nn.init.zeros_(lstm.bias_hh_l0)
-    with torch.no_grad():                             # unit_forget_bias; gate order i, f, g, o
-        lstm.bias_ih_l0[H:2 * H] = 1.0
+    with torch.no_grad():  # unit_forget_bias; gate order i, f, g, o
+        lstm.bias_ih_l0[H : 2 * H] = 1.0
 
 
 def _check_size(name: str, value: int) -> int:
@@ -98,9 +99,8 @@ class FNN(TrainableNet):
     def __init__(self, n_features: int, n_classes: int):
         super().__init__()
         F, C = _check_size("n_features", n_features), _check_size("n_classes", n_classes)
-        hidden = max(1, F // 2)                       # F = 1 would otherwise give an empty layer
-        self.net = nn.Sequential(nn.Linear(F, F), nn.ReLU(), nn.Linear(F, hidden), nn.ReLU(),
-                                 nn.Linear(hidden, C))
+        hidden = max(1, F // 2)  # F = 1 would otherwise give an empty layer
+        self.net = nn.Sequential(nn.Linear(F, F), nn.ReLU(), nn.Linear(F, hidden), nn.ReLU(), nn.Linear(hidden, C))
         for layer in self.net:
             if isinstance(layer, nn.Linear):
                 _keras_dense_init(layer)
@@ -157,8 +157,10 @@ def check_groups(groups: dict[str, slice], n_features: int | None = None) -> int
         if not isinstance(s, slice) or s.step not in (None, 1) or s.start is None or s.stop is None:
             raise ValueError(f"feature group {name!r}: expected slice(start, stop), got {s!r}")
         if s.start != pos or s.stop <= s.start:
-            raise ValueError(f"feature group {name!r} is {s}; groups must be non-empty, in order and "
-                             f"contiguous from column 0 (groups: { {g: (v.start, v.stop) for g, v in groups.items()} })")
+            raise ValueError(
+                f"feature group {name!r} is {s}; groups must be non-empty, in order and "
+                f"contiguous from column 0 (groups: { {g: (v.start, v.stop) for g, v in groups.items()} })"
+            )
         pos = s.stop
     if n_features is not None and pos != n_features:
         raise ValueError(f"feature groups {list(groups)} cover {pos} columns, the data has {n_features}")
@@ -177,8 +179,10 @@ class LSTM3S(TrainableNet):
         super().__init__()
         check_groups(groups)
         if len(groups) < 2:
-            raise ValueError(f"LSTM3S needs at least two feature groups (one stream each), got "
-                             f"{list(groups)}; use LSTM1S for a single group")
+            raise ValueError(
+                f"LSTM3S needs at least two feature groups (one stream each), got "
+                f"{list(groups)}; use LSTM1S for a single group"
+            )
         C = _check_size("n_classes", n_classes)
         self.group_names = list(groups)
         self.slices = [(s.start, s.stop) for s in groups.values()]
@@ -187,8 +191,7 @@ class LSTM3S(TrainableNet):
         _keras_dense_init(self.head)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        summed = sum(torch.softmax(stream(x[..., a:b]), dim=-1)
-                     for stream, (a, b) in zip(self.streams, self.slices))
+        summed = sum(torch.softmax(stream(x[..., a:b]), dim=-1) for stream, (a, b) in zip(self.streams, self.slices))
         return self.head(summed)
 
     def fused_loss(self, x: torch.Tensor, y: torch.Tensor) -> FusedLoss | None:
@@ -209,6 +212,7 @@ def ts_lstm_members(n_features: int, n_classes: int, dropout: float, windows: Se
 
 # ----------------------------------------------------------------------------- standardisation
 
+
 def fit_standardisation(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """NaN-aware per-feature mean and std (float32) of training frames (N, F).
 
@@ -223,8 +227,9 @@ def fit_standardisation(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = valid.sum(axis=0)
     filled = np.where(valid, frames, 0.0)
     mean = np.divide(filled.sum(axis=0), n, out=np.zeros(frames.shape[1]), where=n > 0)
-    var = np.divide((np.where(valid, frames - mean, 0.0) ** 2).sum(axis=0), n,
-                    out=np.ones(frames.shape[1]), where=n > 0)
+    var = np.divide(
+        (np.where(valid, frames - mean, 0.0) ** 2).sum(axis=0), n, out=np.ones(frames.shape[1]), where=n > 0
+    )
     std = np.sqrt(var)
     std[~(std > 1e-6)] = 1.0
     return mean.astype(np.float32), std.astype(np.float32)
@@ -238,6 +243,7 @@ def standardise(X: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- per-frame predictor
+
 
 def windowed_logits(net: nn.Module, z: torch.Tensor, window: int | None, lookahead: int = 0) -> torch.Tensor:
     """(T, C) logits of one net on standardised frames z (T, F), end-aligned windows.
@@ -255,12 +261,13 @@ def windowed_logits(net: nn.Module, z: torch.Tensor, window: int | None, lookahe
         z = torch.cat([z, z[-1:].expand(lookahead, -1)], dim=0)
     if window > 1:
         z = torch.cat([z[:1].expand(window - 1, -1), z], dim=0)
-    windows = z.unfold(0, window, 1).permute(2, 0, 1)[:, lookahead:].contiguous()   # (T, F, w) -> (w, T, F)
+    windows = z.unfold(0, window, 1).permute(2, 0, 1)[:, lookahead:].contiguous()  # (T, F, w) -> (w, T, F)
     return net(windows.transpose(0, 1))
 
 
-def windowed_logits_chunked(net: nn.Module, z: torch.Tensor, window: int | None, chunk: int = 4096,
-                            lookahead: int = 0) -> torch.Tensor:
+def windowed_logits_chunked(
+    net: nn.Module, z: torch.Tensor, window: int | None, chunk: int = 4096, lookahead: int = 0
+) -> torch.Tensor:
     """`windowed_logits` computed `chunk` frames at a time (identical result, bounded memory).
 
     A chunk starting at frame s is preceded by window - 1 - lookahead real frames and
@@ -276,7 +283,7 @@ def windowed_logits_chunked(net: nn.Module, z: torch.Tensor, window: int | None,
     for start in range(0, len(z), chunk):
         lo, hi = max(0, start - before), min(len(z), start + chunk + after)
         part = windowed_logits(net, z[lo:hi], window, lookahead)
-        parts.append(part[start - lo:start - lo + min(chunk, len(z) - start)])
+        parts.append(part[start - lo : start - lo + min(chunk, len(z) - start)])
     return torch.cat(parts)
 
 
@@ -288,9 +295,16 @@ class FramewisePredictor(nn.Module):
     probability space. Put it in eval() mode for inference (`predict_proba` does).
     """
 
-    def __init__(self, nets: Sequence[nn.Module], windows: Sequence[int | None], mean: np.ndarray,
-                 std: np.ndarray, class_names: Sequence[str] | None = None,
-                 feature_names: Sequence[str] | None = None, align: str = "end"):
+    def __init__(
+        self,
+        nets: Sequence[nn.Module],
+        windows: Sequence[int | None],
+        mean: np.ndarray,
+        std: np.ndarray,
+        class_names: Sequence[str] | None = None,
+        feature_names: Sequence[str] | None = None,
+        align: str = "end",
+    ):
         super().__init__()
         if align not in ALIGNS:
             raise ValueError(f"unknown alignment {align!r}; choose one of {list(ALIGNS)}")
@@ -318,7 +332,7 @@ class FramewisePredictor(nn.Module):
 
     def lookaheads(self) -> list[int]:
         """Future frames each net needs per prediction (0 for end-aligned windows and frame models)."""
-        align = getattr(self, "align", "end")           # predictors pickled before `align` existed
+        align = getattr(self, "align", "end")  # predictors pickled before `align` existed
         return [0 if w is None else lookahead(w, align) for w in self.windows]
 
     @property
@@ -333,12 +347,13 @@ class FramewisePredictor(nn.Module):
 
     def standardise(self, x: torch.Tensor) -> torch.Tensor:
         z = (x - self.mean) / self.std
-        return torch.nan_to_num(z, nan=0.0)           # missing value -> training mean
+        return torch.nan_to_num(z, nan=0.0)  # missing value -> training mean
 
     def _check_input(self, x: torch.Tensor) -> None:
         if x.ndim != 2 or x.shape[1] != self.n_features or x.shape[0] == 0:
-            raise ValueError(f"expected one recording's features (frames, {self.n_features}), "
-                             f"got shape {tuple(x.shape)}")
+            raise ValueError(
+                f"expected one recording's features (frames, {self.n_features}), got shape {tuple(x.shape)}"
+            )
 
     def member_logits(self, x: torch.Tensor) -> list[torch.Tensor]:
         """Per-net (T, C) logits for raw features x (T, F)."""
@@ -356,15 +371,17 @@ class FramewisePredictor(nn.Module):
         Same result as `forward`, computed `chunk` frames at a time to bound memory:
         each chunk is extended backwards by window - 1 frames of real context.
         """
-        x = torch.tensor(np.asarray(X, dtype=np.float32))   # a copy: inputs may be read-only (pandas views)
+        x = torch.tensor(np.asarray(X, dtype=np.float32))  # a copy: inputs may be read-only (pandas views)
         self._check_input(x)
         was_training = self.training
         self.eval()
         try:
             with torch.no_grad():
                 z = self.standardise(x)
-                probs = [torch.softmax(windowed_logits_chunked(net, z, w, chunk, L), dim=-1)
-                         for net, w, L in zip(self.nets, self.windows, self.lookaheads())]
+                probs = [
+                    torch.softmax(windowed_logits_chunked(net, z, w, chunk, L), dim=-1)
+                    for net, w, L in zip(self.nets, self.windows, self.lookaheads())
+                ]
                 out = probs[0] if len(probs) == 1 else torch.stack(probs).mean(dim=0)
                 return out.numpy()
         finally:
@@ -373,16 +390,39 @@ class FramewisePredictor(nn.Module):
 
 # ----------------------------------------------------------------------------- registry entries
 
+
 def _window_keys(*extra: str) -> tuple[str, ...]:
     return ("batch_size", "dropout", "label_rule", "align") + extra
 
 
-FNN_SPEC = ModelSpec("fnn", "FNN", "frame", lambda F, C, groups, hp: FNN(F, C), keys=("batch_size",),
-                     nets=(FNN,), streaming="frame")
-LSTM1S_SPEC = ModelSpec("lstm1s", "1S-LSTM", "window", lambda F, C, groups, hp: LSTM1S(F, C, hp["dropout"]),
-                        keys=_window_keys("window"), nets=(LSTM1S,), streaming="lstm")
-LSTM3S_SPEC = ModelSpec("lstm3s", "3S-LSTM", "window", lambda F, C, groups, hp: LSTM3S(groups, C, hp["dropout"]),
-                        keys=_window_keys("window"), nets=(LSTM3S,), streaming="lstm_streams", min_groups=2)
-TSLSTM_SPEC = ModelSpec("tslstm", "TS-LSTM", "ensemble",
-                        lambda F, C, groups, hp: ts_lstm_members(F, C, hp["dropout"], hp["windows"]),
-                        keys=_window_keys("windows"), nets=(LSTM1S,), streaming="lstm")
+FNN_SPEC = ModelSpec(
+    "fnn", "FNN", "frame", lambda F, C, groups, hp: FNN(F, C), keys=("batch_size",), nets=(FNN,), streaming="frame"
+)
+LSTM1S_SPEC = ModelSpec(
+    "lstm1s",
+    "1S-LSTM",
+    "window",
+    lambda F, C, groups, hp: LSTM1S(F, C, hp["dropout"]),
+    keys=_window_keys("window"),
+    nets=(LSTM1S,),
+    streaming="lstm",
+)
+LSTM3S_SPEC = ModelSpec(
+    "lstm3s",
+    "3S-LSTM",
+    "window",
+    lambda F, C, groups, hp: LSTM3S(groups, C, hp["dropout"]),
+    keys=_window_keys("window"),
+    nets=(LSTM3S,),
+    streaming="lstm_streams",
+    min_groups=2,
+)
+TSLSTM_SPEC = ModelSpec(
+    "tslstm",
+    "TS-LSTM",
+    "ensemble",
+    lambda F, C, groups, hp: ts_lstm_members(F, C, hp["dropout"], hp["windows"]),
+    keys=_window_keys("windows"),
+    nets=(LSTM1S,),
+    streaming="lstm",
+)

@@ -7,6 +7,7 @@ Adding a model: its module (the net and a `ModelSpec`), its defaults in
 params/models/<name>.yaml, and one line below - or `register(spec)` from your own code.
 The order here is the order of report tables: the thesis's four, then the MS-TCN.
 """
+
 from __future__ import annotations
 
 from torch import nn
@@ -15,7 +16,7 @@ from . import mstcn, nets
 from .spec import COMMON_KEYS, KINDS, STREAMING, ModelSpec
 
 _SPECS: dict[str, ModelSpec] = {}
-THESIS_MODELS = ("fnn", "lstm1s", "lstm3s", "tslstm")   # the thesis's four (Tables 6.11/6.12)
+THESIS_MODELS = ("fnn", "lstm1s", "lstm3s", "tslstm")  # the thesis's four (Tables 6.11/6.12)
 
 
 def register(spec: ModelSpec, *, replace: bool = False) -> ModelSpec:
@@ -28,8 +29,10 @@ def register(spec: ModelSpec, *, replace: bool = False) -> ModelSpec:
     for other in _SPECS.values():
         shared = [c.__name__ for c in spec.nets if c in other.nets]
         if other.name != spec.name and shared and other.streaming != spec.streaming:
-            raise ValueError(f"model {spec.name!r}: net class {shared[0]} is already streamed as "
-                             f"{other.streaming!r} by model {other.name!r}, not {spec.streaming!r}")
+            raise ValueError(
+                f"model {spec.name!r}: net class {shared[0]} is already streamed as "
+                f"{other.streaming!r} by model {other.name!r}, not {spec.streaming!r}"
+            )
     _SPECS[spec.name] = spec
     return spec
 
@@ -57,7 +60,7 @@ def specs() -> tuple[ModelSpec, ...]:
 
 
 def display_name(name: str) -> str:
-    """"1S-LSTM" for "lstm1s"; an unregistered name (an old run's) is shown as it is."""
+    """ "1S-LSTM" for "lstm1s"; an unregistered name (an old run's) is shown as it is."""
     spec = _SPECS.get(name)
     return spec.display if spec else name
 
@@ -81,5 +84,18 @@ register(nets.LSTM3S_SPEC)
 register(nets.TSLSTM_SPEC)
 register(mstcn.MSTCN_SPEC)
 
-__all__ = ["COMMON_KEYS", "KINDS", "STREAMING", "THESIS_MODELS", "ModelSpec", "all_keys", "display_name", "get",
-           "names", "register", "spec_for_net", "specs", "unregister"]
+__all__ = [
+    "COMMON_KEYS",
+    "KINDS",
+    "STREAMING",
+    "THESIS_MODELS",
+    "ModelSpec",
+    "all_keys",
+    "display_name",
+    "get",
+    "names",
+    "register",
+    "spec_for_net",
+    "specs",
+    "unregister",
+]

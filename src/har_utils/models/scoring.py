@@ -1,16 +1,15 @@
-"""Validation loss and accuracy over whole recordings, shared by every model whatever makes its logits.
-"""
+"""Validation loss and accuracy over whole recordings, shared by every model whatever makes its logits."""
+
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
 from torch import nn
 
-Recording = tuple[np.ndarray, np.ndarray]   # (features (T, F), labels (T,)) of one recording
-
+Recording = tuple[np.ndarray, np.ndarray]  # (features (T, F), labels (T,)) of one recording
 
 
 def frame_scores(logits_of, net: nn.Module, recs: Sequence[Recording]) -> dict:
@@ -20,7 +19,7 @@ def frame_scores(logits_of, net: nn.Module, recs: Sequence[Recording]) -> dict:
         return {"val_loss": math.nan, "val_acc": math.nan}
     net.eval()
     loss_sum, correct, total = 0.0, 0, 0
-    with torch.inference_mode():                   # no autograd bookkeeping at all, unlike no_grad
+    with torch.inference_mode():  # no autograd bookkeeping at all, unlike no_grad
         for Z, y in recs:
             logits = logits_of(torch.from_numpy(np.ascontiguousarray(Z)))
             yt = torch.from_numpy(y)

@@ -26,10 +26,12 @@ Fields
 * streaming: how `live.streaming` steps the net frame by frame (STREAMING), or None with
   `stream_note` saying why it cannot be streamed.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 KINDS = ("frame", "window", "ensemble", "sequence")
 
@@ -76,9 +78,16 @@ class ModelSpec:
             raise ValueError(f"{where}: streaming {self.streaming!r} is not one of {list(STREAMING)} or None")
         if self.streaming is None and not self.stream_note:
             raise ValueError(f"{where}: a model that cannot stream must say why (stream_note)")
-        if self.kind == "window" and "window" not in self.keys or self.kind == "ensemble" and "windows" not in self.keys:
-            raise ValueError(f"{where}: a {self.kind} model reads {'window' if self.kind == 'window' else 'windows'}; "
-                             "list it in keys")
+        if (
+            self.kind == "window"
+            and "window" not in self.keys
+            or self.kind == "ensemble"
+            and "windows" not in self.keys
+        ):
+            raise ValueError(
+                f"{where}: a {self.kind} model reads {'window' if self.kind == 'window' else 'windows'}; "
+                "list it in keys"
+            )
         if isinstance(self.min_groups, bool) or not isinstance(self.min_groups, int) or self.min_groups < 1:
             raise ValueError(f"{where}: min_groups must be an integer >= 1, got {self.min_groups!r}")
         clash = sorted(set(self.keys) & set(COMMON_KEYS))

@@ -48,12 +48,13 @@ and shuffling from seeds derived from (seed, member), so two fits with the same 
 seed and thread count give identical weights and history. `fit` sets torch's global
 seed and thread count (process-wide settings in torch).
 """
+
 from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -66,7 +67,6 @@ from ..core.errors import HarError
 from ..core.windows import ALIGNS, LABEL_RULES, WindowIndex, lookahead
 from . import lstm_kernel, registry
 from .hparams import HPARAM_RULES, training_defaults
-from .spec import count
 from .mstcn import SequenceBatches, SequencePredictor
 from .nets import (
     FramewisePredictor,
@@ -77,10 +77,9 @@ from .nets import (
     windowed_logits_chunked,
 )
 from .scoring import Recording, frame_scores
+from .spec import count
 
 MONITORS = {"val_loss": "min", "val_acc": "max", "loss": "min", "acc": "max"}
-
-
 
 
 # Checks of the keys several models share, in the order they are checked; a model's own keys
@@ -93,8 +92,10 @@ CHECKS: dict[str, tuple[Callable[[object], bool], str]] = {
     "label_rule": (lambda v: v in LABEL_RULES, f"one of {list(LABEL_RULES)}"),
     "align": (lambda v: v in ALIGNS, f"one of {list(ALIGNS)}"),
     "monitor": (lambda v: v in MONITORS, f"one of {list(MONITORS)}"),
-    "windows": (lambda v: HPARAM_RULES["windows"][0](list(v) if isinstance(v, tuple) else v) and len(set(v)) == len(v),
-                "a non-empty list of distinct integers >= 1"),
+    "windows": (
+        lambda v: HPARAM_RULES["windows"][0](list(v) if isinstance(v, tuple) else v) and len(set(v)) == len(v),
+        "a non-empty list of distinct integers >= 1",
+    ),
 }
 
 EpochCallback = Callable[[int, dict], None]
@@ -103,23 +104,32 @@ EpochCallback = Callable[[int, dict], None]
 @dataclass
 class _Member:
     net: nn.Module
-    window: int | None          # None: frame model (FNN) or whole-recording model (MS-TCN)
-    sequence: bool = False      # True: trained and predicted on whole recordings (MS-TCN)
+    window: int | None  # None: frame model (FNN) or whole-recording model (MS-TCN)
+    sequence: bool = False  # True: trained and predicted on whole recordings (MS-TCN)
 
 
 class Classifier:
     """A registered model, its hyper-parameters and (after `fit`) its weights."""
 
-    def __init__(self, name: str, n_classes: int, groups: dict[str, slice], hparams: dict, seed: int,
-                 class_names: Sequence[str] | None = None, feature_names: Sequence[str] | None = None):
+    def __init__(
+        self,
+        name: str,
+        n_classes: int,
+        groups: dict[str, slice],
+        hparams: dict,
+        seed: int,
+        class_names: Sequence[str] | None = None,
+        feature_names: Sequence[str] | None = None,
+    ):
         self.name = name
         self.spec = registry.get(name)
         self.n_classes = int(n_classes)
         self.groups = dict(groups)
         self.n_features = check_groups(self.groups)
         if self.spec.needs_groups(len(self.groups)):
-            raise ValueError(f"{name}: needs at least {count(self.spec.min_groups)} feature groups, got "
-                             f"{list(self.groups)}")
+            raise ValueError(
+                f"{name}: needs at least {count(self.spec.min_groups)} feature groups, got {list(self.groups)}"
+            )
         self.hparams, self.ignored_hparams = _resolve_hparams(name, hparams, seed)
         self.seed = int(seed)
         self.class_names = list(class_names) if class_names is not None else None
@@ -146,8 +156,14 @@ class Classifier:
         return sum(p.numel() for m in self._members for p in m.net.parameters())
 
     # ------------------------------------------------------------------ training
-    def fit(self, train: Sequence[Recording], val: Sequence[Recording], progress: bool = True,
-            on_epoch: EpochCallback | None = None, desc: str | None = None) -> list[dict]:
+    def fit(
+        self,
+        train: Sequence[Recording],
+        val: Sequence[Recording],
+        progress: bool = True,
+        on_epoch: EpochCallback | None = None,
+        desc: str | None = None,
+    ) -> list[dict]:
         """Train on whole recordings; returns the per-epoch history (see module docstring).
 
         `desc` labels the progress bar (default: the model's name), e.g. "fnn fold 3/5"."""
@@ -157,7 +173,7 @@ class Classifier:
         if not train:
             raise ValueError("no training recordings given")
         _set_threads(hp["threads"])
-        self._members = self._build_members()        # every fit starts from the seed's weights
+        self._members = self._build_members()  # every fit starts from the seed's weights
         self._mean, self._std = fit_standardisation(np.concatenate([X for X, _ in train]))
         ztrain = [(standardise(X, self._mean, self._std), y) for X, y in train]
         zval = [(standardise(X, self._mean, self._std), y) for X, y in val]
@@ -174,8 +190,9 @@ class Classifier:
                 if on_epoch is not None:
                     on_epoch(epoch, row)
 
-            hist, best = _train_member(member, ztrain, zval, hp, self.n_classes, _derive_seed(self.seed, k),
-                                       progress, bar_desc, log)
+            hist, best = _train_member(
+                member, ztrain, zval, hp, self.n_classes, _derive_seed(self.seed, k), progress, bar_desc, log
+            )
             self.member_histories[prefix.rstrip("/")] = hist
             self.best_epochs.append(best)
         return self.history
@@ -190,24 +207,33 @@ class Classifier:
         """
         if self._mean is None:
             raise RuntimeError(f"{self.name}: call fit() before asking for the predictor")
-        return _wrap(self._members, self._mean, self._std, self.class_names, self.feature_names,
-                     self.hparams.get("align", "end"))
+        return _wrap(
+            self._members, self._mean, self._std, self.class_names, self.feature_names, self.hparams.get("align", "end")
+        )
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """(T, C) class probabilities of one recording's raw features (T, F)."""
         return self.predictor.predict_proba(X)
 
     def __repr__(self) -> str:
-        return (f"Classifier({self.name!r}, classes={self.n_classes}, features={self.n_features}, "
-                f"windows={self.windows}, fitted={self._mean is not None})")
+        return (
+            f"Classifier({self.name!r}, classes={self.n_classes}, features={self.n_features}, "
+            f"windows={self.windows}, fitted={self._mean is not None})"
+        )
 
 
-def build_classifier(name: str, n_classes: int, groups: dict[str, slice], hparams: dict, seed: int,
-                     class_names: Sequence[str] | None = None,
-                     feature_names: Sequence[str] | None = None) -> Classifier:
+def build_classifier(
+    name: str,
+    n_classes: int,
+    groups: dict[str, slice],
+    hparams: dict,
+    seed: int,
+    class_names: Sequence[str] | None = None,
+    feature_names: Sequence[str] | None = None,
+) -> Classifier:
     """A `Classifier` for a registered model (`models.registry`); hparams override its defaults
     (params/models/<name>.yaml)."""
-    registry.get(name)                                 # an unknown name is refused with the known ones
+    registry.get(name)  # an unknown name is refused with the known ones
     return Classifier(name, n_classes, groups, hparams, seed, class_names, feature_names)
 
 
@@ -216,9 +242,16 @@ def resolve_hparams(name: str, hparams: dict, seed: int) -> dict:
     return _resolve_hparams(name, hparams, seed)[0]
 
 
-def rebuild_predictor(name: str, n_classes: int, groups: dict[str, slice], hparams: dict, mean: np.ndarray,
-                      std: np.ndarray, class_names: Sequence[str] | None = None,
-                      feature_names: Sequence[str] | None = None) -> FramewisePredictor:
+def rebuild_predictor(
+    name: str,
+    n_classes: int,
+    groups: dict[str, slice],
+    hparams: dict,
+    mean: np.ndarray,
+    std: np.ndarray,
+    class_names: Sequence[str] | None = None,
+    feature_names: Sequence[str] | None = None,
+) -> FramewisePredictor:
     """The predictor a fitted `Classifier` of this model gives, with freshly built nets whose weights
     the caller loads (`models.model_file`). `hparams` are the RESOLVED ones (`Classifier.hparams`),
     used as they are: today's defaults must not change a saved model's architecture."""
@@ -226,18 +259,19 @@ def rebuild_predictor(name: str, n_classes: int, groups: dict[str, slice], hpara
     n_features = check_groups(dict(groups))
     if spec.needs_groups(len(groups)):
         raise ValueError(f"{name}: needs at least {count(spec.min_groups)} feature groups, got {list(groups)}")
-    missing = [k for k in spec.keys if k not in hparams and k != "align"]   # files from before align: "end"
+    missing = [k for k in spec.keys if k not in hparams and k != "align"]  # files from before align: "end"
     if missing:
         raise ValueError(f"{name}: hyper-parameters {missing} are missing (the model reads {list(spec.keys)})")
     for key, (ok, what) in {**CHECKS, **spec.checks}.items():
         if key in hparams and key in spec.all_keys and not ok(hparams[key]):
             raise ValueError(f"{name}: hyper-parameter {key}={hparams[key]!r} must be {what}")
-    with torch.random.fork_rng(devices=[]):             # the initial weights are overwritten: leave torch's RNG alone
+    with torch.random.fork_rng(devices=[]):  # the initial weights are overwritten: leave torch's RNG alone
         members = _build_members(name, n_features, int(n_classes), dict(groups), dict(hparams))
     return _wrap(members, mean, std, class_names, feature_names, hparams.get("align", "end"))
 
 
 # ----------------------------------------------------------------------------- helpers
+
 
 def _build_members(name: str, n_features: int, n_classes: int, groups: dict[str, slice], hp: dict) -> list[_Member]:
     """The model's net(s) from its spec's builder, with the window each is fed."""
@@ -255,15 +289,21 @@ def _build_members(name: str, n_features: int, n_classes: int, groups: dict[str,
     return [_Member(net, w, sequence=spec.sequence) for net, w in zip(nets, windows)]
 
 
-def _wrap(members: list[_Member], mean: np.ndarray, std: np.ndarray, class_names, feature_names,
-          align: str = "end") -> FramewisePredictor:
+def _wrap(
+    members: list[_Member], mean: np.ndarray, std: np.ndarray, class_names, feature_names, align: str = "end"
+) -> FramewisePredictor:
     """The per-frame predictor (eval mode) over these nets and standardisation."""
     if members[0].sequence:
-        return SequencePredictor(members[0].net, mean, std, class_names=class_names,
-                                 feature_names=feature_names).eval()
-    return FramewisePredictor([m.net for m in members], [m.window for m in members], mean, std,
-                              class_names=class_names, feature_names=feature_names, align=align).eval()
-
+        return SequencePredictor(members[0].net, mean, std, class_names=class_names, feature_names=feature_names).eval()
+    return FramewisePredictor(
+        [m.net for m in members],
+        [m.window for m in members],
+        mean,
+        std,
+        class_names=class_names,
+        feature_names=feature_names,
+        align=align,
+    ).eval()
 
 
 def _resolve_hparams(name: str, hparams: dict, seed: int) -> tuple[dict, list[str]]:
@@ -287,8 +327,10 @@ def _resolve_hparams(name: str, hparams: dict, seed: int) -> tuple[dict, list[st
     if "windows" in hp and "windows" in spec.all_keys:
         hp["windows"] = [int(w) for w in hp["windows"]]
     if hp.get("align") == "center" and hp.get("label_rule") == "last" and spec.kind in ("window", "ensemble"):
-        raise ValueError(f"{name}: align=center scores each window on its middle frame, but label_rule=last "
-                         f"trains it on its end frame (a future frame); use label_rule middle (or majority)")
+        raise ValueError(
+            f"{name}: align=center scores each window on its middle frame, but label_rule=last "
+            f"trains it on its end frame (a future frame); use label_rule middle (or majority)"
+        )
     return hp, ignored
 
 
@@ -375,19 +417,27 @@ class _WindowBatches:
     def batch(self, net: nn.Module, idx: np.ndarray) -> tuple[torch.Tensor, int, int]:
         idx = torch.from_numpy(idx)
         xb, yb = self.gather(idx), self.labels.index_select(0, idx)
-        loss, hits = loss_and_grads(net, xb, yb)      # the nets' one training step (fused or autograd)
+        loss, hits = loss_and_grads(net, xb, yb)  # the nets' one training step (fused or autograd)
         return loss, len(idx), int(hits)
 
     def evaluate(self, net: nn.Module, recs: list[Recording]) -> dict:
         return _evaluate(net, self.window, recs, self.lookahead)
 
 
-def _train_member(member: _Member, train: list[Recording], val: list[Recording], hp: dict, n_classes: int,
-                  seed: int, progress: bool, desc: str, log: Callable[[int, dict], None]
-                  ) -> tuple[list[dict], int | None]:
+def _train_member(
+    member: _Member,
+    train: list[Recording],
+    val: list[Recording],
+    hp: dict,
+    n_classes: int,
+    seed: int,
+    progress: bool,
+    desc: str,
+    log: Callable[[int, dict], None],
+) -> tuple[list[dict], int | None]:
     """Train one net; returns its history and the 1-based epoch whose weights it kept (None = last)."""
     net = member.net
-    torch.manual_seed(seed)                            # dropout masks
+    torch.manual_seed(seed)  # dropout masks
     shuffler = torch.Generator().manual_seed(seed)
     data = SequenceBatches(train, hp) if member.sequence else _WindowBatches(member.window, train, hp, n_classes)
     # fused: one kernel for all parameters instead of a Python loop over them; these nets are so
@@ -412,8 +462,8 @@ def _train_member(member: _Member, train: list[Recording], val: list[Recording],
         n_batches = -(-n // data.batch_size)
         for b, start in enumerate(range(0, n, data.batch_size), 1):
             opt.zero_grad(set_to_none=True)
-            loss, frames, hits = data.batch(net, order[start:start + data.batch_size])   # forward + backward
-            _check_finite_step(desc, epoch, b, n_batches, loss, params, net)   # before the step spoils the weights
+            loss, frames, hits = data.batch(net, order[start : start + data.batch_size])  # forward + backward
+            _check_finite_step(desc, epoch, b, n_batches, loss, params, net)  # before the step spoils the weights
             opt.step()
             if schedule is not None:
                 schedule.step()
@@ -446,8 +496,9 @@ class TrainingDiverged(HarError, ArithmeticError):
     """A training step's loss or gradient is not finite: the run stops before the weights are spoilt."""
 
 
-def _check_finite_step(desc: str, epoch: int, batch: int, n_batches: int, loss: torch.Tensor,
-                       params: list[nn.Parameter], net: nn.Module) -> None:
+def _check_finite_step(
+    desc: str, epoch: int, batch: int, n_batches: int, loss: torch.Tensor, params: list[nn.Parameter], net: nn.Module
+) -> None:
     """Stop at the first non-finite loss or gradient, naming where and what to try. No gradient is
     clipped (neither Keras nor the thesis clips): a non-finite step is an error, not a step to
     shrink. One reduction over all gradients and one sync per step (~20 us on these nets)."""
@@ -462,7 +513,8 @@ def _check_finite_step(desc: str, epoch: int, batch: int, n_batches: int, loss: 
         f"{desc}: training diverged in epoch {epoch}, batch {batch} of {n_batches}: {what}. The run stops "
         f"here and no model is written. Try a lower learning rate (--set lr=...), inputs with a smaller "
         f"range (the features are standardised with the training frames' mean and std; a rare joint or "
-        f"an outlier can still give large values), or {lstm_kernel.ENV_SWITCH}=0 to compare with nn.LSTM")
+        f"an outlier can still give large values), or {lstm_kernel.ENV_SWITCH}=0 to compare with nn.LSTM"
+    )
 
 
 def _evaluate(net: nn.Module, window: int | None, recs: list[Recording], ahead: int = 0) -> dict:

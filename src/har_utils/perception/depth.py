@@ -29,24 +29,26 @@ without resizing whole frames. Documented choices:
 
 Everything is vectorised over people and joints: one gather of (joints, k, k) pixels and one sort.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-DEFAULT_WINDOW = 0.012            # patch side as a fraction of the depth frame's width
+DEFAULT_WINDOW = 0.012  # patch side as a fraction of the depth frame's width
 VALID_RANGE_MM = (100.0, 10000.0)  # plausible depth for any RGB-D camera at a work place
-DEFAULT_MIN_VALID = 0.25          # share of the patch that must be valid
+DEFAULT_MIN_VALID = 0.25  # share of the patch that must be valid
 
 
 def patch_size(depth_width: int, window: float = DEFAULT_WINDOW) -> int:
     """Side in pixels (odd, >= 1) of the patch for a depth frame `depth_width` pixels wide."""
     if not window >= 0:
         raise ValueError(f"window must be a fraction >= 0 of the depth frame's width, got {window!r}")
-    return max(1, 2 * int(round((window * depth_width - 1) / 2)) + 1)   # the nearest odd number
+    return max(1, 2 * int(round((window * depth_width - 1) / 2)) + 1)  # the nearest odd number
 
 
-def colour_to_depth_pixels(xy: np.ndarray, colour_size: tuple[int, int] | None,
-                           depth_size: tuple[int, int]) -> np.ndarray:
+def colour_to_depth_pixels(
+    xy: np.ndarray, colour_size: tuple[int, int] | None, depth_size: tuple[int, int]
+) -> np.ndarray:
     """Joint coordinates in colour pixels -> depth-frame pixels by scaling (the thesis's resize).
 
     Sizes are (width, height); `colour_size` None or equal to `depth_size` means the depth frame is
@@ -59,9 +61,14 @@ def colour_to_depth_pixels(xy: np.ndarray, colour_size: tuple[int, int] | None,
     return (xy + 0.5) * scale - 0.5
 
 
-def depth_at_joints(depth: np.ndarray, xy: np.ndarray, colour_size: tuple[int, int] | None = None,
-                    window: float = DEFAULT_WINDOW, valid_range_mm: tuple[float, float] = VALID_RANGE_MM,
-                    min_valid: float = DEFAULT_MIN_VALID) -> np.ndarray:
+def depth_at_joints(
+    depth: np.ndarray,
+    xy: np.ndarray,
+    colour_size: tuple[int, int] | None = None,
+    window: float = DEFAULT_WINDOW,
+    valid_range_mm: tuple[float, float] = VALID_RANGE_MM,
+    min_valid: float = DEFAULT_MIN_VALID,
+) -> np.ndarray:
     """Depth in mm at each joint: the median of the valid pixels of a patch around it (module docstring).
 
     `depth` is (h, w) uint16 millimetres (0 = invalid); `xy` is (..., 2) joint pixel coordinates of
@@ -89,9 +96,9 @@ def depth_at_joints(depth: np.ndarray, xy: np.ndarray, colour_size: tuple[int, i
 
     k = patch_size(w, window)
     offsets = np.arange(k) - k // 2
-    xx = centre[:, 0, None, None] + offsets[None, None, :]                    # (M, 1, k)
-    yy = centre[:, 1, None, None] + offsets[None, :, None]                    # (M, k, 1)
-    in_bounds = (xx >= 0) & (xx < w) & (yy >= 0) & (yy < h)                  # (M, k, k)
+    xx = centre[:, 0, None, None] + offsets[None, None, :]  # (M, 1, k)
+    yy = centre[:, 1, None, None] + offsets[None, :, None]  # (M, k, 1)
+    in_bounds = (xx >= 0) & (xx < w) & (yy >= 0) & (yy < h)  # (M, k, k)
     values = depth[np.clip(yy, 0, h - 1), np.clip(xx, 0, w - 1)].astype(np.float32)
     valid = in_bounds & (values >= lo) & (values <= hi)
 

@@ -2,6 +2,7 @@
 data YAML) and detections it wrote beforehand (Darknet's result.json, YOLO txt folders), read as
 `PrecomputedDetections` looked up by recording frame (objects.py's module docstring, item 2).
 Errors name the file and line."""
+
 from __future__ import annotations
 
 import json
@@ -67,8 +68,10 @@ class PrecomputedDetections:
         if self.missing == "empty":
             return []
         span = f"{min(self.by_frame)}..{max(self.by_frame)}" if self.by_frame else "none"
-        raise DetectionFileError(f"{self.source}: no entry for recording frame {frame} (it has frames {span}; "
-                                 f"check first_number / frame_from)")
+        raise DetectionFileError(
+            f"{self.source}: no entry for recording frame {frame} (it has frames {span}; "
+            f"check first_number / frame_from)"
+        )
 
 
 _LAST_NUMBER = re.compile(r"(\d+)\D*$")
@@ -103,9 +106,14 @@ def _key_lines(text: str, key: str, count: int) -> list[int]:
     return lines if len(lines) == count else []
 
 
-def read_darknet_json(path: str | os.PathLike, image_size: tuple[int, int],
-                      class_map: Mapping[str, str] | None = None, frame_from: str = "frame_id",
-                      first_number: int | None = None, missing: str = "error") -> PrecomputedDetections:
+def read_darknet_json(
+    path: str | os.PathLike,
+    image_size: tuple[int, int],
+    class_map: Mapping[str, str] | None = None,
+    frame_from: str = "frame_id",
+    first_number: int | None = None,
+    missing: str = "error",
+) -> PrecomputedDetections:
     """Darknet's `-out result.json` as detections per recording frame (module docstring, item 2).
 
     `image_size` (width, height) turns its relative coordinates into pixels. Recording frame =
@@ -166,9 +174,14 @@ def read_darknet_json(path: str | os.PathLike, image_size: tuple[int, int],
     return PrecomputedDetections(by_frame, name=f"darknet-json:{path.name}", source=str(path), missing=missing)
 
 
-def read_yolo_txt(folder: str | os.PathLike, names: str | os.PathLike | Sequence[str], image_size: tuple[int, int],
-                  class_map: Mapping[str, str] | None = None, first_number: int = 0,
-                  missing: str = "empty") -> PrecomputedDetections:
+def read_yolo_txt(
+    folder: str | os.PathLike,
+    names: str | os.PathLike | Sequence[str],
+    image_size: tuple[int, int],
+    class_map: Mapping[str, str] | None = None,
+    first_number: int = 0,
+    missing: str = "empty",
+) -> PrecomputedDetections:
     """A folder of YOLO txt files (`class cx cy w h [conf]`, one file per frame) as detections per frame.
 
     Recording frame = the last number in the file name - `first_number`. Frames without a file have

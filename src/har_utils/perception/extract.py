@@ -62,20 +62,18 @@ Documented choices:
   second pass over the frames, so it is made only for re-readable inputs (readers, lists).
   The work folder is removed after success unless `keep_work=True`.
 """
+
 from __future__ import annotations
 
 import json
 import logging
 import math
 import os
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import (
     Any,
-    Iterable,
-    Iterator,
-    Mapping,
-    Sequence,
 )
 
 import cv2
@@ -83,7 +81,6 @@ import numpy as np
 import pandas as pd
 
 from ..capture.recording import RecordingReader
-from ..core.outputs import DATASET, EXTRACT_WORK, check_output, remove_output
 from ..core.dataset import SAFE_NAME_RULE, Dataset, frame_table, is_safe_name, safe_name, write_dataset
 from ..core.features import (
     DEPTH,
@@ -97,6 +94,7 @@ from ..core.features import (
 )
 from ..core.interfaces import Frame, ObjectBackend, PoseBackend
 from ..core.labels import labels_from_segments
+from ..core.outputs import DATASET, EXTRACT_WORK, check_output, remove_output
 from ..core.tasks import load_task
 from .extract_qa import (  # draw_overlay, qa_files, qa_strip, write_qa_video: callers import them from here
     QA_STRIP_FRAMES,
@@ -123,6 +121,7 @@ log = logging.getLogger(__name__)
 @dataclass
 class RecordingSummary:
     """What extraction found in one recording (also stored in the manifest's `extra`)."""
+
     id: str
     frames: int
     frames_with_people: int
@@ -130,22 +129,35 @@ class RecordingSummary:
     frames_with_operator: int
     operator_acquisitions: int
     frames_with_depth: int
-    depth_valid_fraction: float            # of the operator's found joints
+    depth_valid_fraction: float  # of the operator's found joints
     frames_with_detections: int
     resumed_from_row: int = 0
-    pose_pass_restarted: bool = False      # a stateful pose backend's partial pass was started again
+    pose_pass_restarted: bool = False  # a stateful pose backend's partial pass was started again
     qa: dict = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------- public API
 
-def extract_recording(frames_or_reader: Iterable[Frame], meta: Mapping[str, Any] | None, out: str | os.PathLike,
-                      pose: PoseBackend | FramePoses, objects: ObjectBackend | FrameDetections | None = None,
-                      task: str | os.PathLike = "ech", pieces: Sequence[str] | None = None,
-                      threshold: float | None = None, labels: str | os.PathLike | pd.DataFrame | None = None,
-                      chunk_frames: int = 256, resume: bool = True, progress: bool = True, *,
-                      recording_id: str | None = None, operator: str | None = None, fps: float | None = None,
-                      **options) -> Dataset:
+
+def extract_recording(
+    frames_or_reader: Iterable[Frame],
+    meta: Mapping[str, Any] | None,
+    out: str | os.PathLike,
+    pose: PoseBackend | FramePoses,
+    objects: ObjectBackend | FrameDetections | None = None,
+    task: str | os.PathLike = "ech",
+    pieces: Sequence[str] | None = None,
+    threshold: float | None = None,
+    labels: str | os.PathLike | pd.DataFrame | None = None,
+    chunk_frames: int = 256,
+    resume: bool = True,
+    progress: bool = True,
+    *,
+    recording_id: str | None = None,
+    operator: str | None = None,
+    fps: float | None = None,
+    **options,
+) -> Dataset:
     """Extract one recording into a one-recording dataset at `out` (module docstring).
 
     Further keyword options (shared with `extract_recordings`): gaps, background (labels),
@@ -154,17 +166,31 @@ def extract_recording(frames_or_reader: Iterable[Frame], meta: Mapping[str, Any]
     """
     if isinstance(frames_or_reader, (str, os.PathLike)):
         frames_or_reader = _open_recording(Path(frames_or_reader))
-    item = _Item(frames_or_reader, _meta_dict(meta if meta is not None else getattr(frames_or_reader, "meta", None)),
-                 labels, recording_id, operator, fps)
+    item = _Item(
+        frames_or_reader,
+        _meta_dict(meta if meta is not None else getattr(frames_or_reader, "meta", None)),
+        labels,
+        recording_id,
+        operator,
+        fps,
+    )
     return _extract([item], out, pose, objects, task, pieces, threshold, chunk_frames, resume, progress, **options)
 
 
-def extract_recordings(recordings: Sequence[Any], out: str | os.PathLike,
-                       pose: PoseBackend | FramePoses | Sequence[FramePoses],
-                       objects: ObjectBackend | FrameDetections | Sequence[FrameDetections] | None = None,
-                       task: str | os.PathLike = "ech", pieces: Sequence[str] | None = None,
-                       threshold: float | None = None, labels: Mapping[str, Any] | None = None,
-                       chunk_frames: int = 256, resume: bool = True, progress: bool = True, **options) -> Dataset:
+def extract_recordings(
+    recordings: Sequence[Any],
+    out: str | os.PathLike,
+    pose: PoseBackend | FramePoses | Sequence[FramePoses],
+    objects: ObjectBackend | FrameDetections | Sequence[FrameDetections] | None = None,
+    task: str | os.PathLike = "ech",
+    pieces: Sequence[str] | None = None,
+    threshold: float | None = None,
+    labels: Mapping[str, Any] | None = None,
+    chunk_frames: int = 256,
+    resume: bool = True,
+    progress: bool = True,
+    **options,
+) -> Dataset:
     """Extract several recordings into one dataset (splits by recording need several).
 
     Each item of `recordings` is a recording folder (opened with recording.RecordingReader), a
@@ -195,13 +221,22 @@ def extract_recordings(recordings: Sequence[Any], out: str | os.PathLike,
 
 # ----------------------------------------------------------------------------- one recording's inputs
 
+
 class _Item:
-    def __init__(self, frames, meta: dict, labels, rec_id: str | None = None, operator: str | None = None,
-                 fps: float | None = None):
+    def __init__(
+        self,
+        frames,
+        meta: dict,
+        labels,
+        rec_id: str | None = None,
+        operator: str | None = None,
+        fps: float | None = None,
+    ):
         self.frames, self.meta, self.labels = frames, meta, labels
         path = meta.get("path") or getattr(frames, "path", None)
-        self.rec_id = str(rec_id or meta.get("id") or meta.get("recording") or (Path(path).name if path else "")
-                          or "recording")
+        self.rec_id = str(
+            rec_id or meta.get("id") or meta.get("recording") or (Path(path).name if path else "") or "recording"
+        )
         self.operator = str(operator if operator is not None else meta.get("operator", "") or "")
         self.fps = fps if fps is not None else meta.get("fps") or getattr(frames, "nominal_fps", None)
         self.registration = _registration_of(frames, meta)
@@ -229,19 +264,39 @@ def _open_recording(path: Path):
 
 # ----------------------------------------------------------------------------- the driver
 
-def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, chunk_frames: int,
-             resume: bool, progress: bool, *, gaps: str = "error", background: str = "transition",
-             depth: DepthSettings | None = None, rule: OperatorRule | None = None, qa_every: int | None = None,
-             qa_video: bool | str = False, work_dir: str | os.PathLike | None = None, overwrite: bool = False,
-             keep_work: bool = False) -> Dataset:
+
+def _extract(
+    items: list[_Item],
+    out,
+    pose,
+    objects,
+    task,
+    pieces,
+    threshold,
+    chunk_frames: int,
+    resume: bool,
+    progress: bool,
+    *,
+    gaps: str = "error",
+    background: str = "transition",
+    depth: DepthSettings | None = None,
+    rule: OperatorRule | None = None,
+    qa_every: int | None = None,
+    qa_video: bool | str = False,
+    work_dir: str | os.PathLike | None = None,
+    overwrite: bool = False,
+    keep_work: bool = False,
+) -> Dataset:
     out = Path(out)
-    check_output(out, overwrite, DATASET)       # checked before extracting
+    check_output(out, overwrite, DATASET)  # checked before extracting
     if chunk_frames < 1:
         raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
     unsafe = [it.rec_id for it in items if not is_safe_name(it.rec_id)]
-    if unsafe:   # checked before extracting: the dataset would refuse them at the end
-        raise ExtractError(f"recording ids {unsafe} are not safe names ({SAFE_NAME_RULE}); give each recording a "
-                           f"safe 'id' in its meta (or rename its folder)")
+    if unsafe:  # checked before extracting: the dataset would refuse them at the end
+        raise ExtractError(
+            f"recording ids {unsafe} are not safe names ({SAFE_NAME_RULE}); give each recording a "
+            f"safe 'id' in its meta (or rename its folder)"
+        )
     video_kind = {True: "avi", False: None}.get(qa_video, qa_video)
     if video_kind is not None and video_kind not in QA_VIDEO_CODECS:
         raise ValueError(f"qa_video must be False, True, 'avi' or 'mp4', not {qa_video!r}")
@@ -262,31 +317,43 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
     tables, summaries, class_list = {}, [], None
     for item, pose, source in zip(items, poses, sources):
         folder = work / safe_name(item.rec_id)
-        settings = {"recording": item.rec_id, "pose": pose.name, "pose_settings": getattr(pose, "settings", None),
-                    "objects": source.name if source else None,
-                    "pieces": pieces if source else [], "depth": _jsonable(asdict(depth)),
-                    "source": _source_identity(item)}
+        settings = {
+            "recording": item.rec_id,
+            "pose": pose.name,
+            "pose_settings": getattr(pose, "settings", None),
+            "objects": source.name if source else None,
+            "pieces": pieces if source else [],
+            "depth": _jsonable(asdict(depth)),
+            "source": _source_identity(item),
+        }
         store = _ChunkStore(folder, settings, resume)
         start, restarted = store.rows_done(), False
         stateful = bool(getattr(pose, "stateful", False))
         if not store.done and start and stateful:
-            log.warning("recording %r: the pose backend %r keeps state across frames, which the %d frames done "
-                        "cannot restore exactly; its pose pass starts again from the first frame", item.rec_id,
-                        pose.name, start)
+            log.warning(
+                "recording %r: the pose backend %r keeps state across frames, which the %d frames done "
+                "cannot restore exactly; its pose pass starts again from the first frame",
+                item.rec_id,
+                pose.name,
+                start,
+            )
             store.restart()
             start, restarted = 0, True
         if not store.done:
             if stateful:
-                pose.reset()      # every recording's pass starts fresh: the same whether resumed or not
+                pose.reset()  # every recording's pass starts fresh: the same whether resumed or not
             _process(item, start, store, pose, source, pieces, depth, chunk_frames, qa_every, progress)
         rows = store.load()
         fps = float(item.fps or spec["fps"])
-        table, summary, overlay = _assemble(rows, item, fps, pieces if source else None, threshold, rule,
-                                            spec["classes"], gaps, background)
+        table, summary, overlay = _assemble(
+            rows, item, fps, pieces if source else None, threshold, rule, spec["classes"], gaps, background
+        )
         classes = summary.pop("classes")
         if class_list is not None and classes != class_list:
-            raise ExtractError(f"recording {item.rec_id!r}: its labels give the classes {classes}, the first "
-                               f"recording's give {class_list} (use the same gaps/background for all)")
+            raise ExtractError(
+                f"recording {item.rec_id!r}: its labels give the classes {classes}, the first "
+                f"recording's give {class_list} (use the same gaps/background for all)"
+            )
         class_list = classes
         rec_summary = RecordingSummary(resumed_from_row=start, pose_pass_restarted=restarted, **summary)
         rec_summary.qa = _write_qa(item, store, overlay, threshold, fps, video_kind)
@@ -303,41 +370,60 @@ def _extract(items: list[_Item], out, pose, objects, task, pieces, threshold, ch
         groups[OBJECTS] = object_columns(pieces)
     sizes = {tuple(t.attrs["image_size"]) for t in tables.values()}
     if len(sizes) > 1:
-        raise ExtractError(f"recordings have different colour sizes {sorted(sizes)}; one dataset needs one size "
-                           f"(joints are pixels of it)")
+        raise ExtractError(
+            f"recordings have different colour sizes {sorted(sizes)}; one dataset needs one size "
+            f"(joints are pixels of it)"
+        )
     extra = {
         # dataset_recording: which dataset recording each source became (figures draw on its frames)
-        "source": {"kind": "rgbd_extraction",
-                   "recordings": [{"dataset_recording": it.rec_id, **_source_identity(it)} for it in items]},
+        "source": {
+            "kind": "rgbd_extraction",
+            "recordings": [{"dataset_recording": it.rec_id, **_source_identity(it)} for it in items],
+        },
         "pose_backend": [p.name for p in poses] if len({p.name for p in poses}) > 1 else poses[0].name,
         "object_backend": [s.name for s in sources] if sources[0] is not None else None,
         "object_threshold": threshold if sources[0] is not None else None,
         "pieces": pieces if sources[0] is not None else [],
-        "depth": {**_jsonable(asdict(depth)), "registration": {it.rec_id: it.registration or "size-based"
-                                                               for it in items}},
+        "depth": {
+            **_jsonable(asdict(depth)),
+            "registration": {it.rec_id: it.registration or "size-based" for it in items},
+        },
         "operator_rule": asdict(rule),
         "pose2d_units": "pixels",
-        "recordings": {s.id: _jsonable({k: v for k, v in asdict(s).items() if k not in ("id", "qa")})
-                       for s in summaries},
+        "recordings": {
+            s.id: _jsonable({k: v for k, v in asdict(s).items() if k not in ("id", "qa")}) for s in summaries
+        },
     }
     for t in tables.values():
         t.attrs.clear()
-    description = (f"Extracted from {len(items)} RGB-D recording(s) with pose input {poses[0].name!r}"
-                   + (f" and object source {sources[0].name!r}" if sources[0] is not None else "") + ".")
-    ds = write_dataset(out, task=spec["name"], classes=class_list, fps=rates.pop(),
-                       groups=groups, tables=tables, image_size=list(sizes.pop()),
-                       simulated=any(bool(it.meta.get("simulated", False)) for it in items),
-                       description=description, extra=extra, overwrite=overwrite,
-                       # the gap class labels frames no segment covers: not an action to segment
-                       background=[background] if gaps == "background" and background in class_list else [])
+    description = (
+        f"Extracted from {len(items)} RGB-D recording(s) with pose input {poses[0].name!r}"
+        + (f" and object source {sources[0].name!r}" if sources[0] is not None else "")
+        + "."
+    )
+    ds = write_dataset(
+        out,
+        task=spec["name"],
+        classes=class_list,
+        fps=rates.pop(),
+        groups=groups,
+        tables=tables,
+        image_size=list(sizes.pop()),
+        simulated=any(bool(it.meta.get("simulated", False)) for it in items),
+        description=description,
+        extra=extra,
+        overwrite=overwrite,
+        # the gap class labels frames no segment covers: not an action to segment
+        background=[background] if gaps == "background" and background in class_list else [],
+    )
     _publish_qa(summaries, out / "qa")
-    if not keep_work:   # only the recordings' work folders made here, and `work` itself once it is empty
+    if not keep_work:  # only the recordings' work folders made here, and `work` itself once it is empty
         for item in items:
             remove_output(work / safe_name(item.rec_id), EXTRACT_WORK)
         try:
             work.rmdir()
         except OSError:
-            pass        # holds something else (a work_dir given by the caller): left as it is
+            pass  # holds something else (a work_dir given by the caller): left as it is
     return ds
 
 
@@ -366,18 +452,21 @@ def _jsonable(value):
 
 # ----------------------------------------------------------------------------- processing frames
 
+
 def _frames_from(item: _Item, start: int, last_index: int | None) -> Iterator[tuple[int, Frame]]:
     """(row, frame) from row `start` on; a frame the reader cannot read raises ExtractError naming it."""
     frames, rid = item.frames, item.rec_id
     if hasattr(frames, "__getitem__") and hasattr(frames, "__len__"):
         if start and last_index is not None and _read(frames, start - 1, rid).index != last_index:
-            raise ExtractError(f"recording {rid!r}: frame at row {start - 1} is no longer frame {last_index}; the "
-                               f"recording changed since the partial extraction (pass resume=False)")
+            raise ExtractError(
+                f"recording {rid!r}: frame at row {start - 1} is no longer frame {last_index}; the "
+                f"recording changed since the partial extraction (pass resume=False)"
+            )
         if not hasattr(frames, "iter_frames"):
             for row in range(start, len(frames)):
                 yield row, _read(frames, row, rid)
             return
-        it, row = frames.iter_frames(start), start    # recording.RecordingReader: decodes ahead in a thread
+        it, row = frames.iter_frames(start), start  # recording.RecordingReader: decodes ahead in a thread
         while True:
             try:
                 frame = next(it)
@@ -398,8 +487,10 @@ def _frames_from(item: _Item, start: int, last_index: int | None) -> Iterator[tu
             after = f"after frame {previous.index}" if previous is not None else "at the start"
             raise ExtractError(f"recording {rid!r}: the frame at row {row} ({after}) cannot be read: {e}") from e
         if row == start - 1 and last_index is not None and frame.index != last_index:
-            raise ExtractError(f"recording {rid!r}: frame at row {row} is frame {frame.index}, the partial extraction "
-                               f"had frame {last_index}; the input changed (pass resume=False)")
+            raise ExtractError(
+                f"recording {rid!r}: frame at row {row} is frame {frame.index}, the partial extraction "
+                f"had frame {last_index}; the input changed (pass resume=False)"
+            )
         if row >= start:
             yield row, frame
         previous, row = frame, row + 1
@@ -436,8 +527,10 @@ class _Checker:
             dsize = (d.shape[1], d.shape[0])
             self.depth = _same_size(where, "depth frame", dsize, self.depth)
             if self.item.registration == "aligned" and dsize != size:
-                raise ExtractError(f"{where}: depth frame is {dsize[0]}x{dsize[1]} but the recording says it is "
-                                   f"aligned to the {size[0]}x{size[1]} colour image")
+                raise ExtractError(
+                    f"{where}: depth frame is {dsize[0]}x{dsize[1]} but the recording says it is "
+                    f"aligned to the {size[0]}x{size[1]} colour image"
+                )
         if self.index is not None and frame.index <= self.index:
             raise ExtractError(f"{where}: frame index does not increase (previous frame {self.index})")
         t = float(frame.time)
@@ -457,8 +550,18 @@ def _same_size(where: str, what: str, size: tuple[int, int], earlier: tuple[int,
     return size
 
 
-def _process(item: _Item, start: int, store: _ChunkStore, pose: PoseBackend | FramePoses, source, pieces: list[str],
-             depth: DepthSettings, chunk_frames: int, qa_every: int | None, progress: bool) -> None:
+def _process(
+    item: _Item,
+    start: int,
+    store: _ChunkStore,
+    pose: PoseBackend | FramePoses,
+    source,
+    pieces: list[str],
+    depth: DepthSettings,
+    chunk_frames: int,
+    qa_every: int | None,
+    progress: bool,
+) -> None:
     from tqdm.auto import tqdm
 
     last = store.chunk_files()
@@ -480,12 +583,21 @@ def _process(item: _Item, start: int, store: _ChunkStore, pose: PoseBackend | Fr
                 obs = featurizer.observe(frame, f"recording {item.rec_id!r} frame {frame.index}")
             except PoseInputError as e:
                 raise ExtractError(str(e)) from e
-            buffer.append({"row": row, "frame": frame, "people": obs.people, "depth": obs.depth,
-                           "dets": obs.detections, "scores": obs.scores})
+            buffer.append(
+                {
+                    "row": row,
+                    "frame": frame,
+                    "people": obs.people,
+                    "depth": obs.depth,
+                    "dets": obs.detections,
+                    "scores": obs.scores,
+                }
+            )
             if row % every == 0:
                 h, w = frame.color.shape[:2]
-                thumb = cv2.resize(frame.color, (THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w))),
-                                   interpolation=cv2.INTER_AREA)
+                thumb = cv2.resize(
+                    frame.color, (THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w))), interpolation=cv2.INTER_AREA
+                )
                 _atomic_imwrite(store.thumb_path(row), thumb)
             if len(buffer) == chunk_frames:
                 store.write_chunk(_chunk_table(buffer, pieces), buffer[0]["row"], len(buffer))
@@ -497,10 +609,21 @@ def _process(item: _Item, start: int, store: _ChunkStore, pose: PoseBackend | Fr
     finally:
         bar.close()
 
+
 # ----------------------------------------------------------------------------- assembly
 
-def _assemble(rows: pd.DataFrame, item: _Item, fps: float, pieces: list[str] | None, threshold: float,
-              rule: OperatorRule, classes: list[str], gaps: str, background: str):
+
+def _assemble(
+    rows: pd.DataFrame,
+    item: _Item,
+    fps: float,
+    pieces: list[str] | None,
+    threshold: float,
+    rule: OperatorRule,
+    classes: list[str],
+    gaps: str,
+    background: str,
+):
     """The recording's feature table from its chunks: operator choice, thresholds, labels."""
     first = np.r_[True, rows["row"].to_numpy()[1:] != rows["row"].to_numpy()[:-1]]
     per_frame = rows[first].reset_index(drop=True)
@@ -509,8 +632,9 @@ def _assemble(rows: pd.DataFrame, item: _Item, fps: float, pieces: list[str] | N
     people = rows[is_person]
     counts = np.bincount(np.searchsorted(per_frame["row"].to_numpy(), people["row"].to_numpy()), minlength=n)
     offsets = np.r_[0, np.cumsum(counts)]
-    kp = np.stack([people[_X].to_numpy(np.float64), people[_Y].to_numpy(np.float64),
-                   people[_C].to_numpy(np.float64)], axis=-1)
+    kp = np.stack(
+        [people[_X].to_numpy(np.float64), people[_Y].to_numpy(np.float64), people[_C].to_numpy(np.float64)], axis=-1
+    )
     kp_for_choice = kp.copy()
     kp_for_choice[..., 2] = np.where(np.isnan(kp[..., 0]), np.nan, kp[..., 2])
     choice = choose_operator(kp_for_choice, offsets, rule)
@@ -527,23 +651,56 @@ def _assemble(rows: pd.DataFrame, item: _Item, fps: float, pieces: list[str] | N
     frame_labels, class_list = None, list(classes)
     if item.labels is not None:
         frame_labels, class_list = labels_from_segments(item.labels, frames, classes, gaps=gaps, background=background)
-    table = frame_table(item.rec_id, item.operator, frames, fps, features, labels=frame_labels,
-                        time=per_frame["time"].to_numpy(np.float64))
+    table = frame_table(
+        item.rec_id,
+        item.operator,
+        frames,
+        fps,
+        features,
+        labels=frame_labels,
+        time=per_frame["time"].to_numpy(np.float64),
+    )
     table.attrs["image_size"] = [int(per_frame["color_w"].iloc[0]), int(per_frame["color_h"].iloc[0])]
 
     found = ~np.isnan(pose[has][..., 0])
     detections = per_frame["detections"].map(json.loads).tolist()
-    summary = dict(id=item.rec_id, frames=n, frames_with_people=int((counts > 0).sum()),
-                   frames_with_several_people=int((counts > 1).sum()), frames_with_operator=int(has.sum()),
-                   operator_acquisitions=int(choice.acquired.sum()),
-                   frames_with_depth=int((per_frame["depth_w"].to_numpy() > 0).sum()),
-                   depth_valid_fraction=float((~np.isnan(dp[has]) & found).sum() / max(int(found.sum()), 1)),
-                   frames_with_detections=int(sum(1 for d in detections if d)), classes=class_list)
-    overlay = _Overlay(rows=per_frame["row"].to_numpy(np.int64), frames=frames, pose=pose, people=kp,
-                       offsets=offsets, chosen=choice.person, detections=detections,
-                       labels=frame_labels, image_size=tuple(table.attrs["image_size"]))
+    summary = dict(
+        id=item.rec_id,
+        frames=n,
+        frames_with_people=int((counts > 0).sum()),
+        frames_with_several_people=int((counts > 1).sum()),
+        frames_with_operator=int(has.sum()),
+        operator_acquisitions=int(choice.acquired.sum()),
+        frames_with_depth=int((per_frame["depth_w"].to_numpy() > 0).sum()),
+        depth_valid_fraction=float((~np.isnan(dp[has]) & found).sum() / max(int(found.sum()), 1)),
+        frames_with_detections=int(sum(1 for d in detections if d)),
+        classes=class_list,
+    )
+    overlay = _Overlay(
+        rows=per_frame["row"].to_numpy(np.int64),
+        frames=frames,
+        pose=pose,
+        people=kp,
+        offsets=offsets,
+        chosen=choice.person,
+        detections=detections,
+        labels=frame_labels,
+        image_size=tuple(table.attrs["image_size"]),
+    )
     return table, summary, overlay
 
 
-__all__ = ["DepthSettings", "ExtractError", "FramePoses", "OpenPoseJsonPoses", "RecordingSummary", "draw_overlay",
-           "extract_recording", "extract_recordings", "open_pose_backend", "qa_files", "qa_strip", "write_qa_video"]
+__all__ = [
+    "DepthSettings",
+    "ExtractError",
+    "FramePoses",
+    "OpenPoseJsonPoses",
+    "RecordingSummary",
+    "draw_overlay",
+    "extract_recording",
+    "extract_recordings",
+    "open_pose_backend",
+    "qa_files",
+    "qa_strip",
+    "write_qa_video",
+]

@@ -1,6 +1,7 @@
 """The extraction's QA output: the operator's skeleton, the other people and the detection boxes drawn
 on thumbnails (a strip per recording) and, on request, on every frame (a video), into `<dataset>/qa/`
 (extract.py's module docstring: "Output")."""
+
 from __future__ import annotations
 
 import os
@@ -18,7 +19,7 @@ from ..core.interfaces import Detection, Frame
 from ..core.skeleton import COCO18_LIMBS, JOINT_INDEX
 from .extract_store import ExtractError, _atomic_imwrite, _ChunkStore
 
-THUMB_WIDTH = 320          # QA thumbnails are kept this wide
+THUMB_WIDTH = 320  # QA thumbnails are kept this wide
 QA_STRIP_FRAMES = 12
 QA_VIDEO_CODECS = {"avi": ("MJPG", ".avi"), "mp4": ("mp4v", ".mp4")}
 
@@ -26,10 +27,11 @@ QA_VIDEO_CODECS = {"avi": ("MJPG", ".avi"), "mp4": ("mp4v", ".mp4")}
 @dataclass
 class _Overlay:
     """What the QA drawings show per frame row."""
+
     rows: np.ndarray
     frames: np.ndarray
-    pose: np.ndarray                 # (T, 18, 3) the operator
-    people: np.ndarray               # (N, 18, 3) everyone
+    pose: np.ndarray  # (T, 18, 3) the operator
+    people: np.ndarray  # (N, 18, 3) everyone
     offsets: np.ndarray
     chosen: np.ndarray
     detections: list[list]
@@ -37,20 +39,35 @@ class _Overlay:
     image_size: tuple[int, int]
 
 
-_PALETTE = [(60, 180, 255), (255, 120, 60), (80, 220, 80), (220, 80, 220), (60, 220, 220), (200, 200, 60),
-            (140, 90, 255), (255, 200, 140)]
+_PALETTE = [
+    (60, 180, 255),
+    (255, 120, 60),
+    (80, 220, 80),
+    (220, 80, 220),
+    (60, 220, 220),
+    (200, 200, 60),
+    (140, 90, 255),
+    (255, 200, 140),
+]
 
 
-def draw_overlay(image: np.ndarray, operator: np.ndarray | None, detections: Sequence[Detection | Sequence],
-                 threshold: float = 0.0, scale: float = 1.0, others: Sequence[np.ndarray] = (),
-                 caption: str = "") -> np.ndarray:
+def draw_overlay(
+    image: np.ndarray,
+    operator: np.ndarray | None,
+    detections: Sequence[Detection | Sequence],
+    threshold: float = 0.0,
+    scale: float = 1.0,
+    others: Sequence[np.ndarray] = (),
+    caption: str = "",
+) -> np.ndarray:
     """A copy of `image` with the operator's skeleton (green), other people (grey), detection boxes
     (solid and labelled when the score passes `threshold`, thin otherwise) and a caption.
     Coordinates are pixels of the original image; `scale` maps them onto `image`."""
     out = image.copy()
     thick = max(1, round(2 * min(out.shape[:2]) / 480))
-    for kp, colour, width in [(p, (160, 160, 160), 1) for p in others] + \
-                             ([(operator, (40, 220, 40), thick)] if operator is not None else []):
+    for kp, colour, width in [(p, (160, 160, 160), 1) for p in others] + (
+        [(operator, (40, 220, 40), thick)] if operator is not None else []
+    ):
         xy = kp[:, :2] * scale
         for a, b in COCO18_LIMBS:
             pa, pb = xy[JOINT_INDEX[a]], xy[JOINT_INDEX[b]]
@@ -65,11 +82,20 @@ def draw_overlay(image: np.ndarray, operator: np.ndarray | None, detections: Seq
         accepted = score >= threshold
         cv2.rectangle(out, (int(x), int(y)), (int(x + w), int(y + h)), colour, thick if accepted else 1)
         if accepted:
-            cv2.putText(out, f"{label} {score:.2f}", (int(x), max(10, int(y) - 3)), cv2.FONT_HERSHEY_SIMPLEX,
-                        0.35 * thick, colour, 1, cv2.LINE_AA)
+            cv2.putText(
+                out,
+                f"{label} {score:.2f}",
+                (int(x), max(10, int(y) - 3)),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.35 * thick,
+                colour,
+                1,
+                cv2.LINE_AA,
+            )
     if caption:
-        cv2.putText(out, caption, (4, 14 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick, (255, 255, 255), thick,
-                    cv2.LINE_AA)
+        cv2.putText(
+            out, caption, (4, 14 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick, (255, 255, 255), thick, cv2.LINE_AA
+        )
     return out
 
 
@@ -89,8 +115,9 @@ def qa_strip(thumbs: Mapping[int, Path], ov: _Overlay, threshold: float, columns
     rows = [r for r in sorted(thumbs) if r in position]
     if not rows:
         return None
-    pick = [rows[i] for i in np.unique(np.linspace(0, len(rows) - 1, min(QA_STRIP_FRAMES, len(rows))).round()
-                                       .astype(int))]
+    pick = [
+        rows[i] for i in np.unique(np.linspace(0, len(rows) - 1, min(QA_STRIP_FRAMES, len(rows))).round().astype(int))
+    ]
     tiles = []
     for r in pick:
         img = cv2.imread(str(thumbs[r]))
@@ -105,12 +132,19 @@ def qa_strip(thumbs: Mapping[int, Path], ov: _Overlay, threshold: float, columns
     h, w = tiles[0].shape[:2]
     tiles = [cv2.resize(t, (w, h)) if t.shape[:2] != (h, w) else t for t in tiles]
     tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % columns)
-    grid = [np.hstack(tiles[i:i + columns]) for i in range(0, len(tiles), columns)]
+    grid = [np.hstack(tiles[i : i + columns]) for i in range(0, len(tiles), columns)]
     return np.vstack(grid)
 
 
-def write_qa_video(frames: Iterable[Frame], ov: _Overlay, path: Path, fps: float, threshold: float,
-                   kind: str = "avi", max_width: int = 960) -> Path:
+def write_qa_video(
+    frames: Iterable[Frame],
+    ov: _Overlay,
+    path: Path,
+    fps: float,
+    threshold: float,
+    kind: str = "avi",
+    max_width: int = 960,
+) -> Path:
     """Every frame drawn (operator, boxes, caption) into a video; written under a temporary name."""
     codec, suffix = QA_VIDEO_CODECS[kind]
     path = path.with_suffix(suffix)
@@ -129,15 +163,15 @@ def write_qa_video(frames: Iterable[Frame], ov: _Overlay, path: Path, fps: float
                     continue
                 img = cv2.resize(frame.color, size, interpolation=cv2.INTER_AREA) if scale != 1.0 else frame.color
                 operator = ov.pose[t] if ov.chosen[t] >= 0 else None
-                writer.write(draw_overlay(img, operator, ov.detections[t], threshold, scale, _others(ov, t),
-                                          _caption(ov, t)))
+                writer.write(
+                    draw_overlay(img, operator, ov.detections[t], threshold, scale, _others(ov, t), _caption(ov, t))
+                )
         finally:
             writer.release()
     return path
 
 
-def _write_qa(item, store: _ChunkStore, ov: _Overlay, threshold: float, fps: float,
-              video_kind: str | None) -> dict:
+def _write_qa(item, store: _ChunkStore, ov: _Overlay, threshold: float, fps: float, video_kind: str | None) -> dict:
     """QA files of one extract._Item into the work folder (moved into the dataset by _publish_qa)."""
     qa = {}
     strip = qa_strip(store.thumbs(), ov, threshold)
@@ -146,15 +180,16 @@ def _write_qa(item, store: _ChunkStore, ov: _Overlay, threshold: float, fps: flo
         _atomic_imwrite(path, strip)
         qa["strip"] = path
     if video_kind is not None and _rereadable(item.frames):
-        qa["video"] = write_qa_video(item.frames, ov, store.folder / f"{safe_name(item.rec_id)}_qa", fps,
-                                     threshold, video_kind)
+        qa["video"] = write_qa_video(
+            item.frames, ov, store.folder / f"{safe_name(item.rec_id)}_qa", fps, threshold, video_kind
+        )
     return qa
 
 
 def _length(frames) -> int | None:
     try:
         return len(frames)
-    except TypeError:     # a generator, a camera, an endless synthetic source
+    except TypeError:  # a generator, a camera, an endless synthetic source
         return None
 
 

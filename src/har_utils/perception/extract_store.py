@@ -4,6 +4,7 @@ at most the chunk in progress (extract.py's module docstring: "Chunks").
 
 The underscore names are the extraction's internals, shared by extract.py and extract_qa.py.
 """
+
 from __future__ import annotations
 
 import json
@@ -39,15 +40,17 @@ class _ChunkStore:
         self.folder = folder
         state = folder / STATE_FILE
         if folder.exists() and (not resume or not state.is_file()):
-            remove_output(folder, EXTRACT_WORK)     # refuses a folder extraction did not make
+            remove_output(folder, EXTRACT_WORK)  # refuses a folder extraction did not make
         elif folder.exists():
-            check_replaceable(folder, EXTRACT_WORK)   # resuming writes into it: it must be ours
+            check_replaceable(folder, EXTRACT_WORK)  # resuming writes into it: it must be ours
         if state.is_file():
             old = json.loads(state.read_text())
             if old != settings:
                 differ = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-                raise ExtractError(f"{folder}: holds a partial extraction made with other settings (differs in "
-                                   f"{differ}); delete the folder or pass resume=False to start afresh")
+                raise ExtractError(
+                    f"{folder}: holds a partial extraction made with other settings (differs in "
+                    f"{differ}); delete the folder or pass resume=False to start afresh"
+                )
         folder.mkdir(parents=True, exist_ok=True)
         write_marker(folder, EXTRACT_WORK)
         (folder / "thumbs").mkdir(exist_ok=True)
@@ -61,14 +64,16 @@ class _ChunkStore:
         """(first row, rows, path) of the complete chunks, in order; a gap between them is an error."""
         found = []
         for p in self.folder.glob("chunk_*.parquet"):
-            first, rows = p.stem[len("chunk_"):].split("+")
+            first, rows = p.stem[len("chunk_") :].split("+")
             found.append((int(first), int(rows), p))
         found.sort()
         expected = 0
         for first, rows, p in found:
             if first != expected:
-                raise ExtractError(f"{p}: chunk starts at row {first} but the chunks before end at row {expected} "
-                                   f"(work folder damaged; pass resume=False)")
+                raise ExtractError(
+                    f"{p}: chunk starts at row {first} but the chunks before end at row {expected} "
+                    f"(work folder damaged; pass resume=False)"
+                )
             expected = first + rows
         return found
 
@@ -87,9 +92,13 @@ class _ChunkStore:
         try:
             with atomic_file(path) as tmp:
                 table.to_parquet(tmp, index=False)
-        except OSError as e:   # e.g. disk full: name the chunk; the chunks before it stay, for a resume
-            raise OSError(e.errno, f"could not be written ({e.strerror or e}); the extraction resumes from "
-                          f"the chunks before it when re-run", str(path)) from e
+        except OSError as e:  # e.g. disk full: name the chunk; the chunks before it stay, for a resume
+            raise OSError(
+                e.errno,
+                f"could not be written ({e.strerror or e}); the extraction resumes from "
+                f"the chunks before it when re-run",
+                str(path),
+            ) from e
 
     def restart(self) -> None:
         """Discard the chunks and thumbnails (a pass that cannot be resumed starts again)."""
@@ -115,7 +124,7 @@ class _ChunkStore:
 
 
 def _atomic_imwrite(path: Path, image: np.ndarray) -> None:
-    with atomic_file(path) as tmp:      # the temporary keeps the suffix: cv2 picks the format from it
+    with atomic_file(path) as tmp:  # the temporary keeps the suffix: cv2 picks the format from it
         if not cv2.imwrite(str(tmp), image):
             raise OSError(f"{path}: OpenCV could not write the image")
 
@@ -131,10 +140,10 @@ def _chunk_table(buffer: list[dict], pieces: list[str]) -> pd.DataFrame:
     for b, c in zip(buffer, counts, strict=False):
         p = len(b["people"])
         if p:
-            kp[pos:pos + p], dp[pos:pos + p], person[pos:pos + p] = b["people"], b["depth"], np.arange(p)
+            kp[pos : pos + p], dp[pos : pos + p], person[pos : pos + p] = b["people"], b["depth"], np.arange(p)
         pos += c
     frames = [b["frame"] for b in buffer]
-    rep = lambda values, dtype=None: np.repeat(np.asarray(values, dtype=dtype), counts)   # noqa: E731
+    rep = lambda values, dtype=None: np.repeat(np.asarray(values, dtype=dtype), counts)  # noqa: E731
     data = {
         "row": rep([b["row"] for b in buffer], np.int64),
         "frame": rep([f.index for f in frames], np.int64),
@@ -151,6 +160,11 @@ def _chunk_table(buffer: list[dict], pieces: list[str]) -> pd.DataFrame:
     scores = np.stack([b["scores"] for b in buffer]) if pieces else np.zeros((len(buffer), 0))
     for k, piece in enumerate(pieces if scores.shape[1] else []):
         data[f"score.{piece}"] = rep(scores[:, k], np.float32)
-    data["detections"] = rep([json.dumps([[d.label, round(float(d.score), 6), *[round(float(v), 2) for v in d.box]]
-                                          for d in b["dets"]]) for b in buffer], object)
+    data["detections"] = rep(
+        [
+            json.dumps([[d.label, round(float(d.score), 6), *[round(float(v), 2) for v in d.box]] for d in b["dets"]])
+            for b in buffer
+        ],
+        object,
+    )
     return pd.DataFrame(data)

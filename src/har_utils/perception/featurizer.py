@@ -12,12 +12,14 @@ whole recording (openpose.choose_operator is a recurrence over time), then calls
 over the last `history` frames and calls it for one frame: the same code between the two, so a
 frame gives the same row whenever both choose the same person (tests/test_featurizer.py).
 """
+
 from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -35,6 +37,7 @@ _J = len(COCO18_JOINTS)
 @dataclass(frozen=True)
 class DepthSettings:
     """How depth is read at the joints (depth.depth_at_joints)."""
+
     window: float = DEFAULT_WINDOW
     valid_range_mm: tuple[float, float] = VALID_RANGE_MM
     min_valid: float = DEFAULT_MIN_VALID
@@ -43,11 +46,12 @@ class DepthSettings:
 @dataclass
 class FrameObservation:
     """What perception found in one frame, before an operator is chosen."""
+
     index: int
-    people: np.ndarray                  # (P, 18, 3) x, y pixels (NaN = missing), confidence (0 = missing)
-    depth: np.ndarray                   # (P, 18) float32 mm, NaN where missing or invalid
+    people: np.ndarray  # (P, 18, 3) x, y pixels (NaN = missing), confidence (0 = missing)
+    depth: np.ndarray  # (P, 18) float32 mm, NaN where missing or invalid
     detections: list[Detection] = field(default_factory=list)
-    scores: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))   # raw best score per piece
+    scores: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))  # raw best score per piece
 
 
 def people_in_frame(pose: PoseBackend | FramePoses, frame: Frame, where: str) -> np.ndarray:
@@ -66,8 +70,10 @@ def people_in_frame(pose: PoseBackend | FramePoses, frame: Frame, where: str) ->
         outside = (xy[:, 0] < 0) | (xy[:, 0] > w) | (xy[:, 1] < 0) | (xy[:, 1] > h)
         if outside.any():
             x, y = xy[int(np.argmax(outside))]
-            raise PoseInputError(f"{where}: pose input {pose.name!r} has a joint at ({x:.1f}, {y:.1f}), outside "
-                                 f"the {w}x{h} colour image; were the poses computed on another video size?")
+            raise PoseInputError(
+                f"{where}: pose input {pose.name!r} has a joint at ({x:.1f}, {y:.1f}), outside "
+                f"the {w}x{h} colour image; were the poses computed on another video size?"
+            )
     conf = np.nan_to_num(kp[..., 2], nan=0.0)
     kp[..., 2] = np.where(missing, 0.0, np.clip(conf, 0.0, 1.0))
     return kp
@@ -75,13 +81,17 @@ def people_in_frame(pose: PoseBackend | FramePoses, frame: Frame, where: str) ->
 
 def feature_columns(pieces: Sequence[str] = ()) -> list[str]:
     """The columns `operator_features` gives, in the order of the core feature groups."""
-    return (pose2d_columns() + pose2d_conf_columns() + depth_columns()
-            + (object_columns(list(pieces)) if pieces else []))
+    return pose2d_columns() + pose2d_conf_columns() + depth_columns() + (object_columns(list(pieces)) if pieces else [])
 
 
-def operator_features(pose: np.ndarray, depth: np.ndarray, scores: np.ndarray | None = None,
-                      pieces: Sequence[str] = (), threshold: float = 0.0,
-                      scale: tuple[float, float] | None = None) -> dict[str, np.ndarray]:
+def operator_features(
+    pose: np.ndarray,
+    depth: np.ndarray,
+    scores: np.ndarray | None = None,
+    pieces: Sequence[str] = (),
+    threshold: float = 0.0,
+    scale: tuple[float, float] | None = None,
+) -> dict[str, np.ndarray]:
     """{column: (T,) values} for T frames of the chosen operator.
 
     pose (T, 18, 3) (NaN rows where no operator), depth (T, 18), scores (T, len(pieces)) raw best
@@ -122,9 +132,17 @@ class FrameFeaturizer:
     and computes the frame's `objects_of(frame)` in a third while its pose runs.
     """
 
-    def __init__(self, pose: Any, objects: ObjectBackend | FrameDetections | None = None, pieces: Sequence[str] = (),
-                 threshold: float = 0.0, image_size: tuple[int, int] | None = None, history: int | None = None,
-                 rule: OperatorRule | None = None, depth: DepthSettings | None = None):
+    def __init__(
+        self,
+        pose: Any,
+        objects: ObjectBackend | FrameDetections | None = None,
+        pieces: Sequence[str] = (),
+        threshold: float = 0.0,
+        image_size: tuple[int, int] | None = None,
+        history: int | None = None,
+        rule: OperatorRule | None = None,
+        depth: DepthSettings | None = None,
+    ):
         self.pose, self.objects, self.pieces = pose, objects, list(pieces)
         if objects is None and self.pieces:
             raise ValueError(f"work pieces {self.pieces} given but no object backend to detect them")
@@ -162,8 +180,13 @@ class FrameFeaturizer:
             stages["objects"] = _ms_since(t)
         return detections, scores
 
-    def observe_people(self, frame: Frame, people: np.ndarray, stages: dict | None = None,
-                       objects: tuple[list[Detection], np.ndarray] | None = None) -> FrameObservation:
+    def observe_people(
+        self,
+        frame: Frame,
+        people: np.ndarray,
+        stages: dict | None = None,
+        objects: tuple[list[Detection], np.ndarray] | None = None,
+    ) -> FrameObservation:
         """Depth per joint of every person in `people` (from `pose_of`), detections and raw scores
         (`objects`: this frame's `objects_of`, computed here when not given); the milliseconds of
         each part go into `stages` (depth, objects)."""
@@ -171,8 +194,9 @@ class FrameFeaturizer:
         t = time.perf_counter()
         if frame.depth is not None and len(people):
             h, w = frame.color.shape[:2]
-            depth = depth_at_joints(frame.depth, people[..., :2], (w, h), self.depth.window,
-                                    self.depth.valid_range_mm, self.depth.min_valid)
+            depth = depth_at_joints(
+                frame.depth, people[..., :2], (w, h), self.depth.window, self.depth.valid_range_mm, self.depth.min_valid
+            )
         else:
             depth = np.full((len(people), _J), np.nan, dtype=np.float32)
         stages["depth"] = _ms_since(t)
@@ -198,8 +222,13 @@ class FrameFeaturizer:
         self.last_stages_ms = stages
         return row
 
-    def features_from(self, frame: Frame, people: np.ndarray, stages: dict | None = None,
-                      objects: tuple[list[Detection], np.ndarray] | None = None) -> np.ndarray:
+    def features_from(
+        self,
+        frame: Frame,
+        people: np.ndarray,
+        stages: dict | None = None,
+        objects: tuple[list[Detection], np.ndarray] | None = None,
+    ) -> np.ndarray:
         """The feature row of `frame` given its `people` (from `pose_of`) and, when already computed,
         its `objects` (`objects_of`): depth, objects, the online operator choice (which advances the
         history: call it once per frame, in frame order). `self(frame)` is
@@ -222,10 +251,17 @@ class FrameFeaturizer:
         scale = None
         if self.image_size is not None and self.image_size != (w, h):
             scale = (self.image_size[0] / w, self.image_size[1] / h)
-        row = operator_features(pose, depth, obs.scores[None] if self.pieces else None, self.pieces,
-                                self.threshold, scale)
+        row = operator_features(
+            pose, depth, obs.scores[None] if self.pieces else None, self.pieces, self.threshold, scale
+        )
         return np.array([row[c][0] for c in self.columns], dtype=np.float32)
 
 
-__all__ = ["DepthSettings", "FrameFeaturizer", "FrameObservation", "feature_columns", "operator_features",
-           "people_in_frame"]
+__all__ = [
+    "DepthSettings",
+    "FrameFeaturizer",
+    "FrameObservation",
+    "feature_columns",
+    "operator_features",
+    "people_in_frame",
+]

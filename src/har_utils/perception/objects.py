@@ -50,13 +50,15 @@ the raw scores and apply the threshold when the dataset is assembled.
 
 Class-names files and detection files (item 2) are read in detection_files.py.
 """
+
 from __future__ import annotations
 
 import os
 import struct
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Protocol, Sequence, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -66,17 +68,22 @@ from ..core.markers import MarkerSpec, load_marker_config
 from ..core.scheme_strings import FLOAT, INT, PATH, SIZE, Option, Registry, Spec, SpecError, choice
 from .detection_files import (  # the names callers import from here too
     DetectionFileError as DetectionFileError,
+)
+from .detection_files import (
     ObjectDetectorError,
-    PrecomputedDetections as PrecomputedDetections,
     read_class_names,
     read_darknet_json,
     read_yolo_txt,
 )
+from .detection_files import (
+    PrecomputedDetections as PrecomputedDetections,
+)
 
-LETTERBOX_FILL = 114   # Ultralytics' padding grey
+LETTERBOX_FILL = 114  # Ultralytics' padding grey
 
 
 # ----------------------------------------------------------------------------- presence
+
 
 def max_scores(detections: Sequence[Detection], pieces: Sequence[str]) -> np.ndarray:
     """(len(pieces),) float32: the best score of each piece among `detections`, 0 where none."""
@@ -105,6 +112,7 @@ def presence(detections: Sequence[Detection], pieces: Sequence[str], threshold: 
 @runtime_checkable
 class FrameDetections(Protocol):
     """Detections computed beforehand, looked up by the recording's frame index."""
+
     name: str
 
     def detections_at(self, frame: int) -> list[Detection]: ...
@@ -119,9 +127,11 @@ def detections_for(objects: ObjectBackend | FrameDetections, frame: int, image_b
 
 # ----------------------------------------------------------------------------- network input
 
+
 @dataclass(frozen=True)
 class InputTransform:
     """How the image was fitted into the network input: input = image * scale + pad (per axis)."""
+
     scale_x: float
     scale_y: float
     pad_x: float = 0.0
@@ -154,17 +164,26 @@ def make_blob(image_bgr: np.ndarray, input_size: tuple[int, int], letterbox: boo
         nw, nh = int(round(w * t.scale_x)), int(round(h * t.scale_y))
         resized = cv2.resize(image_bgr, (nw, nh), interpolation=cv2.INTER_LINEAR)
         top, left = int(t.pad_y), int(t.pad_x)
-        image_bgr = cv2.copyMakeBorder(resized, top, input_size[1] - nh - top, left, input_size[0] - nw - left,
-                                       cv2.BORDER_CONSTANT, value=(LETTERBOX_FILL,) * 3)
+        image_bgr = cv2.copyMakeBorder(
+            resized,
+            top,
+            input_size[1] - nh - top,
+            left,
+            input_size[0] - nw - left,
+            cv2.BORDER_CONSTANT,
+            value=(LETTERBOX_FILL,) * 3,
+        )
     blob = cv2.dnn.blobFromImage(image_bgr, 1 / 255.0, tuple(input_size), swapRB=True, crop=False)
     return blob, t
 
 
 # ----------------------------------------------------------------------------- output decoding
 
+
 @dataclass(frozen=True)
 class Candidates:
     """Boxes before NMS: (N, 4) cx, cy, w, h in network-input pixels, (N,) best score and class id."""
+
     boxes: np.ndarray
     scores: np.ndarray
     class_ids: np.ndarray
@@ -210,14 +229,23 @@ def onnx_layout(shape: Sequence[int], n_classes: int) -> str:
         return "yolov5"
     if v8:
         return "yolov8"
-    raise ObjectDetectorError(f"YOLO output of shape {shape} does not fit {n_classes} classes: expected "
-                              f"(1, N, {5 + n_classes}) (YOLOv5) or (1, {4 + n_classes}, N) (YOLOv8); "
-                              f"does the names file belong to this model?")
+    raise ObjectDetectorError(
+        f"YOLO output of shape {shape} does not fit {n_classes} classes: expected "
+        f"(1, N, {5 + n_classes}) (YOLOv5) or (1, {4 + n_classes}, N) (YOLOv8); "
+        f"does the names file belong to this model?"
+    )
 
 
-def select_detections(candidates: Candidates, transform: InputTransform, image_size: tuple[int, int],
-                      names: Sequence[str], conf_threshold: float = 0.25, nms_threshold: float = 0.45,
-                      class_map: Mapping[str, str] | None = None, max_candidates: int = 1000) -> list[Detection]:
+def select_detections(
+    candidates: Candidates,
+    transform: InputTransform,
+    image_size: tuple[int, int],
+    names: Sequence[str],
+    conf_threshold: float = 0.25,
+    nms_threshold: float = 0.45,
+    class_map: Mapping[str, str] | None = None,
+    max_candidates: int = 1000,
+) -> list[Detection]:
     """Candidates above `conf_threshold` (at most the `max_candidates` best: NMS is quadratic, and a
     badly trained or mismatched network can put thousands above the threshold), mapped to image
     pixels, clipped, class-wise NMS; best first."""
@@ -240,15 +268,26 @@ def select_detections(candidates: Candidates, transform: InputTransform, image_s
     boxes, scores, ids = boxes[ok], scores[ok], ids[ok]
     if not len(boxes):
         return []
-    chosen = np.asarray(cv2.dnn.NMSBoxesBatched(boxes, scores.astype(np.float32), ids.astype(np.int32),
-                                                float(conf_threshold), float(nms_threshold)), dtype=np.int64).ravel()
+    chosen = np.asarray(
+        cv2.dnn.NMSBoxesBatched(
+            boxes, scores.astype(np.float32), ids.astype(np.int32), float(conf_threshold), float(nms_threshold)
+        ),
+        dtype=np.int64,
+    ).ravel()
     chosen = chosen[np.argsort(-scores[chosen], kind="stable")]
     class_map = class_map or {}
-    return [Detection(label=class_map.get(names[ids[i]], names[ids[i]]), score=float(min(scores[i], 1.0)),
-                      box=tuple(float(v) for v in boxes[i])) for i in chosen]
+    return [
+        Detection(
+            label=class_map.get(names[ids[i]], names[ids[i]]),
+            score=float(min(scores[i], 1.0)),
+            box=tuple(float(v) for v in boxes[i]),
+        )
+        for i in chosen
+    ]
 
 
 # ----------------------------------------------------------------------------- Darknet cfg
+
 
 def read_darknet_cfg(path: str | os.PathLike) -> list[tuple[str, dict[str, str]]]:
     """The sections of a Darknet .cfg file as (type, {key: value}) in file order."""
@@ -266,8 +305,9 @@ def read_darknet_cfg(path: str | os.PathLike) -> list[tuple[str, dict[str, str]]
             key, value = line.split("=", 1)
             sections[-1][1][key.strip()] = value.strip()
         else:
-            raise ObjectDetectorError(f"{path} line {n}: {line!r} is neither '[section]' nor 'key=value' "
-                                      f"(is this a Darknet .cfg file?)")
+            raise ObjectDetectorError(
+                f"{path} line {n}: {line!r} is neither '[section]' nor 'key=value' (is this a Darknet .cfg file?)"
+            )
     if not sections or sections[0][0] not in ("net", "network"):
         raise ObjectDetectorError(f"{path}: a Darknet .cfg starts with a [net] section")
     return sections
@@ -302,13 +342,22 @@ def darknet_weights_bytes(sections: list[tuple[str, dict[str, str]]]) -> int | N
 
 # ----------------------------------------------------------------------------- YOLO with OpenCV DNN
 
+
 class YoloDnnDetector:
     """A user's YOLO network (Darknet cfg + weights, or ONNX) run with OpenCV's DNN module."""
 
-    def __init__(self, model: str | os.PathLike, names: str | os.PathLike | Sequence[str],
-                 config: str | os.PathLike | None = None, input_size: tuple[int, int] | None = None,
-                 conf_threshold: float = 0.25, nms_threshold: float = 0.45, letterbox: bool | None = None,
-                 layout: str = "auto", class_map: Mapping[str, str] | None = None):
+    def __init__(
+        self,
+        model: str | os.PathLike,
+        names: str | os.PathLike | Sequence[str],
+        config: str | os.PathLike | None = None,
+        input_size: tuple[int, int] | None = None,
+        conf_threshold: float = 0.25,
+        nms_threshold: float = 0.45,
+        letterbox: bool | None = None,
+        layout: str = "auto",
+        class_map: Mapping[str, str] | None = None,
+    ):
         self.model = Path(model)
         self.names = read_class_names(names) if isinstance(names, (str, os.PathLike)) else [str(n) for n in names]
         self.conf_threshold, self.nms_threshold = float(conf_threshold), float(nms_threshold)
@@ -317,8 +366,10 @@ class YoloDnnDetector:
             raise ValueError(f"layout must be 'auto', 'yolov5' or 'yolov8', not {layout!r}")
         self.layout = layout
         if not self.model.is_file():
-            raise ObjectDetectorError(f"{self.model}: YOLO model file not found (train or export it and give its "
-                                      f"path: Darknet .weights with its .cfg, or an ONNX export)")
+            raise ObjectDetectorError(
+                f"{self.model}: YOLO model file not found (train or export it and give its "
+                f"path: Darknet .weights with its .cfg, or an ONNX export)"
+            )
         self.darknet = self.model.suffix.lower() == ".weights"
         if self.darknet:
             self._load_darknet(config, input_size, letterbox)
@@ -327,16 +378,19 @@ class YoloDnnDetector:
             self.letterbox = True if letterbox is None else bool(letterbox)
             self.net = self._read(lambda: cv2.dnn.readNetFromONNX(str(self.model)), "an ONNX model")
         else:
-            raise ObjectDetectorError(f"{self.model}: expected a Darknet '.weights' file (with config=<.cfg>) "
-                                      f"or an '.onnx' export")
+            raise ObjectDetectorError(
+                f"{self.model}: expected a Darknet '.weights' file (with config=<.cfg>) or an '.onnx' export"
+            )
         self.name = f"yolo-dnn:{self.model.name}"
 
     def _load_darknet(self, config, input_size, letterbox) -> None:
         if config is None and self.model.with_suffix(".cfg").is_file():
-            config = self.model.with_suffix(".cfg")       # yolov4-obj.weights beside yolov4-obj.cfg
+            config = self.model.with_suffix(".cfg")  # yolov4-obj.weights beside yolov4-obj.cfg
         if config is None:
-            raise ObjectDetectorError(f"{self.model}: Darknet weights need their .cfg file (config=..., or a "
-                                      f"{self.model.with_suffix('.cfg').name} beside them)")
+            raise ObjectDetectorError(
+                f"{self.model}: Darknet weights need their .cfg file (config=..., or a "
+                f"{self.model.with_suffix('.cfg').name} beside them)"
+            )
         cfg = Path(config)
         if not cfg.is_file():
             raise ObjectDetectorError(f"{cfg}: Darknet .cfg file not found")
@@ -350,19 +404,23 @@ class YoloDnnDetector:
                 expected -= 0 if (major * 10 + minor) >= 2 and major < 1000 and minor < 1000 else 4
             actual = self.model.stat().st_size
             if actual != expected:
-                raise ObjectDetectorError(f"{self.model}: {actual} bytes, but {cfg.name} needs {expected} "
-                                          f"(truncated download, or weights trained with another cfg?)")
+                raise ObjectDetectorError(
+                    f"{self.model}: {actual} bytes, but {cfg.name} needs {expected} "
+                    f"(truncated download, or weights trained with another cfg?)"
+                )
         self.input_size = tuple(input_size or (int(net_opts.get("width", 416)), int(net_opts.get("height", 416))))
         self.letterbox = bool(int(net_opts.get("letter_box", 0))) if letterbox is None else bool(letterbox)
-        self.net = self._read(lambda: cv2.dnn.readNetFromDarknet(str(cfg), str(self.model)),
-                              f"Darknet weights for {cfg.name}")
+        self.net = self._read(
+            lambda: cv2.dnn.readNetFromDarknet(str(cfg), str(self.model)), f"Darknet weights for {cfg.name}"
+        )
 
     def _read(self, load, what: str):
         try:
             net = load()
         except cv2.error as e:
-            raise ObjectDetectorError(f"{self.model}: OpenCV cannot read it as {what} "
-                                      f"({str(e).strip().splitlines()[-1]})") from e
+            raise ObjectDetectorError(
+                f"{self.model}: OpenCV cannot read it as {what} ({str(e).strip().splitlines()[-1]})"
+            ) from e
         if net.empty():
             raise ObjectDetectorError(f"{self.model}: OpenCV read an empty network from it ({what})")
         return net
@@ -374,28 +432,33 @@ class YoloDnnDetector:
         try:
             outs = self.net.forward(self.net.getUnconnectedOutLayersNames())
         except cv2.error as e:
-            raise ObjectDetectorError(f"{self.model}: forward pass failed at input size {self.input_size} "
-                                      f"({str(e).strip().splitlines()[-1]})") from e
+            raise ObjectDetectorError(
+                f"{self.model}: forward pass failed at input size {self.input_size} ({str(e).strip().splitlines()[-1]})"
+            ) from e
         return list(outs), transform
 
     def decode(self, outputs: list[np.ndarray]) -> Candidates:
         if self.darknet:
             width = outputs[0].shape[-1]
             if width != 5 + len(self.names):
-                raise ObjectDetectorError(f"{self.model}: YOLO layer rows have {width} values but {len(self.names)} "
-                                          f"class names give {5 + len(self.names)}; wrong names file?")
+                raise ObjectDetectorError(
+                    f"{self.model}: YOLO layer rows have {width} values but {len(self.names)} "
+                    f"class names give {5 + len(self.names)}; wrong names file?"
+                )
             return decode_darknet(outputs, self.input_size)
         if len(outputs) != 1:
-            raise ObjectDetectorError(f"{self.model}: expected one output tensor, got shapes "
-                                      f"{[o.shape for o in outputs]}")
+            raise ObjectDetectorError(
+                f"{self.model}: expected one output tensor, got shapes {[o.shape for o in outputs]}"
+            )
         layout = self.layout if self.layout != "auto" else onnx_layout(outputs[0].shape, len(self.names))
         return decode_yolov5(outputs[0]) if layout == "yolov5" else decode_yolov8(outputs[0])
 
     def detect(self, image_bgr: np.ndarray) -> list[Detection]:
         outputs, transform = self.raw_outputs(image_bgr)
         h, w = image_bgr.shape[:2]
-        return select_detections(self.decode(outputs), transform, (w, h), self.names, self.conf_threshold,
-                                 self.nms_threshold, self.class_map)
+        return select_detections(
+            self.decode(outputs), transform, (w, h), self.names, self.conf_threshold, self.nms_threshold, self.class_map
+        )
 
 
 def _pixel_area(polygon: np.ndarray) -> float:
@@ -419,8 +482,10 @@ class ColourMarkerDetector:
             known = {m.piece for m in markers}
             lacking = [p for p in pieces if p not in known]
             if lacking:
-                raise ObjectDetectorError(f"{cfg.get('source', 'marker config')}: no colour for work pieces {lacking} "
-                                          f"(it has {sorted(known)})")
+                raise ObjectDetectorError(
+                    f"{cfg.get('source', 'marker config')}: no colour for work pieces {lacking} "
+                    f"(it has {sorted(known)})"
+                )
             markers = [m for m in markers if m.piece in set(pieces)]
         self.markers: list[MarkerSpec] = list(markers)
         self.min_area, self.full_area = cfg["min_area"], cfg["full_area"]
@@ -454,17 +519,24 @@ class ColourMarkerDetector:
                 box = tuple(float(v) for v in cv2.boundingRect(c))
                 blobs.append((area, Detection(piece, float(min(score, 1.0)), box)))
             blobs.sort(key=lambda b: -b[0])
-            found.extend(d for _, d in blobs[:self.max_per_piece])
+            found.extend(d for _, d in blobs[: self.max_per_piece])
         return found
 
 
 # ----------------------------------------------------------------------------- by name
 
+
 def _yolo(spec: Spec, **context) -> YoloDnnDetector:
     o = spec.options
-    return YoloDnnDetector(spec.arg, o["names"], config=o.get("config"), input_size=o.get("size"),
-                           conf_threshold=o.get("conf", 0.25), nms_threshold=o.get("nms", 0.45),
-                           layout=o.get("layout", "auto"))
+    return YoloDnnDetector(
+        spec.arg,
+        o["names"],
+        config=o.get("config"),
+        input_size=o.get("size"),
+        conf_threshold=o.get("conf", 0.25),
+        nms_threshold=o.get("nms", 0.45),
+        layout=o.get("layout", "auto"),
+    )
 
 
 def _need_image_size(spec: Spec, image_size) -> tuple[int, int]:
@@ -475,40 +547,68 @@ def _need_image_size(spec: Spec, image_size) -> tuple[int, int]:
 
 OBJECT_SOURCES = Registry("object source")
 OBJECT_SOURCES.register(
-    "markers", lambda s, pieces=None, **_: ColourMarkerDetector(s.arg or "synthetic", pieces=pieces),
-    "coloured work pieces found by HSV ranges (the synthetic scene's by default)", arg="CONFIG",
-    arg_help="params/markers/<name>.yaml name or a YAML path (default synthetic)")
+    "markers",
+    lambda s, pieces=None, **_: ColourMarkerDetector(s.arg or "synthetic", pieces=pieces),
+    "coloured work pieces found by HSV ranges (the synthetic scene's by default)",
+    arg="CONFIG",
+    arg_help="params/markers/<name>.yaml name or a YAML path (default synthetic)",
+)
 OBJECT_SOURCES.register(
-    "yolo", lambda s, **_: _yolo(s), "a trained YOLO network run with OpenCV DNN (Darknet .weights + .cfg, or ONNX)",
-    arg="MODEL", arg_help="model file (.weights beside its .cfg, or .onnx)", arg_kind=PATH, arg_required=True,
-    options={"names": Option(PATH, "class names: Darknet .names or Ultralytics data YAML", required=True,
-                               metavar="FILE"),
-             "config": Option(PATH, "Darknet .cfg (default: the .cfg beside the weights)", metavar="CFG"),
-             "conf": Option(FLOAT, "confidence threshold", default=0.25),
-             "nms": Option(FLOAT, "NMS IoU threshold", default=0.45),
-             "size": Option(SIZE, "network input size (default: the cfg's, ONNX 640x640)"),
-             "layout": Option(choice("auto", "yolov5", "yolov8"), "ONNX output layout", default="auto")})
+    "yolo",
+    lambda s, **_: _yolo(s),
+    "a trained YOLO network run with OpenCV DNN (Darknet .weights + .cfg, or ONNX)",
+    arg="MODEL",
+    arg_help="model file (.weights beside its .cfg, or .onnx)",
+    arg_kind=PATH,
+    arg_required=True,
+    options={
+        "names": Option(PATH, "class names: Darknet .names or Ultralytics data YAML", required=True, metavar="FILE"),
+        "config": Option(PATH, "Darknet .cfg (default: the .cfg beside the weights)", metavar="CFG"),
+        "conf": Option(FLOAT, "confidence threshold", default=0.25),
+        "nms": Option(FLOAT, "NMS IoU threshold", default=0.45),
+        "size": Option(SIZE, "network input size (default: the cfg's, ONNX 640x640)"),
+        "layout": Option(choice("auto", "yolov5", "yolov8"), "ONNX output layout", default="auto"),
+    },
+)
 OBJECT_SOURCES.register(
-    "darknet-json", lambda s, image_size=None, **_: read_darknet_json(
-        s.arg, _need_image_size(s, image_size), frame_from=s.options.get("frame_from", "frame_id"),
-        first_number=s.options.get("first")),
-    "detections written beforehand by Darknet (detector test ... -out result.json)", arg="FILE",
-    arg_help="result.json", arg_kind=PATH, arg_required=True,
-    options={"frame_from": Option(choice("frame_id", "filename"), "where the frame number comes from",
-                                  default="frame_id"),
-             "first": Option(INT, "the number of the recording's first frame (frame_id: 1, filename: 0)")})
+    "darknet-json",
+    lambda s, image_size=None, **_: read_darknet_json(
+        s.arg,
+        _need_image_size(s, image_size),
+        frame_from=s.options.get("frame_from", "frame_id"),
+        first_number=s.options.get("first"),
+    ),
+    "detections written beforehand by Darknet (detector test ... -out result.json)",
+    arg="FILE",
+    arg_help="result.json",
+    arg_kind=PATH,
+    arg_required=True,
+    options={
+        "frame_from": Option(choice("frame_id", "filename"), "where the frame number comes from", default="frame_id"),
+        "first": Option(INT, "the number of the recording's first frame (frame_id: 1, filename: 0)"),
+    },
+)
 OBJECT_SOURCES.register(
-    "yolo-txt", lambda s, image_size=None, **_: read_yolo_txt(
-        s.arg, s.options["names"], _need_image_size(s, image_size), first_number=s.options.get("first", 0)),
-    "detections written beforehand as YOLO txt files, one per frame", arg="FOLDER", arg_help="folder of *.txt",
-    arg_kind=PATH, arg_required=True,
-    options={"names": Option(PATH, "class names file", required=True, metavar="FILE"),
-             "first": Option(INT, "the number of the recording's first frame", default=0)})
+    "yolo-txt",
+    lambda s, image_size=None, **_: read_yolo_txt(
+        s.arg, s.options["names"], _need_image_size(s, image_size), first_number=s.options.get("first", 0)
+    ),
+    "detections written beforehand as YOLO txt files, one per frame",
+    arg="FOLDER",
+    arg_help="folder of *.txt",
+    arg_kind=PATH,
+    arg_required=True,
+    options={
+        "names": Option(PATH, "class names file", required=True, metavar="FILE"),
+        "first": Option(INT, "the number of the recording's first frame", default=0),
+    },
+)
 OBJECT_SOURCES.register("none", lambda s, **_: None, "no work-piece detection (no obj features)")
 
 
-def open_object_source(spec: str | None, pieces: Sequence[str] | None = None,
-                       image_size: tuple[int, int] | None = None):
+def open_object_source(
+    spec: str | None, pieces: Sequence[str] | None = None, image_size: tuple[int, int] | None = None
+):
     """An object backend or detection file from a spec string (OBJECT_SOURCES.describe()); None for "none"/"".
 
     `pieces` limits colour markers to the task's work pieces; `image_size` (width, height) is needed
@@ -525,7 +625,6 @@ def parse_object_source(spec: str):
     """(registry entry, typed Spec) of an object-source spec, checked without opening anything."""
     head = str(spec).strip()
     if head.lower().startswith("yolo:") and "?" not in head and "," in head:
-        model, _, names = head[len("yolo:"):].partition(",")
-        raise SpecError(f"object source {head!r}: yolo:MODEL,NAMES is the old form; write "
-                        f"yolo:{model}?names={names}")
+        model, _, names = head[len("yolo:") :].partition(",")
+        raise SpecError(f"object source {head!r}: yolo:MODEL,NAMES is the old form; write yolo:{model}?names={names}")
     return OBJECT_SOURCES.parse(head)

@@ -53,6 +53,7 @@ The choice is a recurrence over time, so it loops over frames; the work inside a
 frame is vectorised over people and joints, and everything per person (presence,
 boxes) is computed once for the whole recording.
 """
+
 from __future__ import annotations
 
 import json
@@ -81,6 +82,7 @@ class OpenPoseError(HarError, ValueError):
 
 # ----------------------------------------------------------------------------- reading
 
+
 @dataclass(frozen=True)
 class OpenPoseSequence:
     """Every person of every frame of one OpenPose folder, in frame order.
@@ -88,13 +90,14 @@ class OpenPoseSequence:
     People of frame row t are `keypoints[offsets[t]:offsets[t + 1]]`; keypoints are
     (x, y, confidence) in the file's layout (25 or 18 joints), NaN where missing.
     """
+
     folder: Path
-    files: tuple[str, ...]            # file names in frame order
-    frames: np.ndarray                # (T,) int64 frame numbers, strictly increasing
-    offsets: np.ndarray               # (T + 1,) int64
-    keypoints: np.ndarray             # (N, J, 3) float64
-    layout: str | None                # "BODY_25", "COCO", or None when nobody was ever detected
-    normalised: bool                  # the files held [0, 1] coordinates
+    files: tuple[str, ...]  # file names in frame order
+    frames: np.ndarray  # (T,) int64 frame numbers, strictly increasing
+    offsets: np.ndarray  # (T + 1,) int64
+    keypoints: np.ndarray  # (N, J, 3) float64
+    layout: str | None  # "BODY_25", "COCO", or None when nobody was ever detected
+    normalised: bool  # the files held [0, 1] coordinates
     image_size: tuple[int, int] | None = None  # (width, height) the coordinates are pixels of
 
     def __len__(self) -> int:
@@ -112,7 +115,7 @@ class OpenPoseSequence:
 
     def people(self, t: int) -> np.ndarray:
         """(P, J, 3) people of frame row t (a row index, not a frame number)."""
-        return self.keypoints[self.offsets[t]:self.offsets[t + 1]]
+        return self.keypoints[self.offsets[t] : self.offsets[t + 1]]
 
     def coco18(self) -> np.ndarray:
         """(N, 18, 3) every person in COCO-18 joint order."""
@@ -120,14 +123,18 @@ class OpenPoseSequence:
             return self.keypoints[:, list(BODY25_TO_COCO18)]
         return self.keypoints
 
-    def operator_pose(self, rule: "OperatorRule | None" = None) -> np.ndarray:
+    def operator_pose(self, rule: OperatorRule | None = None) -> np.ndarray:
         """(T, 18, 3) the operator's COCO-18 joints per frame (see `choose_operator`); NaN where absent."""
         kp = self.coco18()
         return _pose_of(kp, choose_operator(kp, self.offsets, rule))
 
 
-def read_openpose_folder(folder: str | os.PathLike, layout: str = "auto", normalised: str | bool = "auto",
-                         image_size: tuple[int, int] | list[int] | None = None) -> OpenPoseSequence:
+def read_openpose_folder(
+    folder: str | os.PathLike,
+    layout: str = "auto",
+    normalised: str | bool = "auto",
+    image_size: tuple[int, int] | list[int] | None = None,
+) -> OpenPoseSequence:
     """Read every `*_keypoints.json` of `folder` in numeric frame order (see the module docstring)."""
     folder = Path(folder)
     if layout not in ("auto", *LAYOUT_VALUES):
@@ -157,13 +164,16 @@ def read_openpose_folder(folder: str | os.PathLike, layout: str = "auto", normal
     kp = _as_numbers(flat, folder, files, counts, expected or 0).reshape(-1, joints, 3)
     person_file = np.repeat(np.arange(len(files)), counts)
 
-    bad = (~np.isfinite(kp).all(axis=2) | (kp[..., 2] > MAX_CONFIDENCE) | (kp[..., 2] < 0)
-           | (kp[..., :2] < 0).any(axis=2))
+    bad = (
+        ~np.isfinite(kp).all(axis=2) | (kp[..., 2] > MAX_CONFIDENCE) | (kp[..., 2] < 0) | (kp[..., :2] < 0).any(axis=2)
+    )
     if bad.any():
         i, j = np.argwhere(bad)[0]
-        raise OpenPoseError(f"{folder / files[person_file[i]]}: person {i - offsets[person_file[i]]} joint {j} is "
-                            f"{kp[i, j].tolist()}; expected finite x, y >= 0 and a confidence in [0, 1] "
-                            f"(up to {MAX_CONFIDENCE} taken as heatmap overshoot)")
+        raise OpenPoseError(
+            f"{folder / files[person_file[i]]}: person {i - offsets[person_file[i]]} joint {j} is "
+            f"{kp[i, j].tolist()}; expected finite x, y >= 0 and a confidence in [0, 1] "
+            f"(up to {MAX_CONFIDENCE} taken as heatmap overshoot)"
+        )
     np.minimum(kp[..., 2], 1.0, out=kp[..., 2])
     missing = (kp[..., 2] == 0) | ((kp[..., 0] == 0) & (kp[..., 1] == 0))
     kp[missing] = np.nan
@@ -175,8 +185,16 @@ def read_openpose_folder(folder: str | os.PathLike, layout: str = "auto", normal
             kp[..., 1] *= size[1]
         else:
             _check_inside(kp, size, folder, files, person_file)
-    return OpenPoseSequence(folder=folder, files=tuple(files), frames=frames, offsets=offsets, keypoints=kp,
-                            layout=_LAYOUT_OF_COUNT.get(expected), normalised=is_normalised, image_size=size)
+    return OpenPoseSequence(
+        folder=folder,
+        files=tuple(files),
+        frames=frames,
+        offsets=offsets,
+        keypoints=kp,
+        layout=_LAYOUT_OF_COUNT.get(expected),
+        normalised=is_normalised,
+        image_size=size,
+    )
 
 
 def _frame_files(folder: Path) -> tuple[list[str], np.ndarray]:
@@ -189,12 +207,15 @@ def _frame_files(folder: Path) -> tuple[list[str], np.ndarray]:
             raise OpenPoseError(f"{folder / n}: is a folder, not a keypoints file (move it out of {folder})")
         m = _FRAME_NUMBER.search(n)
         if m is None:
-            raise OpenPoseError(f"{folder / n}: no frame number in the file name (expected e.g. "
-                                f"'video_000000000012{SUFFIX}' or '12{SUFFIX}')")
+            raise OpenPoseError(
+                f"{folder / n}: no frame number in the file name (expected e.g. "
+                f"'video_000000000012{SUFFIX}' or '12{SUFFIX}')"
+            )
         number = int(m.group(1))
         if number > MAX_FRAME_NUMBER:
-            raise OpenPoseError(f"{folder / n}: frame number {number} is beyond {MAX_FRAME_NUMBER} (not a frame "
-                                f"number a video has)")
+            raise OpenPoseError(
+                f"{folder / n}: frame number {number} is beyond {MAX_FRAME_NUMBER} (not a frame number a video has)"
+            )
         numbers.append(number)
     numbers = np.asarray(numbers, dtype=np.int64)
     order = np.argsort(numbers, kind="stable")
@@ -221,13 +242,17 @@ def _check_count(path: Path, person: int, count: int, expected: int | None, layo
     """The layout's value count once the first person fixes it under 'auto'; raises on any other count."""
     known = " or ".join(f"{n} ({name})" for name, n in LAYOUT_VALUES.items())
     if count not in _LAYOUT_OF_COUNT:
-        raise OpenPoseError(f"{path}: person {person} has {count} values in 'pose_keypoints_2d'; expected {known}, "
-                            f"i.e. joints x (x, y, confidence)")
+        raise OpenPoseError(
+            f"{path}: person {person} has {count} values in 'pose_keypoints_2d'; expected {known}, "
+            f"i.e. joints x (x, y, confidence)"
+        )
     if expected is None:
         return count
     why = f"layout={layout!r} was asked for" if layout != "auto" else "earlier files are"
-    raise OpenPoseError(f"{path}: person {person} has {count} values ({_LAYOUT_OF_COUNT[count]}) but {why} "
-                        f"{_LAYOUT_OF_COUNT[expected]} ({expected} values)")
+    raise OpenPoseError(
+        f"{path}: person {person} has {count} values ({_LAYOUT_OF_COUNT[count]}) but {why} "
+        f"{_LAYOUT_OF_COUNT[expected]} ({expected} values)"
+    )
 
 
 def _as_numbers(flat: list, folder: Path, files: list[str], counts: np.ndarray, per_person: int) -> np.ndarray:
@@ -249,8 +274,9 @@ def _as_numbers(flat: list, folder: Path, files: list[str], counts: np.ndarray, 
     raise OpenPoseError(f"{folder}: 'pose_keypoints_2d' values are not all numbers")  # pragma: no cover
 
 
-def _is_normalised(kp: np.ndarray, normalised: str | bool, folder: Path, files: list[str],
-                   person_file: np.ndarray) -> bool:
+def _is_normalised(
+    kp: np.ndarray, normalised: str | bool, folder: Path, files: list[str], person_file: np.ndarray
+) -> bool:
     xy = kp[..., :2]
     present = ~np.isnan(xy[..., 0])
     outside = present & ((xy < 0) | (xy > 1)).any(axis=-1)
@@ -258,20 +284,25 @@ def _is_normalised(kp: np.ndarray, normalised: str | bool, folder: Path, files: 
         return bool(present.any()) and not outside.any()
     if normalised and outside.any():
         i, j = np.argwhere(outside)[0]
-        raise OpenPoseError(f"{folder / files[person_file[i]]}: joint {j} at {xy[i, j].tolist()} is outside [0, 1] "
-                            f"but normalised=True was asked for")
+        raise OpenPoseError(
+            f"{folder / files[person_file[i]]}: joint {j} at {xy[i, j].tolist()} is outside [0, 1] "
+            f"but normalised=True was asked for"
+        )
     return bool(normalised)
 
 
-def _check_inside(kp: np.ndarray, size: tuple[int, int], folder: Path, files: list[str],
-                  person_file: np.ndarray) -> None:
+def _check_inside(
+    kp: np.ndarray, size: tuple[int, int], folder: Path, files: list[str], person_file: np.ndarray
+) -> None:
     xy = kp[..., :2]
     present = ~np.isnan(xy[..., 0])
     outside = present & ((xy < 0).any(axis=-1) | (xy[..., 0] > size[0]) | (xy[..., 1] > size[1]))
     if outside.any():
         i, j = np.argwhere(outside)[0]
-        raise OpenPoseError(f"{folder / files[person_file[i]]}: joint {j} at {xy[i, j].tolist()} lies outside the "
-                            f"image_size {list(size)} (width, height); is image_size right?")
+        raise OpenPoseError(
+            f"{folder / files[person_file[i]]}: joint {j} at {xy[i, j].tolist()} lies outside the "
+            f"image_size {list(size)} (width, height); is image_size right?"
+        )
 
 
 def _checked_image_size(image_size) -> tuple[int, int] | None:

@@ -1,6 +1,7 @@
 """Which of several detected people is the operator: acquire the largest, follow them, re-acquire
 after a long absence (the rules are in perception.openpose_json's docstring, section 'Choosing the operator').
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -9,12 +10,14 @@ import numpy as np
 
 # ----------------------------------------------------------------------------- choosing the operator
 
+
 @dataclass(frozen=True)
 class OperatorRule:
     """Parameters of the operator choice (rules 1-3 of the module docstring)."""
-    max_missing: int = 13     # frames (one second at the thesis's 13 fps) before falling back to the largest person
-    max_step: float = 0.5     # largest mean joint move per frame, as a fraction of the body's box diagonal
-    min_joints: int = 5       # present joints a person needs to be (re)acquired; drops 3-joint fragments
+
+    max_missing: int = 13  # frames (one second at the thesis's 13 fps) before falling back to the largest person
+    max_step: float = 0.5  # largest mean joint move per frame, as a fraction of the body's box diagonal
+    min_joints: int = 5  # present joints a person needs to be (re)acquired; drops 3-joint fragments
 
     def __post_init__(self):
         if self.max_missing < 0 or self.max_step <= 0 or self.min_joints < 1:
@@ -23,8 +26,8 @@ class OperatorRule:
 
 @dataclass(frozen=True)
 class OperatorChoice:
-    person: np.ndarray     # (T,) index into the keypoints of the operator in each frame row, -1 where absent
-    acquired: np.ndarray   # (T,) True where the operator was (re)acquired by size instead of followed
+    person: np.ndarray  # (T,) index into the keypoints of the operator in each frame row, -1 where absent
+    acquired: np.ndarray  # (T,) True where the operator was (re)acquired by size instead of followed
 
 
 def choose_operator(keypoints: np.ndarray, offsets: np.ndarray, rule: OperatorRule | None = None) -> OperatorChoice:
@@ -38,11 +41,11 @@ def choose_operator(keypoints: np.ndarray, offsets: np.ndarray, rule: OperatorRu
     if kp.ndim != 3 or kp.shape[2] < 2 or offsets.ndim != 1 or offsets[-1] != len(kp) or (np.diff(offsets) < 0).any():
         raise ValueError(f"keypoints {kp.shape} and offsets {offsets.shape} do not describe people per frame")
     xy = kp[..., :2]
-    present = ~np.isnan(xy).any(axis=-1)                                   # (N, J)
+    present = ~np.isnan(xy).any(axis=-1)  # (N, J)
     n_present = present.sum(axis=1)
     lo = np.where(present[..., None], xy, np.inf).min(axis=1)
     hi = np.where(present[..., None], xy, -np.inf).max(axis=1)
-    extent = np.where(n_present[:, None] > 0, hi - lo, 0.0)                # (N, 2)
+    extent = np.where(n_present[:, None] > 0, hi - lo, 0.0)  # (N, 2)
     area = extent[:, 0] * extent[:, 1]
     confidence = np.nansum(kp[..., 2], axis=1) if kp.shape[2] > 2 else n_present.astype(float)
     eligible = n_present >= rule.min_joints
@@ -61,15 +64,15 @@ def choose_operator(keypoints: np.ndarray, offsets: np.ndarray, rule: OperatorRu
             continue
         pick = -1
         if last >= 0 and t - last <= rule.max_missing + 1:
-            live = seen >= t - rule.max_missing - 1                         # (J,) joints recent enough to compare
+            live = seen >= t - rule.max_missing - 1  # (J,) joints recent enough to compare
             ref = ref_xy[live]
             ref_extent = ref.max(axis=0) - ref.min(axis=0)
             gate = rule.max_step * float(np.hypot(ref_extent[0], ref_extent[1]))
-            shared = present[a:b] & live                                    # (P, J)
+            shared = present[a:b] & live  # (P, J)
             n_shared = shared.sum(axis=1)
             step = xy0[a:b] - ref_xy
-            dist = np.where(shared, np.hypot(step[..., 0], step[..., 1]), np.inf)   # (P, J)
-            ok = (n_shared > 0) & (dist.sum(axis=1, where=shared) <= gate * n_shared)   # mean shared distance <= G
+            dist = np.where(shared, np.hypot(step[..., 0], step[..., 1]), np.inf)  # (P, J)
+            ok = (n_shared > 0) & (dist.sum(axis=1, where=shared) <= gate * n_shared)  # mean shared distance <= G
             if ok.any():
                 # Cost over the operator's live joints: each joint's distance, capped at the gate.
                 capped = np.minimum(dist, gate).sum(axis=1, where=live)
@@ -79,7 +82,7 @@ def choose_operator(keypoints: np.ndarray, offsets: np.ndarray, rule: OperatorRu
             order = np.lexsort((confidence[a:b], area[a:b], eligible[a:b]))
             pick = a + int(order[-1])
             acquired[t] = True
-            seen[:] = np.iinfo(np.int64).min // 2   # a new track: forget the old operator's joints
+            seen[:] = np.iinfo(np.int64).min // 2  # a new track: forget the old operator's joints
         if pick >= 0:
             p = present[pick]
             ref_xy[p] = xy[pick, p]

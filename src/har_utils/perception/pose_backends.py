@@ -13,6 +13,7 @@ Keyword options of `open_pose_backend` are passed to the backend as well (they w
 spec's), for what a string cannot carry (e.g. openpose_dnn's ``params=PafParams(...)``).
 Adding a backend: its module, one `POSE_BACKENDS.register(...)` line here.
 """
+
 from __future__ import annotations
 
 import os
@@ -36,6 +37,7 @@ class PoseInputError(HarError, ValueError):
 @runtime_checkable
 class FramePoses(Protocol):
     """Poses computed beforehand, looked up by the recording's frame index."""
+
     name: str
 
     def poses_at(self, frame: int) -> np.ndarray: ...
@@ -52,8 +54,10 @@ class OpenPoseJsonPoses:
     def __init__(self, folder: str | os.PathLike, image_size: tuple[int, int] | None = None):
         self.sequence = read_openpose_folder(folder, image_size=image_size)
         if self.sequence.units != "pixels":
-            raise PoseInputError(f"{folder}: normalised OpenPose coordinates need the colour image size "
-                                 f"(image_size=, or openpose_json:FOLDER?image_size=WxH)")
+            raise PoseInputError(
+                f"{folder}: normalised OpenPose coordinates need the colour image size "
+                f"(image_size=, or openpose_json:FOLDER?image_size=WxH)"
+            )
         self.row = {int(f): t for t, f in enumerate(self.sequence.frames)}
         self.people = self.sequence.coco18()
         self.name = f"openpose_json:{Path(folder).name}"
@@ -61,8 +65,10 @@ class OpenPoseJsonPoses:
     def poses_at(self, frame: int) -> np.ndarray:
         t = self.row.get(int(frame))
         if t is None:
-            raise PoseInputError(f"{self.sequence.folder}: no keypoints file for frame {frame} (it has frames "
-                                 f"{int(self.sequence.frames[0])}..{int(self.sequence.frames[-1])})")
+            raise PoseInputError(
+                f"{self.sequence.folder}: no keypoints file for frame {frame} (it has frames "
+                f"{int(self.sequence.frames[0])}..{int(self.sequence.frames[-1])})"
+            )
         a, b = self.sequence.offsets[t], self.sequence.offsets[t + 1]
         return self.people[a:b]
 
@@ -72,30 +78,49 @@ def _openpose_dnn(spec: Spec, **options) -> OpenPoseDnnBackend:
     if folder:
         return OpenPoseDnnBackend.from_folder(folder, **options)
     if "prototxt" not in options or "caffemodel" not in options:
-        raise SpecError(f"pose backend {spec.text!r}: give the model, openpose_dnn:FOLDER (OpenPose's "
-                        f"models/pose/coco) or openpose_dnn?prototxt=PATH&caffemodel=PATH")
+        raise SpecError(
+            f"pose backend {spec.text!r}: give the model, openpose_dnn:FOLDER (OpenPose's "
+            f"models/pose/coco) or openpose_dnn?prototxt=PATH&caffemodel=PATH"
+        )
     return OpenPoseDnnBackend(**options)
 
 
 POSE_BACKENDS = Registry("pose backend")
 POSE_BACKENDS.register(
-    "mediapipe", lambda s, **kw: MediaPipePoseBackend(**kw), "MediaPipe Pose (one person per image)", options={
+    "mediapipe",
+    lambda s, **kw: MediaPipePoseBackend(**kw),
+    "MediaPipe Pose (one person per image)",
+    options={
         "static_image_mode": Option(BOOL, "1: detect on every image (photographs), 0: track (video)", default=0),
         "min_visibility": Option(FLOAT, "landmark visibility below which a joint is missing", default=0.5),
         "min_detection_confidence": Option(FLOAT, "person detection threshold", default=0.5),
         "min_tracking_confidence": Option(FLOAT, "tracking threshold", default=0.5),
-        "threads": Option(INT, "threads of its two TFLite models (XNNPACK)", default=1)})
+        "threads": Option(INT, "threads of its two TFLite models (XNNPACK)", default=1),
+    },
+)
 POSE_BACKENDS.register(
-    "openpose_dnn", _openpose_dnn, "OpenPose's COCO Caffe model through OpenCV DNN, every person",
-    arg="FOLDER", arg_help="folder with pose_deploy_linevec.prototxt and pose_iter_440000.caffemodel",
-    arg_kind=PATH, options={"prototxt": Option(PATH, "network description (instead of FOLDER)"),
-                            "caffemodel": Option(PATH, "weights (instead of FOLDER)"),
-                            "input_height": Option(INT, "network input height, a multiple of 8", default=368)})
+    "openpose_dnn",
+    _openpose_dnn,
+    "OpenPose's COCO Caffe model through OpenCV DNN, every person",
+    arg="FOLDER",
+    arg_help="folder with pose_deploy_linevec.prototxt and pose_iter_440000.caffemodel",
+    arg_kind=PATH,
+    options={
+        "prototxt": Option(PATH, "network description (instead of FOLDER)"),
+        "caffemodel": Option(PATH, "weights (instead of FOLDER)"),
+        "input_height": Option(INT, "network input height, a multiple of 8", default=368),
+    },
+)
 POSE_BACKENDS.register(
-    "openpose_json", lambda s, **kw: OpenPoseJsonPoses(s.arg, **kw),
-    "the OpenPose binary's --write_json output of the recording's video, by frame number", arg="FOLDER",
-    arg_help="folder of *_keypoints.json", arg_kind=PATH, arg_required=True,
-    options={"image_size": Option(SIZE, "colour size, for normalised coordinates")})
+    "openpose_json",
+    lambda s, **kw: OpenPoseJsonPoses(s.arg, **kw),
+    "the OpenPose binary's --write_json output of the recording's video, by frame number",
+    arg="FOLDER",
+    arg_help="folder of *_keypoints.json",
+    arg_kind=PATH,
+    arg_required=True,
+    options={"image_size": Option(SIZE, "colour size, for normalised coordinates")},
+)
 
 
 def open_pose_backend(spec: str, **options) -> PoseBackend | FramePoses:

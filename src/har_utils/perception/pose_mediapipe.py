@@ -28,6 +28,7 @@ Choices
   image (MediaPipe extrapolates occluded and out-of-frame body parts) is missing: NaN x/y,
   confidence 0 (backends.PoseBackend). Pixels: normalised x * width, y * height.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -39,17 +40,30 @@ from ..core.errors import HarError
 from ..core.skeleton import COCO18_JOINTS, JOINT_INDEX
 
 N_LANDMARKS = 33
-EXTRA_HINT = ("MediaPipe Pose is the optional extra 'mediapipe': install mediapipe==0.10.14 with its pins by "
-              "`.venv/bin/python -m pip install -r environment-mediapipe.lock` (after environment.lock)")
+EXTRA_HINT = (
+    "MediaPipe Pose is the optional extra 'mediapipe': install mediapipe==0.10.14 with its pins by "
+    "`.venv/bin/python -m pip install -r environment-mediapipe.lock` (after environment.lock)"
+)
 
 # COCO-18 joint -> MediaPipe Pose landmark index (the neck is derived from both shoulders).
 MEDIAPIPE_TO_COCO18: dict[str, int] = {
     "nose": 0,
-    "r_shoulder": 12, "r_elbow": 14, "r_wrist": 16,
-    "l_shoulder": 11, "l_elbow": 13, "l_wrist": 15,
-    "r_hip": 24, "r_knee": 26, "r_ankle": 28,
-    "l_hip": 23, "l_knee": 25, "l_ankle": 27,
-    "r_eye": 5, "l_eye": 2, "r_ear": 8, "l_ear": 7,
+    "r_shoulder": 12,
+    "r_elbow": 14,
+    "r_wrist": 16,
+    "l_shoulder": 11,
+    "l_elbow": 13,
+    "l_wrist": 15,
+    "r_hip": 24,
+    "r_knee": 26,
+    "r_ankle": 28,
+    "l_hip": 23,
+    "l_knee": 25,
+    "l_ankle": 27,
+    "r_eye": 5,
+    "l_eye": 2,
+    "r_ear": 8,
+    "l_ear": 7,
 }
 _DIRECT = np.array([JOINT_INDEX[name] for name in MEDIAPIPE_TO_COCO18])
 _SOURCE = np.array(list(MEDIAPIPE_TO_COCO18.values()))
@@ -61,19 +75,28 @@ class MediaPipeUnavailable(HarError, ImportError):
     """mediapipe is missing or not the usable 0.10.14 install; the message names the extra."""
 
 
-def coco18_from_landmarks(landmarks: np.ndarray, image_size: tuple[int, int],
-                          min_visibility: float = 0.5) -> np.ndarray:
+def coco18_from_landmarks(
+    landmarks: np.ndarray, image_size: tuple[int, int], min_visibility: float = 0.5
+) -> np.ndarray:
     """(18, 3) COCO-18 x, y in pixels and confidence from MediaPipe's (33, 3 or 4) landmarks
     (normalised x, y, [z,] visibility; the last column is the visibility) for an image of
     `image_size` = (width, height). Missing joints: NaN x/y, confidence 0."""
     lm = np.asarray(landmarks, dtype=np.float64)
     if lm.ndim != 2 or lm.shape[0] != N_LANDMARKS or lm.shape[1] not in (3, 4):
-        raise ValueError(f"MediaPipe Pose landmarks must have shape (33, 3) or (33, 4) (x, y, [z,] visibility), "
-                         f"got {lm.shape}")
+        raise ValueError(
+            f"MediaPipe Pose landmarks must have shape (33, 3) or (33, 4) (x, y, [z,] visibility), got {lm.shape}"
+        )
     width, height = image_size
     x, y, visibility = lm[:, 0] * width, lm[:, 1] * height, lm[:, -1]
-    kept = ((visibility >= min_visibility) & np.isfinite(x) & np.isfinite(y)
-            & (x >= 0) & (x < width) & (y >= 0) & (y < height))
+    kept = (
+        (visibility >= min_visibility)
+        & np.isfinite(x)
+        & np.isfinite(y)
+        & (x >= 0)
+        & (x < width)
+        & (y >= 0)
+        & (y < height)
+    )
     out = np.full((len(COCO18_JOINTS), 3), np.nan)
     out[:, 2] = 0.0
     src = _SOURCE[kept[_SOURCE]]
@@ -92,13 +115,17 @@ def _import_mediapipe():
         raise MediaPipeUnavailable(f"mediapipe is not installed. {EXTRA_HINT}.") from err
     solutions = getattr(mp, "solutions", None)
     if solutions is None or not hasattr(solutions, "pose"):
-        raise MediaPipeUnavailable(f"mediapipe {getattr(mp, '__version__', '?')} has no bundled pose model "
-                                   f"(mp.solutions.pose; 1.x wheels ship no models). {EXTRA_HINT}.")
+        raise MediaPipeUnavailable(
+            f"mediapipe {getattr(mp, '__version__', '?')} has no bundled pose model "
+            f"(mp.solutions.pose; 1.x wheels ship no models). {EXTRA_HINT}."
+        )
     import google.protobuf
+
     if int(google.protobuf.__version__.split(".")[0]) >= 5:
         # mediapipe 0.10.14's solution graphs break on protobuf >= 5 (AttributeError deep inside).
-        raise MediaPipeUnavailable(f"mediapipe {mp.__version__} needs protobuf<5, found protobuf "
-                                   f"{google.protobuf.__version__}. {EXTRA_HINT}.")
+        raise MediaPipeUnavailable(
+            f"mediapipe {mp.__version__} needs protobuf<5, found protobuf {google.protobuf.__version__}. {EXTRA_HINT}."
+        )
     return mp
 
 
@@ -114,38 +141,56 @@ def _pose_with_threads(mp, threads: int):
             super()._modify_calculator_options(config, calculator_params)
             nodes = [n for n in config.node if n.calculator.startswith("InferenceCalculator")]
             if not nodes:
-                raise MediaPipeUnavailable(f"mediapipe {mp.__version__}: no InferenceCalculator in the pose graph "
-                                           f"to give {threads} threads. {EXTRA_HINT}.")
+                raise MediaPipeUnavailable(
+                    f"mediapipe {mp.__version__}: no InferenceCalculator in the pose graph "
+                    f"to give {threads} threads. {EXTRA_HINT}."
+                )
             for node in nodes:
                 node.options.Extensions[inference.InferenceCalculatorOptions.ext].delegate.xnnpack.num_threads = threads
+
     return Pose
 
 
 class MediaPipePoseBackend:
     """backends.PoseBackend with MediaPipe Pose (pose_landmark_full); one person per image."""
+
     name = "mediapipe_pose"
 
-    def __init__(self, static_image_mode: bool = False, model_complexity: int = 1, min_visibility: float = 0.5,
-                 min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
-                 threads: int = 1) -> None:
+    def __init__(
+        self,
+        static_image_mode: bool = False,
+        model_complexity: int = 1,
+        min_visibility: float = 0.5,
+        min_detection_confidence: float = 0.5,
+        min_tracking_confidence: float = 0.5,
+        threads: int = 1,
+    ) -> None:
         mp = _import_mediapipe()
         if int(threads) < 1:
             raise ValueError(f"threads={threads!r}: MediaPipe's inference needs at least 1 thread")
         self.threads = int(threads)
         if model_complexity != 1:
-            raise ValueError(f"model_complexity={model_complexity}: only 1 (pose_landmark_full) ships in the "
-                             f"mediapipe wheel; 0 and 2 would be downloaded at run time")
+            raise ValueError(
+                f"model_complexity={model_complexity}: only 1 (pose_landmark_full) ships in the "
+                f"mediapipe wheel; 0 and 2 would be downloaded at run time"
+            )
         self.min_visibility = float(min_visibility)
         self.stateful = not static_image_mode
         # what the results depend on (an extraction's work folder is resumed only with the same)
-        self.settings = {"static_image_mode": bool(static_image_mode), "model_complexity": int(model_complexity),
-                         "min_visibility": self.min_visibility,
-                         "min_detection_confidence": float(min_detection_confidence),
-                         "min_tracking_confidence": float(min_tracking_confidence)}
+        self.settings = {
+            "static_image_mode": bool(static_image_mode),
+            "model_complexity": int(model_complexity),
+            "min_visibility": self.min_visibility,
+            "min_detection_confidence": float(min_detection_confidence),
+            "min_tracking_confidence": float(min_tracking_confidence),
+        }
         pose_class = _pose_with_threads(mp, self.threads)
         self._make = lambda: pose_class(
-            static_image_mode=static_image_mode, model_complexity=model_complexity,
-            min_detection_confidence=min_detection_confidence, min_tracking_confidence=min_tracking_confidence)
+            static_image_mode=static_image_mode,
+            model_complexity=model_complexity,
+            min_detection_confidence=min_detection_confidence,
+            min_tracking_confidence=min_tracking_confidence,
+        )
         self._pose = self._make()
 
     def reset(self) -> None:
@@ -179,7 +224,7 @@ class MediaPipePoseBackend:
     def close(self) -> None:
         self._pose.close()
 
-    def __enter__(self) -> "MediaPipePoseBackend":
+    def __enter__(self) -> MediaPipePoseBackend:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -52,6 +52,7 @@ Output: (P, 18, 3) COCO-18 (skeleton.COCO18_JOINTS order) x, y in pixels of the 
 centres mapped to image pixel centres; confidence clipped to [0, 1]; a joint not found is NaN x/y
 with confidence 0 (backends.PoseBackend).
 """
+
 from __future__ import annotations
 
 import os
@@ -65,22 +66,25 @@ from ..core.errors import HarError
 from ..core.skeleton import COCO18_JOINTS, JOINT_INDEX
 
 N_JOINTS = len(COCO18_JOINTS)
-N_MAPS = 57                        # heat maps + 19 limbs x (x, y) PAF channels
-STRIDE = 8                         # network output = input / 8
+N_MAPS = 57  # heat maps + 19 limbs x (x, y) PAF channels
+STRIDE = 8  # network output = input / 8
 PROTOTXT = "pose_deploy_linevec.prototxt"
 CAFFEMODEL = "pose_iter_440000.caffemodel"
-WHERE_TO_GET = (f"both files come with OpenPose: {PROTOTXT} is in the OpenPose repository under models/pose/coco/, "
-                f"{CAFFEMODEL} (~200 MB) is fetched by OpenPose's models/getModels.sh into models/pose/coco/")
+WHERE_TO_GET = (
+    f"both files come with OpenPose: {PROTOTXT} is in the OpenPose repository under models/pose/coco/, "
+    f"{CAFFEMODEL} (~200 MB) is fetched by OpenPose's models/getModels.sh into models/pose/coco/"
+)
 
 
 @dataclass(frozen=True)
 class PafLimb:
     """One limb of the COCO PAF model: joint indices and the two PAF channels of the 57 maps."""
+
     a: int
     b: int
     paf_x: int
     paf_y: int
-    redundant: bool = False     # only completes people (shoulder->ear), never starts one
+    redundant: bool = False  # only completes people (shoulder->ear), never starts one
 
 
 def _limb(a: str, b: str, paf_x: int, redundant: bool = False) -> PafLimb:
@@ -89,28 +93,40 @@ def _limb(a: str, b: str, paf_x: int, redundant: bool = False) -> PafLimb:
 
 # OpenPose's COCO PAF order (tree from the neck outwards) and each limb's PAF channels.
 PAF_LIMBS: tuple[PafLimb, ...] = (
-    _limb("neck", "r_shoulder", 31), _limb("neck", "l_shoulder", 39),
-    _limb("r_shoulder", "r_elbow", 33), _limb("r_elbow", "r_wrist", 35),
-    _limb("l_shoulder", "l_elbow", 41), _limb("l_elbow", "l_wrist", 43),
-    _limb("neck", "r_hip", 19), _limb("r_hip", "r_knee", 21), _limb("r_knee", "r_ankle", 23),
-    _limb("neck", "l_hip", 25), _limb("l_hip", "l_knee", 27), _limb("l_knee", "l_ankle", 29),
-    _limb("neck", "nose", 47), _limb("nose", "r_eye", 49), _limb("r_eye", "r_ear", 53),
-    _limb("nose", "l_eye", 51), _limb("l_eye", "l_ear", 55),
-    _limb("r_shoulder", "r_ear", 37, redundant=True), _limb("l_shoulder", "l_ear", 45, redundant=True),
+    _limb("neck", "r_shoulder", 31),
+    _limb("neck", "l_shoulder", 39),
+    _limb("r_shoulder", "r_elbow", 33),
+    _limb("r_elbow", "r_wrist", 35),
+    _limb("l_shoulder", "l_elbow", 41),
+    _limb("l_elbow", "l_wrist", 43),
+    _limb("neck", "r_hip", 19),
+    _limb("r_hip", "r_knee", 21),
+    _limb("r_knee", "r_ankle", 23),
+    _limb("neck", "l_hip", 25),
+    _limb("l_hip", "l_knee", 27),
+    _limb("l_knee", "l_ankle", 29),
+    _limb("neck", "nose", 47),
+    _limb("nose", "r_eye", 49),
+    _limb("r_eye", "r_ear", 53),
+    _limb("nose", "l_eye", 51),
+    _limb("l_eye", "l_ear", 55),
+    _limb("r_shoulder", "r_ear", 37, redundant=True),
+    _limb("l_shoulder", "l_ear", 45, redundant=True),
 )
 
 
 @dataclass(frozen=True)
 class PafParams:
     """Thresholds of the grouping; defaults from CMU's reference demo."""
-    peak_threshold: float = 0.1       # heat-map value a peak must exceed
-    peak_sigma: float = 3.0           # Gaussian smoothing before peak finding, in map pixels (0 = none)
-    max_peaks: int = 64               # strongest peaks kept per joint (OpenPose: 64), bounds the pair count
-    paf_threshold: float = 0.05       # PAF projection a sample must exceed
-    min_above_fraction: float = 0.8   # fraction of samples above paf_threshold
-    n_samples: int = 10               # points read along a candidate limb
-    min_parts: int = 4                # a person needs at least this many joints
-    min_mean_score: float = 0.4       # and at least this total score per joint
+
+    peak_threshold: float = 0.1  # heat-map value a peak must exceed
+    peak_sigma: float = 3.0  # Gaussian smoothing before peak finding, in map pixels (0 = none)
+    max_peaks: int = 64  # strongest peaks kept per joint (OpenPose: 64), bounds the pair count
+    paf_threshold: float = 0.05  # PAF projection a sample must exceed
+    min_above_fraction: float = 0.8  # fraction of samples above paf_threshold
+    n_samples: int = 10  # points read along a candidate limb
+    min_parts: int = 4  # a person needs at least this many joints
+    min_mean_score: float = 0.4  # and at least this total score per joint
 
 
 class OpenPoseDnnError(HarError, ValueError):
@@ -123,6 +139,7 @@ class OpenPoseModelMissing(HarError, FileNotFoundError):
 
 # ----------------------------------------------------------------------------- grouping
 
+
 def find_peaks(heatmaps: np.ndarray, params: PafParams = PafParams()) -> list[np.ndarray]:
     """Per joint, an (n, 3) array of peaks (x, y in map pixels, confidence), strongest first,
     at most `params.max_peaks`."""
@@ -130,8 +147,9 @@ def find_peaks(heatmaps: np.ndarray, params: PafParams = PafParams()) -> list[np
     c, h, w = heatmaps.shape
     smooth = heatmaps
     if params.peak_sigma > 0:
-        smooth = np.stack([cv2.GaussianBlur(m, (0, 0), params.peak_sigma, borderType=cv2.BORDER_REFLECT)
-                           for m in heatmaps])
+        smooth = np.stack(
+            [cv2.GaussianBlur(m, (0, 0), params.peak_sigma, borderType=cv2.BORDER_REFLECT) for m in heatmaps]
+        )
     # Only pixels above the threshold can be peaks: compare those with their 8 neighbours (outside = -inf).
     joint, ys, xs = np.unravel_index(np.flatnonzero(smooth > params.peak_threshold), smooth.shape)
     value = smooth[joint, ys, xs]
@@ -148,13 +166,13 @@ def find_peaks(heatmaps: np.ndarray, params: PafParams = PafParams()) -> list[np
                 # Strict against earlier neighbours, >= against later ones: one pixel of a flat top survives.
                 is_peak &= (value >= neighbour(dy, dx)) if (dy, dx) > (0, 0) else (value > neighbour(dy, dx))
     joint, ys, xs, value = joint[is_peak], ys[is_peak], xs[is_peak], value[is_peak]
-    dx = _vertex_offset(neighbour(0, -1), neighbour(0, 1), value)      # neighbour() now sees the peaks only
+    dx = _vertex_offset(neighbour(0, -1), neighbour(0, 1), value)  # neighbour() now sees the peaks only
     dy = _vertex_offset(neighbour(-1, 0), neighbour(1, 0), value)
     points = np.column_stack([xs + dx, ys + dy, heatmaps[joint, ys, xs]]).astype(np.float64)
     peaks = []
     for j in range(c):
         own = points[joint == j]
-        peaks.append(own[np.argsort(-own[:, 2], kind="stable")[:params.max_peaks]])
+        peaks.append(own[np.argsort(-own[:, 2], kind="stable")[: params.max_peaks]])
     return peaks
 
 
@@ -168,18 +186,19 @@ def _vertex_offset(before: np.ndarray, after: np.ndarray, peak: np.ndarray) -> n
     return np.clip(offset, -0.5, 0.5)
 
 
-def score_limb(cand_a: np.ndarray, cand_b: np.ndarray, paf_x: np.ndarray, paf_y: np.ndarray,
-               params: PafParams = PafParams()) -> np.ndarray:
+def score_limb(
+    cand_a: np.ndarray, cand_b: np.ndarray, paf_x: np.ndarray, paf_y: np.ndarray, params: PafParams = PafParams()
+) -> np.ndarray:
     """(n_a, n_b) connection scores (mean PAF projection + distance prior); -inf where not a candidate."""
     h, w = paf_x.shape
-    delta = cand_b[None, :, :2] - cand_a[:, None, :2]                       # (na, nb, 2)
+    delta = cand_b[None, :, :2] - cand_a[:, None, :2]  # (na, nb, 2)
     norm = np.linalg.norm(delta, axis=-1)
     unit = delta / np.where(norm > 1e-6, norm, 1.0)[..., None]
     t = np.linspace(0.0, 1.0, params.n_samples)
-    samples = cand_a[:, None, None, :2] + t[None, None, :, None] * delta[:, :, None, :]   # (na, nb, S, 2)
+    samples = cand_a[:, None, None, :2] + t[None, None, :, None] * delta[:, :, None, :]  # (na, nb, S, 2)
     xs = np.clip(np.rint(samples[..., 0]).astype(np.intp), 0, w - 1)
     ys = np.clip(np.rint(samples[..., 1]).astype(np.intp), 0, h - 1)
-    projection = paf_x[ys, xs] * unit[..., None, 0] + paf_y[ys, xs] * unit[..., None, 1]   # (na, nb, S)
+    projection = paf_x[ys, xs] * unit[..., None, 0] + paf_y[ys, xs] * unit[..., None, 1]  # (na, nb, S)
     prior = np.minimum(0.5 * h / np.where(norm > 1e-6, norm, 1.0) - 1.0, 0.0)
     score = projection.mean(axis=-1) + prior
     above = (projection > params.paf_threshold).mean(axis=-1) > params.min_above_fraction
@@ -190,7 +209,7 @@ def score_limb(cand_a: np.ndarray, cand_b: np.ndarray, paf_x: np.ndarray, paf_y:
 def match_limb(scores: np.ndarray) -> np.ndarray:
     """Greedy bipartite matching: (m, 3) rows (index in A, index in B, score) by decreasing score."""
     ia, ib = np.nonzero(np.isfinite(scores))
-    order = np.lexsort((ib, ia, -scores[ia, ib]))     # score descending, ties by index: deterministic
+    order = np.lexsort((ib, ia, -scores[ia, ib]))  # score descending, ties by index: deterministic
     used_a: set[int] = set()
     used_b: set[int] = set()
     kept = []
@@ -206,10 +225,10 @@ def match_limb(scores: np.ndarray) -> np.ndarray:
     return np.array(kept, dtype=np.float64).reshape(-1, 3)
 
 
-@dataclass(eq=False)   # people are compared by identity (list.remove)
+@dataclass(eq=False)  # people are compared by identity (list.remove)
 class _Person:
-    parts: np.ndarray        # (18,) global candidate id, -1 = none
-    score: float             # joint confidences + connection scores
+    parts: np.ndarray  # (18,) global candidate id, -1 = none
+    score: float  # joint confidences + connection scores
 
     @property
     def count(self) -> int:
@@ -232,7 +251,7 @@ def assemble_people(peaks: list[np.ndarray], maps: np.ndarray, params: PafParams
             holders = [p for p in people if p.parts[limb.a] == ga or p.parts[limb.b] == gb]
             if len(holders) == 2:
                 first, second = holders
-                if not ((first.parts >= 0) & (second.parts >= 0)).any():   # disjoint halves of one person
+                if not ((first.parts >= 0) & (second.parts >= 0)).any():  # disjoint halves of one person
                     first.parts = np.where(second.parts >= 0, second.parts, first.parts)
                     first.score += second.score + conn
                     people.remove(second)
@@ -256,14 +275,15 @@ def assemble_people(peaks: list[np.ndarray], maps: np.ndarray, params: PafParams
     return out
 
 
-def parse_openpose_output(maps: np.ndarray, image_size: tuple[int, int],
-                          params: PafParams = PafParams()) -> np.ndarray:
+def parse_openpose_output(maps: np.ndarray, image_size: tuple[int, int], params: PafParams = PafParams()) -> np.ndarray:
     """Every person in OpenPose COCO maps (57, h, w) as (P, 18, 3) x, y in pixels of an image of
     `image_size` = (width, height), confidence in [0, 1]; missing joints NaN x/y and confidence 0."""
     maps = np.asarray(maps)
     if maps.ndim != 3 or maps.shape[0] != N_MAPS:
-        raise OpenPoseDnnError(f"OpenPose COCO maps must have shape ({N_MAPS}, h, w) (18 heat maps, background, "
-                               f"38 PAF channels), got {maps.shape}")
+        raise OpenPoseDnnError(
+            f"OpenPose COCO maps must have shape ({N_MAPS}, h, w) (18 heat maps, background, "
+            f"38 PAF channels), got {maps.shape}"
+        )
     if maps.shape[1] < 2 or maps.shape[2] < 2:
         raise OpenPoseDnnError(f"OpenPose maps of shape {maps.shape} are too small to hold a person")
     if not np.isfinite(maps).all():
@@ -283,44 +303,64 @@ def parse_openpose_output(maps: np.ndarray, image_size: tuple[int, int],
 
 # ----------------------------------------------------------------------------- network
 
+
 def _require_file(path: Path, what: str) -> Path:
     if not path.is_file():
-        raise OpenPoseModelMissing(f"OpenPose {what} not found: {path}. The COCO body model must be supplied by "
-                                   f"the user ({WHERE_TO_GET}); pass their paths or the folder holding them.")
+        raise OpenPoseModelMissing(
+            f"OpenPose {what} not found: {path}. The COCO body model must be supplied by "
+            f"the user ({WHERE_TO_GET}); pass their paths or the folder holding them."
+        )
     return path
 
 
 class OpenPoseDnnBackend:
     """backends.PoseBackend: the OpenPose COCO Caffe model via OpenCV DNN plus PAF grouping."""
+
     name = "openpose_dnn"
 
-    def __init__(self, prototxt: str | os.PathLike, caffemodel: str | os.PathLike, input_height: int = 368,
-                 params: PafParams = PafParams(), scale: float = 1.0 / 256.0, mean: float = 128.0) -> None:
+    def __init__(
+        self,
+        prototxt: str | os.PathLike,
+        caffemodel: str | os.PathLike,
+        input_height: int = 368,
+        params: PafParams = PafParams(),
+        scale: float = 1.0 / 256.0,
+        mean: float = 128.0,
+    ) -> None:
         self.prototxt = _require_file(Path(prototxt), "network description (prototxt)")
         self.caffemodel = _require_file(Path(caffemodel), "weights (caffemodel)")
         if input_height < STRIDE or input_height % STRIDE:
             raise OpenPoseDnnError(f"input_height must be a positive multiple of {STRIDE}, got {input_height}")
         if not hasattr(cv2.dnn, "readNetFromCaffe"):
-            raise OpenPoseDnnError(f"OpenCV {cv2.__version__} has no Caffe importer (OpenCV 5 removed it); the "
-                                   f"project pins opencv-python-headless 4.14.0.94 (environment.lock)")
+            raise OpenPoseDnnError(
+                f"OpenCV {cv2.__version__} has no Caffe importer (OpenCV 5 removed it); the "
+                f"project pins opencv-python-headless 4.14.0.94 (environment.lock)"
+            )
         try:
             self._net = cv2.dnn.readNetFromCaffe(str(self.prototxt), str(self.caffemodel))
         except cv2.error as err:
-            raise OpenPoseDnnError(f"OpenCV cannot read the Caffe model {self.prototxt} + {self.caffemodel}: "
-                                   f"{str(err).strip().splitlines()[-1]}") from err
+            raise OpenPoseDnnError(
+                f"OpenCV cannot read the Caffe model {self.prototxt} + {self.caffemodel}: "
+                f"{str(err).strip().splitlines()[-1]}"
+            ) from err
         # OpenCV reads a file that is no NetParameter as an empty one and fails only at forward.
-        unweighted = [n for n in self._net.getLayerNames()
-                      if self._net.getLayer(n).type == "Convolution" and not self._net.getLayer(n).blobs]
+        unweighted = [
+            n
+            for n in self._net.getLayerNames()
+            if self._net.getLayer(n).type == "Convolution" and not self._net.getLayer(n).blobs
+        ]
         if unweighted:
-            raise OpenPoseDnnError(f"{self.caffemodel} holds no weights for layer(s) {unweighted[:3]} of "
-                                   f"{self.prototxt}: not the weights of this network, or an empty/damaged file")
+            raise OpenPoseDnnError(
+                f"{self.caffemodel} holds no weights for layer(s) {unweighted[:3]} of "
+                f"{self.prototxt}: not the weights of this network, or an empty/damaged file"
+            )
         self.input_height = int(input_height)
         self.params = params
         self.scale = float(scale)
         self.mean = float(mean)
 
     @classmethod
-    def from_folder(cls, folder: str | os.PathLike, **kwargs) -> "OpenPoseDnnBackend":
+    def from_folder(cls, folder: str | os.PathLike, **kwargs) -> OpenPoseDnnBackend:
         """The model from a folder holding pose_deploy_linevec.prototxt and pose_iter_440000.caffemodel
         (OpenPose's models/pose/coco/)."""
         folder = Path(folder)
@@ -342,8 +382,10 @@ class OpenPoseDnnBackend:
         self._net.setInput(blob)
         out = self._net.forward()
         if out.ndim != 4 or out.shape[0] != 1 or out.shape[1] != N_MAPS:
-            raise OpenPoseDnnError(f"{self.prototxt}: the network outputs {out.shape}; OpenPose's COCO model gives "
-                                   f"(1, {N_MAPS}, h, w) (MPI gives 44 and BODY_25 78 channels: other models)")
+            raise OpenPoseDnnError(
+                f"{self.prototxt}: the network outputs {out.shape}; OpenPose's COCO model gives "
+                f"(1, {N_MAPS}, h, w) (MPI gives 44 and BODY_25 78 channels: other models)"
+            )
         # cv2.resize works on (h, w, channels); cubic as OpenPose's resize-and-merge.
         maps = cv2.resize(np.ascontiguousarray(out[0].transpose(1, 2, 0)), (in_w, in_h), interpolation=cv2.INTER_CUBIC)
         return maps.reshape(in_h, in_w, N_MAPS).transpose(2, 0, 1)

@@ -1,4 +1,5 @@
 """The simulator's one error: a setting (operators, runs, scale, variant, realistic edits) out of range."""
+
 from __future__ import annotations
 
 from ..core.errors import HarError

@@ -5,6 +5,7 @@ the keyframed body state and the stick figure's 3-D joints, before any sensor se
 RGB-D renderer (sim.scene, capture.sources.SyntheticRGBDSource), so both show the same motion for the
 same seed. The underscore names are the sim package's internals, shared by its modules.
 """
+
 from __future__ import annotations
 
 import math
@@ -17,14 +18,14 @@ from .errors import SimulatorError
 from .numeric import _ar1, _unit
 
 # Fractions of body height (Drillis & Contini; Winter, Biomechanics of Human Movement, Fig. 4.1).
-_HIP_HEIGHT = 0.530 - 0.008      # a little knee bend: the legs are never locked straight
+_HIP_HEIGHT = 0.530 - 0.008  # a little knee bend: the legs are never locked straight
 _SHOULDER_HEIGHT = 0.818
 _UPPER_ARM, _FOREARM = 0.186, 0.146
 _THIGH, _SHANK, _ANKLE_HEIGHT = 0.245, 0.246, 0.039
-_HIP_WIDTH = 0.115               # between OpenPose's hip keypoints (wider than the joint centres)
+_HIP_WIDTH = 0.115  # between OpenPose's hip keypoints (wider than the joint centres)
 _HEAD_UP, _NOSE_FWD, _EYE_SIDE, _EAR_SIDE = 0.100, 0.055, 0.018, 0.044
-_STEP = 0.38                     # step length / height while walking
-_SCREWDRIVER = 0.06              # a screwing wrist stands this much further off the work surface
+_STEP = 0.38  # step length / height while walking
+_SCREWDRIVER = 0.06  # a screwing wrist stands this much further off the work surface
 
 _J = JOINT_INDEX
 _N_J = len(COCO18_JOINTS)
@@ -32,34 +33,45 @@ _N_J = len(COCO18_JOINTS)
 
 # ----------------------------------------------------------------------------- operators
 
+
 @dataclass(frozen=True)
 class Operator:
     """One simulated person: body size, tempo and working style."""
+
     id: str
-    height_m: float = 1.75        # body scale: every limb length is a fixed fraction of it
-    speed: float = 1.0            # > 1 works faster: durations are divided by it
-    handedness: str = "right"     # the hand that receives, screws and presses
+    height_m: float = 1.75  # body scale: every limb length is a fixed fraction of it
+    speed: float = 1.0  # > 1 works faster: durations are divided by it
+    handedness: str = "right"  # the hand that receives, screws and presses
     shoulder_ratio: float = 0.235  # shoulder keypoint distance / height
-    elbow_flare: float = 0.35     # 0..1: how far the elbows swing out while working
-    lean_bias_deg: float = 3.0    # forward bend beyond what reaching needs
-    screw_hz: float = 1.6         # hand circling frequency while screwing
+    elbow_flare: float = 0.35  # 0..1: how far the elbows swing out while working
+    lean_bias_deg: float = 3.0  # forward bend beyond what reaching needs
+    screw_hz: float = 1.6  # hand circling frequency while screwing
     screw_amp_m: float = 0.025
-    sway_m: float = 0.012         # standing sway of the body
-    precision_m: float = 0.015    # spread of hand placement around a work location
-    stance_m: float = 0.26        # ankle separation
+    sway_m: float = 0.012  # standing sway of the body
+    precision_m: float = 0.015  # spread of hand placement around a work location
+    stance_m: float = 0.26  # ankle separation
 
     def __post_init__(self):
-        limits = {"height_m": (1.2, 2.2), "speed": (0.3, 3.0), "shoulder_ratio": (0.15, 0.32),
-                  "elbow_flare": (0.0, 1.0), "lean_bias_deg": (-10.0, 30.0), "screw_hz": (0.2, 5.0),
-                  "screw_amp_m": (0.0, 0.1), "sway_m": (0.0, 0.1), "precision_m": (0.0, 0.1),
-                  "stance_m": (0.05, 0.6)}
+        limits = {
+            "height_m": (1.2, 2.2),
+            "speed": (0.3, 3.0),
+            "shoulder_ratio": (0.15, 0.32),
+            "elbow_flare": (0.0, 1.0),
+            "lean_bias_deg": (-10.0, 30.0),
+            "screw_hz": (0.2, 5.0),
+            "screw_amp_m": (0.0, 0.1),
+            "sway_m": (0.0, 0.1),
+            "precision_m": (0.0, 0.1),
+            "stance_m": (0.05, 0.6),
+        }
         for name, (lo, hi) in limits.items():
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and lo <= v <= hi):
                 raise SimulatorError(f"Operator {self.id!r}: field {name!r} = {v!r} is outside [{lo}, {hi}]")
         if self.handedness not in ("right", "left"):
-            raise SimulatorError(f"Operator {self.id!r}: field 'handedness' must be 'right' or 'left', "
-                             f"got {self.handedness!r}")
+            raise SimulatorError(
+                f"Operator {self.id!r}: field 'handedness' must be 'right' or 'left', got {self.handedness!r}"
+            )
 
 
 def default_operators(n: int, rng: np.random.Generator) -> list[Operator]:
@@ -73,20 +85,22 @@ def default_operators(n: int, rng: np.random.Generator) -> list[Operator]:
     speed_u = (rng.permutation(n) + 0.5 + 0.4 * (rng.random(n) - 0.5)) / n
     ops = []
     for i in range(n):
-        ops.append(Operator(
-            id=f"op{i + 1}",
-            height_m=round(1.58 + 0.34 * float(height_u[i]), 3),
-            speed=round(0.86 + 0.28 * float(speed_u[i]), 3),
-            handedness="right" if rng.random() < 0.88 else "left",
-            shoulder_ratio=round(0.222 + 0.02 * float(height_u[i]) + float(rng.uniform(-0.003, 0.003)), 4),
-            elbow_flare=round(0.15 + 0.5 * rng.random(), 3),
-            lean_bias_deg=round(float(rng.uniform(0.0, 8.0)), 2),
-            screw_hz=round(float(rng.uniform(1.1, 2.1)), 3),
-            screw_amp_m=round(float(rng.uniform(0.015, 0.035)), 4),
-            sway_m=round(float(rng.uniform(0.006, 0.02)), 4),
-            precision_m=round(float(rng.uniform(0.008, 0.025)), 4),
-            stance_m=round(float(rng.uniform(0.2, 0.32)), 3),
-        ))
+        ops.append(
+            Operator(
+                id=f"op{i + 1}",
+                height_m=round(1.58 + 0.34 * float(height_u[i]), 3),
+                speed=round(0.86 + 0.28 * float(speed_u[i]), 3),
+                handedness="right" if rng.random() < 0.88 else "left",
+                shoulder_ratio=round(0.222 + 0.02 * float(height_u[i]) + float(rng.uniform(-0.003, 0.003)), 4),
+                elbow_flare=round(0.15 + 0.5 * rng.random(), 3),
+                lean_bias_deg=round(float(rng.uniform(0.0, 8.0)), 2),
+                screw_hz=round(float(rng.uniform(1.1, 2.1)), 3),
+                screw_amp_m=round(float(rng.uniform(0.015, 0.035)), 4),
+                sway_m=round(float(rng.uniform(0.006, 0.02)), 4),
+                precision_m=round(float(rng.uniform(0.008, 0.025)), 4),
+                stance_m=round(float(rng.uniform(0.2, 0.32)), 3),
+            )
+        )
     return ops
 
 
@@ -97,8 +111,8 @@ def _two_bone(root: np.ndarray, target: np.ndarray, l1: float, l2: float, pole: 
     dist = np.linalg.norm(d, axis=-1, keepdims=True)
     n = d / np.maximum(dist, 1e-9)
     reach = np.clip(dist, abs(l1 - l2) + 1e-3, (l1 + l2) * 0.999)
-    a = (l1 ** 2 - l2 ** 2 + reach ** 2) / (2.0 * reach)
-    h = np.sqrt(np.maximum(l1 ** 2 - a ** 2, 0.0))
+    a = (l1**2 - l2**2 + reach**2) / (2.0 * reach)
+    h = np.sqrt(np.maximum(l1**2 - a**2, 0.0))
     p = pole - np.sum(pole * n, axis=-1, keepdims=True) * n
     # A pole parallel to the limb has no bending plane: fall back to world "down".
     degenerate = np.linalg.norm(p, axis=-1, keepdims=True) < 1e-6
@@ -121,8 +135,21 @@ def _near_angle(target_deg: float, current_deg: float) -> float:
 
 # ----------------------------------------------------------------------------- keyframed body state
 
-_CHANNELS = {"root": 2, "yaw": 1, "knee": 1, "lean": 1, "focus": 3, "screw": 1, "press": 1,
-             "r_w": 1, "r_c": 1, "r_t": 3, "l_w": 1, "l_c": 1, "l_t": 3}
+_CHANNELS = {
+    "root": 2,
+    "yaw": 1,
+    "knee": 1,
+    "lean": 1,
+    "focus": 3,
+    "screw": 1,
+    "press": 1,
+    "r_w": 1,
+    "r_c": 1,
+    "r_t": 3,
+    "l_w": 1,
+    "l_c": 1,
+    "l_t": 3,
+}
 
 
 class _Keyframes:
@@ -153,7 +180,7 @@ class _Keyframes:
         if self.times and t <= self.times[-1]:
             if not values:
                 return
-            t = self.times[-1] + 1e-3   # a phase squeezed to nothing at tiny scales: near-instant move
+            t = self.times[-1] + 1e-3  # a phase squeezed to nothing at tiny scales: near-instant move
         self.times.append(float(t))
         self.values.append(self.state.copy())
 
@@ -166,18 +193,19 @@ class _Keyframes:
             f = np.arange(n, dtype=float)
             i = np.clip(np.searchsorted(t, f, side="right") - 1, 0, len(t) - 2)
             s = np.clip((f - t[i]) / (t[i + 1] - t[i]), 0.0, 1.0)
-            b = s ** 3 * (10.0 - 15.0 * s + 6.0 * s ** 2)   # minimum-jerk profile
+            b = s**3 * (10.0 - 15.0 * s + 6.0 * s**2)  # minimum-jerk profile
             out = v[i] + (v[i + 1] - v[i]) * b[:, None]
         return {name: out[:, sl] if sl.stop - sl.start > 1 else out[:, sl.start] for name, sl in self.slices.items()}
 
 
 # ----------------------------------------------------------------------------- planning the steps
 
+
 @dataclass
 class _Stand:
     xy: np.ndarray
-    yaw: float                     # degrees
-    via: tuple = ()                # access points walked through (CCD table ends)
+    yaw: float  # degrees
+    via: tuple = ()  # access points walked through (CCD table ends)
 
     @property
     def right(self) -> np.ndarray:
@@ -197,8 +225,8 @@ class _Step:
     kind: str
     spec: dict
     frames: int
-    stands: list                   # stands visited in order (first = where the transition goes)
-    targets: list = field(default_factory=list)   # wrist targets (world) per target
+    stands: list  # stands visited in order (first = where the transition goes)
+    targets: list = field(default_factory=list)  # wrist targets (world) per target
     locations: list = field(default_factory=list)  # work locations per target (where pieces end up)
     choices: dict = field(default_factory=dict)
 
@@ -214,7 +242,7 @@ class _Recorder:
         self.standoff = float(self.sim["scene"]["hand_standoff_m"])
         H = op.height_m
         self.arm = (_UPPER_ARM + _FOREARM) * H
-        self.handed: list[float] = []              # frame of each handover's receipt
+        self.handed: list[float] = []  # frame of each handover's receipt
         self.content_start: dict[int, float] = {}  # step index -> frame its own motion starts after the walk
         self.pick_place: dict[tuple[int, int], tuple[float, float]] = {}
 
@@ -326,14 +354,27 @@ def _walk_plan(rec: _Recorder, a: _Stand, b: _Stand, yaw_now: float):
 
 # ----------------------------------------------------------------------------- rendering the steps
 
+
 def _walk(rec: _Recorder, keys: _Keyframes, way: list, t0: float, t1: float, goal: _Stand) -> None:
     rel = np.array([max(w[0], 1e-3) for w in way])
     bounds = t0 + (t1 - t0) * np.concatenate([[0.0], np.cumsum(rel)]) / rel.sum()
     lean = rec.op.lean_bias_deg
     carrying = {h: keys.get(f"{h}_c") for h in "rl"}
     for (_dt, p, yaw), tb in zip(way, bounds[1:], strict=False):
-        keys.to(tb, root=p, yaw=yaw, knee=0.0, lean=lean, focus=rec.focus_ahead(goal), screw=0.0, press=0.0,
-                r_w=0.0, l_w=0.0, r_c=carrying["r"], l_c=carrying["l"])
+        keys.to(
+            tb,
+            root=p,
+            yaw=yaw,
+            knee=0.0,
+            lean=lean,
+            focus=rec.focus_ahead(goal),
+            screw=0.0,
+            press=0.0,
+            r_w=0.0,
+            l_w=0.0,
+            r_c=carrying["r"],
+            l_c=carrying["l"],
+        )
 
 
 def _render_rest(rec, keys, step, t0, t1):
@@ -375,17 +416,38 @@ def _render_work(rec, keys, step, t0, t1):
         knee = rec.knee_for(target)
         lean = rec.lean_for(stand, target, d, knee)
         if j > 0:
-            keys.to(ph[1], root=stand.xy, yaw=_near_angle(stand.yaw, keys.get("yaw")), focus=loc,
-                    **{f"{d}_w": 0.3, f"{n}_w": 0.0})
+            keys.to(
+                ph[1],
+                root=stand.xy,
+                yaw=_near_angle(stand.yaw, keys.get("yaw")),
+                focus=loc,
+                **{f"{d}_w": 0.3, f"{n}_w": 0.0},
+            )
         if fetch:
             mid = 0.5 * (ph[1] + ph[2])
-            keys.to(mid, **{f"{d}_w": 1.0, f"{d}_t": tray + rng.normal(0.0, 0.03, 3), f"{d}_c": 0.0},
-                    focus=tray, lean=rec.lean_for(stand, tray, d, knee) * 0.7, knee=knee)
+            keys.to(
+                mid,
+                **{f"{d}_w": 1.0, f"{d}_t": tray + rng.normal(0.0, 0.03, 3), f"{d}_c": 0.0},
+                focus=tray,
+                lean=rec.lean_for(stand, tray, d, knee) * 0.7,
+                knee=knee,
+            )
             keys.to(ph[2])
         # Approach: the dominant hand brings the piece, the other hand comes to hold it.
-        keys.to(ph[3], **{f"{d}_w": 1.0, f"{d}_t": target, f"{d}_c": 0.0,
-                          f"{n}_w": 1.0 if kind != "place" else 0.0, f"{n}_t": hold, f"{n}_c": 0.0},
-                lean=lean, knee=knee, focus=loc)
+        keys.to(
+            ph[3],
+            **{
+                f"{d}_w": 1.0,
+                f"{d}_t": target,
+                f"{d}_c": 0.0,
+                f"{n}_w": 1.0 if kind != "place" else 0.0,
+                f"{n}_t": hold,
+                f"{n}_c": 0.0,
+            },
+            lean=lean,
+            knee=knee,
+            focus=loc,
+        )
         rec.pick_place[(step.index, j)] = (ph[2], ph[3])
         keys.to(ph[4], **{f"{d}_t": target + rng.normal(0.0, 0.008, 3)})
         tangent = rec.tangent(stand)
@@ -403,8 +465,7 @@ def _render_work(rec, keys, step, t0, t1):
             keys.to(a + 0.2 * (b - a), **{f"{d}_t": point}, **{channel: level}, **extra, focus=loc)
             keys.to(a + 0.85 * (b - a))
             keys.to(b, **{channel: 0.0})
-        keys.to(ph[-1], **{f"{d}_w": 0.0, f"{n}_w": 0.0}, screw=0.0, press=0.0, lean=rec.op.lean_bias_deg,
-                knee=0.0)
+        keys.to(ph[-1], **{f"{d}_w": 0.0, f"{n}_w": 0.0}, screw=0.0, press=0.0, lean=rec.op.lean_bias_deg, knee=0.0)
 
 
 def _render_pull(rec, keys, step, t0, t1):
@@ -430,19 +491,36 @@ def _render_pull(rec, keys, step, t0, t1):
         tr, tl = rec.wrist_at(p, st, 0.12), rec.wrist_at(p, st, -0.12)
         kn = rec.knee_for(tr)
         ln = max(rec.lean_for(st, tr, "r", kn), rec.lean_for(st, tl, "l", kn))
-        keys.to(a + 0.3 * (b - a), root=st.xy, yaw=_near_angle(st.yaw, keys.get("yaw")), r_w=1.0, l_w=1.0,
-                r_t=tr, l_t=tl, lean=ln, knee=kn, focus=p)
+        keys.to(
+            a + 0.3 * (b - a),
+            root=st.xy,
+            yaw=_near_angle(st.yaw, keys.get("yaw")),
+            r_w=1.0,
+            l_w=1.0,
+            r_t=tr,
+            l_t=tl,
+            lean=ln,
+            knee=kn,
+            focus=p,
+        )
         keys.to(a + 0.45 * (b - a), press=0.5)
         keys.to(a + 0.85 * (b - a), r_t=tr + t * rng.normal(0.0, 0.05), l_t=tl + t * rng.normal(0.0, 0.05))
         keys.to(b, press=0.0, r_w=0.3, l_w=0.3)
     keys.to(max(t1, keys.last), r_w=0.0, l_w=0.0, lean=rec.op.lean_bias_deg, knee=0.0)
 
 
-_RENDER = {"rest": _render_rest, "handover": _render_handover, "screw": _render_work, "plug": _render_work,
-           "place": _render_work, "pull": _render_pull}
+_RENDER = {
+    "rest": _render_rest,
+    "handover": _render_handover,
+    "screw": _render_work,
+    "plug": _render_work,
+    "place": _render_work,
+    "pull": _render_pull,
+}
 
 
 # ----------------------------------------------------------------------------- schedule
+
 
 def _durations(spec: dict, op: Operator, run: int, rng: np.random.Generator, scale: float) -> np.ndarray:
     sim = spec["simulator"]
@@ -452,8 +530,8 @@ def _durations(spec: dict, op: Operator, run: int, rng: np.random.Generator, sca
     for action in spec["sequence"]:
         a = sim["actions"][action]
         cv = float(a["spread"])
-        sigma = math.sqrt(math.log1p(cv ** 2))
-        spread = rng.lognormal(-0.5 * sigma ** 2, sigma) if cv > 0 else 1.0
+        sigma = math.sqrt(math.log1p(cv**2))
+        spread = rng.lognormal(-0.5 * sigma**2, sigma) if cv > 0 else 1.0
         out.append(float(a["frames"]) * spread / op.speed * practice * scale)
     return np.maximum(2, np.rint(out)).astype(int)
 
@@ -461,8 +539,14 @@ def _durations(spec: dict, op: Operator, run: int, rng: np.random.Generator, sca
 def _motion(rec: _Recorder, steps: list[_Step], bounds: np.ndarray) -> _Keyframes:
     """Keyframes of the whole recording: per step a walk straddling its label boundary, then its work."""
     first = steps[0].stands[0]
-    keys = _Keyframes(root=first.xy, yaw=first.yaw, lean=rec.op.lean_bias_deg, focus=rec.focus_ahead(first),
-                      r_t=np.zeros(3), l_t=np.zeros(3))
+    keys = _Keyframes(
+        root=first.xy,
+        yaw=first.yaw,
+        lean=rec.op.lean_bias_deg,
+        focus=rec.focus_ahead(first),
+        r_t=np.zeros(3),
+        l_t=np.zeros(3),
+    )
     # Transition i runs from the last stand of step i-1 to the first of step i; where the annotator's
     # cut falls inside it is random, but each side keeps at least 55% of its own frames.
     starts = np.zeros(len(steps) + 1)
@@ -491,6 +575,7 @@ def _motion(rec: _Recorder, steps: list[_Step], bounds: np.ndarray) -> _Keyframe
 
 
 # ----------------------------------------------------------------------------- body and camera
+
 
 def _body(rec: _Recorder, st: dict, n: int) -> dict:
     """3-D joints (n, 18, 3) and helper points from the sampled body state."""
@@ -529,8 +614,9 @@ def _body(rec: _Recorder, st: dict, n: int) -> dict:
 
     head_c = neck + _unit(spine + up) * _HEAD_UP * H
     look = focus - head_c
-    pitch = np.clip(np.arctan2(-look[:, 2], np.linalg.norm(look[:, :2], axis=1)), -0.5, 1.0) \
-        + np.radians(_ar1(rng, n, (), 4.0, 0.9))
+    pitch = np.clip(np.arctan2(-look[:, 2], np.linalg.norm(look[:, :2], axis=1)), -0.5, 1.0) + np.radians(
+        _ar1(rng, n, (), 4.0, 0.9)
+    )
     fh = np.stack([np.cos(pitch) * np.cos(head_yaw), np.cos(pitch) * np.sin(head_yaw), -np.sin(pitch)], 1)
     rh = np.stack([np.sin(head_yaw), -np.cos(head_yaw), np.zeros(n)], 1)
     uh = np.cross(rh, fh)
@@ -565,8 +651,12 @@ def _body(rec: _Recorder, st: dict, n: int) -> dict:
     legs = {}
     for side, sign in (("r", 1.0), ("l", -1.0)):
         swing = sign * np.sin(phase)
-        ankle = root3 + r * sign * op.stance_m / 2 + f * (amp * swing * 0.5)[:, None] \
+        ankle = (
+            root3
+            + r * sign * op.stance_m / 2
+            + f * (amp * swing * 0.5)[:, None]
             + up * (_ANKLE_HEIGHT * H + np.where(sign * np.cos(phase) > 0, lift, 0.0))[:, None]
+        )
         legs[side] = _two_bone(hips[side], ankle, _THIGH * H, _SHANK * H, f)
 
     J = np.empty((n, _N_J, 3))
@@ -589,16 +679,18 @@ class SimulatedMotion:
     Shared by the feature simulator (simulate_recording) and the synthetic RGB-D renderer
     (sources.SyntheticRGBDSource), so both show the same motion for the same seed.
     """
+
     recorder: _Recorder
-    steps: list            # one _Step per action of the sequence
-    frames: np.ndarray     # frames per action
-    n: int                 # total frames
-    body: dict             # 3-D joints etc. per frame (see _body)
-    labels: np.ndarray     # (n,) class ids
+    steps: list  # one _Step per action of the sequence
+    frames: np.ndarray  # frames per action
+    n: int  # total frames
+    body: dict  # 3-D joints etc. per frame (see _body)
+    labels: np.ndarray  # (n,) class ids
 
 
-def simulate_motion(task_spec: dict, operator: Operator, run: int, rng: np.random.Generator, *,
-                    scale: float = 1.0) -> SimulatedMotion:
+def simulate_motion(
+    task_spec: dict, operator: Operator, run: int, rng: np.random.Generator, *, scale: float = 1.0
+) -> SimulatedMotion:
     rec = _Recorder(task_spec, operator, rng)
     frames = _durations(task_spec, operator, run, rng, scale)
     bounds = np.concatenate([[0], np.cumsum(frames)])

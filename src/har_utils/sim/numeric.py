@@ -1,5 +1,6 @@
 """Small numeric helpers the simulator's parts share: unit vectors, a logistic, and the two noise
 processes (AR(1) drift, bursts of events) of its motion, sensors and realistic edits."""
+
 from __future__ import annotations
 
 import math
@@ -14,8 +15,8 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 def _ar1(rng: np.random.Generator, n: int, shape: tuple, sd: float, corr: float) -> np.ndarray:
     """Stationary AR(1) noise of standard deviation ``sd`` and lag-1 correlation ``corr`` along axis 0."""
-    e = rng.standard_normal((n,) + tuple(shape)) * sd * math.sqrt(1.0 - corr ** 2)
-    e[0] /= math.sqrt(1.0 - corr ** 2)
+    e = rng.standard_normal((n,) + tuple(shape)) * sd * math.sqrt(1.0 - corr**2)
+    e[0] /= math.sqrt(1.0 - corr**2)
     return lfilter([1.0], [1.0, -corr], e, axis=0)
 
 

@@ -1,6 +1,7 @@
 """The simulator's realistic variant: a plain simulated recording edited at the level of its steps
 and sensors (skipped, repeated and re-inserted steps, confusable pieces, detector cross-talk, cuts
 mid-task); simulator.py's module docstring describes it."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -13,14 +14,14 @@ from .numeric import _bursts
 VARIANTS = ("plain", "realistic")
 # Per-recording rates of the realistic variant (module docstring); simulator.realistic overrides.
 REALISTIC = {
-    "operators": 5,            # default operator count of the variant
-    "skip": 0.15,              # probability that a work step is skipped (per work step)
-    "repeat": 0.15,            # probability that a work step is redone after the next step (A B A)
-    "rehandover": 0.15,        # probability of an extra handover after a work step
-    "confusable": {"rate": 0.01, "frames": 15},   # bursts where a piece is reported as its look-alike
+    "operators": 5,  # default operator count of the variant
+    "skip": 0.15,  # probability that a work step is skipped (per work step)
+    "repeat": 0.15,  # probability that a work step is redone after the next step (A B A)
+    "rehandover": 0.15,  # probability of an extra handover after a work step
+    "confusable": {"rate": 0.01, "frames": 15},  # bursts where a piece is reported as its look-alike
     "crosstalk": {"rate": 0.01, "frames": 6, "score": [0.86, 0.97]},  # spurious scores of absent pieces
-    "truncate_start": 0.3,     # probability the recording starts inside its first 1-3 steps
-    "truncate_end": 0.3,       # probability it ends inside its last 1-3 steps
+    "truncate_start": 0.3,  # probability the recording starts inside its first 1-3 steps
+    "truncate_end": 0.3,  # probability it ends inside its last 1-3 steps
 }
 
 
@@ -29,8 +30,10 @@ def realistic_settings(spec: dict) -> dict:
     given = (spec.get("simulator") or {}).get("realistic") or {}
     unknown = sorted(set(given) - set(REALISTIC))
     if unknown:
-        raise SimulatorError(f"{spec.get('source', spec.get('name'))}: unknown keys {unknown} in simulator.realistic "
-                         f"(known: {sorted(REALISTIC)})")
+        raise SimulatorError(
+            f"{spec.get('source', spec.get('name'))}: unknown keys {unknown} in simulator.realistic "
+            f"(known: {sorted(REALISTIC)})"
+        )
     out = {**REALISTIC, **given}
     for key in ("skip", "repeat", "rehandover", "truncate_start", "truncate_end"):
         if not 0.0 <= float(out[key]) <= 1.0:
@@ -45,8 +48,9 @@ def _segments(labels: np.ndarray) -> list[tuple[str, int, int]]:
     return [(str(labels[a]), int(a), int(b)) for a, b in zip(starts, ends, strict=False)]
 
 
-def realistic_edit(table: pd.DataFrame, spec: dict, rng: np.random.Generator, settings: dict | None = None
-                   ) -> tuple[pd.DataFrame, dict]:
+def realistic_edit(
+    table: pd.DataFrame, spec: dict, rng: np.random.Generator, settings: dict | None = None
+) -> tuple[pd.DataFrame, dict]:
     """A plain simulated recording made realistic (module docstring); returns the table and what was done."""
     cfg = settings or realistic_settings(spec)
     labels = table["label"].to_numpy(dtype=object)
@@ -54,7 +58,7 @@ def realistic_edit(table: pd.DataFrame, spec: dict, rng: np.random.Generator, se
     fixed = {spec["handover_class"], spec["sequence"][0], spec["sequence"][-1]}
     handovers = [s for s in segs if s[0] == spec["handover_class"]]
     plan, log = [], {"skipped": [], "repeated": [], "rehandovers": 0}
-    redo = None                                   # a work step done again after the next step (A B A)
+    redo = None  # a work step done again after the next step (A B A)
     for k, (label, a, b) in enumerate(segs):
         work = label not in fixed
         if work and rng.random() < cfg["skip"]:

@@ -1,9 +1,10 @@
 """The synthetic RGB-D scene: the simulator's motion rendered as colour and depth images
 (capture.sources.SyntheticRGBDSource serves it as a camera; see that module's docstring).
 """
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -18,19 +19,28 @@ from .sensors import _Camera, _piece_instances
 
 # ----------------------------------------------------------------------------- synthetic scene
 
-_LIMBS = (   # (from joint, to joint, radius m, part): the body drawn as thick segments
-    ("r_shoulder", "r_elbow", 0.045, "shirt"), ("r_elbow", "r_wrist", 0.037, "skin"),
-    ("l_shoulder", "l_elbow", 0.045, "shirt"), ("l_elbow", "l_wrist", 0.037, "skin"),
-    ("r_hip", "r_knee", 0.07, "trousers"), ("r_knee", "r_ankle", 0.055, "trousers"),
-    ("l_hip", "l_knee", 0.07, "trousers"), ("l_knee", "l_ankle", 0.055, "trousers"),
+_LIMBS = (  # (from joint, to joint, radius m, part): the body drawn as thick segments
+    ("r_shoulder", "r_elbow", 0.045, "shirt"),
+    ("r_elbow", "r_wrist", 0.037, "skin"),
+    ("l_shoulder", "l_elbow", 0.045, "shirt"),
+    ("l_elbow", "l_wrist", 0.037, "skin"),
+    ("r_hip", "r_knee", 0.07, "trousers"),
+    ("r_knee", "r_ankle", 0.055, "trousers"),
+    ("l_hip", "l_knee", 0.07, "trousers"),
+    ("l_knee", "l_ankle", 0.055, "trousers"),
 )
-_BODY_BGR = {"shirt": (120, 110, 100), "skin": (150, 170, 200), "trousers": (70, 65, 60), "hair": (40, 45, 55),
-             "hand": (140, 160, 190)}
+_BODY_BGR = {
+    "shirt": (120, 110, 100),
+    "skin": (150, 170, 200),
+    "trousers": (70, 65, 60),
+    "hair": (40, 45, 55),
+    "hand": (140, 160, 190),
+}
 _HEAD_RADIUS, _HAND_RADIUS, _NECK_RADIUS = 0.1, 0.045, 0.05
 _SURFACE_BGR, _TABLE_BGR = (122, 126, 130), (105, 110, 115)
 _NOISE_POOL = 8
-_STATIC_ROWS = 64          # rows of the static scene traced at a time
-_COLOR_NOISE_POOL = 4     # colour noise fields cycled per frame (each JPEG is coded alone, so 4 suffice)
+_STATIC_ROWS = 64  # rows of the static scene traced at a time
+_COLOR_NOISE_POOL = 4  # colour noise fields cycled per frame (each JPEG is coded alone, so 4 suffice)
 
 
 def piece_colors(pieces: Sequence[str]) -> dict[str, tuple[int, int, int]]:
@@ -53,9 +63,8 @@ def piece_colors(pieces: Sequence[str]) -> dict[str, tuple[int, int, int]]:
 class _Run:
     """One simulated task execution at the source's fps: 3-D body joints, work-piece tracks, labels."""
 
-    def __init__(self, spec: dict, operator: Operator, run: int, rng: np.random.Generator, fps: float,
-                 scale: float):
-        spec = dict(spec, fps=fps)      # the simulator times gait, screwing and walking by spec["fps"]
+    def __init__(self, spec: dict, operator: Operator, run: int, rng: np.random.Generator, fps: float, scale: float):
+        spec = dict(spec, fps=fps)  # the simulator times gait, screwing and walking by spec["fps"]
         m = simulate_motion(spec, operator, run, rng, scale=scale)
         self.n, self.body, self.labels = m.n, m.body, m.labels
         self.pieces = self._piece_tracks(spec, m.recorder, m.steps)
@@ -72,13 +81,14 @@ class _Run:
         tracks = []
         for inst in _piece_instances(spec, steps):
             received = rec.handed[inst["handover"]]
-            first_after = handover_steps[inst["handover"]] + 1     # the step right after its handover
+            first_after = handover_steps[inst["handover"]] + 1  # the step right after its handover
             laid_down = rec.content_start.get(first_after, np.inf)
             picked, placed = rec.pick_place[(inst["step"], inst["j"])]
             waits = not (inst["step"] == first_after and inst["j"] == 0)
             ledge = np.asarray(rec.sim["scene"]["aside"], float) + np.array([0.09 * inst["j"], 0.0, 0.0])
-            state = np.select([f < received, f >= placed, waits & (f >= laid_down) & (f < picked)],
-                              [0, 3, 2], default=1)          # 0 off-scene, 1 in hand, 2 aside, 3 installed
+            state = np.select(
+                [f < received, f >= placed, waits & (f >= laid_down) & (f < picked)], [0, 3, 2], default=1
+            )  # 0 off-scene, 1 in hand, 2 aside, 3 installed
             pos = np.where((state == 1)[:, None], in_hand, np.where((state == 2)[:, None], ledge, inst["location"]))
             tracks.append((inst["piece"], pos, state > 0))
         return tracks
@@ -90,9 +100,10 @@ class _Renderer:
     def __init__(self, spec: dict, size: tuple[int, int], seed: int, noise: bool, color_noise: float = 0.0):
         sim = spec["simulator"]
         w, h = size
-        s = w / float(spec["image_size"][0])       # keep the task camera's horizontal field of view
-        cam = dict(sim["camera"], fx=sim["camera"]["fx"] * s, fy=sim["camera"]["fy"] * s, cx=(w - 1) / 2.0,
-                   cy=(h - 1) / 2.0)
+        s = w / float(spec["image_size"][0])  # keep the task camera's horizontal field of view
+        cam = dict(
+            sim["camera"], fx=sim["camera"]["fx"] * s, fy=sim["camera"]["fy"] * s, cx=(w - 1) / 2.0, cy=(h - 1) / 2.0
+        )
         self.cam = _Camera(cam)
         self.intrinsics = Intrinsics(w, h, self.cam.fx, self.cam.fy, self.cam.cx, self.cam.cy)
         self.size = (int(w), int(h))
@@ -100,14 +111,14 @@ class _Renderer:
         self.noise_ab = tuple(float(v) for v in sim["depth"]["noise_mm"])
         self.sizes = {p: float(v["size_m"]) for p, v in sim["pieces"].items()}
         self.colors = piece_colors(spec["work_pieces"])
-        self.static_color, self._static_z = self._static_scene(spec)     # noise-free z (mm) for the depth test
+        self.static_color, self._static_z = self._static_scene(spec)  # noise-free z (mm) for the depth test
         rng = np.random.default_rng([seed, 7])
         self._noise = rng.standard_normal((_NOISE_POOL, h, w)).astype(np.float32) if noise else None
         self._static_depth = [self._sensor_depth(self._static_z, i) for i in range(_NOISE_POOL if noise else 1)]
         self._color_noise = self._color_noise_pool(float(color_noise), seed) if color_noise else None
         self._dyn_color = np.zeros((h, w, 3), np.uint8)
         self._dyn_depth = np.zeros((h, w), np.uint16)
-        self._drawn: tuple[slice, slice] | None = None    # the dynamic layer's box of the last frame
+        self._drawn: tuple[slice, slice] | None = None  # the dynamic layer's box of the last frame
 
     def _color_noise_pool(self, sigma: float, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
         """Gaussian sensor noise (sd ``sigma`` grey levels) as (positive, negative) uint8 parts, so that
@@ -139,14 +150,14 @@ class _Renderer:
         w, h = self.size
         u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)[rows])
         ray_cam = np.stack([(u - self.cam.cx) / self.cam.fx, (v - self.cam.cy) / self.cam.fy, np.ones_like(u)], -1)
-        ray = ray_cam @ self.cam.R                      # world direction whose camera z-component is 1
+        ray = ray_cam @ self.cam.R  # world direction whose camera z-component is 1
         pos = self.cam.pos
         wall_z = float(sim["scene"]["background_m"])
         z = np.full(u.shape, wall_z)
         shade = np.clip(0.85 + 0.15 * (v / h), 0, 1)
         color = np.stack([175 * shade, 172 * shade, 168 * shade], -1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            s = -pos[2] / ray[..., 2]                   # floor plane z = 0
+            s = -pos[2] / ray[..., 2]  # floor plane z = 0
         hit = (s > 0) & (s < z)
         p = pos + ray * np.where(hit, s, 0)[..., None]
         tile = ((np.floor(p[..., 0] / 0.5) + np.floor(p[..., 1] / 0.5)) % 2)[..., None]
@@ -193,7 +204,7 @@ class _Renderer:
     # -- the moving parts -----------------------------------------------------------------------
     def render(self, run: _Run, k: int, frame_number: int) -> tuple[np.ndarray, np.ndarray]:
         J = run.body["joints"][k]
-        prims = []                                        # (camera z, draw function args)
+        prims = []  # (camera z, draw function args)
         u, v, z = self.cam.project(J)
         px = {name: (u[i], v[i], z[i]) for name, i in JOINT_INDEX.items()}
         for a, b, r, part in _LIMBS:
@@ -210,8 +221,13 @@ class _Renderer:
         for piece, pos, shown in run.pieces:
             if shown[k]:
                 pu, pv, pz = self.cam.project(pos[k])
-                prims.append((float(pz) - 0.01, "box", ((float(pu), float(pv), float(pz)), self.sizes[piece] / 2,
-                                                        self.colors[piece])))
+                prims.append(
+                    (
+                        float(pz) - 0.01,
+                        "box",
+                        ((float(pu), float(pv), float(pz)), self.sizes[piece] / 2, self.colors[piece]),
+                    )
+                )
         color = self.static_color.copy()
         depth = self._static_depth[frame_number % len(self._static_depth)].copy()
         box = self._draw(sorted(prims, key=lambda p: -p[0]))
@@ -232,13 +248,13 @@ class _Renderer:
     def _draw(self, prims) -> tuple[int, int, int, int] | None:
         """Paint the primitives far to near into the dynamic layer; returns its bounding box."""
         w, h = self.size
-        if self._drawn is not None:     # every pixel drawn lies in the last box: clear that, not the image
+        if self._drawn is not None:  # every pixel drawn lies in the last box: clear that, not the image
             self._dyn_depth[self._drawn].fill(0)
         f = self.cam.fx
         xs, ys = [], []
         for z, kind, args in prims:
             if not z > 0.1:
-                continue                                  # behind or at the camera
+                continue  # behind or at the camera
             zmm = int(np.clip(1000.0 * z, 1, 65534))
             if kind == "line":
                 (ua, va, za), (ub, vb, zb), r, bgr = args
@@ -262,7 +278,7 @@ class _Renderer:
                     cv2.rectangle(self._dyn_depth, (c[0] - rp, c[1] - rp), (c[0] + rp, c[1] + rp), zmm, -1)
                 xs += [uc - rp, uc + rp]
                 ys += [vc - rp, vc + rp]
-            else:   # poly
+            else:  # poly
                 pts, r, bgr = args
                 if not all(p[2] > 0.1 for p in pts):
                     continue

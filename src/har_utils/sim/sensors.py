@@ -3,6 +3,7 @@ model, OpenPose-like keypoints, ToF depth at the joints and YOLO-like work-piece
 computed from a recording's simulated motion (motion.py). The underscore names are the sim
 package's internals, shared by its modules (sim.scene renders with the same camera).
 """
+
 from __future__ import annotations
 
 import math
@@ -27,7 +28,7 @@ class _Camera:
         self.pos = np.asarray(cam["position"], float)
         z = _unit(np.asarray(cam["look_at"], float) - self.pos)
         x = _unit(np.cross(z, [0.0, 0.0, 1.0]))
-        self.R = np.stack([x, np.cross(z, x), z])       # OpenCV axes: x right, y down, z forward
+        self.R = np.stack([x, np.cross(z, x), z])  # OpenCV axes: x right, y down, z forward
         self.fx, self.fy, self.cx, self.cy = (float(cam[k]) for k in ("fx", "fy", "cx", "cy"))
 
     def to_cam(self, p: np.ndarray) -> np.ndarray:
@@ -69,6 +70,7 @@ def _scene_occlusion(cam: _Camera, occluders: list, P: np.ndarray):
 
 # ----------------------------------------------------------------------------- sensors
 
+
 def _pose_sensor(rec: _Recorder, cam: _Camera, body: dict, width: int, height: int):
     """OpenPose-like 2-D keypoints: (x, y) pixels with NaN for missed joints, confidence, and the
     occlusion masks the depth model reuses."""
@@ -108,12 +110,17 @@ def _pose_sensor(rec: _Recorder, cam: _Camera, body: dict, width: int, height: i
     blur_penalty = np.clip((np.nan_to_num(speed_px) - blur) / (4 * blur), 0.0, 0.35)
     border = np.minimum.reduce([u, v, width - u, height - v])
     border_penalty = np.where(np.nan_to_num(border, nan=-1) < 25, 0.25, 0.0)
-    conf = base * vis * np.where(hidden, occluded_factor, 1.0) - blur_penalty - border_penalty \
+    conf = (
+        base * vis * np.where(hidden, occluded_factor, 1.0)
+        - blur_penalty
+        - border_penalty
         + _ar1(rng, n, (_N_J,), float(pose["confidence_noise"]), 0.8)
+    )
     inside = (u >= 0) & (u < width) & (v >= 0) & (v < height) & (z > 0.1)
     pm = pose["person_miss"]
-    person_missed = _bursts(rng, n, (), float(pm["rate"]) * np.where(away, float(pm["facing_away_factor"]), 1.0),
-                            float(pm["frames"]))
+    person_missed = _bursts(
+        rng, n, (), float(pm["rate"]) * np.where(away, float(pm["facing_away_factor"]), 1.0), float(pm["frames"])
+    )
     joint_missed = _bursts(rng, n, (_N_J,), float(pose["joint_miss"]["rate"]), float(pose["joint_miss"]["frames"]))
     threshold = float(pose["detect_threshold"])
     detected = (conf >= threshold) & inside & ~joint_missed & ~person_missed[:, None]
@@ -136,8 +143,19 @@ def _pose_sensor(rec: _Recorder, cam: _Camera, body: dict, width: int, height: i
     ok = (conf > 0) & in_image
     x, y = np.where(ok, x, np.nan), np.where(ok, y, np.nan)
     conf = np.where(ok, conf, 0.0)
-    return x, y, conf, {"z": z, "torso_hidden": torso_hidden, "z_axis": z_axis, "scene_hidden": scene_hidden,
-                        "z_scene": z_scene, "swapped": swapped}
+    return (
+        x,
+        y,
+        conf,
+        {
+            "z": z,
+            "torso_hidden": torso_hidden,
+            "z_axis": z_axis,
+            "scene_hidden": scene_hidden,
+            "z_scene": z_scene,
+            "swapped": swapped,
+        },
+    )
 
 
 def _depth_sensor(rec: _Recorder, cam: _Camera, x: np.ndarray, y: np.ndarray, occ: dict) -> np.ndarray:
@@ -145,14 +163,14 @@ def _depth_sensor(rec: _Recorder, cam: _Camera, x: np.ndarray, y: np.ndarray, oc
     rng, dep = rec.rng, rec.sim["depth"]
     n = len(x)
     offsets = dep["surface_offset_m"]
-    surface = np.array([offsets["torso"] if t in _TORSO else offsets["head"] if t in _HEAD else offsets["limb"]
-                        for t in _JOINT_TYPE])
+    surface = np.array(
+        [offsets["torso"] if t in _TORSO else offsets["head"] if t in _HEAD else offsets["limb"] for t in _JOINT_TYPE]
+    )
     z = occ["z"] - surface
     z = np.where(occ["torso_hidden"], occ["z_axis"] - offsets["torso"], z)
     z = np.where(occ["scene_hidden"], occ["z_scene"], z)
     a, b = (float(v) / 1000.0 for v in dep["noise_mm"])
-    z = (z + rng.standard_normal(z.shape) * (a + b * z ** 2)
-         + _ar1(rng, n, (_N_J,), float(dep["wander_mm"]) / 1000, 0.95))
+    z = z + rng.standard_normal(z.shape) * (a + b * z**2) + _ar1(rng, n, (_N_J,), float(dep["wander_mm"]) / 1000, 0.95)
     # Mixed pixels: a limb's edge pixel averages the body with what lies behind it.
     p_edge = dep["edge_pixel_probability"]
     p = np.array([float(p_edge.get(t, p_edge["other"])) for t in _JOINT_TYPE])
@@ -160,8 +178,9 @@ def _depth_sensor(rec: _Recorder, cam: _Camera, x: np.ndarray, y: np.ndarray, oc
     behind = float(rec.sim["scene"]["background_m"]) * (1.0 + 0.05 * rng.standard_normal((n, _N_J)))
     z = np.where(edge, z + rng.uniform(0.15, 1.0, (n, _N_J)) * (behind - z), z)
     inv = dep["invalid"]
-    rate = float(inv["rate"]) * np.array([float(inv["hair_factor"]) if t in ("eye", "ear") else 1.0
-                                          for t in _JOINT_TYPE])
+    rate = float(inv["rate"]) * np.array(
+        [float(inv["hair_factor"]) if t in ("eye", "ear") else 1.0 for t in _JOINT_TYPE]
+    )
     invalid = _bursts(rng, n, (_N_J,), rate, float(inv["frames"]))
     hfov, vfov = (math.radians(float(v)) / 2 for v in dep["fov_deg"])
     in_fov = (np.abs(x - cam.cx) <= cam.fx * math.tan(hfov)) & (np.abs(y - cam.cy) <= cam.fy * math.tan(vfov))
@@ -198,10 +217,13 @@ def _object_sensor(rec: _Recorder, cam: _Camera, steps: list[_Step], body: dict,
     segs = []
     for side in "rl":
         sh, el, wr = (J[:, _J[f"{side}_{p}"]] for p in ("shoulder", "elbow", "wrist"))
-        segs += [(sh, el, 0.05, False), (el, wr, 0.04, side == rec.dom),
-                 (wr, wr + (wr - el) * 0.4, 0.04, side == rec.dom)]
+        segs += [
+            (sh, el, 0.05, False),
+            (el, wr, 0.04, side == rec.dom),
+            (wr, wr + (wr - el) * 0.4, 0.04, side == rec.dom),
+        ]
     segs += [(J[:, _J["neck"]], body["mid_hip"], 0.16, False), (J[:, _J["nose"]], J[:, _J["nose"]], 0.1, False)]
-    seg_a = np.stack([cam.project(s[0])[:2] for s in segs], -1).transpose(1, 2, 0)   # (n, S, 2)
+    seg_a = np.stack([cam.project(s[0])[:2] for s in segs], -1).transpose(1, 2, 0)  # (n, S, 2)
     seg_b = np.stack([cam.project(s[1])[:2] for s in segs], -1).transpose(1, 2, 0)
     seg_za = np.stack([cam.to_cam(s[0])[:, 2] for s in segs], 1)
     seg_zb = np.stack([cam.to_cam(s[1])[:, 2] for s in segs], 1)
@@ -224,7 +246,7 @@ def _object_sensor(rec: _Recorder, cam: _Camera, steps: list[_Step], body: dict,
         size = float(spec["simulator"]["pieces"][inst["piece"]]["size_m"])
         r_px = size / 2 * cam.fx / np.maximum(pz, 0.3)
         d, s = _segment_distance(np.stack([pu, pv], -1)[:, None], seg_a, seg_b)
-        seg_z = seg_za + (seg_zb - seg_za) * s      # depth of the segment where it comes nearest the piece
+        seg_z = seg_za + (seg_zb - seg_za) * s  # depth of the segment where it comes nearest the piece
         seg_r_px = seg_r * cam.fx / np.maximum(seg_z, 0.3)
         in_front = seg_z < pz[:, None] - 0.02
         # Overlap of two discs, at most the smaller one's share of the piece: a hand can hide a small
@@ -234,12 +256,18 @@ def _object_sensor(rec: _Recorder, cam: _Camera, steps: list[_Step], body: dict,
         cover = np.where(carried[:, None] & seg_carry, 0.0, cover)
         occlusion = 1.0 - np.prod(1.0 - cover, axis=1)
         speed_px = np.r_[0.0, np.hypot(np.diff(pu), np.diff(pv))]
-        factor = np.where(carried, float(det["carried_visibility"]) / (1.0 + np.nan_to_num(speed_px) / 80.0),
-                          np.where(aside, float(det["aside_visibility"]), 1.0))
+        factor = np.where(
+            carried,
+            float(det["carried_visibility"]) / (1.0 + np.nan_to_num(speed_px) / 80.0),
+            np.where(aside, float(det["aside_visibility"]), 1.0),
+        )
         inside = (pu >= 0) & (pu < width) & (pv >= 0) & (pv < height)
         vis = float(spec["simulator"]["pieces"][inst["piece"]]["visibility"]) * factor * (1.0 - occlusion) * inside
-        logit = float(det["logit_hidden"]) + (float(det["logit_visible"]) - float(det["logit_hidden"])) * vis \
+        logit = (
+            float(det["logit_hidden"])
+            + (float(det["logit_visible"]) - float(det["logit_hidden"])) * vis
             + _ar1(rng, n, (), float(det["noise_sd"]), float(det["noise_corr"]))
+        )
         miss = _bursts(rng, n, (), float(det["miss"]["rate"]), float(det["miss"]["frames"]))
         logit = logit - miss * rng.uniform(3.0, 8.0, n)
         present = carried | aside | installed

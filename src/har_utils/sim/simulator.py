@@ -56,6 +56,7 @@ makes a recording's feature table from them and writes the dataset.
 Randomness comes only from the ``rng`` passed in; ``write_synthetic_dataset`` derives one generator
 per recording from (seed, operator, run), so a recording does not change when others are added.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -86,8 +87,15 @@ from .realistic import REALISTIC, VARIANTS, realistic_edit, realistic_settings
 from .sensors import _Camera, _depth_sensor, _object_sensor, _pose_sensor
 
 
-def simulate_recording(task_spec: dict, operator: Operator, run: int, rng: np.random.Generator, *,
-                       scale: float = 1.0, recording_id: str | None = None) -> pd.DataFrame:
+def simulate_recording(
+    task_spec: dict,
+    operator: Operator,
+    run: int,
+    rng: np.random.Generator,
+    *,
+    scale: float = 1.0,
+    recording_id: str | None = None,
+) -> pd.DataFrame:
     """One SIMULATED recording of the task as a feature table (see dataset.frame_table).
 
     ``task_spec`` is ``paths.load_task(name)``; ``run`` is the operator's 0-based run index (early
@@ -100,7 +108,7 @@ def simulate_recording(task_spec: dict, operator: Operator, run: int, rng: np.ra
         raise SimulatorError(f"run must be an integer >= 0, got {run!r}")
     if not isinstance(operator, Operator):
         raise TypeError(f"operator must be an Operator, got {type(operator).__name__}")
-    if "source" not in task_spec:      # built by hand rather than by load_task: check it the same way
+    if "source" not in task_spec:  # built by hand rather than by load_task: check it the same way
         validate_task(task_spec, "task_spec")
     m = simulate_motion(task_spec, operator, run, rng, scale=scale)
     rec, steps, body, n = m.recorder, m.steps, m.body, m.n
@@ -122,9 +130,16 @@ def simulate_recording(task_spec: dict, operator: Operator, run: int, rng: np.ra
     return frame_table(rid, operator.id, np.arange(n), float(task_spec["fps"]), features, labels=labels)
 
 
-def write_synthetic_dataset(task: str, out: str | os.PathLike, seed: int = 0, n_operators: int | None = None,
-                            runs_per_operator: int | None = None, scale: float = 1.0,
-                            overwrite: bool = False, variant: str = "plain") -> Dataset:
+def write_synthetic_dataset(
+    task: str,
+    out: str | os.PathLike,
+    seed: int = 0,
+    n_operators: int | None = None,
+    runs_per_operator: int | None = None,
+    scale: float = 1.0,
+    overwrite: bool = False,
+    variant: str = "plain",
+) -> Dataset:
     """Simulate ``n_operators`` x ``runs_per_operator`` recordings of ``task`` ("ech", "ccd" or a task
     YAML path) and write them atomically as a dataset marked ``simulated: true``.
 
@@ -153,29 +168,63 @@ def write_synthetic_dataset(task: str, out: str | os.PathLike, seed: int = 0, n_
             if settings is not None:
                 t, edits[str(t["recording"].iloc[0])] = realistic_edit(t, spec, rng, settings)
             tables[str(t["recording"].iloc[0])] = t
-    groups = {POSE2D: pose2d_columns(), POSE2D_CONF: pose2d_conf_columns(), DEPTH: depth_columns(),
-              OBJECTS: object_columns(spec["work_pieces"])}
-    description = (f"SIMULATED recordings of the thesis task '{spec['title']}' ({spec['name']}) made by "
-                   f"har_utils.sim.simulator: a kinematic stick figure seen by a modelled Kinect v2 with OpenPose-, "
-                   f"ToF- and YOLO-like sensor models. Not the thesis's recordings; not tuned to its accuracies.")
+    groups = {
+        POSE2D: pose2d_columns(),
+        POSE2D_CONF: pose2d_conf_columns(),
+        DEPTH: depth_columns(),
+        OBJECTS: object_columns(spec["work_pieces"]),
+    }
+    description = (
+        f"SIMULATED recordings of the thesis task '{spec['title']}' ({spec['name']}) made by "
+        f"har_utils.sim.simulator: a kinematic stick figure seen by a modelled Kinect v2 with OpenPose-, "
+        f"ToF- and YOLO-like sensor models. Not the thesis's recordings; not tuned to its accuracies."
+    )
     # The task file by name and content hash, not by absolute path: the same seed and YAML give the
     # same manifest (and dataset fingerprint) on every machine.
     source = Path(spec["source"])
-    extra = {"generator": f"har_utils.sim.simulator {__version__}", "seed": int(seed), "scale": float(scale),
-             "runs_per_operator": int(runs_per_operator), "task_file": source.name,
-             "task_sha256": hashlib.sha256(source.read_bytes()).hexdigest()[:16],
-             "object_threshold": float(spec["object_threshold"]),
-             "sequence": list(spec["sequence"]), "operators": [asdict(op) for op in operators],
-             "variant": variant}
+    extra = {
+        "generator": f"har_utils.sim.simulator {__version__}",
+        "seed": int(seed),
+        "scale": float(scale),
+        "runs_per_operator": int(runs_per_operator),
+        "task_file": source.name,
+        "task_sha256": hashlib.sha256(source.read_bytes()).hexdigest()[:16],
+        "object_threshold": float(spec["object_threshold"]),
+        "sequence": list(spec["sequence"]),
+        "operators": [asdict(op) for op in operators],
+        "variant": variant,
+    }
     if settings is not None:
         extra["realistic"] = {"settings": settings, "edits": edits}
-        description += (" Variant 'realistic': skipped/repeated steps, re-handovers, confusable pieces, detector "
-                        "cross-talk, recordings cut mid-task (the task order does not always hold).")
-    return write_dataset(out, task=spec["name"], classes=list(spec["classes"]), fps=float(spec["fps"]),
-                         groups=groups, tables=tables, image_size=list(spec["image_size"]), simulated=True,
-                         description=description, extra=extra, overwrite=overwrite)
+        description += (
+            " Variant 'realistic': skipped/repeated steps, re-handovers, confusable pieces, detector "
+            "cross-talk, recordings cut mid-task (the task order does not always hold)."
+        )
+    return write_dataset(
+        out,
+        task=spec["name"],
+        classes=list(spec["classes"]),
+        fps=float(spec["fps"]),
+        groups=groups,
+        tables=tables,
+        image_size=list(spec["image_size"]),
+        simulated=True,
+        description=description,
+        extra=extra,
+        overwrite=overwrite,
+    )
 
 
 # The names callers import from here (motion, sensors and the realistic variant live in their own modules).
-__all__ = ["Operator", "REALISTIC", "VARIANTS", "SimulatedMotion", "default_operators", "realistic_edit",
-           "realistic_settings", "simulate_motion", "simulate_recording", "write_synthetic_dataset"]
+__all__ = [
+    "Operator",
+    "REALISTIC",
+    "VARIANTS",
+    "SimulatedMotion",
+    "default_operators",
+    "realistic_edit",
+    "realistic_settings",
+    "simulate_motion",
+    "simulate_recording",
+    "write_synthetic_dataset",
+]
