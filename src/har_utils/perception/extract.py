@@ -67,7 +67,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -111,6 +110,7 @@ from .extract_qa import (  # draw_overlay, qa_files, qa_strip, write_qa_video: c
 )
 from .extract_store import _C, _D, _J, _X, _Y, ExtractError, _atomic_imwrite, _chunk_table, _ChunkStore
 from .featurizer import DepthSettings, FrameFeaturizer, operator_features
+from .frame_checks import FrameChecker
 from .objects import FrameDetections
 from .operator import OperatorRule, choose_operator
 from .pose_backends import FramePoses, OpenPoseJsonPoses, PoseInputError, open_pose_backend
@@ -364,8 +364,8 @@ def _extract(
     if any(s.frames_with_depth for s in summaries):
         groups[DEPTH] = depth_columns()
     else:
-        for t in tables.values():
-            t.drop(columns=depth_columns(), inplace=True)
+        for rec_id, t in tables.items():  # drop() keeps attrs (image_size) on the new frame
+            tables[rec_id] = t.drop(columns=depth_columns())
     if sources[0] is not None:
         groups[OBJECTS] = object_columns(pieces)
     sizes = {tuple(t.attrs["image_size"]) for t in tables.values()}
@@ -503,53 +503,6 @@ def _read(frames, row: int, rid: str) -> Frame:
         raise ExtractError(f"recording {rid!r}: frame {row} cannot be read: {e}") from e
 
 
-class _Checker:
-    """Per-frame input checks; the first frame fixes the colour and depth sizes."""
-
-    def __init__(self, item: _Item, first: pd.Series | None):
-        self.item = item
-        self.colour = (int(first["color_w"]), int(first["color_h"])) if first is not None else None
-        self.depth = (int(first["depth_w"]), int(first["depth_h"])) if first is not None and first["depth_w"] else None
-        self.index = int(first["frame"]) if first is not None else None
-        self.time = float(first["time"]) if first is not None else None
-
-    def __call__(self, frame: Frame) -> None:
-        where = f"recording {self.item.rec_id!r} frame {getattr(frame, 'index', '?')}"
-        c = frame.color
-        if not isinstance(c, np.ndarray) or c.dtype != np.uint8 or c.ndim != 3 or c.shape[2] != 3:
-            raise ExtractError(f"{where}: colour image is {_describe(c)}, expected (H, W, 3) uint8 BGR")
-        size = (c.shape[1], c.shape[0])
-        self.colour = _same_size(where, "colour image", size, self.colour)
-        d = frame.depth
-        if d is not None:
-            if not isinstance(d, np.ndarray) or d.dtype != np.uint16 or d.ndim != 2:
-                raise ExtractError(f"{where}: depth frame is {_describe(d)}, expected (h, w) uint16 millimetres")
-            dsize = (d.shape[1], d.shape[0])
-            self.depth = _same_size(where, "depth frame", dsize, self.depth)
-            if self.item.registration == "aligned" and dsize != size:
-                raise ExtractError(
-                    f"{where}: depth frame is {dsize[0]}x{dsize[1]} but the recording says it is "
-                    f"aligned to the {size[0]}x{size[1]} colour image"
-                )
-        if self.index is not None and frame.index <= self.index:
-            raise ExtractError(f"{where}: frame index does not increase (previous frame {self.index})")
-        t = float(frame.time)
-        if not math.isfinite(t) or (self.time is not None and t < self.time):
-            raise ExtractError(f"{where}: time {t} is not finite or goes back (previous {self.time})")
-        self.index, self.time = int(frame.index), t
-
-
-def _describe(a) -> str:
-    return f"{a.dtype} of shape {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__
-
-
-def _same_size(where: str, what: str, size: tuple[int, int], earlier: tuple[int, int] | None) -> tuple[int, int]:
-    """Every frame of a recording has the size of its first one; say which frame breaks that."""
-    if earlier is not None and size != earlier:
-        raise ExtractError(f"{where}: {what} is {size[0]}x{size[1]}, earlier frames are {earlier[0]}x{earlier[1]}")
-    return size
-
-
 def _process(
     item: _Item,
     start: int,
@@ -566,7 +519,7 @@ def _process(
 
     last = store.chunk_files()
     first_row = pd.read_parquet(last[0][2]).iloc[0] if last else None
-    check = _Checker(item, first_row)
+    check = FrameChecker(item.rec_id, item.registration, first_row)
     if last:
         tail = pd.read_parquet(last[-1][2], columns=["frame", "time"]).iloc[-1]
         check.index, check.time = int(tail["frame"]), float(tail["time"])
