@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..core.atomic import write_text_atomic
+from ..core.errors import HarError
 from ..core.paths import project_root
 
 HOST = "127.0.0.1"
@@ -41,7 +42,7 @@ DEFAULT_USER = "har"
 _PBKDF2_ITERATIONS = 101  # mosquitto_passwd's own default for $7$ hashes
 
 
-class BrokerError(RuntimeError):
+class BrokerError(HarError, RuntimeError):
     """The broker cannot be started or stopped; the message says why and what to do."""
 
 
