@@ -254,8 +254,9 @@ def test_one_prediction_per_frame_shorter_than_the_receptive_field(trained):
         probs = p.predict_proba(X[:T])
         assert probs.shape == (T, 2)
         np.testing.assert_allclose(probs.sum(1), 1, rtol=1e-5)
-    # causal: a prefix predicts its frames as the whole recording does
-    np.testing.assert_array_equal(p.predict_proba(X[:5]), p.predict_proba(X)[:5])
+    # causal: a prefix predicts its frames as the whole recording does (to float32 rounding: oneDNN picks
+    # its convolution kernel by length and CPU, so the last bits can differ; a non-causal net differs by far more)
+    np.testing.assert_allclose(p.predict_proba(X[:5]), p.predict_proba(X)[:5], rtol=1e-6, atol=1e-7)
     with pytest.raises(ValueError, match=r"expected one recording's features \(frames, 8\)"):
         p.predict_proba(X[:0])
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..core.camera import CameraModel, Intrinsics
 from ..core.interfaces import Frame
-from .source_base import DeviceNotFoundError, SourceError, _require_sdk, _SourceBase
+from .source_base import DeviceNotFoundError, SourceError, SourceSettingError, _require_sdk, _SourceBase
 
 # ----------------------------------------------------------------------------- Intel RealSense
 
@@ -307,7 +307,7 @@ def _kinect_pipeline(fn2, name: str):
     order = ["opengl", "opencl", "cpu"] if name == "auto" else [name]
     for key in order:
         if key not in classes:
-            raise ValueError(f"unknown Kinect pipeline {name!r}; expected auto or one of {sorted(classes)}")
+            raise SourceSettingError(f"unknown Kinect pipeline {name!r}; expected auto or one of {sorted(classes)}")
         cls = getattr(fn2, classes[key], None)
         if cls is not None:
             return cls()

@@ -77,13 +77,13 @@ class RecordingWriter:
         adaptive_compression: bool = True,
     ):
         if color_format not in COLOR_FORMATS:
-            raise ValueError(f"color_format must be one of {COLOR_FORMATS}, got {color_format!r}")
+            raise RecordingError(f"color_format must be one of {COLOR_FORMATS}, got {color_format!r}")
         if not 0 <= int(jpeg_quality) <= 100:
-            raise ValueError(f"jpeg_quality must lie in 0..100, got {jpeg_quality}")
+            raise RecordingError(f"jpeg_quality must lie in 0..100, got {jpeg_quality}")
         if not 0 <= int(png_compression) <= 9:
-            raise ValueError(f"png_compression must lie in 0..9, got {png_compression}")
+            raise RecordingError(f"png_compression must lie in 0..9, got {png_compression}")
         if workers < 0 or (max_pending is not None and max_pending < 1) or not max_pending_mb > 0:
-            raise ValueError(
+            raise RecordingError(
                 f"need workers >= 0, max_pending >= 1 (or None) and max_pending_mb > 0, got {workers}, "
                 f"{max_pending}, {max_pending_mb}"
             )
@@ -282,19 +282,19 @@ class RecordingWriter:
         i = self._next
         color, depth = frame.color, frame.depth
         if not (isinstance(color, np.ndarray) and color.dtype == np.uint8 and color.ndim == 3 and color.shape[2] == 3):
-            raise ValueError(
+            raise RecordingError(
                 f"frame {i} (source frame {frame.index}): colour must be a (H, W, 3) uint8 BGR "
                 f"array, got {getattr(color, 'dtype', type(color).__name__)} "
                 f"{getattr(color, 'shape', '')}"
             )
         if depth is not None and not (isinstance(depth, np.ndarray) and depth.dtype == np.uint16 and depth.ndim == 2):
-            raise ValueError(
+            raise RecordingError(
                 f"frame {i} (source frame {frame.index}): depth must be a (H, W) uint16 array of "
                 f"millimetres, got {getattr(depth, 'dtype', type(depth).__name__)} "
                 f"{getattr(depth, 'shape', '')}"
             )
         if not math.isfinite(frame.time) or (frame.depth_time is not None and not math.isfinite(frame.depth_time)):
-            raise ValueError(
+            raise RecordingError(
                 f"frame {i} (source frame {frame.index}): timestamps must be finite, got "
                 f"time={frame.time}, depth_time={frame.depth_time}"
             )
@@ -304,20 +304,20 @@ class RecordingWriter:
             self._start(frame, color_size, depth_size)
             return color, depth, 0
         if color_size != self.meta.color_size or depth_size != self.meta.depth_size:
-            raise ValueError(
+            raise RecordingError(
                 f"frame {i} (source frame {frame.index}): colour {color_size} / depth {depth_size} "
                 f"differ from the recording's {self.meta.color_size} / {self.meta.depth_size}"
             )
         last_index, last_time, last_depth_time = self._last
         if frame.index <= last_index:
-            raise ValueError(f"frame {i}: source frame number {frame.index} does not follow {last_index}")
+            raise RecordingError(f"frame {i}: source frame number {frame.index} does not follow {last_index}")
         if frame.time <= last_time:
-            raise ValueError(
+            raise RecordingError(
                 f"frame {i} (source frame {frame.index}): time {frame.time:.6f} s is not after "
                 f"the previous frame's {last_time:.6f} s"
             )
         if frame.depth_time is not None and last_depth_time is not None and frame.depth_time < last_depth_time:
-            raise ValueError(
+            raise RecordingError(
                 f"frame {i} (source frame {frame.index}): depth time {frame.depth_time:.6f} s "
                 f"goes back from {last_depth_time:.6f} s"
             )
@@ -328,7 +328,7 @@ class RecordingWriter:
         cam = self.camera or CameraModel(registration="resize", source="unknown")
         for name, intr, size in (("colour", cam.color, color_size), ("depth", cam.depth, depth_size)):
             if intr is not None and size is not None and list(intr.size) != size:
-                raise ValueError(
+                raise RecordingError(
                     f"frame 0: the camera model's {name} intrinsics are {intr.width}x{intr.height} but "
                     f"the frame's {name} image is {size[0]}x{size[1]}"
                 )

@@ -15,6 +15,10 @@ class SourceError(HarError, RuntimeError):
     """A source cannot deliver frames; the message names the source."""
 
 
+class SourceSettingError(HarError, ValueError):
+    """A source's option out of range or unknown (a ValueError, as it always was)."""
+
+
 class DeviceNotFoundError(SourceError):
     """The camera SDK is installed but no (matching) camera is connected."""
 
@@ -40,7 +44,7 @@ class Pacer:
 
     def __init__(self, period_s: float, speed: float = 1.0, drop_late: bool = True):
         if not period_s > 0 or not speed > 0:
-            raise ValueError(f"need a positive frame period and speed, got {period_s}, {speed}")
+            raise SourceSettingError(f"need a positive frame period and speed, got {period_s}, {speed}")
         self.period, self.speed, self.drop_late = float(period_s), float(speed), bool(drop_late)
         self._origin: float | None = None
         self.dropped = 0

@@ -70,7 +70,7 @@ from .depth_cameras import (
     realsense_intrinsics,
 )
 from .recording import RecordingReader
-from .source_base import DeviceNotFoundError, Pacer, SDKMissingError, SourceError, _SourceBase
+from .source_base import DeviceNotFoundError, Pacer, SDKMissingError, SourceError, SourceSettingError, _SourceBase
 
 # ----------------------------------------------------------------------------- OpenCV video
 
@@ -251,30 +251,30 @@ class SyntheticRGBDSource(_SourceBase):
         color_noise: float = 0.0,
     ):
         if not fps > 0 or not scale > 0:
-            raise ValueError(f"fps and scale must be positive, got {fps}, {scale}")
+            raise SourceSettingError(f"fps and scale must be positive, got {fps}, {scale}")
         if runs is not None and runs < 1:
-            raise ValueError(f"runs must be >= 1 or None, got {runs}")
+            raise SourceSettingError(f"runs must be >= 1 or None, got {runs}")
         if geometry is not None:
             if geometry not in GEOMETRIES:
-                raise ValueError(f"geometry must be one of {', '.join(GEOMETRIES)}, got {geometry!r}")
+                raise SourceSettingError(f"geometry must be one of {', '.join(GEOMETRIES)}, got {geometry!r}")
             if size is not None or depth_size is not None:
-                raise ValueError(
+                raise SourceSettingError(
                     f"geometry={geometry} sets size and depth_size; give either geometry or size/depth_size, not both"
                 )
             size, depth_size, _ = GEOMETRIES[geometry]
         size = (640, 480) if size is None else size
         for name, value in (("size", size), ("depth_size", depth_size)):
             if value is not None and not (len(value) == 2 and all(int(v) >= 16 for v in value)):
-                raise ValueError(f"{name} must be (width, height) of at least 16 pixels, got {value}")
+                raise SourceSettingError(f"{name} must be (width, height) of at least 16 pixels, got {value}")
         if not (math.isfinite(color_noise) and 0 <= color_noise <= 64):
-            raise ValueError(f"color_noise must lie in 0..64 (sd in grey levels), got {color_noise}")
+            raise SourceSettingError(f"color_noise must lie in 0..64 (sd in grey levels), got {color_noise}")
         self.task_spec = load_task(task)
         self.seed, self.fps, self.scale = int(seed), float(fps), float(scale)
         self.size = (int(size[0]), int(size[1]))
         self.depth_size = self.size if depth_size is None else (int(depth_size[0]), int(depth_size[1]))
         ops = simulator.default_operators(2, np.random.default_rng([self.seed, 0]))
         if not 0 <= operator < len(ops):
-            raise ValueError(f"operator must be 0 or 1 (the simulator's two operators), got {operator}")
+            raise SourceSettingError(f"operator must be 0 or 1 (the simulator's two operators), got {operator}")
         self.operator = ops[operator]
         self._operator_slot = int(operator)
         self.first_run, self.runs = int(run), runs

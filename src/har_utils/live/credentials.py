@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import unquote, urlsplit
 
+from .options import LiveError
+
 
 @dataclass(frozen=True)
 class Credentials:
@@ -27,10 +29,10 @@ class Credentials:
 def _first_line(path: str, what: str) -> str:
     p = Path(path).expanduser()
     if not p.is_file():
-        raise ValueError(f"{what}: password file {p} not found")
+        raise LiveError(f"{what}: password file {p} not found")
     lines = p.read_text().splitlines()
     if not lines or not lines[0]:
-        raise ValueError(f"{what}: password file {p} is empty")
+        raise LiveError(f"{what}: password file {p} is empty")
     return lines[0]
 
 
@@ -47,7 +49,7 @@ def credentials(
     what = f"{kind.lower()} target {url.split('?', 1)[0]}"
     parts = urlsplit(url if "://" in url else f"x://{url}")
     if parts.password:
-        raise ValueError(
+        raise LiveError(
             f"{what}: a password in the URL is refused (visible in ps and the shell history); "
             f"use ?password_file=FILE or HAR_{kind}_PASSWORD"
         )
@@ -60,7 +62,7 @@ def credentials(
     elif env.get(f"HAR_{kind}_PASSWORD_FILE"):
         password = _first_line(env[f"HAR_{kind}_PASSWORD_FILE"], what)
     if password is not None and not user:
-        raise ValueError(f"{what}: a password without a user name; give ?user=NAME or HAR_{kind}_USER")
+        raise LiveError(f"{what}: a password without a user name; give ?user=NAME or HAR_{kind}_USER")
     return Credentials(user, password)
 
 

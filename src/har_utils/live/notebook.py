@@ -24,7 +24,7 @@ from ..evaluation import figures
 from ..models.nets import FramewisePredictor
 from ..models.train import build_classifier
 from ..sim.simulator import write_synthetic_dataset
-from .options import LiveOptions
+from .options import LiveError, LiveOptions
 from .publish import PredictionPublisher
 from .replay import FeatureReplaySource, prediction_arrays
 from .runner import run_live
@@ -63,13 +63,13 @@ def quick_model(
     one to replay), without validation and not logged: a demo model when no logged one is given."""
     unknown = [r for r in exclude if r not in ds.recordings]
     if unknown:
-        raise ValueError(f"{ds.path}: no recording {unknown}; it has {ds.recording_ids}")
+        raise LiveError(f"{ds.path}: no recording {unknown}; it has {ds.recording_ids}")
     train_ids = [r for r in ds.recording_ids if r not in set(exclude)]
     if not train_ids:
-        raise ValueError(f"{ds.path}: no recording left to train on after leaving out {list(exclude)}")
+        raise LiveError(f"{ds.path}: no recording left to train on after leaving out {list(exclude)}")
     unlabelled = [r for r in train_ids if ds.recordings[r].table["label"].isna().any()]
     if unlabelled:
-        raise ValueError(
+        raise LiveError(
             f"{ds.path}: recordings {unlabelled} have unlabelled frames, so a quick model cannot be "
             f"trained on them; give a logged model (model_uri) or a labelled dataset"
         )
@@ -136,7 +136,7 @@ def run_live_plotted(
     closes the source, so the run ends at the next frame with `summary.interrupted` set.
     """
     if not plot_every > 0:
-        raise ValueError(f"plot_every must be > 0 seconds, got {plot_every!r}")
+        raise LiveError(f"plot_every must be > 0 seconds, got {plot_every!r}")
     messages: list[dict] = []
     outcome: dict[str, Any] = {}
 

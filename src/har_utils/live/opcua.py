@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from .credentials import Credentials
+from .options import LiveError
 from .outlet import QueuedOutlet
 from .stream_messages import SegmentTracker
 
@@ -169,9 +170,9 @@ class OpcUaServer(QueuedOutlet):
     ):
         security = security.lower()
         if security not in SECURITY:
-            raise ValueError(f"opcua security {security!r}: choose one of {', '.join(SECURITY)}")
+            raise LiveError(f"opcua security {security!r}: choose one of {', '.join(SECURITY)}")
         if credentials is None or not credentials.user or not credentials.password:
-            raise ValueError(
+            raise LiveError(
                 "the OPC UA server needs a user name and a password (anonymous logins are refused): "
                 "?user=NAME&password_file=FILE, or HAR_OPCUA_USER and HAR_OPCUA_PASSWORD[_FILE]"
             )

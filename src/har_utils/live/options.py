@@ -5,6 +5,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..core.errors import HarError
+
+
+class LiveError(HarError, ValueError):
+    """A live setting, source, model or message that does not fit (`har live` prints it in one line)."""
+
+
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5556"  # loopback: this machine only, unless the user binds wider
 LSTM_MODES = ("staggered", "window", "carried")
 DEFAULT_STALL_PERIODS = 3.0

@@ -26,6 +26,8 @@ import time
 from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
+from .options import LiveError
+
 _STOP = object()
 
 
@@ -51,7 +53,7 @@ class QueuedOutlet:
 
     def __init__(self, endpoint: str, *, queue_size: int = 256, close_timeout: float = 2.0):
         if not isinstance(queue_size, int) or queue_size < 1:
-            raise ValueError(f"queue_size must be a positive int, got {queue_size!r}")
+            raise LiveError(f"queue_size must be a positive int, got {queue_size!r}")
         self.endpoint = endpoint
         self.close_timeout = float(close_timeout)
         self.sent = 0  # messages handed to the peer (counted by the worker)
@@ -177,7 +179,7 @@ class Outlets:
 
     def __init__(self, outlets: Sequence[Any]):
         if not outlets:
-            raise ValueError("Outlets needs at least one outlet")
+            raise LiveError("Outlets needs at least one outlet")
         self.outlets = list(outlets)
         self.endpoint = ", ".join(o.endpoint for o in self.outlets)
         self.sent = 0  # messages handed to all outlets (each outlet counts its own deliveries)

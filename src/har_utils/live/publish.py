@@ -37,7 +37,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import zmq
 
-from .options import DEFAULT_ENDPOINT  # defined with the other live defaults; publishers and LiveOptions share it
+from .options import (
+    DEFAULT_ENDPOINT,  # defined with the other live defaults; publishers and LiveOptions share it
+    LiveError,
+)
 
 if TYPE_CHECKING:
     from .streaming import StreamStep
@@ -52,7 +55,7 @@ def to_json(message: dict) -> bytes:
     try:
         return json.dumps(message, separators=(",", ":"), allow_nan=False, default=_plain).encode()
     except ValueError as e:
-        raise ValueError(f"message field(s) {_non_finite(message) or '?'} not representable in JSON ({e})") from e
+        raise LiveError(f"message field(s) {_non_finite(message) or '?'} not representable in JSON ({e})") from e
 
 
 def _non_finite(obj: Any, prefix: str = "") -> list[str]:
@@ -88,7 +91,7 @@ class PredictionPublisher:
         context: zmq.Context | None = None,
     ):
         if not isinstance(sndhwm, int) or sndhwm < 1:
-            raise ValueError(f"sndhwm must be a positive int (messages queued per subscriber), got {sndhwm!r}")
+            raise LiveError(f"sndhwm must be a positive int (messages queued per subscriber), got {sndhwm!r}")
         self.endpoint = endpoint
         self.topic = topic.encode()
         self._own_context = context is None
@@ -291,7 +294,7 @@ def validate_message(message: dict | bytes | str) -> dict:
     if errors:
         e = errors[0]
         where = "/".join(str(p) for p in e.path) or "(message)"
-        raise ValueError(f"prediction message field {where}: {e.message}")
+        raise LiveError(f"prediction message field {where}: {e.message}")
     return msg
 
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..capture.sources import Pacer  # the one pacing rule of every replayed source (sources.PlaybackSource's)
 from ..core.dataset import Dataset, read_dataset
+from .options import LiveError
 
 
 @dataclass
@@ -47,15 +48,15 @@ class FeatureReplaySource:
         where = ds.path or "dataset"
         rid = recording if recording is not None else ds.recording_ids[0]
         if rid not in ds.recordings:
-            raise ValueError(f"{where}: no recording {rid!r}; it has {ds.recording_ids}")
+            raise LiveError(f"{where}: no recording {rid!r}; it has {ds.recording_ids}")
         if not speed > 0:
-            raise ValueError(f"speed must be > 0, got {speed!r}")
+            raise LiveError(f"speed must be > 0, got {speed!r}")
         rec = ds.recordings[rid]
         self.columns = list(ds.manifest.feature_columns)
         rows = slice(int(start), None if stop is None else int(stop))
         self._X = rec.matrix(self.columns)[rows]
         if len(self._X) == 0:
-            raise ValueError(f"{where}: recording {rid!r} has no frames in [{start}, {stop})")
+            raise LiveError(f"{where}: recording {rid!r} has no frames in [{start}, {stop})")
         self.frames = rec.frames[rows].astype(np.int64)
         self.times = rec.table["time"].to_numpy(dtype=float)[rows]
         self.labels = rec.table["label"].to_numpy(dtype=object)[rows]
@@ -95,7 +96,7 @@ class FeatureReplaySource:
         frames = np.asarray(frames, dtype=np.int64)
         pos = np.searchsorted(self.frames, frames)
         if ((pos >= len(self.frames)) | (self.frames[np.minimum(pos, len(self.frames) - 1)] != frames)).any():
-            raise ValueError(f"frames {list(frames)[:5]} ... are not all frames of recording {self.recording_id!r}")
+            raise LiveError(f"frames {list(frames)[:5]} ... are not all frames of recording {self.recording_id!r}")
         return self.labels[pos]
 
 

@@ -77,7 +77,7 @@ from ..core.interfaces import Frame
 from ..evaluation.decoding import OnlineDecoder, task_graph
 from ..models.nets import FramewisePredictor
 from ..perception.featurizer import FrameFeaturizer
-from .options import LSTM_MODES, LiveOptions
+from .options import LSTM_MODES, LiveError, LiveOptions
 from .outlet import Outlets
 from .publish import (
     PredictionPublisher,
@@ -98,7 +98,7 @@ def _recognizer(
     """A StreamingRecognizer and a model id from a URI, a LoadedModel, a predictor or a recogniser."""
     if isinstance(model, StreamingRecognizer):
         if decode_lag is not None:
-            raise ValueError("a ready StreamingRecognizer brings its own decoder: pass decoder= to it, not decode_lag")
+            raise LiveError("a ready StreamingRecognizer brings its own decoder: pass decoder= to it, not decode_lag")
         return model, type(model.predictor).__name__
     if isinstance(model, (str, Path)):
         model = load_model(str(model))
@@ -116,7 +116,7 @@ def _recognizer(
     decoder = None
     if decode_lag is not None:
         if not task or not classes:
-            raise ValueError("online task decoding needs the task and the model's class names")
+            raise LiveError("online task decoding needs the task and the model's class names")
         graph, eps = task_graph(task, classes)
         decoder = OnlineDecoder(graph, decode_lag, eps=eps)
     rec = StreamingRecognizer(
@@ -134,7 +134,7 @@ def _column_index(source_columns: Sequence[str], model_columns: Sequence[str], w
     index = {c: i for i, c in enumerate(source_columns)}
     missing = [c for c in model_columns if c not in index]
     if missing:
-        raise ValueError(
+        raise LiveError(
             f"the model needs feature columns {missing[:6]}{' ...' if len(missing) > 6 else ''} "
             f"that {what} does not provide (it has {len(source_columns)} columns: "
             f"{list(source_columns)[:4]} ...)"
@@ -170,11 +170,11 @@ def run_live(
     """
     options = options if options is not None else LiveOptions()
     if options.lstm_mode not in LSTM_MODES:
-        raise ValueError(f"unknown lstm_mode {options.lstm_mode!r}; choose one of {list(LSTM_MODES)}")
+        raise LiveError(f"unknown lstm_mode {options.lstm_mode!r}; choose one of {list(LSTM_MODES)}")
     if not options.stall_periods > 0:
-        raise ValueError(f"stall_periods must be > 0, got {options.stall_periods!r}")
+        raise LiveError(f"stall_periods must be > 0, got {options.stall_periods!r}")
     if int(options.buffer_frames) < 1:
-        raise ValueError(f"buffer_frames must be >= 1, got {options.buffer_frames!r}")
+        raise LiveError(f"buffer_frames must be >= 1, got {options.buffer_frames!r}")
     import torch
 
     threads_before = torch.get_num_threads()
@@ -190,14 +190,14 @@ def run_live(
     )
     model_id = options.model_id or default_id
     if recognizer.feature_names is None or recognizer.class_names is None:
-        raise ValueError(
+        raise LiveError(
             "the model does not name its feature columns and classes; load it with "
             "streaming.load_model (which reads the run's model_info.json)"
         )
     featurizer = features
     source_columns = getattr(featurizer if featurizer is not None else source, "columns", None)
     if source_columns is None:
-        raise ValueError(
+        raise LiveError(
             "cannot tell which feature columns the source delivers: give a FeatureReplaySource or "
             "a featurizer with a `columns` list (FrameFeaturizer)"
         )

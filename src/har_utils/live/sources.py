@@ -13,6 +13,7 @@ from ..core.tasks import load_task
 from ..perception.featurizer import FrameFeaturizer
 from ..perception.objects import OBJECT_SOURCES, open_object_source, parse_object_source
 from ..perception.pose_backends import POSE_BACKENDS, open_pose_backend
+from .options import LiveError
 from .replay import FeatureReplaySource
 
 if TYPE_CHECKING:  # streaming imports torch and MLflow; the CLI's parser reads LIVE_SOURCES without them
@@ -77,7 +78,7 @@ def open_live_source(
     _, objects_spec = parse_object_source(objects)
     pieces = [c.split(".", 1)[1] for c in loaded.columns if group_of(c) == OBJECTS]
     if pieces and objects_spec.scheme == "none":
-        raise ValueError(f"the model uses work-piece features {pieces}: give --objects ({OBJECT_SOURCES.choices()})")
+        raise LiveError(f"the model uses work-piece features {pieces}: give --objects ({OBJECT_SOURCES.choices()})")
     threshold = 0.0
     if pieces and loaded.task:
         threshold = float(load_task(loaded.task)["object_threshold"])

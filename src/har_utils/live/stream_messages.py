@@ -24,6 +24,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+from .options import LiveError
 from .publish import SCHEMA_VERSION, validate_message
 
 SEGMENT_SCHEMA = "har.segment/1"
@@ -75,7 +76,7 @@ def status_message(
 ) -> dict:
     """`online` (running), `offline` (stopped or gone: also the last will)."""
     if state not in ("online", "offline"):
-        raise ValueError(f"status state must be online or offline, got {state!r}")
+        raise LiveError(f"status state must be online or offline, got {state!r}")
     return {
         "schema": STATUS_SCHEMA,
         "state": state,
@@ -107,12 +108,12 @@ def validate_stream_message(message: dict | bytes | str) -> dict:
     if kind == SCHEMA_VERSION:
         return validate_message(msg)
     if kind not in _SCHEMA_FILES:
-        raise ValueError(f"unknown stream message schema {kind!r}; expected one of {[SCHEMA_VERSION, *_SCHEMA_FILES]}")
+        raise LiveError(f"unknown stream message schema {kind!r}; expected one of {[SCHEMA_VERSION, *_SCHEMA_FILES]}")
     errors = sorted(_validator(kind).iter_errors(msg), key=lambda e: list(e.path))
     if errors:
         e = errors[0]
         where = "/".join(str(p) for p in e.path) or "(message)"
-        raise ValueError(f"{kind} message field {where}: {e.message}")
+        raise LiveError(f"{kind} message field {where}: {e.message}")
     return msg
 
 

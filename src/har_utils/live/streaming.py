@@ -63,7 +63,7 @@ from ..experiments.model_io import fetch_predictor, resolve_run_id, run_model_in
 from ..models.model_file import ModelFileError
 from ..models.nets import LSTM1S, LSTM3S, FramewisePredictor
 from ..models.registry import spec_for_net
-from .options import LSTM_MODES
+from .options import LSTM_MODES, LiveError
 
 EXACT_MODES = ("staggered", "window")
 
@@ -80,7 +80,7 @@ class LSTMStepper:
 
     def __init__(self, lstm: nn.LSTM):
         if lstm.num_layers != 1 or lstm.bidirectional or not lstm.batch_first or lstm.proj_size:
-            raise ValueError("streaming supports one-layer, unidirectional, batch_first LSTMs without projection")
+            raise LiveError("streaming supports one-layer, unidirectional, batch_first LSTMs without projection")
         self.H = lstm.hidden_size
         self.w_ih = lstm.weight_ih_l0.detach()
         self.w_hh_t = lstm.weight_hh_l0.detach().t().contiguous()
@@ -234,16 +234,16 @@ def _member(net: nn.Module, window: int | None, mode: str) -> _Member:
     how = spec.streaming if spec is not None else ("ring" if window is not None else None)
     if how is None:
         if spec is not None:
-            raise ValueError(
+            raise LiveError(
                 f"model {spec.name!r} ({spec.display}) cannot be streamed frame by frame: {spec.stream_note}"
             )
-        raise ValueError(
+        raise LiveError(
             f"{type(net).__name__} has no window and no stream(), and no registered model builds it: "
             "only frame models (e.g. the FNN) stream frame by frame without one"
         )
     if window is None:
         if how != "frame":
-            raise ValueError(
+            raise LiveError(
                 f"{type(net).__name__} (model {spec.name!r}) has no window and no stream(): it sees whole "
                 "recordings, and only frame models stream frame by frame without one"
             )
@@ -254,7 +254,7 @@ def _member(net: nn.Module, window: int | None, mode: str) -> _Member:
         return _LSTM1SMember(net, window, mode)
     if how == "lstm_streams":
         return _LSTM3SMember(net, window, mode)
-    raise ValueError(f"model {spec.name!r} streams as {how!r}, which a net with window {window} cannot")
+    raise LiveError(f"model {spec.name!r} streams as {how!r}, which a net with window {window} cannot")
 
 
 class _OwnStream(_Member):
@@ -313,16 +313,16 @@ class StreamingRecognizer:
         low_confidence: float = 0.5,
     ):
         if lstm_mode not in LSTM_MODES:
-            raise ValueError(f"unknown lstm_mode {lstm_mode!r}; choose one of {list(LSTM_MODES)}")
+            raise LiveError(f"unknown lstm_mode {lstm_mode!r}; choose one of {list(LSTM_MODES)}")
         if not 0.0 <= float(low_confidence) <= 1.0:
-            raise ValueError(f"low_confidence must be in [0, 1], got {low_confidence!r}")
+            raise LiveError(f"low_confidence must be in [0, 1], got {low_confidence!r}")
         if not isinstance(predictor, FramewisePredictor):
             raise TypeError(
                 f"expected a har_utils FramewisePredictor (a trained model's .predictor or a logged "
                 f"model), got {type(predictor).__name__}"
             )
         if not getattr(predictor, "streamable", True):
-            raise ValueError(
+            raise LiveError(
                 f"this model scores each frame with a centre-aligned window (align=center, "
                 f"{max(predictor.lookaheads())} frames of look-ahead): it needs frames that have not "
                 f"happened yet, so it cannot run live; train it with align=end (the default)"
@@ -338,13 +338,13 @@ class StreamingRecognizer:
         feats = feature_names if feature_names is not None else getattr(predictor, "feature_names", None)
         self.feature_names = list(feats) if feats is not None else None
         if self.feature_names is not None and len(self.feature_names) != n_features:
-            raise ValueError(f"{len(self.feature_names)} feature names for a model with {n_features} features")
+            raise LiveError(f"{len(self.feature_names)} feature names for a model with {n_features} features")
         pose = [i for i, c in enumerate(self.feature_names or []) if group_of(c) == POSE2D]
         self._pose_idx = np.asarray(pose, dtype=np.int64)
         self.decoder = decoder
         self.reset()
         if self.class_names is not None and decoder is not None and decoder.graph.n_classes != len(self.class_names):
-            raise ValueError(f"decoder has {decoder.graph.n_classes} classes, the model {len(self.class_names)}")
+            raise LiveError(f"decoder has {decoder.graph.n_classes} classes, the model {len(self.class_names)}")
 
     # ------------------------------------------------------------------ properties
     @property
@@ -379,11 +379,11 @@ class StreamingRecognizer:
     def _check(self, x: Any) -> np.ndarray:
         row = np.array(x, dtype=np.float32)  # a copy: torch refuses read-only (pandas) buffers
         if row.shape != (self.n_features,):
-            raise ValueError(f"frame {self._t}: expected {self.n_features} raw features, got shape {row.shape}")
+            raise LiveError(f"frame {self._t}: expected {self.n_features} raw features, got shape {row.shape}")
         if np.isinf(row).any():
             i = int(np.argmax(np.isinf(row)))
             name = self.feature_names[i] if self.feature_names else f"column {i}"
-            raise ValueError(f"frame {self._t}: feature {name} is infinite")
+            raise LiveError(f"frame {self._t}: feature {name} is infinite")
         return row
 
     def proba(self, x: Any) -> np.ndarray:
@@ -437,7 +437,7 @@ class StreamingRecognizer:
         """(T, C) probabilities of a whole recording fed frame by frame from a reset (for checks)."""
         X = np.asarray(X, dtype=np.float32)
         if X.ndim != 2 or len(X) == 0:
-            raise ValueError(f"expected a non-empty (frames, features) matrix, got shape {X.shape}")
+            raise LiveError(f"expected a non-empty (frames, features) matrix, got shape {X.shape}")
         self.reset()
         return np.stack([self.proba(row) for row in X])
 

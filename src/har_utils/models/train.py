@@ -66,7 +66,7 @@ from tqdm import (
 from ..core.errors import HarError
 from ..core.windows import ALIGNS, LABEL_RULES, WindowIndex, lookahead
 from . import lstm_kernel, registry
-from .hparams import HPARAM_RULES, training_defaults
+from .hparams import HPARAM_RULES, HparamsError, training_defaults
 from .mstcn import SequenceBatches, SequencePredictor
 from .nets import (
     FramewisePredictor,
@@ -127,7 +127,7 @@ class Classifier:
         self.groups = dict(groups)
         self.n_features = check_groups(self.groups)
         if self.spec.needs_groups(len(self.groups)):
-            raise ValueError(
+            raise HparamsError(
                 f"{name}: needs at least {count(self.spec.min_groups)} feature groups, got {list(self.groups)}"
             )
         self.hparams, self.ignored_hparams = _resolve_hparams(name, hparams, seed)
@@ -135,7 +135,7 @@ class Classifier:
         self.class_names = list(class_names) if class_names is not None else None
         self.feature_names = list(feature_names) if feature_names is not None else None
         if self.class_names is not None and len(self.class_names) != self.n_classes:
-            raise ValueError(f"{len(self.class_names)} class names for n_classes={self.n_classes}")
+            raise HparamsError(f"{len(self.class_names)} class names for n_classes={self.n_classes}")
         self._members = self._build_members()
         self._mean: np.ndarray | None = None
         self._std: np.ndarray | None = None
@@ -171,7 +171,7 @@ class Classifier:
         train = _check_recordings(train, "train", self.n_features, self.n_classes)
         val = _check_recordings(val, "val", self.n_features, self.n_classes)
         if not train:
-            raise ValueError("no training recordings given")
+            raise HparamsError("no training recordings given")
         _set_threads(hp["threads"])
         self._members = self._build_members()  # every fit starts from the seed's weights
         self._mean, self._std = fit_standardisation(np.concatenate([X for X, _ in train]))
@@ -258,13 +258,13 @@ def rebuild_predictor(
     spec = registry.get(name)
     n_features = check_groups(dict(groups))
     if spec.needs_groups(len(groups)):
-        raise ValueError(f"{name}: needs at least {count(spec.min_groups)} feature groups, got {list(groups)}")
+        raise HparamsError(f"{name}: needs at least {count(spec.min_groups)} feature groups, got {list(groups)}")
     missing = [k for k in spec.keys if k not in hparams and k != "align"]  # files from before align: "end"
     if missing:
-        raise ValueError(f"{name}: hyper-parameters {missing} are missing (the model reads {list(spec.keys)})")
+        raise HparamsError(f"{name}: hyper-parameters {missing} are missing (the model reads {list(spec.keys)})")
     for key, (ok, what) in {**CHECKS, **spec.checks}.items():
         if key in hparams and key in spec.all_keys and not ok(hparams[key]):
-            raise ValueError(f"{name}: hyper-parameter {key}={hparams[key]!r} must be {what}")
+            raise HparamsError(f"{name}: hyper-parameter {key}={hparams[key]!r} must be {what}")
     with torch.random.fork_rng(devices=[]):  # the initial weights are overwritten: leave torch's RNG alone
         members = _build_members(name, n_features, int(n_classes), dict(groups), dict(hparams))
     return _wrap(members, mean, std, class_names, feature_names, hparams.get("align", "end"))
@@ -280,7 +280,7 @@ def _build_members(name: str, n_features: int, n_classes: int, groups: dict[str,
     if spec.kind == "ensemble":
         nets, windows = list(built), hp["windows"]
         if len(nets) != len(windows):
-            raise ValueError(f"{name}: the builder made {len(nets)} nets for {len(windows)} windows")
+            raise HparamsError(f"{name}: the builder made {len(nets)} nets for {len(windows)} windows")
     else:
         nets, windows = [built], [hp["window"] if spec.kind == "window" else None]
     for net in nets:
@@ -315,19 +315,19 @@ def _resolve_hparams(name: str, hparams: dict, seed: int) -> tuple[dict, list[st
     known = registry.all_keys()
     unknown = sorted(set(hparams) - known)
     if unknown:
-        raise ValueError(f"{name}: unknown hyper-parameters {unknown}; known: {sorted(known)}")
+        raise HparamsError(f"{name}: unknown hyper-parameters {unknown}; known: {sorted(known)}")
     if "seed" in hparams and hparams.pop("seed") != seed:
-        raise ValueError(f"{name}: hparams seed differs from the seed argument {seed}; pass one seed")
+        raise HparamsError(f"{name}: hparams seed differs from the seed argument {seed}; pass one seed")
     ignored = sorted(set(hparams) - set(spec.all_keys))
     hp = {**training_defaults(name), **{k: v for k, v in hparams.items() if k not in ignored}}
     checks = {**CHECKS, **spec.checks}
     for key, (ok, what) in checks.items():
         if key in hp and not ok(hp[key]):
-            raise ValueError(f"{name}: hyper-parameter {key}={hp[key]!r} must be {what}")
+            raise HparamsError(f"{name}: hyper-parameter {key}={hp[key]!r} must be {what}")
     if "windows" in hp and "windows" in spec.all_keys:
         hp["windows"] = [int(w) for w in hp["windows"]]
     if hp.get("align") == "center" and hp.get("label_rule") == "last" and spec.kind in ("window", "ensemble"):
-        raise ValueError(
+        raise HparamsError(
             f"{name}: align=center scores each window on its middle frame, but label_rule=last "
             f"trains it on its end frame (a future frame); use label_rule middle (or majority)"
         )
@@ -341,23 +341,23 @@ def _check_recordings(recs: Sequence[Recording], split: str, n_features: int, n_
         try:
             X, y = rec
         except (TypeError, ValueError):
-            raise ValueError(f"{where}: expected a pair (X, y), got {type(rec).__name__}") from None
+            raise HparamsError(f"{where}: expected a pair (X, y), got {type(rec).__name__}") from None
         X = np.asarray(X, dtype=np.float32)
         y = np.asarray(y)
         if X.ndim != 2 or X.shape[1] != n_features or len(X) == 0:
-            raise ValueError(f"{where}: X has shape {X.shape}, expected (frames > 0, {n_features})")
+            raise HparamsError(f"{where}: X has shape {X.shape}, expected (frames > 0, {n_features})")
         if y.shape != (len(X),):
-            raise ValueError(f"{where}: y has shape {y.shape}, expected ({len(X)},) like X")
+            raise HparamsError(f"{where}: y has shape {y.shape}, expected ({len(X)},) like X")
         if not np.issubdtype(y.dtype, np.integer):
-            raise ValueError(f"{where}: y must hold integer class indices, got dtype {y.dtype}")
+            raise HparamsError(f"{where}: y must hold integer class indices, got dtype {y.dtype}")
         bad = (y < 0) | (y >= n_classes)
         if bad.any():
             f = int(np.argmax(bad))
-            raise ValueError(f"{where}: label {int(y[f])} at frame {f} is outside [0, {n_classes})")
+            raise HparamsError(f"{where}: label {int(y[f])} at frame {f} is outside [0, {n_classes})")
         inf = np.isinf(X)
         if inf.any():
             f, c = np.argwhere(inf)[0]
-            raise ValueError(f"{where}: feature column {c} is infinite at frame {f}")
+            raise HparamsError(f"{where}: feature column {c} is infinite at frame {f}")
         out.append((X, y.astype(np.int64)))
     return out
 

@@ -290,7 +290,7 @@ def _extract(
     out = Path(out)
     check_output(out, overwrite, DATASET)  # checked before extracting
     if chunk_frames < 1:
-        raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+        raise ExtractError(f"chunk_frames must be >= 1, got {chunk_frames}")
     unsafe = [it.rec_id for it in items if not is_safe_name(it.rec_id)]
     if unsafe:  # checked before extracting: the dataset would refuse them at the end
         raise ExtractError(
@@ -299,7 +299,7 @@ def _extract(
         )
     video_kind = {True: "avi", False: None}.get(qa_video, qa_video)
     if video_kind is not None and video_kind not in QA_VIDEO_CODECS:
-        raise ValueError(f"qa_video must be False, True, 'avi' or 'mp4', not {qa_video!r}")
+        raise ExtractError(f"qa_video must be False, True, 'avi' or 'mp4', not {qa_video!r}")
     spec = load_task(task)
     pieces = list(spec["work_pieces"] if pieces is None else pieces)
     threshold = float(spec["object_threshold"] if threshold is None else threshold)
@@ -308,7 +308,7 @@ def _extract(
     sources = _per_recording(objects, len(items), "object sources")
     poses = _per_recording(pose, len(items), "pose inputs")
     if len({s is None for s in sources}) > 1:
-        raise ValueError("give every recording an object source, or none (one dataset has one set of groups)")
+        raise ExtractError("give every recording an object source, or none (one dataset has one set of groups)")
     rates = {float(it.fps or spec["fps"]) for it in items}
     if len(rates) > 1:
         raise ExtractError(f"recordings have different frame rates {sorted(rates)}; one dataset has one fps")
@@ -431,7 +431,7 @@ def _per_recording(value, n: int, what: str) -> list:
     """One pose input / object source per recording: a sequence of them, or one shared by all."""
     if isinstance(value, (list, tuple)):
         if len(value) != n:
-            raise ValueError(f"got {len(value)} {what} for {n} recordings")
+            raise ExtractError(f"got {len(value)} {what} for {n} recordings")
         return list(value)
     return [value] * n
 
