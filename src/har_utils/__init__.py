@@ -52,6 +52,9 @@ def __getattr__(name: str):
     if name in _MODULES:
         value = importlib.import_module(f".{_MODULES[name]}", __name__)
     elif name in _FACADE:
+        # a stage may import mlflow, which imports tqdm.auto: in a kernel without ipywidgets that prints
+        # "IProgress not found" into the notebook unless notebook_support has quietly imported it first
+        importlib.import_module(".experiments.notebook_support", __name__)._quiet_tqdm()
         value = getattr(importlib.import_module(f".{_FACADE[name]}", __name__), name)
     else:
         raise AttributeError(f"module 'har_utils' has no attribute {name!r}")
