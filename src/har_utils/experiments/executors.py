@@ -18,6 +18,7 @@ import os
 import socket
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor, as_completed
+from typing import Any
 
 from ..core.errors import HarError
 
@@ -98,7 +99,7 @@ class RayExecutor:
         self.max_retries = max_retries
         self._owns = False
         if not ray.is_initialized():
-            kw = {"num_cpus": num_cpus} if address is None and num_cpus else {}
+            kw: dict[str, Any] = {"num_cpus": num_cpus} if address is None and num_cpus else {}
             try:
                 ray.init(address=address, include_dashboard=False, log_to_driver=False, **kw)
             except ConnectionError as e:
