@@ -578,7 +578,8 @@ def _train_member(
         loss_sum, correct, total = 0.0, 0, 0
         n_batches = -(-n // data.batch_size)
         for b, start in enumerate(range(0, n, data.batch_size), 1):
-            opt.zero_grad(set_to_none=True)
+            for p in params:  # = opt.zero_grad(set_to_none=True), without its profiler-hook overhead
+                p.grad = None  # (~13 us of a ~250 us 1S-LSTM step, measured on this machine)
             loss, frames, hits = data.batch(net, order[start : start + data.batch_size])  # forward + backward
             _check_finite_step(desc, epoch, b, n_batches, loss, params, net)  # before the step spoils the weights
             opt.step()
@@ -618,10 +619,10 @@ def _check_finite_step(
 ) -> None:
     """Stop at the first non-finite loss or gradient, naming where and what to try. No gradient is
     clipped (neither Keras nor the thesis clips): a non-finite step is an error, not a step to
-    shrink. One reduction over all gradients and one sync per step (~20 us on these nets)."""
+    shrink. One reduction over the loss and all gradient norms and one sync per step (~20 us on these
+    nets): the loss and the norms are >= 0, so their sum is finite exactly when every one of them is."""
     grads = [p.grad for p in params if p.grad is not None]
-    norms = torch._foreach_norm(grads) if grads else []
-    if bool(torch.isfinite(loss)) and (not norms or bool(torch.isfinite(torch.stack(norms)).all())):
+    if math.isfinite(float(torch.stack([loss.reshape(()), *torch._foreach_norm(grads)]).sum())):
         return
     names = {id(p): name for name, p in net.named_parameters()}
     bad = [names.get(id(p), "?") for p in params if p.grad is not None and not bool(torch.isfinite(p.grad).all())]
