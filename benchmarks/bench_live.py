@@ -20,7 +20,9 @@ Everything runs on ONE core (torch.set_num_threads(1)), as the live runner does.
    ZeroMQ PUB with a subscriber reading in another thread: frames/s as fast as possible, and the
    latency breakdown when paced at the recording's 13 fps.
 4. Camera path, end to end at 30 fps (issue 13): a recorded 640x480 synthetic RGB-D scene delivered
-   as a camera delivers (each frame captured at its timestamp, late ones dropped), decoded, pose
+   as a camera delivers (each frame captured at its timestamp, late ones dropped; `--camera memory`, the
+   default, hands over images decoded before the run as an RGB-D SDK hands over its buffers, `--camera
+   files` decodes the PNGs in this process as they are read), pose
    (MediaPipe when importable) -> operator -> depth per joint -> colour-marker objects -> 3S-LSTM
    -> JSON -> ZeroMQ -> a subscriber process, 60 s, with run_live sequential (the old loop) and
    pipelined (the pose stage in its own thread) in the same process one after the other: fps,
@@ -47,6 +49,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import importlib.util
 import json
 import os
@@ -331,23 +334,48 @@ class _TruthPoses:
 class _PacedCamera:
     """A recording delivered as a camera delivers: frame k is captured at its timestamp (the pacing
     rule of PlaybackSource(realtime=True), sources.Pacer: a frame whose deadline passed before it
-    was asked for is dropped), then read and decoded from its PNGs. `captured[k]` is the capture
-    moment (the frame's due time on the monotonic clock, not when a late reader got to it) and
-    `decode_ms[k]` the read + decode, so the subscriber can measure camera-to-message latency."""
+    was asked for is dropped), then handed over. `captured[k]` is the capture moment (the frame's due
+    time on the monotonic clock, not when a late reader got to it) and `decode_ms[k]` the hand-over,
+    so the subscriber can measure camera-to-message latency.
+
+    How a frame is handed over (`camera`): "files" reads and decodes its PNGs at that moment, in this
+    process (the replay's cost, ~2.5 ms colour and depth on this machine, most of it the 16-bit depth
+    PNG); "memory" copies images decoded before the run, as an RGB-D camera's SDK hands over decoded
+    colour and depth buffers: the first `loop` frames of the recording, looped, with every frame's own
+    index and timestamp. "memory" is what a camera costs the recogniser; "files" adds the replay's
+    decoding to it."""
 
     realtime = True
 
-    def __init__(self, folder: Path, frames: int | None = None):
+    def __init__(self, folder: Path, frames: int | None = None, camera: str = "memory", loop: int = 150):
         from har_utils.capture.recording import RecordingReader
 
+        if camera not in CAMERAS:
+            raise ValueError(f"camera must be one of {CAMERAS}, got {camera!r}")
         self.reader = RecordingReader(folder)
         self.times = np.asarray(self.reader.times, dtype=float)[:frames]
         self.nominal_fps = float(self.reader.meta.fps)
-        self.spec = f"paced camera replay of {folder.name}"
+        self.camera = camera
+        self.spec = f"paced camera replay of {folder.name} ({camera})"
+        self.decoded = [self.reader[k] for k in range(min(loop, len(self.times)))] if camera == "memory" else []
         self.captured: dict[int, float] = {}
         self.decode_ms: dict[int, float] = {}
         self._pacer = None
         self._closed = threading.Event()
+
+    def _frame(self, k: int):
+        if self.camera == "files":
+            return self.reader[k]
+        image = self.decoded[k % len(self.decoded)]
+        depth = None if image.depth is None else image.depth.copy()
+        return dataclasses.replace(
+            image,
+            index=k,
+            time=float(self.times[k]),
+            color=image.color.copy(),
+            depth=depth,
+            depth_time=None if image.depth_time is None else float(self.times[k]) + image.depth_time - image.time,
+        )
 
     @property
     def dropped(self) -> int:
@@ -366,7 +394,7 @@ class _PacedCamera:
                 origin = time.monotonic() - t if origin is None else origin
                 self.captured[k] = origin + t
                 t0 = time.perf_counter()
-                frame = self.reader[k]
+                frame = self._frame(k)
                 self.decode_ms[k] = 1000 * (time.perf_counter() - t0)
                 yield frame
 
@@ -427,7 +455,7 @@ def _p(values) -> dict:
 
 
 CAMERA_STAGES = [
-    "decode",
+    "camera hand-over",
     "queue",
     "pose",
     "handoff",
@@ -478,13 +506,14 @@ def camera_run(
     buffer_frames: int = 1,
     budget_ms: float | None = None,
     cap: float | None = None,
+    camera_kind: str = "memory",
 ) -> tuple[dict, dict]:
     """One paced run of the whole camera path through ZeroMQ to a subscriber: (row, per-stage p50/p99)."""
     from bench_models import PeakRSS
     from har_utils.perception.featurizer import FrameFeaturizer
     from har_utils.perception.objects import ColourMarkerDetector
 
-    camera = _PacedCamera(folder, frames)
+    camera = _PacedCamera(folder, frames, camera_kind)
     pose = make_pose()
     warm_ms = None
     if warm:  # a live app starts its pose backend before the camera: a fresh graph's
@@ -531,7 +560,7 @@ def camera_run(
         if not gap:
             c2m.append(1000 * (arrived - camera.captured[frame]))
     st = {k: {"p50": v["p50"], "p99": v["p99"]} for k, v in s.stages_ms.items() if v.get("n")}
-    st["decode"] = _p(camera.decode_ms.values())
+    st["camera hand-over"] = _p(camera.decode_ms.values())  # decoding included with --camera files
     st["publish"] = {"p50": s.publish_ms["p50"], "p99": s.publish_ms["p99"]}
     st["runner latency"] = {"p50": s.latency_ms["p50"], "p99": s.latency_ms["p99"]}
     st["camera to message"] = _p(c2m)
@@ -573,6 +602,7 @@ def camera_run(
     return row, st
 
 
+CAMERAS = ("memory", "files")  # how the paced camera hands frames over (_PacedCamera)
 MODES = {  # name: (pipeline, buffer_frames, budget_ms)
     "sequential": (False, 1, None),
     "pipelined_b1": (True, 1, None),
@@ -582,7 +612,12 @@ MODES = {  # name: (pipeline, buffer_frames, budget_ms)
 
 
 def camera_path(
-    seconds: float, fps: float, modes: list[str] | None = None, caps: tuple = (None,), truth: bool = True
+    seconds: float,
+    fps: float,
+    modes: list[str] | None = None,
+    caps: tuple = (None,),
+    truth: bool = True,
+    camera_kind: str = "memory",
 ) -> tuple[list[dict], dict, list[str]]:
     """A recorded 640x480 RGB-D scene delivered at `fps` for `seconds` -> decode -> pose -> operator ->
     depth -> colour markers -> 3S-LSTM -> JSON -> ZeroMQ -> subscriber, run sequentially (the old loop)
@@ -640,6 +675,7 @@ def camera_path(
                         buffer_frames,
                         budget_ms,
                         cap,
+                        camera_kind,
                     )
                     rows.append({"pose": label, **row})
                     stages[f"{label[:9]} {row['mode'][:4]} {row['mode'][-2:]}{' cap' if cap else ''}"] = st
@@ -668,6 +704,12 @@ def main(argv: list[str] | None = None) -> int:
         "--cpu-cap",
         type=float,
         help="also run each camera-path mode with the recogniser capped at this fraction of one core (cgroup)",
+    )
+    ap.add_argument(
+        "--camera",
+        choices=CAMERAS,
+        default="memory",
+        help="how the paced camera hands frames over: decoded before the run (an SDK's buffers) or read from PNGs",
     )
     ap.add_argument("--no-truth", action="store_true", help="skip the camera-path rows without a pose estimator")
     ap.add_argument("--seed", type=int, default=0)
@@ -776,10 +818,12 @@ def main(argv: list[str] | None = None) -> int:
         modes = [m for m in args.modes.split(",") if m]
         if [m for m in modes if m not in MODES]:
             ap.error(f"--modes takes {list(MODES)}, got {args.modes!r}")
-        cam, cam_stages, notes = camera_path(args.camera_seconds, args.fps, modes, caps, not args.no_truth)
+        cam, cam_stages, notes = camera_path(args.camera_seconds, args.fps, modes, caps, not args.no_truth, args.camera)
+        handed = {"memory": "decoded before the run, as an SDK hands frames over", "files": "PNGs decoded as read"}
         print(
             f"\n4. Camera path, end to end: a recorded synthetic 640x480 RGB-D scene delivered at {args.fps:g} fps "
-            f"({args.camera_seconds:g} s) -> decode -> pose -> operator -> depth -> colour markers -> 3S-LSTM -> "
+            f"({args.camera_seconds:g} s; camera {args.camera}: {handed[args.camera]}) -> pose -> operator -> "
+            f"depth -> colour markers -> 3S-LSTM -> "
             f"JSON -> ZeroMQ -> subscriber process; sequential (one stage after the other) vs pipelined (pose in "
             f"its own thread, objects beside it), one after the other in this process. "
             f"Target: 0 frames skipped and camera-to-"

@@ -19,19 +19,39 @@ def _budget(pose_ms: float | None, rest_ms: float = 5.0, budget_ms: float = 50.0
 def test_a_pose_that_fits_is_started_and_waited_for_until_the_deadline():
     b = _budget(pose_ms=20.0)
     assert b.decide(now=10.002, arrival=10.0, worker_idle=True) == (True, True)  # 2 + 20 + 5 <= 50
-    assert b.deadline(10.0) == pytest.approx(10.045)  # arrival + budget - the rest expected
+    # arrival + budget - the slowest recent rest (5) - the 2 ms margin for the hand-off
+    assert b.deadline(10.0) == pytest.approx(10.043)
+    b.rest_ms.append(12.0)  # one slow rest among the last frames moves the deadline by all of it
+    assert b.deadline(10.0) == pytest.approx(10.036)
 
 
 def test_a_busy_worker_means_the_carried_pose_and_no_wait():
     assert _budget(pose_ms=20.0).decide(now=10.0, arrival=10.0, worker_idle=False) == (False, False)
 
 
-def test_a_frame_too_old_for_its_pose_is_not_waited_for_and_no_pose_is_started_unless_overdue():
+def test_a_frame_too_old_for_its_pose_still_starts_one_that_no_frame_waits_for():
     b = _budget(pose_ms=34.0)
-    b.started(9.9)
-    assert b.decide(now=10.015, arrival=10.0, worker_idle=True) == (False, False)  # 15 + 34 + 5 > 50
-    # nothing started for refresh_s: a pose is started that no frame waits for
-    assert b.decide(now=9.9 + b.refresh_s, arrival=9.9 + b.refresh_s - 0.015, worker_idle=True) == (True, False)
+    b.started(9.99)
+    # 15 + 34 + 5 > 50: this frame carries the last pose, and the idle worker poses it for the next ones
+    assert b.decide(now=10.015, arrival=10.0, worker_idle=True) == (True, False)
+
+
+def test_frames_close_to_their_budget_space_the_poses_out_and_frames_well_within_bring_them_back():
+    b = _budget(pose_ms=34.0)
+    b.started(10.0)
+    b.frame_done(latency_ms=45.0, skipped=0)  # > 80 % of 50 ms: slow the pose down
+    assert b.gap_s == pytest.approx(0.01)
+    b.frame_done(latency_ms=10.0, skipped=2)  # frames skipped: slower still
+    assert b.gap_s == pytest.approx(0.015)
+    assert b.decide(now=10.010, arrival=10.009, worker_idle=True) == (False, False)  # within the gap
+    assert b.decide(now=10.016, arrival=10.015, worker_idle=True)[0]  # past it
+    for _ in range(30):
+        b.frame_done(latency_ms=49.0, skipped=0)
+    assert b.gap_s == b.refresh_s  # never longer than the overdue refresh
+    assert b.decide(now=10.0 + b.refresh_s, arrival=10.0 + b.refresh_s, worker_idle=True)[0]  # overdue: started
+    for _ in range(400):
+        b.frame_done(latency_ms=10.0, skipped=0)
+    assert b.gap_s == 0.0  # well within the budget long enough: every idle moment poses again
 
 
 def test_the_first_frame_waits_for_its_pose_before_any_was_measured():
@@ -40,11 +60,11 @@ def test_the_first_frame_waits_for_its_pose_before_any_was_measured():
 
 @pytest.mark.parametrize(
     ("pose_ms", "fps", "rate"),
-    [(18.0, 30.0, 30.0), (33.5, 30.0, 15.0), (40.0, 30.0, 15.0), (70.0, 30.0, 2.0)],
+    [(18.0, 30.0, 30.0), (33.5, 30.0, 15.0), (40.0, 30.0, 15.0), (70.0, 30.0, 10.0)],
 )
 def test_the_expected_pose_rate_is_every_frame_or_every_kth(pose_ms, fps, rate):
-    # 33.5 ms (issue 26's slower Xeon) spans two 30 fps periods; 70 ms + 5 ms exceeds the budget: the
-    # overdue refresh every refresh_s (0.5 s) is all that is left
+    # 33.5 ms (issue 26's slower Xeon) spans two 30 fps periods; 70 ms three: the pose no frame can wait
+    # for still refreshes the carried pose every third frame
     assert _budget(pose_ms).expected_rate(fps) == pytest.approx(rate)
     assert "budget 50 ms" in _budget(pose_ms).note(fps, "mediapipe_pose")
 

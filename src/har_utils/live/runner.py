@@ -37,9 +37,10 @@ Documented choices (robustness):
 * The latency budget (issue 26; `LiveOptions.budget_ms`, default 50 ms; budget.py): with a realtime
   source and a featurizer that splits at the pose, stage 2 is a PoseWorker that poses one frame when
   handed one instead of a queue of them. The last stage takes every frame as it arrives, starts the
-  pose on it only when the worker is idle and the frame can still make its budget with it (then it
-  waits for its own pose, never past its deadline), and otherwise predicts it at once with the last
-  pose finished (`pose_fresh: false`, `pose_age_ms`). So no frame waits behind another frame's pose,
+  pose on it whenever the worker is idle (paced down where the messages come close to their budget),
+  waits for it only if the frame can still make its budget with it (never past its deadline), and
+  otherwise predicts it at once with the last pose finished (`pose_fresh: false`, `pose_age_ms`).
+  So no frame waits behind another frame's pose,
   the buffer never grows, and a slow pose lowers the pose refresh rate, not the message rate. With
   every pose fresh the rows, and so the messages, are those of the sequential loop
   (tests/test_live_pipeline.py). `on_note` gets the start-up line (pose time measured, rate expected).
@@ -432,6 +433,7 @@ def run_live(
                 )
                 if budget is not None:
                     budget.rest_ms.append(1000.0 * (time.monotonic() - payload[2]))
+                    budget.frame_done(latency, skipped)
                 send(message)
             except Exception as e:
                 failure = Failure("recognition", index, e)

@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from .thread_priority import lower_pose_priority
+
 END = object()  # the end of the frames, handed down the pipeline
 
 
@@ -238,6 +240,7 @@ class PoseWorker(threading.Thread):
             return done
 
     def run(self) -> None:
+        lower_pose_priority()  # the last stage gets the CPU first, the pose what is left (thread_priority)
         while not self.stop.is_set():
             with self._cond:
                 if not self._cond.wait_for(lambda: self._job is not None or self.stop.is_set(), timeout=0.1):
