@@ -29,7 +29,7 @@ from pathlib import Path
 
 from ..capture.source_registry import SOURCES
 from ..core.errors import REPORT_BUGS, HarError
-from ..core.features import FEATURE_SETS
+from ..core.features import FEATURE_SETS, HANDS2D
 from ..live.options import DEFAULT_BUDGET_MS, DEFAULT_ENDPOINT, DEFAULT_STALL_PERIODS, LSTM_MODES
 from ..live.sources import LIVE_SOURCES
 from ..live.targets import PUBLISH_TARGETS
@@ -253,6 +253,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default="ech", help="params/tasks/<task>.yaml (work pieces, object threshold)")
     p.add_argument("--pose", default="mediapipe", help=f"{POSE_BACKENDS.choices()} (options: below)")
     p.add_argument("--objects", default="markers", help=f"{OBJECT_SOURCES.choices()} (options: below)")
+    p.add_argument(
+        "--with",
+        dest="with_groups",
+        action="append",
+        default=[],
+        choices=[HANDS2D],
+        metavar="GROUP",
+        help=f"also extract this optional feature group: {HANDS2D} (both hands' 21 points and their "
+        f"{HANDS2D}_conf, from a --pose backend that gives hands: mediapipe)",
+    )
     p.add_argument("--labels-dir", type=Path, default=None, help="segments files <recording id>.csv")
     _add_gaps(p)
     p.add_argument("--chunk-frames", type=int, default=256)

@@ -155,6 +155,7 @@ def _cmd_recording_info(args) -> int:
 
 
 def _cmd_extract(args) -> int:
+    from ..core.features import HANDS2D
     from ..core.tasks import load_task
     from ..perception.extract import extract_recordings
     from ..perception.object_registry import open_object_source
@@ -183,7 +184,7 @@ def _cmd_extract(args) -> int:
     ds = extract_recordings(
         [str(p) for p in args.recordings],
         args.out,
-        pose=open_pose_backend(args.pose),
+        pose=open_pose_backend(args.pose, hands=True) if HANDS2D in args.with_groups else open_pose_backend(args.pose),
         objects=open_object_source(args.objects, task["work_pieces"]),
         task=args.task,
         labels=labels,

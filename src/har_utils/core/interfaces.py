@@ -47,13 +47,15 @@ class PoseBackend(Protocol):
     A backend whose result depends on the frames before (a tracker, e.g. MediaPipe's video mode)
     says so with ``stateful = True`` and has ``reset()``, which forgets them (a new recording).
     Backends without the attribute are taken as stateless: each image alone gives its result.
+    A backend opened to give hands too says ``hands = True``: each person then has 18 + 42 joints,
+    COCO-18 followed by both hands' 21 points (skeleton.HAND_JOINTS, the right hand first).
     """
 
     name: str
 
     def estimate(self, image_bgr: np.ndarray) -> np.ndarray:
-        """(P, 18, 3) array: x, y in pixels of `image_bgr`, confidence in [0, 1]; NaN x/y (and 0
-        confidence) where a joint was not found; P = 0 when nobody is found."""
+        """(P, 18, 3) array ((P, 60, 3) with `hands`): x, y in pixels of `image_bgr`, confidence in
+        [0, 1]; NaN x/y (and 0 confidence) where a joint was not found; P = 0 when nobody is found."""
         ...
 
 

@@ -7,10 +7,10 @@ import sys
 from typing import TYPE_CHECKING, Any
 
 from ..capture.source_registry import SOURCES
-from ..core.features import OBJECTS, group_of
+from ..core.features import HANDS2D, HANDS2D_CONF, OBJECTS, group_of
 from ..core.scheme_strings import PATH
 from ..perception.object_registry import OBJECT_SOURCES, open_object_source, parse_object_source
-from ..perception.pose_backends import POSE_BACKENDS, open_pose_backend
+from ..perception.pose_backends import POSE_BACKENDS, open_pose_backend, require_hands
 from .options import LiveError
 
 if TYPE_CHECKING:  # the CLI's parser reads LIVE_SOURCES at every call: what opens a source loads when it does
@@ -87,7 +87,9 @@ def open_live_source(
 ) -> tuple[Any, Any]:
     """(source, featurizer or None) from `har live`'s specs for `loaded`. Every spec is checked before
     anything is opened, the source's first, so a bad --source is answered about the source. `recording`,
-    `realtime` and `speed` are for a replay; `pose` and `objects` for an image source."""
+    `realtime` and `speed` are for a replay; `pose` and `objects` for an image source. A model with
+    hands2d features gets the pose backend opened with hands (the same points extraction writes); a
+    backend that cannot give them is refused, naming those that can."""
     _, source_spec = LIVE_SOURCES.parse(source)
     if source_spec.scheme == "replay":
         manifest = _replay_fits(source_spec.arg, loaded)
@@ -109,6 +111,9 @@ def open_live_source(
     from ..core.tasks import load_task
 
     POSE_BACKENDS.parse(pose)
+    hands = any(group_of(c) in (HANDS2D, HANDS2D_CONF) for c in loaded.columns)
+    if hands:
+        require_hands(pose)
     _, objects_spec = parse_object_source(objects)
     pieces = [c.split(".", 1)[1] for c in loaded.columns if group_of(c) == OBJECTS]
     if pieces and objects_spec.scheme == "none":
@@ -128,5 +133,6 @@ def open_live_source(
 
     # A model without obj features needs no detector, whatever --objects says.
     detector = open_object_source(objects, pieces) if pieces else None
-    featurizer = FrameFeaturizer(open_pose_backend(pose), detector, pieces, threshold, image_size=image_size)
+    backend = open_pose_backend(pose, hands=True) if hands else open_pose_backend(pose)
+    featurizer = FrameFeaturizer(backend, detector, pieces, threshold, image_size=image_size)
     return SOURCES.open(source), featurizer

@@ -35,6 +35,10 @@ Documented choices:
   one person per frame over the whole recording (it is a recurrence over time, so it is not split
   by chunks), and objects.apply_threshold sets scores below the task's `object_threshold` to 0.
   Changing the threshold, the operator rule or the labels therefore needs no re-extraction.
+- Hands: a pose input that gives hands (`hands = True`, e.g. `open_pose_backend("mediapipe",
+  hands=True)`; `har extract --with hands2d`) adds the groups hands2d and hands2d_conf: the
+  operator's hand points, chosen with the operator (on the body joints alone), NaN / 0 where a hand
+  was not found. Any other pose input gives no hands groups.
 - Missing values: a joint the pose backend did not find, and every joint of a frame without the
   operator, is NaN in pose2d and depth and 0 in pose2d_conf ("not found", as backends.PoseBackend
   gives it); depth is NaN where the patch is invalid (never 0 mm). A recording without any depth
@@ -83,10 +87,14 @@ from ..capture.recording import RecordingReader
 from ..core.dataset import SAFE_NAME_RULE, Dataset, frame_table, is_safe_name, safe_name, write_dataset
 from ..core.features import (
     DEPTH,
+    HANDS2D,
+    HANDS2D_CONF,
     OBJECTS,
     POSE2D,
     POSE2D_CONF,
     depth_columns,
+    hands2d_columns,
+    hands2d_conf_columns,
     object_columns,
     pose2d_columns,
     pose2d_conf_columns,
@@ -108,8 +116,21 @@ from .extract_qa import (  # draw_overlay, qa_files, qa_strip, write_qa_video: c
     qa_strip,
     write_qa_video,
 )
-from .extract_store import _C, _D, _J, _X, _Y, ExtractError, _atomic_imwrite, _chunk_table, _ChunkStore
-from .featurizer import DepthSettings, FrameFeaturizer, operator_features
+from .extract_store import (
+    _C,
+    _D,
+    _HC,
+    _HX,
+    _HY,
+    _J,
+    _X,
+    _Y,
+    ExtractError,
+    _atomic_imwrite,
+    _chunk_table,
+    _ChunkStore,
+)
+from .featurizer import DepthSettings, FrameFeaturizer, gives_hands, operator_features
 from .frame_checks import FrameChecker
 from .objects import FrameDetections
 from .operator import OperatorRule, choose_operator
@@ -309,6 +330,10 @@ def _extract(
     poses = _per_recording(pose, len(items), "pose inputs")
     if len({s is None for s in sources}) > 1:
         raise ExtractError("give every recording an object source, or none (one dataset has one set of groups)")
+    hands = {gives_hands(p) for p in poses}
+    if len(hands) > 1:
+        raise ExtractError("give every recording a pose input with hands, or none (one dataset has one set of groups)")
+    with_hands = hands.pop()
     rates = {float(it.fps or spec["fps"]) for it in items}
     if len(rates) > 1:
         raise ExtractError(f"recordings have different frame rates {sorted(rates)}; one dataset has one fps")
@@ -325,6 +350,7 @@ def _extract(
             "pieces": pieces if source else [],
             "depth": _jsonable(asdict(depth)),
             "source": _source_identity(item),
+            **({"hands": True} if with_hands else {}),
         }
         store = _ChunkStore(folder, settings, resume)
         start, restarted = store.rows_done(), False
@@ -361,6 +387,8 @@ def _extract(
         summaries.append(rec_summary)
 
     groups = {POSE2D: pose2d_columns(), POSE2D_CONF: pose2d_conf_columns()}
+    if with_hands:
+        groups.update({HANDS2D: hands2d_columns(), HANDS2D_CONF: hands2d_conf_columns()})
     if any(s.frames_with_depth for s in summaries):
         groups[DEPTH] = depth_columns()
     else:
@@ -553,11 +581,11 @@ def _process(
                 )
                 _atomic_imwrite(store.thumb_path(row), thumb)
             if len(buffer) == chunk_frames:
-                store.write_chunk(_chunk_table(buffer, pieces), buffer[0]["row"], len(buffer))
+                store.write_chunk(_chunk_table(buffer, pieces, featurizer.hands), buffer[0]["row"], len(buffer))
                 buffer = []
             bar.update(1)
         if buffer:
-            store.write_chunk(_chunk_table(buffer, pieces), buffer[0]["row"], len(buffer))
+            store.write_chunk(_chunk_table(buffer, pieces, featurizer.hands), buffer[0]["row"], len(buffer))
         store.mark_done(store.rows_done())
     finally:
         bar.close()
@@ -588,6 +616,9 @@ def _assemble(
     kp = np.stack(
         [people[_X].to_numpy(np.float64), people[_Y].to_numpy(np.float64), people[_C].to_numpy(np.float64)], axis=-1
     )
+    hands = None  # (N, 42, 3) each person's hand points, from a pose input with hands
+    if _HX[0] in rows.columns:
+        hands = np.stack([people[c].to_numpy(np.float64) for c in (_HX, _HY, _HC)], axis=-1)
     kp_for_choice = kp.copy()
     kp_for_choice[..., 2] = np.where(np.isnan(kp[..., 0]), np.nan, kp[..., 2])
     choice = choose_operator(kp_for_choice, offsets, rule)
@@ -597,10 +628,16 @@ def _assemble(
     pose[..., 2] = np.nan_to_num(pose[..., 2], nan=0.0)
     dp = np.full((n, _J), np.nan, dtype=np.float32)
     dp[has] = people[_D].to_numpy(np.float32)[choice.person[has]]
+    operator = pose
+    if hands is not None:  # the operator's hands: those of the person chosen on the body
+        hand = np.full((n, hands.shape[1], 3), np.nan)
+        hand[has] = hands[choice.person[has]]
+        hand[..., 2] = np.nan_to_num(hand[..., 2], nan=0.0)
+        operator = np.concatenate([pose, hand], axis=1)
 
     frames = per_frame["frame"].to_numpy(np.int64)
     raw = per_frame[[f"score.{p}" for p in pieces]].to_numpy(np.float32) if pieces is not None else None
-    features = operator_features(pose, dp, raw, pieces or (), threshold)
+    features = operator_features(operator, dp, raw, pieces or (), threshold)
     frame_labels, class_list = None, list(classes)
     if item.labels is not None:
         frame_labels, class_list = labels_from_segments(item.labels, frames, classes, gaps=gaps, background=background)

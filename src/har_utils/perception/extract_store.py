@@ -17,7 +17,7 @@ import pandas as pd
 from ..core.atomic import atomic_file, write_text_atomic
 from ..core.errors import HarError
 from ..core.outputs import EXTRACT_WORK, check_replaceable, remove_output, write_marker
-from ..core.skeleton import COCO18_JOINTS
+from ..core.skeleton import COCO18_JOINTS, HAND_JOINTS
 
 STATE_FILE = "state.json"
 DONE_FILE = "done.json"
@@ -27,6 +27,10 @@ _X = [f"x.{j}" for j in COCO18_JOINTS]
 _Y = [f"y.{j}" for j in COCO18_JOINTS]
 _C = [f"c.{j}" for j in COCO18_JOINTS]
 _D = [f"d.{j}" for j in COCO18_JOINTS]
+# and, from a pose input with hands, x, y and confidence of both hands' points (no depth: a body feature)
+_HX = [f"hx.{j}" for j in HAND_JOINTS]
+_HY = [f"hy.{j}" for j in HAND_JOINTS]
+_HC = [f"hc.{j}" for j in HAND_JOINTS]
 
 
 class ExtractError(HarError, ValueError):
@@ -129,11 +133,12 @@ def _atomic_imwrite(path: Path, image: np.ndarray) -> None:
             raise OSError(f"{path}: OpenCV could not write the image")
 
 
-def _chunk_table(buffer: list[dict], pieces: list[str]) -> pd.DataFrame:
-    """One row per person (person -1 for a frame without people); frame-level values repeat."""
+def _chunk_table(buffer: list[dict], pieces: list[str], hands: bool = False) -> pd.DataFrame:
+    """One row per person (person -1 for a frame without people); frame-level values repeat. With
+    `hands` each person's 18 joints are followed by the 42 hand points (hx., hy., hc. columns)."""
     counts = np.array([max(1, len(b["people"])) for b in buffer])
     n = int(counts.sum())
-    kp = np.full((n, _J, 3), np.nan)
+    kp = np.full((n, _J + (len(HAND_JOINTS) if hands else 0), 3), np.nan)
     dp = np.full((n, _J), np.nan, dtype=np.float32)
     person = np.full(n, -1, dtype=np.int16)
     pos = 0
@@ -155,8 +160,12 @@ def _chunk_table(buffer: list[dict], pieces: list[str]) -> pd.DataFrame:
         "depth_w": rep([0 if f.depth is None else f.depth.shape[1] for f in frames], np.int32),
         "depth_h": rep([0 if f.depth is None else f.depth.shape[0] for f in frames], np.int32),
     }
-    for names, values in ((_X, kp[..., 0]), (_Y, kp[..., 1]), (_C, kp[..., 2]), (_D, dp)):
-        data.update(zip(names, values.astype(np.float32).T, strict=False))
+    body, hand = kp[:, :_J], kp[:, _J:]
+    for names, values in ((_X, body[..., 0]), (_Y, body[..., 1]), (_C, body[..., 2]), (_D, dp)):
+        data.update(zip(names, values.astype(np.float32).T, strict=True))
+    if hands:
+        for names, values in ((_HX, hand[..., 0]), (_HY, hand[..., 1]), (_HC, hand[..., 2])):
+            data.update(zip(names, values.astype(np.float32).T, strict=True))
     scores = np.stack([b["scores"] for b in buffer]) if pieces else np.zeros((len(buffer), 0))
     for k, piece in enumerate(pieces if scores.shape[1] else []):
         data[f"score.{piece}"] = rep(scores[:, k], np.float32)

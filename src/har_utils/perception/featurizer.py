@@ -4,7 +4,11 @@
 from the pose input (`people_in_frame`), each person's depth per joint (depth.depth_at_joints
 with `DepthSettings`), and the object source's detections and raw best score per work piece.
 `operator_features(...)` turns the chosen operator's joints, depth and scores into the feature
-columns (pose2d, pose2d_conf, depth, obj with the task's threshold applied).
+columns (pose2d, pose2d_conf, depth, obj with the task's threshold applied; hands2d, hands2d_conf
+when the pose input gives hands: `hands = True`, each person's 18 body joints followed by the 42
+points of skeleton.HAND_JOINTS). Hands ride with their person through the same code: the operator is
+chosen on the body joints alone and depth is read at the body joints only, so a pose input with
+hands gives the same pose2d and depth as without.
 
 Extraction (perception.extract) stores the observations and chooses the operator once over the
 whole recording (openpose.choose_operator is a recurrence over time), then calls
@@ -23,15 +27,28 @@ from typing import Any
 
 import numpy as np
 
-from ..core.features import depth_columns, object_columns, pose2d_columns, pose2d_conf_columns
+from ..core.features import (
+    depth_columns,
+    hands2d_columns,
+    hands2d_conf_columns,
+    object_columns,
+    pose2d_columns,
+    pose2d_conf_columns,
+)
 from ..core.interfaces import Detection, Frame, ObjectBackend, PoseBackend
-from ..core.skeleton import COCO18_JOINTS
+from ..core.skeleton import COCO18_JOINTS, HAND_JOINTS
 from .depth import DEFAULT_MIN_VALID, DEFAULT_WINDOW, VALID_RANGE_MM, depth_at_joints
 from .objects import FrameDetections, apply_threshold, detections_for, max_scores
 from .operator import OperatorRule, choose_operator
 from .pose_backends import FramePoses, PoseInputError
 
 _J = len(COCO18_JOINTS)
+_H = len(HAND_JOINTS)
+
+
+def gives_hands(pose: Any) -> bool:
+    """Whether a pose input's people carry both hands after their body joints (`hands = True`)."""
+    return bool(getattr(pose, "hands", False))
 
 
 @dataclass(frozen=True)
@@ -48,18 +65,21 @@ class FrameObservation:
     """What perception found in one frame, before an operator is chosen."""
 
     index: int
-    people: np.ndarray  # (P, 18, 3) x, y pixels (NaN = missing), confidence (0 = missing)
+    people: np.ndarray  # (P, 18 [+ 42 hand points], 3) x, y pixels (NaN = missing), confidence (0 = missing)
     depth: np.ndarray  # (P, 18) float32 mm, NaN where missing or invalid
     detections: list[Detection] = field(default_factory=list)
     scores: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))  # raw best score per piece
 
 
 def people_in_frame(pose: PoseBackend | FramePoses, frame: Frame, where: str) -> np.ndarray:
-    """(P, 18, 3) float64 from the pose input, missing joints NaN x/y and confidence 0."""
+    """(P, 18, 3) float64 from the pose input ((P, 60, 3) when it gives hands), missing joints NaN
+    x/y and confidence 0."""
     found = pose.poses_at(frame.index) if isinstance(pose, FramePoses) else pose.estimate(frame.color)
     kp = np.asarray(found, dtype=np.float64)
-    if kp.ndim != 3 or kp.shape[1:] != (_J, 3):
-        raise PoseInputError(f"{where}: pose backend {pose.name!r} returned shape {kp.shape}, expected (P, 18, 3)")
+    joints = _J + _H if gives_hands(pose) else _J
+    if kp.ndim != 3 or kp.shape[1:] != (joints, 3):
+        shape = "(P, 18 + 42 hand points, 3)" if joints > _J else "(P, 18, 3)"
+        raise PoseInputError(f"{where}: pose backend {pose.name!r} returned shape {kp.shape}, expected {shape}")
     kp = kp.copy()
     missing = ~np.isfinite(kp[..., :2]).all(axis=-1)
     kp[missing, :2] = np.nan
@@ -79,9 +99,15 @@ def people_in_frame(pose: PoseBackend | FramePoses, frame: Frame, where: str) ->
     return kp
 
 
-def feature_columns(pieces: Sequence[str] = ()) -> list[str]:
+def feature_columns(pieces: Sequence[str] = (), hands: bool = False) -> list[str]:
     """The columns `operator_features` gives, in the order of the core feature groups."""
-    return pose2d_columns() + pose2d_conf_columns() + depth_columns() + (object_columns(list(pieces)) if pieces else [])
+    return (
+        pose2d_columns()
+        + pose2d_conf_columns()
+        + (hands2d_columns() + hands2d_conf_columns() if hands else [])
+        + depth_columns()
+        + (object_columns(list(pieces)) if pieces else [])
+    )
 
 
 def operator_features(
@@ -94,7 +120,8 @@ def operator_features(
 ) -> dict[str, np.ndarray]:
     """{column: (T,) values} for T frames of the chosen operator.
 
-    pose (T, 18, 3) (NaN rows where no operator), depth (T, 18), scores (T, len(pieces)) raw best
+    pose (T, 18, 3) (NaN rows where no operator; (T, 60, 3) with both hands' points after the body's
+    joints: then hands2d and hands2d_conf too), depth (T, 18), scores (T, len(pieces)) raw best
     scores (thresholded here, objects.apply_threshold), `scale` (sx, sy) maps the joints to the
     image size a model was trained on. A missing joint has confidence 0.
     """
@@ -102,8 +129,13 @@ def operator_features(
     n = len(pose)
     xy = pose[..., :2] * np.asarray(scale, dtype=np.float64) if scale is not None else pose[..., :2]
     conf = np.where(np.isnan(xy[..., 0]), 0.0, np.nan_to_num(pose[..., 2], nan=0.0))
-    out = dict(zip(pose2d_columns(), xy.reshape(n, -1).T))
-    out.update(zip(pose2d_conf_columns(), conf.T))
+    if pose.shape[1] not in (_J, _J + _H):
+        raise ValueError(f"operator pose must have 18 or 18 + 42 joints, got shape {pose.shape}")
+    out = dict(zip(pose2d_columns(), xy[:, :_J].reshape(n, -1).T))
+    out.update(zip(pose2d_conf_columns(), conf[:, :_J].T))
+    if pose.shape[1] > _J:
+        out.update(zip(hands2d_columns(), xy[:, _J:].reshape(n, -1).T))
+        out.update(zip(hands2d_conf_columns(), conf[:, _J:].T))
     out.update(zip(depth_columns(), np.asarray(depth, dtype=np.float32).reshape(n, _J).T))
     if pieces:
         raw = np.asarray(scores, dtype=np.float32).reshape(n, len(pieces))
@@ -125,7 +157,8 @@ class FrameFeaturizer:
     approximation of the whole-recording choice the extraction makes). image_size: the (width,
     height) a model's pose coordinates refer to (its training dataset's manifest `image_size`);
     joints are scaled to it when the camera's colour size differs. Per-stage milliseconds of the
-    last call are in `last_stages_ms` (pose, depth, objects, operator).
+    last call are in `last_stages_ms` (pose, depth, objects, operator). A pose input with hands
+    (`gives_hands`) adds the hands2d and hands2d_conf columns.
 
     A call is `pose_of(frame)` then `features_from(frame, people)`: the live runner runs the two
     halves in two threads (the pose of frame k+1 overlaps the rest of frame k), with the same result,
@@ -152,7 +185,9 @@ class FrameFeaturizer:
         self.depth = depth or DepthSettings()
         self.history = int(history) if history is not None else self.rule.max_missing + 2
         self._people: deque[np.ndarray] = deque(maxlen=self.history)
-        self.columns = feature_columns(self.pieces)
+        self.hands = gives_hands(pose)
+        self._joints = _J + _H if self.hands else _J
+        self.columns = feature_columns(self.pieces, self.hands)
         self.last_stages_ms: dict[str, float] = {}
 
     def pose_of(self, frame: Frame, where: str | None = None, stages: dict | None = None) -> np.ndarray:
@@ -195,7 +230,12 @@ class FrameFeaturizer:
         if frame.depth is not None and len(people):
             h, w = frame.color.shape[:2]
             depth = depth_at_joints(
-                frame.depth, people[..., :2], (w, h), self.depth.window, self.depth.valid_range_mm, self.depth.min_valid
+                frame.depth,
+                people[:, :_J, :2],  # the body's joints only: depth is a body feature
+                (w, h),
+                self.depth.window,
+                self.depth.valid_range_mm,
+                self.depth.min_valid,
             )
         else:
             depth = np.full((len(people), _J), np.nan, dtype=np.float32)
@@ -236,7 +276,7 @@ class FrameFeaturizer:
         stages = {} if stages is None else stages
         obs = self.observe_people(frame, people, stages, objects)
         t = time.perf_counter()
-        self._people.append(obs.people)
+        self._people.append(obs.people[:, :_J])  # the operator is chosen on the body alone
         counts = np.array([len(p) for p in self._people])
         offsets = np.concatenate([[0], np.cumsum(counts)])
         everyone = np.concatenate(list(self._people)) if offsets[-1] else np.zeros((0, _J, 3))
@@ -245,7 +285,7 @@ class FrameFeaturizer:
         if choice >= 0:
             pose, depth = obs.people[k][None], obs.depth[k][None]
         else:
-            pose, depth = np.full((1, _J, 3), np.nan), np.full((1, _J), np.nan, dtype=np.float32)
+            pose, depth = np.full((1, self._joints, 3), np.nan), np.full((1, _J), np.nan, dtype=np.float32)
         stages["operator"] = _ms_since(t)
         h, w = frame.color.shape[:2]
         scale = None
@@ -262,6 +302,7 @@ __all__ = [
     "FrameFeaturizer",
     "FrameObservation",
     "feature_columns",
+    "gives_hands",
     "operator_features",
     "people_in_frame",
 ]

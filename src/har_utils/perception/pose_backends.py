@@ -5,12 +5,16 @@ A pose input is either a backends.PoseBackend run on each colour image (`mediapi
 `openpose_json`: the OpenPose binary's --write_json output for the recording's colour video, as
 the thesis ran it). Specs follow core.scheme_strings (``POSE_BACKENDS.describe()`` lists them):
 
-    mediapipe[?static_image_mode=0|1&min_visibility=0.5&threads=N&...]  (threads: default from the cores free)
+    mediapipe[?static_image_mode=0|1&min_visibility=0.5&threads=N&hands=0|1&...]  (threads: default from the cores free)
     openpose_dnn[:FOLDER][?prototxt=PATH&caffemodel=PATH&input_height=368]
     openpose_json:FOLDER[?image_size=WxH]
 
 Keyword options of `open_pose_backend` are passed to the backend as well (they win over the
 spec's), for what a string cannot carry (e.g. openpose_dnn's ``params=PafParams(...)``).
+`hands=True` asks for both hands' 21 points too (the `hands2d` group: a model trained with hands,
+an extraction asked for them): only a backend registered with the tag "hands" gives them (its
+`estimate` is then (P, 18 + 42, 3), core.interfaces.PoseBackend); any other is a PoseInputError
+naming the backends that can.
 Adding a backend: its module, one `POSE_BACKENDS.register(...)` line here.
 """
 
@@ -29,6 +33,9 @@ if TYPE_CHECKING:  # the CLI builds its help from POSE_BACKENDS: the backends (n
     from ..core.interfaces import PoseBackend
     from .pose_mediapipe import MediaPipePoseBackend
     from .pose_openpose_dnn import OpenPoseDnnBackend
+
+
+HANDS = "hands"  # the registry tag of a backend that can give hands2d (`hands=True`)
 
 
 class PoseInputError(HarError, ValueError):
@@ -106,10 +113,10 @@ POSE_BACKENDS.register(
         "min_visibility": Option(FLOAT, "landmark visibility below which a joint is missing", default=0.5),
         "min_detection_confidence": Option(FLOAT, "person detection threshold", default=0.5),
         "min_tracking_confidence": Option(FLOAT, "tracking threshold", default=0.5),
-        "threads": Option(
-            INT, "threads of its two TFLite models (XNNPACK); default: from the cores free (auto_threads)"
-        ),
+        "threads": Option(INT, "threads of its TFLite models (XNNPACK); default: from the cores free (auto_threads)"),
+        "hands": Option(BOOL, "1: also both hands' 21 points (MediaPipe Hands), the hands2d group", default=0),
     },
+    tags=frozenset({HANDS}),
 )
 POSE_BACKENDS.register(
     "openpose_dnn",
@@ -136,11 +143,40 @@ POSE_BACKENDS.register(
 )
 
 
-def open_pose_backend(spec: str, **options) -> PoseBackend | FramePoses:
+def backends_with_hands() -> list[str]:
+    return [name for name in POSE_BACKENDS.names if HANDS in POSE_BACKENDS.entry(name).tags]
+
+
+def require_hands(spec: str) -> None:
+    """Refuse (PoseInputError) a pose backend spec that cannot give the hands2d group, before anything opens."""
+    entry, _ = POSE_BACKENDS.parse(spec)
+    if HANDS not in entry.tags:
+        raise PoseInputError(
+            f"pose backend {spec!r} gives body joints only, not the hands2d group asked for (by a model "
+            f"trained with hands, or an extraction --with hands2d); a backend that gives hands: "
+            f"{', '.join(backends_with_hands())}"
+        )
+
+
+def open_pose_backend(spec: str, hands: bool | None = None, **options) -> PoseBackend | FramePoses:
     """A pose input from a spec (module docstring), e.g. "mediapipe" or "openpose_json:<folder>";
-    keyword `options` go to the backend too and win over the spec's."""
+    keyword `options` go to the backend too and win over the spec's. `hands=True`: the backend must
+    give both hands' points as well (hands2d); None: as the spec says."""
     entry, parsed = POSE_BACKENDS.parse(spec)
+    if hands is not None:
+        if hands:
+            require_hands(spec)
+        options = {**options, HANDS: bool(hands)} if HANDS in entry.tags else options
     return entry.factory(parsed, **{**parsed.options, **options})
 
 
-__all__ = ["POSE_BACKENDS", "FramePoses", "OpenPoseJsonPoses", "PoseInputError", "open_pose_backend"]
+__all__ = [
+    "HANDS",
+    "POSE_BACKENDS",
+    "FramePoses",
+    "OpenPoseJsonPoses",
+    "PoseInputError",
+    "backends_with_hands",
+    "open_pose_backend",
+    "require_hands",
+]

@@ -24,6 +24,9 @@ Choices
   every frame before it. So the backend says `stateful` (video mode only) and `reset()` starts a
   fresh graph; extraction resets it at the start of each recording and restarts a recording's
   pose pass rather than resume it mid-way (perception.extract).
+- `hands=True` adds both hands' 21 points from MediaPipe Hands (perception.hands_mediapipe: its own
+  graph on the same image, the hands given to the person by their wrists): `estimate` then gives
+  (P, 18 + 42, 3), COCO-18 then skeleton.HAND_JOINTS, and the body's 18 joints are those without hands.
 - Confidence is MediaPipe's visibility. A landmark below `min_visibility` (0.5) or outside the
   image (MediaPipe extrapolates occluded and out-of-frame body parts) is missing: NaN x/y,
   confidence 0 (backends.PoseBackend). Pixels: normalised x * width, y * height.
@@ -31,6 +34,7 @@ Choices
 
 from __future__ import annotations
 
+import contextlib
 import os
 import warnings
 
@@ -39,7 +43,8 @@ import numpy as np
 
 from ..core.errors import HarError
 from ..core.quiet import MEDIAPIPE_STARTUP, native_stderr_filtered
-from ..core.skeleton import COCO18_JOINTS, JOINT_INDEX
+from ..core.skeleton import COCO18_JOINTS, HAND_JOINTS, JOINT_INDEX
+from .hands_mediapipe import hands_found, hands_of_person
 
 N_LANDMARKS = 33
 EXTRA_HINT = (
@@ -156,32 +161,32 @@ def _import_mediapipe():
     return mp
 
 
-def _pose_with_threads(mp, threads: int):
-    """mp.solutions.pose.Pose whose two TFLite models (detector, landmarks) run on `threads` XNNPACK
-    threads. MediaPipe's desktop default is 1 and 0.10.14's Python API has no setting for it, so the
-    InferenceCalculator nodes of the expanded graph get delegate.xnnpack.num_threads here; the
-    results do not depend on it (the same landmarks, tests/test_pose_mediapipe.py)."""
+def _with_threads(mp, solution, threads: int):
+    """A subclass of the MediaPipe `solution` (mp.solutions.pose.Pose, mp.solutions.hands.Hands) whose
+    TFLite models (detector, landmarks) run on `threads` XNNPACK threads. MediaPipe's desktop default is
+    1 and 0.10.14's Python API has no setting for it, so the InferenceCalculator nodes of the expanded
+    graph get delegate.xnnpack.num_threads here; the results do not depend on it (the same landmarks,
+    tests/test_pose_mediapipe.py)."""
     from mediapipe.calculators.tensor import inference_calculator_pb2 as inference
 
-    class Pose(mp.solutions.pose.Pose):
+    class WithThreads(solution):
         def _modify_calculator_options(self, config, calculator_params):
             super()._modify_calculator_options(config, calculator_params)
             nodes = [n for n in config.node if n.calculator.startswith("InferenceCalculator")]
             if not nodes:
                 raise MediaPipeUnavailable(
-                    f"mediapipe {mp.__version__}: no InferenceCalculator in the pose graph "
+                    f"mediapipe {mp.__version__}: no InferenceCalculator in the {solution.__name__} graph "
                     f"to give {threads} threads. {EXTRA_HINT}."
                 )
             for node in nodes:
                 node.options.Extensions[inference.InferenceCalculatorOptions.ext].delegate.xnnpack.num_threads = threads
 
-    return Pose
+    return WithThreads
 
 
 class MediaPipePoseBackend:
-    """backends.PoseBackend with MediaPipe Pose (pose_landmark_full); one person per image."""
-
-    name = "mediapipe_pose"
+    """backends.PoseBackend with MediaPipe Pose (pose_landmark_full); one person per image; with
+    `hands=True` also MediaPipe Hands (hand_landmark_full), the person's hands in the HAND_JOINTS slots."""
 
     def __init__(
         self,
@@ -191,6 +196,7 @@ class MediaPipePoseBackend:
         min_detection_confidence: float = 0.5,
         min_tracking_confidence: float = 0.5,
         threads: int | None = None,
+        hands: bool = False,
     ) -> None:
         mp = _import_mediapipe()
         if threads is None:
@@ -205,6 +211,8 @@ class MediaPipePoseBackend:
             )
         self.min_visibility = float(min_visibility)
         self.stateful = not static_image_mode
+        self.hands = bool(hands)  # estimate gives (P, 18 + 42, 3): COCO-18, then skeleton.HAND_JOINTS
+        self.name = "mediapipe_pose+hands" if self.hands else "mediapipe_pose"
         # what the results depend on (an extraction's work folder is resumed only with the same)
         self.settings = {
             "static_image_mode": bool(static_image_mode),
@@ -212,53 +220,87 @@ class MediaPipePoseBackend:
             "min_visibility": self.min_visibility,
             "min_detection_confidence": float(min_detection_confidence),
             "min_tracking_confidence": float(min_tracking_confidence),
+            "hands": self.hands,
         }
-        pose_class = _pose_with_threads(mp, self.threads)
-        self._make = lambda: pose_class(
-            static_image_mode=static_image_mode,
-            model_complexity=model_complexity,
-            min_detection_confidence=min_detection_confidence,
-            min_tracking_confidence=min_tracking_confidence,
-        )
-        self._pose = self._make()
+        pose_class = _with_threads(mp, mp.solutions.pose.Pose, self.threads)
+        hands_class = _with_threads(mp, mp.solutions.hands.Hands, self.threads) if self.hands else None
+
+        def make():
+            pose = pose_class(
+                static_image_mode=static_image_mode,
+                model_complexity=model_complexity,
+                min_detection_confidence=min_detection_confidence,
+                min_tracking_confidence=min_tracking_confidence,
+            )
+            if hands_class is None:
+                return pose, None
+            # model_complexity 1: palm_detection_full + hand_landmark_full, both in the wheel
+            return pose, hands_class(
+                static_image_mode=static_image_mode,
+                max_num_hands=2,
+                model_complexity=1,
+                min_detection_confidence=min_detection_confidence,
+                min_tracking_confidence=min_tracking_confidence,
+            )
+
+        self._make = make
+        self._pose, self._hands = self._make()
         self._fresh = True  # a new graph prints its C++ start-up lines on its first frame
 
     def reset(self) -> None:
-        """Forget the frames seen so far (video mode's tracker and smoothing): a fresh graph."""
-        self._pose.close()
-        self._pose = self._make()
+        """Forget the frames seen so far (video mode's trackers and smoothing): fresh graphs."""
+        self.close()
+        self._pose, self._hands = self._make()
         self._fresh = True
 
-    def landmarks(self, image_bgr: np.ndarray) -> np.ndarray | None:
-        """MediaPipe's raw (33, 4) landmarks (normalised x, y, z, visibility), None when nobody is found."""
+    def _process(self, rgb: np.ndarray, with_hands: bool):
+        """The pose graph's result and the hands graph's (None without hands) on one RGB image."""
+        with warnings.catch_warnings():
+            # mediapipe 0.10.14 calls a protobuf 4 API deprecated in 4.25 on every frame.
+            warnings.filterwarnings("ignore", message="SymbolDatabase.GetPrototype", category=UserWarning)
+            with native_stderr_filtered(MEDIAPIPE_STARTUP) if self._fresh else contextlib.nullcontext():
+                pose = self._pose.process(rgb)
+                hands = self._hands.process(rgb) if with_hands and self._hands is not None else None
+        self._fresh = False
+        return pose, hands
+
+    def _rgb(self, image_bgr: np.ndarray) -> np.ndarray:
         image = np.asarray(image_bgr)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or min(image.shape[:2]) < 1:
             raise ValueError(f"expected a BGR uint8 image (H, W, 3), got {image.dtype} of shape {image.shape}")
         # the same bytes as np.ascontiguousarray(image[:, :, ::-1]) in 0.03 ms instead of 2 ms (640x480), and
         # without the GIL: at 30 fps that is 6 % of a frame period given back to the live pipeline
-        rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-        with warnings.catch_warnings():
-            # mediapipe 0.10.14 calls a protobuf 4 API deprecated in 4.25 on every frame.
-            warnings.filterwarnings("ignore", message="SymbolDatabase.GetPrototype", category=UserWarning)
-            if self._fresh:
-                with native_stderr_filtered(MEDIAPIPE_STARTUP):
-                    result = self._pose.process(rgb)
-                self._fresh = False
-            else:
-                result = self._pose.process(rgb)
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+    @staticmethod
+    def _landmarks_of(result) -> np.ndarray | None:
         if result.pose_landmarks is None:
             return None
         return np.array([(p.x, p.y, p.z, p.visibility) for p in result.pose_landmarks.landmark], dtype=np.float64)
 
+    def landmarks(self, image_bgr: np.ndarray) -> np.ndarray | None:
+        """MediaPipe's raw (33, 4) landmarks (normalised x, y, z, visibility), None when nobody is found."""
+        return self._landmarks_of(self._process(self._rgb(image_bgr), with_hands=False)[0])
+
     def estimate(self, image_bgr: np.ndarray) -> np.ndarray:
-        lm = self.landmarks(image_bgr)
+        rgb = self._rgb(image_bgr)
+        # the hands graph sees every frame, a person or not: its tracker follows the same video as the pose's
+        pose, hands = self._process(rgb, with_hands=True)
+        lm = self._landmarks_of(pose)
+        found = hands_found(hands) if hands is not None else []
+        joints = len(COCO18_JOINTS) + (len(HAND_JOINTS) if self.hands else 0)
         if lm is None:
-            return np.zeros((0, len(COCO18_JOINTS), 3))
-        height, width = np.asarray(image_bgr).shape[:2]
-        return coco18_from_landmarks(lm, (width, height), self.min_visibility)[None]
+            return np.zeros((0, joints, 3))
+        height, width = rgb.shape[:2]
+        body = coco18_from_landmarks(lm, (width, height), self.min_visibility)
+        if not self.hands:
+            return body[None]
+        return np.concatenate([body, hands_of_person(found, lm, (width, height))])[None]
 
     def close(self) -> None:
         self._pose.close()
+        if self._hands is not None:
+            self._hands.close()
 
     def __enter__(self) -> MediaPipePoseBackend:
         return self
