@@ -180,3 +180,25 @@ def test_har_lives_camera_path_opens_mediapipe_with_hands_for_a_model_trained_wi
     finally:
         featurizer.pose.close()
     assert summary.frames == 3 and len(msgs) == 3
+
+
+def test_har_extract_with_hands2d_writes_the_group_and_refuses_a_backend_without_hands(tmp_path, capsys):
+    from har_utils.cli import main as har
+    from har_utils.core.dataset import read_manifest
+    from har_utils.core.features import hands2d_columns, hands2d_conf_columns
+
+    rec = tmp_path / "rec"
+    assert har(["record", "synthetic:ech?size=64x48", str(rec), "--frames", "3"]) == 0
+    code = har(
+        ["extract", str(rec), "--out", str(tmp_path / "x"), "--pose", "openpose_dnn:models", "--with", "hands2d"]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and "'openpose_dnn:models' gives body joints only" in err and "mediapipe" in err
+    assert not (tmp_path / "x").exists()
+    if importlib.util.find_spec("mediapipe") is None:
+        return
+    pose = "mediapipe?static_image_mode=1"
+    out = tmp_path / "ds"
+    assert har(["extract", str(rec), "--out", str(out), "--pose", pose, "--objects", "none", "--with", "hands2d"]) == 0
+    groups = read_manifest(out).groups
+    assert groups["hands2d"] == hands2d_columns() and groups["hands2d_conf"] == hands2d_conf_columns()

@@ -295,7 +295,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recording", help="recording id for replay: (default: the dataset's first)")
     p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (replay:)")
     p.add_argument("--as-fast-as-possible", action="store_true", help="replay without pacing (every frame processed)")
-    p.add_argument("--pose", default="mediapipe", help=f"pose backend for image sources: {POSE_BACKENDS.choices()}")
+    p.add_argument(
+        "--pose",
+        default="mediapipe",
+        help=f"pose backend for image sources: {POSE_BACKENDS.choices()} (opened with hands for a model "
+        "trained with hands2d)",
+    )
     p.add_argument(
         "--objects", default="none", help=f"work-piece detector for image sources: {OBJECT_SOURCES.choices()}"
     )
