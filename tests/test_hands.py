@@ -6,6 +6,8 @@ The MediaPipe Hands model itself, on real photos: tests/test_hands_mediapipe.py.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -150,22 +152,46 @@ def test_a_pose_input_that_promises_hands_but_gives_none_is_named(scene):
         FrameFeaturizer(Promises(source))(frames[0])
 
 
-@pytest.mark.parametrize("pipeline", [False, True])
-def test_a_model_trained_with_hands_runs_on_a_camera_source_as_offline(scene, hands_dataset, pipeline):
-    source, frames = scene
+class Paced:
+    """The synthetic source as a camera (realtime, so a latency budget applies), a little faster than its fps."""
+
+    realtime, fps = True, 13.0
+
+    def __init__(self, source):
+        self.source = source
+
+    def __iter__(self):
+        for k, frame in enumerate(self.source):
+            if k == N:
+                return
+            time.sleep(1 / 40)
+            yield frame
+
+    def close(self):
+        self.source.close()
+
+
+@pytest.mark.parametrize("mode", ["sequential", "pipelined", "budget"])
+def test_a_model_trained_with_hands_runs_on_a_camera_source_as_offline(scene, hands_dataset, mode):
     model = train_predictor(hands_dataset, "fnn", "2d_hands")
     assert any(c.startswith("hands2d.") for c in model.feature_names)
     camera = SyntheticRGBDSource("ech", seed=1, fps=13, size=(160, 120), scale=0.3)
+    if mode == "budget":  # a budget every pose fits: each frame gets its own pose through the pose worker
+        options = LiveOptions(max_frames=N, stall_periods=1000, budget_ms=10_000.0)
+    else:
+        options = LiveOptions(realtime=False, max_frames=N, stall_periods=1000, pipeline=mode == "pipelined")
     msgs: list[dict] = []
     summary = run_live(
-        camera,
+        Paced(camera) if mode == "budget" else camera,
         model,
-        LiveOptions(realtime=False, max_frames=N, stall_periods=1000, pipeline=pipeline),
+        options,
         features=FrameFeaturizer(HandTruthPoses(camera)),
         publish=False,
         on_message=msgs.append,
     )
     assert summary.frames == N and [m["frame"] for m in msgs] == list(range(N))
+    if mode == "budget":
+        assert summary.budget_ms == 10_000.0 and all(m["pose_fresh"] for m in msgs)
     offline = hands_dataset.recordings["take"].matrix(list(model.feature_names))
     proba = np.array([[m["probabilities"][c] for c in hands_dataset.classes] for m in msgs])
     np.testing.assert_allclose(proba, model.predict_proba(offline), atol=1e-5, rtol=0)
