@@ -260,3 +260,16 @@ def test_live_replay_of_another_dataset_falls_back_from_the_runs_test_recording(
     assert "is a dataset of task 'ccd', the model was trained on 'ech'" in capsys.readouterr().err
     with pytest.raises(LiveError, match=r"no recording 'zz'"):
         sources.open_live_source(f"replay:{same}", loaded, recording="zz", realtime=False)
+
+
+@pytest.mark.parametrize("uri", ["file:/tmp/har-nowhere/mlruns", "file:///tmp/har-nowhere/mlruns", "/tmp/har-nowhere/mlruns"])
+def test_a_file_store_tracking_uri_is_one_line_naming_the_variable_and_what_to_set(tiny_ech, monkeypatch, uri):
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.delenv("MLFLOW_ALLOW_FILE_STORE", raising=False)
+    code, err = har("train", tiny_ech.path, "--model", "fnn", "--features", "2d", "--set", "epochs=1", "--quiet")
+    assert code == 2 and err.strip().splitlines() == [
+        f"har train: error: MLFLOW_TRACKING_URI={uri}: MLflow's file store is in maintenance mode and refused; "
+        "use a database, e.g. MLFLOW_TRACKING_URI=sqlite:////tmp/har-nowhere/mlruns/mlflow.db (or unset it for "
+        "the project's store), or set MLFLOW_ALLOW_FILE_STORE=true"
+    ], err
+    assert not Path("/tmp/har-nowhere").exists()  # refused before anything was written

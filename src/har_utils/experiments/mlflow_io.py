@@ -136,6 +136,25 @@ def store_errors() -> Iterator[None]:
         ) from e
 
 
+class TrackingStoreError(HarError, ValueError):
+    """A tracking URI MLflow will not open, said in one line with what to set instead."""
+
+
+def _refuse_file_store(uri: str) -> None:
+    """MLflow 3 refuses its file store (`file:` or a bare folder) unless MLFLOW_ALLOW_FILE_STORE is true,
+    with a traceback from deep inside the first run; said here, before any work, naming the variable."""
+    if uri in ("databricks", "databricks-uc", "uc"):  # MLflow's scheme-less names of remote stores
+        return
+    scheme = uri.split(":", 1)[0].lower() if "://" in uri or uri.startswith("file:") else "file"  # else a path
+    allowed = os.environ.get("MLFLOW_ALLOW_FILE_STORE", "").strip().lower() in ("1", "true", "yes")
+    if scheme == "file" and not allowed:
+        raise TrackingStoreError(
+            f"MLFLOW_TRACKING_URI={uri}: MLflow's file store is in maintenance mode and refused; use a database, "
+            f"e.g. MLFLOW_TRACKING_URI=sqlite:///{Path(uri.removeprefix('file:').removeprefix('//')).resolve()}"
+            f"/mlflow.db (or unset it for the project's store), or set MLFLOW_ALLOW_FILE_STORE=true"
+        )
+
+
 def setup_tracking() -> str:
     """Point MLflow at the project's store (idempotent); returns the URI.
 
@@ -151,6 +170,7 @@ def setup_tracking() -> str:
     if not any(isinstance(f, _DropDiskFull) for f in db_logger.filters):
         db_logger.addFilter(_DropDiskFull())
     uri = tracking_uri()
+    _refuse_file_store(uri)
     if uri.startswith("sqlite:///"):
         db = Path(uri[len("sqlite:///") :])
         db.parent.mkdir(parents=True, exist_ok=True)
