@@ -262,7 +262,9 @@ def test_live_replay_of_another_dataset_falls_back_from_the_runs_test_recording(
         sources.open_live_source(f"replay:{same}", loaded, recording="zz", realtime=False)
 
 
-@pytest.mark.parametrize("uri", ["file:/tmp/har-nowhere/mlruns", "file:///tmp/har-nowhere/mlruns", "/tmp/har-nowhere/mlruns"])
+@pytest.mark.parametrize(
+    "uri", ["file:/tmp/har-nowhere/mlruns", "file:///tmp/har-nowhere/mlruns", "/tmp/har-nowhere/mlruns"]
+)
 def test_a_file_store_tracking_uri_is_one_line_naming_the_variable_and_what_to_set(tiny_ech, monkeypatch, uri):
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     monkeypatch.delenv("MLFLOW_ALLOW_FILE_STORE", raising=False)
