@@ -14,7 +14,7 @@ from har_utils.live.runner import _column_index, _model_row
 from har_utils.live.streaming import StreamingRecognizer
 from har_utils.models.hparams import HparamsError
 from har_utils.models.model_file import read_model_manifest, read_predictor, save_model
-from har_utils.models.preprocess import STEPS, Pipeline, PreprocessError, hand_bones, is_causal
+from har_utils.models.preprocess import STEPS, TRAIL, Pipeline, PreprocessError, hand_bones, is_causal
 from har_utils.models.train import build_classifier
 
 nan = np.nan
@@ -141,6 +141,49 @@ def test_bones_and_hand_shape_by_hand():
     assert len(hand_bones("l")) == 20 and hand_bones("r")[0] == ("r_hand_wrist", "r_thumb_cmc")
 
 
+def test_trailing_window_by_hand_with_uneven_time_stamps():
+    cols = BODY + HAND
+    p = Pipeline(["hand_shape", "trailing:0.5"], cols)
+    assert p.input_columns[-1] == "time"
+    times = [0.0, 0.2, 0.5, 0.55, 1.0, 1.25]
+    # windows (t - 0.5, t]: frame 0 leaves at t = 0.5 exactly, frame 2 at t = 1.0 exactly
+    starts = [0, 0, 1, 1, 3, 4]
+    aperture = [9, 5, nan, 4, nan, nan]  # thumb tip at the origin, index tip at (aperture, 0); NaN: no index tip
+    wrist = [(0, 0), (1, 2), (2, 2), (4, 4), None, (7, 7)]
+    rows = []
+    for a, w in zip(aperture, wrist):
+        row = {"r_thumb_tip": (0, 0)} | ({} if np.isnan(a) else {"r_index_tip": (a, 0)})
+        rows.append(row | ({} if w is None else {"r_wrist": w}))
+    X = frames(cols, rows, times=times)
+    Y = p.apply(X)
+    assert f"{TRAIL}.disp.l_wrist.x" not in p.output_columns  # the input has no left wrist: none followed
+    assert p.groups[TRAIL][-3:] == ["trail.disp.r_wrist.x", "trail.disp.r_wrist.y", "trail.span"]
+    assert "trail.max.r_aperture" in p.groups[TRAIL] and "trail.max.r_spread" in p.groups[TRAIL]
+    # NaN ignored in the window's maximum, NaN when the whole window is
+    np.testing.assert_array_equal(col(p, Y, "trail.max.r_aperture"), [9, 9, 5, 5, 4, nan])
+    # now minus the oldest frame in the window: NaN when the wrist is missing now (4) or at the oldest (5)
+    np.testing.assert_array_equal(col(p, Y, "trail.disp.r_wrist.x"), [0, 1, 1, 3, nan, nan])
+    np.testing.assert_array_equal(col(p, Y, "trail.disp.r_wrist.y"), [0, 2, 0, 2, nan, nan])
+    np.testing.assert_allclose(col(p, Y, "trail.span"), np.array(times) - np.array(times)[starts], rtol=1e-6)
+    s = p.stream()
+    np.testing.assert_array_equal(np.stack([s.step(x) for x in X]), Y)
+    assert Pipeline(["hand_shape", "trailing"], cols)._trail_seconds == 0.67  # the default window
+
+
+def test_trailing_follows_the_processed_wrist_and_the_seconds_not_the_frames():
+    cols = BODY + HAND
+    p = Pipeline(["center:neck", "carry_forward", "hand_shape", "trailing:0.1"], cols)
+    hand = {"r_thumb_tip": (0, 0), "r_index_tip": (1, 0)}
+    walk = [{"neck": (10 * k, 0), "r_wrist": (10 * k + 1, 0)} | hand for k in range(4)]  # the body walks along
+    walk[2].pop("r_wrist")  # carried forward from pixel 11 while the neck walks to 20: 9 left of it
+    at_30 = p.apply(frames(cols, walk, times=np.arange(4) / 30))
+    # relative to the body: 1, 1, -9, 1 (the walk's 10 px a frame centred away); frame 3's window starts at 1
+    np.testing.assert_allclose(col(p, at_30, "trail.disp.r_wrist.x"), [0, 0, -10, 0], atol=1e-9)
+    np.testing.assert_allclose(col(p, at_30, "trail.span"), [0, 1 / 30, 2 / 30, 2 / 30])  # 3 frames in 0.1 s
+    at_60 = p.apply(frames(cols, walk, times=np.arange(4) / 60))
+    np.testing.assert_allclose(col(p, at_60, "trail.span"), [0, 1 / 60, 2 / 60, 3 / 60])  # all 4 at 60 fps
+
+
 @pytest.mark.parametrize(
     "steps, match",
     [
@@ -151,6 +194,9 @@ def test_bones_and_hand_shape_by_hand():
         (["center:r_hip"], "r_hip"),
         (["scale:height", "center"], "shoulders or scale:torso"),
         (["hand_shape"], "hands2d"),
+        (["trailing:0.5"], "list hand_shape"),
+        (["hand_shape", "trailing:0"], "SECONDS must be > 0"),
+        (["hand_shape", "trailing:long"], "SECONDS 'long' is not a number"),
     ],
 )
 def test_bad_steps_are_refused_naming_them(steps, match):
@@ -172,7 +218,16 @@ def rtg(shared_data, tmp_path_factory):
     return ds, groups
 
 
-CAUSAL = ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "bones", "hand_shape"]
+CAUSAL = [
+    "center:neck",
+    "scale:shoulders",
+    "missing_mask",
+    "carry_forward",
+    "velocity",
+    "bones",
+    "hand_shape",
+    "trailing",
+]
 
 
 def _inputs(ds, groups, pipeline, rid):

@@ -26,7 +26,12 @@ listed in, they are applied in this order (each needs what the one before gives)
    ``velocity`` (group ``vel``: backward difference over the real time stamps, the ``time`` column,
    of every processed point and of the root), ``bones`` (group ``bones``: child - parent of the COCO-18
    limbs and the 20 bones of each 21-point hand) and ``hand_shape`` (group ``handshape``: per hand the
-   thumb-index aperture, the index-pinky spread and each fingertip's distance from the hand's wrist).
+   thumb-index aperture, the index-pinky spread and each fingertip's distance from the hand's wrist);
+6. ``trailing:SECONDS`` (needs ``hand_shape``; group ``trail``): over the frames whose time stamp is in
+   (t - SECONDS, t], each hand-shape feature's maximum (``trail.max.r_aperture``: how wide the grip
+   opened lately), each body wrist's displacement from the window's oldest frame (``trail.disp.r_wrist.x``:
+   the recent path relative to the body) and the window's actual duration (``trail.span``). Seconds of
+   the real time stamps, so the window is the same at 30 and 60 fps; the stream keeps the window's frames.
 
 Missing stays missing: wherever an input a value depends on is NaN (a joint never seen before, a
 frame without shoulders for the scale, the first frame of a velocity), the output is NaN, which the
@@ -48,12 +53,14 @@ import numpy as np
 
 from ..core.errors import HarError
 from ..core.features import HANDS2D, POSE2D, group_of
-from ..core.scheme_strings import INT, Option, Registry, Spec, SpecError
+from ..core.scheme_strings import FLOAT, INT, Option, Registry, Spec, SpecError
 from ..core.skeleton import COCO18_LIMBS, HAND_FINGER_PARTS, HAND_FINGERS, HAND_SIDES
 
 TIME_COLUMN = "time"  # the frame table's time stamp in seconds; an input column when a step needs it
 POINT_GROUPS = (POSE2D, HANDS2D)  # groups of x, y points that the skeleton transforms act on
-ROOT, MASK, VELOCITY, BONES, HAND_SHAPE = "root", "mask", "vel", "bones", "handshape"
+ROOT, MASK, VELOCITY, BONES, HAND_SHAPE, TRAIL = "root", "mask", "vel", "bones", "handshape", "trail"
+TRAIL_SECONDS = 0.67  # about the span in which a reach's grip opening and wrist path tell the cube apart
+TRAIL_WRISTS = ("r_wrist", "l_wrist")  # the body's COCO-18 wrists (the hands' own is hand_wrist)
 
 
 class PreprocessError(HarError, ValueError):
@@ -99,6 +106,15 @@ STEPS.register("bones", _step, "group bones: child - parent vectors of the COCO-
 STEPS.register(
     "hand_shape", _step, "group handshape: thumb-index aperture, index-pinky spread, fingertip-wrist distances"
 )
+STEPS.register(
+    "trailing",
+    _step,
+    "group trail (needs hand_shape): over the last SECONDS, each hand-shape maximum, each wrist's displacement "
+    "and the window's duration",
+    arg="SECONDS",
+    arg_help=f"seconds of the time stamps, the frames with time in (t - SECONDS, t] (default {TRAIL_SECONDS})",
+    arg_kind=FLOAT,
+)
 
 SCALE_ENDS = {"shoulders": (("r_shoulder",), ("l_shoulder",)), "torso": (("neck",), ("r_hip", "l_hip"))}
 
@@ -143,7 +159,15 @@ def parse_steps(steps: Sequence[str] | str | None) -> dict[str, Spec]:
         raise PreprocessError("preprocess: scale divides centred coordinates; list center too")
     if "scale" in out and out["scale"].options.get("window", 300) < 1:
         raise PreprocessError(f"preprocess: {out['scale'].text!r}: window must be >= 1")
+    if "trailing" in out and "hand_shape" not in out:
+        raise PreprocessError("preprocess: trailing takes the maximum of the hand_shape features; list hand_shape too")
+    if "trailing" in out and not trail_seconds(out["trailing"]) > 0:
+        raise PreprocessError(f"preprocess: {out['trailing'].text!r}: SECONDS must be > 0")
     return out
+
+
+def trail_seconds(spec: Spec) -> float:
+    return TRAIL_SECONDS if spec.arg is None else float(spec.arg)
 
 
 def is_causal(steps: Sequence[str] | str | None) -> bool:
@@ -175,7 +199,7 @@ class Pipeline:
         if len(set(raw)) != len(raw):
             raise PreprocessError("preprocess: the input columns have duplicates")
         self.causal = is_causal(self.steps)
-        self.needs_time = "velocity" in self.specs
+        self.needs_time = "velocity" in self.specs or "trailing" in self.specs
         self.input_columns = raw + ([TIME_COLUMN] if self.needs_time else [])
         self._time = len(raw) if self.needs_time else None
         # the points: every (group, joint) with both .x and .y columns in a point group
@@ -217,6 +241,10 @@ class Pipeline:
             raise PreprocessError(
                 f"preprocess: hand_shape needs the {HANDS2D} group (the input has none of its points)"
             )
+        # the wrists the trailing window follows: those of the body the input has (hands-only input: none)
+        wrists = [(w, self._pose_index(w)) for w in TRAIL_WRISTS]
+        self._trail_wrists = [(w, k) for w, k in wrists if k is not None]
+        self._trail_seconds = trail_seconds(self.specs["trailing"]) if "trailing" in self.specs else None
         self.groups, self.output_columns = self._layout(raw)
 
     # ------------------------------------------------------------------ layout
@@ -224,13 +252,14 @@ class Pipeline:
         arg = self.specs["center"].arg or "neck"
         return tuple(j.strip() for j in str(arg).split("+"))
 
+    def _pose_index(self, name: str) -> int | None:
+        pts = self.points
+        return next((i for i, (g, j) in enumerate(zip(pts.group, pts.names)) if j == name and g == POSE2D), None)
+
     def _joints_of(self, names: Sequence[str], what: str = "center") -> list[int]:
         idx = []
         for n in names:
-            k = next(
-                (i for i, (g, j) in enumerate(zip(self.points.group, self.points.names)) if j == n and g == POSE2D),
-                None,
-            )
+            k = self._pose_index(n)
             if k is None:
                 raise PreprocessError(
                     f"preprocess: {what} needs the joint {n!r}, which the input's {POSE2D} columns do not have"
@@ -264,6 +293,12 @@ class Pipeline:
             groups[BONES] = [f"{BONES}.{n}.{a}" for n, _, _ in self._bones for a in ("x", "y")]
         if "hand_shape" in self.specs:
             groups[HAND_SHAPE] = [f"{HAND_SHAPE}.{n}" for n, _, _ in self._shape]
+        if "trailing" in self.specs:
+            groups[TRAIL] = (
+                [f"{TRAIL}.max.{n}" for n, _, _ in self._shape]
+                + [f"{TRAIL}.disp.{w}.{a}" for w, _ in self._trail_wrists for a in ("x", "y")]
+                + [f"{TRAIL}.span"]
+            )
         return groups, [c for cols in groups.values() for c in cols]
 
     @property
@@ -307,13 +342,27 @@ class Pipeline:
             scale = _running_median(size, self._scale_window)
         return self._derive(X, P, missing, origin, scale, t, None)
 
-    def _derive(self, X, P, missing, origin, scale, t, prev) -> np.ndarray:
-        """The output rows from the filled points; `prev` = (points, root, time) of the frame before
-        (streaming) or None (offline: the frame before is the row above)."""
+    def _processed(self, P, origin, scale) -> np.ndarray:
+        """The filled points centred on the origin and divided by the body's size, as configured."""
         Q = P if origin is None else P - origin[:, None, :]
         if scale is not None:
             with np.errstate(invalid="ignore", divide="ignore"):
                 Q = Q / np.where(scale > 0, scale, np.nan)[:, None, None]
+        return Q
+
+    def _hand_shape(self, Q: np.ndarray) -> np.ndarray:
+        ia = [a for _, a, _ in self._shape]
+        ib = [b for _, _, b in self._shape]
+        return np.linalg.norm(Q[:, ib] - Q[:, ia], axis=-1)
+
+    def _trail_wrist_points(self, Q: np.ndarray) -> np.ndarray:
+        return Q[:, [k for _, k in self._trail_wrists]]  # (T, wrists, 2)
+
+    def _derive(self, X, P, missing, origin, scale, t, prev, window=None) -> np.ndarray:
+        """The output rows from the filled points; `prev` = (points, root, time) of the frame before
+        (streaming) or None (offline: the frame before is the row above); `window` = the stream's
+        (times, hand shapes, wrists) of the earlier frames still in the trailing window, or None offline."""
+        Q = self._processed(P, origin, scale)
         T = len(P)
         parts = [Q.reshape(T, -1), np.asarray(X, dtype=np.float64)[:, self._passthrough]]
         if origin is not None:
@@ -337,9 +386,15 @@ class Pipeline:
             ib = [b for _, _, b in self._bones]
             parts.append((Q[:, ib] - Q[:, ia]).reshape(T, -1))
         if "hand_shape" in self.specs:
-            ia = [a for _, a, _ in self._shape]
-            ib = [b for _, _, b in self._shape]
-            parts.append(np.linalg.norm(Q[:, ib] - Q[:, ia], axis=-1))
+            parts.append(self._hand_shape(Q))
+        if "trailing" in self.specs:
+            assert t is not None and self._trail_seconds is not None  # trailing puts the time column among the inputs
+            shape, wrists, when = self._hand_shape(Q), self._trail_wrist_points(Q), t
+            if window is not None:  # the stream: the earlier frames first, then this one's row is the last
+                shape = np.concatenate([window[1], shape])
+                wrists = np.concatenate([window[2], wrists])
+                when = np.concatenate([window[0], t])
+            parts.append(_trailing(shape, wrists, when, self._trail_seconds)[-T:])
         return np.concatenate(parts, axis=1).astype(np.float32)
 
     # ------------------------------------------------------------------ live
@@ -365,6 +420,8 @@ class PipelineStream:
         self.age = np.zeros(J, dtype=np.int64)  # frames since it was seen
         self.sizes: deque[float] = deque(maxlen=getattr(self.p, "_scale_window", 1))
         self.prev: tuple[np.ndarray, float] | None = None
+        # trailing: (time, hand shape, wrists) of each frame in the window so far, oldest first
+        self.window: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
 
     def step(self, x: np.ndarray) -> np.ndarray:
         p = self.p
@@ -390,16 +447,29 @@ class PipelineStream:
             vals = vals[~np.isnan(vals)]
             scale = np.array([np.median(vals) if len(vals) else np.nan])
         prev = self.prev if self.prev is not None else (np.full((self._n_moving(), 2), np.nan), np.nan)
-        out = p._derive(X, P, missing, origin, scale, t, prev)
+        out = p._derive(X, P, missing, origin, scale, t, prev, self._window_arrays())
+        Q = p._processed(P, origin, scale)
+        if "trailing" in p.specs:
+            assert t is not None and p._trail_seconds is not None
+            now = float(t[0])
+            self.window.append((now, p._hand_shape(Q)[0], p._trail_wrist_points(Q)[0]))
+            while self.window[0][0] <= now - p._trail_seconds:  # this frame itself always stays (SECONDS > 0)
+                self.window.popleft()
         if "velocity" in p.specs:
-            Q = P if origin is None else P - origin[:, None, :]
-            if scale is not None:
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    Q = Q / np.where(scale > 0, scale, np.nan)[:, None, None]
             moving = Q if origin is None else np.concatenate([Q, origin[:, None, :]], axis=1)
             assert t is not None
             self.prev = (moving[0], float(t[0]))
         return out[0]
+
+    def _window_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        if "trailing" not in self.p.specs:
+            return None
+        n_shape, n_wrists = len(self.p._shape), len(self.p._trail_wrists)
+        return (
+            np.array([w[0] for w in self.window], dtype=np.float64),
+            np.array([w[1] for w in self.window], dtype=np.float64).reshape(-1, n_shape),
+            np.array([w[2] for w in self.window], dtype=np.float64).reshape(-1, n_wrists, 2),
+        )
 
     def _n_moving(self) -> int:
         return len(self.p.points.names) + (1 if self.p._origin is not None else 0)
@@ -435,6 +505,29 @@ def _interpolate(P: np.ndarray, missing: np.ndarray, t: np.ndarray | None) -> np
     return out
 
 
+def _window_starts(t: np.ndarray, seconds: float) -> np.ndarray:
+    """Each frame's oldest frame with time in (t - seconds, t]. A pointer that only moves forward, as the
+    stream pops its deque from the left, so the two agree even where the time stamps step back."""
+    start = np.zeros(len(t), dtype=np.int64)
+    s = 0
+    for k, now in enumerate(t):
+        while t[s] <= now - seconds:  # never past k: t[k] > t[k] - seconds; a NaN stamp pops nothing
+            s += 1
+        start[k] = s
+    return start
+
+
+def _trailing(shape: np.ndarray, wrists: np.ndarray, t: np.ndarray, seconds: float) -> np.ndarray:
+    """(T, features) trail columns: each hand-shape maximum over the window (NaN ignored, NaN if all are),
+    each wrist now minus at the window's oldest frame, and the window's duration (time now - oldest)."""
+    start = _window_starts(t, seconds)
+    # fmax ignores NaN (NaN only when all are); an empty window cannot occur, the frame itself is in it
+    highest = np.stack([np.fmax.reduce(shape[s : k + 1], axis=0) for k, s in enumerate(start)])
+    disp = (wrists - wrists[start]).reshape(len(t), -1)
+    span = (t - t[start])[:, None]
+    return np.concatenate([highest.reshape(len(t), -1), disp, span], axis=1)
+
+
 def _running_median(size: np.ndarray, window: int) -> np.ndarray:
     """Median of the non-NaN values among the last `window` frames (the current one included); NaN if none."""
     T = len(size)
@@ -459,6 +552,7 @@ def steps_help() -> str:
 __all__ = [
     "STEPS",
     "TIME_COLUMN",
+    "TRAIL",
     "Pipeline",
     "PipelineStream",
     "PreprocessError",
