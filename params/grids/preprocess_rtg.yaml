@@ -8,6 +8,7 @@
 # bones         child - parent vectors of the body's limbs and the hands' bones
 # hand_shape    thumb-index aperture, index-pinky spread, fingertip-wrist distances
 # all           every lever above together
+# trailing      center, scale, mask, velocity, hand_shape and the last 0.67 s: grip maxima, wrist paths (cube size)
 # Validation: 12 recordings of the training participants per fold (the kept epoch is the best on their loss).
 # benchmarks/ablation_preprocess.py runs the same cells without MLflow, a fold at a time.
 name: preprocess_rtg
@@ -26,3 +27,7 @@ variants:
     n_val: 12
     causal: true
     preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, bones, hand_shape]
+  trailing:
+    n_val: 12
+    causal: true
+    preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, hand_shape, trailing]
