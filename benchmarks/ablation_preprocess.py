@@ -40,6 +40,10 @@ CONFIGS = {
     "velocity": ("2d_hands", ["velocity"]),
     "bones": ("2d_hands", ["bones"]),
     "hand_shape": ("2d_hands", ["hand_shape"]),
+    "trailing": (
+        "2d_hands",
+        ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "hand_shape", "trailing"],
+    ),
     "all": ("2d_hands", ALL),
     "all_no_hands": ("2d", ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "bones"]),
 }
