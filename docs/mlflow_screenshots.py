@@ -197,7 +197,20 @@ class Browser:
         return res["result"].get("value")
 
     def goto(self, url: str) -> None:
+        """Navigate; a URL that differs from the current one only after '#' stays in the same document
+        (the UI's router sees a new location, the page is not loaded again)."""
         self.call("Page.navigate", url=url)
+
+    def open_fresh(self, url: str, timeout: float = 10.0) -> None:
+        """Load `url` as a new document (as a link opened from elsewhere does): via about:blank, so a
+        hash-only difference cannot make it a same-document navigation."""
+        self.goto("about:blank")
+        deadline = time.monotonic() + timeout
+        while self.evaluate("location.href") != "about:blank":
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"chromium did not leave {self.evaluate('location.href')} within {timeout:.0f} s")
+            time.sleep(0.1)
+        self.goto(url)
 
     def text(self) -> str:
         return self.evaluate("document.body ? document.body.innerText : ''") or ""
@@ -270,7 +283,7 @@ def capture(
     then its runs in the default view with the grid parent expanded (its cells are child runs), its
     compare view, and the parent's run page; save the three screenshots."""
     from har_utils.experiments.run_info import HEADLINE
-    from har_utils.experiments.ui_view import ML_WORKFLOW, view_url
+    from har_utils.experiments.ui_view import ML_WORKFLOW, VIEW_NAME, view_url
 
     with Browser(chromium) as b:
         b.goto(f"{ui_url}/health")  # a page of the UI's origin, whose localStorage the UI reads
@@ -284,9 +297,11 @@ def capture(
         b.goto(f"{ui_url}/#/experiments/{experiment_id}?{ML_WORKFLOW}")
         landing_text = b.wait_for_text(["Run Name", parent_name], timeout, "the experiment's first page")
         landing_url = b.evaluate("location.href")
-        b.goto(view_url(ui_url, experiment_id))
-        b.call("Page.reload")
-        b.wait_for_text(["Run Name", parent_name, "test_accuracy_pct"], timeout, "the default view")
+        # the printed link opened as a new page load, as from a terminal, by a browser that has been
+        # here before. Not a reload of the link once applied: the UI applies a saved view only to a URL
+        # without search params (orderByKey, ...), and applying it writes them there (ui_view.py).
+        b.open_fresh(view_url(ui_url, experiment_id))
+        b.wait_for_text(["Run Name", parent_name, VIEW_NAME, "Sort: test_accuracy_pct"], timeout, "the default view")
         # a grid's cells are its parent's child runs, folded: unfold them as a person clicks the "+"
         b.evaluate(
             "[...document.querySelectorAll('.ag-row [aria-label]')]"
@@ -296,8 +311,10 @@ def capture(
         time.sleep(1)  # let the last cells paint (text is in the DOM a frame before the pixels)
         headers = b.evaluate("[...document.querySelectorAll('.ag-header-cell')].map(e => e.getAttribute('col-id'))")
         b.screenshot(runs_png)
-        b.goto(view_url(ui_url, experiment_id) + "&compareRunsMode=CHART")
-        compare_text = b.wait_for_text(["headline metrics"], timeout, "the compare view")
+        b.open_fresh(view_url(ui_url, experiment_id) + "&compareRunsMode=CHART")
+        compare_text = b.wait_for_text(
+            [VIEW_NAME, "headline metrics [%]", *(k for k, _ in HEADLINE[:3])], timeout, "the compare view"
+        )
         time.sleep(3)  # the charts draw after their titles
         b.screenshot(compare_png)
         b.goto(f"{ui_url}/#/experiments/{experiment_id}/runs/{parent_run_id}?{ML_WORKFLOW}")

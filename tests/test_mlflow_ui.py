@@ -23,16 +23,11 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=False,  # not strict: under load the same test has passed once (XPASS), alone it fails
-    reason="MLflow 3.18 does not apply the saved view (mlflow.sharedViewState.har) when opened by "
-    "?viewStateShareKey=har: the table stays on its default columns, sorted by Created. The experiment "
-    "does open on its runs (workflowType=machine_learning); see the branch mlflowui's report.",
-)
 def test_ui_opens_on_runs_with_headline_metrics_best_cell_and_compare_charts(mlflow_store, tmp_path):
     from mlflow.tracking import MlflowClient
 
     from har_utils.experiments.run_info import HEADLINE
+    from har_utils.experiments.ui_view import VIEW_NAME
 
     chromium = shots.find_chromium()
     if chromium is None:
@@ -50,6 +45,9 @@ def test_ui_opens_on_runs_with_headline_metrics_best_cell_and_compare_charts(mlf
     assert len(set(names)) == len(names) and all(re.fullmatch(r".+-.+-.+-seed\d+", n) for n in names), names
     for n in names:
         assert n in pages.runs_text
+    # opened by the printed link, by a browser that has seen the experiment (landing above): the saved
+    # view is applied, not the browser's own layout
+    assert VIEW_NAME in pages.runs_text and "Sort: test_accuracy_pct" in pages.runs_text
     for key, _ in HEADLINE[:5]:
         assert f"metrics.`{key}`" in pages.headers, key
     # values as logged: percent with 2 decimals, as the table prints them
@@ -62,7 +60,10 @@ def test_ui_opens_on_runs_with_headline_metrics_best_cell_and_compare_charts(mlf
     assert parent.data.metrics["test_accuracy_pct"] == best.data.metrics["test_accuracy_pct"]
     assert "SIMULATED" in pages.runs_text  # the dataset input column
     # the compare view: charts of the headline metrics, not of batch_size / decay_rate
-    assert "headline metrics" in pages.compare_text and "batch_size" not in pages.compare_text
+    # (the section's title and its chart count; the charts below the fold are drawn only when scrolled to)
+    assert f"headline metrics [%]\n({len(HEADLINE)})" in pages.compare_text and "batch_size" not in pages.compare_text
+    for key, _ in HEADLINE[:5]:
+        assert key in pages.compare_text, key
     # the parent's run page: its description names the grid and links the report files
     assert "Grid smoke" in pages.run_text and str(result.report["markdown"]) in pages.run_text
     for png in pngs:

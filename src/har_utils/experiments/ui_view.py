@@ -6,8 +6,10 @@ not seen on three columns (source, models, dataset) without a metric. Its own wa
 a layout is a *saved view*: the view's state as the experiment tag ``mlflow.sharedViewState.<key>``,
 listed under "Views" above the run table and opened by ``#/experiments/<id>/runs?viewStateShareKey=<key>``.
 Every experiment har_utils logs to gets one under the key ``har`` (`experiment_view_tags`), and
-`har train`/`har grid` print that link (`view_url`). Known gap: in tests/test_mlflow_ui.py (headless
-Chromium, MLflow 3.18) opening the link left the table on MLflow's default columns (xfail there).
+`har train`/`har grid` print that link (`view_url`). MLflow 3.18 applies the view only while the URL
+carries none of its search params (``orderByKey``, ``searchFilter``, ...) and, once applied, writes
+them into the URL; so the link applies it when opened, but reloading that page afterwards shows the
+browser's own layout again (tests/test_mlflow_ui.py opens the link as a fresh page load for that reason).
 
 Which page an experiment opens on is not the experiment's to say in MLflow 3.18: the UI has one
 global switch, "GenAI" (its default, landing on "Send your first trace") or "Model training",
