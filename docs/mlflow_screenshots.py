@@ -132,7 +132,7 @@ def _stop(proc: subprocess.Popen) -> None:
 class Browser:
     """One headless Chromium page driven over the DevTools protocol."""
 
-    def __init__(self, chromium: str, width: int = 1600, height: int = 1000, timeout: float = 30.0):
+    def __init__(self, chromium: str, width: int = 1920, height: int = 1000, timeout: float = 30.0):
         self.width, self.height = width, height
         self._ids = itertools.count(1)
         self.profile = Path(tempfile.mkdtemp(prefix="har-chromium-"))
@@ -250,10 +250,26 @@ class Browser:
         self.close()
 
 
+# The run table as shown: its header cells' column ids left to right, those wholly inside the window;
+# its rows as {column id: cell text}. ag-grid's DOM order is not the order on screen, positions are.
+HEADERS_JS = """[...document.querySelectorAll('.ag-header-cell[col-id]')]
+  .map(e => [e.getAttribute('col-id'), e.getBoundingClientRect()])
+  .filter(([, r]) => r.width > 0 && r.left >= 0 && r.right <= window.innerWidth)
+  .sort((a, b) => a[1].left - b[1].left).map(([id]) => id)"""
+ROWS_JS = """(() => {
+  const rows = {};
+  for (const cell of document.querySelectorAll('.ag-row .ag-cell[col-id]')) {
+    const row = cell.closest('.ag-row').getAttribute('row-index');
+    (rows[row] = rows[row] || {})[cell.getAttribute('col-id')] = cell.innerText.trim();
+  }
+  return Object.values(rows);
+})()"""
+
+
 @dataclass
 class Pages:
-    """What the rendered pages showed (visible text, the landing URL, the run table's column ids) and
-    where their screenshots went."""
+    """What the rendered pages showed (visible text, the landing URL, the run table's visible column ids
+    left to right and its rows' cells by column id) and where their screenshots went."""
 
     landing_url: str
     landing_text: str
@@ -264,6 +280,7 @@ class Pages:
     compare_png: Path
     run_png: Path
     headers: list[str]
+    rows: list[dict[str, str]]
 
 
 def capture(
@@ -302,14 +319,15 @@ def capture(
         # without search params (orderByKey, ...), and applying it writes them there (ui_view.py).
         b.open_fresh(view_url(ui_url, experiment_id))
         b.wait_for_text(["Run Name", parent_name, VIEW_NAME, "Sort: test_accuracy_pct"], timeout, "the default view")
-        # a grid's cells are its parent's child runs, folded: unfold them as a person clicks the "+"
+        # a grid's cells are its parent's child runs; where MLflow folds them under it (it does when sorted
+        # by time; sorted by a metric it lists them beside it), unfold them as a person clicks the "+"
         b.evaluate(
             "[...document.querySelectorAll('.ag-row [aria-label]')]"
             ".filter(e => /^expand/i.test(e.getAttribute('aria-label'))).forEach(e => e.click())"
         )
         runs_text = b.wait_for_text([*cell_names, *(k for k, _ in HEADLINE[:3])], timeout, "the grid's cells")
         time.sleep(1)  # let the last cells paint (text is in the DOM a frame before the pixels)
-        headers = b.evaluate("[...document.querySelectorAll('.ag-header-cell')].map(e => e.getAttribute('col-id'))")
+        headers, rows = b.evaluate(HEADERS_JS), b.evaluate(ROWS_JS)
         b.screenshot(runs_png)
         b.open_fresh(view_url(ui_url, experiment_id) + "&compareRunsMode=CHART")
         compare_text = b.wait_for_text(
@@ -331,6 +349,7 @@ def capture(
         Path(compare_png),
         Path(run_png),
         headers,
+        rows,
     )
 
 

@@ -351,9 +351,11 @@ def _run_cells(
 
         best = best_outcome(result)
         if best is not None:
-            # the parent's row in the run table: the numbers and name of the cell best on validation
+            # the parent's row in the run table: the numbers and name of the cell best on validation, its
+            # run's name (with the seed) as the table lists it
             mlflow.log_metrics(for_mlflow(best.metrics))
-            mlflow.set_tags({"best_cell": best.cell.name, "best_cell_run_id": best.run_id})
+            best_name = client.get_run(best.run_id).info.run_name
+            mlflow.set_tags({"best_cell": best_name, "best_cell_run_id": best.run_id})
 
         mlflow.log_metrics(
             {

@@ -35,8 +35,22 @@ def _metric(name: str) -> str:
     return f"metrics.`{name}`"
 
 
+CREATED = "runDateAndNestInfo"  # the UI's id of its "Created" column (always shown)
+# The run table's first columns left to right, with widths (px) that fit their headers: at 1920 px the
+# headline metrics fit beside the names. MLflow applies widths only to columns listed in the order, and
+# keeps its column groups (attributes, tags, metrics, params) together: the order moves whole groups.
+COLUMN_LAYOUT = (
+    ("attributes.`Run Name`", 160),
+    (CREATED, 115),
+    ("tags.`best_cell`", 150),
+    ("attributes.`Dataset`", 170),  # wide enough to show "(SIMULATED)"
+    *((_metric(key), round(7.2 * len(key)) + 20) for key, _ in HEADLINE),  # header font ~7.2 px a character
+)
+
+
 def view_state() -> dict:
-    """The shared view's state: the run table's columns and sort, the compare view's charts."""
+    """The shared view's state: the run table's columns, their order, widths and sort; the compare
+    view's charts."""
     charts = [
         {
             "uuid": f"har-{key}",
@@ -68,6 +82,8 @@ def view_state() -> dict:
         "compareRunSections": [
             {"uuid": SECTION, "name": "headline metrics [%]", "display": True, "isReordered": False}
         ],
+        "columnOrder": [col for col, _ in COLUMN_LAYOUT],
+        "columnWidths": dict(COLUMN_LAYOUT),
         "runsHiddenMode": "SHOW_ALL",
     }
 
