@@ -40,8 +40,8 @@ CREATED = "runDateAndNestInfo"  # the UI's id of its "Created" column (always sh
 # headline metrics fit beside the names. MLflow applies widths only to columns listed in the order, and
 # keeps its column groups (attributes, tags, metrics, params) together: the order moves whole groups.
 COLUMN_LAYOUT = (
-    ("attributes.`Run Name`", 160),
-    (CREATED, 115),
+    ("attributes.`Run Name`", 170),
+    (CREATED, 105),
     ("tags.`best_cell`", 150),
     ("attributes.`Dataset`", 170),  # wide enough to show "(SIMULATED)"
     *((_metric(key), round(7.2 * len(key)) + 20) for key, _ in HEADLINE),  # header font ~7.2 px a character
