@@ -1,5 +1,7 @@
 """No third-party noise at the default level: what `har train` writes to stderr and what an executed
-notebook 02 (MediaPipe poses) saves as output are our own lines only (core/quiet.py sets the switches)."""
+notebook 02 (MediaPipe poses) saves as output are our own lines only (core/quiet.py sets the switches);
+a notebook run as har runs them (experiments/progress.py's `papermill_kwargs`) starts its kernel
+without ipykernel's "Kernel is running over TCP without encryption" line on the console."""
 
 from __future__ import annotations
 
@@ -60,13 +62,14 @@ def test_har_train_prints_no_third_party_lines(tmp_path):
 
 
 @pytest.mark.slow
-def test_an_executed_extraction_notebook_saves_no_third_party_output(tmp_path):
+def test_an_executed_extraction_notebook_saves_no_third_party_output(tmp_path, capfd):
     pytest.importorskip("mediapipe")
     import papermill as pm
 
     from har_utils.capture.record import record
     from har_utils.capture.sources import SyntheticRGBDSource
     from har_utils.core.paths import project_root
+    from har_utils.experiments.progress import papermill_kwargs
 
     src = SyntheticRGBDSource("ech", seed=1, fps=13, size=(320, 240), scale=0.05)
     record(src, tmp_path / "take", progress=False)
@@ -83,8 +86,12 @@ def test_an_executed_extraction_notebook_saves_no_third_party_output(tmp_path):
             "objects": "markers:synthetic",
             "result_file": str(tmp_path / "result.json"),
         },
+        **papermill_kwargs(),  # as `har grid` and `har demo` run their notebooks
     )
     assert json.loads((tmp_path / "result.json").read_text())["frames"] == len(src)
+    # the kernel writes its own log to our stderr: with the keys the manager provisions, no TCP warning
+    console = capfd.readouterr().err
+    assert "Kernel is running over TCP" not in console, console[-3000:]
     saved = [
         o
         for c in nbformat.read(out, as_version=4).cells
