@@ -6,8 +6,10 @@ not seen on three columns (source, models, dataset) without a metric. Its own wa
 a layout is a *saved view*: the view's state as the experiment tag ``mlflow.sharedViewState.<key>``,
 listed under "Views" above the run table and opened by ``#/experiments/<id>/runs?viewStateShareKey=<key>``.
 Every experiment har_utils logs to gets one under the key ``har`` (`experiment_view_tags`), and
-`har train`/`har grid` print that link (`view_url`). Known gap: in tests/test_mlflow_ui.py (headless
-Chromium, MLflow 3.18) opening the link left the table on MLflow's default columns (xfail there).
+`har train`/`har grid` print that link (`view_url`). MLflow 3.18 applies the view only while the URL
+carries none of its search params (``orderByKey``, ``searchFilter``, ...) and, once applied, writes
+them into the URL; so the link applies it when opened, but reloading that page afterwards shows the
+browser's own layout again (tests/test_mlflow_ui.py opens the link as a fresh page load for that reason).
 
 Which page an experiment opens on is not the experiment's to say in MLflow 3.18: the UI has one
 global switch, "GenAI" (its default, landing on "Send your first trace") or "Model training",
@@ -33,8 +35,22 @@ def _metric(name: str) -> str:
     return f"metrics.`{name}`"
 
 
+CREATED = "runDateAndNestInfo"  # the UI's id of its "Created" column (always shown)
+# The run table's first columns left to right, with widths (px) that fit their headers: at 1920 px the
+# headline metrics fit beside the names. MLflow applies widths only to columns listed in the order, and
+# keeps its column groups (attributes, tags, metrics, params) together: the order moves whole groups.
+COLUMN_LAYOUT = (
+    ("attributes.`Run Name`", 170),
+    (CREATED, 105),
+    ("tags.`best_cell`", 150),
+    ("attributes.`Dataset`", 170),  # wide enough to show "(SIMULATED)"
+    *((_metric(key), round(7.2 * len(key)) + 20) for key, _ in HEADLINE),  # header font ~7.2 px a character
+)
+
+
 def view_state() -> dict:
-    """The shared view's state: the run table's columns and sort, the compare view's charts."""
+    """The shared view's state: the run table's columns, their order, widths and sort; the compare
+    view's charts."""
     charts = [
         {
             "uuid": f"har-{key}",
@@ -66,6 +82,8 @@ def view_state() -> dict:
         "compareRunSections": [
             {"uuid": SECTION, "name": "headline metrics [%]", "display": True, "isReordered": False}
         ],
+        "columnOrder": [col for col, _ in COLUMN_LAYOUT],
+        "columnWidths": dict(COLUMN_LAYOUT),
         "runsHiddenMode": "SHOW_ALL",
     }
 
