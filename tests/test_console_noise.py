@@ -92,6 +92,7 @@ def test_an_executed_extraction_notebook_saves_no_third_party_output(tmp_path, c
     # the kernel writes its own log to our stderr: with the keys the manager provisions, no TCP warning
     console = capfd.readouterr().err
     assert "Kernel is running over TCP" not in console, console[-3000:]
+    assert _foreign(console) == [], console[-3000:]  # the kernel's own C++ lines reach this console
     saved = [
         o
         for c in nbformat.read(out, as_version=4).cells

@@ -244,13 +244,25 @@ class MediaPipePoseBackend:
             )
 
         self._make = make
-        self._pose, self._hands = self._make()
+        self._pose, self._hands = self._open()
         self._fresh = True  # a new graph prints its C++ start-up lines on its first frame
+
+    def _open(self):
+        """New graphs, their start-up lines filtered: MediaPipe opens a graph's calculators (the TFLite
+        interpreters, which print them) on its own threads after the constructor returns, so the graphs
+        are waited for until idle here, inside the filter; the first frame is filtered as well."""
+        with native_stderr_filtered(MEDIAPIPE_STARTUP):
+            pose, hands = self._make()
+            for solution in (pose, hands):
+                graph = getattr(solution, "_graph", None)  # mediapipe.python.solution_base.SolutionBase's
+                if graph is not None:
+                    graph.wait_until_idle()
+        return pose, hands
 
     def reset(self) -> None:
         """Forget the frames seen so far (video mode's trackers and smoothing): fresh graphs."""
         self.close()
-        self._pose, self._hands = self._make()
+        self._pose, self._hands = self._open()
         self._fresh = True
 
     def _process(self, rgb: np.ndarray, with_hands: bool):
