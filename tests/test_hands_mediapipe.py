@@ -202,3 +202,9 @@ def test_har_extract_with_hands2d_writes_the_group_and_refuses_a_backend_without
     assert har(["extract", str(rec), "--out", str(out), "--pose", pose, "--objects", "none", "--with", "hands2d"]) == 0
     groups = read_manifest(out).groups
     assert groups["hands2d"] == hands2d_columns() and groups["hands2d_conf"] == hands2d_conf_columns()
+
+
+def test_the_body_wrists_the_hands_are_gated_on_are_the_pose_backends_wrists():
+    from har_utils.perception.pose_mediapipe import MEDIAPIPE_TO_COCO18
+
+    assert POSE_WRIST == {side: MEDIAPIPE_TO_COCO18[f"{side}_wrist"] for side in ("r", "l")}

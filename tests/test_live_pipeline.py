@@ -129,15 +129,20 @@ class Camera:
         self.closed.set()
 
 
-def _image_run(sim, model, pipeline: bool, n: int = 50):
-    source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(320, 240), scale=0.3)
-    featurizer = Recording(
+def _featurizer(source):
+    """The image path's featurizer on a synthetic source: its true joints (6 frames hidden), colour markers."""
+    return Recording(
         TruthPoses(source, hide=range(20, 26)),
         ColourMarkerDetector("synthetic", PIECES),
         PIECES,
         threshold=0.85,
         image_size=(1920, 1080),
     )
+
+
+def _image_run(sim, model, pipeline: bool, n: int = 50):
+    source = SyntheticRGBDSource("ech", seed=0, fps=13, size=(320, 240), scale=0.3)
+    featurizer = _featurizer(source)
     msgs = []
     summary = run_live(
         source,
@@ -394,13 +399,7 @@ def test_under_a_budget_every_frame_fresh_is_the_sequential_stream_which_is_offl
         def close(self):
             source.close()
 
-    featurizer = Recording(
-        TruthPoses(source, hide=range(20, 26)),
-        ColourMarkerDetector("synthetic", PIECES),
-        PIECES,
-        threshold=0.85,
-        image_size=(1920, 1080),
-    )
+    featurizer = _featurizer(source)
     msgs = []
     summary = run_live(
         Paced(),

@@ -72,8 +72,8 @@ class LatencyBudget:
         """(start the pose on this frame, and wait for it): see the module docstring."""
         if not worker_idle:
             return False, False
-        overdue = self.last_start is None or now - self.last_start >= self.refresh_s
-        if not overdue and now - self.last_start < self.gap_s:  # type: ignore[operator]
+        # within the pacing gap: no start (the gap never exceeds refresh_s, so an overdue pose always starts)
+        if self.last_start is not None and now - self.last_start < self.gap_s:
             return False, False
         age_ms = 1000.0 * (now - arrival)
         pose = self.expected_pose_ms()
