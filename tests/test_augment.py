@@ -202,10 +202,10 @@ def test_the_augmenter_is_seeded_and_keeps_missing_joints_missing():
     assert not (Xa[:, :6] == 0).any()  # no zero that looks like a pose
 
 
-def test_on_a_real_reach_to_grasp_recording():
+def test_on_a_real_reach_to_grasp_recording(shared_data):  # the fixture skips where ../shared/data is absent
     from har_utils.importers.pose_csv import import_pose_csv
 
-    path = sorted((REACH_TO_GRASP / "P1").glob("*.csv*"))[0]
+    path = sorted((shared_data / REACH_TO_GRASP.name / "P1").glob("*.csv*"))[0]
     ds = import_pose_csv([path], _tmp_dir() / "rtg", time_faults="drop")
     rec = ds.recordings[ds.recording_ids[0]]
     groups = ds.feature_groups("2d_hands")
