@@ -21,7 +21,7 @@ from har_utils.core.labels import SegmentsError
 from har_utils.core.skeleton import JOINT_INDEX
 from har_utils.importers.openpose import import_openpose
 from har_utils.perception.openpose_json import OpenPoseError, read_openpose_folder
-from har_utils.perception.operator import OperatorRule, choose_operator
+from har_utils.perception.operator import OperatorRule, OperatorTracker, choose_operator
 from shared_data import SHARED_DATA
 
 # The real data folder beside the checkout (as in conftest.py); HAR_SHARED_DATA moves it.
@@ -223,6 +223,37 @@ def test_operator_on_mostly_empty_clip():
     seen = np.flatnonzero(choice.person >= 0)
     for t in np.flatnonzero(choice.acquired)[1:]:
         assert t - seen[seen < t].max() > OperatorRule().max_missing
+
+
+@pytest.mark.parametrize(
+    "name, rule",
+    [
+        ("multi_person_sleeping_3", None),  # fragments around a body
+        ("multi_person_sleeping_2", None),  # long empty stretches: re-acquisitions
+        ("multi_person_standing_2", OperatorRule(max_missing=2, max_step=0.05)),  # a tight gate: tracks lost, retaken
+    ],
+)
+def test_the_live_tracker_steps_to_the_whole_recording_choice(name, rule):
+    """har live steps OperatorTracker one frame at a time; extraction runs choose_operator over the
+    recording: the same person and the same acquisitions in every frame of a real multi-person clip."""
+    seq = read_openpose_folder(clip(name))
+    kp = seq.coco18()
+    whole = choose_operator(kp, seq.offsets, rule)
+    tracker = OperatorTracker(kp.shape[1], rule)
+    stepped = [tracker.step(kp[seq.offsets[t] : seq.offsets[t + 1]]) for t in range(len(seq.offsets) - 1)]
+    person = np.array([seq.offsets[t] + k if k >= 0 else -1 for t, (k, _) in enumerate(stepped)])
+    np.testing.assert_array_equal(person, whole.person)
+    np.testing.assert_array_equal([acq for _, acq in stepped], whole.acquired)
+    # not a trivial clip: frames where the operator is lost or several people are seen
+    assert (whole.person == -1).sum() >= 8 and (whole.acquired.sum() >= 5 or (seq.people_count > 1).sum() >= 100)
+    tracker.reset()  # a new stream starts without an operator
+    first = int(np.argmax(whole.acquired))  # where the clip's first track starts
+    for t in range(first):
+        tracker.step(kp[seq.offsets[t] : seq.offsets[t + 1]])
+    a, b = seq.offsets[first], seq.offsets[first + 1]
+    assert tracker.step(kp[a:b]) == (whole.person[first] - a, True)
+    with pytest.raises(ValueError, match=r"not \(P, 18, >=2\) keypoints"):
+        tracker.step(np.zeros((1, 25, 3)))
 
 
 # ----------------------------------------------------------------------------- the operator, constructed cases

@@ -11,16 +11,15 @@ chosen on the body joints alone and depth is read at the body joints only, so a 
 hands gives the same pose2d and depth as without.
 
 Extraction (perception.extract) stores the observations and chooses the operator once over the
-whole recording (openpose.choose_operator is a recurrence over time), then calls
-`operator_features` for all frames at once. Live (`FrameFeaturizer.__call__`) chooses online
-over the last `history` frames and calls it for one frame: the same code between the two, so a
-frame gives the same row whenever both choose the same person (tests/test_featurizer.py).
+whole recording (operator.choose_operator, a recurrence that only looks back), then calls
+`operator_features` for all frames at once. Live (`FrameFeaturizer.__call__`) steps the same
+recurrence one frame at a time (operator.OperatorTracker) and calls it for one frame: the same code
+between the two, so a frame gives the same row (tests/test_featurizer.py).
 """
 
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -39,7 +38,7 @@ from ..core.interfaces import Detection, Frame, ObjectBackend, PoseBackend
 from ..core.skeleton import COCO18_JOINTS, HAND_JOINTS
 from .depth import DEFAULT_MIN_VALID, DEFAULT_WINDOW, VALID_RANGE_MM, depth_at_joints
 from .objects import FrameDetections, apply_threshold, detections_for, max_scores
-from .operator import OperatorRule, choose_operator
+from .operator import OperatorRule, OperatorTracker
 from .pose_backends import FramePoses, PoseInputError
 
 _J = len(COCO18_JOINTS)
@@ -152,9 +151,8 @@ class FrameFeaturizer:
 
     pose: a PoseBackend or a FramePoses; objects: an ObjectBackend or FrameDetections (None: no
     obj features), scored for `pieces` and thresholded at `threshold`; depth: DepthSettings.
-    Calling it chooses the operator online with openpose.choose_operator over the last `history`
-    frames (default max_missing + 2: enough for its gate and re-acquisition rules; an online
-    approximation of the whole-recording choice the extraction makes). image_size: the (width,
+    Calling it chooses the operator online with operator.OperatorTracker, one step per call: the
+    whole-recording choice the extraction makes, at a constant cost per frame. image_size: the (width,
     height) a model's pose coordinates refer to (its training dataset's manifest `image_size`);
     joints are scaled to it when the camera's colour size differs. Per-stage milliseconds of the
     last call are in `last_stages_ms` (pose, depth, objects, operator). A pose input with hands
@@ -172,7 +170,6 @@ class FrameFeaturizer:
         pieces: Sequence[str] = (),
         threshold: float = 0.0,
         image_size: tuple[int, int] | None = None,
-        history: int | None = None,
         rule: OperatorRule | None = None,
         depth: DepthSettings | None = None,
     ):
@@ -183,8 +180,7 @@ class FrameFeaturizer:
         self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         self.rule = rule or OperatorRule()
         self.depth = depth or DepthSettings()
-        self.history = int(history) if history is not None else self.rule.max_missing + 2
-        self._people: deque[np.ndarray] = deque(maxlen=self.history)
+        self._operator = OperatorTracker(_J, self.rule)  # the operator is chosen on the body alone
         self.hands = gives_hands(pose)
         self._joints = _J + _H if self.hands else _J
         self.columns = feature_columns(self.pieces, self.hands)
@@ -254,7 +250,7 @@ class FrameFeaturizer:
 
     def reset(self) -> None:
         """Forget the operator-choice history (a new stream)."""
-        self._people.clear()
+        self._operator.reset()
 
     def __call__(self, frame: Frame) -> np.ndarray:
         stages: dict = {}
@@ -276,13 +272,8 @@ class FrameFeaturizer:
         stages = {} if stages is None else stages
         obs = self.observe_people(frame, people, stages, objects)
         t = time.perf_counter()
-        self._people.append(obs.people[:, :_J])  # the operator is chosen on the body alone
-        counts = np.array([len(p) for p in self._people])
-        offsets = np.concatenate([[0], np.cumsum(counts)])
-        everyone = np.concatenate(list(self._people)) if offsets[-1] else np.zeros((0, _J, 3))
-        choice = int(choose_operator(everyone, offsets, self.rule).person[-1])
-        k = choice - offsets[-2]
-        if choice >= 0:
+        k, _ = self._operator.step(obs.people[:, :_J])
+        if k >= 0:
             pose, depth = obs.people[k][None], obs.depth[k][None]
         else:
             pose, depth = np.full((1, self._joints, 3), np.nan), np.full((1, _J), np.nan, dtype=np.float32)
