@@ -512,6 +512,37 @@ def test_marker_colours_match_their_own_ranges_only_and_cover_both_tasks():
                 assert hits == [piece], (piece, shade, hits)
 
 
+def test_marker_blobs_from_the_candidate_pixels_are_those_of_the_whole_masks():
+    """detect traces each piece's blobs from the pixels one inRange over the ranges' box lets through,
+    in the box around them: the same contours, in the same order, as findContours on `masks`, on
+    rendered frames of both tasks, on noise (every hue, blobs everywhere) and at the image's edges."""
+    from har_utils.capture.sources import SyntheticRGBDSource
+
+    det = ColourMarkerDetector("synthetic")
+    images = [SyntheticRGBDSource(t, seed=1, size=(640, 480)).frame(k).color for t in ("ech", "ccd") for k in (0, 90)]
+    images.append(np.random.default_rng(0).integers(0, 256, (120, 160, 3), dtype=np.uint8))
+    edges = np.zeros((480, 640, 3), np.uint8)
+    edges[:5, :9], edges[-3:, -4:], edges[200:203, :2], edges[7:9, 7:9] = (
+        (0, 0, 255),
+        (0, 255, 0),
+        (255, 0, 0),
+        (0, 0, 255),
+    )
+    images.append(edges)
+    traced = 0
+    for image in images:
+        pixels = det._piece_pixels(image)
+        for piece, mask in det.masks(image).items():
+            whole, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            boxed = det._blob_outlines(pixels[piece], mask.shape)
+            assert len(whole) == len(boxed), piece
+            for a, b in zip(whole, boxed):
+                np.testing.assert_array_equal(a, b)
+            traced += len(whole)
+    assert traced > 1000
+    assert [d.label for d in det.detect(edges)] == ["roller", "shunt_bracket"]  # 45 and 12 px; the rest < 9 px
+
+
 def _scene(rng):
     img = rng.integers(60, 120, size=(480, 640, 3)).astype(np.uint8)  # grey textured background
     cv2.rectangle(img, (300, 50), (360, 200), (120, 160, 210), -1)  # skin-like tone

@@ -32,7 +32,8 @@ backends.Detection (label = work-piece name, score in [0, 1], box x, y, w, h in 
    image; a missing conf means a hand label, score 1; Ultralytics writes no file for a frame
    without detections and numbers video frames from 1 — pass first_number=1). Errors name file and line.
 3. `ColourMarkerDetector`: saturated coloured parts (and the synthetic source's coloured boxes)
-   found by HSV ranges from params/markers/<name>.yaml: cv2.inRange per piece, external contours,
+   found by HSV ranges from params/markers/<name>.yaml: each piece's pixels in its ranges (`masks`;
+   `detect` finds them among the pixels of one inRange over the box around all ranges), external contours,
    blobs below `min_area` dropped, score = solidity (pixel area / convex-hull pixel area: a whole
    box seen from any angle ~1, a box partly covered by a hand lower) x a ramp from 0 at `min_area`
    to 1 at `full_area` (a blob barely above the noise floor is not trusted fully). Areas are
@@ -496,6 +497,10 @@ class ColourMarkerDetector:
         self.min_area, self.full_area = cfg["min_area"], cfg["full_area"]
         self.max_per_piece = cfg["max_per_piece"]
         self.name = f"colour-markers:{Path(cfg.get('source', 'config')).stem}"
+        ranges = np.array([r for m in self.markers for r in m.hsv_ranges], dtype=np.uint8).reshape(-1, 2, 3)
+        # every range inside one box: a pixel outside it is in no piece's mask (`_piece_pixels`)
+        self._any_lo = ranges[:, 0].min(axis=0) if len(ranges) else np.zeros(3, np.uint8)
+        self._any_hi = ranges[:, 1].max(axis=0) if len(ranges) else np.zeros(3, np.uint8)
 
     def masks(self, image_bgr: np.ndarray) -> dict[str, np.ndarray]:
         """{piece: uint8 mask} of the pixels inside the piece's HSV ranges."""
@@ -508,12 +513,42 @@ class ColourMarkerDetector:
             out[m.piece] = mask
         return out
 
+    def _piece_pixels(self, image_bgr: np.ndarray) -> dict[str, np.ndarray]:
+        """{piece: flat indices of the pixels `masks` sets}, from the few pixels inside the box around
+        all ranges: one inRange over the image instead of one per range (markers cover a small part
+        of a frame), the same pixels."""
+        hsv = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2HSV)
+        candidates = np.flatnonzero(cv2.inRange(hsv, self._any_lo, self._any_hi))
+        values = hsv.reshape(-1, 3)[candidates]
+        out = {}
+        for m in self.markers:
+            inside = np.zeros(len(candidates), dtype=bool)
+            for lo, hi in m.hsv_ranges:
+                inside |= ((values >= np.asarray(lo, np.uint8)) & (values <= np.asarray(hi, np.uint8))).all(axis=1)
+            out[m.piece] = candidates[inside]
+        return out
+
+    def _blob_outlines(self, pixels: np.ndarray, shape: tuple[int, int]) -> list[np.ndarray]:
+        """External contours of the mask that has `pixels` set: traced in the box around them with a
+        2-pixel margin (clipped at the image's edge), offset back to image coordinates, which gives
+        what findContours gives on the whole mask."""
+        if not len(pixels):
+            return []
+        h, w = shape
+        ys, xs = np.divmod(pixels, w)
+        y0, y1 = max(int(ys.min()) - 2, 0), min(int(ys.max()) + 3, h)
+        x0, x1 = max(int(xs.min()) - 2, 0), min(int(xs.max()) + 3, w)
+        mask = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+        mask[ys - y0, xs - x0] = 255
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=(x0, y0))
+        return list(contours)
+
     def detect(self, image_bgr: np.ndarray) -> list[Detection]:
         h, w = image_bgr.shape[:2]
         min_area, full_area = self.min_area * w * h, self.full_area * w * h
         found = []
-        for piece, mask in self.masks(image_bgr).items():
-            contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        for piece, pixels in self._piece_pixels(image_bgr).items():
+            contours = self._blob_outlines(pixels, (h, w))
             blobs = []
             for c in contours:
                 area = _pixel_area(c)
