@@ -513,29 +513,33 @@ class ColourMarkerDetector:
             out[m.piece] = mask
         return out
 
-    def _piece_pixels(self, image_bgr: np.ndarray) -> dict[str, np.ndarray]:
-        """{piece: flat indices of the pixels `masks` sets}, from the few pixels inside the box around
+    def _piece_pixels(self, image_bgr: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """{piece: (rows, columns) of the pixels `masks` sets}, from the few pixels inside the box around
         all ranges: one inRange over the image instead of one per range (markers cover a small part
         of a frame), the same pixels."""
         hsv = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2HSV)
-        candidates = np.flatnonzero(cv2.inRange(hsv, self._any_lo, self._any_hi))
-        values = hsv.reshape(-1, 3)[candidates]
+        candidates = cv2.inRange(hsv, self._any_lo, self._any_hi)
+        x, y, w, h = cv2.boundingRect(candidates)  # of the nonzero pixels; findNonZero only scans there
+        found = cv2.findNonZero(candidates[y : y + h, x : x + w]) if w else None
+        xy = found.reshape(-1, 2) if found is not None else np.zeros((0, 2), np.int64)
+        ys, xs = xy[:, 1] + y, xy[:, 0] + x
+        values = hsv[ys, xs]
         out = {}
         for m in self.markers:
-            inside = np.zeros(len(candidates), dtype=bool)
+            inside = np.zeros(len(values), dtype=bool)
             for lo, hi in m.hsv_ranges:
                 inside |= ((values >= np.asarray(lo, np.uint8)) & (values <= np.asarray(hi, np.uint8))).all(axis=1)
-            out[m.piece] = candidates[inside]
+            out[m.piece] = (ys[inside], xs[inside])
         return out
 
-    def _blob_outlines(self, pixels: np.ndarray, shape: tuple[int, int]) -> list[np.ndarray]:
-        """External contours of the mask that has `pixels` set: traced in the box around them with a
-        2-pixel margin (clipped at the image's edge), offset back to image coordinates, which gives
-        what findContours gives on the whole mask."""
-        if not len(pixels):
+    def _blob_outlines(self, pixels: tuple[np.ndarray, np.ndarray], shape: tuple[int, int]) -> list[np.ndarray]:
+        """External contours of the mask that has `pixels` (rows, columns) set: traced in the box around
+        them with a 2-pixel margin (clipped at the image's edge), offset back to image coordinates,
+        which gives what findContours gives on the whole mask."""
+        ys, xs = pixels
+        if not len(ys):
             return []
         h, w = shape
-        ys, xs = np.divmod(pixels, w)
         y0, y1 = max(int(ys.min()) - 2, 0), min(int(ys.max()) + 3, h)
         x0, x1 = max(int(xs.min()) - 2, 0), min(int(xs.max()) + 3, w)
         mask = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
