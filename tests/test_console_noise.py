@@ -1,7 +1,8 @@
 """No third-party noise at the default level: what `har train` writes to stderr and what an executed
 notebook 02 (MediaPipe poses) saves as output are our own lines only (core/quiet.py sets the switches);
-a notebook run as har runs them (experiments/progress.py's `papermill_kwargs`) starts its kernel
-without ipykernel's "Kernel is running over TCP without encryption" line on the console."""
+a notebook run as har runs them (experiments/progress.py's `papermill_kwargs`), or by the papermill
+command with `--engine har` as the README runs them, starts its kernel without ipykernel's "Kernel is
+running over TCP without encryption" line on the console."""
 
 from __future__ import annotations
 
@@ -103,6 +104,30 @@ def test_an_executed_extraction_notebook_saves_no_third_party_output(tmp_path, c
     text = "".join(o["text"] for o in saved)
     assert _foreign(text) == [], text[-3000:]  # was: absl / TFLite lines, ~70 tqdm refreshes
     assert len(saved) <= 5, f"{len(saved)} progress outputs saved"
+
+
+def test_the_papermill_command_with_the_har_engine_starts_its_kernel_encrypted(tmp_path):
+    """The README's `.venv/bin/papermill --engine har ...` lines: the engine comes from the package's
+    entry point and provisions the kernel's CurveZMQ keys; papermill's default engine, for contrast,
+    still gets ipykernel's warning (so the check can fail)."""
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("print(6 * 7)")])
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nbformat.write(nb, tmp_path / "in.ipynb")
+    papermill = Path(sys.executable).parent / "papermill"
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    warning = "Kernel is running over TCP without encryption"
+    for engine, warned in ((["--engine", "har"], False), ([], True)):
+        out = tmp_path / f"out{len(engine)}.ipynb"
+        proc = subprocess.run(
+            [str(papermill), *engine, str(tmp_path / "in.ipynb"), str(out)],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=120,
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert (warning in proc.stderr) == warned, (engine, proc.stderr[-2000:])
+        assert nbformat.read(out, as_version=4).cells[0].outputs[0]["text"] == "42\n"
 
 
 def test_native_stderr_filter_drops_only_the_known_lines(capfd):
