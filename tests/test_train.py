@@ -143,10 +143,10 @@ def test_progress_bar_only_when_asked(capsys):
 
 
 def test_threads_setting_is_applied():
-    fit("fnn", {"epochs": 1, "threads": 1})
+    fit("fnn", {"epochs": 1, "threads": 2})
+    assert torch.get_num_threads() == 2
+    fit("fnn", {"epochs": 1})  # unset: one thread (train.DEFAULT_THREADS says why)
     assert torch.get_num_threads() == 1
-    fit("fnn", {"epochs": 1})
-    assert torch.get_num_threads() == min(2, __import__("os").cpu_count())
 
 
 def test_bad_names_and_hyper_parameters():

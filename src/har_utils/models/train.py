@@ -57,7 +57,6 @@ seed and thread count (process-wide settings in torch).
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -470,10 +469,20 @@ def _check_times(times: Sequence[np.ndarray], train: list[Recording]) -> list[np
     return out
 
 
+# torch threads when `threads` is not set. These models' ops are small (one recording or a batch of
+# windows at a time), so a second thread does not pay: on this project's idle 2-core machine
+# (/tmp probe, FNN / 1S-LSTM 3 epochs on the COCO-18 CSV, MS-TCN 2 epochs on 20 Reach-to-Grasp
+# recordings) 1 thread took 1.2 / 1.2 / 1.8 s and 2 threads 1.3 / 1.3 / 1.8 s with twice the CPU. With
+# the other core busy (a nice 19 process), 2 threads took 45 s where 1 took 4.9 s for the FNN: a thread
+# that must wait for a core stalls the other at every op. One thread is also the same arithmetic on
+# every machine, so a seed gives the same weights whatever the core count.
+DEFAULT_THREADS = 1
+
+
 def _set_threads(threads: int | None) -> None:
-    torch.set_num_threads(threads or min(2, os.cpu_count() or 1))
+    torch.set_num_threads(threads or DEFAULT_THREADS)
     try:
-        torch.set_num_interop_threads(threads or min(2, os.cpu_count() or 1))
+        torch.set_num_interop_threads(threads or DEFAULT_THREADS)
     except RuntimeError:
         pass  # only settable before the first inter-op parallel work in this process
 
