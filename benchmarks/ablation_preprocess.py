@@ -1,24 +1,44 @@
-"""The skeleton-preprocessing ablation of issue 21 on the Reach-to-Grasp data: MS-TCN on the raw pixel
-coordinates against each preprocessing lever alone and all together, participants left out.
+"""The skeleton-preprocessing ablation of issue 21 on the Reach-to-Grasp data: MS-TCN (or MS-GCN,
+`--model msgcn`) on the raw pixel coordinates against each preprocessing lever alone and all together,
+participants left out.
 
 Not part of `make bench` (hours on the full protocol). Each run appends one JSON line to --out:
 
     PYTHONPATH=src .venv/bin/python benchmarks/ablation_preprocess.py /work/rtgdata/data/rtg_sized \\
         --configs raw,center_scale,all --folds P1 --seeds 0 --causal 1 --set epochs=10 --out ablation.jsonl
 
+and `--summary` prints the markdown table of such a file (no training):
+
+    PYTHONPATH=src .venv/bin/python benchmarks/ablation_preprocess.py --summary ablation.jsonl
+
 Folds are `--split operator` (leave one participant out); validation recordings (`n_val`) come from
-the training participants only, and the kept weights are the best epoch on their loss; `val_acc` is
-the figure to choose a configuration by, the test metrics are only reported. `reach_acc` is the frame
-accuracy on the frames whose true label is a reach (reach, reach_S/M/L). `har grid
-params/grids/preprocess_rtg.yaml` runs the same cells through MLflow (all folds).
+the training participants only, and the kept weights are the best epoch on their loss; `val_acc_pct`
+is the figure to choose a configuration by, the test metrics are only reported. Every percentage-like
+figure is on the 0-100 scale with a `_pct` name, as the project logs them: `acc_pct` the test frame
+accuracy, `reach_acc_pct` the frame accuracy on the frames whose true label is a reach (reach,
+reach_S/M/L), `edit` and `f1_<k>` the segment metrics. On the sized labels (reach_S/M/L, see
+`evaluation.anticipation`) a row also has `anticipation_<p>_pct` for p = 20, 40, 60, 80, 100 (the
+"frame" rule: the object named at the last frame seen after p % of each reach, `test_anticipation_<p>_pct`
+of `evaluate_predictions`), `object_frame_acc_pct` (argmax over all classes on the object classes'
+frames, `test_object_frame_accuracy_pct`) and `anticipation_movements`; on labels without object
+classes (rtg_phases) these are null. `hparams` records the net's size and learning rate.
+
+The summary has one row per (dataset, model, config, causal, stride, epochs): the mean over folds of
+each seed, then the mean +- std (ddof 1) of those over the seeds, and the folds x seeds it covers
+(a seed with fewer folds than the others is flagged: its mean is over other participants). Rows of
+older files (`acc`, `reach_acc`, `val_acc` as fractions, no `model`) are read as MS-TCN rows in percent.
+`har grid params/grids/preprocess_rtg.yaml` runs the same cells through MLflow (all folds).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import time
+from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -26,9 +46,15 @@ import pandas as pd
 from har_utils.core.dataset import read_dataset
 from har_utils.core.features import group_slices
 from har_utils.core.splits import make_folds
+from har_utils.evaluation.anticipation import FRACTIONS, metric_name
 from har_utils.experiments.experiment import evaluate_predictions, prediction_table
+from har_utils.models import registry
 from har_utils.models.hparams import parse_overrides
 from har_utils.models.train import build_classifier
+
+MODELS = ("mstcn", "msgcn")  # the sequence models on the skeleton: MS-TCN and the graph front-end MS-GCN
+ANTICIPATION = [metric_name("anticipation", f) for f in FRACTIONS]  # anticipation_20 .. anticipation_100
+NET_KEYS = ("stages", "layers", "channels", "lr", "graph_layers", "graph_channels")
 
 ALL = ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "bones", "hand_shape"]
 # name -> (feature set, preprocess steps); `raw` is the baseline: pixel x, y of body and hands
@@ -49,13 +75,13 @@ CONFIGS = {
 }
 
 
-def run(dataset, config, fold, seed, causal, overrides, stride=1) -> dict:
+def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn") -> dict:
     features, steps = CONFIGS[config]
     groups = dataset.feature_groups(features)
     raw = [c for cols in groups.values() for c in cols]
     hp = {"threads": 1, **overrides, "causal": bool(causal), "preprocess": steps}
     clf = build_classifier(
-        "mstcn", len(dataset.classes), group_slices(groups), hp, seed, class_names=dataset.classes, feature_names=raw
+        model, len(dataset.classes), group_slices(groups), hp, seed, class_names=dataset.classes, feature_names=raw
     )
     columns = clf.input_columns or raw
 
@@ -76,8 +102,14 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1) -> dict:
     pred = pd.concat(frames, ignore_index=True)
     metrics, _ = evaluate_predictions(pred, dataset.classes, dataset.background)
     reach = pred["label"].str.startswith("reach").to_numpy()
+
+    def test(key):  # a test metric of evaluate_predictions; None where the labels have none (no object classes)
+        value = metrics.get(f"test_{key}")
+        return None if value is None or math.isnan(value) else float(value)
+
     return {
         "dataset": str(dataset.path),
+        "model": model,
         "config": config,
         "features": features,
         "preprocess": steps,
@@ -86,33 +118,102 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1) -> dict:
         "causal": bool(causal),
         "epochs": clf.hparams["epochs"],
         "stride": stride,
-        "mstcn": {k: clf.hparams[k] for k in ("stages", "layers", "channels", "lr")},
+        "hparams": {k: clf.hparams[k] for k in NET_KEYS if k in clf.hparams},
         "best_epoch": clf.best_epochs[0],
         "n_net_features": clf.n_features,
-        "val_acc": float(hits.mean()),
-        "acc": metrics["test_accuracy_pct"] / 100,
+        "val_acc_pct": 100 * float(hits.mean()),
+        "acc_pct": metrics["test_accuracy_pct"],
         "edit": metrics["test_edit_pct"],
         "f1_10": metrics["test_f1_10_pct"],
         "f1_25": metrics["test_f1_25_pct"],
         "f1_50": metrics["test_f1_50_pct"],
-        "reach_acc": float((pred["pred"].to_numpy()[reach] == pred["label"].to_numpy()[reach]).mean()),
+        "reach_acc_pct": 100 * float((pred["pred"].to_numpy()[reach] == pred["label"].to_numpy()[reach]).mean()),
+        **{f"{name}_pct": test(f"{name}_pct") for name in ANTICIPATION},
+        "object_frame_acc_pct": test("object_frame_accuracy_pct"),
+        "anticipation_movements": test("anticipation_movements"),
         "train_seconds": seconds,
         "load_average": os.getloadavg(),
     }
 
 
+KEY_HEADINGS = ("dataset", "model", "config", "causal", "stride", "epochs")  # one summary row per these
+# the summary's figures: (heading, row key)
+SUMMARY_COLUMNS = [
+    ("val acc %", "val_acc_pct"),
+    ("acc %", "acc_pct"),
+    ("edit", "edit"),
+    ("F1@50", "f1_50"),
+    ("reach acc %", "reach_acc_pct"),
+    *[(f"antic. {round(100 * f)}%", f"{name}_pct") for f, name in zip(FRACTIONS, ANTICIPATION)],
+]
+
+
+def _normalise(row: dict) -> dict:
+    """A row of an older file in today's names: fractions as percent, the model MS-TCN."""
+    row = dict(row)
+    row.setdefault("model", "mstcn")
+    for old in ("val_acc", "acc", "reach_acc"):
+        if old in row and f"{old}_pct" not in row:
+            row[f"{old}_pct"] = 100 * row.pop(old)
+    return row
+
+
+def _mean_std(values: list[float]) -> str:
+    if not values:
+        return "-"
+    if len(values) == 1:
+        return f"{values[0]:.1f}"
+    return f"{np.mean(values):.1f} ± {np.std(values, ddof=1):.1f}"
+
+
+def summary(path: str) -> str:
+    """The markdown table of a results file: per cell, each seed's mean over folds, then mean ± std over seeds."""
+    cells: dict[tuple, dict[int, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    for line in Path(path).read_text().splitlines():
+        if line.strip():
+            row = _normalise(json.loads(line))
+            key = (Path(row["dataset"]).name, *(row[k] for k in KEY_HEADINGS[1:]))
+            cells[key][row["seed"]].append(row)
+    head = [*KEY_HEADINGS, *(h for h, _ in SUMMARY_COLUMNS), "folds × seeds"]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for key, seeds in cells.items():
+        figures = []
+        for _, column in SUMMARY_COLUMNS:
+            per_seed = []  # each seed's mean over its folds (a seed without the figure is left out)
+            for rows in seeds.values():
+                values = [r[column] for r in rows if r.get(column) is not None and not math.isnan(r[column])]
+                if values:
+                    per_seed.append(float(np.mean(values)))
+            figures.append(_mean_std(per_seed))
+        folds = sorted({len({r["fold"] for r in rows}) for rows in seeds.values()})
+        uneven = len(folds) > 1  # seeds over different participants
+        cover = f"{'/'.join(map(str, folds))} × {len(seeds)}" + (" (uneven)" if uneven else "")
+        out.append(
+            "| " + " | ".join([*(str(int(k) if isinstance(k, bool) else k) for k in key), *figures, cover]) + " |"
+        )
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("dataset")
+    ap.add_argument("dataset", nargs="?", help="a data set directory (not with --summary)")
+    ap.add_argument("--model", default="mstcn", choices=MODELS, help="the sequence model (default mstcn)")
     ap.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated, of {list(CONFIGS)}")
     ap.add_argument("--folds", default="", help="participants to leave out, e.g. P1,P4 (default all)")
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--causal", default="1", help="1, 0 or 0,1")
     ap.add_argument("--n-val", type=int, default=12, help="validation recordings from the training participants")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="MS-TCN hyper-parameters")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="the model's hyper-parameters")
     ap.add_argument("--stride", type=int, default=1, help="use every N-th frame (60 fps / 4 = 15 fps)")
     ap.add_argument("--out", default="ablation_preprocess.jsonl")
+    ap.add_argument("--summary", metavar="FILE.jsonl", help="print the markdown table of a results file and exit")
     args = ap.parse_args()
+    if args.summary:
+        print(summary(args.summary))
+        return
+    if not args.dataset:
+        ap.error("a dataset is needed (or --summary FILE.jsonl)")
+    registry.get(args.model)  # registered (MODELS are the project's two sequence models)
     ds = read_dataset(args.dataset)
     folds = make_folds(ds, "operator", seed=0, n_val=args.n_val)
     wanted = [f for f in args.folds.split(",") if f]
@@ -122,7 +223,7 @@ def main() -> None:
         for causal in (int(c) for c in args.causal.split(",")):
             for fold in folds:
                 for seed in (int(s) for s in args.seeds.split(",")):
-                    row = run(ds, config, fold, seed, causal, overrides, args.stride)
+                    row = run(ds, config, fold, seed, causal, overrides, args.stride, args.model)
                     print(json.dumps(row), flush=True)
                     with open(args.out, "a") as fh:
                         fh.write(json.dumps(row) + "\n")
