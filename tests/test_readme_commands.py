@@ -224,8 +224,9 @@ def test_readme_parser_handles_comments_quotes_and_continuations():
     assert readme_commands(text) == ["a b", "c '#not'  d"]
 
 
-# ~15 min on the shared 2-core machine under load (the two `har train` lines dominate: 180 s and
-# 410 s there); marked slow until those README lines are made quicker. The parser tests above stay fast.
+# ~6 min on the shared 2-core machine at load 2 (the grid, `har train` and the papermill lines dominate;
+# ~15 min while training used two torch threads); slow, as it would add that to make test. The parser
+# tests above stay fast.
 @pytest.mark.slow
 def test_every_readme_command_runs_as_written(tmp_path):
     commands = readme_commands(README.read_text())
