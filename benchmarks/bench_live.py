@@ -34,8 +34,9 @@ Everything runs on ONE core (torch.set_num_threads(1)), as the live runner does.
    without a message; target of the budget rows: a message for every frame and camera-to-message p99
    within the budget. `--cpu-cap 0.5` runs every mode a second time with the recogniser process (all
    its threads: reader, pose, MediaPipe's graph, the last stage; not the subscriber) capped at half of
-   one core's time: a cgroup of the `cpu` controller (v1 `cpu.cfs_quota_us` / v2 `cpu.max`, 10 ms
-   period, so the throttling is finer than a frame period), which binds however loaded the machine is
+   one core's time, on one core: a cgroup of the `cpu` controller (v1 `cpu.cfs_quota_us` / v2 `cpu.max`,
+   10 ms period, so the throttling is finer than a frame period; CpuCap says why one core), which binds
+   however loaded the machine is
    (a competing busy process would only take a share that depends on the other load, and
    `systemd-run` needs a running systemd, which this container has not). It emulates a machine half
    as fast as the issue suggests: at full speed the camera path needs ~0.7 of a core.
@@ -472,15 +473,36 @@ CAMERA_STAGES = [
 
 class CpuCap:
     """This process (every thread) in a cgroup of the cpu controller capped at `fraction` of one core's
-    time, for the `with` block; the subscriber process (started before) stays outside. Needs root."""
+    time, and on one core, for the `with` block; the subscriber process (started before) stays outside.
+    Needs root.
+
+    Why one core: the kernel hands a cgroup's quota to each CPU's run queue in slices (5 ms by default,
+    sched_cfs_bandwidth_slice_us), so with a 5 ms quota and threads on two idle cores one core's queue can
+    hold the whole quota while the other's threads are throttled: measured on an idle 2-core machine, the
+    recogniser used 0.36 of its 0.5 core and still lost 20-35 frames, and met the target whenever another
+    process kept the second core busy. Half of ONE core is also what the emulated machine is."""
 
     def __init__(self, fraction: float, period_us: int = 10_000):
         self.quota, self.period = int(fraction * period_us), int(period_us)
         v1 = Path("/sys/fs/cgroup/cpu")
         self.root = v1 if (v1 / "cpu.cfs_quota_us").exists() else Path("/sys/fs/cgroup")
         self.dir = self.root / f"har_bench_live_{os.getpid()}"
+        self.affinity: dict[int, set[int]] = {}
+
+    def _pin(self, cpus: dict[int, set[int]] | set[int]) -> None:
+        """Every thread of this process on `cpus` (a set, or each thread's own set to restore)."""
+        for task in Path("/proc/self/task").iterdir():
+            tid = int(task.name)
+            with contextlib.suppress(OSError):  # a thread may have ended meanwhile
+                if isinstance(cpus, dict):
+                    if tid in cpus:
+                        os.sched_setaffinity(tid, cpus[tid])
+                else:
+                    self.affinity[tid] = os.sched_getaffinity(tid)
+                    os.sched_setaffinity(tid, cpus)
 
     def __enter__(self) -> CpuCap:
+        self._pin({max(os.sched_getaffinity(0))})  # threads started later inherit it from their creator
         self.dir.mkdir(exist_ok=True)
         if (self.dir / "cpu.cfs_quota_us").exists():
             (self.dir / "cpu.cfs_period_us").write_text(str(self.period))
@@ -493,6 +515,7 @@ class CpuCap:
     def __exit__(self, *exc) -> None:
         (self.root / "cgroup.procs").write_text(str(os.getpid()))
         self.dir.rmdir()
+        self._pin(self.affinity)
 
 
 def camera_run(
