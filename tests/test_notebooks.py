@@ -165,6 +165,7 @@ def tiny_grid(tmp_path):
     return path
 
 
+@pytest.mark.slow  # ~50 s: three cell kernels twice (the resume); the grid's failing-cell test stays fast
 def test_grid_parent_children_resume_and_report(tiny_ech, mlflow_store, tmp_path, tiny_grid):
     res = run_grid(
         tiny_ech.path,
@@ -259,6 +260,7 @@ def test_grid_survives_a_failing_cell(tiny_ech, mlflow_store, tmp_path):
     assert "lstm1s" in Path(res.report["markdown"]).read_text().split("## Failed cells")[1]
 
 
+@pytest.mark.slow  # ~70 s: five kernels (two notebooks and a grid of three cells)
 def test_ablation_and_importance_notebooks(tiny_ech, mlflow_store, tmp_path, tiny_grid):
     from har_utils.evaluation.importance import compute_importance
     from har_utils.live.streaming import load_model
