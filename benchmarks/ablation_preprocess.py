@@ -52,7 +52,10 @@ from har_utils.models import registry
 from har_utils.models.hparams import parse_overrides
 from har_utils.models.train import build_classifier
 
-MODELS = ("mstcn", "msgcn")  # the sequence models on the skeleton: MS-TCN and the graph front-end MS-GCN
+# the sequence models on the skeleton, MS-TCN and the graph front-end MS-GCN, and the per-frame FNN
+# (causal by construction: it sees one frame, and the trailing step's window of the frames before it)
+MODELS = ("mstcn", "msgcn", "fnn")
+SEQUENCE_MODELS = ("mstcn", "msgcn")
 ANTICIPATION = [metric_name("anticipation", f) for f in FRACTIONS]  # anticipation_20 .. anticipation_100
 NET_KEYS = ("stages", "layers", "channels", "lr", "graph_layers", "graph_channels")
 
@@ -71,6 +74,21 @@ CONFIGS = {
         ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "hand_shape", "trailing"],
     ),
     "all": ("2d_hands", ALL),
+    "geometry": ("2d_hands", ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "hand_geometry"]),
+    "all_geometry": ("2d_hands", [*ALL, "hand_geometry"]),
+    "trailing_geometry": (
+        "2d_hands",
+        [
+            "center:neck",
+            "scale:shoulders",
+            "missing_mask",
+            "carry_forward",
+            "velocity",
+            "hand_shape",
+            "hand_geometry",
+            "trailing",
+        ],
+    ),
     "all_no_hands": ("2d", ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "bones"]),
 }
 
@@ -79,7 +97,11 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn")
     features, steps = CONFIGS[config]
     groups = dataset.feature_groups(features)
     raw = [c for cols in groups.values() for c in cols]
-    hp = {"threads": 1, **overrides, "causal": bool(causal), "preprocess": steps}
+    hp = {"threads": 1, **overrides, "preprocess": steps}
+    if model in SEQUENCE_MODELS:
+        hp["causal"] = bool(causal)
+    elif not causal:
+        raise SystemExit(f"{model} sees one frame (and the trailing window behind it): it has no offline variant")
     clf = build_classifier(
         model, len(dataset.classes), group_slices(groups), hp, seed, class_names=dataset.classes, feature_names=raw
     )
@@ -94,6 +116,11 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn")
     clf.fit(arrays(fold.train), val, progress=False)
     seconds = time.perf_counter() - t0
     hits = np.concatenate([clf.predict_proba(X).argmax(axis=1) == y for X, y in val])
+    val_frames = [
+        prediction_table(r, dataset.recordings[r].table.iloc[::stride], clf.predict_proba(X), dataset.classes)
+        for r, (X, _) in zip(fold.val, val)
+    ]
+    val_metrics, _ = evaluate_predictions(pd.concat(val_frames, ignore_index=True), dataset.classes, dataset.background)
     frames = []
     for r in fold.test:
         rec = dataset.recordings[r]
@@ -103,8 +130,8 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn")
     metrics, _ = evaluate_predictions(pred, dataset.classes, dataset.background)
     reach = pred["label"].str.startswith("reach").to_numpy()
 
-    def test(key):  # a test metric of evaluate_predictions; None where the labels have none (no object classes)
-        value = metrics.get(f"test_{key}")
+    def test(key, of=metrics):  # a metric of evaluate_predictions; None where the labels have none (no object classes)
+        value = of.get(f"test_{key}")
         return None if value is None or math.isnan(value) else float(value)
 
     return {
@@ -122,6 +149,9 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn")
         "best_epoch": clf.best_epochs[0],
         "n_net_features": clf.n_features,
         "val_acc_pct": 100 * float(hits.mean()),
+        # the validation participants' anticipation (a choice for the robot's question reads these, never test)
+        **{f"val_{name}_pct": test(f"{name}_pct", val_metrics) for name in ANTICIPATION},
+        "val_anticipation_mean_pct": _mean_or_none([test(f"{name}_pct", val_metrics) for name in ANTICIPATION]),
         "acc_pct": metrics["test_accuracy_pct"],
         "edit": metrics["test_edit_pct"],
         "f1_10": metrics["test_f1_10_pct"],
@@ -136,10 +166,15 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn")
     }
 
 
+def _mean_or_none(values: list) -> float | None:
+    return None if any(v is None for v in values) else float(np.mean(values))
+
+
 KEY_HEADINGS = ("dataset", "model", "config", "causal", "stride", "epochs")  # one summary row per these
 # the summary's figures: (heading, row key)
 SUMMARY_COLUMNS = [
     ("val acc %", "val_acc_pct"),
+    ("val antic. %", "val_anticipation_mean_pct"),  # the mean over the five fractions, validation participants
     ("acc %", "acc_pct"),
     ("edit", "edit"),
     ("F1@50", "f1_50"),

@@ -29,7 +29,7 @@ def frames(columns: list[str], rows: list[dict[str, tuple[float, float]]], times
     out = np.full((len(rows), len(columns) + (times is not None)), nan)
     for t, row in enumerate(rows):
         for joint, (x, y) in row.items():
-            group = "hands2d" if "hand" in joint or "_tip" in joint else "pose2d"
+            group = "hands2d" if f"hands2d.{joint}.x" in columns else "pose2d"
             out[t, columns.index(f"{group}.{joint}.x")] = x
             out[t, columns.index(f"{group}.{joint}.y")] = y
     if times is not None:
@@ -141,6 +141,49 @@ def test_bones_and_hand_shape_by_hand():
     assert len(hand_bones("l")) == 20 and hand_bones("r")[0] == ("r_hand_wrist", "r_thumb_cmc")
 
 
+GEO_HAND = [f"hands2d.r_{p}.{a}" for p in ("hand_wrist", "middle_mcp", "thumb_tip", "index_tip") for a in ("x", "y")]
+
+
+def test_hand_geometry_in_palm_lengths_by_hand_with_the_palms_running_median():
+    cols = BODY + GEO_HAND
+    p = Pipeline(["hand_geometry?window=2", "hand_shape", "trailing:10"], cols)
+    # only the thumb and index tips of the right hand are in the input: one pair, two tip-wrist distances
+    assert p.groups["handgeo"] == [
+        "handgeo.r_thumb_tip-index_tip",
+        "handgeo.r_thumb_tip-hand_wrist",
+        "handgeo.r_index_tip-hand_wrist",
+    ]
+    assert "trail.max.r_aperture" in p.groups["trail"] and "trail.max.r_thumb_tip-index_tip" in p.groups["trail"]
+    hand = {"r_hand_wrist": (0, 0), "r_thumb_tip": (3, 0), "r_index_tip": (0, 4)}
+    X = frames(
+        cols,
+        [
+            {**hand, "r_middle_mcp": (0, 2)},  # palm 2
+            {**hand, "r_middle_mcp": (0, 4)},  # palm 4: the median of the last 2 is 3
+            hand,  # the palm's end not seen: the median of the one palm seen in the window, 4
+            {k: v for k, v in hand.items() if k != "r_index_tip"},  # index missing: its distances missing
+        ],
+        times=[0.0, 0.1, 0.2, 0.3],
+    )
+    Y = p.apply(X)
+    np.testing.assert_allclose(col(p, Y, "handgeo.r_thumb_tip-index_tip")[:3], [5 / 2, 5 / 3, 5 / 4])
+    np.testing.assert_allclose(col(p, Y, "handgeo.r_thumb_tip-hand_wrist")[:3], [3 / 2, 1, 3 / 4])
+    np.testing.assert_allclose(col(p, Y, "handgeo.r_index_tip-hand_wrist")[:3], [2, 4 / 3, 1])
+    assert np.isnan(col(p, Y, "handgeo.r_thumb_tip-index_tip")[3])  # missing, never a zero distance
+    assert np.isnan(col(p, Y, "handgeo.r_thumb_tip-hand_wrist")[3])  # no palm in the last 2 frames: no size
+    np.testing.assert_allclose(col(p, Y, "trail.max.r_thumb_tip-index_tip"), [5 / 2, 5 / 2, 5 / 2, 5 / 2])
+    s = p.stream()
+    np.testing.assert_allclose(np.stack([s.step(x) for x in X]), Y, equal_nan=True)
+    # a person twice as far away (every distance halved) gives the same ratios
+    half = X.copy()
+    half[:, : len(cols)] /= 2
+    np.testing.assert_allclose(
+        p.apply(half)[:, [p.output_columns.index(c) for c in p.groups["handgeo"]]],
+        Y[:, [p.output_columns.index(c) for c in p.groups["handgeo"]]],
+        equal_nan=True,
+    )
+
+
 def test_trailing_window_by_hand_with_uneven_time_stamps():
     cols = BODY + HAND
     p = Pipeline(["hand_shape", "trailing:0.5"], cols)
@@ -194,7 +237,9 @@ def test_trailing_follows_the_processed_wrist_and_the_seconds_not_the_frames():
         (["center:r_hip"], "r_hip"),
         (["scale:height", "center"], "shoulders or scale:torso"),
         (["hand_shape"], "hands2d"),
-        (["trailing:0.5"], "list hand_shape"),
+        (["trailing:0.5"], "list one of them"),
+        (["hand_geometry"], "middle MCP"),
+        (["hand_geometry?window=0"], "window must be >= 1"),
         (["hand_shape", "trailing:0"], "SECONDS must be > 0"),
         (["hand_shape", "trailing:long"], "SECONDS 'long' is not a number"),
     ],
@@ -226,6 +271,7 @@ CAUSAL = [
     "velocity",
     "bones",
     "hand_shape",
+    "hand_geometry?window=40",
     "trailing",
 ]
 

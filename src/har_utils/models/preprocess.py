@@ -27,8 +27,14 @@ listed in, they are applied in this order (each needs what the one before gives)
    of every processed point and of the root), ``bones`` (group ``bones``: child - parent of the COCO-18
    limbs and the 20 bones of each 21-point hand) and ``hand_shape`` (group ``handshape``: per hand the
    thumb-index aperture, the index-pinky spread and each fingertip's distance from the hand's wrist);
-6. ``trailing:SECONDS`` (needs ``hand_shape``; group ``trail``): over the frames whose time stamp is in
-   (t - SECONDS, t], each hand-shape feature's maximum (``trail.max.r_aperture``: how wide the grip
+   ``hand_geometry`` (group ``handgeo``): per hand the distance between every two fingertips and from each
+   fingertip to the hand's wrist, in the hand's own size: its palm length (wrist to middle-finger MCP),
+   the causal median over the last ``window`` frames where it was seen. A ratio of one hand's distances
+   does not depend on the person's distance from the camera, their body's proportions or the centring;
+   on Reach-to-Grasp it named the cube better than the body-scaled ``hand_shape`` (see the README);
+6. ``trailing:SECONDS`` (needs ``hand_shape`` or ``hand_geometry``; group ``trail``): over the frames whose
+   time stamp is in (t - SECONDS, t], each hand-shape (and hand-geometry) feature's maximum
+   (``trail.max.r_aperture``: how wide the grip
    opened lately), each body wrist's displacement from the window's oldest frame (``trail.disp.r_wrist.x``:
    the recent path relative to the body) and the window's actual duration (``trail.span``). Seconds of
    the real time stamps, so the window is the same at 30 and 60 fps; the stream keeps the window's frames.
@@ -45,6 +51,7 @@ says which joints were not seen. Depth and object groups pass through unchanged.
 
 from __future__ import annotations
 
+import warnings
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -59,6 +66,7 @@ from ..core.skeleton import COCO18_LIMBS, HAND_FINGER_PARTS, HAND_FINGERS, HAND_
 TIME_COLUMN = "time"  # the frame table's time stamp in seconds; an input column when a step needs it
 POINT_GROUPS = (POSE2D, HANDS2D)  # groups of x, y points that the skeleton transforms act on
 ROOT, MASK, VELOCITY, BONES, HAND_SHAPE, TRAIL = "root", "mask", "vel", "bones", "handshape", "trail"
+HAND_GEOMETRY = "handgeo"
 TRAIL_SECONDS = 0.67  # about the span in which a reach's grip opening and wrist path tell the cube apart
 TRAIL_WRISTS = ("r_wrist", "l_wrist")  # the body's COCO-18 wrists (the hands' own is hand_wrist)
 
@@ -107,9 +115,17 @@ STEPS.register(
     "hand_shape", _step, "group handshape: thumb-index aperture, index-pinky spread, fingertip-wrist distances"
 )
 STEPS.register(
+    "hand_geometry",
+    _step,
+    "group handgeo: per hand, fingertip-fingertip and fingertip-wrist distances in palm lengths "
+    "(wrist to middle MCP, the causal median over the last `window` frames)",
+    options={"window": Option(INT, "frames in the palm length's running median (>= 1)", default=300)},
+)
+STEPS.register(
     "trailing",
     _step,
-    "group trail (needs hand_shape): over the last SECONDS, each hand-shape maximum, each wrist's displacement "
+    "group trail (needs hand_shape or hand_geometry): over the last SECONDS, each hand-shape maximum, "
+    "each wrist's displacement "
     "and the window's duration",
     arg="SECONDS",
     arg_help=f"seconds of the time stamps, the frames with time in (t - SECONDS, t] (default {TRAIL_SECONDS})",
@@ -136,6 +152,16 @@ def hand_shape_pairs(side: str) -> list[tuple[str, str, str]]:
     return pairs
 
 
+PALM = ("hand_wrist", "middle_mcp")  # a hand's size: the palm's length, nearly rigid
+
+
+def hand_geometry_pairs(side: str) -> list[tuple[str, str, str]]:
+    """(feature name, point a, point b): every two fingertips, then each fingertip and the wrist."""
+    tips = [f"{f}_tip" for f in HAND_FINGERS]
+    pairs = [(f"{side}_{a}-{b}", f"{side}_{a}", f"{side}_{b}") for i, a in enumerate(tips) for b in tips[i + 1 :]]
+    return pairs + [(f"{side}_{t}-hand_wrist", f"{side}_{t}", f"{side}_hand_wrist") for t in tips]
+
+
 def parse_steps(steps: Sequence[str] | str | None) -> dict[str, Spec]:
     """{step name: its typed Spec}; a comma-separated string is split. Duplicates and conflicts are refused."""
     if steps is None:
@@ -159,8 +185,12 @@ def parse_steps(steps: Sequence[str] | str | None) -> dict[str, Spec]:
         raise PreprocessError("preprocess: scale divides centred coordinates; list center too")
     if "scale" in out and out["scale"].options.get("window", 300) < 1:
         raise PreprocessError(f"preprocess: {out['scale'].text!r}: window must be >= 1")
-    if "trailing" in out and "hand_shape" not in out:
-        raise PreprocessError("preprocess: trailing takes the maximum of the hand_shape features; list hand_shape too")
+    if "trailing" in out and "hand_shape" not in out and "hand_geometry" not in out:
+        raise PreprocessError(
+            "preprocess: trailing takes the maximum of the hand_shape (or hand_geometry) features; list one of them"
+        )
+    if "hand_geometry" in out and out["hand_geometry"].options.get("window", 300) < 1:
+        raise PreprocessError(f"preprocess: {out['hand_geometry'].text!r}: window must be >= 1")
     if "trailing" in out and not trail_seconds(out["trailing"]) > 0:
         raise PreprocessError(f"preprocess: {out['trailing'].text!r}: SECONDS must be > 0")
     return out
@@ -241,6 +271,23 @@ class Pipeline:
             raise PreprocessError(
                 f"preprocess: hand_shape needs the {HANDS2D} group (the input has none of its points)"
             )
+        # hand_geometry: per hand side present, its palm's two ends; each pair with the side it belongs to
+        self._palms: list[tuple[int, int]] = []
+        self._geometry: list[tuple[str, int, int, int]] = []  # (name, a, b, palm number)
+        if "hand_geometry" in self.specs:
+            for side in HAND_SIDES:
+                ends = [self.points.index(f"{side}_{j}") for j in PALM]
+                found = [(n, self.points.index(a), self.points.index(b)) for n, a, b in hand_geometry_pairs(side)]
+                found = [(n, ia, ib) for n, ia, ib in found if ia is not None and ib is not None]
+                if ends[0] is None or ends[1] is None or not found:
+                    continue  # this hand is not in the input
+                self._palms.append((ends[0], ends[1]))
+                self._geometry += [(n, ia, ib, len(self._palms) - 1) for n, ia, ib in found]
+            if not self._geometry:
+                raise PreprocessError(
+                    f"preprocess: hand_geometry needs the {HANDS2D} group's wrist, middle MCP and fingertips"
+                )
+            self._palm_window = int(self.specs["hand_geometry"].options.get("window", 300))
         # the wrists the trailing window follows: those of the body the input has (hands-only input: none)
         wrists = [(w, self._pose_index(w)) for w in TRAIL_WRISTS]
         self._trail_wrists = [(w, k) for w, k in wrists if k is not None]
@@ -293,9 +340,11 @@ class Pipeline:
             groups[BONES] = [f"{BONES}.{n}.{a}" for n, _, _ in self._bones for a in ("x", "y")]
         if "hand_shape" in self.specs:
             groups[HAND_SHAPE] = [f"{HAND_SHAPE}.{n}" for n, _, _ in self._shape]
+        if "hand_geometry" in self.specs:
+            groups[HAND_GEOMETRY] = [f"{HAND_GEOMETRY}.{n}" for n, *_ in self._geometry]
         if "trailing" in self.specs:
             groups[TRAIL] = (
-                [f"{TRAIL}.max.{n}" for n, _, _ in self._shape]
+                [f"{TRAIL}.max.{n}" for n in self._trail_shape_names()]
                 + [f"{TRAIL}.disp.{w}.{a}" for w, _ in self._trail_wrists for a in ("x", "y")]
                 + [f"{TRAIL}.span"]
             )
@@ -340,7 +389,11 @@ class Pipeline:
             a, b = self._scale_ends
             size = np.linalg.norm(P[:, a].mean(axis=1) - P[:, b].mean(axis=1), axis=-1)  # (T,)
             scale = _running_median(size, self._scale_window)
-        return self._derive(X, P, missing, origin, scale, t, None)
+        palm = None
+        if "hand_geometry" in self.specs:
+            sizes = self._palm_sizes(P)
+            palm = np.stack([_running_median(sizes[:, k], self._palm_window) for k in range(sizes.shape[1])], axis=1)
+        return self._derive(X, P, missing, origin, scale, t, None, palm=palm)
 
     def _processed(self, P, origin, scale) -> np.ndarray:
         """The filled points centred on the origin and divided by the body's size, as configured."""
@@ -355,13 +408,35 @@ class Pipeline:
         ib = [b for _, _, b in self._shape]
         return np.linalg.norm(Q[:, ib] - Q[:, ia], axis=-1)
 
+    def _palm_sizes(self, P: np.ndarray) -> np.ndarray:
+        """(T, hands) each hand's palm length in this frame (NaN where an end is missing)."""
+        return np.stack([np.linalg.norm(P[:, m] - P[:, w], axis=-1) for w, m in self._palms], axis=1)
+
+    def _hand_geometry(self, P: np.ndarray, palm: np.ndarray) -> np.ndarray:
+        """(T, pairs) each pair's distance over its hand's palm length (`palm`: (T, hands), running medians)."""
+        ia = [a for _, a, _, _ in self._geometry]
+        ib = [b for _, _, b, _ in self._geometry]
+        per = palm[:, [k for *_, k in self._geometry]]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.linalg.norm(P[:, ib] - P[:, ia], axis=-1) / np.where(per > 0, per, np.nan)
+
+    def _trail_shape_names(self) -> list[str]:
+        """The features whose maximum the trailing window keeps: hand_shape's, then hand_geometry's."""
+        names = [n for n, _, _ in self._shape] if "hand_shape" in self.specs else []
+        return names + ([n for n, *_ in self._geometry] if "hand_geometry" in self.specs else [])
+
+    def _trail_shape(self, Q: np.ndarray, geometry: np.ndarray | None) -> np.ndarray:
+        parts = [self._hand_shape(Q)] if "hand_shape" in self.specs else []
+        return np.concatenate(parts + ([geometry] if geometry is not None else []), axis=1)
+
     def _trail_wrist_points(self, Q: np.ndarray) -> np.ndarray:
         return Q[:, [k for _, k in self._trail_wrists]]  # (T, wrists, 2)
 
-    def _derive(self, X, P, missing, origin, scale, t, prev, window=None) -> np.ndarray:
+    def _derive(self, X, P, missing, origin, scale, t, prev, window=None, palm=None) -> np.ndarray:
         """The output rows from the filled points; `prev` = (points, root, time) of the frame before
         (streaming) or None (offline: the frame before is the row above); `window` = the stream's
-        (times, hand shapes, wrists) of the earlier frames still in the trailing window, or None offline."""
+        (times, hand shapes, wrists) of the earlier frames still in the trailing window, or None offline;
+        `palm` = (T, hands) palm lengths for hand_geometry."""
         Q = self._processed(P, origin, scale)
         T = len(P)
         parts = [Q.reshape(T, -1), np.asarray(X, dtype=np.float64)[:, self._passthrough]]
@@ -387,9 +462,14 @@ class Pipeline:
             parts.append((Q[:, ib] - Q[:, ia]).reshape(T, -1))
         if "hand_shape" in self.specs:
             parts.append(self._hand_shape(Q))
+        geometry = None
+        if "hand_geometry" in self.specs:
+            assert palm is not None
+            geometry = self._hand_geometry(P, palm)
+            parts.append(geometry)
         if "trailing" in self.specs:
             assert t is not None and self._trail_seconds is not None  # trailing puts the time column among the inputs
-            shape, wrists, when = self._hand_shape(Q), self._trail_wrist_points(Q), t
+            shape, wrists, when = self._trail_shape(Q, geometry), self._trail_wrist_points(Q), t
             if window is not None:  # the stream: the earlier frames first, then this one's row is the last
                 shape = np.concatenate([window[1], shape])
                 wrists = np.concatenate([window[2], wrists])
@@ -419,6 +499,7 @@ class PipelineStream:
         self.last = np.full((J, 2), np.nan)  # carry forward: last seen position
         self.age = np.zeros(J, dtype=np.int64)  # frames since it was seen
         self.sizes: deque[float] = deque(maxlen=getattr(self.p, "_scale_window", 1))
+        self.palms: deque[np.ndarray] = deque(maxlen=getattr(self.p, "_palm_window", 1))
         self.prev: tuple[np.ndarray, float] | None = None
         # trailing: (time, hand shape, wrists) of each frame in the window so far, oldest first
         self.window: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
@@ -446,13 +527,20 @@ class PipelineStream:
             vals = np.array(self.sizes)
             vals = vals[~np.isnan(vals)]
             scale = np.array([np.median(vals) if len(vals) else np.nan])
+        palm = None
+        if "hand_geometry" in p.specs:
+            self.palms.append(p._palm_sizes(P)[0])
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # a palm never seen so far: NaN, said here
+                palm = np.nanmedian(np.array(self.palms), axis=0)[None]
         prev = self.prev if self.prev is not None else (np.full((self._n_moving(), 2), np.nan), np.nan)
-        out = p._derive(X, P, missing, origin, scale, t, prev, self._window_arrays())
+        out = p._derive(X, P, missing, origin, scale, t, prev, self._window_arrays(), palm=palm)
         Q = p._processed(P, origin, scale)
         if "trailing" in p.specs:
             assert t is not None and p._trail_seconds is not None
             now = float(t[0])
-            self.window.append((now, p._hand_shape(Q)[0], p._trail_wrist_points(Q)[0]))
+            geometry = p._hand_geometry(P, palm) if palm is not None else None
+            self.window.append((now, p._trail_shape(Q, geometry)[0], p._trail_wrist_points(Q)[0]))
             while self.window[0][0] <= now - p._trail_seconds:  # this frame itself always stays (SECONDS > 0)
                 self.window.popleft()
         if "velocity" in p.specs:
@@ -464,7 +552,7 @@ class PipelineStream:
     def _window_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         if "trailing" not in self.p.specs:
             return None
-        n_shape, n_wrists = len(self.p._shape), len(self.p._trail_wrists)
+        n_shape, n_wrists = len(self.p._trail_shape_names()), len(self.p._trail_wrists)
         return (
             np.array([w[0] for w in self.window], dtype=np.float64),
             np.array([w[1] for w in self.window], dtype=np.float64).reshape(-1, n_shape),
@@ -552,11 +640,13 @@ def steps_help() -> str:
 __all__ = [
     "STEPS",
     "TIME_COLUMN",
+    "HAND_GEOMETRY",
     "TRAIL",
     "Pipeline",
     "PipelineStream",
     "PreprocessError",
     "build_pipeline",
+    "hand_geometry_pairs",
     "is_causal",
     "parse_steps",
     "steps_help",
