@@ -57,6 +57,8 @@ from har_utils.models.train import build_classifier
 MODELS = ("mstcn", "msgcn", "fnn")
 SEQUENCE_MODELS = ("mstcn", "msgcn")
 ANTICIPATION = [metric_name("anticipation", f) for f in FRACTIONS]  # anticipation_20 .. anticipation_100
+# the "mean" rule: the object probabilities averaged from the labelled onset (evaluation.anticipation)
+ANTICIPATION_MEAN = [metric_name("anticipation_mean", f) for f in FRACTIONS]
 NET_KEYS = ("stages", "layers", "channels", "lr", "graph_layers", "graph_channels")
 
 ALL = ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "bones", "hand_shape"]
@@ -159,6 +161,8 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn")
         "f1_50": metrics["test_f1_50_pct"],
         "reach_acc_pct": 100 * float((pred["pred"].to_numpy()[reach] == pred["label"].to_numpy()[reach]).mean()),
         **{f"{name}_pct": test(f"{name}_pct") for name in ANTICIPATION},
+        **{f"{name}_pct": test(f"{name}_pct") for name in ANTICIPATION_MEAN},
+        **{f"val_{name}_pct": test(f"{name}_pct", val_metrics) for name in ANTICIPATION_MEAN},
         "object_frame_acc_pct": test("object_frame_accuracy_pct"),
         "anticipation_movements": test("anticipation_movements"),
         "train_seconds": seconds,

@@ -277,8 +277,11 @@ class Pipeline:
         if "hand_geometry" in self.specs:
             for side in HAND_SIDES:
                 ends = [self.points.index(f"{side}_{j}") for j in PALM]
-                found = [(n, self.points.index(a), self.points.index(b)) for n, a, b in hand_geometry_pairs(side)]
-                found = [(n, ia, ib) for n, ia, ib in found if ia is not None and ib is not None]
+                found: list[tuple[str, int, int]] = []
+                for n, a, b in hand_geometry_pairs(side):
+                    ia, ib = self.points.index(a), self.points.index(b)
+                    if ia is not None and ib is not None:
+                        found.append((n, ia, ib))
                 if ends[0] is None or ends[1] is None or not found:
                     continue  # this hand is not in the input
                 self._palms.append((ends[0], ends[1]))
