@@ -277,15 +277,17 @@ class Pipeline:
         if "hand_geometry" in self.specs:
             for side in HAND_SIDES:
                 ends = [self.points.index(f"{side}_{j}") for j in PALM]
-                found: list[tuple[str, int, int]] = []
-                for n, a, b in hand_geometry_pairs(side):
-                    ia, ib = self.points.index(a), self.points.index(b)
-                    if ia is not None and ib is not None:
-                        found.append((n, ia, ib))
-                if ends[0] is None or ends[1] is None or not found:
+                wrist, mcp = ends
+                if wrist is None or mcp is None:
                     continue  # this hand is not in the input
-                self._palms.append((ends[0], ends[1]))
-                self._geometry += [(n, ia, ib, len(self._palms) - 1) for n, ia, ib in found]
+                pairs: list[tuple[str, int, int, int]] = []
+                for name, end_a, end_b in hand_geometry_pairs(side):
+                    ka, kb = self.points.index(end_a), self.points.index(end_b)
+                    if ka is not None and kb is not None:
+                        pairs.append((name, ka, kb, len(self._palms)))
+                if pairs:
+                    self._palms.append((wrist, mcp))
+                    self._geometry += pairs
             if not self._geometry:
                 raise PreprocessError(
                     f"preprocess: hand_geometry needs the {HANDS2D} group's wrist, middle MCP and fingertips"
