@@ -12,7 +12,8 @@ and `--summary` prints the markdown table of such a file (no training):
     PYTHONPATH=src .venv/bin/python benchmarks/ablation_preprocess.py --summary ablation.jsonl
 
 Folds are `--split operator` (leave one participant out); validation recordings (`n_val`) come from
-the training participants only, and the kept weights are the best epoch on their loss; `val_acc_pct`
+the training participants only, or with `--split operator:1` all recordings of one other participant
+(a person the model is not trained on, as at test); the kept weights are the best epoch on their loss; `val_acc_pct`
 is the figure to choose a configuration by, the test metrics are only reported. Every percentage-like
 figure is on the 0-100 scale with a `_pct` name, as the project logs them: `acc_pct` the test frame
 accuracy, `reach_acc_pct` the frame accuracy on the frames whose true label is a reach (reach,
@@ -174,7 +175,7 @@ def _mean_or_none(values: list) -> float | None:
     return None if any(v is None for v in values) else float(np.mean(values))
 
 
-KEY_HEADINGS = ("dataset", "model", "config", "causal", "stride", "epochs")  # one summary row per these
+KEY_HEADINGS = ("dataset", "model", "split", "config", "causal", "stride", "epochs")  # one summary row per these
 # the summary's figures: (heading, row key)
 SUMMARY_COLUMNS = [
     ("val acc %", "val_acc_pct"),
@@ -191,6 +192,7 @@ def _normalise(row: dict) -> dict:
     """A row of an older file in today's names: fractions as percent, the model MS-TCN."""
     row = dict(row)
     row.setdefault("model", "mstcn")
+    row.setdefault("split", "operator")
     for old in ("val_acc", "acc", "reach_acc"):
         if old in row and f"{old}_pct" not in row:
             row[f"{old}_pct"] = 100 * row.pop(old)
@@ -242,6 +244,9 @@ def main() -> None:
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--causal", default="1", help="1, 0 or 0,1")
     ap.add_argument("--n-val", type=int, default=12, help="validation recordings from the training participants")
+    ap.add_argument(
+        "--split", default="operator", help="operator (n_val recordings) or operator:N (N whole people) validation"
+    )
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="the model's hyper-parameters")
     ap.add_argument("--stride", type=int, default=1, help="use every N-th frame (60 fps / 4 = 15 fps)")
     ap.add_argument("--out", default="ablation_preprocess.jsonl")
@@ -254,7 +259,9 @@ def main() -> None:
         ap.error("a dataset is needed (or --summary FILE.jsonl)")
     registry.get(args.model)  # registered (MODELS are the project's two sequence models)
     ds = read_dataset(args.dataset)
-    folds = make_folds(ds, "operator", seed=0, n_val=args.n_val)
+    if args.split.partition(":")[0] != "operator":
+        ap.error("--split: participants are left out: operator or operator:N")
+    folds = make_folds(ds, args.split, seed=0, n_val=args.n_val)
     wanted = [f for f in args.folds.split(",") if f]
     folds = [f for f in folds if not wanted or f.name.removeprefix("operator-") in wanted]
     overrides = parse_overrides(args.set)
@@ -262,7 +269,10 @@ def main() -> None:
         for causal in (int(c) for c in args.causal.split(",")):
             for fold in folds:
                 for seed in (int(s) for s in args.seeds.split(",")):
-                    row = run(ds, config, fold, seed, causal, overrides, args.stride, args.model)
+                    row = {
+                        **run(ds, config, fold, seed, causal, overrides, args.stride, args.model),
+                        "split": args.split,
+                    }
                     print(json.dumps(row), flush=True)
                     with open(args.out, "a") as fh:
                         fh.write(json.dumps(row) + "\n")

@@ -3,7 +3,7 @@ import pytest
 
 from har_utils.core.dataset import frame_table, write_dataset
 from har_utils.core.features import pose2d_columns
-from har_utils.core.splits import Fold, check_disjoint, make_folds
+from har_utils.core.splits import Fold, SplitError, check_disjoint, make_folds
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +47,21 @@ def test_operator_split_holds_out_whole_operators(ds):
         test_ops = {ds.operator_of(r) for r in f.test}
         assert len(test_ops) == 1
         assert all(ds.operator_of(r) not in test_ops for r in f.train + f.val)
+
+
+def test_operator_n_validates_on_whole_other_operators(ds):
+    folds = make_folds(ds, "operator:1", seed=0)
+    assert [f.test for f in folds] == [f.test for f in make_folds(ds, "operator", seed=0)]  # the same test sets
+    for f in folds:
+        ops = [{ds.operator_of(r) for r in part} for part in (f.train, f.val, f.test)]
+        assert [len(o) for o in ops] == [1, 1, 1] and not (ops[0] & ops[1] or ops[1] & ops[2] or ops[0] & ops[2])
+        # every recording of the validation operator, none of it in training
+        assert sorted(f.val) == sorted(r for r in ds.recording_ids if ds.operator_of(r) in ops[1])
+    assert make_folds(ds, "operator:1", seed=0) == folds  # drawn from the seed
+    with pytest.raises(SplitError, match="at least 4 operators"):
+        make_folds(ds, "operator:2")  # 3 operators: none would be left to train on
+    with pytest.raises(SplitError, match="number of validation operators"):
+        make_folds(ds, "operator:x")
 
 
 def test_kfold_groups_by_operator_when_k_matches(ds):

@@ -8,6 +8,10 @@ A split spec is a short string:
                once; validation recordings are drawn from the others.
 - ``operator`` leave-one-operator-out (needs operators in the manifest): all recordings of one
                operator are the test set; validation is drawn from the other operators' recordings.
+- ``operator:N`` the same test sets, but validation is ALL recordings of N other operators (drawn
+               from the seed): the epoch kept and the configuration chosen are then those that carry
+               over to people the model was not trained on, as the test asks; recordings of the
+               training people in validation reward fitting those people.
 - ``kfold:K``  K folds of whole recordings (grouped by operator when K equals the number of operators).
 - ``tas:N``    an imported dataset's own split N (``splits/{train,test}.splitN.bundle``);
                validation is drawn from its training recordings.
@@ -63,13 +67,21 @@ def make_folds(dataset: Dataset, split: str = "thesis", seed: int = 0, n_val: in
             folds.append(_fold(f"loro-{rid}", ids, [rid], val))
     elif kind == "operator":
         by_op = _by_operator(dataset)
-        if len(by_op) < 2:
-            raise SplitError(f"split {split!r} needs at least 2 operators in the manifest, found {sorted(by_op)}")
+        val_ops = _val_operators(arg, split)
+        if len(by_op) < 2 + val_ops:
+            raise SplitError(
+                f"split {split!r} needs at least {2 + val_ops} operators in the manifest, found {sorted(by_op)}"
+            )
         folds = []
         for op, test in by_op.items():
             rest = [r for r in ids if r not in test]
-            _need(rest, 1 + n_val, f"{split} (operator {op!r} held out)")
-            val = [rest[i] for i in rng.choice(len(rest), size=n_val, replace=False)]
+            if val_ops:  # whole people for validation, at least one left to train on
+                others = [o for o in by_op if o != op]
+                chosen = sorted(others[i] for i in rng.choice(len(others), size=val_ops, replace=False))
+                val = [r for o in chosen for r in by_op[o]]
+            else:
+                _need(rest, 1 + n_val, f"{split} (operator {op!r} held out)")
+                val = [rest[i] for i in rng.choice(len(rest), size=n_val, replace=False)]
             folds.append(_fold(f"operator-{op}", ids, test, val))
     elif kind == "kfold":
         k = _int_arg(arg, split)
@@ -136,6 +148,15 @@ def _by_operator(dataset: Dataset) -> dict[str, list[str]]:
 def _need(ids: list[str], n: int, what: str) -> None:
     if len(ids) < n:
         raise SplitError(f"split {what!r} needs at least {n} recordings, the dataset has {len(ids)}")
+
+
+def _val_operators(arg: str, split: str) -> int:
+    """operator:N's N, the operators validation holds (0: none, validation is n_val recordings)."""
+    if not arg:
+        return 0
+    if not arg.isdigit() or int(arg) < 1:
+        raise SplitError(f"split {split!r}: after 'operator:' give the number of validation operators (>= 1)")
+    return int(arg)
 
 
 def _int_arg(arg: str, split: str) -> int:
