@@ -37,12 +37,18 @@ def test_parse_overrides_yaml_values():
 @pytest.mark.parametrize("task", ["reach_to_grasp_sized"])
 def test_the_real_data_tasks_add_only_the_chosen_skeleton_input_to_the_defaults(task):
     """params/hparams/reach_to_grasp_sized.yaml replaces default.yaml for that task: every model keeps the
-    defaults, MS-TCN and MS-GCN add the causal, preprocessed input chosen on validation participants."""
+    defaults, MS-TCN and MS-GCN add the causal, preprocessed input chosen on validation participants and
+    the FNN the trailing window of it (the FNN sees one frame: causal as it is)."""
     from har_utils.models import registry
+    from har_utils.models.preprocess import is_causal
 
     for model in registry.names():
         own, base = load_hparams(task, model), load_hparams("default", model)
         added = {k: v for k, v in own.items() if base.get(k) != v}
         if model in ("mstcn", "msgcn"):
-            assert added.pop("causal") is True and "hand_shape" in added.pop("preprocess"), model
+            assert added.pop("causal") is True, model
+        if model in ("mstcn", "msgcn", "fnn"):
+            steps = added.pop("preprocess")
+            assert {"hand_shape", "hand_geometry"} <= {s.split(":")[0] for s in steps} and is_causal(steps), model
+            assert ("trailing" in steps) == (model == "fnn"), model
         assert added == {"n_val": 12}, (model, added)

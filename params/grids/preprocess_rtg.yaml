@@ -9,6 +9,8 @@
 # hand_shape    thumb-index aperture, index-pinky spread, fingertip-wrist distances
 # all           every lever above together
 # trailing      center, scale, mask, velocity, hand_shape and the last 0.67 s: grip maxima, wrist paths (cube size)
+# all_geometry  all, and hand_geometry: fingertip distances in palm lengths
+# trailing_geometry  trailing, and hand_geometry (its maxima in the window too)
 # Validation: 12 recordings of the training participants per fold (the kept epoch is the best on their loss).
 # benchmarks/ablation_preprocess.py runs the same cells without MLflow, a fold at a time.
 name: preprocess_rtg
@@ -31,3 +33,11 @@ variants:
     n_val: 12
     causal: true
     preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, hand_shape, trailing]
+  all_geometry:
+    n_val: 12
+    causal: true
+    preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, bones, hand_shape, hand_geometry]
+  trailing_geometry:
+    n_val: 12
+    causal: true
+    preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, hand_shape, hand_geometry, trailing]

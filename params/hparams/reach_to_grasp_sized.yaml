@@ -1,24 +1,36 @@
 # The Reach-to-Grasp data with the reach named after the cube (har label-reach-to-grasp --sized): the
 # skeleton models' defaults, chosen on VALIDATION participants only (issue 21's ablation,
-# benchmarks/ablation_preprocess.py: 6 folds, each participant left out in turn, 12 validation recordings
-# from the training participants; the configuration with the highest mean validation frame accuracy
-# over the folds; test figures were not looked at for the choice).
-# Measured for MS-TCN, causal, 7 epochs on every 2nd frame (30 fps), seed 0: of raw, center_scale, mask,
-# velocity, bones, hand_shape, all levers together and trailing, `all` had the best validation accuracy
-# (95.3 % against 93.8 % raw). MS-GCN takes the same input. Needs the hands: --features 2d_hands.
+# benchmarks/ablation_preprocess.py; test figures were not looked at for any choice).
+# Round 1 (--split operator: 12 validation recordings of the training participants, MS-TCN, causal,
+# 7 epochs on every 2nd frame, seed 0): of raw, center_scale, mask, velocity, bones, hand_shape, all
+# levers and trailing, `all` had the best validation frame accuracy (95.3 % against 93.8 % raw).
+# Round 2 (--split operator:1: validation = every recording of one other participant, a person the
+# model is not trained on, as at test; the criterion the robot's question: the cube named on
+# validation, mean over 20..100 % of the reach): hand_geometry (fingertip distances in palm lengths)
+# added to `all` raised MS-TCN from 37.4 to 46.5 % (seed 0; seeds 1-2 in the README); for the FNN,
+# trailing with hand_geometry 44.7 +- 2.2 % against trailing 40.5 +- 1.9 and raw pixels 32.6 +- 0.4
+# (3 seeds, 15 epochs). Validation on the training participants' own recordings could not tell these
+# apart (78.5 against 78.6 %): it rewards fitting those people. MS-GCN takes MS-TCN's input (not
+# measured with hand_geometry). Needs the hands: --features 2d_hands.
 task: reach_to_grasp_sized
 # The rest is params/hparams/default.yaml's (a task file replaces it): keep the two alike.
 common:
   patience: 20
   n_val: 12              # validation recordings from the training participants (--split operator)
 models:
-  fnn:    {batch_size: 64,  epochs: 100}
+  fnn:
+    batch_size: 64
+    epochs: 100
+    preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, hand_shape, hand_geometry,
+                 trailing]
   lstm1s: {batch_size: 256, epochs: 100, window: 7}
   lstm3s: {batch_size: 256, epochs: 100, window: 7}
   tslstm: {batch_size: 256, epochs: 100}
   mstcn:
     causal: true         # the robot's question is asked live: only frames up to the one labelled
-    preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, bones, hand_shape]
+    preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, bones, hand_shape,
+                 hand_geometry]
   msgcn:
     causal: true
-    preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, bones, hand_shape]
+    preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, bones, hand_shape,
+                 hand_geometry]
