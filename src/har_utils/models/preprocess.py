@@ -475,11 +475,20 @@ class Pipeline:
         if "trailing" in self.specs:
             assert t is not None and self._trail_seconds is not None  # trailing puts the time column among the inputs
             shape, wrists, when = self._trail_shape(Q, geometry), self._trail_wrist_points(Q), t
-            if window is not None:  # the stream: the earlier frames first, then this one's row is the last
+            if window is not None:  # the stream: the window's earlier frames, then this one; only its row
                 shape = np.concatenate([window[1], shape])
                 wrists = np.concatenate([window[2], wrists])
                 when = np.concatenate([window[0], t])
-            parts.append(_trailing(shape, wrists, when, self._trail_seconds)[-T:])
+                # the window was trimmed at the frame before: drop what this frame's (t - SECONDS, t] leaves
+                # out (the pointer rule of _window_starts), then one reduction for this row alone
+                s = 0
+                while when[s] <= when[-1] - self._trail_seconds:
+                    s += 1
+                highest = np.fmax.reduce(shape[s:], axis=0)[None]
+                disp = (wrists[-1] - wrists[s]).reshape(1, -1)
+                parts.append(np.concatenate([highest, disp, [[when[-1] - when[s]]]], axis=1))
+            else:
+                parts.append(_trailing(shape, wrists, when, self._trail_seconds))
         return np.concatenate(parts, axis=1).astype(np.float32)
 
     # ------------------------------------------------------------------ live
