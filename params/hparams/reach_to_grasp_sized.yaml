@@ -7,8 +7,8 @@
 # Round 2 (--split operator:1: validation = every recording of one other participant, a person the
 # model is not trained on, as at test; the criterion the robot's question: the cube named on
 # validation, mean over 20..100 % of the reach): hand_geometry (fingertip distances in palm lengths)
-# added to `all` raised MS-TCN from 37.4 to 46.5 % (seed 0; seeds 1-2 in the README); for the FNN,
-# trailing with hand_geometry 44.7 +- 2.2 % against trailing 40.5 +- 1.9 and raw pixels 32.6 +- 0.4
+# added to `all` gave MS-TCN 42.9 +- 3.3 % (3 seeds) against 37.4 % (seed 0 only); for the FNN,
+# trailing with hand_geometry 44.7 +- 2.2 % against trailing 40.3 +- 1.9 and raw pixels 32.6 +- 0.4
 # (3 seeds, 15 epochs). Validation on the training participants' own recordings could not tell these
 # apart (78.5 against 78.6 %): it rewards fitting those people. MS-GCN takes MS-TCN's input (not
 # measured with hand_geometry). Needs the hands: --features 2d_hands.
