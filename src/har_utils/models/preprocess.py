@@ -513,7 +513,9 @@ class PipelineStream:
         self.last = np.full((J, 2), np.nan)  # carry forward: last seen position
         self.age = np.zeros(J, dtype=np.int64)  # frames since it was seen
         self.sizes: deque[float] = deque(maxlen=getattr(self.p, "_scale_window", 1))
-        self.palms: deque[np.ndarray] = deque(maxlen=getattr(self.p, "_palm_window", 1))
+        # hand_geometry: the last `window` palm lengths per hand, a ring (NaN = not seen, as nanmedian skips)
+        self.palms = np.full((getattr(self.p, "_palm_window", 1), len(self.p._palms)), np.nan)
+        self.palm_at = 0
         self.prev: tuple[np.ndarray, float] | None = None
         # trailing: (time, hand shape, wrists) of each frame in the window so far, oldest first
         self.window: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
@@ -543,10 +545,11 @@ class PipelineStream:
             scale = np.array([np.median(vals) if len(vals) else np.nan])
         palm = None
         if "hand_geometry" in p.specs:
-            self.palms.append(p._palm_sizes(P)[0])
+            self.palms[self.palm_at % len(self.palms)] = p._palm_sizes(P)[0]
+            self.palm_at += 1
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # a palm never seen so far: NaN, said here
-                palm = np.nanmedian(np.array(self.palms), axis=0)[None]
+                palm = np.nanmedian(self.palms, axis=0)[None]
         prev = self.prev if self.prev is not None else (np.full((self._n_moving(), 2), np.nan), np.nan)
         out = p._derive(X, P, missing, origin, scale, t, prev, self._window_arrays(), palm=palm)
         Q = p._processed(P, origin, scale)
