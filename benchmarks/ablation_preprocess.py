@@ -63,6 +63,15 @@ ANTICIPATION_MEAN = [metric_name("anticipation_mean", f) for f in FRACTIONS]
 NET_KEYS = ("stages", "layers", "channels", "lr", "graph_layers", "graph_channels")
 
 ALL = ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "bones", "hand_shape"]
+TRAILING_GEOMETRY_BASE = [
+    "center:neck",
+    "scale:shoulders",
+    "missing_mask",
+    "carry_forward",
+    "velocity",
+    "hand_shape",
+    "hand_geometry",
+]
 # name -> (feature set, preprocess steps); `raw` is the baseline: pixel x, y of body and hands
 CONFIGS = {
     "raw": ("2d_hands", []),
@@ -79,19 +88,10 @@ CONFIGS = {
     "all": ("2d_hands", ALL),
     "geometry": ("2d_hands", ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "hand_geometry"]),
     "all_geometry": ("2d_hands", [*ALL, "hand_geometry"]),
-    "trailing_geometry": (
-        "2d_hands",
-        [
-            "center:neck",
-            "scale:shoulders",
-            "missing_mask",
-            "carry_forward",
-            "velocity",
-            "hand_shape",
-            "hand_geometry",
-            "trailing",
-        ],
-    ),
+    "trailing_geometry": ("2d_hands", [*TRAILING_GEOMETRY_BASE, "trailing"]),
+    # the window's length (a reach lasts 0.38-0.90 s, median 0.53, in RtG_onset_end.csv)
+    "trailing_geometry_0.33": ("2d_hands", [*TRAILING_GEOMETRY_BASE, "trailing:0.33"]),
+    "trailing_geometry_1.0": ("2d_hands", [*TRAILING_GEOMETRY_BASE, "trailing:1.0"]),
     "all_no_hands": ("2d", ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "bones"]),
 }
 
