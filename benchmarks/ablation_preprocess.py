@@ -238,7 +238,7 @@ def summary(path: str) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("dataset", nargs="?", help="a data set directory (not with --summary)")
-    ap.add_argument("--model", default="mstcn", choices=MODELS, help="the sequence model (default mstcn)")
+    ap.add_argument("--model", default="mstcn", choices=MODELS, help="the model (default mstcn)")
     ap.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated, of {list(CONFIGS)}")
     ap.add_argument("--folds", default="", help="participants to leave out, e.g. P1,P4 (default all)")
     ap.add_argument("--seeds", default="0")
@@ -257,7 +257,7 @@ def main() -> None:
         return
     if not args.dataset:
         ap.error("a dataset is needed (or --summary FILE.jsonl)")
-    registry.get(args.model)  # registered (MODELS are the project's two sequence models)
+    registry.get(args.model)  # still registered under that name
     ds = read_dataset(args.dataset)
     if args.split.partition(":")[0] != "operator":
         ap.error("--split: participants are left out: operator or operator:N")

@@ -74,12 +74,12 @@ def make_folds(dataset: Dataset, split: str = "thesis", seed: int = 0, n_val: in
             )
         folds = []
         for op, test in by_op.items():
-            rest = [r for r in ids if r not in test]
             if val_ops:  # whole people for validation, at least one left to train on
                 others = [o for o in by_op if o != op]
                 chosen = sorted(others[i] for i in rng.choice(len(others), size=val_ops, replace=False))
                 val = [r for o in chosen for r in by_op[o]]
             else:
+                rest = [r for r in ids if r not in test]
                 _need(rest, 1 + n_val, f"{split} (operator {op!r} held out)")
                 val = [rest[i] for i in rng.choice(len(rest), size=n_val, replace=False)]
             folds.append(_fold(f"operator-{op}", ids, test, val))

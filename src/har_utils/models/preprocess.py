@@ -276,8 +276,7 @@ class Pipeline:
         self._geometry: list[tuple[str, int, int, int]] = []  # (name, a, b, palm number)
         if "hand_geometry" in self.specs:
             for side in HAND_SIDES:
-                ends = [self.points.index(f"{side}_{j}") for j in PALM]
-                wrist, mcp = ends
+                wrist, mcp = (self.points.index(f"{side}_{j}") for j in PALM)
                 if wrist is None or mcp is None:
                     continue  # this hand is not in the input
                 pairs: list[tuple[str, int, int, int]] = []
@@ -398,7 +397,7 @@ class Pipeline:
         if "hand_geometry" in self.specs:
             sizes = self._palm_sizes(P)
             palm = np.stack([_running_median(sizes[:, k], self._palm_window) for k in range(sizes.shape[1])], axis=1)
-        return self._derive(X, P, missing, origin, scale, t, None, palm=palm)
+        return self._derive(X, P, missing, origin, scale, t, None, palm=palm)[0]
 
     def _processed(self, P, origin, scale) -> np.ndarray:
         """The filled points centred on the origin and divided by the body's size, as configured."""
@@ -437,11 +436,14 @@ class Pipeline:
     def _trail_wrist_points(self, Q: np.ndarray) -> np.ndarray:
         return Q[:, [k for _, k in self._trail_wrists]]  # (T, wrists, 2)
 
-    def _derive(self, X, P, missing, origin, scale, t, prev, window=None, palm=None) -> np.ndarray:
-        """The output rows from the filled points; `prev` = (points, root, time) of the frame before
-        (streaming) or None (offline: the frame before is the row above); `window` = the stream's
-        (times, hand shapes, wrists) of the earlier frames still in the trailing window, or None offline;
-        `palm` = (T, hands) palm lengths for hand_geometry."""
+    def _derive(
+        self, X, P, missing, origin, scale, t, prev, window=None, palm=None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(output rows, processed points Q, these frames' trailing features or None) from the filled
+        points; the stream keeps the last two for the next frame. `prev` = (points, root, time) of the
+        frame before (streaming) or None (offline: the frame before is the row above); `window` = the
+        stream's (times, hand shapes, wrists) of the earlier frames still in the trailing window, or None
+        offline; `palm` = (T, hands) palm lengths for hand_geometry."""
         Q = self._processed(P, origin, scale)
         T = len(P)
         parts = [Q.reshape(T, -1), np.asarray(X, dtype=np.float64)[:, self._passthrough]]
@@ -472,9 +474,11 @@ class Pipeline:
             assert palm is not None
             geometry = self._hand_geometry(P, palm)
             parts.append(geometry)
+        trail_now = None
         if "trailing" in self.specs:
             assert t is not None and self._trail_seconds is not None  # trailing puts the time column among the inputs
-            shape, wrists, when = self._trail_shape(Q, geometry), self._trail_wrist_points(Q), t
+            trail_now = self._trail_shape(Q, geometry)
+            shape, wrists, when = trail_now, self._trail_wrist_points(Q), t
             if window is not None:  # the stream: the window's earlier frames, then this one; only its row
                 shape = np.concatenate([window[1], shape])
                 wrists = np.concatenate([window[2], wrists])
@@ -489,7 +493,7 @@ class Pipeline:
                 parts.append(np.concatenate([highest, disp, [[when[-1] - when[s]]]], axis=1))
             else:
                 parts.append(_trailing(shape, wrists, when, self._trail_seconds))
-        return np.concatenate(parts, axis=1).astype(np.float32)
+        return np.concatenate(parts, axis=1).astype(np.float32), Q, trail_now
 
     # ------------------------------------------------------------------ live
     def stream(self) -> PipelineStream:
@@ -512,10 +516,9 @@ class PipelineStream:
         J = len(self.p.points.names)
         self.last = np.full((J, 2), np.nan)  # carry forward: last seen position
         self.age = np.zeros(J, dtype=np.int64)  # frames since it was seen
-        self.sizes: deque[float] = deque(maxlen=getattr(self.p, "_scale_window", 1))
-        # hand_geometry: the last `window` palm lengths per hand, a ring (NaN = not seen, as nanmedian skips)
-        self.palms = np.full((getattr(self.p, "_palm_window", 1), len(self.p._palms)), np.nan)
-        self.palm_at = 0
+        # the causal running medians of `_running_median`: the body's size (scale), each hand's palm
+        self.sizes = _CausalMedian(getattr(self.p, "_scale_window", 1), 1)
+        self.palms = _CausalMedian(getattr(self.p, "_palm_window", 1), len(self.p._palms))
         self.prev: tuple[np.ndarray, float] | None = None
         # trailing: (time, hand shape, wrists) of each frame in the window so far, oldest first
         self.window: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
@@ -538,26 +541,15 @@ class PipelineStream:
         scale = None
         if "scale" in p.specs:
             a, b = p._scale_ends
-            size = float(np.linalg.norm(P[0, a].mean(axis=0) - P[0, b].mean(axis=0)))
-            self.sizes.append(size)
-            vals = np.array(self.sizes)
-            vals = vals[~np.isnan(vals)]
-            scale = np.array([np.median(vals) if len(vals) else np.nan])
-        palm = None
-        if "hand_geometry" in p.specs:
-            self.palms[self.palm_at % len(self.palms)] = p._palm_sizes(P)[0]
-            self.palm_at += 1
-            with np.errstate(all="ignore"), warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # a palm never seen so far: NaN, said here
-                palm = np.nanmedian(self.palms, axis=0)[None]
+            size = np.linalg.norm(P[0, a].mean(axis=0) - P[0, b].mean(axis=0))
+            scale = self.sizes.push(np.array([size]))
+        palm = self.palms.push(p._palm_sizes(P)[0])[None] if "hand_geometry" in p.specs else None
         prev = self.prev if self.prev is not None else (np.full((self._n_moving(), 2), np.nan), np.nan)
-        out = p._derive(X, P, missing, origin, scale, t, prev, self._window_arrays(), palm=palm)
-        Q = p._processed(P, origin, scale)
+        out, Q, trail_now = p._derive(X, P, missing, origin, scale, t, prev, self._window_arrays(), palm=palm)
         if "trailing" in p.specs:
-            assert t is not None and p._trail_seconds is not None
+            assert t is not None and p._trail_seconds is not None and trail_now is not None
             now = float(t[0])
-            geometry = p._hand_geometry(P, palm) if palm is not None else None
-            self.window.append((now, p._trail_shape(Q, geometry)[0], p._trail_wrist_points(Q)[0]))
+            self.window.append((now, trail_now[0], p._trail_wrist_points(Q)[0]))
             while self.window[0][0] <= now - p._trail_seconds:  # this frame itself always stays (SECONDS > 0)
                 self.window.popleft()
         if "velocity" in p.specs:
@@ -581,6 +573,25 @@ class PipelineStream:
 
 
 # ----------------------------------------------------------------------------- the transforms
+
+
+class _CausalMedian:
+    """The stream's `_running_median`: per column, the median of the non-NaN values among the last
+    `window` pushed rows (the one pushed included), NaN if none; a preallocated ring of them."""
+
+    def __init__(self, window: int, width: int):
+        self.rows = np.full((window, width), np.nan)
+        self.n = 0
+
+    def push(self, row: np.ndarray) -> np.ndarray:
+        self.rows[self.n % len(self.rows)] = row
+        self.n += 1
+        filled = self.rows[: min(self.n, len(self.rows))]
+        if not np.isnan(filled).any():
+            return np.median(filled, axis=0)  # the usual case, and several times faster than nanmedian
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a column never seen so far: NaN, meant
+            return np.nanmedian(filled, axis=0)
 
 
 def _carry_forward(P: np.ndarray, missing: np.ndarray, max_gap: int | None) -> np.ndarray:
