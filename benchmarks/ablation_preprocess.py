@@ -92,6 +92,9 @@ CONFIGS = {
     # the window's length (a reach lasts 0.38-0.90 s, median 0.53, in RtG_onset_end.csv)
     "trailing_geometry_0.33": ("2d_hands", [*TRAILING_GEOMETRY_BASE, "trailing:0.33"]),
     "trailing_geometry_1.0": ("2d_hands", [*TRAILING_GEOMETRY_BASE, "trailing:1.0"]),
+    # only what is derived from the points: the positions themselves (and the root's pixel path) left out
+    "derived_geometry": ("2d_hands", [*TRAILING_GEOMETRY_BASE, "trailing", "drop:pose2d+hands2d+root"]),
+    "derived_geometry_nomask": ("2d_hands", [*TRAILING_GEOMETRY_BASE, "trailing", "drop:pose2d+hands2d+root+mask"]),
     "all_no_hands": ("2d", ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "bones"]),
 }
 

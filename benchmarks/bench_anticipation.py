@@ -1,17 +1,21 @@
-"""Reach-to-Grasp, which cube: the causal MS-TCN with and without augmentation, participants left out.
+"""Reach-to-Grasp, which cube: a causal model (MS-TCN, MS-GCN or the FNN) with the task's defaults,
+participants left out.
 
-    python benchmarks/bench_anticipation.py train OUT [--folds P1,P2] [--seeds 0,1] [--stride 4]
-        [--augment '{rotate_deg: 10, ...}'] [--set epochs=12 --set stages=2 ...]
+    python benchmarks/bench_anticipation.py train OUT [--model fnn] [--folds all] [--seeds 0,1]
+        [--split operator:1] [--stride 4] [--augment '{rotate_deg: 10, ...}'] [--set epochs=12 ...]
     python benchmarks/bench_anticipation.py summary [NAME=]OUT[,OUT...] ... [--figure anticipation]
 
-`train`: for each seed and each held-out participant (`--split operator`'s fold, validation recordings
-drawn from the training participants only), trains `mstcn` with `causal: true` and `threads: 1` on
-`--features 2d_hands` of /work/rtgdata/data/rtg_sized (every `--stride`-th frame, to fit a shared
-2-core machine), and writes the test recordings' per-frame probabilities (<fold>_seed<s>.parquet) and
-the fold's metrics (metrics.jsonl). `summary`: per NAME (its folders pooled), every run's frame accuracy, Edit, F1@50,
-the frame accuracy on the reach frames, and the anticipation accuracy at 20..100 % of the reach
-(`evaluation.anticipation`), mean ± std over the runs, and the figure beside the study's. Not part of
-`make bench` (an hour of CPU); the README's anticipation paragraph quotes its output.
+`train`: for each seed and each held-out participant (`--split`'s fold: `operator`, validation
+recordings drawn from the training participants, or `operator:1`, every recording of one other
+participant), trains `--model` (MS-TCN and MS-GCN with `causal: true`; the FNN is causal by
+construction) with `threads: 1` and the task file's hyper-parameters, its preprocessing included
+(params/hparams/reach_to_grasp_sized.yaml), on `--features 2d_hands` of /work/rtgdata/data/rtg_sized
+(every `--stride`-th frame, to fit a shared 2-core machine), and writes the test recordings' per-frame
+probabilities (<fold>_seed<s>.parquet) and the fold's metrics (metrics.jsonl). `summary`: per NAME
+(its folders pooled), every run's frame accuracy, Edit, F1@50, the frame accuracy on the reach frames,
+and the anticipation accuracy at 20..100 % of the reach (`evaluation.anticipation`), mean ± std over
+the runs, and the figure beside the study's. Not part of `make bench` (an hour of CPU); the README's
+anticipation paragraph quotes its output.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ from har_utils.models.hparams import load_hparams, parse_overrides
 from har_utils.models.train import build_classifier
 
 DATA = "/work/rtgdata/data/rtg_sized"
+SEQUENCE_MODELS = ("mstcn", "msgcn")
+LABELS = {"mstcn": "MS-TCN", "msgcn": "MS-GCN", "fnn": "FNN"}
 
 
 def _print_epoch(op: str, seed: int, epoch: int, row: dict) -> None:
@@ -45,26 +51,28 @@ def train(a: argparse.Namespace) -> None:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     ds = read_dataset(a.data)
-    overrides = {"causal": True, "threads": 1, **parse_overrides(a.set)}
+    overrides = {"threads": 1, **({"causal": True} if a.model in SEQUENCE_MODELS else {}), **parse_overrides(a.set)}
     if a.augment:
         overrides["augment"] = yaml.safe_load(a.augment)
-    hp = load_hparams(ds.task, "mstcn", None, overrides)
+    hp = load_hparams(ds.task, a.model, None, overrides)
     for k in ("n_val", "split_seed", "seed", "repeats", "seeds"):
         hp.pop(k, None)
     groups = ds.feature_groups(a.features)
-    columns = [c for cols in groups.values() for c in cols]
-    folds = {f.name: f for f in make_folds(ds, "operator", seed=0, n_val=a.n_val)}
+    raw = [c for cols in groups.values() for c in cols]
+    folds = {f.name: f for f in make_folds(ds, a.split, seed=0, n_val=a.n_val)}
     s = a.stride
+    ops = sorted({ds.operator_of(r) for r in ds.recording_ids}) if a.folds == "all" else a.folds.split(",")
 
     def arrays(ids):
         return [(ds.recordings[r].matrix(columns)[::s], ds.recordings[r].label_ids(ds.classes)[::s]) for r in ids]
 
     for seed in [int(x) for x in a.seeds.split(",")]:
-        for op in a.folds.split(","):
+        for op in ops:
             fold, dest = folds[f"operator-{op}"], out / f"{op}_seed{seed}.parquet"
             if dest.exists():
                 continue
-            clf = build_classifier("mstcn", len(ds.classes), group_slices(groups), hp, seed, ds.classes, columns)
+            clf = build_classifier(a.model, len(ds.classes), group_slices(groups), hp, seed, ds.classes, raw)
+            columns = clf.input_columns or raw  # a preprocessing that needs the time stamps adds `time`
             t0 = time.perf_counter()
             clf.fit(
                 arrays(fold.train),
@@ -88,7 +96,16 @@ def train(a: argparse.Namespace) -> None:
             )
             m, _ = evaluate_predictions(preds, ds.classes, ds.background)
             preds.to_parquet(dest)
-            row = {"fold": op, "seed": seed, "train_seconds": secs, "best_epoch": clf.best_epochs, "val": fold.val}
+            row = {
+                "fold": op,
+                "seed": seed,
+                "model": a.model,
+                "split": a.split,
+                "preprocess": hp.get("preprocess"),
+                "train_seconds": secs,
+                "best_epoch": clf.best_epochs,
+                "val": fold.val,
+            }
             with open(out / "metrics.jsonl", "a") as f:
                 f.write(json.dumps({**row, **{k: v for k, v in m.items() if k.startswith("test_")}}) + "\n")
             print("done", op, seed, f"{secs:.0f} s", flush=True)
@@ -113,6 +130,7 @@ def summary(a: argparse.Namespace) -> None:
             fold, seed = f.stem.split("_seed")
             logged = [json.loads(line) for line in open(folder / "metrics.jsonl")]
             mm = next(x for x in logged if x["fold"] == fold and x["seed"] == int(seed))
+            model = mm.get("model", "mstcn")  # older files: MS-TCN only
             rows.append(
                 {
                     "run": f"{fold}/s{seed}",
@@ -130,7 +148,7 @@ def summary(a: argparse.Namespace) -> None:
         print(df.round(1).to_string(index=False))
         mean, std = df.mean(numeric_only=True), df.std(numeric_only=True, ddof=1)
         print("mean ± std: " + "  ".join(f"{k} {mean[k]:.1f} ± {std[k]:.1f}" for k in mean.index))
-        label = f"causal MS-TCN, {name}, {len(df)} runs (ours)"
+        label = f"causal {LABELS.get(model, model)}, {name}, {len(df)} runs (ours)"
         curves[label] = [(mean[f"ant{round(100 * p)}"], std[f"ant{round(100 * p)}"]) for p in FRACTIONS]
     if a.figure:
         fig = anticipation_figure(curves, title="Reach-to-Grasp, which cube, participants left out")
@@ -144,7 +162,9 @@ def main() -> None:
     t = sub.add_parser("train")
     t.add_argument("out")
     t.add_argument("--data", default=DATA)
-    t.add_argument("--folds", default="P1,P2")
+    t.add_argument("--model", default="mstcn", choices=[*SEQUENCE_MODELS, "fnn"])
+    t.add_argument("--split", default="operator", help="operator or operator:N (N whole validation participants)")
+    t.add_argument("--folds", default="P1,P2", help="participants left out, comma-separated, or all")
     t.add_argument("--seeds", default="0,1")
     t.add_argument("--features", default="2d_hands")
     t.add_argument("--n-val", type=int, default=10)

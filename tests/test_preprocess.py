@@ -227,10 +227,32 @@ def test_trailing_follows_the_processed_wrist_and_the_seconds_not_the_frames():
     np.testing.assert_allclose(col(p, at_60, "trail.span"), [0, 1 / 60, 2 / 60, 3 / 60])  # all 4 at 60 fps
 
 
+def test_drop_leaves_groups_out_after_the_steps_used_them():
+    cols = BODY + HAND
+    steps = ["center:neck", "velocity", "hand_shape", "trailing:0.5"]
+    full = Pipeline(steps, cols)
+    p = Pipeline([*steps, "drop:pose2d+hands2d+root"], cols)
+    assert list(p.groups) == ["vel", "handshape", "trail"]
+    assert p.output_columns == [c for g in ("vel", "handshape", "trail") for c in full.groups[g]]
+    hand = {"r_thumb_tip": (0, 0), "r_index_tip": (3, 4)}
+    rows = [{"neck": (10 * k, 0), "r_wrist": (10 * k + k, 0)} | hand for k in range(5)]
+    X = frames(cols, rows, times=np.arange(5) / 30)
+    Y, F = p.apply(X), full.apply(X)
+    np.testing.assert_array_equal(Y, F[:, [full.output_columns.index(c) for c in p.output_columns]])
+    # the dropped centred wrist still drives the trailing window: 1 px a frame relative to the walking neck
+    np.testing.assert_allclose(col(p, Y, "trail.disp.r_wrist.x"), [0, 1, 2, 3, 4], atol=1e-9)
+    np.testing.assert_allclose(col(p, Y, "handshape.r_aperture"), 5)
+    s = p.stream()
+    np.testing.assert_array_equal(np.stack([s.step(x) for x in X]), Y)
+
+
 @pytest.mark.parametrize(
     "steps, match",
     [
         (["centre:neck"], "unknown"),
+        (["velocity", "drop:bones"], r"no output group \['bones'\]; this pipeline's groups are"),
+        (["velocity", "drop:pose2d+vel"], "leaves the net no input"),
+        (["velocity", "drop"], "drop"),
         (["velocity", "velocity"], "twice"),
         (["scale:shoulders"], "list center"),
         (["carry_forward", "interpolate"], "choose one"),
@@ -280,10 +302,11 @@ def _inputs(ds, groups, pipeline, rid):
     return ds.recordings[rid].matrix(pipeline.input_columns)
 
 
-def test_the_stream_equals_the_offline_pipeline_on_real_movements(rtg):
+@pytest.mark.parametrize("steps", [CAUSAL, [*CAUSAL, "drop:pose2d+hands2d+root"]], ids=["all", "derived"])
+def test_the_stream_equals_the_offline_pipeline_on_real_movements(rtg, steps):
     ds, groups = rtg
     raw = [c for cols in groups.values() for c in cols]
-    p = Pipeline(CAUSAL, raw)
+    p = Pipeline(steps, raw)
     X = _inputs(ds, groups, p, ds.recording_ids[0])
     assert np.isnan(X).any()  # OpenPose missed joints here
     Y = p.apply(X)

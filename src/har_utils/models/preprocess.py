@@ -38,6 +38,10 @@ listed in, they are applied in this order (each needs what the one before gives)
    opened lately), each body wrist's displacement from the window's oldest frame (``trail.disp.r_wrist.x``:
    the recent path relative to the body) and the window's actual duration (``trail.span``). Seconds of
    the real time stamps, so the window is the same at 30 and 60 fps; the stream keeps the window's frames.
+7. ``drop:G1+G2``: these output groups are computed (later steps need them) but left out of the net's
+   input. ``drop:pose2d+hands2d`` keeps only what is derived from the points (their velocities, the hand
+   shapes, the trailing window): on Reach-to-Grasp's validation participants the centred positions
+   themselves made a model learn the training people's postures rather than the cube (see the README).
 
 Missing stays missing: wherever an input a value depends on is NaN (a joint never seen before, a
 frame without shoulders for the scale, the first frame of a velocity), the output is NaN, which the
@@ -130,6 +134,14 @@ STEPS.register(
     arg="SECONDS",
     arg_help=f"seconds of the time stamps, the frames with time in (t - SECONDS, t] (default {TRAIL_SECONDS})",
     arg_kind=FLOAT,
+)
+STEPS.register(
+    "drop",
+    _step,
+    "leave these output groups out of the net's input (after every other step has used them)",
+    arg="GROUPS",
+    arg_help="output group names joined by +, e.g. pose2d+hands2d: only what is derived from the points stays",
+    arg_required=True,
 )
 
 SCALE_ENDS = {"shoulders": (("r_shoulder",), ("l_shoulder",)), "torso": (("neck",), ("r_hip", "l_hip"))}
@@ -297,6 +309,23 @@ class Pipeline:
         self._trail_wrists = [(w, k) for w, k in wrists if k is not None]
         self._trail_seconds = trail_seconds(self.specs["trailing"]) if "trailing" in self.specs else None
         self.groups, self.output_columns = self._layout(raw)
+        self._keep: np.ndarray | None = None  # drop: the computed columns the net sees, by position
+        if "drop" in self.specs:
+            text = self.specs["drop"].text
+            dropped = [g.strip() for g in str(self.specs["drop"].arg).split("+") if g.strip()]
+            unknown = [g for g in dropped if g not in self.groups]
+            if unknown or not dropped:
+                raise PreprocessError(
+                    f"preprocess: {text!r}: no output group {unknown or dropped}; this pipeline's groups are "
+                    f"{list(self.groups)}"
+                )
+            kept = {g: c for g, c in self.groups.items() if g not in dropped}
+            if not kept:
+                raise PreprocessError(f"preprocess: {text!r} leaves the net no input (groups {list(self.groups)})")
+            position = {c: i for i, c in enumerate(self.output_columns)}
+            self.groups = kept
+            self.output_columns = [c for cols in kept.values() for c in cols]
+            self._keep = np.array([position[c] for c in self.output_columns], dtype=np.int64)
 
     # ------------------------------------------------------------------ layout
     def _center_arg(self) -> tuple[str, ...]:
@@ -493,7 +522,10 @@ class Pipeline:
                 parts.append(np.concatenate([highest, disp, [[when[-1] - when[s]]]], axis=1))
             else:
                 parts.append(_trailing(shape, wrists, when, self._trail_seconds))
-        return np.concatenate(parts, axis=1).astype(np.float32), Q, trail_now
+        out = np.concatenate(parts, axis=1)
+        if self._keep is not None:
+            out = out[:, self._keep]
+        return out.astype(np.float32), Q, trail_now
 
     # ------------------------------------------------------------------ live
     def stream(self) -> PipelineStream:
