@@ -12,6 +12,12 @@
 # (3 seeds, 15 epochs). Validation on the training participants' own recordings could not tell these
 # apart (78.5 against 78.6 %): it rewards fitting those people. MS-GCN takes MS-TCN's input (not
 # measured with hand_geometry). Needs the hands: --features 2d_hands.
+# Round 3 (operator:1, 3 seeds): the FNN without the centred positions, the neck's pixel path and the
+# mask (drop:pose2d+hands2d+root; only velocities, hand shapes and the trailing window reach the net)
+# 48.1 +- 2.1 % against 44.7 +- 2.2 with them and 47.5 +- 3.0 with the mask kept (a tie: the narrower
+# input is kept); 40 epochs gave the same (the best epoch comes early); augmentation {mirror 0.5,
+# drop_joints 0.05, speed 0.2} lowered it to 44.2 +- 3.8.
+# MS-TCN on the same input: 37.7 +- 7.5 (4-5 folds) against 42.9 +- 3.3: it keeps its input.
 task: reach_to_grasp_sized
 # The rest is params/hparams/default.yaml's (a task file replaces it): keep the two alike.
 common:
@@ -21,8 +27,8 @@ models:
   fnn:
     batch_size: 64
     epochs: 100
-    preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, hand_shape, hand_geometry,
-                 trailing]
+    preprocess: [center:neck, scale:shoulders, carry_forward, velocity, hand_shape, hand_geometry, trailing,
+                 drop:pose2d+hands2d+root]
   lstm1s: {batch_size: 256, epochs: 100, window: 7}
   lstm3s: {batch_size: 256, epochs: 100, window: 7}
   tslstm: {batch_size: 256, epochs: 100}
