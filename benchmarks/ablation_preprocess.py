@@ -153,6 +153,7 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn")
         "stride": stride,
         "hparams": {k: clf.hparams[k] for k in NET_KEYS if k in clf.hparams},
         "augment": clf.hparams.get("augment") or None,
+        "balance": bool(clf.hparams.get("balance")),
         "best_epoch": clf.best_epochs[0],
         "n_net_features": clf.n_features,
         "val_acc_pct": 100 * float(hits.mean()),
@@ -199,6 +200,8 @@ def _normalise(row: dict) -> dict:
     row.setdefault("split", "operator")
     if row.get("augment"):  # --set augment=...: its own cell
         row["config"] = f"{row['config']}+augment"
+    if row.get("balance"):  # --set balance=true: its own cell
+        row["config"] = f"{row['config']}+balance"
     for old in ("val_acc", "acc", "reach_acc"):
         if old in row and f"{old}_pct" not in row:
             row[f"{old}_pct"] = 100 * row.pop(old)

@@ -304,3 +304,24 @@ def test_a_model_with_non_finite_weights_is_never_written(tmp_path):
     with pytest.raises(ModelFileError, match=r"not written: the weights \['nets.0.net.0.weight'\] hold NaN"):
         save_model(tmp_path / "m", clf)
     assert not (tmp_path / "m").exists()
+
+
+def test_balance_draws_every_class_alike_often_and_sequence_models_refuse_it():
+    from har_utils.models.hparams import HparamsError
+    from har_utils.models.train import _WindowBatches, epoch_order
+
+    y = np.array([0] * 900 + [1] * 90 + [2] * 10)  # rest, a short phase, a rare one
+    recs = [(np.zeros((len(y), 3), dtype=np.float32), y)]
+    data = _WindowBatches(None, recs, {"batch_size": 32, "align": "end"}, 3)
+    plain = epoch_order(data, {"shuffle": True}, torch.Generator().manual_seed(0))
+    assert sorted(plain) == list(range(len(y)))  # a permutation: every frame once
+    drawn = epoch_order(data, {"shuffle": True, "balance": True}, torch.Generator().manual_seed(0))
+    assert len(drawn) == len(y)
+    share = np.bincount(y[drawn], minlength=3) / len(y)
+    np.testing.assert_allclose(share, 1 / 3, atol=0.05)  # against 0.90 / 0.09 / 0.01 in the data
+    again = epoch_order(data, {"shuffle": True, "balance": True}, torch.Generator().manual_seed(0))
+    np.testing.assert_array_equal(drawn, again)  # seeded
+    with pytest.raises(HparamsError, match="whole recordings"):
+        build_classifier("mstcn", 3, {"pose2d": slice(0, 4)}, {"balance": True}, 0)
+    with pytest.raises(HparamsError, match="balance"):
+        build_classifier("fnn", 3, {"pose2d": slice(0, 4)}, {"balance": "yes"}, 0)

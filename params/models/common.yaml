@@ -15,6 +15,8 @@ hparams:                 # a run's configuration: logged to MLflow and hashed in
 unlogged:                # training reads these as given here unless a task, profile or --set names them; only
   threads: null          # then are they logged (they were never part of a run's configuration: runs and grid
   shuffle: true          # fingerprints from before this file keep matching). threads null = 1 (train.DEFAULT_THREADS: why)
+  balance: false         # true: each epoch draws its frames (windows) with replacement, every class alike often
+                         # (weight 1 / its training count); frame and window models only
   augment: null          # training-time augmentation, off; e.g. {rotate_deg: 10, scale: 0.1, translate_px: 20,
                          # mirror: 0.5, drop_joints: 0.05, speed: 0.2, pose_hold_hz: [10, 30]} (har_utils.models.augment).
                          # Logged as augment.<transform> when set; evaluation and har live never augment

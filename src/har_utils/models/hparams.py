@@ -214,6 +214,7 @@ HPARAM_RULES = {
     "split_seed": (lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
     "repeats": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
     "shuffle": (lambda v: isinstance(v, bool), "true or false"),
+    "balance": (lambda v: isinstance(v, bool), "true or false"),
     "causal": (lambda v: isinstance(v, bool), "true or false"),
     "monitor": (lambda v: isinstance(v, str), "a string"),
     "label_rule": (lambda v: isinstance(v, str), "a string"),

@@ -46,6 +46,7 @@ COMMON_KEYS = (
     "patience",
     "threads",
     "shuffle",
+    "balance",  # frame and window models: draw the epoch's items class-balanced (sequence models refuse it)
     "augment",  # training-time augmentation (models.augment), never seen by a predictor
     "preprocess",
 )

@@ -421,6 +421,11 @@ def _resolve_hparams(name: str, hparams: dict, seed: int) -> tuple[dict, list[st
     if "windows" in hp and "windows" in spec.all_keys:
         hp["windows"] = [int(w) for w in hp["windows"]]
     check_config(hp.get("augment"))
+    if hp.get("balance") and spec.kind == "sequence":
+        raise HparamsError(
+            f"{name}: balance draws single frames or windows by class; a sequence model trains on whole "
+            "recordings, whose frames it cannot draw apart"
+        )
     if hp.get("align") == "center" and hp.get("label_rule") == "last" and spec.kind in ("window", "ensemble"):
         raise HparamsError(
             f"{name}: align=center scores each window on its middle frame, but label_rule=last "
@@ -541,6 +546,19 @@ class _WindowBatches:
         return _evaluate(net, self.window, recs, self.lookahead)
 
 
+def epoch_order(data: SequenceBatches | _WindowBatches, hp: dict, generator: torch.Generator) -> np.ndarray:
+    """The items of one epoch in the order they are trained: all of them shuffled (`shuffle`), or as
+    many drawn with replacement, each with weight 1 / (its class's count) (`balance`: every class is
+    drawn alike often, so a rare phase such as the reach weighs as much as rest), or in order."""
+    n = data.n_items
+    if hp.get("balance"):
+        assert isinstance(data, _WindowBatches)  # sequence models refuse balance (_resolve_hparams)
+        counts = torch.bincount(data.labels)
+        weights = 1.0 / counts.to(torch.float64)[data.labels]
+        return torch.multinomial(weights, n, replacement=True, generator=generator).numpy()
+    return torch.randperm(n, generator=generator).numpy() if hp["shuffle"] else np.arange(n)
+
+
 def _train_member(
     member: _Member,
     train: list[Recording],
@@ -583,7 +601,7 @@ def _train_member(
             data = batches(resample(seed, epoch))
         net.train()
         n = data.n_items
-        order = torch.randperm(n, generator=shuffler).numpy() if hp["shuffle"] else np.arange(n)
+        order = epoch_order(data, hp, shuffler)
         loss_sum, correct, total = 0.0, 0, 0
         n_batches = -(-n // data.batch_size)
         for b, start in enumerate(range(0, n, data.batch_size), 1):
