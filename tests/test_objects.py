@@ -596,7 +596,8 @@ def test_blobs_near_the_noise_floor_score_lower_than_clear_ones():
 
 
 def test_marker_config_errors_name_the_file_and_key(tmp_path):
-    base = yaml.safe_load(open(load_marker_config("synthetic")["source"]))
+    with open(load_marker_config("synthetic")["source"]) as f:  # closed: no ResourceWarning
+        base = yaml.safe_load(f)
     bad = dict(base, pieces={"roller": {"bgr": [0, 0, 255], "hsv": [[[10, 0, 0], [5, 255, 255]]]}})
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(bad))
     with pytest.raises(MarkerConfigError, match=r"bad\.yaml: key 'pieces\.roller\.hsv'"):
