@@ -12,7 +12,7 @@ from har_utils.importers.pose_csv import import_pose_csv
 from har_utils.live.options import LiveError
 from har_utils.live.runner import _column_index, _model_row
 from har_utils.live.streaming import StreamingRecognizer
-from har_utils.models.hparams import HparamsError
+from har_utils.models.hparams import HparamsError, load_hparams
 from har_utils.models.model_file import read_model_manifest, read_predictor, save_model
 from har_utils.models.preprocess import STEPS, TRAIL, Pipeline, PreprocessError, hand_bones, is_causal
 from har_utils.models.train import build_classifier
@@ -348,22 +348,32 @@ def test_changing_a_future_frame_changes_no_past_output(rtg):
 
 
 # a window model (the LSTMs) streams preprocessed inputs too: tests/test_streaming.py, on simulated data
-@pytest.mark.parametrize("model, hp", [("mstcn", {"stages": 2, "layers": 3, "channels": 8}), ("fnn", {})])
-def test_model_file_round_trip_and_live_equals_offline(rtg, tmp_path, model, hp):
+# the FNN's Reach-to-Grasp default (params/hparams/reach_to_grasp_sized.yaml), as shipped
+SIZED_FNN = load_hparams("reach_to_grasp_sized", "fnn")["preprocess"]
+
+
+@pytest.mark.parametrize(
+    "model, hp, steps",
+    [("mstcn", {"stages": 2, "layers": 3, "channels": 8}, CAUSAL), ("fnn", {}, CAUSAL), ("fnn", {}, SIZED_FNN)],
+    ids=["mstcn", "fnn", "fnn-sized-default"],
+)
+def test_model_file_round_trip_and_live_equals_offline(rtg, tmp_path, model, hp, steps):
     torch.set_num_threads(1)
     ds, groups = rtg
     raw = [c for cols in groups.values() for c in cols]
-    hp = {"epochs": 1, "threads": 1, "preprocess": CAUSAL, **hp, **({"causal": True} if model == "mstcn" else {})}
+    hp = {"epochs": 1, "threads": 1, "preprocess": steps, **hp, **({"causal": True} if model == "mstcn" else {})}
     clf = build_classifier(model, 2, group_slices(groups), hp, 0, ["rest", "reach"], raw)
     cols = clf.input_columns
-    assert cols[-1] == "time" and clf.n_features == clf.preprocess.n_outputs > len(raw)
+    assert cols[-1] == "time" and clf.n_features == clf.preprocess.n_outputs
+    positions = [c for c in clf.feature_names if c.split(".")[0] in ("pose2d", "hands2d", "root")]
+    assert bool(positions) == (steps is CAUSAL)  # the sized default drops the positions and the root
     recs = [(ds.recordings[r].matrix(cols)[:150], np.arange(150) % 2) for r in ds.recording_ids]  # short: fast
     clf.fit(recs[:1], recs[2:], progress=False)
     X = ds.recordings[ds.recording_ids[2]].matrix(cols)[:200]
     offline = clf.predict_proba(X)
     folder = save_model(tmp_path / "m", clf)
     manifest = read_model_manifest(folder)
-    assert manifest["columns"] == cols and manifest["hparams"]["preprocess"] == CAUSAL
+    assert manifest["columns"] == cols and manifest["hparams"]["preprocess"] == steps
     assert manifest["preprocess"]["output_columns"] == clf.feature_names and manifest["format_version"] == 2
     back = read_predictor(folder)
     np.testing.assert_array_equal(back.predict_proba(X), offline)
