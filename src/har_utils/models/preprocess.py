@@ -40,8 +40,8 @@ listed in, they are applied in this order (each needs what the one before gives)
    the real time stamps, so the window is the same at 30 and 60 fps; the stream keeps the window's frames.
 7. ``drop:G1+G2``: these output groups are computed (later steps need them) but left out of the net's
    input. ``drop:pose2d+hands2d`` keeps only what is derived from the points (their velocities, the hand
-   shapes, the trailing window): on Reach-to-Grasp's validation participants the centred positions
-   themselves made a model learn the training people's postures rather than the cube (see the README).
+   shapes, the trailing window): on Reach-to-Grasp's validation participants the cube was named better
+   without the centred positions themselves, which differ from person to person (see the README).
 
 Missing stays missing: wherever an input a value depends on is NaN (a joint never seen before, a
 frame without shoulders for the scale, the first frame of a velocity), the output is NaN, which the
