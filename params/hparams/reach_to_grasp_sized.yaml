@@ -10,14 +10,15 @@
 # added to `all` gave MS-TCN 42.9 +- 3.3 % (3 seeds) against 37.4 % (seed 0 only); for the FNN,
 # trailing with hand_geometry 44.7 +- 2.2 % against trailing 40.3 +- 1.9 and raw pixels 32.6 +- 0.4
 # (3 seeds, 15 epochs). Validation on the training participants' own recordings could not tell these
-# apart (78.5 against 78.6 %): it rewards fitting those people. MS-GCN takes MS-TCN's input (not
-# measured with hand_geometry). Needs the hands: --features 2d_hands.
+# apart (78.5 against 78.6 %): it rewards fitting those people. MS-GCN takes MS-TCN's input (measured
+# in round 3). Needs the hands: --features 2d_hands.
 # Round 3 (operator:1, 3 seeds): the FNN without the centred positions, the neck's pixel path and the
 # mask (drop:pose2d+hands2d+root; only velocities, hand shapes and the trailing window reach the net)
 # 48.1 +- 2.1 % against 44.7 +- 2.2 with them and 47.5 +- 3.0 with the mask kept (a tie: the narrower
 # input is kept); 40 epochs gave the same (the best epoch comes early); augmentation {mirror 0.5,
 # drop_joints 0.05, speed 0.2} lowered it to 44.2 +- 3.8, class-balanced epochs (balance: true) to 45.5 +- 0.4.
 # MS-TCN on the same input: 37.7 +- 7.5 (4-5 folds) against 42.9 +- 3.3: it keeps its input.
+# MS-GCN on MS-TCN's input (all + hand_geometry): 40.0 +- 3.6 (3 seeds), below MS-TCN's 42.9 +- 3.3.
 task: reach_to_grasp_sized
 # The rest is params/hparams/default.yaml's (a task file replaces it): keep the two alike.
 common:
