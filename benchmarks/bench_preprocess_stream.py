@@ -21,24 +21,15 @@ import time
 import numpy as np
 import torch
 
+from ablation_preprocess import CONFIGS  # benchmarks/ is on sys.path when this file runs
 from har_utils.core.dataset import read_dataset
 from har_utils.core.features import group_slices
 from har_utils.live.streaming import StreamingRecognizer
-from har_utils.models.hparams import load_hparams
-from har_utils.models.preprocess import build_pipeline
+from har_utils.models.hparams import load_hparams, model_hparams
 from har_utils.models.train import build_classifier
 
 DATA = "/work/rtgdata/data/rtg_sized"
-BEFORE_DROP = [
-    "center:neck",
-    "scale:shoulders",
-    "missing_mask",
-    "carry_forward",
-    "velocity",
-    "hand_shape",
-    "hand_geometry",
-    "trailing",
-]
+BEFORE_DROP = CONFIGS["trailing_geometry"][1]  # the FNN's default before round 3
 
 
 def main() -> None:
@@ -58,14 +49,12 @@ def main() -> None:
     ids = ds.recording_ids
     streams, recognisers, matrices = {}, {}, {}
     for name, (model, hp) in inputs.items():
-        hp = {**hp, "epochs": 1, "threads": 1}
-        for k in ("n_val", "split_seed", "seed", "repeats", "seeds", "patience"):
-            hp.pop(k, None)
+        hp = {**model_hparams(hp), "epochs": 1, "threads": 1}
         clf = build_classifier(model, len(ds.classes), group_slices(groups), hp, 0, ds.classes, raw)
         cols = clf.input_columns or raw
         recs = [(ds.recordings[r].matrix(cols)[::4], ds.recordings[r].label_ids(ds.classes)[::4]) for r in ids[:6]]
         clf.fit(recs[:4], recs[4:], progress=False)
-        pipeline = build_pipeline(hp["preprocess"], raw)
+        pipeline = clf.preprocess  # the fitted predictor's own pipeline
         assert pipeline is not None
         streams[name] = pipeline.stream()
         recognisers[name] = StreamingRecognizer(clf.predictor)
