@@ -63,7 +63,7 @@ class _Evil:
         self.marker = marker
 
     def __reduce__(self):
-        return exec, (f"open({str(self.marker)!r}, 'w').write('pwned')",)
+        return exec, (f"with open({str(self.marker)!r}, 'w') as f: f.write('pwned')",)
 
 
 def _evil_pickle(marker: Path) -> bytes:
