@@ -154,6 +154,7 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn")
         "hparams": {k: clf.hparams[k] for k in NET_KEYS if k in clf.hparams},
         "augment": clf.hparams.get("augment") or None,
         "balance": bool(clf.hparams.get("balance")),
+        "members": clf.hparams.get("members", 1),
         "best_epoch": clf.best_epochs[0],
         "n_net_features": clf.n_features,
         "val_acc_pct": 100 * float(hits.mean()),
@@ -202,6 +203,8 @@ def _normalise(row: dict) -> dict:
         row["config"] = f"{row['config']}+augment"
     if row.get("balance"):  # --set balance=true: its own cell
         row["config"] = f"{row['config']}+balance"
+    if row.get("members", 1) > 1:  # --set members=N (a seed ensemble): its own cell
+        row["config"] = f"{row['config']}+members{row['members']}"
     for old in ("val_acc", "acc", "reach_acc"):
         if old in row and f"{old}_pct" not in row:
             row[f"{old}_pct"] = 100 * row.pop(old)

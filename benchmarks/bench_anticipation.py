@@ -102,6 +102,7 @@ def train(a: argparse.Namespace) -> None:
                 "model": a.model,
                 "split": a.split,
                 "preprocess": hp.get("preprocess"),
+                "members": clf.hparams.get("members", 1),
                 "train_seconds": secs,
                 "best_epoch": clf.best_epochs,
                 "val": fold.val,

@@ -325,3 +325,40 @@ def test_balance_draws_every_class_alike_often_and_sequence_models_refuse_it():
         build_classifier("mstcn", 3, {"pose2d": slice(0, 4)}, {"balance": True}, 0)
     with pytest.raises(HparamsError, match="balance"):
         build_classifier("fnn", 3, {"pose2d": slice(0, 4)}, {"balance": "yes"}, 0)
+
+
+def test_members_is_a_seed_ensemble_averaged_offline_in_the_model_file_and_live(tmp_path):
+    from har_utils.live.streaming import StreamingRecognizer
+    from har_utils.models.hparams import HparamsError
+    from har_utils.models.model_file import read_predictor, save_model
+
+    single, _ = fit("fnn")
+    one, _ = fit("fnn", {"members": 1})
+    X = VAL[0][0]
+    np.testing.assert_array_equal(one.predictor.predict_proba(X), single.predictor.predict_proba(X))  # the default
+    clf = build_classifier("fnn", 3, GROUPS, {**FAST, "members": 3}, 0, list("abc"), [f"f{i}" for i in range(8)])
+    history = clf.fit(TRAIN, VAL, progress=False)
+    p = clf.predictor
+    assert len(p.nets) == 3 and clf.windows == [None] * 3 and len(clf.best_epochs) == 3
+    assert list(clf.member_histories) == ["m1", "m2", "m3"] and len(history) == 3 * FAST["epochs"]
+    assert {"m1/val_loss", "m3/loss"} <= {k for row in history for k in row}  # each copy logs its own curves
+    w = [net.net[0].weight for net in p.nets]
+    assert not torch.equal(w[0], w[1]) and not torch.equal(w[1], w[2])  # each copy its own initial weights
+    with torch.no_grad():
+        z = p.standardise(torch.tensor(p.prepare(X)))
+        by_hand = torch.stack([torch.softmax(net(z), dim=-1) for net in p.nets]).mean(dim=0).numpy()
+    offline = p.predict_proba(X)
+    np.testing.assert_allclose(offline, by_hand, atol=1e-6)  # the members' probabilities, averaged
+    assert not np.allclose(offline, torch.softmax(p.nets[0](z), dim=-1).detach().numpy(), atol=1e-3)
+    again, _ = fit("fnn", {"members": 3})
+    np.testing.assert_array_equal(again.predictor.predict_proba(X), offline)  # seeded
+    loaded = read_predictor(save_model(tmp_path / "m", clf))
+    np.testing.assert_array_equal(loaded.predict_proba(X), offline)
+    np.testing.assert_allclose(StreamingRecognizer(loaded).predict_stream(X), offline, atol=1e-5)
+    ts, history = fit("tslstm", {"members": 2, "epochs": 1})
+    assert ts.windows == [2, 5, 2, 5] and list(ts.member_histories) == ["m1.w2", "m1.w5", "m2.w2", "m2.w5"]
+    with pytest.raises(HparamsError, match="sequence model's predictor"):
+        build_classifier("mstcn", 3, GROUPS, {"members": 2}, 0)
+    for bad in (0, True, 2.0):
+        with pytest.raises(HparamsError, match="members"):
+            build_classifier("fnn", 3, GROUPS, {"members": bad}, 0)

@@ -17,6 +17,8 @@ unlogged:                # training reads these as given here unless a task, pro
   shuffle: true          # fingerprints from before this file keep matching). threads null = 1 (train.DEFAULT_THREADS: why)
   balance: false         # true: each epoch draws its frames (windows) with replacement, every class alike often
                          # (weight 1 / its training count); frame and window models only
+  members: 1             # N: a seed ensemble of N copies of the model's net(s), each from its own initial weights
+                         # and shuffling, the predictor averaging their probabilities (also live); not sequence models
   augment: null          # training-time augmentation, off; e.g. {rotate_deg: 10, scale: 0.1, translate_px: 20,
                          # mirror: 0.5, drop_joints: 0.05, speed: 0.2, pose_hold_hz: [10, 30]} (har_utils.models.augment).
                          # Logged as augment.<transform> when set; evaluation and har live never augment

@@ -215,6 +215,7 @@ HPARAM_RULES = {
     "repeats": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
     "shuffle": (lambda v: isinstance(v, bool), "true or false"),
     "balance": (lambda v: isinstance(v, bool), "true or false"),
+    "members": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
     "causal": (lambda v: isinstance(v, bool), "true or false"),
     "monitor": (lambda v: isinstance(v, str), "a string"),
     "label_rule": (lambda v: isinstance(v, str), "a string"),

@@ -47,6 +47,7 @@ COMMON_KEYS = (
     "threads",
     "shuffle",
     "balance",  # frame and window models: draw the epoch's items class-balanced (sequence models refuse it)
+    "members",  # frame, window and ensemble models: that many copies of the net(s), their probabilities averaged
     "augment",  # training-time augmentation (models.augment), never seen by a predictor
     "preprocess",
 )

@@ -38,6 +38,12 @@ logs its own curves to MLflow. `Classifier.member_histories` holds the same epoc
 unprefixed per member, {"w3": [...], "w7": [...]} ({"": history} for one-net models),
 the shape `figures.training_curves_figure` draws one colour per member from.
 
+Seed ensembles (`members: N`, default 1; frame, window and ensemble models): N copies of the model's
+net(s), each with its own initial weights (drawn one after another from `seed`) and its own shuffling
+(the seed derived from (seed, member)), trained one after another like TS-LSTM members, their keys
+prefixed m1/ .. mN/ (m1.w3/ for a TS-LSTM's); the predictor, the model file and `har live` average
+all members' probabilities, as they do a TS-LSTM's. members: 1 is the single net, as before.
+
 Augmentation (`augment`, models.augment; off by default): every epoch a fresh, seeded draw of each
 training recording's transforms, on the raw features, standardised with the un-augmented training
 statistics. Validation, the predictor and everything built from it (evaluation, the model file,
@@ -113,6 +119,7 @@ class _Member:
     net: nn.Module
     window: int | None  # None: frame model (FNN) or whole-recording model (MS-TCN)
     sequence: bool = False  # True: trained and predicted on whole recordings (MS-TCN)
+    copy: int = 0  # which of the `members` copies it belongs to
 
 
 class Classifier:
@@ -225,11 +232,16 @@ class Classifier:
 
         zval = [(standardise(X, self._mean, self._std), y) for X, y in val]
         self.history, self.member_histories, self.best_epochs = [], {}, []
-        prefixed = self.spec.kind == "ensemble"
+        copies, windowed = self.hparams.get("members", 1) > 1, self.spec.kind == "ensemble"
         for k, member in enumerate(self._members):
-            prefix = f"w{member.window}/" if prefixed else ""
-            label = desc or self.name
-            bar_desc = f"{label} w={member.window}" if prefixed else label
+            # each member's curves under its own prefix: w3/ (a TS-LSTM member), m2/ (a copy), m2.w3/ (both)
+            parts = ([f"m{member.copy + 1}"] if copies else []) + ([f"w{member.window}"] if windowed else [])
+            prefix = ".".join(parts) + "/" if parts else ""
+            bar_desc = " ".join(
+                [desc or self.name]
+                + ([f"m={member.copy + 1}"] if copies else [])
+                + ([f"w={member.window}"] if windowed else [])
+            )
 
             def log(epoch: int, entry: dict, prefix: str = prefix) -> None:
                 row = {"epoch": epoch, **{prefix + key: v for key, v in entry.items() if key != "epoch"}}
@@ -347,19 +359,23 @@ def rebuild_predictor(
 
 
 def _build_members(name: str, n_features: int, n_classes: int, groups: dict[str, slice], hp: dict) -> list[_Member]:
-    """The model's net(s) from its spec's builder, with the window each is fed."""
+    """The model's net(s) from its spec's builder, with the window each is fed; `members` copies of
+    them one after another (each copy drawing its own initial weights from torch's generator)."""
     spec = registry.get(name)
-    built = spec.builder(n_features, n_classes, groups, hp)
-    if spec.kind == "ensemble":
-        nets, windows = list(built), hp["windows"]
-        if len(nets) != len(windows):
-            raise HparamsError(f"{name}: the builder made {len(nets)} nets for {len(windows)} windows")
-    else:
-        nets, windows = [built], [hp["window"] if spec.kind == "window" else None]
-    for net in nets:
-        if not isinstance(net, nn.Module):
-            raise TypeError(f"{name}: the builder returned {type(net).__name__}, not a torch nn.Module")
-    return [_Member(net, w, sequence=spec.sequence) for net, w in zip(nets, windows)]
+    out = []
+    for copy in range(hp.get("members", 1)):
+        built = spec.builder(n_features, n_classes, groups, hp)
+        if spec.kind == "ensemble":
+            nets, windows = list(built), hp["windows"]
+            if len(nets) != len(windows):
+                raise HparamsError(f"{name}: the builder made {len(nets)} nets for {len(windows)} windows")
+        else:
+            nets, windows = [built], [hp["window"] if spec.kind == "window" else None]
+        for net in nets:
+            if not isinstance(net, nn.Module):
+                raise TypeError(f"{name}: the builder returned {type(net).__name__}, not a torch nn.Module")
+        out += [_Member(net, w, sequence=spec.sequence, copy=copy) for net, w in zip(nets, windows)]
+    return out
 
 
 def _wrap(
@@ -421,6 +437,11 @@ def _resolve_hparams(name: str, hparams: dict, seed: int) -> tuple[dict, list[st
     if "windows" in hp and "windows" in spec.all_keys:
         hp["windows"] = [int(w) for w in hp["windows"]]
     check_config(hp.get("augment"))
+    if hp.get("members", 1) > 1 and spec.kind == "sequence":
+        raise HparamsError(
+            f"{name}: members={hp['members']}: a sequence model's predictor (and its live stream) runs one net; "
+            "seed ensembles are built for frame, window and ensemble models"
+        )
     if hp.get("balance") and spec.kind == "sequence":
         raise HparamsError(
             f"{name}: balance draws single frames or windows by class; a sequence model trains on whole "
