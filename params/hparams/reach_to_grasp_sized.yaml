@@ -17,7 +17,7 @@
 # 48.1 +- 2.1 % against 44.7 +- 2.2 with them and 47.5 +- 3.0 with the mask kept (a tie: the narrower
 # input is kept); 40 epochs gave the same (the best epoch comes early); augmentation {mirror 0.5,
 # drop_joints 0.05, speed 0.2} lowered it to 44.2 +- 3.8, class-balanced epochs (balance: true) to 45.5 +- 0.4;
-# seed ensembles did not help (members: 5 48.3 +- 1.5, members: 3 46.8 +- 1.7).
+# seed ensembles did not help (members: 5 48.3 +- 1.5, members: 3 48.3 +- 0.8: one net's within the spread, at N times the cost).
 # MS-TCN on the same input: 37.7 +- 7.5 (4-5 folds) against 42.9 +- 3.3: it keeps its input.
 # MS-GCN on MS-TCN's input (all + hand_geometry): 40.0 +- 3.6 (3 seeds), below MS-TCN's 42.9 +- 3.3.
 task: reach_to_grasp_sized
