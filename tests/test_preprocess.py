@@ -246,6 +246,49 @@ def test_drop_leaves_groups_out_after_the_steps_used_them():
     np.testing.assert_array_equal(np.stack([s.step(x) for x in X]), Y)
 
 
+BOTH_HANDS = HAND + [c.replace(".r_", ".l_") for c in HAND]
+
+
+def test_active_hand_mirrors_the_frames_whose_left_hand_is_working_by_hand():
+    cols = BODY + pose("l_wrist") + BOTH_HANDS
+    steps = ["center:neck", "scale:shoulders", "velocity", "hand_shape", "trailing:0.35", "active_hand?move=0.5"]
+    p, plain = Pipeline(steps, cols), Pipeline(steps[:-1], cols)
+    assert p.output_columns == plain.output_columns  # the same columns: the working hand's in the r_ ones
+    # how far each wrist has moved outwards, per frame: the left from frame 4 to 9, the right from frame 13
+    right_out = [0.0] * 13 + [1.0, 2.0, 3.0, 4.0]
+    left_out = [0.0] * 4 + [1.0, 2.0, 3.0, 4.0, 5.0, 6.0] + [6.0] * 7
+    rows = []
+    for r, l_ in zip(right_out, left_out):  # shoulders 2 px apart: a body size is 2 px; 1 px a frame
+        rows.append(
+            {
+                "neck": (0, 0),
+                "r_shoulder": (-1, 0),
+                "l_shoulder": (1, 0),
+                "r_wrist": (-3 - r, 5),
+                "l_wrist": (3 + l_, 5),
+            }
+            | {"r_thumb_tip": (-3, 6), "r_index_tip": (-5, 6), "l_thumb_tip": (3, 6), "l_index_tip": (4, 6)}
+        )
+    X = frames(cols, rows, times=np.arange(len(rows)) / 10)  # the window: the last 4 frames (0.35 s)
+    Y, F = p.apply(X), plain.apply(X)
+    # the left wrist moves from frame 4, when its window holds 1 px (0.5 body sizes) against the right's 0; it
+    # stays the working hand while both rest (frames 10-12), the right takes over when its window holds 1 px
+    # against the left's 0: frame 13
+    working_left = np.array([0] * 4 + [1] * 9 + [0] * 4, dtype=bool)
+    mirrored = ~np.all(np.isclose(Y, F, equal_nan=True), axis=1)
+    np.testing.assert_array_equal(mirrored, working_left)
+    k = 7
+    assert col(p, Y, "pose2d.r_wrist.x")[k] == -col(plain, F, "pose2d.l_wrist.x")[k] == -(3 + 4) / 2
+    assert col(p, Y, "pose2d.r_wrist.y")[k] == col(plain, F, "pose2d.l_wrist.y")[k] == 5 / 2
+    assert col(p, Y, "trail.disp.r_wrist.x")[k] == -1.5 and col(p, Y, "trail.disp.l_wrist.x")[k] == 0
+    assert col(p, Y, "vel.r_wrist.x")[k] == -5 and col(p, Y, "vel.l_wrist.x")[k] == 0  # 0.5 body sizes in 0.1 s
+    # the left hand's 1 px grip in the right-hand column, in body sizes; the right's 2 px in the left's
+    assert col(p, Y, "handshape.r_aperture")[k] == 0.5 and col(p, Y, "handshape.l_aperture")[k] == 1
+    np.testing.assert_array_equal(col(p, Y, "root.x"), col(plain, F, "root.x"))  # where the body is: kept
+    s = p.stream()
+    np.testing.assert_array_equal(np.stack([s.step(x) for x in X]), Y)
+
+
 @pytest.mark.parametrize(
     "steps, match",
     [
@@ -264,6 +307,8 @@ def test_drop_leaves_groups_out_after_the_steps_used_them():
         (["hand_geometry?window=0"], "window must be >= 1"),
         (["hand_shape", "trailing:0"], "SECONDS must be > 0"),
         (["hand_shape", "trailing:long"], "SECONDS 'long' is not a number"),
+        (["center", "hand_shape", "trailing", "active_hand"], "list scale too"),
+        (["center", "scale:shoulders", "hand_shape", "trailing", "active_hand?move=0"], "move must be > 0"),
     ],
 )
 def test_bad_steps_are_refused_naming_them(steps, match):
@@ -314,6 +359,28 @@ def test_the_stream_equals_the_offline_pipeline_on_real_movements(rtg, steps):
     Z = np.stack([s.step(x) for x in X])
     np.testing.assert_array_equal(np.isnan(Z), np.isnan(Y))
     np.testing.assert_allclose(Z, Y, rtol=1e-5, atol=1e-5, equal_nan=True)
+
+
+def test_active_hand_sees_a_mirrored_person_as_the_original_once_a_hand_has_worked(rtg):
+    from har_utils.models.augment import Layout, mirror
+
+    ds, groups = rtg
+    raw = [c for cols in groups.values() for c in cols]
+    steps = [*CAUSAL, "active_hand", "drop:root"]  # the root: where the body is in the image, not mirrored
+    p, plain = Pipeline(steps, raw), Pipeline([*CAUSAL, "drop:root"], raw)
+    X = _inputs(ds, groups, p, ds.recording_ids[0])
+    mirrored_person, _ = mirror(X, np.zeros(len(X), dtype=np.int64), Layout.from_names(p.input_columns), np.arange(1))
+    body = [i for i, c in enumerate(p.output_columns) if c != "vel.root.x"]  # the root's velocity: kept as well
+    Y, Ym = p.apply(X)[:, body], p.apply(mirrored_person)[:, body]
+    same = np.all(np.isclose(Ym, Y, rtol=1e-5, atol=1e-5, equal_nan=True), axis=1)
+    # from the first frame where a hand clearly worked (the reach), both say "this hand" alike, to the end
+    first = int(np.argmax(same))
+    assert first < len(X) // 2 and same[first:].all()
+    assert not np.isclose(plain.apply(mirrored_person), plain.apply(X), equal_nan=True).all(axis=1)[first:].all()
+    s = p.stream()
+    np.testing.assert_allclose(np.stack([s.step(x) for x in mirrored_person])[:, body], Ym, rtol=1e-5, atol=1e-5)
+    with pytest.raises(PreprocessError, match=r"lacks \['l_wrist'\]"):
+        Pipeline(steps, [c for c in raw if ".l_wrist." not in c])
 
 
 def test_a_frame_where_nobody_was_found_stays_missing_never_zeros(rtg):

@@ -38,7 +38,18 @@ listed in, they are applied in this order (each needs what the one before gives)
    opened lately), each body wrist's displacement from the window's oldest frame (``trail.disp.r_wrist.x``:
    the recent path relative to the body) and the window's actual duration (``trail.span``). Seconds of
    the real time stamps, so the window is the same at 30 and 60 fps; the stream keeps the window's frames.
-7. ``drop:G1+G2``: these output groups are computed (later steps need them) but left out of the net's
+7. ``active_hand[?move=0.5]`` (needs ``center``, ``scale`` and ``trailing``): each frame mirrored, when the
+   LEFT hand is the active one, about the vertical through the origin: every sided column swapped with its
+   mirror (``l_`` <-> ``r_``: points, mask, velocities, bones, hand shapes and geometry, the trailing window)
+   and every x of the centred points, their velocities, bones and wrist displacements negated; the root and
+   its velocity (where the body is in the image) stay. The active hand: the body wrist whose trailing
+   displacement is at least twice the other's and at least ``move`` body sizes; otherwise (and at the
+   start: the right) the one before stays, so neither a resting hand's jitter nor a jump of the whole
+   skeleton flips it. The net
+   then sees the working hand in the same columns whichever hand a person uses (a model trained on
+   right-handed people meets a left-handed one as a mirrored right-handed one). Not for a task whose
+   classes name the side (``x_left`` / ``x_right``): they would lose it.
+8. ``drop:G1+G2``: these output groups are computed (later steps need them) but left out of the net's
    input. ``drop:pose2d+hands2d`` keeps only what is derived from the points (their velocities, the hand
    shapes, the trailing window): on Reach-to-Grasp's validation participants the cube was named better
    without the centred positions themselves, which differ from person to person (see the README).
@@ -66,6 +77,7 @@ from ..core.errors import HarError
 from ..core.features import HANDS2D, POSE2D, group_of
 from ..core.scheme_strings import FLOAT, INT, Option, Registry, Spec, SpecError
 from ..core.skeleton import COCO18_LIMBS, HAND_FINGER_PARTS, HAND_FINGERS, HAND_SIDES
+from .augment import mirror_name
 
 TIME_COLUMN = "time"  # the frame table's time stamp in seconds; an input column when a step needs it
 POINT_GROUPS = (POSE2D, HANDS2D)  # groups of x, y points that the skeleton transforms act on
@@ -136,6 +148,15 @@ STEPS.register(
     arg_kind=FLOAT,
 )
 STEPS.register(
+    "active_hand",
+    _step,
+    "mirror each frame whose active hand (the body wrist that moved more over the trailing window) is the "
+    "left, so the working hand is always in the right-hand columns (needs center, scale and trailing)",
+    options={
+        "move": Option(FLOAT, "body sizes a wrist must move within the window to become the active one", default=0.5)
+    },
+)
+STEPS.register(
     "drop",
     _step,
     "leave these output groups out of the net's input (after every other step has used them)",
@@ -203,6 +224,15 @@ def parse_steps(steps: Sequence[str] | str | None) -> dict[str, Spec]:
         )
     if "hand_geometry" in out and out["hand_geometry"].options.get("window", 300) < 1:
         raise PreprocessError(f"preprocess: {out['hand_geometry'].text!r}: window must be >= 1")
+    if "active_hand" in out:
+        needed = [n for n in ("center", "scale", "trailing") if n not in out]
+        if needed:
+            raise PreprocessError(
+                f"preprocess: active_hand mirrors centred points by the wrists' trailing displacement in body "
+                f"sizes; list {' and '.join(needed)} too"
+            )
+        if not out["active_hand"].options.get("move", 0.5) > 0:
+            raise PreprocessError(f"preprocess: {out['active_hand'].text!r}: move must be > 0")
     if "trailing" in out and not trail_seconds(out["trailing"]) > 0:
         raise PreprocessError(f"preprocess: {out['trailing'].text!r}: SECONDS must be > 0")
     return out
@@ -309,6 +339,9 @@ class Pipeline:
         self._trail_wrists = [(w, k) for w, k in wrists if k is not None]
         self._trail_seconds = trail_seconds(self.specs["trailing"]) if "trailing" in self.specs else None
         self.groups, self.output_columns = self._layout(raw)
+        if "active_hand" in self.specs:
+            self._mirror_perm, self._mirror_sign, self._active_disp = self._mirror_map(self.output_columns)
+            self._active_move = float(self.specs["active_hand"].options.get("move", 0.5))
         self._keep: np.ndarray | None = None  # drop: the computed columns the net sees, by position
         if "drop" in self.specs:
             text = self.specs["drop"].text
@@ -328,6 +361,47 @@ class Pipeline:
             self._keep = np.array([position[c] for c in self.output_columns], dtype=np.int64)
 
     # ------------------------------------------------------------------ layout
+    def _mirror_map(self, columns: list[str]) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+        """active_hand: (each output column's mirror column, the sign it takes: -1 for an x of the centred
+        body, +1 else, and the columns of each body wrist's trailing displacement, right then left)."""
+        if [w for w, _ in self._trail_wrists] != list(TRAIL_WRISTS):
+            raise PreprocessError(
+                f"preprocess: active_hand compares the two body wrists' movement; the input's {POSE2D} group "
+                f"lacks {[w for w in TRAIL_WRISTS if w not in dict(self._trail_wrists)]}"
+            )
+        position = {c: i for i, c in enumerate(columns)}
+        perm, sign = [], []
+        for c in columns:
+            parts = c.split(".")
+            group, sided = parts[0], parts[1:-1] if parts[-1] in ("x", "y") else parts[1:]
+            # a token is a joint (r_wrist), a feature (r_aperture) or a pair of them (r_thumb_tip-index_tip)
+            mirrored = ["-".join(mirror_name(t) for t in token.split("-")) for token in sided]
+            name = ".".join([group, *mirrored, *parts[1 + len(sided) :]])
+            perm.append(position.get(name, position[c]))
+            # the x of what is centred on the body (not the root's pixel path, nor an object's pixels)
+            body_x = parts[-1] == "x" and (
+                group in (POSE2D, HANDS2D, BONES, TRAIL) or (group == VELOCITY and parts[1] != ROOT)
+            )
+            sign.append(-1.0 if body_x else 1.0)
+        disp = [np.array([position[f"{TRAIL}.disp.{w}.{a}"] for a in ("x", "y")]) for w in TRAIL_WRISTS]
+        return np.array(perm, dtype=np.int64), np.array(sign), disp
+
+    def _mirror_inactive(self, out: np.ndarray, side: int) -> tuple[np.ndarray, int]:
+        """active_hand on (T, all outputs) rows: the frames whose active hand is the left mirrored; `side` is
+        the active hand before the first row (0 right, 1 left); returns the rows and the last row's side."""
+        moved = np.stack([np.linalg.norm(out[:, cols], axis=1) for cols in self._active_disp], axis=1)  # (T, 2)
+        moved = np.nan_to_num(moved, nan=0.0)  # a wrist not seen in the window has not shown it moves
+        left = np.empty(len(out), dtype=bool)
+        for i, (right_moved, left_moved) in enumerate(moved):
+            # a clear winner only: a one-frame jump of the whole skeleton moves both wrists alike
+            if max(right_moved, left_moved) >= self._active_move and not 0.5 <= right_moved / (left_moved + 1e-12) <= 2:
+                side = int(left_moved > right_moved)
+            left[i] = side == 1
+        if left.any():
+            out = out.copy()
+            out[left] = out[left][:, self._mirror_perm] * self._mirror_sign
+        return out, side
+
     def _center_arg(self) -> tuple[str, ...]:
         arg = self.specs["center"].arg or "neck"
         return tuple(j.strip() for j in str(arg).split("+"))
@@ -466,13 +540,14 @@ class Pipeline:
         return Q[:, [k for _, k in self._trail_wrists]]  # (T, wrists, 2)
 
     def _derive(
-        self, X, P, missing, origin, scale, t, prev, window=None, palm=None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """(output rows, processed points Q, these frames' trailing features or None) from the filled
-        points; the stream keeps the last two for the next frame. `prev` = (points, root, time) of the
-        frame before (streaming) or None (offline: the frame before is the row above); `window` = the
-        stream's (times, hand shapes, wrists) of the earlier frames still in the trailing window, or None
-        offline; `palm` = (T, hands) palm lengths for hand_geometry."""
+        self, X, P, missing, origin, scale, t, prev, window=None, palm=None, side=0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, int]:
+        """(output rows, processed points Q, these frames' trailing features or None, the active hand at
+        the last row) from the filled points; the stream keeps the last three for the next frame. `prev` =
+        (points, root, time) of the frame before (streaming) or None (offline: the frame before is the row
+        above); `window` = the stream's (times, hand shapes, wrists) of the earlier frames still in the
+        trailing window, or None offline; `palm` = (T, hands) palm lengths for hand_geometry; `side` = the
+        active hand before the first row (active_hand: 0 right, 1 left)."""
         Q = self._processed(P, origin, scale)
         T = len(P)
         parts = [Q.reshape(T, -1), np.asarray(X, dtype=np.float64)[:, self._passthrough]]
@@ -523,9 +598,11 @@ class Pipeline:
             else:
                 parts.append(_trailing(shape, wrists, when, self._trail_seconds))
         out = np.concatenate(parts, axis=1)
+        if "active_hand" in self.specs:
+            out, side = self._mirror_inactive(out, side)
         if self._keep is not None:
             out = out[:, self._keep]
-        return out.astype(np.float32), Q, trail_now
+        return out.astype(np.float32), Q, trail_now, side
 
     # ------------------------------------------------------------------ live
     def stream(self) -> PipelineStream:
@@ -554,6 +631,7 @@ class PipelineStream:
         self.prev: tuple[np.ndarray, float] | None = None
         # trailing: (time, hand shape, wrists) of each frame in the window so far, oldest first
         self.window: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+        self.side = 0  # active_hand: the active hand so far (0 right, 1 left)
 
     def step(self, x: np.ndarray) -> np.ndarray:
         p = self.p
@@ -577,7 +655,9 @@ class PipelineStream:
             scale = self.sizes.push(np.array([size]))
         palm = self.palms.push(p._palm_sizes(P)[0])[None] if "hand_geometry" in p.specs else None
         prev = self.prev if self.prev is not None else (np.full((self._n_moving(), 2), np.nan), np.nan)
-        out, Q, trail_now = p._derive(X, P, missing, origin, scale, t, prev, self._window_arrays(), palm=palm)
+        out, Q, trail_now, self.side = p._derive(
+            X, P, missing, origin, scale, t, prev, self._window_arrays(), palm=palm, side=self.side
+        )
         if "trailing" in p.specs:
             assert t is not None and p._trail_seconds is not None and trail_now is not None
             now = float(t[0])
