@@ -50,6 +50,7 @@ from har_utils.core.splits import make_folds
 from har_utils.evaluation.anticipation import FRACTIONS, metric_name
 from har_utils.experiments.experiment import evaluate_predictions, prediction_table
 from har_utils.models import registry
+from har_utils.models.augment import Layout, mirror, mirrored_classes
 from har_utils.models.hparams import parse_overrides
 from har_utils.models.train import build_classifier
 
@@ -95,11 +96,20 @@ CONFIGS = {
     # only what is derived from the points: the positions themselves (and the root's pixel path) left out
     "derived_geometry": ("2d_hands", [*TRAILING_GEOMETRY_BASE, "trailing", "drop:pose2d+hands2d+root"]),
     "derived_geometry_nomask": ("2d_hands", [*TRAILING_GEOMETRY_BASE, "trailing", "drop:pose2d+hands2d+root+mask"]),
+    # the same with each frame mirrored when the left hand is the working one
+    "derived_geometry_nomask_active": (
+        "2d_hands",
+        [*TRAILING_GEOMETRY_BASE, "trailing", "active_hand", "drop:pose2d+hands2d+root+mask"],
+    ),
+    "derived_geometry_nomask_active1": (
+        "2d_hands",
+        [*TRAILING_GEOMETRY_BASE, "trailing", "active_hand?move=1.0", "drop:pose2d+hands2d+root+mask"],
+    ),
     "all_no_hands": ("2d", ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "bones"]),
 }
 
 
-def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn") -> dict:
+def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn", mirror_test=False) -> dict:
     features, steps = CONFIGS[config]
     groups = dataset.feature_groups(features)
     raw = [c for cols in groups.values() for c in cols]
@@ -128,9 +138,14 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn")
     ]
     val_metrics, _ = evaluate_predictions(pd.concat(val_frames, ignore_index=True), dataset.classes, dataset.background)
     frames = []
+    layout, same_classes = Layout.from_names(columns), mirrored_classes(dataset.classes, len(dataset.classes))
     for r in fold.test:
         rec = dataset.recordings[r]
-        proba = clf.predict_proba(rec.matrix(columns)[::stride])
+        X = rec.matrix(columns)[::stride]
+        if mirror_test:  # the held-out person as their mirror image: a left-handed reach (labels unsided here)
+            assert (same_classes == np.arange(len(dataset.classes))).all(), "sided classes: mirror the labels too"
+            X, _ = mirror(X, np.zeros(len(X), dtype=np.int64), layout, same_classes)
+        proba = clf.predict_proba(X)
         frames.append(prediction_table(r, rec.table.iloc[::stride], proba, dataset.classes))
     pred = pd.concat(frames, ignore_index=True)
     metrics, _ = evaluate_predictions(pred, dataset.classes, dataset.background)
@@ -155,6 +170,7 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn")
         "augment": clf.hparams.get("augment") or None,
         "balance": bool(clf.hparams.get("balance")),
         "members": clf.hparams.get("members", 1),
+        "test_mirrored": bool(mirror_test),
         "best_epoch": clf.best_epochs[0],
         "n_net_features": clf.n_features,
         "val_acc_pct": 100 * float(hits.mean()),
@@ -203,6 +219,8 @@ def _normalise(row: dict) -> dict:
         row["config"] = f"{row['config']}+augment"
     if row.get("balance"):  # --set balance=true: its own cell
         row["config"] = f"{row['config']}+balance"
+    if row.get("test_mirrored"):  # --mirror-test: the test participants mirrored, their own cell
+        row["config"] = f"{row['config']}+mirrored_test"
     if row.get("members", 1) > 1:  # --set members=N (a seed ensemble): its own cell
         row["config"] = f"{row['config']}+members{row['members']}"
     for old in ("val_acc", "acc", "reach_acc"):
@@ -261,6 +279,11 @@ def main() -> None:
     )
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="the model's hyper-parameters")
     ap.add_argument("--stride", type=int, default=1, help="use every N-th frame (60 fps / 4 = 15 fps)")
+    ap.add_argument(
+        "--mirror-test",
+        action="store_true",
+        help="score the held-out participants mirrored (as left-handed people); validation stays as recorded",
+    )
     ap.add_argument("--out", default="ablation_preprocess.jsonl")
     ap.add_argument("--summary", metavar="FILE.jsonl", help="print the markdown table of a results file and exit")
     args = ap.parse_args()
@@ -282,7 +305,7 @@ def main() -> None:
             for fold in folds:
                 for seed in (int(s) for s in args.seeds.split(",")):
                     row = {
-                        **run(ds, config, fold, seed, causal, overrides, args.stride, args.model),
+                        **run(ds, config, fold, seed, causal, overrides, args.stride, args.model, args.mirror_test),
                         "split": args.split,
                     }
                     print(json.dumps(row), flush=True)

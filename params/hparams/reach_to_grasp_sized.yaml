@@ -16,10 +16,14 @@
 # mask (drop:pose2d+hands2d+root; only velocities, hand shapes and the trailing window reach the net)
 # 48.1 +- 2.1 % against 44.7 +- 2.2 with them and 47.5 +- 3.0 with the mask kept (a tie: the narrower
 # input is kept); 40 epochs gave the same (the best epoch comes early); augmentation {mirror 0.5,
-# drop_joints 0.05, speed 0.2} lowered it to 44.2 +- 3.8, class-balanced epochs (balance: true) to 45.5 +- 0.4;
-# seed ensembles did not help (members: 5 48.3 +- 1.5, members: 3 48.3 +- 0.8: one net's within the spread, at N times the cost).
+# drop_joints 0.05, speed 0.2} lowered it to 44.2 +- 3.8, class-balanced epochs (balance: true) to 45.5 +- 0.4.
 # MS-TCN on the same input: 37.7 +- 7.5 (4-5 folds) against 42.9 +- 3.3: it keeps its input.
 # MS-GCN on MS-TCN's input (all + hand_geometry): 40.0 +- 3.6 (3 seeds), below MS-TCN's 42.9 +- 3.3.
+# Round 4: the default has never seen a left-handed reach (every participant uses the right hand); scored as
+# mirror images it names 34.3 % of frames and the cube at chance. active_hand fixes that (79.1 %; 32.7-53.2 %)
+# but costs validation frame accuracy (83.5 +- 1.6 against 90.7 +- 0.3), so it is not the default here;
+# add it where a left-handed operator may work (README).
+# Seed ensembles did not help either (members: 5 48.3 +- 1.5, members: 3 48.3 +- 0.8, at N times the cost).
 task: reach_to_grasp_sized
 # The rest is params/hparams/default.yaml's (a task file replaces it): keep the two alike.
 common:
