@@ -151,7 +151,9 @@ def _foreign_entries(folder: Path, kind: str, limit: int = 5) -> list[str]:
             found.append(f"{name} (a file where the layout has a folder)")
         else:
             inner = layout[pattern] or ()  # a tuple here: None (a file) was the branch above
-            for sub in os.scandir(entry.path):
+            with os.scandir(entry.path) as listing:  # closed at the early break below, not at garbage collection
+                subs = list(listing)
+            for sub in subs:
                 ok = (
                     sub.is_file()
                     and not sub.is_symlink()
