@@ -45,10 +45,9 @@ listed in, they are applied in this order (each needs what the one before gives)
    its velocity (where the body is in the image) stay. The active hand: the body wrist whose trailing
    displacement is at least twice the other's and at least ``move`` body sizes; otherwise (and at the
    start: the right) the one before stays, so neither a resting hand's jitter nor a jump of the whole
-   skeleton flips it. The net
-   then sees the working hand in the same columns whichever hand a person uses (a model trained on
-   right-handed people meets a left-handed one as a mirrored right-handed one). Not for a task whose
-   classes name the side (``x_left`` / ``x_right``): they would lose it.
+   skeleton flips it. The net then sees the working hand in the same columns whichever hand a person uses
+   (a model trained on right-handed people meets a left-handed one as a mirrored right-handed one). Not
+   for a task whose classes name the side (``x_left`` / ``x_right``): they would lose it.
 8. ``drop:G1+G2``: these output groups are computed (later steps need them) but left out of the net's
    input. ``drop:pose2d+hands2d`` keeps only what is derived from the points (their velocities, the hand
    shapes, the trailing window): on Reach-to-Grasp's validation participants the cube was named better
@@ -150,8 +149,9 @@ STEPS.register(
 STEPS.register(
     "active_hand",
     _step,
-    "mirror each frame whose active hand (the body wrist that moved more over the trailing window) is the "
-    "left, so the working hand is always in the right-hand columns (needs center, scale and trailing)",
+    "mirror each frame whose active hand (the body wrist that moved at least twice as far as the other over "
+    "the trailing window) is the left, so the working hand is always in the right-hand columns (needs center, "
+    "scale and trailing)",
     options={
         "move": Option(FLOAT, "body sizes a wrist must move within the window to become the active one", default=0.5)
     },
