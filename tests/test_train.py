@@ -1,5 +1,6 @@
 """Training loop: learning, determinism, best-epoch restore, early stopping, schedule, input checks."""
 
+import json
 import math
 
 import numpy as np
@@ -330,7 +331,7 @@ def test_balance_draws_every_class_alike_often_and_sequence_models_refuse_it():
 def test_members_is_a_seed_ensemble_averaged_offline_in_the_model_file_and_live(tmp_path):
     from har_utils.live.streaming import StreamingRecognizer
     from har_utils.models.hparams import HparamsError
-    from har_utils.models.model_file import read_predictor, save_model
+    from har_utils.models.model_file import ModelFileError, read_predictor, save_model
 
     single, _ = fit("fnn")
     one, _ = fit("fnn", {"members": 1})
@@ -352,8 +353,18 @@ def test_members_is_a_seed_ensemble_averaged_offline_in_the_model_file_and_live(
     assert not np.allclose(offline, torch.softmax(p.nets[0](z), dim=-1).detach().numpy(), atol=1e-3)
     again, _ = fit("fnn", {"members": 3})
     np.testing.assert_array_equal(again.predictor.predict_proba(X), offline)  # seeded
-    loaded = read_predictor(save_model(tmp_path / "m", clf))
+    folder = save_model(tmp_path / "m", clf)
+    loaded = read_predictor(folder)
     np.testing.assert_array_equal(loaded.predict_proba(X), offline)
+    manifest = json.loads((folder / "har_model.json").read_text())
+    for edited in (10**6, 0):  # an edited count is refused before any net is built
+        (folder / "har_model.json").write_text(
+            json.dumps({**manifest, "hparams": {**manifest["hparams"], "members": edited}})
+        )
+        with pytest.raises(
+            ModelFileError, match=f"hparams.members must be an integer from 1 to the 3 nets, got {edited}"
+        ):
+            read_predictor(folder)
     np.testing.assert_allclose(StreamingRecognizer(loaded).predict_stream(X), offline, atol=1e-5)
     ts, history = fit("tslstm", {"members": 2, "epochs": 1})
     assert ts.windows == [2, 5, 2, 5] and list(ts.member_histories) == ["m1.w2", "m1.w5", "m2.w2", "m2.w5"]

@@ -322,6 +322,11 @@ def _check_manifest(manifest: Any, where: str) -> dict:
         raise bad("hparams", "must be a mapping")
     if not isinstance(manifest.get("windows"), list) or not all(w is None or _is_int(w) for w in manifest["windows"]):
         raise bad("windows", "must be a list of window sizes (null for a frame or sequence model)")
+    members = manifest["hparams"].get("members", 1)  # every copy has at least one net, so one window
+    if not _is_int(members) or not 1 <= members <= len(manifest["windows"]):
+        raise bad(
+            "hparams.members", f"must be an integer from 1 to the {len(manifest['windows'])} nets, got {members!r}"
+        )
     std = manifest.get("standardisation")
     if not isinstance(std, dict):
         raise bad("standardisation", "must be a mapping with mean and std")
