@@ -138,12 +138,13 @@ def run(dataset, config, fold, seed, causal, overrides, stride=1, model="mstcn",
     ]
     val_metrics, _ = evaluate_predictions(pd.concat(val_frames, ignore_index=True), dataset.classes, dataset.background)
     frames = []
-    layout, same_classes = Layout.from_names(columns), mirrored_classes(dataset.classes, len(dataset.classes))
+    if mirror_test:  # the held-out people as their mirror images: left-handed reaches (these labels are unsided)
+        layout, same_classes = Layout.from_names(columns), mirrored_classes(dataset.classes, len(dataset.classes))
+        assert (same_classes == np.arange(len(dataset.classes))).all(), "sided classes: mirror the labels too"
     for r in fold.test:
         rec = dataset.recordings[r]
         X = rec.matrix(columns)[::stride]
-        if mirror_test:  # the held-out person as their mirror image: a left-handed reach (labels unsided here)
-            assert (same_classes == np.arange(len(dataset.classes))).all(), "sided classes: mirror the labels too"
+        if mirror_test:
             X, _ = mirror(X, np.zeros(len(X), dtype=np.int64), layout, same_classes)
         proba = clf.predict_proba(X)
         frames.append(prediction_table(r, rec.table.iloc[::stride], proba, dataset.classes))

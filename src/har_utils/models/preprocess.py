@@ -393,8 +393,9 @@ class Pipeline:
         moved = np.nan_to_num(moved, nan=0.0)  # a wrist not seen in the window has not shown it moves
         left = np.empty(len(out), dtype=bool)
         for i, (right_moved, left_moved) in enumerate(moved):
+            more, less = max(right_moved, left_moved), min(right_moved, left_moved)
             # a clear winner only: a one-frame jump of the whole skeleton moves both wrists alike
-            if max(right_moved, left_moved) >= self._active_move and not 0.5 <= right_moved / (left_moved + 1e-12) <= 2:
+            if more >= self._active_move and more >= 2 * less:
                 side = int(left_moved > right_moved)
             left[i] = side == 1
         if left.any():

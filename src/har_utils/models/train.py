@@ -237,11 +237,7 @@ class Classifier:
             # each member's curves under its own prefix: w3/ (a TS-LSTM member), m2/ (a copy), m2.w3/ (both)
             parts = ([f"m{member.copy + 1}"] if copies else []) + ([f"w{member.window}"] if windowed else [])
             prefix = ".".join(parts) + "/" if parts else ""
-            bar_desc = " ".join(
-                [desc or self.name]
-                + ([f"m={member.copy + 1}"] if copies else [])
-                + ([f"w={member.window}"] if windowed else [])
-            )
+            bar_desc = " ".join([desc or self.name] + [f"{p[0]}={p[1:]}" for p in parts])  # m2 -> m=2
 
             def log(epoch: int, entry: dict, prefix: str = prefix) -> None:
                 row = {"epoch": epoch, **{prefix + key: v for key, v in entry.items() if key != "epoch"}}
