@@ -130,6 +130,18 @@ def test_the_papermill_command_with_the_har_engine_starts_its_kernel_encrypted(t
         assert nbformat.read(out, as_version=4).cells[0].outputs[0]["text"] == "42\n"
 
 
+@pytest.mark.parametrize("first", ["har_utils.experiments.papermill_engine", "papermill"])
+def test_the_har_engine_is_registered_whichever_module_imports_papermill_first(first):
+    """Imported before papermill, the engine's module is loaded by papermill's entry points half done."""
+    code = (
+        f"import {first}\nimport har_utils.experiments.papermill_engine as m\n"
+        "from papermill.engines import papermill_engines\nassert papermill_engines.get_engine('har') is m.HarEngine"
+    )
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
 def test_native_stderr_filter_drops_only_the_known_lines(capfd):
     from har_utils.core.quiet import MEDIAPIPE_STARTUP, native_stderr_filtered
 

@@ -11,14 +11,21 @@ from __future__ import annotations
 
 from typing import Any
 
-from papermill.engines import NBClientEngine
+# When this module is the first to import papermill, papermill loads its entry points (this module, half
+# imported) before the class below exists: the name is there, and the class is registered again below.
+HarEngine: Any = None
 
-from .progress import papermill_kwargs
+from papermill.engines import NBClientEngine, papermill_engines  # noqa: E402
+
+from .progress import papermill_kwargs  # noqa: E402
 
 
-class HarEngine(NBClientEngine):
+class HarEngine(NBClientEngine):  # type: ignore[no-redef]  # noqa: F811
     """NBClientEngine whose kernels start with the project's kernel-manager settings."""
 
     @classmethod
     def execute_managed_notebook(cls, nb_man: Any, kernel_name: str, **kwargs: Any) -> Any:
         return super().execute_managed_notebook(nb_man, kernel_name, **{**papermill_kwargs(), **kwargs})
+
+
+papermill_engines.register("har", HarEngine)
