@@ -105,6 +105,11 @@ CONFIGS = {
         "2d_hands",
         [*TRAILING_GEOMETRY_BASE, "trailing", "active_hand?move=1.0", "drop:pose2d+hands2d+root+mask"],
     ),
+    # the same with each hand-geometry feature in the operator's own usual opening (har calibrate-operators)
+    "derived_geometry_nomask_opcal": (
+        "2d_hands_opcal",
+        [*TRAILING_GEOMETRY_BASE, "operator_scale", "trailing", "drop:pose2d+hands2d+root+mask"],
+    ),
     "all_no_hands": ("2d", ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "bones"]),
 }
 

@@ -7,6 +7,7 @@ har import-csv CSV OUT               the COCO-18 CSV layout (e.g. ../shared/data
 har import-openpose FOLDER OUT       a folder of OpenPose *_keypoints.json files
 har import-pose-csv CSV|DIR... OUT   pose CSVs, one per recording (e.g. ../shared/data/reach_to_grasp)
 har label-reach-to-grasp DS ONSET OUT  ... labelled rest / reach / transport from its onset/end file
+har calibrate-operators DS OUT       each operator's usual hand opening, group opcal (step operator_scale)
 har record SOURCE OUT                record RGB-D (synthetic:ech, webcam:0, realsense, kinect, ...)
 har recording-info REC [--validate]  what a recording holds
 har extract REC... --out DATASET     pose + depth per joint + objects -> a dataset
@@ -38,6 +39,7 @@ from ..perception.object_registry import OBJECT_SOURCES
 from ..perception.pose_backends import POSE_BACKENDS
 from .handlers import (
     _cmd_broker,
+    _cmd_calibrate_operators,
     _cmd_demo,
     _cmd_export_tas,
     _cmd_extract,
@@ -201,6 +203,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common_out(p)
     p.set_defaults(handler=_cmd_label_reach_to_grasp)
 
+    p = sub.add_parser(
+        "calibrate-operators",
+        help="a copy of a dataset with each operator's usual hand opening (group opcal), for the "
+        "preprocessing step operator_scale",
+    )
+    p.add_argument("dataset", type=Path, help="a dataset with the hands2d group and an operator per recording")
+    p.add_argument("out", type=Path)
+    _add_common_out(p)
+    p.set_defaults(handler=_cmd_calibrate_operators)
+
     p = sub.add_parser("import-openpose", help="import a folder of OpenPose JSON files")
     p.add_argument("folder", type=Path)
     p.add_argument("out", type=Path)
@@ -345,6 +357,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run pose, features, model and publishing one after the other (no pose thread)",
     )
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        metavar="DATASET",
+        help="a dataset written by har calibrate-operators: the operator's calibration, for a model with the "
+        "preprocessing step operator_scale (with --operator)",
+    )
+    p.add_argument("--operator", help="whose calibration --calibration reads (an operator of that dataset)")
     p.add_argument(
         "--budget-ms",
         type=float,

@@ -208,6 +208,14 @@ def _cmd_live(args) -> int:
     from ..live.streaming import load_model
     from ..live.targets import open_outlets
 
+    if (args.calibration is None) != (args.operator is None):
+        print("har live: error: --calibration DATASET and --operator NAME go together", file=sys.stderr)
+        return 2
+    calibration = None
+    if args.calibration is not None:
+        from ..models.operator_calibration import live_reference
+
+        calibration = live_reference(args.calibration, args.operator)
     try:
         loaded = load_model(args.model, trust_pickle=args.trust_pickle)
         source, featurizer = open_live_source(
@@ -252,6 +260,7 @@ def _cmd_live(args) -> int:
             threads=args.threads,
             pipeline=not args.sequential,
             budget_ms=args.budget_ms if args.budget_ms and args.budget_ms > 0 else None,
+            calibration=calibration,
         )
         summary = run_live(
             source,
@@ -476,6 +485,15 @@ def _cmd_import_pose_csv(args) -> int:
         f"wrote {ds} to {args.out}; fps {ds.manifest.fps:.2f} ({ds.manifest.extra['time']['fps']})"
         + (f"; {dropped} rows with a time stamp that did not increase dropped" if dropped else "")
     )
+    return 0
+
+
+def _cmd_calibrate_operators(args) -> int:
+    from ..models.operator_calibration import calibrate_operators
+
+    ds = calibrate_operators(args.dataset, args.out, overwrite=args.overwrite)
+    ops = ds.manifest.extra["operator_calibration"]["operators"]
+    print(f"wrote {ds} to {args.out}; calibrated {len(ops)} operators: {', '.join(ops)}")
     return 0
 
 

@@ -3,7 +3,7 @@
 A feature table's columns are named `<group>.<item>[.<axis>]`:
 `pose2d.r_wrist.x`, `depth.r_wrist`, `obj.roller`, `pose2d_conf.r_wrist`.
 `hands2d.r_index_tip.x`, `hands2d_conf.r_index_tip`.
-A feature set (`2d`, `3d`, `2d_obj`, `all`, `hands2d`, `2d_hands`) is an ordered list of groups;
+A feature set (`2d`, `3d`, `2d_obj`, `all`, `hands2d`, `2d_hands`, `2d_hands_opcal`) is an ordered list of groups;
 models receive the concatenated columns plus the slice of each group.
 """
 
@@ -22,6 +22,9 @@ HANDS2D_CONF = "hands2d_conf"  # their confidence in [0, 1], 0 where missed; lik
 # nothing the pose estimator saw is lost, but in a group of their own: live sources give COCO-18 only
 POSE2D_EXTRA = "pose2d_extra"
 POSE2D_EXTRA_CONF = "pose2d_extra_conf"
+# an operator's calibration (models.operator_calibration): per hand-geometry feature, how wide that person's
+# hand usually opens, the same value on every frame of a recording; NaN where their other recordings never showed it
+OPCAL = "opcal"
 
 FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "2d": (POSE2D,),
@@ -30,10 +33,13 @@ FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "all": (POSE2D, DEPTH, OBJECTS),
     "hands2d": (HANDS2D,),
     "2d_hands": (POSE2D, HANDS2D),
+    "2d_hands_opcal": (POSE2D, HANDS2D, OPCAL),  # a dataset written by `har calibrate-operators`
 }
 
 # Groups whose values may be missing (NaN) in a valid table.
-NAN_ALLOWED_GROUPS = frozenset({POSE2D, POSE2D_CONF, DEPTH, HANDS2D, HANDS2D_CONF, POSE2D_EXTRA, POSE2D_EXTRA_CONF})
+NAN_ALLOWED_GROUPS = frozenset(
+    {POSE2D, POSE2D_CONF, DEPTH, HANDS2D, HANDS2D_CONF, POSE2D_EXTRA, POSE2D_EXTRA_CONF, OPCAL}
+)
 # Groups whose values are probabilities in [0, 1].
 UNIT_INTERVAL_GROUPS = frozenset({OBJECTS, POSE2D_CONF, HANDS2D_CONF, POSE2D_EXTRA_CONF})
 

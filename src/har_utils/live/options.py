@@ -47,6 +47,9 @@ class LiveOptions:
       frames in between are predicted at once with the carried pose (`pose_fresh: false`,
       `pose_age_ms`), so every frame gets a message. None: the pose stage queues every frame it takes
       (the pipeline before issue 26; frames are dropped when it cannot keep up).
+    calibration: {column: value} the source does not deliver but the model reads, the same on every frame:
+      an operator's calibration (models.operator_calibration.live_reference) for a model with the
+      preprocessing step operator_scale.
     """
 
     endpoint: str = DEFAULT_ENDPOINT
@@ -66,3 +69,4 @@ class LiveOptions:
     pipeline: bool = True
     buffer_frames: int = 2
     budget_ms: float | None = DEFAULT_BUDGET_MS
+    calibration: dict[str, float] | None = None

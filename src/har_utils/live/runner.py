@@ -83,6 +83,7 @@ from typing import Any
 
 import numpy as np
 
+from ..core.features import OPCAL, group_of
 from ..core.interfaces import Frame
 from ..evaluation.decoding import OnlineDecoder, task_graph
 from ..models.nets import FramewisePredictor
@@ -142,25 +143,40 @@ def _recognizer(
     return rec, model_id
 
 
-def _column_index(source_columns: Sequence[str], model_columns: Sequence[str], what: str) -> np.ndarray:
+def _column_index(
+    source_columns: Sequence[str], model_columns: Sequence[str], what: str, constants: Sequence[str] = ()
+) -> np.ndarray:
     """Where each model column is in the source's row; the time stamp a preprocessing step reads (column
-    `time`) is the frame's own, appended after the source's columns (`_model_row`)."""
+    `time`) is the frame's own, appended after the source's columns, and then the `constants`
+    (LiveOptions.calibration's columns) the source does not deliver (`_model_row`)."""
     index = {c: i for i, c in enumerate(source_columns)}
     index.setdefault(TIME_COLUMN, len(source_columns))
+    for k, c in enumerate(constants):
+        index.setdefault(c, len(source_columns) + 1 + k)
     missing = [c for c in model_columns if c not in index]
     if missing:
+        calibration = any(group_of(c) == OPCAL for c in missing)
         raise LiveError(
             f"the model needs feature columns {missing[:6]}{' ...' if len(missing) > 6 else ''} "
             f"that {what} does not provide (it has {len(source_columns)} columns: "
             f"{list(source_columns)[:4]} ...)"
+            + (
+                "; they are an operator's calibration: give --calibration DATASET --operator NAME"
+                if calibration
+                else ""
+            )
         )
     return np.array([index[c] for c in model_columns], dtype=np.int64)
 
 
-def _model_row(features: np.ndarray, frame_time: float, col_index: np.ndarray) -> np.ndarray:
-    """The model's raw input row: the source's features in the model's order, the frame time where it asks."""
+def _model_row(
+    features: np.ndarray, frame_time: float, col_index: np.ndarray, constants: np.ndarray | None = None
+) -> np.ndarray:
+    """The model's raw input row: the source's features in the model's order, the frame time and the
+    constants (`_column_index`) where it asks."""
     if len(col_index) and col_index.max() >= len(features):
-        features = np.append(np.asarray(features, dtype=np.float32), np.float32(frame_time))
+        tail = np.concatenate([[frame_time], constants if constants is not None else []])
+        features = np.append(np.asarray(features, dtype=np.float32), tail.astype(np.float32))
     return features[col_index]
 
 
@@ -228,8 +244,13 @@ def run_live(
             "cannot tell which feature columns the source delivers: give a FeatureReplaySource or "
             "a featurizer with a `columns` list (FrameFeaturizer)"
         )
+    calibration = dict(options.calibration or {})
+    constants = np.array(list(calibration.values()), dtype=np.float64)
     col_index = _column_index(
-        source_columns, recognizer.feature_names, "the featurizer" if featurizer is not None else "the source"
+        source_columns,
+        recognizer.feature_names,
+        "the featurizer" if featurizer is not None else "the source",
+        list(calibration),
     )
     fps = float(
         options.fps or getattr(source, "fps", None) or getattr(source, "nominal_fps", None) or loaded_fps or 13.0
@@ -404,9 +425,9 @@ def run_live(
                     if carried_now is not None:
                         pose_age = 0.0 if pose_fresh else 1000.0 * (float(frame.time) - float(carried_now[0].time))
                         pose_age = max(0.0, pose_age)
-                    x = _model_row(halves[2](frame, people, begun, stages), float(frame.time), col_index)
+                    x = _model_row(halves[2](frame, people, begun, stages), float(frame.time), col_index, constants)
                 else:
-                    x = _model_row(finish(frame, payload, stages), float(frame.time), col_index)
+                    x = _model_row(finish(frame, payload, stages), float(frame.time), col_index, constants)
                 step = recognizer.step(x)
                 stages["model"] = step.model_ms
                 decoded_frame = None

@@ -32,6 +32,12 @@ listed in, they are applied in this order (each needs what the one before gives)
    the causal median over the last ``window`` frames where it was seen. A ratio of one hand's distances
    does not depend on the person's distance from the camera, their body's proportions or the centring;
    on Reach-to-Grasp it named the cube better than the body-scaled ``hand_shape`` (see the README);
+   ``operator_scale`` (needs ``hand_geometry`` and the input group ``opcal`` that ``har calibrate-operators``
+   writes): each hand-geometry feature divided by the operator's own usual opening of it (the median, over
+   the person's OTHER recordings, of each recording's 95th percentile): how wide a grip is for THIS
+   person, whose hand opens wider or narrower than another's for the same cube. The calibration columns
+   are consumed (not a net input); a feature without a reference (NaN: that hand was never seen) stays as
+   it was. Done before the trailing window, so its maxima are calibrated too;
 6. ``trailing:SECONDS`` (needs ``hand_shape`` or ``hand_geometry``; group ``trail``): over the frames whose
    time stamp is in (t - SECONDS, t], each hand-shape (and hand-geometry) feature's maximum
    (``trail.max.r_aperture``: how wide the grip
@@ -73,7 +79,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.errors import HarError
-from ..core.features import HANDS2D, POSE2D, group_of
+from ..core.features import HANDS2D, OPCAL, POSE2D, group_of
 from ..core.scheme_strings import FLOAT, INT, Option, Registry, Spec, SpecError
 from ..core.skeleton import COCO18_LIMBS, HAND_FINGER_PARTS, HAND_FINGERS, HAND_SIDES
 from .augment import mirror_name
@@ -135,6 +141,12 @@ STEPS.register(
     "group handgeo: per hand, fingertip-fingertip and fingertip-wrist distances in palm lengths "
     "(wrist to middle MCP, the causal median over the last `window` frames)",
     options={"window": Option(INT, "frames in the palm length's running median (>= 1)", default=300)},
+)
+STEPS.register(
+    "operator_scale",
+    _step,
+    f"divide each hand-geometry feature by the operator's own usual opening of it, the input group {OPCAL} "
+    "(har calibrate-operators; needs hand_geometry)",
 )
 STEPS.register(
     "trailing",
@@ -334,6 +346,21 @@ class Pipeline:
                     f"preprocess: hand_geometry needs the {HANDS2D} group's wrist, middle MCP and fingertips"
                 )
             self._palm_window = int(self.specs["hand_geometry"].options.get("window", 300))
+        # operator_scale: each geometry feature's column of the operator's calibration, consumed (not a net input)
+        self._opcal: list[int] = []
+        if "operator_scale" in self.specs:
+            if "hand_geometry" not in self.specs:
+                raise PreprocessError("preprocess: operator_scale divides hand_geometry's features: add hand_geometry")
+            wanted = [f"{OPCAL}.{n}" for n, *_ in self._geometry]
+            lacking = [c for c in wanted if c not in pos]
+            if lacking:
+                raise PreprocessError(
+                    f"preprocess: operator_scale needs the operator's calibration columns {lacking[:3]} ... "
+                    f"({len(lacking)} of {len(wanted)}): give the feature set 2d_hands_opcal of a dataset "
+                    "written by `har calibrate-operators`"
+                )
+            self._opcal = [pos[c] for c in wanted]
+            self._passthrough = [i for i in self._passthrough if i not in set(self._opcal)]
         # the wrists the trailing window follows: those of the body the input has (hands-only input: none)
         wrists = [(w, self._pose_index(w)) for w in TRAIL_WRISTS]
         self._trail_wrists = [(w, k) for w, k in wrists if k is not None]
@@ -578,6 +605,9 @@ class Pipeline:
         if "hand_geometry" in self.specs:
             assert palm is not None
             geometry = self._hand_geometry(P, palm)
+            if self._opcal:  # the operator's usual opening = 1; no reference (NaN): the feature as it was
+                ref = np.asarray(X, dtype=np.float64)[:, self._opcal]
+                geometry = geometry / np.where(np.isfinite(ref) & (ref > 0), ref, 1.0)
             parts.append(geometry)
         trail_now = None
         if "trailing" in self.specs:
