@@ -73,6 +73,7 @@ TRAILING_GEOMETRY_BASE = [
     "hand_shape",
     "hand_geometry",
 ]
+CALIBRATED_BASE = ["center:neck", "scale:shoulders", "carry_forward", "hand_geometry", "operator_scale"]
 # name -> (feature set, preprocess steps); `raw` is the baseline: pixel x, y of body and hands
 CONFIGS = {
     "raw": ("2d_hands", []),
@@ -110,6 +111,22 @@ CONFIGS = {
         "2d_hands_opcal",
         [*TRAILING_GEOMETRY_BASE, "operator_scale", "trailing", "drop:pose2d+hands2d+root+mask"],
     ),
+    "derived_geometry_nomask_opcal_t1": (
+        "2d_hands_opcal",
+        [*TRAILING_GEOMETRY_BASE, "operator_scale", "trailing:1.0", "drop:pose2d+hands2d+root+mask"],
+    ),
+    "derived_geometry_nomask_opcal_t033": (
+        "2d_hands_opcal",
+        [*TRAILING_GEOMETRY_BASE, "operator_scale", "trailing:0.33", "drop:pose2d+hands2d+root+mask"],
+    ),
+    # calibrated, without the body-scaled hand_shape (the calibrated geometry says it in the hand's own units)
+    "derived_opcal_noshape": (
+        "2d_hands_opcal",
+        [*CALIBRATED_BASE[:3], "velocity", *CALIBRATED_BASE[3:], "trailing", "drop:pose2d+hands2d+root"],
+    ),
+    # ... and without the velocities: the hand's calibrated geometry and the trailing window alone
+    "derived_opcal_lean": ("2d_hands_opcal", [*CALIBRATED_BASE, "trailing", "drop:pose2d+hands2d+root"]),
+    "all_geometry_opcal": ("2d_hands_opcal", [*ALL, "hand_geometry", "operator_scale"]),
     "all_no_hands": ("2d", ["center:neck", "scale:shoulders", "missing_mask", "carry_forward", "velocity", "bones"]),
 }
 
