@@ -1,15 +1,17 @@
 """Live cost per frame of the skeleton preprocessing on real movements (issue 21: 30 fps with it).
 
-    python benchmarks/bench_preprocess_stream.py [--data /work/rtgdata/data/rtg_sized] [--frames 3000]
+    python benchmarks/bench_preprocess_stream.py [--data /work/rtgdata/data/rtg_sized_opcal] [--frames 3000]
 
 On ONE core, as `har live` runs: for each input below, frames of Reach-to-Grasp recordings fed one at a
 time to `PipelineStream.step` (the preprocessing alone) and to `StreamingRecognizer.proba` (the
 preprocessing, standardisation, the net and softmax: what live adds per frame after the pose), p50 and
 p99 in ms. The inputs: the task file's (params/hparams/reach_to_grasp_sized.yaml) FNN and MS-TCN, and
-the FNN's earlier input (`fnn_before_drop`, every centred position kept). The nets are trained for
-one epoch on a few recordings (latency does not depend on the weights' values). The inputs take turns
-every 100 frames so that load from other processes hits each alike; the load average is printed beside
-the figures. A frame at 30 fps has 33.3 ms; the pose estimator's share is bench_live.py's.
+the FNN's earlier input (`fnn_before_drop`, every centred position kept, no calibration). The task
+file's inputs read the operator's calibration (`operator_scale`): the data is `har calibrate-operators`'s.
+The nets are trained for one epoch on a few recordings (latency does not depend on the weights'
+values). The inputs take turns every 100 frames so that load from other processes hits each alike; the
+load average is printed beside the figures. A frame at 30 fps has 33.3 ms; the pose estimator's share
+is bench_live.py's.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from har_utils.live.streaming import StreamingRecognizer
 from har_utils.models.hparams import load_hparams, model_hparams
 from har_utils.models.train import build_classifier
 
-DATA = "/work/rtgdata/data/rtg_sized"
+DATA = "/work/rtgdata/data/rtg_sized_opcal"
 BEFORE_DROP = CONFIGS["trailing_geometry"][1]  # the FNN's default before round 3
 
 
@@ -39,8 +41,6 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(1)
     ds = read_dataset(a.data)
-    groups = ds.feature_groups("2d_hands")
-    raw = [c for cols in groups.values() for c in cols]
     inputs = {
         "fnn": ("fnn", load_hparams(ds.task, "fnn")),
         "fnn_before_drop": ("fnn", {**load_hparams(ds.task, "fnn"), "preprocess": BEFORE_DROP}),
@@ -50,6 +50,8 @@ def main() -> None:
     streams, recognisers, matrices = {}, {}, {}
     for name, (model, hp) in inputs.items():
         hp = {**model_hparams(hp), "epochs": 1, "threads": 1}
+        groups = ds.feature_groups("2d_hands_opcal" if "operator_scale" in hp["preprocess"] else "2d_hands")
+        raw = [c for cols in groups.values() for c in cols]
         clf = build_classifier(model, len(ds.classes), group_slices(groups), hp, 0, ds.classes, raw)
         cols = clf.input_columns or raw
         recs = [(ds.recordings[r].matrix(cols)[::4], ds.recordings[r].label_ids(ds.classes)[::4]) for r in ids[:6]]

@@ -3,6 +3,8 @@ by hand, against an independent transcription of the rule on real movements, the
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -172,3 +174,31 @@ def test_live_with_the_operators_calibration_equals_offline(imported, calibrated
     assert len(proba) == 120 and OPCAL not in imported.manifest.groups
     with pytest.raises(LiveError, match="an operator's calibration: give --calibration DATASET --operator NAME"):
         run_live(FeatureReplaySource(imported, rid, realtime=False, stop=5), clf.predictor, publish=False)
+
+
+def test_har_live_takes_the_calibration_by_operator(imported, calibrated, tmp_path, capsys):
+    from har_utils.models.model_file import save_model
+
+    torch.set_num_threads(1)
+    groups = calibrated.feature_groups("2d_hands_opcal")
+    raw = [c for cols in groups.values() for c in cols]
+    steps = ["center:neck", "scale:shoulders", "carry_forward", "hand_geometry", "operator_scale", "trailing"]
+    clf = build_classifier(
+        "fnn", 2, group_slices(groups), {"epochs": 1, "threads": 1, "preprocess": steps}, 0, ["rest", "reach"], raw
+    )
+    rid = calibrated.recording_ids[0]
+    clf.fit([(calibrated.recordings[rid].matrix(clf.input_columns)[:100], np.arange(100) % 2)], [], progress=False)
+    folder = save_model(tmp_path / "model", clf)
+    live = ["live", "--model", str(folder), "--source", f"replay:{imported.path}", "--recording", rid]
+    live += ["--no-publish", "--as-fast-as-possible", "--max-frames", "20", "--summary", str(tmp_path / "s.json")]
+    # the model also reads the frame's time stamp (trailing), which a replayed dataset has as its time column,
+    # not as a feature column: the replay check accepts it (it used to refuse every such model)
+    assert main([*live, "--calibration", str(calibrated.path), "--operator", "P1"]) == 0
+    assert json.loads((tmp_path / "s.json").read_text())["frames"] == 20
+    capsys.readouterr()
+    assert main(live) == 2
+    assert "give --calibration DATASET --operator NAME" in capsys.readouterr().err
+    assert main([*live, "--calibration", str(calibrated.path)]) == 2
+    assert "go together" in capsys.readouterr().err
+    assert main([*live, "--calibration", str(calibrated.path), "--operator", "P7"]) == 2
+    assert "no calibration of operator 'P7'" in capsys.readouterr().err

@@ -226,6 +226,7 @@ def _cmd_live(args) -> int:
             speed=args.speed,
             pose=args.pose,
             objects=args.objects,
+            calibration=list(calibration or {}),
         )
     except ImportError as e:  # a pose backend's missing package (the rest main() answers)
         print(f"har live: error: {e}", file=sys.stderr)

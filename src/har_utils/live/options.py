@@ -20,6 +20,10 @@ DEFAULT_STALL_PERIODS = 3.0
 DEFAULT_BUDGET_MS = 50.0
 
 
+# what a missing column of the group opcal means (runner._column_index, sources._replay_fits)
+CALIBRATION_HINT = "they are an operator's calibration: give --calibration DATASET --operator NAME"
+
+
 @dataclass(frozen=True)
 class LiveOptions:
     """How `runner.run_live` runs; the runner's module docstring explains each choice.

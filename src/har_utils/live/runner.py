@@ -90,7 +90,7 @@ from ..models.nets import FramewisePredictor
 from ..models.preprocess import TIME_COLUMN
 from ..perception.featurizer import FrameFeaturizer
 from .budget import LatencyBudget
-from .options import LSTM_MODES, LiveError, LiveOptions
+from .options import CALIBRATION_HINT, LSTM_MODES, LiveError, LiveOptions
 from .outlet import Outlets
 from .publish import (
     PredictionPublisher,
@@ -159,12 +159,7 @@ def _column_index(
         raise LiveError(
             f"the model needs feature columns {missing[:6]}{' ...' if len(missing) > 6 else ''} "
             f"that {what} does not provide (it has {len(source_columns)} columns: "
-            f"{list(source_columns)[:4]} ...)"
-            + (
-                "; they are an operator's calibration: give --calibration DATASET --operator NAME"
-                if calibration
-                else ""
-            )
+            f"{list(source_columns)[:4]} ...)" + (f"; {CALIBRATION_HINT}" if calibration else "")
         )
     return np.array([index[c] for c in model_columns], dtype=np.int64)
 

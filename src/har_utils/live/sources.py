@@ -4,14 +4,15 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from ..capture.source_registry import SOURCES
-from ..core.features import HANDS2D, HANDS2D_CONF, OBJECTS, group_of
+from ..core.features import HANDS2D, HANDS2D_CONF, OBJECTS, OPCAL, group_of
 from ..core.scheme_strings import PATH
 from ..perception.object_registry import OBJECT_SOURCES, open_object_source, parse_object_source
 from ..perception.pose_backends import POSE_BACKENDS, open_pose_backend, require_hands
-from .options import LiveError
+from .options import CALIBRATION_HINT, LiveError
 
 if TYPE_CHECKING:  # the CLI's parser reads LIVE_SOURCES at every call: what opens a source loads when it does
     from ..core.dataset import Manifest
@@ -50,13 +51,15 @@ def _test_recording(loaded: LoadedModel) -> str | None:
     return tests[0] if tests else None
 
 
-def _replay_fits(path: str, loaded: LoadedModel) -> Manifest:
+def _replay_fits(path: str, loaded: LoadedModel, provided: Sequence[str] = ()) -> Manifest:
     """The manifest of a dataset to replay through `loaded`, refused (naming what differs) when it lacks
-    the model's feature columns: most often a dataset of another task or feature set."""
+    the model's feature columns: most often a dataset of another task or feature set. The frame's time
+    stamp (the runner fills it) and `provided` (an operator's calibration) need not be in it."""
     from ..core.dataset import read_manifest  # pandas: not at import (`har --help` stays quick)
+    from ..models.preprocess import TIME_COLUMN
 
     manifest = read_manifest(path)
-    have = set(manifest.feature_columns)
+    have = {*manifest.feature_columns, TIME_COLUMN, *provided}
     missing = [c for c in loaded.columns if c not in have]
     other_task = loaded.task is not None and manifest.task != loaded.task
     task = f"is a dataset of task {manifest.task!r}, the model's is {loaded.task!r}, and it " if other_task else ""
@@ -65,6 +68,7 @@ def _replay_fits(path: str, loaded: LoadedModel) -> Manifest:
             f"{path}: {task}lacks {len(missing)} of the model's {len(loaded.columns)} feature columns "
             f"(e.g. {missing[:3]}; it has the groups {list(manifest.groups)}): replay a dataset with the "
             "model's features"
+            + (f"; the {OPCAL} ones: {CALIBRATION_HINT}" if any(group_of(c) == OPCAL for c in missing) else "")
         )
     if other_task:
         print(
@@ -84,15 +88,17 @@ def open_live_source(
     speed: float = 1.0,
     pose: str = "mediapipe",
     objects: str = "none",
+    calibration: Sequence[str] = (),
 ) -> tuple[Any, Any]:
     """(source, featurizer or None) from `har live`'s specs for `loaded`. Every spec is checked before
     anything is opened, the source's first, so a bad --source is answered about the source. `recording`,
     `realtime` and `speed` are for a replay; `pose` and `objects` for an image source. A model with
     hands2d features gets the pose backend opened with hands (the same points extraction writes); a
-    backend that cannot give them is refused, naming those that can."""
+    backend that cannot give them is refused, naming those that can. `calibration`: the columns an
+    operator's calibration gives (LiveOptions.calibration), which a replayed dataset need not have."""
     _, source_spec = LIVE_SOURCES.parse(source)
     if source_spec.scheme == "replay":
-        manifest = _replay_fits(source_spec.arg, loaded)
+        manifest = _replay_fits(source_spec.arg, loaded, calibration)
         # by default a recording the model never trained on: the first test recording of its run
         chosen = recording or _test_recording(loaded)
         why = (
