@@ -49,6 +49,8 @@ def test_the_real_data_tasks_add_only_the_chosen_skeleton_input_to_the_defaults(
             assert added.pop("causal") is True, model
         if model in ("mstcn", "msgcn", "fnn"):
             steps = added.pop("preprocess")
-            assert {"hand_shape", "hand_geometry"} <= {s.split(":")[0] for s in steps} and is_causal(steps), model
-            assert ("trailing" in steps) == (model == "fnn"), model
+            names = {s.split(":")[0] for s in steps}
+            assert "hand_geometry" in names and is_causal(steps), model
+            assert ("trailing" in steps) == (model == "fnn") == ("hand_shape" not in names), model
+            assert "operator_scale" in names, model  # each reads the operator's calibration (round 5)
         assert added == {"n_val": 12}, (model, added)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from har_utils.core.features import group_slices
+from har_utils.core.features import OPCAL, group_slices
 from har_utils.importers.pose_csv import import_pose_csv
 from har_utils.live.options import LiveError
 from har_utils.live.runner import _column_index, _model_row
@@ -427,6 +427,9 @@ SIZED_FNN = load_hparams("reach_to_grasp_sized", "fnn")["preprocess"]
 def test_model_file_round_trip_and_live_equals_offline(rtg, tmp_path, model, hp, steps):
     torch.set_num_threads(1)
     ds, groups = rtg
+    if "operator_scale" in steps:  # the sized default reads an operator's calibration: one, made up, per person
+        geometry = Pipeline(["hand_geometry"], groups["hands2d"]).groups["handgeo"]
+        groups = {**groups, OPCAL: [c.replace("handgeo.", f"{OPCAL}.") for c in geometry]}
     raw = [c for cols in groups.values() for c in cols]
     hp = {"epochs": 1, "threads": 1, "preprocess": steps, **hp, **({"causal": True} if model == "mstcn" else {})}
     clf = build_classifier(model, 2, group_slices(groups), hp, 0, ["rest", "reach"], raw)
@@ -434,9 +437,14 @@ def test_model_file_round_trip_and_live_equals_offline(rtg, tmp_path, model, hp,
     assert cols[-1] == "time" and clf.n_features == clf.preprocess.n_outputs
     positions = [c for c in clf.feature_names if c.split(".")[0] in ("pose2d", "hands2d", "root")]
     assert bool(positions) == (steps is CAUSAL)  # the sized default drops the positions and the root
-    recs = [(ds.recordings[r].matrix(cols)[:150], np.arange(150) % 2) for r in ds.recording_ids]  # short: fast
+
+    def matrix(r):
+        calibration = {c: 1.0 + 0.1 * k + 0.05 * ds.recording_ids.index(r) for k, c in enumerate(groups.get(OPCAL, []))}
+        return ds.recordings[r].table.assign(**calibration)[cols].to_numpy(np.float64)
+
+    recs = [(matrix(r)[:150], np.arange(150) % 2) for r in ds.recording_ids]  # short: fast
     clf.fit(recs[:1], recs[2:], progress=False)
-    X = ds.recordings[ds.recording_ids[2]].matrix(cols)[:200]
+    X = matrix(ds.recording_ids[2])[:200]
     offline = clf.predict_proba(X)
     folder = save_model(tmp_path / "m", clf)
     manifest = read_model_manifest(folder)

@@ -24,6 +24,16 @@
 # but costs validation frame accuracy (83.5 +- 1.6 against 90.7 +- 0.3), so it is not the default here;
 # add it where a left-handed operator may work (README).
 # Seed ensembles did not help either (members: 5 48.3 +- 1.5, members: 3 48.3 +- 0.8, at N times the cost).
+# Round 5: operator calibration (har calibrate-operators, then operator_scale: each hand-geometry feature in
+# the person's own usual opening, from their OTHER recordings, no label). The FNN with it: 51.7 +- 0.4 %
+# against 48.1 +- 2.1 (trailing 1.0 s 48.8 +- 0.5, 0.33 s 50.2 +- 1.5: 0.67 s stays); without the body-scaled
+# hand_shape (the calibrated geometry says the same in the hand's own units) 54.1 +- 1.5, and without the
+# velocities too 53.9 +- 3.2: the default drops hand_shape and keeps the velocities. It costs validation frame
+# accuracy (87.4 +- 0.5 against 92.2 +- 0.3 with hand_shape; 90.7 +- 0.3 uncalibrated): the FNN is the
+# anticipation model, MS-TCN the segmenter. MS-TCN with operator_scale added: 47.2 +- 0.5 against 42.9 +- 3.3,
+# validation frame accuracy 93.9 +- 0.2 against 93.8 +- 0.3: it takes it; MS-GCN the same, 45.9 +- 3.0 against
+# 40.0 +- 3.6 (frame accuracy 93.8 +- 0.2 against 93.5 +- 0.3). All need --features 2d_hands_opcal
+# of a calibrated dataset (without one: --set 'preprocess=[...]' without operator_scale, round 3's lists).
 task: reach_to_grasp_sized
 # The rest is params/hparams/default.yaml's (a task file replaces it): keep the two alike.
 common:
@@ -33,7 +43,7 @@ models:
   fnn:
     batch_size: 64
     epochs: 100
-    preprocess: [center:neck, scale:shoulders, carry_forward, velocity, hand_shape, hand_geometry, trailing,
+    preprocess: [center:neck, scale:shoulders, carry_forward, velocity, hand_geometry, operator_scale, trailing,
                  drop:pose2d+hands2d+root]
   lstm1s: {batch_size: 256, epochs: 100, window: 7}
   lstm3s: {batch_size: 256, epochs: 100, window: 7}
@@ -41,8 +51,8 @@ models:
   mstcn:
     causal: true         # the robot's question is asked live: only frames up to the one labelled
     preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, bones, hand_shape,
-                 hand_geometry]
+                 hand_geometry, operator_scale]
   msgcn:
     causal: true
     preprocess: [center:neck, scale:shoulders, missing_mask, carry_forward, velocity, bones, hand_shape,
-                 hand_geometry]
+                 hand_geometry, operator_scale]
