@@ -32,7 +32,8 @@ from ..core.outputs import DATASET, check_output
 from .preprocess import HAND_GEOMETRY, Pipeline
 
 PERCENTILE = 95.0
-REFERENCE_STEPS = ("carry_forward", "hand_geometry")  # the geometry as `operator_scale`'s pipeline computes it
+# the geometry as a model's pipeline computes it with hand_geometry's default palm window (300 frames)
+REFERENCE_STEPS = ("carry_forward", "hand_geometry")
 RULE = (
     f"per recording each hand_geometry feature's {PERCENTILE:g}th percentile over its frames "
     f"({' + '.join(REFERENCE_STEPS)}); a recording's reference = the median of that over the SAME operator's "
@@ -41,7 +42,7 @@ RULE = (
 
 
 class CalibrationError(HarError, ValueError):
-    """A dataset that cannot be calibrated, or a calibration file that does not fit; names the operator or file."""
+    """A dataset that cannot be calibrated, or an operator it has no calibration of; names the dataset and whom."""
 
 
 def recording_openings(ds: Dataset) -> tuple[list[str], dict[str, np.ndarray]]:
