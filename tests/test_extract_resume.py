@@ -77,6 +77,14 @@ def test_without_the_restart_the_stateful_backend_would_differ(tmp_path):
     assert any(not np.allclose(a, b, equal_nan=True) for a, b in zip(whole, cut))
 
 
+def _finished(p: subprocess.Popen, timeout: float) -> int:
+    """Its exit code once it has ended, its pipes read (and so closed: no ResourceWarning); stderr on failure."""
+    _, err = p.communicate(timeout=timeout)
+    if p.returncode != 0:
+        print(err, file=sys.stderr)
+    return p.returncode
+
+
 def _har(*args, **kw):
     env = {**os.environ, "PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     return subprocess.Popen(
@@ -94,10 +102,10 @@ def test_mediapipe_extraction_killed_with_sigkill_resumes_exactly(tmp_path):
     pytest.importorskip("mediapipe")
     rec = tmp_path / "rec"
     p = _har("record", "synthetic:ech?size=320x240", rec, "--frames", 48)
-    assert p.wait(120) == 0, p.stderr.read()
+    assert _finished(p, 120) == 0
     common = ["--pose", "mediapipe", "--objects", "none", "--chunk-frames", 8]
     p = _har("extract", rec, "--out", tmp_path / "full", *common)
-    assert p.wait(300) == 0, p.stderr.read()
+    assert _finished(p, 300) == 0
 
     out, work = tmp_path / "resumed", tmp_path / ".resumed.extract" / "rec"
     p = _har("extract", rec, "--out", out, *common)
@@ -107,7 +115,7 @@ def test_mediapipe_extraction_killed_with_sigkill_resumes_exactly(tmp_path):
         assert time.monotonic() < deadline
         time.sleep(0.05)
     os.kill(p.pid, signal.SIGKILL)
-    p.wait(30)
+    p.communicate(timeout=30)  # reads and closes its pipes (wait() left them open: ResourceWarning)
     assert p.returncode == -signal.SIGKILL and not out.exists()
     assert len(list(work.glob("chunk_*.parquet"))) >= 2
 
