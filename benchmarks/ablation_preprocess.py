@@ -73,6 +73,13 @@ TRAILING_GEOMETRY_BASE = [
     "hand_shape",
     "hand_geometry",
 ]
+
+
+def _nomask(features: str, *steps: str) -> tuple[str, list[str]]:
+    """derived_geometry_nomask's input with `steps` in place of its trailing window."""
+    return features, [*TRAILING_GEOMETRY_BASE, *steps, "drop:pose2d+hands2d+root+mask"]
+
+
 CALIBRATED_BASE = ["center:neck", "scale:shoulders", "carry_forward", "hand_geometry", "operator_scale"]
 # name -> (feature set, preprocess steps); `raw` is the baseline: pixel x, y of body and hands
 CONFIGS = {
@@ -98,27 +105,12 @@ CONFIGS = {
     "derived_geometry": ("2d_hands", [*TRAILING_GEOMETRY_BASE, "trailing", "drop:pose2d+hands2d+root"]),
     "derived_geometry_nomask": ("2d_hands", [*TRAILING_GEOMETRY_BASE, "trailing", "drop:pose2d+hands2d+root+mask"]),
     # the same with each frame mirrored when the left hand is the working one
-    "derived_geometry_nomask_active": (
-        "2d_hands",
-        [*TRAILING_GEOMETRY_BASE, "trailing", "active_hand", "drop:pose2d+hands2d+root+mask"],
-    ),
-    "derived_geometry_nomask_active1": (
-        "2d_hands",
-        [*TRAILING_GEOMETRY_BASE, "trailing", "active_hand?move=1.0", "drop:pose2d+hands2d+root+mask"],
-    ),
+    "derived_geometry_nomask_active": _nomask("2d_hands", "trailing", "active_hand"),
+    "derived_geometry_nomask_active1": _nomask("2d_hands", "trailing", "active_hand?move=1.0"),
     # the same with each hand-geometry feature in the operator's own usual opening (har calibrate-operators)
-    "derived_geometry_nomask_opcal": (
-        "2d_hands_opcal",
-        [*TRAILING_GEOMETRY_BASE, "operator_scale", "trailing", "drop:pose2d+hands2d+root+mask"],
-    ),
-    "derived_geometry_nomask_opcal_t1": (
-        "2d_hands_opcal",
-        [*TRAILING_GEOMETRY_BASE, "operator_scale", "trailing:1.0", "drop:pose2d+hands2d+root+mask"],
-    ),
-    "derived_geometry_nomask_opcal_t033": (
-        "2d_hands_opcal",
-        [*TRAILING_GEOMETRY_BASE, "operator_scale", "trailing:0.33", "drop:pose2d+hands2d+root+mask"],
-    ),
+    "derived_geometry_nomask_opcal": _nomask("2d_hands_opcal", "operator_scale", "trailing"),
+    "derived_geometry_nomask_opcal_t1": _nomask("2d_hands_opcal", "operator_scale", "trailing:1.0"),
+    "derived_geometry_nomask_opcal_t033": _nomask("2d_hands_opcal", "operator_scale", "trailing:0.33"),
     # calibrated, without the body-scaled hand_shape (the calibrated geometry says it in the hand's own units)
     "derived_opcal_noshape": (
         "2d_hands_opcal",

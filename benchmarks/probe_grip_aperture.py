@@ -36,20 +36,20 @@ from sklearn.preprocessing import StandardScaler
 
 from har_utils.core.dataset import read_dataset
 from har_utils.evaluation.anticipation import FRACTIONS, movements, object_classes
-from har_utils.models.preprocess import Pipeline
+from har_utils.models.operator_calibration import operator_references
+from har_utils.models.preprocess import HAND_GEOMETRY, Pipeline
 
 APERTURE = "handgeo.r_thumb_tip-index_tip"  # every participant here reaches with the right hand
+RIGHT = f"{HAND_GEOMETRY}.r_"
 
 
-def movement_table(path: str) -> pd.DataFrame:
-    ds = read_dataset(path)
+def movement_table(ds) -> pd.DataFrame:
     groups = ds.feature_groups("2d_hands")
     pipe = Pipeline(
         ["center:neck", "scale:shoulders", "carry_forward", "hand_geometry"], [c for g in groups.values() for c in g]
     )
-    right = [c for c in pipe.output_columns if c.startswith("handgeo.r_")]
-    assert right[0] == APERTURE  # feature 0 is the aperture
-    cols = [list(pipe.output_columns).index(c) for c in right]
+    cols = [i for i, c in enumerate(pipe.output_columns) if c.startswith(RIGHT)]
+    assert pipe.output_columns[cols[0]] == APERTURE  # feature 0 is the aperture
     objs = object_classes(ds.classes)
     rows = []
     for rid, rec in ds.recordings.items():
@@ -57,8 +57,6 @@ def movement_table(path: str) -> pd.DataFrame:
         labels = rec.table["label"].to_numpy()
         for m in movements(rid, labels, objs):
             row = {"recording": rid, "operator": rec.operator, "cube": objs[m.target]}
-            for j in range(len(cols)):
-                row[f"p95_{j}"] = np.nanpercentile(a[:, j], 95)
             for p in FRACTIONS:
                 seen = a[m.start : m.seen_until(p) + 1]
                 for j in range(len(cols)):
@@ -70,16 +68,15 @@ def movement_table(path: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def operator_scaled(df: pd.DataFrame) -> pd.DataFrame:
+def operator_scaled(ds, df: pd.DataFrame) -> pd.DataFrame:
+    """Each movement's numbers over its recording's reference by `har calibrate-operators`' own rule."""
+    names, per_recording, _ = operator_references(ds)
+    right = [k for k, n in enumerate(names) if f"{HAND_GEOMETRY}.{n}".startswith(RIGHT)]
+    refs = np.stack([per_recording[r][right] for r in df.recording])  # (movements, features)
     out = df.copy()
-    n = sum(1 for c in df.columns if c.startswith("p95_"))
-    for i, row in df.iterrows():
-        others = df[(df.operator == row.operator) & (df.recording != row.recording)]
-        for j in range(n):
-            ref = float(np.median(others[f"p95_{j}"]))
-            for c in df.columns:
-                if c.startswith(("max", "now")) and c.endswith(f"_{j}"):
-                    out.loc[i, c] = row[c] / ref
+    for c in df.columns:
+        if c.startswith(("max", "now")):
+            out[c] = df[c].to_numpy(np.float64) / refs[:, int(c.rpartition("_")[2])]
     return out
 
 
@@ -137,8 +134,9 @@ def main() -> None:
     ap.add_argument("dataset", nargs="?", default="/work/rtgdata/data/rtg_sized")
     ap.add_argument("--learning-curve", action="store_true")
     args = ap.parse_args()
-    df = movement_table(args.dataset)
-    scaled = operator_scaled(df)
+    ds = read_dataset(args.dataset)
+    df = movement_table(ds)
+    scaled = operator_scaled(ds, df)
     print(f"{len(df)} movements of {df.operator.nunique()} participants; cube named (%), mean over the 6 folds")
     print("| reading | protocol | " + " | ".join(f"{round(100 * p)} %" for p in FRACTIONS) + " |")
     print("|---|---|" + "---|" * len(FRACTIONS))

@@ -164,14 +164,16 @@ def _column_index(
     return np.array([index[c] for c in model_columns], dtype=np.int64)
 
 
+_NO_CONSTANTS = np.zeros(0, dtype=np.float32)
+
+
 def _model_row(
-    features: np.ndarray, frame_time: float, col_index: np.ndarray, constants: np.ndarray | None = None
+    features: np.ndarray, frame_time: float, col_index: np.ndarray, constants: np.ndarray = _NO_CONSTANTS
 ) -> np.ndarray:
     """The model's raw input row: the source's features in the model's order, the frame time and the
-    constants (`_column_index`) where it asks."""
+    `constants` (float32, `_column_index`) where it asks."""
     if len(col_index) and col_index.max() >= len(features):
-        tail = np.concatenate([[frame_time], constants if constants is not None else []])
-        features = np.append(np.asarray(features, dtype=np.float32), tail.astype(np.float32))
+        features = np.concatenate([np.asarray(features, dtype=np.float32), [np.float32(frame_time)], constants])
     return features[col_index]
 
 
@@ -240,7 +242,7 @@ def run_live(
             "a featurizer with a `columns` list (FrameFeaturizer)"
         )
     calibration = dict(options.calibration or {})
-    constants = np.array(list(calibration.values()), dtype=np.float64)
+    constants = np.array(list(calibration.values()), dtype=np.float32)
     col_index = _column_index(
         source_columns,
         recognizer.feature_names,

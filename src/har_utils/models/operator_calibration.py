@@ -49,8 +49,8 @@ def recording_openings(ds: Dataset) -> tuple[list[str], dict[str, np.ndarray]]:
     """(the hand-geometry feature names, {recording: each feature's 95th percentile over its frames})."""
     hands = ds.feature_groups([HANDS2D])[HANDS2D]
     pipe = Pipeline(list(REFERENCE_STEPS), hands)
-    names = [c.removeprefix(f"{HAND_GEOMETRY}.") for c in pipe.output_columns if c.startswith(f"{HAND_GEOMETRY}.")]
-    cols = [list(pipe.output_columns).index(f"{HAND_GEOMETRY}.{n}") for n in names]
+    cols = [i for i, c in enumerate(pipe.output_columns) if c.startswith(f"{HAND_GEOMETRY}.")]
+    names = [pipe.output_columns[i].removeprefix(f"{HAND_GEOMETRY}.") for i in cols]
     out = {}
     for rid, rec in ds.recordings.items():
         geo = pipe.apply(rec.matrix(list(pipe.input_columns)))[:, cols].astype(np.float64)
@@ -62,10 +62,11 @@ def recording_openings(ds: Dataset) -> tuple[list[str], dict[str, np.ndarray]]:
     return names, out
 
 
-def _median(rows: list[np.ndarray], width: int) -> np.ndarray:
-    stack = np.stack(rows) if rows else np.full((1, width), np.nan)
+def _median(rows: list[np.ndarray]) -> np.ndarray:
+    """Per column the median of the rows' finite values, NaN where none is (at least one row: see the callers)."""
+    stack = np.stack(rows)
     seen = np.isfinite(stack).any(axis=0)
-    ref = np.full(width, np.nan)
+    ref = np.full(stack.shape[1], np.nan)
     ref[seen] = np.nanmedian(stack[:, seen], axis=0)
     return ref
 
@@ -86,10 +87,9 @@ def operator_references(ds: Dataset) -> tuple[list[str], dict[str, np.ndarray], 
             "same person's OTHER recordings"
         )
     per_recording = {
-        rid: _median([openings[o] for o in by_operator[rec.operator] if o != rid], len(names))
-        for rid, rec in ds.recordings.items()
+        rid: _median([openings[o] for o in by_operator[rec.operator] if o != rid]) for rid, rec in ds.recordings.items()
     }
-    per_operator = {op: _median([openings[r] for r in rids], len(names)) for op, rids in by_operator.items()}
+    per_operator = {op: _median([openings[r] for r in rids]) for op, rids in by_operator.items()}
     return names, per_recording, per_operator
 
 

@@ -360,7 +360,8 @@ class Pipeline:
                     "written by `har calibrate-operators`"
                 )
             self._opcal = [pos[c] for c in wanted]
-            self._passthrough = [i for i in self._passthrough if i not in set(self._opcal)]
+            consumed = set(self._opcal)
+            self._passthrough = [i for i in self._passthrough if i not in consumed]
         # the wrists the trailing window follows: those of the body the input has (hands-only input: none)
         wrists = [(w, self._pose_index(w)) for w in TRAIL_WRISTS]
         self._trail_wrists = [(w, k) for w, k in wrists if k is not None]
@@ -578,7 +579,8 @@ class Pipeline:
         active hand before the first row (active_hand: 0 right, 1 left)."""
         Q = self._processed(P, origin, scale)
         T = len(P)
-        parts = [Q.reshape(T, -1), np.asarray(X, dtype=np.float64)[:, self._passthrough]]
+        X = np.asarray(X, dtype=np.float64)
+        parts = [Q.reshape(T, -1), X[:, self._passthrough]]
         if origin is not None:
             parts.append(origin)
         if "missing_mask" in self.specs:
@@ -606,7 +608,7 @@ class Pipeline:
             assert palm is not None
             geometry = self._hand_geometry(P, palm)
             if self._opcal:  # the operator's usual opening = 1; no reference (NaN): the feature as it was
-                ref = np.asarray(X, dtype=np.float64)[:, self._opcal]
+                ref = X[:, self._opcal]
                 geometry = geometry / np.where(np.isfinite(ref) & (ref > 0), ref, 1.0)
             parts.append(geometry)
         trail_now = None
